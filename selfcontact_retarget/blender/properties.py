@@ -1,0 +1,112 @@
+"""Root property groups: one per ID type, read through the typed accessors below.
+
+``Object.selfcontact`` (:class:`SelfContactObjectSettings`) holds what the add-on stores on an
+armature (the avatar profile); ``Scene.selfcontact`` (:class:`SelfContactSceneSettings`) holds the
+session-wide settings (the performer's user profile). Code reads them through
+:func:`object_settings` and :func:`scene_settings`, never through ``obj.selfcontact`` directly, so
+a missing registration gives one clear error instead of an ``AttributeError`` from deep inside.
+"""
+
+# No `from __future__ import annotations` here: bpy reads the property annotations at
+# registration and needs them evaluated.
+
+import bpy
+from bpy.props import PointerProperty, StringProperty
+
+__all__ = [
+    "SelfContactObjectSettings",
+    "SelfContactSceneSettings",
+    "has_avatar_profile",
+    "object_settings",
+    "register_root_properties",
+    "scene_settings",
+    "unregister_root_properties",
+]
+
+_ROOT_PROPERTY = "selfcontact"
+
+
+class SelfContactObjectSettings(bpy.types.PropertyGroup):
+    """Per-object settings; meaningful on armatures (avatars)."""
+
+    avatar_profile_json: StringProperty(
+        name="Avatar Profile",
+        description=(
+            "The avatar profile of this armature, stored as JSON; empty when no profile is attached"
+        ),
+        default="",
+    )
+
+
+class SelfContactSceneSettings(bpy.types.PropertyGroup):
+    """Per-scene settings shared by live retargeting, baking and calibration."""
+
+    user_profile_path: StringProperty(
+        name="User Profile",
+        description="Path of the performer's user profile (JSON)",
+        default="",
+        subtype="FILE_PATH",
+    )
+
+
+PROPERTY_GROUP_CLASSES: tuple[type[bpy.types.PropertyGroup], ...] = (
+    SelfContactObjectSettings,
+    SelfContactSceneSettings,
+)
+
+
+def register_root_properties() -> None:
+    """Attach the root pointer properties; the group classes must be registered first."""
+    bpy.types.Object.selfcontact = PointerProperty(
+        type=SelfContactObjectSettings, name="Self-Contact"
+    )
+    bpy.types.Scene.selfcontact = PointerProperty(
+        type=SelfContactSceneSettings, name="Self-Contact"
+    )
+
+
+def unregister_root_properties() -> None:
+    """Remove the root pointer properties (before the group classes are unregistered)."""
+    for id_type in (bpy.types.Scene, bpy.types.Object):
+        if hasattr(id_type, _ROOT_PROPERTY):
+            delattr(id_type, _ROOT_PROPERTY)
+
+
+def _not_registered(id_type_name: str) -> RuntimeError:
+    return RuntimeError(
+        f"{id_type_name}.{_ROOT_PROPERTY} is missing: expected the selfcontact_retarget "
+        "extension to be registered (enable it, or call selfcontact_retarget.register())"
+    )
+
+
+def object_settings(obj: bpy.types.Object) -> SelfContactObjectSettings:
+    """The add-on's settings stored on ``obj``.
+
+    Raises TypeError when ``obj`` is not a Blender object and RuntimeError when the extension is
+    not registered.
+    """
+    if not isinstance(obj, bpy.types.Object):
+        raise TypeError(f"expected a bpy.types.Object, got {type(obj).__name__}")
+    settings = getattr(obj, _ROOT_PROPERTY, None)
+    if not isinstance(settings, SelfContactObjectSettings):
+        raise _not_registered("Object")
+    return settings
+
+
+def scene_settings(scene: bpy.types.Scene) -> SelfContactSceneSettings:
+    """The add-on's settings stored on ``scene``.
+
+    Raises TypeError when ``scene`` is not a Blender scene and RuntimeError when the extension is
+    not registered.
+    """
+    if not isinstance(scene, bpy.types.Scene):
+        raise TypeError(f"expected a bpy.types.Scene, got {type(scene).__name__}")
+    settings = getattr(scene, _ROOT_PROPERTY, None)
+    if not isinstance(settings, SelfContactSceneSettings):
+        raise _not_registered("Scene")
+    return settings
+
+
+def has_avatar_profile(obj: bpy.types.Object) -> bool:
+    """Whether an avatar profile is attached to ``obj`` (a non-empty stored profile)."""
+    return bool(object_settings(obj).avatar_profile_json.strip())
