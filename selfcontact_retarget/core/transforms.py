@@ -1,0 +1,219 @@
+"""Batch rotations, rigid frames and quaternions.
+
+Shapes: points and vectors ``(..., 3)``, rotation matrices ``(..., 3, 3)``, rigid frames
+``(..., 4, 4)``, quaternions ``(..., 4)`` in (w, x, y, z) order. Every function broadcasts over
+the leading axes. Rotation matrices act on column vectors: ``world = R @ local``; the columns of a
+bone frame's rotation are its X, Y and Z axes in the world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .conventions import UNIT_EPSILON
+
+Array = NDArray[np.float64]
+
+
+def normalized(vectors: ArrayLike) -> Array:
+    """Unit vectors along ``vectors`` (..., 3); zero-length inputs stay zero."""
+    v = np.asarray(vectors, dtype=np.float64)
+    norms = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, norms, out=np.zeros_like(v), where=norms > UNIT_EPSILON)
+
+
+def rotation_from_axes_zx(z_axis: ArrayLike, x_hint: ArrayLike) -> Array:
+    """Rotation (..., 3, 3) whose Z column is ``z_axis`` and whose X column is ``x_hint`` made
+    orthogonal to it (Gram-Schmidt); Y = Z x X. Inputs (..., 3); ``x_hint`` must not be parallel
+    to ``z_axis``."""
+    z = normalized(z_axis)
+    x_raw = np.asarray(x_hint, dtype=np.float64)
+    x = normalized(x_raw - np.sum(x_raw * z, axis=-1, keepdims=True) * z)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
+
+
+def axis_angle_matrix(axis: ArrayLike, angle: ArrayLike) -> Array:
+    """Rotation (..., 3, 3) by ``angle`` (...) radians about unit ``axis`` (..., 3), right-hand
+    rule (Rodrigues)."""
+    k = normalized(axis)
+    theta = np.asarray(angle, dtype=np.float64)[..., None, None]
+    kx = skew(k)
+    eye = np.broadcast_to(np.eye(3), kx.shape)
+    return eye + np.sin(theta) * kx + (1.0 - np.cos(theta)) * (kx @ kx)
+
+
+def skew(vectors: ArrayLike) -> Array:
+    """Cross-product matrices (..., 3, 3) of ``vectors`` (..., 3): ``skew(a) @ b == a x b``."""
+    v = np.asarray(vectors, dtype=np.float64)
+    zero = np.zeros(v.shape[:-1])
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    rows = [
+        np.stack([zero, -z, y], axis=-1),
+        np.stack([z, zero, -x], axis=-1),
+        np.stack([-y, x, zero], axis=-1),
+    ]
+    return np.stack(rows, axis=-2)
+
+
+def rotation_between(from_vectors: ArrayLike, to_vectors: ArrayLike) -> Array:
+    """Smallest rotation (..., 3, 3) taking direction ``from_vectors`` onto ``to_vectors``
+    (..., 3). Opposite directions turn by pi about an axis orthogonal to ``from_vectors``."""
+    a = normalized(from_vectors)
+    b = normalized(to_vectors)
+    axis = np.cross(a, b)
+    sin = np.linalg.norm(axis, axis=-1)
+    cos = np.sum(a * b, axis=-1)
+    fallback = np.cross(a, np.array([1.0, 0.0, 0.0]))
+    weak = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
+    fallback = np.where(weak, np.cross(a, np.array([0.0, 1.0, 0.0])), fallback)
+    axis = np.where((sin < 1e-12)[..., None], fallback, axis)
+    return axis_angle_matrix(axis, np.arctan2(sin, cos))
+
+
+def orthonormalized(rotations: ArrayLike) -> Array:
+    """The nearest proper rotation (..., 3, 3) to each matrix (SVD polar factor)."""
+    m = np.asarray(rotations, dtype=np.float64)
+    u, _, vt = np.linalg.svd(m)
+    det = np.linalg.det(u @ vt)
+    u = u.copy()
+    u[..., :, 2] *= np.sign(det)[..., None] + (det == 0)[..., None]
+    return u @ vt
+
+
+def is_rotation(rotations: ArrayLike, tolerance: float = 1e-6) -> NDArray[np.bool_]:
+    """Whether each (..., 3, 3) matrix is orthonormal with determinant +1, within ``tolerance``.
+    Returns (...)."""
+    m = np.asarray(rotations, dtype=np.float64)
+    if not np.all(np.isfinite(m)):
+        finite = np.all(np.isfinite(m), axis=(-2, -1))
+        m = np.where(finite[..., None, None], m, np.eye(3))
+    else:
+        finite = np.ones(m.shape[:-2], dtype=bool)
+    gram = np.swapaxes(m, -1, -2) @ m
+    ortho = np.max(np.abs(gram - np.eye(3)), axis=(-2, -1)) <= tolerance
+    return finite & ortho & (np.linalg.det(m) > 0)
+
+
+# ---------------------------------------------------------------------------- quaternions (wxyz)
+
+
+def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
+    """Unit quaternions (..., 4) (w, x, y, z), w >= 0, from rotation matrices (..., 3, 3).
+
+    Shepperd's method: the branch with the largest diagonal term keeps the square root away from
+    zero."""
+    m = np.asarray(rotations, dtype=np.float64)
+    diagonal = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], axis=-1)
+    trace = np.sum(diagonal, axis=-1)
+    # Branch 0 picks w, branches 1..3 pick x, y, z as the largest component.
+    candidates = np.concatenate([trace[..., None], 2.0 * diagonal - trace[..., None]], axis=-1)
+    branch = np.argmax(candidates, axis=-1)
+    largest = np.take_along_axis(candidates, branch[..., None], axis=-1)[..., 0]
+    s = 2.0 * np.sqrt(np.maximum(1.0 + largest, 1e-300))  # 4 * |largest component|
+    d21 = m[..., 2, 1] - m[..., 1, 2]
+    d02 = m[..., 0, 2] - m[..., 2, 0]
+    d10 = m[..., 1, 0] - m[..., 0, 1]
+    s01 = m[..., 0, 1] + m[..., 1, 0]
+    s02 = m[..., 0, 2] + m[..., 2, 0]
+    s12 = m[..., 1, 2] + m[..., 2, 1]
+    quarter = s / 4.0
+    by_branch = [
+        np.stack([quarter, d21 / s, d02 / s, d10 / s], axis=-1),
+        np.stack([d21 / s, quarter, s01 / s, s02 / s], axis=-1),
+        np.stack([d02 / s, s01 / s, quarter, s12 / s], axis=-1),
+        np.stack([d10 / s, s02 / s, s12 / s, quarter], axis=-1),
+    ]
+    q = np.select([(branch == k)[..., None] for k in range(4)], by_branch)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def matrix_from_quat_wxyz(quaternions: ArrayLike) -> Array:
+    """Rotation matrices (..., 3, 3) from quaternions (..., 4) (w, x, y, z); normalises first."""
+    q = np.asarray(quaternions, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    rows = [
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+    ]
+    return np.stack(rows, axis=-2)
+
+
+def quat_wxyz_multiply(a: ArrayLike, b: ArrayLike) -> Array:
+    """Hamilton products (..., 4) ``a * b`` of (w, x, y, z) quaternions: rotate by b, then a."""
+    p = np.asarray(a, dtype=np.float64)
+    q = np.asarray(b, dtype=np.float64)
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_wxyz_conjugate(quaternions: ArrayLike) -> Array:
+    """Conjugates (..., 4) of (w, x, y, z) quaternions: the inverse rotation for unit ones."""
+    q = np.asarray(quaternions, dtype=np.float64)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_wxyz_angle(a: ArrayLike, b: ArrayLike) -> Array:
+    """Rotation angle (...) in radians between unit quaternions ``a`` and ``b`` (..., 4)."""
+    dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
+
+
+# ------------------------------------------------------------------------------- rigid frames
+
+
+def rigid_from_rotation_translation(rotations: ArrayLike, translations: ArrayLike) -> Array:
+    """Rigid frames (..., 4, 4) from rotations (..., 3, 3) and translations (..., 3)."""
+    r = np.asarray(rotations, dtype=np.float64)
+    t = np.asarray(translations, dtype=np.float64)
+    shape = np.broadcast_shapes(r.shape[:-2], t.shape[:-1])
+    out = np.zeros((*shape, 4, 4))
+    out[..., :3, :3] = r
+    out[..., :3, 3] = t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def rigid_inverse(frames: ArrayLike) -> Array:
+    """Inverses (..., 4, 4) of rigid frames (..., 4, 4), using R^T rather than a general solve."""
+    f = np.asarray(frames, dtype=np.float64)
+    rt = np.swapaxes(f[..., :3, :3], -1, -2)
+    t = f[..., :3, 3]
+    return rigid_from_rotation_translation(rt, -np.einsum("...ij,...j->...i", rt, t))
+
+
+def transform_points(frames: ArrayLike, points: ArrayLike) -> Array:
+    """Points (..., 3) mapped by rigid frames (..., 4, 4): ``R @ p + t``."""
+    f = np.asarray(frames, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    return np.einsum("...ij,...j->...i", f[..., :3, :3], p) + f[..., :3, 3]
+
+
+def rotate_vectors(rotations: ArrayLike, vectors: ArrayLike) -> Array:
+    """Vectors (..., 3) rotated by rotations (..., 3, 3)."""
+    return np.einsum("...ij,...j->...i", np.asarray(rotations, dtype=np.float64),
+                     np.asarray(vectors, dtype=np.float64))
+
+
+def rigid_from_position_quat_wxyz(positions: ArrayLike, quaternions: ArrayLike) -> Array:
+    """Rigid frames (..., 4, 4) from positions (..., 3) and (w, x, y, z) quaternions (..., 4)."""
+    return rigid_from_rotation_translation(matrix_from_quat_wxyz(quaternions), positions)
+
+
+def position_quat_wxyz_from_rigid(frames: ArrayLike) -> tuple[Array, Array]:
+    """Positions (..., 3) and (w, x, y, z) quaternions (..., 4) of rigid frames (..., 4, 4)."""
+    f = np.asarray(frames, dtype=np.float64)
+    return f[..., :3, 3].copy(), quat_wxyz_from_matrix(f[..., :3, :3])
