@@ -1,0 +1,94 @@
+"""The command line: ``python -m selfcontact_retarget <command> ...``.
+
+Each command is a :class:`Command`: a name, a one-line help, a function that adds its arguments
+and a function that runs it and returns the exit status. The heavy lifting lives in the package
+that owns the work; the functions here only parse, call and report. Commands import their
+modules lazily so ``--help`` stays fast and bpy is only loaded by commands that need Blender.
+
+Exit status: 0 success, 1 the work failed (a bad input file, a failed job), 2 usage errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import __version__
+
+log = logging.getLogger("selfcontact_retarget")
+
+
+@dataclass(frozen=True)
+class Command:
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+class CommandError(Exception):
+    """A failure to report on one line (the input is bad, the work could not be done)."""
+
+
+# ------------------------------------------------------------------------------- inspect
+
+
+def _inspect_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", type=Path, help="a profile (.json) or a take (.take)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def _run_inspect(args: argparse.Namespace) -> int:
+    from .inspection import summarize_file
+
+    summary = summarize_file(args.file)
+    if args.json:
+        print(json.dumps(summary.as_json(), indent=1))
+    else:
+        print(summary.as_text())
+    return 0
+
+
+COMMANDS: tuple[Command, ...] = (
+    Command("inspect", "print a readable summary of a profile or a take", _inspect_arguments,
+            _run_inspect),
+)
+
+
+# ---------------------------------------------------------------------------------- main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m selfcontact_retarget",
+        description="Self-contact preserving retargeting of tracked performers onto avatars.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for command in COMMANDS:
+        p = sub.add_parser(command.name, help=command.help, description=command.help)
+        command.add_arguments(p)
+        p.set_defaults(_run=command.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s: %(message)s", stream=sys.stderr)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args))
+    except (CommandError, ValueError, OSError) as exc:
+        # Bad input files and failed work end in one readable line, not a traceback.
+        log.error("%s", exc)
+        return 1
