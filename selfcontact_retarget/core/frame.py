@@ -23,9 +23,38 @@ Array = NDArray[np.float64]
 
 TRACKER_ROLES: tuple[str, ...] = (
     "hmd", "root", "upperarm_l", "upperarm_r", "thigh_l", "thigh_r",
-    "hand_l", "hand_r", "foot_l", "foot_r",
+    "hand_l", "hand_r", "foot_l", "foot_r", "forearm_l", "forearm_r", "shin_l", "shin_r",
 )
-"""Every rigid-body role a tracking setup may fill."""
+"""Every rigid-body role a tracking setup may fill. The first ten are the standard full-body
+set; forearm and shin trackers are optional extras that give the elbow and knee a second
+estimate (Appendix D)."""
+
+STANDARD_ROLES: tuple[str, ...] = TRACKER_ROLES[:10]
+"""The full-body set every setup is expected to have: HMD, back, upper arms, thighs, hands,
+feet."""
+
+TRACKER_BONES: Mapping[str, str] = MappingProxyType({
+    "hmd": "head", "root": "pelvis",
+    **{f"{part}_{side}": f"{part}_{side}" for side in SIDES
+       for part in ("upperarm", "thigh", "hand", "foot", "forearm", "shin")},
+})
+"""The canonical bone each tracker role rides on."""
+
+MOUNT_JOINTS: Mapping[str, tuple[str, ...]] = MappingProxyType({
+    "hmd": ("skull_base", "head_top"),
+    "root": ("pelvis", "spine_root", "hip_l", "hip_r"),
+    **{f"upperarm_{s}": (f"shoulder_{s}", f"elbow_{s}") for s in SIDES},
+    **{f"forearm_{s}": (f"elbow_{s}", f"wrist_{s}") for s in SIDES},
+    **{f"hand_{s}": (f"wrist_{s}", f"hand_end_{s}",
+                     *(f"{finger}_{j}_{s}" for finger in FINGERS
+                       for j in ("base", "j1", "j2", "tip"))) for s in SIDES},
+    **{f"thigh_{s}": (f"hip_{s}", f"knee_{s}") for s in SIDES},
+    **{f"shin_{s}": (f"knee_{s}", f"ankle_{s}") for s in SIDES},
+    **{f"foot_{s}": (f"ankle_{s}", f"toe_{s}") for s in SIDES},
+})
+"""The joints whose positions a calibrated profile stores in each tracker's frame
+(``TrackerMount.joints``): what reconstruction needs to place the skeleton from that tracker.
+Finger joints are stored with the fingers extended, as measured from the palms-together pose."""
 
 FINGER_CHANNELS: tuple[str, ...] = tuple(f"{finger}_{side}" for side in SIDES for finger in FINGERS)
 """Glove channel names: one curl (and optionally one splay) value per finger, ``index_l``."""
