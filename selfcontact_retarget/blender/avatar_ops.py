@@ -4,6 +4,7 @@ headless (``bpy.ops.selfcontact.<verb>(armature_name=...)``) as well as from a p
 # No `from __future__ import annotations` here: bpy reads the operator property annotations.
 
 import logging
+from typing import ClassVar
 
 import bpy
 from bpy.props import StringProperty
@@ -32,7 +33,7 @@ class SELFCONTACT_OT_clear_avatar_profile(bpy.types.Operator):
 
     bl_idname = "selfcontact.clear_avatar_profile"
     bl_label = "Clear Avatar Profile"
-    bl_options = {"REGISTER", "UNDO"}
+    bl_options: ClassVar[set[str]] = {"REGISTER", "UNDO"}
 
     armature_name: StringProperty(
         name="Armature",
