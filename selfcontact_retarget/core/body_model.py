@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,7 +47,8 @@ class MeshLayout:
 
 def _layout(name: str, points: tuple[str, ...],
             triangles: list[tuple[str, str, str]]) -> MeshLayout:
-    return MeshLayout(name, points, tuple(tuple(points.index(p) for p in t) for t in triangles))
+    indexed = tuple((points.index(a), points.index(b), points.index(c)) for a, b, c in triangles)
+    return MeshLayout(name, points, indexed)
 
 
 # Torso: 7 front points, 4 belly-centre points, 3 back points. "_r" is the character's right
@@ -324,7 +326,7 @@ class BodyModel:
             if t.min() < 0 or t.max() >= len(mesh.points):
                 raise ValueError(f"crude mesh '{mesh.name}' triangles index points outside "
                                  f"0..{len(mesh.points) - 1}")
-        names = [e.name for e in (*self.capsules, *self.spheres, *self.meshes)]
+        names = list(self.element_names())
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
             raise ValueError(f"surface element names must be unique, repeated: {dupes}")
@@ -353,10 +355,19 @@ class BodyModel:
 
     def element_names(self) -> tuple[str, ...]:
         """Names of every stored surface element (the floor is implicit)."""
-        return tuple(e.name for e in (*self.capsules, *self.spheres, *self.meshes))
+        return (*(c.name for c in self.capsules), *(s.name for s in self.spheres),
+                *(m.name for m in self.meshes))
 
 
-def _find(items: tuple, name: str, what: str):  # type: ignore[no-untyped-def]
+class _Named(Protocol):
+    @property
+    def name(self) -> str: ...
+
+
+E = TypeVar("E", bound=_Named)
+
+
+def _find(items: tuple[E, ...], name: str, what: str) -> E:
     for item in items:
         if item.name == name:
             return item

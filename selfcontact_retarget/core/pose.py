@@ -77,7 +77,7 @@ class BodyPose:
         along = self.lengths[..., bones, None] * self.frames[..., bones, :3, 2]
         return heads + tails[:, None] * along
 
-    def __getitem__(self, index: int | slice | ArrayLike) -> BodyPose:
+    def __getitem__(self, index: int | slice | NDArray[np.int64]) -> BodyPose:
         """The pose of some frames of a batch: ``pose[10]``, ``pose[::2]``."""
         if not self.batch_shape:
             raise IndexError("a single-frame pose cannot be indexed")
