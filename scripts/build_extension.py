@@ -4,8 +4,8 @@
 For each platform (linux-x64, windows-x64, macos-arm64) this
 
 1. picks, from the ``wheels`` list of ``blender_manifest.toml`` (the source of truth), the wheels
-   that platform uses: the cp311 ones serve Blender 4.5 LTS (Python 3.11, numpy 1.26), the cp313
-   ones Blender 5.1 and newer (Python 3.13, numpy 2.x), pure-Python wheels serve both;
+   that platform uses: the cp311 ones serve Blender 4.5 LTS and 5.0 (Python 3.11, numpy 1.26),
+   the cp313 ones Blender 5.1 and newer (Python 3.13, numpy 2.x), pure-Python wheels serve both;
 2. makes sure those wheel files are in the wheels folder (default ``build/wheels/``, git-ignored),
    downloading the missing ones with ``pip download --only-binary=:all: --no-deps --platform ...
    --python-version ...`` and checking that pip fetched exactly the file the manifest names;
