@@ -73,8 +73,11 @@ class BodyPose:
     def joint_positions(self) -> Array:
         """World positions (..., J, 3) of ``topology.joint_names``, in that order."""
         bones, tails = _joint_owner_arrays(self.topology)
-        heads = self.frames[..., bones, :3, 3]
-        along = self.lengths[..., bones, None] * self.frames[..., bones, :3, 2]
+        # Index the bones first: mixing an index array with the integer column would move the
+        # joint axis in front of the batch axes.
+        owners = self.frames[..., bones, :, :]
+        heads = owners[..., :3, 3]
+        along = self.lengths[..., bones, None] * owners[..., :3, 2]
         return heads + tails[:, None] * along
 
     def __getitem__(self, index: int | slice | NDArray[np.int64]) -> BodyPose:

@@ -1,0 +1,404 @@
+"""Surface geometry: closest points, element parameters, signed distances and raw weights.
+
+A :class:`SurfaceElements` turns a :class:`BodyModel`'s surface into flat arrays once, in a fixed
+element order: capsules, then spheres, then one element per crude-mesh triangle, then the floor
+(always last, named ``"floor"``). :meth:`SurfaceElements.at_pose` places them at a pose (with
+any leading batch axes) and :meth:`PosedSurface.closest` answers, for points (..., P, 3), the
+closest point on every element, the signed distance to it (negative inside) and the element
+parameters that find the *same* surface point on another body:
+
+- sphere: unit direction from the centre, in the bone frame (3 values, 4th is 0);
+- capsule: axial fraction t in [0, 1] and unit radial direction in the bone frame (t, dx, dy, dz);
+- triangle: barycentric coordinates (u, v, w, 0) of its vertices, in layout winding;
+- floor: the point under the target (x, y, 0, 0).
+
+Parameters are packed as (..., P, E, 4) so that one array carries every element kind;
+:meth:`PosedSurface.points_from_parameters` decodes them on any body with the same elements.
+
+Capsules are round cones (radius linear from head to tail). Their "closest point" is taken at the
+projection onto the axis segment, pushed out radially by the radius there: exact for equal radii
+and for the end caps, and within a fraction of the taper otherwise. It is the point the
+parameters (t, direction) name, which is what encoding and decoding need to agree on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .body_model import BodyModel
+from .conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
+from .pose import BodyPose
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+KIND_CAPSULE = 0
+KIND_SPHERE = 1
+KIND_TRIANGLE = 2
+KIND_FLOOR = 3
+KIND_NAMES = ("capsule", "sphere", "triangle", "floor")
+
+FLOOR = "floor"
+
+
+def triangle_element_name(mesh: str, index: int) -> str:
+    """Element name of triangle ``index`` of crude mesh ``mesh``: ``torso[3]``."""
+    return f"{mesh}[{index}]"
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceElements:
+    """A body's surface elements as arrays, in element order (capsules, spheres, triangles,
+    floor). E elements: C capsules, S spheres, T triangles and the floor.
+
+    - ``names`` (E,), ``kinds`` (E,) one of the ``KIND_*`` codes, ``bones`` (E,) the bone index
+      that carries each element (-1 for the floor; for a triangle, the bone most of its vertices
+      ride on), ``meshes`` (E,) the crude mesh of a triangle ("" otherwise);
+    - capsules: ``capsule_bones`` (C,), ``capsule_radii`` (C, 2) at head and tail;
+    - spheres: ``sphere_bones`` (S,), ``sphere_centers`` (S, 3) in the bone frame,
+      ``sphere_radii`` (S,);
+    - triangles: ``triangle_bones`` (T, 3) per vertex, ``triangle_local`` (T, 3, 3) vertex
+      positions in their bones' frames, ``triangle_points`` (T,) the vertex point names.
+    """
+
+    names: tuple[str, ...]
+    kinds: IntArray
+    bones: IntArray
+    meshes: tuple[str, ...]
+    capsule_bones: IntArray
+    capsule_radii: Array
+    sphere_bones: IntArray
+    sphere_centers: Array
+    sphere_radii: Array
+    triangle_bones: IntArray
+    triangle_local: Array
+    triangle_points: tuple[tuple[str, str, str], ...]
+
+    @classmethod
+    def from_body(cls, body: BodyModel, only: Iterable[str] | None = None) -> SurfaceElements:
+        """The elements of ``body`` (the floor included). ``only`` keeps just the named elements
+        (in this class's element order, whatever order ``only`` has): how two bodies are given
+        the same element set when one of them lacks a part. Unknown names raise ``KeyError``."""
+        index = body.topology.bone_index
+        capsules = list(body.capsules)
+        spheres = list(body.spheres)
+        tri_names: list[str] = []
+        tri_mesh: list[str] = []
+        tri_bones: list[list[int]] = []
+        tri_local: list[Array] = []
+        tri_points: list[tuple[str, str, str]] = []
+        for mesh in body.meshes:
+            for k, tri in enumerate(np.asarray(mesh.triangles)):
+                pts = [mesh.points[int(i)] for i in tri]
+                tri_names.append(triangle_element_name(mesh.name, k))
+                tri_mesh.append(mesh.name)
+                tri_bones.append([index[p.bone] for p in pts])
+                tri_local.append(np.array([p.position for p in pts], dtype=np.float64))
+                tri_points.append((pts[0].name, pts[1].name, pts[2].name))
+        if only is not None:
+            keep = set(only)
+            known = {c.name for c in capsules} | {s.name for s in spheres} | set(tri_names)
+            known.add(FLOOR)
+            unknown = sorted(keep - known)
+            if unknown:
+                raise KeyError(f"the body has no surface elements {unknown}")
+            capsules = [c for c in capsules if c.name in keep]
+            spheres = [s for s in spheres if s.name in keep]
+            tri_keep = [i for i, n in enumerate(tri_names) if n in keep]
+            tri_names = [tri_names[i] for i in tri_keep]
+            tri_mesh = [tri_mesh[i] for i in tri_keep]
+            tri_bones = [tri_bones[i] for i in tri_keep]
+            tri_local = [tri_local[i] for i in tri_keep]
+            tri_points = [tri_points[i] for i in tri_keep]
+        triangle_bones = np.array(tri_bones, dtype=np.int64).reshape(-1, 3)
+        # A triangle's own bone (for chains and exclusions) is the one most of its vertices ride.
+        tri_owner = [max(set(b), key=lambda x, b=b: (b.count(x), -b.index(x))) for b in tri_bones]
+        names = (*(c.name for c in capsules), *(s.name for s in spheres), *tri_names, FLOOR)
+        kinds = np.array([KIND_CAPSULE] * len(capsules) + [KIND_SPHERE] * len(spheres)
+                         + [KIND_TRIANGLE] * len(tri_names) + [KIND_FLOOR], dtype=np.int64)
+        bones = np.array([index[c.bone] for c in capsules] + [index[s.bone] for s in spheres]
+                         + tri_owner + [-1], dtype=np.int64)
+        return cls(
+            names=names, kinds=kinds, bones=bones,
+            meshes=("",) * (len(capsules) + len(spheres)) + tuple(tri_mesh) + ("",),
+            capsule_bones=np.array([index[c.bone] for c in capsules], dtype=np.int64),
+            capsule_radii=np.array([[c.radius_head, c.radius_tail] for c in capsules],
+                                   dtype=np.float64).reshape(-1, 2),
+            sphere_bones=np.array([index[s.bone] for s in spheres], dtype=np.int64),
+            sphere_centers=np.array([s.center for s in spheres], dtype=np.float64).reshape(-1, 3),
+            sphere_radii=np.array([s.radius for s in spheres], dtype=np.float64),
+            triangle_bones=triangle_bones,
+            triangle_local=np.array(tri_local, dtype=np.float64).reshape(-1, 3, 3),
+            triangle_points=tuple(tri_points),
+        )
+
+    # ------------------------------------------------------------------------------ queries
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def counts(self) -> tuple[int, int, int]:
+        """(capsules, spheres, triangles); the floor is one more."""
+        return len(self.capsule_bones), len(self.sphere_bones), len(self.triangle_bones)
+
+    @cached_property
+    def index(self) -> dict[str, int]:
+        """Element name -> position."""
+        return {n: i for i, n in enumerate(self.names)}
+
+    def at_pose(self, pose: BodyPose) -> PosedSurface:
+        """The elements placed at ``pose`` (frames (..., B, 4, 4), lengths (..., B))."""
+        frames = pose.frames
+        lengths = pose.lengths
+        rot = frames[..., :3, :3]
+        origin = frames[..., :3, 3]
+        cb = self.capsule_bones
+        cap_head = origin[..., cb, :]
+        cap_axis = rot[..., cb, :, :][..., 2]
+        cap_length = lengths[..., cb]
+        sb = self.sphere_bones
+        sphere_center = (np.einsum("...ij,...j->...i", rot[..., sb, :, :], self.sphere_centers)
+                         + origin[..., sb, :])
+        tb = self.triangle_bones
+        tri = (np.einsum("...tvij,tvj->...tvi", rot[..., tb, :, :], self.triangle_local)
+               + origin[..., tb, :])
+        return PosedSurface(self, rot, cap_head, cap_axis, cap_length, sphere_center, tri)
+
+
+@dataclass(frozen=True, eq=False)
+class ClosestPoints:
+    """Closest points of P query points on E elements (leading batch axes ``...``).
+
+    ``points`` (..., P, E, 3) on the surfaces; ``distances`` (..., P, E) signed (negative
+    inside a capsule or sphere, behind a triangle, below the floor); ``parameters``
+    (..., P, E, 4) as described in the module docstring; ``normals`` (..., P, E, 3) unit: the
+    capsule axis for capsules, the outward normal for triangles and the floor, the outward
+    radial direction for spheres."""
+
+    points: Array
+    distances: Array
+    parameters: Array
+    normals: Array
+
+
+@dataclass(frozen=True, eq=False)
+class PosedSurface:
+    """Surface elements placed at a pose; arrays in world coordinates, batch axes ``...``.
+
+    ``rotations`` (..., B, 3, 3) every bone's world rotation; ``capsule_heads`` (..., C, 3),
+    ``capsule_axes`` (..., C, 3) unit, ``capsule_lengths`` (..., C); ``sphere_centers``
+    (..., S, 3); ``triangles`` (..., T, 3, 3) vertex positions."""
+
+    elements: SurfaceElements
+    rotations: Array
+    capsule_heads: Array
+    capsule_axes: Array
+    capsule_lengths: Array
+    sphere_centers: Array
+    triangles: Array
+
+    @property
+    def triangle_normals(self) -> Array:
+        """Outward unit normals (..., T, 3) (counter-clockwise winding seen from outside)."""
+        t = self.triangles
+        n = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
+        return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+
+    def closest(self, points: ArrayLike) -> ClosestPoints:
+        """Closest points of ``points`` (..., P, 3) on every element (see :class:`ClosestPoints`).
+        The batch axes of the points and of the pose broadcast."""
+        p = np.asarray(points, dtype=np.float64)
+        el = self.elements
+        parts = [
+            _closest_capsules(p, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
+                              el.capsule_radii, self.rotations[..., el.capsule_bones, :, :]),
+            _closest_spheres(p, self.sphere_centers, el.sphere_radii,
+                             self.rotations[..., el.sphere_bones, :, :]),
+            _closest_triangles(p, self.triangles, self.triangle_normals),
+            _closest_floor(p),
+        ]
+        lead = np.broadcast_shapes(*(part[1].shape[:-1] for part in parts))
+        out = [np.concatenate([np.broadcast_to(part[k], lead + part[k].shape[-1 - (k != 1):])
+                               for part in parts], axis=len(lead))
+               for k in range(4)]
+        return ClosestPoints(out[0], out[1], out[2], out[3])
+
+    def points_from_parameters(self, parameters: ArrayLike) -> Array:
+        """World points (..., P, E, 3) named by element ``parameters`` (..., P, E, 4) on these
+        elements (as :meth:`closest` returns them, possibly from another body). The floor's
+        parameters name the point itself."""
+        q = np.asarray(parameters, dtype=np.float64)
+        el = self.elements
+        c, s, t = el.counts
+        cap = q[..., :c, :]
+        sph = q[..., c:c + s, :]
+        tri = q[..., c + s:c + s + t, :]
+        flo = q[..., c + s + t:, :]
+        # Capsules: the axis point at t plus the radius there along the radial direction.
+        tt = cap[..., 0]
+        radius = el.capsule_radii[:, 0] + tt * (el.capsule_radii[:, 1] - el.capsule_radii[:, 0])
+        rot_c = self.rotations[..., el.capsule_bones, :, :]
+        radial = np.einsum("...cij,...cj->...ci", rot_c[..., None, :, :, :], cap[..., 1:])
+        axis_point = (self.capsule_heads[..., None, :, :]
+                      + (tt * self.capsule_lengths[..., None, :])[..., None]
+                      * self.capsule_axes[..., None, :, :])
+        cap_points = axis_point + radius[..., None] * radial
+        rot_s = self.rotations[..., el.sphere_bones, :, :]
+        sph_dir = np.einsum("...sij,...sj->...si", rot_s[..., None, :, :, :], sph[..., :3])
+        sph_points = self.sphere_centers[..., None, :, :] + el.sphere_radii[:, None] * sph_dir
+        tri_points = np.einsum("...tv,...tvi->...ti", tri[..., :3],
+                               self.triangles[..., None, :, :, :])
+        floor_points = np.concatenate([flo[..., :2], np.full((*flo.shape[:-1], 1),
+                                                             FLOOR_HEIGHT)], axis=-1)
+        parts = [cap_points, sph_points, tri_points, floor_points]
+        shape = np.broadcast_shapes(*(x.shape[:-2] for x in parts))
+        return np.concatenate([np.broadcast_to(x, (*shape, *x.shape[-2:])) for x in parts],
+                              axis=-2)
+
+
+# ------------------------------------------------------------------------ per element kind
+
+
+def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii: Array,
+                      rotations: Array) -> tuple[Array, Array, Array, Array]:
+    """p (..., P, 3); heads, axes (..., C, 3); lengths (..., C); radii (C, 2); rotations
+    (..., C, 3, 3). Returns points, distances, parameters, axes over (..., P, C)."""
+    d = p[..., :, None, :] - heads[..., None, :, :]  # (..., P, C, 3)
+    lengths_ = lengths[..., None, :]
+    along = np.sum(d * axes[..., None, :, :], axis=-1)
+    t = np.clip(along / lengths_, 0.0, 1.0)
+    axis_point = heads[..., None, :, :] + (t * lengths_)[..., None] * axes[..., None, :, :]
+    radial = p[..., :, None, :] - axis_point
+    dist_axis = np.linalg.norm(radial, axis=-1)
+    radius = radii[:, 0] + t * (radii[:, 1] - radii[:, 0])
+    unit = _unit_or_perpendicular(radial, dist_axis, axes[..., None, :, :], rotations)
+    points = axis_point + radius[..., None] * unit
+    local = np.einsum("...cji,...cj->...ci", rotations[..., None, :, :, :], unit)
+    params = np.concatenate([t[..., None], local], axis=-1)
+    normals = np.broadcast_to(axes[..., None, :, :], points.shape)
+    return points, dist_axis - radius, params, normals
+
+
+def _closest_spheres(p: Array, centers: Array, radii: Array,
+                     rotations: Array) -> tuple[Array, Array, Array, Array]:
+    """p (..., P, 3); centers (..., S, 3); radii (S,); rotations (..., S, 3, 3)."""
+    d = p[..., :, None, :] - centers[..., None, :, :]
+    dist = np.linalg.norm(d, axis=-1)
+    # A point at the very centre has no direction: take the bone's +Z (any direction would do).
+    fallback = rotations[..., None, :, :, 2]
+    unit = np.where((dist > 1e-12)[..., None], d / np.maximum(dist, 1e-300)[..., None],
+                    fallback)
+    points = centers[..., None, :, :] + radii[:, None] * unit
+    local = np.einsum("...sji,...sj->...si", rotations[..., None, :, :, :], unit)
+    params = np.concatenate([local, np.zeros((*local.shape[:-1], 1))], axis=-1)
+    return points, dist - radii, params, unit
+
+
+def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Array, Array, Array]:
+    """p (..., P, 3); tri (..., T, 3, 3); normals (..., T, 3). Barycentric closest points
+    (Ericson, Real-Time Collision Detection, 5.1.5), region by region."""
+    a = tri[..., None, :, 0, :]
+    b = tri[..., None, :, 1, :]
+    c = tri[..., None, :, 2, :]
+    q = p[..., :, None, :]
+    ab, ac, ap = b - a, c - a, q - a
+    d1 = np.sum(ab * ap, axis=-1)
+    d2 = np.sum(ac * ap, axis=-1)
+    bp = q - b
+    d3 = np.sum(ab * bp, axis=-1)
+    d4 = np.sum(ac * bp, axis=-1)
+    cp = q - c
+    d5 = np.sum(ab * cp, axis=-1)
+    d6 = np.sum(ac * cp, axis=-1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+
+    def ratio(num: Array, den: Array) -> Array:
+        return np.clip(num / np.where(np.abs(den) > 1e-300, den, 1.0), 0.0, 1.0)
+
+    # Barycentric (u, v, w) for every region; np.select takes the first region that applies.
+    inside_den = va + vb + vc
+    v_in = ratio(vb, inside_den)
+    w_in = ratio(vc, inside_den)
+    t_ab = ratio(d1, d1 - d3)
+    t_ac = ratio(d2, d2 - d6)
+    t_bc = ratio(d4 - d3, (d4 - d3) + (d5 - d6))
+    one = np.ones_like(d1)
+    zero = np.zeros_like(d1)
+    conditions = [
+        (d1 <= 0) & (d2 <= 0),                              # vertex A
+        (d3 >= 0) & (d4 <= d3),                             # vertex B
+        (d6 >= 0) & (d5 <= d6),                             # vertex C
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),                  # edge AB
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),                  # edge AC
+        (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),    # edge BC
+    ]
+    u = np.select(conditions, [one, zero, zero, 1 - t_ab, 1 - t_ac, zero], 1 - v_in - w_in)
+    v = np.select(conditions, [zero, one, zero, t_ab, zero, 1 - t_bc], v_in)
+    w = np.select(conditions, [zero, zero, one, zero, t_ac, t_bc], w_in)
+    bary = np.stack([u, v, w], axis=-1)
+    points = np.einsum("...v,...vi->...i", bary, tri[..., None, :, :, :])
+    n = normals[..., None, :, :]
+    offset = q - points
+    dist = np.linalg.norm(offset, axis=-1)
+    side = np.sum(offset * n, axis=-1)
+    signed = np.where(side < 0, -dist, dist)
+    params = np.concatenate([bary, np.zeros((*bary.shape[:-1], 1))], axis=-1)
+    return points, signed, params, np.broadcast_to(n, points.shape)
+
+
+def _closest_floor(p: Array) -> tuple[Array, Array, Array, Array]:
+    """p (..., P, 3): the point under each on the floor plane."""
+    points = p[..., :, None, :].copy()
+    points[..., 2] = FLOOR_HEIGHT
+    dist = p[..., :, None, 2] - FLOOR_HEIGHT
+    params = np.concatenate([points[..., :2], np.zeros((*points.shape[:-1], 2))], axis=-1)
+    normals = np.broadcast_to(np.array([0.0, 0.0, 1.0]), points.shape)
+    return points, dist, params, normals
+
+
+def _unit_or_perpendicular(radial: Array, norm: Array, axes: Array, rotations: Array) -> Array:
+    """Unit radial directions (..., 3); a point on the axis itself takes the bone's +Y (a
+    direction orthogonal to the axis) so the parameters stay defined."""
+    fallback = rotations[..., None, :, :, 1]
+    return np.where((norm > 1e-12)[..., None], radial / np.maximum(norm, 1e-300)[..., None],
+                    np.broadcast_to(fallback, radial.shape))
+
+
+# ---------------------------------------------------------------------------- raw weights
+
+
+def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
+                epsilon: float = DISTANCE_EPSILON) -> Array:
+    """Raw egocentric weights (..., P, E) (Appendix C) from the offsets v = p - x (..., P, E, 3)
+    and the element normals (..., P, E, 3) of :class:`ClosestPoints`, for element ``kinds``
+    (E,):
+
+    - sphere 1/|v|^2; capsule |sin(v, axis)|/|v|^2; triangle max(0, cos(v, n))/|v|^2;
+    - floor 1/h^2 with h the height above the floor.
+
+    |v| (and h) are clamped below at ``epsilon`` so that a touching element dominates without a
+    division by zero; a point on or below the floor gets the floor's largest weight."""
+    k = np.asarray(kinds)
+    v = np.asarray(offsets, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    length = np.linalg.norm(v, axis=-1)
+    clamped = np.maximum(length, epsilon)
+    inv_sq = 1.0 / (clamped * clamped)
+    cos = np.sum(v * n, axis=-1) / np.maximum(length, 1e-300)
+    # A zero offset (touching exactly) has no angle; count it as fully facing the element.
+    cos = np.where(length > 1e-300, cos, 1.0)
+    sin = np.sqrt(np.maximum(0.0, 1.0 - cos * cos))
+    sin = np.where(length > 1e-300, sin, 1.0)
+    factor = np.select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, np.maximum(0.0, cos)], 1.0)
+    # The floor's offset is vertical (its normal is up), so h = v.n; a point at or below the
+    # floor takes the clamped, largest weight.
+    height = np.maximum(np.sum(v * n, axis=-1), epsilon)
+    return np.where(k == KIND_FLOOR, 1.0 / (height * height), factor * inv_sq)
