@@ -120,9 +120,13 @@ class TrackerFrame:
     curls: Mapping[str, float] = field(default_factory=dict)
     splays: Mapping[str, float] = field(default_factory=dict)
     buttons: frozenset[str] = frozenset()
+    stale: bool = False
+    """True when the source has had no new data for a while (device unplugged, sender gone):
+    the frame repeats the last one received, its poses and markers marked invalid."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "time", float(self.time))
+        object.__setattr__(self, "stale", bool(self.stale))
         object.__setattr__(self, "poses", _frozen(self.poses))
         object.__setattr__(self, "markers", _frozen(self.markers))
         object.__setattr__(self, "curls", _frozen({k: float(v) for k, v in self.curls.items()}))

@@ -1,0 +1,770 @@
+"""The source protocol every tracking device speaks, and one way to name a source.
+
+A source is opened, polled and closed::
+
+    with open_source("vmc://127.0.0.1:39539") as source:
+        frame = source.poll()          # newest TrackerFrame, or None before the first one
+        print(source.status)           # "vmc://127.0.0.1:39539: streaming, 1204 frames, ..."
+
+- ``open()`` starts it (a blocking reader gets its own thread); opening twice is harmless.
+- ``poll()`` never blocks: it returns the newest frame (the same one again when nothing new came).
+  When the device has gone quiet for ``stale_after`` seconds or is disconnected, the last frame is
+  returned marked stale (``frame.stale``, every pose and marker invalid, no buttons held).
+- ``close()`` stops the reader thread (joined with a timeout) and releases the device.
+- ``status`` is a :class:`SourceStatus`: a state a program can test and counters and a message a
+  person can read.
+
+Faults never raise into the caller: a reader that loses its device says so in ``status`` and
+reconnects on its own; malformed input is counted and skipped; poses that are NaN, infinite or not
+rigid are replaced by the last good pose marked invalid; time going backwards (a sender restarted)
+is folded into a running offset so frame times stay monotonic.
+
+Specs are URLs: ``scheme://location?key=value&...``. Each scheme maps to a module of this package
+that provides ``source_from_spec(spec: SourceSpec) -> Source``; the module is imported only when a
+spec names it, so a missing optional dependency affects only its own scheme.
+"""
+
+from __future__ import annotations
+
+import enum
+import importlib
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Protocol, runtime_checkable
+from urllib.parse import parse_qsl, unquote, urlsplit
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..core import transforms
+from ..core.conventions import ORTHONORMAL_TOLERANCE
+from ..core.frame import MarkerPoint, RigidPose, TrackerFrame
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+Clock = Callable[[], float]
+
+DEFAULT_STALE_AFTER = 0.5
+"""Seconds without new data after which a source's frames are marked stale."""
+
+RETRY_INTERVAL = 0.2
+"""Seconds between reconnection attempts of a reader whose device went away (so a device that
+comes back is picked up well within 1 s)."""
+
+UNAVAILABLE_RETRY_INTERVAL = 2.0
+"""Seconds between attempts when a source is unavailable (runtime not running, package absent)."""
+
+JOIN_TIMEOUT = 2.0
+"""Seconds ``close()`` waits for a reader thread to end."""
+
+
+class SourceError(ValueError):
+    """A spec that cannot name a source (unknown scheme, bad option); raised by
+    :func:`open_source` before anything is opened, so the message can go straight to the user."""
+
+
+class SourceUnavailable(Exception):  # noqa: N818 - a state, not a failure of the program
+    """Raised by a reader's ``_connect`` when the device cannot be reached for a reason a retry
+    soon will not fix (optional package missing, runtime not running); the source keeps trying at
+    :data:`UNAVAILABLE_RETRY_INTERVAL`."""
+
+
+class SourceState(enum.Enum):
+    CLOSED = "closed"
+    CONNECTING = "connecting"
+    WAITING = "waiting for data"
+    STREAMING = "streaming"
+    STALE = "stale"
+    DISCONNECTED = "disconnected"
+    UNAVAILABLE = "unavailable"
+    ENDED = "ended"
+
+
+@dataclass(frozen=True)
+class SourceStatus:
+    """What a source is doing. ``received``: raw units read (packets, lines, reports);
+    ``frames``: frames published; ``malformed``: input skipped as unparseable; ``rejected``: poses
+    refused (NaN, infinite, not rigid); ``reconnects``: times the device came back;
+    ``time_regressions``: times the input clock went backwards; ``age``: seconds since the last
+    frame (None before the first)."""
+
+    spec: str
+    state: SourceState
+    message: str = ""
+    received: int = 0
+    frames: int = 0
+    malformed: int = 0
+    rejected: int = 0
+    reconnects: int = 0
+    time_regressions: int = 0
+    age: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        """Whether the source is delivering current data."""
+        return self.state is SourceState.STREAMING
+
+    @property
+    def text(self) -> str:
+        parts = [f"{self.spec}: {self.state.value}"]
+        if self.message:
+            parts[0] += f" ({self.message})"
+        parts.append(f"{self.frames} frames")
+        for name in ("malformed", "rejected", "reconnects", "time_regressions"):
+            value = getattr(self, name)
+            if value:
+                parts.append(f"{value} {name.replace('_', ' ')}")
+        if self.age is not None and self.state is not SourceState.STREAMING:
+            parts.append(f"last data {self.age:.1f} s ago")
+        return ", ".join(parts)
+
+    def __str__(self) -> str:
+        return self.text
+
+
+@runtime_checkable
+class Source(Protocol):
+    """What every tracking source provides (see the module docstring)."""
+
+    spec: str
+
+    def open(self) -> None: ...
+
+    def poll(self) -> TrackerFrame | None: ...
+
+    def close(self) -> None: ...
+
+    @property
+    def status(self) -> SourceStatus: ...
+
+    def __enter__(self) -> Source: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+
+# ------------------------------------------------------------------------------------ specs
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """A parsed source spec: ``scheme://location?options``. ``location`` is host:port, a path or
+    a name, percent-decoded; ``options`` the query parameters (last one wins)."""
+
+    text: str
+    scheme: str
+    location: str
+    options: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    def option(self, name: str, default: str | None = None) -> str | None:
+        return self.options.get(name, default)
+
+    def number(self, name: str, default: float, minimum: float | None = None,
+               maximum: float | None = None) -> float:
+        """Option ``name`` as a finite float (``default`` when absent)."""
+        raw = self.options.get(name)
+        if raw is None:
+            return default
+        try:
+            value = float(raw)
+        except ValueError:
+            raise SourceError(f"{self.text}: option '{name}' must be a number, got {raw!r}") \
+                from None
+        if not math.isfinite(value) or (minimum is not None and value < minimum) or \
+                (maximum is not None and value > maximum):
+            bounds = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+            raise SourceError(f"{self.text}: option '{name}' must be a finite number {bounds}, "
+                              f"got {raw!r}")
+        return value
+
+    def integer(self, name: str, default: int, minimum: int | None = None,
+                maximum: int | None = None) -> int:
+        raw = self.options.get(name)
+        if raw is None:
+            return default
+        try:
+            value = int(raw, 0)
+        except ValueError:
+            raise SourceError(f"{self.text}: option '{name}' must be an integer, got {raw!r}") \
+                from None
+        if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+            raise SourceError(f"{self.text}: option '{name}' must be in [{minimum}, {maximum}], "
+                              f"got {value}")
+        return value
+
+    def flag(self, name: str, default: bool = False) -> bool:
+        raw = self.options.get(name)
+        if raw is None:
+            return default
+        lowered = raw.strip().lower()
+        if lowered in ("1", "true", "yes", "on"):
+            return True
+        if lowered in ("0", "false", "no", "off"):
+            return False
+        raise SourceError(f"{self.text}: option '{name}' must be 1/0 (true/false), got {raw!r}")
+
+    def choice(self, name: str, choices: Sequence[str], default: str | None = None) -> str:
+        raw = self.options.get(name, default)
+        if raw is None:
+            raise SourceError(f"{self.text}: option '{name}' is required, one of "
+                              f"{list(choices)}")
+        if raw not in choices:
+            raise SourceError(f"{self.text}: option '{name}' must be one of {list(choices)}, "
+                              f"got {raw!r}")
+        return raw
+
+    def host_port(self, default_host: str, default_port: int) -> tuple[str, int]:
+        """``location`` as (host, port); either part may be omitted."""
+        location = self.location
+        if not location:
+            return default_host, default_port
+        host, sep, port_text = location.rpartition(":")
+        if not sep:
+            host, port_text = location, ""
+        host = host.strip("[]") or default_host
+        if not port_text:
+            return host, default_port
+        try:
+            port = int(port_text)
+        except ValueError:
+            raise SourceError(f"{self.text}: expected host:port, got port {port_text!r}") \
+                from None
+        if not 0 <= port <= 65535:
+            raise SourceError(f"{self.text}: port must be in [0, 65535], got {port}")
+        return host, port
+
+
+def parse_spec(text: str) -> SourceSpec:
+    """Parse ``scheme://location?key=value&...``; raises :class:`SourceError` naming what is
+    wrong."""
+    if not isinstance(text, str):
+        raise SourceError(f"a source spec is a string like 'vmc://127.0.0.1:39539', got "
+                          f"{type(text).__name__}")
+    stripped = text.strip()
+    scheme, sep, _ = stripped.partition("://")
+    if not sep or not scheme:
+        raise SourceError(f"a source spec looks like 'scheme://location?options' (schemes: "
+                          f"{', '.join(sorted(SCHEMES))}), got {text!r}")
+    try:
+        parts = urlsplit(stripped)
+        query = parse_qsl(parts.query, keep_blank_values=True, strict_parsing=False)
+    except ValueError as exc:
+        raise SourceError(f"source spec {text!r} is not a valid URL: {exc}") from None
+    location = unquote(parts.netloc + parts.path)
+    return SourceSpec(stripped, scheme.lower(), location, dict(query))
+
+
+# ------------------------------------------------------------------------- scheme registry
+
+SCHEMES: dict[str, str] = {
+    "sim": "simulated",
+    "replay": "replay",
+    "openvr": "openvr_source",
+    "vmc": "vmc",
+    "serial": "serial_glove",
+    "hid": "hid_glove",
+}
+"""Scheme -> module of this package that provides ``source_from_spec(spec) -> Source``."""
+
+
+def register_scheme(scheme: str, module: str) -> None:
+    """Add (or replace) a scheme. ``module`` is a module of this package (``"vmc"``) or an
+    absolute module name; it must provide ``source_from_spec``."""
+    SCHEMES[scheme.lower()] = module
+
+
+def _factory(spec: SourceSpec) -> Callable[[SourceSpec], Source]:
+    module_name = SCHEMES.get(spec.scheme)
+    if module_name is None:
+        raise SourceError(f"unknown source scheme '{spec.scheme}://' in {spec.text!r}; known: "
+                          f"{', '.join(s + '://' for s in sorted(SCHEMES))}")
+    try:
+        if "." in module_name:
+            module = importlib.import_module(module_name)
+        else:
+            module = importlib.import_module(f".{module_name}", __package__)
+    except ImportError as exc:
+        raise SourceError(f"the '{spec.scheme}://' source cannot be loaded (module "
+                          f"'{module_name}': {exc})") from exc
+    factory = getattr(module, "source_from_spec", None)
+    if factory is None:
+        raise SourceError(f"the '{spec.scheme}://' source module '{module_name}' has no "
+                          "source_from_spec(spec) function")
+    return factory
+
+
+def make_source(spec: str | SourceSpec) -> Source:
+    """The source ``spec`` names, not yet opened."""
+    parsed = spec if isinstance(spec, SourceSpec) else parse_spec(spec)
+    return _factory(parsed)(parsed)
+
+
+def open_source(spec: str | SourceSpec) -> Source:
+    """The source ``spec`` names, opened. Bad specs raise :class:`SourceError`; a device that is
+    absent does not raise (its ``status`` says so and it keeps trying)."""
+    source = make_source(spec)
+    source.open()
+    return source
+
+
+def open_sources(specs: Iterable[str | SourceSpec | Source],
+                 alignment: object | None = None) -> MergedSource:
+    """Several sources merged into one TrackerFrame stream, opened. Items may be specs or
+    sources already made. ``alignment`` (a :class:`~.alignment.Alignment`, or a path to one) puts
+    each source's poses into the shared world frame."""
+    sources: list[Source] = []
+    try:
+        for item in specs:
+            sources.append(item if isinstance(item, Source) else make_source(item))
+    except Exception:
+        for s in sources:
+            s.close()
+        raise
+    if alignment is not None:
+        from .alignment import Alignment, load_alignment
+
+        aligned = alignment if isinstance(alignment, Alignment) else load_alignment(alignment)
+        aligned.apply(sources)
+    merged = MergedSource(sources)
+    merged.open()
+    return merged
+
+
+# ------------------------------------------------------------------------------ sanitising
+
+
+def pose_ok_mask(matrices: Array) -> NDArray[np.bool_]:
+    """Which of ``matrices`` (N, 4, 4) are acceptable poses: finite, bottom row [0, 0, 0, 1],
+    rotation orthonormal with determinant +1 (tolerance as core.frame.pose_problem). (N,)."""
+    m = np.asarray(matrices, dtype=np.float64)
+    finite = np.all(np.isfinite(m), axis=(-2, -1))
+    safe = np.where(finite[:, None, None], m, np.eye(4))
+    bottom = np.all(np.abs(safe[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])) <= 1e-9, axis=-1)
+    rigid = transforms.is_rotation(safe[:, :3, :3], 1e3 * ORTHONORMAL_TOLERANCE)
+    return finite & bottom & rigid
+
+
+def stale_copy(frame: TrackerFrame) -> TrackerFrame:
+    """``frame`` marked stale: same time and values, every pose and marker invalid, no buttons."""
+    return TrackerFrame(
+        frame.time,
+        {r: RigidPose(p.matrix, False) for r, p in frame.poses.items()},
+        {n: MarkerPoint(m.position, False) for n, m in frame.markers.items()},
+        frame.curls, frame.splays, frozenset(), stale=True,
+    )
+
+
+class _Counters:
+    __slots__ = ("frames", "malformed", "received", "reconnects", "rejected", "time_regressions")
+
+    def __init__(self) -> None:
+        self.received = self.frames = self.malformed = self.rejected = 0
+        self.reconnects = self.time_regressions = 0
+
+
+FrameListener = Callable[[TrackerFrame], None]
+
+
+class BaseSource:
+    """Common machinery: sanitising, monotonic time, newest-frame hand-over, stale marking,
+    status, listeners, and the world frame of this tracking system.
+
+    Subclasses call :meth:`_publish` with each frame they build (from any thread) and
+    :meth:`_set_state` when their device comes or goes; they override :meth:`_start` /
+    :meth:`_stop` (and :meth:`_update` for sources that do their work inside ``poll``).
+
+    ``world_from_source`` (4, 4) maps this system's poses and markers into the shared world
+    (identity unless an alignment says otherwise). ``clock`` gives receipt times (seconds,
+    monotonic); ``stale_after`` is how long without data before frames are marked stale."""
+
+    def __init__(self, spec: str, *, stale_after: float = DEFAULT_STALE_AFTER,
+                 clock: Clock = time.monotonic) -> None:
+        self.spec = spec
+        self.stale_after = float(stale_after)
+        self.clock = clock
+        self.world_from_source: Array = np.eye(4)
+        self._lock = threading.Lock()
+        self._latest: TrackerFrame | None = None
+        self._latest_stale: TrackerFrame | None = None
+        self._last_receipt: float | None = None
+        self._state = SourceState.CLOSED
+        self._message = "not opened"
+        self._counts = _Counters()
+        self._last_good: dict[str, Array] = {}
+        self._last_input_time = -math.inf
+        self._time_offset = 0.0
+        self._last_output_time = -math.inf
+        self._listeners: list[FrameListener] = []
+        self._ever_connected = False
+
+    # ------------------------------------------------------------------------ protocol
+
+    def open(self) -> None:
+        if self._state is not SourceState.CLOSED:
+            return
+        self._set_state(SourceState.CONNECTING, "opening")
+        try:
+            self._start()
+        except Exception as exc:  # a source must not raise into its caller once the spec is ok
+            log.warning("%s: could not start: %s", self.spec, exc)
+            self._set_state(SourceState.UNAVAILABLE, str(exc))
+
+    def poll(self) -> TrackerFrame | None:
+        try:
+            self._update()
+        except Exception as exc:
+            log.warning("%s: update failed: %s", self.spec, exc)
+            self._set_state(SourceState.DISCONNECTED, str(exc))
+        with self._lock:
+            frame = self._latest
+            if frame is None:
+                return None
+            if self._is_stale_locked(self.clock()):
+                if self._latest_stale is None:
+                    self._latest_stale = stale_copy(frame)
+                return self._latest_stale
+            return frame
+
+    def close(self) -> None:
+        if self._state is SourceState.CLOSED:
+            return
+        try:
+            self._stop()
+        except Exception as exc:
+            log.warning("%s: error while closing: %s", self.spec, exc)
+        self._set_state(SourceState.CLOSED, "closed")
+
+    @property
+    def status(self) -> SourceStatus:
+        now = self.clock()
+        with self._lock:
+            state, message = self._state, self._message
+            age = None if self._last_receipt is None else max(0.0, now - self._last_receipt)
+            if state is SourceState.STREAMING and self._is_stale_locked(now):
+                state, message = SourceState.STALE, f"no data for {age:.1f} s"
+            c = self._counts
+            return SourceStatus(self.spec, state, message, c.received, c.frames, c.malformed,
+                                c.rejected, c.reconnects, c.time_regressions, age)
+
+    def __enter__(self) -> BaseSource:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.spec} {self._state.value}>"
+
+    # ---------------------------------------------------------------------- listeners
+
+    def add_listener(self, listener: FrameListener) -> None:
+        """Call ``listener(frame)`` with every frame published (on the publishing thread; it
+        must be quick and must not raise: exceptions are logged and swallowed)."""
+        self._listeners.append(listener)
+
+    def remove_listener(self, listener: FrameListener) -> None:
+        if listener in self._listeners:
+            self._listeners.remove(listener)
+
+    # --------------------------------------------------------------------- subclass API
+
+    def _start(self) -> None:
+        """Start delivering frames (open the device or spawn the reader)."""
+
+    def _stop(self) -> None:
+        """Stop delivering frames and release the device."""
+
+    def _update(self) -> None:
+        """Work done inside ``poll()`` by sources without a thread; must be quick."""
+
+    def _set_state(self, state: SourceState, message: str = "") -> None:
+        with self._lock:
+            if state is self._state and message == self._message:
+                return
+            previous = self._state
+            self._state, self._message = state, message
+            if state in (SourceState.WAITING, SourceState.STREAMING) and self._ever_connected \
+                    and previous in (SourceState.DISCONNECTED, SourceState.UNAVAILABLE):
+                self._counts.reconnects += 1
+            if state in (SourceState.WAITING, SourceState.STREAMING):
+                self._ever_connected = True
+        if state is not previous:
+            level = logging.INFO if state in (SourceState.STREAMING, SourceState.CLOSED,
+                                              SourceState.WAITING) else logging.WARNING
+            log.log(level, "%s: %s%s", self.spec, state.value, f" ({message})" if message else "")
+
+    def _count_received(self, n: int = 1) -> None:
+        self._counts.received += n
+
+    def _count_malformed(self, what: str, n: int = 1) -> None:
+        self._counts.malformed += n
+        if self._counts.malformed <= 5 or self._counts.malformed % 1000 == 0:
+            log.debug("%s: skipped malformed input (%d so far): %s", self.spec,
+                      self._counts.malformed, what)
+
+    def _is_stale_locked(self, now: float) -> bool:
+        if self._state in (SourceState.DISCONNECTED, SourceState.UNAVAILABLE, SourceState.ENDED,
+                           SourceState.CLOSED):
+            return True
+        return self._last_receipt is not None and now - self._last_receipt > self.stale_after
+
+    def _publish(self, frame: TrackerFrame, receipt: float | None = None) -> TrackerFrame:
+        """Sanitise ``frame`` (bad poses out, world frame applied, time made monotonic), make it
+        the newest, tell listeners; returns the frame as published."""
+        now = self.clock() if receipt is None else receipt
+        clean = self._sanitised(frame)
+        with self._lock:
+            self._latest = clean
+            self._latest_stale = None
+            self._last_receipt = now
+            self._counts.frames += 1
+            newly_streaming = self._state is not SourceState.STREAMING
+        if newly_streaming:
+            self._set_state(SourceState.STREAMING, "")
+        for listener in tuple(self._listeners):
+            try:
+                listener(clean)
+            except Exception as exc:
+                log.warning("%s: frame listener failed: %s", self.spec, exc)
+        return clean
+
+    def _monotonic_time(self, t: float) -> float:
+        if not math.isfinite(t):
+            t = self._last_input_time if math.isfinite(self._last_input_time) else 0.0
+        if t < self._last_input_time:
+            # The input clock went back (a sender restarted, a take looped): carry on from where
+            # the output stood so consumers see time only moving forward.
+            self._counts.time_regressions += 1
+            self._time_offset = self._last_output_time - t
+        self._last_input_time = t
+        out = max(t + self._time_offset, self._last_output_time)
+        self._last_output_time = out
+        return out
+
+    def _sanitised(self, frame: TrackerFrame) -> TrackerFrame:
+        roles = list(frame.poses)
+        poses: dict[str, RigidPose] = {}
+        if roles:
+            stack = np.stack([frame.poses[r].matrix for r in roles])
+            ok = pose_ok_mask(stack)
+            world = self.world_from_source
+            identity = world is None or np.array_equal(world, np.eye(4))
+            if not identity:
+                stack = np.where(ok[:, None, None], world @ stack, stack)
+            for i, role in enumerate(roles):
+                pose = frame.poses[role]
+                if ok[i]:
+                    matrix = stack[i]
+                    if pose.valid:
+                        self._last_good[role] = matrix
+                    poses[role] = pose if identity else RigidPose(matrix, pose.valid)
+                else:
+                    if pose.valid:
+                        self._counts.rejected += 1
+                    poses[role] = RigidPose(self._last_good.get(role, np.eye(4)), False)
+        markers: dict[str, MarkerPoint] = {}
+        world = self.world_from_source
+        for name, marker in frame.markers.items():
+            finite = bool(np.all(np.isfinite(marker.position)))
+            if not finite:
+                if marker.valid:
+                    self._counts.rejected += 1
+                markers[name] = MarkerPoint(np.zeros(3), False)
+            elif world is not None and not np.array_equal(world, np.eye(4)):
+                markers[name] = MarkerPoint(transforms.transform_points(world, marker.position),
+                                            marker.valid)
+            else:
+                markers[name] = marker
+        curls = {k: v for k, v in frame.curls.items() if math.isfinite(v)}
+        splays = {k: v for k, v in frame.splays.items() if math.isfinite(v)}
+        return TrackerFrame(self._monotonic_time(frame.time), poses, markers, curls, splays,
+                            frame.buttons)
+
+
+class ThreadedSource(BaseSource):
+    """A source whose reads block, run on its own thread: only the newest frame is kept.
+
+    Subclasses implement ``_connect()`` (open the device; raise :class:`SourceUnavailable` when
+    it cannot be had for now, any other exception when it is absent), ``_read()`` (block at most
+    about ``read_timeout`` seconds, publish what arrived; raise when the device is gone) and
+    ``_disconnect()`` (release it; must not fail on a half-open device). The thread reconnects
+    every :data:`RETRY_INTERVAL` seconds while the device is away."""
+
+    read_timeout = 0.05
+    retry_interval = RETRY_INTERVAL
+    unavailable_retry_interval = UNAVAILABLE_RETRY_INTERVAL
+
+    def __init__(self, spec: str, **kwargs: object) -> None:
+        super().__init__(spec, **kwargs)  # type: ignore[arg-type]
+        self._stop_event = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._connected = False
+
+    def _connect(self) -> None:
+        raise NotImplementedError
+
+    def _read(self) -> None:
+        raise NotImplementedError
+
+    def _disconnect(self) -> None:
+        """Release the device (default: nothing to release)."""
+
+    def _start(self) -> None:
+        self._stop_event.clear()
+        self._thread = threading.Thread(target=self._run, name=f"source {self.spec}",
+                                        daemon=True)
+        self._thread.start()
+
+    def _stop(self) -> None:
+        self._stop_event.set()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(JOIN_TIMEOUT)
+            if thread.is_alive():
+                log.warning("%s: reader thread did not stop within %.1f s", self.spec,
+                            JOIN_TIMEOUT)
+        self._thread = None
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop_event.is_set()
+
+    def _run(self) -> None:
+        while not self._stop_event.is_set():
+            if not self._connected:
+                try:
+                    self._connect()
+                except SourceUnavailable as exc:
+                    self._safe_disconnect()
+                    self._set_state(SourceState.UNAVAILABLE, str(exc))
+                    self._stop_event.wait(self.unavailable_retry_interval)
+                    continue
+                except Exception as exc:
+                    self._safe_disconnect()
+                    self._set_state(SourceState.DISCONNECTED, _describe(exc))
+                    self._stop_event.wait(self.retry_interval)
+                    continue
+                self._connected = True
+                with self._lock:
+                    streaming = self._state is SourceState.STREAMING
+                if not streaming:
+                    self._set_state(SourceState.WAITING, "connected")
+            try:
+                self._read()
+            except Exception as exc:
+                if self._stop_event.is_set():
+                    break
+                log.debug("%s: read failed", self.spec, exc_info=True)
+                self._connected = False
+                self._safe_disconnect()
+                self._set_state(SourceState.DISCONNECTED, _describe(exc))
+                self._stop_event.wait(self.retry_interval)
+        self._connected = False
+        self._safe_disconnect()
+
+    def _safe_disconnect(self) -> None:
+        try:
+            self._disconnect()
+        except Exception as exc:
+            log.debug("%s: error while disconnecting: %s", self.spec, exc)
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+# ----------------------------------------------------------------------------- merging
+
+
+class MergedSource(BaseSource):
+    """Several sources as one stream. Each role, marker and channel comes from the source with
+    the newest valid data for it; the frame time is the newest of the parts (sources share the
+    receipt clock). Closing it closes the parts."""
+
+    def __init__(self, sources: Sequence[Source], *, clock: Clock = time.monotonic) -> None:
+        super().__init__("merged(" + ", ".join(s.spec for s in sources) + ")", clock=clock)
+        self.sources: tuple[Source, ...] = tuple(sources)
+        self._parts: list[TrackerFrame | None] = [None] * len(self.sources)
+        self._merged: TrackerFrame | None = None
+
+    def _start(self) -> None:
+        for source in self.sources:
+            source.open()
+
+    def _stop(self) -> None:
+        for source in self.sources:
+            try:
+                source.close()
+            except Exception as exc:
+                log.warning("%s: error while closing: %s", source.spec, exc)
+
+    def poll(self) -> TrackerFrame | None:
+        changed = False
+        for i, source in enumerate(self.sources):
+            try:
+                frame = source.poll()
+            except Exception as exc:  # a foreign source may not follow the no-raise rule
+                log.warning("%s: poll failed: %s", source.spec, exc)
+                frame = None
+            if frame is not self._parts[i]:
+                self._parts[i] = frame
+                changed = True
+        if changed:
+            self._merged = merge_frames([p for p in self._parts if p is not None])
+            if self._merged is not None:
+                with self._lock:
+                    self._counts.frames += 1
+        return self._merged
+
+    @property
+    def status(self) -> SourceStatus:
+        parts = [s.status for s in self.sources]
+        order = [SourceState.STREAMING, SourceState.WAITING, SourceState.CONNECTING,
+                 SourceState.STALE, SourceState.ENDED, SourceState.DISCONNECTED,
+                 SourceState.UNAVAILABLE, SourceState.CLOSED]
+        worst = max((p.state for p in parts), key=order.index, default=self._state)
+        if self._state is SourceState.CLOSED:
+            worst = SourceState.CLOSED
+        ages = [p.age for p in parts if p.age is not None]
+        return SourceStatus(
+            self.spec, worst, "; ".join(p.text for p in parts),
+            sum(p.received for p in parts), self._counts.frames,
+            sum(p.malformed for p in parts), sum(p.rejected for p in parts),
+            sum(p.reconnects for p in parts), sum(p.time_regressions for p in parts),
+            min(ages) if ages else None,
+        )
+
+
+def merge_frames(frames: Sequence[TrackerFrame]) -> TrackerFrame | None:
+    """One frame from several: per role/marker the newest valid entry (else the newest), curls
+    and splays from the newest frame that has them, buttons united. Stale only if all are."""
+    if not frames:
+        return None
+    ordered = sorted(frames, key=lambda f: f.time)
+    poses: dict[str, RigidPose] = {}
+    markers: dict[str, MarkerPoint] = {}
+    curls: dict[str, float] = {}
+    splays: dict[str, float] = {}
+    buttons: set[str] = set()
+    for frame in ordered:  # oldest first, so newer entries overwrite
+        for role, pose in frame.poses.items():
+            if pose.valid or role not in poses or not poses[role].valid:
+                poses[role] = pose
+        for name, marker in frame.markers.items():
+            if marker.valid or name not in markers or not markers[name].valid:
+                markers[name] = marker
+        curls.update(frame.curls)
+        splays.update(frame.splays)
+        buttons |= frame.buttons
+    return TrackerFrame(ordered[-1].time, poses, markers, curls, splays, frozenset(buttons),
+                        stale=all(f.stale for f in frames))
