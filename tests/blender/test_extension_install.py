@@ -19,7 +19,7 @@ import pytest
 
 pytest.importorskip("bpy")
 
-from tests.build.build_support import (
+from tests.packaging.build_support import (
     PROBE_DISTRIBUTION,
     PROBE_VALUE,
     copy_build_inputs,

@@ -8,7 +8,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from tests.build.build_support import (  # noqa: E402
+from tests.packaging.build_support import (  # noqa: E402
     MANIFEST,
     copy_build_inputs,
     load_build_script,

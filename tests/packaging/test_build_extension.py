@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from packaging.requirements import Requirement
 
-from tests.build.build_support import (
+from tests.packaging.build_support import (
     MANIFEST,
     REPO_ROOT,
     copy_build_inputs,
