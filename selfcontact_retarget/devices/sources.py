@@ -440,7 +440,7 @@ class BaseSource:
             self._stop()
         except Exception as exc:
             log.warning("%s: error while closing: %s", self.spec, exc)
-        self._set_state(SourceState.CLOSED, "closed")
+        self._set_state(SourceState.CLOSED)
 
     @property
     def status(self) -> SourceStatus:

@@ -1,0 +1,146 @@
+"""Which tracker plays which role: serial number -> role, saved as a small JSON file.
+
+Trackers of OpenVR and VMC are known by serial number ("LHR-1A2B3C4D"); the retargeting needs
+roles ("hand_l"). A :class:`RoleMap` holds that assignment::
+
+    {"format": "selfcontact_retarget.roles", "version": 1,
+     "roles": {"LHR-1A2B3C4D": "hand_l", "LHR-55AA0011": "root"}}
+
+:func:`guess_roles` proposes an assignment from one standing sample (the performer upright,
+arms down or in a T), which the user confirms and saves.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..core.frame import TRACKER_ROLES
+
+ROLES_FORMAT = "selfcontact_retarget.roles"
+ROLES_VERSION = 1
+
+
+class RoleMapError(ValueError):
+    """A role map file that cannot be used; the message names the problem."""
+
+
+@dataclass(frozen=True)
+class RoleMap:
+    """``roles``: serial number -> tracker role (each role at most once)."""
+
+    roles: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        seen: dict[str, str] = {}
+        for serial, role in self.roles.items():
+            if not isinstance(serial, str) or not serial:
+                raise RoleMapError(f"role map serial numbers are non-empty strings, got "
+                                   f"{serial!r}")
+            if role not in TRACKER_ROLES:
+                raise RoleMapError(f"role map entry {serial!r}: role must be one of "
+                                   f"{list(TRACKER_ROLES)}, got {role!r}")
+            if role in seen:
+                raise RoleMapError(f"role '{role}' is given to both {seen[role]!r} and "
+                                   f"{serial!r}")
+            seen[role] = serial
+        object.__setattr__(self, "roles", MappingProxyType(dict(self.roles)))
+
+    def role(self, serial: str) -> str | None:
+        """The role of ``serial``: its mapped role, else the serial itself when it is a role
+        name no other serial holds (senders that already name trackers by role), else None."""
+        role = self.roles.get(serial)
+        if role is not None:
+            return role
+        return serial if serial in TRACKER_ROLES and serial not in self.roles.values() else None
+
+    def to_json(self) -> dict[str, object]:
+        return {"format": ROLES_FORMAT, "version": ROLES_VERSION, "roles": dict(self.roles)}
+
+
+def role_map_from_json(data: object, source: str = "<role map>") -> RoleMap:
+    if not isinstance(data, dict) or data.get("format") != ROLES_FORMAT:
+        raise RoleMapError(f"{source}: expected a JSON object with \"format\": "
+                           f"\"{ROLES_FORMAT}\"")
+    if data.get("version") != ROLES_VERSION:
+        raise RoleMapError(f"{source}: role map version {data.get('version')!r} is not "
+                           f"supported (this version reads {ROLES_VERSION})")
+    roles = data.get("roles")
+    if not isinstance(roles, dict):
+        raise RoleMapError(f"{source}: \"roles\" must be an object serial -> role, got "
+                           f"{type(roles).__name__}")
+    try:
+        return RoleMap(roles)
+    except RoleMapError as exc:
+        raise RoleMapError(f"{source}: {exc}") from None
+
+
+def load_role_map(path: str | os.PathLike[str]) -> RoleMap:
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RoleMapError(f"cannot read role map {path}: {exc}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise RoleMapError(f"role map {path} is not valid JSON: {exc}") from None
+    return role_map_from_json(data, str(path))
+
+
+def save_role_map(role_map: RoleMap, path: str | os.PathLike[str]) -> None:
+    """Write ``role_map`` to ``path`` (atomically: a crash never leaves half a file)."""
+    target = Path(path)
+    tmp = target.with_name(target.name + ".tmp")
+    tmp.write_text(json.dumps(role_map.to_json(), indent=1, sort_keys=True), encoding="utf-8")
+    os.replace(tmp, target)
+
+
+def guess_roles(positions: Mapping[str, ArrayLike], hmd: str | None = None) -> RoleMap:
+    """Propose roles from one sample of world positions (Blender axes, performer standing):
+    ``positions`` serial -> (3,). ``hmd`` names the headset's serial if known (else the highest
+    device is taken as the HMD).
+
+    Heuristic, by height relative to the HMD: the two lowest devices under 25 % are the feet;
+    between 25 % and 60 % the one nearest the midline is the root and the others the thighs;
+    above 60 % the two farthest from the midline are the hands and the next two the upper arms.
+    Of a pair, the one at larger x is the left (the performer's left is +x)."""
+    names = list(positions)
+    if not names:
+        return RoleMap({})
+    pts = np.array([np.asarray(positions[n], dtype=np.float64) for n in names])
+    if pts.shape != (len(names), 3) or not np.all(np.isfinite(pts)):
+        raise ValueError("guess_roles needs finite (3,) positions for every serial")
+    top = names.index(hmd) if hmd in names else int(np.argmax(pts[:, 2]))
+    roles: dict[str, str] = {names[top]: "hmd"}
+    height = max(float(pts[top, 2]), 1e-6)
+    centre_x = float(pts[top, 0])
+    rest = [i for i in range(len(names)) if i != top]
+    low = [i for i in rest if pts[i, 2] < 0.25 * height]
+    mid = [i for i in rest if 0.25 * height <= pts[i, 2] < 0.6 * height]
+    high = [i for i in rest if pts[i, 2] >= 0.6 * height]
+
+    def sided(indices: list[int], part: str) -> None:
+        if len(indices) >= 2:
+            pair = sorted(indices[:2], key=lambda k: pts[k, 0])
+            roles[names[pair[1]]] = f"{part}_l"
+            roles[names[pair[0]]] = f"{part}_r"
+        elif indices:
+            side = "l" if pts[indices[0], 0] > centre_x else "r"
+            roles[names[indices[0]]] = f"{part}_{side}"
+
+    sided(sorted(low, key=lambda k: pts[k, 2])[:2], "foot")
+    if mid:
+        root = min(mid, key=lambda k: abs(pts[k, 0] - centre_x))
+        roles[names[root]] = "root"
+        sided([i for i in mid if i != root][:2], "thigh")
+    by_reach = sorted(high, key=lambda k: -abs(pts[k, 0] - centre_x))
+    sided(by_reach[:2], "hand")
+    sided(by_reach[2:4], "upperarm")
+    return RoleMap(roles)
