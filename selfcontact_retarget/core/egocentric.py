@@ -1,0 +1,429 @@
+"""Egocentric coordinates (Appendix C): encode targets on the source body, decode on another.
+
+A target p_j is written, for every surface element s_i it may see, as the closest point x_ij
+(kept as element parameters), the offset v_ij = p_j - x_ij, two normalised weights (lambda over
+the body's elements, lambda_g over the elements and the floor) and the kinematic normalisation
+tau_ij: the extent along v_ij's direction of the chain of bones from the element's root to the
+target's bone (Eq. 2, absolute projections, DESIGN section 9). Decoding finds the same surface
+points on the destination body (in its "raw" pose), scales each offset by tau'_ij / tau_ij and
+blends with Eq. 1: the horizontal position from lambda, the vertical one from lambda_g with the
+floor's height term.
+
+Everything here is arrays with leading batch axes ``...`` (frames of a take, or nothing). The
+one-off work lives in :class:`EgocentricMap`: the shared element set, the target table, the
+own-limb exclusion mask and the tau chains as index arrays, one set per body.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .body_model import BodyModel
+from .humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
+from .pose import BodyPose
+from .surface import PosedSurface, SurfaceElements, raw_weights
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+TAU_EPSILON = 1e-6
+"""Metres. A chain extent below this has no usable scale; its ratio tau'/tau is taken as 1."""
+
+
+# ------------------------------------------------------------------------------- targets
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    """One retargeted point: on ``bone``, at ``along`` bone lengths along its +Z and ``across``
+    bone lengths along its +X, in that bone's frame. ``limb`` names the limb it belongs to
+    ("arm_l", "leg_r", ...): the target ignores every element on that limb."""
+
+    name: str
+    bone: str
+    along: float
+    across: float
+    limb: str
+
+
+def _targets() -> tuple[TargetSpec, ...]:
+    out: list[TargetSpec] = []
+    for s in SIDES:
+        # Three points of the hand's rigid frame (seed Figure 18): the wrist, the end of the
+        # hand bone, and a point across the hand, so that its orientation is retargeted too.
+        out += [TargetSpec(f"wrist_{s}", f"hand_{s}", 0.0, 0.0, f"arm_{s}"),
+                TargetSpec(f"hand_end_{s}", f"hand_{s}", 1.0, 0.0, f"arm_{s}"),
+                TargetSpec(f"hand_side_{s}", f"hand_{s}", 0.5, 0.5, f"arm_{s}")]
+    for s in SIDES:
+        out += [TargetSpec(f"ankle_{s}", f"foot_{s}", 0.0, 0.0, f"leg_{s}"),
+                TargetSpec(f"toe_{s}", f"foot_{s}", 1.0, 0.0, f"leg_{s}"),
+                TargetSpec(f"foot_side_{s}", f"foot_{s}", 0.5, 0.35, f"leg_{s}")]
+    for s in SIDES:
+        out += [TargetSpec(f"{f}_tip_{s}", finger_bone_name(f, "03", s), 1.0, 0.0, f"arm_{s}")
+                for f in FINGERS]
+    for s in SIDES:
+        out.append(TargetSpec(f"elbow_{s}", f"forearm_{s}", 0.0, 0.0, f"arm_{s}"))
+        out.append(TargetSpec(f"knee_{s}", f"shin_{s}", 0.0, 0.0, f"leg_{s}"))
+    return tuple(out)
+
+
+TARGETS: tuple[TargetSpec, ...] = _targets()
+"""Every retargeted point (DESIGN section 5): three per hand, three per foot, the ten
+fingertips, both elbows and both knees."""
+
+_ARM_KINDS = frozenset({BoneKind.UPPER_ARM, BoneKind.FOREARM, BoneKind.HAND,
+                        BoneKind.METACARPAL, BoneKind.PHALANX})
+_LEG_KINDS = frozenset({BoneKind.THIGH, BoneKind.SHIN, BoneKind.FOOT})
+
+
+def limb_of_bone(topology: Topology, bone: str) -> str | None:
+    """The limb ("arm_l", "leg_r") a bone belongs to, None for the trunk and head.
+
+    The exclusion rule: a target does not see the elements whose bone is on its own limb (a
+    wrist target ignores its own arm, palm and fingers; a fingertip its own hand; a foot target
+    its own leg and sole), so that only other body parts pull it. The floor is seen by all."""
+    b = topology.bone(bone)
+    if b.kind in _ARM_KINDS:
+        return f"arm_{b.side}"
+    if b.kind in _LEG_KINDS:
+        return f"leg_{b.side}"
+    return None
+
+
+def available_targets(body: BodyModel) -> tuple[TargetSpec, ...]:
+    """The targets a body can carry (fingertips only with fingers)."""
+    index = body.topology.bone_index
+    return tuple(t for t in TARGETS if t.bone in index)
+
+
+@dataclass(frozen=True, eq=False)
+class TargetArrays:
+    """A target table as arrays for one body: ``bones`` (P,) bone indices, ``offsets`` (P, 2)
+    (along, across) in bone lengths."""
+
+    bones: IntArray
+    offsets: Array
+
+    @classmethod
+    def build(cls, topology: Topology, targets: Sequence[TargetSpec]) -> TargetArrays:
+        return cls(np.array([topology.bone_index[t.bone] for t in targets], dtype=np.int64),
+                   np.array([[t.along, t.across] for t in targets], dtype=np.float64)
+                   .reshape(-1, 2))
+
+    def positions(self, pose: BodyPose) -> Array:
+        """World target positions (..., P, 3) at ``pose``."""
+        f = pose.frames[..., self.bones, :, :]
+        length = pose.lengths[..., self.bones]
+        scale = length[..., None] * self.offsets[:, 0:1]
+        side = length[..., None] * self.offsets[:, 1:2]
+        return f[..., :3, 3] + scale * f[..., :3, 2] + side * f[..., :3, 0]
+
+
+# ------------------------------------------------------------------------------ chains
+
+
+def chain_graph(topology: Topology) -> tuple[tuple[str, str], ...]:
+    """Edges (head joint, tail joint) of the normalisation skeleton: every bone except the
+    pelvis and the vertebrae, which the shortcut bones replace (pelvis -> hips, pelvis ->
+    clavicle root, clavicle root -> skull base). It is a tree over joints that exist, by name,
+    in every topology but for the clavicle root."""
+    edges = [(b.head, b.tail) for b in topology.bones
+             if b.kind not in (BoneKind.PELVIS, BoneKind.SPINE)]
+    edges += [(s.head, s.tail) for s in topology.shortcut_bones]
+    return tuple(edges)
+
+
+def element_root_joint(topology: Topology, bone: str) -> str:
+    """The root r_i of an element carried by ``bone``: the bone's head joint, except for the
+    trunk (pelvis, vertebrae), whose elements are rooted at the pelvis so that bodies with
+    different vertebra counts share the same chains."""
+    b = topology.bone(bone)
+    if b.kind in (BoneKind.PELVIS, BoneKind.SPINE):
+        return "pelvis"
+    return b.head
+
+
+def chain_path(edges: Sequence[tuple[str, str]], start: str, end: str) -> list[int]:
+    """Indices of the edges on the tree path from joint ``start`` to joint ``end``."""
+    neighbours: dict[str, list[tuple[str, int]]] = {}
+    for k, (a, b) in enumerate(edges):
+        neighbours.setdefault(a, []).append((b, k))
+        neighbours.setdefault(b, []).append((a, k))
+    if start not in neighbours or end not in neighbours:
+        raise KeyError(f"no chain from '{start}' to '{end}': not joints of the chain graph")
+    previous: dict[str, tuple[str, int] | None] = {start: None}
+    queue = [start]
+    while queue:
+        node = queue.pop(0)
+        if node == end:
+            break
+        for other, k in neighbours[node]:
+            if other not in previous:
+                previous[other] = (node, k)
+                queue.append(other)
+    if end not in previous:
+        raise KeyError(f"joints '{start}' and '{end}' are not connected in the chain graph")
+    path: list[int] = []
+    node = end
+    while (step := previous[node]) is not None:
+        node, k = step
+        path.append(k)
+    return path[::-1]
+
+
+@dataclass(frozen=True, eq=False)
+class BodyChains:
+    """One body's tau chains as index arrays (K the longest chain).
+
+    ``edge_heads``, ``edge_tails`` (N,) joint indices (into ``topology.joint_names``) of the
+    chain graph's edges; ``chains`` (P, E, K) edge indices per (target, element), padded with N
+    (a zero vector); ``floor_chains`` (P, 2, K) from the left and right ankles; ``roots`` (E,)
+    joint index of each element's root (-1 for the floor); ``target_roots`` (P,) joint index of
+    each target bone's head; ``ankles`` (2,) joint indices of the ankles (l, r)."""
+
+    edge_heads: IntArray
+    edge_tails: IntArray
+    chains: IntArray
+    floor_chains: IntArray
+    roots: IntArray
+    target_roots: IntArray
+    ankles: IntArray
+
+    @classmethod
+    def build(cls, topology: Topology, elements: SurfaceElements,
+              targets: Sequence[TargetSpec], active: NDArray[np.bool_]) -> BodyChains:
+        edges = chain_graph(topology)
+        joint_index = {j: k for k, j in enumerate(topology.joint_names)}
+        bone_names = topology.bone_names
+        roots = [element_root_joint(topology, bone_names[b]) if b >= 0 else None
+                 for b in elements.bones]
+        starts = [topology.bone(t.bone).head for t in targets]
+        paths: dict[tuple[str, str], list[int]] = {}
+
+        def path(a: str, b: str) -> list[int]:
+            if (a, b) not in paths:
+                paths[(a, b)] = chain_path(edges, a, b)
+            return paths[(a, b)]
+
+        chains: list[list[list[int]]] = []
+        for j, start in enumerate(starts):
+            row = []
+            for i, root in enumerate(roots):
+                # Only pairs that can ever carry weight get a chain (excluded pairs never do).
+                row.append(path(root, start) if root is not None and active[j, i] else [])
+            chains.append(row)
+        ankles = ["ankle_l", "ankle_r"]
+        floor = [[path(a, start) for a in ankles] for start in starts]
+        n = len(edges)
+        longest = max([len(c) for row in chains for c in row]
+                      + [len(c) for row in floor for c in row] + [1])
+
+        def pad(rows: list[list[list[int]]]) -> IntArray:
+            out = np.full((len(rows), len(rows[0]) if rows else 0, longest), n, dtype=np.int64)
+            for j, row in enumerate(rows):
+                for i, c in enumerate(row):
+                    out[j, i, :len(c)] = c
+            return out
+
+        return cls(
+            edge_heads=np.array([joint_index[a] for a, _ in edges], dtype=np.int64),
+            edge_tails=np.array([joint_index[b] for _, b in edges], dtype=np.int64),
+            chains=pad(chains), floor_chains=pad(floor),
+            roots=np.array([joint_index[r] if r is not None else -1 for r in roots],
+                           dtype=np.int64),
+            target_roots=np.array([joint_index[s] for s in starts], dtype=np.int64),
+            ankles=np.array([joint_index[a] for a in ankles], dtype=np.int64),
+        )
+
+    def edge_vectors(self, joints: Array) -> Array:
+        """Edge vectors (..., N + 1, 3) from joint positions (..., J, 3); the last is zero
+        (the padding of shorter chains)."""
+        vec = joints[..., self.edge_tails, :] - joints[..., self.edge_heads, :]
+        return np.concatenate([vec, np.zeros((*vec.shape[:-2], 1, 3))], axis=-2)
+
+
+# --------------------------------------------------------------------------------- map
+
+
+@dataclass(frozen=True, eq=False)
+class EgocentricMap:
+    """Everything precomputed once for retargeting from ``source`` to ``destination``.
+
+    ``targets`` (P,) shared target table; ``names`` (E,) the shared element names (the floor
+    last); ``active`` (P, E) whether target j may see element i (own-limb exclusion; the floor
+    always); the element sets, target arrays and chains per body."""
+
+    targets: tuple[TargetSpec, ...]
+    names: tuple[str, ...]
+    active: NDArray[np.bool_]
+    kinds: IntArray
+    source_elements: SurfaceElements
+    destination_elements: SurfaceElements
+    source_targets: TargetArrays
+    destination_targets: TargetArrays
+    source_chains: BodyChains
+    destination_chains: BodyChains
+    missing: tuple[str, ...]
+
+    @classmethod
+    def build(cls, source: BodyModel, destination: BodyModel,
+              targets: Sequence[TargetSpec] | None = None) -> EgocentricMap:
+        """The map between two bodies. Elements present on only one of them are left out (and
+        listed in ``missing``); targets default to those both bodies can carry."""
+        if targets is None:
+            dest_bones = destination.topology.bone_index
+            targets = tuple(t for t in available_targets(source) if t.bone in dest_bones)
+        targets = tuple(targets)
+        src_all = SurfaceElements.from_body(source)
+        dst_all = SurfaceElements.from_body(destination)
+        shared = set(src_all.names) & set(dst_all.names)
+        missing = tuple(sorted((set(src_all.names) | set(dst_all.names)) - shared))
+        src = SurfaceElements.from_body(source, only=shared)
+        dst = SurfaceElements.from_body(destination, only=shared)
+        assert src.names == dst.names
+        active = np.ones((len(targets), len(src)), dtype=bool)
+        topo = source.topology
+        element_limbs = [limb_of_bone(topo, topo.bone_names[b]) if b >= 0 else None
+                         for b in src.bones]
+        for j, t in enumerate(targets):
+            for i, limb in enumerate(element_limbs):
+                if limb is not None and limb == t.limb:
+                    active[j, i] = False
+        return cls(
+            targets=targets, names=src.names, active=active, kinds=src.kinds.copy(),
+            source_elements=src, destination_elements=dst,
+            source_targets=TargetArrays.build(source.topology, targets),
+            destination_targets=TargetArrays.build(destination.topology, targets),
+            source_chains=BodyChains.build(source.topology, src, targets, active),
+            destination_chains=BodyChains.build(destination.topology, dst, targets, active),
+            missing=missing,
+        )
+
+    @property
+    def floor_index(self) -> int:
+        return len(self.names) - 1
+
+
+# ------------------------------------------------------------------------------ encoding
+
+
+@dataclass(frozen=True, eq=False)
+class Encoding:
+    """Egocentric coordinates of P targets on E elements (batch axes ``...``).
+
+    ``parameters`` (..., P, E, 4) element parameters of x_ij; ``offsets`` (..., P, E, 3) v_ij;
+    ``lam`` (..., P, E) lambda (0 on the floor), ``lam_g`` (..., P, E) lambda_g; ``tau``
+    (..., P, E) Eq. 2 on the source (the floor's from the supporting foot); ``height``
+    (..., P) h_j; ``support`` (...) 0 or 1, the supporting (lower) ankle, left or right."""
+
+    parameters: Array
+    offsets: Array
+    lam: Array
+    lam_g: Array
+    tau: Array
+    height: Array
+    support: IntArray
+
+
+def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
+                  edge_vectors: Array) -> Array:
+    """sum_k |d . b_k| over chains (..., P, E): ``chain_index`` (P, E, K) (or per-frame
+    (..., P, E, K)), unit ``directions`` (..., P, E, 3), ``edge_vectors`` (..., N + 1, 3)."""
+    batch = edge_vectors.shape[:-2]
+    if chain_index.ndim == 3:
+        flat = edge_vectors[..., chain_index.reshape(-1), :]
+        vectors = flat.reshape(*batch, *chain_index.shape, 3)
+    else:
+        vectors = np.take_along_axis(edge_vectors[..., None, None, :, :],
+                                     chain_index[..., None], axis=-2)
+    return np.sum(np.abs(np.einsum("...pei,...peki->...pek", directions, vectors)), axis=-1)
+
+
+def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,
+         targets: Array, support: IntArray, active: NDArray[np.bool_]) -> Array:
+    """Eq. 2 for every pair (..., P, E): chains from each element's root (the supporting ankle
+    for the floor, last element) to the target's bone head, plus the two end segments."""
+    edges = chains.edge_vectors(joints)
+    along_chain = chain_extents(chains, chains.chains[:, :-1, :], directions[..., :-1, :], edges)
+    floor_index = chains.floor_chains[:, :, :]  # (P, 2, K)
+    per_frame = np.take(floor_index, support, axis=1) if support.ndim == 0 else \
+        np.moveaxis(floor_index[:, support, :], 1, 0)  # (..., P, K)
+    floor_chain = chain_extents(chains, per_frame[..., None, :], directions[..., -1:, :], edges)
+    along = np.concatenate([along_chain, floor_chain], axis=-1)
+    roots = joints[..., np.maximum(chains.roots, 0), :]  # (..., E, 3)
+    ankle = np.take_along_axis(joints[..., chains.ankles, :],
+                               np.asarray(support)[..., None, None], axis=-2)  # (..., 1, 3)
+    roots = np.concatenate([roots[..., :-1, :], ankle], axis=-2)
+    start = np.abs(np.sum(directions * (closest - roots[..., None, :, :]), axis=-1))
+    heads = joints[..., chains.target_roots, :]  # (..., P, 3)
+    end = np.abs(np.sum(directions * (targets - heads)[..., :, None, :], axis=-1))
+    return np.where(active, along + start + end, 0.0)
+
+
+def supporting_ankle(joints: Array, chains: BodyChains) -> IntArray:
+    """0 or 1 (...): the lower of the two ankles (left on a tie)."""
+    z = joints[..., chains.ankles, 2]
+    return (z[..., 1] < z[..., 0]).astype(np.int64)
+
+
+def encode(ego: EgocentricMap, pose: BodyPose, targets: Array | None = None) -> Encoding:
+    """Egocentric coordinates of the targets (..., P, 3) (default: the source's own target
+    points at ``pose``) on the source body at ``pose``."""
+    posed = ego.source_elements.at_pose(pose)
+    p = ego.source_targets.positions(pose) if targets is None else targets
+    joints = pose.joint_positions()
+    return encode_posed(ego, posed, p, joints, ego.source_chains)
+
+
+def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Array,
+                 chains: BodyChains) -> Encoding:
+    """:func:`encode` from an already posed surface and joint positions (..., J, 3)."""
+    res = posed.closest(p)
+    v = p[..., :, None, :] - res.points
+    raw = raw_weights(ego.kinds, v, res.normals) * ego.active
+    lam_g = raw / np.sum(raw, axis=-1, keepdims=True)
+    body_raw = raw[..., :-1]
+    body_sum = np.sum(body_raw, axis=-1, keepdims=True)
+    lam = np.concatenate([body_raw / np.where(body_sum > 0, body_sum, 1.0),
+                          np.zeros_like(raw[..., -1:])], axis=-1)
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    # The floor's offset is vertical by construction; keep its direction even at zero height.
+    vhat = np.divide(v, norm, out=np.zeros_like(v), where=norm > 1e-12)
+    vhat[..., -1, :] = np.array([0.0, 0.0, 1.0])
+    support = supporting_ankle(joints, chains)
+    tau = _tau(chains, joints, vhat, res.points, p, support, ego.active & (raw > 0))
+    return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support)
+
+
+def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
+    """Target positions (..., P, 3) on the destination body, from its (raw) ``pose``, by Eq. 1:
+    x, y from the body elements with lambda, z from the body elements and the floor with
+    lambda_g, each offset scaled by tau'/tau along the same direction."""
+    posed = ego.destination_elements.at_pose(pose)
+    joints = pose.joint_positions()
+    chains = ego.destination_chains
+    x_dst = posed.points_from_parameters(encoding.parameters)
+    v = encoding.offsets
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    vhat = np.divide(v, norm, out=np.zeros_like(v), where=norm > 1e-12)
+    vhat[..., -1, :] = np.array([0.0, 0.0, 1.0])
+    p_dst = ego.destination_targets.positions(pose)
+    # The floor chain of the destination runs from the same supporting side as the source's.
+    weighted = (encoding.lam_g > 0) | (encoding.lam > 0)
+    tau_dst = _tau(chains, joints, vhat, x_dst, p_dst, encoding.support, ego.active & weighted)
+    ratio = np.where(encoding.tau > TAU_EPSILON, tau_dst / np.where(encoding.tau > TAU_EPSILON,
+                                                                     encoding.tau, 1.0), 1.0)
+    q = x_dst + v * ratio[..., None]
+    horizontal = np.einsum("...pe,...pei->...pi", encoding.lam[..., :-1], q[..., :-1, :2])
+    # A target that sees no body element at all (every one excluded or facing away) keeps its
+    # raw position across the floor rather than collapsing to the origin.
+    seen = np.sum(encoding.lam[..., :-1], axis=-1, keepdims=True) > 0
+    horizontal = np.where(seen, horizontal, p_dst[..., :2])
+    floor_height = encoding.height * ratio[..., -1]
+    vertical = (np.einsum("...pe,...pe->...p", encoding.lam_g[..., :-1], q[..., :-1, 2])
+                + encoding.lam_g[..., -1] * floor_height)
+    return np.concatenate([horizontal, vertical[..., None]], axis=-1)
