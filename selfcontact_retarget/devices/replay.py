@@ -48,6 +48,7 @@ class ReplaySource(ThreadedSource):
 
     def _connect(self) -> None:
         self._start_clock = self.clock()
+        self._ended = False
         self._index = 0
         self._lap = 0
 
@@ -102,9 +103,11 @@ def source_from_spec(spec: SourceSpec) -> ReplaySource:
     if unknown:
         raise SourceError(f"{spec.text}: unknown option(s) {sorted(unknown)}; replay:// takes "
                           "speed and loop")
+    speed = spec.number("speed", 1.0, minimum=1e-3)
+    loop = spec.flag("loop")
+    stale_after = spec.number("stale", 0.5, minimum=0.01)
     if not spec.location:
         raise SourceError(f"{spec.text}: expected replay://PATH to a .take file")
     path = Path(spec.location).expanduser()
-    return ReplaySource(spec.text, open_take(path, spec.text),
-                        speed=spec.number("speed", 1.0, minimum=1e-3),
-                        loop=spec.flag("loop"), stale_after=spec.number("stale", 0.5, 0.01))
+    return ReplaySource(spec.text, open_take(path, spec.text), speed=speed, loop=loop,
+                        stale_after=stale_after)

@@ -314,8 +314,12 @@ class SerialGloveSource(ThreadedSource):
         if port is None:
             raise OSError("port closed")
         data = port.read(port.in_waiting or 1)
-        if not data:
-            return
+        if data:
+            self.process(data)
+
+    def process(self, data: bytes) -> None:
+        """Split received bytes into lines, parse them and publish the newest sample (garbage
+        lines counted and skipped)."""
         lines = self._lines.feed(data)
         if self._lines.overflows:
             self._count_malformed(f"{self._lines.overflows} over-long line(s)",

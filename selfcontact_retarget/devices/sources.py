@@ -499,7 +499,8 @@ class BaseSource:
                 self._ever_connected = True
         if state is not previous:
             level = logging.INFO if state in (SourceState.STREAMING, SourceState.CLOSED,
-                                              SourceState.WAITING) else logging.WARNING
+                                              SourceState.WAITING, SourceState.CONNECTING,
+                                              SourceState.ENDED) else logging.WARNING
             log.log(level, "%s: %s%s", self.spec, state.value, f" ({message})" if message else "")
 
     def _count_received(self, n: int = 1) -> None:
