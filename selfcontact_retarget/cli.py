@@ -54,9 +54,43 @@ def _run_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------ calibrate-user
+
+
+def _calibrate_user_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("session", type=Path, metavar="SESSION_DIR",
+                        help="a session folder with calibration/<step>.take captures")
+    parser.add_argument("--out", type=Path, required=True, help="the user profile to write")
+    parser.add_argument("--truth", type=Path, metavar="TRUTH_PROFILE",
+                        help="a true user profile to measure the errors against")
+    parser.add_argument("--json", action="store_true",
+                        help="print the report as one JSON object on stdout")
+    parser.add_argument("--name", default="performer", help="the performer's name")
+
+
+def _run_calibrate_user(args: argparse.Namespace) -> int:
+    from .calibration.user import calibrate_session, compare_profiles, report_json, report_text
+    from .core.profiles import load_user_profile, save_profile
+
+    truth = load_user_profile(args.truth) if args.truth else None
+    calibration = calibrate_session(args.session, args.name)
+    save_profile(calibration.profile, args.out)
+    errors = compare_profiles(calibration.profile, truth) if truth is not None else None
+    if args.json:
+        print(json.dumps(report_json(calibration, errors), indent=1))
+    else:
+        print(report_text(calibration, errors))
+        print(f"wrote {args.out}")
+    # The profile is written either way (it lists what is missing); a failed step still fails
+    # the command so scripts notice.
+    return 1 if calibration.failures else 0
+
+
 COMMANDS: tuple[Command, ...] = (
     Command("inspect", "print a readable summary of a profile or a take", _inspect_arguments,
             _run_inspect),
+    Command("calibrate-user", "compute a performer's profile from a session's self-touch "
+            "captures", _calibrate_user_arguments, _run_calibrate_user),
 )
 
 
