@@ -403,21 +403,35 @@ class _Calibrator:
                 self.lack(f"{f}_{s}", "step 'palms_together' could not be used (finger "
                                       "radius)")
                 continue
-            tip = palm.tips[f]
-            self.joints[(hand_role, finger_joint_name(f, "tip", s))] = tip
+            marker = palm.tips[f]
+            radius = palm.radii[f]
 
-            def base(f: str = f, base_joint: str = base_joint, tip: Array = tip) -> None:
+            def base(f: str = f, base_joint: str = base_joint, marker: Array = marker,
+                     radius: float = radius) -> None:
                 p = self.fingertip_touch(f"finger_base_{f}_{s}")
                 on_plane = p - ((p - palm.origin) @ palm.volar) * palm.volar
-                b = on_plane - palm.radii[f] * palm.volar
+                b = on_plane - radius * palm.volar
                 self.joints[(hand_role, base_joint)] = b
+                # The marker is the very end of the fingertip: the tip joint is one finger
+                # radius back along the extended finger.
+                tip = marker - radius * _unit(marker - b)
+                self.joints[(hand_role, finger_joint_name(f, "tip", s))] = tip
                 fractions = PHALANX_FRACTIONS[f]
                 j1 = b + fractions[0] * (tip - b)
                 j2 = b + (fractions[0] + fractions[1]) * (tip - b)
                 self.joints[(hand_role, finger_joint_name(f, "j1", s))] = j1
                 self.joints[(hand_role, finger_joint_name(f, "j2", s))] = j2
 
-            self.attempt(finger_parts[:3], base)
+            if not self.attempt(finger_parts[:3], base):
+                wrist_p = self.joints.get((hand_role, f"wrist_{s}"))
+                if wrist_p is not None:
+                    # Without the base, the wrist gives the finger's direction closely enough
+                    # to step back from the fingertip's end to the tip joint.
+                    self.joints[(hand_role, finger_joint_name(f, "tip", s))] = \
+                        marker - radius * _unit(marker - wrist_p)
+                else:
+                    self.lack(finger_joint_name(f, "tip", s), "needs the finger base or the "
+                                                              "wrist")
         for point in PALM_POINTS:
             if palm is None:
                 break
