@@ -28,7 +28,7 @@ from .helpers import random_rigid
 def test_known_transform_recovered_to_a_tenth_of_a_millimetre() -> None:
     rng = np.random.default_rng(21)
     for world_from_system in random_rigid(rng, 5, reach=4.0):
-        system_points = rng.uniform(-1.0, 1.0, (60, 3)) + [0.0, 0.0, 1.0]
+        system_points = rng.uniform(-1.0, 1.0, (60, 3)) + np.array([0.0, 0.0, 1.0])
         world_points = transforms.transform_points(world_from_system, system_points)
         fit, rms, worst = fit_rigid_transform(world_points, system_points)
         probe = rng.uniform(-2.0, 2.0, (100, 3))

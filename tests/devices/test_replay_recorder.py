@@ -69,7 +69,7 @@ def test_looping_replay_keeps_time_moving_forward(take_path) -> None:
     with source:
         wait_until(lambda: len(seen) > 45)
         assert source.status.state is SourceState.STREAMING
-    assert all(b > a for a, b in zip(seen, seen[1:], strict=False))
+    assert np.all(np.diff(seen) > 0)
     # the second lap starts one frame interval after the first lap's last frame
     assert seen[20] == pytest.approx(seen[19] + 1 / RATE)
 

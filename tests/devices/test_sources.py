@@ -126,7 +126,7 @@ def test_bad_poses_are_rejected_and_the_last_good_one_held_invalid() -> None:
 def test_time_going_backwards_is_folded_into_a_monotonic_clock() -> None:
     src = _Pushed("test://")
     times = [src.push(TrackerFrame(t)).time for t in (10.0, 10.1, 10.2, 0.0, 0.1, 0.2, 0.15)]
-    assert all(b >= a for a, b in zip(times, times[1:], strict=False))
+    assert np.all(np.diff(times) >= 0)
     np.testing.assert_allclose(times[:6], [10.0, 10.1, 10.2, 10.2, 10.3, 10.4])
     assert src.status.time_regressions == 2
 
