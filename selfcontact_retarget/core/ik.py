@@ -1,0 +1,308 @@
+"""Inverse kinematics (Appendices D, E): two-bone limbs with the swivel blend, fingers, the spine
+arc and rigid three-point frames. Arrays with leading batch axes ``...`` throughout.
+
+Bone frames follow ``conventions``: +Z along the bone, +X the hinge axis, a positive rotation
+about +X flexes. For a hinge chain the lower bone shares the upper bone's +X.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import transforms as tf
+
+Array = NDArray[np.float64]
+
+FINGER_FLEXION_CAP = np.pi / 2
+"""Largest flexion (radians) of a finger's two distal joints (Appendix D)."""
+
+EQ3_CLAMP = 0.9999
+"""Eq. 3 clamps the cosine root to [-0.9999, 0.9999] before the arccos."""
+
+SWIVEL_NEAR = 0.05
+"""Metres: below this distance from the root-effector axis the elbow/knee target gives no
+swivel (Eq. 7); the blend reaches the target's half-plane at SWIVEL_NEAR + 0.1."""
+
+
+# ------------------------------------------------------------------------------- Eq. 3
+
+
+def finger_flexion_from_distance(l1: ArrayLike, l2: ArrayLike, l3: ArrayLike,
+                                 d: ArrayLike) -> Array:
+    """Flexion alpha (...) of a finger's two distal joints (radians, equal at both) that puts
+    its tip at distance ``d`` from its base, phalanx lengths ``l1, l2, l3`` (Eq. 3).
+
+    With x the cosine of the interior angle, d^2 = a x^2 + b x + c1 with a = 4 l1 l3,
+    b = -2 (l1 + l3) l2, c1 = l1^2 + l2^2 + l3^2 - 2 l1 l3. The smaller root is the one in
+    [-1, 1] (the other is always above 1); x = -1 is the extended finger. The root is clamped
+    to [-0.9999, 0.9999] as the seed does; at the extended end the result is snapped to 0 so
+    that an extended (or over-stretched) finger gets no flexion rather than the clamp's 0.8
+    degrees. The result is capped at 90 degrees."""
+    l1, l2, l3, d = (np.asarray(v, dtype=np.float64) for v in (l1, l2, l3, d))
+    a = 4.0 * l1 * l3
+    b = -2.0 * (l1 + l3) * l2
+    c = l1 * l1 + l2 * l2 + l3 * l3 - 2.0 * l1 * l3 - d * d
+    delta = np.maximum(b * b - 4.0 * a * c, 0.0)
+    x1 = (-b - np.sqrt(delta)) / (2.0 * a)
+    alpha = np.pi - np.arccos(np.clip(x1, -EQ3_CLAMP, EQ3_CLAMP))
+    alpha = np.where(x1 <= -EQ3_CLAMP, 0.0, alpha)
+    return np.minimum(alpha, FINGER_FLEXION_CAP)
+
+
+def finger_eq3_roots(l1: float, l2: float, l3: float, d: float) -> tuple[float, float]:
+    """Both roots (smaller, larger) of Eq. 3's quadratic: for tests and diagnostics."""
+    a = 4.0 * l1 * l3
+    b = -2.0 * (l1 + l3) * l2
+    c = l1 * l1 + l2 * l2 + l3 * l3 - 2.0 * l1 * l3 - d * d
+    s = np.sqrt(max(b * b - 4.0 * a * c, 0.0))
+    return (-b - s) / (2.0 * a), (-b + s) / (2.0 * a)
+
+
+# ---------------------------------------------------------------------------- Eq. 5 - 8
+
+
+def two_bone_flexion(l1: ArrayLike, l2: ArrayLike, d: ArrayLike) -> Array:
+    """Flexion alpha (...) of the middle joint of a two-bone chain whose ends are ``d`` apart
+    (Eq. 5, 6, with the law of cosines' whole numerator over 2 l1 l2, DESIGN section 9):
+    pi when cos >= 1 (folded), 0 when cos <= -1 (out of reach: straight), else
+    pi - arccos(cos)."""
+    l1, l2, d = (np.asarray(v, dtype=np.float64) for v in (l1, l2, d))
+    cos_a = (l1 * l1 + l2 * l2 - d * d) / (2.0 * l1 * l2)
+    inner = np.pi - np.arccos(np.clip(cos_a, -1.0, 1.0))
+    return np.where(cos_a >= 1.0, np.pi, np.where(cos_a <= -1.0, 0.0, inner))
+
+
+def swivel_blend(r: ArrayLike) -> Array:
+    """t (...) of Eq. 7: 0 up to 5 cm from the axis, 1 from 15 cm, linear in between."""
+    return np.clip((np.asarray(r, dtype=np.float64) - SWIVEL_NEAR) * 10.0, 0.0, 1.0)
+
+
+def signed_angle_about(axis: Array, a: Array, b: Array) -> Array:
+    """Angle (...) in (-pi, pi] turning the projection of ``a`` onto the plane normal to unit
+    ``axis`` into that of ``b``, right-hand about ``axis``; 0 where either projection
+    vanishes."""
+    pa = a - np.sum(a * axis, axis=-1, keepdims=True) * axis
+    pb = b - np.sum(b * axis, axis=-1, keepdims=True) * axis
+    sin = np.sum(np.cross(pa, pb) * axis, axis=-1)
+    cos = np.sum(pa * pb, axis=-1)
+    return np.arctan2(sin, cos)
+
+
+@dataclass(frozen=True, eq=False)
+class LimbSolution:
+    """World rotations (..., 3, 3) of the upper and lower bones, the middle joint (..., 3) and
+    the effector they reach (..., 3)."""
+
+    upper: Array
+    lower: Array
+    middle: Array
+    effector: Array
+
+
+def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, target: Array,
+                   pole: Array, reference: Array) -> LimbSolution:
+    """Analytic two-bone IK (Appendix E). ``root`` (..., 3) the shoulder or hip; ``upper``
+    (..., 3, 3) the upper bone's current world rotation (its +X the hinge); ``l1``, ``l2``
+    lengths; ``target`` (..., 3) for the effector; ``pole`` (..., 3) the reprojected elbow or
+    knee target; ``reference`` (..., 3) the direction (from the axis) of the source body's own
+    middle joint, its swivel gamma.
+
+    Flex by Eq. 5/6 about +X, align the effector onto the target, then turn about the
+    root-target axis by delta = t beta + (1 - t) gamma (Eq. 7, 8). Out-of-reach targets get a
+    straight limb pointing at them; nothing divides by a vanishing length."""
+    l1 = np.asarray(l1, dtype=np.float64)
+    l2 = np.asarray(l2, dtype=np.float64)
+    to_target = target - root
+    d = np.linalg.norm(to_target, axis=-1)
+    alpha = two_bone_flexion(l1, l2, d)
+    hinge = upper[..., :, 0]
+    lower = tf.axis_angle_matrix(hinge, alpha) @ upper
+    reach = l1[..., None] * upper[..., :, 2] + l2[..., None] * lower[..., :, 2]
+    align = tf.rotation_between(reach, to_target)
+    upper = align @ upper
+    lower = align @ lower
+    axis = tf.normalized(to_target)
+    middle = l1[..., None] * upper[..., :, 2]
+    beta = signed_angle_about(axis, middle, pole - root)
+    gamma = signed_angle_about(axis, middle, reference)
+    pole_offset = pole - root
+    r = np.linalg.norm(pole_offset - np.sum(pole_offset * axis, axis=-1, keepdims=True) * axis,
+                       axis=-1)
+    t = swivel_blend(r)
+    delta = t * beta + (1.0 - t) * gamma
+    swivel = tf.axis_angle_matrix(axis, delta)
+    upper = swivel @ upper
+    lower = swivel @ lower
+    middle = root + l1[..., None] * upper[..., :, 2]
+    return LimbSolution(upper, lower, middle, middle + l2[..., None] * lower[..., :, 2])
+
+
+# ------------------------------------------------------------------------- rigid frames
+
+
+def rigid_fit(local: Array, world: Array) -> tuple[Array, Array]:
+    """Least-squares rotation (..., 3, 3) and translation (..., 3) mapping ``local`` points
+    (..., K, 3) onto ``world`` points (..., K, 3) (Kabsch, reflections refused)."""
+    lc = local.mean(axis=-2, keepdims=True)
+    wc = world.mean(axis=-2, keepdims=True)
+    h = np.swapaxes(local - lc, -1, -2) @ (world - wc)
+    u, _, vt = np.linalg.svd(h)
+    det = np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2))
+    fix = np.ones((*det.shape, 3))
+    fix[..., 2] = np.sign(det) + (det == 0)
+    rot = np.swapaxes(vt, -1, -2) @ (fix[..., :, None] * np.swapaxes(u, -1, -2))
+    trans = wc[..., 0, :] - np.einsum("...ij,...j->...i", rot, lc[..., 0, :])
+    return rot, trans
+
+
+# ------------------------------------------------------------------------------ fingers
+
+
+@dataclass(frozen=True)
+class FingerLimits:
+    """Caps (radians) on the target direction seen from a finger's base in its metacarpal
+    (measurement) frame. Pitch is about the frame's +X, positive toward the palm (flexion);
+    yaw about its +Y, positive toward the thumb side. The seed gives pitch [-85, +10] degrees
+    counting flexion negative; here flexion is positive, so the cap is [-10, +85]."""
+
+    yaw_min: float
+    yaw_max: float
+    pitch_min: float
+    pitch_max: float
+
+
+FINGER_LIMITS = FingerLimits(*np.radians([-15.0, 15.0, -10.0, 85.0]))
+THUMB_LIMITS = FingerLimits(*np.radians([-30.0, 40.0, -15.0, 15.0]))
+THUMB_TURN = np.radians(45.0)
+"""The thumb's wrist-to-base bone is turned this much about its axis before measuring."""
+
+
+def yaw_pitch(directions: Array) -> tuple[Array, Array]:
+    """Yaw (about +Y) and pitch (about +X, positive toward -Y) (...) of unit directions
+    (..., 3) expressed in a frame whose +Z is the reference: d = Ry(yaw) Rx(pitch) Z."""
+    x, y, z = directions[..., 0], directions[..., 1], directions[..., 2]
+    return np.arctan2(x, z), np.arctan2(-y, np.sqrt(x * x + z * z))
+
+
+def yaw_pitch_matrix(yaw: Array, pitch: Array) -> Array:
+    """Ry(yaw) @ Rx(pitch) (..., 3, 3)."""
+    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    zero = np.zeros_like(yaw)
+    one = np.ones_like(yaw)
+    ry = np.stack([np.stack([cy, zero, sy], -1), np.stack([zero, one, zero], -1),
+                   np.stack([-sy, zero, cy], -1)], -2)
+    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, cp, -sp], -1),
+                   np.stack([zero, sp, cp], -1)], -2)
+    return ry @ rx
+
+
+@dataclass(frozen=True, eq=False)
+class FingerChains:
+    """F fingers solved together. ``rest_local`` (F, 3, 3, 3) each phalanx's rest rotation
+    relative to its parent (the metacarpal, then the previous phalanx); ``lengths`` (F, 3);
+    ``measure`` (F, 3, 3) the measurement frame in the metacarpal frame (the extended first
+    phalanx's rest frame, turned 45 degrees about its axis for the thumb); ``yaw_sign`` (F,)
+    +1 where +yaw in that frame is toward the thumb; ``limits`` (F, 4) (yaw min, yaw max,
+    pitch min, pitch max)."""
+
+    rest_local: Array
+    lengths: Array
+    measure: Array
+    yaw_sign: Array
+    limits: Array
+
+
+def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Array,
+                             alpha: Array, base_pitch: Array | None = None
+                             ) -> tuple[Array, Array]:
+    """Phalanx world rotations (..., F, 3, 3, 3) and tips (..., F, 3) with the two distal
+    joints flexed by ``alpha`` (..., F) and, optionally, the base flexed by ``base_pitch``.
+    ``metacarpals`` (..., F, 3, 3) world rotations, ``bases`` (..., F, 3) positions."""
+    base_flex = np.zeros_like(alpha) if base_pitch is None else base_pitch
+    r1 = metacarpals @ chains.rest_local[:, 0] @ _rx(base_flex)
+    r2 = r1 @ chains.rest_local[:, 1] @ _rx(alpha)
+    r3 = r2 @ chains.rest_local[:, 2] @ _rx(alpha)
+    rots = np.stack([r1, r2, r3], axis=-3)
+    tips = bases + np.einsum("...fk,...fki->...fi", np.broadcast_to(chains.lengths,
+                                                                    (*alpha.shape, 3)),
+                             rots[..., :, 2])
+    return rots, tips
+
+
+def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
+                  targets: Array) -> tuple[Array, Array]:
+    """Flexion by Eq. 3, then realignment (Appendix D) of F fingers onto tip ``targets``
+    (..., F, 3). Returns phalanx world rotations (..., F, 3, 3, 3) and the tips reached
+    (..., F, 3). The target's yaw and pitch seen from the base in the measurement frame are
+    capped; the rotation taking the flexed tip's direction onto the capped target direction is
+    applied at the base and carried down the chain."""
+    d = np.linalg.norm(targets - bases, axis=-1)
+    alpha = finger_flexion_from_distance(chains.lengths[:, 0], chains.lengths[:, 1],
+                                         chains.lengths[:, 2], d)
+    rots, tips = finger_tips_from_flexion(chains, metacarpals, bases, alpha)
+    frame = metacarpals @ chains.measure
+    to_local = np.swapaxes(frame, -1, -2)
+    want = tf.normalized(np.einsum("...ij,...j->...i", to_local, targets - bases))
+    have = tf.normalized(np.einsum("...ij,...j->...i", to_local, tips - bases))
+    yaw_t, pitch_t = yaw_pitch(want)
+    lim = chains.limits
+    yaw_t = np.clip(yaw_t * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
+    pitch_t = np.clip(pitch_t, lim[:, 2], lim[:, 3])
+    yaw_f, pitch_f = yaw_pitch(have)
+    turn = yaw_pitch_matrix(yaw_t, pitch_t) @ np.swapaxes(yaw_pitch_matrix(yaw_f, pitch_f),
+                                                          -1, -2)
+    world_turn = frame @ turn @ to_local
+    rots = world_turn[..., None, :, :] @ rots
+    tips = bases + np.einsum("...fk,...fki->...fi",
+                             np.broadcast_to(chains.lengths, (*d.shape, 3)), rots[..., :, 2])
+    return rots, tips
+
+
+def _rx(angle: Array) -> Array:
+    c, s = np.cos(angle), np.sin(angle)
+    zero = np.zeros_like(angle)
+    one = np.ones_like(angle)
+    return np.stack([np.stack([one, zero, zero], -1), np.stack([zero, c, -s], -1),
+                     np.stack([zero, s, c], -1)], -2)
+
+
+# -------------------------------------------------------------------------------- spine
+
+
+def arc_bend(chord: ArrayLike, length: ArrayLike, iterations: int = 40) -> Array:
+    """Total bend theta (...) in [0, 2 pi) of a uniform-curvature arc of ``length`` whose chord
+    is ``chord``: sin(theta/2) / (theta/2) = chord / length (0 when the chord reaches the whole
+    length or beyond). Bisection: monotonic, no derivative to vanish."""
+    ratio = np.clip(np.asarray(chord, dtype=np.float64) / np.asarray(length, dtype=np.float64),
+                    0.0, 1.0)
+    lo = np.zeros_like(ratio)
+    hi = np.full_like(ratio, 2.0 * np.pi)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        value = np.sinc(mid / (2.0 * np.pi))  # sin(mid/2) / (mid/2)
+        too_straight = value > ratio
+        lo = np.where(too_straight, mid, lo)
+        hi = np.where(too_straight, hi, mid)
+    return np.where(ratio >= 1.0, 0.0, 0.5 * (lo + hi))
+
+
+def spine_arc_joints(start: Array, chord_dir: Array, bend_dir: Array, theta: Array,
+                     lengths: Array) -> Array:
+    """Joint positions (..., N + 1, 3) of N vertebrae of ``lengths`` (..., N) laid on a
+    uniform-curvature arc from ``start`` (..., 3): the chord along unit ``chord_dir``, the
+    start tangent tilted by theta/2 toward unit ``bend_dir`` (orthogonal to the chord), total
+    bend ``theta`` (...)."""
+    total = np.sum(lengths, axis=-1)
+    s = np.concatenate([np.zeros((*lengths.shape[:-1], 1)), np.cumsum(lengths, axis=-1)],
+                       axis=-1)
+    th = np.asarray(theta)[..., None]
+    kappa = th / total[..., None]
+    straight = th < 1e-9
+    safe = np.where(straight, 1.0, kappa)
+    along = np.where(straight, s, (np.sin(th / 2) - np.sin(th / 2 - kappa * s)) / safe)
+    side = np.where(straight, 0.0, (np.cos(th / 2 - kappa * s) - np.cos(th / 2)) / safe)
+    return (start[..., None, :] + along[..., None] * chord_dir[..., None, :]
+            + side[..., None] * bend_dir[..., None, :])

@@ -1,0 +1,596 @@
+"""Reconstruction (Appendix D): tracker frames and a UserProfile -> the performer's BodyPose.
+
+Vectorised over F frames: the input is a :class:`TrackerArrays` (one frame from a live source,
+or a whole take) and the output a BodyPose with frames (F, B, 4, 4) and lengths (F, B).
+
+- Limbs: joints from the calibrated tracker-local offsets; the elbow/knee is the mean of its
+  estimates from the upper-bone tracker and (when worn) the forearm/shin tracker; the wrist and
+  ankle come from their own tracker only; bones are rescaled to join, keeping their +X.
+- Trunk: the sacrum follows the root tracker, its position and lateral direction averaged with
+  the hips seen by the thigh trackers; the spine is a uniform-curvature arc from the spine root
+  to the skull base (the HMD), solved twice with the sacrum turned about its hip axis in
+  between; lateral twist spread evenly hips -> shoulders -> head; clavicles join the clavicle
+  vertebra to the shoulders.
+- Fingers: tip targets from markers (held in the hand frame while lost), else from glove curls
+  through the per-finger calibration, else extended; flexion by Eq. 3 and realignment.
+
+Bad input never raises here: an invalid, missing or non-finite tracker pose is replaced by the
+last good one (or, before any, by the rest pose relative to the root tracker), a lost marker by
+its last position in the hand frame. :class:`HoldState` carries that memory between calls so
+that live frames and a whole take give the same poses.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import transforms as tf
+from .frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_BONES, TRACKER_ROLES, TrackerFrame
+from .humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
+from .ik import (
+    FINGER_FLEXION_CAP,
+    FINGER_LIMITS,
+    THUMB_LIMITS,
+    THUMB_TURN,
+    FingerChains,
+    arc_bend,
+    finger_tips_from_flexion,
+    signed_angle_about,
+    solve_fingers,
+    spine_arc_joints,
+)
+from .pose import BodyPose
+from .profiles import UserProfile
+from .take import Take
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+REQUIRED_ROLES: tuple[str, ...] = TRACKER_ROLES[:10]
+
+
+# ------------------------------------------------------------------------ tracker arrays
+
+
+@dataclass(frozen=True, eq=False)
+class TrackerArrays:
+    """F frames of tracking as arrays in :data:`TRACKER_ROLES`, :data:`FINGERTIP_MARKERS` and
+    :data:`FINGER_CHANNELS` order: ``times`` (F,), ``poses`` (F, R, 4, 4), ``pose_valid``
+    (F, R), ``markers`` (F, M, 3), ``marker_valid`` (F, M), ``curls`` (F, C) (NaN: none)."""
+
+    times: Array
+    poses: Array
+    pose_valid: BoolArray
+    markers: Array
+    marker_valid: BoolArray
+    curls: Array
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    @classmethod
+    def from_take(cls, take: Take) -> TrackerArrays:
+        f = len(take)
+        h = take.header
+        poses = np.broadcast_to(np.eye(4), (f, len(TRACKER_ROLES), 4, 4)).copy()
+        valid = np.zeros((f, len(TRACKER_ROLES)), dtype=bool)
+        for r, role in enumerate(TRACKER_ROLES):
+            if role in h.roles:
+                k = h.roles.index(role)
+                poses[:, r] = take.poses[:, k]
+                valid[:, r] = take.pose_valid[:, k]
+        markers = np.zeros((f, len(FINGERTIP_MARKERS), 3))
+        mvalid = np.zeros((f, len(FINGERTIP_MARKERS)), dtype=bool)
+        for m, name in enumerate(FINGERTIP_MARKERS):
+            if name in h.markers:
+                k = h.markers.index(name)
+                markers[:, m] = take.markers[:, k]
+                mvalid[:, m] = take.marker_valid[:, k]
+        curls = np.full((f, len(FINGER_CHANNELS)), np.nan)
+        for c, name in enumerate(FINGER_CHANNELS):
+            if name in h.curls:
+                curls[:, c] = take.curls[:, h.curls.index(name)]
+        return cls(take.times.astype(np.float64), poses, valid, markers, mvalid, curls)
+
+    @classmethod
+    def from_frames(cls, frames: Sequence[TrackerFrame]) -> TrackerArrays:
+        f = len(frames)
+        poses = np.broadcast_to(np.eye(4), (f, len(TRACKER_ROLES), 4, 4)).copy()
+        valid = np.zeros((f, len(TRACKER_ROLES)), dtype=bool)
+        markers = np.zeros((f, len(FINGERTIP_MARKERS), 3))
+        mvalid = np.zeros((f, len(FINGERTIP_MARKERS)), dtype=bool)
+        curls = np.full((f, len(FINGER_CHANNELS)), np.nan)
+        for i, frame in enumerate(frames):
+            for r, role in enumerate(TRACKER_ROLES):
+                pose = frame.poses.get(role)
+                if pose is not None:
+                    poses[i, r] = pose.matrix
+                    valid[i, r] = pose.valid
+            for m, name in enumerate(FINGERTIP_MARKERS):
+                marker = frame.markers.get(name)
+                if marker is not None:
+                    markers[i, m] = marker.position
+                    mvalid[i, m] = marker.valid
+            for c, name in enumerate(FINGER_CHANNELS):
+                if name in frame.curls:
+                    curls[i, c] = frame.curls[name]
+        return cls(np.array([fr.time for fr in frames], dtype=np.float64), poses, valid,
+                   markers, mvalid, curls)
+
+
+def usable_poses(poses: Array, valid: BoolArray) -> BoolArray:
+    """(F, R): valid and a proper rigid transform (finite, last row 0 0 0 1, orthonormal
+    rotation within 1e-3)."""
+    finite = np.all(np.isfinite(poses), axis=(-2, -1))
+    safe = np.where(finite[..., None, None], poses, np.eye(4))
+    bottom = np.all(np.abs(safe[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])) < 1e-9, axis=-1)
+    rot = safe[..., :3, :3]
+    gram = np.swapaxes(rot, -1, -2) @ rot
+    ortho = np.max(np.abs(gram - np.eye(3)), axis=(-2, -1)) < 1e-3
+    return valid & finite & bottom & ortho & (np.linalg.det(rot) > 0)
+
+
+# ------------------------------------------------------------------------------ holding
+
+
+@dataclass
+class HoldState:
+    """What the last frames left behind: the last good pose of each role (R, 4, 4), marker
+    positions in their hand's frame (M, 3), curl readings (C,) and whether each is known; the
+    roles and markers already reported lost (so each loss is logged once)."""
+
+    poses: Array
+    has_pose: BoolArray
+    markers_local: Array
+    has_marker: BoolArray
+    curls: Array
+    reported: set[str] = field(default_factory=set)
+
+    @classmethod
+    def empty(cls) -> HoldState:
+        return cls(np.broadcast_to(np.eye(4), (len(TRACKER_ROLES), 4, 4)).copy(),
+                   np.zeros(len(TRACKER_ROLES), dtype=bool),
+                   np.zeros((len(FINGERTIP_MARKERS), 3)),
+                   np.zeros(len(FINGERTIP_MARKERS), dtype=bool),
+                   np.full(len(FINGER_CHANNELS), np.nan))
+
+
+def _forward_fill(values: Array, good: BoolArray, initial: Array, has_initial: BoolArray
+                  ) -> tuple[Array, BoolArray]:
+    """Along axis 0 (frames): each bad entry takes the last good one before it, or ``initial``
+    (per channel) where ``has_initial``. Returns the filled values and whether each is known.
+    ``values`` (F, K, ...), ``good`` (F, K)."""
+    f = len(good)
+    index = np.where(good, np.arange(f)[:, None], -1)
+    index = np.maximum.accumulate(index, axis=0)
+    known = index >= 0
+    cols = np.arange(good.shape[1])[None, :]
+    filled = values[np.maximum(index, 0), cols]
+    init = np.broadcast_to(initial, filled.shape)
+    use_initial = ~known & has_initial[None, :]
+    shape = (*use_initial.shape, 1) * (values.ndim - 2)
+    filled = np.where(use_initial.reshape(shape), init, filled)
+    return filled, known | has_initial[None, :]
+
+
+def _report(state: HoldState, names: Sequence[str], good: BoolArray, what: str,
+            times: Array) -> None:
+    """Log each channel's loss once (and its return), not every frame."""
+    for k, name in enumerate(names):
+        column = good[:, k]
+        if name in state.reported:
+            if column.any():
+                first = int(np.argmax(column))
+                log.info("%s '%s' is back at t=%.3f s", what, name, times[first])
+                state.reported.discard(name)
+                if not column[first:].all():
+                    lost = first + int(np.argmin(column[first:]))
+                    log.warning("%s '%s' lost at t=%.3f s; holding its last pose", what, name,
+                                times[lost])
+                    state.reported.add(name)
+        elif not column.all():
+            lost = int(np.argmin(column))
+            log.warning("%s '%s' missing or invalid at t=%.3f s; holding its last pose", what,
+                        name, times[lost])
+            state.reported.add(name)
+
+
+# ------------------------------------------------------------------------------ the model
+
+
+@dataclass(frozen=True, eq=False)
+class UserRig:
+    """Everything reconstruction precomputes from a UserProfile (index arrays and offsets)."""
+
+    profile: UserProfile
+    topology: Topology
+    rest: Array
+    lengths: Array
+    rest_relative: Array
+    bone_in_tracker: Array
+    mounted: BoolArray
+    joint_in_tracker: dict[tuple[str, str], Array]
+    finger_chains: dict[str, FingerChains]
+    curl_open: Array
+    curl_span: Array
+    curl_fist: Array
+    has_curl: BoolArray
+
+    @classmethod
+    def build(cls, profile: UserProfile) -> UserRig:
+        topo = profile.body.topology
+        sk = profile.body.skeleton
+        missing = [r for r in REQUIRED_ROLES if profile.tracker(r) is None]
+        if missing:
+            raise ValueError(f"the user profile '{profile.name}' has no tracker mount for "
+                             f"{missing}; reconstruction needs every one of {list(REQUIRED_ROLES)}")
+        if not topo.fingers:
+            raise ValueError(f"the user profile '{profile.name}' has no fingers; a performer "
+                             "model is the full canonical humanoid")
+        bit = np.broadcast_to(np.eye(4), (len(TRACKER_ROLES), 4, 4)).copy()
+        mounted = np.zeros(len(TRACKER_ROLES), dtype=bool)
+        joints: dict[tuple[str, str], Array] = {}
+        for r, role in enumerate(TRACKER_ROLES):
+            mount = profile.tracker(role)
+            if mount is None:
+                continue
+            if mount.bone != TRACKER_BONES[role]:
+                raise ValueError(f"tracker '{role}' is mounted on '{mount.bone}'; expected "
+                                 f"'{TRACKER_BONES[role]}'")
+            mounted[r] = True
+            bit[r] = mount.bone_in_tracker
+            for name, position in mount.joints.items():
+                joints[(role, name)] = np.asarray(position, dtype=np.float64)
+        rest = sk.rest_frames
+        parents = np.array(topo.parent_indices)
+        rel = rest.copy()
+        rel[1:] = tf.rigid_inverse(rest[parents[1:]]) @ rest[1:]
+        chains = {s: _finger_chains(topo, rest, sk.lengths, s) for s in SIDES}
+        cal = {c.channel: c for c in profile.curls}
+        curl_open = np.array([cal[c].open_value if c in cal else 0.0 for c in FINGER_CHANNELS])
+        curl_fist = np.array([cal[c].fist_flexion if c in cal else 0.0
+                              for c in FINGER_CHANNELS])
+        span = np.array([cal[c].fist_value - cal[c].open_value if c in cal else 0.0
+                         for c in FINGER_CHANNELS])
+        return cls(profile, topo, rest, sk.lengths.copy(), rel, bit, mounted, joints, chains,
+                   curl_open, span, curl_fist,
+                   np.array([c in cal and cal[c].fist_value != cal[c].open_value
+                             for c in FINGER_CHANNELS]))
+
+    def index(self, bone: str) -> int:
+        return self.topology.bone_index[bone]
+
+    def role(self, role: str) -> int:
+        return TRACKER_ROLES.index(role)
+
+
+def _finger_chains(topo: Topology, rest: Array, lengths: Array, side: str) -> FingerChains:
+    index = topo.bone_index
+    rest_local = np.zeros((len(FINGERS), 3, 3, 3))
+    lens = np.zeros((len(FINGERS), 3))
+    measure = np.zeros((len(FINGERS), 3, 3))
+    yaw_sign = np.zeros(len(FINGERS))
+    limits = np.zeros((len(FINGERS), 4))
+    for f, finger in enumerate(FINGERS):
+        names = [finger_bone_name(finger, seg, side) for seg in ("metacarpal", "01", "02", "03")]
+        for k in range(3):
+            parent = rest[index[names[k]], :3, :3]
+            child = rest[index[names[k + 1]], :3, :3]
+            rest_local[f, k] = parent.T @ child
+            lens[f, k] = lengths[index[names[k + 1]]]
+        # +X of the hand bones is the character's right for both hands: toward the thumb on the
+        # right hand, away from it on the left.
+        yaw_sign[f] = 1.0 if side == "r" else -1.0
+        turn = THUMB_TURN * yaw_sign[f] if finger == "thumb" else 0.0
+        # Measured from the extended finger's own base frame (the metacarpal frame when the
+        # finger is aligned with it, as in the seed's model), so that the caps are about the
+        # extended pose whatever angle a rig's metacarpals make with its fingers.
+        measure[f] = rest_local[f, 0] @ tf.axis_angle_matrix(np.array([0.0, 0.0, 1.0]), turn)
+        lim = THUMB_LIMITS if finger == "thumb" else FINGER_LIMITS
+        limits[f] = (lim.yaw_min, lim.yaw_max, lim.pitch_min, lim.pitch_max)
+    return FingerChains(rest_local, lens, measure, yaw_sign, limits)
+
+
+def finger_chains_of(topology: Topology, rest: Array, lengths: Array, side: str
+                     ) -> FingerChains:
+    """The finger chains of one hand of any skeleton (rest frames (B, 4, 4), lengths (B,))."""
+    return _finger_chains(topology, rest, lengths, side)
+
+
+# ------------------------------------------------------------------------- reconstruction
+
+
+@dataclass(frozen=True, eq=False)
+class UserPose:
+    """A reconstructed performer: the pose (F frames) and what the solver reuses from it:
+    ``spine_chord`` and ``spine_bend`` (F, 3) unit directions, ``spine_theta`` (F,), the lateral
+    hints ``laterals`` (F, 3, 3) (pelvis, shoulders, head)."""
+
+    pose: BodyPose
+    spine_chord: Array
+    spine_bend: Array
+    spine_theta: Array
+    laterals: Array
+
+
+def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = None) -> UserPose:
+    """The performer's pose for every frame of ``data``; ``state`` (updated in place) carries
+    held poses between calls (a fresh one when None)."""
+    state = HoldState.empty() if state is None else state
+    f = len(data)
+    topo = rig.topology
+    usable = usable_poses(data.poses, data.pose_valid)
+    _report(state, [r for r, m in zip(TRACKER_ROLES, rig.mounted, strict=True) if m],
+            usable[:, rig.mounted], "tracker", data.times)
+    poses, known = _forward_fill(data.poses, usable, state.poses, state.has_pose)
+    poses = _fallback_from_rest(rig, poses, known)
+    last = np.flatnonzero(usable.any(axis=0))
+    if last.size:
+        lastgood = np.maximum.accumulate(np.where(usable, np.arange(f)[:, None], -1), axis=0)[-1]
+        for r in last:
+            state.poses[r] = data.poses[lastgood[r], r]
+            state.has_pose[r] = True
+
+    bone_from_tracker = poses @ rig.bone_in_tracker  # (F, R, 4, 4)
+
+    def tracker_bone(role: str) -> Array:
+        return bone_from_tracker[:, rig.role(role)]
+
+    def joint(role: str, name: str, fallback: Array) -> Array:
+        local = rig.joint_in_tracker.get((role, name))
+        if local is None:
+            return fallback
+        return tf.transform_points(poses[:, rig.role(role)], local)
+
+    b = len(topo.bones)
+    rot = np.zeros((f, b, 3, 3))
+    org = np.zeros((f, b, 3))
+    lengths = np.broadcast_to(rig.lengths, (f, b)).copy()
+
+    # --- pelvis: the root tracker averaged with the hips the thigh trackers see
+    root = tracker_bone("root")
+    rest_hip = {s: rig.rest_relative[rig.index(f"thigh_{s}"), :3, 3] for s in SIDES}
+    thigh_hips = {}
+    for s in SIDES:
+        thigh = tracker_bone(f"thigh_{s}")
+        thigh_hips[s] = joint(f"thigh_{s}", f"hip_{s}", thigh[:, :3, 3])
+    hip_mid = 0.5 * (thigh_hips["l"] + thigh_hips["r"])
+    root_mid = tf.transform_points(root, 0.5 * (rest_hip["l"] + rest_hip["r"]))
+    shift = 0.5 * (hip_mid - root_mid)
+    lateral = tf.normalized(root[:, :3, 0] + tf.normalized(thigh_hips["l"] - thigh_hips["r"]))
+    pelvis_rot = tf.rotation_from_axes_zx(root[:, :3, 2], lateral)
+    pelvis_org = root[:, :3, 3] + shift
+    head_frame = tracker_bone("hmd")
+    skull = joint("hmd", "skull_base", head_frame[:, :3, 3])
+
+    # --- spine: two passes of the arc, the sacrum turned about its hip axis in between
+    ip = rig.index("pelvis")
+    spine = [rig.index(n) for n in topo.spine_bone_names]
+    first_rest_dir = rig.rest_relative[spine[0], :3, 2]
+    spine_rest_lengths = rig.lengths[spine]
+    pelvis_len = rig.lengths[ip]
+    # first pass, then the sacrum turned about its hip axis onto the first vertebra
+    spine_root = pelvis_org + pelvis_len * pelvis_rot[:, :, 2]
+    hint = tf.rotate_vectors(pelvis_rot, first_rest_dir)
+    joints, _, _, _ = _arc(spine_root, skull, hint, -pelvis_rot[:, :, 1], spine_rest_lengths)
+    first = tf.normalized(joints[:, 1] - joints[:, 0])
+    turn = signed_angle_about(pelvis_rot[:, :, 0], hint, first)
+    pelvis_rot = tf.axis_angle_matrix(pelvis_rot[:, :, 0], turn) @ pelvis_rot
+    spine_root = pelvis_org + pelvis_len * pelvis_rot[:, :, 2]
+    hint = tf.rotate_vectors(pelvis_rot, first_rest_dir)
+    joints, chord_dir, bend_dir, theta = _arc(spine_root, skull, hint, -pelvis_rot[:, :, 1],
+                                              spine_rest_lengths)
+    rot[:, ip], org[:, ip] = pelvis_rot, pelvis_org
+
+    shoulders = {s: joint(f"upperarm_{s}", f"shoulder_{s}", tracker_bone(f"upperarm_{s}")[:, :3, 3])
+                 for s in SIDES}
+    laterals = np.stack([pelvis_rot[:, :, 0], tf.normalized(shoulders["l"] - shoulders["r"]),
+                         head_frame[:, :3, 0]], axis=1)
+    spine_rot, spine_len = spine_frames(joints, laterals, topo.clavicle_vertebra)
+    rot[:, spine], org[:, spine], lengths[:, spine] = spine_rot, joints[:, :-1], spine_len
+    ih = rig.index("head")
+    rot[:, ih], org[:, ih] = head_frame[:, :3, :3], skull
+
+    # --- clavicles, arms and hands
+    clav_vertebra = spine[topo.clavicle_vertebra - 1]
+    clav_root = joints[:, topo.clavicle_vertebra]
+    for s in SIDES:
+        ic = rig.index(f"clavicle_{s}")
+        x_hint = tf.rotate_vectors(rot[:, clav_vertebra],
+                                   rig.rest_relative[ic, :3, 0])
+        _place(rot, org, lengths, ic, clav_root, shoulders[s], x_hint)
+        upper = tracker_bone(f"upperarm_{s}")
+        hand = tracker_bone(f"hand_{s}")
+        wrist = joint(f"hand_{s}", f"wrist_{s}", hand[:, :3, 3])
+        iu, i_f = rig.index(f"upperarm_{s}"), rig.index(f"forearm_{s}")
+        elbow_est = [joint(f"upperarm_{s}", f"elbow_{s}",
+                           upper[:, :3, 3] + rig.lengths[iu] * upper[:, :3, 2])]
+        fore_x = None
+        if rig.mounted[rig.role(f"forearm_{s}")]:
+            fore = tracker_bone(f"forearm_{s}")
+            elbow_est.append(joint(f"forearm_{s}", f"elbow_{s}", fore[:, :3, 3]))
+            fore_x = fore[:, :3, 0]
+        elbow = np.mean(elbow_est, axis=0)
+        _place(rot, org, lengths, iu, shoulders[s], elbow, upper[:, :3, 0])
+        if fore_x is None:
+            # the hinge: the forearm's rest +X carried by the upper arm (no twist of its own)
+            fore_x = tf.rotate_vectors(rot[:, iu], rig.rest_relative[i_f, :3, 0])
+        _place(rot, org, lengths, i_f, elbow, wrist, fore_x)
+        ihand = rig.index(f"hand_{s}")
+        rot[:, ihand], org[:, ihand] = hand[:, :3, :3], wrist
+
+    # --- legs and feet
+    for s in SIDES:
+        it, ish, ift = rig.index(f"thigh_{s}"), rig.index(f"shin_{s}"), rig.index(f"foot_{s}")
+        hip = pelvis_org + tf.rotate_vectors(pelvis_rot, rest_hip[s])
+        thigh = tracker_bone(f"thigh_{s}")
+        foot = tracker_bone(f"foot_{s}")
+        ankle = joint(f"foot_{s}", f"ankle_{s}", foot[:, :3, 3])
+        knee_est = [joint(f"thigh_{s}", f"knee_{s}",
+                          thigh[:, :3, 3] + rig.lengths[it] * thigh[:, :3, 2])]
+        shin_x = None
+        if rig.mounted[rig.role(f"shin_{s}")]:
+            shin = tracker_bone(f"shin_{s}")
+            knee_est.append(joint(f"shin_{s}", f"knee_{s}", shin[:, :3, 3]))
+            shin_x = shin[:, :3, 0]
+        knee = np.mean(knee_est, axis=0)
+        _place(rot, org, lengths, it, hip, knee, thigh[:, :3, 0])
+        if shin_x is None:
+            shin_x = tf.rotate_vectors(rot[:, it], rig.rest_relative[ish, :3, 0])
+        _place(rot, org, lengths, ish, knee, ankle, shin_x)
+        rot[:, ift], org[:, ift] = foot[:, :3, :3], ankle
+
+    _fingers(rig, data, state, rot, org)
+    frames = tf.rigid_from_rotation_translation(rot, org)
+    return UserPose(BodyPose(topo, frames, lengths), chord_dir, bend_dir, theta, laterals)
+
+
+def _place(rot: Array, org: Array, lengths: Array, bone: int, head: Array, tail: Array,
+           x_hint: Array) -> None:
+    """Bone ``bone`` from ``head`` to ``tail`` (F, 3), +X from ``x_hint``, rescaled to join."""
+    axis = tail - head
+    length = np.linalg.norm(axis, axis=-1)
+    ok = length > 1e-9
+    # A zero-length bone (coincident joints) keeps its rest length along the hint's normal.
+    axis = np.where(ok[:, None], axis, np.cross(x_hint, np.array([0.0, 0.0, 1.0])) + 1e-9)
+    rot[:, bone] = tf.rotation_from_axes_zx(axis, x_hint)
+    org[:, bone] = head
+    lengths[:, bone] = np.where(ok, length, lengths[:, bone])
+
+
+def _arc(start: Array, end: Array, hint: Array, fallback: Array, lengths: Array
+         ) -> tuple[Array, Array, Array, Array]:
+    """The spine's joints (F, N + 1, 3) on a uniform-curvature arc from ``start`` to ``end``,
+    bent toward the side of the start tangent ``hint``, rescaled and turned about ``start`` so
+    that its last joint is exactly ``end``. Also the chord and bend directions and the bend."""
+    chord = end - start
+    dist = np.linalg.norm(chord, axis=-1)
+    u = tf.normalized(chord)
+    w = hint - np.sum(hint * u, axis=-1, keepdims=True) * u
+    weak = np.linalg.norm(w, axis=-1) < 1e-6
+    alt = fallback - np.sum(fallback * u, axis=-1, keepdims=True) * u
+    w = tf.normalized(np.where(weak[:, None], alt, w))
+    theta = arc_bend(dist, np.sum(lengths))
+    joints = spine_arc_joints(start, u, w, theta, np.broadcast_to(lengths, dist.shape
+                                                                  + lengths.shape))
+    reach = joints[:, -1] - start
+    scale = dist / np.maximum(np.linalg.norm(reach, axis=-1), 1e-12)
+    align = tf.rotation_between(reach, chord)
+    joints = start[:, None] + scale[:, None, None] * np.einsum(
+        "fij,fkj->fki", align, joints - start[:, None])
+    return joints, u, w, theta
+
+
+def spine_frames(joints: Array, laterals: Array, clavicle_vertebra: int
+                 ) -> tuple[Array, Array]:
+    """Vertebra rotations (F, N, 3, 3) and lengths (F, N) from the spine's joints
+    (F, N + 1, 3): +Z along each vertebra, +X from the lateral hints (F, 3, 3) (pelvis,
+    shoulders, head) spread evenly below and above the clavicle vertebra."""
+    n = joints.shape[1] - 1
+    k = np.arange(1, n + 1, dtype=np.float64)
+    c = float(clavicle_vertebra)
+    low = np.clip(k / c, 0.0, 1.0)
+    high = np.clip((k - c) / max(n - c, 1.0), 0.0, 1.0)
+    pelvis, shoulder, head = laterals[:, 0], laterals[:, 1], laterals[:, 2]
+    hint = np.where((k <= c)[None, :, None],
+                    (1 - low)[None, :, None] * pelvis[:, None] + low[None, :, None]
+                    * shoulder[:, None],
+                    (1 - high)[None, :, None] * shoulder[:, None] + high[None, :, None]
+                    * head[:, None])
+    axis = joints[:, 1:] - joints[:, :-1]
+    return tf.rotation_from_axes_zx(axis, hint), np.linalg.norm(axis, axis=-1)
+
+
+def _fallback_from_rest(rig: UserRig, poses: Array, known: BoolArray) -> Array:
+    """Roles never seen yet: placed by the rest pose relative to the root tracker (or the rest
+    pose itself where the root was never seen either), so the body holds its shape."""
+    if known.all():
+        return poses
+    root = rig.role("root")
+    out = poses.copy()
+    rest_root_bone = rig.rest[rig.index("pelvis")]
+    # world-from-tracker of the root as its rest placement would have it
+    rest_root_tracker = rest_root_bone @ tf.rigid_inverse(rig.bone_in_tracker[root])
+    root_tracker = np.where(known[:, root, None, None], poses[:, root], rest_root_tracker)
+    move = root_tracker @ tf.rigid_inverse(rest_root_tracker)
+    for r, role in enumerate(TRACKER_ROLES):
+        missing = ~known[:, r]
+        if not missing.any():
+            continue
+        rest_bone = rig.rest[rig.index(TRACKER_BONES[role])]
+        rest_tracker = rest_bone @ tf.rigid_inverse(rig.bone_in_tracker[r])
+        out[missing, r] = move[missing] @ rest_tracker
+    return out
+
+
+# -------------------------------------------------------------------------------- fingers
+
+
+def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
+             org: Array) -> None:
+    """Metacarpals rigid in the hand; phalanges from markers, curls or held, by Eq. 3."""
+    topo = rig.topology
+    f = len(data)
+    for side_index, s in enumerate(SIDES):
+        ihand = rig.index(f"hand_{s}")
+        hand_rot, wrist = rot[:, ihand], org[:, ihand]
+        meta = np.array([rig.index(finger_bone_name(x, "metacarpal", s)) for x in FINGERS])
+        meta_rot = hand_rot[:, None] @ rig.rest_relative[meta, :3, :3]
+        meta_org = wrist[:, None] + np.einsum("fij,kj->fki", hand_rot,
+                                              rig.rest_relative[meta][:, :3, 3])
+        rot[:, meta], org[:, meta] = meta_rot, meta_org
+        bases = meta_org + rig.lengths[meta][None, :, None] * meta_rot[..., 2]
+        chains = rig.finger_chains[s]
+        # extended tips, then curls where the glove gives them, then markers where seen
+        cols = np.arange(5) + 5 * side_index
+        readings = data.curls[:, cols]
+        curl_ok = np.isfinite(readings) & rig.has_curl[cols]
+        held_curls, curl_known = _forward_fill(readings, curl_ok, state.curls[cols],
+                                               np.isfinite(state.curls[cols]))
+        span = np.where(rig.curl_span[cols] != 0, rig.curl_span[cols], 1.0)
+        t = np.clip((held_curls - rig.curl_open[cols]) / span, 0.0, 1.0)
+        flex = np.where(curl_known, t * rig.curl_fist[cols], 0.0)
+        flex = np.minimum(np.nan_to_num(flex), FINGER_FLEXION_CAP)
+        _, curl_tips = finger_tips_from_flexion(chains, meta_rot, bases, flex, flex)
+        if curl_ok.any():
+            idx = np.maximum.accumulate(np.where(curl_ok, np.arange(f)[:, None], -1), axis=0)
+            for k, c in enumerate(cols):
+                if idx[-1, k] >= 0:
+                    state.curls[c] = readings[idx[-1, k], k]
+        hand_frame = tf.rigid_from_rotation_translation(hand_rot, wrist)
+        inv = tf.rigid_inverse(hand_frame)
+        mcols = np.arange(5) + 5 * side_index
+        world = data.markers[:, mcols]
+        seen = data.marker_valid[:, mcols] & np.all(np.isfinite(world), axis=-1)
+        local = tf.transform_points(inv[:, None], np.where(seen[..., None], world, 0.0))
+        held, marker_known = _forward_fill(local, seen, state.markers_local[mcols],
+                                           state.has_marker[mcols])
+        if seen.any():
+            idx = np.maximum.accumulate(np.where(seen, np.arange(f)[:, None], -1), axis=0)
+            for k, m in enumerate(mcols):
+                if idx[-1, k] >= 0:
+                    state.markers_local[m] = local[idx[-1, k], k]
+                    state.has_marker[m] = True
+        marker_tips = tf.transform_points(hand_frame[:, None], held)
+        tips = np.where(marker_known[..., None], marker_tips, curl_tips)
+        phalanx_rot, _ = solve_fingers(chains, meta_rot, bases, tips)
+        for k, finger in enumerate(FINGERS):
+            ids = [rig.index(finger_bone_name(finger, seg, s)) for seg in ("01", "02", "03")]
+            rot[:, ids] = phalanx_rot[:, k]
+            org[:, ids[0]] = bases[:, k]
+            org[:, ids[1]] = bases[:, k] + rig.lengths[ids[0]] * phalanx_rot[:, k, 0, :, 2]
+            org[:, ids[2]] = org[:, ids[1]] + rig.lengths[ids[1]] * phalanx_rot[:, k, 1, :, 2]
+    del topo
+
+
+def kind_indices(topology: Topology, *kinds: BoneKind) -> NDArray[np.int64]:
+    """Indices of the bones of ``kinds``."""
+    return np.array([i for i, b in enumerate(topology.bones) if b.kind in kinds],
+                    dtype=np.int64)

@@ -1,0 +1,404 @@
+"""RetargetSolver: tracker frames in, an avatar pose out, self-contacts kept.
+
+``RetargetSolver(user, avatar).step(frame)`` for live use and ``.solve(take)`` for whole takes
+run the same vectorised functions (a live frame is a batch of one), so both give the same poses.
+Per batch of frames (DESIGN section 2):
+
+1. reconstruct the performer (``reconstruction``);
+2. encode the targets on the performer's surface elements (``egocentric``);
+3. the avatar's raw pose: the performer's bone orientations on the avatar skeleton, its sacrum
+   at the performer's scaled by the ratio of standing sacrum heights, its spine the same arc;
+4. decode the targets on the avatar's raw pose (Eq. 1, with tau'/tau);
+5. avatar IK: hands and feet from their three targets (rigid fit), two-bone IK of the four
+   limbs with the swivel blend, fingers by Eq. 3 and realignment; the trunk stays raw;
+6. local rotations (w, x, y, z) of every avatar bone relative to its rest, and the root location.
+
+Nothing here raises mid-take for bad input: missing or invalid trackers are held (with a
+warning), and a frame whose result is not finite is replaced by the last good one (warning).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import transforms as tf
+from .body_model import BodyModel
+from .egocentric import EgocentricMap, Encoding, decode, encode_posed
+from .frame import TrackerFrame
+from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
+from .ik import FingerChains, rigid_fit, solve_fingers, solve_two_bone, spine_arc_joints
+from .pose import BodyPose, _depth_levels, local_from_world
+from .profiles import AvatarProfile, UserProfile
+from .reconstruction import (
+    HoldState,
+    TrackerArrays,
+    UserPose,
+    UserRig,
+    finger_chains_of,
+    reconstruct,
+    spine_frames,
+)
+from .take import Take
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+DEFAULT_CHUNK = 256
+"""Frames per vectorised batch in :meth:`RetargetSolver.solve` (bounds memory)."""
+
+
+@dataclass(frozen=True, eq=False)
+class AvatarFrames:
+    """Retargeted poses for F frames: ``local_quats`` (F, B, 4) (w, x, y, z) rest-relative,
+    ``root`` (F, 3) the root bone's head in the world, ``times`` (F,), and ``bone_names`` (B,)
+    the avatar's canonical bones in that order. ``held`` (F,) marks frames replaced by the last
+    good one because their result was not finite."""
+
+    bone_names: tuple[str, ...]
+    times: Array
+    local_quats: Array
+    root: Array
+    held: NDArray[np.bool_]
+
+
+@dataclass(frozen=True, eq=False)
+class SolveDetail:
+    """What a batch solve computed on the way, for quality reports (F frames): the performer's
+    pose, its target points (F, P, 3) and encoding, the avatar's raw (baseline) and final
+    poses, and the decoded targets (F, P, 3)."""
+
+    user: BodyPose
+    user_targets: Array
+    encoding: Encoding
+    raw: BodyPose
+    avatar: BodyPose
+    decoded: Array
+
+
+@dataclass
+class _LiveState:
+    hold: HoldState = field(default_factory=HoldState.empty)
+    last_quats: Array | None = None
+    last_root: Array | None = None
+    warned_nan: bool = False
+
+
+class RetargetSolver:
+    """Retargets one performer (``user``) onto one avatar (``avatar``, an AvatarProfile or a
+    bare BodyModel with its standing ``avatar_sacrum_height``)."""
+
+    def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
+                 avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK) -> None:
+        if isinstance(avatar, AvatarProfile):
+            body = avatar.body
+            height = avatar.sacrum_height if avatar_sacrum_height is None else \
+                avatar_sacrum_height
+        else:
+            body = avatar
+            if avatar_sacrum_height is None:
+                raise ValueError("a bare avatar BodyModel needs avatar_sacrum_height (metres)")
+            height = avatar_sacrum_height
+        if not (np.isfinite(height) and height > 0):
+            raise ValueError(f"avatar sacrum height must be a positive number of metres, got "
+                             f"{height}")
+        self.user = user
+        self.avatar_body = body
+        self.rig = UserRig.build(user)
+        self.ego = EgocentricMap.build(user.body, body)
+        if self.ego.missing:
+            log.warning("surface elements %s are on only one of the bodies; they are left out "
+                        "of the egocentric coordinates", list(self.ego.missing))
+        for part in (*user.body.missing, *body.missing):
+            log.warning("'%s' was not calibrated (%s); it is held, not retargeted", part.name,
+                        part.reason)
+        self.scale = float(height) / float(user.sacrum_height)
+        self.chunk = int(chunk)
+        self._avatar = _AvatarRig.build(body, self.ego, user.body.topology)
+        self._live = _LiveState()
+        self._user_joint_index = {j: k for k, j in enumerate(user.body.topology.joint_names)}
+
+    # ------------------------------------------------------------------------------ API
+
+    @property
+    def bone_names(self) -> tuple[str, ...]:
+        return self.avatar_body.topology.bone_names
+
+    def reset(self) -> None:
+        """Forget held trackers and poses (a new take or a new live session)."""
+        self._live = _LiveState()
+
+    def step(self, frame: TrackerFrame) -> tuple[Array, Array]:
+        """One live frame -> local rotations (B, 4) (w, x, y, z) and root location (3,)."""
+        result = self._solve_arrays(TrackerArrays.from_frames([frame]), self._live)
+        return result.local_quats[0], result.root[0]
+
+    def solve(self, take: Take | TrackerArrays,
+              progress: Callable[[int, int], None] | None = None) -> AvatarFrames:
+        """Every frame of ``take``, vectorised in chunks; ``progress(done, total)`` is called
+        after each chunk. Starts from a fresh hold state (as :meth:`reset` does)."""
+        return self.solve_with_detail(take, progress, detail=False)[0]
+
+    def solve_with_detail(self, take: Take | TrackerArrays,
+                          progress: Callable[[int, int], None] | None = None,
+                          detail: bool = True) -> tuple[AvatarFrames, list[SolveDetail]]:
+        """:meth:`solve`, also returning the per-chunk :class:`SolveDetail` when ``detail``."""
+        data = take if isinstance(take, TrackerArrays) else TrackerArrays.from_take(take)
+        state = _LiveState()
+        parts: list[AvatarFrames] = []
+        details: list[SolveDetail] = []
+        total = len(data)
+        for start in range(0, total, self.chunk):
+            piece = _slice(data, start, min(total, start + self.chunk))
+            out = self._solve_arrays(piece, state, details if detail else None)
+            parts.append(out)
+            if progress is not None:
+                progress(start + len(piece), total)
+        if not parts:
+            b = len(self.bone_names)
+            return AvatarFrames(self.bone_names, np.zeros(0), np.zeros((0, b, 4)),
+                                np.zeros((0, 3)), np.zeros(0, dtype=bool)), details
+        return AvatarFrames(self.bone_names, np.concatenate([p.times for p in parts]),
+                            np.concatenate([p.local_quats for p in parts]),
+                            np.concatenate([p.root for p in parts]),
+                            np.concatenate([p.held for p in parts])), details
+
+    # -------------------------------------------------------------------------- the work
+
+    def _solve_arrays(self, data: TrackerArrays, state: _LiveState,
+                      details: list[SolveDetail] | None = None) -> AvatarFrames:
+        user = reconstruct(self.rig, data, state.hold)
+        ego = self.ego
+        user_pose = user.pose
+        user_targets = ego.source_targets.positions(user_pose)
+        user_joints = user_pose.joint_positions()
+        posed = ego.source_elements.at_pose(user_pose)
+        encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains)
+        raw = self._raw_pose(user)
+        decoded = decode(ego, encoding, raw)
+        avatar = self._ik(user_pose, user_joints, raw, decoded)
+        quats, root = local_from_world(self.avatar_body.skeleton, avatar)
+        held = _hold_non_finite(quats, root, state, data.times)
+        if details is not None:
+            details.append(SolveDetail(user_pose, user_targets, encoding, raw, avatar, decoded))
+        return AvatarFrames(self.bone_names, data.times, quats, root, held)
+
+    def _raw_pose(self, user: UserPose) -> BodyPose:
+        """The performer's world bone orientations on the avatar skeleton (F frames)."""
+        av = self._avatar
+        u = user.pose
+        f = u.frames.shape[0]
+        rot = np.empty((f, av.bone_count, 3, 3))
+        rot[:, av.copied] = u.frames[:, av.copied_from, :3, :3]
+        root = u.frames[:, av.user_pelvis, :3, 3] * self.scale
+        # the spine: the same arc (bend, chord and bend directions) with the avatar's vertebrae
+        pelvis_rot = rot[:, av.pelvis]
+        spine_root = root + av.pelvis_length * pelvis_rot[:, :, 2]
+        joints = spine_arc_joints(spine_root, user.spine_chord, user.spine_bend,
+                                  user.spine_theta,
+                                  np.broadcast_to(av.spine_lengths, (f, len(av.spine))))
+        spine_rot, _ = spine_frames(joints, user.laterals, av.topology.clavicle_vertebra)
+        rot[:, av.spine] = spine_rot
+        return av.forward(rot, root)
+
+    def _ik(self, user: BodyPose, user_joints: Array, raw: BodyPose, decoded: Array) -> BodyPose:
+        av = self._avatar
+        rot = raw.frames[..., :3, :3].copy()
+        jidx = self._user_joint_index
+        for s in SIDES:
+            for limb in av.limbs[s]:
+                world = decoded[:, limb.frame_targets]
+                frame_rot, frame_org = rigid_fit(np.broadcast_to(limb.frame_local, world.shape),
+                                                 world)
+                root = raw.frames[:, limb.upper, :3, 3]
+                reference = (user_joints[:, jidx[limb.user_middle]]
+                             - user_joints[:, jidx[limb.user_root]])
+                sol = solve_two_bone(root, rot[:, limb.upper], av.lengths[limb.upper],
+                                     av.lengths[limb.lower], frame_org,
+                                     decoded[:, limb.pole_target], reference)
+                rot[:, limb.upper], rot[:, limb.lower] = sol.upper, sol.lower
+                previous = rot[:, limb.effector].copy()
+                rot[:, limb.effector] = frame_rot
+                if limb.children.size:
+                    # metacarpals keep their orientation relative to the hand
+                    turn = frame_rot @ np.swapaxes(previous, -1, -2)
+                    rot[:, limb.children] = turn[:, None] @ rot[:, limb.children]
+            if av.fingers is not None:
+                fingers = av.fingers[s]
+                pose = av.forward(rot, raw.frames[:, 0, :3, 3])
+                meta_rot = rot[:, fingers.metacarpals]
+                bases = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
+                phal, _ = solve_fingers(fingers.chains, meta_rot, bases,
+                                        decoded[:, fingers.tip_targets])
+                rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
+        return av.forward(rot, raw.frames[:, 0, :3, 3])
+
+
+# ------------------------------------------------------------------------------ the avatar
+
+
+@dataclass(frozen=True, eq=False)
+class _Limb:
+    upper: int
+    lower: int
+    effector: int
+    children: NDArray[np.int64]
+    frame_targets: NDArray[np.int64]
+    frame_local: Array
+    pole_target: int
+    user_root: str
+    user_middle: str
+
+
+@dataclass(frozen=True, eq=False)
+class _Fingers:
+    metacarpals: NDArray[np.int64]
+    phalanges: NDArray[np.int64]
+    tip_targets: NDArray[np.int64]
+    chains: FingerChains
+
+
+@dataclass(frozen=True, eq=False)
+class _AvatarRig:
+    topology: Topology
+    bone_count: int
+    rest_offsets: Array
+    rest_rot: Array
+    lengths: Array
+    copied: NDArray[np.int64]
+    copied_from: NDArray[np.int64]
+    user_pelvis: int
+    pelvis: int
+    pelvis_length: float
+    spine: NDArray[np.int64]
+    spine_lengths: Array
+    limbs: dict[str, tuple[_Limb, ...]]
+    fingers: dict[str, _Fingers] | None
+
+    @classmethod
+    def build(cls, body: BodyModel, ego: EgocentricMap, user_topology: Topology) -> _AvatarRig:
+        topo = body.topology
+        sk = body.skeleton
+        user_topo_index = user_topology.bone_index
+        parents = np.array(topo.parent_indices)
+        rest = sk.rest_frames
+        rel = rest.copy()
+        rel[1:] = tf.rigid_inverse(rest[parents[1:]]) @ rest[1:]
+        spine = np.array([topo.bone_index[n] for n in topo.spine_bone_names], dtype=np.int64)
+        copied = [i for i, b in enumerate(topo.bones) if i not in set(spine.tolist())]
+        missing = [topo.bones[i].name for i in copied if topo.bones[i].name not in
+                   user_topo_index]
+        if missing:
+            raise ValueError(f"the avatar has bones {missing} that the performer model lacks")
+        names = [t.name for t in ego.targets]
+        index = topo.bone_index
+
+        def target(name: str) -> int:
+            return names.index(name)
+
+        limbs = {}
+        for s in SIDES:
+            arm_children = np.array([index[finger_bone_name(f, "metacarpal", s)]
+                                     for f in FINGERS] if topo.fingers else [], dtype=np.int64)
+            hand_len = sk.lengths[index[f"hand_{s}"]]
+            foot_len = sk.lengths[index[f"foot_{s}"]]
+            hand_targets = [target(f"wrist_{s}"), target(f"hand_end_{s}"),
+                            target(f"hand_side_{s}")]
+            foot_targets = [target(f"ankle_{s}"), target(f"toe_{s}"), target(f"foot_side_{s}")]
+
+            def local(targets: list[int], length: float) -> Array:
+                return np.array([[ego.targets[t].across * length, 0.0,
+                                  ego.targets[t].along * length] for t in targets])
+
+            limbs[s] = (
+                _Limb(index[f"upperarm_{s}"], index[f"forearm_{s}"], index[f"hand_{s}"],
+                      arm_children, np.array(hand_targets), local(hand_targets, hand_len),
+                      target(f"elbow_{s}"), f"shoulder_{s}", f"elbow_{s}"),
+                _Limb(index[f"thigh_{s}"], index[f"shin_{s}"], index[f"foot_{s}"],
+                      np.zeros(0, dtype=np.int64), np.array(foot_targets),
+                      local(foot_targets, foot_len), target(f"knee_{s}"), f"hip_{s}",
+                      f"knee_{s}"),
+            )
+        fingers = None
+        if topo.fingers and all(f"{f}_tip_{s}" in names for f in FINGERS for s in SIDES):
+            fingers = {}
+            for s in SIDES:
+                fingers[s] = _Fingers(
+                    np.array([index[finger_bone_name(f, "metacarpal", s)] for f in FINGERS]),
+                    np.array([[index[finger_bone_name(f, seg, s)] for seg in ("01", "02", "03")]
+                              for f in FINGERS]),
+                    np.array([target(f"{f}_tip_{s}") for f in FINGERS]),
+                    finger_chains_of(topo, rest, sk.lengths, s))
+        return cls(
+            topology=topo, bone_count=len(topo.bones), rest_offsets=rel[:, :3, 3].copy(),
+            rest_rot=rel[:, :3, :3].copy(), lengths=sk.lengths.copy(),
+            copied=np.array(copied, dtype=np.int64),
+            copied_from=np.array([user_topo_index[topo.bones[i].name] for i in copied],
+                                 dtype=np.int64),
+            user_pelvis=user_topo_index["pelvis"], pelvis=index["pelvis"],
+            pelvis_length=float(sk.lengths[index["pelvis"]]), spine=spine,
+            spine_lengths=sk.lengths[spine].copy(), limbs=limbs, fingers=fingers)
+
+    def forward(self, rot: Array, root: Array) -> BodyPose:
+        """World frames (F, B, 4, 4) from world rotations (F, B, 3, 3) and the root's head
+        (F, 3): each bone's head at its rest offset in its parent's frame."""
+        f = rot.shape[0]
+        org = np.empty((f, self.bone_count, 3))
+        org[:, 0] = root
+        for idx, parent in _depth_levels(self.topology):
+            org[:, idx] = org[:, parent] + np.einsum("fbij,bj->fbi", rot[:, parent],
+                                                     self.rest_offsets[idx])
+        frames = tf.rigid_from_rotation_translation(rot, org)
+        return BodyPose(self.topology, frames, np.broadcast_to(self.lengths,
+                                                               (f, self.bone_count)))
+
+
+# -------------------------------------------------------------------------------- helpers
+
+
+def _slice(data: TrackerArrays, start: int, stop: int) -> TrackerArrays:
+    return TrackerArrays(data.times[start:stop], data.poses[start:stop],
+                         data.pose_valid[start:stop], data.markers[start:stop],
+                         data.marker_valid[start:stop], data.curls[start:stop])
+
+
+def _hold_non_finite(quats: Array, root: Array, state: _LiveState, times: Array
+                     ) -> NDArray[np.bool_]:
+    """Replace frames with any non-finite value by the last good frame (in place); returns
+    which frames were replaced."""
+    bad = ~(np.all(np.isfinite(quats), axis=(-2, -1)) & np.all(np.isfinite(root), axis=-1))
+    if not bad.any():
+        if len(bad):
+            state.last_quats = quats[-1].copy()
+            state.last_root = root[-1].copy()
+        return bad
+    for k in range(len(bad)):
+        if bad[k]:
+            if not state.warned_nan:
+                log.warning("the retargeted pose at t=%.3f s is not finite; holding the last "
+                            "good pose", times[k])
+                state.warned_nan = True
+            if state.last_quats is None:
+                quats[k] = np.array([1.0, 0.0, 0.0, 0.0])
+                root[k] = 0.0
+            else:
+                quats[k] = state.last_quats
+                root[k] = state.last_root
+        else:
+            state.last_quats = quats[k].copy()
+            state.last_root = root[k].copy()
+    return bad
+
+
+def timed_solve(solver: RetargetSolver, take: Take | TrackerArrays) -> tuple[AvatarFrames,
+                                                                             float]:
+    """``solver.solve(take)`` and its wall time in seconds."""
+    t0 = time.perf_counter()
+    out = solver.solve(take)
+    return out, time.perf_counter() - t0

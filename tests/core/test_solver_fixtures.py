@@ -1,0 +1,82 @@
+"""Fixtures for the reconstruction and solver tests: a performer with tracker mounts built from
+the test body, tracker frames made from a known true pose, and a few avatars.
+
+The trackers sit at known random offsets on their bones, so a true pose gives exact tracker
+frames and a profile whose mounts are exact (as the simulation's true profile is).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from selfcontact_retarget.core import transforms as tf
+from selfcontact_retarget.core.body_model import BodyModel
+from selfcontact_retarget.core.frame import (
+    FINGERTIP_MARKERS,
+    MOUNT_JOINTS,
+    STANDARD_ROLES,
+    TRACKER_BONES,
+    TRACKER_ROLES,
+)
+from selfcontact_retarget.core.humanoid import Topology
+from selfcontact_retarget.core.pose import BodyPose
+from selfcontact_retarget.core.profiles import AvatarProfile, RigBinding, TrackerMount, UserProfile
+from selfcontact_retarget.core.reconstruction import TrackerArrays
+from tests.core.bodies import standing_body
+
+
+def tracker_offsets(rng: np.random.Generator, roles=STANDARD_ROLES) -> dict[str, np.ndarray]:
+    """tracker-in-bone rigid offsets (4, 4): a few centimetres off the bone, turned."""
+    out = {}
+    for role in roles:
+        rot = tf.axis_angle_matrix(rng.normal(size=3), rng.uniform(0, np.pi))
+        out[role] = tf.rigid_from_rotation_translation(rot, rng.normal(scale=0.04, size=3))
+    return out
+
+
+def performer(rng: np.random.Generator, height: float = 1.75,
+              roles=STANDARD_ROLES) -> tuple[UserProfile, dict[str, np.ndarray]]:
+    """A user profile on the test body with exact mounts, and the mounts' offsets."""
+    body = standing_body(height=height)
+    offsets = tracker_offsets(rng, roles)
+    rest_joints = body.skeleton.joint_positions()
+    mounts = []
+    for role in roles:
+        bone = TRACKER_BONES[role]
+        tracker_world = body.skeleton.frame(bone) @ offsets[role]
+        inv = tf.rigid_inverse(tracker_world)
+        joints = {j: tf.transform_points(inv, rest_joints[j]) for j in MOUNT_JOINTS[role]}
+        mounts.append(TrackerMount(role, bone, tf.rigid_inverse(offsets[role]), joints))
+    sacrum = float(body.skeleton.frame("pelvis")[2, 3])
+    return UserProfile(body, tuple(mounts), sacrum_height=sacrum), offsets
+
+
+def avatar(height: float, vertebrae: int = 12, clavicle: int = 5) -> AvatarProfile:
+    body = standing_body(Topology(vertebrae=vertebrae, clavicle_vertebra=clavicle), height)
+    return avatar_profile(body)
+
+
+def avatar_profile(body: BodyModel) -> AvatarProfile:
+    sacrum = float(body.skeleton.frame("pelvis")[2, 3])
+    rig = RigBinding("armature", "simulated", {b: b for b in body.topology.bone_names})
+    return AvatarProfile(body, rig, sacrum_height=sacrum)
+
+
+def tracker_arrays(pose: BodyPose, offsets: dict[str, np.ndarray], times=None,
+                   markers: bool = True) -> TrackerArrays:
+    """Exact tracker frames (and fingertip markers) of a batch pose (F, ...)."""
+    f = pose.frames.shape[0]
+    poses = np.broadcast_to(np.eye(4), (f, len(TRACKER_ROLES), 4, 4)).copy()
+    valid = np.zeros((f, len(TRACKER_ROLES)), dtype=bool)
+    for role, offset in offsets.items():
+        r = TRACKER_ROLES.index(role)
+        poses[:, r] = pose.bone_frame(TRACKER_BONES[role]) @ offset
+        valid[:, r] = True
+    tips = np.zeros((f, len(FINGERTIP_MARKERS), 3))
+    if markers:
+        for m, name in enumerate(FINGERTIP_MARKERS):
+            tips[:, m] = pose.joint(name)
+    mvalid = np.full((f, len(FINGERTIP_MARKERS)), markers)
+    times = np.arange(f) / 90.0 if times is None else times
+    return TrackerArrays(np.asarray(times, dtype=np.float64), poses, valid, tips, mvalid,
+                         np.full((f, 10), np.nan))
