@@ -1,0 +1,210 @@
+"""IK: Eq. 3's root and limits, Eq. 5-8, two-bone solutions, fingers, rigid fits, the arc."""
+
+import numpy as np
+import pytest
+
+from selfcontact_retarget.core import transforms as tf
+from selfcontact_retarget.core.ik import (
+    FINGER_FLEXION_CAP,
+    FingerChains,
+    arc_bend,
+    finger_eq3_roots,
+    finger_flexion_from_distance,
+    finger_tips_from_flexion,
+    rigid_fit,
+    signed_angle_about,
+    solve_fingers,
+    solve_two_bone,
+    spine_arc_joints,
+    swivel_blend,
+    two_bone_flexion,
+)
+
+RNG = np.random.default_rng(5)
+
+
+def planar_tip_distance(l1: float, l2: float, l3: float, alpha: float) -> float:
+    """Base-to-tip distance of a planar finger with both distal joints flexed by alpha."""
+    p = np.array([l1, 0.0])
+    p = p + l2 * np.array([np.cos(alpha), np.sin(alpha)])
+    p = p + l3 * np.array([np.cos(2 * alpha), np.sin(2 * alpha)])
+    return float(np.linalg.norm(p))
+
+
+def test_eq3_extended_finger_is_the_smaller_root_at_minus_one_and_gives_zero() -> None:
+    for _ in range(20):
+        l1, l2, l3 = RNG.uniform(0.01, 0.05, size=3)
+        small, large = finger_eq3_roots(l1, l2, l3, l1 + l2 + l3)
+        assert small == pytest.approx(-1.0, abs=1e-12)
+        assert large > 1.0
+        assert finger_flexion_from_distance(l1, l2, l3, l1 + l2 + l3) == 0.0
+        # over-stretched (a marker beyond reach): still no flexion, never NaN
+        assert finger_flexion_from_distance(l1, l2, l3, 1.5 * (l1 + l2 + l3)) == 0.0
+
+
+def test_eq3_recovers_the_flexion_that_made_the_distance() -> None:
+    for _ in range(50):
+        l1, l2, l3 = RNG.uniform(0.01, 0.05, size=3)
+        alpha = RNG.uniform(0.05, np.radians(85))
+        d = planar_tip_distance(l1, l2, l3, alpha)
+        small, large = finger_eq3_roots(l1, l2, l3, d)
+        # the smaller root is the cosine of the interior angle (the one Eq. 3 takes)
+        assert small == pytest.approx(np.cos(np.pi - alpha), abs=1e-9)
+        # The larger root is above 1 at extension (test above) and whenever
+        # l2 (l1 + l3) > 2 l1 l3; for other proportions a strongly flexed finger can have it
+        # in [-1, 1] too, and it is then the wrong one: the smaller root is the choice.
+        if l2 * (l1 + l3) > 2 * l1 * l3:
+            assert large > 1.0
+        else:
+            assert large >= l2 * (l1 + l3) / (2 * l1 * l3) - 1e-12
+        assert finger_flexion_from_distance(l1, l2, l3, d) == pytest.approx(alpha, abs=1e-9)
+
+
+def test_eq3_caps_at_ninety_degrees_and_survives_a_zero_distance() -> None:
+    l1, l2, l3 = 0.04, 0.025, 0.02
+    d = planar_tip_distance(l1, l2, l3, np.radians(120))
+    assert finger_flexion_from_distance(l1, l2, l3, d) == pytest.approx(FINGER_FLEXION_CAP)
+    out = finger_flexion_from_distance(l1, l2, l3, np.array([0.0, 1e-9]))
+    assert np.all(np.isfinite(out)) and np.all(out <= FINGER_FLEXION_CAP)
+
+
+def test_eq5_and_eq6_limits() -> None:
+    l1, l2 = 0.3, 0.25
+    assert two_bone_flexion(l1, l2, l1 + l2) == 0.0
+    assert two_bone_flexion(l1, l2, 2.0) == 0.0  # out of reach: straight, no NaN
+    assert two_bone_flexion(l1, l2, abs(l1 - l2)) == pytest.approx(np.pi)
+    assert two_bone_flexion(l1, l2, 0.0) == pytest.approx(np.pi)  # folded
+    # in between: the law of cosines with the whole numerator over 2 l1 l2
+    alpha = 1.1
+    d = np.sqrt(l1**2 + l2**2 - 2 * l1 * l2 * np.cos(np.pi - alpha))
+    assert two_bone_flexion(l1, l2, d) == pytest.approx(alpha, abs=1e-12)
+
+
+def test_eq7_swivel_blend() -> None:
+    np.testing.assert_allclose(swivel_blend([0.0, 0.05, 0.1, 0.15, 0.3]),
+                               [0.0, 0.0, 0.5, 1.0, 1.0])
+
+
+def arm(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    root = rng.normal(size=3)
+    upper = tf.axis_angle_matrix(rng.normal(size=3), rng.uniform(0, np.pi))
+    return root, upper
+
+
+def test_two_bone_reaches_reachable_targets_with_the_pole_half_plane() -> None:
+    l1, l2 = 0.3, 0.27
+    for _ in range(30):
+        root, upper = arm(RNG)
+        direction = tf.normalized(RNG.normal(size=3))
+        target = root + RNG.uniform(0.1, 0.55) * direction
+        pole = root + 0.4 * tf.normalized(RNG.normal(size=3))  # far from the axis: t = 1
+        axis = tf.normalized(target - root)
+        while np.linalg.norm(np.cross(pole - root, axis)) < 0.2:
+            pole = root + 0.4 * tf.normalized(RNG.normal(size=3))
+        sol = solve_two_bone(root, upper, l1, l2, target, pole, RNG.normal(size=3))
+        np.testing.assert_allclose(sol.effector, target, atol=1e-9)
+        assert np.linalg.norm(sol.middle - root) == pytest.approx(l1)
+        assert abs(signed_angle_about(axis, sol.middle - root, pole - root)) < 1e-7
+        # the hinge stays the shared +X and the lower bone is flexed the positive way
+        np.testing.assert_allclose(sol.upper[:, 0], sol.lower[:, 0], atol=1e-12)
+        assert tf.is_rotation(sol.upper) and tf.is_rotation(sol.lower)
+        flex = np.arctan2(np.dot(np.cross(sol.upper[:, 2], sol.lower[:, 2]), sol.upper[:, 0]),
+                          np.dot(sol.upper[:, 2], sol.lower[:, 2]))
+        assert flex >= -1e-9
+
+
+def test_two_bone_near_pole_uses_the_reference_swivel() -> None:
+    l1, l2 = 0.3, 0.27
+    root, upper = arm(RNG)
+    target = root + np.array([0.0, 0.0, -0.45])
+    pole = root + np.array([0.0, 0.01, -0.2])  # 1 cm from the axis: t = 0
+    reference = np.array([0.0, -1.0, 0.0])
+    sol = solve_two_bone(root, upper, l1, l2, target, pole, reference)
+    assert abs(signed_angle_about(np.array([0.0, 0.0, -1.0]), sol.middle - root,
+                                  reference)) < 1e-7
+
+
+def test_two_bone_out_of_reach_and_degenerate_targets_stay_finite() -> None:
+    l1, l2 = 0.3, 0.27
+    root, upper = arm(RNG)
+    far = root + np.array([2.0, 0.0, 0.0])
+    sol = solve_two_bone(root, upper, l1, l2, far, far, np.zeros(3))
+    np.testing.assert_allclose(tf.normalized(sol.effector - root), [1.0, 0.0, 0.0], atol=1e-9)
+    assert np.linalg.norm(sol.effector - root) == pytest.approx(l1 + l2)
+    for target in (root, root + 1e-12):
+        sol = solve_two_bone(root, upper, l1, l2, target, root, np.zeros(3))
+        assert all(np.all(np.isfinite(x)) for x in (sol.upper, sol.lower, sol.effector))
+
+
+def test_two_bone_batches_like_single_solves() -> None:
+    roots = RNG.normal(size=(6, 3))
+    uppers = tf.axis_angle_matrix(RNG.normal(size=(6, 3)), RNG.uniform(0, 3, size=6))
+    targets = roots + RNG.normal(scale=0.3, size=(6, 3))
+    poles = roots + RNG.normal(scale=0.3, size=(6, 3))
+    refs = RNG.normal(size=(6, 3))
+    batch = solve_two_bone(roots, uppers, 0.3, 0.25, targets, poles, refs)
+    for k in range(6):
+        one = solve_two_bone(roots[k], uppers[k], 0.3, 0.25, targets[k], poles[k], refs[k])
+        np.testing.assert_allclose(batch.upper[k], one.upper, atol=1e-12)
+        np.testing.assert_allclose(batch.effector[k], one.effector, atol=1e-12)
+
+
+def test_rigid_fit_recovers_a_rigid_motion() -> None:
+    local = RNG.normal(size=(4, 3, 3))
+    rot = tf.axis_angle_matrix(RNG.normal(size=(4, 3)), RNG.uniform(0, 3, size=4))
+    trans = RNG.normal(size=(4, 3))
+    world = np.einsum("fij,fkj->fki", rot, local) + trans[:, None]
+    r, t = rigid_fit(local, world)
+    np.testing.assert_allclose(r, rot, atol=1e-10)
+    np.testing.assert_allclose(t, trans, atol=1e-10)
+
+
+def straight_fingers(n: int = 5) -> FingerChains:
+    lengths = np.tile([0.045, 0.028, 0.022], (n, 1))
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3, 3)).copy()
+    limits = np.tile(np.radians([-15.0, 15.0, -10.0, 85.0]), (n, 1))
+    return FingerChains(eye, lengths, np.broadcast_to(np.eye(3), (n, 3, 3)).copy(),
+                        np.ones(n), limits)
+
+
+def test_fingers_reach_targets_made_by_their_own_kinematics() -> None:
+    chains = straight_fingers()
+    meta = tf.axis_angle_matrix(RNG.normal(size=(5, 3)), RNG.uniform(0, 3, size=5))
+    bases = RNG.normal(size=(5, 3))
+    # within the caps: the tip's pitch seen from the base stays under 85 degrees
+    alpha = RNG.uniform(0.0, 1.2, size=5)
+    base_pitch = RNG.uniform(-0.1, 0.5, size=5)
+    _, tips = finger_tips_from_flexion(chains, meta, bases, alpha, base_pitch)
+    rots, reached = solve_fingers(chains, meta, bases, tips)
+    np.testing.assert_allclose(reached, tips, atol=1e-9)
+    assert tf.is_rotation(rots).all()
+
+
+def test_finger_targets_outside_the_caps_are_clamped() -> None:
+    chains = straight_fingers(1)
+    meta = np.eye(3)[None]
+    bases = np.zeros((1, 3))
+    # far to the side (yaw 60 degrees) and beyond reach
+    target = 0.2 * np.array([[np.sin(np.radians(60)), 0.0, np.cos(np.radians(60))]])
+    _, reached = solve_fingers(chains, meta, bases, target)
+    direction = tf.normalized(reached[0])
+    assert np.degrees(np.arctan2(direction[0], direction[2])) == pytest.approx(15.0, abs=1e-6)
+    assert np.linalg.norm(reached[0]) == pytest.approx(chains.lengths.sum(), abs=1e-12)
+
+
+def test_arc_has_the_chord_and_length_asked_for() -> None:
+    lengths = RNG.uniform(0.03, 0.06, size=(3, 12))
+    total = lengths.sum(axis=-1)
+    chord = total * np.array([1.0, 0.9, 0.6])
+    theta = arc_bend(chord, total)
+    assert theta[0] == 0.0 and np.all(theta[1:] > 0)
+    np.testing.assert_allclose(np.sinc(theta / (2 * np.pi)), chord / total, atol=1e-9)
+    start = RNG.normal(size=(3, 3))
+    u = np.tile([0.0, 0.0, 1.0], (3, 1))
+    w = np.tile([0.0, 1.0, 0.0], (3, 1))
+    joints = spine_arc_joints(start, u, w, theta, lengths)
+    # the arc's end (at the full arc length) is on the chord at the chord's length
+    np.testing.assert_allclose(joints[:, -1], start + chord[:, None] * u, atol=1e-9)
+    # and the start tangent leans toward the bend side by theta / 2
+    first = tf.normalized(joints[:, 1] - joints[:, 0])
+    assert np.all(first[1:, 1] > 0)
