@@ -263,17 +263,26 @@ class HidGloveSource(ThreadedSource):
         device = self._device
         if device is None:
             raise OSError("device closed")
-        newest = None
+        reports = []
         timeout_ms = int(self.read_timeout * 1000)
         for _ in range(64):  # drain what is queued; publish only the newest
             report = device.read(self.report_map.report_length, timeout_ms)
             if not report:
                 break
             timeout_ms = 0
+            reports.append(report)
+        if reports:
+            self.process(reports)
+
+    def process(self, reports: list[list[int]]) -> None:
+        """Decode reports as read (oldest first) and publish the newest that decodes (short or
+        garbled reports are counted and skipped)."""
+        newest = None
+        for report in reports:
             self._count_received()
             try:
                 decoded = self.report_map.decode(report)
-            except (HidReportError, TypeError, ValueError) as exc:
+            except (HidReportError, TypeError, ValueError, OverflowError) as exc:
                 self._count_malformed(str(exc))
                 continue
             if decoded is not None:

@@ -60,6 +60,10 @@ comes back is picked up well within 1 s)."""
 UNAVAILABLE_RETRY_INTERVAL = 2.0
 """Seconds between attempts when a source is unavailable (runtime not running, package absent)."""
 
+MAX_TIME = 1e12
+"""Seconds; a frame time beyond +-this (some 30,000 years) is garbage and is replaced by the last
+good time."""
+
 JOIN_TIMEOUT = 2.0
 """Seconds ``close()`` waits for a reader thread to end."""
 
@@ -539,7 +543,8 @@ class BaseSource:
         return clean
 
     def _monotonic_time(self, t: float) -> float:
-        if not math.isfinite(t):
+        if not (math.isfinite(t) and abs(t) <= MAX_TIME):
+            # A time that is no time at all: hold the last one.
             t = self._last_input_time if math.isfinite(self._last_input_time) else 0.0
         if t < self._last_input_time:
             # The input clock went back (a sender restarted, a take looped): carry on from where
