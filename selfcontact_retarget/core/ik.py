@@ -286,7 +286,9 @@ def arc_bend(chord: ArrayLike, length: ArrayLike, iterations: int = 40) -> Array
         too_straight = value > ratio
         lo = np.where(too_straight, mid, lo)
         hi = np.where(too_straight, hi, mid)
-    return np.where(ratio >= 1.0, 0.0, 0.5 * (lo + hi))
+    # A chord within 1e-10 of the length (rounding of a straight spine) is straight: the tiny
+    # bend it would give has no meaningful direction.
+    return np.where(ratio >= 1.0 - 1e-10, 0.0, 0.5 * (lo + hi))
 
 
 def spine_arc_joints(start: Array, chord_dir: Array, bend_dir: Array, theta: Array,

@@ -175,7 +175,7 @@ def _forward_fill(values: Array, good: BoolArray, initial: Array, has_initial: B
     filled = values[np.maximum(index, 0), cols]
     init = np.broadcast_to(initial, filled.shape)
     use_initial = ~known & has_initial[None, :]
-    shape = (*use_initial.shape, 1) * (values.ndim - 2)
+    shape = use_initial.shape + (1,) * (values.ndim - 2)
     filled = np.where(use_initial.reshape(shape), init, filled)
     return filled, known | has_initial[None, :]
 
