@@ -86,11 +86,35 @@ def _run_calibrate_user(args: argparse.Namespace) -> int:
     return 1 if calibration.failures else 0
 
 
+# ------------------------------------------------------------------------- devices-bench
+
+
+def _devices_bench_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seconds", type=float, default=5.0, help="how long to send (5)")
+    parser.add_argument("--rate", type=float, default=1000.0,
+                        help="VMC packets per second (1000)")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def _run_devices_bench(args: argparse.Namespace) -> int:
+    from .devices.bench import run_vmc_benchmark
+
+    if not (args.seconds > 0 and args.rate > 0):
+        raise CommandError(f"--seconds and --rate must be positive, got {args.seconds} and "
+                           f"{args.rate}")
+    result = run_vmc_benchmark(args.seconds, args.rate, progress=lambda f: print(
+        f"  {f * 100:.0f} %", file=sys.stderr, flush=True))
+    print(json.dumps(result.as_json(), indent=1) if args.json else result.as_text())
+    return 0
+
+
 COMMANDS: tuple[Command, ...] = (
     Command("inspect", "print a readable summary of a profile or a take", _inspect_arguments,
             _run_inspect),
     Command("calibrate-user", "compute a performer's profile from a session's self-touch "
             "captures", _calibrate_user_arguments, _run_calibrate_user),
+    Command("devices-bench", "measure the device layer: VMC packets over loopback, loss and "
+            "poll() cost", _devices_bench_arguments, _run_devices_bench),
 )
 
 

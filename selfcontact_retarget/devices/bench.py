@@ -1,0 +1,159 @@
+"""Device-layer benchmark: VMC on loopback at a fixed packet rate, packets lost and poll cost.
+
+A sender thread sends full-body VMC bundles (11 tracker/HMD poses and 30 finger bones, about
+2 kB each) to a :class:`~.vmc.VmcSource` on 127.0.0.1 at ``rate`` packets per second, paced on
+absolute deadlines; the main thread polls the source as a viewport would (every ``poll_interval``
+seconds) and times each ``poll()`` call. Printed by ``python -m selfcontact_retarget
+devices-bench``; it measures, it does not assert.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..core.frame import STANDARD_ROLES
+from . import osc
+from .axes import unity_pose_from_blender
+from .vmc import FINGER_BONES, VmcSource
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class VmcBenchResult:
+    """Figures of one run. Latencies in microseconds."""
+
+    seconds: float
+    target_rate: float
+    sent: int
+    received: int
+    lost: int
+    malformed: int
+    send_rate: float
+    frames_published: int
+    polls: int
+    poll_p50_us: float
+    poll_p99_us: float
+    poll_max_us: float
+    packet_bytes: int
+    machine: str
+
+    def as_json(self) -> dict[str, object]:
+        return asdict(self)
+
+    def as_text(self) -> str:
+        return "\n".join([
+            f"VMC over UDP loopback, {self.seconds:.1f} s at {self.target_rate:.0f} packets/s "
+            f"({self.packet_bytes} bytes each) on {self.machine}",
+            f"  sent {self.sent} ({self.send_rate:.0f}/s), received {self.received}, lost "
+            f"{self.lost}, malformed {self.malformed}, frames published {self.frames_published}",
+            f"  poll(): {self.polls} calls, p50 {self.poll_p50_us:.1f} us, p99 "
+            f"{self.poll_p99_us:.1f} us, max {self.poll_max_us:.1f} us",
+        ])
+
+
+def machine_description() -> str:
+    cpus = os.cpu_count() or 0
+    return f"{platform.machine()} {cpus} CPU(s), Python {platform.python_version()}"
+
+
+def bench_packets(count: int, seed: int = 0) -> list[bytes]:
+    """``count`` distinct full-body VMC bundles (poses wander so every packet differs)."""
+    rng = np.random.default_rng(seed)
+    packets = []
+    roles = [r for r in STANDARD_ROLES if r != "hmd"]
+    for k in range(count):
+        frames = np.tile(np.eye(4), (len(roles) + 1, 1, 1))
+        frames[:, :3, 3] = rng.uniform(-1.0, 1.0, (len(frames), 3)) + np.array([0.0, 0.0, 1.0])
+        positions, quats = unity_pose_from_blender(frames)
+        messages = [osc.encode_message("/VMC/Ext/Hmd/Pos",
+                                       ["HMD", *map(float, positions[0]), *map(float, quats[0])])]
+        for i, role in enumerate(roles, start=1):
+            messages.append(osc.encode_message(
+                "/VMC/Ext/Tra/Pos", [role, *map(float, positions[i]), *map(float, quats[i])]))
+        half = (0.3 + 0.2 * np.sin(k / 50.0)) / 2.0
+        sin, cos = float(np.sin(half)), float(np.cos(half))
+        for bone in FINGER_BONES:
+            messages.append(osc.encode_message("/VMC/Ext/Bone/Pos",
+                                               [bone, 0.0, 0.0, 0.0, sin, 0.0, 0.0, cos]))
+        messages.append(osc.encode_message("/VMC/Ext/T", [float(k)]))
+        packets.append(osc.encode_bundle(messages))
+    return packets
+
+
+def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval: float = 0.001,
+                      progress: Callable[[float], None] | None = None) -> VmcBenchResult:
+    """Send ``rate`` packets/s for ``seconds`` to a VMC source on loopback; count and time."""
+    source = VmcSource("vmc://127.0.0.1:0", "127.0.0.1", 0, stale_after=1.0)
+    source.open()
+    try:
+        deadline = time.monotonic() + 3.0
+        while source.bound_port is None:
+            if time.monotonic() > deadline:
+                raise OSError(f"the VMC source did not bind: {source.status}")
+            time.sleep(0.005)
+        port = source.bound_port
+        packets = bench_packets(200)
+        total = round(seconds * rate)
+        sent = 0
+        done = threading.Event()
+        send_span = [0.0]
+
+        def send() -> None:
+            nonlocal sent
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            start = time.monotonic()
+            try:
+                while sent < total:
+                    due = start + sent / rate
+                    now = time.monotonic()
+                    if due > now:
+                        time.sleep(min(due - now, 0.002))
+                        continue
+                    sock.sendto(packets[sent % len(packets)], ("127.0.0.1", port))
+                    sent += 1
+            finally:
+                send_span[0] = time.monotonic() - start
+                sock.close()
+                done.set()
+
+        sender = threading.Thread(target=send, name="vmc bench sender", daemon=True)
+        durations: list[int] = []
+        sender.start()
+        last_report = time.monotonic()
+        while not done.is_set():
+            t0 = time.perf_counter_ns()
+            source.poll()
+            durations.append(time.perf_counter_ns() - t0)
+            time.sleep(poll_interval)
+            if progress is not None and time.monotonic() - last_report >= 1.0:
+                last_report = time.monotonic()
+                progress(sent / max(total, 1))
+        sender.join(5.0)
+        # Let the reader drain what is still queued.
+        drain_deadline = time.monotonic() + 2.0
+        while source.status.received < sent and time.monotonic() < drain_deadline:
+            time.sleep(0.01)
+        status = source.status
+    finally:
+        source.close()
+    d = np.array(durations, dtype=np.float64) / 1000.0
+    return VmcBenchResult(
+        seconds=seconds, target_rate=rate, sent=sent, received=status.received,
+        lost=sent - status.received, malformed=status.malformed,
+        send_rate=sent / send_span[0] if send_span[0] > 0 else 0.0,
+        frames_published=status.frames, polls=len(d),
+        poll_p50_us=float(np.percentile(d, 50)) if len(d) else 0.0,
+        poll_p99_us=float(np.percentile(d, 99)) if len(d) else 0.0,
+        poll_max_us=float(d.max()) if len(d) else 0.0,
+        packet_bytes=len(packets[0]), machine=machine_description(),
+    )
