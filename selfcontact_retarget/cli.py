@@ -108,11 +108,38 @@ def _run_devices_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------- calibrate-avatar
+
+
+def _calibrate_avatar_arguments(parser: argparse.ArgumentParser) -> None:
+    from .core.rig_presets import PRESET_NAMES
+
+    parser.add_argument("file", type=Path, metavar="FILE",
+                        help="the avatar: .blend, .glb/.gltf, .fbx or .vrm (with the VRM add-on)")
+    parser.add_argument("--out", type=Path, required=True, metavar="AVATAR.json",
+                        help="the avatar profile to write")
+    parser.add_argument("--armature", metavar="NAME",
+                        help="the armature object (default: the one that deforms a mesh)")
+    parser.add_argument("--rig", choices=("auto", *PRESET_NAMES), default="auto",
+                        help="bone-name preset of the rig (default: detect it)")
+
+
+def _run_calibrate_avatar(args: argparse.Namespace) -> int:
+    try:
+        from .blender.avatar_ops import run_calibrate_avatar_command
+    except ImportError as exc:
+        raise CommandError(f"calibrate-avatar needs Blender's Python module bpy (pip install "
+                           f"bpy, or run inside Blender): {exc}") from exc
+    return run_calibrate_avatar_command(args.file, args.out, args.armature, args.rig, print)
+
+
 COMMANDS: tuple[Command, ...] = (
     Command("inspect", "print a readable summary of a profile or a take", _inspect_arguments,
             _run_inspect),
     Command("calibrate-user", "compute a performer's profile from a session's self-touch "
             "captures", _calibrate_user_arguments, _run_calibrate_user),
+    Command("calibrate-avatar", "calibrate a rigged avatar file into an avatar profile (runs "
+            "Blender's bpy in-process)", _calibrate_avatar_arguments, _run_calibrate_avatar),
     Command("devices-bench", "measure the device layer: VMC packets over loopback, loss and "
             "poll() cost", _devices_bench_arguments, _run_devices_bench),
 )

@@ -1,19 +1,84 @@
 """Operators on avatars (armatures). Each takes its target armature by name, so it runs
-headless (``bpy.ops.selfcontact.<verb>(armature_name=...)``) as well as from a panel button."""
+headless (``bpy.ops.selfcontact.<verb>(armature_name=...)``) as well as from a panel button.
+
+- ``detect_rig``: map the rig onto the canonical humanoid (stored on the armature, editable);
+- ``calibrate_avatar``: measure the skinned rest mesh with rays and store the AvatarProfile;
+- ``edit_avatar_points`` / ``apply_avatar_points``: one empty per crude-mesh point to drag, and
+  reading them back;
+- ``export_avatar_profile`` / ``import_avatar_profile``: the profile as a JSON file;
+- ``toggle_avatar_overlay``: draw the calibrated elements over the viewport;
+- ``clear_avatar_profile``: detach the profile.
+
+The work itself lives in plain functions (:func:`calibrate_armature`, :func:`create_point_empties`,
+:func:`apply_point_empties`) that the command line calls too.
+"""
 
 # No `from __future__ import annotations` here: bpy reads the operator property annotations.
 
+import dataclasses
 import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
 from typing import ClassVar
 
 import bpy
-from bpy.props import StringProperty
+import numpy as np
+from bpy.props import EnumProperty, StringProperty
 
+from ..calibration.avatar import AvatarCalibration, calibrate_avatar
+from ..core import transforms
+from ..core.body_model import CrudeMesh, MeshPoint
+from ..core.profiles import AvatarProfile, ProfileError, dumps_profile, loads_profile
+from ..core.rig_presets import RigMapping
 from .properties import object_settings
+from .rig_mapping import (
+    RIG_PRESET_ITEMS,
+    armature_mapping,
+    detect_armature_mapping,
+    store_mapping,
+)
+from .scene_arrays import (
+    armature_rest,
+    bvh_ray_cast,
+    evaluated_meshes,
+    matrix_array,
+    rest_pose,
+    skinned_meshes,
+)
 
-__all__ = ["OPERATOR_CLASSES", "SELFCONTACT_OT_clear_avatar_profile", "find_armature"]
+__all__ = [
+    "AVATAR_FILE_SUFFIXES",
+    "OPERATOR_CLASSES",
+    "POINT_ARMATURE_PROPERTY",
+    "POINT_PROPERTY",
+    "FileCalibration",
+    "SELFCONTACT_OT_apply_avatar_points",
+    "SELFCONTACT_OT_calibrate_avatar",
+    "SELFCONTACT_OT_clear_avatar_profile",
+    "SELFCONTACT_OT_detect_rig",
+    "SELFCONTACT_OT_edit_avatar_points",
+    "SELFCONTACT_OT_export_avatar_profile",
+    "SELFCONTACT_OT_import_avatar_profile",
+    "SELFCONTACT_OT_toggle_avatar_overlay",
+    "apply_point_empties",
+    "calibrate_armature",
+    "calibrate_file",
+    "create_point_empties",
+    "find_armature",
+    "open_avatar_file",
+    "pick_armature",
+    "point_empties",
+    "run_calibrate_avatar_command",
+    "stored_avatar_profile",
+]
 
 logger = logging.getLogger(__name__)
+
+POINT_PROPERTY = "selfcontact_point"
+"""Custom property on a point empty: '<mesh>.<point>' (``torso.sternum``)."""
+POINT_ARMATURE_PROPERTY = "selfcontact_armature"
+"""Custom property on a point empty: the name of the armature whose profile it edits."""
 
 
 def find_armature(name: str) -> bpy.types.Object:
@@ -26,6 +91,296 @@ def find_armature(name: str) -> bpy.types.Object:
     if obj.type != "ARMATURE":
         raise ValueError(f"object {name!r} is a {obj.type.lower()}, expected an armature")
     return obj
+
+
+def stored_avatar_profile(armature: bpy.types.Object) -> AvatarProfile | None:
+    """The avatar profile stored on ``armature``, or None; ProfileError if it is damaged."""
+    text = object_settings(armature).avatar_profile_json
+    if not text.strip():
+        return None
+    profile = loads_profile(text, f"the avatar profile stored on {armature.name!r}",
+                            AvatarProfile)
+    assert isinstance(profile, AvatarProfile)
+    return profile
+
+
+def store_avatar_profile(armature: bpy.types.Object, profile: AvatarProfile) -> None:
+    object_settings(armature).avatar_profile_json = dumps_profile(profile)
+
+
+# --------------------------------------------------------------------------- calibration
+
+
+def calibrate_armature(armature: bpy.types.Object, preset: str = "auto",
+                       progress: Callable[[float, str], None] | None = None,
+                       ) -> tuple[AvatarCalibration, RigMapping]:
+    """Calibrate ``armature`` from its skinned meshes in the rest pose and store the profile on
+    it. ``preset`` 'auto' uses the stored mapping when there is one (the panel's edits win),
+    else detects the rig. Raises ValueError naming unmapped bones or a missing mesh."""
+    mapping = armature_mapping(armature, preset)
+    if not mapping.complete:
+        raise ValueError(f"cannot calibrate {armature.name!r} (rig '{mapping.preset}'): "
+                         f"{mapping.unmapped_message()}")
+    meshes = skinned_meshes(armature)
+    if not meshes:
+        raise ValueError(f"no mesh is deformed by the armature {armature.name!r}; expected a "
+                         "mesh object with an Armature modifier using it")
+    with rest_pose(armature):
+        arrays = evaluated_meshes(meshes)
+    if len(arrays.triangles) == 0:
+        names = ", ".join(m.name for m in meshes)
+        raise ValueError(f"the meshes deformed by {armature.name!r} ({names}) have no faces "
+                         "to measure")
+    tree = arrays.bvh()
+    calibration = calibrate_avatar(
+        armature_rest(armature), mapping, bvh_ray_cast(tree), name=armature.name,
+        armature=armature.name, source_file=bpy.path.abspath(bpy.data.filepath),
+        progress=progress)
+    store_avatar_profile(armature, calibration.profile)
+    return calibration, mapping
+
+
+def _window_progress(context: bpy.types.Context) -> Callable[[float, str], None]:
+    """Progress into the window manager's cursor counter (UI) and the log (always)."""
+    wm = context.window_manager if not bpy.app.background else None
+    if wm is not None:
+        wm.progress_begin(0, 100)
+
+    def report(fraction: float, text: str) -> None:
+        logger.info("calibrating: %3.0f%% %s", 100 * fraction, text)
+        if wm is not None:
+            wm.progress_update(int(100 * fraction))
+
+    return report
+
+
+AVATAR_FILE_SUFFIXES = (".blend", ".glb", ".gltf", ".fbx", ".vrm")
+
+
+@dataclasses.dataclass(frozen=True)
+class FileCalibration:
+    """What calibrating an avatar file did: the armature, its mapping, the calibration and the
+    seconds it took (loading the file included)."""
+
+    armature: str
+    mapping: RigMapping
+    calibration: AvatarCalibration
+    seconds: float
+
+
+def open_avatar_file(path: Path) -> None:
+    """Load ``path`` into Blender: open a .blend, or import a .glb/.gltf, .fbx or .vrm into an
+    empty scene. ValueError for another suffix or a .vrm without the VRM add-on."""
+    suffix = path.suffix.lower()
+    if suffix not in AVATAR_FILE_SUFFIXES:
+        raise ValueError(f"{path}: expected a {', '.join(AVATAR_FILE_SUFFIXES)} file, got "
+                         f"'{path.suffix or 'no suffix'}'")
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file")
+    if suffix == ".blend":
+        bpy.ops.wm.open_mainfile(filepath=str(path))
+        return
+    if suffix == ".vrm" and not hasattr(bpy.types, "IMPORT_SCENE_OT_vrm"):
+        raise ValueError(f"{path}: importing .vrm needs the VRM add-on (VRM Add-on for Blender, "
+                         "an optional extension): install and enable it, or export the avatar "
+                         "as .glb")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    importers = {".glb": bpy.ops.import_scene.gltf, ".gltf": bpy.ops.import_scene.gltf,
+                 ".fbx": bpy.ops.import_scene.fbx}
+    importer = importers.get(suffix) or bpy.ops.import_scene.vrm
+    result = importer(filepath=str(path))
+    if "FINISHED" not in result:
+        raise ValueError(f"{path}: the {suffix} importer did not finish ({sorted(result)})")
+
+
+def pick_armature(name: str | None) -> bpy.types.Object:
+    """The armature called ``name``; without a name, the only armature that deforms a mesh."""
+    if name:
+        return find_armature(name)
+    armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    skinning = [a for a in armatures if skinned_meshes(a)]
+    candidates = skinning or armatures
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
+        raise ValueError("the file has no armature; expected a rigged humanoid")
+    names = ", ".join(sorted(a.name for a in candidates))
+    raise ValueError(f"the file has several armatures ({names}); pick one with --armature")
+
+
+def calibrate_file(path: Path, armature: str | None = None, preset: str = "auto",
+                   progress: Callable[[float, str], None] | None = None) -> FileCalibration:
+    """Load an avatar file and calibrate its armature (the profile is stored on it too)."""
+    start = time.perf_counter()
+    open_avatar_file(path)
+    obj = pick_armature(armature)
+    # A file carries its own stored mapping (edited in the panel); 'auto' honours it.
+    calibration, mapping = calibrate_armature(obj, preset, progress)
+    return FileCalibration(obj.name, mapping, calibration, time.perf_counter() - start)
+
+
+def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, preset: str,
+                                 say: Callable[[str], None]) -> int:
+    """The ``calibrate-avatar`` command: load, calibrate, write the profile, and ``say`` the
+    detected rig, the unmapped bones and the time taken. Returns the exit status."""
+    from .. import register
+    from ..core.profiles import save_profile
+
+    register()
+    last = [-1.0]
+
+    def progress(fraction: float, text: str) -> None:
+        if fraction - last[0] >= 0.2 or fraction >= 1.0:
+            last[0] = fraction
+            logger.info("calibrating: %3.0f%% %s", 100 * fraction, text)
+
+    start = time.perf_counter()
+    try:
+        result = calibrate_file(path, armature, preset, progress)
+    except ValueError:
+        say(f"time taken: {time.perf_counter() - start:.2f} s (failed)")
+        raise
+    mapping = result.mapping
+    topo = mapping.topology
+    assert topo is not None
+    save_profile(result.calibration.profile, out)
+    say(f"armature: {result.armature}")
+    say(f"detected rig: {mapping.preset} (score {mapping.score:.2f}); {topo.vertebrae} "
+        f"vertebrae, clavicles on vertebra {topo.clavicle_vertebra}, "
+        f"{'with' if topo.fingers else 'without'} fingers")
+    say("unmapped bones: none" if not mapping.unmapped else
+        f"unmapped bones: {', '.join(mapping.unmapped)}")
+    for note in mapping.notes:
+        say(f"note: {note}")
+    for warning in result.calibration.warnings:
+        say(f"warning: {warning}")
+    say(f"rays cast: {result.calibration.rays}")
+    say(f"time taken: {result.seconds:.2f} s")
+    say(f"wrote {out}")
+    return 0
+
+
+# ------------------------------------------------------------------------- point empties
+
+
+def point_empties(armature: bpy.types.Object) -> list[bpy.types.Object]:
+    """The point empties made for ``armature``'s profile, in name order."""
+    return sorted((o for o in bpy.data.objects
+                   if o.get(POINT_ARMATURE_PROPERTY) == armature.name and POINT_PROPERTY in o),
+                  key=lambda o: o.name)
+
+
+def _points_collection_name(armature: bpy.types.Object) -> str:
+    return f"Self-Contact Points ({armature.name})"
+
+
+def _calibration_to_now(armature: bpy.types.Object, profile: AvatarProfile) -> np.ndarray:
+    """(4, 4) taking world positions at calibration to world positions now (the armature may
+    have moved since)."""
+    return matrix_array(armature.matrix_world) @ np.linalg.inv(profile.rig.armature_matrix)
+
+
+def remove_point_empties(armature: bpy.types.Object) -> int:
+    """Delete ``armature``'s point empties and their collection; how many were removed."""
+    empties = point_empties(armature)
+    for obj in empties:
+        bpy.data.objects.remove(obj)
+    collection = bpy.data.collections.get(_points_collection_name(armature))
+    if collection is not None and not collection.objects:
+        bpy.data.collections.remove(collection)
+    return len(empties)
+
+
+def create_point_empties(armature: bpy.types.Object) -> list[bpy.types.Object]:
+    """One empty per crude-mesh point of the stored profile, parented to the rig bone that
+    carries it and named after the point (``torso.sternum``), at the point's place on the
+    avatar. Existing ones are replaced."""
+    profile = stored_avatar_profile(armature)
+    if profile is None:
+        raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it first")
+    remove_point_empties(armature)
+    collection = bpy.data.collections.new(_points_collection_name(armature))
+    bpy.context.scene.collection.children.link(collection)
+    skeleton = profile.body.skeleton
+    to_now = _calibration_to_now(armature, profile)
+    made = []
+    with rest_pose(armature):
+        for mesh in profile.body.meshes:
+            for point in mesh.points:
+                rig_bone = profile.rig.bone_map.get(point.bone)
+                world = transforms.transform_points(skeleton.frame(point.bone), point.position)
+                world = transforms.transform_points(to_now, world)
+                empty = bpy.data.objects.new(f"{mesh.name}.{point.name}", None)
+                empty.empty_display_type = "SPHERE"
+                empty.empty_display_size = 0.01
+                empty[POINT_PROPERTY] = f"{mesh.name}.{point.name}"
+                empty[POINT_ARMATURE_PROPERTY] = armature.name
+                collection.objects.link(empty)
+                empty.parent = armature
+                if rig_bone and rig_bone in armature.data.bones:
+                    empty.parent_type = "BONE"
+                    empty.parent_bone = rig_bone
+                made.append((empty, world))
+        bpy.context.view_layer.update()
+        for empty, world in made:
+            m = empty.matrix_world.copy()
+            m.translation = world.tolist()
+            empty.matrix_world = m
+        bpy.context.view_layer.update()
+    return [e for e, _ in made]
+
+
+def apply_point_empties(armature: bpy.types.Object) -> tuple[int, list[str]]:
+    """Read the point empties back into the stored profile (each point stays on its bone) and
+    remove them. Returns how many points moved by more than 0.1 mm and the points whose empty
+    was missing (those keep their place)."""
+    profile = stored_avatar_profile(armature)
+    if profile is None:
+        raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it first")
+    empties = {o[POINT_PROPERTY]: o for o in point_empties(armature)}
+    if not empties:
+        raise ValueError(f"{armature.name!r} has no point empties to apply; use Edit Avatar "
+                         "Points first")
+    skeleton = profile.body.skeleton
+    to_calibration = np.linalg.inv(_calibration_to_now(armature, profile))
+    moved, lost = 0, []
+    meshes = []
+    with rest_pose(armature):
+        for mesh in profile.body.meshes:
+            points = []
+            for point in mesh.points:
+                key = f"{mesh.name}.{point.name}"
+                empty = empties.get(key)
+                if empty is None:
+                    lost.append(key)
+                    points.append(point)
+                    continue
+                world = transforms.transform_points(
+                    to_calibration, np.array(empty.matrix_world.translation))
+                local = transforms.transform_points(
+                    transforms.rigid_inverse(skeleton.frame(point.bone)), world)
+                if np.linalg.norm(local - point.position) > 1e-4:
+                    moved += 1
+                points.append(MeshPoint(point.name, point.bone, local))
+            meshes.append(CrudeMesh(mesh.name, tuple(points), mesh.triangles))
+    body = dataclasses.replace(profile.body, meshes=tuple(meshes))
+    store_avatar_profile(armature, dataclasses.replace(profile, body=body))
+    remove_point_empties(armature)
+    return moved, lost
+
+
+# ---------------------------------------------------------------------------- operators
+
+
+class _ArmatureOperator:
+    """Shared: the ``armature_name`` property and its lookup with a reported error."""
+
+    def armature(self) -> bpy.types.Object | None:
+        try:
+            return find_armature(self.armature_name)  # type: ignore[attr-defined]
+        except ValueError as error:
+            self.report({"ERROR"}, str(error))  # type: ignore[attr-defined]
+            return None
 
 
 class SELFCONTACT_OT_clear_avatar_profile(bpy.types.Operator):
@@ -59,4 +414,230 @@ class SELFCONTACT_OT_clear_avatar_profile(bpy.types.Operator):
         return {"FINISHED"}
 
 
-OPERATOR_CLASSES: tuple[type[bpy.types.Operator], ...] = (SELFCONTACT_OT_clear_avatar_profile,)
+class SELFCONTACT_OT_detect_rig(_ArmatureOperator, bpy.types.Operator):
+    """Map the armature's bones onto the canonical humanoid (replaces the stored mapping)"""
+
+    bl_idname = "selfcontact.detect_rig"
+    bl_label = "Detect Rig"
+    bl_options: ClassVar[set[str]] = {"REGISTER", "UNDO"}
+
+    armature_name: StringProperty(name="Armature", description="Armature object to map",
+                                  default="")
+    rig: EnumProperty(name="Rig", items=RIG_PRESET_ITEMS, default="auto",
+                      description="Bone-name preset of the rig")
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        armature = self.armature()
+        if armature is None:
+            return {"CANCELLED"}
+        mapping = detect_armature_mapping(armature, self.rig)
+        store_mapping(armature, mapping)
+        for note in mapping.notes:
+            logger.info("%s: %s", armature.name, note)
+        if not mapping.complete:
+            self.report({"WARNING"}, f"{armature.name}: rig '{mapping.preset}', "
+                        f"{mapping.unmapped_message()}")
+            return {"FINISHED"}
+        topo = mapping.topology
+        assert topo is not None
+        self.report({"INFO"}, f"{armature.name}: rig '{mapping.preset}' (score "
+                    f"{mapping.score:.2f}), {topo.vertebrae} vertebrae, "
+                    f"{'with' if topo.fingers else 'without'} fingers")
+        return {"FINISHED"}
+
+
+class SELFCONTACT_OT_calibrate_avatar(_ArmatureOperator, bpy.types.Operator):
+    """Measure the avatar on its skinned rest mesh (capsules, crude meshes, skull, flex axes)
+    and store the avatar profile on the armature"""
+
+    bl_idname = "selfcontact.calibrate_avatar"
+    bl_label = "Calibrate Avatar"
+    bl_options: ClassVar[set[str]] = {"REGISTER", "UNDO"}
+
+    armature_name: StringProperty(name="Armature", description="Armature object to calibrate",
+                                  default="")
+    rig: EnumProperty(name="Rig", items=RIG_PRESET_ITEMS, default="auto",
+                      description="Bone-name preset; Auto uses the stored mapping if any")
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        armature = self.armature()
+        if armature is None:
+            return {"CANCELLED"}
+        start = time.perf_counter()
+        try:
+            calibration, mapping = calibrate_armature(armature, self.rig,
+                                                      _window_progress(context))
+        except (ValueError, ProfileError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        finally:
+            if not bpy.app.background:
+                context.window_manager.progress_end()
+        elapsed = time.perf_counter() - start
+        warnings = f", {len(calibration.warnings)} warnings (see the log)" \
+            if calibration.warnings else ""
+        self.report({"INFO"}, f"Calibrated {armature.name!r} (rig '{mapping.preset}', "
+                    f"{calibration.rays} rays, {elapsed:.2f} s){warnings}")
+        return {"FINISHED"}
+
+
+class SELFCONTACT_OT_edit_avatar_points(_ArmatureOperator, bpy.types.Operator):
+    """Make one empty per crude-mesh point, parented to its bone, to drag by hand"""
+
+    bl_idname = "selfcontact.edit_avatar_points"
+    bl_label = "Edit Avatar Points"
+    bl_options: ClassVar[set[str]] = {"REGISTER", "UNDO"}
+
+    armature_name: StringProperty(name="Armature", description="Armature whose points to edit",
+                                  default="")
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        armature = self.armature()
+        if armature is None:
+            return {"CANCELLED"}
+        try:
+            empties = create_point_empties(armature)
+        except (ValueError, ProfileError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"{len(empties)} point empties for {armature.name!r}: move them, "
+                    "then Apply Avatar Points")
+        return {"FINISHED"}
+
+
+class SELFCONTACT_OT_apply_avatar_points(_ArmatureOperator, bpy.types.Operator):
+    """Read the point empties back into the avatar profile and remove them"""
+
+    bl_idname = "selfcontact.apply_avatar_points"
+    bl_label = "Apply Avatar Points"
+    bl_options: ClassVar[set[str]] = {"REGISTER", "UNDO"}
+
+    armature_name: StringProperty(name="Armature", description="Armature whose points to apply",
+                                  default="")
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        armature = self.armature()
+        if armature is None:
+            return {"CANCELLED"}
+        try:
+            moved, lost = apply_point_empties(armature)
+        except (ValueError, ProfileError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        if lost:
+            self.report({"WARNING"}, f"{len(lost)} point empties were missing and keep their "
+                        f"place: {', '.join(lost)}")
+        self.report({"INFO"}, f"Applied the points of {armature.name!r}: {moved} moved")
+        return {"FINISHED"}
+
+
+class SELFCONTACT_OT_export_avatar_profile(_ArmatureOperator, bpy.types.Operator):
+    """Write the armature's avatar profile to a JSON file"""
+
+    bl_idname = "selfcontact.export_avatar_profile"
+    bl_label = "Export Avatar Profile"
+    bl_options: ClassVar[set[str]] = {"REGISTER"}
+
+    armature_name: StringProperty(name="Armature", default="")
+    filepath: StringProperty(name="File", subtype="FILE_PATH", default="")
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        if not self.filepath:
+            self.filepath = f"{self.armature_name or 'avatar'}.avatar.json"
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        armature = self.armature()
+        if armature is None:
+            return {"CANCELLED"}
+        if not self.filepath:
+            self.report({"ERROR"}, "filepath is empty; expected the JSON file to write")
+            return {"CANCELLED"}
+        try:
+            profile = stored_avatar_profile(armature)
+            if profile is None:
+                raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it first")
+            path = Path(bpy.path.abspath(self.filepath))
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text(dumps_profile(profile), encoding="utf-8")
+            tmp.replace(path)
+        except (ValueError, ProfileError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Wrote the avatar profile of {armature.name!r} to {path}")
+        return {"FINISHED"}
+
+
+class SELFCONTACT_OT_import_avatar_profile(_ArmatureOperator, bpy.types.Operator):
+    """Read an avatar profile from a JSON file and attach it to the armature"""
+
+    bl_idname = "selfcontact.import_avatar_profile"
+    bl_label = "Import Avatar Profile"
+    bl_options: ClassVar[set[str]] = {"REGISTER", "UNDO"}
+
+    armature_name: StringProperty(name="Armature", default="")
+    filepath: StringProperty(name="File", subtype="FILE_PATH", default="")
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        armature = self.armature()
+        if armature is None:
+            return {"CANCELLED"}
+        try:
+            path = Path(bpy.path.abspath(self.filepath))
+            profile = loads_profile(path.read_text(encoding="utf-8"), str(path), AvatarProfile)
+            assert isinstance(profile, AvatarProfile)
+            lacking = sorted(f"{canonical} -> '{rig}'" for canonical, rig
+                             in profile.rig.bone_map.items() if rig not in armature.data.bones)
+            if lacking:
+                raise ValueError(f"{path.name} maps bones that {armature.name!r} lacks: "
+                                 f"{', '.join(lacking[:5])}"
+                                 f"{' ...' if len(lacking) > 5 else ''}; expected a profile "
+                                 "calibrated on this rig")
+        except (ValueError, ProfileError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        rig = dataclasses.replace(profile.rig, armature=armature.name)
+        store_avatar_profile(armature, dataclasses.replace(profile, rig=rig))
+        self.report({"INFO"}, f"Attached {path.name} to {armature.name!r}")
+        return {"FINISHED"}
+
+
+class SELFCONTACT_OT_toggle_avatar_overlay(bpy.types.Operator):
+    """Show or hide the calibrated capsules, spheres, crude meshes and flex axes in the
+    viewport"""
+
+    bl_idname = "selfcontact.toggle_avatar_overlay"
+    bl_label = "Toggle Avatar Overlay"
+    bl_options: ClassVar[set[str]] = {"REGISTER"}
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        from . import overlay
+
+        shown = overlay.toggle()
+        if bpy.app.background:
+            self.report({"INFO"}, "The overlay draws only in a viewport (none when headless)")
+        else:
+            self.report({"INFO"}, f"Avatar overlay {'on' if shown else 'off'}")
+        for area in getattr(context.screen, "areas", ()):
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+        return {"FINISHED"}
+
+
+OPERATOR_CLASSES: tuple[type[bpy.types.Operator], ...] = (
+    SELFCONTACT_OT_clear_avatar_profile,
+    SELFCONTACT_OT_detect_rig,
+    SELFCONTACT_OT_calibrate_avatar,
+    SELFCONTACT_OT_edit_avatar_points,
+    SELFCONTACT_OT_apply_avatar_points,
+    SELFCONTACT_OT_export_avatar_profile,
+    SELFCONTACT_OT_import_avatar_profile,
+    SELFCONTACT_OT_toggle_avatar_overlay,
+)

@@ -11,9 +11,10 @@ a missing registration gives one clear error instead of an ``AttributeError`` fr
 # registration and needs them evaluated.
 
 import bpy
-from bpy.props import PointerProperty, StringProperty
+from bpy.props import CollectionProperty, IntProperty, PointerProperty, StringProperty
 
 __all__ = [
+    "SelfContactBoneMapItem",
     "SelfContactObjectSettings",
     "SelfContactSceneSettings",
     "has_avatar_profile",
@@ -26,8 +27,36 @@ __all__ = [
 _ROOT_PROPERTY = "selfcontact"
 
 
+class SelfContactBoneMapItem(bpy.types.PropertyGroup):
+    """One row of an armature's rig mapping: a canonical bone and the rig bone that drives it."""
+
+    canonical: StringProperty(
+        name="Canonical Bone",
+        description="The bone of the canonical humanoid (pelvis, spine_01, forearm_l, ...)",
+        default="",
+    )
+    bone: StringProperty(
+        name="Rig Bone",
+        description="The armature's bone mapped onto the canonical bone; empty when unmapped",
+        default="",
+    )
+
+
 class SelfContactObjectSettings(bpy.types.PropertyGroup):
     """Per-object settings; meaningful on armatures (avatars)."""
+
+    rig_preset: StringProperty(
+        name="Rig Preset",
+        description="The rig preset the mapping below came from (mpfb, mixamo, rigify, vrm, "
+        "cmu, names); empty before the rig is mapped",
+        default="",
+    )
+    rig_bone_map: CollectionProperty(
+        type=SelfContactBoneMapItem,
+        name="Rig Mapping",
+        description="Which rig bone drives each canonical bone (editable per bone)",
+    )
+    rig_bone_map_index: IntProperty(name="Active Mapping Row", default=0, min=0)
 
     avatar_profile_json: StringProperty(
         name="Avatar Profile",
@@ -50,6 +79,7 @@ class SelfContactSceneSettings(bpy.types.PropertyGroup):
 
 
 PROPERTY_GROUP_CLASSES: tuple[type[bpy.types.PropertyGroup], ...] = (
+    SelfContactBoneMapItem,
     SelfContactObjectSettings,
     SelfContactSceneSettings,
 )

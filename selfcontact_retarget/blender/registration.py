@@ -10,6 +10,7 @@ import logging
 import bpy
 
 from .avatar_ops import OPERATOR_CLASSES
+from .avatar_panels import AVATAR_PANEL_CLASSES
 from .panels import PANEL_CLASSES
 from .properties import (
     PROPERTY_GROUP_CLASSES,
@@ -23,7 +24,8 @@ logger = logging.getLogger(__name__)
 
 # Registration order: property groups before the pointers that use them, operators before the
 # panels whose buttons call them. Unregistration runs in reverse.
-CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *PANEL_CLASSES)
+CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *PANEL_CLASSES,
+                             *AVATAR_PANEL_CLASSES)
 
 _registered: list[type] = []
 

@@ -1,0 +1,132 @@
+"""Map an armature onto the canonical humanoid: read its bones, apply ``core.rig_presets``, and
+keep the mapping on the armature (``Object.selfcontact.rig_bone_map``) where the panel edits it
+per bone."""
+
+from __future__ import annotations
+
+import logging
+
+import bpy
+
+from ..core.humanoid import FINGERS, SIDES, Topology
+from ..core.rig_presets import (
+    NAMES_PRESET,
+    PRESETS,
+    RigMapping,
+    detect_rig,
+    mapping_from_bone_map,
+    slot_names,
+)
+from .properties import object_settings
+from .scene_arrays import armature_bones
+
+__all__ = ["RIG_PRESET_ITEMS", "armature_mapping", "detect_armature_mapping", "store_mapping",
+           "stored_mapping", "vrm_humanoid_table"]
+
+logger = logging.getLogger(__name__)
+
+RIG_PRESET_ITEMS = [
+    ("auto", "Auto-detect", "Score every preset on the bone names and keep the best"),
+    *((name, preset.label, f"Map with the {preset.label} bone names")
+      for name, preset in PRESETS.items()),
+]
+
+
+def _camel(snake: str) -> str:
+    head, *rest = snake.split("_")
+    return head + "".join(w.capitalize() for w in rest)
+
+
+def vrm_humanoid_table(armature: bpy.types.Object) -> dict[str, str] | None:
+    """The VRM humanoid assignment (humanoid bone name -> rig bone name) stored by the VRM
+    add-on on ``armature``, or None when the add-on's data is not there."""
+    ext = getattr(armature.data, "vrm_addon_extension", None)
+    if ext is None:
+        return None
+    table: dict[str, str] = {}
+    try:
+        if getattr(ext, "spec_version", "") == "0.0":
+            for item in ext.vrm0.humanoid.human_bones:
+                if item.node.bone_name:
+                    table[str(item.bone)] = item.node.bone_name
+        else:
+            human_bones = ext.vrm1.humanoid.human_bones
+            for name, prop in human_bones.human_bone_name_to_human_bone().items():
+                bone = prop.node.bone_name
+                if bone:
+                    key = getattr(name, "value", str(name))
+                    table[_camel(key) if "_" in key else key] = bone
+    except (AttributeError, TypeError) as error:
+        # A VRM add-on version whose data is shaped differently: map by names instead.
+        logger.warning("could not read the VRM humanoid of %r (%s); matching bone names",
+                       armature.name, error)
+        return None
+    return table or None
+
+
+def detect_armature_mapping(armature: bpy.types.Object, preset: str = "auto") -> RigMapping:
+    """Map ``armature`` with ``preset`` ('auto' scores every preset; a VRM humanoid stored by
+    the VRM add-on is used when present)."""
+    return detect_rig(armature_bones(armature), preset, vrm_humanoid_table(armature))
+
+
+def _rows(mapping: RigMapping) -> list[str]:
+    """The canonical bones to list for a mapping: every slot of its topology, or, when it is
+    incomplete, the slots it filled and the required ones it missed."""
+    if mapping.topology is not None:
+        return list(slot_names(mapping.topology))
+    vertebrae = sum(1 for k in mapping.bone_map if k.startswith("spine_"))
+    fingers = any(k.split("_")[0] in FINGERS for k in mapping.bone_map)
+    rows = list(slot_names(Topology(vertebrae=max(1, vertebrae), clavicle_vertebra=1,
+                                    fingers=fingers)))
+    return rows + [k for k in mapping.bone_map if k not in rows]
+
+
+def store_mapping(armature: bpy.types.Object, mapping: RigMapping) -> None:
+    """Write ``mapping`` onto the armature: one row per canonical bone (empty when unmapped)."""
+    settings = object_settings(armature)
+    settings.rig_preset = mapping.preset
+    rows = settings.rig_bone_map
+    rows.clear()
+    for canonical in _rows(mapping):
+        row = rows.add()
+        row.canonical = canonical
+        row.bone = mapping.bone_map.get(canonical, "")
+    settings.rig_bone_map_index = 0
+
+
+def stored_mapping(armature: bpy.types.Object) -> RigMapping | None:
+    """The mapping kept on the armature (with the panel's edits), or None before one is made."""
+    settings = object_settings(armature)
+    if not len(settings.rig_bone_map):
+        return None
+    table = {row.canonical: row.bone for row in settings.rig_bone_map if row.bone}
+    mapping = mapping_from_bone_map(armature_bones(armature), table,
+                                    settings.rig_preset or NAMES_PRESET)
+    return _with_toes(armature, mapping)
+
+
+def _with_toes(armature: bpy.types.Object, mapping: RigMapping) -> RigMapping:
+    """``mapping`` with each foot's toe bone (the foot's child) when the rig has one."""
+    if mapping.toe_bones:
+        return mapping
+    toes = {}
+    bones = armature.data.bones
+    for side in SIDES:
+        foot = mapping.bone_map.get(f"foot_{side}")
+        if foot and foot in bones and bones[foot].children:
+            toes[side] = sorted(bones[foot].children, key=lambda b: b.name)[0].name
+    return RigMapping(mapping.preset, mapping.score, mapping.bone_map, mapping.topology,
+                      mapping.unmapped, toes, mapping.notes)
+
+
+def armature_mapping(armature: bpy.types.Object, preset: str = "auto") -> RigMapping:
+    """The mapping to calibrate with: the stored one (edits win) when ``preset`` is 'auto' and
+    the armature has one, else a fresh detection, which is then stored."""
+    if preset == "auto":
+        stored = stored_mapping(armature)
+        if stored is not None:
+            return stored
+    mapping = detect_armature_mapping(armature, preset)
+    store_mapping(armature, mapping)
+    return mapping
