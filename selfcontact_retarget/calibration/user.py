@@ -110,6 +110,10 @@ sole is measured on the floor, the toe joint sits inside the foot above it."""
 FIST_FLEXION = np.pi / 2
 """Flexion (radians) of each distal finger joint in a fist: the most the finger model bends."""
 
+PRESSED_LIMIT = 2.0
+"""A fingertip further from the palms' contact plane than this many times the typical finger's
+was not pressed flat: its radius is measured from its knuckle instead."""
+
 STILL_TOUCH_MM = 15.0
 """A touch whose toucher wanders more than this (RMS, millimetres) was not held still."""
 
@@ -360,24 +364,40 @@ class _Calibrator:
             inverse = transforms.rigid_inverse(hand)
             other = "r" if s == "l" else "l"
             own = {f: transforms.transform_points(inverse, tips[(s, f)][good]) for f in FINGERS}
-            mids = np.concatenate([transforms.transform_points(
-                inverse, 0.5 * (tips[(s, f)][good] + tips[(other, f)][good])) for f in FINGERS])
-            try:
-                plane = fit_plane(mids, f"step '{name}'")
-            except FitError as exc:
-                raise StepError(name, str(exc).split(": ", 1)[-1]) from None
+            mids = {f: transforms.transform_points(
+                inverse, 0.5 * (tips[(s, f)][good] + tips[(other, f)][good])) for f in FINGERS}
             own_mean = {f: p.mean(axis=0) for f, p in own.items()}
-            # The hand's own fingertips lie on its back's side of the contact plane; a vote
-            # over the fingers, since a thumb can cross the plane.
-            votes = sum(1 if (p - plane.origin) @ plane.normal < 0 else -1
-                        for p in own_mean.values())
-            volar = plane.normal if votes > 0 else -plane.normal
+            pressed = list(FINGERS)
+            for _ in range(2):
+                try:
+                    plane = fit_plane(np.concatenate([mids[f] for f in pressed]),
+                                      f"step '{name}'")
+                except FitError as exc:
+                    raise StepError(name, str(exc).split(": ", 1)[-1]) from None
+                # The hand's own fingertips lie on its back's side of the contact plane; a
+                # vote over the fingers, since a thumb can cross the plane.
+                votes = sum(1 if (own_mean[f] - plane.origin) @ plane.normal < 0 else -1
+                            for f in pressed)
+                volar = plane.normal if votes > 0 else -plane.normal
+                heights = {f: float(-(own_mean[f] - plane.origin) @ volar) for f in FINGERS}
+                typical = float(np.median([heights[f] for f in pressed]))
+                # A finger whose tip is not about one radius above the contact plane was not
+                # pressed flat (a thumb held across the palm): refit without it.
+                flat = [f for f in FINGERS if 0.0 < heights[f] < PRESSED_LIMIT * typical]
+                if flat == pressed or len(flat) < 3:
+                    break
+                pressed = flat
             result = _Hand(plane.origin, volar)
             for f in FINGERS:
                 # The fingertip's end sits on the finger's axis, one radius from the contact
                 # plane between the palms.
-                result.radii[f] = float(np.mean(np.abs((own[f] - plane.origin) @ volar)))
                 result.tips[f] = own_mean[f]
+                if f in pressed:
+                    result.radii[f] = float(np.mean(np.abs((own[f] - plane.origin) @ volar)))
+                else:
+                    log.info("palms_together: the %s of hand %s was not pressed flat (tip %.0f "
+                             "mm from the palm plane); its radius comes from its knuckle "
+                             "touch", f, s, 1000 * heights[f])
             self.hands[s] = result
         self.ok(name)
 
@@ -404,12 +424,19 @@ class _Calibrator:
                                       "radius)")
                 continue
             marker = palm.tips[f]
-            radius = palm.radii[f]
 
-            def base(f: str = f, base_joint: str = base_joint, marker: Array = marker,
-                     radius: float = radius) -> None:
+            def base(f: str = f, base_joint: str = base_joint, marker: Array = marker) -> None:
                 p = self.fingertip_touch(f"finger_base_{f}_{s}")
-                on_plane = p - ((p - palm.origin) @ palm.volar) * palm.volar
+                height = float(-(p - palm.origin) @ palm.volar)
+                on_plane = p + height * palm.volar
+                if f not in palm.radii:
+                    # Not pressed flat: the knuckle's top is one finger thickness above the
+                    # palm surface.
+                    if height <= 0:
+                        raise StepError(f"finger_base_{f}_{s}", "the touch is not on the back "
+                                                                "of the hand")
+                    palm.radii[f] = 0.5 * height
+                radius = palm.radii[f]
                 b = on_plane - radius * palm.volar
                 self.joints[(hand_role, base_joint)] = b
                 # The marker is the very end of the fingertip: the tip joint is one finger
@@ -424,7 +451,11 @@ class _Calibrator:
 
             if not self.attempt(finger_parts[:3], base):
                 wrist_p = self.joints.get((hand_role, f"wrist_{s}"))
-                if wrist_p is not None:
+                radius = palm.radii.get(f)
+                if radius is None:
+                    self.lack(finger_joint_name(f, "tip", s), "its finger radius was not "
+                                                              "measured")
+                elif wrist_p is not None:
                     # Without the base, the wrist gives the finger's direction closely enough
                     # to step back from the fingertip's end to the tip joint.
                     self.joints[(hand_role, finger_joint_name(f, "tip", s))] = \
