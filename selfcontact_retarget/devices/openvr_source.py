@@ -8,7 +8,7 @@ other devices wait in :attr:`OpenVRSource.devices` for the user to assign them
 
 Without the package, or with SteamVR not running, the source does not fail: its status says
 which ("unavailable (the optional 'openvr' package is not installed ...)") and it tries again
-every few seconds, so starting SteamVR later is enough. OpenVR's axes (Y up, -Z forward) become
+every half second, so starting SteamVR later is enough. OpenVR's axes (Y up, -Z forward) become
 Blender's (see :mod:`.axes`). The application registers as a background app, so it never starts
 SteamVR by itself.
 """

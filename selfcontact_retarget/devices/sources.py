@@ -57,7 +57,7 @@ RETRY_INTERVAL = 0.2
 """Seconds between reconnection attempts of a reader whose device went away (so a device that
 comes back is picked up well within 1 s)."""
 
-UNAVAILABLE_RETRY_INTERVAL = 2.0
+UNAVAILABLE_RETRY_INTERVAL = 0.5
 """Seconds between attempts when a source is unavailable (runtime not running, package absent)."""
 
 MAX_TIME = 1e12
@@ -535,12 +535,15 @@ class BaseSource:
             newly_streaming = self._state is not SourceState.STREAMING
         if newly_streaming:
             self._set_state(SourceState.STREAMING, "")
+        self._notify(clean)
+        return clean
+
+    def _notify(self, frame: TrackerFrame) -> None:
         for listener in tuple(self._listeners):
             try:
-                listener(clean)
+                listener(frame)
             except Exception as exc:
                 log.warning("%s: frame listener failed: %s", self.spec, exc)
-        return clean
 
     def _monotonic_time(self, t: float) -> float:
         if not (math.isfinite(t) and abs(t) <= MAX_TIME):
@@ -730,6 +733,7 @@ class MergedSource(BaseSource):
             if self._merged is not None:
                 with self._lock:
                     self._counts.frames += 1
+                self._notify(self._merged)
         return self._merged
 
     @property

@@ -46,6 +46,9 @@ RECEIVE_BUFFER = 4 * 1024 * 1024
 """Bytes asked of the kernel for the socket's receive buffer, so bursts are held while the
 reader thread is descheduled instead of dropped."""
 
+MAX_DEVICES = 64
+"""Distinct devices remembered; messages naming more are counted as malformed."""
+
 _UNITY_FINGERS = {"Thumb": "thumb", "Index": "index", "Middle": "middle", "Ring": "ring",
                   "Little": "pinky"}
 _UNITY_JOINTS = ("Proximal", "Intermediate", "Distal")
@@ -109,7 +112,12 @@ class VmcState:
             if finger is not None:
                 self._finger(finger, values)  # type: ignore[arg-type]
             return True
-        self.raw[(kind, name)] = (values, receipt)  # type: ignore[assignment]
+        key = (kind, name)
+        if key not in self.raw and len(self.raw) >= MAX_DEVICES:
+            # A sender inventing names must not make memory grow.
+            self.malformed += 1
+            return False
+        self.raw[key] = (values, receipt)  # type: ignore[assignment]
         return True
 
     def _finger(self, finger: tuple[str, int], values: tuple[float, ...]) -> None:

@@ -104,3 +104,17 @@ def test_openvr_axes_are_y_up_minus_z_forward() -> None:
     m[:, 3] = [0.0, 1.7, -2.0]  # 1.7 m up, 2 m in front of the origin
     out = blender_from_openvr_pose(m)[0]
     np.testing.assert_allclose(out[:3, 3], [0.0, -2.0, 1.7])
+
+
+def test_steamvr_started_later_is_picked_up_within_a_second() -> None:
+    import time
+
+    vr = fake_openvr([(1, "HMD-1", np.eye(4), True)], fail_init=True)
+    working_init = fake_openvr([(1, "HMD-1", np.eye(4), True)]).init
+    with OpenVRSource("openvr://", openvr_module=vr) as source:
+        wait_until(lambda: source.status.state is SourceState.UNAVAILABLE)
+        vr.init = working_init
+        started = time.monotonic()
+        wait_until(lambda: source.status.ok)
+        assert time.monotonic() - started < 1.0
+        assert source.poll().poses["hmd"].valid

@@ -109,3 +109,18 @@ def test_default_header_covers_every_channel() -> None:
     header = default_header()
     assert "hand_l" in header.roles and "index_tip_l" in header.markers
     assert "index_l" in header.curls and "trigger_r" in header.buttons
+
+
+def test_recording_a_merged_source_writes_each_merged_frame(take_path, tmp_path) -> None:
+    from selfcontact_retarget.devices.sources import MergedSource
+
+    out = tmp_path / "merged.take"
+    replay = make_source(f"replay://{take_path}?speed=8")
+    merged = MergedSource([replay])
+    with Recorder(merged, out) as recorder:
+        merged.open()
+        wait_until(lambda: (merged.poll(), replay.status.state is SourceState.ENDED)[1])
+        merged.close()
+    copy = read_take(out)
+    assert recorder.written == len(copy) >= 1
+    assert np.all(np.diff(copy.times) > 0)  # each merged frame once, stale repeats left out

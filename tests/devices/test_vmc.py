@@ -156,3 +156,13 @@ def test_binding_loopback_is_the_default() -> None:
 
     source = make_source("vmc://")
     assert (source.host, source.port) == ("127.0.0.1", 39539)
+
+
+def test_a_sender_inventing_names_cannot_grow_memory() -> None:
+    from selfcontact_retarget.devices.vmc import MAX_DEVICES, VmcSource
+
+    source = VmcSource("vmc://fuzz")
+    for i in range(MAX_DEVICES + 10):
+        source.feed(_pose_message("/VMC/Ext/Tra/Pos", f"LHR-{i}", np.eye(4)), 1.0)
+    assert len(source.devices) == MAX_DEVICES
+    assert source.status.malformed == 10
