@@ -1,0 +1,203 @@
+"""The quality report: contact gaps, penetration depth and jitter, for the retargeted avatar and
+for the baseline that only copies the performer's bone orientations.
+
+Definitions (all distances in millimetres in the report):
+
+- **source contact**: in a frame, a target within ``CONTACT_DISTANCE`` (1 cm) of a surface
+  element of the performer that it does not belong to (the own-limb exclusion of
+  ``egocentric``); the floor is not a self-contact and is left out. Each (frame, target) counts
+  once, on its nearest such element.
+- **contact gap**: for each source contact, the distance on the avatar from the target to the
+  same element point (the same element parameters), at the final pose; the baseline's at the
+  raw pose.
+- **penetration**: per frame, the deepest any target sinks into an avatar element it may touch
+  (capsules, the skull sphere, the torso where the nearest point is inside one of its
+  faces, the floor). Palms, soles and
+  the jaw are open one-sided patches, where "behind" is not "inside", so they are left out.
+- **jitter**: per target and frame, |p[t+1] - 2 p[t] + p[t-1]|, the second difference of its
+  position.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .egocentric import EgocentricMap
+from .pose import BodyPose
+from .solver import SolveDetail
+from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, KIND_TRIANGLE
+
+Array = NDArray[np.float64]
+
+CONTACT_DISTANCE = 0.01
+"""Metres: a target this close to an element (either side) is in contact with it."""
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Summary of a set of values in millimetres; ``count`` values (0: all fields 0)."""
+
+    median: float
+    p95: float
+    max: float
+    count: int
+
+    @classmethod
+    def of(cls, values_m: Array) -> Stats:
+        v = np.asarray(values_m, dtype=np.float64).ravel() * 1000.0
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return cls(0.0, 0.0, 0.0, 0)
+        return cls(float(np.median(v)), float(np.percentile(v, 95)), float(v.max()), int(v.size))
+
+
+@dataclass(frozen=True)
+class SideReport:
+    """Figures for one pose set (retargeted or baseline)."""
+
+    contact_gap: Stats
+    contact_frames: int
+    penetration: Stats
+    jitter: Stats
+
+
+@dataclass(frozen=True)
+class QualityReport:
+    """The retargeted and baseline figures of one solve, and the per-frame arrays behind them:
+    ``gap`` and ``baseline_gap`` (F, P) metres (NaN where no contact), ``contact`` (F, P) the
+    element index of each source contact (-1: none), ``penetration`` and
+    ``baseline_penetration`` (F,) metres."""
+
+    retargeted: SideReport
+    baseline: SideReport
+    frames: int
+    gap: Array
+    baseline_gap: Array
+    contact: NDArray[np.int64]
+    penetration: Array
+    baseline_penetration: Array
+
+    def to_json(self, frames_per_s: float | None = None) -> dict[str, Any]:
+        """The report's JSON document (the ``solve --report`` file)."""
+        def gap(side: SideReport) -> dict[str, float | int]:
+            s = side.contact_gap
+            return {"median": s.median, "p95": s.p95, "max": s.max,
+                    "frames": side.contact_frames, "samples": s.count}
+
+        def pen(side: SideReport) -> dict[str, float]:
+            return {"p95": side.penetration.p95, "max": side.penetration.max}
+
+        out: dict[str, Any] = {
+            "frames": self.frames,
+            "contact_gap_mm": gap(self.retargeted),
+            "baseline_contact_gap_mm": gap(self.baseline),
+            "penetration_mm": pen(self.retargeted),
+            "baseline_penetration_mm": pen(self.baseline),
+            "jitter_mm": {"median": self.retargeted.jitter.median,
+                          "p95": self.retargeted.jitter.p95},
+            "baseline_jitter_mm": {"median": self.baseline.jitter.median,
+                                   "p95": self.baseline.jitter.p95},
+        }
+        if frames_per_s is not None:
+            out["frames_per_s"] = float(frames_per_s)
+        return out
+
+
+def source_contacts(ego: EgocentricMap, user: BodyPose, user_targets: Array
+                    ) -> tuple[NDArray[np.int64], Array]:
+    """Element index (F, P) of each target's source contact (-1: none) and the element
+    parameters (F, P, 4) of the contact point."""
+    res = ego.source_elements.at_pose(user).closest(user_targets)
+    dist = np.abs(res.distances)
+    eligible = ego.active & (ego.kinds != KIND_FLOOR)
+    dist = np.where(eligible, dist, np.inf)
+    nearest = np.argmin(dist, axis=-1)
+    best = np.take_along_axis(dist, nearest[..., None], axis=-1)[..., 0]
+    contact = np.where(best < CONTACT_DISTANCE, nearest, -1)
+    params = np.take_along_axis(res.parameters, nearest[..., None, None], axis=-2)[..., 0, :]
+    return contact, params
+
+
+def contact_gaps(ego: EgocentricMap, avatar: BodyPose, contact: NDArray[np.int64],
+                 params: Array) -> Array:
+    """Distance (F, P) on ``avatar`` from each target to its contact's element point (NaN where
+    there is no contact)."""
+    targets = ego.destination_targets.positions(avatar)
+    posed = ego.destination_elements.at_pose(avatar)
+    e = len(ego.names)
+    grid = np.zeros((*params.shape[:-1], e, 4))
+    np.put_along_axis(grid, np.maximum(contact, 0)[..., None, None],
+                      params[..., None, :], axis=-2)
+    points = posed.points_from_parameters(grid)
+    point = np.take_along_axis(points, np.maximum(contact, 0)[..., None, None], axis=-2)[..., 0, :]
+    gap = np.linalg.norm(targets - point, axis=-1)
+    return np.where(contact >= 0, gap, np.nan)
+
+
+def penetration_depths(ego: EgocentricMap, avatar: BodyPose) -> Array:
+    """Deepest penetration (F,) of any target into the avatar's closed elements (metres)."""
+    targets = ego.destination_targets.positions(avatar)
+    res = ego.destination_elements.at_pose(avatar).closest(targets)
+    d = res.distances
+    kinds = ego.kinds
+    solid = ego.active & ((kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE)
+                          | (kinds == KIND_FLOOR))
+    depth = np.where(solid, np.maximum(-d, 0.0), 0.0).max(axis=-1)
+    torso = np.array([m == "torso" for m in ego.destination_elements.meshes]) & \
+        (kinds == KIND_TRIANGLE)
+    if torso.any():
+        td = d[..., torso]
+        nearest = np.argmin(np.abs(td), axis=-1)
+        signed = np.take_along_axis(td, nearest[..., None], axis=-1)[..., 0]
+        # Inside only where the nearest point is on the face itself: beside an edge or a
+        # corner of an open crude mesh, "behind the nearest triangle" says nothing.
+        bary = np.take_along_axis(res.parameters[..., torso, :3],
+                                  nearest[..., None, None], axis=-2)[..., 0, :]
+        signed = np.where(np.all(bary > 1e-9, axis=-1), signed, 0.0)
+        allowed = ego.active[:, torso].any(axis=-1)
+        depth = np.maximum(depth, np.where(allowed, np.maximum(-signed, 0.0), 0.0))
+    return depth.max(axis=-1)
+
+
+def jitter(positions: Array) -> Array:
+    """|p[t+1] - 2 p[t] + p[t-1]| (F - 2, P) of positions (F, P, 3)."""
+    if len(positions) < 3:
+        return np.zeros((0, positions.shape[1]))
+    return np.linalg.norm(positions[2:] - 2.0 * positions[1:-1] + positions[:-2], axis=-1)
+
+
+def quality_report(ego: EgocentricMap, details: Sequence[SolveDetail]) -> QualityReport:
+    """The report over the chunks of one solve (in order)."""
+    contacts, gaps, base_gaps, pens, base_pens, finals, raws = [], [], [], [], [], [], []
+    for d in details:
+        contact, params = source_contacts(ego, d.user, d.user_targets)
+        contacts.append(contact)
+        gaps.append(contact_gaps(ego, d.avatar, contact, params))
+        base_gaps.append(contact_gaps(ego, d.raw, contact, params))
+        pens.append(penetration_depths(ego, d.avatar))
+        base_pens.append(penetration_depths(ego, d.raw))
+        finals.append(ego.destination_targets.positions(d.avatar))
+        raws.append(ego.destination_targets.positions(d.raw))
+    p = len(ego.targets)
+    if not details:
+        empty = np.zeros((0, p))
+        contact = np.zeros((0, p), dtype=np.int64)
+        return QualityReport(_side(empty, contact, np.zeros(0), np.zeros((0, p, 3))),
+                             _side(empty, contact, np.zeros(0), np.zeros((0, p, 3))), 0,
+                             empty, empty, contact, np.zeros(0), np.zeros(0))
+    contact = np.concatenate(contacts)
+    gap, base_gap = np.concatenate(gaps), np.concatenate(base_gaps)
+    pen, base_pen = np.concatenate(pens), np.concatenate(base_pens)
+    return QualityReport(_side(gap, contact, pen, np.concatenate(finals)),
+                         _side(base_gap, contact, base_pen, np.concatenate(raws)),
+                         len(contact), gap, base_gap, contact, pen, base_pen)
+
+
+def _side(gap: Array, contact: NDArray[np.int64], pen: Array, positions: Array) -> SideReport:
+    return SideReport(Stats.of(gap[contact >= 0]), int(np.sum((contact >= 0).any(axis=-1))),
+                      Stats.of(pen), Stats.of(jitter(positions)))
