@@ -64,6 +64,9 @@ MAX_TIME = 1e12
 """Seconds; a frame time beyond +-this (some 30,000 years) is garbage and is replaced by the last
 good time."""
 
+MAX_POSITION = 1e4
+"""Metres; a pose or marker farther than this from the origin on any axis is garbage."""
+
 JOIN_TIMEOUT = 2.0
 """Seconds ``close()`` waits for a reader thread to end."""
 
@@ -346,10 +349,15 @@ def open_sources(specs: Iterable[str | SourceSpec | Source],
 
 
 def pose_ok_mask(matrices: Array) -> NDArray[np.bool_]:
-    """Which of ``matrices`` (N, 4, 4) are acceptable poses: finite, bottom row [0, 0, 0, 1],
-    rotation orthonormal with determinant +1 (tolerance as core.frame.pose_problem). (N,)."""
+    """Which of ``matrices`` (N, 4, 4) are acceptable poses: finite, within
+    :data:`MAX_POSITION` of the origin, bottom row [0, 0, 0, 1], rotation orthonormal with
+    determinant +1 (tolerance as core.frame.pose_problem). (N,)."""
     m = np.asarray(matrices, dtype=np.float64)
-    finite = np.all(np.isfinite(m), axis=(-2, -1))
+    # Entries far beyond 1 in the rotation cannot be a rotation; screening them out first keeps
+    # the determinant of garbage from overflowing.
+    finite = np.all(np.isfinite(m), axis=(-2, -1)) & \
+        np.all(np.abs(np.nan_to_num(m[:, :3, :3])) <= 2.0, axis=(-2, -1)) & \
+        np.all(np.abs(np.nan_to_num(m[:, :3, 3])) <= MAX_POSITION, axis=-1)
     safe = np.where(finite[:, None, None], m, np.eye(4))
     bottom = np.all(np.abs(safe[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])) <= 1e-9, axis=-1)
     rigid = transforms.is_rotation(safe[:, :3, :3], 1e3 * ORTHONORMAL_TOLERANCE)
@@ -583,7 +591,7 @@ class BaseSource:
         markers: dict[str, MarkerPoint] = {}
         world = self.world_from_source
         for name, marker in frame.markers.items():
-            finite = bool(np.all(np.isfinite(marker.position)))
+            finite = bool(np.all(np.abs(marker.position) <= MAX_POSITION))  # False for NaN
             if not finite:
                 if marker.valid:
                     self._counts.rejected += 1

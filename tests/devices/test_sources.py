@@ -111,11 +111,13 @@ def test_bad_poses_are_rejected_and_the_last_good_one_held_invalid() -> None:
     mirrored[:3, 0] *= -1.0  # determinant -1
     inf = good.copy()
     inf[2, 2] = np.inf
-    for t, bad in enumerate((nan, skewed, mirrored, inf), start=1):
+    far = good.copy()
+    far[1, 3] = 3e38  # finite, but no tracker is there
+    for t, bad in enumerate((nan, skewed, mirrored, inf, far), start=1):
         out = src.push(_frame(float(t), root=bad))
         assert not out.poses["root"].valid
         np.testing.assert_array_equal(out.poses["root"].matrix, good)
-    assert src.status.rejected == 4
+    assert src.status.rejected == 5
     marker = TrackerFrame(9.0, markers={"index_tip_l": MarkerPoint([np.nan, 0, 0])},
                           curls={"index_l": float("nan"), "thumb_l": 0.5})
     out = src.push(marker)
