@@ -133,6 +133,48 @@ def _run_calibrate_avatar(args: argparse.Namespace) -> int:
     return run_calibrate_avatar_command(args.file, args.out, args.armature, args.rig, print)
 
 
+# --------------------------------------------------------------------------------- solve
+
+
+def _solve_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--user", type=Path, required=True, help="the performer's profile (.json)")
+    parser.add_argument("--avatar", type=Path, required=True, help="the avatar's profile (.json)")
+    parser.add_argument("--take", type=Path, required=True, help="the take to retarget (.take)")
+    parser.add_argument("--out", type=Path, required=True, help="where to write the poses (.npz)")
+    parser.add_argument("--report", type=Path, help="also write the quality report (.json)")
+
+
+def _run_solve(args: argparse.Namespace) -> int:
+    from .core.solver import solve_take_files
+
+    def progress(done: int, total: int) -> None:
+        print(f"\rsolved {done}/{total} frames", end="" if done < total else "\n",
+              file=sys.stderr, flush=True)
+
+    doc = solve_take_files(str(args.user), str(args.avatar), str(args.take), str(args.out),
+                           None if args.report is None else str(args.report), progress)
+    print(json.dumps(doc, indent=1))
+    return 0
+
+
+def _bench_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--frames", type=int, default=10_000,
+                        help="frames of the batch take (default 10000)")
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    import runpy
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "bench.py"
+    if not script.is_file():
+        raise CommandError(f"the benchmark runs from a source checkout; {script} is missing")
+    bench = runpy.run_path(str(script))
+    figures = bench["run_benchmark"](frames=args.frames)
+    print(json.dumps(figures, indent=1) if args.json else bench["format_figures"](figures))
+    return 0
+
+
 COMMANDS: tuple[Command, ...] = (
     Command("inspect", "print a readable summary of a profile or a take", _inspect_arguments,
             _run_inspect),
@@ -142,6 +184,10 @@ COMMANDS: tuple[Command, ...] = (
             "Blender's bpy in-process)", _calibrate_avatar_arguments, _run_calibrate_avatar),
     Command("devices-bench", "measure the device layer: VMC packets over loopback, loss and "
             "poll() cost", _devices_bench_arguments, _run_devices_bench),
+    Command("solve", "retarget a take onto an avatar (poses .npz, optional quality report)",
+            _solve_arguments, _run_solve),
+    Command("bench", "benchmark the retargeting solver (live step and batch throughput)",
+            _bench_arguments, _run_bench),
 )
 
 

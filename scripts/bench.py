@@ -1,0 +1,197 @@
+"""Benchmark of the retargeting solver: live step latency, batch throughput, and the same work
+by the scalar reference of the egocentric maths, all measured in one run on this machine.
+
+Run ``python -m selfcontact_retarget bench [--json] [--frames N]`` or ``python scripts/bench.py``
+from a source checkout (the scalar reference lives in the tests).
+
+The performer is the test body (tests/core/bodies.py) with exact tracker mounts; the avatar
+is a 1.3 m body with 4 vertebrae (a different skeleton, so the egocentric step does real
+work); the take is a smooth full-body motion with fingertip markers.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from selfcontact_retarget.core import transforms as tf  # noqa: E402
+from selfcontact_retarget.core.egocentric import decode, encode  # noqa: E402
+from selfcontact_retarget.core.humanoid import SIDES  # noqa: E402
+from selfcontact_retarget.core.pose import BodyPose, world_from_local  # noqa: E402
+from selfcontact_retarget.core.reconstruction import TrackerArrays  # noqa: E402
+from selfcontact_retarget.core.solver import RetargetSolver  # noqa: E402
+
+
+def smooth_motion(user, frames: int, rate: float = 90.0) -> BodyPose:
+    """A smooth full-body motion: arms, legs, hands, feet, fingers and the pelvis turning."""
+    topo = user.body.topology
+    t = np.arange(frames) / rate
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (frames, len(topo.bones), 1))
+
+    def set_rot(bone: str, axis, angle) -> None:
+        quats[:, topo.bone_index[bone]] = tf.quat_wxyz_from_matrix(
+            tf.axis_angle_matrix(np.asarray(axis, dtype=np.float64), angle))
+
+    set_rot("pelvis", [0, 0, 1], 0.4 * np.sin(0.3 * t))
+    for k, s in enumerate(SIDES):
+        phase = k * np.pi
+        set_rot(f"upperarm_{s}", [1, 0.3, 0.2], 0.6 + 0.5 * np.sin(0.9 * t + phase))
+        set_rot(f"forearm_{s}", [1, 0, 0], 0.9 + 0.6 * np.sin(1.3 * t + phase))
+        set_rot(f"hand_{s}", [0.2, 1, 0.1], 0.4 * np.sin(1.1 * t))
+        set_rot(f"thigh_{s}", [1, 0, 0], -0.3 * np.sin(0.7 * t + phase))
+        set_rot(f"shin_{s}", [1, 0, 0], 0.4 + 0.3 * np.sin(0.7 * t + phase))
+        for finger in ("index", "middle", "ring", "pinky"):
+            for seg in ("02", "03"):
+                set_rot(f"{finger}_{seg}_{s}", [1, 0, 0], 0.6 + 0.5 * np.sin(2.0 * t))
+    root = np.stack([0.1 * np.sin(0.2 * t), 0.1 * np.cos(0.2 * t), np.zeros(frames)], -1)
+    root = root + user.body.skeleton.frame("pelvis")[:3, 3]
+    return world_from_local(user.body.skeleton, quats, root)
+
+
+def setup(frames: int) -> tuple[Any, Any, TrackerArrays]:
+    from tests.core.test_solver_fixtures import avatar, avatar_profile, performer, tracker_arrays
+
+    rng = np.random.default_rng(0)
+    user, offsets = performer(rng)
+    target = avatar_profile(avatar(1.3, vertebrae=4, clavicle=3).body)
+    motion = smooth_motion(user, frames)
+    return user, target, tracker_arrays(motion, offsets)
+
+
+def _frame(data: TrackerArrays, k: int) -> TrackerArrays:
+    return TrackerArrays(data.times[k:k + 1], data.poses[k:k + 1], data.pose_valid[k:k + 1],
+                         data.markers[k:k + 1], data.marker_valid[k:k + 1], data.curls[k:k + 1])
+
+
+def _ms(samples: list[float]) -> dict[str, float]:
+    a = np.array(samples) * 1000.0
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
+            "samples": len(a)}
+
+
+def run_benchmark(frames: int = 10_000, live_steps: int = 400,
+                  reference_frames: int = 3) -> dict[str, Any]:
+    """Every figure, measured now. Times in milliseconds, throughputs in frames per second."""
+    from tests.core import reference_egocentric as ref
+
+    user, target, data = setup(frames)
+    solver = RetargetSolver(user, target)
+    frame_list = [_frame(data, k) for k in range(min(live_steps + 20, frames))]
+    live = RetargetSolver(user, target)
+    from selfcontact_retarget.core.solver import _LiveState
+
+    state = _LiveState()
+    for piece in frame_list[:20]:  # warm up caches and lazy imports
+        live._solve_arrays(piece, state)
+    step_times = []
+    for piece in frame_list[20:]:
+        t0 = time.perf_counter()
+        live._solve_arrays(piece, state)
+        step_times.append(time.perf_counter() - t0)
+    # the public live entry point, TrackerFrame in (includes building the frame's arrays)
+    public = []
+    tracker_frames = [frame_from_arrays(data, k) for k in range(min(200, frames))]
+    for fr in tracker_frames:
+        t0 = time.perf_counter()
+        live.step(fr)
+        public.append(time.perf_counter() - t0)
+
+    t0 = time.perf_counter()
+    solver.solve(data)
+    batch_s = time.perf_counter() - t0
+
+    # egocentric encode + decode only: vectorised one frame, vectorised batch, scalar reference
+    ego = solver.ego
+    _, details = solver.solve_with_detail(_slice(data, 0, min(frames, 512)))
+    d = details[0]
+    one_user, one_raw = d.user[0], d.raw[0]
+    vec = []
+    for _ in range(50):
+        t0 = time.perf_counter()
+        decode(ego, encode(ego, one_user), one_raw)
+        vec.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    decode(ego, encode(ego, d.user), d.raw)
+    vec_batch_fps = len(d.user.frames) / (time.perf_counter() - t0)
+    names = list(ego.names)
+    scalar = []
+    for k in range(reference_frames):
+        t0 = time.perf_counter()
+        for tgt in ego.targets:
+            p, support, pairs = ref.encode_target(user.body, d.user[k], tgt, names)
+            ref.decode_target(target.body, d.raw[k], tgt, p, support, pairs)
+        scalar.append(time.perf_counter() - t0)
+    scalar_ms = float(np.median(scalar) * 1000.0)
+    vec_ms = float(np.median(vec) * 1000.0)
+    return {
+        "machine": {"platform": platform.platform(), "processor": platform.machine(),
+                    "cpus": os.cpu_count(), "python": platform.python_version(),
+                    "numpy": np.__version__},
+        "live_step_ms": _ms(step_times),
+        "live_step_from_tracker_frame_ms": _ms(public),
+        "batch_frames_per_s": frames / batch_s,
+        "batch_frames": frames,
+        "egocentric_step_ms": {"median": vec_ms},
+        "egocentric_batch_frames_per_s": vec_batch_fps,
+        "reference": {"egocentric_step_ms": {"median": scalar_ms,
+                                             "samples": reference_frames},
+                      "egocentric_frames_per_s": 1000.0 / scalar_ms},
+        "speedup_over_reference": {"step": scalar_ms / vec_ms,
+                                   "batch": vec_batch_fps * scalar_ms / 1000.0},
+        "targets": len(ego.targets), "elements": len(ego.names),
+    }
+
+
+def frame_from_arrays(data: TrackerArrays, k: int):
+    from selfcontact_retarget.core.frame import (
+        FINGERTIP_MARKERS,
+        TRACKER_ROLES,
+        MarkerPoint,
+        RigidPose,
+        TrackerFrame,
+    )
+
+    poses = {role: RigidPose(data.poses[k, r], bool(data.pose_valid[k, r]))
+             for r, role in enumerate(TRACKER_ROLES) if data.pose_valid[k, r]}
+    markers = {m: MarkerPoint(data.markers[k, i], bool(data.marker_valid[k, i]))
+               for i, m in enumerate(FINGERTIP_MARKERS)}
+    return TrackerFrame(float(data.times[k]), poses, markers)
+
+
+def _slice(data: TrackerArrays, a: int, b: int) -> TrackerArrays:
+    return TrackerArrays(data.times[a:b], data.poses[a:b], data.pose_valid[a:b],
+                         data.markers[a:b], data.marker_valid[a:b], data.curls[a:b])
+
+
+def format_figures(f: dict[str, Any]) -> str:
+    m = f["machine"]
+    lines = [
+        f"machine: {m['platform']} ({m['processor']}, {m['cpus']} CPUs), Python {m['python']}, "
+        f"numpy {m['numpy']}",
+        f"live step: median {f['live_step_ms']['median']:.3f} ms, p99 "
+        f"{f['live_step_ms']['p99']:.3f} ms (from a TrackerFrame: median "
+        f"{f['live_step_from_tracker_frame_ms']['median']:.3f} ms)",
+        f"batch: {f['batch_frames_per_s']:.0f} frames/s over {f['batch_frames']} frames",
+        f"egocentric encode+decode: {f['egocentric_step_ms']['median']:.3f} ms a frame, "
+        f"{f['egocentric_batch_frames_per_s']:.0f} frames/s batched; scalar reference "
+        f"{f['reference']['egocentric_step_ms']['median']:.1f} ms a frame "
+        f"(x{f['speedup_over_reference']['step']:.0f} live, "
+        f"x{f['speedup_over_reference']['batch']:.0f} batched)",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run_benchmark(), indent=1))
