@@ -91,8 +91,12 @@ class OpenVRSource(ThreadedSource):
         known = self._serials.get(index)
         if known is None:
             vr, system = self._vr, self._system
-            serial = str(system.getStringTrackedDeviceProperty(index,
-                                                               vr.Prop_SerialNumber_String))
+            try:
+                serial = str(system.getStringTrackedDeviceProperty(
+                    index, vr.Prop_SerialNumber_String))
+            except Exception as exc:  # a device without the property: name it by its slot
+                log.debug("%s: device %d has no serial number: %s", self.spec, index, exc)
+                serial = f"device-{index}"
             klass = system.getTrackedDeviceClass(index)
             kind = {vr.TrackedDeviceClass_HMD: "hmd",
                     vr.TrackedDeviceClass_Controller: "controller",

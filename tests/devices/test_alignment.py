@@ -129,3 +129,36 @@ def test_bad_alignment_files_say_what_is_wrong(document, fragment, tmp_path) -> 
     path.write_text(json.dumps(document))
     with pytest.raises(AlignmentError, match=fragment.replace("[", r"\[")):
         load_alignment(path)
+
+
+def test_capture_alignment_polls_two_sources_and_applies_the_result() -> None:
+    from selfcontact_retarget.devices.alignment import capture_alignment
+
+    rng = np.random.default_rng(25)
+    truth = random_rigid(rng, 1)[0]
+    path = rng.uniform(-0.5, 0.5, (10_000, 3))
+
+    class Moving:
+        """Two views of one point moving along ``path``: the reference sees it in the world,
+        the other in its own frame."""
+
+        def __init__(self, spec, world):
+            self.spec, self.world, self.i = spec, world, 0
+            self.world_from_source = np.eye(4) * 2  # a stale alignment, set aside in capture
+
+        def poll(self):
+            self.i += 1
+            p = path[self.i]
+            if not self.world:
+                p = transforms.transform_points(transforms.rigid_inverse(truth), p)
+            pose = transforms.rigid_from_rotation_translation(np.eye(3), p)
+            return TrackerFrame(self.i, {"hand_r": RigidPose(pose)})
+
+    reference, other = Moving("openvr://", True), Moving("vmc://", False)
+    reports = []
+    result = capture_alignment(reference, other, PointRef("hand_r"), PointRef("hand_r"),
+                               seconds=0.2, interval=0.002,
+                               progress=lambda n, t: reports.append(n))
+    np.testing.assert_allclose(result.world_from_system, truth, atol=1e-9)
+    np.testing.assert_allclose(other.world_from_source, truth, atol=1e-9)
+    assert result.samples >= 3 and reports and reports[-1] == result.samples

@@ -166,3 +166,16 @@ def test_a_sender_inventing_names_cannot_grow_memory() -> None:
         source.feed(_pose_message("/VMC/Ext/Tra/Pos", f"LHR-{i}", np.eye(4)), 1.0)
     assert len(source.devices) == MAX_DEVICES
     assert source.status.malformed == 10
+
+
+def test_a_busy_port_is_reported_and_taken_once_free() -> None:
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    blocker.bind(("127.0.0.1", 0))
+    port = blocker.getsockname()[1]
+    with open_source(f"vmc://127.0.0.1:{port}") as source:
+        wait_until(lambda: source.status.state is SourceState.DISCONNECTED)
+        assert f"cannot listen on udp 127.0.0.1:{port}" in source.status.message
+        blocker.close()
+        freed = time.monotonic()
+        wait_until(lambda: source.status.state is SourceState.WAITING)
+        assert time.monotonic() - freed < 1.0
