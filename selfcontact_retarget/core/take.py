@@ -26,7 +26,7 @@ from types import MappingProxyType
 from typing import Any, BinaryIO
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from .frame import MarkerPoint, RigidPose, TrackerFrame
 
@@ -289,6 +289,66 @@ def write_take(path: str | os.PathLike[str], header: TakeHeader,
         for frame in frames:
             writer.append(frame)
         return writer.frame_count
+
+
+def write_take_arrays(path: str | os.PathLike[str], header: TakeHeader, times: ArrayLike,
+                      poses: ArrayLike, pose_valid: ArrayLike | None = None,
+                      markers: ArrayLike | None = None, marker_valid: ArrayLike | None = None,
+                      curls: ArrayLike | None = None, splays: ArrayLike | None = None,
+                      buttons: ArrayLike | None = None) -> int:
+    """Write a whole take from arrays in one go (the bulk twin of :class:`TakeWriter`, for
+    generated data); returns the number of records. The file must not exist.
+
+    ``times`` (F,), ``poses`` (F, R, 4, 4) in ``header.roles`` order, ``pose_valid`` (F, R),
+    ``markers`` (F, M, 3), ``marker_valid`` (F, M), ``curls`` (F, C), ``splays`` (F, S),
+    ``buttons`` (F,) bitmasks; left out: valid, absent (NaN values) or no buttons. The bytes are
+    those :class:`TakeWriter` writes for the same frames, given the same held matrices."""
+    t = np.asarray(times, dtype=np.float64)
+    n = len(t)
+    h = header
+    r, m, c, s = len(h.roles), len(h.markers), len(h.curls), len(h.splays)
+
+    def shaped(value: ArrayLike | None, shape: tuple[int, ...], fill: float,
+               name: str) -> np.ndarray:
+        if value is None:
+            return np.full(shape, fill)
+        a = np.asarray(value)
+        if a.shape != shape:
+            raise ValueError(f"take arrays: {name} must be {shape}, got {a.shape}")
+        return a
+
+    p = shaped(poses, (n, r, 4, 4), 0.0, "poses")
+    records = np.zeros(n, dtype=h.record_dtype())
+    records["sync"] = SYNC_WORD
+    records["time"] = t
+    records["poses"] = p[:, :, :3, :]
+    records["pose_valid"] = shaped(pose_valid, (n, r), 1, "pose_valid").astype(bool)
+    records["markers"] = shaped(markers, (n, m, 3), 0.0, "markers")
+    records["marker_valid"] = shaped(marker_valid, (n, m), 1, "marker_valid").astype(bool)
+    records["curls"] = shaped(curls, (n, c), np.nan, "curls")
+    records["splays"] = shaped(splays, (n, s), np.nan, "splays")
+    records["buttons"] = shaped(buttons, (n,), 0, "buttons").astype(np.uint64)
+    raw = bytearray(records.tobytes())
+    size = records.dtype.itemsize
+    crc_at = size - 4
+    for i in range(n):
+        start = i * size
+        crc = _record_crc(bytes(raw[start: start + crc_at]))
+        raw[start + crc_at: start + size] = struct.pack("<I", crc)
+    text = json.dumps(h.to_json(), sort_keys=True).encode("utf-8")
+    try:
+        f = open(path, "xb")  # noqa: SIM115
+    except FileExistsError:
+        raise FileExistsError(f"take file {path} already exists; takes are never overwritten, "
+                              "choose a new name") from None
+    with f:
+        f.write(_PREAMBLE.pack(MAGIC, FORMAT_VERSION, len(text)))
+        f.write(text)
+        f.write(struct.pack("<I", _record_crc(text)))
+        f.write(bytes(raw))
+        f.flush()
+        os.fsync(f.fileno())
+    return n
 
 
 def read_take_header(path: str | os.PathLike[str]) -> TakeHeader:
