@@ -540,7 +540,8 @@ class BaseSource:
             self._latest_stale = None
             self._last_receipt = now
             self._counts.frames += 1
-            newly_streaming = self._state is not SourceState.STREAMING
+            # A late frame from a reader that outlived close() must not reopen the source.
+            newly_streaming = self._state not in (SourceState.STREAMING, SourceState.CLOSED)
         if newly_streaming:
             self._set_state(SourceState.STREAMING, "")
         self._notify(clean)
