@@ -175,9 +175,37 @@ def _run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ simulate
+
+
+def _simulate_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, required=True, help="the session folder to write")
+    parser.add_argument("--body", default="default", choices=("default", "child", "heavy",
+                                                              "tall"),
+                        help="the performer's body (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument("--script", default="all",
+                        help="calibration, contacts, free, all or bvh:PATH (default: all)")
+    parser.add_argument("--noise", default="realistic", choices=("realistic", "none"),
+                        help="device noise (default: %(default)s)")
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    from .simulation.session import simulate_session
+
+    paths = simulate_session(args.out, body=args.body, seed=args.seed, script=args.script,
+                             noise=args.noise, progress=lambda line: log.info("%s", line))
+    print(f"wrote {len(paths.calibration)} calibration takes to {paths.root / 'calibration'}")
+    for path in paths.all()[len(paths.calibration):]:
+        print(f"wrote {path}")
+    return 0
+
+
 COMMANDS: tuple[Command, ...] = (
     Command("inspect", "print a readable summary of a profile or a take", _inspect_arguments,
             _run_inspect),
+    Command("simulate", "simulate a performer's calibration and performance, with ground truth",
+            _simulate_arguments, _run_simulate),
     Command("calibrate-user", "compute a performer's profile from a session's self-touch "
             "captures", _calibrate_user_arguments, _run_calibrate_user),
     Command("calibrate-avatar", "calibrate a rigged avatar file into an avatar profile (runs "

@@ -105,7 +105,7 @@ PRESETS: Mapping[str, PerformerParameters] = MappingProxyType({
                                  girth=0.85, finger_radius=0.0068, chest_depth=0.10),
     "heavy": PerformerParameters("heavy", height=1.65, arm_ratio=0.97, leg_ratio=0.95,
                                  shoulder_ratio=1.12, girth=1.35, finger_radius=0.0095,
-                                 belly_depth=0.13, chest_depth=0.14),
+                                 belly_depth=0.10, chest_depth=0.14),
     "tall": PerformerParameters("tall", height=2.0, arm_ratio=1.08, leg_ratio=1.02,
                                 hand_ratio=1.05, girth=0.95, finger_radius=0.0088),
 })

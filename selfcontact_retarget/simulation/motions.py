@@ -345,12 +345,11 @@ def calibration_clip(stage: Stage, step: CalibrationStep, phase: float = 0.0) ->
     last_error: UnreachableError | None = None
     for posture in _postures(step.name, toucher.side):
         try:
-            # Try the posture on one still frame, with some reach to spare, then for real.
+            # A quick check on one still frame with some reach to spare, then for real.
             _touch_posture(stage, step, target, toucher, posture, None)
+            return _touch_posture(stage, step, target, toucher, posture, (frames, phase))
         except UnreachableError as exc:
             last_error = exc
-            continue
-        return _touch_posture(stage, step, target, toucher, posture, (frames, phase))
     raise ValueError(f"the performer cannot reach calibration point '{step.name}': "
                      f"{last_error}")
 
@@ -500,7 +499,8 @@ def _plant(stage: Stage, b: PoseBuilder, side: str) -> None:
     rest = stage.performer.skeleton.rest_frames
     i = stage.rig.index(f"foot_{side}")
     forward = frames[:, 0, :3, :3] @ FORWARD
-    b.leg_ik(side, rest[i, :3, 3], rest[i, :3, :3], forward + [0.0, -0.5, 0.0], frames)
+    b.leg_ik(side, rest[i, :3, 3], rest[i, :3, :3], forward + [0.0, -0.5, 0.0], frames,
+             strict=False)
 
 
 def _swing(stage: Stage, b: PoseBuilder, bone: str, side: str, elevation: Array,
@@ -550,8 +550,8 @@ def _belly(stage: Stage, b: PoseBuilder, off: Array):
     stage.stand(b, sway(b.count, phase=1.7))
     stage.arms_down(b, ("l",))
     _hands_relaxed(b, ("l",))
-    target = MeshTarget("torso", ("belly_centre_upper_r", "belly_centre_lower_l",
-                                  "belly_centre_upper_l"), (0.3, 0.35, 0.35), "belly")
+    target = MeshTarget("torso", ("belly_lower_r", "belly_centre_lower_r",
+                                  "belly_centre_upper_r"), (0.2, 0.4, 0.4), "belly")
     stage.touch(b, Toucher("r"), target, off, direction=np.array([1.0, 0.0, -0.5]),
                 curl=CURL_RELAXED * 0.3)
     return (("right_hand_on_belly", "palm_r", target, 0.0),)
@@ -597,16 +597,16 @@ def _capsule_target(stage: Stage, bone: str, t: float, direction: Array,
 def _arms_crossed(stage: Stage, b: PoseBuilder, off: Array):
     stage.stand(b, sway(b.count, phase=3.7))
     stage.arms_down(b)
-    left_target = _capsule_target(stage, "upperarm_l", 0.55, np.array([1.0, -0.6, 0.0]),
+    left_target = _capsule_target(stage, "upperarm_l", 0.45, np.array([1.0, -0.6, 0.0]),
                                   "left_upper_arm")
-    right_target = _capsule_target(stage, "upperarm_r", 0.5, np.array([-1.0, -0.6, 0.0]),
+    right_target = _capsule_target(stage, "upperarm_r", 0.6, np.array([-1.0, -0.6, 0.0]),
                                    "right_upper_arm")
     # Each hand holds the other arm: iterate the two touches until neither moves the other.
     for _ in range(14):
         stage.touch(b, Toucher("r"), left_target, off, direction=np.array([0.0, 0.3, -1.0]),
-                    pole=np.array([-1.0, 0.0, -0.8]), curl=CURL_CLASP * 0.6)
+                    pole=np.array([-1.0, 0.0, -0.8]), curl=np.array([1.1, 0.66, 0.66, 0.66, 0.66]))
         stage.touch(b, Toucher("l"), right_target, off, direction=np.array([0.0, 0.3, -1.0]),
-                    pole=np.array([1.0, 0.0, -0.8]), curl=CURL_CLASP * 0.6)
+                    pole=np.array([1.0, 0.0, -0.8]), curl=np.array([1.1, 0.66, 0.66, 0.66, 0.66]))
     return (("arms_crossed_right_hand", "palm_r", left_target, 0.0),
             ("arms_crossed_left_hand", "palm_l", right_target, 0.0))
 
@@ -616,7 +616,7 @@ def _hips(stage: Stage, b: PoseBuilder, off: Array):
     out = []
     for side in ("l", "r"):
         target = MeshTarget("torso", (f"belly_upper_{side}", f"belly_lower_{side}",
-                                      "back_lower"), (0.25, 0.55, 0.2), f"hip_{side}")
+                                      "back_lower"), (0.45, 0.35, 0.2), f"hip_{side}")
         stage.touch(b, Toucher(side), target, off, direction=np.array([0.0, -1.0, -0.6]),
                     pole=np.array([_sx(side) * 1.0, 0.2, 0.0]), curl=CURL_RELAXED * 0.4)
         out.append((f"hands_on_hips_{side}", f"palm_{side}", target, 0.0))

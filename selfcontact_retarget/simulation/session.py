@@ -238,8 +238,11 @@ def performance_clip(performer: Performer, script: str) -> Clip | None:
     stage = Stage(performer)
     clips = [neutral_clip(stage, 45)]
     if script in ("contacts", "all"):
-        for name, setup in CONTACT_SCRIPTS:
+        for k, (name, setup) in enumerate(CONTACT_SCRIPTS):
             clips.append(contact_clip(stage, name, setup))
+            # Back to standing at ease between contacts, so no two holds blend into a
+            # path that brushes a hand past another target.
+            clips.append(neutral_clip(stage, 20, phase=0.5 * k))
     if script in ("free", "all"):
         for name, build, seconds in FREE_SCRIPTS:
             clips.append(free_clip(stage, name, build, seconds))
