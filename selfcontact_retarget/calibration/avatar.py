@@ -240,9 +240,11 @@ def _canonical_joints(rig: RigRest, mapping: RigMapping, rays: _Rays,
 
 def _fingertip(base: Array, j1: Array, j2: Array, rig_tail: Array, rays: _Rays, name: str,
                warnings: list[str]) -> Array:
-    """The fingertip (3,): the last phalanx continues the finger's curl (the turn from the
-    first to the second phalanx, applied once more), and a ray from beyond the tip back along
-    it finds where the finger ends. Rig tails are not trusted (glTF stores none)."""
+    """The fingertip joint (3,): the last phalanx continues the finger's curl (the turn from
+    the first to the second phalanx, applied once more); a ray from beyond the tip back along it
+    finds where the finger ends, and the joint sits one finger radius inside that end (the
+    capsule's round end then meets the skin, as on the performer's model). Rig tails are not
+    trusted (glTF stores none)."""
     d1, d2 = _unit(j1 - base), _unit(j2 - j1)
     turn = transforms.rotation_between(d1, d2)
     direction = _unit(turn @ d2)
@@ -251,12 +253,16 @@ def _fingertip(base: Array, j1: Array, j2: Array, rig_tail: Array, rays: _Rays, 
     tip, ok = rays((j2 + reach * direction)[None], -direction[None])
     if ok[0]:
         along = float(np.dot(tip[0] - j2, direction))
-        if along > 0.4 * length2:
-            return tip[0]
-    fallback = rig_tail if np.linalg.norm(rig_tail - j2) > 0.4 * length2 else \
-        j2 + 0.8 * length2 * direction
+        if along > 0.2 * length2:
+            radius = measure_capsule(j1, j2, rays, (0.75,), RAYS_PER_RING)
+            inset = min(radius[1] if radius is not None else 0.0, 0.5 * along)
+            return tip[0] - inset * direction
+    # A rig tail is used only when it is of a plausible length (glTF importers invent them).
+    tail_length = float(np.linalg.norm(rig_tail - j2))
+    use_tail = 0.4 * length2 < tail_length < 1.5 * length2
+    fallback = rig_tail if use_tail else j2 + 0.8 * length2 * direction
     warnings.append(f"{name}: no fingertip found along the last phalanx; using "
-                    f"{'the bone tail' if fallback is rig_tail else 'the finger proportions'}")
+                    f"{'the bone tail' if use_tail else 'the finger proportions'}")
     return fallback
 
 
@@ -699,7 +705,7 @@ def _sole(body: _Body, skeleton: Skeleton, side: str, rays: _Rays) -> CrudeMesh:
     ahead = np.array([ball + f * length * along for f in (0.45, 0.35, 0.25, 0.15)])
     ahead[:, 2] = ball[2]
     up_hits, up_ok = rays(ahead - (ball[2] + 0.3) * UP, np.broadcast_to(UP, ahead.shape))
-    under = up_ok & (up_hits[:, 2] < ball[2] + 0.02)
+    under = up_ok & (up_hits[:, 2] < ball[2] + 0.005)
     down = -UP
 
     anchors = {
