@@ -192,6 +192,10 @@ class BodyChains:
     roots: IntArray
     target_roots: IntArray
     ankles: IntArray
+    flat_edges: IntArray
+    flat_directions: IntArray
+    segment_starts: IntArray
+    segment_pairs: IntArray
 
     @classmethod
     def build(cls, topology: Topology, elements: SurfaceElements,
@@ -229,7 +233,26 @@ class BodyChains:
                     out[j, i, :len(c)] = c
             return out
 
+        # The same chains unpadded, for the hot path: one entry per (pair, edge) of every
+        # active body pair, grouped by pair; ``segment_starts`` where each pair with edges
+        # begins and ``segment_pairs`` its flat (target * E + element) index.
+        e = len(roots)
+        flat_pairs, flat_edges, flat_dirs, bounds = [], [], [], [0]
+        for j in range(len(starts)):
+            for i in range(e - 1):
+                if roots[i] is None or not active[j, i]:
+                    continue
+                flat_pairs.append(j * e + i)
+                flat_edges += chains[j][i]
+                flat_dirs += [j * e + i] * len(chains[j][i])
+                bounds.append(len(flat_edges))
+        bounds_ = np.array(bounds, dtype=np.int64)
+        nonempty = bounds_[1:] > bounds_[:-1]
         return cls(
+            flat_edges=np.array(flat_edges, dtype=np.int64),
+            flat_directions=np.array(flat_dirs, dtype=np.int64),
+            segment_starts=bounds_[:-1][nonempty],
+            segment_pairs=np.array(flat_pairs, dtype=np.int64)[nonempty],
             edge_heads=np.array([joint_index[a] for a, _ in edges], dtype=np.int64),
             edge_tails=np.array([joint_index[b] for _, b in edges], dtype=np.int64),
             chains=pad(chains), floor_chains=pad(floor),
@@ -343,12 +366,31 @@ def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
     return np.sum(np.abs(np.einsum("...pei,...peki->...pek", directions, vectors)), axis=-1)
 
 
+def _body_chain_extents(chains: BodyChains, directions: Array, edges: Array) -> Array:
+    """sum_k |d . b_k| (..., P, E - 1) over the body elements' chains, from the unpadded
+    entries: one dot product per chain edge, summed per pair (``np.add.reduceat``). Pairs
+    without a chain (excluded, or a chain of no edges) get 0."""
+    batch = directions.shape[:-3]
+    p, e = directions.shape[-3:-1]
+    # components first, so that every gather runs along a contiguous last axis
+    dirs = np.moveaxis(directions.reshape(*batch, p * e, 3), -1, 0)
+    vecs = np.moveaxis(edges, -1, 0)
+    d = np.take(dirs, chains.flat_directions, axis=-1)
+    b = np.take(vecs, chains.flat_edges, axis=-1)
+    dots = np.abs(d[0] * b[0] + d[1] * b[1] + d[2] * b[2])
+    out = np.zeros((*batch, p * e))
+    if dots.shape[-1]:
+        sums = np.add.reduceat(dots, chains.segment_starts, axis=-1)
+        out[..., chains.segment_pairs] = sums
+    return out.reshape(*batch, p, e)[..., :-1]
+
+
 def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,
          targets: Array, support: IntArray, active: NDArray[np.bool_]) -> Array:
     """Eq. 2 for every pair (..., P, E): chains from each element's root (the supporting ankle
     for the floor, last element) to the target's bone head, plus the two end segments."""
     edges = chains.edge_vectors(joints)
-    along_chain = chain_extents(chains, chains.chains[:, :-1, :], directions[..., :-1, :], edges)
+    along_chain = _body_chain_extents(chains, directions, edges)
     floor_index = chains.floor_chains[:, :, :]  # (P, 2, K)
     per_frame = np.take(floor_index, support, axis=1) if support.ndim == 0 else \
         np.moveaxis(floor_index[:, support, :], 1, 0)  # (..., P, K)

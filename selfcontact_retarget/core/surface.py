@@ -300,22 +300,30 @@ def _closest_spheres(p: Array, centers: Array, radii: Array,
     return points, dist - radii, params, unit
 
 
+def _dot3(a: Array, b: Array) -> Array:
+    """Dot products over the last axis (size 3), component by component: much faster than a
+    reduction over a 3-long axis."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); tri (..., T, 3, 3); normals (..., T, 3). Barycentric closest points
-    (Ericson, Real-Time Collision Detection, 5.1.5), region by region."""
-    a = tri[..., None, :, 0, :]
-    b = tri[..., None, :, 1, :]
-    c = tri[..., None, :, 2, :]
-    q = p[..., :, None, :]
-    ab, ac, ap = b - a, c - a, q - a
-    d1 = np.sum(ab * ap, axis=-1)
-    d2 = np.sum(ac * ap, axis=-1)
-    bp = q - b
-    d3 = np.sum(ab * bp, axis=-1)
-    d4 = np.sum(ac * bp, axis=-1)
-    cp = q - c
-    d5 = np.sum(ab * cp, axis=-1)
-    d6 = np.sum(ac * cp, axis=-1)
+    (Ericson, Real-Time Collision Detection, 5.1.5), region by region. Only the two dot
+    products with the query point are per pair; the other four follow from per-triangle ones
+    (b - a and c - a against themselves and each other)."""
+    a = tri[..., 0, :]
+    ab = tri[..., 1, :] - a
+    ac = tri[..., 2, :] - a
+    ab_ab = _dot3(ab, ab)[..., None, :]
+    ab_ac = _dot3(ab, ac)[..., None, :]
+    ac_ac = _dot3(ac, ac)[..., None, :]
+    ap = p[..., :, None, :] - a[..., None, :, :]
+    d1 = _dot3(ab[..., None, :, :], ap)
+    d2 = _dot3(ac[..., None, :, :], ap)
+    d3 = d1 - ab_ab
+    d4 = d2 - ab_ac
+    d5 = d1 - ab_ac
+    d6 = d2 - ac_ac
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
@@ -323,7 +331,7 @@ def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Arr
     def ratio(num: Array, den: Array) -> Array:
         return np.clip(num / np.where(np.abs(den) > 1e-300, den, 1.0), 0.0, 1.0)
 
-    # Barycentric (u, v, w) for every region; np.select takes the first region that applies.
+    # Barycentric (v, w) of b and c for every region; np.select takes the first that applies.
     inside_den = va + vb + vc
     v_in = ratio(vb, inside_den)
     w_in = ratio(vc, inside_den)
@@ -340,17 +348,17 @@ def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Arr
         (vb <= 0) & (d2 >= 0) & (d6 <= 0),                  # edge AC
         (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),    # edge BC
     ]
-    u = np.select(conditions, [one, zero, zero, 1 - t_ab, 1 - t_ac, zero], 1 - v_in - w_in)
     v = np.select(conditions, [zero, one, zero, t_ab, zero, 1 - t_bc], v_in)
     w = np.select(conditions, [zero, zero, one, zero, t_ac, t_bc], w_in)
-    bary = np.stack([u, v, w], axis=-1)
-    points = np.einsum("...v,...vi->...i", bary, tri[..., None, :, :, :])
+    u = 1.0 - v - w
+    # exact vertex and edge weights where the region says so (1 - v - w would round)
+    u = np.select(conditions[:5], [one, zero, zero, 1 - t_ab, 1 - t_ac], u)
+    offset = ap - v[..., None] * ab[..., None, :, :] - w[..., None] * ac[..., None, :, :]
+    points = p[..., :, None, :] - offset
     n = normals[..., None, :, :]
-    offset = q - points
-    dist = np.linalg.norm(offset, axis=-1)
-    side = np.sum(offset * n, axis=-1)
-    signed = np.where(side < 0, -dist, dist)
-    params = np.concatenate([bary, np.zeros((*bary.shape[:-1], 1))], axis=-1)
+    dist = np.sqrt(_dot3(offset, offset))
+    signed = np.where(_dot3(offset, n) < 0, -dist, dist)
+    params = np.stack([u, v, w, zero], axis=-1)
     return points, signed, params, np.broadcast_to(n, points.shape)
 
 
@@ -385,20 +393,22 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     - floor 1/h^2 with h the height above the floor.
 
     |v| (and h) are clamped below at ``epsilon`` so that a touching element dominates without a
-    division by zero; a point on or below the floor gets the floor's largest weight."""
+    division by zero, and within ``epsilon`` the angle factor is 1; a point on or below the
+    floor gets the floor's largest weight."""
     k = np.asarray(kinds)
     v = np.asarray(offsets, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
     length = np.linalg.norm(v, axis=-1)
     clamped = np.maximum(length, epsilon)
     inv_sq = 1.0 / (clamped * clamped)
-    cos = np.sum(v * n, axis=-1) / np.maximum(length, 1e-300)
-    # A zero offset (touching exactly) has no angle; count it as fully facing the element.
-    cos = np.where(length > 1e-300, cos, 1.0)
+    vn = v[..., 0] * n[..., 0] + v[..., 1] * n[..., 1] + v[..., 2] * n[..., 2]
+    cos = vn / np.maximum(length, 1e-300)
     sin = np.sqrt(np.maximum(0.0, 1.0 - cos * cos))
-    sin = np.where(length > 1e-300, sin, 1.0)
     factor = np.select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, np.maximum(0.0, cos)], 1.0)
+    # Closer than epsilon the target touches: the offset's direction is rounding noise there,
+    # so the angle factor is 1 (a touching element always weighs fully).
+    factor = np.where(length < epsilon, 1.0, factor)
     # The floor's offset is vertical (its normal is up), so h = v.n; a point at or below the
     # floor takes the clamped, largest weight.
-    height = np.maximum(np.sum(v * n, axis=-1), epsilon)
+    height = np.maximum(vn, epsilon)
     return np.where(k == KIND_FLOOR, 1.0 / (height * height), factor * inv_sq)

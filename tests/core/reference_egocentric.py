@@ -147,7 +147,7 @@ def raw_weight(element: Element, v: np.ndarray, normal: np.ndarray) -> float:
         h = max(v[2], EPS)
         return 1.0 / (h * h)
     inv = 1.0 / max(length, EPS) ** 2
-    if element.kind == "sphere":
+    if element.kind == "sphere" or length < EPS:  # touching: the angle is meaningless
         return inv
     cos = dot(v, normal) / length if length > 0 else 1.0
     if element.kind == "capsule":

@@ -252,3 +252,12 @@ def test_batched_joint_positions_agree_with_single_frames(body: BodyModel) -> No
     assert batch.shape == (3, len(body.topology.joint_names), 3)
     for f in range(3):
         np.testing.assert_allclose(batch[f], poses[f].joint_positions(), atol=1e-15)
+
+
+def test_touching_offsets_weigh_fully_whatever_their_direction() -> None:
+    # within epsilon the offset's direction is rounding noise: behind a triangle or along a
+    # capsule's axis, a touching element still gets the full weight
+    kinds = np.array([KIND_TRIANGLE, KIND_CAPSULE])
+    v = np.array([[0.0, 0.0, -1e-6], [0.0, 0.0, 1e-6]])
+    n = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(raw_weights(kinds, v, n), 1.0 / DISTANCE_EPSILON**2)
