@@ -596,7 +596,8 @@ class SELFCONTACT_OT_import_avatar_profile(_ArmatureOperator, bpy.types.Operator
             lacking = sorted(f"{canonical} -> '{rig}'" for canonical, rig
                              in profile.rig.bone_map.items() if rig not in armature.data.bones)
             if lacking:
-                raise ValueError(f"{path.name} maps bones that {armature.name!r} lacks: "
+                raise ValueError(f"{path.name} maps {len(lacking)} bones that "
+                                 f"{armature.name!r} lacks: "
                                  f"{', '.join(lacking[:5])}"
                                  f"{' ...' if len(lacking) > 5 else ''}; expected a profile "
                                  "calibrated on this rig")
