@@ -72,7 +72,7 @@ from ..core.calibration_steps import (
     step,
 )
 from ..core.conventions import UP
-from ..core.fitting import FitError, fit_circle, fit_plane, fit_sphere
+from ..core.fitting import FitError, fit_circle, fit_plane, fit_rotation_centre, fit_sphere
 from ..core.frame import FINGER_CHANNELS, MOUNT_JOINTS, TRACKER_BONES
 from ..core.humanoid import (
     FINGERS,
@@ -115,6 +115,13 @@ PRESSED_LIMIT = 2.0
 was not pressed flat: its radius is measured from its knuckle instead."""
 
 STILL_TOUCH_MM = 15.0
+
+ANCHOR_AGREEMENT_MM = 40.0
+"""The diametric touches at a shoulder or hip must straddle the centre the swing found within
+this distance (millimetres), else one of them missed the joint."""
+
+HINGE_AGREEMENT_MM = 30.0
+"""The side touches at an elbow or knee must straddle the flex axis within this distance."""
 """A touch whose toucher wanders more than this (RMS, millimetres) was not held still."""
 
 
@@ -126,6 +133,21 @@ class StepError(ValueError):
         self.step = name
         self.problem = problem
         super().__init__(f"step '{name}': {problem}; {_redo(name)}")
+
+
+MOTION_USABLE_SHARE = 1.0 / 3.0
+"""The share of a motion's ``min_frames`` that must be usable (tracked, finite) samples."""
+
+STILL_USABLE_MINIMUM = 5
+"""The fewest usable samples a held touch or posture is averaged over."""
+
+
+def usable_minimum(spec: CalibrationStep) -> int:
+    """The fewest usable samples a capture of ``spec`` may have (its total length must still
+    reach ``min_frames``: lost samples are dropped, not the capture)."""
+    if spec.kind == "motion":
+        return max(3, int(np.ceil(MOTION_USABLE_SHARE * spec.min_frames)))
+    return min(STILL_USABLE_MINIMUM, spec.min_frames)
 
 
 def _redo(name: str) -> str:
@@ -250,6 +272,7 @@ class _Calibrator:
         self.radii: dict[str, float] = {}  # "wrist_l", "elbow_l", ... limb radius at joints
         self.hands: dict[str, _Hand] = {}
         self.hinges: dict[str, _Hinge] = {}
+        self.anchors_in_root: dict[str, Array] = {}  # shoulders and hips seen from the root
         self.palm_points: dict[str, dict[str, Array]] = {s: {} for s in SIDES}
         self.sole_points: dict[str, dict[str, Array]] = {s: {} for s in SIDES}
         self.jaw_points: dict[str, Array] = {}
@@ -294,21 +317,25 @@ class _Calibrator:
             raise StepError(name, "was not captured")
         return capture
 
-    def usable(self, name: str, samples: Array, what: str, minimum: int | None = None) -> Array:
-        """Rows of ``samples`` (F, ...) where every value is finite, refusing a capture with
-        fewer than the step's ``min_frames`` of them."""
+    def usable_mask(self, name: str, samples: Array, what: str) -> NDArray[np.bool_]:
+        """Which rows of ``samples`` (F, ...) are finite, refusing a capture shorter than the
+        step's ``min_frames`` or with fewer than :func:`usable_minimum` finite rows."""
         spec = step(name)
-        need = spec.min_frames if minimum is None else minimum
         flat = samples.reshape(len(samples), -1)
         good = np.all(np.isfinite(flat), axis=1)
         total = len(samples)
-        if total < need:
-            raise StepError(name, f"{total} samples; it needs at least {need}")
+        if total < spec.min_frames:
+            raise StepError(name, f"{total} samples; it needs at least {spec.min_frames}")
+        need = usable_minimum(spec)
         if good.sum() < need:
             raise StepError(name, f"{total - int(good.sum())} of {total} samples are NaN or "
                                   f"lost ({what} not tracked); {int(good.sum())} usable, it "
                                   f"needs at least {need}")
-        return samples[good]
+        return good
+
+    def usable(self, name: str, samples: Array, what: str) -> Array:
+        """The finite rows of ``samples`` (see :meth:`usable_mask`)."""
+        return samples[self.usable_mask(name, samples, what)]
 
     def touch(self, name: str, role: str, toucher_world: Callable[[Capture], Array]) -> Array:
         """The held touch of step ``name``: the toucher (F, 3 world) averaged in ``role``'s
@@ -325,6 +352,21 @@ class _Calibrator:
                                   f"touch; it must stay within {STILL_TOUCH_MM:.0f} mm")
         self.ok(name)
         return good.mean(axis=0)
+
+    def touch_pair(self, names: tuple[str, str], role: str | None = None) -> tuple[Array, Array]:
+        """Both fingertip touches of a diametric pair (each step's problem recorded), in
+        ``role``'s frame (default: the steps' own)."""
+        found: list[Array] = []
+        errors: list[StepError] = []
+        for name in names:
+            try:
+                found.append(self.fingertip_touch(name, role))
+            except StepError as exc:
+                self.fail(exc)
+                errors.append(exc)
+        if errors:
+            raise errors[0]
+        return found[0], found[1]
 
     def fingertip_touch(self, name: str, role: str | None = None) -> Array:
         spec = step(name)
@@ -350,24 +392,35 @@ class _Calibrator:
         tips = {}
         try:
             for s in SIDES:
-                hand = capture.world_from_tracker(f"hand_{s}")
+                capture.world_from_tracker(f"hand_{s}")
                 for f in FINGERS:
                     tips[(s, f)] = capture.marker_world(finger_joint_name(f, "tip", s))
         except CaptureError as exc:
             raise StepError(name, str(exc).split(": ", 1)[-1].split("; ")[0]) from None
-        stack = np.concatenate([capture.world_from_tracker(f"hand_{s}").reshape(len(capture), -1)
-                                for s in SIDES] + [tips[k] for k in sorted(tips)], axis=1)
-        good = np.all(np.isfinite(stack), axis=1)
-        self.usable(name, stack, "a hand tracker or fingertip marker")
+        hands = np.concatenate([capture.world_from_tracker(f"hand_{s}").reshape(len(capture), -1)
+                                for s in SIDES], axis=1)
+        good = self.usable_mask(name, hands, "a hand tracker")
+        # Each finger pair is used where both its markers are seen (occlusions differ).
+        seen = {f: good & np.all(np.isfinite(np.concatenate([tips[("l", f)], tips[("r", f)]],
+                                                           axis=1)), axis=1) for f in FINGERS}
+        fingers = [f for f in FINGERS if seen[f].sum() >= 3]
+        if len(fingers) < 3:
+            raise StepError(name, f"only {len(fingers)} fingers' markers were seen on both "
+                                  "hands; the palm plane needs at least 3")
+        for f in FINGERS:
+            if f not in fingers:
+                for s in SIDES:
+                    self.lack(f"{f}_{s}", f"step '{name}': the {f} markers were not seen")
         for s in SIDES:
-            hand = capture.world_from_tracker(f"hand_{s}")[good]
-            inverse = transforms.rigid_inverse(hand)
+            inverse = transforms.rigid_inverse(capture.world_from_tracker(f"hand_{s}"))
             other = "r" if s == "l" else "l"
-            own = {f: transforms.transform_points(inverse, tips[(s, f)][good]) for f in FINGERS}
+            own = {f: transforms.transform_points(inverse[seen[f]], tips[(s, f)][seen[f]])
+                   for f in fingers}
             mids = {f: transforms.transform_points(
-                inverse, 0.5 * (tips[(s, f)][good] + tips[(other, f)][good])) for f in FINGERS}
+                inverse[seen[f]], 0.5 * (tips[(s, f)][seen[f]] + tips[(other, f)][seen[f]]))
+                for f in fingers}
             own_mean = {f: p.mean(axis=0) for f, p in own.items()}
-            pressed = list(FINGERS)
+            pressed = list(fingers)
             for _ in range(2):
                 try:
                     plane = fit_plane(np.concatenate([mids[f] for f in pressed]),
@@ -379,16 +432,16 @@ class _Calibrator:
                 votes = sum(1 if (own_mean[f] - plane.origin) @ plane.normal < 0 else -1
                             for f in pressed)
                 volar = plane.normal if votes > 0 else -plane.normal
-                heights = {f: float(-(own_mean[f] - plane.origin) @ volar) for f in FINGERS}
+                heights = {f: float(-(own_mean[f] - plane.origin) @ volar) for f in fingers}
                 typical = float(np.median([heights[f] for f in pressed]))
                 # A finger whose tip is not about one radius above the contact plane was not
                 # pressed flat (a thumb held across the palm): refit without it.
-                flat = [f for f in FINGERS if 0.0 < heights[f] < PRESSED_LIMIT * typical]
+                flat = [f for f in fingers if 0.0 < heights[f] < PRESSED_LIMIT * typical]
                 if flat == pressed or len(flat) < 3:
                     break
                 pressed = flat
             result = _Hand(plane.origin, volar)
-            for f in FINGERS:
+            for f in fingers:
                 # The fingertip's end sits on the finger's axis, one radius from the contact
                 # plane between the palms.
                 result.tips[f] = own_mean[f]
@@ -407,8 +460,7 @@ class _Calibrator:
         wrist_parts = [f"wrist_{s}"]
 
         def wrist() -> None:
-            top = self.fingertip_touch(f"wrist_top_{s}")
-            bottom = self.fingertip_touch(f"wrist_bottom_{s}")
+            top, bottom = self.touch_pair((f"wrist_top_{s}", f"wrist_bottom_{s}"))
             self.joints[(hand_role, f"wrist_{s}")] = 0.5 * (top + bottom)
             self.radii[f"wrist_{s}"] = 0.5 * float(np.linalg.norm(top - bottom))
 
@@ -417,9 +469,9 @@ class _Calibrator:
             base_joint = finger_joint_name(f, "base", s)
             finger_parts = [base_joint, *(finger_joint_name(f, j, s) for j in ("j1", "j2",
                                                                               "tip"))]
-            if palm is None:
+            if palm is None or f not in palm.tips:
                 for part in finger_parts:
-                    self.lack(part, "step 'palms_together' could not be used")
+                    self.lack(part, "step 'palms_together' could not be used for it")
                 self.lack(f"{f}_{s}", "step 'palms_together' could not be used (finger "
                                       "radius)")
                 continue
@@ -506,8 +558,7 @@ class _Calibrator:
             self.attempt([f"sole_{s}.{point}"], sole)
 
         def ankle() -> None:
-            inner = self.fingertip_touch(f"ankle_inner_{s}")
-            outer = self.fingertip_touch(f"ankle_outer_{s}")
+            inner, outer = self.touch_pair((f"ankle_inner_{s}", f"ankle_outer_{s}"))
             self.joints[(role, f"ankle_{s}")] = 0.5 * (inner + outer)
             self.radii[f"ankle_{s}"] = 0.5 * float(np.linalg.norm(inner - outer))
 
@@ -556,7 +607,7 @@ class _Calibrator:
             points = transforms.transform_points(transforms.rigid_inverse(anchor_frames), traced)
             points = self.usable(name, points, f"tracker '{role}' or '{effector_role}_{s}'")
             try:
-                circle = fit_circle(points, f"step '{name}'", min_points=spec.min_frames,
+                circle = fit_circle(points, f"step '{name}'", min_points=usable_minimum(spec),
                                     min_spread_deg=spec.min_spread_deg)
             except FitError as exc:
                 raise StepError(name, str(exc).split(": ", 1)[-1]) from None
@@ -578,11 +629,21 @@ class _Calibrator:
         hinge = self.hinges[joint_name]
 
         def sides() -> None:
-            inner = self.fingertip_touch(f"{joint}_inner_{s}")
-            outer = self.fingertip_touch(f"{joint}_outer_{s}")
+            inner, outer = self.touch_pair((f"{joint}_inner_{s}", f"{joint}_outer_{s}"))
+            # The two touches sit across the joint along its flex axis: their mid-point is the
+            # joint and half their distance the limb's radius there (the circle's centre, from
+            # a tracker that wobbles on the moving limb, only gives the axis).
             mid = 0.5 * (inner + outer)
-            along = (mid - hinge.centre) @ hinge.axis
-            self.joints[(role, joint_name)] = hinge.centre + along * hinge.axis
+            off_axis = mid - hinge.centre
+            off_axis -= (off_axis @ hinge.axis) * hinge.axis
+            gap = 1000.0 * float(np.linalg.norm(off_axis))
+            if gap > HINGE_AGREEMENT_MM:
+                raise StepError(f"{joint}_inner_{s}", f"the mid-point of this touch and "
+                                                     f"'{joint}_outer_{s}' lies {gap:.0f} mm "
+                                                     f"from the flex axis (expected within "
+                                                     f"{HINGE_AGREEMENT_MM:.0f} mm); a touch "
+                                                     "missed the joint")
+            self.joints[(role, joint_name)] = mid
             self.radii[joint_name] = 0.5 * float(np.linalg.norm(outer - inner))
 
         if not self.attempt([f"{joint}_{s}.radius"], sides):
@@ -606,24 +667,45 @@ class _Calibrator:
             capture = self.capture(swing)
             spec = step(swing)
             try:
-                points = capture.tracker_in_tracker("root", role)[:, :3, 3]
+                limb = capture.world_from_tracker(role)
+                root = capture.world_from_tracker("root")
             except CaptureError as exc:
                 raise StepError(swing, str(exc).split(": ", 1)[-1].split("; ")[0]) from None
-            points = self.usable(swing, points, f"tracker 'root' or '{role}'")
+            good = self.usable_mask(swing, np.concatenate(
+                [limb.reshape(len(limb), -1), root.reshape(len(root), -1)], axis=1),
+                f"tracker 'root' or '{role}'")
             try:
-                fit = fit_sphere(points, f"step '{swing}'", min_points=spec.min_frames,
-                                 min_spread_deg=spec.min_spread_deg)
+                fit = fit_rotation_centre(limb[good], root[good], f"step '{swing}'",
+                                          min_points=usable_minimum(spec),
+                                          min_spread_deg=spec.min_spread_deg)
             except FitError as exc:
                 raise StepError(swing, str(exc).split(": ", 1)[-1]) from None
-            self.joints[(role, joint_name)] = fit.center
+            self.joints[(role, joint_name)] = fit.center_in_a
+            self.anchors_in_root[joint_name] = fit.center_in_b
             self.ok(swing)
 
         self.attempt([joint_name], sphere)
 
         def radius() -> None:
-            a = self.fingertip_touch(f"{joint}_{touches[0]}_{s}")
-            b = self.fingertip_touch(f"{joint}_{touches[1]}_{s}")
+            names = (f"{joint}_{touches[0]}_{s}", f"{joint}_{touches[1]}_{s}")
+            a, b = self.touch_pair(names, role)
             self.radii[joint_name] = 0.5 * float(np.linalg.norm(a - b))
+            fitted = self.joints.get((role, joint_name))
+            if fitted is None:
+                return
+            # Held still across the joint, the touches pin its centre more closely than the
+            # swing (its tracker wobbles on the moving limb); they must agree with the swing.
+            mid = 0.5 * (a + b)
+            gap = 1000.0 * float(np.linalg.norm(mid - fitted))
+            if gap > ANCHOR_AGREEMENT_MM:
+                raise StepError(names[0], f"the mid-point of this touch and '{names[1]}' lies "
+                                          f"{gap:.0f} mm from the joint centre the swing found "
+                                          f"(expected within {ANCHOR_AGREEMENT_MM:.0f} mm); a "
+                                          "touch missed the joint")
+            self.joints[(role, joint_name)] = mid
+            if joint == "hip":
+                a_root, b_root = self.touch_pair(names, "root")
+                self.anchors_in_root[joint_name] = 0.5 * (a_root + b_root)
 
         self.attempt([f"{joint_name}.radius"], radius)
 
@@ -657,8 +739,7 @@ class _Calibrator:
         self.attempt(["skull"], skull)
 
         def skull_base() -> None:
-            left = self.fingertip_touch("skull_base_l")
-            right = self.fingertip_touch("skull_base_r")
+            left, right = self.touch_pair(("skull_base_l", "skull_base_r"))
             self.joints[("hmd", "skull_base")] = 0.5 * (left + right)
 
         self.attempt(["skull_base"], skull_base)
@@ -689,6 +770,11 @@ class _Calibrator:
         for s in SIDES:
             hip_thigh = self.joints.get((f"thigh_{s}", f"hip_{s}"))
             if hip_thigh is None:
+                continue
+            if f"hip_{s}" in self.anchors_in_root:
+                # The swing's fit places the hip in the root tracker's frame directly.
+                hips[s] = self.anchors_in_root[f"hip_{s}"]
+                self.joints[("root", f"hip_{s}")] = hips[s]
                 continue
             capture = self.caps.get(f"hip_swing_{s}")
             samples = []
@@ -1006,7 +1092,10 @@ def _meshes(cal: _Calibrator, skeleton: Skeleton) -> tuple[list[CrudeMesh], list
         if not all(p in torso for p in BELLY_CENTRE):
             centre = belly_centre_from_corners(np.array([torso[c] for c in BELLY_CORNERS]))
             for p, v in zip(BELLY_CENTRE, centre, strict=True):
-                torso.setdefault(p, v)
+                if p not in torso:
+                    torso[p] = v
+                    # Interpolated, as when the optional step is not taken: not missing.
+                    cal.missing.pop(f"torso.{p}", None)
         spine = [topo.bone(b) for b in topo.spine_bone_names]
         joints = skeleton.joint_positions()
         bone_of = {}

@@ -7,6 +7,11 @@
   is more than two standard deviations from the mean distance.
 - Sphere: linear least squares ``|p|^2 = 2 c.p + k``, radius = mean distance to the centre, the
   same second pass.
+- Centre of rotation of one tracked body relative to another (a ball joint): the point fixed in
+  both frames, by linear least squares over both frames' rotations and translations, the same
+  second pass. Every point rigid on the moving body traces a sphere about it, so this is the
+  sphere fit of all those points at once; it stays accurate on short arcs with wobbling trackers
+  where the sphere through one traced point does not.
 
 Every fit reports its residual and refuses degenerate input (too few points, NaN, too little
 angular spread, collinear or coplanar points) with a :class:`FitError` whose message starts with
@@ -20,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from . import transforms
 
 Array = NDArray[np.float64]
 
@@ -270,3 +277,95 @@ def fit_sphere(points: ArrayLike, what: str = "points", min_points: int = 4,
                        "the limb wider while capturing)")
     rms = float(np.sqrt(np.mean((distances - radius) ** 2)))
     return SphereFit(centre, radius, rms, inliers, spread)
+
+
+# --------------------------------------------------------------------- centre of rotation
+
+
+@dataclass(frozen=True, eq=False)
+class RotationCentreFit:
+    """The point two rigid bodies turn about: ``center_in_a`` (3,) in body a's frame and
+    ``center_in_b`` (3,) in body b's, the same world point at every sample up to ``rms``
+    (metres, the kept samples' distance between the two); ``inliers`` (N,) the samples the
+    second pass kept; ``spread_deg`` the largest turn between two kept samples."""
+
+    center_in_a: Array
+    center_in_b: Array
+    rms: float
+    inliers: NDArray[np.bool_]
+    spread_deg: float
+
+
+def _rotation_centre_once(frames_a: Array, frames_b: Array) -> tuple[Array, Array, Array, Array]:
+    # World position of the centre seen from a and from b: R_a c_a + t_a = R_b c_b + t_b,
+    # linear in (c_a, c_b). Solved about the mean translation for conditioning.
+    n = len(frames_a)
+    a = np.concatenate([frames_a[:, :3, :3], -frames_b[:, :3, :3]], axis=2).reshape(3 * n, 6)
+    y = (frames_b[:, :3, 3] - frames_a[:, :3, 3]).reshape(3 * n)
+    sol, *_ = np.linalg.lstsq(a, y, rcond=None)
+    s = np.linalg.svd(a, compute_uv=False)
+    world_a = transforms.transform_points(frames_a, sol[:3])
+    world_b = transforms.transform_points(frames_b, sol[3:])
+    return sol[:3], sol[3:], np.linalg.norm(world_a - world_b, axis=1), s
+
+
+def _rotation_spread_deg(relative: Array, max_samples: int = 200) -> float:
+    if len(relative) > max_samples:
+        relative = relative[np.linspace(0, len(relative) - 1, max_samples).astype(np.int64)]
+    q = transforms.quat_wxyz_from_matrix(relative)
+    cos = np.clip(np.abs(q @ q.T), 0.0, 1.0)
+    return float(np.degrees(2.0 * np.arccos(cos.min())))
+
+
+def fit_rotation_centre(frames_a: ArrayLike, frames_b: ArrayLike, what: str = "samples",
+                        min_points: int = 4, min_spread_deg: float = 0.0,
+                        second_pass: bool = True) -> RotationCentreFit:
+    """The centre of rotation of body b relative to body a from their world frames (N, 4, 4)
+    each: the point fixed in both (a ball joint between a limb and the trunk).
+
+    Every point rigid on b traces a sphere about that centre in a's frame; solving for the
+    centre with both frames' rotations uses all of them at once, so it stays accurate when the
+    recorded arc is short and the trackers wobble, where a sphere fit of one traced point does
+    not. The second pass drops samples whose two estimates of the centre lie further apart than
+    2 standard deviations above their mean and solves again.
+
+    Refuses fewer than ``min_points`` samples, NaN, a motion that turns about one axis only (a
+    hinge fixes an axis, not a centre) and a turn narrower than ``min_spread_deg``."""
+    fa = np.asarray(frames_a, dtype=np.float64)
+    fb = np.asarray(frames_b, dtype=np.float64)
+    if fa.shape != fb.shape or fa.ndim != 3 or fa.shape[1:] != (4, 4):
+        raise FitError(f"{what}: a centre-of-rotation fit needs two sets of frames shaped "
+                       f"(N, 4, 4), got {fa.shape} and {fb.shape}")
+    flat = np.concatenate([fa.reshape(len(fa), -1), fb.reshape(len(fb), -1)], axis=1)
+    bad = ~np.all(np.isfinite(flat), axis=1)
+    if np.any(bad):
+        raise FitError(f"{what}: {int(bad.sum())} of {len(fa)} samples are NaN or infinite "
+                       f"(first at sample {int(np.flatnonzero(bad)[0])}); the tracker was lost "
+                       "during the capture")
+    need = max(4, min_points)
+    if len(fa) < need:
+        raise FitError(f"{what}: {len(fa)} samples; a centre-of-rotation fit needs at least "
+                       f"{need}")
+    relative = np.swapaxes(fa[:, :3, :3], -1, -2) @ fb[:, :3, :3]
+    spread = _rotation_spread_deg(relative)
+    if spread < 1e-6:
+        raise FitError(f"{what}: the two bodies never turn relative to each other; a "
+                       "centre-of-rotation fit needs the joint moved while capturing")
+    inliers = np.ones(len(fa), dtype=bool)
+    ca, cb, gaps, s = _rotation_centre_once(fa, fb)
+    # A hinge leaves the centre free along its axis: the system loses a rank.
+    if s[-1] <= 1e3 * DEGENERATE_RATIO * s[0]:
+        raise FitError(f"{what}: the motion turns about one axis only (spread ratio "
+                       f"{s[-1] / s[0]:.2e}); a centre-of-rotation fit needs turns about "
+                       "several axes (swing the limb forward, sideways and back)")
+    if second_pass:
+        keep = gaps <= gaps.mean() + OUTLIER_SIGMAS * gaps.std() + 1e-12
+        if not np.all(keep) and keep.sum() >= max(4, need // 2):
+            inliers = keep
+            ca, cb, gaps, _ = _rotation_centre_once(fa[keep], fb[keep])
+            spread = _rotation_spread_deg(relative[keep])
+    if spread < min_spread_deg:
+        raise FitError(f"{what}: the limb turned {spread:.0f} degrees; a centre-of-rotation fit "
+                       f"needs at least {min_spread_deg:.0f} degrees (swing the limb wider while "
+                       "capturing)")
+    return RotationCentreFit(ca, cb, float(np.sqrt(np.mean(gaps**2))), inliers, spread)
