@@ -200,3 +200,85 @@ def test_too_little_sphere_spread_refused():
 def test_bad_shape_refused():
     with pytest.raises(FitError, match=r"shaped \(N, 3\), got \(10, 2\)"):
         fitting.fit_plane(np.zeros((10, 2)))
+
+
+# --------------------------------------------------------------------- centre of rotation
+
+
+def _ball_joint_frames(rng, count, centre_in_a, centre_in_b, max_angle):
+    """World frames of body a (moving freely) and body b turning about the shared centre."""
+    frames_a, frames_b = [], []
+    for _ in range(count):
+        a = np.eye(4)
+        a[:3, :3] = _random_rotation(rng)
+        a[:3, 3] = rng.normal(scale=0.2, size=3)
+        axis = transforms.normalized(rng.normal(size=3))
+        turn = transforms.axis_angle_matrix(axis, rng.uniform(0, max_angle))
+        # b's rotation in a's frame, then b's origin so its centre lands on a's centre.
+        rel = np.eye(4)
+        rel[:3, :3] = turn
+        rel[:3, 3] = centre_in_a - turn @ centre_in_b
+        frames_a.append(a)
+        frames_b.append(a @ rel)
+    return np.array(frames_a), np.array(frames_b)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_rotation_centre_recovers_exact_centre(seed):
+    rng = np.random.default_rng(seed)
+    ca, cb = rng.normal(scale=0.2, size=3), rng.normal(scale=0.2, size=3)
+    fa, fb = _ball_joint_frames(rng, 40, ca, cb, 0.8)
+    fit = fitting.fit_rotation_centre(fa, fb, min_spread_deg=20)
+    assert np.linalg.norm(fit.center_in_a - ca) < 1e-9
+    assert np.linalg.norm(fit.center_in_b - cb) < 1e-9
+    assert fit.rms < 1e-9 and fit.inliers.all()
+    assert 20 < fit.spread_deg <= 2 * np.degrees(0.8) + 1e-6
+
+
+def test_rotation_centre_second_pass_and_short_arc_with_wobble():
+    """A 30-degree swing, trackers off by ~3 mm: the rotation centre stays within a few mm,
+    the sphere through one traced point does not."""
+    rng = np.random.default_rng(8)
+    ca, cb = np.array([0.0, 0.05, 0.12]), np.array([0.08, -0.1, -0.02])
+    fa, fb = _ball_joint_frames(rng, 200, ca, cb, np.radians(30))
+    fb[:, :3, 3] += rng.normal(scale=0.003, size=(200, 3))
+    bad = rng.choice(200, 6, replace=False)
+    fb[bad, :3, 3] += 0.05  # a tracker glitch
+    fit = fitting.fit_rotation_centre(fa, fb)
+    assert not fit.inliers[bad].any()
+    assert np.linalg.norm(fit.center_in_a - ca) < 0.004
+    traced = transforms.transform_points(transforms.rigid_inverse(fa) @ fb, np.zeros(3))
+    sphere = fitting.fit_sphere(traced)
+    assert np.linalg.norm(sphere.center - ca) > 2 * np.linalg.norm(fit.center_in_a - ca)
+
+
+def test_rotation_centre_refuses_a_hinge():
+    rng = np.random.default_rng(9)
+    fa, fb = [], []
+    for angle in np.linspace(0, 2.0, 50):
+        a = np.eye(4)
+        a[:3, 3] = rng.normal(size=3)
+        rel = np.eye(4)
+        rel[:3, :3] = transforms.axis_angle_matrix(np.array([1.0, 0, 0]), angle)
+        fa.append(a)
+        fb.append(a @ rel)
+    with pytest.raises(FitError, match=r"step 'x': the motion turns about one axis only"):
+        fitting.fit_rotation_centre(np.array(fa), np.array(fb), "step 'x'")
+
+
+def test_rotation_centre_refuses_no_motion_narrow_motion_nan_and_few():
+    rng = np.random.default_rng(10)
+    fa, fb = _ball_joint_frames(rng, 30, np.zeros(3), np.ones(3) * 0.1, np.radians(10))
+    with pytest.raises(FitError, match="turned 1?[0-9] degrees; a centre-of-rotation fit needs "
+                                       "at least 40"):
+        fitting.fit_rotation_centre(fa, fb, "step 's'", min_spread_deg=40)
+    with pytest.raises(FitError, match="never turn relative"):
+        fitting.fit_rotation_centre(fa, fa.copy())
+    fb_nan = fb.copy()
+    fb_nan[3, 0, 3] = np.nan
+    with pytest.raises(FitError, match="1 of 30 samples are NaN"):
+        fitting.fit_rotation_centre(fa, fb_nan)
+    with pytest.raises(FitError, match="3 samples; a centre-of-rotation fit needs at least 4"):
+        fitting.fit_rotation_centre(fa[:3], fb[:3])
+    with pytest.raises(FitError, match=r"shaped \(N, 4, 4\)"):
+        fitting.fit_rotation_centre(fa, fb[:5])
