@@ -399,12 +399,18 @@ def _robust_mean(distances: Array) -> float | None:
 
 def measure_capsule(head: Array, tail: Array, rays: RayCast,
                     fractions: tuple[float, ...] = CAPSULE_RING_FRACTIONS,
-                    per_ring: int = RAYS_PER_RING) -> tuple[float, float] | None:
+                    per_ring: int = RAYS_PER_RING,
+                    x_axis: Array | None = None) -> tuple[float, float] | None:
     """Radius at the head and at the tail (metres) of a capsule around ``head`` -> ``tail``
     (3,): rings of rays outward from the axis, a robust radius per ring, a line fit in the
-    axial fraction; None when too few rays hit."""
+    axial fraction; None when too few rays hit. ``x_axis`` (3,), the bone's +X, starts the
+    rings so they turn with the bone (the same rays wherever the avatar stands)."""
     axis = tail - head
-    u, v = _perpendicular_basis(axis)
+    if x_axis is None:
+        u, v = _perpendicular_basis(axis)
+    else:
+        u = _unit(x_axis - np.dot(x_axis, _unit(axis)) * _unit(axis))
+        v = np.cross(_unit(axis), u)
     angles = np.linspace(0.0, 2 * np.pi, per_ring, endpoint=False)
     dirs = np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v
     t = np.asarray(fractions)
@@ -439,7 +445,8 @@ def _capsules(skeleton: Skeleton, rays: _Rays, warnings: list[str],
             fractions, per_ring = FINGER_RING_FRACTIONS, RAYS_PER_RING
         else:
             continue
-        radii = measure_capsule(joints[bone.head], joints[bone.tail], rays, fractions, per_ring)
+        radii = measure_capsule(joints[bone.head], joints[bone.tail], rays, fractions, per_ring,
+                                skeleton.frame(bone.name)[:3, 0])
         if radii is None:
             missing.append(MissingPart(bone.name, "no ray from the bone axis hit the mesh (is "
                                        "the bone inside the skinned mesh?)"))

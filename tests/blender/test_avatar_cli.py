@@ -60,6 +60,23 @@ def test_calibrate_a_blend_with_a_named_armature_and_forced_rig(tmp_path, capsys
     assert json.loads(out.read_text())["schema"] == "selfcontact_retarget.avatar_profile"
 
 
+def test_calibrate_an_fbx(tmp_path, capsys):
+    """An FBX written from the bundled Mixamo-named avatar calibrates like its .blend."""
+    bpy.ops.wm.open_mainfile(filepath=str(AVATARS / "mpfb_female_average_mixamo.blend"))
+    fbx = tmp_path / "woman.fbx"
+    bpy.ops.export_scene.fbx(filepath=str(fbx), object_types={"ARMATURE", "MESH"},
+                             add_leaf_bones=False)
+    blend_out, fbx_out = tmp_path / "blend.json", tmp_path / "fbx.json"
+    assert cli.main(["calibrate-avatar", str(AVATARS / "mpfb_female_average_mixamo.blend"),
+                     "--out", str(blend_out)]) == 0
+    assert cli.main(["calibrate-avatar", str(fbx), "--out", str(fbx_out)]) == 0
+    assert "detected rig: mixamo" in capsys.readouterr().out
+    a, b = load_avatar_profile(blend_out), load_avatar_profile(fbx_out)
+    assert b.sacrum_height == pytest.approx(a.sacrum_height, abs=1e-4)
+    for ca, cb in zip(a.body.capsules, b.body.capsules, strict=True):
+        assert cb.radius_head == pytest.approx(ca.radius_head, abs=5e-4), ca.name
+
+
 @pytest.mark.parametrize(("name", "message"), [
     ("avatar.obj", r"expected a \.blend, \.glb, \.gltf, \.fbx, \.vrm file, got '\.obj'"),
     ("missing.glb", "no such file"),

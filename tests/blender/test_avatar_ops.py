@@ -155,6 +155,28 @@ def test_forcing_a_preset(woman):
     assert stored_avatar_profile(woman).rig.bone_map["shin_r"] == "calf_r"
 
 
+def test_a_scaled_and_moved_armature_calibrates_in_world_units():
+    open_avatar_file(WOMAN)
+    bpy.ops.selfcontact.calibrate_avatar(armature_name=RIG)
+    normal = stored_avatar_profile(bpy.data.objects[RIG])
+    armature = bpy.data.objects[RIG]
+    armature.scale = (1.5, 1.5, 1.5)
+    armature.location = (2.0, 1.0, 0.0)
+    armature.rotation_euler = (0.0, 0.0, 0.3)
+    bpy.context.view_layer.update()
+    bpy.ops.selfcontact.calibrate_avatar(armature_name=RIG)
+    big = stored_avatar_profile(armature)
+    # A giant: every length and radius 1.5 times the woman's, wherever it stands.
+    assert big.sacrum_height == pytest.approx(1.5 * normal.sacrum_height, rel=1e-4)
+    # (Fingertips are found by rays, so the last phalanges agree to a fraction of a mm.)
+    np.testing.assert_allclose(big.body.skeleton.lengths, 1.5 * normal.body.skeleton.lengths,
+                               rtol=2e-3)
+    for a, b in zip(normal.body.capsules, big.body.capsules, strict=True):
+        assert b.radius_head == pytest.approx(1.5 * a.radius_head, rel=0.02, abs=2e-4), a.name
+    np.testing.assert_allclose(big.rig.armature_matrix, np.array(armature.matrix_world),
+                               atol=1e-6)
+
+
 def test_point_empties_are_made_moved_and_read_back(woman):
     profile = stored_avatar_profile(woman)
     assert bpy.ops.selfcontact.edit_avatar_points(armature_name=RIG) == {"FINISHED"}
