@@ -272,39 +272,56 @@ def _rx(angle: Array) -> Array:
 # -------------------------------------------------------------------------------- spine
 
 
-def arc_bend(chord: ArrayLike, length: ArrayLike, iterations: int = 40) -> Array:
-    """Total bend theta (...) in [0, 2 pi) of a uniform-curvature arc of ``length`` whose chord
-    is ``chord``: sin(theta/2) / (theta/2) = chord / length (0 when the chord reaches the whole
-    length or beyond). Bisection: monotonic, no derivative to vanish."""
-    ratio = np.clip(np.asarray(chord, dtype=np.float64) / np.asarray(length, dtype=np.float64),
-                    0.0, 1.0)
-    lo = np.zeros_like(ratio)
-    hi = np.full_like(ratio, 2.0 * np.pi)
+def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
+               bend: Array) -> tuple[Array, Array]:
+    """A spine bent uniformly: every vertebra turned by the same rotation bend / N relative to
+    its rest orientation, so that the curvature added to the rest curve is uniform (the
+    uniform-curvature arc when the rest spine is straight).
+
+    ``pelvis_delta`` (F, 3, 3) the pelvis's world rotation times its rest rotation's transpose;
+    ``spine_root`` (F, 3); ``rest_rot`` (N, 3, 3) the vertebrae's world rest rotations;
+    ``lengths`` (N,) or (F, N); ``bend`` (F, 3) the total rotation vector in the pelvis's
+    rest-aligned axes. Returns world rotations (F, N, 3, 3) and joints (F, N + 1, 3)."""
+    n = rest_rot.shape[0]
+    angle = np.linalg.norm(bend, axis=-1)
+    k = np.arange(1, n + 1, dtype=np.float64)
+    turns = tf.axis_angle_matrix(bend[:, None, :], angle[:, None] * k / n)  # (F, N, 3, 3)
+    world = pelvis_delta[:, None] @ turns @ rest_rot
+    steps = np.broadcast_to(lengths, world.shape[:2])[..., None] * world[..., :, 2]
+    joints = np.concatenate([spine_root[:, None], spine_root[:, None]
+                             + np.cumsum(steps, axis=1)], axis=1)
+    return world, joints
+
+
+def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
+                     end: Array, shoulder_line: Array, rest_line: Array, clavicle_vertebra: int,
+                     iterations: int = 5) -> Array:
+    """The uniform bend (F, 3) (see :func:`bent_spine`) whose spine ends nearest ``end``
+    (F, 3) while its clavicle vertebra carries the rest shoulder line ``rest_line`` (3,) onto
+    the measured unit ``shoulder_line`` (F, 3) (which fixes the twist). Gauss-Newton with
+    finite differences, damped, a fixed number of iterations (every frame the same work); the
+    line residual is weighted as a 0.3 m lever."""
+    f = spine_root.shape[0]
+    n = rest_rot.shape[0]
+    bend = np.zeros((f, 3))
+    h = 1e-6
+    lever = 0.3
+
+    def residual(b: Array) -> Array:
+        _, joints = bent_spine(pelvis_delta, spine_root, rest_rot, lengths, b)
+        angle = np.linalg.norm(b, axis=-1) * clavicle_vertebra / n
+        line = pelvis_delta @ tf.axis_angle_matrix(b, angle) @ rest_line
+        return np.concatenate([end - joints[:, -1], lever * (shoulder_line - line)], axis=-1)
+
     for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        value = np.sinc(mid / (2.0 * np.pi))  # sin(mid/2) / (mid/2)
-        too_straight = value > ratio
-        lo = np.where(too_straight, mid, lo)
-        hi = np.where(too_straight, hi, mid)
-    # A chord within 1e-10 of the length (rounding of a straight spine) is straight: the tiny
-    # bend it would give has no meaningful direction.
-    return np.where(ratio >= 1.0 - 1e-10, 0.0, 0.5 * (lo + hi))
-
-
-def spine_arc_joints(start: Array, chord_dir: Array, bend_dir: Array, theta: Array,
-                     lengths: Array) -> Array:
-    """Joint positions (..., N + 1, 3) of N vertebrae of ``lengths`` (..., N) laid on a
-    uniform-curvature arc from ``start`` (..., 3): the chord along unit ``chord_dir``, the
-    start tangent tilted by theta/2 toward unit ``bend_dir`` (orthogonal to the chord), total
-    bend ``theta`` (...)."""
-    total = np.sum(lengths, axis=-1)
-    s = np.concatenate([np.zeros((*lengths.shape[:-1], 1)), np.cumsum(lengths, axis=-1)],
-                       axis=-1)
-    th = np.asarray(theta)[..., None]
-    kappa = th / total[..., None]
-    straight = th < 1e-9
-    safe = np.where(straight, 1.0, kappa)
-    along = np.where(straight, s, (np.sin(th / 2) - np.sin(th / 2 - kappa * s)) / safe)
-    side = np.where(straight, 0.0, (np.cos(th / 2 - kappa * s) - np.cos(th / 2)) / safe)
-    return (start[..., None, :] + along[..., None] * chord_dir[..., None, :]
-            + side[..., None] * bend_dir[..., None, :])
+        base = residual(bend)
+        columns = []
+        for axis in range(3):
+            moved = bend.copy()
+            moved[:, axis] += h
+            columns.append((base - residual(moved)) / h)
+        jac = np.stack(columns, axis=-1)  # (F, 6, 3): d(model)/d(bend)
+        jtj = np.swapaxes(jac, -1, -2) @ jac + 1e-9 * np.eye(3)
+        step = np.linalg.solve(jtj, np.einsum("fji,fj->fi", jac, base)[..., None])[..., 0]
+        bend += np.clip(step, -0.5, 0.5)  # a bend beyond a half turn is no spine
+    return bend

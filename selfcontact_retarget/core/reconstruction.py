@@ -7,10 +7,13 @@ or a whole take) and the output a BodyPose with frames (F, B, 4, 4) and lengths 
   estimates from the upper-bone tracker and (when worn) the forearm/shin tracker; the wrist and
   ankle come from their own tracker only; bones are rescaled to join, keeping their +X.
 - Trunk: the sacrum follows the root tracker, its position and lateral direction averaged with
-  the hips seen by the thigh trackers; the spine is a uniform-curvature arc from the spine root
-  to the skull base (the HMD), solved twice with the sacrum turned about its hip axis in
-  between; lateral twist spread evenly hips -> shoulders -> head; clavicles join the clavicle
-  vertebra to the shoulders.
+  the hips seen by the thigh trackers; the spine is the performer's rest spine bent uniformly
+  (the same rotation at every vertebra: a uniform-curvature arc added to the rest curve) so
+  that it reaches the skull base (the HMD) and carries the shoulder line (which sets the
+  twist, spread evenly); then rescaled to join exactly. A real spine is not straight at
+  rest, and bending the rest curve keeps its shape where an arc would flatten it; as the
+  first vertebra turns by only 1/N of the bend, the sacrum needs no second pass. Clavicles
+  join the clavicle vertebra to the shoulders.
 - Fingers: tip targets from markers (held in the hand frame while lost), else from glove curls
   through the per-finger calibration, else extended; flexion by Eq. 3 and realignment.
 
@@ -38,11 +41,10 @@ from .ik import (
     THUMB_LIMITS,
     THUMB_TURN,
     FingerChains,
-    arc_bend,
+    bent_spine,
     finger_tips_from_flexion,
-    signed_angle_about,
     solve_fingers,
-    spine_arc_joints,
+    solve_spine_bend,
 )
 from .pose import BodyPose
 from .profiles import UserProfile
@@ -222,6 +224,7 @@ class UserRig:
     curl_span: Array
     curl_fist: Array
     has_curl: BoolArray
+    rest_shoulder_line: Array
 
     @classmethod
     def build(cls, profile: UserProfile) -> UserRig:
@@ -259,10 +262,12 @@ class UserRig:
                               for c in FINGER_CHANNELS])
         span = np.array([cal[c].fist_value - cal[c].open_value if c in cal else 0.0
                          for c in FINGER_CHANNELS])
+        rest_joints = sk.joint_positions()
+        line = rest_joints["shoulder_l"] - rest_joints["shoulder_r"]
         return cls(profile, topo, rest, sk.lengths.copy(), rel, bit, mounted, joints, chains,
                    curl_open, span, curl_fist,
                    np.array([c in cal and cal[c].fist_value != cal[c].open_value
-                             for c in FINGER_CHANNELS]))
+                             for c in FINGER_CHANNELS]), line / np.linalg.norm(line))
 
     def index(self, bone: str) -> int:
         return self.topology.bone_index[bone]
@@ -309,15 +314,12 @@ def finger_chains_of(topology: Topology, rest: Array, lengths: Array, side: str
 
 @dataclass(frozen=True, eq=False)
 class UserPose:
-    """A reconstructed performer: the pose (F frames) and what the solver reuses from it:
-    ``spine_chord`` and ``spine_bend`` (F, 3) unit directions, ``spine_theta`` (F,), the lateral
-    hints ``laterals`` (F, 3, 3) (pelvis, shoulders, head)."""
+    """A reconstructed performer: the pose (F frames) and the spine's uniform bend
+    ``spine_bend`` (F, 3) (a rotation vector in the pelvis's rest-aligned axes, see
+    ``ik.bent_spine``), which the avatar's raw pose reuses."""
 
     pose: BodyPose
-    spine_chord: Array
     spine_bend: Array
-    spine_theta: Array
-    laterals: Array
 
 
 def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = None) -> UserPose:
@@ -370,31 +372,22 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     head_frame = tracker_bone("hmd")
     skull = joint("hmd", "skull_base", head_frame[:, :3, 3])
 
-    # --- spine: two passes of the arc, the sacrum turned about its hip axis in between
+    # --- spine: the rest spine bent uniformly so that it ends at the skull base
     ip = rig.index("pelvis")
     spine = [rig.index(n) for n in topo.spine_bone_names]
-    first_rest_dir = rig.rest_relative[spine[0], :3, 2]
-    spine_rest_lengths = rig.lengths[spine]
-    pelvis_len = rig.lengths[ip]
-    # first pass, then the sacrum turned about its hip axis onto the first vertebra
-    spine_root = pelvis_org + pelvis_len * pelvis_rot[:, :, 2]
-    hint = tf.rotate_vectors(pelvis_rot, first_rest_dir)
-    joints, _, _, _ = _arc(spine_root, skull, hint, -pelvis_rot[:, :, 1], spine_rest_lengths)
-    first = tf.normalized(joints[:, 1] - joints[:, 0])
-    turn = signed_angle_about(pelvis_rot[:, :, 0], hint, first)
-    pelvis_rot = tf.axis_angle_matrix(pelvis_rot[:, :, 0], turn) @ pelvis_rot
-    spine_root = pelvis_org + pelvis_len * pelvis_rot[:, :, 2]
-    hint = tf.rotate_vectors(pelvis_rot, first_rest_dir)
-    joints, chord_dir, bend_dir, theta = _arc(spine_root, skull, hint, -pelvis_rot[:, :, 1],
-                                              spine_rest_lengths)
     rot[:, ip], org[:, ip] = pelvis_rot, pelvis_org
-
     shoulders = {s: joint(f"upperarm_{s}", f"shoulder_{s}", tracker_bone(f"upperarm_{s}")[:, :3, 3])
                  for s in SIDES}
-    laterals = np.stack([pelvis_rot[:, :, 0], tf.normalized(shoulders["l"] - shoulders["r"]),
-                         head_frame[:, :3, 0]], axis=1)
-    spine_rot, spine_len = spine_frames(joints, laterals, topo.clavicle_vertebra)
-    rot[:, spine], org[:, spine], lengths[:, spine] = spine_rot, joints[:, :-1], spine_len
+    delta = pelvis_rot @ rig.rest[ip, :3, :3].T
+    spine_root = pelvis_org + rig.lengths[ip] * pelvis_rot[:, :, 2]
+    bend = solve_spine_bend(delta, spine_root, rig.rest[spine, :3, :3], rig.lengths[spine],
+                            skull, tf.normalized(shoulders["l"] - shoulders["r"]),
+                            rig.rest_shoulder_line, topo.clavicle_vertebra)
+    spine_rot, joints = bent_spine(delta, spine_root, rig.rest[spine, :3, :3],
+                                   rig.lengths[spine], bend)
+    spine_rot, joints = join_spine(spine_rot, joints, skull)
+    rot[:, spine], org[:, spine] = spine_rot, joints[:, :-1]
+    lengths[:, spine] = np.linalg.norm(joints[:, 1:] - joints[:, :-1], axis=-1)
     ih = rig.index("head")
     rot[:, ih], org[:, ih] = head_frame[:, :3, :3], skull
 
@@ -449,7 +442,7 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
 
     _fingers(rig, data, state, rot, org)
     frames = tf.rigid_from_rotation_translation(rot, org)
-    return UserPose(BodyPose(topo, frames, lengths), chord_dir, bend_dir, theta, laterals)
+    return UserPose(BodyPose(topo, frames, lengths), bend)
 
 
 def _place(rot: Array, org: Array, lengths: Array, bone: int, head: Array, tail: Array,
@@ -465,47 +458,17 @@ def _place(rot: Array, org: Array, lengths: Array, bone: int, head: Array, tail:
     lengths[:, bone] = np.where(ok, length, lengths[:, bone])
 
 
-def _arc(start: Array, end: Array, hint: Array, fallback: Array, lengths: Array
-         ) -> tuple[Array, Array, Array, Array]:
-    """The spine's joints (F, N + 1, 3) on a uniform-curvature arc from ``start`` to ``end``,
-    bent toward the side of the start tangent ``hint``, rescaled and turned about ``start`` so
-    that its last joint is exactly ``end``. Also the chord and bend directions and the bend."""
-    chord = end - start
-    dist = np.linalg.norm(chord, axis=-1)
-    u = tf.normalized(chord)
-    w = hint - np.sum(hint * u, axis=-1, keepdims=True) * u
-    weak = np.linalg.norm(w, axis=-1) < 1e-6
-    alt = fallback - np.sum(fallback * u, axis=-1, keepdims=True) * u
-    w = tf.normalized(np.where(weak[:, None], alt, w))
-    theta = arc_bend(dist, np.sum(lengths))
-    joints = spine_arc_joints(start, u, w, theta, np.broadcast_to(lengths, dist.shape
-                                                                  + lengths.shape))
+def join_spine(rotations: Array, joints: Array, end: Array) -> tuple[Array, Array]:
+    """The spine (rotations (F, N, 3, 3), joints (F, N + 1, 3)) turned about its root and
+    rescaled so that its last joint is exactly ``end`` (F, 3): bones rescaled to join."""
+    start = joints[:, 0]
     reach = joints[:, -1] - start
-    scale = dist / np.maximum(np.linalg.norm(reach, axis=-1), 1e-12)
+    chord = end - start
+    scale = np.linalg.norm(chord, axis=-1) / np.maximum(np.linalg.norm(reach, axis=-1), 1e-12)
     align = tf.rotation_between(reach, chord)
-    joints = start[:, None] + scale[:, None, None] * np.einsum(
-        "fij,fkj->fki", align, joints - start[:, None])
-    return joints, u, w, theta
-
-
-def spine_frames(joints: Array, laterals: Array, clavicle_vertebra: int
-                 ) -> tuple[Array, Array]:
-    """Vertebra rotations (F, N, 3, 3) and lengths (F, N) from the spine's joints
-    (F, N + 1, 3): +Z along each vertebra, +X from the lateral hints (F, 3, 3) (pelvis,
-    shoulders, head) spread evenly below and above the clavicle vertebra."""
-    n = joints.shape[1] - 1
-    k = np.arange(1, n + 1, dtype=np.float64)
-    c = float(clavicle_vertebra)
-    low = np.clip(k / c, 0.0, 1.0)
-    high = np.clip((k - c) / max(n - c, 1.0), 0.0, 1.0)
-    pelvis, shoulder, head = laterals[:, 0], laterals[:, 1], laterals[:, 2]
-    hint = np.where((k <= c)[None, :, None],
-                    (1 - low)[None, :, None] * pelvis[:, None] + low[None, :, None]
-                    * shoulder[:, None],
-                    (1 - high)[None, :, None] * shoulder[:, None] + high[None, :, None]
-                    * head[:, None])
-    axis = joints[:, 1:] - joints[:, :-1]
-    return tf.rotation_from_axes_zx(axis, hint), np.linalg.norm(axis, axis=-1)
+    moved = start[:, None] + scale[:, None, None] * np.einsum("fij,fkj->fki", align,
+                                                              joints - start[:, None])
+    return align[:, None] @ rotations, moved
 
 
 def _fallback_from_rest(rig: UserRig, poses: Array, known: BoolArray) -> Array:

@@ -7,7 +7,8 @@ Per batch of frames (DESIGN section 2):
 1. reconstruct the performer (``reconstruction``);
 2. encode the targets on the performer's surface elements (``egocentric``);
 3. the avatar's raw pose: the performer's bone orientations on the avatar skeleton, its sacrum
-   at the performer's scaled by the ratio of standing sacrum heights, its spine the same arc;
+   at the performer's scaled by the ratio of standing sacrum heights, its spine bent by the
+   performer's uniform bend spread over its own vertebrae;
 4. decode the targets on the avatar's raw pose (Eq. 1, with tau'/tau);
 5. avatar IK: hands and feet from their three targets (rigid fit), two-bone IK of the four
    limbs with the swivel blend, fingers by Eq. 3 and realignment; the trunk stays raw;
@@ -32,7 +33,7 @@ from .body_model import BodyModel
 from .egocentric import EgocentricMap, Encoding, decode, encode_posed
 from .frame import TrackerFrame
 from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
-from .ik import FingerChains, rigid_fit, solve_fingers, solve_two_bone, spine_arc_joints
+from .ik import FingerChains, bent_spine, rigid_fit, solve_fingers, solve_two_bone
 from .pose import BodyPose, _depth_levels, local_from_world
 from .profiles import AvatarProfile, UserProfile
 from .reconstruction import (
@@ -42,7 +43,6 @@ from .reconstruction import (
     UserRig,
     finger_chains_of,
     reconstruct,
-    spine_frames,
 )
 from .take import Take
 
@@ -197,13 +197,12 @@ class RetargetSolver:
         rot = np.empty((f, av.bone_count, 3, 3))
         rot[:, av.copied] = u.frames[:, av.copied_from, :3, :3]
         root = u.frames[:, av.user_pelvis, :3, 3] * self.scale
-        # the spine: the same arc (bend, chord and bend directions) with the avatar's vertebrae
+        # the spine: the performer's uniform bend spread over the avatar's own vertebrae
         pelvis_rot = rot[:, av.pelvis]
+        delta = pelvis_rot @ av.rest_world[av.pelvis].T
         spine_root = root + av.pelvis_length * pelvis_rot[:, :, 2]
-        joints = spine_arc_joints(spine_root, user.spine_chord, user.spine_bend,
-                                  user.spine_theta,
-                                  np.broadcast_to(av.spine_lengths, (f, len(av.spine))))
-        spine_rot, _ = spine_frames(joints, user.laterals, av.topology.clavicle_vertebra)
+        spine_rot, _ = bent_spine(delta, spine_root, av.rest_world[av.spine],
+                                  av.spine_lengths, user.spine_bend)
         rot[:, av.spine] = spine_rot
         return av.forward(rot, root)
 
@@ -270,6 +269,7 @@ class _AvatarRig:
     bone_count: int
     rest_offsets: Array
     rest_rot: Array
+    rest_world: Array
     lengths: Array
     copied: NDArray[np.int64]
     copied_from: NDArray[np.int64]
@@ -337,7 +337,8 @@ class _AvatarRig:
                     finger_chains_of(topo, rest, sk.lengths, s))
         return cls(
             topology=topo, bone_count=len(topo.bones), rest_offsets=rel[:, :3, 3].copy(),
-            rest_rot=rel[:, :3, :3].copy(), lengths=sk.lengths.copy(),
+            rest_rot=rel[:, :3, :3].copy(), rest_world=rest[:, :3, :3].copy(),
+            lengths=sk.lengths.copy(),
             copied=np.array(copied, dtype=np.int64),
             copied_from=np.array([user_topo_index[topo.bones[i].name] for i in copied],
                                  dtype=np.int64),

@@ -1,4 +1,4 @@
-"""IK: Eq. 3's root and limits, Eq. 5-8, two-bone solutions, fingers, rigid fits, the arc."""
+"""IK: Eq. 3's root and limits, Eq. 5-8, two-bone solutions, fingers, rigid fits, the spine."""
 
 import numpy as np
 import pytest
@@ -7,15 +7,15 @@ from selfcontact_retarget.core import transforms as tf
 from selfcontact_retarget.core.ik import (
     FINGER_FLEXION_CAP,
     FingerChains,
-    arc_bend,
+    bent_spine,
     finger_eq3_roots,
     finger_flexion_from_distance,
     finger_tips_from_flexion,
     rigid_fit,
     signed_angle_about,
     solve_fingers,
+    solve_spine_bend,
     solve_two_bone,
-    spine_arc_joints,
     swivel_blend,
     two_bone_flexion,
 )
@@ -192,19 +192,40 @@ def test_finger_targets_outside_the_caps_are_clamped() -> None:
     assert np.linalg.norm(reached[0]) == pytest.approx(chains.lengths.sum(), abs=1e-12)
 
 
-def test_arc_has_the_chord_and_length_asked_for() -> None:
-    lengths = RNG.uniform(0.03, 0.06, size=(3, 12))
-    total = lengths.sum(axis=-1)
-    chord = total * np.array([1.0, 0.9, 0.6])
-    theta = arc_bend(chord, total)
-    assert theta[0] == 0.0 and np.all(theta[1:] > 0)
-    np.testing.assert_allclose(np.sinc(theta / (2 * np.pi)), chord / total, atol=1e-9)
-    start = RNG.normal(size=(3, 3))
-    u = np.tile([0.0, 0.0, 1.0], (3, 1))
-    w = np.tile([0.0, 1.0, 0.0], (3, 1))
-    joints = spine_arc_joints(start, u, w, theta, lengths)
-    # the arc's end (at the full arc length) is on the chord at the chord's length
-    np.testing.assert_allclose(joints[:, -1], start + chord[:, None] * u, atol=1e-9)
-    # and the start tangent leans toward the bend side by theta / 2
-    first = tf.normalized(joints[:, 1] - joints[:, 0])
-    assert np.all(first[1:, 1] > 0)
+def curved_rest_spine(n: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """World rest rotations (N, 3, 3) of an S-curved spine and its lengths (N,)."""
+    lean = 0.3 * np.sin(np.linspace(-np.pi, np.pi, n))
+    rest = tf.axis_angle_matrix(np.tile([1.0, 0.0, 0.0], (n, 1)), lean)
+    return rest, RNG.uniform(0.035, 0.05, size=n)
+
+
+def test_bent_spine_turns_every_vertebra_by_the_same_rotation() -> None:
+    rest, lengths = curved_rest_spine()
+    bend = np.array([[0.4, -0.2, 0.3]])
+    delta = tf.axis_angle_matrix(RNG.normal(size=(1, 3)), 0.5)
+    world, joints = bent_spine(delta, np.zeros((1, 3)), rest, lengths, bend)
+    # the relative rotation between consecutive vertebrae is the rest one turned by bend / N
+    step = tf.axis_angle_matrix(bend[0], np.linalg.norm(bend[0]) / 12)
+    for k in range(1, 12):
+        got = world[0, k - 1].T @ world[0, k]
+        want = (delta[0] @ np.linalg.matrix_power(step, k) @ rest[k - 1]).T \
+            @ delta[0] @ np.linalg.matrix_power(step, k + 1) @ rest[k]
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(joints[0], axis=0), axis=-1), lengths,
+                               atol=1e-12)
+    # no bend: the rest spine, moved by the pelvis
+    world0, _ = bent_spine(delta, np.zeros((1, 3)), rest, lengths, np.zeros((1, 3)))
+    np.testing.assert_allclose(world0[0], delta[0] @ rest, atol=1e-12)
+
+
+def test_spine_bend_is_recovered_from_the_end_it_reaches() -> None:
+    rest, lengths = curved_rest_spine()
+    truth = np.array([[0.5, -0.25, 0.2], [-0.3, 0.1, -0.4], [0.0, 0.0, 0.0]])
+    delta = tf.axis_angle_matrix(RNG.normal(size=(3, 3)), RNG.uniform(0, 1, size=3))
+    root = RNG.normal(size=(3, 3))
+    _, joints = bent_spine(delta, root, rest, lengths, truth)
+    line0 = np.array([1.0, 0.0, 0.0])
+    line = np.einsum("fij,fjk,k->fi", delta,
+                     tf.axis_angle_matrix(truth, np.linalg.norm(truth, axis=-1) * 5 / 12), line0)
+    bend = solve_spine_bend(delta, root, rest, lengths, joints[:, -1], line, line0, 5)
+    np.testing.assert_allclose(bend, truth, atol=1e-6)

@@ -91,26 +91,41 @@ def test_rescaled_bones_join_when_trackers_disagree(setup) -> None:
                                + [0.02, -0.01, 0.015], atol=1e-12)
 
 
-def test_spine_bends_as_an_arc_reaching_the_head(setup) -> None:
+def test_a_uniformly_bent_spine_comes_back(setup) -> None:
+    # the true spine: every vertebra turned by the same rotation (forward, sideways and a
+    # twist), as a performer bending over; reconstruction finds it from the HMD and shoulders
+    user, offsets, rig = setup
+    topo = user.body.topology
+    rest = user.body.skeleton.rest_frames
+    n = len(topo.bones)
+    bend = np.array([0.6, -0.2, 0.25])
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (1, n, 1))
+    spine = [topo.bone_index[b] for b in topo.spine_bone_names]
+    for i in spine:
+        local = tf.axis_angle_matrix(rest[i, :3, :3].T @ bend, np.linalg.norm(bend) / len(spine))
+        quats[0, i] = tf.quat_wxyz_from_matrix(local)
+    truth = world_from_local(user.body.skeleton, quats, rest[0, :3, 3][None])
+    out = reconstruct(rig, tracker_arrays(truth, offsets))
+    np.testing.assert_allclose(out.spine_bend[0], bend, atol=1e-5)
+    np.testing.assert_allclose(out.pose.frames[0, spine], truth.frames[0, spine], atol=1e-5)
+    # and the spine joins the skull base exactly
+    np.testing.assert_allclose(out.pose.tails()[0, spine[-1]],
+                               truth.bone_frame("head")[0, :3, 3], atol=1e-12)
+
+
+def test_a_spine_that_cannot_reach_is_rescaled_to_join(setup) -> None:
     user, offsets, rig = setup
     rest = rest_pose(user.body.skeleton)
     frames = rest.frames.copy()
     ih = user.body.topology.bone_index["head"]
-    # the head leans 12 cm forward and 6 cm down: the spine must bend to reach it
-    frames[ih, :3, 3] += [0.0, -0.12, -0.06]
-    bent = BodyPose(rest.topology, frames[None], rest.lengths[None])
-    data = tracker_arrays(bent, offsets)
-    out = reconstruct(rig, data)
-    pose = out.pose
+    frames[ih, :3, 3] += [0.0, 0.0, 0.05]  # the HMD 5 cm higher than the spine reaches
+    lifted = BodyPose(rest.topology, frames[None], rest.lengths[None])
+    pose = reconstruct(rig, tracker_arrays(lifted, offsets)).pose
     spine = [user.body.topology.bone_index[b] for b in user.body.topology.spine_bone_names]
     np.testing.assert_allclose(pose.tails()[0, spine[-1]], frames[ih, :3, 3], atol=1e-9)
     np.testing.assert_allclose(pose.tails()[0, spine[:-1]], pose.heads()[0, spine[1:]],
                                atol=1e-12)
-    assert out.spine_theta[0] > 0.05
-    # uniform curvature: equal turning between consecutive vertebrae
-    z = pose.frames[0, spine, :3, 2]
-    turns = np.arccos(np.clip(np.sum(z[1:] * z[:-1], axis=-1), -1, 1))
-    assert np.ptp(turns) < 0.2 * turns.mean() + 1e-6
+    assert pose.lengths[0, spine].sum() > rest.lengths[spine].sum() + 0.04
 
 
 def test_missing_and_nan_trackers_are_held_with_a_warning(setup, caplog) -> None:
