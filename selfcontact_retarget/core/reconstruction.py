@@ -255,7 +255,15 @@ class UserRig:
         parents = np.array(topo.parent_indices)
         rel = rest.copy()
         rel[1:] = tf.rigid_inverse(rest[parents[1:]]) @ rest[1:]
-        chains = {s: _finger_chains(topo, rest, sk.lengths, s) for s in SIDES}
+        # Fingertip markers sit at the very end of the fingertip, one finger radius past the
+        # tip joint along the last phalanx: the chains solved onto them are that much longer.
+        reach = sk.lengths.copy()
+        capsules = {c.bone: c for c in profile.body.capsules}
+        for bone in topo.bones:
+            if bone.kind == BoneKind.PHALANX and bone.name.split("_")[1] == "03" \
+                    and bone.name in capsules:
+                reach[topo.bone_index[bone.name]] += capsules[bone.name].radius_tail
+        chains = {s: _finger_chains(topo, rest, reach, s) for s in SIDES}
         cal = {c.channel: c for c in profile.curls}
         curl_open = np.array([cal[c].open_value if c in cal else 0.0 for c in FINGER_CHANNELS])
         curl_fist = np.array([cal[c].fist_flexion if c in cal else 0.0

@@ -74,8 +74,13 @@ def tracker_arrays(pose: BodyPose, offsets: dict[str, np.ndarray], times=None,
         valid[:, r] = True
     tips = np.zeros((f, len(FINGERTIP_MARKERS), 3))
     if markers:
+        # a marker sits at the very end of the fingertip: the tip joint plus the finger radius
+        # along the last phalanx (as the simulated gloves and the calibration have it)
+        body = standing_body(height=1.0)
         for m, name in enumerate(FINGERTIP_MARKERS):
-            tips[:, m] = pose.joint(name)
+            bone = name.replace("_tip_", "_03_")
+            radius = body.capsule(bone).radius_tail
+            tips[:, m] = pose.joint(name) + radius * pose.bone_frame(bone)[:, :3, 2]
     mvalid = np.full((f, len(FINGERTIP_MARKERS)), markers)
     times = np.arange(f) / 90.0 if times is None else times
     return TrackerArrays(np.asarray(times, dtype=np.float64), poses, valid, tips, mvalid,
