@@ -213,8 +213,11 @@ def _readable(point: str) -> str:
 
 
 def _torso_toucher(point: str) -> str:
-    # The opposite palm for the points of one side (it reaches across comfortably); the right
-    # palm for the middle.
+    # The opposite palm for the upper points of one side (it reaches across comfortably), the
+    # same side's palm for the lower belly corners (the other would have to reach round a big
+    # belly); the right palm for the middle.
+    if point.startswith("belly_lower_"):
+        return f"palm_{point[-1]}"
     return "palm_l" if point.endswith("_r") else "palm_r"
 
 

@@ -283,7 +283,7 @@ def _x_hint(kind: BoneKind, side: str | None, finger: str | None, joints: Mappin
             across = across if side == "r" else MIRROR @ across
             toward_palm = tf.normalized(toward_palm + tf.normalized(across))
         x = np.cross(z, toward_palm)
-        return x if side == "r" else x  # the same rule on both sides: +X curls to the palm
+        return x  # the same rule on both sides: +X curls toward the palm
     if kind in (BoneKind.UPPER_ARM, BoneKind.FOREARM, BoneKind.HAND, BoneKind.METACARPAL):
         return np.array([-1.0, 0.0, 0.0])
     return np.array([1.0, 0.0, 0.0])

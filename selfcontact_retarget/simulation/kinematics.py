@@ -224,8 +224,8 @@ class PoseBuilder:
         for side in ("l", "r"):
             i = self.rig.index(f"foot_{side}")
             pelvis_fwd = frames[:, 0, :3, :3] @ np.array([0.0, -1.0, 0.0])
-            self.leg_ik(side, rest[i, :3, 3], rest[i, :3, :3], pelvis_fwd + [0.0, -0.5, 0.0],
-                        frames, strict)
+            pole = pelvis_fwd + np.array([0.0, -0.5, 0.0])
+            self.leg_ik(side, rest[i, :3, 3], rest[i, :3, :3], pole, frames, strict)
 
     def set_local(self, bone: str, rotation: ArrayLike) -> None:
         """Set ``bone``'s rest-relative local rotation (F, 3, 3) directly."""

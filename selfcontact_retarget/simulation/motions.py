@@ -225,8 +225,8 @@ def _target_of(stage: Stage, step: CalibrationStep) -> Target:
         base = stage.rest_joints[f"{finger}_base_{side}"]
         local = stage.local_point(f"hand_{side}", base)
         r = body.capsule(finger_bone_name(finger, "01", side)).radius_head
-        return BonePoint(f"hand_{side}", tuple(local + [0.0, r, 0.0]), (0.0, 1.0, 0.0), "",
-                         name)
+        top = local + np.array([0.0, r, 0.0])
+        return BonePoint(f"hand_{side}", tuple(top), (0.0, 1.0, 0.0), "", name)
     if name.startswith("palm_"):
         return MeshTarget(f"palm_{side}", (step.target.split(".")[1],), (1.0,), name)
     if name.startswith("sole_"):
@@ -264,8 +264,9 @@ def _target_of(stage: Stage, step: CalibrationStep) -> Target:
     if name.startswith("shoulder_"):
         r = body.capsule(f"upperarm_{side}").radius_head
         sign = -1.0 if "front" in name else 1.0  # the arm's +Y is backward at rest
-        return stage.joint_side(f"upperarm_{side}", (0.0, sign, 0.0), r, False, name,
-                                f"upperarm_{side}")
+        point = stage.joint_side(f"upperarm_{side}", (0.0, sign, 0.0), r, False, name,
+                                 f"upperarm_{side}")
+        return _tilted(point, (0.0, 0.0, -1.0), 1.5)  # reached from above (arm -Z)
     if name.startswith("hip_"):
         r = body.capsule(f"thigh_{side}").radius_head
         sign = 1.0 if "front" in name else -1.0  # the leg's +Y is forward at rest
@@ -282,7 +283,12 @@ def _target_of(stage: Stage, step: CalibrationStep) -> Target:
     if name.startswith("skull_"):
         direction = {"top": UP, "left": np.array([1.0, 0.0, 0.0]),
                      "right": np.array([-1.0, 0.0, 0.0]), "back": np.array([0.0, 1.0, 0.0])}
-        return sphere_point(body, "skull", direction[name.split("_")[1]], name)
+        point = sphere_point(body, "skull", direction[name.split("_")[1]], name)
+        if name == "skull_top":
+            # Reached from the front and above, the hand not held high over the head.
+            toward = stage.performer.skeleton.frame("head")[:3, :3].T @ FORWARD
+            return _tilted(point, tuple(toward), 3.0)
+        return point
     if name.startswith("torso_"):
         return MeshTarget("torso", (step.target.split(".")[1],), (1.0,), name)
     if name == "palms_together":
@@ -316,11 +322,12 @@ def _postures(name: str, toucher_side: str) -> list[tuple[float, float, float, f
         return sorted(grid, key=lambda g: (abs(g[1]) + 0.3 * g[0]))
     if name.startswith(("knee_", "hip_")):
         turn = _sx(toucher_side) * -0.3
-        grid = [(b, d, 0.3 * b, t) for b in (0.1, 0.3, 0.5, 0.7, 0.9, 1.1, 1.3)
-                for d in (0.0, 0.05, 0.12, 0.2, 0.3) for t in (0.0, turn, 2 * turn)]
+        grid = [(b, d, 0.3 * b, t) for b in (0.1, 0.3, 0.5, 0.7, 0.9, 1.1, 1.3, 1.5)
+                for d in (0.0, 0.05, 0.12, 0.2, 0.3, 0.4) for t in (0.0, turn, 2 * turn)]
         return sorted(grid, key=lambda g: (g[0] + 2 * g[1]))
     return [(0.0, 0.0, 0.0, 0.0), (0.15, 0.0, 0.0, 0.0), (0.3, 0.02, 0.1, 0.0),
-            (0.2, 0.0, 0.0, -_sx(toucher_side) * 0.3)]
+            (0.2, 0.0, 0.0, -_sx(toucher_side) * 0.3), (0.5, 0.04, 0.2, 0.0),
+            (0.7, 0.06, 0.3, 0.0), (0.9, 0.08, 0.4, -_sx(toucher_side) * 0.2)]
 
 
 REACH_SLACK = 0.03
@@ -382,6 +389,8 @@ def _touch_posture(stage: Stage, step: CalibrationStep, target: Target, toucher:
     if name.startswith("torso_back"):
         direction = np.array([0.0, 0.0, -1.0])
         pole = np.array([_sx(tside) * 1.0, 0.5, 0.0])
+    elif name.startswith(("torso_belly_lower", "torso_belly_centre_lower")):
+        direction = np.array([-0.5 * _sx(tside), 0.0, -1.0])  # fingers down to the groin
     elif name.startswith("torso_"):
         direction = np.array([-_sx(tside), 0.0, -0.4])
     elif name.startswith(("sole_", "ankle_", "knee_", "hip_")):
@@ -499,7 +508,7 @@ def _plant(stage: Stage, b: PoseBuilder, side: str) -> None:
     rest = stage.performer.skeleton.rest_frames
     i = stage.rig.index(f"foot_{side}")
     forward = frames[:, 0, :3, :3] @ FORWARD
-    b.leg_ik(side, rest[i, :3, 3], rest[i, :3, :3], forward + [0.0, -0.5, 0.0], frames,
+    b.leg_ik(side, rest[i, :3, 3], rest[i, :3, :3], forward + np.array([0.0, -0.5, 0.0]), frames,
              strict=False)
 
 
@@ -597,9 +606,9 @@ def _capsule_target(stage: Stage, bone: str, t: float, direction: Array,
 def _arms_crossed(stage: Stage, b: PoseBuilder, off: Array):
     stage.stand(b, sway(b.count, phase=3.7))
     stage.arms_down(b)
-    left_target = _capsule_target(stage, "upperarm_l", 0.45, np.array([1.0, -0.6, 0.0]),
+    left_target = _capsule_target(stage, "upperarm_l", 0.35, np.array([1.0, -0.6, 0.0]),
                                   "left_upper_arm")
-    right_target = _capsule_target(stage, "upperarm_r", 0.6, np.array([-1.0, -0.6, 0.0]),
+    right_target = _capsule_target(stage, "upperarm_r", 0.75, np.array([-1.0, -0.6, 0.0]),
                                    "right_upper_arm")
     # Each hand holds the other arm: iterate the two touches until neither moves the other.
     for _ in range(14):
@@ -730,8 +739,8 @@ def contact_clip(stage: Stage, name: str, setup: ContactSetup, hold: float = 1.0
                  approach: float = 0.35) -> Clip:
     """Approach (the stand-off falls from :data:`APPROACH` to 0 as a quarter cosine, so it
     lands with some speed rather than creeping), hold, release."""
-    n_a = int(round(approach * RATE))
-    n_h = int(round(hold * RATE))
+    n_a = round(approach * RATE)
+    n_h = round(hold * RATE)
     u = np.arange(1, n_a + 1) / n_a
     down = APPROACH * np.cos(0.5 * np.pi * u)
     down[-1] = 0.0
@@ -843,7 +852,7 @@ FREE_SCRIPTS: tuple[tuple[str, Callable[[Stage, Array], PoseBuilder], float], ..
 
 def free_clip(stage: Stage, name: str, build: Callable[[Stage, Array], PoseBuilder],
               seconds: float) -> Clip:
-    t = np.arange(int(round(seconds * RATE))) / RATE
+    t = np.arange(round(seconds * RATE)) / RATE
     return stage.finish(build(stage, t), name)
 
 

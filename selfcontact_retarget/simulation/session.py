@@ -197,7 +197,7 @@ def simulate(body: str | Performer = "default", seed: int = 0, script: str = "al
     settings = noise if isinstance(noise, NoiseSettings) else NoiseSettings.named(noise)
     noise_name = noise if isinstance(noise, str) else "custom"
     clip = performance_clip(performer, script)
-    wearables = draw_wearables(performer, _rng(seed, "wearables"), settings, splay=splay)
+    wearables = draw_wearables(performer, _rng(seed, "wearables"), splay=splay)
     profile, avatar = true_profiles(performer, wearables)
     stage = Stage(performer)
     recordings = []

@@ -58,16 +58,15 @@ class NoiseSettings:
     curl_sigma: float = 3.0
     """Flex-sensor noise in sensor counts."""
     curl_rounding: bool = True
-    mount_position_sigma: float = 0.01
-    """Spread of the per-session mounting position around the nominal place on the limb."""
-    mount_rotation_deg: float = 15.0
-    """Spread of the per-session mounting orientation."""
 
     @staticmethod
     def none() -> NoiseSettings:
-        """Exact data: no noise, no wobble, no dropouts or occlusions, exact curls (the
-        mounting is still drawn from the seed, as a real fitting would differ)."""
-        return NoiseSettings(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+        """Exact data: no noise, no wobble, no dropouts or occlusions, exact curls. (How the
+        trackers sit on the body is not noise: it is drawn per session either way.)"""
+        return NoiseSettings(position_sigma=0.0, rotation_sigma_deg=0.0, wobble=0.0,
+                             wobble_per_speed=0.0, wobble_max=0.0, dropout_rate=0.0,
+                             dropout_duration=0.0, marker_sigma=0.0, occlusion_rate=0.0,
+                             occlusion_duration=0.0, curl_sigma=0.0, curl_rounding=False)
 
     @staticmethod
     def named(name: str) -> NoiseSettings:
@@ -126,11 +125,19 @@ _PLACES = {
 }
 
 
-def draw_wearables(performer: Performer, rng: np.random.Generator, noise: NoiseSettings,
+MOUNT_POSITION_SIGMA = 0.01
+"""Metres: spread of a tracker's mounting position around its nominal place on the limb."""
+MOUNT_ROTATION_DEG = 15.0
+"""Degrees: spread of a tracker's mounting orientation."""
+
+
+def draw_wearables(performer: Performer, rng: np.random.Generator,
                    roles: tuple[str, ...] = STANDARD_ROLES, markers: bool = True,
-                   curls: bool = True, splay: bool = False) -> Wearables:
+                   curls: bool = True, splay: bool = False,
+                   mount_position_sigma: float = MOUNT_POSITION_SIGMA,
+                   mount_rotation_deg: float = MOUNT_ROTATION_DEG) -> Wearables:
     """Mount every tracker of ``roles`` at its nominal place with a random offset and
-    orientation, and pick each flex sensor's calibration spread."""
+    orientation (this session's fitting), and pick each flex sensor's response."""
     sk = performer.skeleton
     mounts = {}
     for role in roles:
@@ -147,11 +154,11 @@ def draw_wearables(performer: Performer, rng: np.random.Generator, noise: NoiseS
         out_local = tf.normalized(out_local - np.dot(out_local, axis) * axis)
         radius = _skin_radius(performer, bone, fraction)
         position = axis * fraction * sk.lengths[i] + out_local * (radius + height)
-        position = position + rng.normal(scale=noise.mount_position_sigma, size=3) * \
+        position = position + rng.normal(scale=mount_position_sigma, size=3) * \
             np.array([1.0, 1.0, 0.5])
         # The tracker's own axes: z out of the skin, x along the bone, then a random turn.
         rotation = tf.rotation_from_axes_zx(out_local, axis)
-        turn = rotvec_matrix(rng.normal(scale=np.radians(noise.mount_rotation_deg), size=3))
+        turn = rotvec_matrix(rng.normal(scale=np.radians(mount_rotation_deg), size=3))
         mounts[role] = tf.rigid_from_rotation_translation(rotation @ turn, position)
     sensors = {}
     for channel in FINGER_CHANNELS:
@@ -343,7 +350,7 @@ def _hold_invalid(values: Array, valid: NDArray[np.bool_]) -> Array:
     """Where a channel is invalid, hold its last valid value (the first valid one before it
     has been seen), as a device driver does."""
     out = values.copy()
-    f, k = valid.shape
+    k = valid.shape[1]
     for c in range(k):
         bad = np.flatnonzero(~valid[:, c])
         if bad.size == 0:

@@ -126,7 +126,12 @@ def test_noise_statistics_match_their_settings() -> None:
                       calibration=False).performance
     off = np.linalg.norm(wobbly.streams.poses[..., :3, 3] - exact.streams.poses[..., :3, 3],
                          axis=-1)
-    assert 0.0005 < np.mean(off) < 0.008 and np.max(off) <= 0.008 * np.sqrt(3) + 1e-9
+    rms = np.sqrt(np.mean(off ** 2))
+    assert wob.wobble < rms < wob.wobble_max
+    speed = np.linalg.norm(np.gradient(exact.streams.poses[..., :3, 3], 1 / 90, axis=0), axis=-1)
+    still, fast = speed < 0.02, speed > 0.5
+    assert np.sqrt(np.mean(off[fast] ** 2)) > 1.5 * np.sqrt(np.mean(off[still] ** 2))
+    assert np.sqrt(np.mean(off[still] ** 2)) == pytest.approx(wob.wobble, rel=0.25)
     # curls: integer sensor counts in range, close to the exact response
     assert np.all((noisy.streams.curls >= 0) & (noisy.streams.curls <= 1023))
     assert np.all(noisy.streams.curls == np.round(noisy.streams.curls))
