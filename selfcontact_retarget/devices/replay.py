@@ -1,10 +1,10 @@
 """Replay of a take file in real time: ``replay://PATH?speed=1.0&loop=1``.
 
 Frames come out when their time comes (take time divided by ``speed`` after ``open()``), each
-with its own time from the take; a looping replay continues the clock across the wrap (one
-nominal frame interval after the last frame), so times only move forward. Without ``loop`` the
-source ends after the last frame: ``status`` says "ended" and ``poll()`` keeps returning the last
-frame, marked stale.
+with its own time from the take; listeners get every one of them, ``poll()`` the newest. A
+looping replay continues the clock across the wrap (one nominal frame interval after the last
+frame), so times only move forward. Without ``loop`` the source ends after the last frame:
+``status`` says "ended" and ``poll()`` keeps returning the last frame, marked stale.
 """
 
 from __future__ import annotations
@@ -18,6 +18,9 @@ from ..core.take import Take, TakeError, read_take
 from .sources import SourceError, SourceSpec, SourceState, ThreadedSource
 
 log = logging.getLogger(__name__)
+
+MAX_CATCH_UP = 256
+"""Frames a late reader sends at once to catch up with the clock."""
 
 
 class ReplaySource(ThreadedSource):
@@ -61,17 +64,18 @@ class ReplaySource(ThreadedSource):
             self._stop_event.wait(self.read_timeout)
             return
         now = self.clock()
-        newest = None
+        due: list[tuple[int, int]] = []
         while self._due(self._index, self._lap) <= now:
-            newest = (self._index, self._lap)
+            due.append((self._index, self._lap))
             self._index += 1
             if self._index >= len(self.take):
                 if not self.loop:
                     break
                 self._index = 0
                 self._lap += 1
-        if newest is not None:
-            index, lap = newest
+        # Every due frame goes out in order, so a recorder copies the take whole; after a long
+        # stall only the last MAX_CATCH_UP are sent rather than a flood.
+        for index, lap in due[-MAX_CATCH_UP:]:
             frame = self.take.frame(index)
             if lap:
                 frame = TrackerFrame(frame.time + lap * self._period, frame.poses,
