@@ -72,7 +72,14 @@ from ..core.calibration_steps import (
     step,
 )
 from ..core.conventions import UP
-from ..core.fitting import FitError, fit_circle, fit_plane, fit_rotation_centre, fit_sphere
+from ..core.fitting import (
+    FitError,
+    fit_circle,
+    fit_plane,
+    fit_rotation_centre,
+    fit_sphere,
+    rotation_spread_deg,
+)
 from ..core.frame import FINGER_CHANNELS, MOUNT_JOINTS, TRACKER_BONES
 from ..core.humanoid import (
     FINGERS,
@@ -605,7 +612,16 @@ class _Calibrator:
             traced = (transforms.transform_points(effector_frames, local_effector)
                       if local_effector is not None else effector_frames[:, :3, 3])
             points = transforms.transform_points(transforms.rigid_inverse(anchor_frames), traced)
-            points = self.usable(name, points, f"tracker '{role}' or '{effector_role}_{s}'")
+            good = self.usable_mask(name, points, f"tracker '{role}' or '{effector_role}_{s}'")
+            points = points[good]
+            # The turn of the limb itself, before any fit: a circle fitted to a short noisy arc
+            # can make it look wide.
+            turned = rotation_spread_deg(np.swapaxes(anchor_frames[good, :3, :3], -1, -2)
+                                         @ effector_frames[good, :3, :3])
+            if turned < spec.min_spread_deg:
+                raise StepError(name, f"the joint turned {turned:.0f} degrees; it needs at "
+                                      f"least {spec.min_spread_deg:.0f} degrees (flex and "
+                                      "extend it fully while capturing)")
             try:
                 circle = fit_circle(points, f"step '{name}'", min_points=usable_minimum(spec),
                                     min_spread_deg=spec.min_spread_deg)
@@ -624,9 +640,8 @@ class _Calibrator:
                                                  local_effector is not None)
             self.ok(name)
 
-        if not self.attempt([joint_name], flex):
-            return
-        hinge = self.hinges[joint_name]
+        self.attempt([f"{joint_name}.axis"], flex)
+        hinge = self.hinges.get(joint_name)
 
         def sides() -> None:
             inner, outer = self.touch_pair((f"{joint}_inner_{s}", f"{joint}_outer_{s}"))
@@ -634,6 +649,10 @@ class _Calibrator:
             # joint and half their distance the limb's radius there (the circle's centre, from
             # a tracker that wobbles on the moving limb, only gives the axis).
             mid = 0.5 * (inner + outer)
+            self.radii[joint_name] = 0.5 * float(np.linalg.norm(outer - inner))
+            if hinge is None:
+                self.joints[(role, joint_name)] = mid
+                return
             off_axis = mid - hinge.centre
             off_axis -= (off_axis @ hinge.axis) * hinge.axis
             gap = 1000.0 * float(np.linalg.norm(off_axis))
@@ -644,15 +663,15 @@ class _Calibrator:
                                                      f"{HINGE_AGREEMENT_MM:.0f} mm); a touch "
                                                      "missed the joint")
             self.joints[(role, joint_name)] = mid
-            self.radii[joint_name] = 0.5 * float(np.linalg.norm(outer - inner))
 
         if not self.attempt([f"{joint}_{s}.radius"], sides):
-            if hinge.from_wrist:
+            self.radii.pop(joint_name, None)
+            if hinge is not None and hinge.from_wrist:
                 # Traced by the joint below, the circle's centre is already on the joint.
                 self.joints[(role, joint_name)] = hinge.centre
             else:
-                self.lack(joint_name, f"step '{joint}_inner_{s}' or '{joint}_outer_{s}' "
-                                      "is needed to place it along its axis")
+                self.lack(joint_name, f"steps '{joint}_inner_{s}' and '{joint}_outer_{s}' are "
+                                      f"needed to place it (with '{joint}_flex_{s}')")
 
     def anchor(self, s: str, limb: str) -> None:
         if limb == "arm":
@@ -680,34 +699,48 @@ class _Calibrator:
                                           min_spread_deg=spec.min_spread_deg)
             except FitError as exc:
                 raise StepError(swing, str(exc).split(": ", 1)[-1]) from None
-            self.joints[(role, joint_name)] = fit.center_in_a
-            self.anchors_in_root[joint_name] = fit.center_in_b
+            fitted[joint_name] = (fit.center_in_a, fit.center_in_b)
             self.ok(swing)
 
-        self.attempt([joint_name], sphere)
+        fitted: dict[str, tuple[Array, Array]] = {}
+        self.attempt([], sphere)
 
         def radius() -> None:
             names = (f"{joint}_{touches[0]}_{s}", f"{joint}_{touches[1]}_{s}")
             a, b = self.touch_pair(names, role)
             self.radii[joint_name] = 0.5 * float(np.linalg.norm(a - b))
-            fitted = self.joints.get((role, joint_name))
-            if fitted is None:
-                return
-            # Held still across the joint, the touches pin its centre more closely than the
-            # swing (its tracker wobbles on the moving limb); they must agree with the swing.
             mid = 0.5 * (a + b)
-            gap = 1000.0 * float(np.linalg.norm(mid - fitted))
-            if gap > ANCHOR_AGREEMENT_MM:
-                raise StepError(names[0], f"the mid-point of this touch and '{names[1]}' lies "
-                                          f"{gap:.0f} mm from the joint centre the swing found "
-                                          f"(expected within {ANCHOR_AGREEMENT_MM:.0f} mm); a "
-                                          "touch missed the joint")
+            if joint_name in fitted:
+                # Held still across the joint, the touches pin its centre more closely than
+                # the swing (its tracker wobbles on the moving limb); they must agree with it.
+                gap = 1000.0 * float(np.linalg.norm(mid - fitted[joint_name][0]))
+                if gap > ANCHOR_AGREEMENT_MM:
+                    raise StepError(names[0], f"the mid-point of this touch and '{names[1]}' "
+                                              f"lies {gap:.0f} mm from the joint centre the "
+                                              f"swing found (expected within "
+                                              f"{ANCHOR_AGREEMENT_MM:.0f} mm); a touch missed "
+                                              "the joint")
             self.joints[(role, joint_name)] = mid
             if joint == "hip":
-                a_root, b_root = self.touch_pair(names, "root")
-                self.anchors_in_root[joint_name] = 0.5 * (a_root + b_root)
+                # The thigh turns between the two touches, so they straddle the hip in the
+                # thigh's frame only: carry their mid-point into the root's frame.
+                seen = []
+                for name in names:
+                    rel = self.capture(name).tracker_in_tracker(role, "root")
+                    seen.append(transforms.transform_points(rel, mid))
+                points = np.concatenate(seen)
+                points = points[np.all(np.isfinite(points), axis=1)]
+                if len(points):
+                    self.anchors_in_root[joint_name] = points.mean(axis=0)
 
-        self.attempt([f"{joint_name}.radius"], radius)
+        if not self.attempt([f"{joint_name}.radius"], radius):
+            self.radii.pop(joint_name, None)
+            if joint_name in fitted:
+                self.joints[(role, joint_name)] = fitted[joint_name][0]
+                self.anchors_in_root[joint_name] = fitted[joint_name][1]
+            else:
+                self.lack(joint_name, f"neither step '{swing}' nor the touches at the "
+                                      f"{joint} could be used")
 
     # ------------------------------------------------------------------------- head
 

@@ -309,7 +309,10 @@ def _rotation_centre_once(frames_a: Array, frames_b: Array) -> tuple[Array, Arra
     return sol[:3], sol[3:], np.linalg.norm(world_a - world_b, axis=1), s
 
 
-def _rotation_spread_deg(relative: Array, max_samples: int = 200) -> float:
+def rotation_spread_deg(rotations: ArrayLike, max_samples: int = 200) -> float:
+    """The largest turn (degrees) between two of ``rotations`` (N, 3, 3); long inputs are
+    subsampled evenly to ``max_samples``."""
+    relative = np.asarray(rotations, dtype=np.float64)
     if len(relative) > max_samples:
         relative = relative[np.linspace(0, len(relative) - 1, max_samples).astype(np.int64)]
     q = transforms.quat_wxyz_from_matrix(relative)
@@ -347,7 +350,7 @@ def fit_rotation_centre(frames_a: ArrayLike, frames_b: ArrayLike, what: str = "s
         raise FitError(f"{what}: {len(fa)} samples; a centre-of-rotation fit needs at least "
                        f"{need}")
     relative = np.swapaxes(fa[:, :3, :3], -1, -2) @ fb[:, :3, :3]
-    spread = _rotation_spread_deg(relative)
+    spread = rotation_spread_deg(relative)
     if spread < 1e-6:
         raise FitError(f"{what}: the two bodies never turn relative to each other; a "
                        "centre-of-rotation fit needs the joint moved while capturing")
@@ -363,7 +366,7 @@ def fit_rotation_centre(frames_a: ArrayLike, frames_b: ArrayLike, what: str = "s
         if not np.all(keep) and keep.sum() >= max(4, need // 2):
             inliers = keep
             ca, cb, gaps, _ = _rotation_centre_once(fa[keep], fb[keep])
-            spread = _rotation_spread_deg(relative[keep])
+            spread = rotation_spread_deg(relative[keep])
     if spread < min_spread_deg:
         raise FitError(f"{what}: the limb turned {spread:.0f} degrees; a centre-of-rotation fit "
                        f"needs at least {min_spread_deg:.0f} degrees (swing the limb wider while "

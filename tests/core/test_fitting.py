@@ -269,8 +269,8 @@ def test_rotation_centre_refuses_a_hinge():
 def test_rotation_centre_refuses_no_motion_narrow_motion_nan_and_few():
     rng = np.random.default_rng(10)
     fa, fb = _ball_joint_frames(rng, 30, np.zeros(3), np.ones(3) * 0.1, np.radians(10))
-    with pytest.raises(FitError, match="turned 1?[0-9] degrees; a centre-of-rotation fit needs "
-                                       "at least 40"):
+    with pytest.raises(FitError, match=r"turned 1?[0-9] degrees; a centre-of-rotation fit needs "
+                                       r"at least 40"):
         fitting.fit_rotation_centre(fa, fb, "step 's'", min_spread_deg=40)
     with pytest.raises(FitError, match="never turn relative"):
         fitting.fit_rotation_centre(fa, fa.copy())

@@ -1,0 +1,338 @@
+"""User calibration from the virtual performer's captures: a complete profile, exact recovery
+from exact data, every bad capture named with what is wrong and how to redo it while the other
+steps still compute, and the calibrate-user command."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from selfcontact_retarget.calibration.captures import LoadedCaptures
+from selfcontact_retarget.calibration.user import (
+    calibrate_session,
+    calibrate_user,
+    compare_profiles,
+)
+from selfcontact_retarget.cli import main
+from selfcontact_retarget.core.calibration_steps import CALIBRATION_STEPS, step
+from selfcontact_retarget.core.frame import STANDARD_ROLES
+from selfcontact_retarget.core.profiles import dumps_profile, load_user_profile, loads_profile
+from selfcontact_retarget.core.reconstruction import UserRig
+from selfcontact_retarget.core.take import Take
+
+from .sessions import calibration_session
+
+MEASURED_JOINTS = [f"{j}_{s}" for s in "lr" for j in
+                   ("shoulder", "elbow", "wrist", "hip", "knee", "ankle", "toe",
+                    *(f"{f}_base" for f in ("thumb", "index", "middle", "ring", "pinky")),
+                    *(f"{f}_tip" for f in ("thumb", "index", "middle", "ring", "pinky")))] + \
+    ["pelvis", "skull_base", "head_top"]
+
+
+@pytest.fixture(scope="module")
+def realistic():
+    return calibration_session("default", 0, "realistic")
+
+
+@pytest.fixture(scope="module")
+def calibrated(realistic):
+    captures, _ = realistic
+    return calibrate_user(captures)
+
+
+def _replace(captures: LoadedCaptures, name: str, take: Take | None) -> LoadedCaptures:
+    changed = dict(captures.captures)
+    if take is None:
+        del changed[name]
+    else:
+        changed[name] = dataclasses.replace(changed[name], take=take)
+    return LoadedCaptures(changed, {})
+
+
+def _frames(take: Take, rows) -> Take:
+    return dataclasses.replace(
+        take, times=take.times[rows], poses=take.poses[rows], pose_valid=take.pose_valid[rows],
+        markers=take.markers[rows], marker_valid=take.marker_valid[rows],
+        curls=take.curls[rows], splays=take.splays[rows], buttons=take.buttons[rows])
+
+
+# ------------------------------------------------------------------------ a good session
+
+
+def test_complete_session_gives_a_complete_profile(calibrated):
+    assert calibrated.failures == {}
+    assert set(calibrated.steps) == {s.name for s in CALIBRATION_STEPS}
+    profile = calibrated.profile
+    assert profile.body.missing == ()
+    assert {t.role for t in profile.trackers} == set(STANDARD_ROLES)
+    names = set(profile.body.element_names())
+    assert {"torso", "jaw", "palm_l", "palm_r", "sole_l", "sole_r", "skull"} <= names
+    assert {"upperarm_l", "forearm_r", "thigh_l", "shin_r", "index_02_l", "thumb_03_r"} <= names
+    assert len(profile.curls) == 10  # the session wears flex gloves
+
+
+def test_profile_round_trips_and_drives_reconstruction(calibrated):
+    text = dumps_profile(calibrated.profile)
+    again = loads_profile(text)
+    assert dumps_profile(again) == text
+    rig = UserRig.build(again)  # the reconstruction accepts every mount and joint
+    assert rig.mounted[: len(STANDARD_ROLES)].all()
+
+
+def test_standing_sacrum_height_and_spine(realistic, calibrated):
+    _, truth = realistic
+    profile = calibrated.profile
+    assert abs(profile.sacrum_height - truth.sacrum_height) < 0.01
+    sk = profile.body.skeleton
+    joints = sk.joint_positions()
+    # The spine root sits 10 cm above and 5 cm behind the sacrum origin while standing.
+    offset = joints["spine_root"] - joints["pelvis"]
+    assert abs(offset[2] - 0.10) < 0.01 and abs(offset[1] - 0.05) < 0.01
+    lengths = sk.lengths[[sk.topology.bone_index[b] for b in sk.topology.spine_bone_names]]
+    assert np.allclose(lengths, lengths.mean(), rtol=1e-9)  # 12 equal vertebrae
+
+
+@pytest.mark.parametrize("body", ["default", "tall"])
+def test_exact_data_recovers_measured_joints_and_radii(body):
+    captures, truth = calibration_session(body, 3, "none")
+    result = calibrate_user(captures)
+    assert result.failures == {}
+    errors = compare_profiles(result.profile, truth)
+    for joint in MEASURED_JOINTS:
+        if joint.startswith("thumb") or joint.startswith("toe") or joint == "head_top":
+            continue  # from proportions or a model of the anatomy, checked below
+        assert errors.joints[joint] < 1e-6, joint
+    for name, error in errors.radii.items():
+        if not name.startswith("thumb"):
+            assert error < 1e-6, name
+
+
+def _flex_axis_in_tracker(profile, bone: str, role: str) -> np.ndarray:
+    """Rest +X of ``bone`` in the frame of tracker ``role`` (rest poses differ between bodies;
+    the trackers' frames do not)."""
+    sk = profile.body.skeleton
+    mount = profile.tracker(role)
+    tracker_world = sk.frame(mount.bone) @ np.linalg.inv(mount.bone_in_tracker)
+    return tracker_world[:3, :3].T @ sk.frame(bone)[:3, 0]
+
+
+def test_flex_axes_point_the_anatomical_way(realistic, calibrated):
+    _, truth = realistic
+    for bone, role in (("forearm_l", "upperarm_l"), ("forearm_r", "upperarm_r"),
+                       ("shin_l", "thigh_l"), ("shin_r", "thigh_r"), ("index_02_l", "hand_l"),
+                       ("middle_03_r", "hand_r"), ("hand_l", "hand_l")):
+        mine = _flex_axis_in_tracker(calibrated.profile, bone, role)
+        true = _flex_axis_in_tracker(truth, bone, role)
+        angle = np.degrees(np.arccos(np.clip(mine @ true, -1, 1)))
+        assert angle < 5.0, (bone, angle)
+
+
+def test_calibration_is_independent_of_capture_order(realistic, calibrated):
+    captures, _ = realistic
+    reordered = LoadedCaptures(dict(reversed(list(captures.captures.items()))), {})
+    again = calibrate_user(reordered)
+    assert dumps_profile(again.profile) == dumps_profile(calibrated.profile)
+
+
+# ------------------------------------------------------------------------- bad captures
+
+
+def _other_steps_still_compute(result, broken: set[str]) -> None:
+    ok = {n for n, m in result.steps.items() if m == "ok"}
+    assert ok == {s.name for s in CALIBRATION_STEPS} - broken
+    assert result.profile.tracker("upperarm_r").joints["elbow_r"] is not None
+    assert "skull" in result.profile.body.element_names()
+
+
+def test_too_few_samples(realistic):
+    captures, _ = realistic
+    take = captures.captures["elbow_flex_l"].take
+    result = calibrate_user(_replace(captures, "elbow_flex_l", _frames(take, slice(0, 40))))
+    message = result.steps["elbow_flex_l"]
+    assert message.startswith("step 'elbow_flex_l': 40 samples; it needs at least 150; redo "
+                              "it: Keep your left upper arm still and bend")
+    missing = {m.name: m.reason for m in result.missing}
+    assert "40 samples" in missing["elbow_l.axis"]
+    # The side touches still place the elbow and measure the arm there.
+    assert "elbow_l" in result.profile.tracker("upperarm_l").joints
+    assert "forearm_l" in result.profile.body.element_names()
+    _other_steps_still_compute(result, {"elbow_flex_l"})
+
+
+def test_too_little_angular_spread(realistic):
+    captures, _ = realistic
+    take = captures.captures["knee_flex_r"].take
+    # Keep only the samples within 10 degrees of the first one: the knee barely moves.
+    thigh, foot = take.role_index("thigh_r"), take.role_index("foot_r")
+    rel = np.swapaxes(take.poses[:, thigh, :3, :3], -1, -2) @ take.poses[:, foot, :3, :3]
+    turn = np.degrees(np.arccos(np.clip((np.trace(rel[0].T @ rel, axis1=-2, axis2=-1) - 1) / 2,
+                                        -1, 1)))
+    near = np.flatnonzero(turn < 10.0)
+    assert len(near) >= 5
+    rows = np.resize(near, len(take))
+    result = calibrate_user(_replace(captures, "knee_flex_r", _frames(take, rows)))
+    message = result.steps["knee_flex_r"]
+    assert message.startswith("step 'knee_flex_r': the joint turned ")
+    assert "degrees; it needs at least 60 degrees (flex and extend it fully while " \
+           "capturing); redo it: Stand on your left leg" in message
+    assert "knee_r.axis" in {m.name for m in result.missing}
+    _other_steps_still_compute(result, {"knee_flex_r"})
+
+
+def test_motion_that_never_turns(realistic):
+    captures, _ = realistic
+    take = captures.captures["hip_swing_l"].take
+    poses = take.poses.copy()
+    # The thigh tracker slides along a line without turning: no joint can be found.
+    thigh, root = take.role_index("thigh_l"), take.role_index("root")
+    poses[:, thigh, :3, :3] = poses[0, thigh, :3, :3]
+    poses[:, root, :3, :3] = poses[0, root, :3, :3]
+    t = np.linspace(0.0, 0.3, len(take))[:, None]
+    poses[:, thigh, :3, 3] = poses[0, thigh, :3, 3] + t * np.array([0.0, 0.0, 1.0])
+    poses[:, root, :3, 3] = poses[0, root, :3, 3]
+    result = calibrate_user(_replace(captures, "hip_swing_l",
+                                     dataclasses.replace(take, poses=poses)))
+    assert result.steps["hip_swing_l"].startswith("step 'hip_swing_l': the two bodies never turn "
+                                                  "relative to each other")
+    assert "redo it: Stand on your right leg and swing your left leg" in \
+        result.steps["hip_swing_l"]
+    # The diametric touches still place the hip and measure the thigh there.
+    assert "hip_l" in result.profile.tracker("thigh_l").joints
+    assert "thigh_l" in result.profile.body.element_names()
+    _other_steps_still_compute(result, {"hip_swing_l"})
+
+
+def test_collinear_skull_touches(realistic):
+    captures, _ = realistic
+    takes = {n: captures.captures[n].take for n in ("skull_top", "skull_left", "skull_right",
+                                                     "skull_back")}
+    top = takes["skull_top"]
+    left = takes["skull_left"]
+    marker_top = top.header.markers.index("index_tip_r")
+    marker_left = left.header.markers.index("index_tip_l")
+    # Move the back touch onto the line through the top and left touches (in the HMD frame
+    # the three then lie on one line with the right one mirrored): a degenerate sphere.
+    mid = 0.5 * (top.markers[:, marker_top].mean(0) + left.markers[:, marker_left].mean(0))
+    changed = captures
+    for name in ("skull_back", "skull_right"):
+        take = takes[name]
+        k = take.header.markers.index(step(name).toucher)
+        markers = take.markers.copy()
+        markers[:, k] = mid
+        poses = take.poses.copy()
+        poses[:, take.role_index("hmd")] = top.poses[0, top.role_index("hmd")]
+        changed = _replace(changed, name, dataclasses.replace(take, markers=markers,
+                                                               poses=poses))
+    for name in ("skull_top", "skull_left"):
+        take = takes[name]
+        poses = take.poses.copy()
+        poses[:, take.role_index("hmd")] = top.poses[0, top.role_index("hmd")]
+        changed = _replace(changed, name, dataclasses.replace(take, poses=poses))
+    result = calibrate_user(changed)
+    message = result.steps["skull_top"]
+    assert "the 4 skull touches" in message and ("collinear" in message or "coplanar" in message)
+    assert "redo it: Put an index fingertip on the top of your skull" in message
+    assert "skull" not in result.profile.body.element_names()
+    assert "skull" in {m.name for m in result.missing}
+
+
+def test_nan_samples(realistic):
+    captures, _ = realistic
+    take = captures.captures["wrist_top_l"].take
+    markers = take.markers.copy()
+    k = take.header.markers.index("index_tip_r")
+    markers[2:, k] = np.nan
+    result = calibrate_user(_replace(captures, "wrist_top_l",
+                                     dataclasses.replace(take, markers=markers)))
+    message = result.steps["wrist_top_l"]
+    assert f"{len(take) - 2} of {len(take)} samples are NaN or lost" in message
+    assert "2 usable, it needs at least 5" in message
+    assert "redo it: Put your right index fingertip on top of your left wrist" in message
+    assert result.steps["wrist_bottom_l"] == "ok"
+    missing = {m.name for m in result.missing}
+    assert {"wrist_l", "forearm_l"} <= missing
+    assert "wrist_l" not in result.profile.tracker("hand_l").joints
+    assert "forearm_l" not in result.profile.body.element_names()
+    _other_steps_still_compute(result, {"wrist_top_l"})
+
+
+def test_missing_step(realistic):
+    captures, truth = realistic
+    result = calibrate_user(_replace(captures, "ankle_outer_r", None))
+    assert result.steps["ankle_outer_r"] == (
+        "step 'ankle_outer_r': was not captured; redo it: Put your left index fingertip on the "
+        "outer ankle bone of your right foot.")
+    missing = {m.name: m.reason for m in result.missing}
+    assert "ankle_outer_r" in missing["ankle_r"]
+    assert {"shin_r", "toe_r"} <= set(missing)
+    assert "ankle_r" not in result.profile.tracker("foot_r").joints
+    # Everything else is still measured as well as in the complete session.
+    errors = compare_profiles(result.profile, truth)
+    assert errors.joints["ankle_l"] < 5 and errors.joints["knee_r"] < 8
+    _other_steps_still_compute(result, {"ankle_outer_r"})
+
+
+def test_missing_optional_belly_centre_is_interpolated(realistic):
+    captures, _ = realistic
+    changed = captures
+    for point in ("upper_r", "upper_l", "lower_r", "lower_l"):
+        changed = _replace(changed, f"torso_belly_centre_{point}", None)
+    result = calibrate_user(changed)
+    assert result.failures == {}
+    assert result.profile.body.missing == ()
+    assert "torso" in result.profile.body.element_names()
+
+
+def test_unreadable_capture_is_named(tmp_path):
+    folder = tmp_path / "calibration"
+    folder.mkdir()
+    (folder / "jaw_chin.take").write_bytes(b"garbage")
+    result = calibrate_session(tmp_path)
+    assert result.steps["jaw_chin"].startswith("capture 'jaw_chin' in ")
+    assert "redo the step" in result.steps["jaw_chin"]
+    assert result.steps["palms_together"].startswith("step 'palms_together': was not captured")
+
+
+# --------------------------------------------------------------------------- the command
+
+
+@pytest.fixture(scope="module")
+def session_dir(tmp_path_factory):
+    from selfcontact_retarget.simulation.session import simulate_session
+
+    root = tmp_path_factory.mktemp("calibrate_user") / "session"
+    simulate_session(root, body="default", seed=1, script="calibration")
+    return root
+
+
+def test_command_json_report(session_dir, tmp_path, capsys):
+    out = tmp_path / "user.json"
+    status = main(["calibrate-user", str(session_dir), "--out", str(out), "--truth",
+                   str(session_dir / "truth" / "profile.json"), "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert set(report) == {"joints", "radii", "steps"}
+    assert status == (0 if all(v == "ok" for v in report["steps"].values()) else 1)
+    assert set(report["steps"]) == {s.name for s in CALIBRATION_STEPS}
+    assert report["joints"]["elbow_l"] < 8 and report["joints"]["hip_r"] < 15
+    assert report["radii"]["forearm_l"] < 5 and report["radii"]["index_01_r"] < 2
+    profile = load_user_profile(out)
+    assert profile.tracker("hand_l") is not None
+
+
+def test_command_text_report(session_dir, tmp_path, capsys):
+    out = tmp_path / "user.json"
+    main(["calibrate-user", str(session_dir), "--out", str(out), "--truth",
+          str(session_dir / "truth" / "profile.json")])
+    text = capsys.readouterr().out
+    assert "palms_together" in text and "steps ok" in text
+    assert "joint errors (mm):" in text and "shoulder_l" in text
+    assert f"wrote {out}" in text
+
+
+def test_command_without_captures(tmp_path, capsys):
+    status = main(["calibrate-user", str(tmp_path), "--out", str(tmp_path / "u.json")])
+    assert status == 1
+    assert not (tmp_path / "u.json").exists()
