@@ -54,14 +54,18 @@ def test_bad_specs_raise_one_clear_error(text: str, fragment: str) -> None:
 
 
 def test_sim_scheme_is_registered_and_lazy() -> None:
+    import importlib.util
+
     assert sources.SCHEMES["sim"] == "simulated"
-    try:
-        source = sources.make_source("sim://default")
-    except SourceError as exc:  # the simulated source is not there yet: a clear message
-        assert "sim://" in str(exc)
-    else:
-        assert isinstance(source, sources.Source)
-        source.close()
+    spec = parse_spec("sim://default?colour=red")
+    if importlib.util.find_spec("selfcontact_retarget.devices.simulated") is None:
+        with pytest.raises(SourceError, match="sim://"):  # not there yet: a clear message
+            sources.make_source(spec)
+        return
+    factory = sources._factory(spec)
+    assert factory.__module__ == "selfcontact_retarget.devices.simulated"
+    with pytest.raises(SourceError, match="unknown option"):  # rejected before simulating
+        factory(spec)
 
 
 class _Pushed(BaseSource):
