@@ -352,6 +352,15 @@ class Encoding:
     support: IntArray
 
 
+def encoding_of_targets(encoding: Encoding, index: Sequence[int]) -> Encoding:
+    """The encoding of some targets only (their positions ``index`` in the target table), for
+    decoding them with a map built on those targets."""
+    idx = np.asarray(index, dtype=np.int64)
+    return Encoding(encoding.parameters[..., idx, :, :], encoding.offsets[..., idx, :, :],
+                    encoding.lam[..., idx, :], encoding.lam_g[..., idx, :],
+                    encoding.tau[..., idx, :], encoding.height[..., idx], encoding.support)
+
+
 def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
                   edge_vectors: Array) -> Array:
     """sum_k |d . b_k| over chains (..., P, E): ``chain_index`` (P, E, K) (or per-frame

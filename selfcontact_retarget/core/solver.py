@@ -11,7 +11,9 @@ Per batch of frames (DESIGN section 2):
    performer's uniform bend spread over its own vertebrae;
 4. decode the targets on the avatar's raw pose (Eq. 1, with tau'/tau);
 5. avatar IK: hands and feet from their three targets (rigid fit), two-bone IK of the four
-   limbs with the swivel blend, fingers by Eq. 3 and realignment; the trunk stays raw;
+   limbs with the swivel blend, fingers by Eq. 3 and realignment; the trunk stays raw. The
+   right arm's targets are decoded a second time on the pose with the legs and the left arm
+   solved, so that limbs touching each other meet where the other one ended up;
 6. local rotations (w, x, y, z) of every avatar bone relative to its rest, and the root location.
 
 Nothing here raises mid-take for bad input: missing or invalid trackers are held (with a
@@ -30,7 +32,7 @@ from numpy.typing import NDArray
 
 from . import transforms as tf
 from .body_model import BodyModel
-from .egocentric import EgocentricMap, Encoding, decode, encode_posed
+from .egocentric import EgocentricMap, Encoding, decode, encode_posed, encoding_of_targets
 from .frame import TrackerFrame
 from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
 from .ik import FingerChains, bent_spine, rigid_fit, solve_fingers, solve_two_bone
@@ -121,6 +123,10 @@ class RetargetSolver:
         self.scale = float(height) / float(user.sacrum_height)
         self.chunk = int(chunk)
         self._avatar = _AvatarRig.build(body, self.ego, user.body.topology)
+        self._right_targets = np.array([k for k, t in enumerate(self.ego.targets)
+                                        if t.limb == "arm_r"], dtype=np.int64)
+        self._ego_right = EgocentricMap.build(
+            user.body, body, [self.ego.targets[k] for k in self._right_targets])
         self._live = _LiveState()
         self._user_joint_index = {j: k for k, j in enumerate(user.body.topology.joint_names)}
 
@@ -181,8 +187,7 @@ class RetargetSolver:
         posed = ego.source_elements.at_pose(user_pose)
         encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains)
         raw = self._raw_pose(user)
-        decoded = decode(ego, encoding, raw)
-        avatar = self._ik(user_pose, user_joints, raw, decoded)
+        avatar, decoded = self._ik(user_joints, raw, encoding)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
@@ -206,37 +211,60 @@ class RetargetSolver:
         rot[:, av.spine] = spine_rot
         return av.forward(rot, root)
 
-    def _ik(self, user: BodyPose, user_joints: Array, raw: BodyPose, decoded: Array) -> BodyPose:
+    def _ik(self, user_joints: Array, raw: BodyPose, encoding: Encoding) -> tuple[BodyPose,
+                                                                                   Array]:
+        """The avatar's final pose and the decoded targets (F, P, 3).
+
+        Limbs touching each other are solved one after the other (Gauss-Seidel): the legs and
+        the left arm from targets decoded on the raw pose, then the right arm from its targets
+        decoded again on that intermediate pose, so that a right hand on the left hand (or
+        arm) lands where the left one ended up rather than where it was in the raw pose."""
         av = self._avatar
         rot = raw.frames[..., :3, :3].copy()
+        root = raw.frames[:, 0, :3, 3]
+        decoded = decode(self.ego, encoding, raw)
+        self._solve_limbs(rot, raw, decoded, user_joints,
+                          [*av.limbs["l"], av.limbs["r"][1]], ["l"])
+        second = av.forward(rot, root)
+        right = decode(self._ego_right, encoding_of_targets(encoding, self._right_targets),
+                       second)
+        decoded[:, self._right_targets] = right
+        self._solve_limbs(rot, second, decoded, user_joints, [av.limbs["r"][0]], ["r"])
+        return av.forward(rot, root), decoded
+
+    def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, user_joints: Array,
+                     limbs: list[_Limb], finger_sides: list[str]) -> None:
+        """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
+        writing world rotations into ``rot`` (F, B, 3, 3) in place."""
+        av = self._avatar
         jidx = self._user_joint_index
-        for s in SIDES:
-            for limb in av.limbs[s]:
-                world = decoded[:, limb.frame_targets]
-                frame_rot, frame_org = rigid_fit(np.broadcast_to(limb.frame_local, world.shape),
-                                                 world)
-                root = raw.frames[:, limb.upper, :3, 3]
-                reference = (user_joints[:, jidx[limb.user_middle]]
-                             - user_joints[:, jidx[limb.user_root]])
-                sol = solve_two_bone(root, rot[:, limb.upper], av.lengths[limb.upper],
-                                     av.lengths[limb.lower], frame_org,
-                                     decoded[:, limb.pole_target], reference)
-                rot[:, limb.upper], rot[:, limb.lower] = sol.upper, sol.lower
-                previous = rot[:, limb.effector].copy()
-                rot[:, limb.effector] = frame_rot
-                if limb.children.size:
-                    # metacarpals keep their orientation relative to the hand
-                    turn = frame_rot @ np.swapaxes(previous, -1, -2)
-                    rot[:, limb.children] = turn[:, None] @ rot[:, limb.children]
-            if av.fingers is not None:
-                fingers = av.fingers[s]
-                pose = av.forward(rot, raw.frames[:, 0, :3, 3])
-                meta_rot = rot[:, fingers.metacarpals]
-                bases = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
-                phal, _ = solve_fingers(fingers.chains, meta_rot, bases,
-                                        decoded[:, fingers.tip_targets])
-                rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
-        return av.forward(rot, raw.frames[:, 0, :3, 3])
+        for limb in limbs:
+            world = decoded[:, limb.frame_targets]
+            frame_rot, frame_org = rigid_fit(np.broadcast_to(limb.frame_local, world.shape),
+                                             world)
+            root = pose.frames[:, limb.upper, :3, 3]
+            reference = (user_joints[:, jidx[limb.user_middle]]
+                         - user_joints[:, jidx[limb.user_root]])
+            sol = solve_two_bone(root, rot[:, limb.upper], av.lengths[limb.upper],
+                                 av.lengths[limb.lower], frame_org,
+                                 decoded[:, limb.pole_target], reference)
+            rot[:, limb.upper], rot[:, limb.lower] = sol.upper, sol.lower
+            previous = rot[:, limb.effector].copy()
+            rot[:, limb.effector] = frame_rot
+            if limb.children.size:
+                # metacarpals keep their orientation relative to the hand
+                turn = frame_rot @ np.swapaxes(previous, -1, -2)
+                rot[:, limb.children] = turn[:, None] @ rot[:, limb.children]
+        if av.fingers is None:
+            return
+        placed = av.forward(rot, pose.frames[:, 0, :3, 3])
+        for s in finger_sides:
+            fingers = av.fingers[s]
+            meta_rot = rot[:, fingers.metacarpals]
+            bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
+            phal, _ = solve_fingers(fingers.chains, meta_rot, bases,
+                                    decoded[:, fingers.tip_targets])
+            rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
 
 
 # ------------------------------------------------------------------------------ the avatar

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.body_model import BodyModel
+from selfcontact_retarget.core.body_model import BodyModel, Skeleton
 from selfcontact_retarget.core.frame import (
     FINGERTIP_MARKERS,
     MOUNT_JOINTS,
@@ -22,7 +22,30 @@ from selfcontact_retarget.core.humanoid import Topology
 from selfcontact_retarget.core.pose import BodyPose
 from selfcontact_retarget.core.profiles import AvatarProfile, RigBinding, TrackerMount, UserProfile
 from selfcontact_retarget.core.reconstruction import TrackerArrays
-from tests.core.bodies import standing_body
+from tests.core.bodies import standing_body, standing_joints, x_hint
+
+
+def hinge_body(topology: Topology | None = None, height: float = 1.75) -> BodyModel:
+    """The test body with hinge-consistent elbows and knees: the upper and lower limb bones
+    share their +X (the normal of the plane of the three joints), as a calibrated flex axis
+    is, so that two-bone IK with a shared hinge reproduces its limbs' frames exactly."""
+    topology = topology or Topology()
+    body = standing_body(topology, height)
+    joints = standing_joints(topology, height)
+    hints = {b.name: x_hint(b.kind, b.side) for b in topology.bones}
+    for s in ("l", "r"):
+        for upper, middle, lower, root, end, sign in (
+                (f"upperarm_{s}", f"elbow_{s}", f"forearm_{s}", f"shoulder_{s}", f"wrist_{s}",
+                 hints[f"forearm_{s}"]),
+                (f"thigh_{s}", f"knee_{s}", f"shin_{s}", f"hip_{s}", f"ankle_{s}",
+                 hints[f"shin_{s}"])):
+            normal = np.cross(joints[middle] - joints[root], joints[end] - joints[middle])
+            normal = normal / np.linalg.norm(normal)
+            if np.dot(normal, sign) < 0:
+                normal = -normal
+            hints[upper] = hints[lower] = normal
+    skeleton = Skeleton.from_joints(topology, joints, hints)
+    return BodyModel(skeleton, body.capsules, body.spheres, body.meshes)
 
 
 def tracker_offsets(rng: np.random.Generator, roles=STANDARD_ROLES) -> dict[str, np.ndarray]:
@@ -37,7 +60,7 @@ def tracker_offsets(rng: np.random.Generator, roles=STANDARD_ROLES) -> dict[str,
 def performer(rng: np.random.Generator, height: float = 1.75,
               roles=STANDARD_ROLES) -> tuple[UserProfile, dict[str, np.ndarray]]:
     """A user profile on the test body with exact mounts, and the mounts' offsets."""
-    body = standing_body(height=height)
+    body = hinge_body(height=height)
     offsets = tracker_offsets(rng, roles)
     rest_joints = body.skeleton.joint_positions()
     mounts = []
@@ -52,7 +75,7 @@ def performer(rng: np.random.Generator, height: float = 1.75,
 
 
 def avatar(height: float, vertebrae: int = 12, clavicle: int = 5) -> AvatarProfile:
-    body = standing_body(Topology(vertebrae=vertebrae, clavicle_vertebra=clavicle), height)
+    body = hinge_body(Topology(vertebrae=vertebrae, clavicle_vertebra=clavicle), height)
     return avatar_profile(body)
 
 
