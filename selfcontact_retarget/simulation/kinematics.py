@@ -85,19 +85,32 @@ def rotvec_matrix(rotvec: ArrayLike) -> Array:
     return tf.axis_angle_matrix(np.where(angle[..., None] > 1e-15, v, [1.0, 0.0, 0.0]), angle)
 
 
-def rotation_x(angle: ArrayLike) -> Array:
+def _axis_rotation(angle: ArrayLike, axis: int) -> Array:
     a = np.asarray(angle, dtype=np.float64)
-    return tf.axis_angle_matrix(np.broadcast_to([1.0, 0.0, 0.0], (*a.shape, 3)), a)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros((*a.shape, 3, 3))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    out[..., axis, axis] = 1.0
+    out[..., i, i] = c
+    out[..., j, j] = c
+    out[..., i, j] = -s
+    out[..., j, i] = s
+    return out
+
+
+def rotation_x(angle: ArrayLike) -> Array:
+    """Rotations (..., 3, 3) by ``angle`` (...) radians about +X."""
+    return _axis_rotation(angle, 0)
 
 
 def rotation_y(angle: ArrayLike) -> Array:
-    a = np.asarray(angle, dtype=np.float64)
-    return tf.axis_angle_matrix(np.broadcast_to([0.0, 1.0, 0.0], (*a.shape, 3)), a)
+    """Rotations (..., 3, 3) by ``angle`` (...) radians about +Y."""
+    return _axis_rotation(angle, 1)
 
 
 def rotation_z(angle: ArrayLike) -> Array:
-    a = np.asarray(angle, dtype=np.float64)
-    return tf.axis_angle_matrix(np.broadcast_to([0.0, 0.0, 1.0], (*a.shape, 3)), a)
+    """Rotations (..., 3, 3) by ``angle`` (...) radians about +Z."""
+    return _axis_rotation(angle, 2)
 
 
 class PoseBuilder:
@@ -240,13 +253,22 @@ class PoseBuilder:
         sp = (np.zeros_like(c) if splay is None else
               np.broadcast_to(np.asarray(splay, dtype=np.float64), c.shape))
         for k, finger in enumerate(FINGERS):
-            # The thumb's last joints bend less than its first; the others evenly.
-            share = (0.6, 1.0, 0.8) if finger == "thumb" else (1.0, 1.0, 0.9)
-            for seg, w in zip(("01", "02", "03"), share, strict=True):
+            for seg, w in zip(("01", "02", "03"), joint_shares(finger), strict=True):
                 rot = rotation_x(w * c[:, k])
                 if seg == "01":
                     rot = rotation_y(sp[:, k]) @ rot
                 self.set_local(finger_bone_name(finger, seg, side), rot)
+
+
+def joint_shares(finger: str) -> tuple[float, float, float]:
+    """How a finger's curl spreads over its three joints: the thumb's first joint bends less
+    than its middle one, the other fingers' last joint a little less."""
+    return (0.6, 1.0, 0.8) if finger == "thumb" else (1.0, 1.0, 0.9)
+
+
+def mean_flexion(finger: str, curl: float) -> float:
+    """The mean joint flexion (radians) of ``finger`` curled by ``curl``."""
+    return float(curl * np.mean(joint_shares(finger)))
 
 
 def hand_rotation_aligning(local_axis: ArrayLike, world_axis: ArrayLike, local_hint: ArrayLike,

@@ -115,6 +115,8 @@ class Stage:
         self.rest_root = performer.skeleton.rest_frames[0, :3, 3].copy()
         joints = performer.skeleton.joint_positions()
         self.rest_joints = joints
+        self.posture_memo: dict[tuple[str, str], tuple[float, float, float, float]] = {}
+        """The posture that last let a calibration touch reach, per kind of step and hand."""
 
     def builder(self, frames: int) -> PoseBuilder:
         return PoseBuilder(self.rig, frames)
@@ -350,11 +352,21 @@ def calibration_clip(stage: Stage, step: CalibrationStep, phase: float = 0.0) ->
     target = _target_of(stage, step)
     toucher = _toucher_of(step)
     last_error: UnreachableError | None = None
-    for posture in _postures(step.name, toucher.side):
+    postures = _postures(step.name, toucher.side)
+    # Neighbouring steps need similar postures: try the one that worked last for this group
+    # first (the order of the rest is unchanged, so the same steps give the same clips).
+    group = (step.name.split("_")[0], toucher.side)
+    remembered = stage.posture_memo.get(group)
+    if remembered in postures:
+        postures.remove(remembered)
+        postures.insert(0, remembered)
+    for posture in postures:
         try:
             # A quick check on one still frame with some reach to spare, then for real.
             _touch_posture(stage, step, target, toucher, posture, None)
-            return _touch_posture(stage, step, target, toucher, posture, (frames, phase))
+            clip = _touch_posture(stage, step, target, toucher, posture, (frames, phase))
+            stage.posture_memo[group] = posture
+            return clip
         except UnreachableError as exc:
             last_error = exc
     raise ValueError(f"the performer cannot reach calibration point '{step.name}': "

@@ -281,15 +281,19 @@ def contact_truth(performer: Performer, frames: Array, lengths: Array,
         return ()
     from ..core.pose import BodyPose
 
-    elements = SurfaceElements.from_body(performer.body)
-    posed = elements.at_pose(BodyPose(performer.topology, frames, lengths))
+    everything = SurfaceElements.from_body(performer.body)
+    pose = BodyPose(performer.topology, frames, lengths)
     out = []
     for spec in specs:
         element = spec.target.element
-        columns = [k for k, n in enumerate(elements.names)
-                   if n == element or elements.meshes[k] == element]
-        if not columns:
+        wanted = [n for k, n in enumerate(everything.names)
+                  if n == element or everything.meshes[k] == element]
+        if not wanted:
             raise ValueError(f"contact '{spec.name}': no surface element '{element}'")
+        # Only the target's elements (and the floor, which every set has).
+        elements = SurfaceElements.from_body(performer.body, only=wanted)
+        posed = elements.at_pose(pose)
+        columns = [elements.index[n] for n in wanted]
         points = toucher_points(performer, frames, spec)
         closest = posed.closest(points[:, None, :])
         d = closest.distances[:, 0, columns]

@@ -30,9 +30,11 @@ from ..core.frame import (
     STANDARD_ROLES,
     TRACKER_BONES,
 )
+from ..core.humanoid import FINGERS
 from ..core.profiles import CurlCalibration, TrackerMount
 from .bodies import Performer
-from .kinematics import rotvec_matrix
+from .kinematics import mean_flexion, rotvec_matrix
+from .motions import CURL_FIST
 from .touch import fingertip_marker
 
 Array = NDArray[np.float64]
@@ -86,7 +88,8 @@ class CurlSensor:
     fist_value: float = 890.0
     bend: float = 0.18
     fist_flexion: float = 1.5
-    """Joint flexion (radians) of a full fist: the curl fraction is flexion / this."""
+    """Mean joint flexion (radians) of the finger in a full fist: the curl fraction is the
+    finger's mean flexion over its three joints divided by this."""
 
     def reading(self, flexion: Array) -> Array:
         x = np.clip(np.asarray(flexion) / self.fist_flexion, 0.0, 1.0)
@@ -162,9 +165,11 @@ def draw_wearables(performer: Performer, rng: np.random.Generator,
         mounts[role] = tf.rigid_from_rotation_translation(rotation @ turn, position)
     sensors = {}
     for channel in FINGER_CHANNELS:
+        finger = channel.split("_")[0]
+        fist = mean_flexion(finger, float(CURL_FIST[FINGERS.index(finger)]))
         sensors[channel] = CurlSensor(open_value=140.0 + rng.uniform(-30, 30),
                                       fist_value=890.0 + rng.uniform(-60, 60),
-                                      bend=0.18 + rng.uniform(-0.05, 0.05))
+                                      bend=0.18 + rng.uniform(-0.05, 0.05), fist_flexion=fist)
     return Wearables(MappingProxyType(mounts), MappingProxyType(sensors), tuple(roles),
                      markers, curls, splay)
 

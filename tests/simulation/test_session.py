@@ -197,3 +197,20 @@ def test_cli_writes_a_readable_session(tmp_path, capsys) -> None:
     assert len(contacts["contacts"]) == 14
     assert all(c["max_gap_during_hold"] < 0.002 for c in contacts["contacts"])
     assert main(["simulate", "--out", str(tmp_path / "x"), "--script", "dance"]) == 1
+
+
+def test_flex_gloves_read_the_true_curl_through_their_sensor() -> None:
+    session = simulate("heavy", seed=7, script="calibration", noise="none", splay=True,
+                       steps=(step("glove_open"), step("glove_fist")))
+    calib = {c.channel: c for c in session.profile.curls}
+    opened = session.recording("glove_open").streams
+    fist = session.recording("glove_fist").streams
+    for k, channel in enumerate(opened.curl_names):
+        assert np.allclose(opened.curls[:, k], calib[channel].open_value)
+        if not channel.startswith("thumb"):
+            assert np.allclose(fist.curls[:, k], calib[channel].fist_value)
+    # half a fist reads past the linear midpoint: the sensor bows
+    sensor = session.wearables.sensors["index_l"]
+    half = sensor.reading(np.array(0.5 * sensor.fist_flexion))
+    assert half > 0.5 * (sensor.open_value + sensor.fist_value) + 10
+    assert np.all((fist.splays >= 0) & (fist.splays <= 1023)) and fist.splays.shape[1] == 10
