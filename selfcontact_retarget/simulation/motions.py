@@ -34,6 +34,7 @@ from .touch import (
     MeshTarget,
     Target,
     Toucher,
+    capsule_point,
     place_toucher,
     sphere_point,
 )
@@ -610,8 +611,6 @@ def _opposite_shoulder(stage: Stage, b: PoseBuilder, off: Array):
 
 def _capsule_target(stage: Stage, bone: str, t: float, direction: Array,
                     label: str) -> BonePoint:
-    from .touch import capsule_point
-
     return capsule_point(stage.body, bone, t, direction, label)
 
 

@@ -345,18 +345,25 @@ def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
             zf.writestr(info, buffer.getvalue())
 
 
+def _check_free(root: Path) -> None:
+    calib_dir = root / "calibration"
+    existing = [p for p in (root / "performance.take", root / "truth" / "profile.json")
+                if p.exists()] + (sorted(calib_dir.glob("*.take")) if calib_dir.exists()
+                                  else [])
+    if existing:
+        raise FileExistsError(f"{root} already holds a session ({existing[0]}); choose a new "
+                              "folder")
+    if root.exists() and not root.is_dir():
+        raise FileExistsError(f"{root} exists and is not a folder")
+
+
 def write_session(session: Session, out_dir: str | os.PathLike[str]) -> SessionPaths:
     """Write a session folder (see the module docstring). Existing takes are never
     overwritten: the folder must not already hold a session."""
     root = Path(out_dir)
     calib_dir = root / "calibration"
     truth_dir = root / "truth"
-    existing = [p for p in (root / "performance.take", truth_dir / "profile.json")
-                if p.exists()] + (sorted(calib_dir.glob("*.take")) if calib_dir.exists()
-                                  else [])
-    if existing:
-        raise FileExistsError(f"{root} already holds a session ({existing[0]}); choose a new "
-                              "folder")
+    _check_free(root)
     calib_dir.mkdir(parents=True, exist_ok=True)
     truth_dir.mkdir(parents=True, exist_ok=True)
     calibration = []
@@ -408,5 +415,6 @@ def simulate_session(out_dir: str | os.PathLike[str], body: str = "default", see
                      script: str = "all", noise: str = "realistic",
                      progress: Callable[[str], None] | None = None) -> SessionPaths:
     """Simulate and write a session folder; returns the paths written."""
+    _check_free(Path(out_dir))  # before minutes of work, not after
     session = simulate(body, seed, script, noise, progress=progress)
     return write_session(session, out_dir)
