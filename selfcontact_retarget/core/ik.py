@@ -80,6 +80,11 @@ def swivel_blend(r: ArrayLike) -> Array:
     return np.clip((np.asarray(r, dtype=np.float64) - SWIVEL_NEAR) * 10.0, 0.0, 1.0)
 
 
+def _wrap(angle: Array) -> Array:
+    """Angles (...) wrapped into (-pi, pi]."""
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+
+
 def signed_angle_about(axis: Array, a: Array, b: Array) -> Array:
     """Angle (...) in (-pi, pi] turning the projection of ``a`` onto the plane normal to unit
     ``axis`` into that of ``b``, right-hand about ``axis``; 0 where either projection
@@ -89,6 +94,25 @@ def signed_angle_about(axis: Array, a: Array, b: Array) -> Array:
     sin = np.sum(np.cross(pa, pb) * axis, axis=-1)
     cos = np.sum(pa * pb, axis=-1)
     return np.arctan2(sin, cos)
+
+
+SOFT_REACH = 0.02
+"""Fraction of a limb's length over which its reach is softened before full extension."""
+
+
+def soft_reach(d: ArrayLike, length: ArrayLike, softness: float = SOFT_REACH) -> Array:
+    """The distance (...) the limb actually extends to for a target ``d`` away: ``d`` itself up
+    to ``length (1 - softness)``, then approaching ``length`` exponentially. Near full
+    extension the middle joint's position is hypersensitive to d (a millimetre of tracker
+    noise swings a nearly straight knee by centimetres); softening the last 2 % keeps it
+    still at the cost of the effector falling short by at most 0.74 % of the limb's length
+    there (the exponential's 1/e of the softened band), and never more."""
+    d = np.asarray(d, dtype=np.float64)
+    length = np.asarray(length, dtype=np.float64)
+    band = softness * length
+    start = length - band
+    soft = length - band * np.exp(-(d - start) / np.where(band > 0, band, 1.0))
+    return np.where(d > start, soft, d)
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,16 +131,19 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     """Analytic two-bone IK (Appendix E). ``root`` (..., 3) the shoulder or hip; ``upper``
     (..., 3, 3) the upper bone's current world rotation (its +X the hinge); ``l1``, ``l2``
     lengths; ``target`` (..., 3) for the effector; ``pole`` (..., 3) the reprojected elbow or
-    knee target; ``reference`` (..., 3) the direction (from the axis) of the source body's own
-    middle joint, its swivel gamma.
+    knee target; ``reference`` (..., 3) the source body's hinge axis (its upper bone's +X):
+    the source's own swivel gamma turns the limb's hinge onto it about the root-target axis.
+    (The hinge rather than the source's middle joint: the hinge stays well defined when the
+    limb is straight, where the middle joint's offset from the axis is noise.)
 
-    Flex by Eq. 5/6 about +X, align the effector onto the target, then turn about the
-    root-target axis by delta = t beta + (1 - t) gamma (Eq. 7, 8). Out-of-reach targets get a
-    straight limb pointing at them; nothing divides by a vanishing length."""
+    Flex by Eq. 5/6 about +X (for the softened reach, :func:`soft_reach`), align the effector
+    onto the target, then turn about the root-target axis by delta = t beta + (1 - t) gamma
+    (Eq. 7, 8). Out-of-reach targets get a (nearly) straight limb pointing at them; nothing
+    divides by a vanishing length."""
     l1 = np.asarray(l1, dtype=np.float64)
     l2 = np.asarray(l2, dtype=np.float64)
     to_target = target - root
-    d = np.linalg.norm(to_target, axis=-1)
+    d = soft_reach(np.linalg.norm(to_target, axis=-1), l1 + l2)
     alpha = two_bone_flexion(l1, l2, d)
     hinge = upper[..., :, 0]
     lower = tf.axis_angle_matrix(hinge, alpha) @ upper
@@ -127,12 +154,14 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     axis = tf.normalized(to_target)
     middle = l1[..., None] * upper[..., :, 2]
     beta = signed_angle_about(axis, middle, pole - root)
-    gamma = signed_angle_about(axis, middle, reference)
+    gamma = signed_angle_about(axis, upper[..., :, 0], reference)
     pole_offset = pole - root
     r = np.linalg.norm(pole_offset - np.sum(pole_offset * axis, axis=-1, keepdims=True) * axis,
                        axis=-1)
     t = swivel_blend(r)
-    delta = t * beta + (1.0 - t) * gamma
+    # delta = t beta + (1 - t) gamma, blended along the shorter way from gamma to beta: both
+    # are angles mod 2 pi, and a plain average of pi - e and -pi + e would turn the wrong way.
+    delta = gamma + t * _wrap(beta - gamma)
     swivel = tf.axis_angle_matrix(axis, delta)
     upper = swivel @ upper
     lower = swivel @ lower

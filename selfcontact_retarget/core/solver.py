@@ -128,7 +128,6 @@ class RetargetSolver:
         self._ego_right = EgocentricMap.build(
             user.body, body, [self.ego.targets[k] for k in self._right_targets])
         self._live = _LiveState()
-        self._user_joint_index = {j: k for k, j in enumerate(user.body.topology.joint_names)}
 
     # ------------------------------------------------------------------------------ API
 
@@ -187,7 +186,7 @@ class RetargetSolver:
         posed = ego.source_elements.at_pose(user_pose)
         encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains)
         raw = self._raw_pose(user)
-        avatar, decoded = self._ik(user_joints, raw, encoding)
+        avatar, decoded = self._ik(user_pose.frames, raw, encoding)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
@@ -211,7 +210,7 @@ class RetargetSolver:
         rot[:, av.spine] = spine_rot
         return av.forward(rot, root)
 
-    def _ik(self, user_joints: Array, raw: BodyPose, encoding: Encoding) -> tuple[BodyPose,
+    def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding) -> tuple[BodyPose,
                                                                                    Array]:
         """The avatar's final pose and the decoded targets (F, P, 3).
 
@@ -223,28 +222,26 @@ class RetargetSolver:
         rot = raw.frames[..., :3, :3].copy()
         root = raw.frames[:, 0, :3, 3]
         decoded = decode(self.ego, encoding, raw)
-        self._solve_limbs(rot, raw, decoded, user_joints,
+        self._solve_limbs(rot, raw, decoded, user_frames,
                           [*av.limbs["l"], av.limbs["r"][1]], ["l"])
         second = av.forward(rot, root)
         right = decode(self._ego_right, encoding_of_targets(encoding, self._right_targets),
                        second)
         decoded[:, self._right_targets] = right
-        self._solve_limbs(rot, second, decoded, user_joints, [av.limbs["r"][0]], ["r"])
+        self._solve_limbs(rot, second, decoded, user_frames, [av.limbs["r"][0]], ["r"])
         return av.forward(rot, root), decoded
 
-    def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, user_joints: Array,
+    def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, user_frames: Array,
                      limbs: list[_Limb], finger_sides: list[str]) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place."""
         av = self._avatar
-        jidx = self._user_joint_index
         for limb in limbs:
             world = decoded[:, limb.frame_targets]
             frame_rot, frame_org = rigid_fit(np.broadcast_to(limb.frame_local, world.shape),
                                              world)
             root = pose.frames[:, limb.upper, :3, 3]
-            reference = (user_joints[:, jidx[limb.user_middle]]
-                         - user_joints[:, jidx[limb.user_root]])
+            reference = user_frames[:, limb.user_upper, :3, 0]
             sol = solve_two_bone(root, rot[:, limb.upper], av.lengths[limb.upper],
                                  av.lengths[limb.lower], frame_org,
                                  decoded[:, limb.pole_target], reference)
@@ -279,8 +276,7 @@ class _Limb:
     frame_targets: NDArray[np.int64]
     frame_local: Array
     pole_target: int
-    user_root: str
-    user_middle: str
+    user_upper: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -347,11 +343,11 @@ class _AvatarRig:
             limbs[s] = (
                 _Limb(index[f"upperarm_{s}"], index[f"forearm_{s}"], index[f"hand_{s}"],
                       arm_children, np.array(hand_targets), local(hand_targets, hand_len),
-                      target(f"elbow_{s}"), f"shoulder_{s}", f"elbow_{s}"),
+                      target(f"elbow_{s}"), user_topo_index[f"upperarm_{s}"]),
                 _Limb(index[f"thigh_{s}"], index[f"shin_{s}"], index[f"foot_{s}"],
                       np.zeros(0, dtype=np.int64), np.array(foot_targets),
-                      local(foot_targets, foot_len), target(f"knee_{s}"), f"hip_{s}",
-                      f"knee_{s}"),
+                      local(foot_targets, foot_len), target(f"knee_{s}"),
+                      user_topo_index[f"thigh_{s}"]),
             )
         fingers = None
         if topo.fingers and all(f"{f}_tip_{s}" in names for f in FINGERS for s in SIDES):

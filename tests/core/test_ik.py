@@ -13,6 +13,7 @@ from selfcontact_retarget.core.ik import (
     finger_tips_from_flexion,
     rigid_fit,
     signed_angle_about,
+    soft_reach,
     solve_fingers,
     solve_spine_bend,
     solve_two_bone,
@@ -118,9 +119,9 @@ def test_two_bone_near_pole_uses_the_reference_swivel() -> None:
     root, upper = arm(RNG)
     target = root + np.array([0.0, 0.0, -0.45])
     pole = root + np.array([0.0, 0.01, -0.2])  # 1 cm from the axis: t = 0
-    reference = np.array([0.0, -1.0, 0.0])
+    reference = np.array([1.0, 0.3, 0.0])  # the source's hinge
     sol = solve_two_bone(root, upper, l1, l2, target, pole, reference)
-    assert abs(signed_angle_about(np.array([0.0, 0.0, -1.0]), sol.middle - root,
+    assert abs(signed_angle_about(np.array([0.0, 0.0, -1.0]), sol.upper[:, 0],
                                   reference)) < 1e-7
 
 
@@ -229,3 +230,15 @@ def test_spine_bend_is_recovered_from_the_end_it_reaches() -> None:
                      tf.axis_angle_matrix(truth, np.linalg.norm(truth, axis=-1) * 5 / 12), line0)
     bend = solve_spine_bend(delta, root, rest, lengths, joints[:, -1], line, line0, 5)
     np.testing.assert_allclose(bend, truth, atol=1e-6)
+
+
+def test_soft_reach_is_continuous_monotonic_and_bounded() -> None:
+    length = 0.9
+    d = np.linspace(0.0, 2.0, 20001)
+    r = soft_reach(d, length)
+    np.testing.assert_array_equal(r[d <= 0.98 * length], d[d <= 0.98 * length])
+    assert np.all(np.diff(r) >= 0) and np.all(r <= length)
+    assert np.max(np.abs(np.diff(r))) <= np.max(np.diff(d)) + 1e-15  # never steeper than d
+    # the effector falls short by at most 1/e of the softened band
+    short = np.minimum(d, length) - r
+    assert short.max() <= 0.02 * length / np.e + 1e-12

@@ -23,10 +23,11 @@ RNG = np.random.default_rng(11)
 
 
 def limb_pose(user: UserProfile, rng: np.random.Generator, frames: int = 4,
-              finger_flex: bool = False) -> BodyPose:
+              finger_flex: bool = False, min_flex: float = 0.0) -> BodyPose:
     """True poses the tracker model can represent exactly: the whole body moved rigidly, free
     upper arms, thighs, hands and feet, hinge-only elbows and knees, a straight spine, and
-    (optionally) fingers flexed equally at their two distal joints."""
+    (optionally) fingers flexed equally at their two distal joints. Elbows and knees flex by at
+    least ``min_flex`` radians."""
     topo = user.body.topology
     n = len(topo.bones)
     quats = np.tile([1.0, 0.0, 0.0, 0.0], (frames, n, 1))
@@ -40,7 +41,8 @@ def limb_pose(user: UserProfile, rng: np.random.Generator, frames: int = 4,
             set_rot(bone, tf.axis_angle_matrix(rng.normal(size=(frames, 3)),
                                                rng.uniform(0, 0.8, size=frames)))
         for bone in (f"forearm_{s}", f"shin_{s}"):
-            set_rot(bone, tf.axis_angle_matrix([1.0, 0, 0], rng.uniform(0, 1.8, size=frames)))
+            set_rot(bone, tf.axis_angle_matrix([1.0, 0, 0],
+                                               rng.uniform(min_flex, 1.8, size=frames)))
         if finger_flex:
             for finger in FINGERS[1:]:
                 alpha = rng.uniform(0, 1.0, size=frames)

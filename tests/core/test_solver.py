@@ -60,8 +60,9 @@ def test_live_steps_equal_the_batch_solve(user_and_offsets, caplog) -> None:
 
 
 def test_the_performers_own_body_gets_the_performers_pose(user_and_offsets) -> None:
+    # elbows and knees bent beyond the softened last 2 % of their reach (ik.soft_reach)
     user, offsets = user_and_offsets
-    truth = limb_pose(user, RNG, frames=6, finger_flex=True)
+    truth = limb_pose(user, RNG, frames=6, finger_flex=True, min_flex=0.5)
     solver = RetargetSolver(user, avatar_profile(user.body))
     _, details = solver.solve_with_detail(tracker_arrays(truth, offsets))
     d = details[0]
@@ -72,7 +73,7 @@ def test_the_performers_own_body_gets_the_performers_pose(user_and_offsets) -> N
 def test_a_uniformly_scaled_avatar_gets_the_scaled_pose(user_and_offsets) -> None:
     user, offsets = user_and_offsets
     k = 0.7
-    truth = limb_pose(user, RNG, frames=6, finger_flex=True)
+    truth = limb_pose(user, RNG, frames=6, finger_flex=True, min_flex=0.5)
     solver = RetargetSolver(user, avatar_profile(scaled_body(user.body, k)))
     _, details = solver.solve_with_detail(tracker_arrays(truth, offsets))
     d = details[0]
