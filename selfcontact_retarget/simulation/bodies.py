@@ -114,10 +114,12 @@ with a deep belly and a 2.0 m adult with long arms."""
 
 # Hand geometry of the right hand in its own frame at 1.75 m (x: character's right = the thumb
 # side for a palm-forward right hand, y: the back of the hand, z: toward the fingers).
-_FINGER_BASES = {"thumb": (0.030, -0.004, 0.038), "index": (0.029, 0.0, 0.094),
+_FINGER_BASES = {"thumb": (0.030, 0.0, 0.038), "index": (0.029, 0.0, 0.094),
                  "middle": (0.008, 0.0, 0.097), "ring": (-0.012, 0.0, 0.092),
                  "pinky": (-0.030, 0.0, 0.084)}
-_FINGER_DIRECTIONS = {"thumb": (0.55, -0.45, 0.70), "index": (0.06, 0.0, 1.0),
+# Extended, every finger lies along the palm plane (the thumb too, as when the palms are
+# pressed together), its axis one finger radius above it.
+_FINGER_DIRECTIONS = {"thumb": (0.62, 0.0, 0.78), "index": (0.06, 0.0, 1.0),
                       "middle": (0.0, 0.0, 1.0), "ring": (-0.05, 0.0, 1.0),
                       "pinky": (-0.10, 0.0, 1.0)}
 _PHALANGES = {"thumb": (0.036, 0.030, 0.024), "index": (0.043, 0.025, 0.019),
