@@ -201,6 +201,24 @@ def _run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- demo
+
+
+def _demo_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("out/demo"),
+                        help="the folder to write (default: out/demo)")
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    try:
+        from .blender.demo import run_demo
+    except ImportError as exc:
+        raise CommandError(f"the demo needs Blender's Python module bpy (pip install bpy, or "
+                           f"run inside Blender): {exc}") from exc
+    run_demo(args.out, say=lambda line: print(line, flush=True))
+    return 0
+
+
 COMMANDS: tuple[Command, ...] = (
     Command("inspect", "print a readable summary of a profile or a take", _inspect_arguments,
             _run_inspect),
@@ -216,6 +234,8 @@ COMMANDS: tuple[Command, ...] = (
             _solve_arguments, _run_solve),
     Command("bench", "benchmark the retargeting solver (live step and batch throughput)",
             _bench_arguments, _run_bench),
+    Command("demo", "simulate a performer, calibrate, retarget the contact script onto the "
+            "bundled avatars, bake, render a contact sheet", _demo_arguments, _run_demo),
 )
 
 

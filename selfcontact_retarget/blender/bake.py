@@ -1,0 +1,299 @@
+"""Bake retargeted takes into Blender Actions.
+
+One new Action per avatar and take (never an existing one): a slot for the armature, one layer
+with one keyframe strip whose channel bag holds f-curves for the mapped bones only, written with
+``keyframe_points.add`` + ``foreach_set`` (DESIGN section 8: the same path works on Blender 4.5
+and 5.x). Each bone is keyed in its own rotation mode; location is keyed on the root-most mapped
+bones and on any other mapped bone whose basis moves (a rig whose joints do not sit where the
+canonical skeleton's do). The action is pushed onto a new NLA track as a strip named after the
+take; the armature's active action, if it has one, is left alone.
+
+``bake_frames`` does the Blender part for poses already solved; ``bake_take`` solves and bakes
+a take onto several armatures; ``SELFCONTACT_OT_bake_take`` is the operator around it.
+"""
+
+# No `from __future__ import annotations` here: bpy reads the operator property annotations.
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import bpy
+import numpy as np
+from bpy.props import FloatProperty, IntProperty, StringProperty
+
+from ..core.profiles import AvatarProfile, ProfileError, UserProfile, load_user_profile
+from ..core.solver import AvatarFrames
+from ..core.take import Take, TakeError, read_take
+from ..production.keys import CHANNEL_PROPERTY, ROTATION_MODES, reduce_keys, rotation_channels
+from ..production.rig_pose import RigPoseMap
+from ..production.solving import build_solver
+from .properties import scene_settings
+
+__all__ = ["BAKE_OPERATOR_CLASSES", "BakeResult", "SELFCONTACT_OT_bake_take", "bake_frames",
+           "bake_take", "rig_pose_map", "scene_fps"]
+
+logger = logging.getLogger(__name__)
+
+Progress = Callable[[float, str], None]
+
+LOCATION_EPSILON = 1e-5
+"""Metres: a non-root bone whose basis translation stays below this gets no location keys."""
+
+_LINEAR = 1  # Keyframe.interpolation enum value of 'LINEAR'
+
+
+@dataclass(frozen=True)
+class BakeResult:
+    """What one bake made: the action, its slot, the NLA track and strip, the frame range,
+    how many f-curves and keys were written, and the seconds the bake took (solving not
+    included)."""
+
+    armature: str
+    action: str
+    slot: str
+    track: str
+    strip: str
+    frame_start: float
+    frame_end: float
+    fcurves: int
+    keys: int
+    seconds: float
+
+
+def rig_pose_map(armature: bpy.types.Object, profile: AvatarProfile) -> RigPoseMap:
+    """The canonical-to-rig map of ``armature`` (its bones as they are now)."""
+    bones = armature.data.bones
+    n = len(bones)
+    flat = np.empty(n * 16, dtype=np.float32)
+    bones.foreach_get("matrix_local", flat)
+    rest = flat.reshape(n, 4, 4).transpose(0, 2, 1).astype(np.float64)
+    return RigPoseMap.build(profile, [b.name for b in bones],
+                            [b.parent.name if b.parent else None for b in bones], rest)
+
+
+def scene_fps(scene: bpy.types.Scene) -> float:
+    return float(scene.render.fps) / float(scene.render.fps_base)
+
+
+def _keyed_location(pm: RigPoseMap, basis: np.ndarray) -> np.ndarray:
+    """(M,) whether each mapped bone gets location keys."""
+    mapped = set(pm.mapped.tolist())
+    out = np.zeros(len(pm.mapped), dtype=bool)
+    for k, r in enumerate(pm.mapped):
+        p = pm.parents[r]
+        while p >= 0 and p not in mapped:
+            p = pm.parents[p]
+        moves = np.max(np.abs(basis[:, k, :3, 3])) > LOCATION_EPSILON if len(basis) else False
+        out[k] = p < 0 or bool(moves)
+    return out
+
+
+def _new_fcurve(bag: "bpy.types.ActionChannelbag", path: str, index: int,
+                group: "bpy.types.ActionGroup", frames: np.ndarray,
+                values: np.ndarray) -> "bpy.types.FCurve":
+    # group_name= exists only from Blender 5.0; setting .group works on 4.5 too.
+    fc = bag.fcurves.new(path, index=index)
+    fc.group = group
+    points = fc.keyframe_points
+    points.add(len(frames))
+    co = np.empty(2 * len(frames), dtype=np.float32)
+    co[0::2] = frames
+    co[1::2] = values
+    points.foreach_set("co", co)
+    points.foreach_set("interpolation", np.full(len(frames), _LINEAR, dtype=np.int32))
+    fc.update()
+    return fc
+
+
+def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: AvatarFrames,
+                take_name: str, *, frame_start: float | None = None, fps: float | None = None,
+                reduce_degrees: float = 0.0, reduce_metres: float = 1e-3,
+                progress: Progress | None = None) -> BakeResult:
+    """Bake solved poses ``frames`` of ``armature`` (calibrated as ``profile``) into a new
+    action pushed as an NLA strip named ``take_name``. Times map to frames at ``fps`` (the
+    scene's by default) from ``frame_start`` (the scene's start by default). With
+    ``reduce_degrees`` > 0, keys are dropped where linear interpolation stays within that
+    rotation error (and ``reduce_metres`` of location)."""
+    if armature.type != "ARMATURE":
+        raise ValueError(f"object {armature.name!r} is a {armature.type.lower()}, expected an "
+                         "armature")
+    if len(frames.times) == 0:
+        raise ValueError(f"take {take_name!r} has no frames to bake")
+    report = progress or (lambda fraction, text: None)
+    start = time.perf_counter()
+    scene = bpy.context.scene
+    rate = scene_fps(scene) if fps is None else float(fps)
+    first = float(scene.frame_start if frame_start is None else frame_start)
+    key_frames = first + (frames.times - frames.times[0]) * rate
+    pm = rig_pose_map(armature, profile)
+    basis = pm.basis_from_local(frames.local_quats, frames.root)[:, pm.mapped]
+    with_location = _keyed_location(pm, basis)
+
+    action = bpy.data.actions.new(f"{take_name}.{armature.name}")
+    slot = action.slots.new(id_type="OBJECT", name=armature.name)
+    layer = action.layers.new("Self-Contact")
+    bag = layer.strips.new(type="KEYFRAME").channelbag(slot, ensure=True)
+    pose_bones = armature.pose.bones
+    fcurves = keys = 0
+    switched = []
+    total = len(pm.mapped)
+    for k, r in enumerate(pm.mapped):
+        name = pm.rig_bones[r]
+        mode = pose_bones[name].rotation_mode
+        if mode not in ROTATION_MODES:
+            switched.append(name)
+            mode = "QUATERNION"
+        rot = rotation_channels(basis[:, k, :3, :3], mode)
+        loc = basis[:, k, :3, 3] if with_location[k] else None
+        keep = reduce_keys(key_frames, rot, mode, reduce_degrees, loc, reduce_metres)
+        kf = key_frames[keep]
+        group = bag.groups.new(name)
+        bone_path = f'pose.bones["{bpy.utils.escape_identifier(name)}"]'
+        for c in range(rot.shape[1]):
+            _new_fcurve(bag, f"{bone_path}.{CHANNEL_PROPERTY[mode]}", c, group, kf,
+                        rot[keep, c])
+        fcurves += rot.shape[1]
+        if loc is not None:
+            for c in range(3):
+                _new_fcurve(bag, f"{bone_path}.location", c, group, kf, loc[keep, c])
+            fcurves += 3
+        keys += int(keep.sum()) * (rot.shape[1] + (3 if loc is not None else 0))
+        if k % 8 == 7 or k == total - 1:
+            report(0.9 * (k + 1) / total, f"{armature.name}: {k + 1}/{total} bones keyed")
+    if switched:
+        logger.warning("%s: bones %s had an unknown rotation mode; keyed as quaternions",
+                       armature.name, switched)
+
+    anim = armature.animation_data or armature.animation_data_create()
+    track = anim.nla_tracks.new()
+    track.name = take_name
+    strip = track.strips.new(take_name, int(np.floor(key_frames[0])), action)
+    strip.action_slot = slot
+    seconds = time.perf_counter() - start
+    report(1.0, f"{armature.name}: baked {keys} keys into {action.name!r}")
+    logger.info("%s: baked %d frames of %r into action %r (%d f-curves, %d keys) in %.2f s",
+                armature.name, len(frames.times), take_name, action.name, fcurves, keys,
+                seconds)
+    return BakeResult(armature.name, action.name, slot.name_display, track.name, strip.name,
+                      float(key_frames[0]), float(key_frames[-1]), fcurves, keys, seconds)
+
+
+def bake_take(take: Take, take_name: str, user: UserProfile,
+              avatars: Sequence[tuple[bpy.types.Object, AvatarProfile]], *,
+              frame_start: float | None = None, reduce_degrees: float = 0.0,
+              progress: Progress | None = None) -> list[BakeResult]:
+    """Retarget ``take`` onto every (armature, profile) of ``avatars`` and bake each."""
+    report = progress or (lambda fraction, text: None)
+    results = []
+    n = len(avatars)
+    for i, (armature, profile) in enumerate(avatars):
+        def part(fraction: float, text: str, i: int = i) -> None:
+            report((i + fraction) / n, text)
+
+        solver = build_solver(user, profile)
+        solved = solver.solve(take, lambda done, total, a=armature.name: part(
+            0.5 * done / max(total, 1), f"{a}: solved {done}/{total} frames"))
+        results.append(bake_frames(armature, profile, solved, take_name,
+                                   frame_start=frame_start, reduce_degrees=reduce_degrees,
+                                   progress=lambda f, t: part(0.5 + 0.5 * f, t)))
+    return results
+
+
+def _armatures_to_bake(context: bpy.types.Context, names: str) -> list[bpy.types.Object]:
+    from .avatar_ops import find_armature
+    from .properties import has_avatar_profile
+
+    if names.strip():
+        return [find_armature(n.strip()) for n in names.split(",") if n.strip()]
+    selected = [o for o in getattr(context, "selected_objects", None) or ()
+                if o.type == "ARMATURE" and has_avatar_profile(o)]
+    if selected:
+        return selected
+    active = getattr(context, "active_object", None)
+    if active is not None and active.type == "ARMATURE":
+        return [active]
+    raise ValueError("no armature to bake onto: select calibrated armatures or give "
+                     "armature_names")
+
+
+class SELFCONTACT_OT_bake_take(bpy.types.Operator):
+    """Retarget a take onto the selected calibrated avatars, each into a new Action pushed as
+    an NLA strip named after the take"""
+
+    bl_idname = "selfcontact.bake_take"
+    bl_label = "Bake Take"
+    bl_options: ClassVar[set[str]] = {"REGISTER", "UNDO"}
+
+    take_path: StringProperty(name="Take", subtype="FILE_PATH", default="",
+                              description="The take file (.take) to retarget")
+    armature_names: StringProperty(
+        name="Armatures", default="",
+        description="Comma-separated armatures to bake onto; empty: the selected calibrated "
+        "armatures (or the active one)")
+    user_profile_path: StringProperty(
+        name="User Profile", subtype="FILE_PATH", default="",
+        description="The performer's profile; empty: the scene's User Profile")
+    reduce_degrees: FloatProperty(
+        name="Key Reduction", default=0.0, min=0.0, max=10.0, unit="NONE",
+        description="Drop keys where interpolation stays within this rotation error (degrees); "
+        "0 keeps a key on every frame")
+    frame_start: IntProperty(name="Start Frame", default=-1,
+                             description="Frame of the take's first sample; -1: the scene's "
+                             "start frame")
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        if not self.take_path:
+            context.window_manager.fileselect_add(self)
+            return {"RUNNING_MODAL"}
+        return self.execute(context)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        from .avatar_ops import stored_avatar_profile
+
+        wm = context.window_manager if not bpy.app.background else None
+        try:
+            user_path = self.user_profile_path or scene_settings(context.scene).user_profile_path
+            if not user_path:
+                raise ValueError("no user profile: set the scene's User Profile or "
+                                 "user_profile_path")
+            user = load_user_profile(bpy.path.abspath(user_path))
+            if not self.take_path:
+                raise ValueError("take_path is empty; expected a .take file")
+            path = Path(bpy.path.abspath(self.take_path))
+            take = read_take(path)
+            for problem in take.problems:
+                self.report({"WARNING"}, f"{path.name}: {problem}")
+            avatars = []
+            for armature in _armatures_to_bake(context, self.armature_names):
+                profile = stored_avatar_profile(armature)
+                if profile is None:
+                    raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it "
+                                     "first")
+                avatars.append((armature, profile))
+            if wm is not None:
+                wm.progress_begin(0, 1000)
+
+            def progress(fraction: float, text: str) -> None:
+                logger.debug("baking: %3.0f%% %s", 100 * fraction, text)
+                if wm is not None:
+                    wm.progress_update(int(1000 * fraction))
+
+            results = bake_take(take, path.stem, user, avatars,
+                                frame_start=None if self.frame_start < 0 else self.frame_start,
+                                reduce_degrees=self.reduce_degrees, progress=progress)
+        except (ValueError, ProfileError, TakeError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        finally:
+            if wm is not None:
+                wm.progress_end()
+        names = ", ".join(f"{r.armature} -> {r.action}" for r in results)
+        self.report({"INFO"}, f"Baked {path.name} ({len(take)} frames): {names}")
+        return {"FINISHED"}
+
+
+BAKE_OPERATOR_CLASSES: tuple[type[bpy.types.Operator], ...] = (SELFCONTACT_OT_bake_take,)

@@ -1,0 +1,146 @@
+"""Canonical avatar poses -> the rig's pose-bone ``matrix_basis`` (bpy-free).
+
+The solver gives, per canonical bone b, a world frame ``W_b`` in the world the avatar was
+calibrated in (its rest frame there is ``W0_b``). The rig bone r mapped to b moves by the same
+rigid motion ``D_b = W_b W0_b^-1``; in armature space (``A`` the armature's world matrix at
+calibration, ``R_r`` the rest matrix ``Bone.matrix_local``) its pose matrix is
+
+    P_r = A^-1 D_b A R_r.
+
+Blender composes a child's pose matrix as ``P_r = P_p R_p^-1 R_r B_r`` (``B_r`` its
+``matrix_basis``, inherit rotation and scale on), the root's as ``P_r = R_r B_r``; so
+
+    B_r = R_r^-1 R_p P_p^-1 P_r.
+
+Rig bones that are not mapped (a "Root" bone above the pelvis, twist bones) keep a given basis
+(identity by default) and carry their children as Blender would. The rig pose in armature space
+is then what ``overlay.posed_canonical_frames`` reads back, which is how the tests check it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..core import transforms as tf
+from ..core.pose import world_from_local
+from ..core.profiles import AvatarProfile
+
+Array = NDArray[np.float64]
+
+__all__ = ["RigPoseMap"]
+
+
+@dataclass(frozen=True, eq=False)
+class RigPoseMap:
+    """How canonical poses of one avatar profile become its rig's pose-bone bases.
+
+    ``rig_bones`` (R,) every bone of the armature, ``parents`` (R,) their parent indices (-1:
+    none), ``rig_rest`` (R, 4, 4) their rest matrices in armature space; ``mapped`` (M,) the rig
+    bones that are driven and ``canonical`` (M,) the canonical bone driving each; ``order``
+    (R,) the rig bones parents first."""
+
+    profile: AvatarProfile
+    rig_bones: tuple[str, ...]
+    parents: NDArray[np.int64]
+    rig_rest: Array
+    mapped: NDArray[np.int64]
+    canonical: NDArray[np.int64]
+    order: NDArray[np.int64]
+
+    @classmethod
+    def build(cls, profile: AvatarProfile, rig_bones: Sequence[str],
+              parents: Sequence[str | None], rig_rest: ArrayLike) -> RigPoseMap:
+        """From the armature's bones: names (R,), parent names (R,) (None for a root) and rest
+        matrices (R, 4, 4) in armature space. ValueError when the profile maps a bone the
+        armature lacks."""
+        names = tuple(rig_bones)
+        index = {n: i for i, n in enumerate(names)}
+        rest = np.asarray(rig_rest, dtype=np.float64)
+        if rest.shape != (len(names), 4, 4) or len(parents) != len(names):
+            raise ValueError(f"expected {len(names)} parents and rest matrices "
+                             f"({len(names)}, 4, 4), got {len(parents)} and {rest.shape}")
+        parent_idx = np.array([-1 if p is None else index[p] for p in parents], dtype=np.int64)
+        topo = profile.body.topology
+        lacking = sorted(r for r in profile.rig.bone_map.values() if r not in index)
+        if lacking:
+            raise ValueError(f"the avatar profile of {profile.name!r} maps rig bones the "
+                             f"armature lacks: {', '.join(lacking[:6])}"
+                             f"{' ...' if len(lacking) > 6 else ''}; expected the armature it "
+                             "was calibrated on")
+        pairs = sorted((index[r], topo.bone_index[c]) for c, r in profile.rig.bone_map.items()
+                       if c in topo.bone_index)
+        mapped = np.array([p[0] for p in pairs], dtype=np.int64)
+        canonical = np.array([p[1] for p in pairs], dtype=np.int64)
+        return cls(profile, names, parent_idx, rest, mapped, canonical,
+                   _parents_first(parent_idx))
+
+    @property
+    def mapped_names(self) -> tuple[str, ...]:
+        return tuple(self.rig_bones[i] for i in self.mapped)
+
+    def armature_pose_from_canonical_world(self, frames: ArrayLike,
+                                           base_basis: ArrayLike | None = None
+                                           ) -> tuple[Array, Array]:
+        """Canonical world frames (..., B, 4, 4) -> (pose matrices (..., R, 4, 4) in armature
+        space, bases (..., R, 4, 4)) of every rig bone. Unmapped bones keep ``base_basis``
+        (R, 4, 4) (identity when None)."""
+        w = np.asarray(frames, dtype=np.float64)
+        batch = w.shape[:-3]
+        n = len(self.rig_bones)
+        a = self.profile.rig.armature_matrix
+        a_inv = np.linalg.inv(a)
+        rest_world = self.profile.body.skeleton.rest_frames
+        # D_b = W_b W0_b^-1 for the driving bones only, then conjugated into armature space.
+        drive = w[..., self.canonical, :, :] @ tf.rigid_inverse(rest_world[self.canonical])
+        target = a_inv @ drive @ a @ self.rig_rest[self.mapped]
+        driven = np.full(n, -1, dtype=np.int64)
+        driven[self.mapped] = np.arange(len(self.mapped))
+        base = np.broadcast_to(np.eye(4) if base_basis is None else
+                               np.asarray(base_basis, dtype=np.float64), (n, 4, 4))
+        rest_inv = np.linalg.inv(self.rig_rest)
+        pose = np.empty((*batch, n, 4, 4))
+        basis = np.empty((*batch, n, 4, 4))
+        for r in self.order:
+            p = self.parents[r]
+            # the rest offset of r under its parent: R_p^-1 R_r (R_r for a root)
+            offset = self.rig_rest[r] if p < 0 else rest_inv[p] @ self.rig_rest[r]
+            parent_pose = None if p < 0 else pose[..., p, :, :]
+            k = driven[r]
+            if k >= 0:
+                pose[..., r, :, :] = target[..., k, :, :]
+                carried = offset if parent_pose is None else parent_pose @ offset
+                basis[..., r, :, :] = np.linalg.inv(carried) @ target[..., k, :, :]
+            else:
+                basis[..., r, :, :] = base[r]
+                pose[..., r, :, :] = (offset if parent_pose is None else parent_pose @ offset) \
+                    @ base[r]
+        return pose, basis
+
+    def basis_from_canonical_world(self, frames: ArrayLike,
+                                   base_basis: ArrayLike | None = None) -> Array:
+        """Bases (..., R, 4, 4) of every rig bone for canonical world frames (..., B, 4, 4)."""
+        return self.armature_pose_from_canonical_world(frames, base_basis)[1]
+
+    def basis_from_local(self, local_quats: ArrayLike, root: ArrayLike,
+                         base_basis: ArrayLike | None = None) -> Array:
+        """Bases (..., R, 4, 4) for the solver's output: rest-relative local rotations
+        (..., B, 4) (w, x, y, z) and the root bone's head (..., 3)."""
+        pose = world_from_local(self.profile.body.skeleton, local_quats, root)
+        return self.basis_from_canonical_world(pose.frames, base_basis)
+
+
+def _parents_first(parents: NDArray[np.int64]) -> NDArray[np.int64]:
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for i in range(len(parents)):
+        k, d = i, 0
+        while parents[k] >= 0:
+            k = parents[k]
+            d += 1
+            if d > len(parents):
+                raise ValueError("the armature's bone parents form a cycle")
+        depth[i] = d
+    return np.argsort(depth, kind="stable")
