@@ -102,12 +102,11 @@ def test_exact_data_recovers_measured_joints_and_radii(body):
     assert result.failures == {}
     errors = compare_profiles(result.profile, truth)
     for joint in MEASURED_JOINTS:
-        if joint.startswith("thumb") or joint.startswith("toe") or joint == "head_top":
-            continue  # from proportions or a model of the anatomy, checked below
+        if joint.startswith("toe"):
+            continue  # placed by a typical height above the ball of the foot
         assert errors.joints[joint] < 1e-6, joint
     for name, error in errors.radii.items():
-        if not name.startswith("thumb"):
-            assert error < 1e-6, name
+        assert error < 1e-6, name
 
 
 def _flex_axis_in_tracker(profile, bone: str, role: str) -> np.ndarray:
@@ -273,6 +272,32 @@ def test_missing_step(realistic):
     errors = compare_profiles(result.profile, truth)
     assert errors.joints["ankle_l"] < 5 and errors.joints["knee_r"] < 8
     _other_steps_still_compute(result, {"ankle_outer_r"})
+
+
+def test_thumb_not_pressed_flat_is_measured_at_its_knuckle(realistic):
+    captures, truth = realistic
+    take = captures.captures["palms_together"].take
+    markers = take.markers.copy()
+    valid = take.marker_valid.copy()
+    left, right = (take.header.markers.index(f"thumb_tip_{s}") for s in "lr")
+    index_l, index_r = (take.header.markers.index(f"index_tip_{s}") for s in "lr")
+    # The index tips face each other across the contact plane: its normal, left to right.
+    normal = markers[:, index_r] - markers[:, index_l]
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    # Each thumb 4 cm across the plane, as thumbs held over the other palm are (their
+    # mid-points stay on the plane).
+    markers[:, right] -= 0.04 * normal
+    markers[:, left] += 0.04 * normal
+    valid[:, [left, right]] &= valid[:, [index_l]] & valid[:, [index_r]]
+    changed = _replace(captures, "palms_together",
+                       dataclasses.replace(take, markers=markers, marker_valid=valid))
+    result = calibrate_user(changed)
+    assert result.failures == {}
+    errors = compare_profiles(result.profile, truth)
+    for s in "lr":
+        assert errors.radii[f"thumb_01_{s}"] < 2.0
+        assert errors.joints[f"thumb_base_{s}"] < 5.0
+        assert errors.radii[f"index_01_{s}"] < 2.0
 
 
 def test_missing_optional_belly_centre_is_interpolated(realistic):

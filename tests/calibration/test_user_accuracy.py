@@ -27,10 +27,8 @@ LIMITS_MM = {
 }
 RADIUS_LIMITS_MM = {
     **{f"{b}_{s}": 5.0 for s in SIDES for b in ("upperarm", "forearm", "thigh", "shin")},
-    **{f"{f}_{k}_{s}": 2.0 for s in SIDES for f in FINGERS if f != "thumb"
-       for k in ("01", "02", "03")},
+    **{f"{f}_{k}_{s}": 2.0 for s in SIDES for f in FINGERS for k in ("01", "02", "03")},
 }
-THUMB_RADII = tuple(f"thumb_{k}_{s}" for s in SIDES for k in ("01", "02", "03"))
 
 
 def _errors(body: str, seed: int):
@@ -52,14 +50,3 @@ def test_calibration_accuracy(body, seed):
              if errors.radii[r] > limit}
     assert not over, over
 
-
-@pytest.mark.xfail(strict=True, reason=(
-    "the simulated palms-together pose holds each thumb across the other palm (its tip ~4 cm "
-    "past the contact plane), so the thumb radius falls back to half its knuckle's height above "
-    "the palm, and the simulated thumb base sits 4 mm (x hand scale) below the other bases' "
-    "plane: 2.0 to 2.7 mm off"))
-@pytest.mark.parametrize("body", ["default", "tall"])
-def test_thumb_radius_accuracy(body):
-    _, errors = _errors(body, 0)
-    over = {r: round(errors.radii[r], 2) for r in THUMB_RADII if errors.radii[r] > 2.0}
-    assert not over, over
