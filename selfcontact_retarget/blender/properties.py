@@ -11,7 +11,13 @@ a missing registration gives one clear error instead of an ``AttributeError`` fr
 # registration and needs them evaluated.
 
 import bpy
-from bpy.props import CollectionProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 __all__ = [
     "SelfContactBoneMapItem",
@@ -75,6 +81,24 @@ class SelfContactSceneSettings(bpy.types.PropertyGroup):
         description="Path of the performer's user profile (JSON)",
         default="",
         subtype="FILE_PATH",
+    )
+    live_source: StringProperty(
+        name="Live Source",
+        description="Tracking source of live sessions: sim://default (the virtual performer), "
+        "replay://PATH.take, vmc://127.0.0.1:39539, openvr://, serial://PORT, ...",
+        default="sim://default",
+    )
+    live_record_take: StringProperty(
+        name="Record Take",
+        description="Record the raw stream of a live session to this new take file (empty: "
+        "no recording)",
+        default="",
+        subtype="FILE_PATH",
+    )
+    live_record_action: BoolProperty(
+        name="Record Action",
+        description="Bake the poses of a live session into a new action when it stops",
+        default=False,
     )
 
 

@@ -11,6 +11,9 @@ import bpy
 
 from .avatar_ops import OPERATOR_CLASSES
 from .avatar_panels import AVATAR_PANEL_CLASSES
+from .bake import BAKE_OPERATOR_CLASSES
+from .live_ops import LIVE_OPERATOR_CLASSES
+from .live_panels import LIVE_PANEL_CLASSES
 from .panels import PANEL_CLASSES
 from .properties import (
     PROPERTY_GROUP_CLASSES,
@@ -24,8 +27,9 @@ logger = logging.getLogger(__name__)
 
 # Registration order: property groups before the pointers that use them, operators before the
 # panels whose buttons call them. Unregistration runs in reverse.
-CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *PANEL_CLASSES,
-                             *AVATAR_PANEL_CLASSES)
+CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BAKE_OPERATOR_CLASSES,
+                             *LIVE_OPERATOR_CLASSES, *PANEL_CLASSES, *AVATAR_PANEL_CLASSES,
+                             *LIVE_PANEL_CLASSES)
 
 _registered: list[type] = []
 

@@ -1,0 +1,160 @@
+"""Baking takes into actions: the keys reproduce the solver's poses on the rig, only mapped
+bones are keyed, existing actions are never touched, each bake is a new action on an NLA strip
+named after the take, and key reduction keeps its error bound."""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import selfcontact_retarget  # noqa: E402
+from selfcontact_retarget.blender import registration  # noqa: E402
+from selfcontact_retarget.blender.bake import bake_frames, rig_pose_map  # noqa: E402
+from selfcontact_retarget.blender.overlay import posed_canonical_frames  # noqa: E402
+from selfcontact_retarget.blender.scene_arrays import matrix_array  # noqa: E402
+from selfcontact_retarget.core.pose import world_from_local  # noqa: E402
+from selfcontact_retarget.core.profiles import save_profile  # noqa: E402
+from selfcontact_retarget.core.take import write_take  # noqa: E402
+from selfcontact_retarget.production.solving import build_solver  # noqa: E402
+
+from .bake_support import MIXAMO, bases, calibrated, performance, pose_matrices  # noqa: E402
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    was = registration.is_registered()
+    selfcontact_retarget.register()
+    yield
+    if not was:
+        selfcontact_retarget.unregister()
+
+
+@pytest.fixture(scope="module")
+def solved_woman():
+    """The performance solved onto the calibrated woman (the profile and the poses)."""
+    user, take = performance()
+    _armature, profile = calibrated()
+    return user, take, profile, build_solver(user, profile).solve(take)
+
+
+def _frame_of(scene, bake, times, k):
+    f = bake.frame_start + (times[k] - times[0]) * scene.render.fps / scene.render.fps_base
+    whole = int(np.floor(f))
+    scene.frame_set(whole, subframe=f - whole)
+
+
+def _fcurve_bones(action):
+    bag = action.layers[0].strips[0].channelbag(action.slots[0])
+    return {fc.data_path.split('"')[1] for fc in bag.fcurves}, bag
+
+
+def test_keys_reproduce_the_solver_poses_on_mapped_bones_only(solved_woman):
+    _user, take, profile, solved = solved_woman
+    armature, _ = calibrated()
+    bake = bake_frames(armature, profile, solved, "clap")
+    action = bpy.data.actions[bake.action]
+    keyed, bag = _fcurve_bones(action)
+    assert keyed == set(profile.rig.bone_map.values())
+    assert "Root" in armature.pose.bones and "Root" not in keyed  # an unmapped rig bone
+    assert all(len(fc.keyframe_points) == len(take) for fc in bag.fcurves)
+    mapped = [i for i, b in enumerate(profile.body.topology.bone_names)
+              if b in profile.rig.bone_map]
+    scene = bpy.context.scene
+    for k in (0, 77, 150, len(take) - 1):
+        _frame_of(scene, bake, solved.times, k)
+        got = posed_canonical_frames(profile, matrix_array(armature.matrix_world),
+                                     pose_matrices(armature))
+        want = world_from_local(profile.body.skeleton, solved.local_quats[k],
+                                solved.root[k]).frames
+        assert np.abs(got[mapped] - want[mapped]).max() < 1e-4, k
+
+
+def test_existing_actions_are_untouched_and_every_bake_is_a_new_strip(solved_woman):
+    _user, _take, profile, solved = solved_woman
+    armature, _ = calibrated()
+    pb = armature.pose.bones["upperarm_l"]
+    pb.rotation_euler = (0.3, 0.0, 0.0)
+    pb.keyframe_insert("rotation_euler", frame=1)
+    pb.rotation_euler = (0.6, 0.0, 0.0)
+    pb.keyframe_insert("rotation_euler", frame=10)
+    existing = armature.animation_data.action
+    existing.name = "Existing"
+
+    def snapshot(action):
+        out = {}
+        for layer in action.layers:
+            for strip in layer.strips:
+                for slot in action.slots:
+                    for fc in strip.channelbag(slot).fcurves:
+                        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+                        fc.keyframe_points.foreach_get("co", co)
+                        out[(fc.data_path, fc.array_index)] = co
+        return out
+
+    before = snapshot(existing)
+    first = bake_frames(armature, profile, solved, "clap")
+    second = bake_frames(armature, profile, solved, "clap")
+    after = snapshot(bpy.data.actions["Existing"])
+    assert before.keys() == after.keys()
+    assert all(np.array_equal(before[k], after[k]) for k in before)
+    assert armature.animation_data.action == existing  # still the active action
+    assert first.action != second.action and {first.action, second.action} <= set(
+        bpy.data.actions.keys())
+    tracks = armature.animation_data.nla_tracks
+    strips = [(s.name, s.action.name) for t in tracks for s in t.strips]
+    # NLA strip names are unique per object: the second bake of the same take is "clap.001"
+    assert (first.strip, first.action) in strips and (second.strip, second.action) in strips
+    assert first.strip == "clap" and second.strip.startswith("clap")
+    for t in tracks:
+        for s in t.strips:
+            assert s.action_slot is not None and s.action_slot.name_display == armature.name
+
+
+def test_key_reduction_stays_within_its_bound(solved_woman):
+    _user, take, profile, solved = solved_woman
+    armature, _ = calibrated()
+    full = bake_frames(armature, profile, solved, "full")
+    reduced = bake_frames(armature, profile, solved, "reduced", reduce_degrees=1.0)
+    assert reduced.keys < 0.7 * full.keys
+    pm = rig_pose_map(armature, profile)
+    want = pm.basis_from_local(solved.local_quats, solved.root)
+    tracks = armature.animation_data.nla_tracks
+    for t in tracks:
+        t.mute = t.name != "reduced"
+    scene = bpy.context.scene
+    worst = 0.0
+    for k in range(0, len(take), 7):
+        _frame_of(scene, reduced, solved.times, k)
+        got = bases(armature)[pm.mapped, :3, :3]
+        rel = np.swapaxes(got, -1, -2) @ want[k, pm.mapped, :3, :3]
+        cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
+        worst = max(worst, float(np.degrees(np.arccos(cos)).max()))
+    assert worst <= 1.0 + 0.05
+
+
+def test_bake_operator_bakes_several_avatars_and_refuses_an_uncalibrated_one(tmp_path):
+    user, take = performance()
+    user_path = tmp_path / "user.json"
+    save_profile(user, user_path)
+    take_path = tmp_path / "clap_take.take"
+    write_take(take_path, take.header, take.frames())
+    armature, _ = calibrated(MIXAMO)
+    armature.name = "Mixamo"
+    assert bpy.ops.selfcontact.calibrate_avatar(armature_name="Mixamo") == {"FINISHED"}
+    # a second, uncalibrated armature
+    data = bpy.data.armatures.new("Bare")
+    bare = bpy.data.objects.new("Bare", data)
+    bpy.context.scene.collection.objects.link(bare)
+    with pytest.raises(RuntimeError, match="has no avatar profile"):
+        bpy.ops.selfcontact.bake_take(take_path=str(take_path), armature_names="Mixamo, Bare",
+                                      user_profile_path=str(user_path))
+    assert not bpy.data.actions
+    result = bpy.ops.selfcontact.bake_take(take_path=str(take_path), armature_names="Mixamo",
+                                           user_profile_path=str(user_path),
+                                           reduce_degrees=0.5)
+    assert result == {"FINISHED"}
+    strips = [s for t in armature.animation_data.nla_tracks for s in t.strips]
+    assert [s.name for s in strips] == ["clap_take"]
+    assert strips[0].action.name == "clap_take.Mixamo"
