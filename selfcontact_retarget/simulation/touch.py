@@ -134,7 +134,13 @@ def place_toucher(builder: PoseBuilder, body: BodyModel, toucher: Toucher, targe
     frames = builder.frames()
     q, n = target.world(body, frames)
     local_point, local_axis = toucher.in_hand(body, frames)
-    rotation = hand_rotation_aligning(local_axis[0], -n, [0.0, 0.0, 1.0], hand_direction)
+    if toucher.finger is None:
+        rotation = hand_rotation_aligning(local_axis[0], -n, [0.0, 0.0, 1.0], hand_direction)
+    else:
+        # A pointing finger fixes where the hand points; its roll about the finger turns the
+        # palm down as far as it can (then onward, if the finger points straight down).
+        palm_down = np.broadcast_to([0.0, 0.0, -1.0], q.shape) + 0.3 * hand_direction
+        rotation = hand_rotation_aligning(local_axis[0], -n, [0.0, -1.0, 0.0], palm_down)
     off = np.asarray(standoff, dtype=np.float64)
     wrist = q + off[..., None] * n - tf.rotate_vectors(rotation, local_point)
     builder.arm_ik(toucher.side, wrist, rotation, elbow_pole, frames, strict)
