@@ -1,0 +1,101 @@
+"""A live session headless: 300 ticks from the virtual performer write the same poses as a
+batch solve of those frames, Esc-style cancel restores the starting pose, the raw stream is
+recorded to a take and the result to an action, and a real sim:// source is polled."""
+
+import time
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import selfcontact_retarget  # noqa: E402
+from selfcontact_retarget.blender import registration  # noqa: E402
+from selfcontact_retarget.blender.bake import rig_pose_map  # noqa: E402
+from selfcontact_retarget.blender.live_ops import active_run, start_live  # noqa: E402
+from selfcontact_retarget.core.take import read_take  # noqa: E402
+from selfcontact_retarget.production.solving import build_solver  # noqa: E402
+
+from .bake_support import bases, calibrated, performance  # noqa: E402
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    was = registration.is_registered()
+    selfcontact_retarget.register()
+    yield
+    if not was:
+        selfcontact_retarget.unregister()
+
+
+@pytest.fixture(autouse=True)
+def no_session_left():
+    yield
+    run = active_run()
+    if run is not None:
+        run.cancel()
+
+
+def test_300_ticks_write_the_batch_poses_and_cancel_restores_the_start():
+    user, take = performance()
+    armature, profile = calibrated()
+    armature.pose.bones["upperarm_l"].rotation_euler = (0.4, 0.1, 0.0)  # a starting pose
+    bpy.context.view_layer.update()
+    start = bases(armature)
+    run = start_live(armature, user, "")
+    pm = rig_pose_map(armature, profile)
+    batch = build_solver(user, profile).solve(take)
+    written = []
+    for k, frame in enumerate(take.frames()):
+        assert run.session.tick(frame)
+        assert not run.session.tick(frame)  # the same frame again: nothing to do
+        if k % 50 == 49:
+            want = pm.basis_from_local(batch.local_quats[k], batch.root[k], start)
+            written.append(np.abs(bases(armature) - want).max())
+    assert len(written) == 6 and max(written) < 1e-4
+    status = run.status
+    assert status.frames == 300 and status.solve_ms > 0 and status.rate_hz > 0
+    assert not np.allclose(bases(armature), start, atol=1e-3)
+    run.cancel()
+    assert active_run() is None
+    assert np.abs(bases(armature) - start).max() < 1e-6
+
+
+def test_recording_the_stream_and_the_result_from_a_sim_source(tmp_path):
+    user, _ = performance()
+    armature, _ = calibrated()
+    take_path = tmp_path / "live.take"
+    run = start_live(armature, user, "sim://default?noise=none&script=contacts&speed=4",
+                     record_take=str(take_path), record_action=True)
+    with pytest.raises(ValueError, match="already running"):
+        start_live(armature, user, "sim://default")
+    deadline = time.monotonic() + 60.0
+    while run.session.frames < 40 and time.monotonic() < deadline:
+        run.session.tick()
+        time.sleep(0.005)
+    assert run.session.frames >= 40, run.status.source
+    assert "streaming" in run.status.source
+    bake = run.finish("live")
+    assert active_run() is None
+    assert bake is not None and bake.action in bpy.data.actions
+    strips = [s.name for t in armature.animation_data.nla_tracks for s in t.strips]
+    assert strips == ["live"]
+    recorded = read_take(take_path)
+    assert len(recorded) >= run.session.frames  # every published frame, not only those polled
+
+
+def test_the_operator_refuses_an_uncalibrated_armature(tmp_path):
+    from selfcontact_retarget.core.profiles import save_profile
+
+    user, _ = performance()
+    path = tmp_path / "user.json"
+    save_profile(user, path)
+    data = bpy.data.armatures.new("Bare")
+    bare = bpy.data.objects.new("Bare", data)
+    bpy.context.scene.collection.objects.link(bare)
+    with pytest.raises(RuntimeError, match="no avatar profile"):
+        bpy.ops.selfcontact.live(armature_name="Bare", user_profile_path=str(path),
+                                 source="sim://default")
+    assert active_run() is None
