@@ -37,6 +37,7 @@ measured joints has them, and are never stored in a tracker mount.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
 from collections.abc import Callable, Iterable, Mapping
@@ -219,6 +220,24 @@ def _similarity(source: Array, target: Array) -> tuple[float, Array, Array]:
     var = float(np.sum(s**2))
     scale = float(np.sum(d * np.diag(sign)) / var) if var > 0 else 1.0
     return scale, rotation, mt - scale * rotation @ ms
+
+
+def fist_flexion_from_reach(lengths: Iterable[float], radius: float, reach: float) -> float:
+    """The flexion (radians, the same at each of a finger's three joints, as the glove's curl
+    drives them) that brings the fingertip's end to ``reach`` metres from the finger's base;
+    ``lengths`` are the three phalanges, ``radius`` the finger's (the end is one radius past
+    the tip joint). Clamped to [0, :data:`FIST_FLEXION`]."""
+    l1, l2, l3 = lengths
+    angles = np.linspace(0.0, FIST_FLEXION, 721)
+
+    def end_distance(alpha: Array) -> Array:
+        # The finger curls in its own plane: segment k turns k * alpha from the extended line.
+        x = l1 * np.cos(alpha) + l2 * np.cos(2 * alpha) + (l3 + radius) * np.cos(3 * alpha)
+        y = l1 * np.sin(alpha) + l2 * np.sin(2 * alpha) + (l3 + radius) * np.sin(3 * alpha)
+        return np.hypot(x, y)
+
+    distance = end_distance(angles)  # decreasing over this range
+    return float(np.interp(-reach, -distance, angles))
 
 
 def generic_standing_joints(topology: Topology = USER_TOPOLOGY) -> dict[str, Array]:
@@ -875,23 +894,53 @@ class _Calibrator:
                         and c in fist.take.header.curls]
             if not channels:
                 raise StepError("glove_open", "no glove curl channel was recorded")
+            problems: list[StepError] = []
             for c in channels:
                 o = opened.curl_values(c)
                 f = fist.curl_values(c)
                 o, f = o[np.isfinite(o)], f[np.isfinite(f)]
+                problem = None
                 if len(o) == 0:
-                    raise StepError("glove_open", f"channel '{c}' gave no reading")
-                if len(f) == 0:
-                    raise StepError("glove_fist", f"channel '{c}' gave no reading")
-                if abs(np.median(f) - np.median(o)) < 1e-9:
-                    raise StepError("glove_fist", f"channel '{c}' reads the same open and "
-                                                  "closed; the sensor did not respond")
+                    problem = StepError("glove_open", f"channel '{c}' gave no reading")
+                elif len(f) == 0:
+                    problem = StepError("glove_fist", f"channel '{c}' gave no reading")
+                elif abs(np.median(f) - np.median(o)) < 1e-9:
+                    problem = StepError("glove_fist", f"channel '{c}' reads the same open and "
+                                                      "closed; the sensor did not respond")
+                if problem is not None:
+                    # One dead sensor does not lose the others.
+                    problems.append(problem)
+                    self.lack(f"curl.{c}", problem.problem)
+                    continue
                 self.curls.append(CurlCalibration(c, float(np.median(o)), float(np.median(f)),
-                                                  float(FIST_FLEXION)))
+                                                  self.fist_flexion(fist, c)))
+            for problem in problems:
+                self.fail(problem)
             self.ok("glove_open")
             self.ok("glove_fist")
 
         self.attempt(["gloves"], calibrate)
+
+    def fist_flexion(self, fist: Capture, channel: str) -> float:
+        """The flexion (radians, at each of the finger's joints) of the fist held in
+        ``fist``: measured from the fingertip marker when the glove has one and the finger is
+        calibrated, else :data:`FIST_FLEXION`."""
+        finger, s = channel.rsplit("_", 1)
+        role = f"hand_{s}"
+        marker = finger_joint_name(finger, "tip", s)
+        names = [finger_joint_name(finger, j, s) for j in ("base", "j1", "j2", "tip")]
+        hand = self.hands.get(s)
+        if marker not in fist.markers or not fist.has_role(role) or hand is None \
+                or finger not in hand.radii or not all((role, n) in self.joints for n in names):
+            return float(FIST_FLEXION)
+        local = fist.marker_in_tracker(marker, role)
+        local = local[np.all(np.isfinite(local), axis=1)]
+        if len(local) < STILL_USABLE_MINIMUM:
+            return float(FIST_FLEXION)
+        joints = [self.joints[(role, n)] for n in names]
+        lengths = [float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(joints)]
+        reach = float(np.linalg.norm(local - joints[0], axis=1).mean())
+        return fist_flexion_from_reach(lengths, hand.radii[finger], reach)
 
     # ------------------------------------------------------------------------- all
 
@@ -1171,6 +1220,8 @@ def calibrate_user(captures: LoadedCaptures, name: str = "performer",
         # Without a standing pose no rest skeleton can be placed in the world: use the first
         # frame where every tracker is seen, from any capture, and say so.
         for capture in captures.captures.values():
+            if len(capture) == 0:
+                continue
             frames = {r: capture.world_from_tracker(r)[0] for r in capture.roles}
             if all(np.all(np.isfinite(f)) for f in frames.values()):
                 cal.standing = frames

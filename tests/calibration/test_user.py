@@ -361,3 +361,48 @@ def test_command_without_captures(tmp_path, capsys):
     status = main(["calibrate-user", str(tmp_path), "--out", str(tmp_path / "u.json")])
     assert status == 1
     assert not (tmp_path / "u.json").exists()
+
+
+# ------------------------------------------------------------------------------- gloves
+
+
+def test_glove_open_and_fist_readings_and_fist_flexion(realistic, calibrated):
+    _, truth = realistic
+    true = {c.channel: c for c in truth.curls}
+    for c in calibrated.profile.curls:
+        t = true[c.channel]
+        assert abs(c.open_value - t.open_value) < 5 and abs(c.fist_value - t.fist_value) < 5
+        # Measured from the fingertip markers in the fist (the thumb's joints bend unevenly,
+        # the model bends them alike).
+        assert abs(c.fist_flexion - t.fist_flexion) < (0.1 if "thumb" not in c.channel else 0.15)
+
+
+def test_fist_flexion_from_reach_inverts_the_curl():
+    from selfcontact_retarget.calibration.user import fist_flexion_from_reach
+
+    lengths, radius = (0.045, 0.027, 0.02), 0.008
+    for alpha in (0.0, 0.4, 1.0, 1.45):
+        x = sum(length * np.cos((k + 1) * alpha) for k, length in
+                enumerate((*lengths[:2], lengths[2] + radius)))
+        y = sum(length * np.sin((k + 1) * alpha) for k, length in
+                enumerate((*lengths[:2], lengths[2] + radius)))
+        assert abs(fist_flexion_from_reach(lengths, radius, float(np.hypot(x, y))) - alpha) < 2e-3
+
+
+def test_gloves_that_do_not_respond(realistic):
+    captures, _ = realistic
+    take = captures.captures["glove_fist"].take
+    opened = captures.captures["glove_open"].take
+    k = take.header.curls.index("ring_r")
+    curls = take.curls.copy()
+    curls[:, k] = np.median(opened.curls[:, opened.header.curls.index("ring_r")])
+    result = calibrate_user(_replace(captures, "glove_fist", dataclasses.replace(take,
+                                                                                 curls=curls)))
+    assert result.steps["glove_fist"].startswith("step 'glove_fist': channel 'ring_r' reads the "
+                                                 "same open and closed")
+    assert "redo it: Close both hands into fists and hold." in result.steps["glove_fist"]
+    assert [c.channel for c in result.profile.curls] == [c for c in (
+        "thumb_l", "index_l", "middle_l", "ring_l", "pinky_l", "thumb_r", "index_r", "middle_r",
+        "ring_r", "pinky_r") if c != "ring_r"]
+    assert "curl.ring_r" in {m.name for m in result.missing}
+    assert result.steps["glove_open"] == "ok"
