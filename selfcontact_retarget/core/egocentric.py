@@ -330,6 +330,11 @@ class EgocentricMap:
     def floor_index(self) -> int:
         return len(self.names) - 1
 
+    @property
+    def torso_faces(self) -> NDArray[np.bool_]:
+        """(E,) whether each element is a triangle of the torso crude mesh."""
+        return np.array([m == "torso" for m in self.destination_elements.meshes])
+
 
 # ------------------------------------------------------------------------------ encoding
 

@@ -7,9 +7,12 @@ Definitions (all distances in millimetres in the report):
   element of the performer that it does not belong to (the own-limb exclusion of
   ``egocentric``); the floor is not a self-contact and is left out. Each (frame, target) counts
   once, on its nearest such element.
-- **contact gap**: for each source contact, the distance on the avatar from the target to the
-  same element point (the same element parameters), at the final pose; the baseline's at the
-  raw pose.
+- **contact gap**: for each source contact, how much the contact opened or closed on the
+  avatar: | the avatar's distance from the target to the same element point (the same element
+  parameters) - the performer's own distance to it |, at the final pose (the baseline's at the
+  raw pose). A source contact is anything within 1 cm, so the performer's own distance is up
+  to 1 cm of tracking and calibration error; what the retargeting answers for is keeping it.
+  The avatar's distance itself is reported too (``contact_distance``).
 - **penetration**: per frame, the deepest any target sinks into an avatar element it may touch
   (capsules, the skull sphere, the torso where the nearest point is inside one of its
   faces, the floor). Palms, soles and
@@ -58,9 +61,12 @@ class Stats:
 
 @dataclass(frozen=True)
 class SideReport:
-    """Figures for one pose set (retargeted or baseline)."""
+    """Figures for one pose set (retargeted or baseline): ``contact_gap`` how far each source
+    contact moved, |avatar distance - performer distance| to the same element point;
+    ``contact_distance`` the avatar's distance itself."""
 
     contact_gap: Stats
+    contact_distance: Stats
     contact_frames: int
     penetration: Stats
     jitter: Stats
@@ -69,18 +75,21 @@ class SideReport:
 @dataclass(frozen=True)
 class QualityReport:
     """The retargeted and baseline figures of one solve, and the per-frame arrays behind them:
-    ``gap`` and ``baseline_gap`` (F, P) metres (NaN where no contact), ``contact`` (F, P) the
-    element index of each source contact (-1: none), ``penetration`` and
-    ``baseline_penetration`` (F,) metres."""
+    ``gap`` and ``baseline_gap`` (F, P) the avatar's distance to each contact's element point,
+    ``source_gap`` (F, P) the performer's own, metres (NaN where no contact), ``contact``
+    (F, P) the element index of each source contact (-1: none), ``penetration`` and
+    ``baseline_penetration`` (F,) metres, ``source_penetration`` (F,) the performer's own."""
 
     retargeted: SideReport
     baseline: SideReport
     frames: int
     gap: Array
     baseline_gap: Array
+    source_gap: Array
     contact: NDArray[np.int64]
     penetration: Array
     baseline_penetration: Array
+    source_penetration: Array
 
     def to_json(self, frames_per_s: float | None = None) -> dict[str, Any]:
         """The report's JSON document (the ``solve --report`` file)."""
@@ -89,6 +98,9 @@ class QualityReport:
             return {"median": s.median, "p95": s.p95, "max": s.max,
                     "frames": side.contact_frames, "samples": s.count}
 
+        def distance(stats: Stats) -> dict[str, float]:
+            return {"median": stats.median, "p95": stats.p95, "max": stats.max}
+
         def pen(side: SideReport) -> dict[str, float]:
             return {"p95": side.penetration.p95, "max": side.penetration.max}
 
@@ -96,8 +108,14 @@ class QualityReport:
             "frames": self.frames,
             "contact_gap_mm": gap(self.retargeted),
             "baseline_contact_gap_mm": gap(self.baseline),
+            "contact_distance_mm": distance(self.retargeted.contact_distance),
+            "baseline_contact_distance_mm": distance(self.baseline.contact_distance),
+            "source_contact_distance_mm": distance(Stats.of(
+                self.source_gap[self.contact >= 0])),
             "penetration_mm": pen(self.retargeted),
             "baseline_penetration_mm": pen(self.baseline),
+            "source_penetration_mm": {"p95": Stats.of(self.source_penetration).p95,
+                                      "max": Stats.of(self.source_penetration).max},
             "jitter_mm": {"median": self.retargeted.jitter.median,
                           "p95": self.retargeted.jitter.p95},
             "baseline_jitter_mm": {"median": self.baseline.jitter.median,
@@ -109,9 +127,10 @@ class QualityReport:
 
 
 def source_contacts(ego: EgocentricMap, user: BodyPose, user_targets: Array
-                    ) -> tuple[NDArray[np.int64], Array]:
-    """Element index (F, P) of each target's source contact (-1: none) and the element
-    parameters (F, P, 4) of the contact point."""
+                    ) -> tuple[NDArray[np.int64], Array, Array]:
+    """Element index (F, P) of each target's source contact (-1: none), the element
+    parameters (F, P, 4) of the contact point and the performer's own distance (F, P) to it
+    (NaN where there is no contact)."""
     res = ego.source_elements.at_pose(user).closest(user_targets)
     dist = np.abs(res.distances)
     eligible = ego.active & (ego.kinds != KIND_FLOOR)
@@ -120,7 +139,7 @@ def source_contacts(ego: EgocentricMap, user: BodyPose, user_targets: Array
     best = np.take_along_axis(dist, nearest[..., None], axis=-1)[..., 0]
     contact = np.where(best < CONTACT_DISTANCE, nearest, -1)
     params = np.take_along_axis(res.parameters, nearest[..., None, None], axis=-2)[..., 0, :]
-    return contact, params
+    return contact, params, np.where(contact >= 0, best, np.nan)
 
 
 def contact_gaps(ego: EgocentricMap, avatar: BodyPose, contact: NDArray[np.int64],
@@ -139,10 +158,21 @@ def contact_gaps(ego: EgocentricMap, avatar: BodyPose, contact: NDArray[np.int64
     return np.where(contact >= 0, gap, np.nan)
 
 
+def source_penetration_depths(ego: EgocentricMap, user: BodyPose, targets: Array) -> Array:
+    """Deepest penetration (F,) of the performer's own targets into its closed elements: what
+    the input itself has (tracking and calibration error), to read the avatar's against."""
+    res = ego.source_elements.at_pose(user).closest(targets)
+    return _deepest(ego, res)
+
+
 def penetration_depths(ego: EgocentricMap, avatar: BodyPose) -> Array:
     """Deepest penetration (F,) of any target into the avatar's closed elements (metres)."""
     targets = ego.destination_targets.positions(avatar)
     res = ego.destination_elements.at_pose(avatar).closest(targets)
+    return _deepest(ego, res)
+
+
+def _deepest(ego: EgocentricMap, res) -> Array:  # type: ignore[no-untyped-def]
     d = res.distances
     kinds = ego.kinds
     solid = ego.active & ((kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE)
@@ -173,31 +203,37 @@ def jitter(positions: Array) -> Array:
 
 def quality_report(ego: EgocentricMap, details: Sequence[SolveDetail]) -> QualityReport:
     """The report over the chunks of one solve (in order)."""
-    contacts, gaps, base_gaps, pens, base_pens, finals, raws = [], [], [], [], [], [], []
+    parts: dict[str, list[Array]] = {k: [] for k in ("contact", "source", "gap", "base_gap",
+                                                     "pen", "base_pen", "source_pen", "final",
+                                                     "raw")}
     for d in details:
-        contact, params = source_contacts(ego, d.user, d.user_targets)
-        contacts.append(contact)
-        gaps.append(contact_gaps(ego, d.avatar, contact, params))
-        base_gaps.append(contact_gaps(ego, d.raw, contact, params))
-        pens.append(penetration_depths(ego, d.avatar))
-        base_pens.append(penetration_depths(ego, d.raw))
-        finals.append(ego.destination_targets.positions(d.avatar))
-        raws.append(ego.destination_targets.positions(d.raw))
+        contact, params, source = source_contacts(ego, d.user, d.user_targets)
+        parts["contact"].append(contact)
+        parts["source"].append(source)
+        parts["gap"].append(contact_gaps(ego, d.avatar, contact, params))
+        parts["base_gap"].append(contact_gaps(ego, d.raw, contact, params))
+        parts["pen"].append(penetration_depths(ego, d.avatar))
+        parts["base_pen"].append(penetration_depths(ego, d.raw))
+        parts["final"].append(ego.destination_targets.positions(d.avatar))
+        parts["raw"].append(ego.destination_targets.positions(d.raw))
+        parts["source_pen"].append(source_penetration_depths(ego, d.user, d.user_targets))
     p = len(ego.targets)
     if not details:
         empty = np.zeros((0, p))
-        contact = np.zeros((0, p), dtype=np.int64)
-        return QualityReport(_side(empty, contact, np.zeros(0), np.zeros((0, p, 3))),
-                             _side(empty, contact, np.zeros(0), np.zeros((0, p, 3))), 0,
-                             empty, empty, contact, np.zeros(0), np.zeros(0))
-    contact = np.concatenate(contacts)
-    gap, base_gap = np.concatenate(gaps), np.concatenate(base_gaps)
-    pen, base_pen = np.concatenate(pens), np.concatenate(base_pens)
-    return QualityReport(_side(gap, contact, pen, np.concatenate(finals)),
-                         _side(base_gap, contact, base_pen, np.concatenate(raws)),
-                         len(contact), gap, base_gap, contact, pen, base_pen)
+        none = np.zeros((0, p), dtype=np.int64)
+        side = _side(empty, empty, none, np.zeros(0), np.zeros((0, p, 3)))
+        return QualityReport(side, side, 0, empty, empty, empty, none, np.zeros(0),
+                             np.zeros(0), np.zeros(0))
+    a = {k: np.concatenate(v) for k, v in parts.items()}
+    return QualityReport(_side(a["gap"], a["source"], a["contact"], a["pen"], a["final"]),
+                         _side(a["base_gap"], a["source"], a["contact"], a["base_pen"],
+                               a["raw"]),
+                         len(a["contact"]), a["gap"], a["base_gap"], a["source"],
+                         a["contact"], a["pen"], a["base_pen"], a["source_pen"])
 
 
-def _side(gap: Array, contact: NDArray[np.int64], pen: Array, positions: Array) -> SideReport:
-    return SideReport(Stats.of(gap[contact >= 0]), int(np.sum((contact >= 0).any(axis=-1))),
-                      Stats.of(pen), Stats.of(jitter(positions)))
+def _side(gap: Array, source: Array, contact: NDArray[np.int64], pen: Array,
+          positions: Array) -> SideReport:
+    held = contact >= 0
+    return SideReport(Stats.of(np.abs(gap[held] - source[held])), Stats.of(gap[held]),
+                      int(np.sum(held.any(axis=-1))), Stats.of(pen), Stats.of(jitter(positions)))

@@ -46,14 +46,20 @@ from .reconstruction import (
     finger_chains_of,
     reconstruct,
 )
+from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE
 from .take import Take
 
 log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
-DEFAULT_CHUNK = 256
-"""Frames per vectorised batch in :meth:`RetargetSolver.solve` (bounds memory)."""
+DEFAULT_CHUNK = 64
+"""Frames per vectorised batch in :meth:`RetargetSolver.solve` (bounds memory; about the
+fastest size on a machine with a few MB of cache per core)."""
+
+DEFAULT_SWEEPS = 1
+"""Gauss-Seidel sweeps over the arms (see ``RetargetSolver._ik``). More sweeps were measured
+to oscillate between two touching arms rather than settle, so one is the default."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,7 +103,8 @@ class RetargetSolver:
     bare BodyModel with its standing ``avatar_sacrum_height``)."""
 
     def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
-                 avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK) -> None:
+                 avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK,
+                 sweeps: int = DEFAULT_SWEEPS) -> None:
         if isinstance(avatar, AvatarProfile):
             body = avatar.body
             height = avatar.sacrum_height if avatar_sacrum_height is None else \
@@ -123,10 +130,13 @@ class RetargetSolver:
         self.scale = float(height) / float(user.sacrum_height)
         self.chunk = int(chunk)
         self._avatar = _AvatarRig.build(body, self.ego, user.body.topology)
-        self._right_targets = np.array([k for k, t in enumerate(self.ego.targets)
-                                        if t.limb == "arm_r"], dtype=np.int64)
-        self._ego_right = EgocentricMap.build(
-            user.body, body, [self.ego.targets[k] for k in self._right_targets])
+        self.sweeps = int(sweeps)
+        self._arm_targets = {}
+        for s in SIDES:
+            idx = np.array([k for k, t in enumerate(self.ego.targets) if t.limb == f"arm_{s}"],
+                           dtype=np.int64)
+            self._arm_targets[s] = (idx, EgocentricMap.build(
+                user.body, body, [self.ego.targets[k] for k in idx]))
         self._live = _LiveState()
 
     # ------------------------------------------------------------------------------ API
@@ -185,6 +195,11 @@ class RetargetSolver:
         user_joints = user_pose.joint_positions()
         posed = ego.source_elements.at_pose(user_pose)
         encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains)
+        # how deep the performer's own targets sink into its solid elements (tracking and
+        # calibration error): the avatar's may sink as deep, not deeper
+        user_res = posed.closest(user_targets)
+        self._source_depth, _ = _penetration(ego, user_res.distances, user_res.parameters,
+                                             user_res.points)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
@@ -214,21 +229,28 @@ class RetargetSolver:
                                                                                    Array]:
         """The avatar's final pose and the decoded targets (F, P, 3).
 
-        Limbs touching each other are solved one after the other (Gauss-Seidel): the legs and
-        the left arm from targets decoded on the raw pose, then the right arm from its targets
-        decoded again on that intermediate pose, so that a right hand on the left hand (or
-        arm) lands where the left one ended up rather than where it was in the raw pose."""
+        Limbs that touch each other are solved in turn (Gauss-Seidel sweeps): the legs from
+        targets decoded on the raw pose; then each arm from its targets decoded again on the
+        pose as it stands, left then right, ``self.sweeps`` times, so that a hand on the other
+        hand (or arm) lands where that one ended up rather than where it was in the raw
+        pose."""
         av = self._avatar
         rot = raw.frames[..., :3, :3].copy()
         root = raw.frames[:, 0, :3, 3]
-        decoded = decode(self.ego, encoding, raw)
-        self._solve_limbs(rot, raw, decoded, user_frames,
-                          [*av.limbs["l"], av.limbs["r"][1]], ["l"])
-        second = av.forward(rot, root)
-        right = decode(self._ego_right, encoding_of_targets(encoding, self._right_targets),
-                       second)
-        decoded[:, self._right_targets] = right
-        self._solve_limbs(rot, second, decoded, user_frames, [av.limbs["r"][0]], ["r"])
+        allowed = self._source_depth
+        decoded = _pushed_out(self.ego, decode(self.ego, encoding, raw), raw, allowed)
+        self._solve_limbs(rot, raw, decoded, user_frames, [av.limbs["l"][1], av.limbs["r"][1]],
+                          [])
+        pose = raw
+        for sweep in range(self.sweeps):
+            for s in SIDES:
+                if sweep > 0 or s == "r":
+                    pose = av.forward(rot, root)
+                    idx, sub = self._arm_targets[s]
+                    decoded[:, idx] = _pushed_out(
+                        sub, decode(sub, encoding_of_targets(encoding, idx), pose), pose,
+                        allowed[:, idx])
+                self._solve_limbs(rot, pose, decoded, user_frames, [av.limbs[s][0]], [s])
         return av.forward(rot, root), decoded
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, user_frames: Array,
@@ -385,6 +407,42 @@ class _AvatarRig:
 
 
 # -------------------------------------------------------------------------------- helpers
+
+
+def _penetration(ego: EgocentricMap, distances: Array, parameters: Array, points: Array
+                 ) -> tuple[Array, Array]:
+    """Deepest penetration (F, P) of targets into the solid elements they may touch, and the
+    surface point (F, P, 3) it is measured to, from their closest points (``distances``
+    (F, P, E), ``parameters`` (F, P, E, 4), ``points`` (F, P, E, 3)): capsules, the skull
+    sphere, the floor, and a torso face where the target's nearest torso point is inside it."""
+    kinds = ego.kinds
+    solid = (kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE) | (kinds == KIND_FLOOR)
+    depth = np.where(ego.active & solid, np.maximum(-distances, 0.0), 0.0)
+    torso = ego.torso_faces
+    if torso.any():
+        nearest = np.argmin(np.where(torso, np.abs(distances), np.inf), axis=-1)
+        bary = np.take_along_axis(parameters, nearest[..., None, None], axis=-2)[..., 0, :3]
+        signed = np.take_along_axis(distances, nearest[..., None], axis=-1)[..., 0]
+        inside = np.all(bary > 1e-9, axis=-1) & (signed < 0)
+        np.put_along_axis(depth, nearest[..., None],
+                          np.where(inside, -signed, 0.0)[..., None], axis=-1)
+    deepest = np.argmax(depth, axis=-1)
+    amount = np.take_along_axis(depth, deepest[..., None], axis=-1)[..., 0]
+    surface = np.take_along_axis(points, deepest[..., None, None], axis=-2)[..., 0, :]
+    return amount, surface
+
+
+def _pushed_out(ego: EgocentricMap, points: Array, pose: BodyPose, allowed: Array) -> Array:
+    """Decoded targets (F, P, 3) moved toward the surface of the destination's solid element
+    they sink deepest into at ``pose``, so that they sink no deeper than ``allowed`` (F, P)
+    (the performer's own target did). Eq. 1's blend of offsets can land a touching target
+    inside a curved surface that the performer's crude elements do not match (a belly much
+    rounder than the performer's)."""
+    res = ego.destination_elements.at_pose(pose).closest(points)
+    amount, surface = _penetration(ego, res.distances, res.parameters, res.points)
+    excess = amount - allowed
+    share = np.where(excess > 0, excess / np.where(amount > 0, amount, 1.0), 0.0)
+    return points + share[..., None] * (surface - points)
 
 
 def _slice(data: TrackerArrays, start: int, stop: int) -> TrackerArrays:
