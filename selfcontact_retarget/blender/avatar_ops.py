@@ -223,10 +223,23 @@ def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, pr
                                  say: Callable[[str], None]) -> int:
     """The ``calibrate-avatar`` command: load, calibrate, write the profile, and ``say`` the
     detected rig, the unmapped bones and the time taken. Returns the exit status."""
-    from .. import register
     from ..core.profiles import save_profile
+    from . import registration
 
-    register()
+    # The profile is stored on the armature on the way (as in the UI), which needs the
+    # extension's properties; unregister afterwards, as a bpy 4.5 module otherwise hangs at exit.
+    registered_here = not registration.is_registered()
+    registration.register()
+    try:
+        return _calibrate_and_report(path, out, armature, preset, say, save_profile)
+    finally:
+        if registered_here:
+            registration.unregister()
+
+
+def _calibrate_and_report(path: Path, out: Path, armature: str | None, preset: str,
+                          say: Callable[[str], None],
+                          save: Callable[[AvatarProfile, Path], None]) -> int:
     last = [-1.0]
 
     def progress(fraction: float, text: str) -> None:
@@ -243,7 +256,7 @@ def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, pr
     mapping = result.mapping
     topo = mapping.topology
     assert topo is not None
-    save_profile(result.calibration.profile, out)
+    save(result.calibration.profile, out)
     say(f"armature: {result.armature}")
     say(f"detected rig: {mapping.preset} (score {mapping.score:.2f}); {topo.vertebrae} "
         f"vertebrae, clavicles on vertebra {topo.clavicle_vertebra}, "

@@ -120,6 +120,19 @@ def test_a_wrong_armature_name_and_a_rig_missing_a_bone(tmp_path, caplog):
     assert not (tmp_path / "x.json").exists()
 
 
+def test_the_command_runs_and_exits_as_a_process(tmp_path):
+    """A real process, so a hang at interpreter exit (bpy 4.5 with classes left registered)
+    would show."""
+    out = tmp_path / "heavy.json"
+    result = subprocess.run([sys.executable, "-m", "selfcontact_retarget", "calibrate-avatar",
+                             str(AVATARS / "mpfb_male_short_heavy_game_engine.blend"),
+                             "--out", str(out)], capture_output=True, text=True, cwd=ROOT,
+                            timeout=120, check=False)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "detected rig: mpfb" in result.stdout
+    assert load_avatar_profile(out).rig.armature == "Human.rig"
+
+
 def test_the_command_is_listed_and_runs_as_a_module():
     result = subprocess.run([sys.executable, "-m", "selfcontact_retarget", "calibrate-avatar",
                              "--help"], capture_output=True, text=True, cwd=ROOT, timeout=120,
