@@ -219,6 +219,64 @@ def _run_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------- retarget, batch
+
+
+def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--user", type=Path, required=True, help="the performer's profile (.json)")
+    parser.add_argument("--avatar", required=True, metavar="FILE[:ARMATURE]",
+                        help="the avatar: .blend, .glb/.gltf, .fbx or .vrm, optionally naming "
+                        "its armature; calibrated on the fly if it has no stored profile")
+    parser.add_argument("--take", type=Path, required=True, help="the take to retarget (.take)")
+    parser.add_argument("--out", type=Path, required=True, metavar="OUT.blend",
+                        help="the .blend to write, with the baked action on an NLA strip")
+    parser.add_argument("--report", type=Path, metavar="REPORT.json",
+                        help="also write the quality report")
+    parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
+                        help="drop keys where interpolation stays within DEGREES (default: 0, "
+                        "a key on every frame)")
+
+
+def _run_retarget(args: argparse.Namespace) -> int:
+    try:
+        from .blender.batch import retarget_file
+    except ImportError as exc:
+        raise CommandError(f"retarget needs Blender's Python module bpy (pip install bpy, or "
+                           f"use blender -b -P scripts/blender_retarget.py -- ...): {exc}") from exc
+    from .core.take import TakeError
+
+    try:
+        retarget_file(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
+                      say=lambda line: print(line, file=sys.stderr, flush=True))
+    except TakeError as exc:
+        raise CommandError(str(exc)) from exc
+    return 0
+
+
+def _batch_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--user", type=Path, required=True, help="the performer's profile (.json)")
+    parser.add_argument("--avatars", nargs="+", required=True, metavar="FILE[:ARMATURE]",
+                        help="the avatars (.blend, .glb/.gltf, .fbx, .vrm)")
+    parser.add_argument("--takes", nargs="+", type=Path, required=True, metavar="TAKE",
+                        help="the takes to retarget onto every avatar")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+                        help="the folder for <take>__<avatar>.blend/.json/.log and summary.json")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="jobs at once (default: the number of CPUs)")
+    parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
+                        help="key reduction threshold in degrees (default: 0, off)")
+
+
+def _run_batch(args: argparse.Namespace) -> int:
+    from .production.jobs import run_batch
+
+    if args.workers is not None and args.workers < 1:
+        raise CommandError(f"--workers must be at least 1, got {args.workers}")
+    results = run_batch(args.user, args.avatars, args.takes, args.out, args.workers,
+                        say=lambda line: print(line, flush=True), reduce_degrees=args.reduce)
+    return 1 if any(not r.ok for r in results) else 0
+
+
 COMMANDS: tuple[Command, ...] = (
     Command("inspect", "print a readable summary of a profile or a take", _inspect_arguments,
             _run_inspect),
@@ -234,6 +292,10 @@ COMMANDS: tuple[Command, ...] = (
             _solve_arguments, _run_solve),
     Command("bench", "benchmark the retargeting solver (live step and batch throughput)",
             _bench_arguments, _run_bench),
+    Command("retarget", "retarget a take onto an avatar file and save a .blend with the baked "
+            "action (runs bpy in-process)", _retarget_arguments, _run_retarget),
+    Command("batch", "retarget many takes onto many avatar files in parallel, with a summary",
+            _batch_arguments, _run_batch),
     Command("demo", "simulate a performer, calibrate, retarget the contact script onto the "
             "bundled avatars, bake, render a contact sheet", _demo_arguments, _run_demo),
 )

@@ -1,0 +1,103 @@
+"""Headless retargeting of one take onto one avatar file: the ``retarget`` command's job.
+
+:func:`retarget_file` loads the avatar (.blend, .glb/.gltf, .fbx, .vrm), uses the avatar
+profile stored on its armature or calibrates it on the fly, retargets the take, bakes it into a
+new action on an NLA strip named after the take, saves the scene as a .blend and, if asked,
+writes the report (the solver's quality fields plus what was done and how long it took).
+The ``batch`` command runs many of these in a pool of processes (``production/jobs.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import bpy
+
+from ..core.profiles import load_user_profile
+from ..core.take import read_take
+
+__all__ = ["parse_avatar_spec", "retarget_file"]
+
+logger = logging.getLogger(__name__)
+
+
+def parse_avatar_spec(spec: str) -> tuple[Path, str | None]:
+    """``FILE[:ARMATURE]`` -> (file, armature name or None)."""
+    if Path(spec).exists() or ":" not in spec:
+        return Path(spec), None
+    file, armature = spec.rsplit(":", 1)
+    return Path(file), (armature or None)
+
+
+def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend: Path,
+                  report_path: Path | None = None, reduce_degrees: float = 0.0,
+                  say: Callable[[str], None] = lambda line: None) -> dict:
+    """Retarget ``take_path`` onto the avatar of ``avatar_spec`` and save ``out_blend``;
+    returns the report document (also written to ``report_path``)."""
+    from .. import register
+    from ..core.metrics import quality_report
+    from ..production.solving import build_solver
+    from .avatar_ops import (
+        calibrate_armature,
+        open_avatar_file,
+        pick_armature,
+        stored_avatar_profile,
+    )
+    from .bake import bake_frames
+
+    start = time.perf_counter()
+    if out_blend.suffix.lower() != ".blend":
+        raise ValueError(f"--out {out_blend}: expected a .blend file to write")
+    user = load_user_profile(user_path)
+    take = read_take(take_path)
+    if len(take) == 0:
+        raise ValueError(f"{take_path}: the take has no frames to retarget")
+    for problem in take.problems:
+        logger.warning("%s: %s", take_path, problem)
+    file, armature_name = parse_avatar_spec(avatar_spec)
+    register()
+    open_avatar_file(file)
+    register()
+    armature = pick_armature(armature_name)
+    profile = stored_avatar_profile(armature)
+    calibrated_now = profile is None
+    if profile is None:
+        say(f"{armature.name}: no avatar profile stored; calibrating it")
+        profile = calibrate_armature(armature)[0].profile
+    say(f"retargeting {len(take)} frames of {take_path.name} onto {armature.name}")
+    solver = build_solver(user, profile)
+    t0 = time.perf_counter()
+    last = [-1.0]
+
+    def progress(done: int, total: int) -> None:
+        if done == total or done / total - last[0] >= 0.25:
+            last[0] = done / total
+            say(f"  solved {done}/{total} frames")
+
+    solved, details = solver.solve_with_detail(take, progress)
+    solve_s = time.perf_counter() - t0
+    doc = quality_report(solver.ego, details).to_json(len(take) / max(solve_s, 1e-9))
+    bake = bake_frames(armature, profile, solved, take_path.stem)
+    out_blend.parent.mkdir(parents=True, exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(out_blend.resolve()), check_existing=False)
+    doc.update({
+        "take": str(take_path), "avatar": str(file), "armature": armature.name,
+        "user": user.name, "calibrated_avatar": calibrated_now, "action": bake.action,
+        "nla_strip": bake.strip, "frame_start": bake.frame_start, "frame_end": bake.frame_end,
+        "keys": bake.keys, "held_frames": int(solved.held.sum()), "solve_s": solve_s,
+        "bake_s": bake.seconds, "seconds": time.perf_counter() - start, "out": str(out_blend),
+    })
+    if report_path is not None:
+        report_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = report_path.with_name(report_path.name + ".tmp")
+        tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+        os.replace(tmp, report_path)
+    say(f"wrote {out_blend} (action {bake.action!r}, contact gap median "
+        f"{doc['contact_gap_mm']['median']:.1f} mm, baseline "
+        f"{doc['baseline_contact_gap_mm']['median']:.1f} mm)")
+    return doc

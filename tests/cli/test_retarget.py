@@ -1,0 +1,66 @@
+"""The retarget command: a take onto an avatar file, calibrated on the fly, saved as a .blend
+whose armature plays the baked action from an NLA strip named after the take; the report has
+the solver's quality fields; bad input ends in one line."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from selfcontact_retarget.cli import main  # noqa: E402
+from selfcontact_retarget.core.profiles import save_profile  # noqa: E402
+from selfcontact_retarget.core.take import write_take  # noqa: E402
+
+from ..blender.bake_support import AVATARS, performance  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("retarget")
+    user, take = performance(90, 60)
+    save_profile(user, folder / "user.json")
+    write_take(folder / "clap.take", take.header, take.frames())
+    return folder
+
+
+def test_retarget_writes_a_blend_with_the_nla_strip_and_a_report(inputs, tmp_path):
+    out = tmp_path / "clap_child.blend"
+    report = tmp_path / "report.json"
+    status = main(["retarget", "--user", str(inputs / "user.json"), "--avatar",
+                   f"{AVATARS / 'mpfb_child_game_engine.blend'}:Human.rig", "--take",
+                   str(inputs / "clap.take"), "--out", str(out), "--report", str(report),
+                   "--reduce", "0.5"])
+    assert status == 0
+    doc = json.loads(report.read_text())
+    for field in ("contact_gap_mm", "baseline_contact_gap_mm", "penetration_mm", "jitter_mm",
+                  "frames_per_s"):
+        assert field in doc
+    assert doc["frames"] == 60 and doc["armature"] == "Human.rig"
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    armature = bpy.data.objects["Human.rig"]
+    strips = [s for t in armature.animation_data.nla_tracks for s in t.strips]
+    assert [s.name for s in strips] == ["clap"]
+    assert strips[0].action.name == doc["action"]
+
+
+@pytest.mark.parametrize(("avatar", "message"), [
+    ("missing.blend", "no such file"),
+    ("{assets}/LICENSE.ASSETS.CC0.md", "expected a .blend"),
+    ("{assets}/mpfb_child_game_engine.blend:NoSuchRig", "no object named 'NoSuchRig'"),
+])
+def test_bad_input_ends_in_one_line(inputs, tmp_path, avatar, message):
+    cmd = [sys.executable, "-m", "selfcontact_retarget", "retarget", "--user",
+           str(inputs / "user.json"), "--avatar", avatar.format(assets=AVATARS), "--take",
+           str(inputs / "clap.take"), "--out", str(tmp_path / "x.blend")]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("ERROR")]
+    assert len(errors) == 1 and message in errors[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "x.blend").exists()
