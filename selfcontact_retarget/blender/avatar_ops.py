@@ -117,6 +117,10 @@ def calibrate_armature(armature: bpy.types.Object, preset: str = "auto",
     """Calibrate ``armature`` from its skinned meshes in the rest pose and store the profile on
     it. ``preset`` 'auto' uses the stored mapping when there is one (the panel's edits win),
     else detects the rig. Raises ValueError naming unmapped bones or a missing mesh."""
+    if armature.mode == "EDIT":
+        # Edit-mode changes reach the bones only when edit mode is left.
+        raise ValueError(f"{armature.name!r} is in Edit Mode; leave it (Tab) and calibrate "
+                         "again")
     mapping = armature_mapping(armature, preset)
     if not mapping.complete:
         raise ValueError(f"cannot calibrate {armature.name!r} (rig '{mapping.preset}'): "
