@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from .egocentric import EgocentricMap
 from .pose import BodyPose
 from .solver import SolveDetail
-from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, KIND_TRIANGLE
+from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, KIND_TRIANGLE, ClosestPoints
 
 Array = NDArray[np.float64]
 
@@ -172,7 +172,7 @@ def penetration_depths(ego: EgocentricMap, avatar: BodyPose) -> Array:
     return _deepest(ego, res)
 
 
-def _deepest(ego: EgocentricMap, res) -> Array:  # type: ignore[no-untyped-def]
+def _deepest(ego: EgocentricMap, res: ClosestPoints) -> Array:
     d = res.distances
     kinds = ego.kinds
     solid = ego.active & ((kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE)
