@@ -206,8 +206,10 @@ def _canonical_joints(rig: RigRest, mapping: RigMapping, rays: _Rays,
     left = j["hip_l"] - j["hip_r"]
     left = _unit(left - np.dot(left, UP) * UP)
     forward = np.cross(left, UP)
-    # Head top: straight up from the skull base to the top of the mesh.
-    top, ok = rays(j["skull_base"][None] + UP[None], -UP[None])
+    # Head top: down from well above the head onto the top of the mesh (from outside, so the
+    # inside of the skull never answers).
+    above = 1.0 + max(float(j["skull_base"][2] - j["pelvis"][2]), 0.0)
+    top, ok = rays(j["skull_base"][None] + above * UP[None], -UP[None])
     if ok[0] and top[0, 2] > j["skull_base"][2]:
         j["head_top"] = top[0]
     else:
@@ -711,7 +713,8 @@ def _sole(body: _Body, skeleton: Skeleton, side: str, rays: _Rays) -> CrudeMesh:
     # Under the toes: the furthest of a few anchors ahead of the ball that still has toe above.
     ahead = np.array([ball + f * length * along for f in (0.45, 0.35, 0.25, 0.15)])
     ahead[:, 2] = ball[2]
-    up_hits, up_ok = rays(ahead - (ball[2] + 0.3) * UP, np.broadcast_to(UP, ahead.shape))
+    up_hits, up_ok = rays(ahead - (max(float(ball[2]), 0.0) + 0.3) * UP,
+                          np.broadcast_to(UP, ahead.shape))
     under = up_ok & (up_hits[:, 2] < ball[2] + 0.005)
     down = -UP
 
@@ -723,7 +726,8 @@ def _sole(body: _Body, skeleton: Skeleton, side: str, rays: _Rays) -> CrudeMesh:
     }
     if not np.any(under):
         anchors["toe"] = ball + 0.1 * length * along
-    requests = [_PointRay(n, p, down, float(p[2]) + 0.3) for n, p in anchors.items()]
+    # From below the floor (or below the foot, for an avatar standing lower than the floor).
+    requests = [_PointRay(n, p, down, max(float(p[2]), 0.0) + 0.3) for n, p in anchors.items()]
     world = _cast_points(requests, rays, body.warnings, f"sole_{side}")
     if np.any(under):
         world["toe"] = up_hits[int(np.argmax(under))]
