@@ -215,7 +215,15 @@ def _run_demo(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise CommandError(f"the demo needs Blender's Python module bpy (pip install bpy, or "
                            f"run inside Blender): {exc}") from exc
-    run_demo(args.out, say=lambda line: print(line, flush=True))
+    from .blender import registration
+
+    registered_before = registration.is_registered()
+    try:
+        run_demo(args.out, say=lambda line: print(line, flush=True))
+    finally:
+        # a bpy 4.5 module hangs at exit while the extension is registered
+        if not registered_before and registration.is_registered():
+            registration.unregister()
     return 0
 
 

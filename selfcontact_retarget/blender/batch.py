@@ -18,8 +18,8 @@ from pathlib import Path
 
 import bpy
 
-from ..core.profiles import load_user_profile
-from ..core.take import read_take
+from ..core.profiles import UserProfile, load_user_profile
+from ..core.take import Take, read_take
 
 __all__ = ["parse_avatar_spec", "retarget_file"]
 
@@ -39,16 +39,7 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
                   say: Callable[[str], None] = lambda line: None) -> dict:
     """Retarget ``take_path`` onto the avatar of ``avatar_spec`` and save ``out_blend``;
     returns the report document (also written to ``report_path``)."""
-    from .. import register
-    from ..core.metrics import quality_report
-    from ..production.solving import build_solver
-    from .avatar_ops import (
-        calibrate_armature,
-        open_avatar_file,
-        pick_armature,
-        stored_avatar_profile,
-    )
-    from .bake import bake_frames
+    from . import registration
 
     start = time.perf_counter()
     if out_blend.suffix.lower() != ".blend":
@@ -60,9 +51,32 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
     for problem in take.problems:
         logger.warning("%s: %s", take_path, problem)
     file, armature_name = parse_avatar_spec(avatar_spec)
-    register()
+    # The extension's properties hold the stored profile; unregister afterwards, as a bpy 4.5
+    # module otherwise hangs at exit.
+    registered_here = not registration.is_registered()
+    registration.register()
+    try:
+        return _retarget_loaded(user, take, take_path, file, armature_name, out_blend,
+                                report_path, reduce_degrees, say, start)
+    finally:
+        if registered_here:
+            registration.unregister()
+
+
+def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
+                     armature_name: str | None, out_blend: Path, report_path: Path | None,
+                     reduce_degrees: float, say: Callable[[str], None], start: float) -> dict:
+    from ..core.metrics import quality_report
+    from ..production.solving import build_solver
+    from .avatar_ops import (
+        calibrate_armature,
+        open_avatar_file,
+        pick_armature,
+        stored_avatar_profile,
+    )
+    from .bake import bake_frames
+
     open_avatar_file(file)
-    register()
     armature = pick_armature(armature_name)
     profile = stored_avatar_profile(armature)
     calibrated_now = profile is None
@@ -82,7 +96,8 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
     solved, details = solver.solve_with_detail(take, progress)
     solve_s = time.perf_counter() - t0
     doc = quality_report(solver.ego, details).to_json(len(take) / max(solve_s, 1e-9))
-    bake = bake_frames(armature, profile, solved, take_path.stem)
+    bake = bake_frames(armature, profile, solved, take_path.stem,
+                       reduce_degrees=reduce_degrees)
     out_blend.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(out_blend.resolve()), check_existing=False)
     doc.update({
