@@ -14,10 +14,14 @@ Every quantity is measured in the frame of the tracker that will carry it (contr
 - elbows and knees (``upperarm_s`` / ``thigh_s``): the wrist (ankle) traced during the flexion is
   fitted with a plane and a circle (2-sigma second pass); the circle's normal is the flex axis,
   its sign set by the articular limit (the samples' mean lies on the flexed side of the
-  half-plane through the tracker and the centre); the joint is the circle centre moved along the
-  axis to the mid-point of the two side touches, half their distance the limb radius there;
-- shoulders and hips (``upperarm_s`` / ``thigh_s``): the root tracker traced during the swing,
-  sphere fit with the second pass; diametric touches give the radius;
+  half-plane through the tracker and the centre); the joint is the mid-point of the two side
+  touches (checked against the axis), half their distance the limb radius there;
+- shoulders and hips (``upperarm_s`` / ``thigh_s``): the centre of rotation of the swing (the
+  centre of the spheres every point of the root tracker traces in the limb tracker's frame, 2-sigma
+  second pass), then the mid-point of the diametric touches when they agree with it, half their
+  distance the limb radius there. Departure from the paper, measured on the simulated performer
+  with realistic tracker wobble: the sphere through the root tracker's own path puts a hip 50 to
+  120 mm off, the centre of rotation 1 to 14 mm, the held touches under 1 mm;
 - head (``hmd``): the jaw crude mesh (6 touches), the back-of-skull sphere (4 touches), the skull
   base (mean of 2 touches);
 - trunk (``root``): the hips in the root frame, the sacrum origin at their mid-point, the spine
@@ -25,7 +29,8 @@ Every quantity is measured in the frame of the tracker that will carry it (contr
   the skull base in 12 equal vertebrae, clavicles from vertebra 5 to the shoulders, the torso
   crude mesh (palm-centre touches) stored in the closest vertebra's frame, the belly-centre points
   interpolated from the belly corners unless measured, and the standing sacrum height;
-- flex gloves: each channel's open-hand and fist readings.
+- flex gloves: each channel's open-hand and fist readings, and the fist's flexion measured from
+  the fingertip markers when the gloves have them.
 
 Each step that cannot be used (not captured, too few samples, NaN or lost samples, too little
 angular spread, collinear points) gets a message naming it, what is wrong and how to redo it; the
@@ -116,13 +121,15 @@ TOE_HEIGHT_RATIO = 0.29
 sole is measured on the floor, the toe joint sits inside the foot above it."""
 
 FIST_FLEXION = np.pi / 2
-"""Flexion (radians) of each distal finger joint in a fist: the most the finger model bends."""
+"""Flexion (radians) of each finger joint in a fist when no marker measures it: the most the
+finger model bends."""
 
 PRESSED_LIMIT = 2.0
 """A fingertip further from the palms' contact plane than this many times the typical finger's
 was not pressed flat: its radius is measured from its knuckle instead."""
 
 STILL_TOUCH_MM = 15.0
+"""A touch whose toucher wanders more than this (RMS, millimetres) was not held still."""
 
 ANCHOR_AGREEMENT_MM = 40.0
 """The diametric touches at a shoulder or hip must straddle the centre the swing found within
@@ -130,7 +137,6 @@ this distance (millimetres), else one of them missed the joint."""
 
 HINGE_AGREEMENT_MM = 30.0
 """The side touches at an elbow or knee must straddle the flex axis within this distance."""
-"""A touch whose toucher wanders more than this (RMS, millimetres) was not held still."""
 
 
 class StepError(ValueError):
@@ -406,9 +412,6 @@ class _Calibrator:
             raise StepError(name, f"{len(capture)} samples; it needs at least "
                                   f"{step(name).min_frames} held still")
         return capture
-
-    def standing_or(self, role: str) -> Array | None:
-        return self.standing.get(role)
 
     # ------------------------------------------------------------------------- hands
 
@@ -1075,7 +1078,17 @@ class _Assembler:
         return x if np.linalg.norm(x) > 1e-9 else fallback
 
     def skeleton(self) -> Skeleton:
-        return Skeleton.from_joints(self.topology, self.world, self.x_hints())
+        hints = self.x_hints()
+        for bone in self.topology.bones:
+            # A hint along the bone fixes no turn about it (a joint placed from the generic
+            # body can line up with one): fall back to any direction across the bone.
+            z = _unit(self.world[bone.tail] - self.world[bone.head])
+            hint = hints[bone.name]
+            if np.linalg.norm(np.cross(z, hint)) < 1e-3 * max(float(np.linalg.norm(hint)), 1e-12):
+                across = np.cross(z, UP)
+                hints[bone.name] = across if np.linalg.norm(across) > 1e-3 else np.cross(
+                    z, np.array([1.0, 0.0, 0.0]))
+        return Skeleton.from_joints(self.topology, self.world, hints)
 
 
 def _capsules(cal: _Calibrator, topology: Topology) -> list[Capsule]:
