@@ -306,8 +306,10 @@ class EgocentricMap:
         shared = set(src_all.names) & set(dst_all.names)
         missing = tuple(sorted((set(src_all.names) | set(dst_all.names)) - shared))
         src = SurfaceElements.from_body(source, only=shared)
-        dst = SurfaceElements.from_body(destination, only=shared)
-        assert src.names == dst.names
+        dst = SurfaceElements.from_body(destination, only=shared, order=src.names)
+        if src.names != dst.names:
+            raise ValueError("the two bodies' surface elements do not line up: "
+                             f"{src.names} vs {dst.names}")
         active = np.ones((len(targets), len(src)), dtype=bool)
         topo = source.topology
         element_limbs = [limb_of_bone(topo, topo.bone_names[b]) if b >= 0 else None

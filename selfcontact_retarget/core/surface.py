@@ -23,7 +23,7 @@ parameters (t, direction) name, which is what encoding and decoding need to agre
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -80,10 +80,14 @@ class SurfaceElements:
     triangle_points: tuple[tuple[str, str, str], ...]
 
     @classmethod
-    def from_body(cls, body: BodyModel, only: Iterable[str] | None = None) -> SurfaceElements:
-        """The elements of ``body`` (the floor included). ``only`` keeps just the named elements
-        (in this class's element order, whatever order ``only`` has): how two bodies are given
-        the same element set when one of them lacks a part. Unknown names raise ``KeyError``."""
+    def from_body(cls, body: BodyModel, only: Iterable[str] | None = None,
+                  order: Sequence[str] | None = None) -> SurfaceElements:
+        """The elements of ``body`` (the floor included). ``only`` keeps just the named elements:
+        how two bodies are given the same element set when one of them lacks a part. Elements
+        come capsules, spheres, triangles, floor; within each kind in the body's own order, or
+        in the order of ``order`` (names) when given, so that two bodies whose profiles list
+        their parts differently line up element for element. Unknown names raise
+        ``KeyError``."""
         index = body.topology.bone_index
         capsules = list(body.capsules)
         spheres = list(body.spheres)
@@ -115,6 +119,16 @@ class SurfaceElements:
             tri_bones = [tri_bones[i] for i in tri_keep]
             tri_local = [tri_local[i] for i in tri_keep]
             tri_points = [tri_points[i] for i in tri_keep]
+        if order is not None:
+            rank = {n: k for k, n in enumerate(order)}
+            capsules.sort(key=lambda c: rank.get(c.name, len(rank)))
+            spheres.sort(key=lambda x: rank.get(x.name, len(rank)))
+            perm = sorted(range(len(tri_names)), key=lambda i: rank.get(tri_names[i], len(rank)))
+            tri_names = [tri_names[i] for i in perm]
+            tri_mesh = [tri_mesh[i] for i in perm]
+            tri_bones = [tri_bones[i] for i in perm]
+            tri_local = [tri_local[i] for i in perm]
+            tri_points = [tri_points[i] for i in perm]
         triangle_bones = np.array(tri_bones, dtype=np.int64).reshape(-1, 3)
         # A triangle's own bone (for chains and exclusions) is the one most of its vertices ride.
         tri_owner = [max(set(b), key=lambda x, b=b: (b.count(x), -b.index(x))) for b in tri_bones]

@@ -164,3 +164,13 @@ def test_a_missing_element_is_left_out_of_the_map() -> None:
     pose = random_pose(body, RNG)
     decoded = decode(ego, encode(ego, pose), random_pose(body, RNG))
     assert np.all(np.isfinite(decoded))
+
+
+def test_bodies_listing_their_parts_in_another_order_line_up() -> None:
+    body = standing_body()
+    shuffled = BodyModel(body.skeleton, body.capsules[::-1], body.spheres, body.meshes[::-1])
+    ego = EgocentricMap.build(body, shuffled)
+    assert ego.source_elements.names == ego.destination_elements.names
+    pose = random_pose(body, RNG)
+    decoded = decode(ego, encode(ego, pose), pose)
+    np.testing.assert_allclose(decoded, ego.source_targets.positions(pose), atol=1e-12)
