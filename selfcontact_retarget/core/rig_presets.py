@@ -378,8 +378,7 @@ def _canonical_of_slot(slot: str, side: str | None, finger: str | None) -> str:
         return finger_bone_name(finger, slot, side or "")
     if side is None:
         return slot
-    base = {"upperarm": "upperarm", "forearm": "forearm"}.get(slot, slot)
-    return side_name(base, side)
+    return side_name(slot, side)
 
 
 def _preset_slots(bones: RigBones, preset: RigPreset) -> dict[tuple[str, str | None,
@@ -636,8 +635,7 @@ def slot_names(topology: Topology) -> tuple[str, ...]:
     (trunk, arms, legs, fingers); the panel lists them in this order."""
     names = ["pelvis", *topology.spine_bone_names, "head"]
     for side in SIDES:
-        names += [side_name(s, side) for s in LIMB_SLOTS if s in ("clavicle", "upperarm",
-                                                                   "forearm", "hand")]
+        names += [side_name(s, side) for s in ("clavicle", "upperarm", "forearm", "hand")]
     for side in SIDES:
         names += [side_name(s, side) for s in ("thigh", "shin", "foot")]
     if topology.fingers:
