@@ -36,7 +36,12 @@ TAKE_SUFFIX = ".take"
 
 
 class CaptureError(ValueError):
-    """A capture that cannot be read or used; the message names the step."""
+    """A capture that cannot be read or used; the message names the step (``step``, when
+    known)."""
+
+    def __init__(self, message: str, step: str | None = None) -> None:
+        super().__init__(message)
+        self.step = step
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,7 +74,8 @@ class Capture:
         invalid. ``CaptureError`` if the capture has no such role."""
         if role not in self.take.header.roles:
             raise CaptureError(f"capture '{self.step}' has no tracker '{role}' (it recorded "
-                               f"{list(self.take.header.roles)}); redo it with that tracker on")
+                               f"{list(self.take.header.roles)}); redo it with that tracker on",
+                               self.step)
         r = self.take.header.roles.index(role)
         frames = self.take.poses[:, r].copy()
         frames[~self.take.pose_valid[:, r]] = np.nan
@@ -80,7 +86,7 @@ class Capture:
         if marker not in self.take.header.markers:
             raise CaptureError(f"capture '{self.step}' has no marker '{marker}' (it recorded "
                                f"{list(self.take.header.markers)}); redo it wearing that "
-                               "glove")
+                               "glove", self.step)
         m = self.take.header.markers.index(marker)
         points = self.take.markers[:, m].copy()
         points[~self.take.marker_valid[:, m]] = np.nan
@@ -104,7 +110,7 @@ class Capture:
         """Raw curl readings (F,) of glove ``channel``; NaN where the glove gave none."""
         if channel not in self.take.header.curls:
             raise CaptureError(f"capture '{self.step}' has no glove channel '{channel}' (it "
-                               f"recorded {list(self.take.header.curls)})")
+                               f"recorded {list(self.take.header.curls)})", self.step)
         return self.take.curls[:, self.take.header.curls.index(channel)].copy()
 
 

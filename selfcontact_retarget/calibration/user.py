@@ -333,7 +333,13 @@ class _Calibrator:
     def attempt(self, parts: Iterable[str], compute: Callable[[], None]) -> bool:
         """Run ``compute``; on a StepError, record it and list ``parts`` as missing."""
         try:
-            compute()
+            try:
+                compute()
+            except CaptureError as exc:
+                if exc.step is None:
+                    raise
+                # A capture without a tracker or marker a computation needs.
+                raise StepError(exc.step, str(exc).split(": ", 1)[-1].split("; ")[0]) from None
         except StepError as exc:
             self.fail(exc)
             for part in parts:
@@ -746,14 +752,15 @@ class _Calibrator:
             if joint == "hip":
                 # The thigh turns between the two touches, so they straddle the hip in the
                 # thigh's frame only: carry their mid-point into the root's frame.
-                seen = []
-                for name in names:
-                    rel = self.capture(name).tracker_in_tracker(role, "root")
-                    seen.append(transforms.transform_points(rel, mid))
-                points = np.concatenate(seen)
+                seen = [transforms.transform_points(
+                    self.capture(name).tracker_in_tracker(role, "root"), mid)
+                    for name in names if self.capture(name).has_role("root")]
+                points = np.concatenate(seen) if seen else np.empty((0, 3))
                 points = points[np.all(np.isfinite(points), axis=1)]
                 if len(points):
                     self.anchors_in_root[joint_name] = points.mean(axis=0)
+                elif joint_name in fitted:
+                    self.anchors_in_root[joint_name] = fitted[joint_name][1]
 
         if not self.attempt([f"{joint_name}.radius"], radius):
             self.radii.pop(joint_name, None)

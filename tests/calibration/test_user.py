@@ -406,3 +406,25 @@ def test_gloves_that_do_not_respond(realistic):
         "ring_r", "pinky_r") if c != "ring_r"]
     assert "curl.ring_r" in {m.name for m in result.missing}
     assert result.steps["glove_open"] == "ok"
+
+
+def errors_mm(result, truth, joint: str) -> float:
+    return compare_profiles(result.profile, truth).joints[joint]
+
+
+def test_capture_without_a_needed_tracker(realistic):
+    captures, truth = realistic
+    take = captures.captures["hip_swing_l"].take
+    keep = [k for k, r in enumerate(take.header.roles) if r != "root"]
+    header = dataclasses.replace(take.header, roles=tuple(take.header.roles[k] for k in keep))
+    without = dataclasses.replace(take, header=header, poses=take.poses[:, keep],
+                                  pose_valid=take.pose_valid[:, keep])
+    result = calibrate_user(_replace(captures, "hip_swing_l", without))
+    message = result.steps["hip_swing_l"]
+    assert message.startswith("step 'hip_swing_l': capture 'hip_swing_l' has no tracker 'root'")
+    assert "redo it: Stand on your right leg and swing your left leg" in message
+    # The touches still place the hip for the thigh and, through the front touch's frames,
+    # for the root tracker.
+    assert result.steps["hip_back_l"] == "ok"
+    assert errors_mm(result, truth, "hip_l") < 15
+    assert "thigh_l" in result.profile.body.element_names()
