@@ -16,6 +16,47 @@ from . import transforms as tf
 
 Array = NDArray[np.float64]
 
+def cross3(a: Array, b: Array) -> Array:
+    """Cross products (...) of (..., 3) vectors, component by component (np.cross's set-up
+    costs more than the arithmetic for the small arrays of a live frame)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = ay * bz - az * by
+    out[..., 1] = az * bx - ax * bz
+    out[..., 2] = ax * by - ay * bx
+    return out
+
+
+def rotation_about(axis: ArrayLike, angle: ArrayLike) -> Array:
+    """Rotations (..., 3, 3) by ``angle`` (...) about ``axis`` (..., 3) (normalised here; a
+    zero axis gives the identity), right-hand rule: Rodrigues written out entry by entry.
+    Same as ``transforms.axis_angle_matrix``, with far fewer array operations."""
+    k = tf.normalized(axis)
+    theta = np.asarray(angle, dtype=np.float64)
+    shape = np.broadcast_shapes(k.shape[:-1], theta.shape)
+    x, y, z = k[..., 0], k[..., 1], k[..., 2]
+    c, s = np.cos(theta), np.sin(theta)
+    v = 1.0 - c
+    out = np.empty((*shape, 3, 3))
+    out[..., 0, 0] = c + x * x * v
+    out[..., 0, 1] = x * y * v - z * s
+    out[..., 0, 2] = x * z * v + y * s
+    out[..., 1, 0] = y * x * v + z * s
+    out[..., 1, 1] = c + y * y * v
+    out[..., 1, 2] = y * z * v - x * s
+    out[..., 2, 0] = z * x * v - y * s
+    out[..., 2, 1] = z * y * v + x * s
+    out[..., 2, 2] = c + z * z * v
+    # a zero axis turns nothing (Rodrigues' k k^T term vanishes with it, the cosine must too)
+    zero = np.broadcast_to(np.sum(k * k, axis=-1) == 0.0, shape)
+    if np.any(zero):
+        out[zero] = np.eye(3)
+    return out
+
+
 FINGER_FLEXION_CAP = np.pi / 2
 """Largest flexion (radians) of a finger's two distal joints (Appendix D)."""
 
@@ -91,7 +132,7 @@ def signed_angle_about(axis: Array, a: Array, b: Array) -> Array:
     vanishes."""
     pa = a - np.sum(a * axis, axis=-1, keepdims=True) * axis
     pb = b - np.sum(b * axis, axis=-1, keepdims=True) * axis
-    sin = np.sum(np.cross(pa, pb) * axis, axis=-1)
+    sin = np.sum(cross3(pa, pb) * axis, axis=-1)
     cos = np.sum(pa * pb, axis=-1)
     return np.arctan2(sin, cos)
 
@@ -146,7 +187,7 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     d = soft_reach(np.linalg.norm(to_target, axis=-1), l1 + l2)
     alpha = two_bone_flexion(l1, l2, d)
     hinge = upper[..., :, 0]
-    lower = tf.axis_angle_matrix(hinge, alpha) @ upper
+    lower = rotation_about(hinge, alpha) @ upper
     reach = l1[..., None] * upper[..., :, 2] + l2[..., None] * lower[..., :, 2]
     align = tf.rotation_between(reach, to_target)
     upper = align @ upper
@@ -162,7 +203,7 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     # delta = t beta + (1 - t) gamma, blended along the shorter way from gamma to beta: both
     # are angles mod 2 pi, and a plain average of pi - e and -pi + e would turn the wrong way.
     delta = gamma + t * _wrap(beta - gamma)
-    swivel = tf.axis_angle_matrix(axis, delta)
+    swivel = rotation_about(axis, delta)
     upper = swivel @ upper
     lower = swivel @ lower
     middle = root + l1[..., None] * upper[..., :, 2]
@@ -314,7 +355,7 @@ def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths:
     n = rest_rot.shape[0]
     angle = np.linalg.norm(bend, axis=-1)
     k = np.arange(1, n + 1, dtype=np.float64)
-    turns = tf.axis_angle_matrix(bend[:, None, :], angle[:, None] * k / n)  # (F, N, 3, 3)
+    turns = rotation_about(bend[:, None, :], angle[:, None] * k / n)  # (F, N, 3, 3)
     world = pelvis_delta[:, None] @ turns @ rest_rot
     steps = np.broadcast_to(lengths, world.shape[:2])[..., None] * world[..., :, 2]
     joints = np.concatenate([spine_root[:, None], spine_root[:, None]
@@ -324,7 +365,7 @@ def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths:
 
 def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
                      end: Array, shoulder_line: Array, rest_line: Array, clavicle_vertebra: int,
-                     iterations: int = 5) -> Array:
+                     iterations: int = 4) -> Array:
     """The uniform bend (F, 3) (see :func:`bent_spine`) whose spine ends nearest ``end``
     (F, 3) while its clavicle vertebra carries the rest shoulder line ``rest_line`` (3,) onto
     the measured unit ``shoulder_line`` (F, 3) (which fixes the twist). Gauss-Newton with
@@ -339,7 +380,7 @@ def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, le
     def residual(b: Array) -> Array:
         _, joints = bent_spine(pelvis_delta, spine_root, rest_rot, lengths, b)
         angle = np.linalg.norm(b, axis=-1) * clavicle_vertebra / n
-        line = pelvis_delta @ tf.axis_angle_matrix(b, angle) @ rest_line
+        line = pelvis_delta @ rotation_about(b, angle) @ rest_line
         return np.concatenate([end - joints[:, -1], lever * (shoulder_line - line)], axis=-1)
 
     for _ in range(iterations):

@@ -42,7 +42,9 @@ from .ik import (
     THUMB_TURN,
     FingerChains,
     bent_spine,
+    cross3,
     finger_tips_from_flexion,
+    rotation_about,
     solve_fingers,
     solve_spine_bend,
 )
@@ -305,7 +307,7 @@ def _finger_chains(topo: Topology, rest: Array, lengths: Array, side: str) -> Fi
         # Measured from the extended finger's own base frame (the metacarpal frame when the
         # finger is aligned with it, as in the seed's model), so that the caps are about the
         # extended pose whatever angle a rig's metacarpals make with its fingers.
-        measure[f] = rest_local[f, 0] @ tf.axis_angle_matrix(np.array([0.0, 0.0, 1.0]), turn)
+        measure[f] = rest_local[f, 0] @ rotation_about(np.array([0.0, 0.0, 1.0]), turn)
         lim = THUMB_LIMITS if finger == "thumb" else FINGER_LIMITS
         limits[f] = (lim.yaw_min, lim.yaw_max, lim.pitch_min, lim.pitch_max)
     return FingerChains(rest_local, lens, measure, yaw_sign, limits)
@@ -460,7 +462,7 @@ def _place(rot: Array, org: Array, lengths: Array, bone: int, head: Array, tail:
     length = np.linalg.norm(axis, axis=-1)
     ok = length > 1e-9
     # A zero-length bone (coincident joints) keeps its rest length along the hint's normal.
-    axis = np.where(ok[:, None], axis, np.cross(x_hint, np.array([0.0, 0.0, 1.0])) + 1e-9)
+    axis = np.where(ok[:, None], axis, cross3(x_hint, np.array([0.0, 0.0, 1.0])) + 1e-9)
     rot[:, bone] = tf.rotation_from_axes_zx(axis, x_hint)
     org[:, bone] = head
     lengths[:, bone] = np.where(ok, length, lengths[:, bone])

@@ -242,3 +242,14 @@ def test_soft_reach_is_continuous_monotonic_and_bounded() -> None:
     # the effector falls short by at most 1/e of the softened band
     short = np.minimum(d, length) - r
     assert short.max() <= 0.02 * length / np.e + 1e-12
+
+
+def test_fast_rotation_and_cross_agree_with_transforms() -> None:
+    from selfcontact_retarget.core.ik import cross3, rotation_about
+
+    axes = RNG.normal(size=(7, 3))
+    angles = RNG.uniform(-4, 4, size=7)
+    np.testing.assert_allclose(rotation_about(axes, angles), tf.axis_angle_matrix(axes, angles),
+                               atol=1e-14)
+    np.testing.assert_allclose(rotation_about(np.zeros(3), 1.0), np.eye(3), atol=0)
+    np.testing.assert_allclose(cross3(axes, axes[::-1]), np.cross(axes, axes[::-1]), atol=1e-15)
