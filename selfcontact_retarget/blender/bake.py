@@ -140,14 +140,25 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
     pose_bones = armature.pose.bones
     fcurves = keys = 0
     switched = []
+    modes = []
+    for r in pm.mapped:
+        mode = pose_bones[pm.rig_bones[r]].rotation_mode
+        if mode not in ROTATION_MODES:
+            switched.append(pm.rig_bones[r])
+            mode = "QUATERNION"
+        modes.append(mode)
+    # Channel values of all bones of one rotation mode at once (F, M_mode, C).
+    channels: dict[int, np.ndarray] = {}
+    for mode in set(modes):
+        ks = [k for k, m in enumerate(modes) if m == mode]
+        values = rotation_channels(basis[:, ks, :3, :3], mode)
+        for j, k in enumerate(ks):
+            channels[k] = values[:, j]
     total = len(pm.mapped)
     for k, r in enumerate(pm.mapped):
         name = pm.rig_bones[r]
-        mode = pose_bones[name].rotation_mode
-        if mode not in ROTATION_MODES:
-            switched.append(name)
-            mode = "QUATERNION"
-        rot = rotation_channels(basis[:, k, :3, :3], mode)
+        mode = modes[k]
+        rot = channels[k]
         loc = basis[:, k, :3, 3] if with_location[k] else None
         keep = reduce_keys(key_frames, rot, mode, reduce_degrees, loc, reduce_metres)
         kf = key_frames[keep]

@@ -46,22 +46,35 @@ def continuous_quats(quats: Array) -> Array:
 
 
 def rotation_channels(rotations: Array, mode: str) -> Array:
-    """Rotations (F, 3, 3) of one bone -> its channel values (F, C) in ``mode`` (continuous
-    along F)."""
+    """Rotations (F, ..., 3, 3) (F frames of one or several bones) -> channel values
+    (F, ..., C) in ``mode``, continuous along F. The rotations must be orthonormal up to
+    rounding."""
+    r = np.asarray(rotations, dtype=np.float64)
     if mode == "QUATERNION":
-        return continuous_quats(tf.quat_wxyz_from_matrix(tf.orthonormalized(rotations)))
+        return continuous_quats(tf.quat_wxyz_from_matrix(r))
     if mode == "AXIS_ANGLE":
-        q = continuous_quats(tf.quat_wxyz_from_matrix(tf.orthonormalized(rotations)))
-        q = q * np.where(q[:, :1] < 0, -1.0, 1.0)  # angle in [0, pi]
-        angle = 2.0 * np.arctan2(np.linalg.norm(q[:, 1:], axis=-1), q[:, 0])
-        axis = tf.normalized(q[:, 1:])
+        q = continuous_quats(tf.quat_wxyz_from_matrix(r))
+        q = q * np.where(q[..., :1] < 0, -1.0, 1.0)  # angle in [0, pi]
+        angle = 2.0 * np.arctan2(np.linalg.norm(q[..., 1:], axis=-1), q[..., 0])
+        axis = tf.normalized(q[..., 1:])
         axis[np.linalg.norm(axis, axis=-1) == 0] = (0.0, 1.0, 0.0)
-        return np.concatenate([angle[:, None], axis], axis=-1)
+        return np.concatenate([angle[..., None], axis], axis=-1)
     if mode in EULER_ORDERS:
-        # scipy's lowercase (extrinsic) order 'xyz' is Blender's 'XYZ': X applied first.
-        angles = Rotation.from_matrix(tf.orthonormalized(rotations)).as_euler(mode.lower())
-        return np.unwrap(angles, axis=0)
+        return np.unwrap(_euler_from_matrix(r, mode), axis=0)
     raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
+
+
+def _euler_from_matrix(r: Array, order: str) -> Array:
+    """Blender Euler angles (..., 3) (X, Y, Z) of rotations (..., 3, 3) for ``order``: with
+    order "ijk" the rotation is ``R = R_k R_j R_i`` (i applied first)."""
+    i, j, k = ("XYZ".index(c) for c in order)
+    # even permutations (XYZ, YZX, ZXY) and odd ones differ in the signs below
+    s = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+    out = np.empty((*r.shape[:-2], 3))
+    out[..., j] = np.arcsin(np.clip(-s * r[..., k, i], -1.0, 1.0))
+    out[..., i] = np.arctan2(s * r[..., k, j], r[..., k, k])
+    out[..., k] = np.arctan2(s * r[..., j, i], r[..., i, i])
+    return out
 
 
 def rotations_from_channels(values: Array, mode: str) -> Array:
@@ -74,7 +87,10 @@ def rotations_from_channels(values: Array, mode: str) -> Array:
     if mode == "AXIS_ANGLE":
         return tf.axis_angle_matrix(v[..., 1:], v[..., 0])
     if mode in EULER_ORDERS:
-        flat = v.reshape(-1, 3)
+        # scipy's lowercase (extrinsic) sequence 'yzx' is Blender's 'YZX' (Y applied first),
+        # but it takes the angles in sequence order, Blender stores them as X, Y, Z.
+        sequence = ["XYZ".index(c) for c in mode]
+        flat = v.reshape(-1, 3)[:, sequence]
         return Rotation.from_euler(mode.lower(), flat).as_matrix().reshape(*v.shape[:-1], 3, 3)
     raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
 

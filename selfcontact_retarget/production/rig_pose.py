@@ -35,13 +35,24 @@ __all__ = ["RigPoseMap"]
 
 
 @dataclass(frozen=True, eq=False)
+class _Level:
+    """Rig bones at one depth: those driven (``driven`` rig indices, ``driven_parent`` their
+    parents or -1, ``driven_k`` their row among the mapped bones) and those carried along."""
+
+    driven: NDArray[np.int64]
+    driven_parent: NDArray[np.int64]
+    driven_k: NDArray[np.int64]
+    carried: NDArray[np.int64]
+    carried_parent: NDArray[np.int64]
+
+
+@dataclass(frozen=True, eq=False)
 class RigPoseMap:
     """How canonical poses of one avatar profile become its rig's pose-bone bases.
 
     ``rig_bones`` (R,) every bone of the armature, ``parents`` (R,) their parent indices (-1:
     none), ``rig_rest`` (R, 4, 4) their rest matrices in armature space; ``mapped`` (M,) the rig
-    bones that are driven and ``canonical`` (M,) the canonical bone driving each; ``order``
-    (R,) the rig bones parents first."""
+    bones that are driven and ``canonical`` (M,) the canonical bone driving each."""
 
     profile: AvatarProfile
     rig_bones: tuple[str, ...]
@@ -49,7 +60,10 @@ class RigPoseMap:
     rig_rest: Array
     mapped: NDArray[np.int64]
     canonical: NDArray[np.int64]
-    order: NDArray[np.int64]
+    _offsets: Array
+    _right: Array
+    _levels: tuple[_Level, ...]
+    _rigid: bool
 
     @classmethod
     def build(cls, profile: AvatarProfile, rig_bones: Sequence[str],
@@ -59,10 +73,13 @@ class RigPoseMap:
         armature lacks."""
         names = tuple(rig_bones)
         index = {n: i for i, n in enumerate(names)}
-        rest = np.asarray(rig_rest, dtype=np.float64)
+        rest = np.array(rig_rest, dtype=np.float64)
         if rest.shape != (len(names), 4, 4) or len(parents) != len(names):
             raise ValueError(f"expected {len(names)} parents and rest matrices "
                              f"({len(names)}, 4, 4), got {len(parents)} and {rest.shape}")
+        # Blender stores rest matrices in float32: make their rotations orthonormal once, so
+        # the bases below are rotations up to rounding.
+        rest[:, :3, :3] = tf.orthonormalized(rest[:, :3, :3])
         parent_idx = np.array([-1 if p is None else index[p] for p in parents], dtype=np.int64)
         topo = profile.body.topology
         lacking = sorted(r for r in profile.rig.bone_map.values() if r not in index)
@@ -75,8 +92,29 @@ class RigPoseMap:
                        if c in topo.bone_index)
         mapped = np.array([p[0] for p in pairs], dtype=np.int64)
         canonical = np.array([p[1] for p in pairs], dtype=np.int64)
-        return cls(profile, names, parent_idx, rest, mapped, canonical,
-                   _parents_first(parent_idx))
+        # the rest offset of each bone under its parent: R_p^-1 R_r (R_r for a root)
+        offsets = rest.copy()
+        child = parent_idx >= 0
+        offsets[child] = np.linalg.inv(rest[parent_idx[child]]) @ rest[child]
+        # P_r = A^-1 W_b (W0_b^-1 A R_r): the constant right factor once
+        a = profile.rig.armature_matrix
+        w0 = profile.body.skeleton.rest_frames
+        right = tf.rigid_inverse(w0[canonical]) @ a @ rest[mapped]
+        driven_k = np.full(len(names), -1, dtype=np.int64)
+        driven_k[mapped] = np.arange(len(mapped))
+        depth = _depths(parent_idx)
+        levels = []
+        for d in range(int(depth.max()) + 1 if len(depth) else 0):
+            at = np.flatnonzero(depth == d)
+            dr = at[driven_k[at] >= 0]
+            ca = at[driven_k[at] < 0]
+            levels.append(_Level(dr, parent_idx[dr], driven_k[dr], ca, parent_idx[ca]))
+        lin = a[:3, :3]
+        gram = lin.T @ lin
+        similarity = bool(np.allclose(gram, np.eye(3) * gram[0, 0], atol=1e-9 * gram[0, 0])
+                          and np.allclose(a[3], (0, 0, 0, 1)))
+        return cls(profile, names, parent_idx, rest, mapped, canonical, offsets, right,
+                   tuple(levels), similarity)
 
     @property
     def mapped_names(self) -> tuple[str, ...]:
@@ -91,34 +129,38 @@ class RigPoseMap:
         w = np.asarray(frames, dtype=np.float64)
         batch = w.shape[:-3]
         n = len(self.rig_bones)
-        a = self.profile.rig.armature_matrix
-        a_inv = np.linalg.inv(a)
-        rest_world = self.profile.body.skeleton.rest_frames
-        # D_b = W_b W0_b^-1 for the driving bones only, then conjugated into armature space.
-        drive = w[..., self.canonical, :, :] @ tf.rigid_inverse(rest_world[self.canonical])
-        target = a_inv @ drive @ a @ self.rig_rest[self.mapped]
-        driven = np.full(n, -1, dtype=np.int64)
-        driven[self.mapped] = np.arange(len(self.mapped))
+        a_inv = np.linalg.inv(self.profile.rig.armature_matrix)
+        target = a_inv @ w[..., self.canonical, :, :] @ self._right
         base = np.broadcast_to(np.eye(4) if base_basis is None else
                                np.asarray(base_basis, dtype=np.float64), (n, 4, 4))
-        rest_inv = np.linalg.inv(self.rig_rest)
         pose = np.empty((*batch, n, 4, 4))
         basis = np.empty((*batch, n, 4, 4))
-        for r in self.order:
-            p = self.parents[r]
-            # the rest offset of r under its parent: R_p^-1 R_r (R_r for a root)
-            offset = self.rig_rest[r] if p < 0 else rest_inv[p] @ self.rig_rest[r]
-            parent_pose = None if p < 0 else pose[..., p, :, :]
-            k = driven[r]
-            if k >= 0:
-                pose[..., r, :, :] = target[..., k, :, :]
-                carried = offset if parent_pose is None else parent_pose @ offset
-                basis[..., r, :, :] = np.linalg.inv(carried) @ target[..., k, :, :]
-            else:
-                basis[..., r, :, :] = base[r]
-                pose[..., r, :, :] = (offset if parent_pose is None else parent_pose @ offset) \
-                    @ base[r]
+        # One vectorised step per depth of the rig's tree, parents before children.
+        for lv in self._levels:
+            if lv.driven.size:
+                carried = self._carried(pose, lv.driven, lv.driven_parent)
+                t = target[..., lv.driven_k, :, :]
+                pose[..., lv.driven, :, :] = t
+                basis[..., lv.driven, :, :] = self._inverse(carried) @ t
+            if lv.carried.size:
+                carried = self._carried(pose, lv.carried, lv.carried_parent)
+                basis[..., lv.carried, :, :] = base[lv.carried]
+                pose[..., lv.carried, :, :] = carried @ base[lv.carried]
         return pose, basis
+
+    def _inverse(self, frames: Array) -> Array:
+        # With a similarity armature matrix every pose matrix here is rigid (a rigid motion
+        # conjugated by a similarity is rigid), whose inverse is a transpose.
+        return tf.rigid_inverse(frames) if self._rigid else np.linalg.inv(frames)
+
+    def _carried(self, pose: Array, bones: NDArray[np.int64],
+                 parents: NDArray[np.int64]) -> Array:
+        """Where ``bones`` would be with an identity basis: P_p R_p^-1 R_r (R_r for roots)."""
+        out = np.broadcast_to(self._offsets[bones], (*pose.shape[:-3], len(bones), 4, 4)).copy()
+        has = parents >= 0
+        if has.any():
+            out[..., has, :, :] = pose[..., parents[has], :, :] @ self._offsets[bones[has]]
+        return out
 
     def basis_from_canonical_world(self, frames: ArrayLike,
                                    base_basis: ArrayLike | None = None) -> Array:
@@ -133,7 +175,8 @@ class RigPoseMap:
         return self.basis_from_canonical_world(pose.frames, base_basis)
 
 
-def _parents_first(parents: NDArray[np.int64]) -> NDArray[np.int64]:
+def _depths(parents: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Depth of every bone below its root (0 for roots); ValueError on a cycle."""
     depth = np.zeros(len(parents), dtype=np.int64)
     for i in range(len(parents)):
         k, d = i, 0
@@ -143,4 +186,4 @@ def _parents_first(parents: NDArray[np.int64]) -> NDArray[np.int64]:
             if d > len(parents):
                 raise ValueError("the armature's bone parents form a cycle")
         depth[i] = d
-    return np.argsort(depth, kind="stable")
+    return depth
