@@ -1,6 +1,7 @@
 """Quality metrics: source contacts, gaps to the same element point, penetration, jitter."""
 
 import numpy as np
+import pytest
 
 from selfcontact_retarget.core.egocentric import EgocentricMap
 from selfcontact_retarget.core.metrics import (
@@ -38,19 +39,19 @@ def targets_touching(pose: BodyPose, target: str, element: str, gap: float) -> n
 def test_contacts_are_found_on_other_limbs_only() -> None:
     pose = batch(rest_pose(BODY.skeleton))
     p = targets_touching(pose, "index_tip_r", "torso[4]", 0.004)
-    contact, _ = source_contacts(EGO, pose, p)
+    contact, _, _ = source_contacts(EGO, pose, p)
     j = NAMES.index("index_tip_r")
     assert EGO.names[contact[0, j]].startswith("torso")
     # a fingertip on its own palm is not a contact (own limb); far away is none either
     p = targets_touching(pose, "index_tip_r", "palm_r[0]", 0.0)
-    contact, _ = source_contacts(EGO, pose, p)
+    contact, _, _ = source_contacts(EGO, pose, p)
     assert contact[0, j] == -1 or not EGO.names[contact[0, j]].startswith("palm_r")
 
 
 def test_gap_is_the_distance_to_the_same_element_point() -> None:
     pose = batch(rest_pose(BODY.skeleton))
     p = targets_touching(pose, "index_tip_l", "thigh_r", 0.006)
-    contact, params = source_contacts(EGO, pose, p)
+    contact, params, source = source_contacts(EGO, pose, p)
     j = NAMES.index("index_tip_l")
     # the avatar here is the same body at the same pose: its own target sits where the
     # performer's unmoved target was, so the gap is that target's distance to the contact point
@@ -61,6 +62,7 @@ def test_gap_is_the_distance_to_the_same_element_point() -> None:
                               - point[0, j, contact[0, j]])
     assert contact[0, j] == EGO.names.index("thigh_r")
     assert gaps[0, j] == np.float64(expected)
+    assert source[0, j] == pytest.approx(0.006, abs=1e-12)
     assert np.all(np.isnan(gaps[contact < 0]))
 
 
