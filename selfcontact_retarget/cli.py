@@ -161,6 +161,9 @@ def _bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("--frames", type=int, default=10_000,
                         help="frames of the batch take (default 10000)")
+    parser.add_argument("--blender", action="store_true",
+                        help="also measure in Blender (bpy): our bake against bpy.ops.nla.bake "
+                        "on the same take, and a live tick with its pose write")
 
 
 def _run_bench(args: argparse.Namespace) -> int:
@@ -171,7 +174,17 @@ def _run_bench(args: argparse.Namespace) -> int:
         raise CommandError(f"the benchmark runs from a source checkout; {script} is missing")
     bench = runpy.run_path(str(script))
     figures = bench["run_benchmark"](frames=args.frames)
-    print(json.dumps(figures, indent=1) if args.json else bench["format_figures"](figures))
+    text = "" if args.json else bench["format_figures"](figures)
+    if args.blender:
+        try:
+            from .blender.bench import format_blender_figures, run_blender_benchmark
+        except ImportError as exc:
+            raise CommandError(f"bench --blender needs Blender's Python module bpy: {exc}") \
+                from exc
+        blender = run_blender_benchmark()
+        figures.update(blender)
+        text += "\n" + format_blender_figures(blender)
+    print(json.dumps(figures, indent=1) if args.json else text)
     return 0
 
 
