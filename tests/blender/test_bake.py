@@ -71,6 +71,32 @@ def test_keys_reproduce_the_solver_poses_on_mapped_bones_only(solved_woman):
         assert np.abs(got[mapped] - want[mapped]).max() < 1e-4, k
 
 
+def test_a_scaled_moved_armature_plays_the_poses_where_it_stands(solved_woman):
+    user, take, _, _ = solved_woman
+    armature, _ = calibrated()
+    armature.scale = (0.5, 0.5, 0.5)
+    armature.location = (1.0, -2.0, 0.3)
+    bpy.context.view_layer.update()
+    from selfcontact_retarget.blender.avatar_ops import calibrate_armature
+
+    profile = calibrate_armature(armature)[0].profile
+    solved = build_solver(user, profile).solve(take)
+    armature.location = (3.0, 0.0, 0.0)  # moved after calibration
+    armature.rotation_euler = (0.0, 0.0, 0.5)
+    bpy.context.view_layer.update()
+    bake = bake_frames(armature, profile, solved, "scaled")
+    now = matrix_array(armature.matrix_world)
+    moved = now @ np.linalg.inv(profile.rig.armature_matrix)
+    mapped = [i for i, b in enumerate(profile.body.topology.bone_names)
+              if b in profile.rig.bone_map]
+    for k in (0, 120, len(take) - 1):
+        _frame_of(bpy.context.scene, bake, solved.times, k)
+        got = posed_canonical_frames(profile, now, pose_matrices(armature))
+        want = moved @ world_from_local(profile.body.skeleton, solved.local_quats[k],
+                                        solved.root[k]).frames
+        assert np.abs(got[mapped] - want[mapped]).max() < 1e-4, k
+
+
 def test_existing_actions_are_untouched_and_every_bake_is_a_new_strip(solved_woman):
     _user, _take, profile, solved = solved_woman
     armature, _ = calibrated()

@@ -1,0 +1,38 @@
+"""Pieces of the demo: the key contact frames and the contact sheet's layout; the demo command
+is registered (the whole demo runs from scripts/demo, a few minutes, outside the suite)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("bpy")
+
+from selfcontact_retarget.blender.demo import contact_key_frames, tile_images
+from selfcontact_retarget.cli import COMMANDS
+
+
+def test_key_frames_are_the_middle_of_each_hold_and_simultaneous_contacts_merge():
+    contacts = [SimpleNamespace(name="clap", start_time=1.0, end_time=2.0),
+                SimpleNamespace(name="hands_on_hips_l", start_time=5.0, end_time=6.0),
+                SimpleNamespace(name="hands_on_hips_r", start_time=5.0, end_time=6.0),
+                SimpleNamespace(name="chin", start_time=3.0, end_time=3.5)]
+    keys = contact_key_frames(contacts, first_time=0.5, frame_start=1.0, fps=90.0)
+    assert [k.name for k in keys] == ["clap", "chin", "hands_on_hips"]
+    assert [k.time for k in keys] == [1.5, 3.25, 5.5]
+    assert keys[0].frame == pytest.approx(1.0 + 90.0)
+
+
+def test_tiles_fill_the_sheet_row_by_row_from_the_top():
+    tiles = [np.full((2, 3, 4), float(k), dtype=np.float32) for k in range(5)]
+    sheet = tile_images(tiles, columns=2, background=-1.0)
+    assert sheet.shape == (6, 6, 4)
+    # images are stored bottom row first: the first tile is in the top rows (the last ones)
+    assert np.all(sheet[4:6, 0:3] == 0) and np.all(sheet[4:6, 3:6] == 1)
+    assert np.all(sheet[0:2, 0:3] == 4) and np.all(sheet[0:2, 3:6] == -1)
+    with pytest.raises(ValueError, match="expected"):
+        tile_images([tiles[0], np.zeros((3, 3, 4), dtype=np.float32)], columns=2)
+
+
+def test_the_demo_command_is_registered():
+    assert "demo" in {c.name for c in COMMANDS}
