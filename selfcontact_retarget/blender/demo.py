@@ -43,7 +43,7 @@ AVATAR_DIR = Path(__file__).resolve().parents[2] / "assets" / "avatars"
 SPACING = 0.85
 """Metres between two avatars standing side by side."""
 
-TILE = (720, 420)
+TILE = (840, 500)
 """Pixels of one contact's render (width, height)."""
 
 
@@ -170,6 +170,8 @@ def _setup_render(out: Path) -> None:
     world = scene.world or bpy.data.worlds.new("Demo World")
     scene.world = world
     world.color = (1.0, 1.0, 1.0)
+    # a white background stays white (the default view transform greys it)
+    scene.view_settings.view_transform = "Standard"
     scene.render.filepath = str(out / "frames" / "tile")
 
 
