@@ -365,7 +365,7 @@ def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths:
 
 def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
                      end: Array, shoulder_line: Array, rest_line: Array, clavicle_vertebra: int,
-                     iterations: int = 4) -> Array:
+                     iterations: int = 8) -> Array:
     """The uniform bend (F, 3) (see :func:`bent_spine`) whose spine ends nearest ``end``
     (F, 3) while its clavicle vertebra carries the rest shoulder line ``rest_line`` (3,) onto
     the measured unit ``shoulder_line`` (F, 3) (which fixes the twist). Gauss-Newton with
