@@ -210,3 +210,28 @@ def test_bodies_differ_as_the_avatars_do(calibrated):
 
     assert "belly_centre_lower_l" in waist
     assert belly_depth(heavy) > belly_depth(woman)
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_crude_mesh_triangles_face_out_of_the_body(calibrated, name):
+    """The torso's triangles face away from the spine, the jaw's away from the head, the
+    palms' toward the palm side and the soles' toward the floor."""
+    body = calibrated[name].profile.body
+    joints = body.skeleton.joint_positions()
+    spine_y = 0.5 * (joints["spine_root"][1] + joints["skull_base"][1])
+    for mesh in body.meshes:
+        pts = np.array([world_point(body, p) for p in mesh.points])
+        for tri in mesh.triangles:
+            a, b, c = pts[tri]
+            normal = np.cross(b - a, c - a)
+            centre = (a + b + c) / 3
+            if mesh.name == "torso":
+                inside = np.array([0.0, spine_y, centre[2]])
+            elif mesh.name == "jaw":
+                inside = joints["skull_base"] + np.array([0.0, 0.0, 0.05])
+            elif mesh.name.startswith("palm"):
+                side = mesh.name[-1]
+                inside = 0.5 * (joints[f"wrist_{side}"] + joints[f"middle_base_{side}"])
+            else:
+                inside = centre + np.array([0.0, 0.0, 1.0])
+            assert normal @ (centre - inside) > 0, f"{mesh.name} {tri}"
