@@ -442,8 +442,11 @@ def _common_ancestor(bones: RigBones, names: Sequence[str]) -> str | None:
 def _build_mapping(bones: RigBones, preset: str, score: float,
                    slots: Mapping[tuple[str, str | None, str | None], str],
                    notes: list[str], expected: Callable[[tuple[str, str | None, str | None]],
-                                                        str]) -> RigMapping:
-    """Canonical bone map and topology from filled slots; the spine from the hierarchy."""
+                                                        str],
+                   spine: Sequence[str] | None = None) -> RigMapping:
+    """Canonical bone map and topology from filled slots. The spine is every bone between the
+    pelvis and the head, or ``spine`` (an edited choice) when those bones lie on that chain,
+    in order from the pelvis up."""
     bone_map: dict[str, str] = {}
     unmapped: list[str] = []
     for key in _required_slots():
@@ -463,6 +466,12 @@ def _build_mapping(bones: RigBones, preset: str, score: float,
                 pelvis = lca
         if pelvis is not None and pelvis in head_chain:
             vertebrae = list(reversed(head_chain[:head_chain.index(pelvis)]))
+            if spine:
+                if [b for b in vertebrae if b in spine] == list(spine):
+                    vertebrae = list(spine)
+                else:
+                    notes.append(f"spine: {list(spine)} are not, in order, bones between "
+                                 f"'{pelvis}' and '{head}'; using {vertebrae}")
             if not vertebrae:
                 unmapped.append(f"spine_01 (expected at least one spine bone between "
                                 f"'{pelvis}' and '{head}')")
@@ -607,12 +616,14 @@ def mapping_from_bone_map(bones: RigBones, bone_map: Mapping[str, str], preset: 
                           score: float = 1.0) -> RigMapping:
     """A mapping from an edited canonical -> rig table (the panel's per-bone edits).
 
-    Spine entries are re-read from the hierarchy between the mapped pelvis and head; entries
+    Spine entries are kept when they are bones between the mapped pelvis and head, in order
+    (so a neck twist bone can be left out), else the spine is re-read from that chain; entries
     naming bones the armature lacks are reported as unmapped."""
     slots: dict[tuple[str, str | None, str | None], str] = {}
     notes: list[str] = []
     lacking: list[str] = []
     reverse = {_canonical_of_slot(*k): k for k in _all_slots()}
+    spine: dict[int, str] = {}
     for canonical, rig in bone_map.items():
         if not rig:
             continue
@@ -621,7 +632,11 @@ def mapping_from_bone_map(bones: RigBones, bone_map: Mapping[str, str], preset: 
             continue
         if canonical in reverse:
             slots[reverse[canonical]] = rig
-    mapping = _build_mapping(bones, preset, score, slots, notes, _names_expected)
+        elif re.fullmatch(r"spine_\d\d", canonical):
+            spine[int(canonical[-2:])] = rig
+    # Spine rows in order; an emptied row drops that bone from the spine.
+    chosen = [spine[k] for k in sorted(spine)]
+    mapping = _build_mapping(bones, preset, score, slots, notes, _names_expected, chosen)
     if lacking:
         unmapped = tuple(u for u in mapping.unmapped
                          if not any(u.startswith(c.split(" ")[0] + " ") for c in lacking))

@@ -422,3 +422,21 @@ def test_rig_bones_refuse_bad_input():
         RigBones.from_parent_names([("a", "x")])
     with pytest.raises(ValueError, match="2 bone names but 1 parents"):
         RigBones(("a", "b"), (-1,))
+
+
+def test_edited_spine_rows_choose_the_vertebrae():
+    rig = character_creator_rig()
+    mapping = detect_rig(rig)
+    edited = dict(mapping.bone_map)
+    # Leave the second neck twist bone out of the spine: four vertebrae remain.
+    del edited["spine_05"]
+    fewer = mapping_from_bone_map(rig, edited, "names")
+    assert fewer.complete and fewer.topology.vertebrae == 4
+    assert [fewer.bone_map[f"spine_0{k}"] for k in range(1, 5)] == [
+        "CC_Base_Waist", "CC_Base_Spine01", "CC_Base_Spine02", "CC_Base_NeckTwist01"]
+    assert "CC_Base_NeckTwist02" not in fewer.bone_map.values()
+    # Rows out of order (or off the pelvis-head chain) are not a spine: the chain is used.
+    edited["spine_01"], edited["spine_02"] = edited["spine_02"], edited["spine_01"]
+    swapped = mapping_from_bone_map(rig, edited, "names")
+    assert swapped.topology.vertebrae == 5
+    assert any(note.startswith("spine:") for note in swapped.notes)
