@@ -1220,12 +1220,21 @@ def _meshes(cal: _Calibrator, skeleton: Skeleton) -> tuple[list[CrudeMesh], list
 
 def _mounts(cal: _Calibrator, skeleton: Skeleton) -> list[TrackerMount]:
     mounts = []
+    world = skeleton.joint_positions()
     for role, pose in cal.standing.items():
         bone = TRACKER_BONES.get(role)
         if bone is None:
             continue
-        bone_in_tracker = transforms.rigid_inverse(pose) @ skeleton.frame(bone)
-        joints = {j: cal.joints[(role, j)] for j in MOUNT_JOINTS[role] if (role, j) in cal.joints}
+        inverse = transforms.rigid_inverse(pose)
+        bone_in_tracker = inverse @ skeleton.frame(bone)
+        joints = {}
+        for j in MOUNT_JOINTS[role]:
+            if (role, j) in cal.joints:
+                joints[j] = cal.joints[(role, j)]
+            elif role.startswith(("forearm_", "shin_")) and j not in cal.missing:
+                # No step measures from the optional forearm and shin trackers: their joints
+                # are the ones the other trackers measured, seen from them while standing.
+                joints[j] = transforms.transform_points(inverse, world[j])
         mounts.append(TrackerMount(role, bone, bone_in_tracker, joints))
     return mounts
 

@@ -428,3 +428,24 @@ def test_capture_without_a_needed_tracker(realistic):
     assert result.steps["hip_back_l"] == "ok"
     assert errors_mm(result, truth, "hip_l") < 15
     assert "thigh_l" in result.profile.body.element_names()
+
+
+def test_optional_forearm_tracker_gets_the_joints_the_others_measured(realistic, calibrated):
+    captures, _ = realistic
+    take = captures.captures["stand_straight"].take
+    upper = take.role_index("upperarm_l")
+    header = dataclasses.replace(take.header, roles=(*take.header.roles, "forearm_l"))
+    offset = np.eye(4)
+    offset[:3, 3] = [0.0, 0.0, 0.15]
+    poses = np.concatenate([take.poses, (take.poses[:, upper] @ offset)[:, None]], axis=1)
+    valid = np.concatenate([take.pose_valid, take.pose_valid[:, [upper]]], axis=1)
+    with_forearm = dataclasses.replace(take, header=header, poses=poses, pose_valid=valid)
+    result = calibrate_user(_replace(captures, "stand_straight", with_forearm))
+    mount = result.profile.tracker("forearm_l")
+    assert mount is not None and mount.bone == "forearm_l"
+    elbow_in_upper = result.profile.tracker("upperarm_l").joints["elbow_l"]
+    # The forearm tracker sits 15 cm along the upper-arm tracker's z: the elbow it sees is the
+    # upper-arm tracker's, shifted back by that.
+    assert np.allclose(mount.joints["elbow_l"], elbow_in_upper - [0.0, 0.0, 0.15], atol=1e-3)
+    assert set(mount.joints) == {"elbow_l", "wrist_l"}
+    assert dumps_profile(result.profile)  # still a valid profile
