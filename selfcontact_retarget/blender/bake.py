@@ -4,9 +4,8 @@ One new Action per avatar and take (never an existing one): a slot for the armat
 with one keyframe strip whose channel bag holds f-curves for the mapped bones only, written with
 ``keyframe_points.add`` + ``foreach_set`` (DESIGN section 8: the same path works on Blender 4.5
 and 5.x). Each bone is keyed in its own rotation mode; location is keyed on the root-most mapped
-bones and on any other mapped bone whose basis moves (a rig whose joints do not sit where the
-canonical skeleton's do). The action is pushed onto a new NLA track as a strip named after the
-take; the armature's active action, if it has one, is left alone.
+bones only (see ``production/rig_pose.py``). The action is pushed onto a new NLA track as a
+strip named after the take; the armature's active action, if it has one, is left alone.
 
 ``bake_frames`` does the Blender part for poses already solved; ``bake_take`` solves and bakes
 a take onto several armatures; ``SELFCONTACT_OT_bake_take`` is the operator around it.
@@ -39,9 +38,6 @@ __all__ = ["BAKE_OPERATOR_CLASSES", "BakeResult", "SELFCONTACT_OT_bake_take", "b
 logger = logging.getLogger(__name__)
 
 Progress = Callable[[float, str], None]
-
-LOCATION_EPSILON = 1e-5
-"""Metres: a non-root bone whose basis translation stays below this gets no location keys."""
 
 _LINEAR = 1  # Keyframe.interpolation enum value of 'LINEAR'
 
@@ -77,19 +73,6 @@ def rig_pose_map(armature: bpy.types.Object, profile: AvatarProfile) -> RigPoseM
 
 def scene_fps(scene: bpy.types.Scene) -> float:
     return float(scene.render.fps) / float(scene.render.fps_base)
-
-
-def _keyed_location(pm: RigPoseMap, basis: np.ndarray) -> np.ndarray:
-    """(M,) whether each mapped bone gets location keys."""
-    mapped = set(pm.mapped.tolist())
-    out = np.zeros(len(pm.mapped), dtype=bool)
-    for k, r in enumerate(pm.mapped):
-        p = pm.parents[r]
-        while p >= 0 and p not in mapped:
-            p = pm.parents[p]
-        moves = np.max(np.abs(basis[:, k, :3, 3])) > LOCATION_EPSILON if len(basis) else False
-        out[k] = p < 0 or bool(moves)
-    return out
 
 
 def _new_fcurve(bag: "bpy.types.ActionChannelbag", path: str, index: int,
@@ -131,7 +114,7 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
     key_frames = first + (frames.times - frames.times[0]) * rate
     pm = rig_pose_map(armature, profile)
     basis = pm.basis_from_local(frames.local_quats, frames.root)[:, pm.mapped]
-    with_location = _keyed_location(pm, basis)
+    with_location = pm.translated
 
     action = bpy.data.actions.new(f"{take_name}.{armature.name}")
     slot = action.slots.new(id_type="OBJECT", name=armature.name)

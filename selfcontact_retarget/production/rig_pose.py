@@ -12,9 +12,15 @@ Blender composes a child's pose matrix as ``P_r = P_p R_p^-1 R_r B_r`` (``B_r`` 
 
     B_r = R_r^-1 R_p P_p^-1 P_r.
 
+Only the root-most mapped bones (the pelvis) take the translation of that basis; every other
+mapped bone takes its rotation only and stays at its rest offset under its parent, as a rig's
+bones are meant to. The rotations are exact either way (a child's rotation does not depend on
+where its parent is), but the canonical skeleton's joints need not sit on the rig's heads (a
+clavicle's root on the spine, finger bases moved by the performer's metacarpals), and following
+them would pull bones off their parents and stretch the skin.
+
 Rig bones that are not mapped (a "Root" bone above the pelvis, twist bones) keep a given basis
-(identity by default) and carry their children as Blender would. The rig pose in armature space
-is then what ``overlay.posed_canonical_frames`` reads back, which is how the tests check it.
+(identity by default) and carry their children as Blender would.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ class _Level:
     driven: NDArray[np.int64]
     driven_parent: NDArray[np.int64]
     driven_k: NDArray[np.int64]
+    driven_free: NDArray[np.bool_]
     carried: NDArray[np.int64]
     carried_parent: NDArray[np.int64]
 
@@ -52,7 +59,8 @@ class RigPoseMap:
 
     ``rig_bones`` (R,) every bone of the armature, ``parents`` (R,) their parent indices (-1:
     none), ``rig_rest`` (R, 4, 4) their rest matrices in armature space; ``mapped`` (M,) the rig
-    bones that are driven and ``canonical`` (M,) the canonical bone driving each."""
+    bones that are driven, ``canonical`` (M,) the canonical bone driving each and
+    ``translated`` (M,) whether it takes a translation (the root-most mapped bones)."""
 
     profile: AvatarProfile
     rig_bones: tuple[str, ...]
@@ -60,6 +68,7 @@ class RigPoseMap:
     rig_rest: Array
     mapped: NDArray[np.int64]
     canonical: NDArray[np.int64]
+    translated: NDArray[np.bool_]
     _offsets: Array
     _right: Array
     _levels: tuple[_Level, ...]
@@ -103,18 +112,25 @@ class RigPoseMap:
         driven_k = np.full(len(names), -1, dtype=np.int64)
         driven_k[mapped] = np.arange(len(mapped))
         depth = _depths(parent_idx)
+        free = np.zeros(len(names), dtype=bool)  # mapped bones with no mapped ancestor
+        for r in mapped:
+            p = parent_idx[r]
+            while p >= 0 and driven_k[p] < 0:
+                p = parent_idx[p]
+            free[r] = p < 0
         levels = []
         for d in range(int(depth.max()) + 1 if len(depth) else 0):
             at = np.flatnonzero(depth == d)
             dr = at[driven_k[at] >= 0]
             ca = at[driven_k[at] < 0]
-            levels.append(_Level(dr, parent_idx[dr], driven_k[dr], ca, parent_idx[ca]))
+            levels.append(_Level(dr, parent_idx[dr], driven_k[dr], free[dr], ca,
+                                 parent_idx[ca]))
         lin = a[:3, :3]
         gram = lin.T @ lin
         similarity = bool(np.allclose(gram, np.eye(3) * gram[0, 0], atol=1e-9 * gram[0, 0])
                           and np.allclose(a[3], (0, 0, 0, 1)))
-        return cls(profile, names, parent_idx, rest, mapped, canonical, offsets, right,
-                   tuple(levels), similarity)
+        return cls(profile, names, parent_idx, rest, mapped, canonical, free[mapped], offsets,
+                   right, tuple(levels), similarity)
 
     @property
     def mapped_names(self) -> tuple[str, ...]:
@@ -139,9 +155,10 @@ class RigPoseMap:
         for lv in self._levels:
             if lv.driven.size:
                 carried = self._carried(pose, lv.driven, lv.driven_parent)
-                t = target[..., lv.driven_k, :, :]
-                pose[..., lv.driven, :, :] = t
-                basis[..., lv.driven, :, :] = self._inverse(carried) @ t
+                b = self._inverse(carried) @ target[..., lv.driven_k, :, :]
+                b[..., ~lv.driven_free, :3, 3] = 0.0
+                basis[..., lv.driven, :, :] = b
+                pose[..., lv.driven, :, :] = carried @ b
             if lv.carried.size:
                 carried = self._carried(pose, lv.carried, lv.carried_parent)
                 basis[..., lv.carried, :, :] = base[lv.carried]

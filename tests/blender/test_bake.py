@@ -45,6 +45,23 @@ def _frame_of(scene, bake, times, k):
     scene.frame_set(whole, subframe=f - whole)
 
 
+def _assert_plays(profile, armature, want_world, moved=None):
+    """The armature's pose reproduces canonical world frames ``want_world`` (B, 4, 4): every
+    mapped bone's rotation, the root-most mapped bone's position, and every other mapped bone
+    at its rest offset under its parent (no location)."""
+    now = matrix_array(armature.matrix_world)
+    got = posed_canonical_frames(profile, now, pose_matrices(armature))
+    want = want_world if moved is None else moved @ want_world
+    names = profile.body.topology.bone_names
+    mapped = [i for i, b in enumerate(names) if b in profile.rig.bone_map]
+    assert np.abs(got[mapped, :3, :3] - want[mapped, :3, :3]).max() < 1e-4
+    pelvis = names.index("pelvis")
+    assert np.abs(got[pelvis] - want[pelvis]).max() < 1e-4
+    rig = [b.name for b in armature.pose.bones]
+    others = [rig.index(profile.rig.bone_map[names[i]]) for i in mapped if i != pelvis]
+    assert np.abs(bases(armature)[others, :3, 3]).max() < 1e-6
+
+
 def _fcurve_bones(action):
     bag = action.layers[0].strips[0].channelbag(action.slots[0])
     return {fc.data_path.split('"')[1] for fc in bag.fcurves}, bag
@@ -59,16 +76,11 @@ def test_keys_reproduce_the_solver_poses_on_mapped_bones_only(solved_woman):
     assert keyed == set(profile.rig.bone_map.values())
     assert "Root" in armature.pose.bones and "Root" not in keyed  # an unmapped rig bone
     assert all(len(fc.keyframe_points) == len(take) for fc in bag.fcurves)
-    mapped = [i for i, b in enumerate(profile.body.topology.bone_names)
-              if b in profile.rig.bone_map]
     scene = bpy.context.scene
     for k in (0, 77, 150, len(take) - 1):
         _frame_of(scene, bake, solved.times, k)
-        got = posed_canonical_frames(profile, matrix_array(armature.matrix_world),
-                                     pose_matrices(armature))
-        want = world_from_local(profile.body.skeleton, solved.local_quats[k],
-                                solved.root[k]).frames
-        assert np.abs(got[mapped] - want[mapped]).max() < 1e-4, k
+        _assert_plays(profile, armature, world_from_local(
+            profile.body.skeleton, solved.local_quats[k], solved.root[k]).frames)
 
 
 def test_a_scaled_moved_armature_plays_the_poses_where_it_stands(solved_woman):
@@ -85,16 +97,11 @@ def test_a_scaled_moved_armature_plays_the_poses_where_it_stands(solved_woman):
     armature.rotation_euler = (0.0, 0.0, 0.5)
     bpy.context.view_layer.update()
     bake = bake_frames(armature, profile, solved, "scaled")
-    now = matrix_array(armature.matrix_world)
-    moved = now @ np.linalg.inv(profile.rig.armature_matrix)
-    mapped = [i for i, b in enumerate(profile.body.topology.bone_names)
-              if b in profile.rig.bone_map]
+    moved = matrix_array(armature.matrix_world) @ np.linalg.inv(profile.rig.armature_matrix)
     for k in (0, 120, len(take) - 1):
         _frame_of(bpy.context.scene, bake, solved.times, k)
-        got = posed_canonical_frames(profile, now, pose_matrices(armature))
-        want = moved @ world_from_local(profile.body.skeleton, solved.local_quats[k],
-                                        solved.root[k]).frames
-        assert np.abs(got[mapped] - want[mapped]).max() < 1e-4, k
+        _assert_plays(profile, armature, world_from_local(
+            profile.body.skeleton, solved.local_quats[k], solved.root[k]).frames, moved)
 
 
 def test_existing_actions_are_untouched_and_every_bake_is_a_new_strip(solved_woman):
