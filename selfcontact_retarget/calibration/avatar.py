@@ -329,10 +329,15 @@ def _x_axes(body: _Body) -> tuple[dict[str, Array], dict[str, Array]]:
         knee = _hinge_axis(thigh, shin, np.cross(_unit(shin), -body.forward),
                            side_name("knee", s), warnings)
         hinges[side_name("shin", s)] = knee
-        for bone in ("upperarm", "forearm", "hand"):
+        # The upper arm shares the elbow's hinge (as on the performer's model), the thigh the
+        # knee's; hands and metacarpals take the character's right and feet its left (the
+        # conventions of core.conventions), whatever the fingers do.
+        for bone in ("upperarm", "forearm"):
             hints[side_name(bone, s)] = elbow
-        for bone in ("thigh", "shin", "foot"):
+        hints[side_name("hand", s)] = -body.left
+        for bone in ("thigh", "shin"):
             hints[side_name(bone, s)] = knee
+        hints[side_name("foot", s)] = body.left
         hints[side_name("clavicle", s)] = body.forward
         if topo.fingers:
             palm = _palm_normal(body, s)
@@ -354,7 +359,7 @@ def _x_axes(body: _Body) -> tuple[dict[str, Array], dict[str, Array]]:
                 for seg in ("01", "02", "03"):
                     hints[finger_bone_name(finger, seg, s)] = axis
                     hinges[finger_bone_name(finger, seg, s)] = axis
-                hints[finger_bone_name(finger, "metacarpal", s)] = axis
+                hints[finger_bone_name(finger, "metacarpal", s)] = -body.left
     if straight_fingers:
         warnings.append(f"{len(straight_fingers)} fingers are straight or bent sideways in the "
                         "rest pose; they flex about the axis across the palm")
@@ -365,7 +370,7 @@ def _x_axes(body: _Body) -> tuple[dict[str, Array], dict[str, Array]]:
 
 
 def _skeleton(body: _Body) -> Skeleton:
-    hints, _ = _x_axes(body)
+    hints, hinges = _x_axes(body)
     topo = body.topology
     for bone in topo.bones:
         head, tail = body.joints[bone.head], body.joints[bone.tail]
@@ -374,10 +379,17 @@ def _skeleton(body: _Body) -> Skeleton:
             raise ValueError(f"canonical bone '{bone.name}' has zero length ({bone.head} and "
                              f"{bone.tail} coincide); expected distinct joints")
         h = hints[bone.name]
-        if np.linalg.norm(np.cross(_unit(d), _unit(h))) < 1e-3:
-            # A hint along the bone (a vertical spine bone with a forward hint cannot happen,
-            # but a clavicle pointing forward could): any perpendicular is as good.
-            hints[bone.name] = _perpendicular_basis(d)[0]
+        if np.linalg.norm(np.cross(_unit(d), _unit(h))) < 0.1:
+            # A hint (nearly) along the bone fixes no turn about it: a hand pointing sideways in
+            # a T-pose takes the elbow's axis, a metacarpal its finger's, anything else any
+            # perpendicular.
+            if bone.kind == BoneKind.HAND:
+                h = hinges[side_name("forearm", bone.side or "l")]
+            elif bone.kind == BoneKind.METACARPAL and bone.finger is not None:
+                h = hinges[finger_bone_name(bone.finger, "01", bone.side or "l")]
+            if np.linalg.norm(np.cross(_unit(d), _unit(h))) < 0.1:
+                h = _perpendicular_basis(d)[0]
+            hints[bone.name] = h
     return Skeleton.from_joints(topo, body.joints, hints)
 
 

@@ -235,3 +235,17 @@ def test_crude_mesh_triangles_face_out_of_the_body(calibrated, name):
             else:
                 inside = centre + np.array([0.0, 0.0, 1.0])
             assert normal @ (centre - inside) > 0, f"{mesh.name} {tri}"
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_non_hinge_bone_frames_follow_the_conventions(calibrated, name):
+    sk = calibrated[name].profile.body.skeleton
+    for i, bone in enumerate(sk.topology.bones):
+        x = sk.rest_frames[i, :3, 0]
+        kind = bone.kind.value
+        if kind in ("hand", "metacarpal", "upper_arm", "forearm"):
+            assert x[0] < 0, f"{bone.name}: +X is the character's right"
+        elif kind in ("pelvis", "spine", "head", "thigh", "shin", "foot"):
+            assert x[0] > 0, f"{bone.name}: +X is the character's left"
+        elif kind == "clavicle":
+            assert x[1] < 0, f"{bone.name}: +X is forward"

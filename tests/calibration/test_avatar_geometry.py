@@ -561,3 +561,24 @@ def test_rays_that_miss_leave_warnings_and_a_usable_profile():
     # Still a complete profile, which survives its own file format.
     text = dumps_profile(calibration.profile)
     assert dumps_profile(loads_profile(text, expect=AvatarProfile)) == text
+
+
+def test_bone_frames_follow_the_project_conventions(calibrated):
+    """+X of every non-hinge bone: the character's right for hands and metacarpals, its left
+    for the trunk, head and feet, forward for the clavicles; the upper arm and the thigh share
+    their hinge's axis."""
+    calibration, _ = calibrated
+    sk = calibration.profile.body.skeleton
+    for i, bone in enumerate(sk.topology.bones):
+        x = sk.rest_frames[i, :3, 0]
+        kind = bone.kind.value
+        if kind in ("hand", "metacarpal"):
+            assert x[0] < -0.5, bone.name
+        elif kind in ("pelvis", "spine", "head", "foot"):
+            assert x[0] > 0.5, bone.name
+        elif kind == "clavicle":
+            assert x[1] < -0.5, bone.name
+        elif kind == "upper_arm":
+            assert x @ sk.frame(bone.name.replace("upperarm", "forearm"))[:3, 0] > 0.95
+        elif kind == "thigh":
+            assert x @ sk.frame(bone.name.replace("thigh", "shin"))[:3, 0] > 0.95
