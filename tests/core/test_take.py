@@ -1,5 +1,6 @@
 """Take files: exact round trip, truncation at every byte of the last record, corruption."""
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +133,7 @@ def test_writer_never_overwrites_and_flushes(tmp_path: Path) -> None:
 
 
 def test_unknown_channels_are_dropped_not_fatal(tmp_path: Path, caplog) -> None:
+    caplog.set_level(logging.WARNING, logger="selfcontact_retarget.core.take")
     path = tmp_path / "u.take"
     frame = TrackerFrame(0.0, {"foot_l": RigidPose(np.eye(4))}, {}, {"pinky_r": 3.0}, {},
                          frozenset({"menu"}))
