@@ -4,7 +4,8 @@ One new Action per avatar and take (never an existing one): a slot for the armat
 with one keyframe strip whose channel bag holds f-curves for the mapped bones only, written with
 ``keyframe_points.add`` + ``foreach_set`` (DESIGN section 8: the same path works on Blender 4.5
 and 5.x). Each bone is keyed in its own rotation mode; location is keyed on the root-most mapped
-bones only (see ``production/rig_pose.py``). The action is pushed onto a new NLA track as a
+bones and, with ``follow_joints``, on the bones that must move off their parents to land on
+the solved joints (see ``production/rig_pose.py``). The action is pushed onto a new NLA track as a
 strip named after the take; the armature's active action, if it has one, is left alone.
 
 ``bake_frames`` does the Blender part for poses already solved; ``bake_take`` solves and bakes
@@ -22,7 +23,7 @@ from typing import ClassVar
 
 import bpy
 import numpy as np
-from bpy.props import FloatProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
 from ..core.profiles import AvatarProfile, ProfileError, UserProfile, load_user_profile
 from ..core.solver import AvatarFrames
@@ -40,6 +41,10 @@ logger = logging.getLogger(__name__)
 Progress = Callable[[float, str], None]
 
 _LINEAR = 1  # Keyframe.interpolation enum value of 'LINEAR'
+
+LOCATION_EPSILON = 1e-5
+"""Metres: a bone whose basis translation stays below this over the take gets no location
+keys (it stays at its rest offset)."""
 
 
 @dataclass(frozen=True)
@@ -60,19 +65,34 @@ class BakeResult:
     seconds: float
 
 
-def rig_pose_map(armature: bpy.types.Object, profile: AvatarProfile) -> RigPoseMap:
-    """The canonical-to-rig map of ``armature`` (its bones as they are now)."""
+def rig_pose_map(armature: bpy.types.Object, profile: AvatarProfile,
+                 follow_joints: bool = True) -> RigPoseMap:
+    """The canonical-to-rig map of ``armature`` (its bones as they are now); see
+    ``production/rig_pose.py`` for ``follow_joints``."""
     bones = armature.data.bones
     n = len(bones)
     flat = np.empty(n * 16, dtype=np.float32)
     bones.foreach_get("matrix_local", flat)
     rest = flat.reshape(n, 4, 4).transpose(0, 2, 1).astype(np.float64)
     return RigPoseMap.build(profile, [b.name for b in bones],
-                            [b.parent.name if b.parent else None for b in bones], rest)
+                            [b.parent.name if b.parent else None for b in bones], rest,
+                            follow_joints)
 
 
 def scene_fps(scene: bpy.types.Scene) -> float:
     return float(scene.render.fps) / float(scene.render.fps_base)
+
+
+def _root_most(pm: RigPoseMap) -> np.ndarray:
+    """(M,) whether each mapped bone has no mapped ancestor."""
+    mapped = set(pm.mapped.tolist())
+    out = np.zeros(len(pm.mapped), dtype=bool)
+    for k, r in enumerate(pm.mapped):
+        p = pm.parents[r]
+        while p >= 0 and p not in mapped:
+            p = pm.parents[p]
+        out[k] = p < 0
+    return out
 
 
 def _new_fcurve(bag: "bpy.types.ActionChannelbag", path: str, index: int,
@@ -95,12 +115,14 @@ def _new_fcurve(bag: "bpy.types.ActionChannelbag", path: str, index: int,
 def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: AvatarFrames,
                 take_name: str, *, frame_start: float | None = None, fps: float | None = None,
                 reduce_degrees: float = 0.0, reduce_metres: float = 1e-3,
-                progress: Progress | None = None) -> BakeResult:
+                follow_joints: bool = True, progress: Progress | None = None) -> BakeResult:
     """Bake solved poses ``frames`` of ``armature`` (calibrated as ``profile``) into a new
     action pushed as an NLA strip named ``take_name``. Times map to frames at ``fps`` (the
     scene's by default) from ``frame_start`` (the scene's start by default). With
     ``reduce_degrees`` > 0, keys are dropped where linear interpolation stays within that
-    rotation error (and ``reduce_metres`` of location)."""
+    rotation error (and ``reduce_metres`` of location). ``follow_joints`` (see
+    ``production/rig_pose.py``) keys location wherever a bone must move off its parent to land
+    on the solved joint; off, only the root-most mapped bones get location keys."""
     if armature.type != "ARMATURE":
         raise ValueError(f"object {armature.name!r} is a {armature.type.lower()}, expected an "
                          "armature")
@@ -112,9 +134,11 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
     rate = scene_fps(scene) if fps is None else float(fps)
     first = float(scene.frame_start if frame_start is None else frame_start)
     key_frames = first + (frames.times - frames.times[0]) * rate
-    pm = rig_pose_map(armature, profile)
+    pm = rig_pose_map(armature, profile, follow_joints)
     basis = pm.basis_from_local(frames.local_quats, frames.root)[:, pm.mapped]
-    with_location = pm.translated
+    # location curves only where the bone does move (the rest stay at the rest offset)
+    moves = np.max(np.abs(basis[..., :3, 3]), axis=(0, 2)) > LOCATION_EPSILON
+    with_location = pm.translated & (moves | _root_most(pm))
 
     action = bpy.data.actions.new(f"{take_name}.{armature.name}")
     slot = action.slots.new(id_type="OBJECT", name=armature.name)
@@ -179,7 +203,8 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
 def bake_take(take: Take, take_name: str, user: UserProfile,
               avatars: Sequence[tuple[bpy.types.Object, AvatarProfile]], *,
               frame_start: float | None = None, reduce_degrees: float = 0.0,
-              progress: Progress | None = None) -> list[BakeResult]:
+              follow_joints: bool = True, progress: Progress | None = None
+              ) -> list[BakeResult]:
     """Retarget ``take`` onto every (armature, profile) of ``avatars`` and bake each."""
     report = progress or (lambda fraction, text: None)
     results = []
@@ -193,6 +218,7 @@ def bake_take(take: Take, take_name: str, user: UserProfile,
             0.5 * done / max(total, 1), f"{a}: solved {done}/{total} frames"))
         results.append(bake_frames(armature, profile, solved, take_name,
                                    frame_start=frame_start, reduce_degrees=reduce_degrees,
+                                   follow_joints=follow_joints,
                                    progress=lambda f, t: part(0.5 + 0.5 * f, t)))
     return results
 
@@ -235,6 +261,11 @@ class SELFCONTACT_OT_bake_take(bpy.types.Operator):
         name="Key Reduction", default=0.0, min=0.0, max=10.0, unit="NONE",
         description="Drop keys where interpolation stays within this rotation error (degrees); "
         "0 keeps a key on every frame")
+    follow_joints: BoolProperty(
+        name="Follow Joints", default=True,
+        description="Move bones whose canonical joint sits off the rig's bone head (clavicles, "
+        "finger bases) so contacts land where they were solved; off keeps every bone on its "
+        "parent")
     frame_start: IntProperty(name="Start Frame", default=-1,
                              description="Frame of the take's first sample; -1: the scene's "
                              "start frame")
@@ -278,7 +309,8 @@ class SELFCONTACT_OT_bake_take(bpy.types.Operator):
 
             results = bake_take(take, path.stem, user, avatars,
                                 frame_start=None if self.frame_start < 0 else self.frame_start,
-                                reduce_degrees=self.reduce_degrees, progress=progress)
+                                reduce_degrees=self.reduce_degrees,
+                                follow_joints=self.follow_joints, progress=progress)
         except (ValueError, ProfileError, TakeError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

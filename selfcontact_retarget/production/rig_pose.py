@@ -12,12 +12,17 @@ Blender composes a child's pose matrix as ``P_r = P_p R_p^-1 R_r B_r`` (``B_r`` 
 
     B_r = R_r^-1 R_p P_p^-1 P_r.
 
-Only the root-most mapped bones (the pelvis) take the translation of that basis; every other
-mapped bone takes its rotation only and stays at its rest offset under its parent, as a rig's
-bones are meant to. The rotations are exact either way (a child's rotation does not depend on
-where its parent is), but the canonical skeleton's joints need not sit on the rig's heads (a
-clavicle's root on the spine, finger bases moved by the performer's metacarpals), and following
-them would pull bones off their parents and stretch the skin.
+The canonical skeleton's joints need not sit on the rig's bone heads: a canonical clavicle starts
+on the spine where the rig's clavicle bone starts beside it, and a rig without metacarpal bones
+has its finger bases carried by the solver's canonical metacarpals. Two ways to write that:
+
+- ``follow_joints`` (the default): every mapped bone takes its whole basis, translation
+  included, so the rig reproduces the solver's pose exactly and contacts land where they were
+  solved (a clavicle or a finger base may then move off its parent's rest offset);
+- ``follow_joints=False``: only the root-most mapped bones (the pelvis) are translated; the
+  others take their rotations (still exact: a child's rotation does not depend on where its
+  parent is) and stay on their parents, which keeps the rig's shape but moves the hands by
+  however far the shoulders' canonical joints sit from the rig's.
 
 Rig bones that are not mapped (a "Root" bone above the pelvis, twist bones) keep a given basis
 (identity by default) and carry their children as Blender would.
@@ -60,7 +65,8 @@ class RigPoseMap:
     ``rig_bones`` (R,) every bone of the armature, ``parents`` (R,) their parent indices (-1:
     none), ``rig_rest`` (R, 4, 4) their rest matrices in armature space; ``mapped`` (M,) the rig
     bones that are driven, ``canonical`` (M,) the canonical bone driving each and
-    ``translated`` (M,) whether it takes a translation (the root-most mapped bones)."""
+    ``translated`` (M,) whether it takes a translation (all of them with ``follow_joints``, else
+    the root-most mapped bones)."""
 
     profile: AvatarProfile
     rig_bones: tuple[str, ...]
@@ -76,7 +82,8 @@ class RigPoseMap:
 
     @classmethod
     def build(cls, profile: AvatarProfile, rig_bones: Sequence[str],
-              parents: Sequence[str | None], rig_rest: ArrayLike) -> RigPoseMap:
+              parents: Sequence[str | None], rig_rest: ArrayLike,
+              follow_joints: bool = True) -> RigPoseMap:
         """From the armature's bones: names (R,), parent names (R,) (None for a root) and rest
         matrices (R, 4, 4) in armature space. ValueError when the profile maps a bone the
         armature lacks."""
@@ -112,12 +119,12 @@ class RigPoseMap:
         driven_k = np.full(len(names), -1, dtype=np.int64)
         driven_k[mapped] = np.arange(len(mapped))
         depth = _depths(parent_idx)
-        free = np.zeros(len(names), dtype=bool)  # mapped bones with no mapped ancestor
+        free = np.zeros(len(names), dtype=bool)  # mapped bones that take a translation
         for r in mapped:
             p = parent_idx[r]
             while p >= 0 and driven_k[p] < 0:
                 p = parent_idx[p]
-            free[r] = p < 0
+            free[r] = p < 0 or follow_joints
         levels = []
         for d in range(int(depth.max()) + 1 if len(depth) else 0):
             at = np.flatnonzero(depth == d)

@@ -45,15 +45,19 @@ def _frame_of(scene, bake, times, k):
     scene.frame_set(whole, subframe=f - whole)
 
 
-def _assert_plays(profile, armature, want_world, moved=None):
+def _assert_plays(profile, armature, want_world, moved=None, follow_joints=True):
     """The armature's pose reproduces canonical world frames ``want_world`` (B, 4, 4): every
-    mapped bone's rotation, the root-most mapped bone's position, and every other mapped bone
-    at its rest offset under its parent (no location)."""
+    mapped bone's whole frame when following the joints; else every mapped bone's rotation, the
+    root-most mapped bone's position, and the other mapped bones at their rest offsets under
+    their parents (no location)."""
     now = matrix_array(armature.matrix_world)
     got = posed_canonical_frames(profile, now, pose_matrices(armature))
     want = want_world if moved is None else moved @ want_world
     names = profile.body.topology.bone_names
     mapped = [i for i, b in enumerate(names) if b in profile.rig.bone_map]
+    if follow_joints:
+        assert np.abs(got[mapped] - want[mapped]).max() < 1e-4
+        return
     assert np.abs(got[mapped, :3, :3] - want[mapped, :3, :3]).max() < 1e-4
     pelvis = names.index("pelvis")
     assert np.abs(got[pelvis] - want[pelvis]).max() < 1e-4
@@ -67,10 +71,11 @@ def _fcurve_bones(action):
     return {fc.data_path.split('"')[1] for fc in bag.fcurves}, bag
 
 
-def test_keys_reproduce_the_solver_poses_on_mapped_bones_only(solved_woman):
+@pytest.mark.parametrize("follow_joints", [True, False])
+def test_keys_reproduce_the_solver_poses_on_mapped_bones_only(solved_woman, follow_joints):
     _user, take, profile, solved = solved_woman
     armature, _ = calibrated()
-    bake = bake_frames(armature, profile, solved, "clap")
+    bake = bake_frames(armature, profile, solved, "clap", follow_joints=follow_joints)
     action = bpy.data.actions[bake.action]
     keyed, bag = _fcurve_bones(action)
     assert keyed == set(profile.rig.bone_map.values())
@@ -80,7 +85,8 @@ def test_keys_reproduce_the_solver_poses_on_mapped_bones_only(solved_woman):
     for k in (0, 77, 150, len(take) - 1):
         _frame_of(scene, bake, solved.times, k)
         _assert_plays(profile, armature, world_from_local(
-            profile.body.skeleton, solved.local_quats[k], solved.root[k]).frames)
+            profile.body.skeleton, solved.local_quats[k], solved.root[k]).frames,
+            follow_joints=follow_joints)
 
 
 def test_a_scaled_moved_armature_plays_the_poses_where_it_stands(solved_woman):
