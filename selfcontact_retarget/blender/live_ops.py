@@ -209,7 +209,7 @@ class SELFCONTACT_OT_live(bpy.types.Operator):
         if run is None:
             self._end(context)
             return {"CANCELLED"}
-        if event.type == "ESC":
+        if event.type == "ESC" and event.value == "PRESS":
             run.cancel()
             self._end(context)
             self.report({"INFO"}, "Live session cancelled; the starting pose is back")
