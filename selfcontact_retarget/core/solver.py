@@ -125,8 +125,8 @@ class RetargetSolver:
             log.warning("surface elements %s are on only one of the bodies; they are left out "
                         "of the egocentric coordinates", list(self.ego.missing))
         for part in (*user.body.missing, *body.missing):
-            log.warning("'%s' was not calibrated (%s); it is held, not retargeted", part.name,
-                        part.reason)
+            log.warning("'%s' was not calibrated (%s); the solver does without it",
+                        part.name, part.reason)
         self.scale = float(height) / float(user.sacrum_height)
         self.chunk = int(chunk)
         self._avatar = _AvatarRig.build(body, self.ego, user.body.topology)
@@ -198,10 +198,10 @@ class RetargetSolver:
         # how deep the performer's own targets sink into its solid elements (tracking and
         # calibration error): the avatar's may sink as deep, not deeper
         user_res = posed.closest(user_targets)
-        self._source_depth, _ = _penetration(ego, user_res.distances, user_res.parameters,
-                                             user_res.points)
+        source_depth, _ = _penetration(ego, user_res.distances, user_res.parameters,
+                                       user_res.points)
         raw = self._raw_pose(user)
-        avatar, decoded = self._ik(user_pose.frames, raw, encoding)
+        avatar, decoded = self._ik(user_pose.frames, raw, encoding, source_depth)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
@@ -225,9 +225,10 @@ class RetargetSolver:
         rot[:, av.spine] = spine_rot
         return av.forward(rot, root)
 
-    def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding) -> tuple[BodyPose,
-                                                                                   Array]:
-        """The avatar's final pose and the decoded targets (F, P, 3).
+    def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
+            allowed: Array) -> tuple[BodyPose, Array]:
+        """The avatar's final pose and the decoded targets (F, P, 3); ``allowed`` (F, P) how
+        deep each decoded target may sink into the avatar (as deep as the performer's did).
 
         Limbs that touch each other are solved in turn (Gauss-Seidel sweeps): the legs from
         targets decoded on the raw pose; then each arm from its targets decoded again on the
@@ -237,7 +238,6 @@ class RetargetSolver:
         av = self._avatar
         rot = raw.frames[..., :3, :3].copy()
         root = raw.frames[:, 0, :3, 3]
-        allowed = self._source_depth
         decoded = _pushed_out(self.ego, decode(self.ego, encoding, raw), raw, allowed)
         self._solve_limbs(rot, raw, decoded, user_frames, [av.limbs["l"][1], av.limbs["r"][1]],
                           [])
