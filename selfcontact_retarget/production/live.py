@@ -71,6 +71,9 @@ class LiveSession:
         self.clock = clock
         self.keep_result = keep_result
         self._record_path = None if record_take is None else Path(record_take)
+        if self._record_path is not None and source is None:
+            raise ValueError("recording a take needs a source to record from; got frames "
+                             "handed to tick() (source None)")
         if self._record_path is not None and self._record_path.exists():
             raise FileExistsError(f"take file {self._record_path} already exists; takes are "
                                   "never overwritten, choose a new name")

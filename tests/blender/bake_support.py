@@ -18,11 +18,20 @@ MIXAMO = AVATARS / "mpfb_female_average_mixamo.blend"
 RIG = "Human.rig"
 
 
-@lru_cache(maxsize=2)
+@lru_cache(maxsize=1)
+def _session():
+    return simulate("default", seed=0, script="contacts", noise="realistic", calibration=False)
+
+
+def true_avatar():
+    """The performer's own body as an avatar profile (rig preset "simulated")."""
+    return _session().avatar
+
+
+@lru_cache(maxsize=4)
 def performance(start: int = 90, frames: int = 300) -> tuple[UserProfile, Take]:
     """The true performer and ``frames`` frames of the contact script (the clap among them)."""
-    session = simulate("default", seed=0, script="contacts", noise="realistic",
-                       calibration=False)
+    session = _session()
     rec = session.performance
     assert rec is not None
     s = rec.streams
