@@ -5,17 +5,29 @@ through the source protocol, looping its script, so the add-on can be tried with
 ``BODY`` is a performer preset (``default`` when empty); ``script`` is ``contacts``, ``free``,
 ``all`` or ``bvh:PATH``; ``speed`` plays faster or slower. The performance is generated once when
 the source is made (about a second), then played like a take.
+
+``script=calibration`` streams the calibration instead (:class:`CalibrationPerformerSource`): the
+performer does every step of the catalogue in order, moving from one gesture to the next, and
+presses the glove's ``calibrate_r`` button as each gesture begins, looping. A guided capture
+session tells it which step it shows (``cue(step)``), and the performer then does that step
+next, the way a person follows the instruction on the screen.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 
+from ..core.frame import TrackerFrame
 from ..core.take import Take, TakeHeader
 from .replay import ReplaySource
-from .sources import SourceError, SourceSpec
+from .sources import JOIN_TIMEOUT, BaseSource, Clock, SourceError, SourceSpec, SourceState
 
 log = logging.getLogger(__name__)
 
@@ -35,8 +47,9 @@ class SimulatedSource(ReplaySource):
             raise SourceError(f"{spec}: unknown performer body '{body}'; expected one of "
                               f"{sorted(PRESETS)}")
         if script == "calibration":
-            raise SourceError(f"{spec}: script 'calibration' has no performance to stream; use "
-                              "contacts, free, all or bvh:PATH")
+            raise SourceError(f"{spec}: script 'calibration' streams through "
+                              "CalibrationPerformerSource; use contacts, free, all or bvh:PATH "
+                              "here")
         try:
             session = simulate(body, seed=seed, script=script, noise=noise, calibration=False)
         except (ValueError, OSError) as exc:
@@ -58,7 +71,183 @@ class SimulatedSource(ReplaySource):
         self.session = session
 
 
-def source_from_spec(spec: SourceSpec) -> SimulatedSource:
+CUE_BUTTON = "calibrate_r"
+"""The glove button the virtual performer presses as each calibration gesture begins."""
+PRESS_FRAMES = 3
+"""Frames the button stays down."""
+LEAD_FRAMES = 36
+"""Frames of moving into a gesture (from the previous one) before it begins."""
+
+
+@dataclass(frozen=True)
+class GestureSegment:
+    """Where one calibration step plays in the stream: ``lead`` the first frame of the move into
+    it, ``start`` its first frame (the button press), ``end`` one past its last."""
+
+    step: str
+    lead: int
+    start: int
+    end: int
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationScript:
+    """The calibration as one stream: the take (with the button presses) and each step's
+    segment."""
+
+    take: Take
+    segments: Mapping[str, GestureSegment]
+
+
+def calibration_script(session, noise, seed: int = 0, steps=None) -> CalibrationScript:
+    """Every calibration step of ``session``'s performer in a row (standing at ease first),
+    joined by eased moves of :data:`LEAD_FRAMES`, read through its devices with ``noise``
+    (a NoiseSettings); ``steps`` defaults to the whole catalogue."""
+    from ..core.calibration_steps import CALIBRATION_STEPS
+    from ..simulation.motions import RATE, Stage, calibration_clip, neutral_clip, sequence
+    from ..simulation.wearables import read_devices
+
+    performer = session.performer
+    stage = Stage(performer)
+    chosen = CALIBRATION_STEPS if steps is None else tuple(steps)
+    clips = [neutral_clip(stage, 45)]
+    segments: dict[str, GestureSegment] = {}
+    offset = len(clips[0])
+    for k, step in enumerate(chosen):
+        clip = calibration_clip(stage, step, phase=0.7 * k)
+        start = offset + LEAD_FRAMES
+        segments[step.name] = GestureSegment(step.name, offset, start, start + len(clip))
+        offset = start + len(clip)
+        clips.append(clip)
+    joined = sequence(clips, gap_frames=LEAD_FRAMES)
+    assert len(joined) == offset
+    pose = stage.rig.pose(joined.local, joined.root)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x6A1DED]))
+    s = read_devices(performer, session.wearables, pose.frames, joined.local, RATE, noise, rng)
+    f = len(joined)
+    buttons = np.zeros(f, dtype=np.uint64)
+    for seg in segments.values():
+        buttons[seg.start:min(seg.start + PRESS_FRAMES, seg.end)] = 1
+    header = TakeHeader(roles=s.roles, markers=s.marker_names, curls=s.curl_names,
+                        splays=s.splay_names, buttons=(CUE_BUTTON,), rate=RATE,
+                        metadata={"generator": "selfcontact_retarget.simulation",
+                                  "body": performer.name, "seed": seed,
+                                  "script": "calibration"})
+    take = Take(header, np.arange(f) / RATE, s.poses, s.pose_valid, s.markers, s.marker_valid,
+                s.curls if s.curls.size else np.full((f, 0), np.nan),
+                s.splays if s.splays.size else np.full((f, 0), np.nan), buttons)
+    return CalibrationScript(take, MappingProxyType(segments))
+
+
+class CalibrationPerformerSource(BaseSource):
+    """The virtual performer doing the calibration live (see the module docstring). Frames come
+    out when their time comes on ``clock`` (``speed`` times faster than real time), every one of
+    them, times continuous across loops and cues. With ``threaded`` (the default) a thread
+    publishes them; without, ``poll()`` does (a caller that polls regularly, or a test that
+    drives ``clock`` itself). ``session`` holds the performer and the true profile."""
+
+    def __init__(self, spec: str, body: str = "default", seed: int = 0,
+                 noise: str = "realistic", speed: float = 1.0, stale_after: float = 0.5,
+                 steps=None, *, threaded: bool = True, clock: Clock = time.monotonic) -> None:
+        from ..simulation.bodies import PRESETS
+        from ..simulation.session import simulate
+        from ..simulation.wearables import NoiseSettings
+
+        super().__init__(spec, stale_after=stale_after, clock=clock)
+        if body not in PRESETS:
+            raise SourceError(f"{spec}: unknown performer body '{body}'; expected one of "
+                              f"{sorted(PRESETS)}")
+        if not speed > 0:
+            raise SourceError(f"{spec}: speed must be > 0, got {speed}")
+        self.session = simulate(body, seed=seed, script="calibration", noise=noise,
+                                calibration=False)
+        self.script = calibration_script(self.session, NoiseSettings.named(noise), seed, steps)
+        self.speed = float(speed)
+        self.threaded = threaded
+        self._rate = self.script.take.header.rate
+        self._pump_lock = threading.Lock()
+        self._cursor = 0
+        self._emitted = 0
+        self._start_clock = 0.0
+        self._stop_event = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def segments(self) -> Mapping[str, GestureSegment]:
+        return self.script.segments
+
+    @property
+    def cursor(self) -> int:
+        """The stream frame the performer plays next."""
+        return self._cursor
+
+    def cue(self, step: str) -> None:
+        """Do ``step`` next. Moving into it already (its button not yet pressed), the performer
+        carries on; anywhere else, it moves into it now (its press follows the move)."""
+        seg = self.script.segments.get(step)
+        if seg is None:
+            log.info("%s: the virtual performer does not know step '%s'", self.spec, step)
+            return
+        with self._pump_lock:
+            if not seg.lead <= self._cursor <= seg.start:
+                self._cursor = seg.lead
+
+    def step_at(self, index: int) -> str | None:
+        """The step whose gesture (or the move into it) plays at stream frame ``index``."""
+        for seg in self.script.segments.values():
+            if seg.lead <= index < seg.end:
+                return seg.step
+        return None
+
+    def _start(self) -> None:
+        self._start_clock = self.clock()
+        self._emitted = 0
+        self._set_state(SourceState.WAITING, "the virtual performer is getting ready")
+        if self.threaded:
+            self._stop_event.clear()
+            self._thread = threading.Thread(target=self._run, name=f"source {self.spec}",
+                                            daemon=True)
+            self._thread.start()
+
+    def _stop(self) -> None:
+        self._stop_event.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(JOIN_TIMEOUT)
+        self._thread = None
+
+    def _update(self) -> None:
+        if not self.threaded:
+            self._pump()
+
+    def _run(self) -> None:
+        while not self._stop_event.is_set():
+            self._pump()
+            wait = self._due(self._emitted) - self.clock()
+            self._stop_event.wait(min(max(wait, 0.0), 0.05))
+
+    def _due(self, n: int) -> float:
+        return self._start_clock + n / (self._rate * self.speed)
+
+    def _pump(self) -> None:
+        """Publish every frame that is due (a late reader catches up in bursts, never skips:
+        a capture session needs them all)."""
+        now = self.clock()
+        sent = 0
+        while self._due(self._emitted) <= now and sent < 1024:
+            with self._pump_lock:
+                frame = self.script.take.frame(self._cursor)
+                self._cursor = (self._cursor + 1) % len(self.script.take)
+            self._count_received()
+            self._publish(TrackerFrame(self._emitted / self._rate, frame.poses, frame.markers,
+                                       frame.curls, frame.splays, frame.buttons))
+            self._emitted += 1
+            sent += 1
+
+
+def source_from_spec(spec: SourceSpec, *, clock: Clock | None = None,
+                     threaded: bool = True) -> SimulatedSource | CalibrationPerformerSource:
+    """The source ``spec`` names; ``clock`` and ``threaded`` apply to ``script=calibration``
+    (see :class:`CalibrationPerformerSource`)."""
     unknown = set(spec.options) - OPTIONS
     if unknown:
         raise SourceError(f"{spec.text}: unknown option(s) {sorted(unknown)}; sim:// takes "
@@ -72,4 +261,7 @@ def source_from_spec(spec: SourceSpec) -> SimulatedSource:
     speed = spec.number("speed", 1.0, minimum=1e-3)
     loop = spec.flag("loop") if "loop" in spec.options else True
     stale_after = spec.number("stale", 0.5, minimum=0.01)
+    if script == "calibration":
+        return CalibrationPerformerSource(spec.text, body, seed, noise, speed, stale_after,
+                                          threaded=threaded, clock=clock or time.monotonic)
     return SimulatedSource(spec.text, body, seed, script, noise, speed, loop, stale_after)
