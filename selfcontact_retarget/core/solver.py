@@ -223,6 +223,15 @@ class RetargetSolver:
         spine_rot, _ = bent_spine(delta, spine_root, av.rest_world[av.spine],
                                   av.spine_lengths, user.spine_bend)
         rot[:, av.spine] = spine_rot
+        # Clavicles keep their rotation from rest relative to the vertebra they hang from:
+        # the clavicle vertebra sits at different heights of different spines, so a world copy
+        # of the performer's (long, steep) clavicle would lift a short-backed avatar's
+        # shoulders.
+        for user_c, user_parent, avatar_c, avatar_parent in av.clavicles:
+            user_local = (self.rig.rest_relative[user_c, :3, :3].T
+                          @ np.swapaxes(u.frames[:, user_parent, :3, :3], -1, -2)
+                          @ u.frames[:, user_c, :3, :3])
+            rot[:, avatar_c] = rot[:, avatar_parent] @ av.rest_rot[avatar_c] @ user_local
         return av.forward(rot, root)
 
     def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
@@ -326,6 +335,7 @@ class _AvatarRig:
     spine_lengths: Array
     limbs: dict[str, tuple[_Limb, ...]]
     fingers: dict[str, _Fingers] | None
+    clavicles: tuple[tuple[int, int, int, int], ...]
 
     @classmethod
     def build(cls, body: BodyModel, ego: EgocentricMap, user_topology: Topology) -> _AvatarRig:
@@ -390,7 +400,12 @@ class _AvatarRig:
                                  dtype=np.int64),
             user_pelvis=user_topo_index["pelvis"], pelvis=index["pelvis"],
             pelvis_length=float(sk.lengths[index["pelvis"]]), spine=spine,
-            spine_lengths=sk.lengths[spine].copy(), limbs=limbs, fingers=fingers)
+            spine_lengths=sk.lengths[spine].copy(), limbs=limbs, fingers=fingers,
+            clavicles=tuple(
+                (user_topo_index[f"clavicle_{s}"],
+                 user_topology.parent_indices[user_topo_index[f"clavicle_{s}"]],
+                 index[f"clavicle_{s}"], topo.parent_indices[index[f"clavicle_{s}"]])
+                for s in SIDES))
 
     def forward(self, rot: Array, root: Array) -> BodyPose:
         """World frames (F, B, 4, 4) from world rotations (F, B, 3, 3) and the root's head
