@@ -5,7 +5,7 @@ The session knows every step of :data:`~..core.calibration_steps.CALIBRATION_STE
 in that order (the one that avoids flipping the hands over and over) and moves to the next step
 still to do after each capture, but any step can be selected, redone or skipped at any time::
 
-    session = CaptureSession("~/calib/anna", "sim://default?script=calibration")
+    session = CaptureSession("~/calib/anna", "sim://default?script=guided")
     session.start()
     while not session.complete:
         session.tick()            # drains the source; starts, records and stops captures
@@ -338,7 +338,8 @@ class CaptureSession:
             return None
         step = rec.step
         if rec.started_at is not None and not rec.frames:
-            left = max(0.0, rec.started_at - max(self._last_time, -1e300))
+            left = self.settings.countdown if np.isnan(rec.started_at) else \
+                max(0.0, rec.started_at - self._last_time)
             return CaptureProgress(step, Phase.COUNTDOWN, 0, step.min_frames,
                                    0.0, rec.needed_spread, left)
         return CaptureProgress(step, Phase.RECORDING, len(rec.frames), step.min_frames,
@@ -350,7 +351,7 @@ class CaptureSession:
         if self._recording is not None:
             raise RuntimeError(f"a capture of '{self._recording.step.name}' is under way; "
                                "cancel it or let it finish before choosing another step")
-        self._show(name)
+        self._show(name, cue=True)
 
     def redo(self, name: str) -> None:
         """Mark step ``name`` to be captured again and show it; its stored capture stays until
@@ -429,7 +430,9 @@ class CaptureSession:
         changed = False
         if self._pending_trigger:
             self._pending_trigger = False
-            changed |= self._on_trigger(frames[0].time if frames else None)
+            # The countdown runs from the newest frame seen (from the first to come, if none).
+            seen = self._last_time if np.isfinite(self._last_time) else None
+            changed |= self._on_trigger(frames[0].time if frames else seen)
         for frame in frames:
             pressed = frame.buttons & set(self.settings.trigger_buttons)
             if pressed - self._last_buttons and not frame.stale:
@@ -452,8 +455,8 @@ class CaptureSession:
             self.message = "No step to capture: select one to redo"
             return True
         step = self._states[self._current].step
-        start = None if time is None or self.settings.countdown <= 0 else \
-            time + self.settings.countdown
+        start = None if self.settings.countdown <= 0 else \
+            (np.nan if time is None else time + self.settings.countdown)
         needed = step.min_spread_deg + (self.settings.spread_margin_deg
                                         if step.kind == "motion" else 0.0)
         self._recording = _Recording(step, start, needed_spread=needed)
@@ -464,6 +467,8 @@ class CaptureSession:
     def _record(self, frame: TrackerFrame) -> bool:
         rec = self._recording
         assert rec is not None
+        if rec.started_at is not None and np.isnan(rec.started_at):
+            rec.started_at = frame.time + self.settings.countdown
         if rec.started_at is not None and frame.time < rec.started_at:
             return False  # still counting down
         if frame.stale:

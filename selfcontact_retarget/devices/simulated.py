@@ -3,10 +3,10 @@
 It streams the simulated performer's trackers, fingertip markers and glove curls in real time
 through the source protocol, looping its script, so the add-on can be tried without any hardware.
 ``BODY`` is a performer preset (``default`` when empty); ``script`` is ``contacts``, ``free``,
-``all`` or ``bvh:PATH``; ``speed`` plays faster or slower. The performance is generated once when
-the source is made (about a second), then played like a take.
+``all``, ``bvh:PATH`` or ``guided``; ``speed`` plays faster or slower. The performance is
+generated once when the source is made (about a second), then played like a take.
 
-``script=calibration`` streams the calibration instead (:class:`CalibrationPerformerSource`): the
+``script=guided`` streams the calibration instead (:class:`CalibrationPerformerSource`): the
 performer does every step of the catalogue in order, moving from one gesture to the next, and
 presses the glove's ``calibrate_r`` button as each gesture begins, looping. A guided capture
 session tells it which step it shows (``cue(step)``), and the performer then does that step
@@ -47,9 +47,9 @@ class SimulatedSource(ReplaySource):
             raise SourceError(f"{spec}: unknown performer body '{body}'; expected one of "
                               f"{sorted(PRESETS)}")
         if script == "calibration":
-            raise SourceError(f"{spec}: script 'calibration' streams through "
-                              "CalibrationPerformerSource; use contacts, free, all or bvh:PATH "
-                              "here")
+            raise SourceError(f"{spec}: script 'calibration' has no performance to stream; use "
+                              "contacts, free, all or bvh:PATH (or 'guided' for the calibration "
+                              "performed step by step)")
         try:
             session = simulate(body, seed=seed, script=script, noise=noise, calibration=False)
         except (ValueError, OSError) as exc:
@@ -246,7 +246,7 @@ class CalibrationPerformerSource(BaseSource):
 
 def source_from_spec(spec: SourceSpec, *, clock: Clock | None = None,
                      threaded: bool = True) -> SimulatedSource | CalibrationPerformerSource:
-    """The source ``spec`` names; ``clock`` and ``threaded`` apply to ``script=calibration``
+    """The source ``spec`` names; ``clock`` and ``threaded`` apply to ``script=guided``
     (see :class:`CalibrationPerformerSource`)."""
     unknown = set(spec.options) - OPTIONS
     if unknown:
@@ -261,7 +261,7 @@ def source_from_spec(spec: SourceSpec, *, clock: Clock | None = None,
     speed = spec.number("speed", 1.0, minimum=1e-3)
     loop = spec.flag("loop") if "loop" in spec.options else True
     stale_after = spec.number("stale", 0.5, minimum=0.01)
-    if script == "calibration":
+    if script == "guided":
         return CalibrationPerformerSource(spec.text, body, seed, noise, speed, stale_after,
                                           threaded=threaded, clock=clock or time.monotonic)
     return SimulatedSource(spec.text, body, seed, script, noise, speed, loop, stale_after)
