@@ -14,6 +14,7 @@ import bpy
 from bpy.props import (
     BoolProperty,
     CollectionProperty,
+    FloatProperty,
     IntProperty,
     PointerProperty,
     StringProperty,
@@ -73,6 +74,29 @@ class SelfContactObjectSettings(bpy.types.PropertyGroup):
     )
 
 
+class SelfContactCalibrationSettings(bpy.types.PropertyGroup):
+    """The guided calibration of a performer: where its captures go and how they start."""
+
+    session_dir: StringProperty(
+        name="Session Folder",
+        description="Folder of the calibration captures (calibration/<step>.take); an existing "
+        "folder resumes where it stopped; empty: calibration_<performer> beside the .blend",
+        default="",
+        subtype="DIR_PATH",
+    )
+    performer: StringProperty(name="Performer", description="The performer's name",
+                              default="performer")
+    countdown: FloatProperty(
+        name="Countdown",
+        description="Seconds between the trigger and the first recorded frame (time to get "
+        "into position after pressing a button)",
+        default=0.0, min=0.0, max=10.0,
+    )
+    show_todo_only: BoolProperty(name="Only Steps Left",
+                                 description="List only the steps still to do or to redo",
+                                 default=False)
+
+
 class SelfContactSceneSettings(bpy.types.PropertyGroup):
     """Per-scene settings shared by live retargeting, baking and calibration."""
 
@@ -100,11 +124,14 @@ class SelfContactSceneSettings(bpy.types.PropertyGroup):
         description="Bake the poses of a live session into a new action when it stops",
         default=False,
     )
+    calibration: PointerProperty(type=SelfContactCalibrationSettings,
+                                 name="Performer Calibration")
 
 
 PROPERTY_GROUP_CLASSES: tuple[type[bpy.types.PropertyGroup], ...] = (
     SelfContactBoneMapItem,
     SelfContactObjectSettings,
+    SelfContactCalibrationSettings,
     SelfContactSceneSettings,
 )
 
