@@ -121,3 +121,17 @@ def test_a_profile_without_a_standard_mount_is_refused() -> None:
     partial = user.__class__(user.body, user.trackers[1:], user.sacrum_height)
     with pytest.raises(ValueError, match="no tracker mount"):
         RetargetSolver(partial, avatar(1.5))
+
+
+def test_an_avatar_without_fingers(user_and_offsets) -> None:
+    from selfcontact_retarget.core.humanoid import Topology
+    from tests.core.test_solver_fixtures import hinge_body
+
+    user, offsets = user_and_offsets
+    body = hinge_body(Topology(vertebrae=6, clavicle_vertebra=4, fingers=False), 1.5)
+    solver = RetargetSolver(user, avatar_profile(body))
+    names = [t.name for t in solver.ego.targets]
+    assert "hand_end_l" in names and "index_tip_l" not in names
+    out = solver.solve(tracker_arrays(limb_pose(user, RNG, frames=4), offsets))
+    assert out.local_quats.shape == (4, len(body.topology.bones), 4)
+    assert np.all(np.isfinite(out.local_quats))
