@@ -330,8 +330,10 @@ def _x_axes(body: _Body) -> tuple[dict[str, Array], dict[str, Array]]:
                            side_name("knee", s), warnings)
         hinges[side_name("shin", s)] = knee
         # The upper arm shares the elbow's hinge (as on the performer's model), the thigh the
-        # knee's; hands and metacarpals take the character's right and feet its left (the
-        # conventions of core.conventions), whatever the fingers do.
+        # knee's, feet take the character's left. Hands and metacarpals take the fingers' curl
+        # axis (Z x volar) when the rig has fingers, so their frames are anatomical whatever the
+        # rest pose (palms down in a T-pose, inward in an A-pose); without fingers, the
+        # character's right.
         for bone in ("upperarm", "forearm"):
             hints[side_name(bone, s)] = elbow
         hints[side_name("hand", s)] = -body.left
@@ -343,6 +345,8 @@ def _x_axes(body: _Body) -> tuple[dict[str, Array], dict[str, Array]]:
             palm = _palm_normal(body, s)
             body.palm_normals[s] = palm
             wrist = j[side_name("wrist", s)]
+            hints[side_name("hand", s)] = np.cross(_unit(j[side_name("hand_end", s)] - wrist),
+                                                  palm)
             bases = [j[finger_joint_name(f, "base", s)] for f in FINGERS if f != "thumb"]
             hand_size = float(np.linalg.norm(j[finger_joint_name("middle", "base", s)] - wrist))
             palm_centre = (wrist + sum(bases)) / 5.0 + 0.3 * hand_size * palm
@@ -359,7 +363,8 @@ def _x_axes(body: _Body) -> tuple[dict[str, Array], dict[str, Array]]:
                 for seg in ("01", "02", "03"):
                     hints[finger_bone_name(finger, seg, s)] = axis
                     hinges[finger_bone_name(finger, seg, s)] = axis
-                hints[finger_bone_name(finger, "metacarpal", s)] = -body.left
+                meta = finger_bone_name(finger, "metacarpal", s)
+                hints[meta] = np.cross(_unit(chain[0] - wrist), palm)
     if straight_fingers:
         warnings.append(f"{len(straight_fingers)} fingers are straight or bent sideways in the "
                         "rest pose; they flex about the axis across the palm")

@@ -5,7 +5,11 @@
 - Quaternions are (w, x, y, z) wherever the project stores or passes them.
 - Every bone has a frame: origin at its proximal joint, +Z along the bone toward its distal joint,
   +X the flexion axis (oriented so that a positive rotation about +X flexes the joint the
-  anatomical way), +Y = Z x X.
+  anatomical way), +Y = Z x X. The frames are anatomical, so they mean the same on bodies with
+  different rest poses: upper arms share the elbow's hinge (the character's right with the
+  palms forward), thighs the knee's (the character's left); hands and metacarpals take the
+  fingers' curl axis, Z x volar (a positive turn curls toward the palm); trunk, head and feet
+  the character's left; clavicles forward.
 - Times are seconds (float64, monotonic).
 """
 

@@ -271,9 +271,9 @@ def _build(p: PerformerParameters) -> Performer:
 def _x_hint(kind: BoneKind, side: str | None, finger: str | None, joints: Mapping[str, Array],
             head: str, tail: str, palm_normal_r: Array,
             finger_dirs: Mapping[str, Array]) -> Array:
-    """Each bone's +X hint at rest, per the conventions (arms: the character's right, legs and
-    trunk: the character's left, clavicles: forward, fingers: so that +X curls toward the
-    palm)."""
+    """Each bone's +X hint at rest, per the conventions (upper arms and forearms: the character's
+    right, legs and trunk: the character's left, clavicles: forward, hands, metacarpals and
+    fingers: so that +X curls toward the palm)."""
     if kind == BoneKind.CLAVICLE:
         return np.array([0.0, -1.0, 0.0])
     if kind == BoneKind.PHALANX and finger is not None and side is not None:
@@ -286,7 +286,11 @@ def _x_hint(kind: BoneKind, side: str | None, finger: str | None, joints: Mappin
             toward_palm = tf.normalized(toward_palm + tf.normalized(across))
         x = np.cross(z, toward_palm)
         return x  # the same rule on both sides: +X curls toward the palm
-    if kind in (BoneKind.UPPER_ARM, BoneKind.FOREARM, BoneKind.HAND, BoneKind.METACARPAL):
+    if kind in (BoneKind.HAND, BoneKind.METACARPAL) and side is not None:
+        # Anatomical, whatever the rest pose: +X = Z x volar, the fingers' own curl axis.
+        z = tf.normalized(joints[tail] - joints[head])
+        return np.cross(z, palm_normal_r if side == "r" else MIRROR @ palm_normal_r)
+    if kind in (BoneKind.UPPER_ARM, BoneKind.FOREARM):
         return np.array([-1.0, 0.0, 0.0])
     return np.array([1.0, 0.0, 0.0])
 

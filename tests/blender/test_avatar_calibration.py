@@ -20,6 +20,7 @@ from selfcontact_retarget.blender.avatar_ops import calibrate_armature, open_ava
 from selfcontact_retarget.blender.scene_arrays import rest_pose, skinned_meshes  # noqa: E402
 from selfcontact_retarget.core import transforms  # noqa: E402
 from selfcontact_retarget.core.profiles import AvatarProfile  # noqa: E402
+from tests.core.bodies import palm_outward_normal  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -239,11 +240,17 @@ def test_crude_mesh_triangles_face_out_of_the_body(calibrated, name):
 
 @pytest.mark.parametrize("name", FILES)
 def test_non_hinge_bone_frames_follow_the_conventions(calibrated, name):
-    sk = calibrated[name].profile.body.skeleton
+    body = calibrated[name].profile.body
+    sk = body.skeleton
     for i, bone in enumerate(sk.topology.bones):
         x = sk.rest_frames[i, :3, 0]
         kind = bone.kind.value
-        if kind in ("hand", "metacarpal", "upper_arm", "forearm"):
+        if kind in ("hand", "metacarpal"):
+            # Anatomical whatever the rest pose: a positive turn about +X curls toward the palm.
+            volar = palm_outward_normal(body, bone.side)
+            curl = np.cross(x, sk.rest_frames[i, :3, 2])
+            assert curl @ volar > 0.7, f"{bone.name}: +X curls it toward the palm"
+        elif kind in ("upper_arm", "forearm"):
             assert x[0] < 0, f"{bone.name}: +X is the character's right"
         elif kind in ("pelvis", "spine", "head", "thigh", "shin", "foot"):
             assert x[0] > 0, f"{bone.name}: +X is the character's left"

@@ -16,6 +16,7 @@ from selfcontact_retarget.core import transforms
 from selfcontact_retarget.core.body_model import TORSO
 from selfcontact_retarget.core.profiles import AvatarProfile, dumps_profile, loads_profile
 from selfcontact_retarget.core.rig_presets import RigBones, detect_rig
+from tests.core.bodies import palm_outward_normal
 
 # ------------------------------------------------------------------------- analytic shapes
 
@@ -564,16 +565,18 @@ def test_rays_that_miss_leave_warnings_and_a_usable_profile():
 
 
 def test_bone_frames_follow_the_project_conventions(calibrated):
-    """+X of every non-hinge bone: the character's right for hands and metacarpals, its left
-    for the trunk, head and feet, forward for the clavicles; the upper arm and the thigh share
-    their hinge's axis."""
+    """+X of every non-hinge bone: the fingers' curl axis for hands and metacarpals (a positive
+    turn curls toward the palm), the character's left for the trunk, head and feet, forward for
+    the clavicles; the upper arm and the thigh share their hinge's axis."""
     calibration, _ = calibrated
-    sk = calibration.profile.body.skeleton
+    body = calibration.profile.body
+    sk = body.skeleton
     for i, bone in enumerate(sk.topology.bones):
         x = sk.rest_frames[i, :3, 0]
         kind = bone.kind.value
         if kind in ("hand", "metacarpal"):
-            assert x[0] < -0.5, bone.name
+            curl = np.cross(x, sk.rest_frames[i, :3, 2])
+            assert curl @ palm_outward_normal(body, bone.side) > 0.7, bone.name
         elif kind in ("pelvis", "spine", "head", "foot"):
             assert x[0] > 0.5, bone.name
         elif kind == "clavicle":

@@ -109,3 +109,17 @@ def _mesh(name: str, skeleton: Skeleton, joints: dict[str, np.ndarray]) -> Crude
     points = tuple(MeshPoint(p, bone, local[i]) for i, p in enumerate(layout.point_names))
     triangles = oriented_outward(world, layout.triangles, centre)
     return CrudeMesh(name, points, triangles)
+
+
+
+def palm_outward_normal(body: BodyModel, side: str) -> np.ndarray:
+    """Unit volar direction (3,) of hand ``side`` at rest: from the hand bone's axis to the
+    palm mesh's centre point, which lies on the skin of the palm."""
+    skeleton = body.skeleton
+    hand = skeleton.frame(f"hand_{side}")
+    centre = body.mesh(f"palm_{side}").point("centre")
+    bone_frame = skeleton.frame(centre.bone)
+    world = bone_frame[:3, :3] @ centre.position + bone_frame[:3, 3]
+    offset = world - hand[:3, 3]
+    offset -= (offset @ hand[:3, 2]) * hand[:3, 2]
+    return offset / np.linalg.norm(offset)
