@@ -90,53 +90,87 @@ class GestureSegment:
     end: int
 
 
+LAPS = 3
+"""Times the calibration is read through the devices, each with its own noise: a step done
+again comes from another lap, so a redo is a fresh attempt (an occluded marker is not occluded
+again at the same instant)."""
+
+
 @dataclass(frozen=True, eq=False)
 class CalibrationScript:
-    """The calibration as one stream: the take (with the button presses) and each step's
-    segment."""
+    """The calibration as one stream of ``laps`` laps of ``lap_length`` frames (the same
+    gestures, fresh device noise each lap): the take (with the button presses) and each step's
+    segment per lap."""
 
     take: Take
-    segments: Mapping[str, GestureSegment]
+    laps: tuple[Mapping[str, GestureSegment], ...]
+    lap_length: int
+
+    @property
+    def segments(self) -> Mapping[str, GestureSegment]:
+        """The steps' segments in the first lap."""
+        return self.laps[0]
 
 
-def calibration_script(session, noise, seed: int = 0, steps=None) -> CalibrationScript:
+def calibration_script(session, noise, seed: int = 0, steps=None,
+                       laps: int = LAPS) -> CalibrationScript:
     """Every calibration step of ``session``'s performer in a row (standing at ease first),
-    joined by eased moves of :data:`LEAD_FRAMES`, read through its devices with ``noise``
-    (a NoiseSettings); ``steps`` defaults to the whole catalogue."""
+    joined by eased moves of :data:`LEAD_FRAMES`, read ``laps`` times through its devices with
+    ``noise`` (a NoiseSettings); ``steps`` defaults to the whole catalogue."""
     from ..core.calibration_steps import CALIBRATION_STEPS
     from ..simulation.motions import RATE, Stage, calibration_clip, neutral_clip, sequence
     from ..simulation.wearables import read_devices
 
+    if laps < 1:
+        raise ValueError(f"a calibration script needs at least one lap, got {laps}")
     performer = session.performer
     stage = Stage(performer)
     chosen = CALIBRATION_STEPS if steps is None else tuple(steps)
     clips = [neutral_clip(stage, 45)]
-    segments: dict[str, GestureSegment] = {}
+    first: dict[str, GestureSegment] = {}
     offset = len(clips[0])
     for k, step in enumerate(chosen):
         clip = calibration_clip(stage, step, phase=0.7 * k)
         start = offset + LEAD_FRAMES
-        segments[step.name] = GestureSegment(step.name, offset, start, start + len(clip))
+        first[step.name] = GestureSegment(step.name, offset, start, start + len(clip))
         offset = start + len(clip)
         clips.append(clip)
     joined = sequence(clips, gap_frames=LEAD_FRAMES)
-    assert len(joined) == offset
+    n = len(joined)
+    assert n == offset
     pose = stage.rig.pose(joined.local, joined.root)
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x6A1DED]))
-    s = read_devices(performer, session.wearables, pose.frames, joined.local, RATE, noise, rng)
-    f = len(joined)
+    readings = []
+    for lap in range(laps):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0x6A1DED, lap]))
+        readings.append(read_devices(performer, session.wearables, pose.frames, joined.local,
+                                     RATE, noise, rng))
+    s = readings[0]
+    f = n * laps
+    segments = tuple(MappingProxyType({
+        name: GestureSegment(name, seg.lead + lap * n, seg.start + lap * n, seg.end + lap * n)
+        for name, seg in first.items()}) for lap in range(laps))
     buttons = np.zeros(f, dtype=np.uint64)
-    for seg in segments.values():
-        buttons[seg.start:min(seg.start + PRESS_FRAMES, seg.end)] = 1
+    for lap_segments in segments:
+        for seg in lap_segments.values():
+            buttons[seg.start:min(seg.start + PRESS_FRAMES, seg.end)] = 1
+
+    def joined_field(name: str, fill_shape: tuple[int, ...]) -> np.ndarray:
+        values = [getattr(r, name) for r in readings]
+        if values[0].size == 0:
+            return np.full((f, *fill_shape), np.nan)
+        return np.concatenate(values)
+
     header = TakeHeader(roles=s.roles, markers=s.marker_names, curls=s.curl_names,
                         splays=s.splay_names, buttons=(CUE_BUTTON,), rate=RATE,
                         metadata={"generator": "selfcontact_retarget.simulation",
                                   "body": performer.name, "seed": seed,
-                                  "script": "calibration"})
-    take = Take(header, np.arange(f) / RATE, s.poses, s.pose_valid, s.markers, s.marker_valid,
-                s.curls if s.curls.size else np.full((f, 0), np.nan),
-                s.splays if s.splays.size else np.full((f, 0), np.nan), buttons)
-    return CalibrationScript(take, MappingProxyType(segments))
+                                  "script": "guided"})
+    take = Take(header, np.arange(f) / RATE, np.concatenate([r.poses for r in readings]),
+                np.concatenate([r.pose_valid for r in readings]),
+                np.concatenate([r.markers for r in readings]),
+                np.concatenate([r.marker_valid for r in readings]),
+                joined_field("curls", (0,)), joined_field("splays", (0,)), buttons)
+    return CalibrationScript(take, segments, n)
 
 
 class CalibrationPerformerSource(BaseSource):
@@ -183,17 +217,24 @@ class CalibrationPerformerSource(BaseSource):
 
     def cue(self, step: str) -> None:
         """Do ``step`` next. Moving into it already (its button not yet pressed), the performer
-        carries on; anywhere else, it moves into it now (its press follows the move)."""
-        seg = self.script.segments.get(step)
-        if seg is None:
+        carries on; anywhere else, it moves into it now (its press follows the move). Done
+        again right after doing it, it is a fresh attempt (the next lap's)."""
+        if step not in self.script.segments:
             log.info("%s: the virtual performer does not know step '%s'", self.spec, step)
             return
+        script = self.script
         with self._pump_lock:
-            if not seg.lead <= self._cursor <= seg.start:
-                self._cursor = seg.lead
+            lap = self._cursor // script.lap_length
+            seg = script.laps[lap][step]
+            if seg.lead <= self._cursor <= seg.start:
+                return
+            if seg.start < self._cursor <= seg.end + LEAD_FRAMES:
+                lap = (lap + 1) % len(script.laps)
+            self._cursor = script.laps[lap][step].lead
 
     def step_at(self, index: int) -> str | None:
         """The step whose gesture (or the move into it) plays at stream frame ``index``."""
+        index %= self.script.lap_length
         for seg in self.script.segments.values():
             if seg.lead <= index < seg.end:
                 return seg.step

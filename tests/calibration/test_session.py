@@ -187,7 +187,9 @@ def test_skip_resume_and_code_trigger_with_countdown(tmp_path):
     run(session, clock, lambda: source.cursor > source.segments["palms_together"].end)
     assert session.state("palms_together").status is StepStatus.TODO
     session.select("palms_together")  # the performer is asked again, and moves into it
-    seg = source.segments["palms_together"]
+    lap = source.cursor // source.script.lap_length
+    assert lap == 1  # just done: it does it afresh
+    seg = source.script.laps[lap]["palms_together"]
     assert seg.lead <= source.cursor <= seg.lead + 3
     session.tick()
     session.trigger()  # while it moves in: the countdown leaves it time to get there
