@@ -509,7 +509,6 @@ def _fallback_from_rest(rig: UserRig, poses: Array, known: BoolArray) -> Array:
 def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
              org: Array) -> None:
     """Metacarpals rigid in the hand; phalanges from markers, curls or held, by Eq. 3."""
-    topo = rig.topology
     f = len(data)
     for side_index, s in enumerate(SIDES):
         ihand = rig.index(f"hand_{s}")
@@ -560,10 +559,4 @@ def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
             org[:, ids[0]] = bases[:, k]
             org[:, ids[1]] = bases[:, k] + rig.lengths[ids[0]] * phalanx_rot[:, k, 0, :, 2]
             org[:, ids[2]] = org[:, ids[1]] + rig.lengths[ids[1]] * phalanx_rot[:, k, 1, :, 2]
-    del topo
 
-
-def kind_indices(topology: Topology, *kinds: BoneKind) -> NDArray[np.int64]:
-    """Indices of the bones of ``kinds``."""
-    return np.array([i for i, b in enumerate(topology.bones) if b.kind in kinds],
-                    dtype=np.int64)

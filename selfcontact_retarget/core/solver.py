@@ -494,14 +494,6 @@ def _hold_non_finite(quats: Array, root: Array, state: _LiveState, times: Array
     return bad
 
 
-def timed_solve(solver: RetargetSolver, take: Take | TrackerArrays) -> tuple[AvatarFrames,
-                                                                             float]:
-    """``solver.solve(take)`` and its wall time in seconds."""
-    t0 = time.perf_counter()
-    out = solver.solve(take)
-    return out, time.perf_counter() - t0
-
-
 # ------------------------------------------------------------------------------ file job
 
 
