@@ -15,8 +15,9 @@ still to do after each capture, but any step can be selected, redone or skipped 
 A capture starts from :meth:`CaptureSession.trigger` (the panel button, a key) or from a glove or
 controller button in the stream (:attr:`SessionSettings.trigger_buttons`), after an optional
 countdown. A touch or hold records a short window (the step's ``min_frames``) and stops; a motion
-records until it has both enough frames and enough angular spread (reported while it records) and
-stops by itself, or gives up after :attr:`SessionSettings.motion_timeout` seconds and says what it
+records until it has both enough frames (a third more than its step's minimum) and enough angular
+spread (its minimum and a margin), reporting both while it records, and stops by itself, or gives
+up after :attr:`SessionSettings.motion_timeout` seconds and says what it
 lacked. Every capture is written as ``SESSION/calibration/<step>.take`` as soon as it ends (an
 earlier capture of the same step goes to ``calibration/superseded/``, never lost), quickly
 checked, and the profile is computed from the stored files by :func:`..calibration.user.
@@ -102,13 +103,17 @@ class SessionSettings:
     (pressed, not held); ``countdown``: seconds between the trigger and the first recorded frame
     (time for a performer who pressed a button to get into position); ``motion_timeout``:
     seconds a motion may record before it stops without enough spread; ``spread_margin_deg``:
-    degrees a motion turns beyond its step's minimum before it stops (the fit trims outliers,
-    so a motion that only just reaches the minimum can fall short of it after)."""
+    degrees a motion turns beyond its step's minimum before it stops, and
+    ``motion_frames_factor``: how many times its step's ``min_frames`` it records at least (the
+    fits trim outliers in a second pass, so a motion that only just reaches the minimum can
+    fall short of it after, and a swing's centre of rotation comes out centimetres better from
+    a third more frames)."""
 
     trigger_buttons: tuple[str, ...] = DEFAULT_TRIGGER_BUTTONS
     countdown: float = 0.0
     motion_timeout: float = 30.0
     spread_margin_deg: float = 10.0
+    motion_frames_factor: float = 4.0 / 3.0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.countdown) and self.countdown >= 0):
@@ -117,6 +122,15 @@ class SessionSettings:
             raise ValueError(f"motion_timeout must be > 0 seconds, got {self.motion_timeout}")
         if not (np.isfinite(self.spread_margin_deg) and self.spread_margin_deg >= 0):
             raise ValueError(f"spread_margin_deg must be >= 0, got {self.spread_margin_deg}")
+        if not (np.isfinite(self.motion_frames_factor) and self.motion_frames_factor >= 1):
+            raise ValueError(f"motion_frames_factor must be >= 1, got "
+                             f"{self.motion_frames_factor}")
+
+    def target_frames(self, step: CalibrationStep) -> int:
+        """The frames a capture of ``step`` records (a motion: at least this many)."""
+        if step.kind != "motion":
+            return step.min_frames
+        return int(np.ceil(step.min_frames * self.motion_frames_factor - 1e-9))
         object.__setattr__(self, "trigger_buttons", tuple(self.trigger_buttons))
 
 
@@ -340,9 +354,10 @@ class CaptureSession:
         if rec.started_at is not None and not rec.frames:
             left = self.settings.countdown if np.isnan(rec.started_at) else \
                 max(0.0, rec.started_at - self._last_time)
-            return CaptureProgress(step, Phase.COUNTDOWN, 0, step.min_frames,
+            return CaptureProgress(step, Phase.COUNTDOWN, 0, self.settings.target_frames(step),
                                    0.0, rec.needed_spread, left)
-        return CaptureProgress(step, Phase.RECORDING, len(rec.frames), step.min_frames,
+        return CaptureProgress(step, Phase.RECORDING, len(rec.frames),
+                               self.settings.target_frames(step),
                                rec.spread_deg, rec.needed_spread)
 
     def select(self, name: str) -> None:
@@ -476,13 +491,14 @@ class CaptureSession:
         rec.frames.append(frame)
         step = rec.step
         n = len(rec.frames)
+        target = self.settings.target_frames(step)
         if step.kind != "motion":
-            if n >= step.min_frames:
+            if n >= target:
                 self._finish()
             return True
-        if n % SPREAD_EVERY == 0 or n >= step.min_frames:
+        if n % SPREAD_EVERY == 0 or n >= target:
             rec.spread_deg = motion_spread_deg(step, rec.frames)
-        if n >= step.min_frames and rec.spread_deg >= rec.needed_spread:
+        if n >= target and rec.spread_deg >= rec.needed_spread:
             self._finish()
         elif frame.time - rec.frames[0].time >= self.settings.motion_timeout:
             self._finish(f"stopped after {self.settings.motion_timeout:.0f} s")

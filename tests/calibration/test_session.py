@@ -120,12 +120,15 @@ def test_motion_stops_itself_at_enough_frames_and_spread(guided):
     spec = step("elbow_flex_l")
     capture = load_capture(calibration_dir(session.session_dir) / "elbow_flex_l.take")
     frames = list(capture.take.frames())
-    # It stopped at the first frame that had both, not at the end of the performer's motion.
-    assert len(frames) == spec.min_frames
+    target = SessionSettings().target_frames(spec)
+    assert target == 200  # a third more than the step's 150
+    # It stopped at the first frame that had both, not at the end of the performer's motion
+    # (which goes on into the next gesture).
+    assert len(frames) == target
     assert motion_spread_deg(spec, frames) >= spec.min_spread_deg + 10.0
     # Progress was reported while it recorded, frames and spread growing.
     counts = [n for n, _ in seen]
-    assert counts == sorted(counts) and counts[0] < 20 and counts[-1] >= spec.min_frames - 3
+    assert counts == sorted(counts) and counts[0] < 20 and counts[-1] >= target - 3
     spreads = [d for _, d in seen]
     assert spreads[-1] > spreads[0] and spreads[-1] >= spec.min_spread_deg
 
@@ -259,3 +262,54 @@ def test_settings_refuse_nonsense():
         SessionSettings(countdown=-1)
     with pytest.raises(ValueError, match="motion_timeout"):
         SessionSettings(motion_timeout=0)
+
+
+class ListSource:
+    """A source without listeners: ``poll()`` hands over the next frame of a list each call."""
+
+    def __init__(self, frames):
+        self.frames = list(frames)
+        self.index = -1
+        self.spec = "list://"
+
+    def open(self):
+        pass
+
+    def close(self):
+        pass
+
+    def poll(self):
+        if self.index + 1 < len(self.frames):
+            self.index += 1
+        return self.frames[self.index] if self.index >= 0 else None
+
+
+def test_motion_waits_for_its_spread_then_stops(tmp_path):
+    source, _ = performer(steps=HAND_STEPS)
+    take = source.script.take
+    seg = source.segments["elbow_flex_l"]
+    spec = step("elbow_flex_l")
+    # The elbow held still for 250 frames (already more than the frames it needs), then bent.
+    still = take.frame(seg.start)
+    frames = [still] * 250 + [take.frame(i) for i in range(seg.start, seg.end)]
+    frames = [type(f)(k / 90.0, f.poses, f.markers, f.curls, f.splays, f.buttons)
+              for k, f in enumerate(frames)]
+    session = CaptureSession(tmp_path, ListSource(frames), steps=(spec,))
+    session.start()
+    session.trigger()
+    spreads = []
+    while session.state(spec.name).status is StepStatus.TODO:
+        session.tick()
+        if session.progress is not None:
+            spreads.append(session.progress.spread_deg)
+    st = session.state(spec.name)
+    assert st.status is StepStatus.CAPTURED
+    recorded = list(load_capture(st.path).take.frames())
+    needed = spec.min_spread_deg + SessionSettings().spread_margin_deg
+    # Not stopped at enough frames (it had 200 long before it turned), but as soon as it had
+    # turned far enough: within the spread update interval of the first frame that had.
+    assert len(recorded) > 250
+    assert motion_spread_deg(spec, recorded) >= needed
+    assert motion_spread_deg(spec, recorded[:-10]) < needed
+    assert spreads[0] == 0.0 and max(spreads) < needed
+    assert len(recorded) < len(frames)
