@@ -1,5 +1,6 @@
-"""Shared data of the bake, live and batch tests: the virtual performer's true profile, a short
-stretch of its contact script as a take, and a bundled avatar calibrated in the open scene."""
+"""Shared data of the bpy tests: the bundled avatars' paths, the virtual performer's true profile,
+a short stretch of its contact script as a take, and a bundled avatar calibrated in the open
+scene."""
 
 from __future__ import annotations
 

@@ -14,17 +14,16 @@ bpy = pytest.importorskip("bpy")
 from mathutils import Vector  # noqa: E402
 from mathutils.bvhtree import BVHTree  # noqa: E402
 
-import selfcontact_retarget  # noqa: E402
-from selfcontact_retarget.blender import registration  # noqa: E402
 from selfcontact_retarget.blender.avatar_ops import calibrate_armature, open_avatar_file  # noqa: E402
 from selfcontact_retarget.blender.scene_arrays import rest_pose, skinned_meshes  # noqa: E402
 from selfcontact_retarget.core import transforms  # noqa: E402
 from selfcontact_retarget.core.profiles import AvatarProfile  # noqa: E402
 from tests.core.bodies import palm_outward_normal  # noqa: E402
 
+from .bake_support import AVATARS  # noqa: E402
+
 pytestmark = pytest.mark.blender
 
-AVATARS = Path(__file__).resolve().parents[2] / "assets" / "avatars"
 STEMS = {
     "mpfb_child_game_engine": "mpfb",
     "mpfb_female_average_game_engine": "mpfb",
@@ -41,15 +40,6 @@ class Calibrated:
     preset: str
     warnings: tuple
     tree: BVHTree  # the skin in its rest pose, built by Blender from the evaluated object
-
-
-@pytest.fixture(scope="module")
-def registered():
-    was = registration.is_registered()
-    selfcontact_retarget.register()
-    yield
-    if not was:
-        selfcontact_retarget.unregister()
 
 
 @pytest.fixture(scope="module")

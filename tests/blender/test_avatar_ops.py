@@ -3,15 +3,13 @@ export and import, a missing required bone named, the rig mapping stored and edi
 hand-edited point empties, and the overlay geometry following the pose."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
-import selfcontact_retarget  # noqa: E402
-from selfcontact_retarget.blender import overlay, registration  # noqa: E402
+from selfcontact_retarget.blender import overlay  # noqa: E402
 from selfcontact_retarget.blender.avatar_ops import (  # noqa: E402
     POINT_PROPERTY,
     open_avatar_file,
@@ -24,21 +22,9 @@ from selfcontact_retarget.blender.rig_mapping import stored_mapping  # noqa: E40
 from selfcontact_retarget.core import transforms  # noqa: E402
 from selfcontact_retarget.core.profiles import dumps_profile, load_avatar_profile  # noqa: E402
 
-pytestmark = pytest.mark.blender
+from .bake_support import MIXAMO, RIG, WOMAN  # noqa: E402
 
-AVATARS = Path(__file__).resolve().parents[2] / "assets" / "avatars"
-WOMAN = AVATARS / "mpfb_female_average_game_engine.blend"
-MIXAMO = AVATARS / "mpfb_female_average_mixamo.blend"
-RIG = "Human.rig"
-
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    was = registration.is_registered()
-    selfcontact_retarget.register()
-    yield
-    if not was:
-        selfcontact_retarget.unregister()
+pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 
 
 @pytest.fixture

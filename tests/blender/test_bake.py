@@ -7,8 +7,6 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-import selfcontact_retarget  # noqa: E402
-from selfcontact_retarget.blender import registration  # noqa: E402
 from selfcontact_retarget.blender.bake import bake_frames, rig_pose_map  # noqa: E402
 from selfcontact_retarget.blender.overlay import posed_canonical_frames  # noqa: E402
 from selfcontact_retarget.blender.scene_arrays import matrix_array  # noqa: E402
@@ -19,16 +17,7 @@ from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import MIXAMO, bases, calibrated, performance, pose_matrices  # noqa: E402
 
-pytestmark = pytest.mark.blender
-
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    was = registration.is_registered()
-    selfcontact_retarget.register()
-    yield
-    if not was:
-        selfcontact_retarget.unregister()
+pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,6 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-import selfcontact_retarget  # noqa: E402
-from selfcontact_retarget.blender import registration  # noqa: E402
 from selfcontact_retarget.blender.bake import rig_pose_map  # noqa: E402
 from selfcontact_retarget.blender.live_ops import active_run, start_live  # noqa: E402
 from selfcontact_retarget.core.take import read_take  # noqa: E402
@@ -18,16 +16,7 @@ from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import bases, calibrated, performance  # noqa: E402
 
-pytestmark = pytest.mark.blender
-
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    was = registration.is_registered()
-    selfcontact_retarget.register()
-    yield
-    if not was:
-        selfcontact_retarget.unregister()
+pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 
 
 @pytest.fixture(autouse=True)

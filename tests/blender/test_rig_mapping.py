@@ -3,15 +3,13 @@ and 1.0 layouts), the mapping rows kept on the armature (also when incomplete), 
 without fingers, and the Avatar panel drawing every state without error."""
 
 import enum
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
-import selfcontact_retarget  # noqa: E402
-from selfcontact_retarget.blender import avatar_panels, registration  # noqa: E402
+from selfcontact_retarget.blender import avatar_panels  # noqa: E402
 from selfcontact_retarget.blender.avatar_ops import (  # noqa: E402
     open_avatar_file,
     stored_avatar_profile,
@@ -25,20 +23,9 @@ from selfcontact_retarget.blender.rig_mapping import (  # noqa: E402
 )
 from selfcontact_retarget.core.rig_presets import RigBones, detect_rig  # noqa: E402
 
-pytestmark = pytest.mark.blender
+from .bake_support import RIG, WOMAN  # noqa: E402
 
-WOMAN = Path(__file__).resolve().parents[2] / "assets" / "avatars" / \
-    "mpfb_female_average_game_engine.blend"
-RIG = "Human.rig"
-
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    was = registration.is_registered()
-    selfcontact_retarget.register()
-    yield
-    if not was:
-        selfcontact_retarget.unregister()
+pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 
 
 @pytest.fixture
