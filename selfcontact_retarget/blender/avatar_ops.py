@@ -29,7 +29,7 @@ from bpy.props import EnumProperty, StringProperty
 from ..calibration.avatar import AvatarCalibration, calibrate_avatar
 from ..core import transforms
 from ..core.body_model import CrudeMesh, MeshPoint
-from ..core.profiles import AvatarProfile, ProfileError, dumps_profile, loads_profile
+from ..core.profiles import AvatarProfile, dumps_profile, loads_profile, save_profile
 from ..core.rig_presets import RigMapping
 from .properties import object_settings
 from .rig_mapping import (
@@ -390,17 +390,24 @@ def apply_point_empties(armature: bpy.types.Object) -> tuple[int, list[str]]:
 
 
 class _ArmatureOperator:
-    """Shared: the ``armature_name`` property and its lookup with a reported error."""
+    """Shared: ``execute`` looks up the armature named by the ``armature_name`` property and
+    runs ``execute_on`` with it; a ValueError (ProfileError among them) or OSError from either is
+    reported as the error and cancels the operator."""
 
-    def armature(self) -> bpy.types.Object | None:
+    def execute(self, context: bpy.types.Context) -> set[str]:
         try:
-            return find_armature(self.armature_name)  # type: ignore[attr-defined]
-        except ValueError as error:
+            armature = find_armature(self.armature_name)  # type: ignore[attr-defined]
+            return self.execute_on(context, armature)
+        except (ValueError, OSError) as error:
             self.report({"ERROR"}, str(error))  # type: ignore[attr-defined]
-            return None
+            return {"CANCELLED"}
+
+    def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
+        """The operator's work on ``armature``; raise ValueError to report and cancel."""
+        raise NotImplementedError
 
 
-class SELFCONTACT_OT_clear_avatar_profile(bpy.types.Operator):
+class SELFCONTACT_OT_clear_avatar_profile(_ArmatureOperator, bpy.types.Operator):
     """Detach the avatar profile stored on an armature"""
 
     bl_idname = "selfcontact.clear_avatar_profile"
@@ -413,12 +420,7 @@ class SELFCONTACT_OT_clear_avatar_profile(bpy.types.Operator):
         default="",
     )
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        try:
-            armature = find_armature(self.armature_name)
-        except ValueError as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
+    def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
         settings = object_settings(armature)
         had_profile = bool(settings.avatar_profile_json)
         settings.avatar_profile_json = ""
@@ -443,10 +445,7 @@ class SELFCONTACT_OT_detect_rig(_ArmatureOperator, bpy.types.Operator):
     rig: EnumProperty(name="Rig", items=RIG_PRESET_ITEMS, default="auto",
                       description="Bone-name preset of the rig")
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        armature = self.armature()
-        if armature is None:
-            return {"CANCELLED"}
+    def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
         mapping = detect_armature_mapping(armature, self.rig)
         store_mapping(armature, mapping)
         for note in mapping.notes:
@@ -476,17 +475,11 @@ class SELFCONTACT_OT_calibrate_avatar(_ArmatureOperator, bpy.types.Operator):
     rig: EnumProperty(name="Rig", items=RIG_PRESET_ITEMS, default="auto",
                       description="Bone-name preset; Auto uses the stored mapping if any")
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        armature = self.armature()
-        if armature is None:
-            return {"CANCELLED"}
+    def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
         start = time.perf_counter()
         try:
             calibration, mapping = calibrate_armature(armature, self.rig,
                                                       _window_progress(context))
-        except (ValueError, ProfileError) as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
         finally:
             if not bpy.app.background:
                 context.window_manager.progress_end()
@@ -508,15 +501,8 @@ class SELFCONTACT_OT_edit_avatar_points(_ArmatureOperator, bpy.types.Operator):
     armature_name: StringProperty(name="Armature", description="Armature whose points to edit",
                                   default="")
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        armature = self.armature()
-        if armature is None:
-            return {"CANCELLED"}
-        try:
-            empties = create_point_empties(armature)
-        except (ValueError, ProfileError) as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
+    def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
+        empties = create_point_empties(armature)
         self.report({"INFO"}, f"{len(empties)} point empties for {armature.name!r}: move them, "
                     "then Apply Avatar Points")
         return {"FINISHED"}
@@ -532,15 +518,8 @@ class SELFCONTACT_OT_apply_avatar_points(_ArmatureOperator, bpy.types.Operator):
     armature_name: StringProperty(name="Armature", description="Armature whose points to apply",
                                   default="")
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        armature = self.armature()
-        if armature is None:
-            return {"CANCELLED"}
-        try:
-            moved, lost = apply_point_empties(armature)
-        except (ValueError, ProfileError) as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
+    def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
+        moved, lost = apply_point_empties(armature)
         if lost:
             self.report({"WARNING"}, f"{len(lost)} point empties were missing and keep their "
                         f"place: {', '.join(lost)}")
@@ -565,24 +544,14 @@ class SELFCONTACT_OT_export_avatar_profile(_ArmatureOperator, bpy.types.Operator
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        armature = self.armature()
-        if armature is None:
-            return {"CANCELLED"}
+    def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
         if not self.filepath:
-            self.report({"ERROR"}, "filepath is empty; expected the JSON file to write")
-            return {"CANCELLED"}
-        try:
-            profile = stored_avatar_profile(armature)
-            if profile is None:
-                raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it first")
-            path = Path(bpy.path.abspath(self.filepath))
-            tmp = path.with_name(path.name + ".tmp")
-            tmp.write_text(dumps_profile(profile), encoding="utf-8")
-            tmp.replace(path)
-        except (ValueError, ProfileError, OSError) as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
+            raise ValueError("filepath is empty; expected the JSON file to write")
+        profile = stored_avatar_profile(armature)
+        if profile is None:
+            raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it first")
+        path = Path(bpy.path.abspath(self.filepath))
+        save_profile(profile, path)
         self.report({"INFO"}, f"Wrote the avatar profile of {armature.name!r} to {path}")
         return {"FINISHED"}
 
@@ -602,25 +571,17 @@ class SELFCONTACT_OT_import_avatar_profile(_ArmatureOperator, bpy.types.Operator
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        armature = self.armature()
-        if armature is None:
-            return {"CANCELLED"}
-        try:
-            path = Path(bpy.path.abspath(self.filepath))
-            profile = loads_profile(path.read_text(encoding="utf-8"), str(path), AvatarProfile)
-            assert isinstance(profile, AvatarProfile)
-            lacking = sorted(f"{canonical} -> '{rig}'" for canonical, rig
-                             in profile.rig.bone_map.items() if rig not in armature.data.bones)
-            if lacking:
-                raise ValueError(f"{path.name} maps {len(lacking)} bones that "
-                                 f"{armature.name!r} lacks: "
-                                 f"{', '.join(lacking[:5])}"
-                                 f"{' ...' if len(lacking) > 5 else ''}; expected a profile "
-                                 "calibrated on this rig")
-        except (ValueError, ProfileError, OSError) as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
+    def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
+        path = Path(bpy.path.abspath(self.filepath))
+        profile = loads_profile(path.read_text(encoding="utf-8"), str(path), AvatarProfile)
+        assert isinstance(profile, AvatarProfile)
+        lacking = sorted(f"{canonical} -> '{rig}'" for canonical, rig
+                         in profile.rig.bone_map.items() if rig not in armature.data.bones)
+        if lacking:
+            raise ValueError(f"{path.name} maps {len(lacking)} bones that {armature.name!r} "
+                             f"lacks: {', '.join(lacking[:5])}"
+                             f"{' ...' if len(lacking) > 5 else ''}; expected a profile "
+                             "calibrated on this rig")
         rig = dataclasses.replace(profile.rig, armature=armature.name)
         store_avatar_profile(armature, dataclasses.replace(profile, rig=rig))
         self.report({"INFO"}, f"Attached {path.name} to {armature.name!r}")

@@ -10,6 +10,8 @@ a missing registration gives one clear error instead of an ``AttributeError`` fr
 # No `from __future__ import annotations` here: bpy reads the property annotations at
 # registration and needs them evaluated.
 
+from typing import TypeVar
+
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -153,11 +155,22 @@ def unregister_root_properties() -> None:
             delattr(id_type, _ROOT_PROPERTY)
 
 
-def _not_registered(id_type_name: str) -> RuntimeError:
-    return RuntimeError(
-        f"{id_type_name}.{_ROOT_PROPERTY} is missing: expected the selfcontact_retarget "
-        "extension to be registered (enable it, or call selfcontact_retarget.register())"
-    )
+_Group = TypeVar("_Group", bound=bpy.types.PropertyGroup)
+
+
+def _root_settings(owner: object, id_type: type, group: type[_Group]) -> _Group:
+    """The ``group`` settings under ``owner``'s root property; TypeError when ``owner`` is not an
+    ``id_type``, RuntimeError when the extension is not registered."""
+    name = id_type.__name__
+    if not isinstance(owner, id_type):
+        raise TypeError(f"expected a bpy.types.{name}, got {type(owner).__name__}")
+    settings = getattr(owner, _ROOT_PROPERTY, None)
+    if not isinstance(settings, group):
+        raise RuntimeError(
+            f"{name}.{_ROOT_PROPERTY} is missing: expected the selfcontact_retarget "
+            "extension to be registered (enable it, or call selfcontact_retarget.register())"
+        )
+    return settings
 
 
 def object_settings(obj: bpy.types.Object) -> SelfContactObjectSettings:
@@ -166,12 +179,7 @@ def object_settings(obj: bpy.types.Object) -> SelfContactObjectSettings:
     Raises TypeError when ``obj`` is not a Blender object and RuntimeError when the extension is
     not registered.
     """
-    if not isinstance(obj, bpy.types.Object):
-        raise TypeError(f"expected a bpy.types.Object, got {type(obj).__name__}")
-    settings = getattr(obj, _ROOT_PROPERTY, None)
-    if not isinstance(settings, SelfContactObjectSettings):
-        raise _not_registered("Object")
-    return settings
+    return _root_settings(obj, bpy.types.Object, SelfContactObjectSettings)
 
 
 def scene_settings(scene: bpy.types.Scene) -> SelfContactSceneSettings:
@@ -180,12 +188,7 @@ def scene_settings(scene: bpy.types.Scene) -> SelfContactSceneSettings:
     Raises TypeError when ``scene`` is not a Blender scene and RuntimeError when the extension is
     not registered.
     """
-    if not isinstance(scene, bpy.types.Scene):
-        raise TypeError(f"expected a bpy.types.Scene, got {type(scene).__name__}")
-    settings = getattr(scene, _ROOT_PROPERTY, None)
-    if not isinstance(settings, SelfContactSceneSettings):
-        raise _not_registered("Scene")
-    return settings
+    return _root_settings(scene, bpy.types.Scene, SelfContactSceneSettings)
 
 
 def has_avatar_profile(obj: bpy.types.Object) -> bool:
