@@ -17,14 +17,12 @@ beside the session and applied to sources with :meth:`Alignment.apply` (or
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..core import transforms
 from ..core.frame import TrackerFrame
+from .documents import check_document_header, read_json_document, write_json_document
 
 log = logging.getLogger(__name__)
 
@@ -243,12 +242,8 @@ class Alignment:
 
 
 def alignment_from_json(data: Any, source: str = "<alignment>") -> Alignment:
-    if not isinstance(data, dict) or data.get("format") != ALIGNMENT_FORMAT:
-        raise AlignmentError(f"{source}: expected a JSON object with \"format\": "
-                             f"\"{ALIGNMENT_FORMAT}\"")
-    if data.get("version") != ALIGNMENT_VERSION:
-        raise AlignmentError(f"{source}: alignment version {data.get('version')!r} is not "
-                             f"supported (this version reads {ALIGNMENT_VERSION})")
+    data = check_document_header(data, source, ALIGNMENT_FORMAT, ALIGNMENT_VERSION, "alignment",
+                                 AlignmentError)
     systems = data.get("systems")
     if not isinstance(systems, list):
         raise AlignmentError(f"{source}: \"systems\" must be a list")
@@ -273,17 +268,8 @@ def alignment_from_json(data: Any, source: str = "<alignment>") -> Alignment:
 
 def save_alignment(alignment: Alignment, path: str | os.PathLike[str]) -> None:
     """Write ``alignment`` as JSON (atomically)."""
-    target = Path(path)
-    tmp = target.with_name(target.name + ".tmp")
-    tmp.write_text(json.dumps(alignment.to_json(), indent=1), encoding="utf-8")
-    os.replace(tmp, target)
+    write_json_document(alignment.to_json(), path)
 
 
 def load_alignment(path: str | os.PathLike[str]) -> Alignment:
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise AlignmentError(f"cannot read alignment {path}: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise AlignmentError(f"alignment {path} is not valid JSON: {exc}") from None
-    return alignment_from_json(data, str(path))
+    return alignment_from_json(read_json_document(path, "alignment", AlignmentError), str(path))

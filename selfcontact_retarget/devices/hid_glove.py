@@ -23,19 +23,18 @@ default is ``hid.device()`` from the hidapi package.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Protocol
 
 from ..core.frame import TrackerFrame
 from ..core.humanoid import FINGERS
+from .documents import check_document_header, read_json_document
 from .sources import SourceError, SourceSpec, SourceUnavailable, ThreadedSource
 
 log = logging.getLogger(__name__)
@@ -171,12 +170,8 @@ def _value_fields(data: Any, where: str, length: int) -> dict[str, ValueField]:
 
 def report_map_from_json(data: Any, source: str = "<report map>") -> ReportMap:
     """A :class:`ReportMap` from parsed JSON; raises :class:`ReportMapError` naming the field."""
-    if not isinstance(data, dict) or data.get("format") != MAP_FORMAT:
-        raise ReportMapError(f"{source}: expected a JSON object with \"format\": "
-                             f"\"{MAP_FORMAT}\"")
-    if data.get("version") != MAP_VERSION:
-        raise ReportMapError(f"{source}: report map version {data.get('version')!r} is not "
-                             f"supported (this version reads {MAP_VERSION})")
+    data = check_document_header(data, source, MAP_FORMAT, MAP_VERSION, "report map",
+                                 ReportMapError)
     vid = _int_field(data, "vid", source, 0, 0xFFFF)
     pid = _int_field(data, "pid", source, 0, 0xFFFF)
     length = _int_field(data, "report_length", source, 1, 4096) \
@@ -202,13 +197,8 @@ def report_map_from_json(data: Any, source: str = "<report map>") -> ReportMap:
 
 
 def load_report_map(path: str | os.PathLike[str]) -> ReportMap:
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ReportMapError(f"cannot read report map {path}: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ReportMapError(f"report map {path} is not valid JSON: {exc}") from None
-    return report_map_from_json(data, str(path))
+    return report_map_from_json(read_json_document(path, "report map", ReportMapError),
+                                str(path))
 
 
 class HidDevice(Protocol):

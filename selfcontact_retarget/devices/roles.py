@@ -12,17 +12,16 @@ arms down or in a T), which the user confirms and saves.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ..core.frame import TRACKER_ROLES
+from .documents import check_document_header, read_json_document, write_json_document
 
 ROLES_FORMAT = "selfcontact_retarget.roles"
 ROLES_VERSION = 1
@@ -66,12 +65,8 @@ class RoleMap:
 
 
 def role_map_from_json(data: object, source: str = "<role map>") -> RoleMap:
-    if not isinstance(data, dict) or data.get("format") != ROLES_FORMAT:
-        raise RoleMapError(f"{source}: expected a JSON object with \"format\": "
-                           f"\"{ROLES_FORMAT}\"")
-    if data.get("version") != ROLES_VERSION:
-        raise RoleMapError(f"{source}: role map version {data.get('version')!r} is not "
-                           f"supported (this version reads {ROLES_VERSION})")
+    data = check_document_header(data, source, ROLES_FORMAT, ROLES_VERSION, "role map",
+                                 RoleMapError)
     roles = data.get("roles")
     if not isinstance(roles, dict):
         raise RoleMapError(f"{source}: \"roles\" must be an object serial -> role, got "
@@ -83,23 +78,12 @@ def role_map_from_json(data: object, source: str = "<role map>") -> RoleMap:
 
 
 def load_role_map(path: str | os.PathLike[str]) -> RoleMap:
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RoleMapError(f"cannot read role map {path}: {exc}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise RoleMapError(f"role map {path} is not valid JSON: {exc}") from None
-    return role_map_from_json(data, str(path))
+    return role_map_from_json(read_json_document(path, "role map", RoleMapError), str(path))
 
 
 def save_role_map(role_map: RoleMap, path: str | os.PathLike[str]) -> None:
     """Write ``role_map`` to ``path`` (atomically: a crash never leaves half a file)."""
-    target = Path(path)
-    tmp = target.with_name(target.name + ".tmp")
-    tmp.write_text(json.dumps(role_map.to_json(), indent=1, sort_keys=True), encoding="utf-8")
-    os.replace(tmp, target)
+    write_json_document(role_map.to_json(), path, sort_keys=True)
 
 
 def guess_roles(positions: Mapping[str, ArrayLike], hmd: str | None = None) -> RoleMap:

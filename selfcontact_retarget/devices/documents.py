@@ -1,0 +1,48 @@
+"""The small versioned JSON documents of a device setup (role maps, alignments, HID report maps):
+reading one from a file, checking its ``format`` and ``version`` header, writing it atomically.
+
+Each caller passes what the document is called ("role map") and its own error class, so the
+messages name the document and the caller's ``except`` still catches them."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+
+def read_json_document(path: str | os.PathLike[str], what: str,
+                       error: type[ValueError]) -> Any:
+    """The parsed JSON of the file at ``path``; ``error`` naming ``what`` when it cannot be read
+    or is not JSON."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error(f"cannot read {what} {path}: {exc}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{what} {path} is not valid JSON: {exc}") from None
+
+
+def check_document_header(data: Any, source: str, document_format: str, version: int,
+                          what: str, error: type[ValueError]) -> dict[str, Any]:
+    """``data`` itself once it is a JSON object of ``document_format`` at ``version``; else
+    ``error`` saying what was expected (``source`` names where the document came from)."""
+    if not isinstance(data, dict) or data.get("format") != document_format:
+        raise error(f"{source}: expected a JSON object with \"format\": \"{document_format}\"")
+    if data.get("version") != version:
+        raise error(f"{source}: {what} version {data.get('version')!r} is not supported (this "
+                    f"version reads {version})")
+    return data
+
+
+def write_json_document(document: Any, path: str | os.PathLike[str], *,
+                        sort_keys: bool = False) -> None:
+    """Write ``document`` as JSON to ``path`` atomically (a temporary file renamed over it, so
+    a crash never leaves half a file)."""
+    target = Path(path)
+    tmp = target.with_name(target.name + ".tmp")
+    tmp.write_text(json.dumps(document, indent=1, sort_keys=sort_keys), encoding="utf-8")
+    os.replace(tmp, target)
