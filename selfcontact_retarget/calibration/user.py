@@ -95,6 +95,7 @@ from ..core.humanoid import (
     Topology,
     finger_bone_name,
     finger_joint_name,
+    other_side,
     vertebra_joint_name,
 )
 from ..core.profiles import CurlCalibration, TrackerMount, UserProfile
@@ -448,7 +449,7 @@ class _Calibrator:
                     self.lack(f"{f}_{s}", f"step '{name}': the {f} markers were not seen")
         for s in SIDES:
             inverse = transforms.rigid_inverse(capture.world_from_tracker(f"hand_{s}"))
-            other = "r" if s == "l" else "l"
+            other = other_side(s)
             own = {f: transforms.transform_points(inverse[seen[f]], tips[(s, f)][seen[f]])
                    for f in fingers}
             mids = {f: transforms.transform_points(

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 from .body_model import BELLY_CENTRE, JAW, TORSO, palm_layout, sole_layout
-from .humanoid import FINGERS, SIDES
+from .humanoid import FINGERS, SIDES, other_side
 
 STEP_KINDS: tuple[str, ...] = ("touch", "motion", "hold")
 
@@ -96,15 +96,11 @@ class CalibrationStep:
         return mesh, point
 
 
-def _other(side: str) -> str:
-    return "r" if side == "l" else "l"
-
-
 _SIDE_WORD = {"l": "left", "r": "right"}
 
 
 def _hand_steps(side: str) -> Iterator[CalibrationStep]:
-    o, word, other = _other(side), _SIDE_WORD[side], _SIDE_WORD[_other(side)]
+    o, word, other = other_side(side), _SIDE_WORD[side], _SIDE_WORD[other_side(side)]
     toucher = f"index_tip_{o}"
     hand = f"hand_{side}"
     # The back of the hand first (wrist top, every knuckle), then turn it over once.
@@ -127,7 +123,7 @@ def _hand_steps(side: str) -> Iterator[CalibrationStep]:
 
 
 def _foot_steps(side: str) -> Iterator[CalibrationStep]:
-    o, word, other = _other(side), _SIDE_WORD[side], _SIDE_WORD[_other(side)]
+    o, word, other = other_side(side), _SIDE_WORD[side], _SIDE_WORD[other_side(side)]
     toucher = f"index_tip_{o}"
     foot = f"foot_{side}"
     for point in SOLE_POINTS:
@@ -143,7 +139,7 @@ def _foot_steps(side: str) -> Iterator[CalibrationStep]:
 
 
 def _limb_steps(side: str) -> Iterator[CalibrationStep]:
-    o, word, other = _other(side), _SIDE_WORD[side], _SIDE_WORD[_other(side)]
+    o, word, other = other_side(side), _SIDE_WORD[side], _SIDE_WORD[other_side(side)]
     toucher = f"index_tip_{o}"
     yield CalibrationStep(f"elbow_flex_{side}", "motion", side, f"elbow_{side}", None,
                           f"hand_{side}",

@@ -76,6 +76,11 @@ class ShortcutBone:
     tail: str
 
 
+def other_side(side: str) -> str:
+    """The opposite side: "r" for "l" and "l" for "r"."""
+    return "r" if side == "l" else "l"
+
+
 def side_name(base: str, side: str) -> str:
     """``base`` suffixed with its side, e.g. ``side_name("elbow", "l") == "elbow_l"``."""
     return f"{base}_{side}"

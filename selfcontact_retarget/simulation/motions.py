@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from ..core import transforms as tf
 from ..core.calibration_steps import CalibrationStep
-from ..core.humanoid import finger_bone_name
+from ..core.humanoid import finger_bone_name, other_side
 from .bodies import Performer
 from .kinematics import (
     PoseBuilder,
@@ -91,10 +91,6 @@ class Clip:
 def _sx(side: str) -> float:
     """+1 for the left side (world +X), -1 for the right."""
     return 1.0 if side == "l" else -1.0
-
-
-def _other(side: str) -> str:
-    return "r" if side == "l" else "l"
 
 
 def sway(frames: int, amplitude: float = 0.003, phase: float = 0.0) -> Array:
@@ -388,7 +384,7 @@ def _touch_posture(stage: Stage, step: CalibrationStep, target: Target, toucher:
         drift = drift + np.array([-_sx(toucher.side) * 0.08 * stage.scale * lean, 0.0, 0.0])
     stage.stand(b, drift, bend=bend, drop=drop * stage.scale, pelvis_pitch=pitch, twist=twist)
     tside = toucher.side
-    other = _other(tside)
+    other = other_side(tside)
     # The arm that is not touching presents its hand, holds its elbow out, or hangs.
     if name.startswith(("wrist_", "finger_base_", "palm_")):
         stage.present_hand(b, other, name.startswith(("wrist_bottom", "palm_")))
@@ -477,7 +473,7 @@ def _motion_clip(stage: Stage, step: CalibrationStep, frames: int, phase: float)
     name = step.name
     if name.startswith("elbow_flex"):
         stage.stand(b, sway(frames, phase=phase))
-        stage.arms_down(b, (_other(side),))
+        stage.arms_down(b, (other_side(side),))
         # Upper arm and wrist still; the elbow bends from nearly straight to 130 degrees and
         # back, three times.
         cycles = 3.0
@@ -486,7 +482,7 @@ def _motion_clip(stage: Stage, step: CalibrationStep, frames: int, phase: float)
         b.set_fingers(side, CURL_RELAXED)
     elif name.startswith("knee_flex"):
         stage.stand(b, sway(frames, phase=phase), feet=False)
-        _plant(stage, b, _other(side))
+        _plant(stage, b, other_side(side))
         cycles = 3.0
         angle = 0.08 + 1.7 * 0.5 * (1 - np.cos(2 * np.pi * cycles * t / duration))
         b.set_local(f"thigh_{side}", rotation_x(np.full(frames, -0.45)))
@@ -494,7 +490,7 @@ def _motion_clip(stage: Stage, step: CalibrationStep, frames: int, phase: float)
         stage.arms_down(b)
     elif name.startswith("shoulder_swing"):
         stage.stand(b, sway(frames, phase=phase))
-        stage.arms_down(b, (_other(side),))
+        stage.arms_down(b, (other_side(side),))
         # The upper arm sweeps a wide band under the horizontal, in front and to the side.
         elevation = np.radians(45.0 + 35.0 * np.sin(2 * np.pi * 1.7 * t / duration))
         azimuth = np.radians(-35.0 + 85.0 * np.sin(2 * np.pi * 1.0 * t / duration + 0.5))
@@ -502,7 +498,7 @@ def _motion_clip(stage: Stage, step: CalibrationStep, frames: int, phase: float)
         b.set_local(f"forearm_{side}", rotation_x(np.full(frames, 0.3)))
     elif name.startswith("hip_swing"):
         stage.stand(b, sway(frames, phase=phase), feet=False)
-        _plant(stage, b, _other(side))
+        _plant(stage, b, other_side(side))
         elevation = np.radians(28.0 + 14.0 * np.sin(2 * np.pi * 1.7 * t / duration))
         azimuth = np.radians(-20.0 + 70.0 * np.sin(2 * np.pi * 1.0 * t / duration + 0.5))
         _swing(stage, b, f"thigh_{side}", side, elevation, azimuth, leg=True)
