@@ -86,6 +86,43 @@ def _run_calibrate_user(args: argparse.Namespace) -> int:
     return 1 if calibration.failures else 0
 
 
+# ---------------------------------------------------------------------- calibrate-guided
+
+
+def _calibrate_guided_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("session", type=Path, metavar="SESSION_DIR",
+                        help="the folder the captures go to (an existing one resumes)")
+    parser.add_argument("--source", required=True, metavar="SPEC",
+                        help="tracking source: sim://default?script=guided, vmc://..., ...")
+    parser.add_argument("--out", type=Path, required=True, help="the user profile to write")
+    parser.add_argument("--countdown", type=float, default=0.0,
+                        help="seconds between a trigger and the first recorded frame (0)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="computations (and rounds of redoing refused steps) at most (3)")
+    parser.add_argument("--name", default="performer", help="the performer's name")
+
+
+def _run_calibrate_guided(args: argparse.Namespace) -> int:
+    from .calibration.session import CaptureSession, SessionSettings, guide_in_terminal
+    from .devices import SourceError
+
+    if args.rounds < 1:
+        raise CommandError(f"--rounds must be at least 1, got {args.rounds}")
+    try:
+        settings = SessionSettings(countdown=args.countdown)
+        session = CaptureSession(args.session, args.source, settings=settings,
+                                 performer=args.name)
+        result = guide_in_terminal(session, args.out, sys.stdin,
+                                   lambda line: print(line, flush=True), rounds=args.rounds)
+    except (SourceError, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    if result is None:
+        print("quit before a profile was computed; the captures are in "
+              f"{args.session}/calibration")
+        return 1
+    return 1 if result.failures else 0
+
+
 # ------------------------------------------------------------------------- devices-bench
 
 
@@ -305,6 +342,9 @@ COMMANDS: tuple[Command, ...] = (
             _simulate_arguments, _run_simulate),
     Command("calibrate-user", "compute a performer's profile from a session's self-touch "
             "captures", _calibrate_user_arguments, _run_calibrate_user),
+    Command("calibrate-guided", "guide a performer's calibration live from a tracking source "
+            "(Enter or a glove button captures)", _calibrate_guided_arguments,
+            _run_calibrate_guided),
     Command("calibrate-avatar", "calibrate a rigged avatar file into an avatar profile (runs "
             "Blender's bpy in-process)", _calibrate_avatar_arguments, _run_calibrate_avatar),
     Command("devices-bench", "measure the device layer: VMC packets over loopback, loss and "

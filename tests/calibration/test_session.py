@@ -16,6 +16,7 @@ from selfcontact_retarget.calibration.session import (
     SessionSettings,
     StepStatus,
     check_capture,
+    guide_in_terminal,
     motion_spread_deg,
 )
 from selfcontact_retarget.calibration.user import compare_profiles
@@ -313,3 +314,44 @@ def test_motion_waits_for_its_spread_then_stops(tmp_path):
     assert motion_spread_deg(spec, recorded[:-10]) < needed
     assert spreads[0] == 0.0 and max(spreads) < needed
     assert len(recorded) < len(frames)
+
+
+def test_terminal_guide_captures_computes_and_saves(tmp_path):
+    steps = HAND_STEPS[:3]
+    source, clock = performer(steps=steps)
+    session = CaptureSession(tmp_path / "s", source, steps=steps)
+    said: list[str] = []
+
+    def sleep(seconds):
+        clock.t += seconds
+
+    result = guide_in_terminal(session, tmp_path / "me.json", None, said.append,
+                               sleep=sleep)
+    assert result is not None
+    assert not set(result.failures) & {s.name for s in steps}  # the rest were never asked for
+    assert (tmp_path / "me.json").exists() and said[-1] == f"wrote {tmp_path / 'me.json'}"
+    assert any(line.startswith("Press your palms together") for line in said)
+    motion = [line for line in said if line.startswith("  elbow_flex_l:")]
+    assert len(motion) >= 5 and "degrees" in motion[-1]
+    assert "Profile computed: every captured step is ok" in said
+
+
+def test_terminal_guide_quits_without_a_profile(tmp_path):
+    source, clock = performer(steps=HAND_STEPS[:1])
+    session = CaptureSession(tmp_path, source, steps=HAND_STEPS[:1],
+                             settings=SessionSettings(trigger_buttons=()))
+    said: list[str] = []
+    result = guide_in_terminal(session, tmp_path / "p.json", ["x", "g nowhere", "q"],
+                               said.append, sleep=lambda s: setattr(clock, "t", clock.t + s))
+    assert result is None and not (tmp_path / "p.json").exists()
+    assert any(line.startswith("? 'x'") for line in said)
+    assert any("not a step" in line for line in said)
+
+
+def test_calibrate_guided_command_refuses_a_bad_source(tmp_path, capsys):
+    from selfcontact_retarget.cli import main
+
+    code = main(["calibrate-guided", str(tmp_path), "--source", "nonsense://x", "--out",
+                 str(tmp_path / "p.json")])
+    assert code == 1
+    assert not (tmp_path / "p.json").exists()
