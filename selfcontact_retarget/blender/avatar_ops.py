@@ -31,6 +31,7 @@ from ..core import transforms
 from ..core.body_model import CrudeMesh, MeshPoint
 from ..core.profiles import AvatarProfile, dumps_profile, loads_profile, save_profile
 from ..core.rig_presets import RigMapping
+from .progress import window_progress
 from .properties import object_settings
 from .rig_mapping import (
     RIG_PRESET_ITEMS,
@@ -142,20 +143,6 @@ def calibrate_armature(armature: bpy.types.Object, preset: str = "auto",
         progress=progress)
     store_avatar_profile(armature, calibration.profile)
     return calibration, mapping
-
-
-def _window_progress(context: bpy.types.Context) -> Callable[[float, str], None]:
-    """Progress into the window manager's cursor counter (UI) and the log (always)."""
-    wm = context.window_manager if not bpy.app.background else None
-    if wm is not None:
-        wm.progress_begin(0, 100)
-
-    def report(fraction: float, text: str) -> None:
-        logger.info("calibrating: %3.0f%% %s", 100 * fraction, text)
-        if wm is not None:
-            wm.progress_update(int(100 * fraction))
-
-    return report
 
 
 AVATAR_FILE_SUFFIXES = (".blend", ".glb", ".gltf", ".fbx", ".vrm")
@@ -477,12 +464,8 @@ class SELFCONTACT_OT_calibrate_avatar(_ArmatureOperator, bpy.types.Operator):
 
     def execute_on(self, context: bpy.types.Context, armature: bpy.types.Object) -> set[str]:
         start = time.perf_counter()
-        try:
-            calibration, mapping = calibrate_armature(armature, self.rig,
-                                                      _window_progress(context))
-        finally:
-            if not bpy.app.background:
-                context.window_manager.progress_end()
+        with window_progress(context, logger, "calibrating") as progress:
+            calibration, mapping = calibrate_armature(armature, self.rig, progress)
         elapsed = time.perf_counter() - start
         warnings = f", {len(calibration.warnings)} warnings (see the log)" \
             if calibration.warnings else ""

@@ -31,6 +31,7 @@ from ..core.take import Take, TakeError, read_take
 from ..production.keys import CHANNEL_PROPERTY, ROTATION_MODES, reduce_keys, rotation_channels
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
+from .progress import window_progress
 from .properties import scene_settings
 
 __all__ = ["BAKE_OPERATOR_CLASSES", "BakeResult", "SELFCONTACT_OT_bake_take", "bake_frames",
@@ -279,7 +280,6 @@ class SELFCONTACT_OT_bake_take(bpy.types.Operator):
     def execute(self, context: bpy.types.Context) -> set[str]:
         from .avatar_ops import stored_avatar_profile
 
-        wm = context.window_manager if not bpy.app.background else None
         try:
             user_path = self.user_profile_path or scene_settings(context.scene).user_profile_path
             if not user_path:
@@ -299,24 +299,16 @@ class SELFCONTACT_OT_bake_take(bpy.types.Operator):
                     raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it "
                                      "first")
                 avatars.append((armature, profile))
-            if wm is not None:
-                wm.progress_begin(0, 1000)
-
-            def progress(fraction: float, text: str) -> None:
-                logger.debug("baking: %3.0f%% %s", 100 * fraction, text)
-                if wm is not None:
-                    wm.progress_update(int(1000 * fraction))
-
-            results = bake_take(take, path.stem, user, avatars,
-                                frame_start=None if self.frame_start < 0 else self.frame_start,
-                                reduce_degrees=self.reduce_degrees,
-                                follow_joints=self.follow_joints, progress=progress)
+            with window_progress(context, logger, "baking", steps=1000,
+                                 level=logging.DEBUG) as progress:
+                results = bake_take(take, path.stem, user, avatars,
+                                    frame_start=None if self.frame_start < 0
+                                    else self.frame_start,
+                                    reduce_degrees=self.reduce_degrees,
+                                    follow_joints=self.follow_joints, progress=progress)
         except (ValueError, ProfileError, TakeError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        finally:
-            if wm is not None:
-                wm.progress_end()
         names = ", ".join(f"{r.armature} -> {r.action}" for r in results)
         self.report({"INFO"}, f"Baked {path.name} ({len(take)} frames): {names}")
         return {"FINISHED"}
