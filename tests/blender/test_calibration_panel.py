@@ -2,6 +2,7 @@
 redo, skip, compute, save and load the profile), the panel drawing every state, and the
 calibrated user body laid out beside the avatar for the viewport."""
 
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -110,6 +111,15 @@ def test_start_from_the_scene_source_headless(tmp_path):
     assert bpy.ops.selfcontact.calibration_start() == {"FINISHED"}
     run = calibration_ops.active_calibration()
     assert run is not None and run.session.current.name == "palms_together"
+    # The virtual performer streams on its own thread, in real time (four times faster here).
+    deadline = time.monotonic() + 20.0
+    while run.session.source.status.frames < 30 and time.monotonic() < deadline:
+        run.session.tick()
+        time.sleep(0.02)
+    run.session.tick()
+    assert run.session.source.status.ok, run.session.source.status.text
+    labels = [e[1] for e in draw_panel() if e[0] == "label"]
+    assert any("streaming" in text for text in labels)
     with pytest.raises(RuntimeError):
         bpy.ops.selfcontact.calibration_start()  # one at a time, reported as an error
     assert bpy.ops.selfcontact.calibration_stop() == {"FINISHED"}
