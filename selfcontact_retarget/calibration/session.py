@@ -334,10 +334,10 @@ class CaptureSession:
 
     @property
     def complete(self) -> bool:
-        """Whether every required step has a capture and none is waiting to be redone (optional
-        steps may be left to do or skipped)."""
-        return all(st.status in (StepStatus.CAPTURED, StepStatus.OK) or
-                   (st.step.optional and st.status in (StepStatus.TODO, StepStatus.SKIPPED))
+        """Whether nothing is left to capture: every step captured or skipped, none waiting to
+        be redone (optional steps may also be left to do)."""
+        return all(st.status in (StepStatus.CAPTURED, StepStatus.OK, StepStatus.SKIPPED) or
+                   (st.step.optional and st.status is StepStatus.TODO)
                    for st in self._states.values())
 
     @property
@@ -416,8 +416,8 @@ class CaptureSession:
     def _instruction_line(self) -> str:
         step = self.current
         if step is None:
-            return ("Every step is captured: compute the profile" if self.complete else
-                    "No step left to capture: redo or un-skip the steps you need")
+            return ("Every step is captured or skipped: compute the profile" if self.complete
+                    else "No step left to capture: redo the steps you need")
         return step.instruction
 
     # ---------------------------------------------------------------- captures

@@ -205,7 +205,8 @@ def test_skip_resume_and_code_trigger_with_countdown(tmp_path):
     assert session.state("palms_together").status is StepStatus.CAPTURED
     session.skip()
     assert session.state("wrist_top_l").status is StepStatus.SKIPPED
-    assert session.current is None and not session.complete
+    assert session.current is None and session.complete  # nothing left to capture
+    assert "compute the profile" in session.message
     with pytest.raises(KeyError, match="not a step"):
         session.select("no_such_step")
     session.close()
