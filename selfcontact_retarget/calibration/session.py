@@ -82,6 +82,10 @@ relative to it; their relative rotation's spread is what the fits need (the same
 SPREAD_EVERY = 10
 """Frames between two updates of a motion's angular spread while it records."""
 
+QUEUE_FRAMES = 16384
+"""Frames the session holds between two ticks (three minutes at 90 Hz); older ones are dropped
+when nothing ticks it for longer."""
+
 
 class StepStatus(enum.Enum):
     TODO = "to do"
@@ -216,7 +220,7 @@ class CaptureSession:
         self._spec = source if isinstance(source, str) else None
         self._source = None if isinstance(source, str) else source
         self._owns_source = isinstance(source, str)
-        self._queue: collections.deque[TrackerFrame] = collections.deque()
+        self._queue: collections.deque[TrackerFrame] = collections.deque(maxlen=QUEUE_FRAMES)
         self._queue_lock = threading.Lock()
         self._listening = False
         self._last_time = -np.inf
