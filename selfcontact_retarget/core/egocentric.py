@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from .body_model import BodyModel
 from .humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
 from .pose import BodyPose
-from .surface import PosedSurface, SurfaceElements, raw_weights
+from .surface import ClosestPoints, PosedSurface, SurfaceElements, raw_weights
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -438,9 +438,11 @@ def encode(ego: EgocentricMap, pose: BodyPose, targets: Array | None = None) -> 
 
 
 def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Array,
-                 chains: BodyChains) -> Encoding:
-    """:func:`encode` from an already posed surface and joint positions (..., J, 3)."""
-    res = posed.closest(p)
+                 chains: BodyChains, closest: ClosestPoints | None = None) -> Encoding:
+    """:func:`encode` from an already posed surface and joint positions (..., J, 3).
+    ``closest``: ``posed.closest(p)`` when the caller has it already (it is reused, not
+    computed again)."""
+    res = posed.closest(p) if closest is None else closest
     v = p[..., :, None, :] - res.points
     raw = raw_weights(ego.kinds, v, res.normals) * ego.active
     lam_g = raw / np.sum(raw, axis=-1, keepdims=True)

@@ -260,13 +260,19 @@ def yaw_pitch(directions: Array) -> tuple[Array, Array]:
 def yaw_pitch_matrix(yaw: Array, pitch: Array) -> Array:
     """Ry(yaw) @ Rx(pitch) (..., 3, 3)."""
     cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
-    zero = np.zeros_like(yaw)
-    one = np.ones_like(yaw)
-    ry = np.stack([np.stack([cy, zero, sy], -1), np.stack([zero, one, zero], -1),
-                   np.stack([-sy, zero, cy], -1)], -2)
-    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, cp, -sp], -1),
-                   np.stack([zero, sp, cp], -1)], -2)
-    return ry @ rx
+    # the product written out: every entry is a single product (the others are zeros), so
+    # this is exactly the matrix product of the two, without building either
+    out = np.empty((*np.shape(cy), 3, 3))
+    out[..., 0, 0] = cy
+    out[..., 0, 1] = sy * sp
+    out[..., 0, 2] = sy * cp
+    out[..., 1, 0] = 0.0
+    out[..., 1, 1] = cp
+    out[..., 1, 2] = -sp
+    out[..., 2, 0] = -sy
+    out[..., 2, 1] = cy * sp
+    out[..., 2, 2] = cy * cp
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -296,10 +302,16 @@ def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Ar
     r2 = r1 @ chains.rest_local[:, 1] @ _rx(alpha)
     r3 = r2 @ chains.rest_local[:, 2] @ _rx(alpha)
     rots = np.stack([r1, r2, r3], axis=-3)
-    tips = bases + np.einsum("...fk,...fki->...fi", np.broadcast_to(chains.lengths,
-                                                                    (*alpha.shape, 3)),
-                             rots[..., :, 2])
+    tips = bases + _chain_reach(chains.lengths, rots)
     return rots, tips
+
+
+def _chain_reach(lengths: Array, rots: Array) -> Array:
+    """sum_k lengths[f, k] * (Z axis of phalanx k) (..., F, 3), from ``lengths`` (F, 3) and
+    phalanx rotations (..., F, 3, 3, 3), written out (no einsum set-up per call)."""
+    z = rots[..., :, 2]  # (..., F, 3 phalanges, 3)
+    return (lengths[:, 0:1] * z[..., 0, :] + lengths[:, 1:2] * z[..., 1, :]
+            + lengths[:, 2:3] * z[..., 2, :])
 
 
 def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
@@ -326,17 +338,20 @@ def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
                                                           -1, -2)
     world_turn = frame @ turn @ to_local
     rots = world_turn[..., None, :, :] @ rots
-    tips = bases + np.einsum("...fk,...fki->...fi",
-                             np.broadcast_to(chains.lengths, (*d.shape, 3)), rots[..., :, 2])
+    tips = bases + _chain_reach(chains.lengths, rots)
     return rots, tips
 
 
 def _rx(angle: Array) -> Array:
+    """Rotations (..., 3, 3) by ``angle`` (...) about +X."""
     c, s = np.cos(angle), np.sin(angle)
-    zero = np.zeros_like(angle)
-    one = np.ones_like(angle)
-    return np.stack([np.stack([one, zero, zero], -1), np.stack([zero, c, -s], -1),
-                     np.stack([zero, s, c], -1)], -2)
+    out = np.zeros((*np.shape(c), 3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 1, 1] = c
+    out[..., 1, 2] = -s
+    out[..., 2, 1] = s
+    out[..., 2, 2] = c
+    return out
 
 
 # -------------------------------------------------------------------------------- spine
@@ -376,21 +391,27 @@ def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, le
     bend = np.zeros((f, 3))
     h = 1e-6
     lever = 0.3
+    # The residual at the bend and at its three finite-difference neighbours is evaluated in
+    # one call over 4 F stacked frames (a few dozen array operations instead of four times as
+    # many); each stacked block is computed exactly as a call of its own would.
+    delta4 = np.concatenate([pelvis_delta] * 4)
+    root4 = np.concatenate([spine_root] * 4)
+    lengths_ = np.asarray(lengths, dtype=np.float64)
+    lengths4 = np.concatenate([lengths_] * 4) if lengths_.ndim == 2 else lengths_
+    end4 = np.concatenate([end] * 4)
+    line4 = np.concatenate([shoulder_line] * 4)
+    offsets = np.concatenate([np.zeros((1, 3)), h * np.eye(3)])[:, None, :]  # (4, 1, 3)
 
     def residual(b: Array) -> Array:
-        _, joints = bent_spine(pelvis_delta, spine_root, rest_rot, lengths, b)
+        _, joints = bent_spine(delta4, root4, rest_rot, lengths4, b)
         angle = np.linalg.norm(b, axis=-1) * clavicle_vertebra / n
-        line = pelvis_delta @ rotation_about(b, angle) @ rest_line
-        return np.concatenate([end - joints[:, -1], lever * (shoulder_line - line)], axis=-1)
+        line = delta4 @ rotation_about(b, angle) @ rest_line
+        return np.concatenate([end4 - joints[:, -1], lever * (line4 - line)], axis=-1)
 
     for _ in range(iterations):
-        base = residual(bend)
-        columns = []
-        for axis in range(3):
-            moved = bend.copy()
-            moved[:, axis] += h
-            columns.append((base - residual(moved)) / h)
-        jac = np.stack(columns, axis=-1)  # (F, 6, 3): d(model)/d(bend)
+        res = residual((bend[None] + offsets).reshape(4 * f, 3)).reshape(4, f, -1)
+        base = res[0]
+        jac = np.stack([(base - res[k]) / h for k in (1, 2, 3)], axis=-1)  # (F, 6, 3)
         jtj = np.swapaxes(jac, -1, -2) @ jac + 1e-9 * np.eye(3)
         step = np.linalg.solve(jtj, np.einsum("fji,fj->fi", jac, base)[..., None])[..., 0]
         bend += np.clip(step, -0.5, 0.5)  # a bend beyond a half turn is no spine

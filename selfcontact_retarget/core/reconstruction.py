@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -210,6 +211,20 @@ def _report(state: HoldState, names: Sequence[str], good: BoolArray, what: str,
 
 
 @dataclass(frozen=True, eq=False)
+class StackedFingers:
+    """The ten fingers of both hands on one axis (left hand first, thumb to pinky, as the
+    glove channels and fingertip markers are ordered): ``hands`` (10,) each finger's hand
+    bone, ``metacarpals`` (10,), ``phalanges`` (10, 3) bone indices, ``channels`` (10,) curl
+    and marker columns, and the chains of both hands concatenated."""
+
+    hands: NDArray[np.int64]
+    metacarpals: NDArray[np.int64]
+    phalanges: NDArray[np.int64]
+    channels: NDArray[np.int64]
+    chains: FingerChains
+
+
+@dataclass(frozen=True, eq=False)
 class UserRig:
     """Everything reconstruction precomputes from a UserProfile (index arrays and offsets)."""
 
@@ -281,6 +296,26 @@ class UserRig:
 
     def index(self, bone: str) -> int:
         return self.topology.bone_index[bone]
+
+    @cached_property
+    def stacked_fingers(self) -> StackedFingers:
+        """Both hands' fingers on one axis (left then right), for :func:`_fingers`."""
+        def idx(names: list[str]) -> NDArray[np.int64]:
+            return np.array([self.index(n) for n in names], dtype=np.int64)
+
+        per_side = [self.finger_chains[s] for s in SIDES]
+        chains = FingerChains(*(np.concatenate([getattr(c, name) for c in per_side])
+                                for name in ("rest_local", "lengths", "measure", "yaw_sign",
+                                             "limits")))
+        return StackedFingers(
+            hands=idx([f"hand_{s}" for s in SIDES for _ in FINGERS]),
+            metacarpals=idx([finger_bone_name(x, "metacarpal", s) for s in SIDES
+                             for x in FINGERS]),
+            phalanges=np.array([[self.index(finger_bone_name(x, seg, s))
+                                 for seg in ("01", "02", "03")]
+                                for s in SIDES for x in FINGERS], dtype=np.int64),
+            channels=np.arange(len(SIDES) * len(FINGERS)),
+            chains=chains)
 
     def role(self, role: str) -> int:
         return TRACKER_ROLES.index(role)
@@ -508,55 +543,56 @@ def _fallback_from_rest(rig: UserRig, poses: Array, known: BoolArray) -> Array:
 
 def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
              org: Array) -> None:
-    """Metacarpals rigid in the hand; phalanges from markers, curls or held, by Eq. 3."""
+    """Metacarpals rigid in the hand; phalanges from markers, curls or held, by Eq. 3.
+
+    Both hands at once: their ten fingers (left then right, the order of the glove channels
+    and markers) are stacked on one axis, each finger carrying its own hand's frame, and every
+    finger is solved on its own, so this is the same work as one hand after the other."""
     f = len(data)
-    for side_index, s in enumerate(SIDES):
-        ihand = rig.index(f"hand_{s}")
-        hand_rot, wrist = rot[:, ihand], org[:, ihand]
-        meta = np.array([rig.index(finger_bone_name(x, "metacarpal", s)) for x in FINGERS])
-        meta_rot = hand_rot[:, None] @ rig.rest_relative[meta, :3, :3]
-        meta_org = wrist[:, None] + np.einsum("fij,kj->fki", hand_rot,
-                                              rig.rest_relative[meta][:, :3, 3])
-        rot[:, meta], org[:, meta] = meta_rot, meta_org
-        bases = meta_org + rig.lengths[meta][None, :, None] * meta_rot[..., 2]
-        chains = rig.finger_chains[s]
-        # extended tips, then curls where the glove gives them, then markers where seen
-        cols = np.arange(5) + 5 * side_index
-        readings = data.curls[:, cols]
-        curl_ok = np.isfinite(readings) & rig.has_curl[cols]
-        held_curls, curl_known = _forward_fill(readings, curl_ok, state.curls[cols],
-                                               np.isfinite(state.curls[cols]))
-        span = np.where(rig.curl_span[cols] != 0, rig.curl_span[cols], 1.0)
-        t = np.clip((held_curls - rig.curl_open[cols]) / span, 0.0, 1.0)
-        flex = np.where(curl_known, t * rig.curl_fist[cols], 0.0)
-        flex = np.minimum(np.nan_to_num(flex), FINGER_FLEXION_CAP)
-        _, curl_tips = finger_tips_from_flexion(chains, meta_rot, bases, flex, flex)
-        if curl_ok.any():
-            idx = np.maximum.accumulate(np.where(curl_ok, np.arange(f)[:, None], -1), axis=0)
-            for k, c in enumerate(cols):
-                if idx[-1, k] >= 0:
-                    state.curls[c] = readings[idx[-1, k], k]
-        hand_frame = tf.rigid_from_rotation_translation(hand_rot, wrist)
-        inv = tf.rigid_inverse(hand_frame)
-        mcols = np.arange(5) + 5 * side_index
-        world = data.markers[:, mcols]
-        seen = data.marker_valid[:, mcols] & np.all(np.isfinite(world), axis=-1)
-        local = tf.transform_points(inv[:, None], np.where(seen[..., None], world, 0.0))
-        held, marker_known = _forward_fill(local, seen, state.markers_local[mcols],
-                                           state.has_marker[mcols])
-        if seen.any():
-            idx = np.maximum.accumulate(np.where(seen, np.arange(f)[:, None], -1), axis=0)
-            for k, m in enumerate(mcols):
-                if idx[-1, k] >= 0:
-                    state.markers_local[m] = local[idx[-1, k], k]
-                    state.has_marker[m] = True
-        marker_tips = tf.transform_points(hand_frame[:, None], held)
-        tips = np.where(marker_known[..., None], marker_tips, curl_tips)
-        phalanx_rot, _ = solve_fingers(chains, meta_rot, bases, tips)
-        for k, finger in enumerate(FINGERS):
-            ids = [rig.index(finger_bone_name(finger, seg, s)) for seg in ("01", "02", "03")]
-            rot[:, ids] = phalanx_rot[:, k]
-            org[:, ids[0]] = bases[:, k]
-            org[:, ids[1]] = bases[:, k] + rig.lengths[ids[0]] * phalanx_rot[:, k, 0, :, 2]
-            org[:, ids[2]] = org[:, ids[1]] + rig.lengths[ids[1]] * phalanx_rot[:, k, 1, :, 2]
+    fingers = rig.stacked_fingers
+    hand_rot, wrist = rot[:, fingers.hands], org[:, fingers.hands]  # (F, 10, 3, 3), (F, 10, 3)
+    meta = fingers.metacarpals
+    meta_rot = hand_rot @ rig.rest_relative[meta, :3, :3]
+    meta_org = wrist + np.einsum("fkij,kj->fki", hand_rot, rig.rest_relative[meta][:, :3, 3])
+    rot[:, meta], org[:, meta] = meta_rot, meta_org
+    bases = meta_org + rig.lengths[meta][None, :, None] * meta_rot[..., 2]
+    chains = fingers.chains
+    # extended tips, then curls where the glove gives them, then markers where seen
+    cols = fingers.channels
+    readings = data.curls[:, cols]
+    curl_ok = np.isfinite(readings) & rig.has_curl[cols]
+    held_curls, curl_known = _forward_fill(readings, curl_ok, state.curls[cols],
+                                           np.isfinite(state.curls[cols]))
+    span = np.where(rig.curl_span[cols] != 0, rig.curl_span[cols], 1.0)
+    t = np.clip((held_curls - rig.curl_open[cols]) / span, 0.0, 1.0)
+    flex = np.where(curl_known, t * rig.curl_fist[cols], 0.0)
+    flex = np.minimum(np.nan_to_num(flex), FINGER_FLEXION_CAP)
+    _, curl_tips = finger_tips_from_flexion(chains, meta_rot, bases, flex, flex)
+    if curl_ok.any():
+        idx = np.maximum.accumulate(np.where(curl_ok, np.arange(f)[:, None], -1), axis=0)
+        for k, c in enumerate(cols):
+            if idx[-1, k] >= 0:
+                state.curls[c] = readings[idx[-1, k], k]
+    hand_frame = tf.rigid_from_rotation_translation(hand_rot, wrist)
+    inv = tf.rigid_inverse(hand_frame)
+    world = data.markers[:, cols]
+    seen = data.marker_valid[:, cols] & np.all(np.isfinite(world), axis=-1)
+    local = tf.transform_points(inv, np.where(seen[..., None], world, 0.0))
+    held, marker_known = _forward_fill(local, seen, state.markers_local[cols],
+                                       state.has_marker[cols])
+    if seen.any():
+        idx = np.maximum.accumulate(np.where(seen, np.arange(f)[:, None], -1), axis=0)
+        for k, m in enumerate(cols):
+            if idx[-1, k] >= 0:
+                state.markers_local[m] = local[idx[-1, k], k]
+                state.has_marker[m] = True
+    marker_tips = tf.transform_points(hand_frame, held)
+    tips = np.where(marker_known[..., None], marker_tips, curl_tips)
+    phalanx_rot, _ = solve_fingers(chains, meta_rot, bases, tips)
+    ids = fingers.phalanges  # (10, 3)
+    rot[:, ids.reshape(-1)] = phalanx_rot.reshape(f, -1, 3, 3)
+    org[:, ids[:, 0]] = bases
+    org[:, ids[:, 1]] = bases + rig.lengths[ids[:, 0]][:, None] * phalanx_rot[:, :, 0, :, 2]
+    org[:, ids[:, 2]] = (org[:, ids[:, 1]]
+                         + rig.lengths[ids[:, 1]][:, None] * phalanx_rot[:, :, 1, :, 2])
 

@@ -194,10 +194,12 @@ class RetargetSolver:
         user_targets = ego.source_targets.positions(user_pose)
         user_joints = user_pose.joint_positions()
         posed = ego.source_elements.at_pose(user_pose)
-        encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains)
+        # one closest-point query serves the encoding and the performer's own penetration
+        user_res = posed.closest(user_targets)
+        encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains,
+                                user_res)
         # how deep the performer's own targets sink into its solid elements (tracking and
         # calibration error): the avatar's may sink as deep, not deeper
-        user_res = posed.closest(user_targets)
         source_depth, _ = _penetration(ego, user_res.distances, user_res.parameters,
                                        user_res.points)
         raw = self._raw_pose(user)
@@ -248,17 +250,22 @@ class RetargetSolver:
         rot = raw.frames[..., :3, :3].copy()
         root = raw.frames[:, 0, :3, 3]
         decoded = _pushed_out(self.ego, decode(self.ego, encoding, raw), raw, allowed)
-        self._solve_limbs(rot, raw, decoded, user_frames, [av.limbs["l"][1], av.limbs["r"][1]],
-                          [])
+        # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
+        # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
+        # call, exactly as they would one after the other.
+        self._solve_limbs(rot, raw, decoded, user_frames,
+                          [av.limbs["l"][1], av.limbs["r"][1], av.limbs[SIDES[0]][0]],
+                          [SIDES[0]])
         pose = raw
         for sweep in range(self.sweeps):
             for s in SIDES:
-                if sweep > 0 or s == "r":
-                    pose = av.forward(rot, root)
-                    idx, sub = self._arm_targets[s]
-                    decoded[:, idx] = _pushed_out(
-                        sub, decode(sub, encoding_of_targets(encoding, idx), pose), pose,
-                        allowed[:, idx])
+                if sweep == 0 and s == SIDES[0]:
+                    continue
+                pose = av.forward(rot, root)
+                idx, sub = self._arm_targets[s]
+                decoded[:, idx] = _pushed_out(
+                    sub, decode(sub, encoding_of_targets(encoding, idx), pose), pose,
+                    allowed[:, idx])
                 self._solve_limbs(rot, pose, decoded, user_frames, [av.limbs[s][0]], [s])
         return av.forward(rot, root), decoded
 
@@ -267,21 +274,25 @@ class RetargetSolver:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place."""
         av = self._avatar
-        for limb in limbs:
-            world = decoded[:, limb.frame_targets]
-            frame_rot, frame_org = rigid_fit(np.broadcast_to(limb.frame_local, world.shape),
-                                             world)
-            root = pose.frames[:, limb.upper, :3, 3]
-            reference = user_frames[:, limb.user_upper, :3, 0]
-            sol = solve_two_bone(root, rot[:, limb.upper], av.lengths[limb.upper],
-                                 av.lengths[limb.lower], frame_org,
-                                 decoded[:, limb.pole_target], reference)
-            rot[:, limb.upper], rot[:, limb.lower] = sol.upper, sol.lower
-            previous = rot[:, limb.effector].copy()
-            rot[:, limb.effector] = frame_rot
+        # every limb at once, stacked on a limb axis L (the limbs share no bone)
+        upper = np.array([limb.upper for limb in limbs], dtype=np.int64)
+        lower = np.array([limb.lower for limb in limbs], dtype=np.int64)
+        effector = np.array([limb.effector for limb in limbs], dtype=np.int64)
+        world = decoded[:, np.stack([limb.frame_targets for limb in limbs])]  # (F, L, 3, 3)
+        local = np.stack([limb.frame_local for limb in limbs])  # (L, 3, 3)
+        frame_rot, frame_org = rigid_fit(np.broadcast_to(local, world.shape), world)
+        root = pose.frames[:, upper][..., :3, 3]
+        reference = user_frames[:, [limb.user_upper for limb in limbs]][..., :3, 0]
+        sol = solve_two_bone(root, rot[:, upper], av.lengths[upper], av.lengths[lower],
+                             frame_org, decoded[:, [limb.pole_target for limb in limbs]],
+                             reference)
+        rot[:, upper], rot[:, lower] = sol.upper, sol.lower
+        previous = rot[:, effector].copy()
+        rot[:, effector] = frame_rot
+        for k, limb in enumerate(limbs):
             if limb.children.size:
                 # metacarpals keep their orientation relative to the hand
-                turn = frame_rot @ np.swapaxes(previous, -1, -2)
+                turn = frame_rot[:, k] @ np.swapaxes(previous[:, k], -1, -2)
                 rot[:, limb.children] = turn[:, None] @ rot[:, limb.children]
         if av.fingers is None:
             return
@@ -414,8 +425,11 @@ class _AvatarRig:
         org = np.empty((f, self.bone_count, 3))
         org[:, 0] = root
         for idx, parent in _depth_levels(self.topology):
-            org[:, idx] = org[:, parent] + np.einsum("fbij,bj->fbi", rot[:, parent],
-                                                     self.rest_offsets[idx])
+            r = rot[:, parent]
+            off = self.rest_offsets[idx]
+            # R @ offset written out by columns (an einsum's set-up dwarfs these small sums)
+            org[:, idx] = org[:, parent] + (r[..., 0] * off[:, 0:1] + r[..., 1] * off[:, 1:2]
+                                            + r[..., 2] * off[:, 2:3])
         frames = tf.rigid_from_rotation_translation(rot, org)
         return BodyPose(self.topology, frames, np.broadcast_to(self.lengths,
                                                                (f, self.bone_count)))

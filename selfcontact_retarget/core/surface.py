@@ -177,11 +177,9 @@ class SurfaceElements:
         cap_axis = rot[..., cb, :, :][..., 2]
         cap_length = lengths[..., cb]
         sb = self.sphere_bones
-        sphere_center = (np.einsum("...ij,...j->...i", rot[..., sb, :, :], self.sphere_centers)
-                         + origin[..., sb, :])
+        sphere_center = _rotate(rot[..., sb, :, :], self.sphere_centers) + origin[..., sb, :]
         tb = self.triangle_bones
-        tri = (np.einsum("...tvij,tvj->...tvi", rot[..., tb, :, :], self.triangle_local)
-               + origin[..., tb, :])
+        tri = _rotate(rot[..., tb, :, :], self.triangle_local) + origin[..., tb, :]
         return PosedSurface(self, rot, cap_head, cap_axis, cap_length, sphere_center, tri)
 
 
@@ -238,9 +236,19 @@ class PosedSurface:
             _closest_floor(p),
         ]
         lead = np.broadcast_shapes(*(part[1].shape[:-1] for part in parts))
-        out = [np.concatenate([np.broadcast_to(part[k], lead + part[k].shape[-1 - (k != 1):])
-                               for part in parts], axis=len(lead))
-               for k in range(4)]
+        # each kind written into its slice of preallocated arrays (no broadcast copies and
+        # concatenations)
+        e = sum(part[1].shape[-1] for part in parts)
+        out = [np.empty((*lead, e, 3)), np.empty((*lead, e)), np.empty((*lead, e, 4)),
+               np.empty((*lead, e, 3))]
+        start = 0
+        for part in parts:
+            stop = start + part[1].shape[-1]
+            out[0][..., start:stop, :] = part[0]
+            out[1][..., start:stop] = part[1]
+            out[2][..., start:stop, :] = part[2]
+            out[3][..., start:stop, :] = part[3]
+            start = stop
         return ClosestPoints(out[0], out[1], out[2], out[3])
 
     def points_from_parameters(self, parameters: ArrayLike) -> Array:
@@ -258,16 +266,17 @@ class PosedSurface:
         tt = cap[..., 0]
         radius = el.capsule_radii[:, 0] + tt * (el.capsule_radii[:, 1] - el.capsule_radii[:, 0])
         rot_c = self.rotations[..., el.capsule_bones, :, :]
-        radial = np.einsum("...cij,...cj->...ci", rot_c[..., None, :, :, :], cap[..., 1:])
+        radial = _rotate(rot_c[..., None, :, :, :], cap[..., 1:])
         axis_point = (self.capsule_heads[..., None, :, :]
                       + (tt * self.capsule_lengths[..., None, :])[..., None]
                       * self.capsule_axes[..., None, :, :])
         cap_points = axis_point + radius[..., None] * radial
         rot_s = self.rotations[..., el.sphere_bones, :, :]
-        sph_dir = np.einsum("...sij,...sj->...si", rot_s[..., None, :, :, :], sph[..., :3])
+        sph_dir = _rotate(rot_s[..., None, :, :, :], sph[..., :3])
         sph_points = self.sphere_centers[..., None, :, :] + el.sphere_radii[:, None] * sph_dir
-        tri_points = np.einsum("...tv,...tvi->...ti", tri[..., :3],
-                               self.triangles[..., None, :, :, :])
+        corners = self.triangles[..., None, :, :, :]
+        tri_points = (tri[..., 0:1] * corners[..., 0, :] + tri[..., 1:2] * corners[..., 1, :]
+                      + tri[..., 2:3] * corners[..., 2, :])
         floor_points = np.concatenate([flo[..., :2], np.full((*flo.shape[:-1], 1),
                                                              FLOOR_HEIGHT)], axis=-1)
         parts = [cap_points, sph_points, tri_points, floor_points]
@@ -285,15 +294,15 @@ def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii
     (..., C, 3, 3). Returns points, distances, parameters, axes over (..., P, C)."""
     d = p[..., :, None, :] - heads[..., None, :, :]  # (..., P, C, 3)
     lengths_ = lengths[..., None, :]
-    along = np.sum(d * axes[..., None, :, :], axis=-1)
+    along = _dot3(d, axes[..., None, :, :])
     t = np.clip(along / lengths_, 0.0, 1.0)
     axis_point = heads[..., None, :, :] + (t * lengths_)[..., None] * axes[..., None, :, :]
     radial = p[..., :, None, :] - axis_point
-    dist_axis = np.linalg.norm(radial, axis=-1)
+    dist_axis = np.sqrt(_dot3(radial, radial))
     radius = radii[:, 0] + t * (radii[:, 1] - radii[:, 0])
     unit = _unit_or_perpendicular(radial, dist_axis, axes[..., None, :, :], rotations)
     points = axis_point + radius[..., None] * unit
-    local = np.einsum("...cji,...cj->...ci", rotations[..., None, :, :, :], unit)
+    local = _rotate_back(rotations[..., None, :, :, :], unit)
     params = np.concatenate([t[..., None], local], axis=-1)
     normals = np.broadcast_to(axes[..., None, :, :], points.shape)
     return points, dist_axis - radius, params, normals
@@ -303,13 +312,13 @@ def _closest_spheres(p: Array, centers: Array, radii: Array,
                      rotations: Array) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); centers (..., S, 3); radii (S,); rotations (..., S, 3, 3)."""
     d = p[..., :, None, :] - centers[..., None, :, :]
-    dist = np.linalg.norm(d, axis=-1)
+    dist = np.sqrt(_dot3(d, d))
     # A point at the very centre has no direction: take the bone's +Z (any direction would do).
     fallback = rotations[..., None, :, :, 2]
     unit = np.where((dist > 1e-12)[..., None], d / np.maximum(dist, 1e-300)[..., None],
                     fallback)
     points = centers[..., None, :, :] + radii[:, None] * unit
-    local = np.einsum("...sji,...sj->...si", rotations[..., None, :, :, :], unit)
+    local = _rotate_back(rotations[..., None, :, :, :], unit)
     params = np.concatenate([local, np.zeros((*local.shape[:-1], 1))], axis=-1)
     return points, dist - radii, params, unit
 
@@ -318,6 +327,23 @@ def _dot3(a: Array, b: Array) -> Array:
     """Dot products over the last axis (size 3), component by component: much faster than a
     reduction over a 3-long axis."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def _rotate(rotations: Array, vectors: Array) -> Array:
+    """``rotations @ vectors`` (..., 3) for rotations (..., 3, 3) and vectors (..., 3)
+    (broadcasting), column by column: an einsum's set-up and its broadcast strides cost more
+    than these few products."""
+    return (rotations[..., :, 0] * vectors[..., 0:1] + rotations[..., :, 1] * vectors[..., 1:2]
+            + rotations[..., :, 2] * vectors[..., 2:3])
+
+
+def _rotate_back(rotations: Array, vectors: Array) -> Array:
+    """``rotations^T @ vectors`` (..., 3): each component the dot product with one column."""
+    shape = np.broadcast_shapes(rotations.shape[:-1], vectors.shape)
+    out = np.empty(shape)
+    for i in range(3):
+        out[..., i] = _dot3(rotations[..., :, i], vectors)
+    return out
 
 
 def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Array, Array, Array]:
@@ -412,7 +438,7 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     k = np.asarray(kinds)
     v = np.asarray(offsets, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
-    length = np.linalg.norm(v, axis=-1)
+    length = np.sqrt(_dot3(v, v))
     clamped = np.maximum(length, epsilon)
     inv_sq = 1.0 / (clamped * clamped)
     vn = v[..., 0] * n[..., 0] + v[..., 1] * n[..., 1] + v[..., 2] * n[..., 2]
