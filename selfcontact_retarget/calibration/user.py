@@ -60,12 +60,11 @@ from ..core.body_model import (
     BodyModel,
     Capsule,
     CrudeMesh,
-    MeshPoint,
     MissingPart,
     Skeleton,
     Sphere,
     belly_centre_from_corners,
-    oriented_outward,
+    crude_mesh_from_world,
 )
 from ..core.calibration_steps import (
     CALIBRATION_STEPS,
@@ -206,13 +205,6 @@ def _unit(v: Array) -> Array:
     if n < 1e-12:
         raise ValueError("cannot take the direction of a zero-length vector")
     return v / n
-
-
-def _closest_on_segment(points: Array, a: Array, b: Array) -> Array:
-    """Distances (N,) from ``points`` (N, 3) to the segment a-b."""
-    ab = b - a
-    t = np.clip(((points - a) @ ab) / max(float(ab @ ab), 1e-18), 0.0, 1.0)
-    return np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
 
 
 def _similarity(source: Array, target: Array) -> tuple[float, Array, Array]:
@@ -1125,19 +1117,6 @@ def _capsules(cal: _Calibrator, topology: Topology) -> list[Capsule]:
     return out
 
 
-def _mesh(name: str, bone_of: Mapping[str, str], world: Mapping[str, Array],
-          skeleton: Skeleton, inside: Array) -> CrudeMesh:
-    layout = MESH_LAYOUTS[name]
-    points = np.array([world[p] for p in layout.point_names])
-    mesh_points = []
-    for p, position in zip(layout.point_names, points, strict=True):
-        frame = skeleton.frame(bone_of[p])
-        local = transforms.transform_points(transforms.rigid_inverse(frame), position)
-        mesh_points.append(MeshPoint(p, bone_of[p], local))
-    triangles = oriented_outward(points, layout.triangles, inside)
-    return CrudeMesh(name, tuple(mesh_points), triangles)
-
-
 def _meshes(cal: _Calibrator, skeleton: Skeleton) -> tuple[list[CrudeMesh], list[Sphere]]:
     meshes: list[CrudeMesh] = []
     spheres: list[Sphere] = []
@@ -1157,16 +1136,16 @@ def _meshes(cal: _Calibrator, skeleton: Skeleton) -> tuple[list[CrudeMesh], list
         if hand is not None and pts is not None and all(p in pts for p in layout.point_names):
             volar = standing[f"hand_{s}"][:3, :3] @ hand.volar
             inside = np.mean(list(pts.values()), axis=0) - 0.02 * volar
-            meshes.append(_mesh(layout.name, dict.fromkeys(layout.point_names, f"hand_{s}"),
-                                pts, skeleton, inside))
+            meshes.append(crude_mesh_from_world(skeleton, layout.name, pts, (f"hand_{s}",),
+                                                inside))
         else:
             cal.lack(layout.name, "palm points not all measured")
         layout = MESH_LAYOUTS[f"sole_{s}"]
         pts = world_points(cal.sole_points[s], f"foot_{s}")
         if pts is not None and all(p in pts for p in layout.point_names):
             inside = np.mean(list(pts.values()), axis=0) + 0.03 * UP
-            meshes.append(_mesh(layout.name, dict.fromkeys(layout.point_names, f"foot_{s}"),
-                                pts, skeleton, inside))
+            meshes.append(crude_mesh_from_world(skeleton, layout.name, pts, (f"foot_{s}",),
+                                                inside))
         else:
             cal.lack(layout.name, "sole points not all measured")
     head_pose = standing.get("hmd")
@@ -1176,8 +1155,7 @@ def _meshes(cal: _Calibrator, skeleton: Skeleton) -> tuple[list[CrudeMesh], list
         inside = (transforms.transform_points(head_pose, cal.skull[0])
                   if cal.skull is not None and head_pose is not None
                   else np.mean(list(jaw.values()), axis=0) + 0.05 * np.cross(UP, [1.0, 0, 0]))
-        meshes.append(_mesh("jaw", dict.fromkeys(layout.point_names, "head"), jaw, skeleton,
-                            inside))
+        meshes.append(crude_mesh_from_world(skeleton, "jaw", jaw, ("head",), inside))
     else:
         cal.lack("jaw", "jaw points not all measured")
     if cal.skull is not None and head_pose is not None:
@@ -1199,13 +1177,7 @@ def _meshes(cal: _Calibrator, skeleton: Skeleton) -> tuple[list[CrudeMesh], list
                     torso[p] = v
                     # Interpolated, as when the optional step is not taken: not missing.
                     cal.missing.pop(f"torso.{p}", None)
-        spine = [topo.bone(b) for b in topo.spine_bone_names]
         joints = skeleton.joint_positions()
-        bone_of = {}
-        for p, v in torso.items():
-            d = [float(_closest_on_segment(v[None], joints[b.head], joints[b.tail])[0])
-                 for b in spine]
-            bone_of[p] = spine[int(np.argmin(d))].name
         inside = np.array([[*joints["spine_root"][:2], v[2]] for v in
                            (np.mean([torso[p] for p in t], axis=0)
                             for t in np.array(layout.point_names)[np.array(layout.triangles)])])
@@ -1213,7 +1185,8 @@ def _meshes(cal: _Calibrator, skeleton: Skeleton) -> tuple[list[CrudeMesh], list
         # the torso's middle so back triangles still face backward.
         mid_y = np.mean([v[1] for v in torso.values()])
         inside[:, 1] = mid_y
-        meshes.append(_mesh("torso", bone_of, torso, skeleton, inside))
+        meshes.append(crude_mesh_from_world(skeleton, "torso", torso, topo.spine_bone_names,
+                                            inside))
     else:
         cal.lack("torso", "torso points not all measured (or no standing pose)")
     return meshes, spheres

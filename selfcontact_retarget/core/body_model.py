@@ -16,7 +16,7 @@ The flex axis of a hinge bone is the +X column of its rest frame (see ``conventi
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, TypeVar
 
@@ -274,6 +274,19 @@ class Skeleton:
         """Rest frame (4, 4) of ``bone``."""
         return self.rest_frames[self.topology.bone_index[bone]]
 
+    def closest_bone(self, point: ArrayLike, candidates: Sequence[str]) -> str:
+        """The bone of ``candidates`` whose rest segment (head to tail) passes nearest ``point``
+        (3,); the first of equally near ones."""
+        if len(candidates) == 1:
+            return candidates[0]
+        index = [self.topology.bone_index[b] for b in candidates]
+        heads = self.rest_frames[index, :3, 3]
+        axes = self.rest_frames[index, :3, 2]
+        offsets = np.asarray(point, dtype=np.float64) - heads
+        t = np.clip(np.sum(offsets * axes, axis=-1), 0.0, self.lengths[index])
+        distances = np.linalg.norm(offsets - t[:, None] * axes, axis=-1)
+        return candidates[int(np.argmin(distances))]
+
     def joint_positions(self) -> dict[str, Array]:
         """Rest world position (3,) of every joint."""
         frames, lengths = self.rest_frames, self.lengths
@@ -287,6 +300,23 @@ class Skeleton:
         """World rest flex axis (3,) of every hinge bone: its frame's +X."""
         return {b.name: self.rest_frames[i, :3, 0].copy()
                 for i, b in enumerate(self.topology.bones) if b.flexes}
+
+
+def crude_mesh_from_world(skeleton: Skeleton, name: str, world: Mapping[str, ArrayLike],
+                          bones: Sequence[str], inside: ArrayLike) -> CrudeMesh:
+    """The crude mesh ``name`` (its layout in :data:`MESH_LAYOUTS`) from the rest world positions
+    (3,) of its points: each point kept in the rest frame of its closest bone among ``bones``
+    (:meth:`Skeleton.closest_bone`), the triangles wound outward from ``inside`` (3,) or (T, 3)
+    (:func:`oriented_outward`)."""
+    layout = MESH_LAYOUTS[name]
+    positions = np.array([world[p] for p in layout.point_names], dtype=np.float64)
+    points = []
+    for p, position in zip(layout.point_names, positions, strict=True):
+        bone = skeleton.closest_bone(position, bones)
+        local = transforms.transform_points(transforms.rigid_inverse(skeleton.frame(bone)),
+                                            position)
+        points.append(MeshPoint(p, bone, local))
+    return CrudeMesh(name, tuple(points), oriented_outward(positions, layout.triangles, inside))
 
 
 # ------------------------------------------------------------------------------- the model

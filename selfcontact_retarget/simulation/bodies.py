@@ -32,15 +32,13 @@ from ..core import transforms as tf
 from ..core.body_model import (
     BELLY_CENTRE,
     BELLY_CORNERS,
-    MESH_LAYOUTS,
     BodyModel,
     Capsule,
     CrudeMesh,
-    MeshPoint,
     Skeleton,
     Sphere,
     belly_centre_from_corners,
-    oriented_outward,
+    crude_mesh_from_world,
 )
 from ..core.humanoid import (
     FINGERS,
@@ -300,30 +298,6 @@ def _in_frame(skeleton: Skeleton, bone: str, world: Array) -> Array:
     return frame[:3, :3].T @ (np.asarray(world) - frame[:3, 3])
 
 
-def _closest_bone(skeleton: Skeleton, candidates: tuple[str, ...], point: Array) -> str:
-    joints_distance = []
-    for name in candidates:
-        i = skeleton.topology.bone_index[name]
-        head = skeleton.rest_frames[i, :3, 3]
-        axis = skeleton.rest_frames[i, :3, 2]
-        t = np.clip(np.dot(point - head, axis), 0.0, skeleton.lengths[i])
-        joints_distance.append(np.linalg.norm(point - head - t * axis))
-    return candidates[int(np.argmin(joints_distance))]
-
-
-def _mesh_from_world(skeleton: Skeleton, name: str, world: Mapping[str, Array],
-                     bones: tuple[str, ...], inside: Array) -> CrudeMesh:
-    layout = MESH_LAYOUTS[name]
-    points = []
-    for point_name in layout.point_names:
-        position = world[point_name]
-        bone = bones[0] if len(bones) == 1 else _closest_bone(skeleton, bones, position)
-        points.append(MeshPoint(point_name, bone, _in_frame(skeleton, bone, position)))
-    positions = np.array([world[n] for n in layout.point_names])
-    triangles = oriented_outward(positions, layout.triangles, inside)
-    return CrudeMesh(name, tuple(points), triangles)
-
-
 def _meshes(skeleton: Skeleton, joints: Mapping[str, Array], p: PerformerParameters, s: float,
             hs: float, hand: float, palm_depth: float, hand_rot: Array) -> tuple[CrudeMesh, ...]:
     topology = skeleton.topology
@@ -358,7 +332,7 @@ def _meshes(skeleton: Skeleton, joints: Mapping[str, Array], p: PerformerParamet
     for name, point in zip(BELLY_CENTRE, centre, strict=True):
         torso[name] = point + bulge
     spine_mid = np.array([0.0, spine_y, 0.5 * (z_belly_low + z_sternum)])
-    meshes = [_mesh_from_world(skeleton, "torso", torso, trunk_bones, spine_mid)]
+    meshes = [crude_mesh_from_world(skeleton, "torso", torso, trunk_bones, spine_mid)]
 
     sb = joints["skull_base"]
     jaw = {"ear_r": sb + np.array([-0.074, -0.005, 0.035]) * hs,
@@ -367,8 +341,8 @@ def _meshes(skeleton: Skeleton, joints: Mapping[str, Array], p: PerformerParamet
            "jaw_l": sb + np.array([0.055, -0.065, -0.030]) * hs,
            "chin": sb + np.array([0.0, -0.105, -0.055]) * hs,
            "upper_lip": sb + np.array([0.0, -0.115, 0.005]) * hs}
-    meshes.append(_mesh_from_world(skeleton, "jaw", jaw, ("head",),
-                                   sb + np.array([0.0, -0.04, 0.02]) * hs))
+    meshes.append(crude_mesh_from_world(skeleton, "jaw", jaw, ("head",),
+                                        sb + np.array([0.0, -0.04, 0.02]) * hs))
 
     for side in SIDES:
         mirror = np.eye(3) if side == "r" else MIRROR
@@ -378,8 +352,8 @@ def _meshes(skeleton: Skeleton, joints: Mapping[str, Array], p: PerformerParamet
             local = np.array([x * hand, -palm_depth, z * hand])
             palm[name] = mirror @ (joints["wrist_r"] + hand_rot @ local)
         inside = wrist + mirror @ hand_rot @ np.array([0.0, 0.02, 0.05 * hand])
-        meshes.append(_mesh_from_world(skeleton, f"palm_{side}", palm, (f"hand_{side}",),
-                                       inside))
+        meshes.append(crude_mesh_from_world(skeleton, f"palm_{side}", palm,
+                                            (f"hand_{side}",), inside))
         ankle, toe = joints[f"ankle_{side}"], joints[f"toe_{side}"]
         inner = 1.0 if side == "r" else -1.0  # the inner edge is toward x = 0
         half_heel, half_ball = 0.028 * s * girth ** 0.3, 0.042 * s * girth ** 0.3
@@ -390,8 +364,8 @@ def _meshes(skeleton: Skeleton, joints: Mapping[str, Array], p: PerformerParamet
             "ball_outer": np.array([toe[0] - inner * half_ball, toe[1], 0.0]),
             "toe": np.array([toe[0] + inner * 0.01 * s, toe[1] - 0.06 * s, 0.0]),
         }
-        meshes.append(_mesh_from_world(skeleton, f"sole_{side}", sole, (f"foot_{side}",),
-                                       ankle))
+        meshes.append(crude_mesh_from_world(skeleton, f"sole_{side}", sole,
+                                            (f"foot_{side}",), ankle))
     return tuple(meshes)
 
 

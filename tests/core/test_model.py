@@ -12,6 +12,7 @@ from selfcontact_retarget.core.body_model import (
     BodyModel,
     Capsule,
     belly_centre_from_corners,
+    crude_mesh_from_world,
 )
 from selfcontact_retarget.core.humanoid import FINGERS, SIDES, BoneKind, Topology
 from selfcontact_retarget.core.pose import local_from_world, rest_pose, world_from_local
@@ -137,3 +138,33 @@ def test_mesh_layouts_and_belly_interpolation() -> None:
     np.testing.assert_allclose(centre, [[-1 / 3, 0, 1 / 3], [1 / 3, 0, 1 / 3],
                                         [-1 / 3, 0, -1 / 3], [1 / 3, 0, -1 / 3]])
     assert TORSO.index(BELLY_CENTRE[0]) > TORSO.index(BELLY_CORNERS[-1])
+
+
+def test_points_go_to_their_closest_bone_in_its_rest_frame() -> None:
+    t = Topology()
+    joints = standing_joints(t)
+    skeleton = standing_body(t).skeleton
+    spine = t.spine_bone_names
+    for k, bone in enumerate(spine):
+        head, tail = skeleton.joint_positions()[t.bone(bone).head], \
+            skeleton.joint_positions()[t.bone(bone).tail]
+        beside = 0.5 * (head + tail) + np.array([0.0, -0.12, 0.0])  # in front of its middle
+        assert skeleton.closest_bone(beside, spine) == bone, k
+    # Beyond the top of the spine, the last bone is the nearest (segments, not lines).
+    above = joints["skull_base"] + np.array([0.0, 0.0, 0.5])
+    assert skeleton.closest_bone(above, spine) == spine[-1]
+    assert skeleton.closest_bone(above, ("thigh_l",)) == "thigh_l"
+    layout = MESH_LAYOUTS["jaw"]
+    world = {p: joints["skull_base"] + RNG.normal(scale=0.05, size=3) for p in layout.point_names}
+    centre = joints["skull_base"]
+    mesh = crude_mesh_from_world(skeleton, "jaw", world, ("head",), centre)
+    assert [p.name for p in mesh.points] == list(layout.point_names)
+    frame = skeleton.frame("head")
+    for point in mesh.points:
+        assert point.bone == "head"
+        np.testing.assert_allclose(tf.transform_points(frame, point.position), world[point.name],
+                                   atol=1e-12)
+    positions = np.array([world[p] for p in layout.point_names])
+    a, b, c = (positions[mesh.triangles[:, i]] for i in range(3))
+    outward = np.sum(np.cross(b - a, c - a) * ((a + b + c) / 3 - centre), axis=-1)
+    assert np.all(outward > 0)
