@@ -34,16 +34,14 @@ from .. import __version__
 from ..core import transforms
 from ..core.body_model import (
     BELLY_CENTRE,
-    MESH_LAYOUTS,
     TORSO,
     BodyModel,
     Capsule,
     CrudeMesh,
-    MeshPoint,
     MissingPart,
     Skeleton,
     Sphere,
-    oriented_outward,
+    crude_mesh_from_world,
     palm_layout,
     sole_layout,
 )
@@ -554,33 +552,6 @@ assert set(_TORSO_ANCHORS) == set(TORSO.point_names)
 assert set(BELLY_CENTRE) <= set(_TORSO_ANCHORS)
 
 
-def _closest_bone(point: Array, skeleton: Skeleton, candidates: list[int]) -> int:
-    frames, lengths = skeleton.rest_frames, skeleton.lengths
-    best, best_d = candidates[0], np.inf
-    for b in candidates:
-        h = frames[b, :3, 3]
-        z = frames[b, :3, 2]
-        t = np.clip(np.dot(point - h, z), 0.0, lengths[b])
-        d = float(np.linalg.norm(point - (h + t * z)))
-        if d < best_d:
-            best, best_d = b, d
-    return best
-
-
-def _make_mesh(name: str, world: Mapping[str, Array], skeleton: Skeleton, bones: list[int],
-               inside: Array) -> CrudeMesh:
-    layout = MESH_LAYOUTS[name]
-    points = []
-    pts = np.array([world[p] for p in layout.point_names])
-    for p, position in zip(layout.point_names, pts, strict=True):
-        b = _closest_bone(position, skeleton, bones)
-        frame = skeleton.rest_frames[b]
-        local = transforms.transform_points(transforms.rigid_inverse(frame), position)
-        points.append(MeshPoint(p, skeleton.topology.bones[b].name, local))
-    triangles = oriented_outward(pts, layout.triangles, inside)
-    return CrudeMesh(name, tuple(points), triangles)
-
-
 def _torso(body: _Body, skeleton: Skeleton, rays: _Rays) -> CrudeMesh:
     j, topo = body.joints, body.topology
     hips_z = j["pelvis"][2]
@@ -602,10 +573,10 @@ def _torso(body: _Body, skeleton: Skeleton, rays: _Rays) -> CrudeMesh:
         direction = body.forward if front else -body.forward
         requests.append(_PointRay(name, origin, direction, 1.0))
     world = _cast_points(requests, rays, body.warnings, "torso")
-    trunk = [skeleton.topology.bone_index[n] for n in ("pelvis", *topo.spine_bone_names)]
     inside = _spine_point_at_height(j, topo, hips_z + 0.5 * (shoulders[2] - hips_z))
     inside = inside + 0.5 * (world["sternum"] - inside) * 0.5
-    return _make_mesh("torso", world, skeleton, trunk, inside)
+    return crude_mesh_from_world(skeleton, "torso", world, ("pelvis", *topo.spine_bone_names),
+                                 inside)
 
 
 def _head(body: _Body, skeleton: Skeleton, rays: _Rays,
@@ -658,8 +629,7 @@ def _head(body: _Body, skeleton: Skeleton, rays: _Rays,
         _PointRay("jaw_r", at(jaw_h), _unit(-left + 0.8 * fwd), reach),
     ]
     world = _cast_points(requests, rays, warnings, "jaw")
-    head_bone = [skeleton.topology.bone_index["head"]]
-    jaw = _make_mesh("jaw", world, skeleton, head_bone, base + 0.3 * hh * UP)
+    jaw = crude_mesh_from_world(skeleton, "jaw", world, ("head",), base + 0.3 * hh * UP)
     # Back of the skull: a fan of rays from the middle of the head over its back half.
     centre = base + 0.5 * hh * UP
     n = 60
@@ -701,10 +671,9 @@ def _palm(body: _Body, skeleton: Skeleton, side: str, rays: _Rays) -> CrudeMesh:
     reach = 0.6 * float(np.linalg.norm(middle - w))
     requests = [_PointRay(n, o, palm, reach) for n, o in anchors.items()]
     world = _cast_points(requests, rays, body.warnings, f"palm_{side}")
-    hand = [skeleton.topology.bone_index[side_name("hand", side)]]
     layout = palm_layout(side)
     inside = np.mean([world[p] for p in layout.point_names], axis=0) - 0.05 * palm
-    return _make_mesh(layout.name, world, skeleton, hand, inside)
+    return crude_mesh_from_world(skeleton, layout.name, world, (side_name("hand", side),), inside)
 
 
 def _sole(body: _Body, skeleton: Skeleton, side: str, rays: _Rays) -> CrudeMesh:
@@ -748,10 +717,9 @@ def _sole(body: _Body, skeleton: Skeleton, side: str, rays: _Rays) -> CrudeMesh:
     world = _cast_points(requests, rays, body.warnings, f"sole_{side}")
     if np.any(under):
         world["toe"] = up_hits[int(np.argmax(under))]
-    foot = [skeleton.topology.bone_index[side_name("foot", side)]]
     layout = sole_layout(side)
     inside = np.mean([world[p] for p in layout.point_names], axis=0) + 0.05 * UP
-    return _make_mesh(layout.name, world, skeleton, foot, inside)
+    return crude_mesh_from_world(skeleton, layout.name, world, (side_name("foot", side),), inside)
 
 
 # ------------------------------------------------------------------------------- driver
