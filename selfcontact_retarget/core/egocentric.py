@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -332,9 +333,10 @@ class EgocentricMap:
     def floor_index(self) -> int:
         return len(self.names) - 1
 
-    @property
+    @cached_property
     def torso_faces(self) -> NDArray[np.bool_]:
-        """(E,) whether each element is a triangle of the torso crude mesh."""
+        """(E,) whether each element is a triangle of the torso crude mesh (built once: every
+        frame asks)."""
         return np.array([m == "torso" for m in self.destination_elements.meshes])
 
 
@@ -416,10 +418,16 @@ def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,
     ankle = np.take_along_axis(joints[..., chains.ankles, :],
                                np.asarray(support)[..., None, None], axis=-2)  # (..., 1, 3)
     roots = np.concatenate([roots[..., :-1, :], ankle], axis=-2)
-    start = np.abs(np.sum(directions * (closest - roots[..., None, :, :]), axis=-1))
+    start = np.abs(_dot3(directions, closest - roots[..., None, :, :]))
     heads = joints[..., chains.target_roots, :]  # (..., P, 3)
-    end = np.abs(np.sum(directions * (targets - heads)[..., :, None, :], axis=-1))
+    end = np.abs(_dot3(directions, (targets - heads)[..., :, None, :]))
     return np.where(active, along + start + end, 0.0)
+
+
+def _dot3(a: Array, b: Array) -> Array:
+    """Dot products (...) over a last axis of 3, component by component (a reduction over so
+    short an axis costs more than the arithmetic)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def supporting_ankle(joints: Array, chains: BodyChains) -> IntArray:
@@ -450,7 +458,7 @@ def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Arra
     body_sum = np.sum(body_raw, axis=-1, keepdims=True)
     lam = np.concatenate([body_raw / np.where(body_sum > 0, body_sum, 1.0),
                           np.zeros_like(raw[..., -1:])], axis=-1)
-    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    norm = np.sqrt(_dot3(v, v))[..., None]
     # The floor's offset is vertical by construction; keep its direction even at zero height.
     vhat = np.divide(v, norm, out=np.zeros_like(v), where=norm > 1e-12)
     vhat[..., -1, :] = np.array([0.0, 0.0, 1.0])
@@ -468,7 +476,7 @@ def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
     chains = ego.destination_chains
     x_dst = posed.points_from_parameters(encoding.parameters)
     v = encoding.offsets
-    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    norm = np.sqrt(_dot3(v, v))[..., None]
     vhat = np.divide(v, norm, out=np.zeros_like(v), where=norm > 1e-12)
     vhat[..., -1, :] = np.array([0.0, 0.0, 1.0])
     p_dst = ego.destination_targets.positions(pose)

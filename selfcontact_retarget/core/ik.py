@@ -32,29 +32,65 @@ def cross3(a: Array, b: Array) -> Array:
 
 def rotation_about(axis: ArrayLike, angle: ArrayLike) -> Array:
     """Rotations (..., 3, 3) by ``angle`` (...) about ``axis`` (..., 3) (normalised here; a
-    zero axis gives the identity), right-hand rule: Rodrigues written out entry by entry.
+    zero axis gives the identity), right-hand rule: Rodrigues in whole-array operations.
     Same as ``transforms.axis_angle_matrix``, with far fewer array operations."""
     k = tf.normalized(axis)
     theta = np.asarray(angle, dtype=np.float64)
     shape = np.broadcast_shapes(k.shape[:-1], theta.shape)
-    x, y, z = k[..., 0], k[..., 1], k[..., 2]
     c, s = np.cos(theta), np.sin(theta)
     v = 1.0 - c
+    # k k^T (1 - cos) + cos I + sin [k]x, in a few whole-array operations rather than one per
+    # entry (the same products in the same order)
     out = np.empty((*shape, 3, 3))
-    out[..., 0, 0] = c + x * x * v
-    out[..., 0, 1] = x * y * v - z * s
-    out[..., 0, 2] = x * z * v + y * s
-    out[..., 1, 0] = y * x * v + z * s
-    out[..., 1, 1] = c + y * y * v
-    out[..., 1, 2] = y * z * v - x * s
-    out[..., 2, 0] = z * x * v - y * s
-    out[..., 2, 1] = z * y * v + x * s
-    out[..., 2, 2] = c + z * z * v
+    np.multiply(k[..., :, None] * k[..., None, :], v[..., None, None], out=out)
+    diagonal = np.einsum("...ii->...i", out)
+    diagonal += c[..., None]
+    ks = k * s[..., None]
+    out[..., 0, 1] -= ks[..., 2]
+    out[..., 0, 2] += ks[..., 1]
+    out[..., 1, 0] += ks[..., 2]
+    out[..., 1, 2] -= ks[..., 0]
+    out[..., 2, 0] -= ks[..., 1]
+    out[..., 2, 1] += ks[..., 0]
     # a zero axis turns nothing (Rodrigues' k k^T term vanishes with it, the cosine must too)
     zero = np.broadcast_to(np.sum(k * k, axis=-1) == 0.0, shape)
     if np.any(zero):
         out[zero] = np.eye(3)
     return out
+
+
+def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
+    """``transforms.rotation_from_axes_zx`` (Z column ``z_axis``, X column ``x_hint`` made
+    orthogonal to it, Y = Z x X; (..., 3) in, (..., 3, 3) out) with the cross product and the
+    assembly written out: the same values for the few array operations a live frame can
+    afford."""
+    z = tf.normalized(z_axis)
+    x_raw = np.asarray(x_hint, dtype=np.float64)
+    x = tf.normalized(x_raw - np.sum(x_raw * z, axis=-1, keepdims=True) * z)
+    out = np.empty((*x.shape, 3))
+    out[..., 0] = x
+    out[..., 1] = cross3(z, x)
+    out[..., 2] = z
+    return out
+
+
+def rotation_between(from_vectors: Array, to_vectors: Array) -> Array:
+    """``transforms.rotation_between`` (the smallest rotation (..., 3, 3) taking direction
+    ``from_vectors`` onto ``to_vectors`` (..., 3); opposite directions turn by pi about an axis
+    orthogonal to ``from_vectors``), built by :func:`rotation_about`: fewer array
+    operations, equal to rounding."""
+    a = tf.normalized(from_vectors)
+    b = tf.normalized(to_vectors)
+    axis = cross3(a, b)
+    sin = np.sqrt(np.sum(axis * axis, axis=-1))
+    cos = np.sum(a * b, axis=-1)
+    weak = sin < 1e-12
+    if np.any(weak):
+        fallback = cross3(a, np.array([1.0, 0.0, 0.0]))
+        tiny = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
+        fallback = np.where(tiny, cross3(a, np.array([0.0, 1.0, 0.0])), fallback)
+        axis = np.where(weak[..., None], fallback, axis)
+    return rotation_about(axis, np.arctan2(sin, cos))
 
 
 FINGER_FLEXION_CAP = np.pi / 2
@@ -189,7 +225,7 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     hinge = upper[..., :, 0]
     lower = rotation_about(hinge, alpha) @ upper
     reach = l1[..., None] * upper[..., :, 2] + l2[..., None] * lower[..., :, 2]
-    align = tf.rotation_between(reach, to_target)
+    align = rotation_between(reach, to_target)
     upper = align @ upper
     lower = align @ lower
     axis = tf.normalized(to_target)

@@ -46,6 +46,8 @@ from .ik import (
     cross3,
     finger_tips_from_flexion,
     rotation_about,
+    rotation_between,
+    rotation_from_axes_zx,
     solve_fingers,
     solve_spine_bend,
 )
@@ -412,7 +414,7 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     root_mid = tf.transform_points(root, 0.5 * (rest_hip["l"] + rest_hip["r"]))
     shift = 0.5 * (hip_mid - root_mid)
     lateral = tf.normalized(root[:, :3, 0] + tf.normalized(thigh_hips["l"] - thigh_hips["r"]))
-    pelvis_rot = tf.rotation_from_axes_zx(root[:, :3, 2], lateral)
+    pelvis_rot = rotation_from_axes_zx(root[:, :3, 2], lateral)
     pelvis_org = root[:, :3, 3] + shift
     head_frame = tracker_bone("hmd")
     skull = joint("hmd", "skull_base", head_frame[:, :3, 3])
@@ -498,7 +500,7 @@ def _place(rot: Array, org: Array, lengths: Array, bone: int, head: Array, tail:
     ok = length > 1e-9
     # A zero-length bone (coincident joints) keeps its rest length along the hint's normal.
     axis = np.where(ok[:, None], axis, cross3(x_hint, np.array([0.0, 0.0, 1.0])) + 1e-9)
-    rot[:, bone] = tf.rotation_from_axes_zx(axis, x_hint)
+    rot[:, bone] = rotation_from_axes_zx(axis, x_hint)
     org[:, bone] = head
     lengths[:, bone] = np.where(ok, length, lengths[:, bone])
 
@@ -510,7 +512,7 @@ def join_spine(rotations: Array, joints: Array, end: Array) -> tuple[Array, Arra
     reach = joints[:, -1] - start
     chord = end - start
     scale = np.linalg.norm(chord, axis=-1) / np.maximum(np.linalg.norm(reach, axis=-1), 1e-12)
-    align = tf.rotation_between(reach, chord)
+    align = rotation_between(reach, chord)
     moved = start[:, None] + scale[:, None, None] * np.einsum("fij,fkj->fki", align,
                                                               joints - start[:, None])
     return align[:, None] @ rotations, moved

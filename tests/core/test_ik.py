@@ -253,3 +253,32 @@ def test_fast_rotation_and_cross_agree_with_transforms() -> None:
                                atol=1e-14)
     np.testing.assert_allclose(rotation_about(np.zeros(3), 1.0), np.eye(3), atol=0)
     np.testing.assert_allclose(cross3(axes, axes[::-1]), np.cross(axes, axes[::-1]), atol=1e-15)
+
+
+def test_fast_rotation_helpers_match_the_transforms_module() -> None:
+    """The hot-path builders in ik (fewer array operations) give the matrices of their
+    transforms counterparts, parallel and opposite directions included."""
+    from selfcontact_retarget.core.ik import (
+        rotation_about,
+        rotation_between,
+        rotation_from_axes_zx,
+        yaw_pitch_matrix,
+    )
+
+    a = RNG.normal(size=(6, 4, 3))
+    b = RNG.normal(size=(6, 4, 3))
+    b[0, 0] = a[0, 0] * 2.0  # parallel
+    b[0, 1] = -a[0, 1]  # opposite
+    b[0, 2] = [5.0, 0.0, 0.0]
+    a[0, 2] = [-1.0, 0.0, 0.0]  # opposite along X: the fallback axis must change
+    np.testing.assert_allclose(rotation_between(a, b), tf.rotation_between(a, b), atol=1e-12)
+    np.testing.assert_allclose(rotation_from_axes_zx(a, b), tf.rotation_from_axes_zx(a, b),
+                               atol=1e-12)
+    angle = RNG.normal(size=(6, 4))
+    np.testing.assert_allclose(rotation_about(a, angle), tf.axis_angle_matrix(a, angle),
+                               atol=1e-12)
+    np.testing.assert_array_equal(rotation_about(np.zeros(3), 0.7), np.eye(3))
+    yaw, pitch = RNG.uniform(-2, 2, size=(2, 5))
+    ry = tf.axis_angle_matrix(np.array([0.0, 1.0, 0.0]), yaw)
+    rx = tf.axis_angle_matrix(np.array([1.0, 0.0, 0.0]), pitch)
+    np.testing.assert_allclose(yaw_pitch_matrix(yaw, pitch), ry @ rx, atol=1e-12)
