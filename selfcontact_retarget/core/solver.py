@@ -36,7 +36,7 @@ from .egocentric import EgocentricMap, Encoding, decode, encode_posed, encoding_
 from .frame import TrackerFrame
 from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
 from .ik import FingerChains, bent_spine, rigid_fit, solve_fingers, solve_two_bone
-from .pose import BodyPose, _depth_levels, local_from_world
+from .pose import BodyPose, local_from_world
 from .profiles import AvatarProfile, UserProfile
 from .reconstruction import (
     HoldState,
@@ -52,6 +52,7 @@ from .take import Take
 log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 DEFAULT_CHUNK = 64
 """Frames per vectorised batch in :meth:`RetargetSolver.solve` (bounds memory; about the
@@ -137,6 +138,10 @@ class RetargetSolver:
                            dtype=np.int64)
             self._arm_targets[s] = (idx, EgocentricMap.build(
                 user.body, body, [self.ego.targets[k] for k in idx]))
+        self._solid_full = _SolidElements.of(self.ego, everything=True)
+        self._solid = _SolidElements.of(self.ego)
+        self._arm_solid = {s: _SolidElements.of(sub) for s, (_, sub) in
+                           self._arm_targets.items()}
         self._live = _LiveState()
 
     # ------------------------------------------------------------------------------ API
@@ -200,8 +205,8 @@ class RetargetSolver:
                                 user_res)
         # how deep the performer's own targets sink into its solid elements (tracking and
         # calibration error): the avatar's may sink as deep, not deeper
-        source_depth, _ = _penetration(ego, user_res.distances, user_res.parameters,
-                                       user_res.points)
+        source_depth, _ = _penetration(self._solid_full, user_res.distances,
+                                       user_res.parameters, user_res.points)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding, source_depth)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
@@ -249,7 +254,8 @@ class RetargetSolver:
         av = self._avatar
         rot = raw.frames[..., :3, :3].copy()
         root = raw.frames[:, 0, :3, 3]
-        decoded = _pushed_out(self.ego, decode(self.ego, encoding, raw), raw, allowed)
+        decoded = _pushed_out(self.ego, self._solid, decode(self.ego, encoding, raw), raw,
+                              allowed)
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
@@ -264,8 +270,8 @@ class RetargetSolver:
                 pose = av.forward(rot, root)
                 idx, sub = self._arm_targets[s]
                 decoded[:, idx] = _pushed_out(
-                    sub, decode(sub, encoding_of_targets(encoding, idx), pose), pose,
-                    allowed[:, idx])
+                    sub, self._arm_solid[s], decode(sub, encoding_of_targets(encoding, idx),
+                                                    pose), pose, allowed[:, idx])
                 self._solve_limbs(rot, pose, decoded, user_frames, [av.limbs[s][0]], [s])
         return av.forward(rot, root), decoded
 
@@ -347,6 +353,8 @@ class _AvatarRig:
     limbs: dict[str, tuple[_Limb, ...]]
     fingers: dict[str, _Fingers] | None
     clavicles: tuple[tuple[int, int, int, int], ...]
+    parents: NDArray[np.int64]
+    ancestry: Array
 
     @classmethod
     def build(cls, body: BodyModel, ego: EgocentricMap, user_topology: Topology) -> _AvatarRig:
@@ -416,38 +424,75 @@ class _AvatarRig:
                 (user_topo_index[f"clavicle_{s}"],
                  user_topology.parent_indices[user_topo_index[f"clavicle_{s}"]],
                  index[f"clavicle_{s}"], topo.parent_indices[index[f"clavicle_{s}"]])
-                for s in SIDES))
+                for s in SIDES),
+            parents=np.maximum(parents, 0), ancestry=_ancestry(topo.parent_indices))
 
     def forward(self, rot: Array, root: Array) -> BodyPose:
         """World frames (F, B, 4, 4) from world rotations (F, B, 3, 3) and the root's head
         (F, 3): each bone's head at its rest offset in its parent's frame."""
-        f = rot.shape[0]
-        org = np.empty((f, self.bone_count, 3))
-        org[:, 0] = root
-        for idx, parent in _depth_levels(self.topology):
-            r = rot[:, parent]
-            off = self.rest_offsets[idx]
-            # R @ offset written out by columns (an einsum's set-up dwarfs these small sums)
-            org[:, idx] = org[:, parent] + (r[..., 0] * off[:, 0:1] + r[..., 1] * off[:, 1:2]
-                                            + r[..., 2] * off[:, 2:3])
+        # Every bone's head offset in the world at once (its rest offset turned by its
+        # parent), then each head as the root plus the offsets along its ancestry: one
+        # product with a fixed 0/1 matrix instead of a loop over the tree's depth levels.
+        r = rot[:, self.parents]
+        off = self.rest_offsets
+        world = (r[..., 0] * off[:, 0:1] + r[..., 1] * off[:, 1:2] + r[..., 2] * off[:, 2:3])
+        org = root[:, None, :] + self.ancestry @ world
         frames = tf.rigid_from_rotation_translation(rot, org)
         return BodyPose(self.topology, frames, np.broadcast_to(self.lengths,
-                                                               (f, self.bone_count)))
+                                                               (rot.shape[0], self.bone_count)))
 
 
 # -------------------------------------------------------------------------------- helpers
 
 
-def _penetration(ego: EgocentricMap, distances: Array, parameters: Array, points: Array
+def _ancestry(parents: tuple[int, ...]) -> Array:
+    """(B, B) 0/1: entry (b, a) is 1 where bone a is b itself or an ancestor of b below the
+    root (the root's own offset is its head, so it is left out)."""
+    b = len(parents)
+    out = np.zeros((b, b))
+    for bone in range(b):
+        a = bone
+        while a > 0:
+            out[bone, a] = 1.0
+            a = parents[a]
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _SolidElements:
+    """The elements of a map that a target's penetration is measured against (E' of them):
+    the capsules, the spheres, the torso faces and the floor, in element order, so that
+    :func:`_pushed_out` queries no jaw, palm or sole face (they never count). ``triangles``
+    (T',) the torso faces among the triangles (None: every triangle, E' = E); ``kinds``
+    (E',), ``active`` (P, E'), ``torso`` (E',) the map's arrays for those elements."""
+
+    triangles: IntArray | None
+    kinds: IntArray
+    active: NDArray[np.bool_]
+    torso: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, ego: EgocentricMap, everything: bool = False) -> _SolidElements:
+        torso = ego.torso_faces
+        if everything:
+            return cls(None, ego.kinds, ego.active, torso)
+        c, s, t = ego.destination_elements.counts
+        faces = np.flatnonzero(torso[c + s:c + s + t])
+        keep = np.concatenate([np.arange(c + s), c + s + faces, [len(ego.names) - 1]])
+        return cls(faces, ego.kinds[keep], ego.active[:, keep], torso[keep])
+
+
+def _penetration(solid: _SolidElements, distances: Array, parameters: Array, points: Array
                  ) -> tuple[Array, Array]:
     """Deepest penetration (F, P) of targets into the solid elements they may touch, and the
-    surface point (F, P, 3) it is measured to, from their closest points (``distances``
-    (F, P, E), ``parameters`` (F, P, E, 4), ``points`` (F, P, E, 3)): capsules, the skull
-    sphere, the floor, and a torso face where the target's nearest torso point is inside it."""
-    kinds = ego.kinds
-    solid = (kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE) | (kinds == KIND_FLOOR)
-    depth = np.where(ego.active & solid, np.maximum(-distances, 0.0), 0.0)
-    torso = ego.torso_faces
+    surface point (F, P, 3) it is measured to, from their closest points on ``solid``'s
+    elements (``distances`` (F, P, E'), ``parameters`` (F, P, E', 4), ``points``
+    (F, P, E', 3)): capsules, the skull sphere, the floor, and a torso face where the
+    target's nearest torso point is inside it."""
+    kinds = solid.kinds
+    is_solid = (kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE) | (kinds == KIND_FLOOR)
+    depth = np.where(solid.active & is_solid, np.maximum(-distances, 0.0), 0.0)
+    torso = solid.torso
     if torso.any():
         nearest = np.argmin(np.where(torso, np.abs(distances), np.inf), axis=-1)
         bary = np.take_along_axis(parameters, nearest[..., None, None], axis=-2)[..., 0, :3]
@@ -461,14 +506,15 @@ def _penetration(ego: EgocentricMap, distances: Array, parameters: Array, points
     return amount, surface
 
 
-def _pushed_out(ego: EgocentricMap, points: Array, pose: BodyPose, allowed: Array) -> Array:
+def _pushed_out(ego: EgocentricMap, solid: _SolidElements, points: Array, pose: BodyPose,
+                allowed: Array) -> Array:
     """Decoded targets (F, P, 3) moved toward the surface of the destination's solid element
     they sink deepest into at ``pose``, so that they sink no deeper than ``allowed`` (F, P)
     (the performer's own target did). Eq. 1's blend of offsets can land a touching target
     inside a curved surface that the performer's crude elements do not match (a belly much
     rounder than the performer's)."""
-    res = ego.destination_elements.at_pose(pose).closest(points)
-    amount, surface = _penetration(ego, res.distances, res.parameters, res.points)
+    res = ego.destination_elements.at_pose(pose).closest(points, solid.triangles)
+    amount, surface = _penetration(solid, res.distances, res.parameters, res.points)
     excess = amount - allowed
     share = np.where(excess > 0, excess / np.where(amount > 0, amount, 1.0), 0.0)
     return points + share[..., None] * (surface - points)

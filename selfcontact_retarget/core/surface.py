@@ -218,21 +218,22 @@ class PosedSurface:
     @property
     def triangle_normals(self) -> Array:
         """Outward unit normals (..., T, 3) (counter-clockwise winding seen from outside)."""
-        t = self.triangles
-        n = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
-        return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+        return _normals_of(self.triangles)
 
-    def closest(self, points: ArrayLike) -> ClosestPoints:
+    def closest(self, points: ArrayLike, triangles: IntArray | None = None) -> ClosestPoints:
         """Closest points of ``points`` (..., P, 3) on every element (see :class:`ClosestPoints`).
-        The batch axes of the points and of the pose broadcast."""
+        The batch axes of the points and of the pose broadcast. ``triangles`` (T',) keeps only
+        those triangles (positions among the triangles) for a caller that needs no others: the
+        elements are then the capsules, the spheres, those triangles and the floor."""
         p = np.asarray(points, dtype=np.float64)
         el = self.elements
+        tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
         parts = [
             _closest_capsules(p, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
                               el.capsule_radii, self.rotations[..., el.capsule_bones, :, :]),
             _closest_spheres(p, self.sphere_centers, el.sphere_radii,
                              self.rotations[..., el.sphere_bones, :, :]),
-            _closest_triangles(p, self.triangles, self.triangle_normals),
+            _closest_triangles(p, tri, _normals_of(tri)),
             _closest_floor(p),
         ]
         lead = np.broadcast_shapes(*(part[1].shape[:-1] for part in parts))
@@ -321,6 +322,12 @@ def _closest_spheres(p: Array, centers: Array, radii: Array,
     local = _rotate_back(rotations[..., None, :, :, :], unit)
     params = np.concatenate([local, np.zeros((*local.shape[:-1], 1))], axis=-1)
     return points, dist - radii, params, unit
+
+
+def _normals_of(t: Array) -> Array:
+    """Outward unit normals (..., T, 3) of triangles (..., T, 3, 3)."""
+    n = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
 
 
 def _dot3(a: Array, b: Array) -> Array:
