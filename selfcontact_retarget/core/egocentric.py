@@ -381,7 +381,7 @@ def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
     else:
         vectors = np.take_along_axis(edge_vectors[..., None, None, :, :],
                                      chain_index[..., None], axis=-2)
-    return np.sum(np.abs(np.einsum("...pei,...peki->...pek", directions, vectors)), axis=-1)
+    return np.sum(np.abs(_dot3(directions[..., None, :], vectors)), axis=-1)
 
 
 def _body_chain_extents(chains: BodyChains, directions: Array, edges: Array) -> Array:

@@ -447,7 +447,7 @@ def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, le
     for _ in range(iterations):
         res = residual((bend[None] + offsets).reshape(4 * f, 3)).reshape(4, f, -1)
         base = res[0]
-        jac = np.stack([(base - res[k]) / h for k in (1, 2, 3)], axis=-1)  # (F, 6, 3)
+        jac = np.moveaxis((base - res[1:]) / h, 0, -1)  # (F, 6, 3): d(model)/d(bend)
         jtj = np.swapaxes(jac, -1, -2) @ jac + 1e-9 * np.eye(3)
         step = np.linalg.solve(jtj, np.einsum("fji,fj->fi", jac, base)[..., None])[..., 0]
         bend += np.clip(step, -0.5, 0.5)  # a bend beyond a half turn is no spine

@@ -324,6 +324,16 @@ def _closest_spheres(p: Array, centers: Array, radii: Array,
     return points, dist - radii, params, unit
 
 
+def _select(conditions: list[Array], choices: list[Array], default: Array) -> Array:
+    """``np.select``: where several conditions hold, the first one's choice. Applied as
+    ``np.where`` from the last condition to the first, which costs a third of np.select's
+    general set-up for the small arrays of a live frame."""
+    out = default
+    for condition, choice in zip(conditions[::-1], choices[::-1], strict=True):
+        out = np.where(condition, choice, out)
+    return out
+
+
 def _normals_of(t: Array) -> Array:
     """Outward unit normals (..., T, 3) of triangles (..., T, 3, 3)."""
     n = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
@@ -395,11 +405,11 @@ def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Arr
         (vb <= 0) & (d2 >= 0) & (d6 <= 0),                  # edge AC
         (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),    # edge BC
     ]
-    v = np.select(conditions, [zero, one, zero, t_ab, zero, 1 - t_bc], v_in)
-    w = np.select(conditions, [zero, zero, one, zero, t_ac, t_bc], w_in)
+    v = _select(conditions, [zero, one, zero, t_ab, zero, 1 - t_bc], v_in)
+    w = _select(conditions, [zero, zero, one, zero, t_ac, t_bc], w_in)
     u = 1.0 - v - w
     # exact vertex and edge weights where the region says so (1 - v - w would round)
-    u = np.select(conditions[:5], [one, zero, zero, 1 - t_ab, 1 - t_ac], u)
+    u = _select(conditions[:5], [one, zero, zero, 1 - t_ab, 1 - t_ac], u)
     offset = ap - v[..., None] * ab[..., None, :, :] - w[..., None] * ac[..., None, :, :]
     points = p[..., :, None, :] - offset
     n = normals[..., None, :, :]
@@ -451,7 +461,8 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     vn = v[..., 0] * n[..., 0] + v[..., 1] * n[..., 1] + v[..., 2] * n[..., 2]
     cos = vn / np.maximum(length, 1e-300)
     sin = np.sqrt(np.maximum(0.0, 1.0 - cos * cos))
-    factor = np.select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, np.maximum(0.0, cos)], 1.0)
+    factor = _select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, np.maximum(0.0, cos)],
+                     np.ones_like(sin))
     # Closer than epsilon the target touches: the offset's direction is rounding noise there,
     # so the angle factor is 1 (a touching element always weighs fully).
     factor = np.where(length < epsilon, 1.0, factor)
