@@ -414,6 +414,19 @@ def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths:
     return world, joints
 
 
+def _bent_spine_end(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
+                    bend: Array) -> tuple[Array, Array]:
+    """:func:`bent_spine`'s last joint (F, 3) and its per-vertebra turns (F, N, 3, 3), the
+    same arithmetic without assembling every joint: what the bend's solver needs."""
+    n = rest_rot.shape[0]
+    angle = np.linalg.norm(bend, axis=-1)
+    k = np.arange(1, n + 1, dtype=np.float64)
+    turns = rotation_about(bend[:, None, :], angle[:, None] * k / n)  # (F, N, 3, 3)
+    world = pelvis_delta[:, None] @ turns @ rest_rot
+    steps = np.broadcast_to(lengths, world.shape[:2])[..., None] * world[..., :, 2]
+    return spine_root + np.cumsum(steps, axis=1)[:, -1], turns
+
+
 def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
                      end: Array, shoulder_line: Array, rest_line: Array, clavicle_vertebra: int,
                      iterations: int = 8) -> Array:
@@ -439,10 +452,14 @@ def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, le
     offsets = np.concatenate([np.zeros((1, 3)), h * np.eye(3)])[:, None, :]  # (4, 1, 3)
 
     def residual(b: Array) -> Array:
-        _, joints = bent_spine(delta4, root4, rest_rot, lengths4, b)
-        angle = np.linalg.norm(b, axis=-1) * clavicle_vertebra / n
-        line = delta4 @ rotation_about(b, angle) @ rest_line
-        return np.concatenate([end4 - joints[:, -1], lever * (line4 - line)], axis=-1)
+        spine_end, turns = _bent_spine_end(delta4, root4, rest_rot, lengths4, b)
+        if 1 <= clavicle_vertebra <= n:
+            # the clavicle vertebra's turn is among the spine's own (the same angle k / N)
+            turn = turns[:, clavicle_vertebra - 1]
+        else:
+            turn = rotation_about(b, np.linalg.norm(b, axis=-1) * clavicle_vertebra / n)
+        line = delta4 @ turn @ rest_line
+        return np.concatenate([end4 - spine_end, lever * (line4 - line)], axis=-1)
 
     for _ in range(iterations):
         res = residual((bend[None] + offsets).reshape(4 * f, 3)).reshape(4, f, -1)
