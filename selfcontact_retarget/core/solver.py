@@ -131,6 +131,13 @@ class RetargetSolver:
         self.scale = float(height) / float(user.sacrum_height)
         self.chunk = int(chunk)
         self._avatar = _AvatarRig.build(body, self.ego, user.body.topology)
+        # The pelvis bone runs from the hip centre to the first spine joint, which each rig
+        # places its own way (an upright Mixamo "Hips", a game_engine pelvis leaning back 25
+        # degrees): it turns from its own rest as the performer's turns from theirs, rather
+        # than copying the performer's world orientation.
+        user_rest_pelvis = user.body.skeleton.rest_frames[self._avatar.user_pelvis, :3, :3]
+        self._pelvis_from_user = (user_rest_pelvis.T
+                                  @ self._avatar.rest_world[self._avatar.pelvis])
         self.sweeps = int(sweeps)
         self._arm_targets = {}
         for s in SIDES:
@@ -222,6 +229,7 @@ class RetargetSolver:
         f = u.frames.shape[0]
         rot = np.empty((f, av.bone_count, 3, 3))
         rot[:, av.copied] = u.frames[:, av.copied_from, :3, :3]
+        rot[:, av.pelvis] = u.frames[:, av.user_pelvis, :3, :3] @ self._pelvis_from_user
         root = u.frames[:, av.user_pelvis, :3, 3] * self.scale
         # the spine: the performer's uniform bend spread over the avatar's own vertebrae
         pelvis_rot = rot[:, av.pelvis]

@@ -51,20 +51,13 @@ def test_the_twins_share_their_limb_joints_at_rest(twins):
     assert np.linalg.norm(a["spine_root"] - b["spine_root"]) > 0.05
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "core/solver.py RetargetSolver._raw_pose copies the performer's world pelvis frame onto the "
-    "avatar, and spreads pelvis_rot @ avatar_rest_pelvis^T over the spine: an avatar whose rest "
-    "pelvis bone (hip centre -> first spine joint) is not tilted like the performer's (26.6 "
-    "degrees back) leans by the difference. The Mixamo twin's is upright, so its trunk leans "
-    "back 27 degrees and its shoulders sit 20 cm behind the game_engine twin's. The pelvis "
-    "needs its rotation from rest transferred, as the spine and the clavicles already have."))
 def test_the_twins_are_posed_alike(twins):
     (woman, joints_a), (mixamo, joints_b) = twins.values()
     ia, ib = _joint_indices(woman), _joint_indices(mixamo)
     gap = np.linalg.norm(joints_a[:, ia] - joints_b[:, ib], axis=-1)  # (F, J) metres
-    # Measured with the pelvis transferred from rest: median 1.2 mm, at most 3.3 mm at the
-    # shoulders and wrists and 4.9 mm at the ankles (without: median 101 mm, 210 mm at the
-    # shoulders).
+    # The pelvis turns from its own rest: median 1.2 mm, at most 3.3 mm at the shoulders and
+    # wrists and 4.9 mm at the ankles (copying the performer's world pelvis instead leaned the
+    # upright-hipped Mixamo twin back 27 degrees: median 101 mm, 210 mm at the shoulders).
     assert np.median(gap) < 0.005, f"median {1000 * np.median(gap):.1f} mm"
     assert gap.max() < 0.01, (f"max {1000 * gap.max():.1f} mm at "
                               f"{SHARED_JOINTS[int(np.argmax(gap.max(axis=0)))]}")
