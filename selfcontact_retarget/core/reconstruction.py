@@ -14,13 +14,16 @@ or a whole take) and the output a BodyPose with frames (F, B, 4, 4) and lengths 
   rest, and bending the rest curve keeps its shape where an arc would flatten it; as the
   first vertebra turns by only 1/N of the bend, the sacrum needs no second pass. Clavicles
   join the clavicle vertebra to the shoulders.
-- Fingers: tip targets from markers (held in the hand frame while lost), else from glove curls
-  through the per-finger calibration, else extended; flexion by Eq. 3 and realignment.
+- Fingers: tip targets from markers, else from glove curls through the per-finger
+  calibration, else extended; a lost marker is held in the hand frame and, where the finger
+  has a calibrated curl reading, fades to the curl's tip with time constant
+  :data:`MARKER_FADE_TIME`; flexion by Eq. 3 and realignment.
 
 Bad input never raises here: an invalid, missing or non-finite tracker pose is replaced by the
 last good one (or, before any, by the rest pose relative to the root tracker), a lost marker by
-its last position in the hand frame. :class:`HoldState` carries that memory between calls so
-that live frames and a whole take give the same poses.
+its last position in the hand frame (fading to the curl estimate where there is one).
+:class:`HoldState` carries that memory between calls so that live frames and a whole take give
+the same poses.
 """
 
 from __future__ import annotations
@@ -61,6 +64,16 @@ Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 REQUIRED_ROLES: tuple[str, ...] = TRACKER_ROLES[:10]
+
+MARKER_FADE_TIME: float = 0.25
+"""Seconds: the time constant with which a lost fingertip marker's held target fades to the
+glove's curl estimate (the weight on the curl is ``1 - exp(-elapsed / MARKER_FADE_TIME)``,
+``elapsed`` the time since the marker was last seen). Short occlusions (a fingertip passing
+behind the palm, tens of milliseconds) barely move the finger, so it does not twitch toward a
+curl estimate that disagrees with the markers by a few millimetres; a marker lost for good
+hands the finger to the glove within about a second (98 % after 4 time constants), before the
+frozen finger looks dead. The fade is a closed form in the frames' times, not a per-frame
+filter, so a live step and a whole take agree exactly whatever the frame rate or chunking."""
 
 
 # ------------------------------------------------------------------------ tracker arrays
@@ -150,13 +163,15 @@ def usable_poses(poses: Array, valid: BoolArray) -> BoolArray:
 @dataclass
 class HoldState:
     """What the last frames left behind: the last good pose of each role (R, 4, 4), marker
-    positions in their hand's frame (M, 3), curl readings (C,) and whether each is known; the
-    roles and markers already reported lost (so each loss is logged once)."""
+    positions in their hand's frame (M, 3) and the times they were last seen (M,) (seconds),
+    curl readings (C,) and whether each is known; the roles and markers already reported lost
+    (so each loss is logged once)."""
 
     poses: Array
     has_pose: BoolArray
     markers_local: Array
     has_marker: BoolArray
+    marker_times: Array
     curls: Array
     reported: set[str] = field(default_factory=set)
 
@@ -166,6 +181,7 @@ class HoldState:
                    np.zeros(len(TRACKER_ROLES), dtype=bool),
                    np.zeros((len(FINGERTIP_MARKERS), 3)),
                    np.zeros(len(FINGERTIP_MARKERS), dtype=bool),
+                   np.full(len(FINGERTIP_MARKERS), np.nan),
                    np.full(len(FINGER_CHANNELS), np.nan))
 
 
@@ -547,6 +563,10 @@ def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
              org: Array) -> None:
     """Metacarpals rigid in the hand; phalanges from markers, curls or held, by Eq. 3.
 
+    A lost marker's target is its last position in the hand frame, blended toward the curl
+    estimate (the calibrated finger's tip at the curl's flexion) where the finger has a curl
+    reading (current or held), by :func:`marker_fade_weight` of the time since it was seen.
+
     Both hands at once: their ten fingers (left then right, the order of the glove channels
     and markers) are stacked on one axis, each finger carrying its own hand's frame, and every
     finger is solved on its own, so this is the same work as one hand after the other."""
@@ -582,13 +602,20 @@ def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
     local = tf.transform_points(inv, np.where(seen[..., None], world, 0.0))
     held, marker_known = _forward_fill(local, seen, state.markers_local[cols],
                                        state.has_marker[cols])
+    # when each marker was last seen (this call's frames, else the state's), for the fade
+    last_seen = np.maximum.accumulate(np.where(seen, np.arange(f)[:, None], -1), axis=0)
+    seen_time = np.where(last_seen >= 0, data.times[np.maximum(last_seen, 0)],
+                         state.marker_times[cols])
     if seen.any():
-        idx = np.maximum.accumulate(np.where(seen, np.arange(f)[:, None], -1), axis=0)
         for k, m in enumerate(cols):
-            if idx[-1, k] >= 0:
-                state.markers_local[m] = local[idx[-1, k], k]
+            if last_seen[-1, k] >= 0:
+                state.markers_local[m] = local[last_seen[-1, k], k]
+                state.marker_times[m] = data.times[last_seen[-1, k]]
                 state.has_marker[m] = True
     marker_tips = tf.transform_points(hand_frame, held)
+    # Seen this frame: elapsed is 0 and the weight exactly 0, so the marker is used as is.
+    fade = np.where(curl_known, marker_fade_weight(data.times[:, None] - seen_time), 0.0)
+    marker_tips = marker_tips + fade[..., None] * (curl_tips - marker_tips)
     tips = np.where(marker_known[..., None], marker_tips, curl_tips)
     phalanx_rot, _ = solve_fingers(chains, meta_rot, bases, tips)
     ids = fingers.phalanges  # (10, 3)
@@ -598,3 +625,12 @@ def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
     org[:, ids[:, 2]] = (org[:, ids[:, 1]]
                          + rig.lengths[ids[:, 1]][:, None] * phalanx_rot[:, :, 1, :, 2])
 
+
+def marker_fade_weight(elapsed: Array) -> Array:
+    """The weight (same shape as ``elapsed``, in [0, 1]) of the curl estimate in a lost
+    marker's target, ``elapsed`` seconds after it was last seen: ``1 - exp(-elapsed / tau)``
+    with tau = :data:`MARKER_FADE_TIME`. Zero for a marker seen now, for time running backwards
+    and for non-finite times (the held position stays: nothing is invented from bad clocks)."""
+    elapsed = np.asarray(elapsed, dtype=np.float64)
+    ok = np.isfinite(elapsed) & (elapsed > 0)
+    return np.where(ok, -np.expm1(-np.where(ok, elapsed, 0.0) / MARKER_FADE_TIME), 0.0)
