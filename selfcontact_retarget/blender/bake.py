@@ -97,20 +97,28 @@ def _root_most(pm: RigPoseMap) -> np.ndarray:
 
 
 def _new_fcurve(bag: "bpy.types.ActionChannelbag", path: str, index: int,
-                group: "bpy.types.ActionGroup", frames: np.ndarray,
-                values: np.ndarray) -> "bpy.types.FCurve":
+                group: "bpy.types.ActionGroup", co: np.ndarray,
+                interpolation: np.ndarray) -> "bpy.types.FCurve":
+    """One f-curve from its interleaved (frame, value) float32 ``co`` (2K,) and the K keys'
+    ``interpolation`` (int32, shared by every curve of the bone)."""
     # group_name= exists only from Blender 5.0; setting .group works on 4.5 too.
     fc = bag.fcurves.new(path, index=index)
     fc.group = group
     points = fc.keyframe_points
-    points.add(len(frames))
-    co = np.empty(2 * len(frames), dtype=np.float32)
-    co[0::2] = frames
-    co[1::2] = values
+    points.add(len(interpolation))
     points.foreach_set("co", co)
-    points.foreach_set("interpolation", np.full(len(frames), _LINEAR, dtype=np.int32))
+    points.foreach_set("interpolation", interpolation)
     fc.update()
     return fc
+
+
+def _interleaved(frames: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Keys ``frames`` (K,) and channel ``values`` (K, C) -> (C, 2K) float32 rows of
+    interleaved (frame, value) pairs, one row per f-curve, ready for ``foreach_set("co")``."""
+    co = np.empty((values.shape[1], len(frames), 2), dtype=np.float32)
+    co[:, :, 0] = frames
+    co[:, :, 1] = values.T
+    return co.reshape(values.shape[1], -1)
 
 
 def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: AvatarFrames,
@@ -172,13 +180,15 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
         kf = key_frames[keep]
         group = bag.groups.new(name)
         bone_path = f'pose.bones["{bpy.utils.escape_identifier(name)}"]'
-        for c in range(rot.shape[1]):
-            _new_fcurve(bag, f"{bone_path}.{CHANNEL_PROPERTY[mode]}", c, group, kf,
-                        rot[keep, c])
+        interpolation = np.full(len(kf), _LINEAR, dtype=np.int32)
+        rot_path = f"{bone_path}.{CHANNEL_PROPERTY[mode]}"
+        for c, co in enumerate(_interleaved(kf, rot[keep])):
+            _new_fcurve(bag, rot_path, c, group, co, interpolation)
         fcurves += rot.shape[1]
         if loc is not None:
-            for c in range(3):
-                _new_fcurve(bag, f"{bone_path}.location", c, group, kf, loc[keep, c])
+            loc_path = f"{bone_path}.location"
+            for c, co in enumerate(_interleaved(kf, loc[keep])):
+                _new_fcurve(bag, loc_path, c, group, co, interpolation)
             fcurves += 3
         keys += int(keep.sum()) * (rot.shape[1] + (3 if loc is not None else 0))
         if k % 8 == 7 or k == total - 1:
