@@ -163,7 +163,8 @@ class RigPoseMap:
             if lv.driven.size:
                 carried = self._carried(pose, lv.driven, lv.driven_parent)
                 b = self._inverse(carried) @ target[..., lv.driven_k, :, :]
-                b[..., ~lv.driven_free, :3, 3] = 0.0
+                if not lv.driven_free.all():
+                    b[..., ~lv.driven_free, :3, 3] = 0.0
                 basis[..., lv.driven, :, :] = b
                 pose[..., lv.driven, :, :] = carried @ b
             if lv.carried.size:
@@ -180,8 +181,10 @@ class RigPoseMap:
     def _carried(self, pose: Array, bones: NDArray[np.int64],
                  parents: NDArray[np.int64]) -> Array:
         """Where ``bones`` would be with an identity basis: P_p R_p^-1 R_r (R_r for roots)."""
-        out = np.broadcast_to(self._offsets[bones], (*pose.shape[:-3], len(bones), 4, 4)).copy()
         has = parents >= 0
+        if has.all():  # the usual case below the roots: one stacked product, no copy
+            return pose[..., parents, :, :] @ self._offsets[bones]
+        out = np.broadcast_to(self._offsets[bones], (*pose.shape[:-3], len(bones), 4, 4)).copy()
         if has.any():
             out[..., has, :, :] = pose[..., parents[has], :, :] @ self._offsets[bones[has]]
         return out
