@@ -37,7 +37,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import transforms as tf
-from .frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_BONES, TRACKER_ROLES, TrackerFrame
+from .frame import (
+    FINGER_CHANNELS,
+    FINGERTIP_MARKERS,
+    STANDARD_ROLES,
+    TRACKER_BONES,
+    TRACKER_ROLES,
+    TrackerFrame,
+)
 from .humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
 from .ik import (
     FINGER_FLEXION_CAP,
@@ -63,7 +70,7 @@ log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-REQUIRED_ROLES: tuple[str, ...] = TRACKER_ROLES[:10]
+REQUIRED_ROLES: tuple[str, ...] = STANDARD_ROLES
 
 MARKER_FADE_TIME: float = 0.25
 """Seconds: the time constant with which a lost fingertip marker's held target fades to the
