@@ -426,6 +426,35 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     org = np.zeros((f, b, 3))
     lengths = np.broadcast_to(rig.lengths, (f, b)).copy()
 
+    def place_limb(side: str, bones: tuple[str, str, str], joint_names: tuple[str, str],
+                   anchor: Array) -> None:
+        """One limb from its anchor joint (F, 3). ``bones`` (anchored, intermediate, effector)
+        are also the roles of their trackers; ``joint_names`` are (middle, effector). The middle
+        joint is the mean of its estimates from the anchored bone's tracker and, when one is
+        worn, the intermediate bone's; the effector comes from its own tracker alone
+        (Appendix D); the two bones are rescaled to join, keeping their local right (no
+        twist)."""
+        upper, lower, end = (f"{b}_{side}" for b in bones)
+        middle, tip_name = (f"{j}_{side}" for j in joint_names)
+        anchored, effector = tracker_bone(upper), tracker_bone(end)
+        tip = joint(end, tip_name, effector[:, :3, 3])
+        iu, il, ie = rig.index(upper), rig.index(lower), rig.index(end)
+        estimates = [joint(upper, middle,
+                           anchored[:, :3, 3] + rig.lengths[iu] * anchored[:, :3, 2])]
+        lower_x = None
+        if rig.mounted[rig.role(lower)]:
+            intermediate = tracker_bone(lower)
+            estimates.append(joint(lower, middle, intermediate[:, :3, 3]))
+            lower_x = intermediate[:, :3, 0]
+        mid = np.mean(estimates, axis=0)
+        _place(rot, org, lengths, iu, anchor, mid, anchored[:, :3, 0])
+        if lower_x is None:
+            # the hinge: the lower bone's rest +X carried by the anchored bone (no twist of its own)
+            lower_x = tf.rotate_vectors(rot[:, iu], rig.rest_relative[il, :3, 0])
+        _place(rot, org, lengths, il, mid, tip, lower_x)
+        rot[:, ie], org[:, ie] = effector[:, :3, :3], tip
+
+
     # --- pelvis: the root tracker averaged with the hips the thigh trackers see
     root = tracker_bone("root")
     rest_hip = {s: rig.rest_relative[rig.index(f"thigh_{s}"), :3, 3] for s in SIDES}
@@ -469,46 +498,12 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
         x_hint = tf.rotate_vectors(rot[:, clav_vertebra],
                                    rig.rest_relative[ic, :3, 0])
         _place(rot, org, lengths, ic, clav_root, shoulders[s], x_hint)
-        upper = tracker_bone(f"upperarm_{s}")
-        hand = tracker_bone(f"hand_{s}")
-        wrist = joint(f"hand_{s}", f"wrist_{s}", hand[:, :3, 3])
-        iu, i_f = rig.index(f"upperarm_{s}"), rig.index(f"forearm_{s}")
-        elbow_est = [joint(f"upperarm_{s}", f"elbow_{s}",
-                           upper[:, :3, 3] + rig.lengths[iu] * upper[:, :3, 2])]
-        fore_x = None
-        if rig.mounted[rig.role(f"forearm_{s}")]:
-            fore = tracker_bone(f"forearm_{s}")
-            elbow_est.append(joint(f"forearm_{s}", f"elbow_{s}", fore[:, :3, 3]))
-            fore_x = fore[:, :3, 0]
-        elbow = np.mean(elbow_est, axis=0)
-        _place(rot, org, lengths, iu, shoulders[s], elbow, upper[:, :3, 0])
-        if fore_x is None:
-            # the hinge: the forearm's rest +X carried by the upper arm (no twist of its own)
-            fore_x = tf.rotate_vectors(rot[:, iu], rig.rest_relative[i_f, :3, 0])
-        _place(rot, org, lengths, i_f, elbow, wrist, fore_x)
-        ihand = rig.index(f"hand_{s}")
-        rot[:, ihand], org[:, ihand] = hand[:, :3, :3], wrist
+        place_limb(s, ("upperarm", "forearm", "hand"), ("elbow", "wrist"), shoulders[s])
 
     # --- legs and feet
     for s in SIDES:
-        it, ish, ift = rig.index(f"thigh_{s}"), rig.index(f"shin_{s}"), rig.index(f"foot_{s}")
         hip = pelvis_org + tf.rotate_vectors(pelvis_rot, rest_hip[s])
-        thigh = tracker_bone(f"thigh_{s}")
-        foot = tracker_bone(f"foot_{s}")
-        ankle = joint(f"foot_{s}", f"ankle_{s}", foot[:, :3, 3])
-        knee_est = [joint(f"thigh_{s}", f"knee_{s}",
-                          thigh[:, :3, 3] + rig.lengths[it] * thigh[:, :3, 2])]
-        shin_x = None
-        if rig.mounted[rig.role(f"shin_{s}")]:
-            shin = tracker_bone(f"shin_{s}")
-            knee_est.append(joint(f"shin_{s}", f"knee_{s}", shin[:, :3, 3]))
-            shin_x = shin[:, :3, 0]
-        knee = np.mean(knee_est, axis=0)
-        _place(rot, org, lengths, it, hip, knee, thigh[:, :3, 0])
-        if shin_x is None:
-            shin_x = tf.rotate_vectors(rot[:, it], rig.rest_relative[ish, :3, 0])
-        _place(rot, org, lengths, ish, knee, ankle, shin_x)
-        rot[:, ift], org[:, ift] = foot[:, :3, :3], ankle
+        place_limb(s, ("thigh", "shin", "foot"), ("knee", "ankle"), hip)
 
     _fingers(rig, data, state, rot, org)
     frames = tf.rigid_from_rotation_translation(rot, org)
