@@ -35,7 +35,15 @@ from .body_model import BodyModel
 from .egocentric import EgocentricMap, Encoding, decode, encode_posed, encoding_of_targets
 from .frame import TrackerFrame
 from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
-from .ik import FingerChains, bent_spine, rigid_fit, solve_fingers, solve_two_bone
+from .ik import (
+    THUMB_TURN,
+    FingerChains,
+    bent_spine,
+    rigid_fit,
+    rotation_about,
+    solve_fingers,
+    solve_two_bone,
+)
 from .pose import BodyPose, local_from_world
 from .profiles import AvatarProfile, UserProfile
 from .reconstruction import (
@@ -130,7 +138,7 @@ class RetargetSolver:
                         part.name, part.reason)
         self.scale = float(height) / float(user.sacrum_height)
         self.chunk = int(chunk)
-        self._avatar = _AvatarRig.build(body, self.ego, user.body.topology)
+        self._avatar = _AvatarRig.build(body, self.ego, user.body)
         # The pelvis bone runs from the hip centre to the first spine joint, which each rig
         # places its own way (an upright Mixamo "Hips", a game_engine pelvis leaning back 25
         # degrees): it turns from its own rest as the performer's turns from theirs, rather
@@ -365,8 +373,9 @@ class _AvatarRig:
     ancestry: Array
 
     @classmethod
-    def build(cls, body: BodyModel, ego: EgocentricMap, user_topology: Topology) -> _AvatarRig:
+    def build(cls, body: BodyModel, ego: EgocentricMap, user_body: BodyModel) -> _AvatarRig:
         topo = body.topology
+        user_topology = user_body.topology
         sk = body.skeleton
         user_topo_index = user_topology.bone_index
         parents = np.array(topo.parent_indices)
@@ -417,7 +426,8 @@ class _AvatarRig:
                     np.array([[index[finger_bone_name(f, seg, s)] for seg in ("01", "02", "03")]
                               for f in FINGERS]),
                     np.array([target(f"{f}_tip_{s}") for f in FINGERS]),
-                    finger_chains_of(topo, rest, sk.lengths, s))
+                    _neutral_finger_chains(finger_chains_of(topo, rest, sk.lengths, s), body,
+                                           user_body, s))
         return cls(
             topology=topo, bone_count=len(topo.bones), rest_offsets=rel[:, :3, 3].copy(),
             rest_rot=rel[:, :3, :3].copy(), rest_world=rest[:, :3, :3].copy(),
@@ -448,6 +458,35 @@ class _AvatarRig:
         frames = tf.rigid_from_rotation_translation(rot, org)
         return BodyPose(self.topology, frames, np.broadcast_to(self.lengths,
                                                                (rot.shape[0], self.bone_count)))
+
+
+def _neutral_finger_chains(chains: FingerChains, avatar: BodyModel, user: BodyModel,
+                           side: str) -> FingerChains:
+    """The avatar's finger chains of one hand with the performer's extended fingers as their
+    neutral: each first phalanx rests where the performer's does relative to the hand, and the
+    two distal joints rest straight (a rig's rest pose usually curls its fingers).
+
+    Eq. 3 takes the distance of a straight finger to its tip, and the realignment's caps are
+    about the extended finger; measured from a rig's curled rest they would allow a curled
+    finger less flexion and no straightening (a clap's flat fingers were capped 20 to 30
+    degrees short), and a thumb whose rig rest is turned away from the palm would always sit
+    at its yaw cap."""
+    rest_local = chains.rest_local.copy()
+    a_rest = avatar.skeleton.rest_frames[:, :3, :3]
+    u_rest = user.skeleton.rest_frames[:, :3, :3]
+    a_index, u_index = avatar.topology.bone_index, user.topology.bone_index
+    hand = f"hand_{side}"
+    for f, finger in enumerate(FINGERS):
+        meta, first = (finger_bone_name(finger, seg, side) for seg in ("metacarpal", "01"))
+        in_hand = u_rest[u_index[hand]].T @ u_rest[u_index[first]]
+        rest_local[f, 0] = a_rest[a_index[meta]].T @ a_rest[a_index[hand]] @ in_hand
+    # straighten the distal joints: undo each one's rest flexion about its parent's +X
+    z = rest_local[:, 1:, :, 2]
+    flexion = np.arctan2(-z[..., 1], z[..., 2])
+    rest_local[:, 1:] = rotation_about(np.array([1.0, 0.0, 0.0]), -flexion) @ rest_local[:, 1:]
+    turn = np.where([f == "thumb" for f in FINGERS], THUMB_TURN, 0.0) * chains.yaw_sign
+    measure = rest_local[:, 0] @ rotation_about(np.array([0.0, 0.0, 1.0]), turn)
+    return FingerChains(rest_local, chains.lengths, measure, chains.yaw_sign, chains.limits)
 
 
 # -------------------------------------------------------------------------------- helpers
