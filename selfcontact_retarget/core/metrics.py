@@ -14,9 +14,11 @@ Definitions (all distances in millimetres in the report):
   to 1 cm of tracking and calibration error; what the retargeting answers for is keeping it.
   The avatar's distance itself is reported too (``contact_distance``).
 - **penetration**: per frame, the deepest any target sinks into an avatar element it may touch
-  (capsules, the skull sphere, the torso where the nearest point is inside one of its
-  faces, the floor). Palms, soles and
-  the jaw are open one-sided patches, where "behind" is not "inside", so they are left out.
+  (capsules, the skull sphere, the torso, the floor). The torso's crude mesh is open at the neck
+  and the waist: it is closed over those loops for the test (a target is inside where its
+  winding number is above one half), and the depth is the distance to the nearest point of the
+  closed surface. Palms, soles and the jaw are open one-sided patches, where "behind" is not
+  "inside", so they are left out.
 - **jitter**: per target and frame, |p[t+1] - 2 p[t] + p[t-1]|, the second difference of its
   position.
 """
@@ -33,7 +35,7 @@ from numpy.typing import NDArray
 from .egocentric import EgocentricMap
 from .pose import BodyPose
 from .solver import SolveDetail
-from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, KIND_TRIANGLE, ClosestPoints
+from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosestPoints, PosedSurface
 
 Array = NDArray[np.float64]
 
@@ -161,36 +163,32 @@ def contact_gaps(ego: EgocentricMap, avatar: BodyPose, contact: NDArray[np.int64
 def source_penetration_depths(ego: EgocentricMap, user: BodyPose, targets: Array) -> Array:
     """Deepest penetration (F,) of the performer's own targets into its closed elements: what
     the input itself has (tracking and calibration error), to read the avatar's against."""
-    res = ego.source_elements.at_pose(user).closest(targets)
-    return _deepest(ego, res)
+    posed = ego.source_elements.at_pose(user)
+    return _deepest(ego, posed, targets, posed.closest(targets))
 
 
 def penetration_depths(ego: EgocentricMap, avatar: BodyPose) -> Array:
     """Deepest penetration (F,) of any target into the avatar's closed elements (metres)."""
     targets = ego.destination_targets.positions(avatar)
-    res = ego.destination_elements.at_pose(avatar).closest(targets)
-    return _deepest(ego, res)
+    posed = ego.destination_elements.at_pose(avatar)
+    return _deepest(ego, posed, targets, posed.closest(targets))
 
 
-def _deepest(ego: EgocentricMap, res: ClosestPoints) -> Array:
+def _deepest(ego: EgocentricMap, posed: PosedSurface, targets: Array, res: ClosestPoints
+             ) -> Array:
+    """Deepest penetration (F,) of targets (F, P, 3) into the closed elements of ``posed`` (the
+    source's or the destination's), from their closest points ``res`` on every element."""
     d = res.distances
     kinds = ego.kinds
     solid = ego.active & ((kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE)
                           | (kinds == KIND_FLOOR))
     depth = np.where(solid, np.maximum(-d, 0.0), 0.0).max(axis=-1)
-    torso = np.array([m == "torso" for m in ego.destination_elements.meshes]) & \
-        (kinds == KIND_TRIANGLE)
-    if torso.any():
-        td = d[..., torso]
-        nearest = np.argmin(np.abs(td), axis=-1)
-        signed = np.take_along_axis(td, nearest[..., None], axis=-1)[..., 0]
-        # Inside only where the nearest point is on the face itself: beside an edge or a
-        # corner of an open crude mesh, "behind the nearest triangle" says nothing.
-        bary = np.take_along_axis(res.parameters[..., torso, :3],
-                                  nearest[..., None, None], axis=-2)[..., 0, :]
-        signed = np.where(np.all(bary > 1e-9, axis=-1), signed, 0.0)
+    shell = posed.elements.torso_shell
+    if shell is not None:
+        torso = ego.torso_faces
+        inside, _ = shell.penetration(posed, targets, d[..., torso], res.points[..., torso, :])
         allowed = ego.active[:, torso].any(axis=-1)
-        depth = np.maximum(depth, np.where(allowed, np.maximum(-signed, 0.0), 0.0))
+        depth = np.maximum(depth, np.where(allowed, inside, 0.0))
     return depth.max(axis=-1)
 
 

@@ -46,7 +46,7 @@ from .reconstruction import (
     finger_chains_of,
     reconstruct,
 )
-from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE
+from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosedShell, ClosestPoints, PosedSurface
 from .take import Take
 
 log = logging.getLogger(__name__)
@@ -145,7 +145,7 @@ class RetargetSolver:
                            dtype=np.int64)
             self._arm_targets[s] = (idx, EgocentricMap.build(
                 user.body, body, [self.ego.targets[k] for k in idx]))
-        self._solid_full = _SolidElements.of(self.ego, everything=True)
+        self._solid_full = _SolidElements.of(self.ego, source=True)
         self._solid = _SolidElements.of(self.ego)
         self._arm_solid = {s: _SolidElements.of(sub) for s, (_, sub) in
                            self._arm_targets.items()}
@@ -212,8 +212,7 @@ class RetargetSolver:
                                 user_res)
         # how deep the performer's own targets sink into its solid elements (tracking and
         # calibration error): the avatar's may sink as deep, not deeper
-        source_depth, _ = _penetration(self._solid_full, user_res.distances,
-                                       user_res.parameters, user_res.points)
+        source_depth, _ = _penetration(self._solid_full, posed, user_targets, user_res)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding, source_depth)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
@@ -472,45 +471,50 @@ class _SolidElements:
     the capsules, the spheres, the torso faces and the floor, in element order, so that
     :func:`_pushed_out` queries no jaw, palm or sole face (they never count). ``triangles``
     (T',) the torso faces among the triangles (None: every triangle, E' = E); ``kinds``
-    (E',), ``active`` (P, E'), ``torso`` (E',) the map's arrays for those elements."""
+    (E',), ``active`` (P, E'), ``torso`` (E',) the map's arrays for those elements; ``shell``
+    the torso closed over its open loops, of the body the closest points are taken on."""
 
     triangles: IntArray | None
     kinds: IntArray
     active: NDArray[np.bool_]
     torso: NDArray[np.bool_]
+    shell: ClosedShell | None
 
     @classmethod
-    def of(cls, ego: EgocentricMap, everything: bool = False) -> _SolidElements:
+    def of(cls, ego: EgocentricMap, source: bool = False) -> _SolidElements:
+        """The destination's solid elements, or with ``source`` the performer's, whose
+        closest points the encoding takes on every element."""
         torso = ego.torso_faces
-        if everything:
-            return cls(None, ego.kinds, ego.active, torso)
+        if source:
+            return cls(None, ego.kinds, ego.active, torso, ego.source_elements.torso_shell)
         c, s, t = ego.destination_elements.counts
         faces = np.flatnonzero(torso[c + s:c + s + t])
         keep = np.concatenate([np.arange(c + s), c + s + faces, [len(ego.names) - 1]])
-        return cls(faces, ego.kinds[keep], ego.active[:, keep], torso[keep])
+        return cls(faces, ego.kinds[keep], ego.active[:, keep], torso[keep],
+                   ego.destination_elements.torso_shell)
 
 
-def _penetration(solid: _SolidElements, distances: Array, parameters: Array, points: Array
-                 ) -> tuple[Array, Array]:
-    """Deepest penetration (F, P) of targets into the solid elements they may touch, and the
-    surface point (F, P, 3) it is measured to, from their closest points on ``solid``'s
-    elements (``distances`` (F, P, E'), ``parameters`` (F, P, E', 4), ``points``
-    (F, P, E', 3)): capsules, the skull sphere, the floor, and a torso face where the
-    target's nearest torso point is inside it."""
+def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
+                 res: ClosestPoints) -> tuple[Array, Array]:
+    """Deepest penetration (F, P) of targets ``points`` (F, P, 3) into the solid elements they
+    may touch at ``posed``, and the surface point (F, P, 3) it is measured to, from their
+    closest points ``res`` on ``solid``'s elements (E' of them): capsules, the skull sphere,
+    the floor, and the torso closed over its open loops (the depth of a target inside it is
+    the distance to the nearest point of the closed surface, a cap's included)."""
     kinds = solid.kinds
     is_solid = (kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE) | (kinds == KIND_FLOOR)
-    depth = np.where(solid.active & is_solid, np.maximum(-distances, 0.0), 0.0)
-    torso = solid.torso
-    if torso.any():
-        nearest = np.argmin(np.where(torso, np.abs(distances), np.inf), axis=-1)
-        bary = np.take_along_axis(parameters, nearest[..., None, None], axis=-2)[..., 0, :3]
-        signed = np.take_along_axis(distances, nearest[..., None], axis=-1)[..., 0]
-        inside = np.all(bary > 1e-9, axis=-1) & (signed < 0)
-        np.put_along_axis(depth, nearest[..., None],
-                          np.where(inside, -signed, 0.0)[..., None], axis=-1)
+    depth = np.where(solid.active & is_solid, np.maximum(-res.distances, 0.0), 0.0)
     deepest = np.argmax(depth, axis=-1)
     amount = np.take_along_axis(depth, deepest[..., None], axis=-1)[..., 0]
-    surface = np.take_along_axis(points, deepest[..., None, None], axis=-2)[..., 0, :]
+    surface = np.take_along_axis(res.points, deepest[..., None, None], axis=-2)[..., 0, :]
+    torso = solid.torso
+    if solid.shell is not None:
+        inside, nearest = solid.shell.penetration(posed, points, res.distances[..., torso],
+                                                  res.points[..., torso, :])
+        inside = np.where(solid.active[:, torso].any(axis=-1), inside, 0.0)
+        deeper = inside > amount
+        amount = np.where(deeper, inside, amount)
+        surface = np.where(deeper[..., None], nearest, surface)
     return amount, surface
 
 
@@ -521,8 +525,8 @@ def _pushed_out(ego: EgocentricMap, solid: _SolidElements, points: Array, pose: 
     (the performer's own target did). Eq. 1's blend of offsets can land a touching target
     inside a curved surface that the performer's crude elements do not match (a belly much
     rounder than the performer's)."""
-    res = ego.destination_elements.at_pose(pose).closest(points, solid.triangles)
-    amount, surface = _penetration(solid, res.distances, res.parameters, res.points)
+    posed = ego.destination_elements.at_pose(pose)
+    amount, surface = _penetration(solid, posed, points, posed.closest(points, solid.triangles))
     excess = amount - allowed
     share = np.where(excess > 0, excess / np.where(amount > 0, amount, 1.0), 0.0)
     return points + share[..., None] * (surface - points)

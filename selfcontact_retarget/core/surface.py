@@ -15,6 +15,11 @@ parameters that find the *same* surface point on another body:
 Parameters are packed as (..., P, E, 4) so that one array carries every element kind;
 :meth:`PosedSurface.points_from_parameters` decodes them on any body with the same elements.
 
+A crude mesh is an open shell (the torso is open at the neck and the waist), so "behind the
+nearest face" is not "inside" it. :class:`ClosedShell` closes one over its boundary loops, and
+a point is inside where its generalised winding number with respect to the closed surface is
+above one half.
+
 Capsules are round cones (radius linear from head to tail). Their "closest point" is taken at the
 projection onto the axis segment, pushed out radially by the radius there: exact for equal radii
 and for the end caps, and within a fraction of the taper otherwise. It is the point the
@@ -30,7 +35,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .body_model import BodyModel
+from .body_model import TORSO, BodyModel
 from .conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
 from .pose import BodyPose
 
@@ -44,6 +49,7 @@ KIND_FLOOR = 3
 KIND_NAMES = ("capsule", "sphere", "triangle", "floor")
 
 FLOOR = "floor"
+TORSO_MESH = TORSO.name
 
 
 def triangle_element_name(mesh: str, index: int) -> str:
@@ -165,6 +171,12 @@ class SurfaceElements:
     def index(self) -> dict[str, int]:
         """Element name -> position."""
         return {n: i for i, n in enumerate(self.names)}
+
+    @cached_property
+    def torso_shell(self) -> ClosedShell | None:
+        """The torso crude mesh closed over its open loops, for the inside test (built once:
+        every frame asks); None where these elements hold no torso face."""
+        return ClosedShell.of(self, TORSO_MESH)
 
     def at_pose(self, pose: BodyPose) -> PosedSurface:
         """The elements placed at ``pose`` (frames (..., B, 4, 4), lengths (..., B))."""
@@ -470,3 +482,200 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     # floor takes the clamped, largest weight.
     height = np.maximum(vn, epsilon)
     return np.where(k == KIND_FLOOR, 1.0 / (height * height), factor * inv_sq)
+
+
+# ------------------------------------------------------------------------ closed crude meshes
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedShell:
+    """A crude mesh closed for an inside test: its faces and a cap over each boundary loop.
+
+    ``faces`` (T,) the mesh's triangles as positions among the elements' triangles, ascending
+    (element order); ``corners`` (V,) for each of its V distinct points, the flattened corner
+    (3 t + k) of ``faces`` where it sits; ``triangles`` (T + K, 3) the closed surface over those
+    V points: the T faces, wound consistently (their own winding where the mesh's already is),
+    then K cap triangles wound to match."""
+
+    faces: IntArray
+    corners: IntArray
+    triangles: IntArray
+
+    @classmethod
+    def of(cls, elements: SurfaceElements, mesh: str) -> ClosedShell | None:
+        """The closed shell of crude mesh ``mesh`` of ``elements`` (None: no face of it)."""
+        c, s, _ = elements.counts
+        faces = np.array([i - c - s for i, m in enumerate(elements.meshes) if m == mesh],
+                         dtype=np.int64)
+        if faces.size == 0:
+            return None
+        names = [elements.triangle_points[f] for f in faces]
+        point_index: dict[str, int] = {}
+        corners: list[int] = []
+        own = np.empty((len(faces), 3), dtype=np.int64)
+        for t, triangle in enumerate(names):
+            for k, name in enumerate(triangle):
+                if name not in point_index:
+                    point_index[name] = len(corners)
+                    corners.append(3 * t + k)
+                own[t, k] = point_index[name]
+        wound = consistently_wound(own)
+        return cls(faces, np.array(corners, dtype=np.int64),
+                   np.concatenate([wound, loop_caps(wound)]))
+
+    def at_pose(self, posed: PosedSurface) -> Array:
+        """The closed surface's triangles (..., T + K, 3, 3) at ``posed``'s pose."""
+        corners = posed.triangles[..., self.faces, :, :]
+        flat = corners.reshape(*corners.shape[:-3], 3 * len(self.faces), 3)
+        return flat[..., self.corners, :][..., self.triangles, :]
+
+    def penetration(self, posed: PosedSurface, points: ArrayLike, face_distances: ArrayLike,
+                    face_points: ArrayLike) -> tuple[Array, Array]:
+        """How deep points (..., P, 3) are inside the closed shell at ``posed`` (..., P) (0
+        outside) and, for a point inside, the nearest point of the shell's surface, caps
+        included (..., P, 3): where it leaves the shell soonest (a point outside is given
+        back as it is). ``face_distances`` (..., P, T) and ``face_points`` (..., P, T, 3) are
+        the points' closest points on the mesh's faces, as :meth:`PosedSurface.closest`
+        answers them; the caps' are computed here, for the points inside only."""
+        p = np.asarray(points, dtype=np.float64)
+        closed = self.at_pose(posed)
+        shape = np.broadcast_shapes(p.shape[:-2], closed.shape[:-3])
+        p = np.broadcast_to(p, (*shape, *p.shape[-2:]))
+        # one (view of the) shell per point, so that an index over (..., P) picks its shell
+        closed = np.broadcast_to(closed[..., None, :, :, :], (*p.shape[:-1], *closed.shape[-3:]))
+        inside = np.nonzero(_inside(p, closed))
+        depth = np.zeros(p.shape[:-1])
+        nearest = p.copy()
+        if inside[0].size == 0:
+            return depth, nearest
+        t = len(self.faces)
+        q = p[inside]  # (N, 3)
+        caps = closed[inside][:, t:]  # (N, K, 3, 3)
+        cap_points, cap_distances, _, _ = _closest_triangles(q[:, None, :], caps,
+                                                             _normals_of(caps))
+        faces_d = np.broadcast_to(face_distances, (*p.shape[:-1], t))[inside]
+        faces_p = np.broadcast_to(face_points, (*p.shape[:-1], t, 3))[inside]
+        distance = np.concatenate([np.abs(faces_d), np.abs(cap_distances[:, 0])], axis=-1)
+        surface = np.concatenate([faces_p, cap_points[:, 0]], axis=-2)
+        best = np.argmin(distance, axis=-1)
+        rows = np.arange(len(best))
+        depth[inside] = distance[rows, best]
+        nearest[inside] = surface[rows, best]
+        return depth, nearest
+
+
+def _inside(points: Array, closed: Array) -> NDArray[np.bool_]:
+    """Whether points (..., P, 3) are inside their closed triangles (..., P, T, 3, 3): the
+    winding number, taken only for the points within the triangles' bounding box (most
+    targets, most of the time, are nowhere near the trunk)."""
+    low = closed.min(axis=(-3, -2))
+    high = closed.max(axis=(-3, -2))
+    near = np.nonzero(np.all((points >= low) & (points <= high), axis=-1))
+    inside = np.zeros(points.shape[:-1], dtype=bool)
+    inside[near] = winding_numbers(points[near][:, None, :], closed[near])[:, 0] > 0.5
+    return inside
+
+
+def winding_numbers(points: ArrayLike, triangles: ArrayLike) -> Array:
+    """Generalised winding numbers (..., P) of points (..., P, 3) with respect to triangles
+    (..., T, 3, 3): the sum of the triangles' signed solid angles seen from each point (Van
+    Oosterom and Strackee's formula) over 4 pi. For a closed surface wound counter-clockwise
+    seen from outside it is 1 inside and 0 outside; it degrades smoothly across holes, which is
+    why one half is the inside threshold."""
+    p = np.asarray(points, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.float64)
+    # vertex minus point, one (..., P, T) array per vertex and component: far less memory
+    # traffic than (..., P, T, 3, 3) slices
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (
+        [t[..., None, :, k, i] - p[..., :, None, i] for i in range(3)] for k in range(3))
+    la = np.sqrt(ax * ax + ay * ay + az * az)
+    lb = np.sqrt(bx * bx + by * by + bz * bz)
+    lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+    triple = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+    den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc
+           + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la)
+    return np.arctan2(triple, den).sum(axis=-1) / (2.0 * np.pi)
+
+
+def consistently_wound(triangles: ArrayLike) -> IntArray:
+    """Triangles (T, 3) (vertex indices) rewound so that every edge two of them share runs
+    opposite ways in the two: each connected piece takes the winding most of its triangles
+    already have. Raises ``ValueError`` for an edge of more than two triangles or a piece that
+    cannot be wound consistently (a Moebius strip)."""
+    tri = np.array(triangles, dtype=np.int64).reshape(-1, 3)
+    by_edge: dict[tuple[int, int], list[int]] = {}
+    for f, (a, b, c) in enumerate(tri.tolist()):
+        for edge in ((a, b), (b, c), (c, a)):
+            by_edge.setdefault((min(edge), max(edge)), []).append(f)
+    if any(len(faces) > 2 for faces in by_edge.values()):
+        raise ValueError("expected a manifold mesh (each edge in at most two triangles)")
+
+    def runs_forward(f: int, edge: tuple[int, int]) -> bool:
+        """Whether triangle f, as it is wound so far, runs ``edge`` from its first vertex."""
+        a, b, c = tri[f].tolist()
+        return (edge in ((a, b), (b, c), (c, a))) != bool(flip[f])
+
+    flip = np.zeros(len(tri), dtype=bool)
+    seen = np.zeros(len(tri), dtype=bool)
+    for start in range(len(tri)):
+        if seen[start]:
+            continue
+        piece, queue = [start], [start]
+        seen[start] = True
+        while queue:
+            f = queue.pop()
+            a, b, c = tri[f].tolist()
+            for edge in ((a, b), (b, c), (c, a)):
+                for g in by_edge[(min(edge), max(edge))]:
+                    if g == f:
+                        continue
+                    if not seen[g]:
+                        # wound so that g runs the shared edge against f
+                        flip[g] = runs_forward(g, edge) == runs_forward(f, edge)
+                        seen[g] = True
+                        piece.append(g)
+                        queue.append(g)
+                    elif runs_forward(g, edge) == runs_forward(f, edge):
+                        raise ValueError("the mesh cannot be wound consistently")
+        if 2 * int(flip[piece].sum()) > len(piece):
+            flip[piece] = ~flip[piece]
+    out = tri.copy()
+    out[flip] = out[flip][:, [0, 2, 1]]
+    return out
+
+
+def boundary_loops(triangles: ArrayLike) -> list[IntArray]:
+    """The boundary loops of consistently wound triangles (T, 3): the edges only one triangle
+    uses, chained head to tail in the direction those triangles run them, each loop (n,) its
+    vertex indices starting at its lowest. Raises ``ValueError`` where two boundary edges leave
+    one vertex (two loops touching there)."""
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    directed = {(int(a), int(b)) for t in tri for a, b in ((t[0], t[1]), (t[1], t[2]),
+                                                            (t[2], t[0]))}
+    following: dict[int, int] = {}
+    for a, b in directed:
+        if (b, a) in directed:
+            continue
+        if a in following:
+            raise ValueError(f"expected boundary loops that do not touch; vertex {a} starts "
+                             "two boundary edges")
+        following[a] = b
+    loops: list[IntArray] = []
+    while following:
+        start = min(following)
+        loop = [start]
+        nxt = following.pop(start)
+        while nxt != start:
+            loop.append(nxt)
+            nxt = following.pop(nxt)
+        loops.append(np.array(loop, dtype=np.int64))
+    return loops
+
+
+def loop_caps(triangles: ArrayLike) -> IntArray:
+    """Cap triangles (K, 3) that close consistently wound triangles (T, 3): a fan over each
+    boundary loop from its first vertex, wound against the loop's edges (as a neighbouring
+    face would run them), so that the closed surface keeps one winding."""
+    caps = [(loop[0], loop[k + 1], loop[k]) for loop in boundary_loops(triangles)
+            for k in range(1, len(loop) - 1)]
+    return np.array(caps, dtype=np.int64).reshape(-1, 3)
