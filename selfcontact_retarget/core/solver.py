@@ -66,6 +66,10 @@ DEFAULT_CHUNK = 64
 """Frames per vectorised batch in :meth:`RetargetSolver.solve` (bounds memory; about the
 fastest size on a machine with a few MB of cache per core)."""
 
+SKIN_GIVE = 0.003
+"""Metres: the deepest a decoded target may sink into an avatar element it touches (skin
+gives a few millimetres under a fingertip), however deep the performer's own target sank."""
+
 DEFAULT_SWEEPS = 1
 """Gauss-Seidel sweeps over the arms (see ``RetargetSolver._ik``). More sweeps were measured
 to oscillate between two touching arms rather than settle, so one is the default."""
@@ -218,11 +222,13 @@ class RetargetSolver:
         user_res = posed.closest(user_targets)
         encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains,
                                 user_res)
-        # how deep the performer's own targets sink into its solid elements (tracking and
-        # calibration error): the avatar's may sink as deep, not deeper
+        # How deep the performer's own targets sink into its solid elements: tracking and
+        # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
+        # reproduces only as far as skin gives under a touch.
         source_depth, _ = _penetration(self._solid_full, posed, user_targets, user_res)
         raw = self._raw_pose(user)
-        avatar, decoded = self._ik(user_pose.frames, raw, encoding, source_depth)
+        avatar, decoded = self._ik(user_pose.frames, raw, encoding,
+                                   np.minimum(source_depth, SKIN_GIVE))
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
