@@ -13,8 +13,9 @@ from selfcontact_retarget.core.frame import (
     RigidPose,
     TrackerFrame,
 )
+from selfcontact_retarget.core.metrics import penetration_depths, source_penetration_depths
 from selfcontact_retarget.core.reconstruction import TrackerArrays
-from selfcontact_retarget.core.solver import RetargetSolver
+from selfcontact_retarget.core.solver import SKIN_GIVE, RetargetSolver
 from tests.core.test_egocentric import scaled_body
 from tests.core.test_reconstruction import limb_pose
 from tests.core.test_solver_fixtures import avatar, avatar_profile, performer, tracker_arrays
@@ -66,8 +67,15 @@ def test_the_performers_own_body_gets_the_performers_pose(user_and_offsets) -> N
     solver = RetargetSolver(user, avatar_profile(user.body))
     _, details = solver.solve_with_detail(tracker_arrays(truth, offsets))
     d = details[0]
-    np.testing.assert_allclose(d.avatar.joint_positions(), d.user.joint_positions(), atol=1e-9)
-    np.testing.assert_allclose(d.decoded, d.user_targets, atol=1e-12)
+    # where a target of the random pose sinks into the body deeper than skin gives, it is
+    # pushed out toward that depth; everywhere else the pose is the performer's own
+    sinks = source_penetration_depths(solver.ego, d.user, d.user_targets)
+    kept = sinks <= SKIN_GIVE
+    assert kept.sum() >= 3
+    np.testing.assert_allclose(d.avatar.joint_positions()[kept], d.user.joint_positions()[kept],
+                               atol=1e-9)
+    np.testing.assert_allclose(d.decoded[kept], d.user_targets[kept], atol=1e-12)
+    assert np.all(penetration_depths(solver.ego, d.avatar)[~kept] < sinks[~kept])
 
 
 def test_a_uniformly_scaled_avatar_gets_the_scaled_pose(user_and_offsets) -> None:
