@@ -7,8 +7,9 @@ Every quantity is measured in the frame of the tracker that will carry it (contr
   averaged with its opposite, plane fit), the finger radii (the fingertip's distance to that
   plane), the extended fingertips, the wrist (mean of the top and bottom touches, half their
   distance the wrist radius), the finger bases (touch projected on the palm plane, lifted by the
-  finger radius toward the back of the hand) and the palm crude mesh (touches projected on the
-  palm plane);
+  finger radius toward the back of the hand), the hand bone's end (from the wrist along the
+  extended middle finger in the palm plane, level with its base) and the palm crude mesh
+  (touches projected on the palm plane);
 - feet (``foot_s``): the sole crude mesh (touches projected to the floor) and the ankle (mean of
   both malleoli, half their distance the ankle radius);
 - elbows and knees (``upperarm_s`` / ``thigh_s``): the wrist (ankle) traced during the flexion is
@@ -237,6 +238,27 @@ def fist_flexion_from_reach(lengths: Iterable[float], radius: float, reach: floa
 
     distance = end_distance(angles)  # decreasing over this range
     return float(np.interp(-reach, -distance, angles))
+
+
+def hand_end(wrist: Array, middle_base: Array, middle_tip: Array | None,
+             volar: Array) -> Array:
+    """The hand bone's end (3,), from the wrist, the middle finger's base, the end of the
+    extended middle finger (None when its marker was not seen) and the palm's volar normal,
+    all (3,) in one frame.
+
+    The hand bone runs from the wrist along the extended middle finger, in the palm plane, and
+    ends level with the finger's base. The finger's base is not on that line (it sits some
+    millimetres toward the thumb or the little finger): aiming at it instead turns the hand's
+    frame, and so the three hand targets carried in it, about the palm normal (4 to 5 degrees,
+    8 mm at the hand's end, on the virtual performer). Without the finger's direction, the
+    bone aims at its base."""
+    reach = middle_base - wrist
+    direction = reach if middle_tip is None else middle_tip - middle_base
+    direction = direction - (direction @ volar) * volar
+    if np.linalg.norm(direction) < 1e-9:
+        direction = reach - (reach @ volar) * volar
+    u = _unit(direction)
+    return wrist + (reach @ u) * u
 
 
 def generic_standing_joints(topology: Topology = USER_TOPOLOGY) -> dict[str, Array]:
@@ -557,11 +579,9 @@ class _Calibrator:
         middle_base = self.joints.get((hand_role, finger_joint_name("middle", "base", s)))
         wrist_p = self.joints.get((hand_role, f"wrist_{s}"))
         if middle_base is not None and wrist_p is not None and palm is not None:
-            # The hand bone runs from the wrist parallel to the palm, toward the middle finger's
-            # base, and ends level with it.
-            reach = middle_base - wrist_p
-            self.joints[(hand_role, f"hand_end_{s}")] = wrist_p + reach - (reach @ palm.volar) \
-                * palm.volar
+            self.joints[(hand_role, f"hand_end_{s}")] = hand_end(wrist_p, middle_base,
+                                                                 palm.tips.get("middle"),
+                                                                 palm.volar)
         else:
             self.lack(f"hand_end_{s}", f"needs the wrist, the palm plane and the middle finger "
                                        f"base of hand {s}")

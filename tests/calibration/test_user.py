@@ -24,11 +24,13 @@ from selfcontact_retarget.core.reconstruction import UserRig
 from selfcontact_retarget.core.take import Take
 
 from .sessions import calibration_session
+from .test_user_accuracy import hand_frame_errors_deg
 
 MEASURED_JOINTS = [f"{j}_{s}" for s in "lr" for j in
                    ("shoulder", "elbow", "wrist", "hip", "knee", "ankle", "toe",
                     *(f"{f}_base" for f in ("thumb", "index", "middle", "ring", "pinky")),
-                    *(f"{f}_tip" for f in ("thumb", "index", "middle", "ring", "pinky")))] + \
+                    *(f"{f}_tip" for f in ("thumb", "index", "middle", "ring", "pinky")),
+                    "hand_end")] + \
     ["pelvis", "skull_base", "head_top"]
 
 
@@ -107,6 +109,8 @@ def test_exact_data_recovers_measured_joints_and_radii(body):
         assert errors.joints[joint] < 1e-6, joint
     for name, error in errors.radii.items():
         assert error < 1e-6, name
+    for hand, angle in hand_frame_errors_deg(result.profile, truth).items():
+        assert angle < 1e-4, hand  # degrees: the hand bone runs along the extended middle finger
 
 
 def _flex_axis_in_tracker(profile, bone: str, role: str) -> np.ndarray:
