@@ -1,0 +1,56 @@
+"""The solver's contact target with the performer's profile from user calibration, not the true
+one: the default performer calibrated from its own simulated captures (realistic noise), its
+contact script retargeted onto the child, heavy and tall true bodies. The same measurement as
+``tests/core/test_solver_quality.py``; only the performer's profile differs."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+
+from selfcontact_retarget.calibration.captures import captures_from_takes
+from selfcontact_retarget.calibration.user import calibrate_user
+from selfcontact_retarget.core.metrics import quality_report
+from selfcontact_retarget.core.solver import RetargetSolver
+from tests.core.test_solver_quality import arrays_of
+
+from .sessions import take_of
+
+simulation = pytest.importorskip("selfcontact_retarget.simulation.session")
+bodies = pytest.importorskip("selfcontact_retarget.simulation.bodies")
+
+
+@pytest.fixture(scope="module")
+def session():
+    """The contact script with its calibration captures, and the profile calibrated from them."""
+    logging.getLogger("selfcontact_retarget").setLevel(logging.ERROR)
+    recorded = simulation.simulate("default", seed=0, script="contacts", noise="realistic",
+                                   calibration=True)
+    calibration = calibrate_user(captures_from_takes({r.name: take_of(r)
+                                                      for r in recorded.calibration}))
+    assert calibration.failures == {}
+    return recorded, calibration.profile
+
+
+@pytest.fixture(scope="module", params=["child", "heavy", "tall"])
+def report(request, session):
+    recorded, profile = session
+    avatar = simulation.true_profiles(bodies.performer_body(request.param),
+                                      recorded.wearables)[1]
+    solver = RetargetSolver(profile, avatar)
+    _, details = solver.solve_with_detail(arrays_of(recorded.performance))
+    return request.param, quality_report(solver.ego, details)
+
+
+def test_contacts_are_kept_within_five_millimetres_median(report) -> None:
+    name, rep = report
+    gap = rep.retargeted.contact_gap
+    assert gap.count > 1000, f"{name}: too few source contacts to measure ({gap.count})"
+    assert gap.median <= 5.0, f"{name}: median contact gap {gap.median:.2f} mm"
+
+
+def test_retargeting_beats_the_baseline(report) -> None:
+    name, rep = report
+    ours, base = rep.retargeted, rep.baseline
+    assert ours.contact_gap.median <= base.contact_gap.median, name
