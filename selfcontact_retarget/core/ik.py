@@ -246,6 +246,78 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     return LimbSolution(upper, lower, middle, middle + l2[..., None] * lower[..., :, 2])
 
 
+# ----------------------------------------------------------------- reaching an elbow target
+
+CLAVICLE_TURN_CAP = np.radians(30.0)
+"""Largest turn (radians) of a clavicle about its head that :func:`clavicle_reach_turn` gives
+(the shoulder girdle's protraction and elevation span about this much)."""
+
+CLAVICLE_TURN_SOFTNESS = 1.0 / 3.0
+"""The cap is approached smoothly over its last third (:func:`soft_reach`): no kink where a
+turn meets it."""
+
+CLAVICLE_AXIS_FADE = 0.25
+"""Below this sine of the angle between the clavicle and the line from the elbow goal to the
+clavicle's head the turn fades out: on that line the turn's direction is undefined."""
+
+
+def elbow_goal(effector: Array, elbow: Array, l2: ArrayLike) -> Array:
+    """The point (..., 3) nearest the ``elbow`` target (..., 3) that a forearm of length ``l2``
+    (...) can reach from the ``effector`` target (..., 3): the elbow target carried onto the
+    sphere of radius l2 about the effector (the effector itself where the two coincide)."""
+    l2 = np.asarray(l2, dtype=np.float64)
+    return effector + l2[..., None] * tf.normalized(elbow - effector)
+
+
+def effector_given_way(effector: Array, elbow: Array, l2: ArrayLike, share: ArrayLike
+                       ) -> Array:
+    """``effector`` targets (..., 3) moved by ``share`` (...) in [0, 1] of the way onto the
+    sphere of radius ``l2`` (...) about the ``elbow`` target (..., 3). Decoded targets need not
+    be a forearm apart (each is decoded from the elements near it); where they are not, no
+    shoulder places the elbow on its target with the effector on its own, and the effector
+    takes up ``share`` of the mismatch. Unchanged where the two targets coincide."""
+    l2 = np.asarray(l2, dtype=np.float64)
+    share = np.asarray(share, dtype=np.float64)
+    offset = effector - elbow
+    distance = np.sqrt(np.sum(offset * offset, axis=-1))
+    safe = np.where(distance > 1e-9, distance, 1.0)
+    move = np.where(distance > 1e-9, share * (l2 - distance) / safe, 0.0)
+    return effector + move[..., None] * offset
+
+
+def clavicle_reach_turn(head: Array, shoulder: Array, goal: Array, l1: ArrayLike,
+                        weight: ArrayLike, cap: float = CLAVICLE_TURN_CAP) -> Array:
+    """World rotation (..., 3, 3) of a clavicle about its ``head`` (..., 3) that carries its
+    ``shoulder`` (..., 3) to distance ``l1`` (...) (the upper arm's length) from the elbow's
+    ``goal`` (..., 3): the smallest such turn, scaled by ``weight`` (...) in [0, 1] and capped
+    softly at ``cap`` (radians).
+
+    The shoulder moves on the sphere of radius c = |shoulder - head| about the head. With n the
+    unit direction from the goal to the head and h their distance, |head + c u - goal| = l1
+    where u.n = k = (l1^2 - c^2 - h^2) / (2 c h): a cone about n. The cone's point nearest the
+    shoulder's direction u0 lies on the great circle through u0 and n, so the turn is about
+    u0 x n, by arccos(u0.n) - arccos(k) (k clamped to [-1, 1]: a goal no turn can bring to l1
+    gets the turn that comes nearest). Where u0 is nearly parallel to n that axis is undefined,
+    and the turn fades out (:data:`CLAVICLE_AXIS_FADE`). A goal already at l1 gives the
+    identity."""
+    l1 = np.asarray(l1, dtype=np.float64)
+    clavicle = shoulder - head
+    c = np.sqrt(np.sum(clavicle * clavicle, axis=-1))
+    u0 = clavicle / np.where(c > 1e-12, c, 1.0)[..., None]
+    to_head = head - goal
+    h = np.sqrt(np.sum(to_head * to_head, axis=-1))
+    n = to_head / np.where(h > 1e-12, h, 1.0)[..., None]
+    k = (l1 * l1 - c * c - h * h) / np.maximum(2.0 * c * h, 1e-12)
+    axis = cross3(u0, n)
+    sine = np.sqrt(np.sum(axis * axis, axis=-1))
+    polar = np.arctan2(sine, np.sum(u0 * n, axis=-1))
+    angle = polar - np.arccos(np.clip(k, -1.0, 1.0))
+    capped = np.sign(angle) * soft_reach(np.abs(angle), cap, CLAVICLE_TURN_SOFTNESS)
+    fade = np.clip(sine / CLAVICLE_AXIS_FADE, 0.0, 1.0)
+    fade = fade * fade * (3.0 - 2.0 * fade)
+    return rotation_about(axis, np.asarray(weight, dtype=np.float64) * fade * capped)
+
+
 # ------------------------------------------------------------------------- rigid frames
 
 

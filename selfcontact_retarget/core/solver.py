@@ -32,10 +32,20 @@ from numpy.typing import NDArray
 
 from . import transforms as tf
 from .body_model import BodyModel
+from .conventions import DISTANCE_EPSILON
 from .egocentric import EgocentricMap, Encoding, decode, encode_posed, encoding_of_targets
 from .frame import TrackerFrame
 from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
-from .ik import FingerChains, bent_spine, rigid_fit, solve_fingers, solve_two_bone
+from .ik import (
+    FingerChains,
+    bent_spine,
+    clavicle_reach_turn,
+    effector_given_way,
+    elbow_goal,
+    rigid_fit,
+    solve_fingers,
+    solve_two_bone,
+)
 from .pose import BodyPose, local_from_world
 from .profiles import AvatarProfile, UserProfile
 from .reconstruction import (
@@ -145,6 +155,7 @@ class RetargetSolver:
                            dtype=np.int64)
             self._arm_targets[s] = (idx, EgocentricMap.build(
                 user.body, body, [self.ego.targets[k] for k in idx]))
+        self._touchable = self.ego.active & (self.ego.kinds != KIND_FLOOR)
         self._solid_full = _SolidElements.of(self.ego, everything=True)
         self._solid = _SolidElements.of(self.ego)
         self._arm_solid = {s: _SolidElements.of(sub) for s, (_, sub) in
@@ -214,8 +225,9 @@ class RetargetSolver:
         # calibration error): the avatar's may sink as deep, not deeper
         source_depth, _ = _penetration(self._solid_full, user_res.distances,
                                        user_res.parameters, user_res.points)
+        near = _source_nearness(self._touchable, user_res.distances)
         raw = self._raw_pose(user)
-        avatar, decoded = self._ik(user_pose.frames, raw, encoding, source_depth)
+        avatar, decoded = self._ik(user_pose.frames, raw, encoding, source_depth, near)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
@@ -250,9 +262,11 @@ class RetargetSolver:
         return av.forward(rot, root)
 
     def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
-            allowed: Array) -> tuple[BodyPose, Array]:
+            allowed: Array, near: Array) -> tuple[BodyPose, Array]:
         """The avatar's final pose and the decoded targets (F, P, 3); ``allowed`` (F, P) how
-        deep each decoded target may sink into the avatar (as deep as the performer's did).
+        deep each decoded target may sink into the avatar (as deep as the performer's did);
+        ``near`` (F, P) how near each of the performer's targets is to touching
+        (:func:`_source_nearness`).
 
         Limbs that touch each other are solved in turn (Gauss-Seidel sweeps): the legs from
         targets decoded on the raw pose; then each arm from its targets decoded again on the
@@ -267,7 +281,7 @@ class RetargetSolver:
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
-        self._solve_limbs(rot, raw, decoded, user_frames,
+        self._solve_limbs(rot, raw, decoded, near, user_frames,
                           [av.limbs["l"][1], av.limbs["r"][1], av.limbs[SIDES[0]][0]],
                           [SIDES[0]])
         pose = raw
@@ -280,13 +294,17 @@ class RetargetSolver:
                 decoded[:, idx] = _pushed_out(
                     sub, self._arm_solid[s], decode(sub, encoding_of_targets(encoding, idx),
                                                     pose), pose, allowed[:, idx])
-                self._solve_limbs(rot, pose, decoded, user_frames, [av.limbs[s][0]], [s])
+                self._solve_limbs(rot, pose, decoded, near, user_frames, [av.limbs[s][0]],
+                                  [s])
         return av.forward(rot, root), decoded
 
-    def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, user_frames: Array,
-                     limbs: list[_Limb], finger_sides: list[str]) -> None:
+    def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
+                     user_frames: Array, limbs: list[_Limb], finger_sides: list[str]) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
-        writing world rotations into ``rot`` (F, B, 3, 3) in place."""
+        writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
+        each of the performer's targets is to an element it may touch
+        (:func:`_source_nearness`): an arm whose elbow touches is helped to reach
+        (:func:`_assist_reach`)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
         upper = np.array([limb.upper for limb in limbs], dtype=np.int64)
@@ -296,6 +314,11 @@ class RetargetSolver:
         local = np.stack([limb.frame_local for limb in limbs])  # (L, 3, 3)
         frame_rot, frame_org = rigid_fit(np.broadcast_to(local, world.shape), world)
         root = pose.frames[:, upper][..., :3, 3]
+        arms = [k for k, limb in enumerate(limbs) if limb.clavicle >= 0]
+        if arms:
+            root[:, arms], frame_org[:, arms] = _assist_reach(
+                av, rot, pose, decoded, near, [limbs[k] for k in arms], root[:, arms],
+                frame_org[:, arms])
         reference = user_frames[:, [limb.user_upper for limb in limbs]][..., :3, 0]
         sol = solve_two_bone(root, rot[:, upper], av.lengths[upper], av.lengths[lower],
                              frame_org, decoded[:, [limb.pole_target for limb in limbs]],
@@ -325,6 +348,10 @@ class RetargetSolver:
 
 @dataclass(frozen=True, eq=False)
 class _Limb:
+    """One limb's bones and targets. ``clavicle`` the bone the reach assist turns (-1: none,
+    a leg); ``effector_targets`` every target on the effector (its frame's three and, for a
+    hand, the fingertips): how near the effector is to a contact."""
+
     upper: int
     lower: int
     effector: int
@@ -333,6 +360,8 @@ class _Limb:
     frame_local: Array
     pole_target: int
     user_upper: int
+    clavicle: int
+    effector_targets: NDArray[np.int64]
 
 
 @dataclass(frozen=True, eq=False)
@@ -399,14 +428,16 @@ class _AvatarRig:
                 return np.array([[ego.targets[t].across * length, 0.0,
                                   ego.targets[t].along * length] for t in targets])
 
+            tips = [target(f"{f}_tip_{s}") for f in FINGERS if f"{f}_tip_{s}" in names]
             limbs[s] = (
                 _Limb(index[f"upperarm_{s}"], index[f"forearm_{s}"], index[f"hand_{s}"],
                       arm_children, np.array(hand_targets), local(hand_targets, hand_len),
-                      target(f"elbow_{s}"), user_topo_index[f"upperarm_{s}"]),
+                      target(f"elbow_{s}"), user_topo_index[f"upperarm_{s}"],
+                      index[f"clavicle_{s}"], np.array(hand_targets + tips)),
                 _Limb(index[f"thigh_{s}"], index[f"shin_{s}"], index[f"foot_{s}"],
                       np.zeros(0, dtype=np.int64), np.array(foot_targets),
                       local(foot_targets, foot_len), target(f"knee_{s}"),
-                      user_topo_index[f"thigh_{s}"]),
+                      user_topo_index[f"thigh_{s}"], -1, np.array(foot_targets)),
             )
         fingers = None
         if topo.fingers and all(f"{f}_tip_{s}" in names for f in FINGERS for s in SIDES):
@@ -526,6 +557,66 @@ def _pushed_out(ego: EgocentricMap, solid: _SolidElements, points: Array, pose: 
     excess = amount - allowed
     share = np.where(excess > 0, excess / np.where(amount > 0, amount, 1.0), 0.0)
     return points + share[..., None] * (surface - points)
+
+
+CONTACT_NEAR = 0.01
+"""Metres: a performer's target this near an element it may touch is fully in contact (the
+quality report's contact distance)."""
+
+CONTACT_FAR = 0.03
+"""Metres: from this far on a target is not in contact; in between its contact weight falls
+smoothly (so the reach assist eases in and out as a contact is approached and left)."""
+
+
+def _source_nearness(touchable: NDArray[np.bool_], distances: Array) -> Array:
+    """How near (F, P) each of the performer's targets is to the nearest element it may touch,
+    metres, from their signed ``distances`` (F, P, E) to the performer's elements;
+    ``touchable`` (P, E) the elements each may touch (its own limb and the floor left out)."""
+    return np.min(np.where(touchable, np.abs(distances), np.inf), axis=-1)
+
+
+def _contact_weight(distance: Array) -> Array:
+    """1 up to :data:`CONTACT_NEAR`, 0 from :data:`CONTACT_FAR`, smoothstep in between."""
+    x = np.clip((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _assist_reach(av: _AvatarRig, rot: Array, pose: BodyPose, decoded: Array, near: Array,
+                  arms: list[_Limb], shoulder: Array, effector: Array) -> tuple[Array, Array]:
+    """The reach assist of A ``arms`` whose elbows touch something (F frames): the shoulders
+    (F, A, 3) and effector targets (F, A, 3) to solve them from, with each arm's clavicle
+    turned in ``rot`` (F, B, 3, 3) (in place) to carry its shoulder there.
+
+    The elbow follows its target only through the swivel, which can put it there only where
+    the target lies an upper arm from the shoulder and a forearm from the effector. On a body
+    of other proportions (a deeper chest) the decoded targets are neither; so, weighted by
+    how much the performer's elbow touches (:func:`_contact_weight`):
+
+    - the effector gives way toward a forearm from the elbow target, by the elbow's share of
+      the two contacts (1/d^2 weights, as the egocentric weights: a hand hovering 4 cm from
+      anything yields to an elbow on the chest; a hand touching as closely as the elbow does
+      meets it halfway);
+    - the clavicle turns about its head (at most :data:`ik.CLAVICLE_TURN_CAP`) so that the
+      shoulder is an upper arm from the nearest point the forearm reaches to the elbow target,
+      where the swivel then places the elbow."""
+    elbow_index = np.array([limb.pole_target for limb in arms])
+    weight = _contact_weight(near[:, elbow_index])
+    if not np.any(weight > 0.0):
+        return shoulder, effector  # no elbow touches: nothing to assist (the common case)
+    l1 = av.lengths[np.array([limb.upper for limb in arms])]
+    l2 = av.lengths[np.array([limb.lower for limb in arms])]
+    elbow = decoded[:, elbow_index]
+    elbow_sq = np.maximum(near[:, elbow_index], DISTANCE_EPSILON) ** 2
+    hand_sq = np.maximum(np.min(near[:, np.stack([limb.effector_targets for limb in arms])],
+                                axis=-1), DISTANCE_EPSILON) ** 2
+    share = weight * hand_sq / (hand_sq + elbow_sq)
+    effector = effector_given_way(effector, elbow, l2, share)
+    clavicle = np.array([limb.clavicle for limb in arms])
+    head = pose.frames[:, clavicle][..., :3, 3]
+    turn = clavicle_reach_turn(head, shoulder, elbow_goal(effector, elbow, l2), l1, weight)
+    rot[:, clavicle] = turn @ rot[:, clavicle]
+    shoulder = head + np.einsum("...ij,...j->...i", turn, shoulder - head)
+    return shoulder, effector
 
 
 def _slice(data: TrackerArrays, start: int, stop: int) -> TrackerArrays:

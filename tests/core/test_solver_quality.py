@@ -7,6 +7,7 @@ import logging
 import numpy as np
 import pytest
 
+from selfcontact_retarget.core.egocentric import TARGETS
 from selfcontact_retarget.core.frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_ROLES
 from selfcontact_retarget.core.metrics import quality_report
 from selfcontact_retarget.core.reconstruction import TrackerArrays
@@ -70,3 +71,37 @@ def test_retargeting_beats_the_baseline(report) -> None:
 def test_jitter_is_no_worse_than_the_baseline(report) -> None:
     name, rep = report
     assert rep.retargeted.jitter.median <= rep.baseline.jitter.median, name
+
+
+def contact_gaps_mm(rep, targets=None) -> np.ndarray:
+    """|avatar distance - performer distance| (mm) of every source contact (of ``targets``
+    only, by name, when given)."""
+    assert rep.contact.shape[1] == len(TARGETS)
+    held = rep.contact >= 0
+    if targets is not None:
+        held &= np.isin([t.name for t in TARGETS], targets)[None, :]
+    return np.abs(rep.gap[held] - rep.source_gap[held]) * 1000.0
+
+
+def test_elbow_contacts_are_kept_on_bodies_the_arms_do_not_fit(report) -> None:
+    """The right elbow on the chest (hand on the opposite shoulder) and held by the other hand
+    (arms crossed): on the heavy body the decoded elbow target lies up to 7 cm beyond the
+    upper arm from the shoulder and 5 cm beyond the forearm from the hand target, on the tall
+    one short of both; the reach assist (clavicle turn, effector giving way) puts the elbow on
+    it. Before it, median/p95 were 79/89 mm (heavy) and 43/51 mm (tall)."""
+    name, rep = report
+    gaps = contact_gaps_mm(rep, ["elbow_l", "elbow_r"])
+    assert gaps.size > 200, f"{name}: too few elbow contacts to measure ({gaps.size})"
+    assert np.median(gaps) <= 15.0, f"{name}: elbow contact gap median {np.median(gaps):.1f} mm"
+    assert np.percentile(gaps, 95) <= 25.0, \
+        f"{name}: elbow contact gap p95 {np.percentile(gaps, 95):.1f} mm"
+
+
+def test_contact_gap_p95(report) -> None:
+    """Every contact's p95: 15 mm on the child and tall bodies. The heavy body's is held to
+    30 mm: its index-to-index fingertip contacts (221 of its 1756 contact samples, more than
+    the 5 % above a p95) sit near 21 mm whatever the arms do."""
+    name, rep = report
+    bound = 30.0 if name == "heavy" else 15.0
+    p95 = rep.retargeted.contact_gap.p95
+    assert p95 <= bound, f"{name}: contact gap p95 {p95:.1f} mm (bound {bound} mm)"
