@@ -105,3 +105,28 @@ def test_contact_gap_p95(report) -> None:
     bound = 30.0 if name == "heavy" else 15.0
     p95 = rep.retargeted.contact_gap.p95
     assert p95 <= bound, f"{name}: contact gap p95 {p95:.1f} mm (bound {bound} mm)"
+
+
+def test_live_steps_equal_the_batch_solve_where_the_elbow_is_assisted(session) -> None:
+    """The hand-on-shoulder and arms-crossed holds, where the reach assist turns the right
+    clavicle on the heavy body: one frame at a time as the live step runs them, and in the
+    batch's chunks, the same poses."""
+    from selfcontact_retarget.core.solver import _LiveState, _slice
+
+    avatar = simulation.true_profiles(bodies.performer_body("heavy"), session.wearables)[1]
+    data = arrays_of(session.performance)
+    inside = np.flatnonzero((data.times >= 14.0) & (data.times <= 18.8))
+    data = _slice(data, int(inside[0]), int(inside[-1]) + 1)
+    batch, details = RetargetSolver(session.profile, avatar).solve_with_detail(data)
+    live = RetargetSolver(session.profile, avatar)
+    state = _LiveState()
+    for k in range(len(data)):
+        one = live._solve_arrays(_slice(data, k, k + 1), state)
+        np.testing.assert_allclose(one.local_quats[0], batch.local_quats[k], atol=1e-9)
+        np.testing.assert_allclose(one.root[0], batch.root[k], atol=1e-9)
+    # the assist did work here: the right clavicle turned from its raw pose by over 5 degrees
+    clavicle = batch.bone_names.index("clavicle_r")
+    raw = np.concatenate([d.raw.frames[:, clavicle, :3, :3] for d in details])
+    final = np.concatenate([d.avatar.frames[:, clavicle, :3, :3] for d in details])
+    cos = (np.trace(np.swapaxes(raw, -1, -2) @ final, axis1=-2, axis2=-1) - 1.0) / 2.0
+    assert np.sum(cos < np.cos(np.radians(5.0))) > 100
