@@ -11,9 +11,11 @@ Per batch of frames (DESIGN section 2):
    performer's uniform bend spread over its own vertebrae;
 4. decode the targets on the avatar's raw pose (Eq. 1, with tau'/tau);
 5. avatar IK: hands and feet from their three targets (rigid fit), two-bone IK of the four
-   limbs with the swivel blend, fingers by Eq. 3 and realignment; the trunk stays raw. The
-   right arm's targets are decoded a second time on the pose with the legs and the left arm
-   solved, so that limbs touching each other meet where the other one ended up;
+   limbs with the swivel blend (an arm whose elbow touches something first turns its clavicle
+   so the elbow can reach its target, ``_assist_reach``), fingers by Eq. 3 and realignment;
+   the trunk stays raw. The right arm's targets are decoded a second time on the pose with the
+   legs and the left arm solved, so that limbs touching each other meet where the other one
+   ended up;
 6. local rotations (w, x, y, z) of every avatar bone relative to its rest, and the root location.
 
 Nothing here raises mid-take for bad input: missing or invalid trackers are held (with a
