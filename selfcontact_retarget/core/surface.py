@@ -51,6 +51,9 @@ KIND_NAMES = ("capsule", "sphere", "triangle", "floor")
 FLOOR = "floor"
 TORSO_MESH = TORSO.name
 
+FACE_BEHIND_DEPTH = 0.01
+"""Metres: how far behind a crude-mesh face a target still weighs on it (fading to 0)."""
+
 
 def triangle_element_name(mesh: str, index: int) -> str:
     """Element name of triangle ``index`` of crude mesh ``mesh``: ``torso[3]``."""
@@ -458,7 +461,9 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     and the element normals (..., P, E, 3) of :class:`ClosestPoints`, for element ``kinds``
     (E,):
 
-    - sphere 1/|v|^2; capsule |sin(v, axis)|/|v|^2; triangle max(0, cos(v, n))/|v|^2;
+    - sphere 1/|v|^2; capsule |sin(v, axis)|/|v|^2; triangle max(0, cos(v, n))/|v|^2 in
+      front of the face, |cos(v, n)| (1 - |v| / FACE_BEHIND_DEPTH)/|v|^2 up to
+      ``FACE_BEHIND_DEPTH`` behind it, 0 deeper;
     - floor 1/h^2 with h the height above the floor.
 
     |v| (and h) are clamped below at ``epsilon`` so that a touching element dominates without a
@@ -473,7 +478,14 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     vn = v[..., 0] * n[..., 0] + v[..., 1] * n[..., 1] + v[..., 2] * n[..., 2]
     cos = vn / np.maximum(length, 1e-300)
     sin = np.sqrt(np.maximum(0.0, 1.0 - cos * cos))
-    factor = _select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, np.maximum(0.0, cos)],
+    # A target a little behind a face (skin pressed in, or tracking error) still touches it:
+    # its weight fades from full at the face to 0 at FACE_BEHIND_DEPTH behind, continuous
+    # with the front's max(0, cos) at the face, rather than dropping to 0 the moment the
+    # target crosses it (which left a touching elbow decoded from farther elements and made
+    # its target jump when it flickered across the face).
+    behind = np.abs(cos) * np.clip(1.0 - length / FACE_BEHIND_DEPTH, 0.0, 1.0)
+    facing = np.where(cos >= 0.0, cos, behind)
+    factor = _select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, facing],
                      np.ones_like(sin))
     # Closer than epsilon the target touches: the offset's direction is rounding noise there,
     # so the angle factor is 1 (a touching element always weighs fully).

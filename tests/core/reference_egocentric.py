@@ -17,6 +17,7 @@ from selfcontact_retarget.core.body_model import BodyModel
 from selfcontact_retarget.core.conventions import DISTANCE_EPSILON
 from selfcontact_retarget.core.humanoid import BoneKind, Topology
 from selfcontact_retarget.core.pose import BodyPose
+from selfcontact_retarget.core.surface import FACE_BEHIND_DEPTH
 
 EPS = DISTANCE_EPSILON
 TAU_EPS = 1e-6
@@ -152,7 +153,10 @@ def raw_weight(element: Element, v: np.ndarray, normal: np.ndarray) -> float:
     cos = dot(v, normal) / length if length > 0 else 1.0
     if element.kind == "capsule":
         return math.sqrt(max(0.0, 1.0 - cos * cos)) * inv if length > 0 else inv
-    return max(0.0, cos) * inv
+    if cos >= 0.0:
+        return cos * inv
+    # a little behind the face still touches it, fading out FACE_BEHIND_DEPTH behind
+    return -cos * max(0.0, 1.0 - length / FACE_BEHIND_DEPTH) * inv
 
 
 # ------------------------------------------------------------------------- the chain tree
