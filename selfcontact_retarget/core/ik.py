@@ -393,6 +393,36 @@ def _rx(angle: Array) -> Array:
 # -------------------------------------------------------------------------------- spine
 
 
+def _spine_turns(bend: Array, n: int) -> Array:
+    """The per-vertebra turns (F, N, 3, 3) of a uniform bend (F, 3): vertebra k (1-based) turned
+    by k / N of it. :func:`rotation_about` of the bend's axis by those angles, with the axis
+    normalised once per frame rather than once per vertebra and the cross-product terms added
+    in one indexed operation: the same products and sums, in fewer array operations."""
+    x, y, z = bend[:, 0:1], bend[:, 1:2], bend[:, 2:3]
+    angle = np.sqrt(x * x + y * y + z * z)  # (F, 1), np.linalg.norm's sum in its order
+    turning = angle > tf.UNIT_EPSILON
+    unit = np.divide(bend, angle, out=np.zeros(bend.shape), where=turning)
+    theta = angle * np.arange(1, n + 1, dtype=np.float64) / n  # (F, N)
+    c, s = np.cos(theta), np.sin(theta)
+    out = (unit[:, :, None] * unit[:, None, :])[:, None] * (1.0 - c)[..., None, None]
+    flat = out.reshape(*out.shape[:2], 9)
+    flat[..., ::4] += c[..., None]
+    # k k^T (1 - cos) + cos I + sin [k]x: the skew part entry by entry, its sign folded in
+    # (adding -a is subtracting a, exactly)
+    ks = unit[:, None, :] * s[..., None]
+    flat[..., _SKEW_ENTRIES] += ks[..., _SKEW_COMPONENTS] * _SKEW_SIGNS
+    if not turning.all():
+        # a zero axis turns nothing
+        out[~turning[:, 0]] = np.eye(3)
+    return out
+
+
+_SKEW_ENTRIES = np.array([1, 2, 3, 5, 6, 7])
+"""Row-major positions (0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1) of a 3 x 3 matrix."""
+_SKEW_COMPONENTS = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGNS = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+
+
 def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
                bend: Array) -> tuple[Array, Array]:
     """A spine bent uniformly: every vertebra turned by the same rotation bend / N relative to
@@ -403,14 +433,13 @@ def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths:
     ``spine_root`` (F, 3); ``rest_rot`` (N, 3, 3) the vertebrae's world rest rotations;
     ``lengths`` (N,) or (F, N); ``bend`` (F, 3) the total rotation vector in the pelvis's
     rest-aligned axes. Returns world rotations (F, N, 3, 3) and joints (F, N + 1, 3)."""
-    n = rest_rot.shape[0]
-    angle = np.linalg.norm(bend, axis=-1)
-    k = np.arange(1, n + 1, dtype=np.float64)
-    turns = rotation_about(bend[:, None, :], angle[:, None] * k / n)  # (F, N, 3, 3)
-    world = pelvis_delta[:, None] @ turns @ rest_rot
-    steps = np.broadcast_to(lengths, world.shape[:2])[..., None] * world[..., :, 2]
-    joints = np.concatenate([spine_root[:, None], spine_root[:, None]
-                             + np.cumsum(steps, axis=1)], axis=1)
+    f, n = bend.shape[0], rest_rot.shape[0]
+    world = pelvis_delta[:, None] @ _spine_turns(bend, n) @ rest_rot
+    steps = np.asarray(lengths, dtype=np.float64)[..., None] * world[..., :, 2]
+    joints = np.empty((f, n + 1, 3))
+    joints[:, 0] = spine_root
+    np.cumsum(steps, axis=1, out=joints[:, 1:])
+    joints[:, 1:] += spine_root[:, None]
     return world, joints
 
 
@@ -418,12 +447,9 @@ def _bent_spine_end(pelvis_delta: Array, spine_root: Array, rest_rot: Array, len
                     bend: Array) -> tuple[Array, Array]:
     """:func:`bent_spine`'s last joint (F, 3) and its per-vertebra turns (F, N, 3, 3), the
     same arithmetic without assembling every joint: what the bend's solver needs."""
-    n = rest_rot.shape[0]
-    angle = np.linalg.norm(bend, axis=-1)
-    k = np.arange(1, n + 1, dtype=np.float64)
-    turns = rotation_about(bend[:, None, :], angle[:, None] * k / n)  # (F, N, 3, 3)
+    turns = _spine_turns(bend, rest_rot.shape[0])
     world = pelvis_delta[:, None] @ turns @ rest_rot
-    steps = np.broadcast_to(lengths, world.shape[:2])[..., None] * world[..., :, 2]
+    steps = lengths[..., None] * world[..., :, 2]
     return spine_root + np.cumsum(steps, axis=1)[:, -1], turns
 
 
@@ -450,22 +476,29 @@ def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, le
     end4 = np.concatenate([end] * 4)
     line4 = np.concatenate([shoulder_line] * 4)
     offsets = np.concatenate([np.zeros((1, 3)), h * np.eye(3)])[:, None, :]  # (4, 1, 3)
+    damping = 1e-9 * np.eye(3)
+    own_vertebra = 1 <= clavicle_vertebra <= n
+    stacked = np.empty((4, f, 3))
+    res = np.empty((4 * f, 6))
 
     def residual(b: Array) -> Array:
         spine_end, turns = _bent_spine_end(delta4, root4, rest_rot, lengths4, b)
-        if 1 <= clavicle_vertebra <= n:
+        if own_vertebra:
             # the clavicle vertebra's turn is among the spine's own (the same angle k / N)
             turn = turns[:, clavicle_vertebra - 1]
         else:
             turn = rotation_about(b, np.linalg.norm(b, axis=-1) * clavicle_vertebra / n)
         line = delta4 @ turn @ rest_line
-        return np.concatenate([end4 - spine_end, lever * (line4 - line)], axis=-1)
+        np.subtract(end4, spine_end, out=res[:, :3])
+        np.multiply(lever, line4 - line, out=res[:, 3:])
+        return res
 
     for _ in range(iterations):
-        res = residual((bend[None] + offsets).reshape(4 * f, 3)).reshape(4, f, -1)
-        base = res[0]
-        jac = np.moveaxis((base - res[1:]) / h, 0, -1)  # (F, 6, 3): d(model)/d(bend)
-        jtj = np.swapaxes(jac, -1, -2) @ jac + 1e-9 * np.eye(3)
+        np.add(bend, offsets, out=stacked)
+        r = residual(stacked.reshape(4 * f, 3)).reshape(4, f, 6)
+        base = r[0]
+        jac = ((base - r[1:]) / h).transpose(1, 2, 0)  # (F, 6, 3): d(model)/d(bend)
+        jtj = np.swapaxes(jac, -1, -2) @ jac + damping
         step = np.linalg.solve(jtj, np.einsum("fji,fj->fi", jac, base)[..., None])[..., 0]
         bend += np.clip(step, -0.5, 0.5)  # a bend beyond a half turn is no spine
     return bend

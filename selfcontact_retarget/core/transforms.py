@@ -19,8 +19,14 @@ Array = NDArray[np.float64]
 def normalized(vectors: ArrayLike) -> Array:
     """Unit vectors along ``vectors`` (..., 3); zero-length inputs stay zero."""
     v = np.asarray(vectors, dtype=np.float64)
-    norms = np.linalg.norm(v, axis=-1, keepdims=True)
-    return np.divide(v, norms, out=np.zeros_like(v), where=norms > UNIT_EPSILON)
+    if v.shape[-1:] == (3,):
+        # the norm written out: the same sum in the same order as np.linalg.norm's, without
+        # its set-up (this runs dozens of times a live frame)
+        x, y, z = v[..., 0:1], v[..., 1:2], v[..., 2:3]
+        norms = np.sqrt(x * x + y * y + z * z)
+    else:
+        norms = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, norms, out=np.zeros(v.shape), where=norms > UNIT_EPSILON)
 
 
 def rotation_from_axes_zx(z_axis: ArrayLike, x_hint: ArrayLike) -> Array:
