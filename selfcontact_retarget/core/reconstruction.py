@@ -198,6 +198,12 @@ def _forward_fill(values: Array, good: BoolArray, initial: Array, has_initial: B
     (per channel) where ``has_initial``. Returns the filled values and whether each is known.
     ``values`` (F, K, ...), ``good`` (F, K)."""
     f = len(good)
+    if f == 1:
+        # one frame: a bad entry is the initial one or stays as it is (the general path's
+        # answer, without its running maximum and gathers)
+        use_initial = ~good & has_initial
+        shape = use_initial.shape + (1,) * (values.ndim - 2)
+        return np.where(use_initial.reshape(shape), initial, values), good | has_initial
     index = np.where(good, np.arange(f)[:, None], -1)
     index = np.maximum.accumulate(index, axis=0)
     known = index >= 0
@@ -213,10 +219,14 @@ def _forward_fill(values: Array, good: BoolArray, initial: Array, has_initial: B
 def _report(state: HoldState, names: Sequence[str], good: BoolArray, what: str,
             times: Array) -> None:
     """Log each channel's loss once (and its return), not every frame."""
+    all_good = good.all(axis=0).tolist()
+    if not state.reported and all(all_good):
+        return
+    any_good = good.any(axis=0).tolist()
     for k, name in enumerate(names):
         column = good[:, k]
         if name in state.reported:
-            if column.any():
+            if any_good[k]:
                 first = int(np.argmax(column))
                 log.info("%s '%s' is back at t=%.3f s", what, name, times[first])
                 state.reported.discard(name)
@@ -225,7 +235,7 @@ def _report(state: HoldState, names: Sequence[str], good: BoolArray, what: str,
                     log.warning("%s '%s' lost at t=%.3f s; holding its last pose", what, name,
                                 times[lost])
                     state.reported.add(name)
-        elif not column.all():
+        elif not all_good[k]:
             lost = int(np.argmin(column))
             log.warning("%s '%s' missing or invalid at t=%.3f s; holding its last pose", what,
                         name, times[lost])
@@ -240,13 +250,17 @@ class StackedFingers:
     """The ten fingers of both hands on one axis (left hand first, thumb to pinky, as the
     glove channels and fingertip markers are ordered): ``hands`` (10,) each finger's hand
     bone, ``metacarpals`` (10,), ``phalanges`` (10, 3) bone indices, ``channels`` (10,) curl
-    and marker columns, and the chains of both hands concatenated."""
+    and marker columns, and the chains of both hands concatenated; the metacarpals' rest
+    rotations (10, 3, 3) and offsets (10, 3) in their hands and their lengths (1, 10, 1)."""
 
     hands: NDArray[np.int64]
     metacarpals: NDArray[np.int64]
     phalanges: NDArray[np.int64]
     channels: NDArray[np.int64]
     chains: FingerChains
+    meta_rest_rot: Array
+    meta_rest_offset: Array
+    meta_lengths: Array
 
 
 @dataclass(frozen=True, eq=False)
@@ -329,21 +343,71 @@ class UserRig:
             return np.array([self.index(n) for n in names], dtype=np.int64)
 
         per_side = [self.finger_chains[s] for s in SIDES]
+        meta = idx([finger_bone_name(x, "metacarpal", s) for s in SIDES for x in FINGERS])
         chains = FingerChains(*(np.concatenate([getattr(c, name) for c in per_side])
                                 for name in ("rest_local", "lengths", "measure", "yaw_sign",
                                              "limits")))
         return StackedFingers(
             hands=idx([f"hand_{s}" for s in SIDES for _ in FINGERS]),
-            metacarpals=idx([finger_bone_name(x, "metacarpal", s) for s in SIDES
-                             for x in FINGERS]),
+            metacarpals=meta,
             phalanges=np.array([[self.index(finger_bone_name(x, seg, s))
                                  for seg in ("01", "02", "03")]
                                 for s in SIDES for x in FINGERS], dtype=np.int64),
             channels=np.arange(len(SIDES) * len(FINGERS)),
-            chains=chains)
+            chains=chains, meta_rest_rot=self.rest_relative[meta, :3, :3].copy(),
+            meta_rest_offset=self.rest_relative[meta, :3, 3].copy(),
+            meta_lengths=self.lengths[meta][None, :, None].copy())
 
     def role(self, role: str) -> int:
         return TRACKER_ROLES.index(role)
+
+    @cached_property
+    def layout(self) -> ReconstructionLayout:
+        """The index arrays and constants :func:`reconstruct` uses every frame."""
+        return ReconstructionLayout.build(self)
+
+
+@dataclass(frozen=True, eq=False)
+class ReconstructionLayout:
+    """What :func:`reconstruct` needs of a rig beyond its arrays, worked out once:
+    ``mounted_roles`` the names of the worn roles; the tracker-local joints as one table,
+    ``joint_roles`` (K,) and ``joint_local`` (K, 3) with ``joint_column`` naming each
+    (role, joint) row; ``rest_trackers`` (R, 4, 4) each tracker where its bone's rest pose puts
+    it, ``rest_root_inverse`` (4, 4) the inverse of the root tracker's; the spine's bones
+    (N,), rest rotations (N, 3, 3) and lengths (N,); ``rest_hips`` (2, 3) the hip joints in
+    the pelvis frame (left, right)."""
+
+    mounted_roles: tuple[str, ...]
+    joint_roles: NDArray[np.int64]
+    joint_local: Array
+    joint_column: dict[tuple[str, str], int]
+    rest_trackers: Array
+    rest_root_inverse: Array
+    spine: NDArray[np.int64]
+    spine_rest: Array
+    spine_lengths: Array
+    rest_hips: Array
+
+    @classmethod
+    def build(cls, rig: UserRig) -> ReconstructionLayout:
+        keys = list(rig.joint_in_tracker)
+        rest_trackers = np.stack([rig.rest[rig.index(TRACKER_BONES[role])]
+                                  @ tf.rigid_inverse(rig.bone_in_tracker[r])
+                                  for r, role in enumerate(TRACKER_ROLES)])
+        spine = np.array([rig.index(n) for n in rig.topology.spine_bone_names], dtype=np.int64)
+        return cls(
+            mounted_roles=tuple(r for r, m in zip(TRACKER_ROLES, rig.mounted, strict=True)
+                                if m),
+            joint_roles=np.array([rig.role(role) for role, _ in keys], dtype=np.int64),
+            joint_local=np.array([rig.joint_in_tracker[k] for k in keys],
+                                 dtype=np.float64).reshape(-1, 3),
+            joint_column={k: i for i, k in enumerate(keys)},
+            rest_trackers=rest_trackers,
+            rest_root_inverse=tf.rigid_inverse(rest_trackers[rig.role("root")]),
+            spine=spine, spine_rest=rig.rest[spine, :3, :3].copy(),
+            spine_lengths=rig.lengths[spine].copy(),
+            rest_hips=np.stack([rig.rest_relative[rig.index(f"thigh_{s}"), :3, 3]
+                                for s in SIDES]))
 
 
 def _finger_chains(topo: Topology, rest: Array, lengths: Array, side: str) -> FingerChains:
@@ -398,129 +462,149 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     state = HoldState.empty() if state is None else state
     f = len(data)
     topo = rig.topology
+    lay = rig.layout
     usable = usable_poses(data.poses, data.pose_valid)
-    _report(state, [r for r, m in zip(TRACKER_ROLES, rig.mounted, strict=True) if m],
-            usable[:, rig.mounted], "tracker", data.times)
+    _report(state, lay.mounted_roles, usable[:, rig.mounted], "tracker", data.times)
     poses, known = _forward_fill(data.poses, usable, state.poses, state.has_pose)
     poses = _fallback_from_rest(rig, poses, known)
-    last = np.flatnonzero(usable.any(axis=0))
-    if last.size:
+    seen = np.flatnonzero(usable.any(axis=0))
+    if seen.size:
         lastgood = np.maximum.accumulate(np.where(usable, np.arange(f)[:, None], -1), axis=0)[-1]
-        for r in last:
-            state.poses[r] = data.poses[lastgood[r], r]
-            state.has_pose[r] = True
+        state.poses[seen] = data.poses[lastgood[seen], seen]
+        state.has_pose[seen] = True
 
     bone_from_tracker = poses @ rig.bone_in_tracker  # (F, R, 4, 4)
+    # every calibrated tracker-local joint in the world at once (F, K, 3)
+    carriers = poses[:, lay.joint_roles]
+    tracked = (np.einsum("...ij,...j->...i", carriers[..., :3, :3], lay.joint_local)
+               + carriers[..., :3, 3])
 
     def tracker_bone(role: str) -> Array:
         return bone_from_tracker[:, rig.role(role)]
 
-    def joint(role: str, name: str, fallback: Array) -> Array:
-        local = rig.joint_in_tracker.get((role, name))
-        if local is None:
-            return fallback
-        return tf.transform_points(poses[:, rig.role(role)], local)
+    def joint(role: str, name: str) -> Array | None:
+        """The joint as the role's tracker sees it (F, 3), None where it was not calibrated."""
+        column = lay.joint_column.get((role, name))
+        return None if column is None else tracked[:, column]
+
+    def joint_or(role: str, name: str, fallback: Array) -> Array:
+        seen_joint = joint(role, name)
+        return fallback if seen_joint is None else seen_joint
 
     b = len(topo.bones)
     rot = np.zeros((f, b, 3, 3))
     org = np.zeros((f, b, 3))
     lengths = np.broadcast_to(rig.lengths, (f, b)).copy()
 
-    def place_limb(side: str, bones: tuple[str, str, str], joint_names: tuple[str, str],
-                   anchor: Array) -> None:
-        """One limb from its anchor joint (F, 3). ``bones`` (anchored, intermediate, effector)
-        are also the roles of their trackers; ``joint_names`` are (middle, effector). The middle
-        joint is the mean of its estimates from the anchored bone's tracker and, when one is
-        worn, the intermediate bone's; the effector comes from its own tracker alone
-        (Appendix D); the two bones are rescaled to join, keeping their local right (no
-        twist)."""
-        upper, lower, end = (f"{b}_{side}" for b in bones)
-        middle, tip_name = (f"{j}_{side}" for j in joint_names)
-        anchored, effector = tracker_bone(upper), tracker_bone(end)
-        tip = joint(end, tip_name, effector[:, :3, 3])
-        iu, il, ie = rig.index(upper), rig.index(lower), rig.index(end)
-        estimates = [joint(upper, middle,
-                           anchored[:, :3, 3] + rig.lengths[iu] * anchored[:, :3, 2])]
-        lower_x = None
-        if rig.mounted[rig.role(lower)]:
-            intermediate = tracker_bone(lower)
-            estimates.append(joint(lower, middle, intermediate[:, :3, 3]))
-            lower_x = intermediate[:, :3, 0]
-        mid = np.mean(estimates, axis=0)
-        _place(rot, org, lengths, iu, anchor, mid, anchored[:, :3, 0])
-        if lower_x is None:
-            # the hinge: the lower bone's rest +X carried by the anchored bone (no twist of its own)
-            lower_x = tf.rotate_vectors(rot[:, iu], rig.rest_relative[il, :3, 0])
-        _place(rot, org, lengths, il, mid, tip, lower_x)
-        rot[:, ie], org[:, ie] = effector[:, :3, :3], tip
-
-
     # --- pelvis: the root tracker averaged with the hips the thigh trackers see
     root = tracker_bone("root")
-    rest_hip = {s: rig.rest_relative[rig.index(f"thigh_{s}"), :3, 3] for s in SIDES}
-    thigh_hips = {}
-    for s in SIDES:
-        thigh = tracker_bone(f"thigh_{s}")
-        thigh_hips[s] = joint(f"thigh_{s}", f"hip_{s}", thigh[:, :3, 3])
+    thigh_hips = {s: joint_or(f"thigh_{s}", f"hip_{s}", tracker_bone(f"thigh_{s}")[:, :3, 3])
+                  for s in SIDES}
     hip_mid = 0.5 * (thigh_hips["l"] + thigh_hips["r"])
-    root_mid = tf.transform_points(root, 0.5 * (rest_hip["l"] + rest_hip["r"]))
+    root_mid = tf.transform_points(root, 0.5 * (lay.rest_hips[0] + lay.rest_hips[1]))
     shift = 0.5 * (hip_mid - root_mid)
     lateral = tf.normalized(root[:, :3, 0] + tf.normalized(thigh_hips["l"] - thigh_hips["r"]))
     pelvis_rot = rotation_from_axes_zx(root[:, :3, 2], lateral)
     pelvis_org = root[:, :3, 3] + shift
     head_frame = tracker_bone("hmd")
-    skull = joint("hmd", "skull_base", head_frame[:, :3, 3])
+    skull = joint_or("hmd", "skull_base", head_frame[:, :3, 3])
 
     # --- spine: the rest spine bent uniformly so that it ends at the skull base
     ip = rig.index("pelvis")
-    spine = [rig.index(n) for n in topo.spine_bone_names]
+    spine = lay.spine
     rot[:, ip], org[:, ip] = pelvis_rot, pelvis_org
-    shoulders = {s: joint(f"upperarm_{s}", f"shoulder_{s}", tracker_bone(f"upperarm_{s}")[:, :3, 3])
-                 for s in SIDES}
+    shoulders = {s: joint_or(f"upperarm_{s}", f"shoulder_{s}",
+                             tracker_bone(f"upperarm_{s}")[:, :3, 3]) for s in SIDES}
     delta = pelvis_rot @ rig.rest[ip, :3, :3].T
     spine_root = pelvis_org + rig.lengths[ip] * pelvis_rot[:, :, 2]
-    bend = solve_spine_bend(delta, spine_root, rig.rest[spine, :3, :3], rig.lengths[spine],
+    bend = solve_spine_bend(delta, spine_root, lay.spine_rest, lay.spine_lengths,
                             skull, tf.normalized(shoulders["l"] - shoulders["r"]),
                             rig.rest_shoulder_line, topo.clavicle_vertebra)
-    spine_rot, joints = bent_spine(delta, spine_root, rig.rest[spine, :3, :3],
-                                   rig.lengths[spine], bend)
+    spine_rot, joints = bent_spine(delta, spine_root, lay.spine_rest, lay.spine_lengths, bend)
     spine_rot, joints = join_spine(spine_rot, joints, skull)
     rot[:, spine], org[:, spine] = spine_rot, joints[:, :-1]
     lengths[:, spine] = np.linalg.norm(joints[:, 1:] - joints[:, :-1], axis=-1)
     ih = rig.index("head")
     rot[:, ih], org[:, ih] = head_frame[:, :3, :3], skull
 
-    # --- clavicles, arms and hands
+    # --- clavicles, arms, hands, legs and feet: every bone whose +X comes from a tracker or
+    # the spine placed in one call, then the lower bones whose +X their upper bone carries
     clav_vertebra = spine[topo.clavicle_vertebra - 1]
     clav_root = joints[:, topo.clavicle_vertebra]
+    first: list[tuple[int, Array, Array, Array]] = []  # (bone, head, tail, +X hint)
+    second: list[tuple[int, int, Array, Array]] = []   # (bone, upper bone, head, tail)
+    effectors: list[tuple[int, Array, Array]] = []     # (bone, rotation, head)
     for s in SIDES:
         ic = rig.index(f"clavicle_{s}")
-        x_hint = tf.rotate_vectors(rot[:, clav_vertebra],
-                                   rig.rest_relative[ic, :3, 0])
-        _place(rot, org, lengths, ic, clav_root, shoulders[s], x_hint)
-        place_limb(s, ("upperarm", "forearm", "hand"), ("elbow", "wrist"), shoulders[s])
-
-    # --- legs and feet
-    for s in SIDES:
-        hip = pelvis_org + tf.rotate_vectors(pelvis_rot, rest_hip[s])
-        place_limb(s, ("thigh", "shin", "foot"), ("knee", "ankle"), hip)
+        first.append((ic, clav_root, shoulders[s],
+                      tf.rotate_vectors(rot[:, clav_vertebra], rig.rest_relative[ic, :3, 0])))
+    hips = pelvis_org[:, None] + tf.rotate_vectors(pelvis_rot[:, None], lay.rest_hips)
+    limbs = [(s, ("upperarm", "forearm", "hand"), ("elbow", "wrist"), shoulders[s])
+             for s in SIDES]
+    limbs += [(s, ("thigh", "shin", "foot"), ("knee", "ankle"), hips[:, k])
+              for k, s in enumerate(SIDES)]
+    for side, bones, joint_names, anchor in limbs:
+        # One limb from its anchor joint (F, 3). ``bones`` (anchored, intermediate, effector)
+        # are also the roles of their trackers; ``joint_names`` are (middle, effector). The
+        # middle joint is the mean of its estimates from the anchored bone's tracker and, when
+        # one is worn, the intermediate bone's; the effector comes from its own tracker alone
+        # (Appendix D); the two bones are rescaled to join, keeping their local right (no
+        # twist).
+        upper, lower, end = (f"{name}_{side}" for name in bones)
+        middle, tip_name = (f"{j}_{side}" for j in joint_names)
+        anchored, effector = tracker_bone(upper), tracker_bone(end)
+        tip = joint_or(end, tip_name, effector[:, :3, 3])
+        iu, il, ie = rig.index(upper), rig.index(lower), rig.index(end)
+        mid = joint(upper, middle)
+        if mid is None:
+            mid = anchored[:, :3, 3] + rig.lengths[iu] * anchored[:, :3, 2]
+        first.append((iu, anchor, mid, anchored[:, :3, 0]))
+        if rig.mounted[rig.role(lower)]:
+            intermediate = tracker_bone(lower)
+            mid = np.mean([mid, joint_or(lower, middle, intermediate[:, :3, 3])], axis=0)
+            first[-1] = (iu, anchor, mid, anchored[:, :3, 0])
+            first.append((il, mid, tip, intermediate[:, :3, 0]))
+        else:
+            second.append((il, iu, mid, tip))
+        effectors.append((ie, effector[:, :3, :3], tip))
+    _place(rot, org, lengths, *_stacked(first))
+    if second:
+        lower_bones = np.array([x[0] for x in second], dtype=np.int64)
+        upper_bones = np.array([x[1] for x in second], dtype=np.int64)
+        # the hinge: the lower bone's rest +X carried by the anchored bone (no twist of its own)
+        hints = tf.rotate_vectors(rot[:, upper_bones], rig.rest_relative[lower_bones, :3, 0])
+        _place(rot, org, lengths, lower_bones, np.stack([x[2] for x in second], axis=1),
+               np.stack([x[3] for x in second], axis=1), hints)
+    ends = np.array([x[0] for x in effectors], dtype=np.int64)
+    rot[:, ends] = np.stack([x[1] for x in effectors], axis=1)
+    org[:, ends] = np.stack([x[2] for x in effectors], axis=1)
 
     _fingers(rig, data, state, rot, org)
     frames = tf.rigid_from_rotation_translation(rot, org)
     return UserPose(BodyPose(topo, frames, lengths), bend)
 
 
-def _place(rot: Array, org: Array, lengths: Array, bone: int, head: Array, tail: Array,
-           x_hint: Array) -> None:
-    """Bone ``bone`` from ``head`` to ``tail`` (F, 3), +X from ``x_hint``, rescaled to join."""
+def _stacked(bones: list[tuple[int, Array, Array, Array]]
+             ) -> tuple[NDArray[np.int64], Array, Array, Array]:
+    """(bone, head, tail, hint) rows -> bone indices (K,) and heads, tails, hints (F, K, 3)."""
+    return (np.array([x[0] for x in bones], dtype=np.int64),
+            *(np.stack([x[k] for x in bones], axis=1) for k in (1, 2, 3)))
+
+
+def _place(rot: Array, org: Array, lengths: Array, bones: NDArray[np.int64], head: Array,
+           tail: Array, x_hint: Array) -> None:
+    """Bones ``bones`` (K,) from ``head`` to ``tail`` (F, K, 3), +X from ``x_hint``
+    (F, K, 3), rescaled to join."""
     axis = tail - head
-    length = np.linalg.norm(axis, axis=-1)
+    length = np.sqrt(axis[..., 0] * axis[..., 0] + axis[..., 1] * axis[..., 1]
+                     + axis[..., 2] * axis[..., 2])
     ok = length > 1e-9
-    # A zero-length bone (coincident joints) keeps its rest length along the hint's normal.
-    axis = np.where(ok[:, None], axis, cross3(x_hint, np.array([0.0, 0.0, 1.0])) + 1e-9)
-    rot[:, bone] = rotation_from_axes_zx(axis, x_hint)
-    org[:, bone] = head
-    lengths[:, bone] = np.where(ok, length, lengths[:, bone])
+    if not ok.all():
+        # A zero-length bone (coincident joints) keeps its rest length along the hint's normal.
+        axis = np.where(ok[..., None], axis, cross3(x_hint, np.array([0.0, 0.0, 1.0])) + 1e-9)
+    rot[:, bones] = rotation_from_axes_zx(axis, x_hint)
+    org[:, bones] = head
+    lengths[:, bones] = np.where(ok, length, lengths[:, bones])
 
 
 def join_spine(rotations: Array, joints: Array, end: Array) -> tuple[Array, Array]:
@@ -538,23 +622,20 @@ def join_spine(rotations: Array, joints: Array, end: Array) -> tuple[Array, Arra
 
 def _fallback_from_rest(rig: UserRig, poses: Array, known: BoolArray) -> Array:
     """Roles never seen yet: placed by the rest pose relative to the root tracker (or the rest
-    pose itself where the root was never seen either), so the body holds its shape."""
-    if known.all():
+    pose itself where the root was never seen either), so the body holds its shape. Only worn
+    roles are filled: nothing reads the others."""
+    if known[:, rig.mounted].all():
         return poses
+    lay = rig.layout
     root = rig.role("root")
     out = poses.copy()
-    rest_root_bone = rig.rest[rig.index("pelvis")]
     # world-from-tracker of the root as its rest placement would have it
-    rest_root_tracker = rest_root_bone @ tf.rigid_inverse(rig.bone_in_tracker[root])
-    root_tracker = np.where(known[:, root, None, None], poses[:, root], rest_root_tracker)
-    move = root_tracker @ tf.rigid_inverse(rest_root_tracker)
-    for r, role in enumerate(TRACKER_ROLES):
+    root_tracker = np.where(known[:, root, None, None], poses[:, root], lay.rest_trackers[root])
+    move = root_tracker @ lay.rest_root_inverse
+    for r in np.flatnonzero(rig.mounted):
         missing = ~known[:, r]
-        if not missing.any():
-            continue
-        rest_bone = rig.rest[rig.index(TRACKER_BONES[role])]
-        rest_tracker = rest_bone @ tf.rigid_inverse(rig.bone_in_tracker[r])
-        out[missing, r] = move[missing] @ rest_tracker
+        if missing.any():
+            out[missing, r] = move[missing] @ lay.rest_trackers[r]
     return out
 
 
@@ -576,10 +657,10 @@ def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
     fingers = rig.stacked_fingers
     hand_rot, wrist = rot[:, fingers.hands], org[:, fingers.hands]  # (F, 10, 3, 3), (F, 10, 3)
     meta = fingers.metacarpals
-    meta_rot = hand_rot @ rig.rest_relative[meta, :3, :3]
-    meta_org = wrist + np.einsum("fkij,kj->fki", hand_rot, rig.rest_relative[meta][:, :3, 3])
+    meta_rot = hand_rot @ fingers.meta_rest_rot
+    meta_org = wrist + np.einsum("fkij,kj->fki", hand_rot, fingers.meta_rest_offset)
     rot[:, meta], org[:, meta] = meta_rot, meta_org
-    bases = meta_org + rig.lengths[meta][None, :, None] * meta_rot[..., 2]
+    bases = meta_org + fingers.meta_lengths * meta_rot[..., 2]
     chains = fingers.chains
     # extended tips, then curls where the glove gives them, then markers where seen
     cols = fingers.channels
@@ -587,38 +668,43 @@ def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
     curl_ok = np.isfinite(readings) & rig.has_curl[cols]
     held_curls, curl_known = _forward_fill(readings, curl_ok, state.curls[cols],
                                            np.isfinite(state.curls[cols]))
-    span = np.where(rig.curl_span[cols] != 0, rig.curl_span[cols], 1.0)
-    t = np.clip((held_curls - rig.curl_open[cols]) / span, 0.0, 1.0)
-    flex = np.where(curl_known, t * rig.curl_fist[cols], 0.0)
-    flex = np.minimum(np.nan_to_num(flex), FINGER_FLEXION_CAP)
-    _, curl_tips = finger_tips_from_flexion(chains, meta_rot, bases, flex, flex)
     if curl_ok.any():
-        idx = np.maximum.accumulate(np.where(curl_ok, np.arange(f)[:, None], -1), axis=0)
-        for k, c in enumerate(cols):
-            if idx[-1, k] >= 0:
-                state.curls[c] = readings[idx[-1, k], k]
+        last_curl = np.maximum.accumulate(np.where(curl_ok, np.arange(f)[:, None], -1),
+                                          axis=0)[-1]
+        read = np.flatnonzero(last_curl >= 0)
+        state.curls[cols[read]] = readings[last_curl[read], read]
     hand_frame = tf.rigid_from_rotation_translation(hand_rot, wrist)
-    inv = tf.rigid_inverse(hand_frame)
     world = data.markers[:, cols]
     seen = data.marker_valid[:, cols] & np.all(np.isfinite(world), axis=-1)
-    local = tf.transform_points(inv, np.where(seen[..., None], world, 0.0))
+    local = tf.transform_points(tf.rigid_inverse(hand_frame),
+                                np.where(seen[..., None], world, 0.0))
     held, marker_known = _forward_fill(local, seen, state.markers_local[cols],
                                        state.has_marker[cols])
     # when each marker was last seen (this call's frames, else the state's), for the fade
     last_seen = np.maximum.accumulate(np.where(seen, np.arange(f)[:, None], -1), axis=0)
-    seen_time = np.where(last_seen >= 0, data.times[np.maximum(last_seen, 0)],
-                         state.marker_times[cols])
+    earlier_times = state.marker_times[cols]  # (a copy) before this call's frames update them
     if seen.any():
-        for k, m in enumerate(cols):
-            if last_seen[-1, k] >= 0:
-                state.markers_local[m] = local[last_seen[-1, k], k]
-                state.marker_times[m] = data.times[last_seen[-1, k]]
-                state.has_marker[m] = True
+        got = np.flatnonzero(last_seen[-1] >= 0)
+        state.markers_local[cols[got]] = local[last_seen[-1, got], got]
+        state.marker_times[cols[got]] = data.times[last_seen[-1, got]]
+        state.has_marker[cols[got]] = True
     marker_tips = tf.transform_points(hand_frame, held)
-    # Seen this frame: elapsed is 0 and the weight exactly 0, so the marker is used as is.
-    fade = np.where(curl_known, marker_fade_weight(data.times[:, None] - seen_time), 0.0)
-    marker_tips = marker_tips + fade[..., None] * (curl_tips - marker_tips)
-    tips = np.where(marker_known[..., None], marker_tips, curl_tips)
+    if marker_known.all() and not curl_known.any():
+        # Every finger has its marker and none a curl: the curl tips would weigh nothing
+        # (the fade is 0 without a curl) and stand in for no lost marker.
+        tips = marker_tips
+    else:
+        span = np.where(rig.curl_span[cols] != 0, rig.curl_span[cols], 1.0)
+        t = np.clip((held_curls - rig.curl_open[cols]) / span, 0.0, 1.0)
+        flex = np.where(curl_known, t * rig.curl_fist[cols], 0.0)
+        flex = np.minimum(np.nan_to_num(flex), FINGER_FLEXION_CAP)
+        _, curl_tips = finger_tips_from_flexion(chains, meta_rot, bases, flex, flex)
+        seen_time = np.where(last_seen >= 0, data.times[np.maximum(last_seen, 0)],
+                             earlier_times)
+        # Seen this frame: elapsed is 0 and the weight exactly 0, so the marker is used as is.
+        fade = np.where(curl_known, marker_fade_weight(data.times[:, None] - seen_time), 0.0)
+        marker_tips = marker_tips + fade[..., None] * (curl_tips - marker_tips)
+        tips = np.where(marker_known[..., None], marker_tips, curl_tips)
     phalanx_rot, _ = solve_fingers(chains, meta_rot, bases, tips)
     ids = fingers.phalanges  # (10, 3)
     rot[:, ids.reshape(-1)] = phalanx_rot.reshape(f, -1, 3, 3)
