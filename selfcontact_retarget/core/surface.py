@@ -228,29 +228,19 @@ class PosedSurface:
         p = np.asarray(points, dtype=np.float64)
         el = self.elements
         tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
-        parts = [
-            _closest_capsules(p, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
-                              el.capsule_radii, self.rotations[..., el.capsule_bones, :, :]),
-            _closest_spheres(p, self.sphere_centers, el.sphere_radii,
-                             self.rotations[..., el.sphere_bones, :, :]),
-            _closest_triangles(p, tri, _normals_of(tri)),
-            _closest_floor(p),
-        ]
-        lead = np.broadcast_shapes(*(part[1].shape[:-1] for part in parts))
-        # each kind written into its slice of preallocated arrays (no broadcast copies and
-        # concatenations)
-        e = sum(part[1].shape[-1] for part in parts)
-        out = [np.empty((*lead, e, 3)), np.empty((*lead, e)), np.empty((*lead, e, 4)),
-               np.empty((*lead, e, 3))]
-        start = 0
-        for part in parts:
-            stop = start + part[1].shape[-1]
-            out[0][..., start:stop, :] = part[0]
-            out[1][..., start:stop] = part[1]
-            out[2][..., start:stop, :] = part[2]
-            out[3][..., start:stop, :] = part[3]
-            start = stop
-        return ClosestPoints(out[0], out[1], out[2], out[3])
+        c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
+        lead = (*np.broadcast_shapes(p.shape[:-2], self.capsule_heads.shape[:-2]), p.shape[-2])
+        # each kind writes its slice of the preallocated arrays (no per-kind arrays copied in)
+        out = _empty_closest(lead, c + s + t + 1)
+        _closest_capsules(p, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
+                          el.capsule_radii, self.rotations[..., el.capsule_bones, :, :],
+                          out=_slice_closest(out, 0, c))
+        _closest_spheres(p, self.sphere_centers, el.sphere_radii,
+                         self.rotations[..., el.sphere_bones, :, :],
+                         out=_slice_closest(out, c, c + s))
+        _closest_triangles(p, tri, _normals_of(tri), out=_slice_closest(out, c + s, c + s + t))
+        _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1))
+        return out
 
     def points_from_parameters(self, parameters: ArrayLike) -> Array:
         """World points (..., P, E, 3) named by element ``parameters`` (..., P, E, 4) on these
@@ -289,39 +279,106 @@ class PosedSurface:
 # ------------------------------------------------------------------------ per element kind
 
 
+def _empty_closest(lead: tuple[int, ...], count: int) -> ClosestPoints:
+    """Uninitialised :class:`ClosestPoints` for ``count`` elements, leading axes ``lead``."""
+    return ClosestPoints(np.empty((*lead, count, 3)), np.empty((*lead, count)),
+                         np.empty((*lead, count, 4)), np.empty((*lead, count, 3)))
+
+
+def _slice_closest(out: ClosestPoints, start: int, stop: int) -> ClosestPoints:
+    """Views of elements ``start:stop`` of ``out``."""
+    return ClosestPoints(out.points[..., start:stop, :], out.distances[..., start:stop],
+                         out.parameters[..., start:stop, :], out.normals[..., start:stop, :])
+
+
+def _answer(out: ClosestPoints) -> tuple[Array, Array, Array, Array]:
+    return out.points, out.distances, out.parameters, out.normals
+
+
+def _parts(x: Array, where: tuple) -> tuple[Array, Array, Array]:
+    """The x, y, z components of vectors ``x`` (..., 3), each indexed by ``where`` (views).
+
+    The per-pair work below runs on components: an operation on (..., P, E, 3) arrays
+    broadcast from (..., P, 1, 3) and (..., 1, E, 3) runs an inner loop of 3 per pair, one on
+    (..., P, E) components a loop of E, with the same products and sums in the same order."""
+    return x[(*where, 0)], x[(*where, 1)], x[(*where, 2)]
+
+
+_PER_POINT = (Ellipsis, slice(None), None)     # (..., P, 3) -> (..., P, 1)
+_PER_ELEMENT = (Ellipsis, None, slice(None))   # (..., E, 3) -> (..., 1, E)
+
+
 def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii: Array,
-                      rotations: Array) -> tuple[Array, Array, Array, Array]:
+                      rotations: Array, out: ClosestPoints | None = None
+                      ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); heads, axes (..., C, 3); lengths (..., C); radii (C, 2); rotations
-    (..., C, 3, 3). Returns points, distances, parameters, axes over (..., P, C)."""
-    d = p[..., :, None, :] - heads[..., None, :, :]  # (..., P, C, 3)
+    (..., C, 3, 3). Returns points, distances, parameters, axes over (..., P, C), written into
+    ``out`` when given."""
+    if out is None:
+        lead = (*np.broadcast_shapes(p.shape[:-2], heads.shape[:-2]), p.shape[-2])
+        out = _empty_closest(lead, heads.shape[-2])
+    px, py, pz = _parts(p, _PER_POINT)
+    hx, hy, hz = _parts(heads, _PER_ELEMENT)
+    ax, ay, az = _parts(axes, _PER_ELEMENT)
     lengths_ = lengths[..., None, :]
-    along = _dot3(d, axes[..., None, :, :])
-    t = np.clip(along / lengths_, 0.0, 1.0)
-    axis_point = heads[..., None, :, :] + (t * lengths_)[..., None] * axes[..., None, :, :]
-    radial = p[..., :, None, :] - axis_point
-    dist_axis = np.sqrt(_dot3(radial, radial))
+    t = np.clip(((px - hx) * ax + (py - hy) * ay + (pz - hz) * az) / lengths_, 0.0, 1.0)
+    reach = t * lengths_
+    # the axis point, and the radial offset from it
+    qx, qy, qz = hx + reach * ax, hy + reach * ay, hz + reach * az
+    rx, ry, rz = px - qx, py - qy, pz - qz
+    dist_axis = np.sqrt(rx * rx + ry * ry + rz * rz)
     radius = radii[:, 0] + t * (radii[:, 1] - radii[:, 0])
-    unit = _unit_or_perpendicular(radial, dist_axis, axes[..., None, :, :], rotations)
-    points = axis_point + radius[..., None] * unit
-    local = _rotate_back(rotations[..., None, :, :, :], unit)
-    params = np.concatenate([t[..., None], local], axis=-1)
-    normals = np.broadcast_to(axes[..., None, :, :], points.shape)
-    return points, dist_axis - radius, params, normals
+    away = dist_axis > 1e-12
+    if away.all():
+        ux, uy, uz = rx / dist_axis, ry / dist_axis, rz / dist_axis
+    else:
+        # a point on the axis itself takes the bone's +Y (a direction orthogonal to the
+        # axis) so the parameters stay defined
+        safe = np.maximum(dist_axis, 1e-300)
+        yx, yy, yz = (rotations[..., None, :, k, 1] for k in range(3))
+        ux = np.where(away, rx / safe, yx)
+        uy = np.where(away, ry / safe, yy)
+        uz = np.where(away, rz / safe, yz)
+    points = out.points
+    np.add(qx, radius * ux, out=points[..., 0])
+    np.add(qy, radius * uy, out=points[..., 1])
+    np.add(qz, radius * uz, out=points[..., 2])
+    np.subtract(dist_axis, radius, out=out.distances)
+    out.parameters[..., 0] = t
+    _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., 1:])
+    out.normals[...] = axes[..., None, :, :]
+    return _answer(out)
 
 
-def _closest_spheres(p: Array, centers: Array, radii: Array,
-                     rotations: Array) -> tuple[Array, Array, Array, Array]:
+def _closest_spheres(p: Array, centers: Array, radii: Array, rotations: Array,
+                     out: ClosestPoints | None = None) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); centers (..., S, 3); radii (S,); rotations (..., S, 3, 3)."""
-    d = p[..., :, None, :] - centers[..., None, :, :]
-    dist = np.sqrt(_dot3(d, d))
-    # A point at the very centre has no direction: take the bone's +Z (any direction would do).
-    fallback = rotations[..., None, :, :, 2]
-    unit = np.where((dist > 1e-12)[..., None], d / np.maximum(dist, 1e-300)[..., None],
-                    fallback)
-    points = centers[..., None, :, :] + radii[:, None] * unit
-    local = _rotate_back(rotations[..., None, :, :, :], unit)
-    params = np.concatenate([local, np.zeros((*local.shape[:-1], 1))], axis=-1)
-    return points, dist - radii, params, unit
+    if out is None:
+        lead = (*np.broadcast_shapes(p.shape[:-2], centers.shape[:-2]), p.shape[-2])
+        out = _empty_closest(lead, centers.shape[-2])
+    px, py, pz = _parts(p, _PER_POINT)
+    cx, cy, cz = _parts(centers, _PER_ELEMENT)
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+    away = dist > 1e-12
+    if away.all():
+        ux, uy, uz = dx / dist, dy / dist, dz / dist
+    else:
+        # A point at the very centre has no direction: take the bone's +Z (any direction
+        # would do).
+        safe = np.maximum(dist, 1e-300)
+        zx, zy, zz = (rotations[..., None, :, k, 2] for k in range(3))
+        ux = np.where(away, dx / safe, zx)
+        uy = np.where(away, dy / safe, zy)
+        uz = np.where(away, dz / safe, zz)
+    points, normals = out.points, out.normals
+    for k, (c, u) in enumerate(((cx, ux), (cy, uy), (cz, uz))):
+        np.add(c, radii * u, out=points[..., k])
+        normals[..., k] = u
+    np.subtract(dist, radii, out=out.distances)
+    _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., :3])
+    out.parameters[..., 3] = 0.0
+    return _answer(out)
 
 
 def _select(conditions: list[Array], choices: list[Array], default: Array) -> Array:
@@ -354,29 +411,36 @@ def _rotate(rotations: Array, vectors: Array) -> Array:
             + rotations[..., :, 2] * vectors[..., 2:3])
 
 
-def _rotate_back(rotations: Array, vectors: Array) -> Array:
-    """``rotations^T @ vectors`` (..., 3): each component the dot product with one column."""
-    shape = np.broadcast_shapes(rotations.shape[:-1], vectors.shape)
-    out = np.empty(shape)
+def _rotate_back_into(rotations: Array, x: Array, y: Array, z: Array, out: Array) -> None:
+    """``rotations^T @ (x, y, z)`` written into ``out`` (..., 3), from the vectors' components
+    (...): each output component the dot product with one column, as :func:`_rotate_back`."""
     for i in range(3):
-        out[..., i] = _dot3(rotations[..., :, i], vectors)
-    return out
+        np.add(rotations[..., 0, i] * x + rotations[..., 1, i] * y, rotations[..., 2, i] * z,
+               out=out[..., i])
 
 
-def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Array, Array, Array]:
+def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints | None = None
+                       ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); tri (..., T, 3, 3); normals (..., T, 3). Barycentric closest points
     (Ericson, Real-Time Collision Detection, 5.1.5), region by region. Only the two dot
     products with the query point are per pair; the other four follow from per-triangle ones
     (b - a and c - a against themselves and each other)."""
+    if out is None:
+        lead = (*np.broadcast_shapes(p.shape[:-2], tri.shape[:-3]), p.shape[-2])
+        out = _empty_closest(lead, tri.shape[-3])
     a = tri[..., 0, :]
     ab = tri[..., 1, :] - a
     ac = tri[..., 2, :] - a
     ab_ab = _dot3(ab, ab)[..., None, :]
     ab_ac = _dot3(ab, ac)[..., None, :]
     ac_ac = _dot3(ac, ac)[..., None, :]
-    ap = p[..., :, None, :] - a[..., None, :, :]
-    d1 = _dot3(ab[..., None, :, :], ap)
-    d2 = _dot3(ac[..., None, :, :], ap)
+    px, py, pz = _parts(p, _PER_POINT)
+    ax, ay, az = _parts(a, _PER_ELEMENT)
+    bx, by, bz = _parts(ab, _PER_ELEMENT)
+    cx, cy, cz = _parts(ac, _PER_ELEMENT)
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = bx * apx + by * apy + bz * apz
+    d2 = cx * apx + cy * apy + cz * apz
     d3 = d1 - ab_ab
     d4 = d2 - ab_ac
     d5 = d1 - ab_ac
@@ -388,15 +452,13 @@ def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Arr
     def ratio(num: Array, den: Array) -> Array:
         return np.clip(num / np.where(np.abs(den) > 1e-300, den, 1.0), 0.0, 1.0)
 
-    # Barycentric (v, w) of b and c for every region; np.select takes the first that applies.
+    # Barycentric (v, w) of b and c for every region; the first region that applies wins.
     inside_den = va + vb + vc
     v_in = ratio(vb, inside_den)
     w_in = ratio(vc, inside_den)
     t_ab = ratio(d1, d1 - d3)
     t_ac = ratio(d2, d2 - d6)
     t_bc = ratio(d4 - d3, (d4 - d3) + (d5 - d6))
-    one = np.ones_like(d1)
-    zero = np.zeros_like(d1)
     conditions = [
         (d1 <= 0) & (d2 <= 0),                              # vertex A
         (d3 >= 0) & (d4 <= d3),                             # vertex B
@@ -405,36 +467,40 @@ def _closest_triangles(p: Array, tri: Array, normals: Array) -> tuple[Array, Arr
         (vb <= 0) & (d2 >= 0) & (d6 <= 0),                  # edge AC
         (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),    # edge BC
     ]
-    v = _select(conditions, [zero, one, zero, t_ab, zero, 1 - t_bc], v_in)
-    w = _select(conditions, [zero, zero, one, zero, t_ac, t_bc], w_in)
-    u = 1.0 - v - w
+    v = _select(conditions, [0.0, 1.0, 0.0, t_ab, 0.0, 1 - t_bc], v_in)
+    w = _select(conditions, [0.0, 0.0, 1.0, 0.0, t_ac, t_bc], w_in)
     # exact vertex and edge weights where the region says so (1 - v - w would round)
-    u = _select(conditions[:5], [one, zero, zero, 1 - t_ab, 1 - t_ac], u)
-    offset = ap - v[..., None] * ab[..., None, :, :] - w[..., None] * ac[..., None, :, :]
-    points = p[..., :, None, :] - offset
-    n = normals[..., None, :, :]
-    dist = np.sqrt(_dot3(offset, offset))
-    signed = np.where(_dot3(offset, n) < 0, -dist, dist)
-    params = np.stack([u, v, w, zero], axis=-1)
-    return points, signed, params, np.broadcast_to(n, points.shape)
+    u = _select(conditions[:5], [1.0, 0.0, 0.0, 1 - t_ab, 1 - t_ac], 1.0 - v - w)
+    params = out.parameters
+    params[..., 0] = u
+    params[..., 1] = v
+    params[..., 2] = w
+    params[..., 3] = 0.0
+    ox, oy, oz = apx - v * bx - w * cx, apy - v * by - w * cy, apz - v * bz - w * cz
+    points = out.points
+    np.subtract(px, ox, out=points[..., 0])
+    np.subtract(py, oy, out=points[..., 1])
+    np.subtract(pz, oz, out=points[..., 2])
+    nx, ny, nz = _parts(normals, _PER_ELEMENT)
+    signed = np.sqrt(ox * ox + oy * oy + oz * oz, out=out.distances)
+    np.negative(signed, out=signed, where=ox * nx + oy * ny + oz * nz < 0)
+    out.normals[...] = normals[..., None, :, :]
+    return _answer(out)
 
 
-def _closest_floor(p: Array) -> tuple[Array, Array, Array, Array]:
+def _closest_floor(p: Array, out: ClosestPoints | None = None
+                   ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3): the point under each on the floor plane."""
-    points = p[..., :, None, :].copy()
-    points[..., 2] = FLOOR_HEIGHT
-    dist = p[..., :, None, 2] - FLOOR_HEIGHT
-    params = np.concatenate([points[..., :2], np.zeros((*points.shape[:-1], 2))], axis=-1)
-    normals = np.broadcast_to(np.array([0.0, 0.0, 1.0]), points.shape)
-    return points, dist, params, normals
-
-
-def _unit_or_perpendicular(radial: Array, norm: Array, axes: Array, rotations: Array) -> Array:
-    """Unit radial directions (..., 3); a point on the axis itself takes the bone's +Y (a
-    direction orthogonal to the axis) so the parameters stay defined."""
-    fallback = rotations[..., None, :, :, 1]
-    return np.where((norm > 1e-12)[..., None], radial / np.maximum(norm, 1e-300)[..., None],
-                    np.broadcast_to(fallback, radial.shape))
+    if out is None:
+        out = _empty_closest(p.shape[:-1], 1)
+    q = p[..., :, None, :]
+    out.points[...] = q
+    out.points[..., 2] = FLOOR_HEIGHT
+    np.subtract(q[..., 2], FLOOR_HEIGHT, out=out.distances)
+    out.parameters[..., :2] = q[..., :2]
+    out.parameters[..., 2:] = 0.0
+    out.normals[...] = (0.0, 0.0, 1.0)
+    return _answer(out)
 
 
 # ---------------------------------------------------------------------------- raw weights
