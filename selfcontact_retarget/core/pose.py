@@ -145,14 +145,24 @@ def world_from_local(skeleton: Skeleton, local_quats: ArrayLike,
 def local_from_world(skeleton: Skeleton, pose: BodyPose) -> tuple[Array, Array]:
     """Inverse of :func:`world_from_local` for the rotations: the rest-relative local rotations
     (..., B, 4) (w, x, y, z) and the root's head position (..., 3) of ``pose``."""
+    parents, roots, rest_local_t = _local_layout(skeleton)
+    world = pose.frames[..., :3, :3]
+    parent_world = world[..., parents, :, :]
+    if roots.size:
+        parent_world[..., roots, :, :] = np.eye(3)
+    relative = np.swapaxes(parent_world, -1, -2) @ world
+    local = rest_local_t @ relative
+    return transforms.quat_wxyz_from_matrix(local), pose.frames[..., 0, :3, 3].copy()
+
+
+@lru_cache(maxsize=32)
+def _local_layout(skeleton: Skeleton) -> tuple[NDArray[np.int64], NDArray[np.int64], Array]:
+    """For :func:`local_from_world`, once per skeleton: each bone's parent (B,) (itself for a
+    root), the roots (R,), and the transposed rest-local rotations (B, 3, 3)."""
     parents = np.array(skeleton.topology.parent_indices)
     rest_local = rest_local_frames(skeleton)[:, :3, :3]
-    world = pose.frames[..., :3, :3]
-    parent_world = world[..., np.maximum(parents, 0), :, :]
-    parent_world = np.where((parents < 0)[:, None, None], np.eye(3), parent_world)
-    relative = np.swapaxes(parent_world, -1, -2) @ world
-    local = np.swapaxes(rest_local, -1, -2) @ relative
-    return transforms.quat_wxyz_from_matrix(local), pose.frames[..., 0, :3, 3].copy()
+    return (np.maximum(parents, 0), np.flatnonzero(parents < 0),
+            np.ascontiguousarray(np.swapaxes(rest_local, -1, -2)))
 
 
 def rest_pose(skeleton: Skeleton) -> BodyPose:

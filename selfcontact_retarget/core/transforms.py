@@ -125,15 +125,19 @@ def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
     s02 = m[..., 0, 2] + m[..., 2, 0]
     s12 = m[..., 1, 2] + m[..., 2, 1]
     quarter = s / 4.0
-    by_branch = [
-        np.stack([quarter, d21 / s, d02 / s, d10 / s], axis=-1),
-        np.stack([d21 / s, quarter, s01 / s, s02 / s], axis=-1),
-        np.stack([d02 / s, s01 / s, quarter, s12 / s], axis=-1),
-        np.stack([d10 / s, s02 / s, s12 / s, quarter], axis=-1),
-    ]
-    q = np.select([(branch == k)[..., None] for k in range(4)], by_branch)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
+    # Every branch's quaternion is a fixed arrangement of the same seven values: one gather
+    # picks each frame's arrangement (the values np.select of the four stacked branches gives).
+    values = np.stack([quarter, d21 / s, d02 / s, d10 / s, s01 / s, s02 / s, s12 / s], axis=-1)
+    q = np.take_along_axis(values, _BRANCH_LAYOUT[branch], axis=-1)
+    w, x, y, z = q[..., 0:1], q[..., 1:2], q[..., 2:3], q[..., 3:4]
+    q /= np.sqrt(w * w + x * x + y * y + z * z)  # np.linalg.norm's sum, in its order
+    np.negative(q, out=q, where=q[..., :1] < 0)
+    return q
+
+
+_BRANCH_LAYOUT = np.array([[0, 1, 2, 3], [1, 0, 4, 5], [2, 4, 0, 6], [3, 5, 6, 0]])
+"""Per Shepperd branch, the positions in (s / 4, d21, d02, d10, s01, s02, s12) / s of the
+quaternion's (w, x, y, z)."""
 
 
 def matrix_from_quat_wxyz(quaternions: ArrayLike) -> Array:
