@@ -384,44 +384,79 @@ def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
     return np.sum(np.abs(_dot3(directions[..., None, :], vectors)), axis=-1)
 
 
+def _edge_components(chains: BodyChains, joints: Array) -> Array:
+    """:meth:`BodyChains.edge_vectors` component first (3, ..., N + 1): the same vectors,
+    each component contiguous along the edges (the gathers below read one component
+    at a time)."""
+    vec = joints[..., chains.edge_tails, :] - joints[..., chains.edge_heads, :]
+    out = np.zeros((3, *vec.shape[:-2], vec.shape[-2] + 1))
+    out[..., :-1] = np.moveaxis(vec, -1, 0)
+    return out
+
+
+def _unit_components(v: Array) -> Array:
+    """Unit offsets (3, ..., P, E), component first, of offsets ``v`` (..., P, E, 3) (zero
+    where shorter than 1e-12); the floor's (last element) is straight up: its offset is
+    vertical by construction, so its direction is kept even at zero height."""
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    norm = np.sqrt(vx * vx + vy * vy + vz * vz)
+    long_enough = norm > 1e-12
+    out = np.zeros((3, *norm.shape))
+    for k, component in enumerate((vx, vy, vz)):
+        np.divide(component, norm, out=out[k], where=long_enough)
+    out[:2, ..., -1] = 0.0
+    out[2, ..., -1] = 1.0
+    return out
+
+
 def _body_chain_extents(chains: BodyChains, directions: Array, edges: Array) -> Array:
-    """sum_k |d . b_k| (..., P, E - 1) over the body elements' chains, from the unpadded
-    entries: one dot product per chain edge, summed per pair (``np.add.reduceat``). Pairs
-    without a chain (excluded, or a chain of no edges) get 0."""
-    batch = directions.shape[:-3]
-    p, e = directions.shape[-3:-1]
-    # components first, so that every gather runs along a contiguous last axis
-    dirs = np.moveaxis(directions.reshape(*batch, p * e, 3), -1, 0)
-    vecs = np.moveaxis(edges, -1, 0)
-    d = np.take(dirs, chains.flat_directions, axis=-1)
-    b = np.take(vecs, chains.flat_edges, axis=-1)
+    """sum_k |d . b_k| (..., P, E) over the body elements' chains, from the unpadded entries:
+    one dot product per chain edge, summed per pair (``np.add.reduceat``), for unit
+    ``directions`` (3, ..., P, E) and edge vectors ``edges`` (3, ..., N + 1), both component
+    first. Pairs without a chain (excluded, the floor, or a chain of no edges) get 0."""
+    batch = directions.shape[1:-2]
+    p, e = directions.shape[-2:]
+    d = np.take(directions.reshape(3, *batch, p * e), chains.flat_directions, axis=-1)
+    b = np.take(edges, chains.flat_edges, axis=-1)
     dots = np.abs(d[0] * b[0] + d[1] * b[1] + d[2] * b[2])
     out = np.zeros((*batch, p * e))
     if dots.shape[-1]:
         sums = np.add.reduceat(dots, chains.segment_starts, axis=-1)
         out[..., chains.segment_pairs] = sums
-    return out.reshape(*batch, p, e)[..., :-1]
+    return out.reshape(*batch, p, e)
 
 
 def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,
          targets: Array, support: IntArray, active: NDArray[np.bool_]) -> Array:
     """Eq. 2 for every pair (..., P, E): chains from each element's root (the supporting ankle
-    for the floor, last element) to the target's bone head, plus the two end segments."""
-    edges = chains.edge_vectors(joints)
-    along_chain = _body_chain_extents(chains, directions, edges)
-    floor_index = chains.floor_chains[:, :, :]  # (P, 2, K)
-    per_frame = np.take(floor_index, support, axis=1) if support.ndim == 0 else \
-        np.moveaxis(floor_index[:, support, :], 1, 0)  # (..., P, K)
-    floor_chain = chain_extents(chains, per_frame[..., None, :], directions[..., -1:, :], edges)
-    along = np.concatenate([along_chain, floor_chain], axis=-1)
+    for the floor, last element) to the target's bone head, plus the two end segments.
+    ``directions`` (3, ..., P, E) unit offsets, component first; ``closest`` (..., P, E, 3);
+    ``targets`` (..., P, 3)."""
+    edges = _edge_components(chains, joints)
+    along = _body_chain_extents(chains, directions, edges)
+    # the floor's chain, from the supporting ankle
+    floor_index = chains.floor_chains  # (P, 2, K)
+    if support.ndim == 0:
+        per_frame = np.take(floor_index, support, axis=1)  # (P, K)
+        floor_edges = edges[..., per_frame]  # (3, P, K)
+    else:
+        per_frame = np.moveaxis(floor_index[:, support, :], 1, 0)  # (..., P, K)
+        floor_edges = np.take_along_axis(edges[..., None, :], per_frame[None], axis=-1)
+    fx, fy, fz = (directions[k, ..., -1:] for k in range(3))  # (..., P, 1)
+    along[..., -1] = np.sum(np.abs(fx * floor_edges[0] + fy * floor_edges[1]
+                                   + fz * floor_edges[2]), axis=-1)
     roots = joints[..., np.maximum(chains.roots, 0), :]  # (..., E, 3)
-    ankle = np.take_along_axis(joints[..., chains.ankles, :],
-                               np.asarray(support)[..., None, None], axis=-2)  # (..., 1, 3)
-    roots = np.concatenate([roots[..., :-1, :], ankle], axis=-2)
-    start = np.abs(_dot3(directions, closest - roots[..., None, :, :]))
+    roots[..., -1, :] = np.take_along_axis(joints[..., chains.ankles, :],
+                                           np.asarray(support)[..., None, None],
+                                           axis=-2)[..., 0, :]
     heads = joints[..., chains.target_roots, :]  # (..., P, 3)
-    end = np.abs(_dot3(directions, (targets - heads)[..., :, None, :]))
-    return np.where(active, along + start + end, 0.0)
+    to_target = targets - heads
+    start = np.zeros(along.shape)
+    end = np.zeros(along.shape)
+    for k in range(3):
+        start += directions[k] * (closest[..., k] - roots[..., None, :, k])
+        end += directions[k] * to_target[..., :, None, k]
+    return np.where(active, along + np.abs(start) + np.abs(end), 0.0)
 
 
 def _dot3(a: Array, b: Array) -> Array:
@@ -451,19 +486,18 @@ def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Arra
     ``closest``: ``posed.closest(p)`` when the caller has it already (it is reused, not
     computed again)."""
     res = posed.closest(p) if closest is None else closest
-    v = p[..., :, None, :] - res.points
+    v = np.empty(res.points.shape)
+    for k in range(3):  # component by component: p - x without an inner loop of 3 per pair
+        np.subtract(p[..., :, None, k], res.points[..., k], out=v[..., k])
     raw = raw_weights(ego.kinds, v, res.normals) * ego.active
     lam_g = raw / np.sum(raw, axis=-1, keepdims=True)
     body_raw = raw[..., :-1]
     body_sum = np.sum(body_raw, axis=-1, keepdims=True)
-    lam = np.concatenate([body_raw / np.where(body_sum > 0, body_sum, 1.0),
-                          np.zeros_like(raw[..., -1:])], axis=-1)
-    norm = np.sqrt(_dot3(v, v))[..., None]
-    # The floor's offset is vertical by construction; keep its direction even at zero height.
-    vhat = np.divide(v, norm, out=np.zeros_like(v), where=norm > 1e-12)
-    vhat[..., -1, :] = np.array([0.0, 0.0, 1.0])
+    lam = np.zeros(raw.shape)
+    np.divide(body_raw, np.where(body_sum > 0, body_sum, 1.0), out=lam[..., :-1])
     support = supporting_ankle(joints, chains)
-    tau = _tau(chains, joints, vhat, res.points, p, support, ego.active & (raw > 0))
+    tau = _tau(chains, joints, _unit_components(v), res.points, p, support,
+               ego.active & (raw > 0))
     return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support)
 
 
@@ -476,13 +510,11 @@ def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
     chains = ego.destination_chains
     x_dst = posed.points_from_parameters(encoding.parameters)
     v = encoding.offsets
-    norm = np.sqrt(_dot3(v, v))[..., None]
-    vhat = np.divide(v, norm, out=np.zeros_like(v), where=norm > 1e-12)
-    vhat[..., -1, :] = np.array([0.0, 0.0, 1.0])
     p_dst = ego.destination_targets.positions(pose)
     # The floor chain of the destination runs from the same supporting side as the source's.
     weighted = (encoding.lam_g > 0) | (encoding.lam > 0)
-    tau_dst = _tau(chains, joints, vhat, x_dst, p_dst, encoding.support, ego.active & weighted)
+    tau_dst = _tau(chains, joints, _unit_components(v), x_dst, p_dst, encoding.support,
+                   ego.active & weighted)
     ratio = np.where(encoding.tau > TAU_EPSILON, tau_dst / np.where(encoding.tau > TAU_EPSILON,
                                                                      encoding.tau, 1.0), 1.0)
     q = x_dst + v * ratio[..., None]

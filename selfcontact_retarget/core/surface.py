@@ -249,31 +249,37 @@ class PosedSurface:
         q = np.asarray(parameters, dtype=np.float64)
         el = self.elements
         c, s, t = el.counts
-        cap = q[..., :c, :]
-        sph = q[..., c:c + s, :]
-        tri = q[..., c + s:c + s + t, :]
-        flo = q[..., c + s + t:, :]
+        lead = (*np.broadcast_shapes(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
+        out = np.empty((*lead, c + s + t + 1, 3))
+        # component by component (see _parts), each kind into its slice of ``out``
         # Capsules: the axis point at t plus the radius there along the radial direction.
+        cap = q[..., :c, :]
         tt = cap[..., 0]
         radius = el.capsule_radii[:, 0] + tt * (el.capsule_radii[:, 1] - el.capsule_radii[:, 0])
-        rot_c = self.rotations[..., el.capsule_bones, :, :]
-        radial = _rotate(rot_c[..., None, :, :, :], cap[..., 1:])
-        axis_point = (self.capsule_heads[..., None, :, :]
-                      + (tt * self.capsule_lengths[..., None, :])[..., None]
-                      * self.capsule_axes[..., None, :, :])
-        cap_points = axis_point + radius[..., None] * radial
-        rot_s = self.rotations[..., el.sphere_bones, :, :]
-        sph_dir = _rotate(rot_s[..., None, :, :, :], sph[..., :3])
-        sph_points = self.sphere_centers[..., None, :, :] + el.sphere_radii[:, None] * sph_dir
+        rot_c = self.rotations[..., None, el.capsule_bones, :, :]
+        reach = tt * self.capsule_lengths[..., None, :]
+        for i in range(3):
+            radial = (rot_c[..., i, 0] * cap[..., 1] + rot_c[..., i, 1] * cap[..., 2]
+                      + rot_c[..., i, 2] * cap[..., 3])
+            axis_point = (self.capsule_heads[..., None, :, i]
+                          + reach * self.capsule_axes[..., None, :, i])
+            np.add(axis_point, radius * radial, out=out[..., :c, i])
+        sph = q[..., c:c + s, :]
+        rot_s = self.rotations[..., None, el.sphere_bones, :, :]
+        for i in range(3):
+            direction = (rot_s[..., i, 0] * sph[..., 0] + rot_s[..., i, 1] * sph[..., 1]
+                         + rot_s[..., i, 2] * sph[..., 2])
+            np.add(self.sphere_centers[..., None, :, i], el.sphere_radii * direction,
+                   out=out[..., c:c + s, i])
+        tri = q[..., c + s:c + s + t, :]
         corners = self.triangles[..., None, :, :, :]
-        tri_points = (tri[..., 0:1] * corners[..., 0, :] + tri[..., 1:2] * corners[..., 1, :]
-                      + tri[..., 2:3] * corners[..., 2, :])
-        floor_points = np.concatenate([flo[..., :2], np.full((*flo.shape[:-1], 1),
-                                                             FLOOR_HEIGHT)], axis=-1)
-        parts = [cap_points, sph_points, tri_points, floor_points]
-        shape = np.broadcast_shapes(*(x.shape[:-2] for x in parts))
-        return np.concatenate([np.broadcast_to(x, (*shape, *x.shape[-2:])) for x in parts],
-                              axis=-2)
+        for i in range(3):
+            np.add(tri[..., 0] * corners[..., 0, i] + tri[..., 1] * corners[..., 1, i],
+                   tri[..., 2] * corners[..., 2, i], out=out[..., c + s:c + s + t, i])
+        floor = out[..., c + s + t:, :]
+        floor[..., :2] = q[..., c + s + t:, :2]
+        floor[..., 2] = FLOOR_HEIGHT
+        return out
 
 
 # ------------------------------------------------------------------------ per element kind
