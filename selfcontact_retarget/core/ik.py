@@ -395,32 +395,30 @@ def _rx(angle: Array) -> Array:
 
 def _spine_turns(bend: Array, n: int) -> Array:
     """The per-vertebra turns (F, N, 3, 3) of a uniform bend (F, 3): vertebra k (1-based) turned
-    by k / N of it. :func:`rotation_about` of the bend's axis by those angles, with the axis
-    normalised once per frame rather than once per vertebra and the cross-product terms added
-    in one indexed operation: the same products and sums, in fewer array operations."""
+    by k / N of it. :func:`rotation_about` of the bend's axis by those angles (Rodrigues,
+    k k^T (1 - cos) + cos I + sin [k]x), with the axis normalised once per frame rather than
+    once per vertebra and each term one whole-array product: the same values (adding sin
+    times -k is subtracting sin times k, and the zeros of I and [k]x add nothing)."""
     x, y, z = bend[:, 0:1], bend[:, 1:2], bend[:, 2:3]
     angle = np.sqrt(x * x + y * y + z * z)  # (F, 1), np.linalg.norm's sum in its order
     turning = angle > tf.UNIT_EPSILON
     unit = np.divide(bend, angle, out=np.zeros(bend.shape), where=turning)
     theta = angle * np.arange(1, n + 1, dtype=np.float64) / n  # (F, N)
-    c, s = np.cos(theta), np.sin(theta)
-    out = (unit[:, :, None] * unit[:, None, :])[:, None] * (1.0 - c)[..., None, None]
-    flat = out.reshape(*out.shape[:2], 9)
-    flat[..., ::4] += c[..., None]
-    # k k^T (1 - cos) + cos I + sin [k]x: the skew part entry by entry, its sign folded in
-    # (adding -a is subtracting a, exactly)
-    ks = unit[:, None, :] * s[..., None]
-    flat[..., _SKEW_ENTRIES] += ks[..., _SKEW_COMPONENTS] * _SKEW_SIGNS
+    c, s = np.cos(theta)[..., None, None], np.sin(theta)[..., None, None]
+    outer = unit[:, None, :, None] * unit[:, None, None, :]  # (F, 1, 3, 3)
+    skew = (unit @ _SKEW_BASIS).reshape(-1, 1, 3, 3)
+    out = outer * (1.0 - c) + c * _IDENTITY + s * skew
     if not turning.all():
         # a zero axis turns nothing
-        out[~turning[:, 0]] = np.eye(3)
+        out[~turning[:, 0]] = _IDENTITY
     return out
 
 
-_SKEW_ENTRIES = np.array([1, 2, 3, 5, 6, 7])
-"""Row-major positions (0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1) of a 3 x 3 matrix."""
-_SKEW_COMPONENTS = np.array([2, 1, 2, 0, 1, 0])
-_SKEW_SIGNS = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+_IDENTITY = np.eye(3)
+_SKEW_BASIS = np.zeros((3, 9))
+"""``k @ _SKEW_BASIS`` is the cross-product matrix [k]x, row-major (its entries are 0, 1, -1)."""
+_SKEW_BASIS[2, 1], _SKEW_BASIS[1, 2], _SKEW_BASIS[2, 3] = -1.0, 1.0, 1.0
+_SKEW_BASIS[0, 5], _SKEW_BASIS[1, 6], _SKEW_BASIS[0, 7] = -1.0, -1.0, 1.0
 
 
 def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
