@@ -8,6 +8,7 @@ about +X flexes. For a hinge chain the lower bone shares the upper bone's +X.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -119,11 +120,23 @@ def finger_flexion_from_distance(l1: ArrayLike, l2: ArrayLike, l3: ArrayLike,
     that an extended (or over-stretched) finger gets no flexion rather than the clamp's 0.8
     degrees. The result is capped at 90 degrees."""
     l1, l2, l3, d = (np.asarray(v, dtype=np.float64) for v in (l1, l2, l3, d))
+    return _eq3_flexion(_eq3_terms(l1, l2, l3), d)
+
+
+def _eq3_terms(l1: Array, l2: Array, l3: Array) -> tuple[Array, ...]:
+    """The parts of Eq. 3's quadratic that depend on the phalanx lengths only: b^2, 4 a,
+    -b, 2 a and c1 (see :func:`finger_flexion_from_distance`)."""
     a = 4.0 * l1 * l3
     b = -2.0 * (l1 + l3) * l2
-    c = l1 * l1 + l2 * l2 + l3 * l3 - 2.0 * l1 * l3 - d * d
-    delta = np.maximum(b * b - 4.0 * a * c, 0.0)
-    x1 = (-b - np.sqrt(delta)) / (2.0 * a)
+    return b * b, 4.0 * a, -b, 2.0 * a, l1 * l1 + l2 * l2 + l3 * l3 - 2.0 * l1 * l3
+
+
+def _eq3_flexion(terms: tuple[Array, ...], d: Array) -> Array:
+    """:func:`finger_flexion_from_distance` from :func:`_eq3_terms` of the lengths."""
+    b2, a4, minus_b, a2, c1 = terms
+    c = c1 - d * d
+    delta = np.maximum(b2 - a4 * c, 0.0)
+    x1 = (minus_b - np.sqrt(delta)) / a2
     alpha = np.pi - np.arccos(np.clip(x1, -EQ3_CLAMP, EQ3_CLAMP))
     alpha = np.where(x1 <= -EQ3_CLAMP, 0.0, alpha)
     return np.minimum(alpha, FINGER_FLEXION_CAP)
@@ -326,6 +339,11 @@ class FingerChains:
     yaw_sign: Array
     limits: Array
 
+    @cached_property
+    def eq3_terms(self) -> tuple[Array, ...]:
+        """Eq. 3's length-only terms (F,) each (built once: every frame asks)."""
+        return _eq3_terms(self.lengths[:, 0], self.lengths[:, 1], self.lengths[:, 2])
+
 
 def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Array,
                              alpha: Array, base_pitch: Array | None = None
@@ -333,11 +351,14 @@ def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Ar
     """Phalanx world rotations (..., F, 3, 3, 3) and tips (..., F, 3) with the two distal
     joints flexed by ``alpha`` (..., F) and, optionally, the base flexed by ``base_pitch``.
     ``metacarpals`` (..., F, 3, 3) world rotations, ``bases`` (..., F, 3) positions."""
-    base_flex = np.zeros_like(alpha) if base_pitch is None else base_pitch
-    r1 = metacarpals @ chains.rest_local[:, 0] @ _rx(base_flex)
-    r2 = r1 @ chains.rest_local[:, 1] @ _rx(alpha)
-    r3 = r2 @ chains.rest_local[:, 2] @ _rx(alpha)
-    rots = np.stack([r1, r2, r3], axis=-3)
+    r1 = metacarpals @ chains.rest_local[:, 0]
+    if base_pitch is not None:
+        r1 = r1 @ _rx(base_pitch)  # (no base flexion turns by the identity: nothing to do)
+    flex = _rx(alpha)
+    rots = np.empty((*r1.shape[:-2], 3, 3, 3))
+    rots[..., 0, :, :] = r1
+    rots[..., 1, :, :] = r1 @ chains.rest_local[:, 1] @ flex
+    rots[..., 2, :, :] = rots[..., 1, :, :] @ chains.rest_local[:, 2] @ flex
     tips = bases + _chain_reach(chains.lengths, rots)
     return rots, tips
 
@@ -357,13 +378,13 @@ def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
     (..., F, 3). The target's yaw and pitch seen from the base in the measurement frame are
     capped; the rotation taking the flexed tip's direction onto the capped target direction is
     applied at the base and carried down the chain."""
-    d = np.linalg.norm(targets - bases, axis=-1)
-    alpha = finger_flexion_from_distance(chains.lengths[:, 0], chains.lengths[:, 1],
-                                         chains.lengths[:, 2], d)
+    reach = targets - bases
+    x, y, z = reach[..., 0], reach[..., 1], reach[..., 2]
+    alpha = _eq3_flexion(chains.eq3_terms, np.sqrt(x * x + y * y + z * z))
     rots, tips = finger_tips_from_flexion(chains, metacarpals, bases, alpha)
     frame = metacarpals @ chains.measure
     to_local = np.swapaxes(frame, -1, -2)
-    want = tf.normalized(np.einsum("...ij,...j->...i", to_local, targets - bases))
+    want = tf.normalized(np.einsum("...ij,...j->...i", to_local, reach))
     have = tf.normalized(np.einsum("...ij,...j->...i", to_local, tips - bases))
     yaw_t, pitch_t = yaw_pitch(want)
     lim = chains.limits
