@@ -399,8 +399,15 @@ def _select(conditions: list[Array], choices: list[Array], default: Array) -> Ar
 
 def _normals_of(t: Array) -> Array:
     """Outward unit normals (..., T, 3) of triangles (..., T, 3, 3)."""
-    n = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
-    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+    a = t[..., 1, :] - t[..., 0, :]
+    b = t[..., 2, :] - t[..., 0, :]
+    # np.cross and np.linalg.norm written out (the same products, differences and sums)
+    n = np.empty(a.shape)
+    n[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    n[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    n[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    x, y, z = n[..., 0:1], n[..., 1:2], n[..., 2:3]
+    return n / np.maximum(np.sqrt(x * x + y * y + z * z), 1e-300)
 
 
 def _dot3(a: Array, b: Array) -> Array:
