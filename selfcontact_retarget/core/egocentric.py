@@ -416,14 +416,25 @@ def _body_chain_extents(chains: BodyChains, directions: Array, edges: Array) -> 
     first. Pairs without a chain (excluded, the floor, or a chain of no edges) get 0."""
     batch = directions.shape[1:-2]
     p, e = directions.shape[-2:]
-    d = np.take(directions.reshape(3, *batch, p * e), chains.flat_directions, axis=-1)
-    b = np.take(edges, chains.flat_edges, axis=-1)
-    dots = np.abs(d[0] * b[0] + d[1] * b[1] + d[2] * b[2])
-    out = np.zeros((*batch, p * e))
-    if dots.shape[-1]:
-        sums = np.add.reduceat(dots, chains.segment_starts, axis=-1)
-        out[..., chains.segment_pairs] = sums
+    frames = int(np.prod(batch, dtype=np.int64))
+    dirs = directions.reshape(3, frames, p * e)
+    edges = edges.reshape(3, frames, -1)
+    out = np.zeros((frames, p * e))
+    if chains.flat_edges.size:
+        # a few frames at a time: the gathered entries of many frames would not stay in the
+        # cache between the products (the same arithmetic, frame by frame)
+        for start in range(0, frames, _CHAIN_BLOCK):
+            rows = slice(start, start + _CHAIN_BLOCK)
+            d = np.take(dirs[:, rows], chains.flat_directions, axis=-1)
+            b = np.take(edges[:, rows], chains.flat_edges, axis=-1)
+            dots = np.abs(d[0] * b[0] + d[1] * b[1] + d[2] * b[2])
+            out[rows, chains.segment_pairs] = np.add.reduceat(dots, chains.segment_starts,
+                                                              axis=-1)
     return out.reshape(*batch, p, e)
+
+
+_CHAIN_BLOCK = 4
+"""Frames per block in :func:`_body_chain_extents` (measured: about the fastest)."""
 
 
 def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,

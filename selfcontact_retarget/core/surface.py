@@ -229,17 +229,22 @@ class PosedSurface:
         el = self.elements
         tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
         c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
-        lead = (*np.broadcast_shapes(p.shape[:-2], self.capsule_heads.shape[:-2]), p.shape[-2])
-        # each kind writes its slice of the preallocated arrays (no per-kind arrays copied in)
-        out = _empty_closest(lead, c + s + t + 1)
-        _closest_capsules(p, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
-                          el.capsule_radii, self.rotations[..., el.capsule_bones, :, :],
-                          out=_slice_closest(out, 0, c))
-        _closest_spheres(p, self.sphere_centers, el.sphere_radii,
-                         self.rotations[..., el.sphere_bones, :, :],
-                         out=_slice_closest(out, c, c + s))
-        _closest_triangles(p, tri, _normals_of(tri), out=_slice_closest(out, c + s, c + s + t))
-        _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1))
+        batch = np.broadcast_shapes(p.shape[:-2], self.capsule_heads.shape[:-2])
+        out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1)
+        parts = (p, self.rotations, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
+                 self.sphere_centers, tri)
+        lasts = (2, 3, 2, 2, 1, 2, 3)  # the trailing (non-batch) axes of each
+        if len(batch) != 1 or batch[0] <= _BLOCK_FRAMES:
+            _fill_closest(el, *parts, out)
+            return out
+        # Many frames: in blocks, so that each block's temporaries stay in the cache (the
+        # same work frame by frame); a part without the frame axis serves every block.
+        for start in range(0, batch[0], _BLOCK_FRAMES):
+            rows = slice(start, start + _BLOCK_FRAMES)
+            block = [x[rows] if x.ndim > last and x.shape[0] > 1 else x
+                     for x, last in zip(parts, lasts, strict=True)]
+            _fill_closest(el, *block, ClosestPoints(out.points[rows], out.distances[rows],
+                                                    out.parameters[rows], out.normals[rows]))
         return out
 
     def points_from_parameters(self, parameters: ArrayLike) -> Array:
@@ -283,6 +288,28 @@ class PosedSurface:
 
 
 # ------------------------------------------------------------------------ per element kind
+
+
+_BLOCK_FRAMES = 16
+"""Frames per block of a many-frame closest-point query (measured: about the fastest; the
+temporaries of 16 frames of 26 targets on 40 triangles fit a core's cache)."""
+
+
+def _fill_closest(elements: SurfaceElements, p: Array, rotations: Array, capsule_heads: Array,
+                  capsule_axes: Array, capsule_lengths: Array, sphere_centers: Array,
+                  triangles: Array, out: ClosestPoints) -> None:
+    """:meth:`PosedSurface.closest` of points ``p`` (..., P, 3) written into ``out``, from the
+    posed arrays (see :class:`PosedSurface`; ``triangles`` those queried): each kind into its
+    slice of the elements."""
+    el = elements
+    c, s, t = len(el.capsule_bones), len(el.sphere_bones), triangles.shape[-3]
+    _closest_capsules(p, capsule_heads, capsule_axes, capsule_lengths, el.capsule_radii,
+                      rotations[..., el.capsule_bones, :, :], out=_slice_closest(out, 0, c))
+    _closest_spheres(p, sphere_centers, el.sphere_radii, rotations[..., el.sphere_bones, :, :],
+                     out=_slice_closest(out, c, c + s))
+    _closest_triangles(p, triangles, _normals_of(triangles),
+                       out=_slice_closest(out, c + s, c + s + t))
+    _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1))
 
 
 def _empty_closest(lead: tuple[int, ...], count: int) -> ClosestPoints:
