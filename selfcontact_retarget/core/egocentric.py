@@ -497,25 +497,67 @@ def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Arra
     ``closest``: ``posed.closest(p)`` when the caller has it already (it is reused, not
     computed again)."""
     res = posed.closest(p) if closest is None else closest
-    v = np.empty(res.points.shape)
+    f = p.shape[0]
+    if p.ndim == 3 and joints.ndim == 3 and res.points.shape[0] == f > _FRAME_BLOCK:
+        # many frames: in blocks whose temporaries stay in the cache (frame by frame the
+        # same work)
+        pieces = [_encode_rows(ego, p[rows], joints[rows], chains, res.points[rows],
+                               res.normals[rows]) for rows in _blocks(f)]
+        parts = [np.concatenate([piece[k] for piece in pieces]) for k in range(5)]
+    else:
+        parts = list(_encode_rows(ego, p, joints, chains, res.points, res.normals))
+    v, lam, lam_g, tau, support = parts
+    return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support)
+
+
+_FRAME_BLOCK = 16
+"""Frames per block of a many-frame encoding or decoding (measured: about the fastest)."""
+
+
+def _blocks(frames: int) -> list[slice]:
+    return [slice(start, start + _FRAME_BLOCK) for start in range(0, frames, _FRAME_BLOCK)]
+
+
+def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains,
+                 points: Array, normals: Array) -> tuple[Array, Array, Array, Array, IntArray]:
+    """:func:`encode_posed`'s offsets, lambda, lambda_g, tau and support from the closest
+    ``points`` and ``normals`` (..., P, E, 3)."""
+    v = np.empty(points.shape)
     for k in range(3):  # component by component: p - x without an inner loop of 3 per pair
-        np.subtract(p[..., :, None, k], res.points[..., k], out=v[..., k])
-    raw = raw_weights(ego.kinds, v, res.normals) * ego.active
+        np.subtract(p[..., :, None, k], points[..., k], out=v[..., k])
+    raw = raw_weights(ego.kinds, v, normals) * ego.active
     lam_g = raw / np.sum(raw, axis=-1, keepdims=True)
     body_raw = raw[..., :-1]
     body_sum = np.sum(body_raw, axis=-1, keepdims=True)
     lam = np.zeros(raw.shape)
     np.divide(body_raw, np.where(body_sum > 0, body_sum, 1.0), out=lam[..., :-1])
     support = supporting_ankle(joints, chains)
-    tau = _tau(chains, joints, _unit_components(v), res.points, p, support,
-               ego.active & (raw > 0))
-    return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support)
+    tau = _tau(chains, joints, _unit_components(v), points, p, support, ego.active & (raw > 0))
+    return v, lam, lam_g, tau, support
 
 
 def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
     """Target positions (..., P, 3) on the destination body, from its (raw) ``pose``, by Eq. 1:
     x, y from the body elements with lambda, z from the body elements and the floor with
     lambda_g, each offset scaled by tau'/tau along the same direction."""
+    f = encoding.lam.shape[0]
+    if encoding.lam.ndim == 3 and pose.frames.ndim == 4 and pose.frames.shape[0] == f \
+            and encoding.support.shape == (f,) and f > _FRAME_BLOCK:
+        # many frames: in blocks (see encode_posed)
+        return np.concatenate([_decode_rows(ego, encoding_of_frames(encoding, rows), pose[rows])
+                               for rows in _blocks(f)])
+    return _decode_rows(ego, encoding, pose)
+
+
+def encoding_of_frames(encoding: Encoding, rows: slice) -> Encoding:
+    """The encoding of some frames only (``rows`` of its leading axis)."""
+    return Encoding(encoding.parameters[rows], encoding.offsets[rows], encoding.lam[rows],
+                    encoding.lam_g[rows], encoding.tau[rows], encoding.height[rows],
+                    encoding.support[rows])
+
+
+def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
+    """:func:`decode` in one piece."""
     posed = ego.destination_elements.at_pose(pose)
     joints = pose.joint_positions()
     chains = ego.destination_chains
