@@ -134,20 +134,24 @@ class TrackerArrays:
         markers = np.zeros((f, len(FINGERTIP_MARKERS), 3))
         mvalid = np.zeros((f, len(FINGERTIP_MARKERS)), dtype=bool)
         curls = np.full((f, len(FINGER_CHANNELS)), np.nan)
+        # each frame's channels gathered in Python, then written with one assignment per
+        # array (a live step builds one frame: per-channel writes were most of its cost)
         for i, frame in enumerate(frames):
-            for r, role in enumerate(TRACKER_ROLES):
-                pose = frame.poses.get(role)
-                if pose is not None:
-                    poses[i, r] = pose.matrix
-                    valid[i, r] = pose.valid
-            for m, name in enumerate(FINGERTIP_MARKERS):
-                marker = frame.markers.get(name)
-                if marker is not None:
-                    markers[i, m] = marker.position
-                    mvalid[i, m] = marker.valid
-            for c, name in enumerate(FINGER_CHANNELS):
-                if name in frame.curls:
-                    curls[i, c] = frame.curls[name]
+            roles = [r for r, role in enumerate(TRACKER_ROLES)
+                     if frame.poses.get(role) is not None]
+            if roles:
+                got = [frame.poses[TRACKER_ROLES[r]] for r in roles]
+                poses[i, roles] = [pose.matrix for pose in got]
+                valid[i, roles] = [pose.valid for pose in got]
+            seen = [m for m, name in enumerate(FINGERTIP_MARKERS)
+                    if frame.markers.get(name) is not None]
+            if seen:
+                got_markers = [frame.markers[FINGERTIP_MARKERS[m]] for m in seen]
+                markers[i, seen] = [marker.position for marker in got_markers]
+                mvalid[i, seen] = [marker.valid for marker in got_markers]
+            read = [c for c, name in enumerate(FINGER_CHANNELS) if name in frame.curls]
+            if read:
+                curls[i, read] = [frame.curls[FINGER_CHANNELS[c]] for c in read]
         return cls(np.array([fr.time for fr in frames], dtype=np.float64), poses, valid,
                    markers, mvalid, curls)
 
