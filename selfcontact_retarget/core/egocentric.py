@@ -402,8 +402,12 @@ def _unit_components(v: Array) -> Array:
     norm = np.sqrt(vx * vx + vy * vy + vz * vz)
     long_enough = norm > 1e-12
     out = np.zeros((3, *norm.shape))
+    every = long_enough.all()
     for k, component in enumerate((vx, vy, vz)):
-        np.divide(component, norm, out=out[k], where=long_enough)
+        if every:
+            np.divide(component, norm, out=out[k])
+        else:
+            np.divide(component, norm, out=out[k], where=long_enough)
     out[:2, ..., -1] = 0.0
     out[2, ..., -1] = 1.0
     return out

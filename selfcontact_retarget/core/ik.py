@@ -423,13 +423,15 @@ def _spine_turns(bend: Array, n: int) -> Array:
     x, y, z = bend[:, 0:1], bend[:, 1:2], bend[:, 2:3]
     angle = np.sqrt(x * x + y * y + z * z)  # (F, 1), np.linalg.norm's sum in its order
     turning = angle > tf.UNIT_EPSILON
-    unit = np.divide(bend, angle, out=np.zeros(bend.shape), where=turning)
+    every = turning.all()
+    unit = bend / angle if every else np.divide(bend, angle, out=np.zeros(bend.shape),
+                                                where=turning)
     theta = angle * np.arange(1, n + 1, dtype=np.float64) / n  # (F, N)
     c, s = np.cos(theta)[..., None, None], np.sin(theta)[..., None, None]
     outer = unit[:, None, :, None] * unit[:, None, None, :]  # (F, 1, 3, 3)
     skew = (unit @ _SKEW_BASIS).reshape(-1, 1, 3, 3)
     out = outer * (1.0 - c) + c * _IDENTITY + s * skew
-    if not turning.all():
+    if not every:
         # a zero axis turns nothing
         out[~turning[:, 0]] = _IDENTITY
     return out

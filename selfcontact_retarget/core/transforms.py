@@ -26,7 +26,10 @@ def normalized(vectors: ArrayLike) -> Array:
         norms = np.sqrt(x * x + y * y + z * z)
     else:
         norms = np.linalg.norm(v, axis=-1, keepdims=True)
-    return np.divide(v, norms, out=np.zeros(v.shape), where=norms > UNIT_EPSILON)
+    long_enough = norms > UNIT_EPSILON
+    if long_enough.all():
+        return v / norms
+    return np.divide(v, norms, out=np.zeros(v.shape), where=long_enough)
 
 
 def rotation_from_axes_zx(z_axis: ArrayLike, x_hint: ArrayLike) -> Array:
