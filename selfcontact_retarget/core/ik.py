@@ -8,6 +8,7 @@ about +X flexes. For a hinge chain the lower bone shares the upper bone's +X.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -119,11 +120,23 @@ def finger_flexion_from_distance(l1: ArrayLike, l2: ArrayLike, l3: ArrayLike,
     that an extended (or over-stretched) finger gets no flexion rather than the clamp's 0.8
     degrees. The result is capped at 90 degrees."""
     l1, l2, l3, d = (np.asarray(v, dtype=np.float64) for v in (l1, l2, l3, d))
+    return _eq3_flexion(_eq3_terms(l1, l2, l3), d)
+
+
+def _eq3_terms(l1: Array, l2: Array, l3: Array) -> tuple[Array, ...]:
+    """The parts of Eq. 3's quadratic that depend on the phalanx lengths only: b^2, 4 a,
+    -b, 2 a and c1 (see :func:`finger_flexion_from_distance`)."""
     a = 4.0 * l1 * l3
     b = -2.0 * (l1 + l3) * l2
-    c = l1 * l1 + l2 * l2 + l3 * l3 - 2.0 * l1 * l3 - d * d
-    delta = np.maximum(b * b - 4.0 * a * c, 0.0)
-    x1 = (-b - np.sqrt(delta)) / (2.0 * a)
+    return b * b, 4.0 * a, -b, 2.0 * a, l1 * l1 + l2 * l2 + l3 * l3 - 2.0 * l1 * l3
+
+
+def _eq3_flexion(terms: tuple[Array, ...], d: Array) -> Array:
+    """:func:`finger_flexion_from_distance` from :func:`_eq3_terms` of the lengths."""
+    b2, a4, minus_b, a2, c1 = terms
+    c = c1 - d * d
+    delta = np.maximum(b2 - a4 * c, 0.0)
+    x1 = (minus_b - np.sqrt(delta)) / a2
     alpha = np.pi - np.arccos(np.clip(x1, -EQ3_CLAMP, EQ3_CLAMP))
     alpha = np.where(x1 <= -EQ3_CLAMP, 0.0, alpha)
     return np.minimum(alpha, FINGER_FLEXION_CAP)
@@ -398,6 +411,11 @@ class FingerChains:
     yaw_sign: Array
     limits: Array
 
+    @cached_property
+    def eq3_terms(self) -> tuple[Array, ...]:
+        """Eq. 3's length-only terms (F,) each (built once: every frame asks)."""
+        return _eq3_terms(self.lengths[:, 0], self.lengths[:, 1], self.lengths[:, 2])
+
 
 def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Array,
                              alpha: Array, base_pitch: Array | None = None
@@ -405,11 +423,14 @@ def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Ar
     """Phalanx world rotations (..., F, 3, 3, 3) and tips (..., F, 3) with the two distal
     joints flexed by ``alpha`` (..., F) and, optionally, the base flexed by ``base_pitch``.
     ``metacarpals`` (..., F, 3, 3) world rotations, ``bases`` (..., F, 3) positions."""
-    base_flex = np.zeros_like(alpha) if base_pitch is None else base_pitch
-    r1 = metacarpals @ chains.rest_local[:, 0] @ _rx(base_flex)
-    r2 = r1 @ chains.rest_local[:, 1] @ _rx(alpha)
-    r3 = r2 @ chains.rest_local[:, 2] @ _rx(alpha)
-    rots = np.stack([r1, r2, r3], axis=-3)
+    r1 = metacarpals @ chains.rest_local[:, 0]
+    if base_pitch is not None:
+        r1 = r1 @ _rx(base_pitch)  # (no base flexion turns by the identity: nothing to do)
+    flex = _rx(alpha)
+    rots = np.empty((*r1.shape[:-2], 3, 3, 3))
+    rots[..., 0, :, :] = r1
+    rots[..., 1, :, :] = r1 @ chains.rest_local[:, 1] @ flex
+    rots[..., 2, :, :] = rots[..., 1, :, :] @ chains.rest_local[:, 2] @ flex
     tips = bases + _chain_reach(chains.lengths, rots)
     return rots, tips
 
@@ -429,13 +450,13 @@ def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
     (..., F, 3). The target's yaw and pitch seen from the base in the measurement frame are
     capped; the rotation taking the flexed tip's direction onto the capped target direction is
     applied at the base and carried down the chain."""
-    d = np.linalg.norm(targets - bases, axis=-1)
-    alpha = finger_flexion_from_distance(chains.lengths[:, 0], chains.lengths[:, 1],
-                                         chains.lengths[:, 2], d)
+    reach = targets - bases
+    x, y, z = reach[..., 0], reach[..., 1], reach[..., 2]
+    alpha = _eq3_flexion(chains.eq3_terms, np.sqrt(x * x + y * y + z * z))
     rots, tips = finger_tips_from_flexion(chains, metacarpals, bases, alpha)
     frame = metacarpals @ chains.measure
     to_local = np.swapaxes(frame, -1, -2)
-    want = tf.normalized(np.einsum("...ij,...j->...i", to_local, targets - bases))
+    want = tf.normalized(np.einsum("...ij,...j->...i", to_local, reach))
     have = tf.normalized(np.einsum("...ij,...j->...i", to_local, tips - bases))
     yaw_t, pitch_t = yaw_pitch(want)
     lim = chains.limits
@@ -465,6 +486,36 @@ def _rx(angle: Array) -> Array:
 # -------------------------------------------------------------------------------- spine
 
 
+def _spine_turns(bend: Array, n: int) -> Array:
+    """The per-vertebra turns (F, N, 3, 3) of a uniform bend (F, 3): vertebra k (1-based) turned
+    by k / N of it. :func:`rotation_about` of the bend's axis by those angles (Rodrigues,
+    k k^T (1 - cos) + cos I + sin [k]x), with the axis normalised once per frame rather than
+    once per vertebra and each term one whole-array product: the same values (adding sin
+    times -k is subtracting sin times k, and the zeros of I and [k]x add nothing)."""
+    x, y, z = bend[:, 0:1], bend[:, 1:2], bend[:, 2:3]
+    angle = np.sqrt(x * x + y * y + z * z)  # (F, 1), np.linalg.norm's sum in its order
+    turning = angle > tf.UNIT_EPSILON
+    every = turning.all()
+    unit = bend / angle if every else np.divide(bend, angle, out=np.zeros(bend.shape),
+                                                where=turning)
+    theta = angle * np.arange(1, n + 1, dtype=np.float64) / n  # (F, N)
+    c, s = np.cos(theta)[..., None, None], np.sin(theta)[..., None, None]
+    outer = unit[:, None, :, None] * unit[:, None, None, :]  # (F, 1, 3, 3)
+    skew = (unit @ _SKEW_BASIS).reshape(-1, 1, 3, 3)
+    out = outer * (1.0 - c) + c * _IDENTITY + s * skew
+    if not every:
+        # a zero axis turns nothing
+        out[~turning[:, 0]] = _IDENTITY
+    return out
+
+
+_IDENTITY = np.eye(3)
+_SKEW_BASIS = np.zeros((3, 9))
+"""``k @ _SKEW_BASIS`` is the cross-product matrix [k]x, row-major (its entries are 0, 1, -1)."""
+_SKEW_BASIS[2, 1], _SKEW_BASIS[1, 2], _SKEW_BASIS[2, 3] = -1.0, 1.0, 1.0
+_SKEW_BASIS[0, 5], _SKEW_BASIS[1, 6], _SKEW_BASIS[0, 7] = -1.0, -1.0, 1.0
+
+
 def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
                bend: Array) -> tuple[Array, Array]:
     """A spine bent uniformly: every vertebra turned by the same rotation bend / N relative to
@@ -475,14 +526,13 @@ def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths:
     ``spine_root`` (F, 3); ``rest_rot`` (N, 3, 3) the vertebrae's world rest rotations;
     ``lengths`` (N,) or (F, N); ``bend`` (F, 3) the total rotation vector in the pelvis's
     rest-aligned axes. Returns world rotations (F, N, 3, 3) and joints (F, N + 1, 3)."""
-    n = rest_rot.shape[0]
-    angle = np.linalg.norm(bend, axis=-1)
-    k = np.arange(1, n + 1, dtype=np.float64)
-    turns = rotation_about(bend[:, None, :], angle[:, None] * k / n)  # (F, N, 3, 3)
-    world = pelvis_delta[:, None] @ turns @ rest_rot
-    steps = np.broadcast_to(lengths, world.shape[:2])[..., None] * world[..., :, 2]
-    joints = np.concatenate([spine_root[:, None], spine_root[:, None]
-                             + np.cumsum(steps, axis=1)], axis=1)
+    f, n = bend.shape[0], rest_rot.shape[0]
+    world = pelvis_delta[:, None] @ _spine_turns(bend, n) @ rest_rot
+    steps = np.asarray(lengths, dtype=np.float64)[..., None] * world[..., :, 2]
+    joints = np.empty((f, n + 1, 3))
+    joints[:, 0] = spine_root
+    np.cumsum(steps, axis=1, out=joints[:, 1:])
+    joints[:, 1:] += spine_root[:, None]
     return world, joints
 
 
@@ -490,12 +540,9 @@ def _bent_spine_end(pelvis_delta: Array, spine_root: Array, rest_rot: Array, len
                     bend: Array) -> tuple[Array, Array]:
     """:func:`bent_spine`'s last joint (F, 3) and its per-vertebra turns (F, N, 3, 3), the
     same arithmetic without assembling every joint: what the bend's solver needs."""
-    n = rest_rot.shape[0]
-    angle = np.linalg.norm(bend, axis=-1)
-    k = np.arange(1, n + 1, dtype=np.float64)
-    turns = rotation_about(bend[:, None, :], angle[:, None] * k / n)  # (F, N, 3, 3)
+    turns = _spine_turns(bend, rest_rot.shape[0])
     world = pelvis_delta[:, None] @ turns @ rest_rot
-    steps = np.broadcast_to(lengths, world.shape[:2])[..., None] * world[..., :, 2]
+    steps = lengths[..., None] * world[..., :, 2]
     return spine_root + np.cumsum(steps, axis=1)[:, -1], turns
 
 
@@ -522,22 +569,29 @@ def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, le
     end4 = np.concatenate([end] * 4)
     line4 = np.concatenate([shoulder_line] * 4)
     offsets = np.concatenate([np.zeros((1, 3)), h * np.eye(3)])[:, None, :]  # (4, 1, 3)
+    damping = 1e-9 * np.eye(3)
+    own_vertebra = 1 <= clavicle_vertebra <= n
+    stacked = np.empty((4, f, 3))
+    res = np.empty((4 * f, 6))
 
     def residual(b: Array) -> Array:
         spine_end, turns = _bent_spine_end(delta4, root4, rest_rot, lengths4, b)
-        if 1 <= clavicle_vertebra <= n:
+        if own_vertebra:
             # the clavicle vertebra's turn is among the spine's own (the same angle k / N)
             turn = turns[:, clavicle_vertebra - 1]
         else:
             turn = rotation_about(b, np.linalg.norm(b, axis=-1) * clavicle_vertebra / n)
         line = delta4 @ turn @ rest_line
-        return np.concatenate([end4 - spine_end, lever * (line4 - line)], axis=-1)
+        np.subtract(end4, spine_end, out=res[:, :3])
+        np.multiply(lever, line4 - line, out=res[:, 3:])
+        return res
 
     for _ in range(iterations):
-        res = residual((bend[None] + offsets).reshape(4 * f, 3)).reshape(4, f, -1)
-        base = res[0]
-        jac = np.moveaxis((base - res[1:]) / h, 0, -1)  # (F, 6, 3): d(model)/d(bend)
-        jtj = np.swapaxes(jac, -1, -2) @ jac + 1e-9 * np.eye(3)
+        np.add(bend, offsets, out=stacked)
+        r = residual(stacked.reshape(4 * f, 3)).reshape(4, f, 6)
+        base = r[0]
+        jac = ((base - r[1:]) / h).transpose(1, 2, 0)  # (F, 6, 3): d(model)/d(bend)
+        jtj = np.swapaxes(jac, -1, -2) @ jac + damping
         step = np.linalg.solve(jtj, np.einsum("fji,fj->fi", jac, base)[..., None])[..., 0]
         bend += np.clip(step, -0.5, 0.5)  # a bend beyond a half turn is no spine
     return bend
