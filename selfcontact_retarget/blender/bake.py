@@ -42,6 +42,10 @@ logger = logging.getLogger(__name__)
 Progress = Callable[[float, str], None]
 
 _LINEAR = 1  # Keyframe.interpolation enum value of 'LINEAR'
+_INTERPOLATION_DTYPE = np.uint8
+"""The type of the byte ``BezTriple.ipo`` that ``interpolation`` is stored in: an array of it
+is copied straight in by ``foreach_set``, where any other integer type goes key by key through
+the enum setter (ten times slower, on Blender 4.5 and 5.x alike)."""
 
 LOCATION_EPSILON = 1e-5
 """Metres: a bone whose basis translation stays below this over the take gets no location
@@ -100,7 +104,7 @@ def _new_fcurve(bag: "bpy.types.ActionChannelbag", path: str, index: int,
                 group: "bpy.types.ActionGroup", co: np.ndarray,
                 interpolation: np.ndarray) -> "bpy.types.FCurve":
     """One f-curve from its interleaved (frame, value) float32 ``co`` (2K,) and the K keys'
-    ``interpolation`` (int32, shared by every curve of the bone)."""
+    ``interpolation`` (uint8, shared by every curve of the bone)."""
     # group_name= exists only from Blender 5.0; setting .group works on 4.5 too.
     fc = bag.fcurves.new(path, index=index)
     fc.group = group
@@ -180,7 +184,7 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
         kf = key_frames[keep]
         group = bag.groups.new(name)
         bone_path = f'pose.bones["{bpy.utils.escape_identifier(name)}"]'
-        interpolation = np.full(len(kf), _LINEAR, dtype=np.int32)
+        interpolation = np.full(len(kf), _LINEAR, dtype=_INTERPOLATION_DTYPE)
         rot_path = f"{bone_path}.{CHANNEL_PROPERTY[mode]}"
         for c, co in enumerate(_interleaved(kf, rot[keep])):
             _new_fcurve(bag, rot_path, c, group, co, interpolation)
