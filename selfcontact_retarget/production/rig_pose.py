@@ -152,41 +152,61 @@ class RigPoseMap:
         w = np.asarray(frames, dtype=np.float64)
         batch = w.shape[:-3]
         n = len(self.rig_bones)
+        # Worked bone-major, (R, F, 4, 4): a depth's gathers from its parents and its products
+        # then run on whole contiguous blocks of frames, not on a few bones strided through
+        # every frame.
+        by_bone = np.moveaxis(w.reshape(-1, *w.shape[-3:]), 1, 0)
         a_inv = np.linalg.inv(self.profile.rig.armature_matrix)
-        target = a_inv @ w[..., self.canonical, :, :] @ self._right
+        target = a_inv @ by_bone[self.canonical] @ self._right[:, None]
         base = np.broadcast_to(np.eye(4) if base_basis is None else
                                np.asarray(base_basis, dtype=np.float64), (n, 4, 4))
-        pose = np.empty((*batch, n, 4, 4))
-        basis = np.empty((*batch, n, 4, 4))
+        frame_count = by_bone.shape[1]
+        pose = np.empty((n, frame_count, 4, 4))
+        basis = np.empty((n, frame_count, 4, 4))
         # One vectorised step per depth of the rig's tree, parents before children.
         for lv in self._levels:
             if lv.driven.size:
                 carried = self._carried(pose, lv.driven, lv.driven_parent)
-                b = self._inverse(carried) @ target[..., lv.driven_k, :, :]
+                b = self._relative(carried, target[lv.driven_k])
                 if not lv.driven_free.all():
-                    b[..., ~lv.driven_free, :3, 3] = 0.0
-                basis[..., lv.driven, :, :] = b
-                pose[..., lv.driven, :, :] = carried @ b
+                    b[~lv.driven_free, :, :3, 3] = 0.0
+                basis[lv.driven] = b
+                pose[lv.driven] = carried @ b
             if lv.carried.size:
                 carried = self._carried(pose, lv.carried, lv.carried_parent)
-                basis[..., lv.carried, :, :] = base[lv.carried]
-                pose[..., lv.carried, :, :] = carried @ base[lv.carried]
-        return pose, basis
+                basis[lv.carried] = base[lv.carried, None]
+                pose[lv.carried] = carried @ base[lv.carried, None]
+        return self._batch_first(pose, batch), self._batch_first(basis, batch)
 
-    def _inverse(self, frames: Array) -> Array:
-        # With a similarity armature matrix every pose matrix here is rigid (a rigid motion
-        # conjugated by a similarity is rigid), whose inverse is a transpose.
-        return tf.rigid_inverse(frames) if self._rigid else np.linalg.inv(frames)
+    @staticmethod
+    def _batch_first(by_bone: Array, batch: tuple[int, ...]) -> Array:
+        """(R, F, 4, 4) -> (*batch, R, 4, 4), a view where the batch is one axis or none."""
+        return np.moveaxis(by_bone, 0, 1).reshape(*batch, by_bone.shape[0], 4, 4)
+
+    def _relative(self, carried: Array, target: Array) -> Array:
+        """``carried^-1 @ target`` (..., 4, 4). With a similarity armature matrix every pose
+        matrix here is rigid (a rigid motion conjugated by a similarity is rigid): then
+        ``[Rc^T Rt | Rc^T (tt - tc)]``, one 3x3 by 3x4 product and no inverse."""
+        if not self._rigid:
+            return np.linalg.inv(carried) @ target
+        rt = np.swapaxes(carried[..., :3, :3], -1, -2)
+        out = np.empty_like(target)
+        np.matmul(rt, target[..., :3, :], out=out[..., :3, :])
+        out[..., :3, 3:] -= rt @ carried[..., :3, 3:]
+        out[..., 3, :] = target[..., 3, :]
+        return out
 
     def _carried(self, pose: Array, bones: NDArray[np.int64],
                  parents: NDArray[np.int64]) -> Array:
-        """Where ``bones`` would be with an identity basis: P_p R_p^-1 R_r (R_r for roots)."""
+        """Where ``bones`` would be with an identity basis, (len(bones), F, 4, 4) from the
+        bone-major ``pose`` (R, F, 4, 4): P_p R_p^-1 R_r (R_r for roots)."""
+        offsets = self._offsets[bones, None]
         has = parents >= 0
-        if has.all():  # the usual case below the roots: one stacked product, no copy
-            return pose[..., parents, :, :] @ self._offsets[bones]
-        out = np.broadcast_to(self._offsets[bones], (*pose.shape[:-3], len(bones), 4, 4)).copy()
+        if has.all():  # the usual case below the roots: one stacked product
+            return pose[parents] @ offsets
+        out = np.broadcast_to(offsets, (len(bones), *pose.shape[1:])).copy()
         if has.any():
-            out[..., has, :, :] = pose[..., parents[has], :, :] @ self._offsets[bones[has]]
+            out[has] = pose[parents[has]] @ offsets[has]
         return out
 
     def basis_from_canonical_world(self, frames: ArrayLike,
