@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -222,6 +223,11 @@ def _run_bench(args: argparse.Namespace) -> int:
         figures.update(blender)
         text += "\n" + format_blender_figures(blender)
     print(json.dumps(figures, indent=1) if args.json else text)
+    if args.blender:
+        # Blender 4.5 reports leaked memory blocks on standard output as the process exits:
+        # from here on standard output goes to standard error, so the figures stay parseable.
+        sys.stdout.flush()
+        os.dup2(2, 1)
     return 0
 
 

@@ -6,7 +6,11 @@ and a live tick with its pose write, measured in one run on the same take and av
 - ``nla_bake_s``: what a Blender user would do otherwise: a source armature driven by the same
   poses, Copy Rotation (and Copy Location on the root) constraints on the target's mapped bones,
   then ``bpy.ops.nla.bake`` with visual keying over the same frames;
-- ``bake_speedup``: their ratio;
+- ``bake_speedup``: their ratio (of the medians: five of ours and three of Blender's, taken
+  in turn so that both see the same load on a shared machine). Blender's bake keys location,
+  rotation and scale of every mapped bone (``nla_fcurves``, ``nla_keys``), ours the bones'
+  rotations and location only where a bone moves off its parent (``blender.fcurves``,
+  ``blender.keys``): the ratio is of the two ways to the same playback, not of equal work;
 - ``live_tick_ms``: :meth:`LiveSession.tick` on the take's frames (solve, one ``foreach_set``
   of every bone's basis and one view-layer update), median and p99; ``live_write_ms`` the write
   part alone.
@@ -18,8 +22,12 @@ bakes key the same frames).
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +55,29 @@ def _ms(samples: list[float]) -> dict[str, float]:
     a = np.array(samples) * 1000.0
     return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
             "samples": len(a)}
+
+
+@contextlib.contextmanager
+def c_output_to_stderr() -> Iterator[None]:
+    """Send what Blender's C code prints to standard output ("Read blend: ...", region
+    warnings) to standard error while the block runs, so that standard output carries only
+    what Python prints after it (``bench --json``)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _curves_and_keys(action: bpy.types.Action) -> tuple[int, int]:
+    """F-curves and keys of a layered action, all its channel bags together."""
+    curves = [fc for layer in action.layers for strip in layer.strips
+              for bag in strip.channelbags for fc in bag.fcurves]
+    return len(curves), sum(len(fc.keyframe_points) for fc in curves)
 
 
 def _nla_bake(armature: bpy.types.Object, source: bpy.types.Object, bones: list[str],
@@ -79,6 +110,11 @@ def _nla_bake(armature: bpy.types.Object, source: bpy.types.Object, bones: list[
 
 def run_blender_benchmark(frames: int = 900, live_ticks: int = 400) -> dict[str, Any]:
     """Every Blender figure, measured now (seconds and milliseconds)."""
+    with c_output_to_stderr():
+        return _measure(frames, live_ticks)
+
+
+def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
     from ..production.live import LiveSession
     from ..production.solving import build_solver
     from ..simulation.session import RATE, simulate
@@ -117,15 +153,11 @@ def run_blender_benchmark(frames: int = 900, live_ticks: int = 400) -> dict[str,
         source.animation_data_clear()
         source.name = "Bench Source"
         scene.collection.objects.link(source)
-        # Both paths timed warm: ours is the median of three bakes (each a new action), the
-        # last one kept as the constraint source; Blender's the median of two.
-        bakes = [bake_frames(source, profile, solved, "bench") for _ in range(3)]
-        for extra in bakes[:-1]:
-            bpy.data.actions.remove(bpy.data.actions[extra.action])
-        for track in list(source.animation_data.nla_tracks)[:-1]:
-            source.animation_data.nla_tracks.remove(track)
-        bake = bakes[-1]
-        bake_s = float(np.median([b.seconds for b in bakes]))
+        # Both paths timed warm, taken in turn (ours, Blender's, ours, ...) so that both see
+        # the same load: the first of our bakes stays as the constraint source, each later one
+        # (a new action and track) is removed before Blender's next run.
+        bake = bake_frames(source, profile, solved, "bench")
+        bake_runs = [bake.seconds]
         pm = rig_pose_map(armature, profile)
         bones = list(pm.mapped_names)
         mapped = set(pm.mapped.tolist())
@@ -140,8 +172,19 @@ def run_blender_benchmark(frames: int = 900, live_ticks: int = 400) -> dict[str,
         for _ in range(2):
             nla_runs.append(_nla_bake(armature, source, bones, roots, 1, len(take)))
             baked = armature.animation_data.action
+            nla_fcurves, nla_keys = _curves_and_keys(baked)
             armature.animation_data.action = None
             bpy.data.actions.remove(baked)
+            for _ in range(2):
+                extra = bake_frames(source, profile, solved, "bench")
+                bake_runs.append(extra.seconds)
+                bpy.data.actions.remove(bpy.data.actions[extra.action])
+                source.animation_data.nla_tracks.remove(source.animation_data.nla_tracks[-1])
+        nla_runs.append(_nla_bake(armature, source, bones, roots, 1, len(take)))
+        baked = armature.animation_data.action
+        armature.animation_data.action = None
+        bpy.data.actions.remove(baked)
+        bake_s = float(np.median(bake_runs))
         nla_bake_s = float(np.median(nla_runs))
 
         # live: a fresh armature state, the take's frames handed to tick() one by one
@@ -165,8 +208,11 @@ def run_blender_benchmark(frames: int = 900, live_ticks: int = 400) -> dict[str,
         live.stop()
         return {
             "blender": {"version": bpy.app.version_string, "avatar": AVATAR.name,
-                        "frames": len(take), "bones_keyed": len(bones), "keys": bake.keys},
-            "bake_s": bake_s, "nla_bake_s": nla_bake_s, "nla_bake_runs_s": nla_runs,
+                        "frames": len(take), "bones_keyed": len(bones),
+                        "fcurves": bake.fcurves, "keys": bake.keys},
+            "bake_s": bake_s, "bake_runs_s": bake_runs,
+            "nla_bake_s": nla_bake_s, "nla_bake_runs_s": nla_runs,
+            "nla_fcurves": nla_fcurves, "nla_keys": nla_keys,
             "bake_speedup": nla_bake_s / bake_s,
             "live_tick_ms": _ms(ticks), "live_write_ms": _ms(writes),
         }
@@ -179,9 +225,10 @@ def format_blender_figures(f: dict[str, Any]) -> str:
     b = f["blender"]
     return "\n".join([
         f"blender {b['version']}: {b['frames']} frames onto {b['avatar']} ({b['bones_keyed']} "
-        f"bones, {b['keys']} keys)",
-        f"bake: {f['bake_s']:.3f} s; bpy.ops.nla.bake with constraints: "
-        f"{f['nla_bake_s']:.3f} s (x{f['bake_speedup']:.1f})",
+        f"bones)",
+        f"bake: {f['bake_s']:.3f} s ({b['fcurves']} f-curves, {b['keys']} keys); "
+        f"bpy.ops.nla.bake with constraints: {f['nla_bake_s']:.3f} s ({f['nla_fcurves']} "
+        f"f-curves, {f['nla_keys']} keys) (x{f['bake_speedup']:.1f})",
         f"live tick (solve + pose write): median {f['live_tick_ms']['median']:.2f} ms, p99 "
         f"{f['live_tick_ms']['p99']:.2f} ms; pose write alone: median "
         f"{f['live_write_ms']['median']:.2f} ms",
