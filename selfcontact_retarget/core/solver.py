@@ -323,6 +323,12 @@ class RetargetSolver:
         local = np.stack([limb.frame_local for limb in limbs])  # (L, 3, 3)
         frame_rot, frame_org = rigid_fit(np.broadcast_to(local, world.shape), world)
         root = pose.frames[:, upper][..., :3, 3]
+        if av.fingers is not None:
+            for k, limb in enumerate(limbs):
+                if limb.side:
+                    frame_org[:, k] = _fingertips_reach(av.fingers[limb.side], limb, pose,
+                                                        decoded, near, frame_rot[:, k],
+                                                        frame_org[:, k])
         arms = [k for k, limb in enumerate(limbs) if limb.clavicle >= 0]
         if arms:
             root[:, arms], frame_org[:, arms] = _assist_reach(
@@ -359,7 +365,8 @@ class RetargetSolver:
 class _Limb:
     """One limb's bones and targets. ``clavicle`` the bone the reach assist turns (-1: none,
     a leg); ``effector_targets`` every target on the effector (its frame's three and, for a
-    hand, the fingertips): how near the effector is to a contact."""
+    hand, the fingertips): how near the effector is to a contact; ``side`` the hand's side
+    ("": a leg)."""
 
     upper: int
     lower: int
@@ -371,6 +378,7 @@ class _Limb:
     user_upper: int
     clavicle: int
     effector_targets: NDArray[np.int64]
+    side: str
 
 
 @dataclass(frozen=True, eq=False)
@@ -443,11 +451,11 @@ class _AvatarRig:
                 _Limb(index[f"upperarm_{s}"], index[f"forearm_{s}"], index[f"hand_{s}"],
                       arm_children, np.array(hand_targets), local(hand_targets, hand_len),
                       target(f"elbow_{s}"), user_topo_index[f"upperarm_{s}"],
-                      index[f"clavicle_{s}"], np.array(hand_targets + tips)),
+                      index[f"clavicle_{s}"], np.array(hand_targets + tips), s),
                 _Limb(index[f"thigh_{s}"], index[f"shin_{s}"], index[f"foot_{s}"],
                       np.zeros(0, dtype=np.int64), np.array(foot_targets),
                       local(foot_targets, foot_len), target(f"knee_{s}"),
-                      user_topo_index[f"thigh_{s}"], -1, np.array(foot_targets)),
+                      user_topo_index[f"thigh_{s}"], -1, np.array(foot_targets), ""),
             )
         fingers = None
         if topo.fingers and all(f"{f}_tip_{s}" in names for f in FINGERS for s in SIDES):
@@ -620,10 +628,58 @@ def _source_nearness(touchable: NDArray[np.bool_], distances: Array) -> Array:
     return np.min(np.where(touchable, np.abs(distances), np.inf), axis=-1)
 
 
+HAND_FREE = 0.06
+"""Metres: a hand whose frame targets are all this far from anything they may touch is free to
+give way to its fingertips (:func:`_fingertips_reach`); from :data:`CONTACT_FAR` in it is not:
+those targets sit on the back and edges of the hand, 2 to 4 cm off a surface the palm lies
+on."""
+
+
+def _smoothstep(x: Array) -> Array:
+    """0 up to ``x`` = 0, 1 from 1, smoothstep in between (...)."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 def _contact_weight(distance: Array) -> Array:
     """1 up to :data:`CONTACT_NEAR`, 0 from :data:`CONTACT_FAR`, smoothstep in between."""
-    x = np.clip((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR), 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
+    return _smoothstep((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR))
+
+
+def _fingertips_reach(fingers: _Fingers, limb: _Limb, pose: BodyPose, decoded: Array,
+                      near: Array, frame_rot: Array, frame_org: Array) -> Array:
+    """The hand's origin (F, 3) from its fitted frame (``frame_rot`` (F, 3, 3), ``frame_org``
+    (F, 3)), moved so that touching fingertips whose decoded targets lie beyond a straight
+    finger's reach get there.
+
+    The hand's frame comes from its three targets and each fingertip from its own, decoded
+    from the elements each is near; on a body of other proportions they need not be a finger
+    apart (fingertip to fingertip on a heavy body: the target 2.5 cm beyond the straight
+    index), and Eq. 3 can only straighten the finger. So a hand free of contact
+    (:data:`HAND_FREE`) gives way along each fingertip's excess over its straight length, by
+    the fingertip's contact weight (:func:`_contact_weight`): the excesses' share-weighted
+    mean, scaled by the largest share. A hand near a surface does not: its palm is on it,
+    and moving it toward fingertip targets beyond reach would sink it in. The finger bases
+    keep their offsets in the hand's frame (the metacarpals turn with it)."""
+    tips = fingers.tip_targets
+    weight = _contact_weight(near[:, tips])  # (F, 5)
+    if not np.any(weight > 0.0):
+        return frame_org  # no fingertip touches: nothing to give way to (the common case)
+    hand = pose.frames[:, limb.effector]
+    offsets = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3] - hand[:, None, :3, 3]
+    local = np.einsum("fji,fkj->fki", hand[:, :3, :3], offsets)
+    bases = frame_org[:, None] + np.einsum("fij,fkj->fki", frame_rot, local)
+    reach = decoded[:, tips] - bases
+    distance = np.sqrt(np.sum(reach * reach, axis=-1))
+    straight = fingers.chains.lengths.sum(axis=-1)
+    beyond = np.maximum(distance - straight, 0.0) / np.where(distance > 0.0, distance, 1.0)
+    free = _smoothstep((np.min(near[:, limb.frame_targets], axis=-1) - CONTACT_FAR)
+                       / (HAND_FREE - CONTACT_FAR))
+    share = np.where(beyond > 0.0, weight * free[:, None], 0.0)
+    total = np.sum(share, axis=-1)
+    scale = np.max(share, axis=-1) / np.where(total > 0.0, total, 1.0)
+    shift = np.einsum("fk,fki->fi", share * beyond, reach) * scale[:, None]
+    return frame_org + shift
 
 
 def _assist_reach(av: _AvatarRig, rot: Array, pose: BodyPose, decoded: Array, near: Array,
