@@ -115,6 +115,8 @@ class _LiveState:
     last_quats: Array | None = None
     last_root: Array | None = None
     warned_nan: bool = False
+    near: Array | None = None
+    near_time: float = 0.0
 
 
 class RetargetSolver:
@@ -233,7 +235,8 @@ class RetargetSolver:
         # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
         # reproduces only as far as skin gives under a touch.
         source_depth, _ = _penetration(self._solid_full, posed, user_targets, user_res)
-        near = _source_nearness(self._touchable, user_res.distances)
+        near = _smoothed_nearness(_source_nearness(self._touchable, user_res.distances),
+                                  data.times, state)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding,
                                    np.minimum(source_depth, SKIN_GIVE), near)
@@ -639,6 +642,56 @@ def _smoothstep(x: Array) -> Array:
     """0 up to ``x`` = 0, 1 from 1, smoothstep in between (...)."""
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
+
+
+NEARNESS_SMOOTHING = 0.03
+"""Seconds: the time constant of the exponential filter the performer's nearness goes through
+before it weighs the reach assists (:func:`_smoothed_nearness`). Longer steadies the shoulder
+further (0.05 s: its jitter p95 in the heavy body's shoulder and arms-crossed holds 12 mm
+rather than 13) but lags the assist behind the elbow reaching its contact (the tall body's
+elbow contact gap p95 26 mm rather than 24)."""
+
+NEARNESS_FAR = 1.0
+"""Metres: nearness is capped here before filtering (no target without an element it may
+touch, inf, or a held non-finite one reaches the filter's sums; every weight is 0 far sooner)."""
+
+
+def _smoothed_nearness(near: Array, times: Array, state: _LiveState) -> Array:
+    """``near`` (F, P) through a one-pole exponential filter over the frames' ``times`` (F,),
+    time constant :data:`NEARNESS_SMOOTHING`, continuing from ``state`` (updated in place):
+    y_t = a_t y_(t-1) + (1 - a_t) x_t with a_t = exp(-dt_t / tau).
+
+    The nearness of a target gliding along the torso's faces flickers by a centimetre from one
+    frame to the next (the nearest face changes), and the elbow's contact weight, which turns
+    the clavicle by up to 30 degrees, flickered with it: the shoulder shook by up to 6 cm a
+    frame entering and leaving a hold (its jitter p95 over the heavy body's shoulder and
+    arms-crossed holds 21 mm, 13 mm filtered, 8 mm without the assist). Each block of at most
+    :data:`DEFAULT_CHUNK` frames is one product with the matrix of the recurrence's weights,
+    so a batch of frames and frames one at a time give the same values."""
+    x = np.where(np.isfinite(near), np.minimum(near, NEARNESS_FAR), NEARNESS_FAR)
+    if len(times) <= DEFAULT_CHUNK:
+        return _filtered_block(x, times, state)
+    return np.concatenate([_filtered_block(x[k:k + DEFAULT_CHUNK], times[k:k + DEFAULT_CHUNK],
+                                           state) for k in range(0, len(times), DEFAULT_CHUNK)])
+
+
+def _filtered_block(x: Array, times: Array, state: _LiveState) -> Array:
+    """:func:`_smoothed_nearness` of one block of frames ``x`` (F, P) at ``times`` (F,)."""
+    if len(times) == 0:
+        return x
+    previous = np.concatenate([[state.near_time], times[:-1]])
+    decay = np.maximum(times - previous, 0.0) / NEARNESS_SMOOTHING  # -log a_t
+    gain = 1.0 - np.exp(-decay)
+    if state.near is None:
+        gain[0] = 1.0  # the first frame starts the filter at its own value
+    since = np.cumsum(np.concatenate([[0.0], decay[1:]]))  # -log of a_1 ... a_t
+    lower = np.tril(np.exp(-np.maximum(since[:, None] - since[None, :], 0.0)))
+    y = (lower * gain[None, :]) @ x
+    if state.near is not None:
+        y += np.exp(-(decay[0] + since))[:, None] * state.near[None, :]
+    state.near = y[-1].copy()
+    state.near_time = float(times[-1])
+    return y
 
 
 def _contact_weight(distance: Array) -> Array:
