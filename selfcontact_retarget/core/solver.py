@@ -24,6 +24,7 @@ warning), and a frame whose result is not finite is replaced by the last good on
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -35,7 +36,14 @@ from numpy.typing import NDArray
 from . import transforms as tf
 from .body_model import BodyModel
 from .conventions import DISTANCE_EPSILON
-from .egocentric import EgocentricMap, Encoding, decode, encode_posed, encoding_of_targets
+from .egocentric import (
+    EgocentricMap,
+    Encoding,
+    decode,
+    encode_posed,
+    encoding_of_targets,
+    limb_of_bone,
+)
 from .frame import TrackerFrame
 from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
 from .ik import (
@@ -165,6 +173,24 @@ class RetargetSolver:
                            dtype=np.int64)
             self._arm_targets[s] = (idx, EgocentricMap.build(
                 user.body, body, [self.ego.targets[k] for k in idx]))
+        self._hand_frames = {}
+        for s in SIDES:
+            idx = self._avatar.limbs[s][0].frame_targets
+            sub = EgocentricMap.build(user.body, body, [self.ego.targets[k] for k in idx])
+            self._hand_frames[s] = (idx, sub, _SolidElements.of(sub))
+        # The elements a reached fingertip is kept out of: those that stay where they are once
+        # a hand is solved (the trunk is the raw pose's, the legs are solved first), not the
+        # other arm's, which may move after it.
+        topo = body.topology
+        settled = np.array([b < 0 or not (limb_of_bone(topo, topo.bone_names[b]) or "")
+                            .startswith("arm_") for b in self.ego.destination_elements.bones])
+        self._fingertips = {}
+        if self._avatar.fingers is not None:
+            for s in SIDES:
+                idx = self._avatar.fingers[s].tip_targets
+                sub = EgocentricMap.build(user.body, body, [self.ego.targets[k] for k in idx])
+                sub = dataclasses.replace(sub, active=sub.active & settled)
+                self._fingertips[s] = (idx, sub, _SolidElements.of(sub))
         self._touchable = self.ego.active & (self.ego.kinds != KIND_FLOOR)
         self._solid_full = _SolidElements.of(self.ego, source=True)
         self._solid = _SolidElements.of(self.ego)
@@ -293,7 +319,7 @@ class RetargetSolver:
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
-        self._solve_limbs(rot, raw, decoded, near, user_frames,
+        self._solve_limbs(rot, raw, decoded, near, allowed, user_frames,
                           [av.limbs["l"][1], av.limbs["r"][1], av.limbs[SIDES[0]][0]],
                           [SIDES[0]])
         pose = raw
@@ -306,17 +332,20 @@ class RetargetSolver:
                 decoded[:, idx] = _pushed_out(
                     sub, self._arm_solid[s], decode(sub, encoding_of_targets(encoding, idx),
                                                     pose), pose, allowed[:, idx])
-                self._solve_limbs(rot, pose, decoded, near, user_frames, [av.limbs[s][0]],
-                                  [s])
+                self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
+                                  [av.limbs[s][0]], [s])
         return av.forward(rot, root), decoded
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
-                     user_frames: Array, limbs: list[_Limb], finger_sides: list[str]) -> None:
+                     allowed: Array, user_frames: Array, limbs: list[_Limb],
+                     finger_sides: list[str]) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
         (:func:`_source_nearness`): an arm whose elbow touches is helped to reach
-        (:func:`_assist_reach`)."""
+        (:func:`_assist_reach`), a hand whose fingertip touches gives way to it
+        (:func:`_fingertips_reach`); a hand so moved is kept out of the solid elements as its
+        targets are (``allowed`` (F, P), :func:`_pushed_out`)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
         upper = np.array([limb.upper for limb in limbs], dtype=np.int64)
@@ -326,6 +355,7 @@ class RetargetSolver:
         local = np.stack([limb.frame_local for limb in limbs])  # (L, 3, 3)
         frame_rot, frame_org = rigid_fit(np.broadcast_to(local, world.shape), world)
         root = pose.frames[:, upper][..., :3, 3]
+        fitted = frame_org.copy()
         if av.fingers is not None:
             for k, limb in enumerate(limbs):
                 if limb.side:
@@ -337,6 +367,10 @@ class RetargetSolver:
             root[:, arms], frame_org[:, arms] = _assist_reach(
                 av, rot, pose, decoded, near, [limbs[k] for k in arms], root[:, arms],
                 frame_org[:, arms])
+            for k in arms:
+                if limbs[k].side:
+                    frame_org[:, k] = self._hand_kept_out(limbs[k], pose, decoded, allowed,
+                                                          frame_org[:, k], fitted[:, k])
         reference = user_frames[:, [limb.user_upper for limb in limbs]][..., :3, 0]
         sol = solve_two_bone(root, rot[:, upper], av.lengths[upper], av.lengths[lower],
                              frame_org, decoded[:, [limb.pole_target for limb in limbs]],
@@ -356,10 +390,33 @@ class RetargetSolver:
             fingers = av.fingers[s]
             meta_rot = rot[:, fingers.metacarpals]
             bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
-            phal, _ = solve_fingers(fingers.chains, meta_rot, bases,
-                                    decoded[:, fingers.tip_targets])
+            phal, tips = solve_fingers(fingers.chains, meta_rot, bases,
+                                       decoded[:, fingers.tip_targets])
+            # A tip target beyond the finger's reach or caps leaves the tip where the straight
+            # or capped finger puts it, which can be inside the chest (fingers round a thick
+            # upper arm): the tip reached, pushed out as its target was, is aimed at instead.
+            idx, sub, solid = self._fingertips[s]
+            out = _pushed_out(sub, solid, tips, placed, allowed[:, idx])
+            if np.any(out != tips):
+                phal, _ = solve_fingers(fingers.chains, meta_rot, bases, out)
             rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
 
+
+    def _hand_kept_out(self, limb: _Limb, pose: BodyPose, decoded: Array, allowed: Array,
+                       origin: Array, fitted: Array) -> Array:
+        """The hand's origin (F, 3) moved from where its targets put it (``fitted`` (F, 3)) to
+        ``origin`` (F, 3) by the reach assists, carried back out as far as its frame targets
+        then sink deeper than ``allowed`` (F, P) into the solid elements at ``pose`` (the
+        trunk is the raw pose's throughout): by the largest of their corrections. Giving way
+        toward an elbow on the chest would otherwise press the hand into it."""
+        moved = origin - fitted
+        if not np.any(moved != 0.0):
+            return origin  # nothing gave way: the targets were pushed out already
+        idx, sub, solid = self._hand_frames[limb.side]
+        points = decoded[:, idx] + moved[:, None]
+        correction = _pushed_out(sub, solid, points, pose, allowed[:, idx]) - points
+        largest = np.argmax(np.sum(correction * correction, axis=-1), axis=-1)
+        return origin + np.take_along_axis(correction, largest[:, None, None], axis=1)[:, 0]
 
 # ------------------------------------------------------------------------------ the avatar
 

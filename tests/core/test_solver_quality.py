@@ -99,12 +99,13 @@ def test_elbow_contacts_are_kept_on_bodies_the_arms_do_not_fit(report) -> None:
 
 def test_contact_gap_p95(report) -> None:
     """Every contact's p95, against the 15 mm target: the child meets it. The tall body sits
-    just above it (15.7 mm: the left hand's fingers on the right elbow in the arms-crossed
-    hold) and is held to 17 mm; the heavy body is held to 30 mm: its index-to-index fingertip
-    contacts (more than the 5 % of its contact samples above a p95) sit near 21 mm whatever
-    the arms do."""
+    just above it (15.9 mm: the left hand's fingers on the right elbow in the arms-crossed
+    hold, which meets its target halfway with the right hand's on the left arm) and is held
+    to 16 mm; the heavy body to 22 mm: in the arms-crossed hold its left fingertips are decoded
+    on the right arm before the clavicle turn moves it (21 mm). Its index-to-index fingertips
+    (22 mm before the hand gave way to them) are no longer among them."""
     name, rep = report
-    bound = {"heavy": 30.0, "tall": 17.0}.get(name, 15.0)
+    bound = {"heavy": 22.0, "tall": 16.0}.get(name, 15.0)
     p95 = rep.retargeted.contact_gap.p95
     assert p95 <= bound, f"{name}: contact gap p95 {p95:.1f} mm (bound {bound} mm)"
 
@@ -135,10 +136,10 @@ def test_live_steps_equal_the_batch_solve_where_the_elbow_is_assisted(session) -
 
 
 def test_penetration_p95(report) -> None:
-    """Targets sinking into the avatar's elements, p95 over frames, against the 5 mm target:
-    the child and tall bodies meet it; the heavy body (9.1 mm: its right elbow into the much
-    deeper chest in the arms-crossed hold) is held to 10 mm."""
+    """Targets sinking into the avatar's elements, p95 over frames, against the 5 mm target,
+    which every body meets (the heavy one at 4.6 mm: 9.1 before a hand that gives way to its
+    elbow was kept out of the chest, and fingertips beyond reach round its thick upper arms
+    out of the trunk)."""
     name, rep = report
-    bound = 10.0 if name == "heavy" else 5.0
     p95 = rep.retargeted.penetration.p95
-    assert p95 <= bound, f"{name}: penetration p95 {p95:.1f} mm (bound {bound} mm)"
+    assert p95 <= 5.0, f"{name}: penetration p95 {p95:.1f} mm (bound 5 mm)"
