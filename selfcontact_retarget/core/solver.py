@@ -185,6 +185,19 @@ class RetargetSolver:
         settled = np.array([b < 0 or not (limb_of_bone(topo, topo.bone_names[b]) or "")
                             .startswith("arm_") for b in self.ego.destination_elements.bones])
         self._fingertips = {}
+        first = self._avatar.fingers[SIDES[0]].tip_targets if self._avatar.fingers else None
+        if first is not None:
+            sub = EgocentricMap.build(user.body, body, [self.ego.targets[k] for k in first])
+            self._tips_decoded = (first, sub, _SolidElements.of(sub))
+            bone_of = self.ego.destination_elements.bones
+            limb_of = np.array([limb_of_bone(topo, topo.bone_names[b]) if b >= 0 else ""
+                                for b in bone_of])
+            fingers = [np.flatnonzero(np.isin(bone_of, [topo.bone_index[finger_bone_name(
+                f, seg, SIDES[0])] for seg in ("01", "02", "03")])) for f in FINGERS]
+            self._again = (first, np.flatnonzero(limb_of == f"arm_{SIDES[1]}"),
+                           self._arm_targets[SIDES[1]][0], fingers)
+        else:
+            self._again = None
         if self._avatar.fingers is not None:
             for s in SIDES:
                 idx = self._avatar.fingers[s].tip_targets
@@ -265,7 +278,8 @@ class RetargetSolver:
                                   data.times, state)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding,
-                                   np.minimum(source_depth, SKIN_GIVE), near)
+                                   np.minimum(source_depth, SKIN_GIVE), near,
+                                   self._fingertips_again(user_res.distances))
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
@@ -299,12 +313,33 @@ class RetargetSolver:
             rot[:, avatar_c] = rot[:, avatar_parent] @ av.rest_rot[avatar_c] @ user_local
         return av.forward(rot, root)
 
+    def _fingertips_again(self, distances: Array) -> Array | None:
+        """How far (F, 5) each fingertip of the first-solved hand is decoded again on the pose
+        with the other arm placed (:meth:`_ik`), from the performer's signed ``distances``
+        (F, P, E) of every target to every element: as much as the tip touches the other arm
+        (its targets alone were decoded where that arm no longer is), and not where a target
+        of the other arm touches the finger (an elbow resting on it was decoded where the
+        finger is: moving it would leave the elbow behind). None without fingers."""
+        if self._again is None:
+            return None
+        tips, other_arm, other_targets, fingers = self._again
+        far = np.full(distances.shape[:1] + tips.shape, np.inf)
+        tip_near = (np.min(np.abs(distances[:, tips][..., other_arm]), axis=-1)
+                    if other_arm.size else far)
+        near = np.abs(distances[:, other_targets])
+        finger_near = np.stack([np.min(near[..., e], axis=(-2, -1)) if e.size else far[:, 0]
+                                for e in fingers], axis=-1)
+        return _contact_weight(tip_near) * (1.0 - _contact_weight(finger_near))
+
     def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
-            allowed: Array, near: Array) -> tuple[BodyPose, Array]:
+            allowed: Array, near: Array, again: Array | None = None
+            ) -> tuple[BodyPose, Array]:
         """The avatar's final pose and the decoded targets (F, P, 3); ``allowed`` (F, P) how
         deep each decoded target may sink into the avatar (as deep as the performer's did);
         ``near`` (F, P) how near each of the performer's targets is to touching
-        (:func:`_source_nearness`).
+        (:func:`_source_nearness`); ``again`` (F, 5) how far the first-solved hand's
+        fingertips are decoded again once the other arm is placed
+        (:meth:`_fingertips_again`).
 
         Limbs that touch each other are solved in turn (Gauss-Seidel sweeps): the legs from
         targets decoded on the raw pose; then each arm from its targets decoded again on the
@@ -334,6 +369,20 @@ class RetargetSolver:
                                                     pose), pose, allowed[:, idx])
                 self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
                                   [av.limbs[s][0]], [s])
+        if again is None or self.sweeps == 0 or not np.any(again > 0.0):
+            return av.forward(rot, root), decoded
+        # The first hand's fingertips on the other arm were decoded before that arm moved
+        # (the arms-crossed hold, where the heavy body's clavicle turn carries the upper arm
+        # away from under them): decoded again on the pose as it ends, as far as ``again``
+        # says, and the fingers solved again with the hand where it is, so nothing else moves
+        # and the two arms cannot chase each other.
+        pose = av.forward(rot, root)
+        idx, sub, solid = self._tips_decoded
+        redecoded = _pushed_out(sub, solid,
+                                decode(sub, encoding_of_targets(encoding, idx), pose), pose,
+                                allowed[:, idx])
+        decoded[:, idx] += again[..., None] * (redecoded - decoded[:, idx])
+        self._solve_fingers(rot, pose, decoded, allowed, SIDES[0])
         return av.forward(rot, root), decoded
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
@@ -387,19 +436,27 @@ class RetargetSolver:
             return
         placed = av.forward(rot, pose.frames[:, 0, :3, 3])
         for s in finger_sides:
-            fingers = av.fingers[s]
-            meta_rot = rot[:, fingers.metacarpals]
-            bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
-            phal, tips = solve_fingers(fingers.chains, meta_rot, bases,
-                                       decoded[:, fingers.tip_targets])
-            # A tip target beyond the finger's reach or caps leaves the tip where the straight
-            # or capped finger puts it, which can be inside the chest (fingers round a thick
-            # upper arm): the tip reached, pushed out as its target was, is aimed at instead.
-            idx, sub, solid = self._fingertips[s]
-            out = _pushed_out(sub, solid, tips, placed, allowed[:, idx])
-            if np.any(out != tips):
-                phal, _ = solve_fingers(fingers.chains, meta_rot, bases, out)
-            rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
+            self._solve_fingers(rot, placed, decoded, allowed, s)
+
+    def _solve_fingers(self, rot: Array, placed: BodyPose, decoded: Array, allowed: Array,
+                       side: str) -> None:
+        """The fingers of ``side`` onto their decoded tip targets (``decoded`` (F, P, 3)) from
+        their hand as it stands in ``placed`` (whose rotations are ``rot`` (F, B, 3, 3)),
+        writing their world rotations into ``rot`` in place; ``allowed`` (F, P) as deep as a
+        tip may sink (:func:`_pushed_out`)."""
+        fingers = self._avatar.fingers[side]
+        meta_rot = rot[:, fingers.metacarpals]
+        bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
+        phal, tips = solve_fingers(fingers.chains, meta_rot, bases,
+                                   decoded[:, fingers.tip_targets])
+        # A tip target beyond the finger's reach or caps leaves the tip where the straight or
+        # capped finger puts it, which can be inside the chest (fingers round a thick upper
+        # arm): the tip reached, pushed out as its target was, is aimed at instead.
+        idx, sub, solid = self._fingertips[side]
+        out = _pushed_out(sub, solid, tips, placed, allowed[:, idx])
+        if np.any(out != tips):
+            phal, _ = solve_fingers(fingers.chains, meta_rot, bases, out)
+        rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
 
 
     def _hand_kept_out(self, limb: _Limb, pose: BodyPose, decoded: Array, allowed: Array,

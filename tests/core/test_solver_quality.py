@@ -98,14 +98,15 @@ def test_elbow_contacts_are_kept_on_bodies_the_arms_do_not_fit(report) -> None:
 
 
 def test_contact_gap_p95(report) -> None:
-    """Every contact's p95, against the 15 mm target: the child meets it. The tall body sits
-    just above it (15.9 mm: the left hand's fingers on the right elbow in the arms-crossed
-    hold, which meets its target halfway with the right hand's on the left arm) and is held
-    to 16 mm; the heavy body to 22 mm: in the arms-crossed hold its left fingertips are decoded
-    on the right arm before the clavicle turn moves it (21 mm). Its index-to-index fingertips
-    (22 mm before the hand gave way to them) are no longer among them."""
+    """Every contact's p95, against the 15 mm target: the child and tall bodies meet it (tall
+    14.8 mm, 15.7 before the first hand's fingertips on the other arm were decoded again once
+    that arm is placed). The heavy body is held to 18 mm (17.2): in the arms-crossed hold its
+    right pinky tip on the left upper arm (decoded within 4 mm, but out of the short pinky's
+    reach and caps round a much thicker arm: 16 mm short) and its right elbow on the left
+    fingers, which meets its target halfway with the right hand's. Its index-to-index
+    fingertips (22 mm before the hand gave way to them) are no longer among them."""
     name, rep = report
-    bound = {"heavy": 22.0, "tall": 16.0}.get(name, 15.0)
+    bound = {"heavy": 18.0}.get(name, 15.0)
     p95 = rep.retargeted.contact_gap.p95
     assert p95 <= bound, f"{name}: contact gap p95 {p95:.1f} mm (bound {bound} mm)"
 
