@@ -89,6 +89,11 @@ DEFAULT_SWEEPS = 1
 to oscillate between two touching arms rather than settle, so one is the default."""
 
 
+FINGERTIP_ON_TARGET = 0.001
+"""Metres: a fingertip this near its (pushed-out) target needs no check of its own
+penetration (:meth:`RetargetSolver._solve_fingers`)."""
+
+
 @dataclass(frozen=True, eq=False)
 class AvatarFrames:
     """Retargeted poses for F frames: ``local_quats`` (F, B, 4) (w, x, y, z) rest-relative,
@@ -382,7 +387,7 @@ class RetargetSolver:
                                 decode(sub, encoding_of_targets(encoding, idx), pose), pose,
                                 allowed[:, idx])
         decoded[:, idx] += again[..., None] * (redecoded - decoded[:, idx])
-        self._solve_fingers(rot, pose, decoded, allowed, SIDES[0])
+        self._solve_fingers(rot, pose, decoded, allowed, near, SIDES[0])
         return av.forward(rot, root), decoded
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
@@ -436,14 +441,15 @@ class RetargetSolver:
             return
         placed = av.forward(rot, pose.frames[:, 0, :3, 3])
         for s in finger_sides:
-            self._solve_fingers(rot, placed, decoded, allowed, s)
+            self._solve_fingers(rot, placed, decoded, allowed, near, s)
 
     def _solve_fingers(self, rot: Array, placed: BodyPose, decoded: Array, allowed: Array,
-                       side: str) -> None:
+                       near: Array, side: str) -> None:
         """The fingers of ``side`` onto their decoded tip targets (``decoded`` (F, P, 3)) from
         their hand as it stands in ``placed`` (whose rotations are ``rot`` (F, B, 3, 3)),
         writing their world rotations into ``rot`` in place; ``allowed`` (F, P) as deep as a
-        tip may sink (:func:`_pushed_out`)."""
+        tip may sink (:func:`_pushed_out`), ``near`` (F, P) how near each of the performer's
+        targets is to touching (:func:`_smoothed_nearness`)."""
         fingers = self._avatar.fingers[side]
         meta_rot = rot[:, fingers.metacarpals]
         bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
@@ -451,11 +457,19 @@ class RetargetSolver:
                                    decoded[:, fingers.tip_targets])
         # A tip target beyond the finger's reach or caps leaves the tip where the straight or
         # capped finger puts it, which can be inside the chest (fingers round a thick upper
-        # arm): the tip reached, pushed out as its target was, is aimed at instead.
-        idx, sub, solid = self._fingertips[side]
-        out = _pushed_out(sub, solid, tips, placed, allowed[:, idx])
-        if np.any(out != tips):
-            phal, _ = solve_fingers(fingers.chains, meta_rot, bases, out)
+        # arm): the tip reached, pushed out as its target was, is aimed at instead. Checked
+        # only where it matters: a tip within FINGERTIP_ON_TARGET of its target is as far out
+        # as the target already, and one whose performer's tip touches nothing is left be.
+        target = decoded[:, fingers.tip_targets]
+        miss = np.sum((tips - target) ** 2, axis=-1)
+        off = np.flatnonzero(np.any((miss > FINGERTIP_ON_TARGET ** 2)
+                                    & (near[:, fingers.tip_targets] < CONTACT_FAR), axis=-1))
+        if off.size:
+            idx, sub, solid = self._fingertips[side]
+            at = BodyPose(placed.topology, placed.frames[off], placed.lengths[off])
+            out = _pushed_out(sub, solid, tips[off], at, allowed[off][:, idx])
+            again, _ = solve_fingers(fingers.chains, meta_rot[off], bases[off], out)
+            phal[off] = again
         rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
 
 
