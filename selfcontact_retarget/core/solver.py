@@ -24,6 +24,7 @@ warning), and a frame whose result is not finite is replaced by the last good on
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -35,7 +36,14 @@ from numpy.typing import NDArray
 from . import transforms as tf
 from .body_model import BodyModel
 from .conventions import DISTANCE_EPSILON
-from .egocentric import EgocentricMap, Encoding, decode, encode_posed, encoding_of_targets
+from .egocentric import (
+    EgocentricMap,
+    Encoding,
+    decode,
+    encode_posed,
+    encoding_of_targets,
+    limb_of_bone,
+)
 from .frame import TrackerFrame
 from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
 from .ik import (
@@ -81,6 +89,11 @@ DEFAULT_SWEEPS = 1
 to oscillate between two touching arms rather than settle, so one is the default."""
 
 
+FINGERTIP_ON_TARGET = 0.001
+"""Metres: a fingertip this near its (pushed-out) target needs no check of its own
+penetration (:meth:`RetargetSolver._solve_fingers`)."""
+
+
 @dataclass(frozen=True, eq=False)
 class AvatarFrames:
     """Retargeted poses for F frames: ``local_quats`` (F, B, 4) (w, x, y, z) rest-relative,
@@ -115,6 +128,8 @@ class _LiveState:
     last_quats: Array | None = None
     last_root: Array | None = None
     warned_nan: bool = False
+    near: Array | None = None
+    near_time: float = 0.0
 
 
 class RetargetSolver:
@@ -163,6 +178,37 @@ class RetargetSolver:
                            dtype=np.int64)
             self._arm_targets[s] = (idx, EgocentricMap.build(
                 user.body, body, [self.ego.targets[k] for k in idx]))
+        self._hand_frames = {}
+        for s in SIDES:
+            idx = self._avatar.limbs[s][0].frame_targets
+            sub = EgocentricMap.build(user.body, body, [self.ego.targets[k] for k in idx])
+            self._hand_frames[s] = (idx, sub, _SolidElements.of(sub))
+        # The elements a reached fingertip is kept out of: those that stay where they are once
+        # a hand is solved (the trunk is the raw pose's, the legs are solved first), not the
+        # other arm's, which may move after it.
+        topo = body.topology
+        settled = np.array([b < 0 or not (limb_of_bone(topo, topo.bone_names[b]) or "")
+                            .startswith("arm_") for b in self.ego.destination_elements.bones])
+        self._fingertips = {}
+        first = self._avatar.fingers[SIDES[0]].tip_targets if self._avatar.fingers else None
+        if first is not None:
+            sub = EgocentricMap.build(user.body, body, [self.ego.targets[k] for k in first])
+            self._tips_decoded = (first, sub, _SolidElements.of(sub))
+            bone_of = self.ego.destination_elements.bones
+            limb_of = np.array([limb_of_bone(topo, topo.bone_names[b]) if b >= 0 else ""
+                                for b in bone_of])
+            fingers = [np.flatnonzero(np.isin(bone_of, [topo.bone_index[finger_bone_name(
+                f, seg, SIDES[0])] for seg in ("01", "02", "03")])) for f in FINGERS]
+            self._again = (first, np.flatnonzero(limb_of == f"arm_{SIDES[1]}"),
+                           self._arm_targets[SIDES[1]][0], fingers)
+        else:
+            self._again = None
+        if self._avatar.fingers is not None:
+            for s in SIDES:
+                idx = self._avatar.fingers[s].tip_targets
+                sub = EgocentricMap.build(user.body, body, [self.ego.targets[k] for k in idx])
+                sub = dataclasses.replace(sub, active=sub.active & settled)
+                self._fingertips[s] = (idx, sub, _SolidElements.of(sub))
         self._touchable = self.ego.active & (self.ego.kinds != KIND_FLOOR)
         self._solid_full = _SolidElements.of(self.ego, source=True)
         self._solid = _SolidElements.of(self.ego)
@@ -233,10 +279,12 @@ class RetargetSolver:
         # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
         # reproduces only as far as skin gives under a touch.
         source_depth, _ = _penetration(self._solid_full, posed, user_targets, user_res)
-        near = _source_nearness(self._touchable, user_res.distances)
+        near = _smoothed_nearness(_source_nearness(self._touchable, user_res.distances),
+                                  data.times, state)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding,
-                                   np.minimum(source_depth, SKIN_GIVE), near)
+                                   np.minimum(source_depth, SKIN_GIVE), near,
+                                   self._fingertips_again(user_res.distances))
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
@@ -270,12 +318,33 @@ class RetargetSolver:
             rot[:, avatar_c] = rot[:, avatar_parent] @ av.rest_rot[avatar_c] @ user_local
         return av.forward(rot, root)
 
+    def _fingertips_again(self, distances: Array) -> Array | None:
+        """How far (F, 5) each fingertip of the first-solved hand is decoded again on the pose
+        with the other arm placed (:meth:`_ik`), from the performer's signed ``distances``
+        (F, P, E) of every target to every element: as much as the tip touches the other arm
+        (its targets alone were decoded where that arm no longer is), and not where a target
+        of the other arm touches the finger (an elbow resting on it was decoded where the
+        finger is: moving it would leave the elbow behind). None without fingers."""
+        if self._again is None:
+            return None
+        tips, other_arm, other_targets, fingers = self._again
+        far = np.full(distances.shape[:1] + tips.shape, np.inf)
+        tip_near = (np.min(np.abs(distances[:, tips][..., other_arm]), axis=-1)
+                    if other_arm.size else far)
+        near = np.abs(distances[:, other_targets])
+        finger_near = np.stack([np.min(near[..., e], axis=(-2, -1)) if e.size else far[:, 0]
+                                for e in fingers], axis=-1)
+        return _contact_weight(tip_near) * (1.0 - _contact_weight(finger_near))
+
     def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
-            allowed: Array, near: Array) -> tuple[BodyPose, Array]:
+            allowed: Array, near: Array, again: Array | None = None
+            ) -> tuple[BodyPose, Array]:
         """The avatar's final pose and the decoded targets (F, P, 3); ``allowed`` (F, P) how
         deep each decoded target may sink into the avatar (as deep as the performer's did);
         ``near`` (F, P) how near each of the performer's targets is to touching
-        (:func:`_source_nearness`).
+        (:func:`_source_nearness`); ``again`` (F, 5) how far the first-solved hand's
+        fingertips are decoded again once the other arm is placed
+        (:meth:`_fingertips_again`).
 
         Limbs that touch each other are solved in turn (Gauss-Seidel sweeps): the legs from
         targets decoded on the raw pose; then each arm from its targets decoded again on the
@@ -290,7 +359,7 @@ class RetargetSolver:
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
-        self._solve_limbs(rot, raw, decoded, near, user_frames,
+        self._solve_limbs(rot, raw, decoded, near, allowed, user_frames,
                           [av.limbs["l"][1], av.limbs["r"][1], av.limbs[SIDES[0]][0]],
                           [SIDES[0]])
         pose = raw
@@ -303,17 +372,34 @@ class RetargetSolver:
                 decoded[:, idx] = _pushed_out(
                     sub, self._arm_solid[s], decode(sub, encoding_of_targets(encoding, idx),
                                                     pose), pose, allowed[:, idx])
-                self._solve_limbs(rot, pose, decoded, near, user_frames, [av.limbs[s][0]],
-                                  [s])
+                self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
+                                  [av.limbs[s][0]], [s])
+        if again is None or self.sweeps == 0 or not np.any(again > 0.0):
+            return av.forward(rot, root), decoded
+        # The first hand's fingertips on the other arm were decoded before that arm moved
+        # (the arms-crossed hold, where the heavy body's clavicle turn carries the upper arm
+        # away from under them): decoded again on the pose as it ends, as far as ``again``
+        # says, and the fingers solved again with the hand where it is, so nothing else moves
+        # and the two arms cannot chase each other.
+        pose = av.forward(rot, root)
+        idx, sub, solid = self._tips_decoded
+        redecoded = _pushed_out(sub, solid,
+                                decode(sub, encoding_of_targets(encoding, idx), pose), pose,
+                                allowed[:, idx])
+        decoded[:, idx] += again[..., None] * (redecoded - decoded[:, idx])
+        self._solve_fingers(rot, pose, decoded, allowed, near, SIDES[0])
         return av.forward(rot, root), decoded
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
-                     user_frames: Array, limbs: list[_Limb], finger_sides: list[str]) -> None:
+                     allowed: Array, user_frames: Array, limbs: list[_Limb],
+                     finger_sides: list[str]) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
         (:func:`_source_nearness`): an arm whose elbow touches is helped to reach
-        (:func:`_assist_reach`)."""
+        (:func:`_assist_reach`), a hand whose fingertip touches gives way to it
+        (:func:`_fingertips_reach`); a hand so moved is kept out of the solid elements as its
+        targets are (``allowed`` (F, P), :func:`_pushed_out`)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
         upper = np.array([limb.upper for limb in limbs], dtype=np.int64)
@@ -323,11 +409,22 @@ class RetargetSolver:
         local = np.stack([limb.frame_local for limb in limbs])  # (L, 3, 3)
         frame_rot, frame_org = rigid_fit(np.broadcast_to(local, world.shape), world)
         root = pose.frames[:, upper][..., :3, 3]
+        fitted = frame_org.copy()
+        if av.fingers is not None:
+            for k, limb in enumerate(limbs):
+                if limb.side:
+                    frame_org[:, k] = _fingertips_reach(av.fingers[limb.side], limb, pose,
+                                                        decoded, near, frame_rot[:, k],
+                                                        frame_org[:, k])
         arms = [k for k, limb in enumerate(limbs) if limb.clavicle >= 0]
         if arms:
             root[:, arms], frame_org[:, arms] = _assist_reach(
                 av, rot, pose, decoded, near, [limbs[k] for k in arms], root[:, arms],
                 frame_org[:, arms])
+            for k in arms:
+                if limbs[k].side:
+                    frame_org[:, k] = self._hand_kept_out(limbs[k], pose, decoded, allowed,
+                                                          frame_org[:, k], fitted[:, k])
         reference = user_frames[:, [limb.user_upper for limb in limbs]][..., :3, 0]
         sol = solve_two_bone(root, rot[:, upper], av.lengths[upper], av.lengths[lower],
                              frame_org, decoded[:, [limb.pole_target for limb in limbs]],
@@ -344,13 +441,53 @@ class RetargetSolver:
             return
         placed = av.forward(rot, pose.frames[:, 0, :3, 3])
         for s in finger_sides:
-            fingers = av.fingers[s]
-            meta_rot = rot[:, fingers.metacarpals]
-            bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
-            phal, _ = solve_fingers(fingers.chains, meta_rot, bases,
-                                    decoded[:, fingers.tip_targets])
-            rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
+            self._solve_fingers(rot, placed, decoded, allowed, near, s)
 
+    def _solve_fingers(self, rot: Array, placed: BodyPose, decoded: Array, allowed: Array,
+                       near: Array, side: str) -> None:
+        """The fingers of ``side`` onto their decoded tip targets (``decoded`` (F, P, 3)) from
+        their hand as it stands in ``placed`` (whose rotations are ``rot`` (F, B, 3, 3)),
+        writing their world rotations into ``rot`` in place; ``allowed`` (F, P) as deep as a
+        tip may sink (:func:`_pushed_out`), ``near`` (F, P) how near each of the performer's
+        targets is to touching (:func:`_smoothed_nearness`)."""
+        fingers = self._avatar.fingers[side]
+        meta_rot = rot[:, fingers.metacarpals]
+        bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
+        phal, tips = solve_fingers(fingers.chains, meta_rot, bases,
+                                   decoded[:, fingers.tip_targets])
+        # A tip target beyond the finger's reach or caps leaves the tip where the straight or
+        # capped finger puts it, which can be inside the chest (fingers round a thick upper
+        # arm): the tip reached, pushed out as its target was, is aimed at instead. Checked
+        # only where it matters: a tip within FINGERTIP_ON_TARGET of its target is as far out
+        # as the target already, and one whose performer's tip touches nothing is left be.
+        target = decoded[:, fingers.tip_targets]
+        miss = np.sum((tips - target) ** 2, axis=-1)
+        off = np.flatnonzero(np.any((miss > FINGERTIP_ON_TARGET ** 2)
+                                    & (near[:, fingers.tip_targets] < CONTACT_FAR), axis=-1))
+        if off.size:
+            idx, sub, solid = self._fingertips[side]
+            at = BodyPose(placed.topology, placed.frames[off], placed.lengths[off])
+            out = _pushed_out(sub, solid, tips[off], at, allowed[off][:, idx])
+            again, _ = solve_fingers(fingers.chains, meta_rot[off], bases[off], out)
+            phal[off] = again
+        rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
+
+
+    def _hand_kept_out(self, limb: _Limb, pose: BodyPose, decoded: Array, allowed: Array,
+                       origin: Array, fitted: Array) -> Array:
+        """The hand's origin (F, 3) moved from where its targets put it (``fitted`` (F, 3)) to
+        ``origin`` (F, 3) by the reach assists, carried back out as far as its frame targets
+        then sink deeper than ``allowed`` (F, P) into the solid elements at ``pose`` (the
+        trunk is the raw pose's throughout): by the largest of their corrections. Giving way
+        toward an elbow on the chest would otherwise press the hand into it."""
+        moved = origin - fitted
+        if not np.any(moved != 0.0):
+            return origin  # nothing gave way: the targets were pushed out already
+        idx, sub, solid = self._hand_frames[limb.side]
+        points = decoded[:, idx] + moved[:, None]
+        correction = _pushed_out(sub, solid, points, pose, allowed[:, idx]) - points
+        largest = np.argmax(np.sum(correction * correction, axis=-1), axis=-1)
+        return origin + np.take_along_axis(correction, largest[:, None, None], axis=1)[:, 0]
 
 # ------------------------------------------------------------------------------ the avatar
 
@@ -359,7 +496,8 @@ class RetargetSolver:
 class _Limb:
     """One limb's bones and targets. ``clavicle`` the bone the reach assist turns (-1: none,
     a leg); ``effector_targets`` every target on the effector (its frame's three and, for a
-    hand, the fingertips): how near the effector is to a contact."""
+    hand, the fingertips): how near the effector is to a contact; ``side`` the hand's side
+    ("": a leg)."""
 
     upper: int
     lower: int
@@ -371,6 +509,7 @@ class _Limb:
     user_upper: int
     clavicle: int
     effector_targets: NDArray[np.int64]
+    side: str
 
 
 @dataclass(frozen=True, eq=False)
@@ -443,11 +582,11 @@ class _AvatarRig:
                 _Limb(index[f"upperarm_{s}"], index[f"forearm_{s}"], index[f"hand_{s}"],
                       arm_children, np.array(hand_targets), local(hand_targets, hand_len),
                       target(f"elbow_{s}"), user_topo_index[f"upperarm_{s}"],
-                      index[f"clavicle_{s}"], np.array(hand_targets + tips)),
+                      index[f"clavicle_{s}"], np.array(hand_targets + tips), s),
                 _Limb(index[f"thigh_{s}"], index[f"shin_{s}"], index[f"foot_{s}"],
                       np.zeros(0, dtype=np.int64), np.array(foot_targets),
                       local(foot_targets, foot_len), target(f"knee_{s}"),
-                      user_topo_index[f"thigh_{s}"], -1, np.array(foot_targets)),
+                      user_topo_index[f"thigh_{s}"], -1, np.array(foot_targets), ""),
             )
         fingers = None
         if topo.fingers and all(f"{f}_tip_{s}" in names for f in FINGERS for s in SIDES):
@@ -620,10 +759,108 @@ def _source_nearness(touchable: NDArray[np.bool_], distances: Array) -> Array:
     return np.min(np.where(touchable, np.abs(distances), np.inf), axis=-1)
 
 
+HAND_FREE = 0.06
+"""Metres: a hand whose frame targets are all this far from anything they may touch is free to
+give way to its fingertips (:func:`_fingertips_reach`); from :data:`CONTACT_FAR` in it is not:
+those targets sit on the back and edges of the hand, 2 to 4 cm off a surface the palm lies
+on."""
+
+
+def _smoothstep(x: Array) -> Array:
+    """0 up to ``x`` = 0, 1 from 1, smoothstep in between (...)."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+NEARNESS_SMOOTHING = 0.03
+"""Seconds: the time constant of the exponential filter the performer's nearness goes through
+before it weighs the reach assists (:func:`_smoothed_nearness`). Longer steadies the shoulder
+further (0.05 s: its jitter p95 in the heavy body's shoulder and arms-crossed holds 12 mm
+rather than 13) but lags the assist behind the elbow reaching its contact (the tall body's
+elbow contact gap p95 26 mm rather than 24)."""
+
+NEARNESS_FAR = 1.0
+"""Metres: nearness is capped here before filtering (no target without an element it may
+touch, inf, or a held non-finite one reaches the filter's sums; every weight is 0 far sooner)."""
+
+
+def _smoothed_nearness(near: Array, times: Array, state: _LiveState) -> Array:
+    """``near`` (F, P) through a one-pole exponential filter over the frames' ``times`` (F,),
+    time constant :data:`NEARNESS_SMOOTHING`, continuing from ``state`` (updated in place):
+    y_t = a_t y_(t-1) + (1 - a_t) x_t with a_t = exp(-dt_t / tau).
+
+    The nearness of a target gliding along the torso's faces flickers by a centimetre from one
+    frame to the next (the nearest face changes), and the elbow's contact weight, which turns
+    the clavicle by up to 30 degrees, flickered with it: the shoulder shook by up to 6 cm a
+    frame entering and leaving a hold (its jitter p95 over the heavy body's shoulder and
+    arms-crossed holds 21 mm, 13 mm filtered, 8 mm without the assist). Each block of at most
+    :data:`DEFAULT_CHUNK` frames is one product with the matrix of the recurrence's weights,
+    so a batch of frames and frames one at a time give the same values."""
+    x = np.where(np.isfinite(near), np.minimum(near, NEARNESS_FAR), NEARNESS_FAR)
+    if len(times) <= DEFAULT_CHUNK:
+        return _filtered_block(x, times, state)
+    return np.concatenate([_filtered_block(x[k:k + DEFAULT_CHUNK], times[k:k + DEFAULT_CHUNK],
+                                           state) for k in range(0, len(times), DEFAULT_CHUNK)])
+
+
+def _filtered_block(x: Array, times: Array, state: _LiveState) -> Array:
+    """:func:`_smoothed_nearness` of one block of frames ``x`` (F, P) at ``times`` (F,)."""
+    if len(times) == 0:
+        return x
+    previous = np.concatenate([[state.near_time], times[:-1]])
+    decay = np.maximum(times - previous, 0.0) / NEARNESS_SMOOTHING  # -log a_t
+    gain = 1.0 - np.exp(-decay)
+    if state.near is None:
+        gain[0] = 1.0  # the first frame starts the filter at its own value
+    since = np.cumsum(np.concatenate([[0.0], decay[1:]]))  # -log of a_1 ... a_t
+    lower = np.tril(np.exp(-np.maximum(since[:, None] - since[None, :], 0.0)))
+    y = (lower * gain[None, :]) @ x
+    if state.near is not None:
+        y += np.exp(-(decay[0] + since))[:, None] * state.near[None, :]
+    state.near = y[-1].copy()
+    state.near_time = float(times[-1])
+    return y
+
+
 def _contact_weight(distance: Array) -> Array:
     """1 up to :data:`CONTACT_NEAR`, 0 from :data:`CONTACT_FAR`, smoothstep in between."""
-    x = np.clip((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR), 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
+    return _smoothstep((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR))
+
+
+def _fingertips_reach(fingers: _Fingers, limb: _Limb, pose: BodyPose, decoded: Array,
+                      near: Array, frame_rot: Array, frame_org: Array) -> Array:
+    """The hand's origin (F, 3) from its fitted frame (``frame_rot`` (F, 3, 3), ``frame_org``
+    (F, 3)), moved so that touching fingertips whose decoded targets lie beyond a straight
+    finger's reach get there.
+
+    The hand's frame comes from its three targets and each fingertip from its own, decoded
+    from the elements each is near; on a body of other proportions they need not be a finger
+    apart (fingertip to fingertip on a heavy body: the target 2.5 cm beyond the straight
+    index), and Eq. 3 can only straighten the finger. So a hand free of contact
+    (:data:`HAND_FREE`) gives way along each fingertip's excess over its straight length, by
+    the fingertip's contact weight (:func:`_contact_weight`): the excesses' share-weighted
+    mean, scaled by the largest share. A hand near a surface does not: its palm is on it,
+    and moving it toward fingertip targets beyond reach would sink it in. The finger bases
+    keep their offsets in the hand's frame (the metacarpals turn with it)."""
+    tips = fingers.tip_targets
+    weight = _contact_weight(near[:, tips])  # (F, 5)
+    if not np.any(weight > 0.0):
+        return frame_org  # no fingertip touches: nothing to give way to (the common case)
+    hand = pose.frames[:, limb.effector]
+    offsets = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3] - hand[:, None, :3, 3]
+    local = np.einsum("fji,fkj->fki", hand[:, :3, :3], offsets)
+    bases = frame_org[:, None] + np.einsum("fij,fkj->fki", frame_rot, local)
+    reach = decoded[:, tips] - bases
+    distance = np.sqrt(np.sum(reach * reach, axis=-1))
+    straight = fingers.chains.lengths.sum(axis=-1)
+    beyond = np.maximum(distance - straight, 0.0) / np.where(distance > 0.0, distance, 1.0)
+    free = _smoothstep((np.min(near[:, limb.frame_targets], axis=-1) - CONTACT_FAR)
+                       / (HAND_FREE - CONTACT_FAR))
+    share = np.where(beyond > 0.0, weight * free[:, None], 0.0)
+    total = np.sum(share, axis=-1)
+    scale = np.max(share, axis=-1) / np.where(total > 0.0, total, 1.0)
+    shift = np.einsum("fk,fki->fi", share * beyond, reach) * scale[:, None]
+    return frame_org + shift
 
 
 def _assist_reach(av: _AvatarRig, rot: Array, pose: BodyPose, decoded: Array, near: Array,
