@@ -35,29 +35,47 @@ def rotation_about(axis: ArrayLike, angle: ArrayLike) -> Array:
     """Rotations (..., 3, 3) by ``angle`` (...) about ``axis`` (..., 3) (normalised here; a
     zero axis gives the identity), right-hand rule: Rodrigues in whole-array operations.
     Same as ``transforms.axis_angle_matrix``, with far fewer array operations."""
-    k = tf.normalized(axis)
+    k, turning = _unit_axes(axis)
+    return _rodrigues(k, turning, angle)
+
+
+def _rodrigues(k: Array, turning: NDArray[np.bool_] | bool, angle: ArrayLike) -> Array:
+    """:func:`rotation_about` of unit axes ``k`` (..., 3) (zero where ``turning`` (..., 1) is
+    False; True: none is)."""
     theta = np.asarray(angle, dtype=np.float64)
     shape = np.broadcast_shapes(k.shape[:-1], theta.shape)
     c, s = np.cos(theta), np.sin(theta)
-    v = 1.0 - c
-    # k k^T (1 - cos) + cos I + sin [k]x, in a few whole-array operations rather than one per
-    # entry (the same products in the same order)
-    out = np.empty((*shape, 3, 3))
-    np.multiply(k[..., :, None] * k[..., None, :], v[..., None, None], out=out)
-    diagonal = np.einsum("...ii->...i", out)
-    diagonal += c[..., None]
-    ks = k * s[..., None]
-    out[..., 0, 1] -= ks[..., 2]
-    out[..., 0, 2] += ks[..., 1]
-    out[..., 1, 0] += ks[..., 2]
-    out[..., 1, 2] -= ks[..., 0]
-    out[..., 2, 0] -= ks[..., 1]
-    out[..., 2, 1] += ks[..., 0]
-    # a zero axis turns nothing (Rodrigues' k k^T term vanishes with it, the cosine must too)
-    zero = np.broadcast_to(np.sum(k * k, axis=-1) == 0.0, shape)
-    if np.any(zero):
-        out[zero] = np.eye(3)
+    # k k^T (1 - cos) + cos I + sin [k]x: the cosine on the diagonal and sin k, signed, off it
+    # gathered from (cos, sin k) in one indexing, then one sum per entry (the same products,
+    # each entry the same single addition: x + (-y) is x - y)
+    terms = np.empty((*shape, 4))
+    terms[..., 0] = c
+    np.multiply(k, s[..., None], out=terms[..., 1:])
+    out = k[..., :, None] * k[..., None, :] * (1.0 - c)[..., None, None]
+    out += (terms[..., _RODRIGUES_TERMS] * _RODRIGUES_SIGNS).reshape(*shape, 3, 3)
+    if turning is not True:
+        # a zero axis turns nothing (Rodrigues' k k^T term vanishes with it, the cosine must too)
+        zero = np.broadcast_to(~turning[..., 0], shape)
+        if np.any(zero):
+            out[zero] = np.eye(3)
     return out
+
+
+_RODRIGUES_TERMS = np.array([0, 3, 2, 3, 0, 1, 2, 1, 0])
+"""Row-major, which of (cos, sin k_x, sin k_y, sin k_z) each entry of cos I + sin [k]x is."""
+_RODRIGUES_SIGNS = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+
+
+def _unit_axes(axis: ArrayLike) -> tuple[Array, NDArray[np.bool_] | bool]:
+    """``transforms.normalized(axis)`` (..., 3) and which axes (..., 1) were long enough to
+    normalise (True: every one; the others are zero)."""
+    v = np.asarray(axis, dtype=np.float64)
+    x, y, z = v[..., 0:1], v[..., 1:2], v[..., 2:3]
+    norms = np.sqrt(x * x + y * y + z * z)
+    long_enough = norms > tf.UNIT_EPSILON
+    if long_enough.all():
+        return v / norms, True
+    return np.divide(v, norms, out=np.zeros(v.shape), where=long_enough), long_enough
 
 
 def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
@@ -80,18 +98,36 @@ def rotation_between(from_vectors: Array, to_vectors: Array) -> Array:
     ``from_vectors`` onto ``to_vectors`` (..., 3); opposite directions turn by pi about an axis
     orthogonal to ``from_vectors``), built by :func:`rotation_about`: fewer array
     operations, equal to rounding."""
-    a = tf.normalized(from_vectors)
-    b = tf.normalized(to_vectors)
+    return _rotation_between(tf.normalized(from_vectors), tf.normalized(to_vectors))
+
+
+def _rotation_between(a: Array, b: Array) -> Array:
+    """:func:`rotation_between` of unit directions ``a`` and ``b`` (..., 3)."""
     axis = cross3(a, b)
-    sin = np.sqrt(np.sum(axis * axis, axis=-1))
+    sin = _norm(axis)
     cos = np.sum(a * b, axis=-1)
+    angle = np.arctan2(sin, cos)
     weak = sin < 1e-12
-    if np.any(weak):
-        fallback = cross3(a, np.array([1.0, 0.0, 0.0]))
-        tiny = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
-        fallback = np.where(tiny, cross3(a, np.array([0.0, 1.0, 0.0])), fallback)
-        axis = np.where(weak[..., None], fallback, axis)
-    return rotation_about(axis, np.arctan2(sin, cos))
+    if not np.any(weak):
+        # the axis's length is its sine: normalised as rotation_about would, without taking
+        # it again (the same sum in the same order)
+        norms = sin[..., None]
+        turning = norms > tf.UNIT_EPSILON
+        if turning.all():
+            return _rodrigues(axis / norms, True, angle)
+        return rotation_about(axis, angle)
+    fallback = cross3(a, np.array([1.0, 0.0, 0.0]))
+    tiny = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
+    fallback = np.where(tiny, cross3(a, np.array([0.0, 1.0, 0.0])), fallback)
+    axis = np.where(weak[..., None], fallback, axis)
+    return rotation_about(axis, angle)
+
+
+def _norm(v: Array) -> Array:
+    """Lengths (...) of vectors (..., 3): ``np.linalg.norm(v, axis=-1)``'s sum in its order,
+    without its set-up."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
 
 
 FINGER_FLEXION_CAP = np.pi / 2
@@ -179,8 +215,16 @@ def signed_angle_about(axis: Array, a: Array, b: Array) -> Array:
     """Angle (...) in (-pi, pi] turning the projection of ``a`` onto the plane normal to unit
     ``axis`` into that of ``b``, right-hand about ``axis``; 0 where either projection
     vanishes."""
-    pa = a - np.sum(a * axis, axis=-1, keepdims=True) * axis
-    pb = b - np.sum(b * axis, axis=-1, keepdims=True) * axis
+    return _angle_between_across(axis, _across(axis, a), _across(axis, b))
+
+
+def _across(axis: Array, v: Array) -> Array:
+    """The part (..., 3) of vectors ``v`` (..., 3) orthogonal to unit ``axis`` (..., 3)."""
+    return v - np.sum(v * axis, axis=-1, keepdims=True) * axis
+
+
+def _angle_between_across(axis: Array, pa: Array, pb: Array) -> Array:
+    """:func:`signed_angle_about` from the projections ``pa``, ``pb`` (..., 3) (:func:`_across`)."""
     sin = np.sum(cross3(pa, pb) * axis, axis=-1)
     cos = np.sum(pa * pb, axis=-1)
     return np.arctan2(sin, cos)
@@ -233,22 +277,21 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     l1 = np.asarray(l1, dtype=np.float64)
     l2 = np.asarray(l2, dtype=np.float64)
     to_target = target - root
-    d = soft_reach(np.linalg.norm(to_target, axis=-1), l1 + l2)
+    d = soft_reach(_norm(to_target), l1 + l2)
     alpha = two_bone_flexion(l1, l2, d)
     hinge = upper[..., :, 0]
     lower = rotation_about(hinge, alpha) @ upper
     reach = l1[..., None] * upper[..., :, 2] + l2[..., None] * lower[..., :, 2]
-    align = rotation_between(reach, to_target)
+    axis = tf.normalized(to_target)
+    align = _rotation_between(tf.normalized(reach), axis)
     upper = align @ upper
     lower = align @ lower
-    axis = tf.normalized(to_target)
     middle = l1[..., None] * upper[..., :, 2]
-    beta = signed_angle_about(axis, middle, pole - root)
+    # the pole's offset from the axis both gives beta and, by its length, the blend's t
+    pole_offset = _across(axis, pole - root)
+    beta = _angle_between_across(axis, _across(axis, middle), pole_offset)
     gamma = signed_angle_about(axis, upper[..., :, 0], reference)
-    pole_offset = pole - root
-    r = np.linalg.norm(pole_offset - np.sum(pole_offset * axis, axis=-1, keepdims=True) * axis,
-                       axis=-1)
-    t = swivel_blend(r)
+    t = swivel_blend(_norm(pole_offset))
     # delta = t beta + (1 - t) gamma, blended along the shorter way from gamma to beta: both
     # are angles mod 2 pi, and a plain average of pi - e and -pi + e would turn the wrong way.
     delta = gamma + t * _wrap(beta - gamma)
