@@ -540,17 +540,21 @@ def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains
     return v, lam, lam_g, tau, support
 
 
-def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
+def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
+           posed: PosedSurface | None = None) -> Array:
     """Target positions (..., P, 3) on the destination body, from its (raw) ``pose``, by Eq. 1:
     x, y from the body elements with lambda, z from the body elements and the floor with
-    lambda_g, each offset scaled by tau'/tau along the same direction."""
+    lambda_g, each offset scaled by tau'/tau along the same direction. ``posed``: the
+    destination's elements at ``pose`` where the caller has them already (they are reused)."""
+    if posed is None:
+        posed = ego.destination_elements.at_pose(pose)
     f = encoding.lam.shape[0]
     if encoding.lam.ndim == 3 and pose.frames.ndim == 4 and pose.frames.shape[0] == f \
             and encoding.support.shape == (f,) and f > _FRAME_BLOCK:
         # many frames: in blocks (see encode_posed)
-        return np.concatenate([_decode_rows(ego, encoding_of_frames(encoding, rows), pose[rows])
-                               for rows in _blocks(f)])
-    return _decode_rows(ego, encoding, pose)
+        return np.concatenate([_decode_rows(ego, encoding_of_frames(encoding, rows), pose[rows],
+                                            posed.of_frames(rows)) for rows in _blocks(f)])
+    return _decode_rows(ego, encoding, pose, posed)
 
 
 def encoding_of_frames(encoding: Encoding, rows: slice) -> Encoding:
@@ -560,9 +564,9 @@ def encoding_of_frames(encoding: Encoding, rows: slice) -> Encoding:
                     encoding.support[rows])
 
 
-def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
-    """:func:`decode` in one piece."""
-    posed = ego.destination_elements.at_pose(pose)
+def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
+                 posed: PosedSurface) -> Array:
+    """:func:`decode` in one piece (``posed`` the destination's elements at ``pose``)."""
     joints = pose.joint_positions()
     chains = ego.destination_chains
     x_dst = posed.points_from_parameters(encoding.parameters)

@@ -28,6 +28,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -285,8 +286,9 @@ class RetargetSolver:
         av = self._avatar
         rot = raw.frames[..., :3, :3].copy()
         root = raw.frames[:, 0, :3, 3]
-        decoded = _pushed_out(self.ego, self._solid, decode(self.ego, encoding, raw), raw,
-                              allowed)
+        posed = self.ego.destination_elements.at_pose(raw)
+        decoded = _pushed_out(self.ego, self._solid, decode(self.ego, encoding, raw, posed), raw,
+                              allowed, posed)
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
@@ -300,9 +302,10 @@ class RetargetSolver:
                     continue
                 pose = av.forward(rot, root)
                 idx, sub = self._arm_targets[s]
+                posed = sub.destination_elements.at_pose(pose)
                 decoded[:, idx] = _pushed_out(
                     sub, self._arm_solid[s], decode(sub, encoding_of_targets(encoding, idx),
-                                                    pose), pose, allowed[:, idx])
+                                                    pose, posed), pose, allowed[:, idx], posed)
                 self._solve_limbs(rot, pose, decoded, near, user_frames, [av.limbs[s][0]],
                                   [s])
         return av.forward(rot, root), decoded
@@ -552,6 +555,31 @@ class _SolidElements:
     torso: NDArray[np.bool_]
     shell: ClosedShell | None
 
+    @cached_property
+    def touching(self) -> NDArray[np.bool_]:
+        """(P, E') the capsules, spheres and floor each target may touch (the torso's faces
+        count through the closed shell)."""
+        k = self.kinds
+        return self.active & ((k == KIND_CAPSULE) | (k == KIND_SPHERE) | (k == KIND_FLOOR))
+
+    @cached_property
+    def torso_elements(self) -> slice | NDArray[np.bool_]:
+        """``torso`` as a slice where the torso's faces are one run of elements (they are
+        among the destination's solid elements): views rather than copies of their rows."""
+        run = np.flatnonzero(self.torso)
+        if run.size and run[-1] - run[0] + 1 == run.size:
+            return slice(int(run[0]), int(run[-1]) + 1)
+        return self.torso
+
+    @cached_property
+    def torso_touching(self) -> NDArray[np.bool_]:
+        """(P,) the targets that may touch some torso face."""
+        return self.active[:, self.torso].any(axis=-1)
+
+    @cached_property
+    def torso_everywhere(self) -> bool:
+        return bool(self.torso_touching.all())
+
     @classmethod
     def of(cls, ego: EgocentricMap, source: bool = False) -> _SolidElements:
         """The destination's solid elements, or with ``source`` the performer's, whose
@@ -573,31 +601,36 @@ def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
     closest points ``res`` on ``solid``'s elements (E' of them): capsules, the skull sphere,
     the floor, and the torso closed over its open loops (the depth of a target inside it is
     the distance to the nearest point of the closed surface, a cap's included)."""
-    kinds = solid.kinds
-    is_solid = (kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE) | (kinds == KIND_FLOOR)
-    depth = np.where(solid.active & is_solid, np.maximum(-res.distances, 0.0), 0.0)
+    depth = np.where(solid.touching, np.maximum(-res.distances, 0.0), 0.0)
     deepest = np.argmax(depth, axis=-1)
-    amount = np.take_along_axis(depth, deepest[..., None], axis=-1)[..., 0]
-    surface = np.take_along_axis(res.points, deepest[..., None, None], axis=-2)[..., 0, :]
-    torso = solid.torso
+    amount = np.max(depth, axis=-1)  # the depth at ``deepest``
+    # each target's point at ``deepest``, by one gather from the (F P E, 3) points
+    elements = res.points.shape[-2]
+    rows = np.arange(0, deepest.size * elements, elements) + deepest.reshape(-1)
+    surface = res.points.reshape(-1, 3)[rows].reshape(*deepest.shape, 3)
     if solid.shell is not None:
+        torso = solid.torso_elements
         inside, nearest = solid.shell.penetration(posed, points, res.distances[..., torso],
                                                   res.points[..., torso, :])
-        inside = np.where(solid.active[:, torso].any(axis=-1), inside, 0.0)
+        if not solid.torso_everywhere:
+            inside = np.where(solid.torso_touching, inside, 0.0)
         deeper = inside > amount
-        amount = np.where(deeper, inside, amount)
-        surface = np.where(deeper[..., None], nearest, surface)
+        if np.any(deeper):
+            amount = np.where(deeper, inside, amount)
+            surface = np.where(deeper[..., None], nearest, surface)
     return amount, surface
 
 
 def _pushed_out(ego: EgocentricMap, solid: _SolidElements, points: Array, pose: BodyPose,
-                allowed: Array) -> Array:
+                allowed: Array, posed: PosedSurface | None = None) -> Array:
     """Decoded targets (F, P, 3) moved toward the surface of the destination's solid element
     they sink deepest into at ``pose``, so that they sink no deeper than ``allowed`` (F, P)
     (the performer's own target did). Eq. 1's blend of offsets can land a touching target
     inside a curved surface that the performer's crude elements do not match (a belly much
-    rounder than the performer's)."""
-    posed = ego.destination_elements.at_pose(pose)
+    rounder than the performer's). ``posed``: the destination's elements at ``pose`` where
+    the caller has them (the decoding's)."""
+    if posed is None:
+        posed = ego.destination_elements.at_pose(pose)
     amount, surface = _penetration(solid, posed, points, posed.closest(points, solid.triangles))
     excess = amount - allowed
     share = np.where(excess > 0, excess / np.where(amount > 0, amount, 1.0), 0.0)

@@ -230,6 +230,13 @@ class PosedSurface:
     sphere_centers: Array
     triangles: Array
 
+    def of_frames(self, rows: slice) -> PosedSurface:
+        """These elements at some frames only (``rows`` of the leading axis of every array;
+        a pose with a frame axis)."""
+        return PosedSurface(self.elements, self.rotations[rows], self.capsule_heads[rows],
+                            self.capsule_axes[rows], self.capsule_lengths[rows],
+                            self.sphere_centers[rows], self.triangles[rows])
+
     @property
     def triangle_normals(self) -> Array:
         """Outward unit normals (..., T, 3) (counter-clockwise winding seen from outside)."""
@@ -657,11 +664,15 @@ class ClosedShell:
         answers them; the caps' are computed here, for the points inside only."""
         p = np.asarray(points, dtype=np.float64)
         closed = self.at_pose(posed)
+        # the bounding box of each pose's shell, taken once rather than once per point
+        low = closed.min(axis=(-3, -2))[..., None, :]
+        high = closed.max(axis=(-3, -2))[..., None, :]
         shape = np.broadcast_shapes(p.shape[:-2], closed.shape[:-3])
-        p = np.broadcast_to(p, (*shape, *p.shape[-2:]))
+        if p.shape[:-2] != shape:
+            p = np.broadcast_to(p, (*shape, *p.shape[-2:]))
         # one (view of the) shell per point, so that an index over (..., P) picks its shell
         closed = np.broadcast_to(closed[..., None, :, :, :], (*p.shape[:-1], *closed.shape[-3:]))
-        inside = np.nonzero(_inside(p, closed))
+        inside = np.nonzero(_inside(p, closed, low, high))
         depth = np.zeros(p.shape[:-1])
         nearest = p.copy()
         if inside[0].size == 0:
@@ -682,12 +693,11 @@ class ClosedShell:
         return depth, nearest
 
 
-def _inside(points: Array, closed: Array) -> NDArray[np.bool_]:
+def _inside(points: Array, closed: Array, low: Array, high: Array) -> NDArray[np.bool_]:
     """Whether points (..., P, 3) are inside their closed triangles (..., P, T, 3, 3): the
-    winding number, taken only for the points within the triangles' bounding box (most
-    targets, most of the time, are nowhere near the trunk)."""
-    low = closed.min(axis=(-3, -2))
-    high = closed.max(axis=(-3, -2))
+    winding number, taken only for the points within the triangles' bounding box ``low`` to
+    ``high`` (broadcasting with the points) (most targets, most of the time, are nowhere near
+    the trunk)."""
     near = np.nonzero(np.all((points >= low) & (points <= high), axis=-1))
     inside = np.zeros(points.shape[:-1], dtype=bool)
     inside[near] = winding_numbers(points[near][:, None, :], closed[near])[:, 0] > 0.5
