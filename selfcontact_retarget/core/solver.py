@@ -542,17 +542,22 @@ def _ancestry(parents: tuple[int, ...]) -> Array:
 
 @dataclass(frozen=True, eq=False)
 class _SolidElements:
-    """The elements of a map that a target's penetration is measured against (E' of them):
-    the capsules, the spheres, the torso faces and the floor, in element order, so that
-    :func:`_pushed_out` queries no jaw, palm or sole face (they never count). ``triangles``
-    (T',) the torso faces among the triangles (None: every triangle, E' = E); ``kinds``
-    (E',), ``active`` (P, E'), ``torso`` (E',) the map's arrays for those elements; ``shell``
-    the torso closed over its open loops, of the body the closest points are taken on."""
+    """The elements of a map that a target's penetration is measured against (E' of them).
+    For the performer, every element, whose closest points the encoding takes anyway; for the
+    destination, the capsules, the spheres and the floor, in element order, so that
+    :func:`_pushed_out` queries no triangle: no jaw, palm or sole face ever counts, and the
+    torso's faces count only for a target inside the closed torso, whose closest points on
+    them the shell takes itself (most targets, most of the time, are nowhere near the trunk).
+    ``triangles`` (T',) the triangles queried (None: every one); ``kinds`` (E',), ``active``
+    (P, E') the map's arrays for those elements; ``torso`` (E',) which of them are the torso's
+    faces; ``torso_active`` (P,) the targets that may touch a torso face; ``shell`` the torso
+    closed over its open loops, of the body the closest points are taken on."""
 
     triangles: IntArray | None
     kinds: IntArray
     active: NDArray[np.bool_]
     torso: NDArray[np.bool_]
+    torso_active: NDArray[np.bool_]
     shell: ClosedShell | None
 
     @cached_property
@@ -563,35 +568,26 @@ class _SolidElements:
         return self.active & ((k == KIND_CAPSULE) | (k == KIND_SPHERE) | (k == KIND_FLOOR))
 
     @cached_property
-    def torso_elements(self) -> slice | NDArray[np.bool_]:
-        """``torso`` as a slice where the torso's faces are one run of elements (they are
-        among the destination's solid elements): views rather than copies of their rows."""
-        run = np.flatnonzero(self.torso)
-        if run.size and run[-1] - run[0] + 1 == run.size:
-            return slice(int(run[0]), int(run[-1]) + 1)
-        return self.torso
-
-    @cached_property
-    def torso_touching(self) -> NDArray[np.bool_]:
-        """(P,) the targets that may touch some torso face."""
-        return self.active[:, self.torso].any(axis=-1)
+    def torso_queried(self) -> bool:
+        return bool(self.torso.any())
 
     @cached_property
     def torso_everywhere(self) -> bool:
-        return bool(self.torso_touching.all())
+        return bool(self.torso_active.all())
 
     @classmethod
     def of(cls, ego: EgocentricMap, source: bool = False) -> _SolidElements:
         """The destination's solid elements, or with ``source`` the performer's, whose
         closest points the encoding takes on every element."""
         torso = ego.torso_faces
+        torso_active = ego.active[:, torso].any(axis=-1)
         if source:
-            return cls(None, ego.kinds, ego.active, torso, ego.source_elements.torso_shell)
-        c, s, t = ego.destination_elements.counts
-        faces = np.flatnonzero(torso[c + s:c + s + t])
-        keep = np.concatenate([np.arange(c + s), c + s + faces, [len(ego.names) - 1]])
-        return cls(faces, ego.kinds[keep], ego.active[:, keep], torso[keep],
-                   ego.destination_elements.torso_shell)
+            return cls(None, ego.kinds, ego.active, torso, torso_active,
+                       ego.source_elements.torso_shell)
+        c, s, _ = ego.destination_elements.counts
+        keep = np.concatenate([np.arange(c + s), [len(ego.names) - 1]])
+        return cls(np.zeros(0, dtype=np.int64), ego.kinds[keep], ego.active[:, keep],
+                   torso[keep], torso_active, ego.destination_elements.torso_shell)
 
 
 def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
@@ -609,11 +605,14 @@ def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
     rows = np.arange(0, deepest.size * elements, elements) + deepest.reshape(-1)
     surface = res.points.reshape(-1, 3)[rows].reshape(*deepest.shape, 3)
     if solid.shell is not None:
-        torso = solid.torso_elements
-        inside, nearest = solid.shell.penetration(posed, points, res.distances[..., torso],
-                                                  res.points[..., torso, :])
+        if solid.torso_queried:
+            torso = solid.torso
+            inside, nearest = solid.shell.penetration(posed, points, res.distances[..., torso],
+                                                      res.points[..., torso, :])
+        else:
+            inside, nearest = solid.shell.penetration(posed, points)
         if not solid.torso_everywhere:
-            inside = np.where(solid.torso_touching, inside, 0.0)
+            inside = np.where(solid.torso_active, inside, 0.0)
         deeper = inside > amount
         if np.any(deeper):
             amount = np.where(deeper, inside, amount)

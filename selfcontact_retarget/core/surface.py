@@ -329,8 +329,9 @@ def _fill_closest(elements: SurfaceElements, p: Array, rotations: Array, capsule
                       rotations[..., el.capsule_bones, :, :], out=_slice_closest(out, 0, c))
     _closest_spheres(p, sphere_centers, el.sphere_radii, rotations[..., el.sphere_bones, :, :],
                      out=_slice_closest(out, c, c + s))
-    _closest_triangles(p, triangles, _normals_of(triangles),
-                       out=_slice_closest(out, c + s, c + s + t))
+    if t:
+        _closest_triangles(p, triangles, _normals_of(triangles),
+                           out=_slice_closest(out, c + s, c + s + t))
     _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1))
 
 
@@ -654,14 +655,16 @@ class ClosedShell:
         flat = corners.reshape(*corners.shape[:-3], 3 * len(self.faces), 3)
         return flat[..., self.corners, :][..., self.triangles, :]
 
-    def penetration(self, posed: PosedSurface, points: ArrayLike, face_distances: ArrayLike,
-                    face_points: ArrayLike) -> tuple[Array, Array]:
+    def penetration(self, posed: PosedSurface, points: ArrayLike,
+                    face_distances: ArrayLike | None = None, face_points: ArrayLike | None = None
+                    ) -> tuple[Array, Array]:
         """How deep points (..., P, 3) are inside the closed shell at ``posed`` (..., P) (0
         outside) and, for a point inside, the nearest point of the shell's surface, caps
         included (..., P, 3): where it leaves the shell soonest (a point outside is given
         back as it is). ``face_distances`` (..., P, T) and ``face_points`` (..., P, T, 3) are
         the points' closest points on the mesh's faces, as :meth:`PosedSurface.closest`
-        answers them; the caps' are computed here, for the points inside only."""
+        answers them, where the caller has them (None: computed here, as the caps' are, for
+        the points inside only)."""
         p = np.asarray(points, dtype=np.float64)
         closed = self.at_pose(posed)
         # the bounding box of each pose's shell, taken once rather than once per point
@@ -682,8 +685,16 @@ class ClosedShell:
         caps = closed[inside][:, t:]  # (N, K, 3, 3)
         cap_points, cap_distances, _, _ = _closest_triangles(q[:, None, :], caps,
                                                              _normals_of(caps))
-        faces_d = np.broadcast_to(face_distances, (*p.shape[:-1], t))[inside]
-        faces_p = np.broadcast_to(face_points, (*p.shape[:-1], t, 3))[inside]
+        if face_distances is None or face_points is None:
+            # the mesh's own faces (as posed, in their own winding), one per point inside
+            faces = posed.triangles[..., self.faces, :, :]
+            faces = np.broadcast_to(faces[..., None, :, :, :],
+                                    (*p.shape[:-1], *faces.shape[-3:]))[inside]
+            face_p, face_d, _, _ = _closest_triangles(q[:, None, :], faces, _normals_of(faces))
+            faces_d, faces_p = face_d[:, 0], face_p[:, 0]
+        else:
+            faces_d = np.broadcast_to(face_distances, (*p.shape[:-1], t))[inside]
+            faces_p = np.broadcast_to(face_points, (*p.shape[:-1], t, 3))[inside]
         distance = np.concatenate([np.abs(faces_d), np.abs(cap_distances[:, 0])], axis=-1)
         surface = np.concatenate([faces_p, cap_points[:, 0]], axis=-2)
         best = np.argmin(distance, axis=-1)

@@ -249,10 +249,15 @@ def test_push_out_moves_a_target_inside_the_trunk_to_the_nearest_surface_point()
     hand = names.index("hand_side_l")
     points[0, hand] = 0.6 * p["sternum"] + 0.4 * p["back_lower"]  # inside, well clear of limbs
     solid = _SolidElements.of(ego)
-    res = posed.closest(points, solid.triangles)
-    torso = solid.torso
+    # the closest points on every element, the torso's faces among them (the push-out's own
+    # query leaves them to the shell, for the targets inside only)
+    res = posed.closest(points)
+    torso = ego.torso_faces
     depth, nearest = solid.shell.penetration(posed, points, res.distances[..., torso],
                                              res.points[..., torso, :])
+    lazy_depth, lazy_nearest = solid.shell.penetration(posed, points)
+    np.testing.assert_array_equal(lazy_depth, depth)
+    np.testing.assert_array_equal(lazy_nearest, nearest)
     assert depth[0, hand] > 0.02
     moved = _pushed_out(ego, solid, points, pose, np.zeros(points.shape[:2]))
     np.testing.assert_allclose(moved[0, hand], nearest[0, hand], atol=1e-12)
