@@ -381,7 +381,7 @@ def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
     else:
         vectors = np.take_along_axis(edge_vectors[..., None, None, :, :],
                                      chain_index[..., None], axis=-2)
-    return np.sum(np.abs(_dot3(directions[..., None, :], vectors)), axis=-1)
+    return np.add.reduce(np.abs(_dot3(directions[..., None, :], vectors)), axis=-1)
 
 
 def _edge_components(chains: BodyChains, joints: Array) -> Array:
@@ -458,7 +458,7 @@ def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,
         per_frame = np.moveaxis(floor_index[:, support, :], 1, 0)  # (..., P, K)
         floor_edges = np.take_along_axis(edges[..., None, :], per_frame[None], axis=-1)
     fx, fy, fz = (directions[k, ..., -1:] for k in range(3))  # (..., P, 1)
-    along[..., -1] = np.sum(np.abs(fx * floor_edges[0] + fy * floor_edges[1]
+    along[..., -1] = np.add.reduce(np.abs(fx * floor_edges[0] + fy * floor_edges[1]
                                    + fz * floor_edges[2]), axis=-1)
     roots = joints[..., np.maximum(chains.roots, 0), :]  # (..., E, 3)
     roots[..., -1, :] = np.take_along_axis(joints[..., chains.ankles, :],
@@ -530,9 +530,9 @@ def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains
     for k in range(3):  # component by component: p - x without an inner loop of 3 per pair
         np.subtract(p[..., :, None, k], points[..., k], out=v[..., k])
     raw = raw_weights(ego.kinds, v, normals) * ego.active
-    lam_g = raw / np.sum(raw, axis=-1, keepdims=True)
+    lam_g = raw / np.add.reduce(raw, axis=-1, keepdims=True)
     body_raw = raw[..., :-1]
-    body_sum = np.sum(body_raw, axis=-1, keepdims=True)
+    body_sum = np.add.reduce(body_raw, axis=-1, keepdims=True)
     lam = np.zeros(raw.shape)
     np.divide(body_raw, np.where(body_sum > 0, body_sum, 1.0), out=lam[..., :-1])
     support = supporting_ankle(joints, chains)
@@ -582,7 +582,7 @@ def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
     horizontal = np.einsum("...pe,...pei->...pi", encoding.lam[..., :-1], q[..., :-1, :2])
     # A target that sees no body element at all (every one excluded or facing away) keeps its
     # raw position across the floor rather than collapsing to the origin.
-    seen = np.sum(encoding.lam[..., :-1], axis=-1, keepdims=True) > 0
+    seen = np.add.reduce(encoding.lam[..., :-1], axis=-1, keepdims=True) > 0
     horizontal = np.where(seen, horizontal, p_dst[..., :2])
     floor_height = encoding.height * ratio[..., -1]
     vertical = (np.einsum("...pe,...pe->...p", encoding.lam_g[..., :-1], q[..., :-1, 2])

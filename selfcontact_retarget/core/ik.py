@@ -56,7 +56,7 @@ def _rodrigues(k: Array, turning: NDArray[np.bool_] | bool, angle: ArrayLike) ->
     if turning is not True:
         # a zero axis turns nothing (Rodrigues' k k^T term vanishes with it, the cosine must too)
         zero = np.broadcast_to(~turning[..., 0], shape)
-        if np.any(zero):
+        if zero.any():
             out[zero] = np.eye(3)
     return out
 
@@ -85,7 +85,7 @@ def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
     afford."""
     z = tf.normalized(z_axis)
     x_raw = np.asarray(x_hint, dtype=np.float64)
-    x = tf.normalized(x_raw - np.sum(x_raw * z, axis=-1, keepdims=True) * z)
+    x = tf.normalized(x_raw - np.add.reduce(x_raw * z, axis=-1, keepdims=True) * z)
     out = np.empty((*x.shape, 3))
     out[..., 0] = x
     out[..., 1] = cross3(z, x)
@@ -105,10 +105,10 @@ def _rotation_between(a: Array, b: Array) -> Array:
     """:func:`rotation_between` of unit directions ``a`` and ``b`` (..., 3)."""
     axis = cross3(a, b)
     sin = _norm(axis)
-    cos = np.sum(a * b, axis=-1)
+    cos = np.add.reduce(a * b, axis=-1)
     angle = np.arctan2(sin, cos)
     weak = sin < 1e-12
-    if not np.any(weak):
+    if not weak.any():
         # the axis's length is its sine: normalised as rotation_about would, without taking
         # it again (the same sum in the same order)
         norms = sin[..., None]
@@ -220,13 +220,13 @@ def signed_angle_about(axis: Array, a: Array, b: Array) -> Array:
 
 def _across(axis: Array, v: Array) -> Array:
     """The part (..., 3) of vectors ``v`` (..., 3) orthogonal to unit ``axis`` (..., 3)."""
-    return v - np.sum(v * axis, axis=-1, keepdims=True) * axis
+    return v - np.add.reduce(v * axis, axis=-1, keepdims=True) * axis
 
 
 def _angle_between_across(axis: Array, pa: Array, pb: Array) -> Array:
     """:func:`signed_angle_about` from the projections ``pa``, ``pb`` (..., 3) (:func:`_across`)."""
-    sin = np.sum(cross3(pa, pb) * axis, axis=-1)
-    cos = np.sum(pa * pb, axis=-1)
+    sin = np.add.reduce(cross3(pa, pb) * axis, axis=-1)
+    cos = np.add.reduce(pa * pb, axis=-1)
     return np.arctan2(sin, cos)
 
 
@@ -335,7 +335,7 @@ def effector_given_way(effector: Array, elbow: Array, l2: ArrayLike, share: Arra
     l2 = np.asarray(l2, dtype=np.float64)
     share = np.asarray(share, dtype=np.float64)
     offset = effector - elbow
-    distance = np.sqrt(np.sum(offset * offset, axis=-1))
+    distance = np.sqrt(np.add.reduce(offset * offset, axis=-1))
     safe = np.where(distance > 1e-9, distance, 1.0)
     move = np.where(distance > 1e-9, share * (l2 - distance) / safe, 0.0)
     return effector + move[..., None] * offset
@@ -358,15 +358,15 @@ def clavicle_reach_turn(head: Array, shoulder: Array, goal: Array, l1: ArrayLike
     identity."""
     l1 = np.asarray(l1, dtype=np.float64)
     clavicle = shoulder - head
-    c = np.sqrt(np.sum(clavicle * clavicle, axis=-1))
+    c = np.sqrt(np.add.reduce(clavicle * clavicle, axis=-1))
     u0 = clavicle / np.where(c > 1e-12, c, 1.0)[..., None]
     to_head = head - goal
-    h = np.sqrt(np.sum(to_head * to_head, axis=-1))
+    h = np.sqrt(np.add.reduce(to_head * to_head, axis=-1))
     n = to_head / np.where(h > 1e-12, h, 1.0)[..., None]
     k = (l1 * l1 - c * c - h * h) / np.maximum(2.0 * c * h, 1e-12)
     axis = cross3(u0, n)
-    sine = np.sqrt(np.sum(axis * axis, axis=-1))
-    polar = np.arctan2(sine, np.sum(u0 * n, axis=-1))
+    sine = np.sqrt(np.add.reduce(axis * axis, axis=-1))
+    polar = np.arctan2(sine, np.add.reduce(u0 * n, axis=-1))
     angle = polar - np.arccos(np.clip(k, -1.0, 1.0))
     capped = np.sign(angle) * soft_reach(np.abs(angle), cap, CLAVICLE_TURN_SOFTNESS)
     fade = np.clip(sine / CLAVICLE_AXIS_FADE, 0.0, 1.0)

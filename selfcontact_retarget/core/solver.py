@@ -170,6 +170,7 @@ class RetargetSolver:
         self._arm_solid = {s: _SolidElements.of(sub) for s, (_, sub) in
                            self._arm_targets.items()}
         self._live = _LiveState()
+        self._limb_stacks: dict[tuple[_Limb, ...], _LimbStack] = {}
 
     # ------------------------------------------------------------------------------ API
 
@@ -319,22 +320,20 @@ class RetargetSolver:
         (:func:`_assist_reach`)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
-        upper = np.array([limb.upper for limb in limbs], dtype=np.int64)
-        lower = np.array([limb.lower for limb in limbs], dtype=np.int64)
-        effector = np.array([limb.effector for limb in limbs], dtype=np.int64)
-        world = decoded[:, np.stack([limb.frame_targets for limb in limbs])]  # (F, L, 3, 3)
-        local = np.stack([limb.frame_local for limb in limbs])  # (L, 3, 3)
-        frame_rot, frame_org = rigid_fit(np.broadcast_to(local, world.shape), world)
+        stack = self._limb_stacks.get(tuple(limbs))
+        if stack is None:
+            stack = self._limb_stacks[tuple(limbs)] = _LimbStack.of(av, limbs)
+        upper, lower, effector = stack.upper, stack.lower, stack.effector
+        world = decoded[:, stack.frame_targets]  # (F, L, 3, 3)
+        frame_rot, frame_org = rigid_fit(np.broadcast_to(stack.frame_local, world.shape), world)
         root = pose.frames[:, upper][..., :3, 3]
-        arms = [k for k, limb in enumerate(limbs) if limb.clavicle >= 0]
-        if arms:
+        arms = stack.arms
+        if arms.size:
             root[:, arms], frame_org[:, arms] = _assist_reach(
-                av, rot, pose, decoded, near, [limbs[k] for k in arms], root[:, arms],
-                frame_org[:, arms])
-        reference = user_frames[:, [limb.user_upper for limb in limbs]][..., :3, 0]
-        sol = solve_two_bone(root, rot[:, upper], av.lengths[upper], av.lengths[lower],
-                             frame_org, decoded[:, [limb.pole_target for limb in limbs]],
-                             reference)
+                av, rot, pose, decoded, near, stack.arm_limbs, root[:, arms], frame_org[:, arms])
+        reference = user_frames[:, stack.user_upper][..., :3, 0]
+        sol = solve_two_bone(root, rot[:, upper], stack.upper_lengths, stack.lower_lengths,
+                             frame_org, decoded[:, stack.pole_targets], reference)
         rot[:, upper], rot[:, lower] = sol.upper, sol.lower
         previous = rot[:, effector].copy()
         rot[:, effector] = frame_rot
@@ -374,6 +373,41 @@ class _Limb:
     user_upper: int
     clavicle: int
     effector_targets: NDArray[np.int64]
+
+
+@dataclass(frozen=True, eq=False)
+class _LimbStack:
+    """L limbs solved together (:meth:`RetargetSolver._solve_limbs`): their bones, targets and
+    lengths as arrays over the limb axis (L,), built once per set of limbs. ``frame_targets``
+    (L, 3), ``frame_local`` (L, 3, 3); ``arms`` the positions of the arms among them and
+    ``arm_limbs`` those limbs."""
+
+    upper: NDArray[np.int64]
+    lower: NDArray[np.int64]
+    effector: NDArray[np.int64]
+    frame_targets: NDArray[np.int64]
+    frame_local: Array
+    pole_targets: NDArray[np.int64]
+    user_upper: NDArray[np.int64]
+    upper_lengths: Array
+    lower_lengths: Array
+    arms: NDArray[np.int64]
+    arm_limbs: list[_Limb]
+
+    @classmethod
+    def of(cls, av: _AvatarRig, limbs: list[_Limb]) -> _LimbStack:
+        def ints(values: list[int]) -> NDArray[np.int64]:
+            return np.array(values, dtype=np.int64)
+
+        upper = ints([limb.upper for limb in limbs])
+        lower = ints([limb.lower for limb in limbs])
+        arms = [k for k, limb in enumerate(limbs) if limb.clavicle >= 0]
+        return cls(upper, lower, ints([limb.effector for limb in limbs]),
+                   np.stack([limb.frame_targets for limb in limbs]),
+                   np.stack([limb.frame_local for limb in limbs]),
+                   ints([limb.pole_target for limb in limbs]),
+                   ints([limb.user_upper for limb in limbs]), av.lengths[upper],
+                   av.lengths[lower], ints(arms), [limbs[k] for k in arms])
 
 
 @dataclass(frozen=True, eq=False)
@@ -599,7 +633,7 @@ def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
     the distance to the nearest point of the closed surface, a cap's included)."""
     depth = np.where(solid.touching, np.maximum(-res.distances, 0.0), 0.0)
     deepest = np.argmax(depth, axis=-1)
-    amount = np.max(depth, axis=-1)  # the depth at ``deepest``
+    amount = np.maximum.reduce(depth, axis=-1)  # the depth at ``deepest``
     # each target's point at ``deepest``, by one gather from the (F P E, 3) points
     elements = res.points.shape[-2]
     rows = np.arange(0, deepest.size * elements, elements) + deepest.reshape(-1)
@@ -614,7 +648,7 @@ def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
         if not solid.torso_everywhere:
             inside = np.where(solid.torso_active, inside, 0.0)
         deeper = inside > amount
-        if np.any(deeper):
+        if deeper.any():
             amount = np.where(deeper, inside, amount)
             surface = np.where(deeper[..., None], nearest, surface)
     return amount, surface
@@ -649,7 +683,7 @@ def _source_nearness(touchable: NDArray[np.bool_], distances: Array) -> Array:
     """How near (F, P) each of the performer's targets is to the nearest element it may touch,
     metres, from their signed ``distances`` (F, P, E) to the performer's elements;
     ``touchable`` (P, E) the elements each may touch (its own limb and the floor left out)."""
-    return np.min(np.where(touchable, np.abs(distances), np.inf), axis=-1)
+    return np.minimum.reduce(np.where(touchable, np.abs(distances), np.inf), axis=-1)
 
 
 def _contact_weight(distance: Array) -> Array:

@@ -38,7 +38,7 @@ def rotation_from_axes_zx(z_axis: ArrayLike, x_hint: ArrayLike) -> Array:
     to ``z_axis``."""
     z = normalized(z_axis)
     x_raw = np.asarray(x_hint, dtype=np.float64)
-    x = normalized(x_raw - np.sum(x_raw * z, axis=-1, keepdims=True) * z)
+    x = normalized(x_raw - np.add.reduce(x_raw * z, axis=-1, keepdims=True) * z)
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=-1)
 
@@ -73,7 +73,7 @@ def rotation_between(from_vectors: ArrayLike, to_vectors: ArrayLike) -> Array:
     b = normalized(to_vectors)
     axis = np.cross(a, b)
     sin = np.linalg.norm(axis, axis=-1)
-    cos = np.sum(a * b, axis=-1)
+    cos = np.add.reduce(a * b, axis=-1)
     fallback = np.cross(a, np.array([1.0, 0.0, 0.0]))
     weak = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
     fallback = np.where(weak, np.cross(a, np.array([0.0, 1.0, 0.0])), fallback)
@@ -115,7 +115,7 @@ def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
     zero."""
     m = np.asarray(rotations, dtype=np.float64)
     diagonal = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], axis=-1)
-    trace = np.sum(diagonal, axis=-1)
+    trace = np.add.reduce(diagonal, axis=-1)
     # Branch 0 picks w, branches 1..3 pick x, y, z as the largest component.
     candidates = np.concatenate([trace[..., None], 2.0 * diagonal - trace[..., None]], axis=-1)
     branch = np.argmax(candidates, axis=-1)
@@ -181,7 +181,7 @@ def quat_wxyz_conjugate(quaternions: ArrayLike) -> Array:
 
 def quat_wxyz_angle(a: ArrayLike, b: ArrayLike) -> Array:
     """Rotation angle (...) in radians between unit quaternions ``a`` and ``b`` (..., 4)."""
-    dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    dot = np.abs(np.add.reduce(np.asarray(a) * np.asarray(b), axis=-1))
     return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
 
 
