@@ -41,7 +41,9 @@ class BodyPose:
             raise ValueError(f"a pose of {n} bones needs frames (..., {n}, 4, 4) and lengths "
                              f"(..., {n}), got {frames.shape} and {lengths.shape}")
         object.__setattr__(self, "frames", frames)
-        object.__setattr__(self, "lengths", np.broadcast_to(lengths, frames.shape[:-2]))
+        if lengths.shape != frames.shape[:-2]:
+            lengths = np.broadcast_to(lengths, frames.shape[:-2])
+        object.__setattr__(self, "lengths", lengths)
 
     @property
     def batch_shape(self) -> tuple[int, ...]:

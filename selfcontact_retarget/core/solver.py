@@ -438,6 +438,8 @@ class _AvatarRig:
     clavicles: tuple[tuple[int, int, int, int], ...]
     parents: NDArray[np.int64]
     ancestry: Array
+    _frame_lengths: dict[int, Array] = field(default_factory=dict)
+    """The bone lengths broadcast to (F, B), per frame count F (a pose's, every step)."""
 
     @classmethod
     def build(cls, body: BodyModel, ego: EgocentricMap, user_body: BodyModel) -> _AvatarRig:
@@ -525,8 +527,11 @@ class _AvatarRig:
         world = (r[..., 0] * off[:, 0:1] + r[..., 1] * off[:, 1:2] + r[..., 2] * off[:, 2:3])
         org = root[:, None, :] + self.ancestry @ world
         frames = tf.rigid_from_rotation_translation(rot, org)
-        return BodyPose(self.topology, frames, np.broadcast_to(self.lengths,
-                                                               (rot.shape[0], self.bone_count)))
+        lengths = self._frame_lengths.get(rot.shape[0])
+        if lengths is None:
+            lengths = np.broadcast_to(self.lengths, (rot.shape[0], self.bone_count))
+            self._frame_lengths[rot.shape[0]] = lengths
+        return BodyPose(self.topology, frames, lengths)
 
 
 def _neutral_finger_chains(chains: FingerChains, avatar: BodyModel, user: BodyModel,
@@ -664,7 +669,8 @@ def _pushed_out(ego: EgocentricMap, solid: _SolidElements, points: Array, pose: 
     the caller has them (the decoding's)."""
     if posed is None:
         posed = ego.destination_elements.at_pose(pose)
-    amount, surface = _penetration(solid, posed, points, posed.closest(points, solid.triangles))
+    res = posed.closest(points, solid.triangles, full=False)  # depths and points only
+    amount, surface = _penetration(solid, posed, points, res)
     excess = amount - allowed
     share = np.where(excess > 0, excess / np.where(amount > 0, amount, 1.0), 0.0)
     return points + share[..., None] * (surface - points)

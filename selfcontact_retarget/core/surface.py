@@ -242,22 +242,25 @@ class PosedSurface:
         """Outward unit normals (..., T, 3) (counter-clockwise winding seen from outside)."""
         return _normals_of(self.triangles)
 
-    def closest(self, points: ArrayLike, triangles: IntArray | None = None) -> ClosestPoints:
+    def closest(self, points: ArrayLike, triangles: IntArray | None = None,
+                full: bool = True) -> ClosestPoints:
         """Closest points of ``points`` (..., P, 3) on every element (see :class:`ClosestPoints`).
         The batch axes of the points and of the pose broadcast. ``triangles`` (T',) keeps only
         those triangles (positions among the triangles) for a caller that needs no others: the
-        elements are then the capsules, the spheres, those triangles and the floor."""
+        elements are then the capsules, the spheres, those triangles and the floor. With
+        ``full`` False only the points and distances are computed, for a caller that reads
+        nothing else (the parameters and normals are NaN)."""
         p = np.asarray(points, dtype=np.float64)
         el = self.elements
         tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
         c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
         batch = np.broadcast_shapes(p.shape[:-2], self.capsule_heads.shape[:-2])
-        out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1)
+        out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1, full)
         parts = (p, self.rotations, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
                  self.sphere_centers, tri)
         lasts = (2, 3, 2, 2, 1, 2, 3)  # the trailing (non-batch) axes of each
         if len(batch) != 1 or batch[0] <= _BLOCK_FRAMES:
-            _fill_closest(el, *parts, out)
+            _fill_closest(el, *parts, out, full)
             return out
         # Many frames: in blocks, so that each block's temporaries stay in the cache (the
         # same work frame by frame); a part without the frame axis serves every block.
@@ -266,7 +269,8 @@ class PosedSurface:
             block = [x[rows] if x.ndim > last and x.shape[0] > 1 else x
                      for x, last in zip(parts, lasts, strict=True)]
             _fill_closest(el, *block, ClosestPoints(out.points[rows], out.distances[rows],
-                                                    out.parameters[rows], out.normals[rows]))
+                                                    out.parameters[rows], out.normals[rows]),
+                          full)
         return out
 
     def points_from_parameters(self, parameters: ArrayLike) -> Array:
@@ -319,26 +323,33 @@ temporaries of 16 frames of 26 targets on 40 triangles fit a core's cache)."""
 
 def _fill_closest(elements: SurfaceElements, p: Array, rotations: Array, capsule_heads: Array,
                   capsule_axes: Array, capsule_lengths: Array, sphere_centers: Array,
-                  triangles: Array, out: ClosestPoints) -> None:
+                  triangles: Array, out: ClosestPoints, full: bool = True) -> None:
     """:meth:`PosedSurface.closest` of points ``p`` (..., P, 3) written into ``out``, from the
     posed arrays (see :class:`PosedSurface`; ``triangles`` those queried): each kind into its
-    slice of the elements."""
+    slice of the elements (with ``full`` False, the points and distances only)."""
     el = elements
     c, s, t = len(el.capsule_bones), len(el.sphere_bones), triangles.shape[-3]
     _closest_capsules(p, capsule_heads, capsule_axes, capsule_lengths, el.capsule_radii,
-                      rotations[..., el.capsule_bones, :, :], out=_slice_closest(out, 0, c))
+                      rotations[..., el.capsule_bones, :, :], out=_slice_closest(out, 0, c),
+                      full=full)
     _closest_spheres(p, sphere_centers, el.sphere_radii, rotations[..., el.sphere_bones, :, :],
-                     out=_slice_closest(out, c, c + s))
+                     out=_slice_closest(out, c, c + s), full=full)
     if t:
         _closest_triangles(p, triangles, _normals_of(triangles),
-                           out=_slice_closest(out, c + s, c + s + t))
-    _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1))
+                           out=_slice_closest(out, c + s, c + s + t), full=full)
+    _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1), full=full)
 
 
-def _empty_closest(lead: tuple[int, ...], count: int) -> ClosestPoints:
-    """Uninitialised :class:`ClosestPoints` for ``count`` elements, leading axes ``lead``."""
-    return ClosestPoints(np.empty((*lead, count, 3)), np.empty((*lead, count)),
-                         np.empty((*lead, count, 4)), np.empty((*lead, count, 3)))
+def _empty_closest(lead: tuple[int, ...], count: int, full: bool = True) -> ClosestPoints:
+    """Uninitialised :class:`ClosestPoints` for ``count`` elements, leading axes ``lead``
+    (without ``full``, the parameters and normals NaN: they are not computed)."""
+    if full:
+        parameters, normals = np.empty((*lead, count, 4)), np.empty((*lead, count, 3))
+    else:
+        parameters, normals = np.full((*lead, count, 4), np.nan), np.full((*lead, count, 3),
+                                                                          np.nan)
+    return ClosestPoints(np.empty((*lead, count, 3)), np.empty((*lead, count)), parameters,
+                         normals)
 
 
 def _slice_closest(out: ClosestPoints, start: int, stop: int) -> ClosestPoints:
@@ -365,7 +376,7 @@ _PER_ELEMENT = (Ellipsis, None, slice(None))   # (..., E, 3) -> (..., 1, E)
 
 
 def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii: Array,
-                      rotations: Array, out: ClosestPoints | None = None
+                      rotations: Array, out: ClosestPoints | None = None, full: bool = True
                       ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); heads, axes (..., C, 3); lengths (..., C); radii (C, 2); rotations
     (..., C, 3, 3). Returns points, distances, parameters, axes over (..., P, C), written into
@@ -400,14 +411,16 @@ def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii
     np.add(qy, radius * uy, out=points[..., 1])
     np.add(qz, radius * uz, out=points[..., 2])
     np.subtract(dist_axis, radius, out=out.distances)
-    out.parameters[..., 0] = t
-    _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., 1:])
-    out.normals[...] = axes[..., None, :, :]
+    if full:
+        out.parameters[..., 0] = t
+        _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., 1:])
+        out.normals[...] = axes[..., None, :, :]
     return _answer(out)
 
 
 def _closest_spheres(p: Array, centers: Array, radii: Array, rotations: Array,
-                     out: ClosestPoints | None = None) -> tuple[Array, Array, Array, Array]:
+                     out: ClosestPoints | None = None, full: bool = True
+                     ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); centers (..., S, 3); radii (S,); rotations (..., S, 3, 3)."""
     if out is None:
         lead = (*np.broadcast_shapes(p.shape[:-2], centers.shape[:-2]), p.shape[-2])
@@ -430,10 +443,12 @@ def _closest_spheres(p: Array, centers: Array, radii: Array, rotations: Array,
     points, normals = out.points, out.normals
     for k, (c, u) in enumerate(((cx, ux), (cy, uy), (cz, uz))):
         np.add(c, radii * u, out=points[..., k])
-        normals[..., k] = u
+        if full:
+            normals[..., k] = u
     np.subtract(dist, radii, out=out.distances)
-    _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., :3])
-    out.parameters[..., 3] = 0.0
+    if full:
+        _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., :3])
+        out.parameters[..., 3] = 0.0
     return _answer(out)
 
 
@@ -482,8 +497,8 @@ def _rotate_back_into(rotations: Array, x: Array, y: Array, z: Array, out: Array
                out=out[..., i])
 
 
-def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints | None = None
-                       ) -> tuple[Array, Array, Array, Array]:
+def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints | None = None,
+                       full: bool = True) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); tri (..., T, 3, 3); normals (..., T, 3). Barycentric closest points
     (Ericson, Real-Time Collision Detection, 5.1.5), region by region. Only the two dot
     products with the query point are per pair; the other four follow from per-triangle ones
@@ -532,13 +547,14 @@ def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints 
     ]
     v = _select(conditions, [0.0, 1.0, 0.0, t_ab, 0.0, 1 - t_bc], v_in)
     w = _select(conditions, [0.0, 0.0, 1.0, 0.0, t_ac, t_bc], w_in)
-    # exact vertex and edge weights where the region says so (1 - v - w would round)
-    u = _select(conditions[:5], [1.0, 0.0, 0.0, 1 - t_ab, 1 - t_ac], 1.0 - v - w)
-    params = out.parameters
-    params[..., 0] = u
-    params[..., 1] = v
-    params[..., 2] = w
-    params[..., 3] = 0.0
+    if full:
+        # exact vertex and edge weights where the region says so (1 - v - w would round)
+        u = _select(conditions[:5], [1.0, 0.0, 0.0, 1 - t_ab, 1 - t_ac], 1.0 - v - w)
+        params = out.parameters
+        params[..., 0] = u
+        params[..., 1] = v
+        params[..., 2] = w
+        params[..., 3] = 0.0
     ox, oy, oz = apx - v * bx - w * cx, apy - v * by - w * cy, apz - v * bz - w * cz
     points = out.points
     np.subtract(px, ox, out=points[..., 0])
@@ -547,11 +563,12 @@ def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints 
     nx, ny, nz = _parts(normals, _PER_ELEMENT)
     signed = np.sqrt(ox * ox + oy * oy + oz * oz, out=out.distances)
     np.negative(signed, out=signed, where=ox * nx + oy * ny + oz * nz < 0)
-    out.normals[...] = normals[..., None, :, :]
+    if full:
+        out.normals[...] = normals[..., None, :, :]
     return _answer(out)
 
 
-def _closest_floor(p: Array, out: ClosestPoints | None = None
+def _closest_floor(p: Array, out: ClosestPoints | None = None, full: bool = True
                    ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3): the point under each on the floor plane."""
     if out is None:
@@ -560,9 +577,10 @@ def _closest_floor(p: Array, out: ClosestPoints | None = None
     out.points[...] = q
     out.points[..., 2] = FLOOR_HEIGHT
     np.subtract(q[..., 2], FLOOR_HEIGHT, out=out.distances)
-    out.parameters[..., :2] = q[..., :2]
-    out.parameters[..., 2:] = 0.0
-    out.normals[...] = (0.0, 0.0, 1.0)
+    if full:
+        out.parameters[..., :2] = q[..., :2]
+        out.parameters[..., 2:] = 0.0
+        out.normals[...] = (0.0, 0.0, 1.0)
     return _answer(out)
 
 
@@ -709,9 +727,10 @@ def _inside(points: Array, closed: Array, low: Array, high: Array) -> NDArray[np
     winding number, taken only for the points within the triangles' bounding box ``low`` to
     ``high`` (broadcasting with the points) (most targets, most of the time, are nowhere near
     the trunk)."""
-    near = np.nonzero(np.all((points >= low) & (points <= high), axis=-1))
+    near = np.nonzero(np.logical_and.reduce((points >= low) & (points <= high), axis=-1))
     inside = np.zeros(points.shape[:-1], dtype=bool)
-    inside[near] = winding_numbers(points[near][:, None, :], closed[near])[:, 0] > 0.5
+    if near[0].size:
+        inside[near] = winding_numbers(points[near][:, None, :], closed[near])[:, 0] > 0.5
     return inside
 
 
