@@ -16,6 +16,7 @@ own-limb exclusion mask and the tau chains as index arrays, one set per body.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -420,7 +421,7 @@ def _body_chain_extents(chains: BodyChains, directions: Array, edges: Array) -> 
     first. Pairs without a chain (excluded, the floor, or a chain of no edges) get 0."""
     batch = directions.shape[1:-2]
     p, e = directions.shape[-2:]
-    frames = int(np.prod(batch, dtype=np.int64))
+    frames = math.prod(batch)
     dirs = directions.reshape(3, frames, p * e)
     edges = edges.reshape(3, frames, -1)
     out = np.zeros((frames, p * e))
@@ -454,6 +455,11 @@ def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,
     if support.ndim == 0:
         per_frame = np.take(floor_index, support, axis=1)  # (P, K)
         floor_edges = edges[..., per_frame]  # (3, P, K)
+    elif support.ndim == 1 and joints.ndim == 3:
+        # one frame axis: each frame's chains gathered by (frame, edge) indices
+        per_frame = floor_index.transpose(1, 0, 2)[support]  # (F, P, K)
+        frame = np.arange(support.shape[0])
+        floor_edges = edges[:, frame[:, None, None], per_frame]  # (3, F, P, K)
     else:
         per_frame = np.moveaxis(floor_index[:, support, :], 1, 0)  # (..., P, K)
         floor_edges = np.take_along_axis(edges[..., None, :], per_frame[None], axis=-1)
@@ -461,9 +467,12 @@ def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,
     along[..., -1] = np.add.reduce(np.abs(fx * floor_edges[0] + fy * floor_edges[1]
                                    + fz * floor_edges[2]), axis=-1)
     roots = joints[..., np.maximum(chains.roots, 0), :]  # (..., E, 3)
-    roots[..., -1, :] = np.take_along_axis(joints[..., chains.ankles, :],
-                                           np.asarray(support)[..., None, None],
-                                           axis=-2)[..., 0, :]
+    if support.ndim == 1 and joints.ndim == 3:
+        roots[:, -1, :] = joints[np.arange(support.shape[0]), chains.ankles[support]]
+    else:
+        roots[..., -1, :] = np.take_along_axis(joints[..., chains.ankles, :],
+                                               np.asarray(support)[..., None, None],
+                                               axis=-2)[..., 0, :]
     heads = joints[..., chains.target_roots, :]  # (..., P, 3)
     to_target = targets - heads
     start = np.zeros(along.shape)

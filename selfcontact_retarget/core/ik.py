@@ -493,6 +493,14 @@ def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
     (..., F, 3). The target's yaw and pitch seen from the base in the measurement frame are
     capped; the rotation taking the flexed tip's direction onto the capped target direction is
     applied at the base and carried down the chain."""
+    rots = finger_rotations(chains, metacarpals, bases, targets)
+    return rots, bases + _chain_reach(chains.lengths, rots)
+
+
+def finger_rotations(chains: FingerChains, metacarpals: Array, bases: Array,
+                     targets: Array) -> Array:
+    """:func:`solve_fingers`' phalanx rotations (..., F, 3, 3, 3) alone, for a caller that
+    needs not the tips they reach."""
     reach = targets - bases
     x, y, z = reach[..., 0], reach[..., 1], reach[..., 2]
     alpha = _eq3_flexion(chains.eq3_terms, np.sqrt(x * x + y * y + z * z))
@@ -501,17 +509,16 @@ def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
     to_local = np.swapaxes(frame, -1, -2)
     want = tf.normalized(np.einsum("...ij,...j->...i", to_local, reach))
     have = tf.normalized(np.einsum("...ij,...j->...i", to_local, tips - bases))
-    yaw_t, pitch_t = yaw_pitch(want)
+    # the target's direction and the flexed tip's, side by side on a leading axis of 2 (the
+    # same elementwise work as one after the other)
+    yaw, pitch = yaw_pitch(np.stack([want, have]))
     lim = chains.limits
-    yaw_t = np.clip(yaw_t * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
-    pitch_t = np.clip(pitch_t, lim[:, 2], lim[:, 3])
-    yaw_f, pitch_f = yaw_pitch(have)
-    turn = yaw_pitch_matrix(yaw_t, pitch_t) @ np.swapaxes(yaw_pitch_matrix(yaw_f, pitch_f),
-                                                          -1, -2)
+    yaw[0] = np.clip(yaw[0] * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
+    pitch[0] = np.clip(pitch[0], lim[:, 2], lim[:, 3])
+    turns = yaw_pitch_matrix(yaw, pitch)
+    turn = turns[0] @ np.swapaxes(turns[1], -1, -2)
     world_turn = frame @ turn @ to_local
-    rots = world_turn[..., None, :, :] @ rots
-    tips = bases + _chain_reach(chains.lengths, rots)
-    return rots, tips
+    return world_turn[..., None, :, :] @ rots
 
 
 def _rx(angle: Array) -> Array:

@@ -46,9 +46,9 @@ from .ik import (
     clavicle_reach_turn,
     effector_given_way,
     elbow_goal,
+    finger_rotations,
     rigid_fit,
     rotation_about,
-    solve_fingers,
     solve_two_bone,
 )
 from .pose import BodyPose, local_from_world
@@ -349,7 +349,7 @@ class RetargetSolver:
             fingers = av.fingers[s]
             meta_rot = rot[:, fingers.metacarpals]
             bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
-            phal, _ = solve_fingers(fingers.chains, meta_rot, bases,
+            phal = finger_rotations(fingers.chains, meta_rot, bases,
                                     decoded[:, fingers.tip_targets])
             rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
 
