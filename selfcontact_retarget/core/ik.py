@@ -8,7 +8,7 @@ about +X flexes. For a hinge chain the lower bone shares the upper bone's +X.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -548,7 +548,7 @@ def _spine_turns(bend: Array, n: int) -> Array:
     every = turning.all()
     unit = bend / angle if every else np.divide(bend, angle, out=np.zeros(bend.shape),
                                                 where=turning)
-    theta = angle * np.arange(1, n + 1, dtype=np.float64) / n  # (F, N)
+    theta = angle * _counts(n) / n  # (F, N)
     c, s = np.cos(theta)[..., None, None], np.sin(theta)[..., None, None]
     outer = unit[:, None, :, None] * unit[:, None, None, :]  # (F, 1, 3, 3)
     skew = (unit @ _SKEW_BASIS).reshape(-1, 1, 3, 3)
@@ -557,6 +557,12 @@ def _spine_turns(bend: Array, n: int) -> Array:
         # a zero axis turns nothing
         out[~turning[:, 0]] = _IDENTITY
     return out
+
+
+@lru_cache(maxsize=8)
+def _counts(n: int) -> Array:
+    """1, 2, ..., n (n,) as floats (built once: every Gauss-Newton step asks)."""
+    return np.arange(1, n + 1, dtype=np.float64)
 
 
 _IDENTITY = np.eye(3)
@@ -593,7 +599,8 @@ def _bent_spine_end(pelvis_delta: Array, spine_root: Array, rest_rot: Array, len
     turns = _spine_turns(bend, rest_rot.shape[0])
     world = pelvis_delta[:, None] @ turns @ rest_rot
     steps = lengths[..., None] * world[..., :, 2]
-    return spine_root + np.cumsum(steps, axis=1)[:, -1], turns
+    # the last of the running sums alone (the same sequential sum over the vertebrae)
+    return spine_root + np.add.reduce(steps, axis=1), turns
 
 
 def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,

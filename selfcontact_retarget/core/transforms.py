@@ -119,7 +119,7 @@ def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
     # Branch 0 picks w, branches 1..3 pick x, y, z as the largest component.
     candidates = np.concatenate([trace[..., None], 2.0 * diagonal - trace[..., None]], axis=-1)
     branch = np.argmax(candidates, axis=-1)
-    largest = np.take_along_axis(candidates, branch[..., None], axis=-1)[..., 0]
+    largest = np.maximum.reduce(candidates, axis=-1)  # the candidate at ``branch``
     s = 2.0 * np.sqrt(np.maximum(1.0 + largest, 1e-300))  # 4 * |largest component|
     d21 = m[..., 2, 1] - m[..., 1, 2]
     d02 = m[..., 0, 2] - m[..., 2, 0]
@@ -131,7 +131,9 @@ def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
     # Every branch's quaternion is a fixed arrangement of the same seven values: one gather
     # picks each frame's arrangement (the values np.select of the four stacked branches gives).
     values = np.stack([quarter, d21 / s, d02 / s, d10 / s, s01 / s, s02 / s, s12 / s], axis=-1)
-    q = np.take_along_axis(values, _BRANCH_LAYOUT[branch], axis=-1)
+    # (a gather from the flat values: row r's arrangement offset by 7 r)
+    rows = np.arange(0, 7 * branch.size, 7).reshape(*branch.shape, 1)
+    q = values.reshape(-1)[rows + _BRANCH_LAYOUT[branch]]
     w, x, y, z = q[..., 0:1], q[..., 1:2], q[..., 2:3], q[..., 3:4]
     q /= np.sqrt(w * w + x * x + y * y + z * z)  # np.linalg.norm's sum, in its order
     np.negative(q, out=q, where=q[..., :1] < 0)
