@@ -24,7 +24,7 @@ def cross3(a: Array, b: Array) -> Array:
     b = np.asarray(b, dtype=np.float64)
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(tf.broadcast_shape(a.shape, b.shape))
     out[..., 0] = ay * bz - az * by
     out[..., 1] = az * bx - ax * bz
     out[..., 2] = ax * by - ay * bx
@@ -43,7 +43,7 @@ def _rodrigues(k: Array, turning: NDArray[np.bool_] | bool, angle: ArrayLike) ->
     """:func:`rotation_about` of unit axes ``k`` (..., 3) (zero where ``turning`` (..., 1) is
     False; True: none is)."""
     theta = np.asarray(angle, dtype=np.float64)
-    shape = np.broadcast_shapes(k.shape[:-1], theta.shape)
+    shape = tf.broadcast_shape(k.shape[:-1], theta.shape)
     c, s = np.cos(theta), np.sin(theta)
     # k k^T (1 - cos) + cos I + sin [k]x: the cosine on the diagonal and sin k, signed, off it
     # gathered from (cos, sin k) in one indexing, then one sum per entry (the same products,
@@ -380,8 +380,9 @@ def clavicle_reach_turn(head: Array, shoulder: Array, goal: Array, l1: ArrayLike
 def rigid_fit(local: Array, world: Array) -> tuple[Array, Array]:
     """Least-squares rotation (..., 3, 3) and translation (..., 3) mapping ``local`` points
     (..., K, 3) onto ``world`` points (..., K, 3) (Kabsch, reflections refused)."""
-    lc = local.mean(axis=-2, keepdims=True)
-    wc = world.mean(axis=-2, keepdims=True)
+    # the centroids: np.mean's sum and division, without its wrapper
+    lc = np.add.reduce(local, axis=-2, keepdims=True) / local.shape[-2]
+    wc = np.add.reduce(world, axis=-2, keepdims=True) / world.shape[-2]
     h = np.swapaxes(local - lc, -1, -2) @ (world - wc)
     u, _, vt = np.linalg.svd(h)
     det = np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2))

@@ -16,6 +16,12 @@ from .conventions import UNIT_EPSILON
 Array = NDArray[np.float64]
 
 
+def broadcast_shape(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, ...]:
+    """``np.broadcast_shapes(a, b)``, at once where the two are the same (the common case, and
+    the general function's set-up costs more than a small array's arithmetic)."""
+    return a if a == b else np.broadcast_shapes(a, b)
+
+
 def normalized(vectors: ArrayLike) -> Array:
     """Unit vectors along ``vectors`` (..., 3); zero-length inputs stay zero."""
     v = np.asarray(vectors, dtype=np.float64)
@@ -194,7 +200,7 @@ def rigid_from_rotation_translation(rotations: ArrayLike, translations: ArrayLik
     """Rigid frames (..., 4, 4) from rotations (..., 3, 3) and translations (..., 3)."""
     r = np.asarray(rotations, dtype=np.float64)
     t = np.asarray(translations, dtype=np.float64)
-    shape = np.broadcast_shapes(r.shape[:-2], t.shape[:-1])
+    shape = broadcast_shape(r.shape[:-2], t.shape[:-1])
     out = np.zeros((*shape, 4, 4))
     out[..., :3, :3] = r
     out[..., :3, 3] = t
