@@ -38,6 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 from .body_model import TORSO, BodyModel
 from .conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
 from .pose import BodyPose
+from .transforms import broadcast_shape
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -254,7 +255,7 @@ class PosedSurface:
         el = self.elements
         tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
         c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
-        batch = np.broadcast_shapes(p.shape[:-2], self.capsule_heads.shape[:-2])
+        batch = broadcast_shape(p.shape[:-2], self.capsule_heads.shape[:-2])
         out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1, full)
         parts = (p, self.rotations, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
                  self.sphere_centers, tri)
@@ -280,7 +281,7 @@ class PosedSurface:
         q = np.asarray(parameters, dtype=np.float64)
         el = self.elements
         c, s, t = el.counts
-        lead = (*np.broadcast_shapes(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
+        lead = (*broadcast_shape(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
         out = np.empty((*lead, c + s + t + 1, 3))
         # component by component (see _parts), each kind into its slice of ``out``
         # Capsules: the axis point at t plus the radius there along the radial direction.
@@ -688,7 +689,7 @@ class ClosedShell:
         # the bounding box of each pose's shell, taken once rather than once per point
         low = closed.min(axis=(-3, -2))[..., None, :]
         high = closed.max(axis=(-3, -2))[..., None, :]
-        shape = np.broadcast_shapes(p.shape[:-2], closed.shape[:-3])
+        shape = broadcast_shape(p.shape[:-2], closed.shape[:-3])
         if p.shape[:-2] != shape:
             p = np.broadcast_to(p, (*shape, *p.shape[-2:]))
         # one (view of the) shell per point, so that an index over (..., P) picks its shell
