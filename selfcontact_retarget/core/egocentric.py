@@ -351,7 +351,9 @@ class Encoding:
     ``parameters`` (..., P, E, 4) element parameters of x_ij; ``offsets`` (..., P, E, 3) v_ij;
     ``lam`` (..., P, E) lambda (0 on the floor), ``lam_g`` (..., P, E) lambda_g; ``tau``
     (..., P, E) Eq. 2 on the source (the floor's from the supporting foot); ``height``
-    (..., P) h_j; ``support`` (...) 0 or 1, the supporting (lower) ankle, left or right."""
+    (..., P) h_j; ``support`` (...) 0 or 1, the supporting (lower) ankle, left or right;
+    ``directions`` (3, ..., P, E) the unit offsets, component first, as Eq. 2 took them on the
+    source (None: not kept; the decoding takes them from ``offsets`` again)."""
 
     parameters: Array
     offsets: Array
@@ -360,15 +362,18 @@ class Encoding:
     tau: Array
     height: Array
     support: IntArray
+    directions: Array | None = None
 
 
 def encoding_of_targets(encoding: Encoding, index: Sequence[int]) -> Encoding:
     """The encoding of some targets only (their positions ``index`` in the target table), for
     decoding them with a map built on those targets."""
     idx = np.asarray(index, dtype=np.int64)
+    directions = None if encoding.directions is None else encoding.directions[..., idx, :]
     return Encoding(encoding.parameters[..., idx, :, :], encoding.offsets[..., idx, :, :],
                     encoding.lam[..., idx, :], encoding.lam_g[..., idx, :],
-                    encoding.tau[..., idx, :], encoding.height[..., idx], encoding.support)
+                    encoding.tau[..., idx, :], encoding.height[..., idx], encoding.support,
+                    directions)
 
 
 def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
@@ -517,10 +522,11 @@ def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Arra
         pieces = [_encode_rows(ego, p[rows], joints[rows], chains, res.points[rows],
                                res.normals[rows]) for rows in _blocks(f)]
         parts = [np.concatenate([piece[k] for piece in pieces]) for k in range(5)]
+        parts.append(np.concatenate([piece[5] for piece in pieces], axis=1))
     else:
         parts = list(_encode_rows(ego, p, joints, chains, res.points, res.normals))
-    v, lam, lam_g, tau, support = parts
-    return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support)
+    v, lam, lam_g, tau, support, directions = parts
+    return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support, directions)
 
 
 _FRAME_BLOCK = 16
@@ -532,9 +538,10 @@ def _blocks(frames: int) -> list[slice]:
 
 
 def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains,
-                 points: Array, normals: Array) -> tuple[Array, Array, Array, Array, IntArray]:
-    """:func:`encode_posed`'s offsets, lambda, lambda_g, tau and support from the closest
-    ``points`` and ``normals`` (..., P, E, 3)."""
+                 points: Array, normals: Array
+                 ) -> tuple[Array, Array, Array, Array, IntArray, Array]:
+    """:func:`encode_posed`'s offsets, lambda, lambda_g, tau, support and unit offsets
+    (component first) from the closest ``points`` and ``normals`` (..., P, E, 3)."""
     v = np.empty(points.shape)
     for k in range(3):  # component by component: p - x without an inner loop of 3 per pair
         np.subtract(p[..., :, None, k], points[..., k], out=v[..., k])
@@ -545,8 +552,9 @@ def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains
     lam = np.zeros(raw.shape)
     np.divide(body_raw, np.where(body_sum > 0, body_sum, 1.0), out=lam[..., :-1])
     support = supporting_ankle(joints, chains)
-    tau = _tau(chains, joints, _unit_components(v), points, p, support, ego.active & (raw > 0))
-    return v, lam, lam_g, tau, support
+    directions = _unit_components(v)
+    tau = _tau(chains, joints, directions, points, p, support, ego.active & (raw > 0))
+    return v, lam, lam_g, tau, support, directions
 
 
 def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
@@ -568,9 +576,10 @@ def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
 
 def encoding_of_frames(encoding: Encoding, rows: slice) -> Encoding:
     """The encoding of some frames only (``rows`` of its leading axis)."""
+    directions = None if encoding.directions is None else encoding.directions[:, rows]
     return Encoding(encoding.parameters[rows], encoding.offsets[rows], encoding.lam[rows],
                     encoding.lam_g[rows], encoding.tau[rows], encoding.height[rows],
-                    encoding.support[rows])
+                    encoding.support[rows], directions)
 
 
 def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
@@ -583,7 +592,9 @@ def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
     p_dst = ego.destination_targets.positions(pose)
     # The floor chain of the destination runs from the same supporting side as the source's.
     weighted = (encoding.lam_g > 0) | (encoding.lam > 0)
-    tau_dst = _tau(chains, joints, _unit_components(v), x_dst, p_dst, encoding.support,
+    # the offsets' directions as the encoding took them (the same unit vectors)
+    directions = _unit_components(v) if encoding.directions is None else encoding.directions
+    tau_dst = _tau(chains, joints, directions, x_dst, p_dst, encoding.support,
                    ego.active & weighted)
     ratio = np.where(encoding.tau > TAU_EPSILON, tau_dst / np.where(encoding.tau > TAU_EPSILON,
                                                                      encoding.tau, 1.0), 1.0)

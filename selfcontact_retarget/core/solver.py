@@ -24,6 +24,7 @@ warning), and a frame whose result is not finite is replaced by the last good on
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -242,7 +243,9 @@ class RetargetSolver:
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
-            details.append(SolveDetail(user_pose, user_targets, encoding, raw, avatar, decoded))
+            # (the directions served the decoding; a report keeps every chunk's encoding)
+            kept = dataclasses.replace(encoding, directions=None)
+            details.append(SolveDetail(user_pose, user_targets, kept, raw, avatar, decoded))
         return AvatarFrames(self.bone_names, data.times, quats, root, held)
 
     def _raw_pose(self, user: UserPose) -> BodyPose:
