@@ -16,6 +16,7 @@ own-limb exclusion mask and the tau chains as index arrays, one set per body.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -350,7 +351,9 @@ class Encoding:
     ``parameters`` (..., P, E, 4) element parameters of x_ij; ``offsets`` (..., P, E, 3) v_ij;
     ``lam`` (..., P, E) lambda (0 on the floor), ``lam_g`` (..., P, E) lambda_g; ``tau``
     (..., P, E) Eq. 2 on the source (the floor's from the supporting foot); ``height``
-    (..., P) h_j; ``support`` (...) 0 or 1, the supporting (lower) ankle, left or right."""
+    (..., P) h_j; ``support`` (...) 0 or 1, the supporting (lower) ankle, left or right;
+    ``directions`` (3, ..., P, E) the unit offsets, component first, as Eq. 2 took them on the
+    source (None: not kept; the decoding takes them from ``offsets`` again)."""
 
     parameters: Array
     offsets: Array
@@ -359,15 +362,18 @@ class Encoding:
     tau: Array
     height: Array
     support: IntArray
+    directions: Array | None = None
 
 
 def encoding_of_targets(encoding: Encoding, index: Sequence[int]) -> Encoding:
     """The encoding of some targets only (their positions ``index`` in the target table), for
     decoding them with a map built on those targets."""
     idx = np.asarray(index, dtype=np.int64)
+    directions = None if encoding.directions is None else encoding.directions[..., idx, :]
     return Encoding(encoding.parameters[..., idx, :, :], encoding.offsets[..., idx, :, :],
                     encoding.lam[..., idx, :], encoding.lam_g[..., idx, :],
-                    encoding.tau[..., idx, :], encoding.height[..., idx], encoding.support)
+                    encoding.tau[..., idx, :], encoding.height[..., idx], encoding.support,
+                    directions)
 
 
 def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
@@ -381,7 +387,7 @@ def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
     else:
         vectors = np.take_along_axis(edge_vectors[..., None, None, :, :],
                                      chain_index[..., None], axis=-2)
-    return np.sum(np.abs(_dot3(directions[..., None, :], vectors)), axis=-1)
+    return np.add.reduce(np.abs(_dot3(directions[..., None, :], vectors)), axis=-1)
 
 
 def _edge_components(chains: BodyChains, joints: Array) -> Array:
@@ -420,7 +426,7 @@ def _body_chain_extents(chains: BodyChains, directions: Array, edges: Array) -> 
     first. Pairs without a chain (excluded, the floor, or a chain of no edges) get 0."""
     batch = directions.shape[1:-2]
     p, e = directions.shape[-2:]
-    frames = int(np.prod(batch, dtype=np.int64))
+    frames = math.prod(batch)
     dirs = directions.reshape(3, frames, p * e)
     edges = edges.reshape(3, frames, -1)
     out = np.zeros((frames, p * e))
@@ -454,16 +460,24 @@ def _tau(chains: BodyChains, joints: Array, directions: Array, closest: Array,
     if support.ndim == 0:
         per_frame = np.take(floor_index, support, axis=1)  # (P, K)
         floor_edges = edges[..., per_frame]  # (3, P, K)
+    elif support.ndim == 1 and joints.ndim == 3:
+        # one frame axis: each frame's chains gathered by (frame, edge) indices
+        per_frame = floor_index.transpose(1, 0, 2)[support]  # (F, P, K)
+        frame = np.arange(support.shape[0])
+        floor_edges = edges[:, frame[:, None, None], per_frame]  # (3, F, P, K)
     else:
         per_frame = np.moveaxis(floor_index[:, support, :], 1, 0)  # (..., P, K)
         floor_edges = np.take_along_axis(edges[..., None, :], per_frame[None], axis=-1)
     fx, fy, fz = (directions[k, ..., -1:] for k in range(3))  # (..., P, 1)
-    along[..., -1] = np.sum(np.abs(fx * floor_edges[0] + fy * floor_edges[1]
+    along[..., -1] = np.add.reduce(np.abs(fx * floor_edges[0] + fy * floor_edges[1]
                                    + fz * floor_edges[2]), axis=-1)
     roots = joints[..., np.maximum(chains.roots, 0), :]  # (..., E, 3)
-    roots[..., -1, :] = np.take_along_axis(joints[..., chains.ankles, :],
-                                           np.asarray(support)[..., None, None],
-                                           axis=-2)[..., 0, :]
+    if support.ndim == 1 and joints.ndim == 3:
+        roots[:, -1, :] = joints[np.arange(support.shape[0]), chains.ankles[support]]
+    else:
+        roots[..., -1, :] = np.take_along_axis(joints[..., chains.ankles, :],
+                                               np.asarray(support)[..., None, None],
+                                               axis=-2)[..., 0, :]
     heads = joints[..., chains.target_roots, :]  # (..., P, 3)
     to_target = targets - heads
     start = np.zeros(along.shape)
@@ -508,10 +522,11 @@ def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Arra
         pieces = [_encode_rows(ego, p[rows], joints[rows], chains, res.points[rows],
                                res.normals[rows]) for rows in _blocks(f)]
         parts = [np.concatenate([piece[k] for piece in pieces]) for k in range(5)]
+        parts.append(np.concatenate([piece[5] for piece in pieces], axis=1))
     else:
         parts = list(_encode_rows(ego, p, joints, chains, res.points, res.normals))
-    v, lam, lam_g, tau, support = parts
-    return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support)
+    v, lam, lam_g, tau, support, directions = parts
+    return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support, directions)
 
 
 _FRAME_BLOCK = 16
@@ -523,46 +538,53 @@ def _blocks(frames: int) -> list[slice]:
 
 
 def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains,
-                 points: Array, normals: Array) -> tuple[Array, Array, Array, Array, IntArray]:
-    """:func:`encode_posed`'s offsets, lambda, lambda_g, tau and support from the closest
-    ``points`` and ``normals`` (..., P, E, 3)."""
+                 points: Array, normals: Array
+                 ) -> tuple[Array, Array, Array, Array, IntArray, Array]:
+    """:func:`encode_posed`'s offsets, lambda, lambda_g, tau, support and unit offsets
+    (component first) from the closest ``points`` and ``normals`` (..., P, E, 3)."""
     v = np.empty(points.shape)
     for k in range(3):  # component by component: p - x without an inner loop of 3 per pair
         np.subtract(p[..., :, None, k], points[..., k], out=v[..., k])
     raw = raw_weights(ego.kinds, v, normals) * ego.active
-    lam_g = raw / np.sum(raw, axis=-1, keepdims=True)
+    lam_g = raw / np.add.reduce(raw, axis=-1, keepdims=True)
     body_raw = raw[..., :-1]
-    body_sum = np.sum(body_raw, axis=-1, keepdims=True)
+    body_sum = np.add.reduce(body_raw, axis=-1, keepdims=True)
     lam = np.zeros(raw.shape)
     np.divide(body_raw, np.where(body_sum > 0, body_sum, 1.0), out=lam[..., :-1])
     support = supporting_ankle(joints, chains)
-    tau = _tau(chains, joints, _unit_components(v), points, p, support, ego.active & (raw > 0))
-    return v, lam, lam_g, tau, support
+    directions = _unit_components(v)
+    tau = _tau(chains, joints, directions, points, p, support, ego.active & (raw > 0))
+    return v, lam, lam_g, tau, support, directions
 
 
-def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
+def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
+           posed: PosedSurface | None = None) -> Array:
     """Target positions (..., P, 3) on the destination body, from its (raw) ``pose``, by Eq. 1:
     x, y from the body elements with lambda, z from the body elements and the floor with
-    lambda_g, each offset scaled by tau'/tau along the same direction."""
+    lambda_g, each offset scaled by tau'/tau along the same direction. ``posed``: the
+    destination's elements at ``pose`` where the caller has them already (they are reused)."""
+    if posed is None:
+        posed = ego.destination_elements.at_pose(pose)
     f = encoding.lam.shape[0]
     if encoding.lam.ndim == 3 and pose.frames.ndim == 4 and pose.frames.shape[0] == f \
             and encoding.support.shape == (f,) and f > _FRAME_BLOCK:
         # many frames: in blocks (see encode_posed)
-        return np.concatenate([_decode_rows(ego, encoding_of_frames(encoding, rows), pose[rows])
-                               for rows in _blocks(f)])
-    return _decode_rows(ego, encoding, pose)
+        return np.concatenate([_decode_rows(ego, encoding_of_frames(encoding, rows), pose[rows],
+                                            posed.of_frames(rows)) for rows in _blocks(f)])
+    return _decode_rows(ego, encoding, pose, posed)
 
 
 def encoding_of_frames(encoding: Encoding, rows: slice) -> Encoding:
     """The encoding of some frames only (``rows`` of its leading axis)."""
+    directions = None if encoding.directions is None else encoding.directions[:, rows]
     return Encoding(encoding.parameters[rows], encoding.offsets[rows], encoding.lam[rows],
                     encoding.lam_g[rows], encoding.tau[rows], encoding.height[rows],
-                    encoding.support[rows])
+                    encoding.support[rows], directions)
 
 
-def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Array:
-    """:func:`decode` in one piece."""
-    posed = ego.destination_elements.at_pose(pose)
+def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
+                 posed: PosedSurface) -> Array:
+    """:func:`decode` in one piece (``posed`` the destination's elements at ``pose``)."""
     joints = pose.joint_positions()
     chains = ego.destination_chains
     x_dst = posed.points_from_parameters(encoding.parameters)
@@ -570,7 +592,9 @@ def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Arra
     p_dst = ego.destination_targets.positions(pose)
     # The floor chain of the destination runs from the same supporting side as the source's.
     weighted = (encoding.lam_g > 0) | (encoding.lam > 0)
-    tau_dst = _tau(chains, joints, _unit_components(v), x_dst, p_dst, encoding.support,
+    # the offsets' directions as the encoding took them (the same unit vectors)
+    directions = _unit_components(v) if encoding.directions is None else encoding.directions
+    tau_dst = _tau(chains, joints, directions, x_dst, p_dst, encoding.support,
                    ego.active & weighted)
     ratio = np.where(encoding.tau > TAU_EPSILON, tau_dst / np.where(encoding.tau > TAU_EPSILON,
                                                                      encoding.tau, 1.0), 1.0)
@@ -578,7 +602,7 @@ def _decode_rows(ego: EgocentricMap, encoding: Encoding, pose: BodyPose) -> Arra
     horizontal = np.einsum("...pe,...pei->...pi", encoding.lam[..., :-1], q[..., :-1, :2])
     # A target that sees no body element at all (every one excluded or facing away) keeps its
     # raw position across the floor rather than collapsing to the origin.
-    seen = np.sum(encoding.lam[..., :-1], axis=-1, keepdims=True) > 0
+    seen = np.add.reduce(encoding.lam[..., :-1], axis=-1, keepdims=True) > 0
     horizontal = np.where(seen, horizontal, p_dst[..., :2])
     floor_height = encoding.height * ratio[..., -1]
     vertical = (np.einsum("...pe,...pe->...p", encoding.lam_g[..., :-1], q[..., :-1, 2])

@@ -8,7 +8,7 @@ about +X flexes. For a hinge chain the lower bone shares the upper bone's +X.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,7 +24,7 @@ def cross3(a: Array, b: Array) -> Array:
     b = np.asarray(b, dtype=np.float64)
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(tf.broadcast_shape(a.shape, b.shape))
     out[..., 0] = ay * bz - az * by
     out[..., 1] = az * bx - ax * bz
     out[..., 2] = ax * by - ay * bx
@@ -35,29 +35,47 @@ def rotation_about(axis: ArrayLike, angle: ArrayLike) -> Array:
     """Rotations (..., 3, 3) by ``angle`` (...) about ``axis`` (..., 3) (normalised here; a
     zero axis gives the identity), right-hand rule: Rodrigues in whole-array operations.
     Same as ``transforms.axis_angle_matrix``, with far fewer array operations."""
-    k = tf.normalized(axis)
+    k, turning = _unit_axes(axis)
+    return _rodrigues(k, turning, angle)
+
+
+def _rodrigues(k: Array, turning: NDArray[np.bool_] | bool, angle: ArrayLike) -> Array:
+    """:func:`rotation_about` of unit axes ``k`` (..., 3) (zero where ``turning`` (..., 1) is
+    False; True: none is)."""
     theta = np.asarray(angle, dtype=np.float64)
-    shape = np.broadcast_shapes(k.shape[:-1], theta.shape)
+    shape = tf.broadcast_shape(k.shape[:-1], theta.shape)
     c, s = np.cos(theta), np.sin(theta)
-    v = 1.0 - c
-    # k k^T (1 - cos) + cos I + sin [k]x, in a few whole-array operations rather than one per
-    # entry (the same products in the same order)
-    out = np.empty((*shape, 3, 3))
-    np.multiply(k[..., :, None] * k[..., None, :], v[..., None, None], out=out)
-    diagonal = np.einsum("...ii->...i", out)
-    diagonal += c[..., None]
-    ks = k * s[..., None]
-    out[..., 0, 1] -= ks[..., 2]
-    out[..., 0, 2] += ks[..., 1]
-    out[..., 1, 0] += ks[..., 2]
-    out[..., 1, 2] -= ks[..., 0]
-    out[..., 2, 0] -= ks[..., 1]
-    out[..., 2, 1] += ks[..., 0]
-    # a zero axis turns nothing (Rodrigues' k k^T term vanishes with it, the cosine must too)
-    zero = np.broadcast_to(np.sum(k * k, axis=-1) == 0.0, shape)
-    if np.any(zero):
-        out[zero] = np.eye(3)
+    # k k^T (1 - cos) + cos I + sin [k]x: the cosine on the diagonal and sin k, signed, off it
+    # gathered from (cos, sin k) in one indexing, then one sum per entry (the same products,
+    # each entry the same single addition: x + (-y) is x - y)
+    terms = np.empty((*shape, 4))
+    terms[..., 0] = c
+    np.multiply(k, s[..., None], out=terms[..., 1:])
+    out = k[..., :, None] * k[..., None, :] * (1.0 - c)[..., None, None]
+    out += (terms[..., _RODRIGUES_TERMS] * _RODRIGUES_SIGNS).reshape(*shape, 3, 3)
+    if turning is not True:
+        # a zero axis turns nothing (Rodrigues' k k^T term vanishes with it, the cosine must too)
+        zero = np.broadcast_to(~turning[..., 0], shape)
+        if zero.any():
+            out[zero] = np.eye(3)
     return out
+
+
+_RODRIGUES_TERMS = np.array([0, 3, 2, 3, 0, 1, 2, 1, 0])
+"""Row-major, which of (cos, sin k_x, sin k_y, sin k_z) each entry of cos I + sin [k]x is."""
+_RODRIGUES_SIGNS = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+
+
+def _unit_axes(axis: ArrayLike) -> tuple[Array, NDArray[np.bool_] | bool]:
+    """``transforms.normalized(axis)`` (..., 3) and which axes (..., 1) were long enough to
+    normalise (True: every one; the others are zero)."""
+    v = np.asarray(axis, dtype=np.float64)
+    x, y, z = v[..., 0:1], v[..., 1:2], v[..., 2:3]
+    norms = np.sqrt(x * x + y * y + z * z)
+    long_enough = norms > tf.UNIT_EPSILON
+    if long_enough.all():
+        return v / norms, True
+    return np.divide(v, norms, out=np.zeros(v.shape), where=long_enough), long_enough
 
 
 def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
@@ -67,7 +85,7 @@ def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
     afford."""
     z = tf.normalized(z_axis)
     x_raw = np.asarray(x_hint, dtype=np.float64)
-    x = tf.normalized(x_raw - np.sum(x_raw * z, axis=-1, keepdims=True) * z)
+    x = tf.normalized(x_raw - np.add.reduce(x_raw * z, axis=-1, keepdims=True) * z)
     out = np.empty((*x.shape, 3))
     out[..., 0] = x
     out[..., 1] = cross3(z, x)
@@ -80,18 +98,36 @@ def rotation_between(from_vectors: Array, to_vectors: Array) -> Array:
     ``from_vectors`` onto ``to_vectors`` (..., 3); opposite directions turn by pi about an axis
     orthogonal to ``from_vectors``), built by :func:`rotation_about`: fewer array
     operations, equal to rounding."""
-    a = tf.normalized(from_vectors)
-    b = tf.normalized(to_vectors)
+    return _rotation_between(tf.normalized(from_vectors), tf.normalized(to_vectors))
+
+
+def _rotation_between(a: Array, b: Array) -> Array:
+    """:func:`rotation_between` of unit directions ``a`` and ``b`` (..., 3)."""
     axis = cross3(a, b)
-    sin = np.sqrt(np.sum(axis * axis, axis=-1))
-    cos = np.sum(a * b, axis=-1)
+    sin = _norm(axis)
+    cos = np.add.reduce(a * b, axis=-1)
+    angle = np.arctan2(sin, cos)
     weak = sin < 1e-12
-    if np.any(weak):
-        fallback = cross3(a, np.array([1.0, 0.0, 0.0]))
-        tiny = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
-        fallback = np.where(tiny, cross3(a, np.array([0.0, 1.0, 0.0])), fallback)
-        axis = np.where(weak[..., None], fallback, axis)
-    return rotation_about(axis, np.arctan2(sin, cos))
+    if not weak.any():
+        # the axis's length is its sine: normalised as rotation_about would, without taking
+        # it again (the same sum in the same order)
+        norms = sin[..., None]
+        turning = norms > tf.UNIT_EPSILON
+        if turning.all():
+            return _rodrigues(axis / norms, True, angle)
+        return rotation_about(axis, angle)
+    fallback = cross3(a, np.array([1.0, 0.0, 0.0]))
+    tiny = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
+    fallback = np.where(tiny, cross3(a, np.array([0.0, 1.0, 0.0])), fallback)
+    axis = np.where(weak[..., None], fallback, axis)
+    return rotation_about(axis, angle)
+
+
+def _norm(v: Array) -> Array:
+    """Lengths (...) of vectors (..., 3): ``np.linalg.norm(v, axis=-1)``'s sum in its order,
+    without its set-up."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
 
 
 FINGER_FLEXION_CAP = np.pi / 2
@@ -179,10 +215,18 @@ def signed_angle_about(axis: Array, a: Array, b: Array) -> Array:
     """Angle (...) in (-pi, pi] turning the projection of ``a`` onto the plane normal to unit
     ``axis`` into that of ``b``, right-hand about ``axis``; 0 where either projection
     vanishes."""
-    pa = a - np.sum(a * axis, axis=-1, keepdims=True) * axis
-    pb = b - np.sum(b * axis, axis=-1, keepdims=True) * axis
-    sin = np.sum(cross3(pa, pb) * axis, axis=-1)
-    cos = np.sum(pa * pb, axis=-1)
+    return _angle_between_across(axis, _across(axis, a), _across(axis, b))
+
+
+def _across(axis: Array, v: Array) -> Array:
+    """The part (..., 3) of vectors ``v`` (..., 3) orthogonal to unit ``axis`` (..., 3)."""
+    return v - np.add.reduce(v * axis, axis=-1, keepdims=True) * axis
+
+
+def _angle_between_across(axis: Array, pa: Array, pb: Array) -> Array:
+    """:func:`signed_angle_about` from the projections ``pa``, ``pb`` (..., 3) (:func:`_across`)."""
+    sin = np.add.reduce(cross3(pa, pb) * axis, axis=-1)
+    cos = np.add.reduce(pa * pb, axis=-1)
     return np.arctan2(sin, cos)
 
 
@@ -233,22 +277,21 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     l1 = np.asarray(l1, dtype=np.float64)
     l2 = np.asarray(l2, dtype=np.float64)
     to_target = target - root
-    d = soft_reach(np.linalg.norm(to_target, axis=-1), l1 + l2)
+    d = soft_reach(_norm(to_target), l1 + l2)
     alpha = two_bone_flexion(l1, l2, d)
     hinge = upper[..., :, 0]
     lower = rotation_about(hinge, alpha) @ upper
     reach = l1[..., None] * upper[..., :, 2] + l2[..., None] * lower[..., :, 2]
-    align = rotation_between(reach, to_target)
+    axis = tf.normalized(to_target)
+    align = _rotation_between(tf.normalized(reach), axis)
     upper = align @ upper
     lower = align @ lower
-    axis = tf.normalized(to_target)
     middle = l1[..., None] * upper[..., :, 2]
-    beta = signed_angle_about(axis, middle, pole - root)
+    # the pole's offset from the axis both gives beta and, by its length, the blend's t
+    pole_offset = _across(axis, pole - root)
+    beta = _angle_between_across(axis, _across(axis, middle), pole_offset)
     gamma = signed_angle_about(axis, upper[..., :, 0], reference)
-    pole_offset = pole - root
-    r = np.linalg.norm(pole_offset - np.sum(pole_offset * axis, axis=-1, keepdims=True) * axis,
-                       axis=-1)
-    t = swivel_blend(r)
+    t = swivel_blend(_norm(pole_offset))
     # delta = t beta + (1 - t) gamma, blended along the shorter way from gamma to beta: both
     # are angles mod 2 pi, and a plain average of pi - e and -pi + e would turn the wrong way.
     delta = gamma + t * _wrap(beta - gamma)
@@ -292,7 +335,7 @@ def effector_given_way(effector: Array, elbow: Array, l2: ArrayLike, share: Arra
     l2 = np.asarray(l2, dtype=np.float64)
     share = np.asarray(share, dtype=np.float64)
     offset = effector - elbow
-    distance = np.sqrt(np.sum(offset * offset, axis=-1))
+    distance = np.sqrt(np.add.reduce(offset * offset, axis=-1))
     safe = np.where(distance > 1e-9, distance, 1.0)
     move = np.where(distance > 1e-9, share * (l2 - distance) / safe, 0.0)
     return effector + move[..., None] * offset
@@ -315,15 +358,15 @@ def clavicle_reach_turn(head: Array, shoulder: Array, goal: Array, l1: ArrayLike
     identity."""
     l1 = np.asarray(l1, dtype=np.float64)
     clavicle = shoulder - head
-    c = np.sqrt(np.sum(clavicle * clavicle, axis=-1))
+    c = np.sqrt(np.add.reduce(clavicle * clavicle, axis=-1))
     u0 = clavicle / np.where(c > 1e-12, c, 1.0)[..., None]
     to_head = head - goal
-    h = np.sqrt(np.sum(to_head * to_head, axis=-1))
+    h = np.sqrt(np.add.reduce(to_head * to_head, axis=-1))
     n = to_head / np.where(h > 1e-12, h, 1.0)[..., None]
     k = (l1 * l1 - c * c - h * h) / np.maximum(2.0 * c * h, 1e-12)
     axis = cross3(u0, n)
-    sine = np.sqrt(np.sum(axis * axis, axis=-1))
-    polar = np.arctan2(sine, np.sum(u0 * n, axis=-1))
+    sine = np.sqrt(np.add.reduce(axis * axis, axis=-1))
+    polar = np.arctan2(sine, np.add.reduce(u0 * n, axis=-1))
     angle = polar - np.arccos(np.clip(k, -1.0, 1.0))
     capped = np.sign(angle) * soft_reach(np.abs(angle), cap, CLAVICLE_TURN_SOFTNESS)
     fade = np.clip(sine / CLAVICLE_AXIS_FADE, 0.0, 1.0)
@@ -337,8 +380,9 @@ def clavicle_reach_turn(head: Array, shoulder: Array, goal: Array, l1: ArrayLike
 def rigid_fit(local: Array, world: Array) -> tuple[Array, Array]:
     """Least-squares rotation (..., 3, 3) and translation (..., 3) mapping ``local`` points
     (..., K, 3) onto ``world`` points (..., K, 3) (Kabsch, reflections refused)."""
-    lc = local.mean(axis=-2, keepdims=True)
-    wc = world.mean(axis=-2, keepdims=True)
+    # the centroids: np.mean's sum and division, without its wrapper
+    lc = np.add.reduce(local, axis=-2, keepdims=True) / local.shape[-2]
+    wc = np.add.reduce(world, axis=-2, keepdims=True) / world.shape[-2]
     h = np.swapaxes(local - lc, -1, -2) @ (world - wc)
     u, _, vt = np.linalg.svd(h)
     det = np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2))
@@ -450,6 +494,14 @@ def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
     (..., F, 3). The target's yaw and pitch seen from the base in the measurement frame are
     capped; the rotation taking the flexed tip's direction onto the capped target direction is
     applied at the base and carried down the chain."""
+    rots = finger_rotations(chains, metacarpals, bases, targets)
+    return rots, bases + _chain_reach(chains.lengths, rots)
+
+
+def finger_rotations(chains: FingerChains, metacarpals: Array, bases: Array,
+                     targets: Array) -> Array:
+    """:func:`solve_fingers`' phalanx rotations (..., F, 3, 3, 3) alone, for a caller that
+    needs not the tips they reach."""
     reach = targets - bases
     x, y, z = reach[..., 0], reach[..., 1], reach[..., 2]
     alpha = _eq3_flexion(chains.eq3_terms, np.sqrt(x * x + y * y + z * z))
@@ -458,17 +510,16 @@ def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
     to_local = np.swapaxes(frame, -1, -2)
     want = tf.normalized(np.einsum("...ij,...j->...i", to_local, reach))
     have = tf.normalized(np.einsum("...ij,...j->...i", to_local, tips - bases))
-    yaw_t, pitch_t = yaw_pitch(want)
+    # the target's direction and the flexed tip's, side by side on a leading axis of 2 (the
+    # same elementwise work as one after the other)
+    yaw, pitch = yaw_pitch(np.stack([want, have]))
     lim = chains.limits
-    yaw_t = np.clip(yaw_t * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
-    pitch_t = np.clip(pitch_t, lim[:, 2], lim[:, 3])
-    yaw_f, pitch_f = yaw_pitch(have)
-    turn = yaw_pitch_matrix(yaw_t, pitch_t) @ np.swapaxes(yaw_pitch_matrix(yaw_f, pitch_f),
-                                                          -1, -2)
+    yaw[0] = np.clip(yaw[0] * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
+    pitch[0] = np.clip(pitch[0], lim[:, 2], lim[:, 3])
+    turns = yaw_pitch_matrix(yaw, pitch)
+    turn = turns[0] @ np.swapaxes(turns[1], -1, -2)
     world_turn = frame @ turn @ to_local
-    rots = world_turn[..., None, :, :] @ rots
-    tips = bases + _chain_reach(chains.lengths, rots)
-    return rots, tips
+    return world_turn[..., None, :, :] @ rots
 
 
 def _rx(angle: Array) -> Array:
@@ -498,7 +549,7 @@ def _spine_turns(bend: Array, n: int) -> Array:
     every = turning.all()
     unit = bend / angle if every else np.divide(bend, angle, out=np.zeros(bend.shape),
                                                 where=turning)
-    theta = angle * np.arange(1, n + 1, dtype=np.float64) / n  # (F, N)
+    theta = angle * _counts(n) / n  # (F, N)
     c, s = np.cos(theta)[..., None, None], np.sin(theta)[..., None, None]
     outer = unit[:, None, :, None] * unit[:, None, None, :]  # (F, 1, 3, 3)
     skew = (unit @ _SKEW_BASIS).reshape(-1, 1, 3, 3)
@@ -507,6 +558,12 @@ def _spine_turns(bend: Array, n: int) -> Array:
         # a zero axis turns nothing
         out[~turning[:, 0]] = _IDENTITY
     return out
+
+
+@lru_cache(maxsize=8)
+def _counts(n: int) -> Array:
+    """1, 2, ..., n (n,) as floats (built once: every Gauss-Newton step asks)."""
+    return np.arange(1, n + 1, dtype=np.float64)
 
 
 _IDENTITY = np.eye(3)
@@ -543,7 +600,8 @@ def _bent_spine_end(pelvis_delta: Array, spine_root: Array, rest_rot: Array, len
     turns = _spine_turns(bend, rest_rot.shape[0])
     world = pelvis_delta[:, None] @ turns @ rest_rot
     steps = lengths[..., None] * world[..., :, 2]
-    return spine_root + np.cumsum(steps, axis=1)[:, -1], turns
+    # the last of the running sums alone (the same sequential sum over the vertebrae)
+    return spine_root + np.add.reduce(steps, axis=1), turns
 
 
 def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,

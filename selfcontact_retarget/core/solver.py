@@ -29,6 +29,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -215,6 +216,7 @@ class RetargetSolver:
         self._arm_solid = {s: _SolidElements.of(sub) for s, (_, sub) in
                            self._arm_targets.items()}
         self._live = _LiveState()
+        self._limb_stacks: dict[tuple[_Limb, ...], _LimbStack] = {}
 
     # ------------------------------------------------------------------------------ API
 
@@ -288,7 +290,9 @@ class RetargetSolver:
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
-            details.append(SolveDetail(user_pose, user_targets, encoding, raw, avatar, decoded))
+            # (the directions served the decoding; a report keeps every chunk's encoding)
+            kept = dataclasses.replace(encoding, directions=None)
+            details.append(SolveDetail(user_pose, user_targets, kept, raw, avatar, decoded))
         return AvatarFrames(self.bone_names, data.times, quats, root, held)
 
     def _raw_pose(self, user: UserPose) -> BodyPose:
@@ -354,8 +358,9 @@ class RetargetSolver:
         av = self._avatar
         rot = raw.frames[..., :3, :3].copy()
         root = raw.frames[:, 0, :3, 3]
-        decoded = _pushed_out(self.ego, self._solid, decode(self.ego, encoding, raw), raw,
-                              allowed)
+        posed = self.ego.destination_elements.at_pose(raw)
+        decoded = _pushed_out(self.ego, self._solid, decode(self.ego, encoding, raw, posed), raw,
+                              allowed, posed)
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
@@ -369,9 +374,10 @@ class RetargetSolver:
                     continue
                 pose = av.forward(rot, root)
                 idx, sub = self._arm_targets[s]
+                posed = sub.destination_elements.at_pose(pose)
                 decoded[:, idx] = _pushed_out(
                     sub, self._arm_solid[s], decode(sub, encoding_of_targets(encoding, idx),
-                                                    pose), pose, allowed[:, idx])
+                                                    pose, posed), pose, allowed[:, idx], posed)
                 self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
                                   [av.limbs[s][0]], [s])
         if again is None or self.sweeps == 0 or not np.any(again > 0.0):
@@ -383,9 +389,10 @@ class RetargetSolver:
         # and the two arms cannot chase each other.
         pose = av.forward(rot, root)
         idx, sub, solid = self._tips_decoded
+        posed = sub.destination_elements.at_pose(pose)
         redecoded = _pushed_out(sub, solid,
-                                decode(sub, encoding_of_targets(encoding, idx), pose), pose,
-                                allowed[:, idx])
+                                decode(sub, encoding_of_targets(encoding, idx), pose, posed),
+                                pose, allowed[:, idx], posed)
         decoded[:, idx] += again[..., None] * (redecoded - decoded[:, idx])
         self._solve_fingers(rot, pose, decoded, allowed, near, SIDES[0])
         return av.forward(rot, root), decoded
@@ -402,12 +409,12 @@ class RetargetSolver:
         targets are (``allowed`` (F, P), :func:`_pushed_out`)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
-        upper = np.array([limb.upper for limb in limbs], dtype=np.int64)
-        lower = np.array([limb.lower for limb in limbs], dtype=np.int64)
-        effector = np.array([limb.effector for limb in limbs], dtype=np.int64)
-        world = decoded[:, np.stack([limb.frame_targets for limb in limbs])]  # (F, L, 3, 3)
-        local = np.stack([limb.frame_local for limb in limbs])  # (L, 3, 3)
-        frame_rot, frame_org = rigid_fit(np.broadcast_to(local, world.shape), world)
+        stack = self._limb_stacks.get(tuple(limbs))
+        if stack is None:
+            stack = self._limb_stacks[tuple(limbs)] = _LimbStack.of(av, limbs)
+        upper, lower, effector = stack.upper, stack.lower, stack.effector
+        world = decoded[:, stack.frame_targets]  # (F, L, 3, 3)
+        frame_rot, frame_org = rigid_fit(np.broadcast_to(stack.frame_local, world.shape), world)
         root = pose.frames[:, upper][..., :3, 3]
         fitted = frame_org.copy()
         if av.fingers is not None:
@@ -416,19 +423,17 @@ class RetargetSolver:
                     frame_org[:, k] = _fingertips_reach(av.fingers[limb.side], limb, pose,
                                                         decoded, near, frame_rot[:, k],
                                                         frame_org[:, k])
-        arms = [k for k, limb in enumerate(limbs) if limb.clavicle >= 0]
-        if arms:
+        arms = stack.arms
+        if arms.size:
             root[:, arms], frame_org[:, arms] = _assist_reach(
-                av, rot, pose, decoded, near, [limbs[k] for k in arms], root[:, arms],
-                frame_org[:, arms])
+                av, rot, pose, decoded, near, stack.arm_limbs, root[:, arms], frame_org[:, arms])
             for k in arms:
                 if limbs[k].side:
                     frame_org[:, k] = self._hand_kept_out(limbs[k], pose, decoded, allowed,
                                                           frame_org[:, k], fitted[:, k])
-        reference = user_frames[:, [limb.user_upper for limb in limbs]][..., :3, 0]
-        sol = solve_two_bone(root, rot[:, upper], av.lengths[upper], av.lengths[lower],
-                             frame_org, decoded[:, [limb.pole_target for limb in limbs]],
-                             reference)
+        reference = user_frames[:, stack.user_upper][..., :3, 0]
+        sol = solve_two_bone(root, rot[:, upper], stack.upper_lengths, stack.lower_lengths,
+                             frame_org, decoded[:, stack.pole_targets], reference)
         rot[:, upper], rot[:, lower] = sol.upper, sol.lower
         previous = rot[:, effector].copy()
         rot[:, effector] = frame_rot
@@ -513,6 +518,41 @@ class _Limb:
 
 
 @dataclass(frozen=True, eq=False)
+class _LimbStack:
+    """L limbs solved together (:meth:`RetargetSolver._solve_limbs`): their bones, targets and
+    lengths as arrays over the limb axis (L,), built once per set of limbs. ``frame_targets``
+    (L, 3), ``frame_local`` (L, 3, 3); ``arms`` the positions of the arms among them and
+    ``arm_limbs`` those limbs."""
+
+    upper: NDArray[np.int64]
+    lower: NDArray[np.int64]
+    effector: NDArray[np.int64]
+    frame_targets: NDArray[np.int64]
+    frame_local: Array
+    pole_targets: NDArray[np.int64]
+    user_upper: NDArray[np.int64]
+    upper_lengths: Array
+    lower_lengths: Array
+    arms: NDArray[np.int64]
+    arm_limbs: list[_Limb]
+
+    @classmethod
+    def of(cls, av: _AvatarRig, limbs: list[_Limb]) -> _LimbStack:
+        def ints(values: list[int]) -> NDArray[np.int64]:
+            return np.array(values, dtype=np.int64)
+
+        upper = ints([limb.upper for limb in limbs])
+        lower = ints([limb.lower for limb in limbs])
+        arms = [k for k, limb in enumerate(limbs) if limb.clavicle >= 0]
+        return cls(upper, lower, ints([limb.effector for limb in limbs]),
+                   np.stack([limb.frame_targets for limb in limbs]),
+                   np.stack([limb.frame_local for limb in limbs]),
+                   ints([limb.pole_target for limb in limbs]),
+                   ints([limb.user_upper for limb in limbs]), av.lengths[upper],
+                   av.lengths[lower], ints(arms), [limbs[k] for k in arms])
+
+
+@dataclass(frozen=True, eq=False)
 class _Fingers:
     metacarpals: NDArray[np.int64]
     phalanges: NDArray[np.int64]
@@ -540,6 +580,8 @@ class _AvatarRig:
     clavicles: tuple[tuple[int, int, int, int], ...]
     parents: NDArray[np.int64]
     ancestry: Array
+    _frame_lengths: dict[int, Array] = field(default_factory=dict)
+    """The bone lengths broadcast to (F, B), per frame count F (a pose's, every step)."""
 
     @classmethod
     def build(cls, body: BodyModel, ego: EgocentricMap, user_body: BodyModel) -> _AvatarRig:
@@ -627,8 +669,11 @@ class _AvatarRig:
         world = (r[..., 0] * off[:, 0:1] + r[..., 1] * off[:, 1:2] + r[..., 2] * off[:, 2:3])
         org = root[:, None, :] + self.ancestry @ world
         frames = tf.rigid_from_rotation_translation(rot, org)
-        return BodyPose(self.topology, frames, np.broadcast_to(self.lengths,
-                                                               (rot.shape[0], self.bone_count)))
+        lengths = self._frame_lengths.get(rot.shape[0])
+        if lengths is None:
+            lengths = np.broadcast_to(self.lengths, (rot.shape[0], self.bone_count))
+            self._frame_lengths[rot.shape[0]] = lengths
+        return BodyPose(self.topology, frames, lengths)
 
 
 def _neutral_finger_chains(chains: FingerChains, avatar: BodyModel, user: BodyModel,
@@ -678,31 +723,52 @@ def _ancestry(parents: tuple[int, ...]) -> Array:
 
 @dataclass(frozen=True, eq=False)
 class _SolidElements:
-    """The elements of a map that a target's penetration is measured against (E' of them):
-    the capsules, the spheres, the torso faces and the floor, in element order, so that
-    :func:`_pushed_out` queries no jaw, palm or sole face (they never count). ``triangles``
-    (T',) the torso faces among the triangles (None: every triangle, E' = E); ``kinds``
-    (E',), ``active`` (P, E'), ``torso`` (E',) the map's arrays for those elements; ``shell``
-    the torso closed over its open loops, of the body the closest points are taken on."""
+    """The elements of a map that a target's penetration is measured against (E' of them).
+    For the performer, every element, whose closest points the encoding takes anyway; for the
+    destination, the capsules, the spheres and the floor, in element order, so that
+    :func:`_pushed_out` queries no triangle: no jaw, palm or sole face ever counts, and the
+    torso's faces count only for a target inside the closed torso, whose closest points on
+    them the shell takes itself (most targets, most of the time, are nowhere near the trunk).
+    ``triangles`` (T',) the triangles queried (None: every one); ``kinds`` (E',), ``active``
+    (P, E') the map's arrays for those elements; ``torso`` (E',) which of them are the torso's
+    faces; ``torso_active`` (P,) the targets that may touch a torso face; ``shell`` the torso
+    closed over its open loops, of the body the closest points are taken on."""
 
     triangles: IntArray | None
     kinds: IntArray
     active: NDArray[np.bool_]
     torso: NDArray[np.bool_]
+    torso_active: NDArray[np.bool_]
     shell: ClosedShell | None
+
+    @cached_property
+    def touching(self) -> NDArray[np.bool_]:
+        """(P, E') the capsules, spheres and floor each target may touch (the torso's faces
+        count through the closed shell)."""
+        k = self.kinds
+        return self.active & ((k == KIND_CAPSULE) | (k == KIND_SPHERE) | (k == KIND_FLOOR))
+
+    @cached_property
+    def torso_queried(self) -> bool:
+        return bool(self.torso.any())
+
+    @cached_property
+    def torso_everywhere(self) -> bool:
+        return bool(self.torso_active.all())
 
     @classmethod
     def of(cls, ego: EgocentricMap, source: bool = False) -> _SolidElements:
         """The destination's solid elements, or with ``source`` the performer's, whose
         closest points the encoding takes on every element."""
         torso = ego.torso_faces
+        torso_active = ego.active[:, torso].any(axis=-1)
         if source:
-            return cls(None, ego.kinds, ego.active, torso, ego.source_elements.torso_shell)
-        c, s, t = ego.destination_elements.counts
-        faces = np.flatnonzero(torso[c + s:c + s + t])
-        keep = np.concatenate([np.arange(c + s), c + s + faces, [len(ego.names) - 1]])
-        return cls(faces, ego.kinds[keep], ego.active[:, keep], torso[keep],
-                   ego.destination_elements.torso_shell)
+            return cls(None, ego.kinds, ego.active, torso, torso_active,
+                       ego.source_elements.torso_shell)
+        c, s, _ = ego.destination_elements.counts
+        keep = np.concatenate([np.arange(c + s), [len(ego.names) - 1]])
+        return cls(np.zeros(0, dtype=np.int64), ego.kinds[keep], ego.active[:, keep],
+                   torso[keep], torso_active, ego.destination_elements.torso_shell)
 
 
 def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
@@ -712,32 +778,41 @@ def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
     closest points ``res`` on ``solid``'s elements (E' of them): capsules, the skull sphere,
     the floor, and the torso closed over its open loops (the depth of a target inside it is
     the distance to the nearest point of the closed surface, a cap's included)."""
-    kinds = solid.kinds
-    is_solid = (kinds == KIND_CAPSULE) | (kinds == KIND_SPHERE) | (kinds == KIND_FLOOR)
-    depth = np.where(solid.active & is_solid, np.maximum(-res.distances, 0.0), 0.0)
+    depth = np.where(solid.touching, np.maximum(-res.distances, 0.0), 0.0)
     deepest = np.argmax(depth, axis=-1)
-    amount = np.take_along_axis(depth, deepest[..., None], axis=-1)[..., 0]
-    surface = np.take_along_axis(res.points, deepest[..., None, None], axis=-2)[..., 0, :]
-    torso = solid.torso
+    amount = np.maximum.reduce(depth, axis=-1)  # the depth at ``deepest``
+    # each target's point at ``deepest``, by one gather from the (F P E, 3) points
+    elements = res.points.shape[-2]
+    rows = np.arange(0, deepest.size * elements, elements) + deepest.reshape(-1)
+    surface = res.points.reshape(-1, 3)[rows].reshape(*deepest.shape, 3)
     if solid.shell is not None:
-        inside, nearest = solid.shell.penetration(posed, points, res.distances[..., torso],
-                                                  res.points[..., torso, :])
-        inside = np.where(solid.active[:, torso].any(axis=-1), inside, 0.0)
+        if solid.torso_queried:
+            torso = solid.torso
+            inside, nearest = solid.shell.penetration(posed, points, res.distances[..., torso],
+                                                      res.points[..., torso, :])
+        else:
+            inside, nearest = solid.shell.penetration(posed, points)
+        if not solid.torso_everywhere:
+            inside = np.where(solid.torso_active, inside, 0.0)
         deeper = inside > amount
-        amount = np.where(deeper, inside, amount)
-        surface = np.where(deeper[..., None], nearest, surface)
+        if deeper.any():
+            amount = np.where(deeper, inside, amount)
+            surface = np.where(deeper[..., None], nearest, surface)
     return amount, surface
 
 
 def _pushed_out(ego: EgocentricMap, solid: _SolidElements, points: Array, pose: BodyPose,
-                allowed: Array) -> Array:
+                allowed: Array, posed: PosedSurface | None = None) -> Array:
     """Decoded targets (F, P, 3) moved toward the surface of the destination's solid element
     they sink deepest into at ``pose``, so that they sink no deeper than ``allowed`` (F, P)
     (the performer's own target did). Eq. 1's blend of offsets can land a touching target
     inside a curved surface that the performer's crude elements do not match (a belly much
-    rounder than the performer's)."""
-    posed = ego.destination_elements.at_pose(pose)
-    amount, surface = _penetration(solid, posed, points, posed.closest(points, solid.triangles))
+    rounder than the performer's). ``posed``: the destination's elements at ``pose`` where
+    the caller has them (the decoding's)."""
+    if posed is None:
+        posed = ego.destination_elements.at_pose(pose)
+    res = posed.closest(points, solid.triangles, full=False)  # depths and points only
+    amount, surface = _penetration(solid, posed, points, res)
     excess = amount - allowed
     share = np.where(excess > 0, excess / np.where(amount > 0, amount, 1.0), 0.0)
     return points + share[..., None] * (surface - points)
@@ -756,7 +831,7 @@ def _source_nearness(touchable: NDArray[np.bool_], distances: Array) -> Array:
     """How near (F, P) each of the performer's targets is to the nearest element it may touch,
     metres, from their signed ``distances`` (F, P, E) to the performer's elements;
     ``touchable`` (P, E) the elements each may touch (its own limb and the floor left out)."""
-    return np.min(np.where(touchable, np.abs(distances), np.inf), axis=-1)
+    return np.minimum.reduce(np.where(touchable, np.abs(distances), np.inf), axis=-1)
 
 
 HAND_FREE = 0.06

@@ -38,6 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 from .body_model import TORSO, BodyModel
 from .conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
 from .pose import BodyPose
+from .transforms import broadcast_shape
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -230,27 +231,37 @@ class PosedSurface:
     sphere_centers: Array
     triangles: Array
 
+    def of_frames(self, rows: slice) -> PosedSurface:
+        """These elements at some frames only (``rows`` of the leading axis of every array;
+        a pose with a frame axis)."""
+        return PosedSurface(self.elements, self.rotations[rows], self.capsule_heads[rows],
+                            self.capsule_axes[rows], self.capsule_lengths[rows],
+                            self.sphere_centers[rows], self.triangles[rows])
+
     @property
     def triangle_normals(self) -> Array:
         """Outward unit normals (..., T, 3) (counter-clockwise winding seen from outside)."""
         return _normals_of(self.triangles)
 
-    def closest(self, points: ArrayLike, triangles: IntArray | None = None) -> ClosestPoints:
+    def closest(self, points: ArrayLike, triangles: IntArray | None = None,
+                full: bool = True) -> ClosestPoints:
         """Closest points of ``points`` (..., P, 3) on every element (see :class:`ClosestPoints`).
         The batch axes of the points and of the pose broadcast. ``triangles`` (T',) keeps only
         those triangles (positions among the triangles) for a caller that needs no others: the
-        elements are then the capsules, the spheres, those triangles and the floor."""
+        elements are then the capsules, the spheres, those triangles and the floor. With
+        ``full`` False only the points and distances are computed, for a caller that reads
+        nothing else (the parameters and normals are NaN)."""
         p = np.asarray(points, dtype=np.float64)
         el = self.elements
         tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
         c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
-        batch = np.broadcast_shapes(p.shape[:-2], self.capsule_heads.shape[:-2])
-        out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1)
+        batch = broadcast_shape(p.shape[:-2], self.capsule_heads.shape[:-2])
+        out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1, full)
         parts = (p, self.rotations, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
                  self.sphere_centers, tri)
         lasts = (2, 3, 2, 2, 1, 2, 3)  # the trailing (non-batch) axes of each
         if len(batch) != 1 or batch[0] <= _BLOCK_FRAMES:
-            _fill_closest(el, *parts, out)
+            _fill_closest(el, *parts, out, full)
             return out
         # Many frames: in blocks, so that each block's temporaries stay in the cache (the
         # same work frame by frame); a part without the frame axis serves every block.
@@ -259,7 +270,8 @@ class PosedSurface:
             block = [x[rows] if x.ndim > last and x.shape[0] > 1 else x
                      for x, last in zip(parts, lasts, strict=True)]
             _fill_closest(el, *block, ClosestPoints(out.points[rows], out.distances[rows],
-                                                    out.parameters[rows], out.normals[rows]))
+                                                    out.parameters[rows], out.normals[rows]),
+                          full)
         return out
 
     def points_from_parameters(self, parameters: ArrayLike) -> Array:
@@ -269,7 +281,7 @@ class PosedSurface:
         q = np.asarray(parameters, dtype=np.float64)
         el = self.elements
         c, s, t = el.counts
-        lead = (*np.broadcast_shapes(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
+        lead = (*broadcast_shape(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
         out = np.empty((*lead, c + s + t + 1, 3))
         # component by component (see _parts), each kind into its slice of ``out``
         # Capsules: the axis point at t plus the radius there along the radial direction.
@@ -312,25 +324,33 @@ temporaries of 16 frames of 26 targets on 40 triangles fit a core's cache)."""
 
 def _fill_closest(elements: SurfaceElements, p: Array, rotations: Array, capsule_heads: Array,
                   capsule_axes: Array, capsule_lengths: Array, sphere_centers: Array,
-                  triangles: Array, out: ClosestPoints) -> None:
+                  triangles: Array, out: ClosestPoints, full: bool = True) -> None:
     """:meth:`PosedSurface.closest` of points ``p`` (..., P, 3) written into ``out``, from the
     posed arrays (see :class:`PosedSurface`; ``triangles`` those queried): each kind into its
-    slice of the elements."""
+    slice of the elements (with ``full`` False, the points and distances only)."""
     el = elements
     c, s, t = len(el.capsule_bones), len(el.sphere_bones), triangles.shape[-3]
     _closest_capsules(p, capsule_heads, capsule_axes, capsule_lengths, el.capsule_radii,
-                      rotations[..., el.capsule_bones, :, :], out=_slice_closest(out, 0, c))
+                      rotations[..., el.capsule_bones, :, :], out=_slice_closest(out, 0, c),
+                      full=full)
     _closest_spheres(p, sphere_centers, el.sphere_radii, rotations[..., el.sphere_bones, :, :],
-                     out=_slice_closest(out, c, c + s))
-    _closest_triangles(p, triangles, _normals_of(triangles),
-                       out=_slice_closest(out, c + s, c + s + t))
-    _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1))
+                     out=_slice_closest(out, c, c + s), full=full)
+    if t:
+        _closest_triangles(p, triangles, _normals_of(triangles),
+                           out=_slice_closest(out, c + s, c + s + t), full=full)
+    _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1), full=full)
 
 
-def _empty_closest(lead: tuple[int, ...], count: int) -> ClosestPoints:
-    """Uninitialised :class:`ClosestPoints` for ``count`` elements, leading axes ``lead``."""
-    return ClosestPoints(np.empty((*lead, count, 3)), np.empty((*lead, count)),
-                         np.empty((*lead, count, 4)), np.empty((*lead, count, 3)))
+def _empty_closest(lead: tuple[int, ...], count: int, full: bool = True) -> ClosestPoints:
+    """Uninitialised :class:`ClosestPoints` for ``count`` elements, leading axes ``lead``
+    (without ``full``, the parameters and normals NaN: they are not computed)."""
+    if full:
+        parameters, normals = np.empty((*lead, count, 4)), np.empty((*lead, count, 3))
+    else:
+        parameters, normals = np.full((*lead, count, 4), np.nan), np.full((*lead, count, 3),
+                                                                          np.nan)
+    return ClosestPoints(np.empty((*lead, count, 3)), np.empty((*lead, count)), parameters,
+                         normals)
 
 
 def _slice_closest(out: ClosestPoints, start: int, stop: int) -> ClosestPoints:
@@ -357,7 +377,7 @@ _PER_ELEMENT = (Ellipsis, None, slice(None))   # (..., E, 3) -> (..., 1, E)
 
 
 def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii: Array,
-                      rotations: Array, out: ClosestPoints | None = None
+                      rotations: Array, out: ClosestPoints | None = None, full: bool = True
                       ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); heads, axes (..., C, 3); lengths (..., C); radii (C, 2); rotations
     (..., C, 3, 3). Returns points, distances, parameters, axes over (..., P, C), written into
@@ -392,14 +412,16 @@ def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii
     np.add(qy, radius * uy, out=points[..., 1])
     np.add(qz, radius * uz, out=points[..., 2])
     np.subtract(dist_axis, radius, out=out.distances)
-    out.parameters[..., 0] = t
-    _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., 1:])
-    out.normals[...] = axes[..., None, :, :]
+    if full:
+        out.parameters[..., 0] = t
+        _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., 1:])
+        out.normals[...] = axes[..., None, :, :]
     return _answer(out)
 
 
 def _closest_spheres(p: Array, centers: Array, radii: Array, rotations: Array,
-                     out: ClosestPoints | None = None) -> tuple[Array, Array, Array, Array]:
+                     out: ClosestPoints | None = None, full: bool = True
+                     ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); centers (..., S, 3); radii (S,); rotations (..., S, 3, 3)."""
     if out is None:
         lead = (*np.broadcast_shapes(p.shape[:-2], centers.shape[:-2]), p.shape[-2])
@@ -422,10 +444,12 @@ def _closest_spheres(p: Array, centers: Array, radii: Array, rotations: Array,
     points, normals = out.points, out.normals
     for k, (c, u) in enumerate(((cx, ux), (cy, uy), (cz, uz))):
         np.add(c, radii * u, out=points[..., k])
-        normals[..., k] = u
+        if full:
+            normals[..., k] = u
     np.subtract(dist, radii, out=out.distances)
-    _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., :3])
-    out.parameters[..., 3] = 0.0
+    if full:
+        _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., :3])
+        out.parameters[..., 3] = 0.0
     return _answer(out)
 
 
@@ -474,8 +498,8 @@ def _rotate_back_into(rotations: Array, x: Array, y: Array, z: Array, out: Array
                out=out[..., i])
 
 
-def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints | None = None
-                       ) -> tuple[Array, Array, Array, Array]:
+def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints | None = None,
+                       full: bool = True) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3); tri (..., T, 3, 3); normals (..., T, 3). Barycentric closest points
     (Ericson, Real-Time Collision Detection, 5.1.5), region by region. Only the two dot
     products with the query point are per pair; the other four follow from per-triangle ones
@@ -524,13 +548,14 @@ def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints 
     ]
     v = _select(conditions, [0.0, 1.0, 0.0, t_ab, 0.0, 1 - t_bc], v_in)
     w = _select(conditions, [0.0, 0.0, 1.0, 0.0, t_ac, t_bc], w_in)
-    # exact vertex and edge weights where the region says so (1 - v - w would round)
-    u = _select(conditions[:5], [1.0, 0.0, 0.0, 1 - t_ab, 1 - t_ac], 1.0 - v - w)
-    params = out.parameters
-    params[..., 0] = u
-    params[..., 1] = v
-    params[..., 2] = w
-    params[..., 3] = 0.0
+    if full:
+        # exact vertex and edge weights where the region says so (1 - v - w would round)
+        u = _select(conditions[:5], [1.0, 0.0, 0.0, 1 - t_ab, 1 - t_ac], 1.0 - v - w)
+        params = out.parameters
+        params[..., 0] = u
+        params[..., 1] = v
+        params[..., 2] = w
+        params[..., 3] = 0.0
     ox, oy, oz = apx - v * bx - w * cx, apy - v * by - w * cy, apz - v * bz - w * cz
     points = out.points
     np.subtract(px, ox, out=points[..., 0])
@@ -539,11 +564,12 @@ def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints 
     nx, ny, nz = _parts(normals, _PER_ELEMENT)
     signed = np.sqrt(ox * ox + oy * oy + oz * oz, out=out.distances)
     np.negative(signed, out=signed, where=ox * nx + oy * ny + oz * nz < 0)
-    out.normals[...] = normals[..., None, :, :]
+    if full:
+        out.normals[...] = normals[..., None, :, :]
     return _answer(out)
 
 
-def _closest_floor(p: Array, out: ClosestPoints | None = None
+def _closest_floor(p: Array, out: ClosestPoints | None = None, full: bool = True
                    ) -> tuple[Array, Array, Array, Array]:
     """p (..., P, 3): the point under each on the floor plane."""
     if out is None:
@@ -552,9 +578,10 @@ def _closest_floor(p: Array, out: ClosestPoints | None = None
     out.points[...] = q
     out.points[..., 2] = FLOOR_HEIGHT
     np.subtract(q[..., 2], FLOOR_HEIGHT, out=out.distances)
-    out.parameters[..., :2] = q[..., :2]
-    out.parameters[..., 2:] = 0.0
-    out.normals[...] = (0.0, 0.0, 1.0)
+    if full:
+        out.parameters[..., :2] = q[..., :2]
+        out.parameters[..., 2:] = 0.0
+        out.normals[...] = (0.0, 0.0, 1.0)
     return _answer(out)
 
 
@@ -647,21 +674,27 @@ class ClosedShell:
         flat = corners.reshape(*corners.shape[:-3], 3 * len(self.faces), 3)
         return flat[..., self.corners, :][..., self.triangles, :]
 
-    def penetration(self, posed: PosedSurface, points: ArrayLike, face_distances: ArrayLike,
-                    face_points: ArrayLike) -> tuple[Array, Array]:
+    def penetration(self, posed: PosedSurface, points: ArrayLike,
+                    face_distances: ArrayLike | None = None, face_points: ArrayLike | None = None
+                    ) -> tuple[Array, Array]:
         """How deep points (..., P, 3) are inside the closed shell at ``posed`` (..., P) (0
         outside) and, for a point inside, the nearest point of the shell's surface, caps
         included (..., P, 3): where it leaves the shell soonest (a point outside is given
         back as it is). ``face_distances`` (..., P, T) and ``face_points`` (..., P, T, 3) are
         the points' closest points on the mesh's faces, as :meth:`PosedSurface.closest`
-        answers them; the caps' are computed here, for the points inside only."""
+        answers them, where the caller has them (None: computed here, as the caps' are, for
+        the points inside only)."""
         p = np.asarray(points, dtype=np.float64)
         closed = self.at_pose(posed)
-        shape = np.broadcast_shapes(p.shape[:-2], closed.shape[:-3])
-        p = np.broadcast_to(p, (*shape, *p.shape[-2:]))
+        # the bounding box of each pose's shell, taken once rather than once per point
+        low = closed.min(axis=(-3, -2))[..., None, :]
+        high = closed.max(axis=(-3, -2))[..., None, :]
+        shape = broadcast_shape(p.shape[:-2], closed.shape[:-3])
+        if p.shape[:-2] != shape:
+            p = np.broadcast_to(p, (*shape, *p.shape[-2:]))
         # one (view of the) shell per point, so that an index over (..., P) picks its shell
         closed = np.broadcast_to(closed[..., None, :, :, :], (*p.shape[:-1], *closed.shape[-3:]))
-        inside = np.nonzero(_inside(p, closed))
+        inside = np.nonzero(_inside(p, closed, low, high))
         depth = np.zeros(p.shape[:-1])
         nearest = p.copy()
         if inside[0].size == 0:
@@ -671,8 +704,16 @@ class ClosedShell:
         caps = closed[inside][:, t:]  # (N, K, 3, 3)
         cap_points, cap_distances, _, _ = _closest_triangles(q[:, None, :], caps,
                                                              _normals_of(caps))
-        faces_d = np.broadcast_to(face_distances, (*p.shape[:-1], t))[inside]
-        faces_p = np.broadcast_to(face_points, (*p.shape[:-1], t, 3))[inside]
+        if face_distances is None or face_points is None:
+            # the mesh's own faces (as posed, in their own winding), one per point inside
+            faces = posed.triangles[..., self.faces, :, :]
+            faces = np.broadcast_to(faces[..., None, :, :, :],
+                                    (*p.shape[:-1], *faces.shape[-3:]))[inside]
+            face_p, face_d, _, _ = _closest_triangles(q[:, None, :], faces, _normals_of(faces))
+            faces_d, faces_p = face_d[:, 0], face_p[:, 0]
+        else:
+            faces_d = np.broadcast_to(face_distances, (*p.shape[:-1], t))[inside]
+            faces_p = np.broadcast_to(face_points, (*p.shape[:-1], t, 3))[inside]
         distance = np.concatenate([np.abs(faces_d), np.abs(cap_distances[:, 0])], axis=-1)
         surface = np.concatenate([faces_p, cap_points[:, 0]], axis=-2)
         best = np.argmin(distance, axis=-1)
@@ -682,15 +723,15 @@ class ClosedShell:
         return depth, nearest
 
 
-def _inside(points: Array, closed: Array) -> NDArray[np.bool_]:
+def _inside(points: Array, closed: Array, low: Array, high: Array) -> NDArray[np.bool_]:
     """Whether points (..., P, 3) are inside their closed triangles (..., P, T, 3, 3): the
-    winding number, taken only for the points within the triangles' bounding box (most
-    targets, most of the time, are nowhere near the trunk)."""
-    low = closed.min(axis=(-3, -2))
-    high = closed.max(axis=(-3, -2))
-    near = np.nonzero(np.all((points >= low) & (points <= high), axis=-1))
+    winding number, taken only for the points within the triangles' bounding box ``low`` to
+    ``high`` (broadcasting with the points) (most targets, most of the time, are nowhere near
+    the trunk)."""
+    near = np.nonzero(np.logical_and.reduce((points >= low) & (points <= high), axis=-1))
     inside = np.zeros(points.shape[:-1], dtype=bool)
-    inside[near] = winding_numbers(points[near][:, None, :], closed[near])[:, 0] > 0.5
+    if near[0].size:
+        inside[near] = winding_numbers(points[near][:, None, :], closed[near])[:, 0] > 0.5
     return inside
 
 

@@ -16,6 +16,12 @@ from .conventions import UNIT_EPSILON
 Array = NDArray[np.float64]
 
 
+def broadcast_shape(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, ...]:
+    """``np.broadcast_shapes(a, b)``, at once where the two are the same (the common case, and
+    the general function's set-up costs more than a small array's arithmetic)."""
+    return a if a == b else np.broadcast_shapes(a, b)
+
+
 def normalized(vectors: ArrayLike) -> Array:
     """Unit vectors along ``vectors`` (..., 3); zero-length inputs stay zero."""
     v = np.asarray(vectors, dtype=np.float64)
@@ -38,7 +44,7 @@ def rotation_from_axes_zx(z_axis: ArrayLike, x_hint: ArrayLike) -> Array:
     to ``z_axis``."""
     z = normalized(z_axis)
     x_raw = np.asarray(x_hint, dtype=np.float64)
-    x = normalized(x_raw - np.sum(x_raw * z, axis=-1, keepdims=True) * z)
+    x = normalized(x_raw - np.add.reduce(x_raw * z, axis=-1, keepdims=True) * z)
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=-1)
 
@@ -73,7 +79,7 @@ def rotation_between(from_vectors: ArrayLike, to_vectors: ArrayLike) -> Array:
     b = normalized(to_vectors)
     axis = np.cross(a, b)
     sin = np.linalg.norm(axis, axis=-1)
-    cos = np.sum(a * b, axis=-1)
+    cos = np.add.reduce(a * b, axis=-1)
     fallback = np.cross(a, np.array([1.0, 0.0, 0.0]))
     weak = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
     fallback = np.where(weak, np.cross(a, np.array([0.0, 1.0, 0.0])), fallback)
@@ -115,11 +121,11 @@ def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
     zero."""
     m = np.asarray(rotations, dtype=np.float64)
     diagonal = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], axis=-1)
-    trace = np.sum(diagonal, axis=-1)
+    trace = np.add.reduce(diagonal, axis=-1)
     # Branch 0 picks w, branches 1..3 pick x, y, z as the largest component.
     candidates = np.concatenate([trace[..., None], 2.0 * diagonal - trace[..., None]], axis=-1)
     branch = np.argmax(candidates, axis=-1)
-    largest = np.take_along_axis(candidates, branch[..., None], axis=-1)[..., 0]
+    largest = np.maximum.reduce(candidates, axis=-1)  # the candidate at ``branch``
     s = 2.0 * np.sqrt(np.maximum(1.0 + largest, 1e-300))  # 4 * |largest component|
     d21 = m[..., 2, 1] - m[..., 1, 2]
     d02 = m[..., 0, 2] - m[..., 2, 0]
@@ -131,7 +137,9 @@ def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
     # Every branch's quaternion is a fixed arrangement of the same seven values: one gather
     # picks each frame's arrangement (the values np.select of the four stacked branches gives).
     values = np.stack([quarter, d21 / s, d02 / s, d10 / s, s01 / s, s02 / s, s12 / s], axis=-1)
-    q = np.take_along_axis(values, _BRANCH_LAYOUT[branch], axis=-1)
+    # (a gather from the flat values: row r's arrangement offset by 7 r)
+    rows = np.arange(0, 7 * branch.size, 7).reshape(*branch.shape, 1)
+    q = values.reshape(-1)[rows + _BRANCH_LAYOUT[branch]]
     w, x, y, z = q[..., 0:1], q[..., 1:2], q[..., 2:3], q[..., 3:4]
     q /= np.sqrt(w * w + x * x + y * y + z * z)  # np.linalg.norm's sum, in its order
     np.negative(q, out=q, where=q[..., :1] < 0)
@@ -181,7 +189,7 @@ def quat_wxyz_conjugate(quaternions: ArrayLike) -> Array:
 
 def quat_wxyz_angle(a: ArrayLike, b: ArrayLike) -> Array:
     """Rotation angle (...) in radians between unit quaternions ``a`` and ``b`` (..., 4)."""
-    dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    dot = np.abs(np.add.reduce(np.asarray(a) * np.asarray(b), axis=-1))
     return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
 
 
@@ -192,7 +200,7 @@ def rigid_from_rotation_translation(rotations: ArrayLike, translations: ArrayLik
     """Rigid frames (..., 4, 4) from rotations (..., 3, 3) and translations (..., 3)."""
     r = np.asarray(rotations, dtype=np.float64)
     t = np.asarray(translations, dtype=np.float64)
-    shape = np.broadcast_shapes(r.shape[:-2], t.shape[:-1])
+    shape = broadcast_shape(r.shape[:-2], t.shape[:-1])
     out = np.zeros((*shape, 4, 4))
     out[..., :3, :3] = r
     out[..., :3, 3] = t
