@@ -396,17 +396,10 @@ def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii
     rx, ry, rz = px - qx, py - qy, pz - qz
     dist_axis = np.sqrt(rx * rx + ry * ry + rz * rz)
     radius = radii[:, 0] + t * (radii[:, 1] - radii[:, 0])
-    away = dist_axis > 1e-12
-    if away.all():
-        ux, uy, uz = rx / dist_axis, ry / dist_axis, rz / dist_axis
-    else:
-        # a point on the axis itself takes the bone's +Y (a direction orthogonal to the
-        # axis) so the parameters stay defined
-        safe = np.maximum(dist_axis, 1e-300)
-        yx, yy, yz = (rotations[..., None, :, k, 1] for k in range(3))
-        ux = np.where(away, rx / safe, yx)
-        uy = np.where(away, ry / safe, yy)
-        uz = np.where(away, rz / safe, yz)
+    # a point on the axis itself takes the bone's +Y (a direction orthogonal to the axis) so
+    # the parameters stay defined
+    ux, uy, uz = _unit_or(rx, ry, rz, dist_axis,
+                          (rotations[..., None, :, k, 1] for k in range(3)))
     points = out.points
     np.add(qx, radius * ux, out=points[..., 0])
     np.add(qy, radius * uy, out=points[..., 1])
@@ -417,6 +410,19 @@ def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii
         _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., 1:])
         out.normals[...] = axes[..., None, :, :]
     return _answer(out)
+
+
+def _unit_or(x: Array, y: Array, z: Array, length: Array,
+             fallback: Iterable[Array]) -> tuple[Array, Array, Array]:
+    """The components of (x, y, z) / length, each (...), and those of ``fallback`` (three
+    arrays, broadcastable) where ``length`` is too small to give a direction."""
+    away = length > 1e-12
+    if away.all():
+        return x / length, y / length, z / length
+    safe = np.maximum(length, 1e-300)
+    fx, fy, fz = fallback
+    return (np.where(away, x / safe, fx), np.where(away, y / safe, fy),
+            np.where(away, z / safe, fz))
 
 
 def _closest_spheres(p: Array, centers: Array, radii: Array, rotations: Array,
@@ -430,17 +436,8 @@ def _closest_spheres(p: Array, centers: Array, radii: Array, rotations: Array,
     cx, cy, cz = _parts(centers, _PER_ELEMENT)
     dx, dy, dz = px - cx, py - cy, pz - cz
     dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-    away = dist > 1e-12
-    if away.all():
-        ux, uy, uz = dx / dist, dy / dist, dz / dist
-    else:
-        # A point at the very centre has no direction: take the bone's +Z (any direction
-        # would do).
-        safe = np.maximum(dist, 1e-300)
-        zx, zy, zz = (rotations[..., None, :, k, 2] for k in range(3))
-        ux = np.where(away, dx / safe, zx)
-        uy = np.where(away, dy / safe, zy)
-        uz = np.where(away, dz / safe, zz)
+    # A point at the very centre has no direction: take the bone's +Z (any direction would do).
+    ux, uy, uz = _unit_or(dx, dy, dz, dist, (rotations[..., None, :, k, 2] for k in range(3)))
     points, normals = out.points, out.normals
     for k, (c, u) in enumerate(((cx, ux), (cy, uy), (cz, uz))):
         np.add(c, radii * u, out=points[..., k])

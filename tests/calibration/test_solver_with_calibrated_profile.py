@@ -13,7 +13,11 @@ from selfcontact_retarget.calibration.captures import captures_from_takes
 from selfcontact_retarget.calibration.user import calibrate_user
 from selfcontact_retarget.core.metrics import quality_report
 from selfcontact_retarget.core.solver import RetargetSolver
-from tests.core.test_solver_quality import arrays_of
+from tests.core.test_solver_quality import (  # the same assertions, on this module's report
+    arrays_of,
+    test_contacts_are_kept_within_five_millimetres_median,  # noqa: F401
+    test_retargeting_beats_the_baseline,  # noqa: F401
+)
 
 from .sessions import take_of
 
@@ -41,16 +45,3 @@ def report(request, session):
     solver = RetargetSolver(profile, avatar)
     _, details = solver.solve_with_detail(arrays_of(recorded.performance))
     return request.param, quality_report(solver.ego, details)
-
-
-def test_contacts_are_kept_within_five_millimetres_median(report) -> None:
-    name, rep = report
-    gap = rep.retargeted.contact_gap
-    assert gap.count > 1000, f"{name}: too few source contacts to measure ({gap.count})"
-    assert gap.median <= 5.0, f"{name}: median contact gap {gap.median:.2f} mm"
-
-
-def test_retargeting_beats_the_baseline(report) -> None:
-    name, rep = report
-    ours, base = rep.retargeted, rep.baseline
-    assert ours.contact_gap.median <= base.contact_gap.median, name
