@@ -54,6 +54,7 @@ from .ik import (
     clavicle_reach_turn,
     effector_given_way,
     elbow_goal,
+    finger_rotations,
     rigid_fit,
     rotation_about,
     solve_fingers,
@@ -473,7 +474,7 @@ class RetargetSolver:
             idx, sub, solid = self._fingertips[side]
             at = BodyPose(placed.topology, placed.frames[off], placed.lengths[off])
             out = _pushed_out(sub, solid, tips[off], at, allowed[off][:, idx])
-            again, _ = solve_fingers(fingers.chains, meta_rot[off], bases[off], out)
+            again = finger_rotations(fingers.chains, meta_rot[off], bases[off], out)
             phal[off] = again
         rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
 
