@@ -12,7 +12,7 @@ Per batch of frames (DESIGN section 2):
 4. decode the targets on the avatar's raw pose (Eq. 1, with tau'/tau);
 5. avatar IK: hands and feet from their three targets (rigid fit), two-bone IK of the four
    limbs with the swivel blend (an arm whose elbow touches something first turns its clavicle
-   so the elbow can reach its target, ``_assist_reach``), fingers by Eq. 3 and realignment;
+   so the elbow can reach its target, ``arm_contacts``), fingers by Eq. 3 and realignment;
    the trunk stays raw. The right arm's targets are decoded a second time on the pose with the
    legs and the left arm solved, so that limbs touching each other meet where the other one
    ended up;
@@ -35,8 +35,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import transforms as tf
+from .arm_contacts import (
+    CONTACT_FAR,
+    FingersUnderElbow,
+    HandFingers,
+    Limb,
+    assist_reach,
+    contact_weight,
+    fingertips_reach,
+)
 from .body_model import BodyModel
-from .conventions import DISTANCE_EPSILON
 from .egocentric import (
     EgocentricMap,
     Encoding,
@@ -51,9 +59,6 @@ from .ik import (
     THUMB_TURN,
     FingerChains,
     bent_spine,
-    clavicle_reach_turn,
-    effector_given_way,
-    elbow_goal,
     finger_rotations,
     rigid_fit,
     rotation_about,
@@ -201,8 +206,11 @@ class RetargetSolver:
                                 for b in bone_of])
             fingers = [np.flatnonzero(np.isin(bone_of, [topo.bone_index[finger_bone_name(
                 f, seg, SIDES[0])] for seg in ("01", "02", "03")])) for f in FINGERS]
-            self._again = (first, np.flatnonzero(limb_of == f"arm_{SIDES[1]}"),
-                           self._arm_targets[SIDES[1]][0], fingers)
+            other_limb = self._avatar.limbs[SIDES[1]][0]
+            resting = np.array([k for k in self._arm_targets[SIDES[1]][0]
+                                if k != other_limb.pole_target], dtype=np.int64)
+            self._again = (first, np.flatnonzero(limb_of == f"arm_{SIDES[1]}"), resting,
+                           other_limb.pole_target, fingers)
         else:
             self._again = None
         if self._avatar.fingers is not None:
@@ -217,7 +225,7 @@ class RetargetSolver:
         self._arm_solid = {s: _SolidElements.of(sub) for s, (_, sub) in
                            self._arm_targets.items()}
         self._live = _LiveState()
-        self._limb_stacks: dict[tuple[_Limb, ...], _LimbStack] = {}
+        self._limb_stacks: dict[tuple[Limb, ...], _LimbStack] = {}
 
     # ------------------------------------------------------------------------------ API
 
@@ -323,33 +331,36 @@ class RetargetSolver:
             rot[:, avatar_c] = rot[:, avatar_parent] @ av.rest_rot[avatar_c] @ user_local
         return av.forward(rot, root)
 
-    def _fingertips_again(self, distances: Array) -> Array | None:
-        """How far (F, 5) each fingertip of the first-solved hand is decoded again on the pose
-        with the other arm placed (:meth:`_ik`), from the performer's signed ``distances``
+    def _fingertips_again(self, distances: Array) -> FingersUnderElbow | None:
+        """How far each fingertip of the first-solved hand is decoded again on the pose with
+        the other arm placed (:meth:`_ik`), from the performer's signed ``distances``
         (F, P, E) of every target to every element: as much as the tip touches the other arm
         (its targets alone were decoded where that arm no longer is), and not where a target
-        of the other arm touches the finger (an elbow resting on it was decoded where the
-        finger is: moving it would leave the elbow behind). None without fingers."""
+        of the other arm touches the finger, the elbow only as far as it reached its target
+        (:class:`arm_contacts.FingersUnderElbow`). None without fingers."""
         if self._again is None:
             return None
-        tips, other_arm, other_targets, fingers = self._again
+        tips, other_arm, resting, elbow, fingers = self._again
         far = np.full(distances.shape[:1] + tips.shape, np.inf)
         tip_near = (np.min(np.abs(distances[:, tips][..., other_arm]), axis=-1)
                     if other_arm.size else far)
-        near = np.abs(distances[:, other_targets])
-        finger_near = np.stack([np.min(near[..., e], axis=(-2, -1)) if e.size else far[:, 0]
-                                for e in fingers], axis=-1)
-        return _contact_weight(tip_near) * (1.0 - _contact_weight(finger_near))
+        near = np.abs(distances[:, resting])
+        held = np.stack([np.min(near[..., e], axis=(-2, -1)) if e.size else far[:, 0]
+                         for e in fingers], axis=-1)
+        at_elbow = np.abs(distances[:, elbow])
+        under = np.stack([np.min(at_elbow[..., e], axis=-1) if e.size else far[:, 0]
+                          for e in fingers], axis=-1)
+        return FingersUnderElbow(contact_weight(tip_near), contact_weight(held),
+                                 contact_weight(under))
 
     def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
-            allowed: Array, near: Array, again: Array | None = None
+            allowed: Array, near: Array, again: FingersUnderElbow | None = None
             ) -> tuple[BodyPose, Array]:
         """The avatar's final pose and the decoded targets (F, P, 3); ``allowed`` (F, P) how
         deep each decoded target may sink into the avatar (as deep as the performer's did);
         ``near`` (F, P) how near each of the performer's targets is to touching
-        (:func:`_source_nearness`); ``again`` (F, 5) how far the first-solved hand's
-        fingertips are decoded again once the other arm is placed
-        (:meth:`_fingertips_again`).
+        (:func:`_source_nearness`); ``again`` how far the first-solved hand's fingertips are
+        decoded again once the other arm is placed (:meth:`_fingertips_again`).
 
         Limbs that touch each other are solved in turn (Gauss-Seidel sweeps): the legs from
         targets decoded on the raw pose; then each arm from its targets decoded again on the
@@ -381,33 +392,39 @@ class RetargetSolver:
                                                     pose, posed), pose, allowed[:, idx], posed)
                 self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
                                   [av.limbs[s][0]], [s])
-        if again is None or self.sweeps == 0 or not np.any(again > 0.0):
+        if again is None or self.sweeps == 0 or not np.any(again.touch > 0.0):
             return av.forward(rot, root), decoded
+        pose = av.forward(rot, root)
+        other = av.limbs[SIDES[1]][0]
+        miss = pose.frames[:, other.lower, :3, 3] - decoded[:, other.pole_target]
+        weight = again.weight(np.sqrt(np.sum(miss * miss, axis=-1)))
+        if not np.any(weight > 0.0):
+            return pose, decoded
         # The first hand's fingertips on the other arm were decoded before that arm moved
         # (the arms-crossed hold, where the heavy body's clavicle turn carries the upper arm
-        # away from under them): decoded again on the pose as it ends, as far as ``again``
-        # says, and the fingers solved again with the hand where it is, so nothing else moves
-        # and the two arms cannot chase each other.
-        pose = av.forward(rot, root)
+        # away from under them): decoded again on the pose as it ends, as far as ``weight``
+        # says (a finger the other elbow rests on too, once that elbow missed its target), and
+        # the fingers solved again with the hand where it is, so nothing else moves and the
+        # two arms cannot chase each other.
         idx, sub, solid = self._tips_decoded
         posed = sub.destination_elements.at_pose(pose)
         redecoded = _pushed_out(sub, solid,
                                 decode(sub, encoding_of_targets(encoding, idx), pose, posed),
                                 pose, allowed[:, idx], posed)
-        decoded[:, idx] += again[..., None] * (redecoded - decoded[:, idx])
+        decoded[:, idx] += weight[..., None] * (redecoded - decoded[:, idx])
         self._solve_fingers(rot, pose, decoded, allowed, near, SIDES[0])
         return av.forward(rot, root), decoded
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
-                     allowed: Array, user_frames: Array, limbs: list[_Limb],
+                     allowed: Array, user_frames: Array, limbs: list[Limb],
                      finger_sides: list[str]) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
         (:func:`_source_nearness`): an arm whose elbow touches is helped to reach
-        (:func:`_assist_reach`), a hand whose fingertip touches gives way to it
-        (:func:`_fingertips_reach`); a hand so moved is kept out of the solid elements as its
-        targets are (``allowed`` (F, P), :func:`_pushed_out`)."""
+        (:func:`arm_contacts.assist_reach`), a hand whose fingertip touches gives way to it
+        (:func:`arm_contacts.fingertips_reach`); a hand so moved is kept out of the solid
+        elements as its targets are (``allowed`` (F, P), :func:`_pushed_out`)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
         stack = self._limb_stacks.get(tuple(limbs))
@@ -421,13 +438,16 @@ class RetargetSolver:
         if av.fingers is not None:
             for k, limb in enumerate(limbs):
                 if limb.side:
-                    frame_org[:, k] = _fingertips_reach(av.fingers[limb.side], limb, pose,
-                                                        decoded, near, frame_rot[:, k],
-                                                        frame_org[:, k])
+                    frame_org[:, k] = fingertips_reach(av.fingers[limb.side], limb, pose,
+                                                       decoded, near, frame_rot[:, k],
+                                                       frame_org[:, k])
         arms = stack.arms
         if arms.size:
-            root[:, arms], frame_org[:, arms] = _assist_reach(
-                av, rot, pose, decoded, near, stack.arm_limbs, root[:, arms], frame_org[:, arms])
+            hands = [av.fingers[limb.side] if av.fingers is not None and limb.side else None
+                     for limb in stack.arm_limbs]
+            root[:, arms], frame_org[:, arms] = assist_reach(
+                av.lengths, rot, pose, decoded, near, stack.arm_limbs, hands,
+                frame_rot[:, arms], root[:, arms], frame_org[:, arms])
             for k in arms:
                 if limbs[k].side:
                     frame_org[:, k] = self._hand_kept_out(limbs[k], pose, decoded, allowed,
@@ -479,7 +499,7 @@ class RetargetSolver:
         rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
 
 
-    def _hand_kept_out(self, limb: _Limb, pose: BodyPose, decoded: Array, allowed: Array,
+    def _hand_kept_out(self, limb: Limb, pose: BodyPose, decoded: Array, allowed: Array,
                        origin: Array, fitted: Array) -> Array:
         """The hand's origin (F, 3) moved from where its targets put it (``fitted`` (F, 3)) to
         ``origin`` (F, 3) by the reach assists, carried back out as far as its frame targets
@@ -499,26 +519,6 @@ class RetargetSolver:
 
 
 @dataclass(frozen=True, eq=False)
-class _Limb:
-    """One limb's bones and targets. ``clavicle`` the bone the reach assist turns (-1: none,
-    a leg); ``effector_targets`` every target on the effector (its frame's three and, for a
-    hand, the fingertips): how near the effector is to a contact; ``side`` the hand's side
-    ("": a leg)."""
-
-    upper: int
-    lower: int
-    effector: int
-    children: NDArray[np.int64]
-    frame_targets: NDArray[np.int64]
-    frame_local: Array
-    pole_target: int
-    user_upper: int
-    clavicle: int
-    effector_targets: NDArray[np.int64]
-    side: str
-
-
-@dataclass(frozen=True, eq=False)
 class _LimbStack:
     """L limbs solved together (:meth:`RetargetSolver._solve_limbs`): their bones, targets and
     lengths as arrays over the limb axis (L,), built once per set of limbs. ``frame_targets``
@@ -535,10 +535,10 @@ class _LimbStack:
     upper_lengths: Array
     lower_lengths: Array
     arms: NDArray[np.int64]
-    arm_limbs: list[_Limb]
+    arm_limbs: list[Limb]
 
     @classmethod
-    def of(cls, av: _AvatarRig, limbs: list[_Limb]) -> _LimbStack:
+    def of(cls, av: _AvatarRig, limbs: list[Limb]) -> _LimbStack:
         def ints(values: list[int]) -> NDArray[np.int64]:
             return np.array(values, dtype=np.int64)
 
@@ -551,14 +551,6 @@ class _LimbStack:
                    ints([limb.pole_target for limb in limbs]),
                    ints([limb.user_upper for limb in limbs]), av.lengths[upper],
                    av.lengths[lower], ints(arms), [limbs[k] for k in arms])
-
-
-@dataclass(frozen=True, eq=False)
-class _Fingers:
-    metacarpals: NDArray[np.int64]
-    phalanges: NDArray[np.int64]
-    tip_targets: NDArray[np.int64]
-    chains: FingerChains
 
 
 @dataclass(frozen=True, eq=False)
@@ -576,8 +568,8 @@ class _AvatarRig:
     pelvis_length: float
     spine: NDArray[np.int64]
     spine_lengths: Array
-    limbs: dict[str, tuple[_Limb, ...]]
-    fingers: dict[str, _Fingers] | None
+    limbs: dict[str, tuple[Limb, ...]]
+    fingers: dict[str, HandFingers] | None
     clavicles: tuple[tuple[int, int, int, int], ...]
     parents: NDArray[np.int64]
     ancestry: Array
@@ -622,11 +614,11 @@ class _AvatarRig:
 
             tips = [target(f"{f}_tip_{s}") for f in FINGERS if f"{f}_tip_{s}" in names]
             limbs[s] = (
-                _Limb(index[f"upperarm_{s}"], index[f"forearm_{s}"], index[f"hand_{s}"],
+                Limb(index[f"upperarm_{s}"], index[f"forearm_{s}"], index[f"hand_{s}"],
                       arm_children, np.array(hand_targets), local(hand_targets, hand_len),
                       target(f"elbow_{s}"), user_topo_index[f"upperarm_{s}"],
                       index[f"clavicle_{s}"], np.array(hand_targets + tips), s),
-                _Limb(index[f"thigh_{s}"], index[f"shin_{s}"], index[f"foot_{s}"],
+                Limb(index[f"thigh_{s}"], index[f"shin_{s}"], index[f"foot_{s}"],
                       np.zeros(0, dtype=np.int64), np.array(foot_targets),
                       local(foot_targets, foot_len), target(f"knee_{s}"),
                       user_topo_index[f"thigh_{s}"], -1, np.array(foot_targets), ""),
@@ -635,7 +627,7 @@ class _AvatarRig:
         if topo.fingers and all(f"{f}_tip_{s}" in names for f in FINGERS for s in SIDES):
             fingers = {}
             for s in SIDES:
-                fingers[s] = _Fingers(
+                fingers[s] = HandFingers(
                     np.array([index[finger_bone_name(f, "metacarpal", s)] for f in FINGERS]),
                     np.array([[index[finger_bone_name(f, seg, s)] for seg in ("01", "02", "03")]
                               for f in FINGERS]),
@@ -819,33 +811,11 @@ def _pushed_out(ego: EgocentricMap, solid: _SolidElements, points: Array, pose: 
     return points + share[..., None] * (surface - points)
 
 
-CONTACT_NEAR = 0.01
-"""Metres: a performer's target this near an element it may touch is fully in contact (the
-quality report's contact distance)."""
-
-CONTACT_FAR = 0.03
-"""Metres: from this far on a target is not in contact; in between its contact weight falls
-smoothly (so the reach assist eases in and out as a contact is approached and left)."""
-
-
 def _source_nearness(touchable: NDArray[np.bool_], distances: Array) -> Array:
     """How near (F, P) each of the performer's targets is to the nearest element it may touch,
     metres, from their signed ``distances`` (F, P, E) to the performer's elements;
     ``touchable`` (P, E) the elements each may touch (its own limb and the floor left out)."""
     return np.minimum.reduce(np.where(touchable, np.abs(distances), np.inf), axis=-1)
-
-
-HAND_FREE = 0.06
-"""Metres: a hand whose frame targets are all this far from anything they may touch is free to
-give way to its fingertips (:func:`_fingertips_reach`); from :data:`CONTACT_FAR` in it is not:
-those targets sit on the back and edges of the hand, 2 to 4 cm off a surface the palm lies
-on."""
-
-
-def _smoothstep(x: Array) -> Array:
-    """0 up to ``x`` = 0, 1 from 1, smoothstep in between (...)."""
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
 
 
 NEARNESS_SMOOTHING = 0.03
@@ -896,85 +866,6 @@ def _filtered_block(x: Array, times: Array, state: _LiveState) -> Array:
     state.near = y[-1].copy()
     state.near_time = float(times[-1])
     return y
-
-
-def _contact_weight(distance: Array) -> Array:
-    """1 up to :data:`CONTACT_NEAR`, 0 from :data:`CONTACT_FAR`, smoothstep in between."""
-    return _smoothstep((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR))
-
-
-def _fingertips_reach(fingers: _Fingers, limb: _Limb, pose: BodyPose, decoded: Array,
-                      near: Array, frame_rot: Array, frame_org: Array) -> Array:
-    """The hand's origin (F, 3) from its fitted frame (``frame_rot`` (F, 3, 3), ``frame_org``
-    (F, 3)), moved so that touching fingertips whose decoded targets lie beyond a straight
-    finger's reach get there.
-
-    The hand's frame comes from its three targets and each fingertip from its own, decoded
-    from the elements each is near; on a body of other proportions they need not be a finger
-    apart (fingertip to fingertip on a heavy body: the target 2.5 cm beyond the straight
-    index), and Eq. 3 can only straighten the finger. So a hand free of contact
-    (:data:`HAND_FREE`) gives way along each fingertip's excess over its straight length, by
-    the fingertip's contact weight (:func:`_contact_weight`): the excesses' share-weighted
-    mean, scaled by the largest share. A hand near a surface does not: its palm is on it,
-    and moving it toward fingertip targets beyond reach would sink it in. The finger bases
-    keep their offsets in the hand's frame (the metacarpals turn with it)."""
-    tips = fingers.tip_targets
-    weight = _contact_weight(near[:, tips])  # (F, 5)
-    if not np.any(weight > 0.0):
-        return frame_org  # no fingertip touches: nothing to give way to (the common case)
-    hand = pose.frames[:, limb.effector]
-    offsets = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3] - hand[:, None, :3, 3]
-    local = np.einsum("fji,fkj->fki", hand[:, :3, :3], offsets)
-    bases = frame_org[:, None] + np.einsum("fij,fkj->fki", frame_rot, local)
-    reach = decoded[:, tips] - bases
-    distance = np.sqrt(np.sum(reach * reach, axis=-1))
-    straight = fingers.chains.lengths.sum(axis=-1)
-    beyond = np.maximum(distance - straight, 0.0) / np.where(distance > 0.0, distance, 1.0)
-    free = _smoothstep((np.min(near[:, limb.frame_targets], axis=-1) - CONTACT_FAR)
-                       / (HAND_FREE - CONTACT_FAR))
-    share = np.where(beyond > 0.0, weight * free[:, None], 0.0)
-    total = np.sum(share, axis=-1)
-    scale = np.max(share, axis=-1) / np.where(total > 0.0, total, 1.0)
-    shift = np.einsum("fk,fki->fi", share * beyond, reach) * scale[:, None]
-    return frame_org + shift
-
-
-def _assist_reach(av: _AvatarRig, rot: Array, pose: BodyPose, decoded: Array, near: Array,
-                  arms: list[_Limb], shoulder: Array, effector: Array) -> tuple[Array, Array]:
-    """The reach assist of A ``arms`` whose elbows touch something (F frames): the shoulders
-    (F, A, 3) and effector targets (F, A, 3) to solve them from, with each arm's clavicle
-    turned in ``rot`` (F, B, 3, 3) (in place) to carry its shoulder there.
-
-    The elbow follows its target only through the swivel, which can put it there only where
-    the target lies an upper arm from the shoulder and a forearm from the effector. On a body
-    of other proportions (a deeper chest) the decoded targets are neither; so, weighted by
-    how much the performer's elbow touches (:func:`_contact_weight`):
-
-    - the effector gives way toward a forearm from the elbow target, by the elbow's share of
-      the two contacts (1/d^2 weights, as the egocentric weights: a hand hovering 4 cm from
-      anything yields to an elbow on the chest; a hand touching as closely as the elbow does
-      meets it halfway);
-    - the clavicle turns about its head (at most :data:`ik.CLAVICLE_TURN_CAP`) so that the
-      shoulder is an upper arm from the nearest point the forearm reaches to the elbow target,
-      where the swivel then places the elbow."""
-    elbow_index = np.array([limb.pole_target for limb in arms])
-    weight = _contact_weight(near[:, elbow_index])
-    if not np.any(weight > 0.0):
-        return shoulder, effector  # no elbow touches: nothing to assist (the common case)
-    l1 = av.lengths[np.array([limb.upper for limb in arms])]
-    l2 = av.lengths[np.array([limb.lower for limb in arms])]
-    elbow = decoded[:, elbow_index]
-    elbow_sq = np.maximum(near[:, elbow_index], DISTANCE_EPSILON) ** 2
-    hand_sq = np.maximum(np.min(near[:, np.stack([limb.effector_targets for limb in arms])],
-                                axis=-1), DISTANCE_EPSILON) ** 2
-    share = weight * hand_sq / (hand_sq + elbow_sq)
-    effector = effector_given_way(effector, elbow, l2, share)
-    clavicle = np.array([limb.clavicle for limb in arms])
-    head = pose.frames[:, clavicle][..., :3, 3]
-    turn = clavicle_reach_turn(head, shoulder, elbow_goal(effector, elbow, l2), l1, weight)
-    rot[:, clavicle] = turn @ rot[:, clavicle]
-    shoulder = head + np.einsum("...ij,...j->...i", turn, shoulder - head)
-    return shoulder, effector
 
 
 def _slice(data: TrackerArrays, start: int, stop: int) -> TrackerArrays:

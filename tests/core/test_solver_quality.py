@@ -98,17 +98,17 @@ def test_elbow_contacts_are_kept_on_bodies_the_arms_do_not_fit(report) -> None:
 
 
 def test_contact_gap_p95(report) -> None:
-    """Every contact's p95, against the 15 mm target: the child and tall bodies meet it (tall
-    14.8 mm, 15.7 before the first hand's fingertips on the other arm were decoded again once
-    that arm is placed). The heavy body is held to 18 mm (17.2): in the arms-crossed hold its
-    right pinky tip on the left upper arm (decoded within 4 mm, but out of the short pinky's
-    reach and caps round a much thicker arm: 16 mm short) and its right elbow on the left
-    fingers, which meets its target halfway with the right hand's. Its index-to-index
-    fingertips (22 mm before the hand gave way to them) are no longer among them."""
+    """Every contact's p95, against the 15 mm target, which every body meets (heavy 14.9 mm,
+    tall 14.8). The heavy body was at 17.2 mm before a hand giving way to its elbow was held
+    back to what its touching fingertips can follow: in the arms-crossed hold its right hand
+    gave way 2 cm toward the elbow's target on the left fingers, and the short pinky, at its
+    flexion cap round the much thicker left upper arm, missed its target there by 2 to 3 cm.
+    The elbow now misses its target instead, and the left fingers it rests on follow the arm
+    they hold (elbow gap median 6 mm, 3 before; p95 23 mm). Its index-to-index fingertips
+    (22 mm before the hand gave way to them) are no longer among the worst either."""
     name, rep = report
-    bound = {"heavy": 18.0}.get(name, 15.0)
     p95 = rep.retargeted.contact_gap.p95
-    assert p95 <= bound, f"{name}: contact gap p95 {p95:.1f} mm (bound {bound} mm)"
+    assert p95 <= 15.0, f"{name}: contact gap p95 {p95:.1f} mm (bound 15 mm)"
 
 
 def test_live_steps_equal_the_batch_solve_where_the_elbow_is_assisted(session) -> None:

@@ -1,0 +1,114 @@
+"""Arm contacts on constructed cases: a hand giving way to its elbow moves no further than its
+touching fingertips can follow, and the fingers an elbow rests on are held only while that elbow
+is on its target."""
+
+import numpy as np
+import pytest
+
+from selfcontact_retarget.core.arm_contacts import (
+    ELBOW_MISS_FROM,
+    ELBOW_MISSED,
+    FINGERTIP_FOLLOW,
+    FingersUnderElbow,
+    held_by_fingertips,
+)
+from selfcontact_retarget.core.ik import solve_fingers, yaw_pitch_matrix
+from selfcontact_retarget.core.pose import BodyPose
+from selfcontact_retarget.core.solver import RetargetSolver
+from tests.core.test_solver_fixtures import avatar, performer
+
+INDEX = 1
+
+
+@pytest.fixture(scope="module")
+def hand():
+    """The right hand of a test avatar at rest: its fingers, limb, rest pose (one frame) and
+    the index finger's base, measurement frame and straight length."""
+    user, _ = performer(np.random.default_rng(4))
+    profile = avatar(1.75)
+    rig = RetargetSolver(user, profile)._avatar
+    fingers, limb = rig.fingers["r"], rig.limbs["r"][0]
+    sk = profile.body.skeleton
+    pose = BodyPose(profile.body.topology, sk.rest_frames[None], sk.lengths[None])
+    base = pose.frames[0, fingers.phalanges[INDEX, 0], :3, 3]
+    measure = pose.frames[0, fingers.metacarpals[INDEX], :3, :3] @ fingers.chains.measure[INDEX]
+    return fingers, limb, pose, base, measure, fingers.chains.lengths[INDEX].sum()
+
+
+def index_touching(hand, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Decoded targets (1, P, 3) with the index tip's at ``target`` and the nearness (1, P) of
+    a performer whose index tip alone touches something."""
+    fingers, limb = hand[:2]
+    p = int(max(fingers.tip_targets.max(), limb.frame_targets.max())) + 1
+    decoded = np.zeros((1, p, 3))
+    decoded[0, fingers.tip_targets[INDEX]] = target
+    near = np.ones((1, p))
+    near[0, fingers.tip_targets[INDEX]] = 0.0
+    return decoded, near
+
+
+def index_miss(hand, origin: np.ndarray, decoded: np.ndarray) -> float:
+    """How far the index tip misses its target with the hand (unturned) at ``origin``."""
+    fingers, limb, pose, *_ = hand
+    shift = origin - pose.frames[0, limb.effector, :3, 3]
+    bases = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3] + shift
+    _, tips = solve_fingers(fingers.chains, pose.frames[:, fingers.metacarpals, :3, :3], bases,
+                            decoded[:, fingers.tip_targets])
+    return float(np.linalg.norm(tips[0, INDEX] - decoded[0, fingers.tip_targets[INDEX]]))
+
+
+def test_a_hand_moves_no_further_than_a_fingertip_at_its_caps_can_follow(hand) -> None:
+    """The index tip target straight out at 80 degrees of flexion (the cap is 85): reached from
+    where the hand is. Giving way 3 cm toward the fingers would put the target behind the
+    base, out of reach; the hand goes FINGERTIP_FOLLOW / (the miss that adds) of the way,
+    which adds at most FINGERTIP_FOLLOW to the miss."""
+    fingers, limb, pose, base, measure, straight = hand
+    direction = measure @ yaw_pitch_matrix(np.array(0.0), np.radians(80.0))[:, 2]
+    decoded, near = index_touching(hand, base + straight * direction)
+    before = pose.frames[:, limb.effector, :3, 3]
+    after = before + 0.03 * pose.frames[:, limb.effector, :3, 2]
+    assert index_miss(hand, before[0], decoded) < 1e-3
+    assert index_miss(hand, after[0], decoded) > 1.5 * FINGERTIP_FOLLOW
+    rot = pose.frames[:, limb.effector, :3, :3]
+    held = held_by_fingertips(fingers, limb, pose, decoded, near, rot, before, after)
+    whole = index_miss(hand, after[0], decoded) - index_miss(hand, before[0], decoded)
+    np.testing.assert_allclose(held, before + FINGERTIP_FOLLOW / whole * (after - before),
+                               atol=1e-9)
+    added = index_miss(hand, held[0], decoded) - index_miss(hand, before[0], decoded)
+    assert added <= FINGERTIP_FOLLOW
+
+
+def test_a_hand_goes_the_whole_way_where_its_fingertips_follow_or_none_touches(hand) -> None:
+    """A tip target half curled in front of the hand stays reachable as the hand gives way
+    1 cm: the hand goes the whole way; and a hand whose fingertips touch nothing always does."""
+    fingers, limb, pose, base, measure, straight = hand
+    direction = measure @ yaw_pitch_matrix(np.array(0.0), np.radians(40.0))[:, 2]
+    decoded, near = index_touching(hand, base + 0.8 * straight * direction)
+    before = pose.frames[:, limb.effector, :3, 3]
+    after = before + 0.01 * pose.frames[:, limb.effector, :3, 2]
+    rot = pose.frames[:, limb.effector, :3, :3]
+    assert index_miss(hand, after[0], decoded) < 1e-3
+    np.testing.assert_allclose(
+        held_by_fingertips(fingers, limb, pose, decoded, near, rot, before, after), after)
+    far = np.ones_like(near)
+    out_of_reach = before + 0.2 * pose.frames[:, limb.effector, :3, 2]
+    np.testing.assert_allclose(
+        held_by_fingertips(fingers, limb, pose, decoded, far, rot, before, out_of_reach),
+        out_of_reach)
+
+
+def test_fingers_under_an_elbow_follow_the_arm_once_the_elbow_missed_its_target() -> None:
+    """Finger 0 is touched by the other elbow only, finger 1 also by the other hand's
+    fingertip, finger 2 by nothing of the other arm; every tip touches the other arm."""
+    again = FingersUnderElbow(touch=np.ones((1, 3)), held=np.array([[0.0, 1.0, 0.0]]),
+                              under_elbow=np.array([[1.0, 1.0, 0.0]]))
+    misses = np.linspace(0.0, 0.03, 31)
+    weights = np.concatenate([again.weight(np.array([m])) for m in misses])
+    # the elbow on its target holds its finger; one that missed by ELBOW_MISSED does not
+    assert weights[misses <= ELBOW_MISS_FROM, 0] == pytest.approx(0.0)
+    assert weights[misses >= ELBOW_MISSED, 0] == pytest.approx(1.0)
+    assert np.all(np.diff(weights[:, 0]) >= 0.0)
+    # a fingertip of the other hand holds its finger however far the elbow missed
+    assert weights[:, 1] == pytest.approx(0.0)
+    # a finger nothing of the other arm touches is decoded again whatever the elbow did
+    assert weights[:, 2] == pytest.approx(1.0)
