@@ -100,18 +100,14 @@ def contact_weight(distance: Array) -> Array:
     return smoothstep((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR))
 
 
-def _finger_bases(fingers: HandFingers, limb: Limb, pose: BodyPose, frame_rot: Array
-                  ) -> tuple[Array, Array]:
-    """The finger bases' offsets (F, 5, 3) from the hand's origin and the metacarpals' world
-    rotations (F, 5, 3, 3) with the hand turned to ``frame_rot`` (F, 3, 3): both keep their
-    place in the hand's frame at ``pose``."""
+def _base_offsets(fingers: HandFingers, limb: Limb, pose: BodyPose, frame_rot: Array
+                  ) -> Array:
+    """The finger bases' offsets (F, 5, 3) from the hand's origin with the hand turned to
+    ``frame_rot`` (F, 3, 3): they keep their place in the hand's frame at ``pose``."""
     hand = pose.frames[:, limb.effector]
     offsets = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3] - hand[:, None, :3, 3]
     local = np.einsum("fji,fkj->fki", hand[:, :3, :3], offsets)
-    turned = np.einsum("fij,fkj->fki", frame_rot, local)
-    relative = np.swapaxes(hand[:, None, :3, :3], -1, -2) @ pose.frames[:, fingers.metacarpals,
-                                                                        :3, :3]
-    return turned, frame_rot[:, None] @ relative
+    return np.einsum("fij,fkj->fki", frame_rot, local)
 
 
 def fingertips_reach(fingers: HandFingers, limb: Limb, pose: BodyPose, decoded: Array,
@@ -134,10 +130,7 @@ def fingertips_reach(fingers: HandFingers, limb: Limb, pose: BodyPose, decoded: 
     weight = contact_weight(near[:, tips])  # (F, 5)
     if not np.any(weight > 0.0):
         return frame_org  # no fingertip touches: nothing to give way to (the common case)
-    hand = pose.frames[:, limb.effector]
-    offsets = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3] - hand[:, None, :3, 3]
-    local = np.einsum("fji,fkj->fki", hand[:, :3, :3], offsets)
-    bases = frame_org[:, None] + np.einsum("fij,fkj->fki", frame_rot, local)
+    bases = frame_org[:, None] + _base_offsets(fingers, limb, pose, frame_rot)
     reach = decoded[:, tips] - bases
     distance = np.sqrt(np.sum(reach * reach, axis=-1))
     straight = fingers.chains.lengths.sum(axis=-1)
@@ -166,8 +159,12 @@ def held_by_fingertips(fingers: HandFingers, limb: Limb, pose: BodyPose, decoded
     weight = contact_weight(near[:, tips])  # (F, 5)
     if not np.any(weight > 0.0):
         return after  # no fingertip holds the hand
-    offsets, metacarpals = _finger_bases(fingers, limb, pose, frame_rot)
-    bases = np.stack([before, after])[:, :, None] + offsets[None]  # (2, F, 5, 3)
+    bases = (np.stack([before, after])[:, :, None]
+             + _base_offsets(fingers, limb, pose, frame_rot)[None])  # (2, F, 5, 3)
+    # the metacarpals keep their orientation relative to the hand
+    hand = pose.frames[:, None, limb.effector, :3, :3]
+    metacarpals = frame_rot[:, None] @ (np.swapaxes(hand, -1, -2)
+                                        @ pose.frames[:, fingers.metacarpals, :3, :3])
     target = decoded[:, tips]
     _, reached = solve_fingers(fingers.chains, np.broadcast_to(metacarpals, (2, *metacarpals
                                                                               .shape)),
