@@ -13,6 +13,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import ik_kernels as kernels
 from . import transforms as tf
 
 Array = NDArray[np.float64]
@@ -274,6 +275,9 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     onto the target, then turn about the root-target axis by delta = t beta + (1 - t) gamma
     (Eq. 7, 8). Out-of-reach targets get a (nearly) straight limb pointing at them; nothing
     divides by a vanishing length."""
+    if kernels.compiled():
+        return LimbSolution(*kernels.solve_two_bone(root, upper, l1, l2, target, pole,
+                                                    reference))
     l1 = np.asarray(l1, dtype=np.float64)
     l2 = np.asarray(l2, dtype=np.float64)
     to_target = target - root
@@ -380,6 +384,8 @@ def clavicle_reach_turn(head: Array, shoulder: Array, goal: Array, l1: ArrayLike
 def rigid_fit(local: Array, world: Array) -> tuple[Array, Array]:
     """Least-squares rotation (..., 3, 3) and translation (..., 3) mapping ``local`` points
     (..., K, 3) onto ``world`` points (..., K, 3) (Kabsch, reflections refused)."""
+    if kernels.compiled():
+        return kernels.rigid_fit(local, world)
     # the centroids: np.mean's sum and division, without its wrapper
     lc = np.add.reduce(local, axis=-2, keepdims=True) / local.shape[-2]
     wc = np.add.reduce(world, axis=-2, keepdims=True) / world.shape[-2]
@@ -460,6 +466,12 @@ class FingerChains:
         """Eq. 3's length-only terms (F,) each (built once: every frame asks)."""
         return _eq3_terms(self.lengths[:, 0], self.lengths[:, 1], self.lengths[:, 2])
 
+    @cached_property
+    def kernel_arrays(self) -> tuple[Array, ...]:
+        """The chains' arrays as the compiled finger kernels take them (built once)."""
+        return kernels.chain_arrays(self.rest_local, self.lengths, self.measure, self.yaw_sign,
+                                    self.limits, self.eq3_terms)
+
 
 def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Array,
                              alpha: Array, base_pitch: Array | None = None
@@ -467,6 +479,9 @@ def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Ar
     """Phalanx world rotations (..., F, 3, 3, 3) and tips (..., F, 3) with the two distal
     joints flexed by ``alpha`` (..., F) and, optionally, the base flexed by ``base_pitch``.
     ``metacarpals`` (..., F, 3, 3) world rotations, ``bases`` (..., F, 3) positions."""
+    if kernels.compiled():
+        return kernels.finger_tips_from_flexion(chains.kernel_arrays, metacarpals, bases, alpha,
+                                                base_pitch)
     r1 = metacarpals @ chains.rest_local[:, 0]
     if base_pitch is not None:
         r1 = r1 @ _rx(base_pitch)  # (no base flexion turns by the identity: nothing to do)
@@ -494,6 +509,8 @@ def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
     (..., F, 3). The target's yaw and pitch seen from the base in the measurement frame are
     capped; the rotation taking the flexed tip's direction onto the capped target direction is
     applied at the base and carried down the chain."""
+    if kernels.compiled():
+        return kernels.solve_fingers(chains.kernel_arrays, metacarpals, bases, targets)
     rots = finger_rotations(chains, metacarpals, bases, targets)
     return rots, bases + _chain_reach(chains.lengths, rots)
 
@@ -502,6 +519,8 @@ def finger_rotations(chains: FingerChains, metacarpals: Array, bases: Array,
                      targets: Array) -> Array:
     """:func:`solve_fingers`' phalanx rotations (..., F, 3, 3, 3) alone, for a caller that
     needs not the tips they reach."""
+    if kernels.compiled():
+        return kernels.solve_fingers(chains.kernel_arrays, metacarpals, bases, targets)[0]
     reach = targets - bases
     x, y, z = reach[..., 0], reach[..., 1], reach[..., 2]
     alpha = _eq3_flexion(chains.eq3_terms, np.sqrt(x * x + y * y + z * z))
@@ -583,6 +602,8 @@ def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths:
     ``spine_root`` (F, 3); ``rest_rot`` (N, 3, 3) the vertebrae's world rest rotations;
     ``lengths`` (N,) or (F, N); ``bend`` (F, 3) the total rotation vector in the pelvis's
     rest-aligned axes. Returns world rotations (F, N, 3, 3) and joints (F, N + 1, 3)."""
+    if kernels.compiled():
+        return kernels.bent_spine(pelvis_delta, spine_root, rest_rot, lengths, bend)
     f, n = bend.shape[0], rest_rot.shape[0]
     world = pelvis_delta[:, None] @ _spine_turns(bend, n) @ rest_rot
     steps = np.asarray(lengths, dtype=np.float64)[..., None] * world[..., :, 2]
@@ -612,6 +633,9 @@ def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, le
     the measured unit ``shoulder_line`` (F, 3) (which fixes the twist). Gauss-Newton with
     finite differences, damped, a fixed number of iterations (every frame the same work); the
     line residual is weighted as a 0.3 m lever."""
+    if kernels.compiled():
+        return kernels.solve_spine_bend(pelvis_delta, spine_root, rest_rot, lengths, end,
+                                        shoulder_line, rest_line, clavicle_vertebra, iterations)
     f = spine_root.shape[0]
     n = rest_rot.shape[0]
     bend = np.zeros((f, 3))

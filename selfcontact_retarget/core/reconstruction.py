@@ -36,6 +36,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from . import ik_kernels
 from . import transforms as tf
 from .frame import (
     FINGER_CHANNELS,
@@ -614,6 +615,8 @@ def _place(rot: Array, org: Array, lengths: Array, bones: NDArray[np.int64], hea
 def join_spine(rotations: Array, joints: Array, end: Array) -> tuple[Array, Array]:
     """The spine (rotations (F, N, 3, 3), joints (F, N + 1, 3)) turned about its root and
     rescaled so that its last joint is exactly ``end`` (F, 3): bones rescaled to join."""
+    if ik_kernels.compiled():
+        return ik_kernels.join_spine(rotations, joints, end)
     start = joints[:, 0]
     reach = joints[:, -1] - start
     chord = end - start
