@@ -84,6 +84,8 @@ def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
     orthogonal to it, Y = Z x X; (..., 3) in, (..., 3, 3) out) with the cross product and the
     assembly written out: the same values for the few array operations a live frame can
     afford."""
+    if kernels.compiled():
+        return kernels.rotation_from_axes_zx(z_axis, x_hint)
     z = tf.normalized(z_axis)
     x_raw = np.asarray(x_hint, dtype=np.float64)
     x = tf.normalized(x_raw - np.add.reduce(x_raw * z, axis=-1, keepdims=True) * z)

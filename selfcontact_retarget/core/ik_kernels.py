@@ -178,31 +178,38 @@ def _bent_world(delta: Array, turn: Array, rest: Array, scratch: Array, out: Arr
 
 
 @_jit
+def _turned(turn: Array, v0: float, v1: float, v2: float, i: int) -> float:
+    """Row ``i`` of ``turn`` @ (v0, v1, v2)."""
+    return turn[i, 0] * v0 + turn[i, 1] * v1 + turn[i, 2] * v2
+
+
+@_jit
 def _spine_residual(delta: Array, root: Array, rest_rot: Array, lengths: Array, end: Array,
                     line_wanted: Array, rest_line: Array, clavicle_vertebra: int, lever: float,
-                    bend: Array, turn: Array, scratch: Array, world: Array, res: Array) -> None:
-    """``ik.solve_spine_bend``'s residual (6,) of one frame at ``bend`` (3,)."""
+                    bend: Array, turn: Array, res: Array) -> None:
+    """``ik.solve_spine_bend``'s residual (6,) of one frame at ``bend`` (3,). The pelvis turn
+    ``delta`` is factored out of the vertebrae's sum (the same value, to rounding): only each
+    vertebra's +Z is needed, delta @ sum_k l_k turn_k rest_k[:, 2]."""
     n = rest_rot.shape[0]
-    tip0, tip1, tip2 = 0.0, 0.0, 0.0
+    sum0, sum1, sum2 = 0.0, 0.0, 0.0
     for k in range(n):
         _spine_turn(bend, k + 1, n, turn)
-        _bent_world(delta, turn, rest_rot[k], scratch, world)
-        tip0 += lengths[k] * world[0, 2]
-        tip1 += lengths[k] * world[1, 2]
-        tip2 += lengths[k] * world[2, 2]
-    res[0] = end[0] - (root[0] + tip0)
-    res[1] = end[1] - (root[1] + tip1)
-    res[2] = end[2] - (root[2] + tip2)
+        z0, z1, z2 = rest_rot[k, 0, 2], rest_rot[k, 1, 2], rest_rot[k, 2, 2]
+        sum0 += lengths[k] * _turned(turn, z0, z1, z2, 0)
+        sum1 += lengths[k] * _turned(turn, z0, z1, z2, 1)
+        sum2 += lengths[k] * _turned(turn, z0, z1, z2, 2)
+    for i in range(3):
+        res[i] = end[i] - (root[i] + _turned(delta, sum0, sum1, sum2, i))
     if 1 <= clavicle_vertebra <= n:
         _spine_turn(bend, clavicle_vertebra, n, turn)
     else:
         norm = math.sqrt(bend[0] * bend[0] + bend[1] * bend[1] + bend[2] * bend[2])
         _rotation_about33(bend[0], bend[1], bend[2], norm * clavicle_vertebra / n, turn)
-    _matmul33(delta, turn, scratch)
+    l0 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 0)
+    l1 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 1)
+    l2 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 2)
     for i in range(3):
-        line = (scratch[i, 0] * rest_line[0] + scratch[i, 1] * rest_line[1]
-                + scratch[i, 2] * rest_line[2])
-        res[3 + i] = lever * (line_wanted[i] - line)
+        res[3 + i] = lever * (line_wanted[i] - _turned(delta, l0, l1, l2, i))
 
 
 @_jit
@@ -211,13 +218,11 @@ def solve_spine_bend_kernel(pelvis_delta: Array, spine_root: Array, rest_rot: Ar
                             rest_line: Array, clavicle_vertebra: int, iterations: int,
                             bend: Array) -> None:
     """``ik.solve_spine_bend`` frame by frame: ``pelvis_delta`` (F, 3, 3), ``spine_root``,
-    ``end``, ``shoulder_line`` (F, 3), ``rest_rot`` (N, 3, 3), ``lengths`` (F, N),
-    ``rest_line`` (3,); the bend (F, 3) is written into ``bend``."""
+    ``end``, ``shoulder_line`` (F, 3), ``rest_rot`` (N, 3, 3), ``lengths`` (M, N) for frames
+    f % M (M is 1 or F), ``rest_line`` (3,); the bend (F, 3) is written into ``bend``."""
     h = 1e-6
     lever = 0.3
     turn = np.empty((3, 3))
-    scratch = np.empty((3, 3))
-    world = np.empty((3, 3))
     probe = np.empty(3)
     base = np.empty(6)
     res = np.empty(6)
@@ -225,19 +230,20 @@ def solve_spine_bend_kernel(pelvis_delta: Array, spine_root: Array, rest_rot: Ar
     jtj = np.empty((3, 3))
     rhs = np.empty(3)
     step = np.empty(3)
+    m = lengths.shape[0]
     for f in range(spine_root.shape[0]):
         b = bend[f]
         b[:] = 0.0
         for _ in range(iterations):
-            _spine_residual(pelvis_delta[f], spine_root[f], rest_rot, lengths[f], end[f],
+            _spine_residual(pelvis_delta[f], spine_root[f], rest_rot, lengths[f % m], end[f],
                             shoulder_line[f], rest_line, clavicle_vertebra, lever, b, turn,
-                            scratch, world, base)
+                            base)
             for i in range(3):
                 probe[0], probe[1], probe[2] = b[0], b[1], b[2]
                 probe[i] = b[i] + h
-                _spine_residual(pelvis_delta[f], spine_root[f], rest_rot, lengths[f], end[f],
-                                shoulder_line[f], rest_line, clavicle_vertebra, lever, probe,
-                                turn, scratch, world, res)
+                _spine_residual(pelvis_delta[f], spine_root[f], rest_rot, lengths[f % m],
+                                end[f], shoulder_line[f], rest_line, clavicle_vertebra, lever,
+                                probe, turn, res)
                 for r in range(6):
                     jac[r, i] = (base[r] - res[r]) / h
             for i in range(3):
@@ -260,8 +266,9 @@ def bent_spine_kernel(pelvis_delta: Array, spine_root: Array, rest_rot: Array, l
                       bend: Array, world: Array, joints: Array) -> None:
     """``ik.bent_spine``: world rotations (F, N, 3, 3) into ``world`` and joints (F, N + 1, 3)
     into ``joints``, from ``pelvis_delta`` (F, 3, 3), ``spine_root`` (F, 3), ``rest_rot``
-    (N, 3, 3), ``lengths`` (F, N) and ``bend`` (F, 3)."""
+    (N, 3, 3), ``lengths`` (M, N) for frames f % M (M is 1 or F) and ``bend`` (F, 3)."""
     n = rest_rot.shape[0]
+    m = lengths.shape[0]
     turn = np.empty((3, 3))
     scratch = np.empty((3, 3))
     for f in range(spine_root.shape[0]):
@@ -270,9 +277,10 @@ def bent_spine_kernel(pelvis_delta: Array, spine_root: Array, rest_rot: Array, l
         for k in range(n):
             _spine_turn(bend[f], k + 1, n, turn)
             _bent_world(pelvis_delta[f], turn, rest_rot[k], scratch, world[f, k])
-            run0 += lengths[f, k] * world[f, k, 0, 2]
-            run1 += lengths[f, k] * world[f, k, 1, 2]
-            run2 += lengths[f, k] * world[f, k, 2, 2]
+            length = lengths[f % m, k]
+            run0 += length * world[f, k, 0, 2]
+            run1 += length * world[f, k, 1, 2]
+            run2 += length * world[f, k, 2, 2]
             joints[f, k + 1, 0] = run0 + spine_root[f, 0]
             joints[f, k + 1, 1] = run1 + spine_root[f, 1]
             joints[f, k + 1, 2] = run2 + spine_root[f, 2]
@@ -590,6 +598,59 @@ def _det33(m: Array) -> float:
             + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
 
 
+# ------------------------------------------------------------------------ bone frames
+
+
+@_jit
+def rotation_from_axes_zx_kernel(z_axis: Array, x_hint: Array, out: Array) -> None:
+    """``ik.rotation_from_axes_zx``: rotations (N, 3, 3) into ``out`` whose Z column is
+    ``z_axis`` (N, 3) normalised and whose X column is ``x_hint`` (N, 3) made orthogonal to
+    it, Y = Z x X."""
+    z = np.empty(3)
+    x = np.empty(3)
+    for n in range(z_axis.shape[0]):
+        for i in range(3):
+            z[i] = z_axis[n, i]
+        _unit3(z)
+        dot = x_hint[n, 0] * z[0] + x_hint[n, 1] * z[1] + x_hint[n, 2] * z[2]
+        for i in range(3):
+            x[i] = x_hint[n, i] - dot * z[i]
+        _unit3(x)
+        r = out[n]
+        for i in range(3):
+            r[i, 0] = x[i]
+            r[i, 2] = z[i]
+        r[0, 1] = z[1] * x[2] - z[2] * x[1]
+        r[1, 1] = z[2] * x[0] - z[0] * x[2]
+        r[2, 1] = z[0] * x[1] - z[1] * x[0]
+
+
+@_jit
+def usable_poses_kernel(poses: Array, valid: NDArray[np.bool_], out: NDArray[np.bool_]
+                        ) -> None:
+    """``reconstruction.usable_poses``: ``out`` (N,) whether each of ``poses`` (N, 4, 4) is
+    ``valid`` (N,) and a proper rigid transform (finite, last row 0 0 0 1 within 1e-9, its
+    rotation orthonormal within 1e-3 and not a reflection)."""
+    for n in range(poses.shape[0]):
+        p = poses[n]
+        finite = True
+        for i in range(4):
+            for j in range(4):
+                if not math.isfinite(p[i, j]):
+                    finite = False
+        if not (valid[n] and finite):
+            out[n] = False
+            continue
+        ok = (abs(p[3, 0]) < 1e-9 and abs(p[3, 1]) < 1e-9 and abs(p[3, 2]) < 1e-9
+              and abs(p[3, 3] - 1.0) < 1e-9)
+        for i in range(3):
+            for j in range(3):
+                gram = p[0, i] * p[0, j] + p[1, i] * p[1, j] + p[2, i] * p[2, j]
+                if not abs(gram - (1.0 if i == j else 0.0)) < 1e-3:
+                    ok = False
+        out[n] = ok and _det33(p[:3, :3]) > 0
+
+
 # ----------------------------------------------------------- the callers' shapes in and out
 
 
@@ -597,10 +658,11 @@ def _rows(values: Any, batch: tuple[int, ...], tail: tuple[int, ...]) -> Array:
     """``values`` broadcast to ``batch + tail`` as a contiguous float64 array (N, *tail)."""
     shape = batch + tail
     if type(values) is np.ndarray and values.shape == shape and values.dtype == np.float64:
+        # the callers' cases, without broadcast_to's set-up (it costs more than the kernels)
         flags = values.flags
         if flags.c_contiguous and flags.writeable:
-            # the common case, without broadcast_to's set-up (it costs more than the kernels)
             return values.reshape((-1, *tail))
+        return values.copy().reshape((-1, *tail))
     # a fresh writable copy: the kernels are compiled for writable C-ordered arrays only (a
     # read-only one would compile them again for its own type)
     return np.array(np.broadcast_to(np.asarray(values, dtype=np.float64), shape)
@@ -624,11 +686,19 @@ def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, le
     f, n = spine_root.shape[0], rest_rot.shape[0]
     bend = np.empty((f, 3))
     solve_spine_bend_kernel(_rows(pelvis_delta, (f,), (3, 3)), _rows(spine_root, (f,), (3,)),
-                            _rows(rest_rot, (n,), (3, 3)), _rows(lengths, (f,), (n,)),
+                            _rows(rest_rot, (n,), (3, 3)), _spine_lengths(lengths, f, n),
                             _rows(end, (f,), (3,)), _rows(shoulder_line, (f,), (3,)),
                             _rows(rest_line, (), (3,))[0], int(clavicle_vertebra),
                             int(iterations), bend)
     return bend
+
+
+def _spine_lengths(lengths: Any, frames: int, n: int) -> Array:
+    """Vertebra lengths (N,) or (F, N) as the spine kernels take them: (1, N) or (F, N)."""
+    lengths = np.asarray(lengths, dtype=np.float64)
+    if lengths.ndim == 1:
+        return _rows(lengths.reshape(1, n), (1,), (n,))
+    return _rows(lengths, (frames,), (n,))
 
 
 def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
@@ -638,7 +708,7 @@ def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths:
     world = np.empty((f, n, 3, 3))
     joints = np.empty((f, n + 1, 3))
     bent_spine_kernel(_rows(pelvis_delta, (f,), (3, 3)), _rows(spine_root, (f,), (3,)),
-                      _rows(rest_rot, (n,), (3, 3)), _rows(lengths, (f,), (n,)),
+                      _rows(rest_rot, (n,), (3, 3)), _spine_lengths(lengths, f, n),
                       _rows(bend, (f,), (3,)), world, joints)
     return world, joints
 
@@ -741,3 +811,21 @@ def rigid_fit(local: Array, world: Array) -> tuple[Array, Array]:
     rigid_fit_kernel(_rows(local, batch, (k, 3)), _rows(world, batch, (k, 3)), rotations,
                      translations)
     return rotations.reshape(*batch, 3, 3), translations.reshape(*batch, 3)
+
+
+def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
+    """``ik.rotation_from_axes_zx`` compiled: (..., 3) in, (..., 3, 3) out."""
+    batch = _batch_shape(np.shape(z_axis)[:-1], np.shape(x_hint)[:-1])
+    out = np.empty((*batch, 3, 3))
+    rotation_from_axes_zx_kernel(_rows(z_axis, batch, (3,)), _rows(x_hint, batch, (3,)),
+                                 out.reshape(-1, 3, 3))
+    return out
+
+
+def usable_poses(poses: Array, valid: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``reconstruction.usable_poses`` compiled: (F, R) from poses (F, R, 4, 4), valid (F, R)."""
+    batch = valid.shape
+    out = np.empty(batch, dtype=bool)
+    flags = np.ascontiguousarray(valid, dtype=bool).reshape(-1)
+    usable_poses_kernel(_rows(poses, batch, (4, 4)), flags, out.reshape(-1))
+    return out

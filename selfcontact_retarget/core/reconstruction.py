@@ -160,6 +160,8 @@ class TrackerArrays:
 def usable_poses(poses: Array, valid: BoolArray) -> BoolArray:
     """(F, R): valid and a proper rigid transform (finite, last row 0 0 0 1, orthonormal
     rotation within 1e-3)."""
+    if ik_kernels.compiled():
+        return ik_kernels.usable_poses(poses, valid)
     finite = np.all(np.isfinite(poses), axis=(-2, -1))
     safe = np.where(finite[..., None, None], poses, np.eye(4))
     bottom = np.all(np.abs(safe[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])) < 1e-9, axis=-1)

@@ -19,6 +19,7 @@ from selfcontact_retarget.core.reconstruction import (
     finger_chains_of,
     join_spine,
     reconstruct,
+    usable_poses,
 )
 from selfcontact_retarget.core.solver import RetargetSolver
 
@@ -130,6 +131,30 @@ def test_rigid_fit_matches(shape: tuple[int, ...]) -> None:
     assert_same(*on_both(ik.rigid_fit, np.broadcast_to(local, world.shape), world))
     # a mirrored point set: the reflection is refused on both paths
     assert_same(*on_both(ik.rigid_fit, local, local * np.array([-1.0, 1.0, 1.0])))
+
+
+@pytest.mark.parametrize("shape", [(), (8,), (3, 4)])
+def test_bone_frames_match(shape: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(17)
+    z = rng.normal(size=(*shape, 3))
+    hint = rng.normal(size=(*shape, 3))
+    assert_same(*on_both(ik.rotation_from_axes_zx, z, hint))
+    assert_same(*on_both(ik.rotation_from_axes_zx, z, np.array([1.0, 0.0, 0.0])))
+
+
+def test_usable_poses_match() -> None:
+    rng = np.random.default_rng(18)
+    poses = tf.rigid_from_rotation_translation(rotations(rng, 4, 6), rng.normal(size=(4, 6, 3)))
+    poses[0, 1, 2, 3] = np.nan
+    poses[1, 2, 0, 0] = np.inf
+    poses[1, 3, 3, 1] = 1e-6                   # a bottom row that is not 0 0 0 1
+    poses[2, 0, :3, :3] *= 1.01                # a scaled rotation
+    poses[2, 1, :3, 0] *= -1.0                 # a reflection
+    poses[3, 2, :3, :3] += 1e-5                # orthonormal within 1e-3: usable
+    valid = rng.uniform(size=(4, 6)) > 0.2
+    compiled, numpy = on_both(usable_poses, poses, valid)
+    np.testing.assert_array_equal(compiled, numpy)
+    assert compiled.shape == (4, 6) and compiled[3, 2] == valid[3, 2] and not compiled[2, 1]
 
 
 @pytest.fixture(scope="module")
