@@ -3,8 +3,10 @@ bent spine and its join, two-bone limbs, fingers and rigid three-point fits.
 
 A live frame works on a handful of tiny arrays, where numpy's set-up per call costs far more
 than the arithmetic; these loops do the same arithmetic frame by frame, compiled by numba
-(cached on disk). Each kernel mirrors the numpy code in ``ik`` (and ``reconstruction``) step
-for step, so the two paths agree to rounding; ``ik`` dispatches here while :func:`compiled` is
+(cached on disk, so only the first run on a machine compiles). Each kernel mirrors the numpy
+code in ``ik`` (and ``reconstruction``) step for step (the spine's residual sums only what it
+reads), so the two paths agree to rounding, and to 1e-9 where rounding is amplified (the
+spine's finite differences, see the tests); ``ik`` dispatches here while :func:`compiled` is
 True. Without numba the kernels are never called, and the numpy code runs as before.
 
 Kernels take contiguous float64 arrays with one leading batch axis N (the callers reshape

@@ -530,7 +530,10 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     spine_rot, joints = bent_spine(delta, spine_root, lay.spine_rest, lay.spine_lengths, bend)
     spine_rot, joints = join_spine(spine_rot, joints, skull)
     rot[:, spine], org[:, spine] = spine_rot, joints[:, :-1]
-    lengths[:, spine] = np.linalg.norm(joints[:, 1:] - joints[:, :-1], axis=-1)
+    steps = joints[:, 1:] - joints[:, :-1]
+    # np.linalg.norm's sum in its order, without its set-up
+    lengths[:, spine] = np.sqrt(steps[..., 0] * steps[..., 0] + steps[..., 1] * steps[..., 1]
+                                + steps[..., 2] * steps[..., 2])
     ih = rig.index("head")
     rot[:, ih], org[:, ih] = head_frame[:, :3, :3], skull
 
