@@ -235,7 +235,7 @@ def solve_spine_bend_kernel(pelvis_delta: Array, spine_root: Array, rest_rot: Ar
     m = lengths.shape[0]
     for f in range(spine_root.shape[0]):
         b = bend[f]
-        b[:] = 0.0
+        b[0] = b[1] = b[2] = 0.0
         for _ in range(iterations):
             _spine_residual(pelvis_delta[f], spine_root[f], rest_rot, lengths[f % m], end[f],
                             shoulder_line[f], rest_line, clavicle_vertebra, lever, b, turn,
@@ -275,7 +275,8 @@ def bent_spine_kernel(pelvis_delta: Array, spine_root: Array, rest_rot: Array, l
     scratch = np.empty((3, 3))
     for f in range(spine_root.shape[0]):
         run0, run1, run2 = 0.0, 0.0, 0.0
-        joints[f, 0] = spine_root[f]
+        for i in range(3):
+            joints[f, 0, i] = spine_root[f, i]
         for k in range(n):
             _spine_turn(bend[f], k + 1, n, turn)
             _bent_world(pelvis_delta[f], turn, rest_rot[k], scratch, world[f, k])
