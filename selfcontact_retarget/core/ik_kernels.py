@@ -664,7 +664,7 @@ def _rows(values: Any, batch: tuple[int, ...], tail: tuple[int, ...]) -> Array:
         # the callers' cases, without broadcast_to's set-up (it costs more than the kernels)
         flags = values.flags
         if flags.c_contiguous and flags.writeable:
-            return values.reshape((-1, *tail))
+            return values if len(batch) == 1 else values.reshape((-1, *tail))
         return values.copy().reshape((-1, *tail))
     # a fresh writable copy: the kernels are compiled for writable C-ordered arrays only (a
     # read-only one would compile them again for its own type)
