@@ -36,6 +36,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from . import ik_kernels
 from . import transforms as tf
 from .frame import (
     FINGER_CHANNELS,
@@ -159,6 +160,8 @@ class TrackerArrays:
 def usable_poses(poses: Array, valid: BoolArray) -> BoolArray:
     """(F, R): valid and a proper rigid transform (finite, last row 0 0 0 1, orthonormal
     rotation within 1e-3)."""
+    if ik_kernels.compiled():
+        return ik_kernels.usable_poses(poses, valid)
     finite = np.all(np.isfinite(poses), axis=(-2, -1))
     safe = np.where(finite[..., None, None], poses, np.eye(4))
     bottom = np.all(np.abs(safe[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])) < 1e-9, axis=-1)
@@ -527,7 +530,10 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     spine_rot, joints = bent_spine(delta, spine_root, lay.spine_rest, lay.spine_lengths, bend)
     spine_rot, joints = join_spine(spine_rot, joints, skull)
     rot[:, spine], org[:, spine] = spine_rot, joints[:, :-1]
-    lengths[:, spine] = np.linalg.norm(joints[:, 1:] - joints[:, :-1], axis=-1)
+    steps = joints[:, 1:] - joints[:, :-1]
+    # np.linalg.norm's sum in its order, without its set-up
+    lengths[:, spine] = np.sqrt(steps[..., 0] * steps[..., 0] + steps[..., 1] * steps[..., 1]
+                                + steps[..., 2] * steps[..., 2])
     ih = rig.index("head")
     rot[:, ih], org[:, ih] = head_frame[:, :3, :3], skull
 
@@ -614,6 +620,8 @@ def _place(rot: Array, org: Array, lengths: Array, bones: NDArray[np.int64], hea
 def join_spine(rotations: Array, joints: Array, end: Array) -> tuple[Array, Array]:
     """The spine (rotations (F, N, 3, 3), joints (F, N + 1, 3)) turned about its root and
     rescaled so that its last joint is exactly ``end`` (F, 3): bones rescaled to join."""
+    if ik_kernels.compiled():
+        return ik_kernels.join_spine(rotations, joints, end)
     start = joints[:, 0]
     reach = joints[:, -1] - start
     chord = end - start
