@@ -54,16 +54,14 @@ def test_manifest_declares_the_three_platforms(manifest):
 
 
 @pytest.mark.parametrize("platform", PLATFORMS)
-def test_each_platform_gets_scipy_hidapi_for_both_pythons_and_pyserial(manifest, platform):
+def test_each_platform_gets_its_compiled_wheels_for_both_pythons_and_pyserial(manifest, platform):
     chosen = build.wheels_for_platform(manifest.wheels, platform)
     summary = sorted((w.distribution, w.python_versions()) for w in chosen)
-    assert summary == [
-        ("hidapi", ("3.11",)),
-        ("hidapi", ("3.13",)),
-        ("pyserial", ()),
-        ("scipy", ("3.11",)),
-        ("scipy", ("3.13",)),
-    ]
+    compiled = ("hidapi", "llvmlite", "numba", "scipy")
+    assert summary == sorted(
+        [(name, (version,)) for name in compiled for version in ("3.11", "3.13")]
+        + [("pyserial", ())]
+    )
     others = [p for p in PLATFORMS if p != platform]
     for wheel in chosen:
         if not wheel.is_pure:
@@ -76,7 +74,7 @@ def test_no_numpy_wheel_is_bundled(manifest):
 
 
 @pytest.mark.parametrize("python_version", ["3.11", "3.13"])
-@pytest.mark.parametrize("distribution", ["scipy", "hidapi", "pyserial"])
+@pytest.mark.parametrize("distribution", ["scipy", "hidapi", "pyserial", "numba", "llvmlite"])
 def test_bundled_wheel_versions_match_the_pyproject_pins(manifest, distribution, python_version):
     versions = {
         w.version
@@ -314,6 +312,6 @@ def test_main_reports_missing_wheels_and_exits_1(tmp_path, caplog):
         ]
     )
     assert status == 1
-    assert "5 wheel(s) missing" in caplog.text
+    assert "9 wheel(s) missing" in caplog.text
     assert "scipy-1.18.1-cp313-cp313-win_amd64.whl" in caplog.text
     assert not (tmp_path / "out").exists()
