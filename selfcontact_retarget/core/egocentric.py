@@ -24,10 +24,12 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels
 from .body_model import BodyModel
+from .conventions import DISTANCE_EPSILON
 from .humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
 from .pose import BodyPose
-from .surface import ClosestPoints, PosedSurface, SurfaceElements, raw_weights
+from .surface import FACE_BEHIND_DEPTH, ClosestPoints, PosedSurface, SurfaceElements, raw_weights
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -515,6 +517,9 @@ def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Arra
     ``closest``: ``posed.closest(p)`` when the caller has it already (it is reused, not
     computed again)."""
     res = posed.closest(p) if closest is None else closest
+    if kernels.active() and (parts := _encode_compiled(ego, p, joints, chains, res)) is not None:
+        v, lam, lam_g, tau, support, directions = parts
+        return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support, directions)
     f = p.shape[0]
     if p.ndim == 3 and joints.ndim == 3 and res.points.shape[0] == f > _FRAME_BLOCK:
         # many frames: in blocks whose temporaries stay in the cache (frame by frame the
@@ -535,6 +540,38 @@ _FRAME_BLOCK = 16
 
 def _blocks(frames: int) -> list[slice]:
     return [slice(start, start + _FRAME_BLOCK) for start in range(0, frames, _FRAME_BLOCK)]
+
+
+def _encode_compiled(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains,
+                     res: ClosestPoints
+                     ) -> tuple[Array, Array, Array, Array, IntArray, Array] | None:
+    """:func:`_encode_rows` by the compiled kernel, for targets ``p`` (P, 3) or (F, P, 3),
+    ``joints`` and closest points with the same batch axes; None for any other shapes (the
+    numpy path serves them)."""
+    batch = p.shape[:-2]
+    if len(batch) > 1 or joints.shape[:-2] != batch or res.points.shape[:-3] != batch:
+        return None
+    e = res.points.shape[-2]
+    lead = (*batch, p.shape[-2], e)
+    v, lam, lam_g, tau = np.empty((*lead, 3)), np.empty(lead), np.empty(lead), np.empty(lead)
+    support, directions = np.empty(batch or (1,), dtype=np.int64), np.empty((3, *lead))
+    flat = (-1, *lead[-2:])
+    kernels.encode_rows(
+        np.ascontiguousarray(p.reshape(-1, *p.shape[-2:])),
+        np.ascontiguousarray(joints.reshape(-1, *joints.shape[-2:])),
+        np.ascontiguousarray(res.points.reshape(*flat, 3)),
+        np.ascontiguousarray(res.normals.reshape(*flat, 3)), ego.kinds, ego.active,
+        DISTANCE_EPSILON, FACE_BEHIND_DEPTH, *_chain_arguments(chains), v.reshape(*flat, 3),
+        lam.reshape(flat), lam_g.reshape(flat), tau.reshape(flat), support,
+        directions.reshape(3, *flat))
+    return v, lam, lam_g, tau, (support if batch else support[0]), directions
+
+
+def _chain_arguments(chains: BodyChains) -> tuple[IntArray, ...]:
+    """A body's chains as the compiled kernels take them: edge heads and tails, padded
+    chains, floor chains, element roots, target roots, ankles."""
+    return (chains.edge_heads, chains.edge_tails, chains.chains, chains.floor_chains,
+            chains.roots, chains.target_roots, chains.ankles)
 
 
 def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains,
@@ -565,6 +602,8 @@ def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
     destination's elements at ``pose`` where the caller has them already (they are reused)."""
     if posed is None:
         posed = ego.destination_elements.at_pose(pose)
+    if kernels.active() and (out := _decode_compiled(ego, encoding, pose, posed)) is not None:
+        return out
     f = encoding.lam.shape[0]
     if encoding.lam.ndim == 3 and pose.frames.ndim == 4 and pose.frames.shape[0] == f \
             and encoding.support.shape == (f,) and f > _FRAME_BLOCK:
@@ -572,6 +611,39 @@ def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
         return np.concatenate([_decode_rows(ego, encoding_of_frames(encoding, rows), pose[rows],
                                             posed.of_frames(rows)) for rows in _blocks(f)])
     return _decode_rows(ego, encoding, pose, posed)
+
+
+def _decode_compiled(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
+                     posed: PosedSurface) -> Array | None:
+    """:func:`_decode_rows` by the compiled kernel, for an encoding and a pose with the same
+    batch axes, none or one frame axis; None for any other shapes (the numpy path serves
+    them)."""
+    batch = encoding.lam.shape[:-2]
+    arrays = posed.compiled_arrays
+    if len(batch) > 1 or pose.frames.shape[:-3] != batch or arrays is None \
+            or np.shape(encoding.support) != batch or encoding.parameters.shape[:-3] != batch:
+        return None
+    p, e = encoding.lam.shape[-2:]
+    flat = (-1, p, e)
+    directions = encoding.directions
+    have = directions is not None
+    joints = pose.joint_positions()
+    targets = ego.destination_targets.positions(pose)
+    out = np.empty((*batch, p, 3))
+    kernels.decode_rows(
+        np.ascontiguousarray(encoding.parameters.reshape(*flat, 4)),
+        np.ascontiguousarray(encoding.offsets.reshape(*flat, 3)),
+        np.ascontiguousarray(encoding.lam.reshape(flat)),
+        np.ascontiguousarray(encoding.lam_g.reshape(flat)),
+        np.ascontiguousarray(encoding.tau.reshape(flat)),
+        np.ascontiguousarray(encoding.height.reshape(-1, p)),
+        np.ascontiguousarray(np.reshape(encoding.support, -1), dtype=np.int64),
+        np.ascontiguousarray(directions.reshape(3, *flat)) if have else np.zeros((3, 1, 1, 1)),
+        have, ego.active, TAU_EPSILON, *arrays.elements(),
+        np.ascontiguousarray(joints.reshape(-1, *joints.shape[-2:])),
+        np.ascontiguousarray(targets.reshape(-1, p, 3)),
+        *_chain_arguments(ego.destination_chains), out.reshape(-1, p, 3))
+    return out
 
 
 def encoding_of_frames(encoding: Encoding, rows: slice) -> Encoding:

@@ -35,6 +35,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .body_model import TORSO, BodyModel
 from .conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
 from .pose import BodyPose
@@ -243,6 +244,24 @@ class PosedSurface:
         """Outward unit normals (..., T, 3) (counter-clockwise winding seen from outside)."""
         return _normals_of(self.triangles)
 
+    @cached_property
+    def compiled_arrays(self) -> CompiledSurface | None:
+        """These elements as the compiled kernels take them (one frame axis, contiguous);
+        None where the pose has more than one batch axis (the numpy path serves those)."""
+        if self.capsule_heads.ndim > 3:
+            return None
+        one = self.capsule_heads.ndim == 2  # no batch axis: a frame axis of length 1
+
+        def frames(x: Array) -> Array:
+            return np.ascontiguousarray(x[None] if one else x)
+
+        el = self.elements
+        return CompiledSurface(frames(self.rotations), el.capsule_bones, frames(self.capsule_heads),
+                               frames(self.capsule_axes), frames(self.capsule_lengths),
+                               np.ascontiguousarray(el.capsule_radii), el.sphere_bones,
+                               frames(self.sphere_centers), np.ascontiguousarray(el.sphere_radii),
+                               frames(self.triangles))
+
     def closest(self, points: ArrayLike, triangles: IntArray | None = None,
                 full: bool = True) -> ClosestPoints:
         """Closest points of ``points`` (..., P, 3) on every element (see :class:`ClosestPoints`).
@@ -257,6 +276,10 @@ class PosedSurface:
         c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
         batch = broadcast_shape(p.shape[:-2], self.capsule_heads.shape[:-2])
         out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1, full)
+        if kernels.active() and len(batch) <= 1 and p.ndim <= 3 \
+                and (arrays := self.compiled_arrays) is not None:
+            arrays.closest(p, triangles, full, out)
+            return out
         parts = (p, self.rotations, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
                  self.sphere_centers, tri)
         lasts = (2, 3, 2, 2, 1, 2, 3)  # the trailing (non-batch) axes of each
@@ -283,6 +306,10 @@ class PosedSurface:
         c, s, t = el.counts
         lead = (*broadcast_shape(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
         out = np.empty((*lead, c + s + t + 1, 3))
+        if kernels.active() and len(lead) <= 2 and q.ndim <= 4 \
+                and (arrays := self.compiled_arrays) is not None:
+            arrays.points_from_parameters(q, out)
+            return out
         # component by component (see _parts), each kind into its slice of ``out``
         # Capsules: the axis point at t plus the radius there along the radial direction.
         cap = q[..., :c, :]
@@ -312,6 +339,52 @@ class PosedSurface:
         floor[..., :2] = q[..., c + s + t:, :2]
         floor[..., 2] = FLOOR_HEIGHT
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledSurface:
+    """A :class:`PosedSurface` as the compiled kernels (:mod:`.kernels`) take it: every posed
+    array with one frame axis (of length 1 for a pose without batch axes), C-contiguous.
+    ``rotations`` (F, B, 3, 3); ``capsule_bones`` (C,), ``capsule_heads``, ``capsule_axes``
+    (F, C, 3), ``capsule_lengths`` (F, C), ``capsule_radii`` (C, 2); ``sphere_bones`` (S,),
+    ``sphere_centers`` (F, S, 3), ``sphere_radii`` (S,); ``triangles`` (F, T, 3, 3)."""
+
+    rotations: Array
+    capsule_bones: IntArray
+    capsule_heads: Array
+    capsule_axes: Array
+    capsule_lengths: Array
+    capsule_radii: Array
+    sphere_bones: IntArray
+    sphere_centers: Array
+    sphere_radii: Array
+    triangles: Array
+
+    def elements(self, triangles: Array | None = None) -> tuple:
+        """The kernels' element arguments, from the rotations to the triangles (these, or
+        ``triangles`` (F, T', 3, 3) in their place), then the floor's height."""
+        return (self.rotations, self.capsule_bones, self.capsule_heads, self.capsule_axes,
+                self.capsule_lengths, self.capsule_radii, self.sphere_bones, self.sphere_centers,
+                self.sphere_radii, self.triangles if triangles is None else triangles,
+                FLOOR_HEIGHT)
+
+    def closest(self, p: Array, triangles: IntArray | None, full: bool,
+                out: ClosestPoints) -> None:
+        """:meth:`PosedSurface.closest` of points ``p`` (P, 3) or (F, P, 3) into ``out``
+        (its batch axes none or one)."""
+        tri = None if triangles is None else np.ascontiguousarray(self.triangles[:, triangles])
+        points = out.points
+        lead = (-1, *points.shape[-3:-1])
+        kernels.closest_points(np.ascontiguousarray(p.reshape(-1, *p.shape[-2:])),
+                               *self.elements(tri), full, points.reshape(*lead, 3),
+                               out.distances.reshape(lead), out.parameters.reshape(*lead, 4),
+                               out.normals.reshape(*lead, 3))
+
+    def points_from_parameters(self, q: Array, out: Array) -> None:
+        """:meth:`PosedSurface.points_from_parameters` of ``q`` (P, E, 4) or (F, P, E, 4)
+        into ``out`` (its batch axes none or one)."""
+        kernels.points_from_parameters(np.ascontiguousarray(q.reshape(-1, *q.shape[-3:])),
+                                       *self.elements(), out.reshape(-1, *out.shape[-3:]))
 
 
 # ------------------------------------------------------------------------ per element kind
@@ -602,6 +675,13 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     k = np.asarray(kinds)
     v = np.asarray(offsets, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
+    if kernels.active() and v.shape == n.shape and v.ndim >= 2 and k.shape == v.shape[-2:-1]:
+        out = np.empty(v.shape[:-1])
+        e = v.shape[-2]
+        kernels.raw_weights(k.astype(np.int64), np.ascontiguousarray(v.reshape(-1, e, 3)),
+                            np.ascontiguousarray(n.reshape(-1, e, 3)), float(epsilon),
+                            FACE_BEHIND_DEPTH, out.reshape(-1, e))
+        return out
     length = np.sqrt(_dot3(v, v))
     clamped = np.maximum(length, epsilon)
     inv_sq = 1.0 / (clamped * clamped)

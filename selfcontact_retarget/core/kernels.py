@@ -1,0 +1,535 @@
+"""Compiled kernels of the egocentric step: closest points, raw weights, Eq. 2 and Eq. 1.
+
+The numpy code in :mod:`.surface` and :mod:`.egocentric` spends most of a one-frame step in
+numpy's per-call overhead (a few microseconds for each of some hundreds of small array
+operations), which no vectorisation removes. These kernels do the same arithmetic as loops over
+(frame, target, element), compiled by numba, with the same formulas in the same order, so that
+both paths agree to rounding. The numpy path stays: it is the vectorised twin the tests check
+against the scalar reference, and it serves where numba cannot be imported (a Blender without
+the wheel).
+
+Conventions of every kernel: float64 C-contiguous arrays, int64 indices, a leading frame axis on
+every per-frame array; a posed or per-point array whose frame axis has length 1 serves every
+frame (the broadcast the numpy path does). Outputs are written into arrays the caller gives.
+One core: no parallel loops (a batch is parallel over processes, a live step is one frame).
+
+:data:`ENABLED` is the switch: the numpy path serves where it is False, or where numba is not
+importable (:data:`AVAILABLE`); the tests flip it to check both paths in one process.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+try:
+    import numba
+except ImportError as _error:  # a Python without the wheel: the numpy path serves
+    numba = None
+    logger.info("numba is not importable (%s): the egocentric step runs on numpy", _error)
+
+AVAILABLE = numba is not None
+"""Whether numba could be imported (the kernels below are compiled)."""
+
+ENABLED = AVAILABLE
+"""Whether the compiled kernels serve the egocentric step (flip it to run the numpy path)."""
+
+
+def active() -> bool:
+    """Whether the compiled path serves now."""
+    return ENABLED and AVAILABLE
+
+
+def _compiled(function):
+    """``function`` compiled once and cached on disk (every test process and batch worker
+    would otherwise compile it again), releasing the GIL; as it is without numba."""
+    if numba is None:
+        return function
+    return numba.njit(cache=True, nogil=True)(function)
+
+
+# The element kinds, as .surface.KIND_* (that module imports this one; a test checks that
+# they agree). Every other constant comes in as an argument: a compiled kernel keeps the
+# globals it was compiled with, and its cache is keyed on this file alone.
+_CAPSULE = 0
+_SPHERE = 1
+_TRIANGLE = 2
+_FLOOR = 3
+KINDS = (_CAPSULE, _SPHERE, _TRIANGLE, _FLOOR)
+
+
+# ------------------------------------------------------------------------------ one pair
+
+
+@_compiled
+def _clip01(x: float) -> float:
+    if x < 0.0:
+        return 0.0
+    if x > 1.0:
+        return 1.0
+    return x
+
+
+@_compiled
+def _ratio(num: float, den: float) -> float:
+    """num / den clipped to [0, 1] (a vanishing denominator taken as 1)."""
+    return _clip01(num / (den if abs(den) > 1e-300 else 1.0))
+
+
+@_compiled
+def _triangle_frame(tri, frame, t, out):
+    """Per-triangle constants of triangle ``t`` of ``tri`` (F, T, 3, 3) at ``frame`` into
+    ``out`` (13,): a (3), ab (3), ac (3), ab.ab, ab.ac, ac.ac; and its unit normal into
+    out[13:16] (as .surface._normals_of)."""
+    for k in range(3):
+        a = tri[frame, t, 0, k]
+        out[k] = a
+        out[3 + k] = tri[frame, t, 1, k] - a
+        out[6 + k] = tri[frame, t, 2, k] - a
+    bx, by, bz = out[3], out[4], out[5]
+    cx, cy, cz = out[6], out[7], out[8]
+    out[9] = bx * bx + by * by + bz * bz
+    out[10] = bx * cx + by * cy + bz * cz
+    out[11] = cx * cx + cy * cy + cz * cz
+    nx = by * cz - bz * cy
+    ny = bz * cx - bx * cz
+    nz = bx * cy - by * cx
+    norm = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+    out[12] = 0.0
+    out[13] = nx / norm
+    out[14] = ny / norm
+    out[15] = nz / norm
+
+
+@_compiled
+def _closest_on_triangle(px, py, pz, c):
+    """Barycentric closest point of (px, py, pz) on the triangle of constants ``c`` (see
+    :func:`_triangle_frame`), region by region as .surface._closest_triangles: (u, v, w) and
+    the offset o = p - x."""
+    apx, apy, apz = px - c[0], py - c[1], pz - c[2]
+    bx, by, bz = c[3], c[4], c[5]
+    cx, cy, cz = c[6], c[7], c[8]
+    d1 = bx * apx + by * apy + bz * apz
+    d2 = cx * apx + cy * apy + cz * apz
+    d3 = d1 - c[9]
+    d4 = d2 - c[10]
+    d5 = d1 - c[10]
+    d6 = d2 - c[11]
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    if d1 <= 0 and d2 <= 0:  # vertex A
+        u, v, w = 1.0, 0.0, 0.0
+    elif d3 >= 0 and d4 <= d3:  # vertex B
+        u, v, w = 0.0, 1.0, 0.0
+    elif d6 >= 0 and d5 <= d6:  # vertex C
+        u, v, w = 0.0, 0.0, 1.0
+    elif vc <= 0 and d1 >= 0 and d3 <= 0:  # edge AB
+        t_ab = _ratio(d1, d1 - d3)
+        u, v, w = 1 - t_ab, t_ab, 0.0
+    elif vb <= 0 and d2 >= 0 and d6 <= 0:  # edge AC
+        t_ac = _ratio(d2, d2 - d6)
+        u, v, w = 1 - t_ac, 0.0, t_ac
+    elif va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:  # edge BC
+        t_bc = _ratio(d4 - d3, (d4 - d3) + (d5 - d6))
+        v, w = 1 - t_bc, t_bc
+        u = 1.0 - v - w
+    else:
+        inside_den = va + vb + vc
+        v = _ratio(vb, inside_den)
+        w = _ratio(vc, inside_den)
+        u = 1.0 - v - w
+    ox = apx - v * bx - w * cx
+    oy = apy - v * by - w * cy
+    oz = apz - v * bz - w * cz
+    return u, v, w, ox, oy, oz
+
+
+@_compiled
+def _raw_weight(kind, vx, vy, vz, nx, ny, nz, epsilon, behind_depth):
+    """.surface.raw_weights for one pair: offset v, element normal n (``behind_depth``
+    .surface.FACE_BEHIND_DEPTH)."""
+    length = math.sqrt(vx * vx + vy * vy + vz * vz)
+    vn = vx * nx + vy * ny + vz * nz
+    if kind == _FLOOR:
+        height = max(vn, epsilon)
+        return 1.0 / (height * height)
+    clamped = max(length, epsilon)
+    inv_sq = 1.0 / (clamped * clamped)
+    if length < epsilon:
+        return inv_sq
+    if kind == _CAPSULE:
+        cos = vn / max(length, 1e-300)
+        return math.sqrt(max(0.0, 1.0 - cos * cos)) * inv_sq
+    if kind == _TRIANGLE:
+        cos = vn / max(length, 1e-300)
+        if cos >= 0.0:
+            return cos * inv_sq
+        return abs(cos) * _clip01(1.0 - length / behind_depth) * inv_sq
+    return inv_sq
+
+
+# --------------------------------------------------------------------------- closest points
+
+
+@_compiled
+def closest_points(p, rotations, capsule_bones, capsule_heads, capsule_axes, capsule_lengths,
+                   capsule_radii, sphere_bones, sphere_centers, sphere_radii, triangles,
+                   floor_height, full, points, distances, parameters, normals):
+    """.surface.PosedSurface.closest for F frames: ``p`` (F|1, P, 3); ``rotations``
+    (F|1, B, 3, 3); ``capsule_bones`` (C,), heads and axes (F|1, C, 3), lengths (F|1, C),
+    radii (C, 2); ``sphere_bones`` (S,), centres (F|1, S, 3), radii (S,); ``triangles``
+    (F|1, T, 3, 3). Writes points (F, P, E, 3), distances (F, P, E) and, with ``full``,
+    parameters (F, P, E, 4) and normals (F, P, E, 3), E = C + S + T + 1 (the floor at
+    ``floor_height``)."""
+    frames, count = points.shape[0], points.shape[1]
+    n_cap, n_sph, n_tri = capsule_bones.shape[0], sphere_bones.shape[0], triangles.shape[1]
+    first_tri = n_cap + n_sph
+    floor = first_tri + n_tri
+    constants = np.empty((n_tri, 16))
+    for f in range(frames):
+        fp = f if p.shape[0] > 1 else 0
+        fs = f if capsule_heads.shape[0] > 1 else 0
+        for t in range(n_tri):
+            _triangle_frame(triangles, fs, t, constants[t])
+        for j in range(count):
+            px, py, pz = p[fp, j, 0], p[fp, j, 1], p[fp, j, 2]
+            for c in range(n_cap):
+                hx, hy, hz = capsule_heads[fs, c, 0], capsule_heads[fs, c, 1], \
+                    capsule_heads[fs, c, 2]
+                ax, ay, az = capsule_axes[fs, c, 0], capsule_axes[fs, c, 1], \
+                    capsule_axes[fs, c, 2]
+                length = capsule_lengths[fs, c]
+                t = _clip01(((px - hx) * ax + (py - hy) * ay + (pz - hz) * az) / length)
+                reach = t * length
+                qx, qy, qz = hx + reach * ax, hy + reach * ay, hz + reach * az
+                rx, ry, rz = px - qx, py - qy, pz - qz
+                dist_axis = math.sqrt(rx * rx + ry * ry + rz * rz)
+                radius = capsule_radii[c, 0] + t * (capsule_radii[c, 1] - capsule_radii[c, 0])
+                b = capsule_bones[c]
+                if dist_axis > 1e-12:
+                    ux, uy, uz = rx / dist_axis, ry / dist_axis, rz / dist_axis
+                else:  # on the axis: the bone's +Y
+                    ux, uy, uz = rotations[fs, b, 0, 1], rotations[fs, b, 1, 1], \
+                        rotations[fs, b, 2, 1]
+                points[f, j, c, 0] = qx + radius * ux
+                points[f, j, c, 1] = qy + radius * uy
+                points[f, j, c, 2] = qz + radius * uz
+                distances[f, j, c] = dist_axis - radius
+                if full:
+                    parameters[f, j, c, 0] = t
+                    for i in range(3):
+                        parameters[f, j, c, 1 + i] = (rotations[fs, b, 0, i] * ux
+                                                      + rotations[fs, b, 1, i] * uy
+                                                      + rotations[fs, b, 2, i] * uz)
+                    normals[f, j, c, 0] = ax
+                    normals[f, j, c, 1] = ay
+                    normals[f, j, c, 2] = az
+            for s in range(n_sph):
+                e = n_cap + s
+                cx, cy, cz = sphere_centers[fs, s, 0], sphere_centers[fs, s, 1], \
+                    sphere_centers[fs, s, 2]
+                dx, dy, dz = px - cx, py - cy, pz - cz
+                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                b = sphere_bones[s]
+                if dist > 1e-12:
+                    ux, uy, uz = dx / dist, dy / dist, dz / dist
+                else:  # at the centre: the bone's +Z
+                    ux, uy, uz = rotations[fs, b, 0, 2], rotations[fs, b, 1, 2], \
+                        rotations[fs, b, 2, 2]
+                radius = sphere_radii[s]
+                points[f, j, e, 0] = cx + radius * ux
+                points[f, j, e, 1] = cy + radius * uy
+                points[f, j, e, 2] = cz + radius * uz
+                distances[f, j, e] = dist - radius
+                if full:
+                    for i in range(3):
+                        parameters[f, j, e, i] = (rotations[fs, b, 0, i] * ux
+                                                  + rotations[fs, b, 1, i] * uy
+                                                  + rotations[fs, b, 2, i] * uz)
+                    parameters[f, j, e, 3] = 0.0
+                    normals[f, j, e, 0] = ux
+                    normals[f, j, e, 1] = uy
+                    normals[f, j, e, 2] = uz
+            for t in range(n_tri):
+                e = first_tri + t
+                k = constants[t]
+                u, v, w, ox, oy, oz = _closest_on_triangle(px, py, pz, k)
+                points[f, j, e, 0] = px - ox
+                points[f, j, e, 1] = py - oy
+                points[f, j, e, 2] = pz - oz
+                signed = math.sqrt(ox * ox + oy * oy + oz * oz)
+                if ox * k[13] + oy * k[14] + oz * k[15] < 0:
+                    signed = -signed
+                distances[f, j, e] = signed
+                if full:
+                    parameters[f, j, e, 0] = u
+                    parameters[f, j, e, 1] = v
+                    parameters[f, j, e, 2] = w
+                    parameters[f, j, e, 3] = 0.0
+                    normals[f, j, e, 0] = k[13]
+                    normals[f, j, e, 1] = k[14]
+                    normals[f, j, e, 2] = k[15]
+            points[f, j, floor, 0] = px
+            points[f, j, floor, 1] = py
+            points[f, j, floor, 2] = floor_height
+            distances[f, j, floor] = pz - floor_height
+            if full:
+                parameters[f, j, floor, 0] = px
+                parameters[f, j, floor, 1] = py
+                parameters[f, j, floor, 2] = 0.0
+                parameters[f, j, floor, 3] = 0.0
+                normals[f, j, floor, 0] = 0.0
+                normals[f, j, floor, 1] = 0.0
+                normals[f, j, floor, 2] = 1.0
+
+
+@_compiled
+def raw_weights(kinds, offsets, normals, epsilon, behind_depth, out):
+    """.surface.raw_weights: ``offsets``, ``normals`` (N, E, 3), ``kinds`` (E,); writes
+    ``out`` (N, E)."""
+    for n in range(offsets.shape[0]):
+        for e in range(offsets.shape[1]):
+            out[n, e] = _raw_weight(kinds[e], offsets[n, e, 0], offsets[n, e, 1],
+                                    offsets[n, e, 2], normals[n, e, 0], normals[n, e, 1],
+                                    normals[n, e, 2], epsilon, behind_depth)
+
+
+@_compiled
+def points_from_parameters(parameters, rotations, capsule_bones, capsule_heads, capsule_axes,
+                           capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
+                           sphere_radii, triangles, floor_height, out):
+    """.surface.PosedSurface.points_from_parameters: ``parameters`` (F|1, P, E, 4) on the
+    posed elements (as :func:`closest_points` takes them); writes ``out`` (F, P, E, 3)."""
+    for f in range(out.shape[0]):
+        _points_of_frame(parameters, f if parameters.shape[0] > 1 else 0, rotations,
+                         capsule_bones, capsule_heads, capsule_axes, capsule_lengths,
+                         capsule_radii, sphere_bones, sphere_centers, sphere_radii, triangles,
+                         f if capsule_heads.shape[0] > 1 else 0, floor_height, out[f])
+
+
+@_compiled
+def _points_of_frame(parameters, fq, rotations, capsule_bones, capsule_heads, capsule_axes,
+                     capsule_lengths, capsule_radii, sphere_bones, sphere_centers, sphere_radii,
+                     triangles, fs, floor_height, out):
+    """One frame of :func:`points_from_parameters` into ``out`` (P, E, 3)."""
+    n_cap, n_sph, n_tri = capsule_bones.shape[0], sphere_bones.shape[0], triangles.shape[1]
+    floor = n_cap + n_sph + n_tri
+    for j in range(out.shape[0]):
+        for c in range(n_cap):
+            q = parameters[fq, j, c]
+            tt = q[0]
+            radius = capsule_radii[c, 0] + tt * (capsule_radii[c, 1] - capsule_radii[c, 0])
+            reach = tt * capsule_lengths[fs, c]
+            b = capsule_bones[c]
+            for i in range(3):
+                radial = (rotations[fs, b, i, 0] * q[1] + rotations[fs, b, i, 1] * q[2]
+                          + rotations[fs, b, i, 2] * q[3])
+                axis_point = capsule_heads[fs, c, i] + reach * capsule_axes[fs, c, i]
+                out[j, c, i] = axis_point + radius * radial
+        for s in range(n_sph):
+            e = n_cap + s
+            q = parameters[fq, j, e]
+            b = sphere_bones[s]
+            for i in range(3):
+                direction = (rotations[fs, b, i, 0] * q[0] + rotations[fs, b, i, 1] * q[1]
+                             + rotations[fs, b, i, 2] * q[2])
+                out[j, e, i] = sphere_centers[fs, s, i] + sphere_radii[s] * direction
+        for t in range(n_tri):
+            e = n_cap + n_sph + t
+            q = parameters[fq, j, e]
+            for i in range(3):
+                out[j, e, i] = (q[0] * triangles[fs, t, 0, i] + q[1] * triangles[fs, t, 1, i]
+                                + q[2] * triangles[fs, t, 2, i])
+        out[j, floor, 0] = parameters[fq, j, floor, 0]
+        out[j, floor, 1] = parameters[fq, j, floor, 1]
+        out[j, floor, 2] = floor_height
+
+
+# --------------------------------------------------------------------------- Eq. 2, Eq. 1
+
+
+@_compiled
+def _edge_vectors(joints, f, heads, tails, out):
+    """Chain-graph edge vectors (N + 1, 3) of frame ``f`` of ``joints`` (F, J, 3) into
+    ``out``; the last (the chains' padding) zero."""
+    for n in range(heads.shape[0]):
+        for k in range(3):
+            out[n, k] = joints[f, tails[n], k] - joints[f, heads[n], k]
+    for k in range(3):
+        out[heads.shape[0], k] = 0.0
+
+
+@_compiled
+def _pair_tau(dx, dy, dz, chain, edges, closest, root, target, head):
+    """Eq. 2 of one pair: sum_k |d . b_k| over the edge indices ``chain`` (K,) into ``edges``
+    (N + 1, 3), plus |d . (x - root)| and |d . (target - head)| (``closest``, ``root``,
+    ``target``, ``head`` (3,))."""
+    along = 0.0
+    for k in range(chain.shape[0]):
+        b = chain[k]
+        along += abs(dx * edges[b, 0] + dy * edges[b, 1] + dz * edges[b, 2])
+    start = dx * (closest[0] - root[0]) + dy * (closest[1] - root[1]) \
+        + dz * (closest[2] - root[2])
+    end = dx * (target[0] - head[0]) + dy * (target[1] - head[1]) + dz * (target[2] - head[2])
+    return along + abs(start) + abs(end)
+
+
+@_compiled
+def _unit(vx, vy, vz):
+    """(v / |v|), zero where |v| <= 1e-12 (as .egocentric._unit_components)."""
+    norm = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if norm > 1e-12:
+        return vx / norm, vy / norm, vz / norm
+    return 0.0, 0.0, 0.0
+
+
+@_compiled
+def _frame_tau(f, joints, d, closest, targets, support, mask, edge_heads, edge_tails, chains,
+               floor_chains, roots, target_roots, ankles, edges, out):
+    """Eq. 2 for every pair of frame ``f`` of ``joints`` (F, J, 3) into ``out`` (P, E) (0
+    where ``mask`` (P, E) is False): ``d`` (3, P, E) this frame's unit offsets, ``closest``
+    (P, E, 3) its element points, ``targets`` (P, 3), ``support`` its supporting ankle (0, 1);
+    ``edges`` (N + 1, 3) scratch."""
+    _edge_vectors(joints, f, edge_heads, edge_tails, edges)
+    count, elements = out.shape
+    floor = elements - 1
+    ankle = joints[f, ankles[support]]
+    for j in range(count):
+        head = joints[f, target_roots[j]]
+        for i in range(elements):
+            if not mask[j, i]:
+                out[j, i] = 0.0
+                continue
+            if i == floor:
+                chain, root = floor_chains[j, support], ankle
+            else:
+                chain, root = chains[j, i], joints[f, max(roots[i], 0)]
+            out[j, i] = _pair_tau(d[0, j, i], d[1, j, i], d[2, j, i], chain, edges,
+                                  closest[j, i], root, targets[j], head)
+
+
+@_compiled
+def encode_rows(p, joints, points, normals, kinds, active, epsilon, behind_depth, edge_heads,
+                edge_tails,
+                chains, floor_chains, roots, target_roots, ankles, offsets, lam, lam_g, tau,
+                support, directions):
+    """.egocentric._encode_rows for F frames: targets ``p`` (F, P, 3), ``joints`` (F, J, 3),
+    closest ``points`` and ``normals`` (F, P, E, 3), element ``kinds`` (E,), ``active``
+    (P, E), the chains' index arrays (.egocentric.BodyChains). Writes ``offsets``
+    (F, P, E, 3), ``lam``, ``lam_g``, ``tau`` (F, P, E), ``support`` (F,) and the unit offsets
+    ``directions`` (3, F, P, E)."""
+    frames, count, elements = lam.shape
+    floor = elements - 1
+    raw = np.empty((count, elements))
+    mask = np.empty((count, elements), dtype=np.bool_)
+    edges = np.empty((edge_heads.shape[0] + 1, 3))
+    for f in range(frames):
+        z_left, z_right = joints[f, ankles[0], 2], joints[f, ankles[1], 2]
+        side = 1 if z_right < z_left else 0
+        support[f] = side
+        for j in range(count):
+            total = 0.0
+            body = 0.0
+            for i in range(elements):
+                vx = p[f, j, 0] - points[f, j, i, 0]
+                vy = p[f, j, 1] - points[f, j, i, 1]
+                vz = p[f, j, 2] - points[f, j, i, 2]
+                offsets[f, j, i, 0] = vx
+                offsets[f, j, i, 1] = vy
+                offsets[f, j, i, 2] = vz
+                w = 0.0
+                if active[j, i]:
+                    w = _raw_weight(kinds[i], vx, vy, vz, normals[f, j, i, 0],
+                                    normals[f, j, i, 1], normals[f, j, i, 2], epsilon,
+                                    behind_depth)
+                raw[j, i] = w
+                mask[j, i] = w > 0
+                total += w
+                if i < floor:
+                    body += w
+                if i == floor:  # the floor's offset is vertical: its direction is up
+                    ux, uy, uz = 0.0, 0.0, 1.0
+                else:
+                    ux, uy, uz = _unit(vx, vy, vz)
+                directions[0, f, j, i] = ux
+                directions[1, f, j, i] = uy
+                directions[2, f, j, i] = uz
+            scale = body if body > 0 else 1.0
+            for i in range(elements):
+                lam_g[f, j, i] = raw[j, i] / total
+                lam[f, j, i] = raw[j, i] / scale if i < floor else 0.0
+        _frame_tau(f, joints, directions[:, f], points[f], p[f], side, mask, edge_heads,
+                   edge_tails, chains, floor_chains, roots, target_roots, ankles, edges, tau[f])
+
+
+@_compiled
+def decode_rows(parameters, offsets, lam, lam_g, tau, height, support, directions,
+                have_directions, active, tau_epsilon, rotations, capsule_bones, capsule_heads,
+                capsule_axes, capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
+                sphere_radii, triangles, floor_height, joints, targets, edge_heads, edge_tails,
+                chains,
+                floor_chains, roots, target_roots, ankles, out):
+    """.egocentric._decode_rows for F frames: the encoding's arrays (``parameters``
+    (F, P, E, 4), ``offsets`` (F, P, E, 3), ``lam``, ``lam_g``, ``tau`` (F, P, E), ``height``
+    (F, P), ``support`` (F,), unit ``directions`` (3, F, P, E), read where
+    ``have_directions``, else taken from the offsets); the destination's posed elements (as
+    :func:`closest_points`), ``joints`` (F, J, 3), raw ``targets`` (F, P, 3) and chains.
+    Writes the decoded targets ``out`` (F, P, 3)."""
+    frames, count, elements = lam.shape
+    floor = elements - 1
+    x = np.empty((count, elements, 3))
+    mask = np.empty((count, elements), dtype=np.bool_)
+    tau_dst = np.empty((count, elements))
+    edges = np.empty((edge_heads.shape[0] + 1, 3))
+    d = np.empty((3, count, elements))
+    for f in range(frames):
+        fs = f if capsule_heads.shape[0] > 1 else 0
+        _points_of_frame(parameters, f, rotations, capsule_bones, capsule_heads, capsule_axes,
+                         capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
+                         sphere_radii, triangles, fs, floor_height, x)
+        for j in range(count):
+            for i in range(elements):
+                mask[j, i] = active[j, i] and (lam_g[f, j, i] > 0 or lam[f, j, i] > 0)
+                if have_directions:
+                    ux, uy, uz = directions[0, f, j, i], directions[1, f, j, i], \
+                        directions[2, f, j, i]
+                elif i == floor:
+                    ux, uy, uz = 0.0, 0.0, 1.0
+                else:
+                    ux, uy, uz = _unit(offsets[f, j, i, 0], offsets[f, j, i, 1],
+                                       offsets[f, j, i, 2])
+                d[0, j, i] = ux
+                d[1, j, i] = uy
+                d[2, j, i] = uz
+        _frame_tau(f, joints, d, x, targets[f], support[f], mask, edge_heads, edge_tails,
+                      chains, floor_chains, roots, target_roots, ankles, edges, tau_dst)
+        for j in range(count):
+            hx = hy = 0.0
+            vertical = 0.0
+            seen = 0.0
+            ratio = 1.0
+            for i in range(elements):
+                src = tau[f, j, i]
+                ratio = tau_dst[j, i] / src if src > tau_epsilon else 1.0
+                if i == floor:
+                    break
+                qx = x[j, i, 0] + offsets[f, j, i, 0] * ratio
+                qy = x[j, i, 1] + offsets[f, j, i, 1] * ratio
+                qz = x[j, i, 2] + offsets[f, j, i, 2] * ratio
+                weight = lam[f, j, i]
+                hx += weight * qx
+                hy += weight * qy
+                seen += weight
+                vertical += lam_g[f, j, i] * qz
+            if seen > 0:
+                out[f, j, 0] = hx
+                out[f, j, 1] = hy
+            else:  # a target that sees no body element keeps its raw position across
+                out[f, j, 0] = targets[f, j, 0]
+                out[f, j, 1] = targets[f, j, 1]
+            out[f, j, 2] = vertical + lam_g[f, j, floor] * (height[f, j] * ratio)

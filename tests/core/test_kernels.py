@@ -1,0 +1,151 @@
+"""The compiled kernels against the numpy path: the same closest points, weights, encodings and
+decodings (to rounding) on random bodies and poses and on the benchmark's take."""
+
+import dataclasses
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from selfcontact_retarget.core import kernels
+from selfcontact_retarget.core.egocentric import EgocentricMap, decode, encode
+from selfcontact_retarget.core.surface import (
+    KIND_CAPSULE,
+    KIND_FLOOR,
+    KIND_SPHERE,
+    KIND_TRIANGLE,
+    SurfaceElements,
+    raw_weights,
+)
+from tests.core.bodies import standing_body
+from tests.core.test_egocentric import random_body
+from tests.core.test_surface import random_pose
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+
+TOLERANCE = 1e-9
+
+
+@pytest.fixture(autouse=True)
+def _restore_switch() -> Iterator[None]:
+    before = kernels.ENABLED
+    yield
+    kernels.ENABLED = before
+
+
+def both_paths(compute: Callable[[], Any]) -> tuple[Any, Any]:
+    """``compute()`` by the compiled kernels, then by numpy."""
+    kernels.ENABLED = True
+    compiled = compute()
+    kernels.ENABLED = False
+    return compiled, compute()
+
+
+def assert_same(compiled: np.ndarray, reference: np.ndarray) -> None:
+    assert compiled.shape == reference.shape
+    np.testing.assert_array_equal(np.isnan(compiled), np.isnan(reference))
+    np.testing.assert_allclose(compiled, reference, atol=TOLERANCE, rtol=0, equal_nan=True)
+
+
+def test_the_kernels_know_the_element_kinds() -> None:
+    assert kernels.KINDS == (KIND_CAPSULE, KIND_SPHERE, KIND_TRIANGLE, KIND_FLOOR)
+
+
+@pytest.mark.parametrize(("pose_batch", "point_batch"),
+                         [((), ()), ((4,), (4,)), ((4,), ()), ((), (3,)), ((1,), (3,))])
+def test_closest_points_and_weights_agree(pose_batch: tuple[int, ...],
+                                          point_batch: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(11)
+    body = standing_body()
+    elements = SurfaceElements.from_body(body)
+    pose = random_pose(body, rng, batch=pose_batch)
+    # points all around the body, some on the bones' axes and centres (the fallback directions)
+    points = rng.normal(scale=0.4, size=(*point_batch, 12, 3)) + np.array([0.0, 0.0, 1.0])
+    first = elements.at_pose(pose if not pose_batch else pose[0])
+    points[..., 0, :] = first.capsule_heads[3] + 0.3 * first.capsule_axes[3]
+    points[..., 1, :] = first.sphere_centers[0]
+
+    def query() -> tuple[np.ndarray, ...]:
+        posed = elements.at_pose(pose)
+        res = posed.closest(points)
+        v = points[..., :, None, :] - res.points
+        return (res.points, res.distances, res.parameters, res.normals,
+                posed.points_from_parameters(res.parameters),
+                raw_weights(elements.kinds, v, np.broadcast_to(res.normals, v.shape)))
+
+    for compiled, reference in zip(*both_paths(query), strict=True):
+        assert_same(compiled, reference)
+
+
+def test_closest_points_of_some_triangles_only_agree() -> None:
+    rng = np.random.default_rng(12)
+    body = standing_body()
+    elements = SurfaceElements.from_body(body)
+    pose = random_pose(body, rng, batch=(3,))
+    points = rng.normal(scale=0.3, size=(3, 7, 3)) + np.array([0.0, 0.0, 1.2])
+    some = np.array([0, 4, 5], dtype=np.int64)
+
+    def query() -> tuple[np.ndarray, ...]:
+        res = elements.at_pose(pose).closest(points, some, full=False)
+        return res.points, res.distances, res.parameters, res.normals
+
+    for compiled, reference in zip(*both_paths(query), strict=True):
+        assert_same(compiled, reference)
+
+
+def test_raw_weights_near_and_behind_faces_agree() -> None:
+    # offsets at every regime: touching, just behind a face, deep behind, below the floor
+    rng = np.random.default_rng(13)
+    kinds = np.array([KIND_CAPSULE, KIND_SPHERE, KIND_TRIANGLE, KIND_TRIANGLE, KIND_FLOOR])
+    normals = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (200, 5, 3))
+    scale = np.exp(rng.uniform(np.log(1e-6), np.log(0.3), size=(200, 5, 1)))
+    offsets = rng.normal(size=(200, 5, 3)) * scale
+    compiled, reference = both_paths(lambda: raw_weights(kinds, offsets, normals))
+    assert_same(compiled, reference)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("batch", [(), (6,)])
+def test_encoding_and_decoding_agree_on_random_bodies(seed: int, batch: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(seed)
+    source = random_body(rng)
+    destination = random_body(rng, vertebrae=int(rng.integers(2, 9)))
+    ego = EgocentricMap.build(source, destination)
+    pose = random_pose(source, rng, batch=batch, spread=0.8)
+    raw = random_pose(destination, rng, batch=batch, spread=0.8)
+
+    def retarget() -> tuple[Any, np.ndarray, np.ndarray]:
+        enc = encode(ego, pose)
+        # the decoding takes the directions from the encoding, or again from the offsets
+        return (enc, decode(ego, enc, raw),
+                decode(ego, dataclasses.replace(enc, directions=None), raw))
+
+    (enc, dec, dec_again), (ref_enc, ref_dec, ref_dec_again) = both_paths(retarget)
+    for field in dataclasses.fields(enc):
+        assert_same(np.asarray(getattr(enc, field.name)), np.asarray(getattr(ref_enc,
+                                                                              field.name)))
+    assert type(enc.support) is type(ref_enc.support)
+    assert_same(dec, ref_dec)
+    assert_same(dec_again, ref_dec_again)
+
+
+def test_the_benchmark_take_retargets_the_same() -> None:
+    # the benchmark's performer, avatar and motion (tests/core/test_solver_fixtures)
+    from scripts.bench import setup
+    from selfcontact_retarget.core.solver import RetargetSolver
+
+    user, target, data = setup(48)
+    solver = RetargetSolver(user, target)
+
+    def solve() -> tuple[np.ndarray, ...]:
+        frames, details = solver.solve_with_detail(data)
+        detail = details[0]
+        ego = solver.ego
+        enc = encode(ego, detail.user)
+        return (frames.local_quats, frames.root, detail.decoded, enc.lam, enc.tau,
+                decode(ego, enc, detail.raw), decode(ego, encode(ego, detail.user[5]),
+                                                     detail.raw[5]))
+
+    for compiled, reference in zip(*both_paths(solve), strict=True):
+        assert_same(compiled, reference)
