@@ -83,42 +83,42 @@ def _ratio(num: float, den: float) -> float:
 @_compiled
 def _triangle_frame(tri, frame, t, out):
     """Per-triangle constants of triangle ``t`` of ``tri`` (F, T, 3, 3) at ``frame`` into
-    ``out`` (13,): a (3), ab (3), ac (3), ab.ab, ab.ac, ac.ac; and its unit normal into
-    out[13:16] (as .surface._normals_of)."""
+    row ``t`` of ``out`` (T, 16): a (3), ab (3), ac (3), ab.ab, ab.ac, ac.ac, 0, and its unit
+    normal (as .surface._normals_of)."""
     for k in range(3):
         a = tri[frame, t, 0, k]
-        out[k] = a
-        out[3 + k] = tri[frame, t, 1, k] - a
-        out[6 + k] = tri[frame, t, 2, k] - a
-    bx, by, bz = out[3], out[4], out[5]
-    cx, cy, cz = out[6], out[7], out[8]
-    out[9] = bx * bx + by * by + bz * bz
-    out[10] = bx * cx + by * cy + bz * cz
-    out[11] = cx * cx + cy * cy + cz * cz
+        out[t, k] = a
+        out[t, 3 + k] = tri[frame, t, 1, k] - a
+        out[t, 6 + k] = tri[frame, t, 2, k] - a
+    bx, by, bz = out[t, 3], out[t, 4], out[t, 5]
+    cx, cy, cz = out[t, 6], out[t, 7], out[t, 8]
+    out[t, 9] = bx * bx + by * by + bz * bz
+    out[t, 10] = bx * cx + by * cy + bz * cz
+    out[t, 11] = cx * cx + cy * cy + cz * cz
     nx = by * cz - bz * cy
     ny = bz * cx - bx * cz
     nz = bx * cy - by * cx
     norm = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
-    out[12] = 0.0
-    out[13] = nx / norm
-    out[14] = ny / norm
-    out[15] = nz / norm
+    out[t, 12] = 0.0
+    out[t, 13] = nx / norm
+    out[t, 14] = ny / norm
+    out[t, 15] = nz / norm
 
 
 @_compiled
-def _closest_on_triangle(px, py, pz, c):
-    """Barycentric closest point of (px, py, pz) on the triangle of constants ``c`` (see
-    :func:`_triangle_frame`), region by region as .surface._closest_triangles: (u, v, w) and
+def _closest_on_triangle(px, py, pz, constants, t):
+    """Barycentric closest point of (px, py, pz) on triangle ``t`` of ``constants`` (T, 16)
+    (see :func:`_triangle_frame`), region by region as .surface._closest_triangles: (u, v, w) and
     the offset o = p - x."""
-    apx, apy, apz = px - c[0], py - c[1], pz - c[2]
-    bx, by, bz = c[3], c[4], c[5]
-    cx, cy, cz = c[6], c[7], c[8]
+    apx, apy, apz = px - constants[t, 0], py - constants[t, 1], pz - constants[t, 2]
+    bx, by, bz = constants[t, 3], constants[t, 4], constants[t, 5]
+    cx, cy, cz = constants[t, 6], constants[t, 7], constants[t, 8]
     d1 = bx * apx + by * apy + bz * apz
     d2 = cx * apx + cy * apy + cz * apz
-    d3 = d1 - c[9]
-    d4 = d2 - c[10]
-    d5 = d1 - c[10]
-    d6 = d2 - c[11]
+    d3 = d1 - constants[t, 9]
+    d4 = d2 - constants[t, 10]
+    d5 = d1 - constants[t, 10]
+    d6 = d2 - constants[t, 11]
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
@@ -150,11 +150,9 @@ def _closest_on_triangle(px, py, pz, c):
 
 
 @_compiled
-def _raw_weight(kind, vx, vy, vz, nx, ny, nz, epsilon, behind_depth):
-    """.surface.raw_weights for one pair: offset v, element normal n (``behind_depth``
-    .surface.FACE_BEHIND_DEPTH)."""
-    length = math.sqrt(vx * vx + vy * vy + vz * vz)
-    vn = vx * nx + vy * ny + vz * nz
+def _raw_weight(kind, length, vn, epsilon, behind_depth):
+    """.surface.raw_weights for one pair, from the offset's length |v| and its dot product
+    v . n with the element normal (``behind_depth`` .surface.FACE_BEHIND_DEPTH)."""
     if kind == _FLOOR:
         height = max(vn, epsilon)
         return 1.0 / (height * height)
@@ -173,6 +171,41 @@ def _raw_weight(kind, vx, vy, vz, nx, ny, nz, epsilon, behind_depth):
     return inv_sq
 
 
+# ---------------------------------------------------------------------------- posed elements
+
+
+@_compiled
+def pose_elements(frames, lengths, capsule_bones, sphere_bones, sphere_local, triangle_bones,
+                  triangle_local, capsule_heads, capsule_axes, capsule_lengths, sphere_centers,
+                  triangles):
+    """.surface.SurfaceElements.at_pose for F frames: bone ``frames`` (F, B, 4, 4) and
+    ``lengths`` (F, B); sphere centres ``sphere_local`` (S, 3) and triangle vertices
+    ``triangle_local`` (T, 3, 3) in their bones' frames (``triangle_bones`` (T, 3)). Writes
+    ``capsule_heads``, ``capsule_axes`` (F, C, 3), ``capsule_lengths`` (F, C),
+    ``sphere_centers`` (F, S, 3) and ``triangles`` (F, T, 3, 3)."""
+    for f in range(frames.shape[0]):
+        for c in range(capsule_bones.shape[0]):
+            b = capsule_bones[c]
+            for i in range(3):
+                capsule_heads[f, c, i] = frames[f, b, i, 3]
+                capsule_axes[f, c, i] = frames[f, b, i, 2]
+            capsule_lengths[f, c] = lengths[f, b]
+        for s in range(sphere_bones.shape[0]):
+            _place(frames, f, sphere_bones[s], sphere_local[s], sphere_centers[f, s])
+        for t in range(triangle_bones.shape[0]):
+            for k in range(3):
+                _place(frames, f, triangle_bones[t, k], triangle_local[t, k], triangles[f, t, k])
+
+
+@_compiled
+def _place(frames, f, b, local, out):
+    """Bone ``b``'s frame ``f`` applied to the point ``local`` (3,), into ``out`` (3,) (the
+    products and sums of .surface._rotate, then the origin)."""
+    for i in range(3):
+        out[i] = (frames[f, b, i, 0] * local[0] + frames[f, b, i, 1] * local[1]
+                  + frames[f, b, i, 2] * local[2]) + frames[f, b, i, 3]
+
+
 # --------------------------------------------------------------------------- closest points
 
 
@@ -181,11 +214,11 @@ def closest_points(p, rotations, capsule_bones, capsule_heads, capsule_axes, cap
                    capsule_radii, sphere_bones, sphere_centers, sphere_radii, triangles,
                    floor_height, full, points, distances, parameters, normals):
     """.surface.PosedSurface.closest for F frames: ``p`` (F|1, P, 3); ``rotations``
-    (F|1, B, 3, 3); ``capsule_bones`` (C,), heads and axes (F|1, C, 3), lengths (F|1, C),
-    radii (C, 2); ``sphere_bones`` (S,), centres (F|1, S, 3), radii (S,); ``triangles``
-    (F|1, T, 3, 3). Writes points (F, P, E, 3), distances (F, P, E) and, with ``full``,
-    parameters (F, P, E, 4) and normals (F, P, E, 3), E = C + S + T + 1 (the floor at
-    ``floor_height``)."""
+    (F|1, B, 3, 3) (or the bone frames (F|1, B, 4, 4) whose top-left they are);
+    ``capsule_bones`` (C,), heads and axes (F|1, C, 3), lengths (F|1, C), radii (C, 2);
+    ``sphere_bones`` (S,), centres (F|1, S, 3), radii (S,); ``triangles`` (F|1, T, 3, 3).
+    Writes points (F, P, E, 3), distances (F, P, E) and, with ``full``, parameters
+    (F, P, E, 4) and normals (F, P, E, 3), E = C + S + T + 1 (the floor at ``floor_height``)."""
     frames, count = points.shape[0], points.shape[1]
     n_cap, n_sph, n_tri = capsule_bones.shape[0], sphere_bones.shape[0], triangles.shape[1]
     first_tri = n_cap + n_sph
@@ -195,7 +228,7 @@ def closest_points(p, rotations, capsule_bones, capsule_heads, capsule_axes, cap
         fp = f if p.shape[0] > 1 else 0
         fs = f if capsule_heads.shape[0] > 1 else 0
         for t in range(n_tri):
-            _triangle_frame(triangles, fs, t, constants[t])
+            _triangle_frame(triangles, fs, t, constants)
         for j in range(count):
             px, py, pz = p[fp, j, 0], p[fp, j, 1], p[fp, j, 2]
             for c in range(n_cap):
@@ -257,13 +290,13 @@ def closest_points(p, rotations, capsule_bones, capsule_heads, capsule_axes, cap
                     normals[f, j, e, 2] = uz
             for t in range(n_tri):
                 e = first_tri + t
-                k = constants[t]
-                u, v, w, ox, oy, oz = _closest_on_triangle(px, py, pz, k)
+                u, v, w, ox, oy, oz = _closest_on_triangle(px, py, pz, constants, t)
+                nx, ny, nz = constants[t, 13], constants[t, 14], constants[t, 15]
                 points[f, j, e, 0] = px - ox
                 points[f, j, e, 1] = py - oy
                 points[f, j, e, 2] = pz - oz
                 signed = math.sqrt(ox * ox + oy * oy + oz * oz)
-                if ox * k[13] + oy * k[14] + oz * k[15] < 0:
+                if ox * nx + oy * ny + oz * nz < 0:
                     signed = -signed
                 distances[f, j, e] = signed
                 if full:
@@ -271,9 +304,9 @@ def closest_points(p, rotations, capsule_bones, capsule_heads, capsule_axes, cap
                     parameters[f, j, e, 1] = v
                     parameters[f, j, e, 2] = w
                     parameters[f, j, e, 3] = 0.0
-                    normals[f, j, e, 0] = k[13]
-                    normals[f, j, e, 1] = k[14]
-                    normals[f, j, e, 2] = k[15]
+                    normals[f, j, e, 0] = nx
+                    normals[f, j, e, 1] = ny
+                    normals[f, j, e, 2] = nz
             points[f, j, floor, 0] = px
             points[f, j, floor, 1] = py
             points[f, j, floor, 2] = floor_height
@@ -294,9 +327,10 @@ def raw_weights(kinds, offsets, normals, epsilon, behind_depth, out):
     ``out`` (N, E)."""
     for n in range(offsets.shape[0]):
         for e in range(offsets.shape[1]):
-            out[n, e] = _raw_weight(kinds[e], offsets[n, e, 0], offsets[n, e, 1],
-                                    offsets[n, e, 2], normals[n, e, 0], normals[n, e, 1],
-                                    normals[n, e, 2], epsilon, behind_depth)
+            vx, vy, vz = offsets[n, e, 0], offsets[n, e, 1], offsets[n, e, 2]
+            length = math.sqrt(vx * vx + vy * vy + vz * vz)
+            vn = vx * normals[n, e, 0] + vy * normals[n, e, 1] + vz * normals[n, e, 2]
+            out[n, e] = _raw_weight(kinds[e], length, vn, epsilon, behind_depth)
 
 
 @_compiled
@@ -321,30 +355,30 @@ def _points_of_frame(parameters, fq, rotations, capsule_bones, capsule_heads, ca
     floor = n_cap + n_sph + n_tri
     for j in range(out.shape[0]):
         for c in range(n_cap):
-            q = parameters[fq, j, c]
-            tt = q[0]
+            tt = parameters[fq, j, c, 0]
             radius = capsule_radii[c, 0] + tt * (capsule_radii[c, 1] - capsule_radii[c, 0])
             reach = tt * capsule_lengths[fs, c]
             b = capsule_bones[c]
             for i in range(3):
-                radial = (rotations[fs, b, i, 0] * q[1] + rotations[fs, b, i, 1] * q[2]
-                          + rotations[fs, b, i, 2] * q[3])
+                radial = (rotations[fs, b, i, 0] * parameters[fq, j, c, 1]
+                          + rotations[fs, b, i, 1] * parameters[fq, j, c, 2]
+                          + rotations[fs, b, i, 2] * parameters[fq, j, c, 3])
                 axis_point = capsule_heads[fs, c, i] + reach * capsule_axes[fs, c, i]
                 out[j, c, i] = axis_point + radius * radial
         for s in range(n_sph):
             e = n_cap + s
-            q = parameters[fq, j, e]
             b = sphere_bones[s]
             for i in range(3):
-                direction = (rotations[fs, b, i, 0] * q[0] + rotations[fs, b, i, 1] * q[1]
-                             + rotations[fs, b, i, 2] * q[2])
+                direction = (rotations[fs, b, i, 0] * parameters[fq, j, e, 0]
+                             + rotations[fs, b, i, 1] * parameters[fq, j, e, 1]
+                             + rotations[fs, b, i, 2] * parameters[fq, j, e, 2])
                 out[j, e, i] = sphere_centers[fs, s, i] + sphere_radii[s] * direction
         for t in range(n_tri):
             e = n_cap + n_sph + t
-            q = parameters[fq, j, e]
             for i in range(3):
-                out[j, e, i] = (q[0] * triangles[fs, t, 0, i] + q[1] * triangles[fs, t, 1, i]
-                                + q[2] * triangles[fs, t, 2, i])
+                out[j, e, i] = (parameters[fq, j, e, 0] * triangles[fs, t, 0, i]
+                                + parameters[fq, j, e, 1] * triangles[fs, t, 1, i]
+                                + parameters[fq, j, e, 2] * triangles[fs, t, 2, i])
         out[j, floor, 0] = parameters[fq, j, floor, 0]
         out[j, floor, 1] = parameters[fq, j, floor, 1]
         out[j, floor, 2] = floor_height
@@ -365,21 +399,6 @@ def _edge_vectors(joints, f, heads, tails, out):
 
 
 @_compiled
-def _pair_tau(dx, dy, dz, chain, edges, closest, root, target, head):
-    """Eq. 2 of one pair: sum_k |d . b_k| over the edge indices ``chain`` (K,) into ``edges``
-    (N + 1, 3), plus |d . (x - root)| and |d . (target - head)| (``closest``, ``root``,
-    ``target``, ``head`` (3,))."""
-    along = 0.0
-    for k in range(chain.shape[0]):
-        b = chain[k]
-        along += abs(dx * edges[b, 0] + dy * edges[b, 1] + dz * edges[b, 2])
-    start = dx * (closest[0] - root[0]) + dy * (closest[1] - root[1]) \
-        + dz * (closest[2] - root[2])
-    end = dx * (target[0] - head[0]) + dy * (target[1] - head[1]) + dz * (target[2] - head[2])
-    return along + abs(start) + abs(end)
-
-
-@_compiled
 def _unit(vx, vy, vz):
     """(v / |v|), zero where |v| <= 1e-12 (as .egocentric._unit_components)."""
     norm = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -392,32 +411,51 @@ def _unit(vx, vy, vz):
 def _frame_tau(f, joints, d, closest, targets, support, mask, edge_heads, edge_tails, chains,
                floor_chains, roots, target_roots, ankles, edges, out):
     """Eq. 2 for every pair of frame ``f`` of ``joints`` (F, J, 3) into ``out`` (P, E) (0
-    where ``mask`` (P, E) is False): ``d`` (3, P, E) this frame's unit offsets, ``closest``
-    (P, E, 3) its element points, ``targets`` (P, 3), ``support`` its supporting ankle (0, 1);
-    ``edges`` (N + 1, 3) scratch."""
+    where ``mask`` (P, E) is False): sum_k |d . b_k| over the pair's chain (ending at its
+    first padding index N, a zero edge), plus |d . (x - root)| and |d . (target - head)|.
+    ``d`` (3, P, E) this frame's unit offsets, ``closest`` (P, E, 3) its element points,
+    ``targets`` (P, 3), ``support`` its supporting ankle (0, 1); ``edges`` (N + 1, 3)
+    scratch."""
     _edge_vectors(joints, f, edge_heads, edge_tails, edges)
     count, elements = out.shape
     floor = elements - 1
-    ankle = joints[f, ankles[support]]
+    padding = edge_heads.shape[0]
     for j in range(count):
-        head = joints[f, target_roots[j]]
+        head = target_roots[j]
+        tx = targets[j, 0] - joints[f, head, 0]
+        ty = targets[j, 1] - joints[f, head, 1]
+        tz = targets[j, 2] - joints[f, head, 2]
         for i in range(elements):
             if not mask[j, i]:
                 out[j, i] = 0.0
                 continue
-            if i == floor:
-                chain, root = floor_chains[j, support], ankle
+            dx, dy, dz = d[0, j, i], d[1, j, i], d[2, j, i]
+            along = 0.0
+            if i == floor:  # the floor's chain, from the supporting ankle
+                root = ankles[support]
+                for k in range(floor_chains.shape[2]):
+                    b = floor_chains[j, support, k]
+                    if b == padding:
+                        break
+                    along += abs(dx * edges[b, 0] + dy * edges[b, 1] + dz * edges[b, 2])
             else:
-                chain, root = chains[j, i], joints[f, max(roots[i], 0)]
-            out[j, i] = _pair_tau(d[0, j, i], d[1, j, i], d[2, j, i], chain, edges,
-                                  closest[j, i], root, targets[j], head)
+                root = max(roots[i], 0)
+                for k in range(chains.shape[2]):
+                    b = chains[j, i, k]
+                    if b == padding:
+                        break
+                    along += abs(dx * edges[b, 0] + dy * edges[b, 1] + dz * edges[b, 2])
+            start = (dx * (closest[j, i, 0] - joints[f, root, 0])
+                     + dy * (closest[j, i, 1] - joints[f, root, 1])
+                     + dz * (closest[j, i, 2] - joints[f, root, 2]))
+            end = dx * tx + dy * ty + dz * tz
+            out[j, i] = along + abs(start) + abs(end)
 
 
 @_compiled
 def encode_rows(p, joints, points, normals, kinds, active, epsilon, behind_depth, edge_heads,
-                edge_tails,
-                chains, floor_chains, roots, target_roots, ankles, offsets, lam, lam_g, tau,
-                support, directions):
+                edge_tails, chains, floor_chains, roots, target_roots, ankles, offsets, lam,
+                lam_g, tau, support, directions):
     """.egocentric._encode_rows for F frames: targets ``p`` (F, P, 3), ``joints`` (F, J, 3),
     closest ``points`` and ``normals`` (F, P, E, 3), element ``kinds`` (E,), ``active``
     (P, E), the chains' index arrays (.egocentric.BodyChains). Writes ``offsets``
@@ -428,6 +466,7 @@ def encode_rows(p, joints, points, normals, kinds, active, epsilon, behind_depth
     raw = np.empty((count, elements))
     mask = np.empty((count, elements), dtype=np.bool_)
     edges = np.empty((edge_heads.shape[0] + 1, 3))
+    d = np.empty((3, count, elements))  # this frame's directions, contiguous
     for f in range(frames):
         z_left, z_right = joints[f, ankles[0], 2], joints[f, ankles[1], 2]
         side = 1 if z_right < z_left else 0
@@ -442,11 +481,12 @@ def encode_rows(p, joints, points, normals, kinds, active, epsilon, behind_depth
                 offsets[f, j, i, 0] = vx
                 offsets[f, j, i, 1] = vy
                 offsets[f, j, i, 2] = vz
+                length = math.sqrt(vx * vx + vy * vy + vz * vz)
                 w = 0.0
                 if active[j, i]:
-                    w = _raw_weight(kinds[i], vx, vy, vz, normals[f, j, i, 0],
-                                    normals[f, j, i, 1], normals[f, j, i, 2], epsilon,
-                                    behind_depth)
+                    vn = (vx * normals[f, j, i, 0] + vy * normals[f, j, i, 1]
+                          + vz * normals[f, j, i, 2])
+                    w = _raw_weight(kinds[i], length, vn, epsilon, behind_depth)
                 raw[j, i] = w
                 mask[j, i] = w > 0
                 total += w
@@ -454,17 +494,20 @@ def encode_rows(p, joints, points, normals, kinds, active, epsilon, behind_depth
                     body += w
                 if i == floor:  # the floor's offset is vertical: its direction is up
                     ux, uy, uz = 0.0, 0.0, 1.0
+                elif length > 1e-12:
+                    ux, uy, uz = vx / length, vy / length, vz / length
                 else:
-                    ux, uy, uz = _unit(vx, vy, vz)
-                directions[0, f, j, i] = ux
-                directions[1, f, j, i] = uy
-                directions[2, f, j, i] = uz
+                    ux, uy, uz = 0.0, 0.0, 0.0
+                d[0, j, i] = ux
+                d[1, j, i] = uy
+                d[2, j, i] = uz
             scale = body if body > 0 else 1.0
             for i in range(elements):
                 lam_g[f, j, i] = raw[j, i] / total
                 lam[f, j, i] = raw[j, i] / scale if i < floor else 0.0
-        _frame_tau(f, joints, directions[:, f], points[f], p[f], side, mask, edge_heads,
-                   edge_tails, chains, floor_chains, roots, target_roots, ankles, edges, tau[f])
+        _frame_tau(f, joints, d, points[f], p[f], side, mask, edge_heads, edge_tails, chains,
+                   floor_chains, roots, target_roots, ankles, edges, tau[f])
+        directions[:, f] = d
 
 
 @_compiled
@@ -533,3 +576,89 @@ def decode_rows(parameters, offsets, lam, lam_g, tau, height, support, direction
                 out[f, j, 0] = targets[f, j, 0]
                 out[f, j, 1] = targets[f, j, 1]
             out[f, j, 2] = vertical + lam_g[f, j, floor] * (height[f, j] * ratio)
+
+
+# ------------------------------------------------------------------------------ penetration
+
+
+@_compiled
+def shell_penetration(p, closed, faces, have_face_closest, face_distances, face_points, depth,
+                      nearest):
+    """.surface.ClosedShell.penetration for F frames: points ``p`` (F|1, P, 3); the closed
+    shell's triangles ``closed`` (F|1, T + K, 3, 3) (its T faces, then K caps); the mesh's
+    ``faces`` (F|1, T, 3, 3) in their own winding; with ``have_face_closest``, the points'
+    closest points on those faces, ``face_distances`` (F|1, P, T) and ``face_points``
+    (F|1, P, T, 3) (else computed here). Writes ``depth`` (F, P) and ``nearest`` (F, P, 3)."""
+    frames, count = depth.shape
+    n_faces, n_closed = faces.shape[1], closed.shape[1]
+    constants = np.empty((n_closed, 16))
+    face_constants = np.empty((n_faces, 16))
+    low = np.empty(3)
+    high = np.empty(3)
+    placed = -1  # the frame of closed whose constants are in ``constants``
+    for f in range(frames):
+        fp = f if p.shape[0] > 1 else 0
+        fc = f if closed.shape[0] > 1 else 0
+        for k in range(3):
+            low[k] = closed[fc, 0, 0, k]
+            high[k] = closed[fc, 0, 0, k]
+        for t in range(n_closed):
+            for v in range(3):
+                for k in range(3):
+                    low[k] = min(low[k], closed[fc, t, v, k])
+                    high[k] = max(high[k], closed[fc, t, v, k])
+        for j in range(count):
+            px, py, pz = p[fp, j, 0], p[fp, j, 1], p[fp, j, 2]
+            depth[f, j] = 0.0
+            nearest[f, j, 0], nearest[f, j, 1], nearest[f, j, 2] = px, py, pz
+            if not (low[0] <= px <= high[0] and low[1] <= py <= high[1]
+                    and low[2] <= pz <= high[2]):
+                continue
+            if _winding_number(px, py, pz, closed, fc) <= 0.5:
+                continue
+            if placed != fc:
+                for t in range(n_closed):
+                    _triangle_frame(closed, fc, t, constants)
+                for t in range(n_faces):
+                    _triangle_frame(faces, fc, t, face_constants)
+                placed = fc
+            best = np.inf
+            bx = by = bz = 0.0
+            ff = f if face_distances.shape[0] > 1 else 0
+            for t in range(n_faces):
+                if have_face_closest:
+                    distance = abs(face_distances[ff, j, t])
+                    sx, sy, sz = face_points[ff, j, t, 0], face_points[ff, j, t, 1], \
+                        face_points[ff, j, t, 2]
+                else:
+                    _, _, _, ox, oy, oz = _closest_on_triangle(px, py, pz, face_constants, t)
+                    distance = math.sqrt(ox * ox + oy * oy + oz * oz)
+                    sx, sy, sz = px - ox, py - oy, pz - oz
+                if distance < best:
+                    best, bx, by, bz = distance, sx, sy, sz
+            for t in range(n_faces, n_closed):  # the caps
+                _, _, _, ox, oy, oz = _closest_on_triangle(px, py, pz, constants, t)
+                distance = math.sqrt(ox * ox + oy * oy + oz * oz)
+                if distance < best:
+                    best, bx, by, bz = distance, px - ox, py - oy, pz - oz
+            depth[f, j] = best
+            nearest[f, j, 0], nearest[f, j, 1], nearest[f, j, 2] = bx, by, bz
+
+
+@_compiled
+def _winding_number(px, py, pz, closed, fc):
+    """.surface.winding_numbers of one point with respect to triangles ``closed[fc]``
+    (T, 3, 3)."""
+    total = 0.0
+    for t in range(closed.shape[1]):
+        ax, ay, az = closed[fc, t, 0, 0] - px, closed[fc, t, 0, 1] - py, closed[fc, t, 0, 2] - pz
+        bx, by, bz = closed[fc, t, 1, 0] - px, closed[fc, t, 1, 1] - py, closed[fc, t, 1, 2] - pz
+        cx, cy, cz = closed[fc, t, 2, 0] - px, closed[fc, t, 2, 1] - py, closed[fc, t, 2, 2] - pz
+        la = math.sqrt(ax * ax + ay * ay + az * az)
+        lb = math.sqrt(bx * bx + by * by + bz * bz)
+        lc = math.sqrt(cx * cx + cy * cy + cz * cz)
+        triple = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc
+               + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la)
+        total += math.atan2(triple, den)
+    return total / (2.0 * np.pi)

@@ -187,6 +187,8 @@ class SurfaceElements:
         """The elements placed at ``pose`` (frames (..., B, 4, 4), lengths (..., B))."""
         frames = pose.frames
         lengths = pose.lengths
+        if kernels.active() and frames.ndim <= 4:
+            return self._compiled_at_pose(frames, lengths)
         rot = frames[..., :3, :3]
         origin = frames[..., :3, 3]
         cb = self.capsule_bones
@@ -198,6 +200,22 @@ class SurfaceElements:
         tb = self.triangle_bones
         tri = _rotate(rot[..., tb, :, :], self.triangle_local) + origin[..., tb, :]
         return PosedSurface(self, rot, cap_head, cap_axis, cap_length, sphere_center, tri)
+
+    def _compiled_at_pose(self, frames: Array, lengths: Array) -> PosedSurface:
+        """:meth:`at_pose` by the compiled kernel (frames (B, 4, 4) or (F, B, 4, 4))."""
+        batch = frames.shape[:-3]
+        flat = np.ascontiguousarray(frames.reshape(-1, *frames.shape[-3:]))
+        n = flat.shape[0]
+        c, s, t = self.counts
+        heads, axes, cap_lengths = np.empty((n, c, 3)), np.empty((n, c, 3)), np.empty((n, c))
+        centers, tri = np.empty((n, s, 3)), np.empty((n, t, 3, 3))
+        kernels.pose_elements(flat, np.ascontiguousarray(lengths.reshape(n, -1)),
+                              self.capsule_bones, self.sphere_bones, self.sphere_centers,
+                              self.triangle_bones, self.triangle_local, heads, axes,
+                              cap_lengths, centers, tri)
+        return PosedSurface(self, frames[..., :3, :3], heads.reshape(*batch, c, 3),
+                            axes.reshape(*batch, c, 3), cap_lengths.reshape(*batch, c),
+                            centers.reshape(*batch, s, 3), tri.reshape(*batch, t, 3, 3), flat)
 
 
 @dataclass(frozen=True, eq=False)
@@ -222,7 +240,9 @@ class PosedSurface:
 
     ``rotations`` (..., B, 3, 3) every bone's world rotation; ``capsule_heads`` (..., C, 3),
     ``capsule_axes`` (..., C, 3) unit, ``capsule_lengths`` (..., C); ``sphere_centers``
-    (..., S, 3); ``triangles`` (..., T, 3, 3) vertex positions."""
+    (..., S, 3); ``triangles`` (..., T, 3, 3) vertex positions; ``frames`` the bones' world
+    frames (F, B, 4, 4), one frame axis, contiguous, where the compiled path placed the
+    elements (the kernels read the rotations from them without a copy; None otherwise)."""
 
     elements: SurfaceElements
     rotations: Array
@@ -231,13 +251,15 @@ class PosedSurface:
     capsule_lengths: Array
     sphere_centers: Array
     triangles: Array
+    frames: Array | None = None
 
     def of_frames(self, rows: slice) -> PosedSurface:
         """These elements at some frames only (``rows`` of the leading axis of every array;
         a pose with a frame axis)."""
         return PosedSurface(self.elements, self.rotations[rows], self.capsule_heads[rows],
                             self.capsule_axes[rows], self.capsule_lengths[rows],
-                            self.sphere_centers[rows], self.triangles[rows])
+                            self.sphere_centers[rows], self.triangles[rows],
+                            None if self.frames is None else self.frames[rows])
 
     @property
     def triangle_normals(self) -> Array:
@@ -256,7 +278,8 @@ class PosedSurface:
             return np.ascontiguousarray(x[None] if one else x)
 
         el = self.elements
-        return CompiledSurface(frames(self.rotations), el.capsule_bones, frames(self.capsule_heads),
+        rotations = frames(self.rotations) if self.frames is None else self.frames
+        return CompiledSurface(rotations, el.capsule_bones, frames(self.capsule_heads),
                                frames(self.capsule_axes), frames(self.capsule_lengths),
                                np.ascontiguousarray(el.capsule_radii), el.sphere_bones,
                                frames(self.sphere_centers), np.ascontiguousarray(el.sphere_radii),
@@ -345,9 +368,10 @@ class PosedSurface:
 class CompiledSurface:
     """A :class:`PosedSurface` as the compiled kernels (:mod:`.kernels`) take it: every posed
     array with one frame axis (of length 1 for a pose without batch axes), C-contiguous.
-    ``rotations`` (F, B, 3, 3); ``capsule_bones`` (C,), ``capsule_heads``, ``capsule_axes``
-    (F, C, 3), ``capsule_lengths`` (F, C), ``capsule_radii`` (C, 2); ``sphere_bones`` (S,),
-    ``sphere_centers`` (F, S, 3), ``sphere_radii`` (S,); ``triangles`` (F, T, 3, 3)."""
+    ``rotations`` (F, B, 3, 3), or the bone frames (F, B, 4, 4) whose top-left they are;
+    ``capsule_bones`` (C,), ``capsule_heads``, ``capsule_axes`` (F, C, 3), ``capsule_lengths``
+    (F, C), ``capsule_radii`` (C, 2); ``sphere_bones`` (S,), ``sphere_centers`` (F, S, 3),
+    ``sphere_radii`` (S,); ``triangles`` (F, T, 3, 3)."""
 
     rotations: Array
     capsule_bones: IntArray
@@ -763,6 +787,8 @@ class ClosedShell:
         the points inside only)."""
         p = np.asarray(points, dtype=np.float64)
         closed = self.at_pose(posed)
+        if kernels.active() and p.ndim <= 3 and closed.ndim <= 4:
+            return self._compiled_penetration(posed, p, closed, face_distances, face_points)
         # the bounding box of each pose's shell, taken once rather than once per point
         low = closed.min(axis=(-3, -2))[..., None, :]
         high = closed.max(axis=(-3, -2))[..., None, :]
@@ -797,6 +823,33 @@ class ClosedShell:
         rows = np.arange(len(best))
         depth[inside] = distance[rows, best]
         nearest[inside] = surface[rows, best]
+        return depth, nearest
+
+
+    def _compiled_penetration(self, posed: PosedSurface, p: Array, closed: Array,
+                              face_distances: ArrayLike | None, face_points: ArrayLike | None
+                              ) -> tuple[Array, Array]:
+        """:meth:`penetration` by the compiled kernel, for points (P, 3) or (F, P, 3) and a
+        pose with none or one batch axis; ``closed`` the shell at ``posed``."""
+        shape = broadcast_shape(p.shape[:-2], closed.shape[:-3])
+        count = p.shape[-2]
+        depth, nearest = np.empty((*shape, count)), np.empty((*shape, count, 3))
+        t = len(self.faces)
+        given = face_distances is not None and face_points is not None
+        if given:
+            lead = (*broadcast_shape(np.shape(face_distances)[:-1], (*shape, count)), t)
+            distances = np.ascontiguousarray(np.broadcast_to(face_distances, lead)
+                                             .reshape(-1, count, t))
+            points = np.ascontiguousarray(np.broadcast_to(face_points, (*lead, 3))
+                                          .reshape(-1, count, t, 3))
+        else:
+            distances, points = np.zeros((1, 1, 1)), np.zeros((1, 1, 1, 3))
+        faces = posed.triangles[..., self.faces, :, :]
+        kernels.shell_penetration(
+            np.ascontiguousarray(p.reshape(-1, count, 3)),
+            np.ascontiguousarray(closed.reshape(-1, *closed.shape[-3:])),
+            np.ascontiguousarray(faces.reshape(-1, t, 3, 3)), given, distances, points,
+            depth.reshape(-1, count), nearest.reshape(-1, count, 3))
         return depth, nearest
 
 

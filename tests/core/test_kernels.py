@@ -1,5 +1,6 @@
-"""The compiled kernels against the numpy path: the same closest points, weights, encodings and
-decodings (to rounding) on random bodies and poses and on the benchmark's take."""
+"""The compiled kernels against the numpy path: the same posed elements, closest points,
+weights, torso penetrations, encodings and decodings (to rounding) on random bodies and poses
+and on the benchmark's take."""
 
 import dataclasses
 from collections.abc import Callable, Iterator
@@ -21,6 +22,7 @@ from selfcontact_retarget.core.surface import (
 from tests.core.bodies import standing_body
 from tests.core.test_egocentric import random_body
 from tests.core.test_surface import random_pose
+from tests.core.test_torso_inside import shell_and_points
 
 pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
 
@@ -70,7 +72,9 @@ def test_closest_points_and_weights_agree(pose_batch: tuple[int, ...],
         posed = elements.at_pose(pose)
         res = posed.closest(points)
         v = points[..., :, None, :] - res.points
-        return (res.points, res.distances, res.parameters, res.normals,
+        return (posed.rotations, posed.capsule_heads, posed.capsule_axes,
+                posed.capsule_lengths, posed.sphere_centers, posed.triangles,
+                res.points, res.distances, res.parameters, res.normals,
                 posed.points_from_parameters(res.parameters),
                 raw_weights(elements.kinds, v, np.broadcast_to(res.normals, v.shape)))
 
@@ -92,6 +96,32 @@ def test_closest_points_of_some_triangles_only_agree() -> None:
 
     for compiled, reference in zip(*both_paths(query), strict=True):
         assert_same(compiled, reference)
+
+
+@pytest.mark.parametrize("given", [True, False])
+@pytest.mark.parametrize("batch", ["frames", "one pose", "one point set"])
+def test_torso_penetration_agrees(given: bool, batch: str) -> None:
+    # points scattered around the torso, some inside: the winding number, the depth to the
+    # nearest face or cap and that point, from the faces' closest points or computed anew
+    elements, shell, pose, points = shell_and_points(4, 50)
+    torso = np.array([m == "torso" for m in elements.meshes])
+    if batch == "one pose":
+        pose, points = pose[1], points[1]
+    elif batch == "one point set":
+        points = points[2]
+
+    def depths() -> tuple[np.ndarray, np.ndarray]:
+        posed = elements.at_pose(pose)
+        if not given:
+            return shell.penetration(posed, points)
+        res = posed.closest(points)
+        return shell.penetration(posed, points, res.distances[..., torso],
+                                 res.points[..., torso, :])
+
+    (depth, nearest), (ref_depth, ref_nearest) = both_paths(depths)
+    assert np.count_nonzero(ref_depth) > 3
+    assert_same(depth, ref_depth)
+    assert_same(nearest, ref_nearest)
 
 
 def test_raw_weights_near_and_behind_faces_agree() -> None:
