@@ -501,13 +501,15 @@ def encode_rows(p, joints, points, normals, kinds, active, epsilon, behind_depth
                 d[0, j, i] = ux
                 d[1, j, i] = uy
                 d[2, j, i] = uz
+                directions[0, f, j, i] = ux
+                directions[1, f, j, i] = uy
+                directions[2, f, j, i] = uz
             scale = body if body > 0 else 1.0
             for i in range(elements):
                 lam_g[f, j, i] = raw[j, i] / total
                 lam[f, j, i] = raw[j, i] / scale if i < floor else 0.0
         _frame_tau(f, joints, d, points[f], p[f], side, mask, edge_heads, edge_tails, chains,
                    floor_chains, roots, target_roots, ankles, edges, tau[f])
-        directions[:, f] = d
 
 
 @_compiled
@@ -515,8 +517,7 @@ def decode_rows(parameters, offsets, lam, lam_g, tau, height, support, direction
                 have_directions, active, tau_epsilon, rotations, capsule_bones, capsule_heads,
                 capsule_axes, capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
                 sphere_radii, triangles, floor_height, joints, targets, edge_heads, edge_tails,
-                chains,
-                floor_chains, roots, target_roots, ankles, out):
+                chains, floor_chains, roots, target_roots, ankles, out):
     """.egocentric._decode_rows for F frames: the encoding's arrays (``parameters``
     (F, P, E, 4), ``offsets`` (F, P, E, 3), ``lam``, ``lam_g``, ``tau`` (F, P, E), ``height``
     (F, P), ``support`` (F,), unit ``directions`` (3, F, P, E), read where
@@ -550,7 +551,7 @@ def decode_rows(parameters, offsets, lam, lam_g, tau, height, support, direction
                 d[1, j, i] = uy
                 d[2, j, i] = uz
         _frame_tau(f, joints, d, x, targets[f], support[f], mask, edge_heads, edge_tails,
-                      chains, floor_chains, roots, target_roots, ankles, edges, tau_dst)
+                   chains, floor_chains, roots, target_roots, ankles, edges, tau_dst)
         for j in range(count):
             hx = hy = 0.0
             vertical = 0.0
