@@ -202,6 +202,9 @@ def _bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--blender", action="store_true",
                         help="also measure in Blender (bpy): our bake against bpy.ops.nla.bake "
                         "on the same take, and a live tick with its pose write")
+    parser.add_argument("--numpy", action="store_true",
+                        help="run the egocentric step on numpy, not the compiled kernels (as "
+                        "where numba is not installed)")
 
 
 def _run_bench(args: argparse.Namespace) -> int:
@@ -210,6 +213,10 @@ def _run_bench(args: argparse.Namespace) -> int:
     script = Path(__file__).resolve().parents[1] / "scripts" / "bench.py"
     if not script.is_file():
         raise CommandError(f"the benchmark runs from a source checkout; {script} is missing")
+    if args.numpy:
+        from .core import kernels
+
+        kernels.ENABLED = False
     bench = runpy.run_path(str(script))
     figures = bench["run_benchmark"](frames=args.frames)
     text = "" if args.json else bench["format_figures"](figures)
