@@ -66,6 +66,27 @@ KINDS = (_CAPSULE, _SPHERE, _TRIANGLE, _FLOOR)
 
 
 @_compiled
+def _maximum(a: float, b: float) -> float:
+    """np.maximum of two floats: NaN where either is (Python's max would drop it, and a pose
+    with a NaN would then weigh and decode as if it were finite)."""
+    if a > b:
+        return a
+    if a <= b:
+        return b
+    return a + b
+
+
+@_compiled
+def _minimum(a: float, b: float) -> float:
+    """np.minimum of two floats (NaN where either is)."""
+    if a < b:
+        return a
+    if a >= b:
+        return b
+    return a + b
+
+
+@_compiled
 def _clip01(x: float) -> float:
     if x < 0.0:
         return 0.0
@@ -98,7 +119,7 @@ def _triangle_frame(tri, frame, t, out):
     nx = by * cz - bz * cy
     ny = bz * cx - bx * cz
     nz = bx * cy - by * cx
-    norm = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+    norm = _maximum(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
     out[t, 12] = 0.0
     out[t, 13] = nx / norm
     out[t, 14] = ny / norm
@@ -154,17 +175,17 @@ def _raw_weight(kind, length, vn, epsilon, behind_depth):
     """.surface.raw_weights for one pair, from the offset's length |v| and its dot product
     v . n with the element normal (``behind_depth`` .surface.FACE_BEHIND_DEPTH)."""
     if kind == _FLOOR:
-        height = max(vn, epsilon)
+        height = _maximum(vn, epsilon)
         return 1.0 / (height * height)
-    clamped = max(length, epsilon)
+    clamped = _maximum(length, epsilon)
     inv_sq = 1.0 / (clamped * clamped)
     if length < epsilon:
         return inv_sq
     if kind == _CAPSULE:
-        cos = vn / max(length, 1e-300)
-        return math.sqrt(max(0.0, 1.0 - cos * cos)) * inv_sq
+        cos = vn / _maximum(length, 1e-300)
+        return math.sqrt(_maximum(0.0, 1.0 - cos * cos)) * inv_sq
     if kind == _TRIANGLE:
-        cos = vn / max(length, 1e-300)
+        cos = vn / _maximum(length, 1e-300)
         if cos >= 0.0:
             return cos * inv_sq
         return abs(cos) * _clip01(1.0 - length / behind_depth) * inv_sq
@@ -482,11 +503,10 @@ def encode_rows(p, joints, points, normals, kinds, active, epsilon, behind_depth
                 offsets[f, j, i, 1] = vy
                 offsets[f, j, i, 2] = vz
                 length = math.sqrt(vx * vx + vy * vy + vz * vz)
-                w = 0.0
-                if active[j, i]:
-                    vn = (vx * normals[f, j, i, 0] + vy * normals[f, j, i, 1]
-                          + vz * normals[f, j, i, 2])
-                    w = _raw_weight(kinds[i], length, vn, epsilon, behind_depth)
+                vn = vx * normals[f, j, i, 0] + vy * normals[f, j, i, 1] + vz * normals[f, j, i, 2]
+                # times 0 or 1 rather than skipped: an excluded pair of a NaN pose stays NaN
+                w = _raw_weight(kinds[i], length, vn, epsilon, behind_depth) \
+                    * (1.0 if active[j, i] else 0.0)
                 raw[j, i] = w
                 mask[j, i] = w > 0
                 total += w
@@ -606,8 +626,8 @@ def shell_penetration(p, closed, faces, have_face_closest, face_distances, face_
         for t in range(n_closed):
             for v in range(3):
                 for k in range(3):
-                    low[k] = min(low[k], closed[fc, t, v, k])
-                    high[k] = max(high[k], closed[fc, t, v, k])
+                    low[k] = _minimum(low[k], closed[fc, t, v, k])
+                    high[k] = _maximum(high[k], closed[fc, t, v, k])
         for j in range(count):
             px, py, pz = p[fp, j, 0], p[fp, j, 1], p[fp, j, 2]
             depth[f, j] = 0.0
@@ -615,7 +635,7 @@ def shell_penetration(p, closed, faces, have_face_closest, face_distances, face_
             if not (low[0] <= px <= high[0] and low[1] <= py <= high[1]
                     and low[2] <= pz <= high[2]):
                 continue
-            if _winding_number(px, py, pz, closed, fc) <= 0.5:
+            if not _winding_number(px, py, pz, closed, fc) > 0.5:
                 continue
             if placed != fc:
                 for t in range(n_closed):

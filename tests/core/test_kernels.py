@@ -11,6 +11,7 @@ import pytest
 
 from selfcontact_retarget.core import kernels
 from selfcontact_retarget.core.egocentric import EgocentricMap, decode, encode
+from selfcontact_retarget.core.pose import BodyPose
 from selfcontact_retarget.core.surface import (
     KIND_CAPSULE,
     KIND_FLOOR,
@@ -158,6 +159,37 @@ def test_encoding_and_decoding_agree_on_random_bodies(seed: int, batch: tuple[in
     assert type(enc.support) is type(ref_enc.support)
     assert_same(dec, ref_dec)
     assert_same(dec_again, ref_dec_again)
+
+
+def test_a_pose_with_nan_gives_nan_where_numpy_does() -> None:
+    # a lost tracker can leave NaN in a pose: the solver holds the frames whose results are not
+    # finite, so the compiled path must put NaN exactly where numpy does (and agree elsewhere)
+    rng = np.random.default_rng(21)
+    source, destination = random_body(rng), random_body(rng, vertebrae=4)
+    ego = EgocentricMap.build(source, destination)
+    pose = random_pose(source, rng, batch=(4,))
+    raw = random_pose(destination, rng, batch=(4,))
+    frames = pose.frames.copy()
+    frames[1, 5, 0, 3] = np.nan  # one bone's position
+    frames[2] = np.nan  # a whole frame
+    pose = BodyPose(pose.topology, frames, pose.lengths)
+    shell = ego.source_elements.torso_shell
+    assert shell is not None
+
+    def retarget() -> tuple[np.ndarray, ...]:
+        posed = ego.source_elements.at_pose(pose)
+        points = ego.source_targets.positions(pose)
+        res = posed.closest(points)
+        enc = encode(ego, pose)
+        depth, nearest = shell.penetration(posed, points)
+        return (res.points, res.distances, res.parameters, enc.lam, enc.lam_g, enc.tau,
+                decode(ego, enc, raw), depth, nearest)
+
+    with np.errstate(invalid="ignore"):
+        both = both_paths(retarget)
+    assert np.isnan(both[1][3]).any()
+    for compiled, reference in zip(*both, strict=True):
+        assert_same(compiled, reference)
 
 
 def test_the_benchmark_take_retargets_the_same() -> None:
