@@ -266,6 +266,13 @@ class BodyChains:
             ankles=np.array([joint_index[a] for a in ankles], dtype=np.int64),
         )
 
+    @cached_property
+    def joints_read(self) -> int:
+        """How many joints (a prefix of ``topology.joint_names``) these chains read: the
+        compiled kernels take joint arrays at least this long."""
+        return 1 + max(int(a.max(initial=0)) for a in (
+            self.edge_heads, self.edge_tails, self.roots, self.target_roots, self.ankles))
+
     def edge_vectors(self, joints: Array) -> Array:
         """Edge vectors (..., N + 1, 3) from joint positions (..., J, 3); the last is zero
         (the padding of shorter chains)."""
@@ -549,10 +556,11 @@ def _encode_compiled(ego: EgocentricMap, p: Array, joints: Array, chains: BodyCh
     ``joints`` and closest points with the same batch axes; None for any other shapes (the
     numpy path serves them)."""
     batch = p.shape[:-2]
-    if len(batch) > 1 or joints.shape[:-2] != batch or res.points.shape[:-3] != batch:
+    lead = (*batch, *ego.active.shape)
+    if len(batch) > 1 or p.shape[-2:] != (lead[-2], 3) or res.points.shape != (*lead, 3) \
+            or res.normals.shape != (*lead, 3) or not _fits_joints(joints, batch, chains) \
+            or chains.chains.shape[:2] != lead[-2:]:
         return None
-    e = res.points.shape[-2]
-    lead = (*batch, p.shape[-2], e)
     v, lam, lam_g, tau = np.empty((*lead, 3)), np.empty(lead), np.empty(lead), np.empty(lead)
     support, directions = np.empty(batch or (1,), dtype=np.int64), np.empty((3, *lead))
     flat = (-1, *lead[-2:])
@@ -565,6 +573,13 @@ def _encode_compiled(ego: EgocentricMap, p: Array, joints: Array, chains: BodyCh
         lam.reshape(flat), lam_g.reshape(flat), tau.reshape(flat), support,
         directions.reshape(3, *flat))
     return v, lam, lam_g, tau, (support if batch else support[0]), directions
+
+
+def _fits_joints(joints: Array, batch: tuple[int, ...], chains: BodyChains) -> bool:
+    """Whether joint positions (..., J, 3) have the batch axes ``batch`` and every joint the
+    chains read (what the compiled kernels need: they do not check their indices)."""
+    return joints.shape[:-2] == batch and joints.shape[-1] == 3 \
+        and joints.shape[-2] >= chains.joints_read
 
 
 def _chain_arguments(chains: BodyChains) -> tuple[IntArray, ...]:
@@ -619,15 +634,23 @@ def _decode_compiled(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
     batch axes, none or one frame axis; None for any other shapes (the numpy path serves
     them)."""
     batch = encoding.lam.shape[:-2]
+    p, e = ego.active.shape
+    lead = (*batch, p, e)
     arrays = posed.compiled_arrays
-    if len(batch) > 1 or pose.frames.shape[:-3] != batch or arrays is None \
-            or np.shape(encoding.support) != batch or encoding.parameters.shape[:-3] != batch:
-        return None
-    p, e = encoding.lam.shape[-2:]
-    flat = (-1, p, e)
     directions = encoding.directions
     have = directions is not None
+    support = np.reshape(encoding.support, -1)
+    if len(batch) > 1 or pose.frames.shape[:-3] != batch or arrays is None \
+            or arrays.triangles.shape[0] != support.size or arrays.element_count != e \
+            or np.shape(encoding.support) != batch or not np.all((support == 0) | (support == 1)) \
+            or encoding.parameters.shape != (*lead, 4) or encoding.offsets.shape != (*lead, 3) \
+            or not encoding.lam.shape == encoding.lam_g.shape == encoding.tau.shape == lead \
+            or encoding.height.shape != lead[:-1] or (have and directions.shape != (3, *lead)):
+        return None
     joints = pose.joint_positions()
+    if not _fits_joints(joints, batch, ego.destination_chains):
+        return None
+    flat = (-1, p, e)
     targets = ego.destination_targets.positions(pose)
     out = np.empty((*batch, p, 3))
     kernels.decode_rows(
@@ -637,7 +660,7 @@ def _decode_compiled(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
         np.ascontiguousarray(encoding.lam_g.reshape(flat)),
         np.ascontiguousarray(encoding.tau.reshape(flat)),
         np.ascontiguousarray(encoding.height.reshape(-1, p)),
-        np.ascontiguousarray(np.reshape(encoding.support, -1), dtype=np.int64),
+        np.ascontiguousarray(support, dtype=np.int64),
         np.ascontiguousarray(directions.reshape(3, *flat)) if have else np.zeros((3, 1, 1, 1)),
         have, ego.active, TAU_EPSILON, *arrays.elements(),
         np.ascontiguousarray(joints.reshape(-1, *joints.shape[-2:])),

@@ -283,7 +283,7 @@ class PosedSurface:
                                frames(self.capsule_axes), frames(self.capsule_lengths),
                                np.ascontiguousarray(el.capsule_radii), el.sphere_bones,
                                frames(self.sphere_centers), np.ascontiguousarray(el.sphere_radii),
-                               frames(self.triangles))
+                               frames(self.triangles), not one)
 
     def closest(self, points: ArrayLike, triangles: IntArray | None = None,
                 full: bool = True) -> ClosestPoints:
@@ -295,14 +295,13 @@ class PosedSurface:
         nothing else (the parameters and normals are NaN)."""
         p = np.asarray(points, dtype=np.float64)
         el = self.elements
+        if kernels.active() and p.ndim in (2, 3) and p.shape[-1] == 3 \
+                and (arrays := self.compiled_arrays) is not None:
+            return arrays.closest(p, triangles, full)
         tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
         c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
         batch = broadcast_shape(p.shape[:-2], self.capsule_heads.shape[:-2])
         out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1, full)
-        if kernels.active() and len(batch) <= 1 and p.ndim <= 3 \
-                and (arrays := self.compiled_arrays) is not None:
-            arrays.closest(p, triangles, full, out)
-            return out
         parts = (p, self.rotations, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
                  self.sphere_centers, tri)
         lasts = (2, 3, 2, 2, 1, 2, 3)  # the trailing (non-batch) axes of each
@@ -330,6 +329,7 @@ class PosedSurface:
         lead = (*broadcast_shape(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
         out = np.empty((*lead, c + s + t + 1, 3))
         if kernels.active() and len(lead) <= 2 and q.ndim <= 4 \
+                and q.shape[-2:] == (c + s + t + 1, 4) \
                 and (arrays := self.compiled_arrays) is not None:
             arrays.points_from_parameters(q, out)
             return out
@@ -383,6 +383,14 @@ class CompiledSurface:
     sphere_centers: Array
     sphere_radii: Array
     triangles: Array
+    batched: bool
+    """Whether the pose had a frame axis (else the one here is of length 1, and answers have
+    none)."""
+
+    @property
+    def element_count(self) -> int:
+        """E: the capsules, spheres, triangles and the floor."""
+        return self.capsule_bones.size + self.sphere_bones.size + self.triangles.shape[1] + 1
 
     def elements(self, triangles: Array | None = None) -> tuple:
         """The kernels' element arguments, from the rotations to the triangles (these, or
@@ -392,17 +400,21 @@ class CompiledSurface:
                 self.sphere_radii, self.triangles if triangles is None else triangles,
                 FLOOR_HEIGHT)
 
-    def closest(self, p: Array, triangles: IntArray | None, full: bool,
-                out: ClosestPoints) -> None:
-        """:meth:`PosedSurface.closest` of points ``p`` (P, 3) or (F, P, 3) into ``out``
-        (its batch axes none or one)."""
-        tri = None if triangles is None else np.ascontiguousarray(self.triangles[:, triangles])
-        points = out.points
-        lead = (-1, *points.shape[-3:-1])
+    def closest(self, p: Array, triangles: IntArray | None, full: bool) -> ClosestPoints:
+        """:meth:`PosedSurface.closest` of points ``p`` (P, 3) or (F, P, 3), whose frame axis
+        broadcasts with this surface's."""
+        tri = self.triangles if triangles is None else np.ascontiguousarray(
+            self.triangles[:, triangles])
+        frames = broadcast_shape(p.shape[:-2] or (1,), self.triangles.shape[:1])
+        batch = frames if p.ndim == 3 or self.batched else ()
+        count = self.capsule_bones.size + self.sphere_bones.size + tri.shape[1] + 1
+        out = _empty_closest((*batch, p.shape[-2]), count, full)
+        lead = (-1, p.shape[-2], count)
         kernels.closest_points(np.ascontiguousarray(p.reshape(-1, *p.shape[-2:])),
-                               *self.elements(tri), full, points.reshape(*lead, 3),
+                               *self.elements(tri), full, out.points.reshape(*lead, 3),
                                out.distances.reshape(lead), out.parameters.reshape(*lead, 4),
                                out.normals.reshape(*lead, 3))
+        return out
 
     def points_from_parameters(self, q: Array, out: Array) -> None:
         """:meth:`PosedSurface.points_from_parameters` of ``q`` (P, E, 4) or (F, P, E, 4)
@@ -699,7 +711,8 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     k = np.asarray(kinds)
     v = np.asarray(offsets, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
-    if kernels.active() and v.shape == n.shape and v.ndim >= 2 and k.shape == v.shape[-2:-1]:
+    if kernels.active() and v.shape == n.shape and v.ndim >= 2 and v.shape[-1] == 3 \
+            and k.shape == v.shape[-2:-1]:
         out = np.empty(v.shape[:-1])
         e = v.shape[-2]
         kernels.raw_weights(k.astype(np.int64), np.ascontiguousarray(v.reshape(-1, e, 3)),

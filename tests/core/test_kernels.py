@@ -192,6 +192,29 @@ def test_a_pose_with_nan_gives_nan_where_numpy_does() -> None:
         assert_same(compiled, reference)
 
 
+def test_inputs_of_the_wrong_shape_fail_as_on_numpy() -> None:
+    # the kernels do not check their indices: a wrong input must reach the numpy path, which
+    # says what it expected, rather than a compiled loop reading past an array
+    rng = np.random.default_rng(22)
+    source, destination = random_body(rng), random_body(rng, vertebrae=4)
+    ego = EgocentricMap.build(source, destination)
+    pose = random_pose(source, rng, batch=(2,))
+    raw = random_pose(destination, rng, batch=(2,))
+    posed = ego.destination_elements.at_pose(raw)
+    enc = encode(ego, pose)
+    wrong_support = dataclasses.replace(enc, support=np.array([0, 2]))
+    few_elements = np.zeros((2, 3, len(ego.names) - 1, 4))
+    for compute in (lambda: decode(ego, wrong_support, raw),
+                    lambda: posed.points_from_parameters(few_elements)):
+        raised = []
+        for enabled in (True, False):
+            kernels.ENABLED = enabled
+            with pytest.raises((IndexError, ValueError)) as error:
+                compute()
+            raised.append(error.type)
+        assert raised[0] is raised[1]
+
+
 def test_the_benchmark_take_retargets_the_same() -> None:
     # the benchmark's performer, avatar and motion (tests/core/test_solver_fixtures)
     from scripts.bench import setup
