@@ -565,10 +565,10 @@ def _encode_compiled(ego: EgocentricMap, p: Array, joints: Array, chains: BodyCh
     support, directions = np.empty(batch or (1,), dtype=np.int64), np.empty((3, *lead))
     flat = (-1, *lead[-2:])
     kernels.encode_rows(
-        np.ascontiguousarray(p.reshape(-1, *p.shape[-2:])),
-        np.ascontiguousarray(joints.reshape(-1, *joints.shape[-2:])),
-        np.ascontiguousarray(res.points.reshape(*flat, 3)),
-        np.ascontiguousarray(res.normals.reshape(*flat, 3)), ego.kinds, ego.active,
+        kernels.contiguous(p.reshape(-1, *p.shape[-2:])),
+        kernels.contiguous(joints.reshape(-1, *joints.shape[-2:])),
+        kernels.contiguous(res.points.reshape(*flat, 3)),
+        kernels.contiguous(res.normals.reshape(*flat, 3)), ego.kinds, ego.active,
         DISTANCE_EPSILON, FACE_BEHIND_DEPTH, *_chain_arguments(chains), v.reshape(*flat, 3),
         lam.reshape(flat), lam_g.reshape(flat), tau.reshape(flat), support,
         directions.reshape(3, *flat))
@@ -654,17 +654,17 @@ def _decode_compiled(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
     targets = ego.destination_targets.positions(pose)
     out = np.empty((*batch, p, 3))
     kernels.decode_rows(
-        np.ascontiguousarray(encoding.parameters.reshape(*flat, 4)),
-        np.ascontiguousarray(encoding.offsets.reshape(*flat, 3)),
-        np.ascontiguousarray(encoding.lam.reshape(flat)),
-        np.ascontiguousarray(encoding.lam_g.reshape(flat)),
-        np.ascontiguousarray(encoding.tau.reshape(flat)),
-        np.ascontiguousarray(encoding.height.reshape(-1, p)),
-        np.ascontiguousarray(support, dtype=np.int64),
-        np.ascontiguousarray(directions.reshape(3, *flat)) if have else np.zeros((3, 1, 1, 1)),
+        kernels.contiguous(encoding.parameters.reshape(*flat, 4)),
+        kernels.contiguous(encoding.offsets.reshape(*flat, 3)),
+        kernels.contiguous(encoding.lam.reshape(flat)),
+        kernels.contiguous(encoding.lam_g.reshape(flat)),
+        kernels.contiguous(encoding.tau.reshape(flat)),
+        kernels.contiguous(encoding.height.reshape(-1, p)),
+        kernels.contiguous(support.astype(np.int64, copy=False)),
+        kernels.contiguous(directions.reshape(3, *flat)) if have else np.zeros((3, 1, 1, 1)),
         have, ego.active, TAU_EPSILON, *arrays.elements(),
-        np.ascontiguousarray(joints.reshape(-1, *joints.shape[-2:])),
-        np.ascontiguousarray(targets.reshape(-1, p, 3)),
+        kernels.contiguous(joints.reshape(-1, *joints.shape[-2:])),
+        kernels.contiguous(targets.reshape(-1, p, 3)),
         *_chain_arguments(ego.destination_chains), out.reshape(-1, p, 3))
     return out
 

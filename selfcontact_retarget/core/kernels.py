@@ -44,6 +44,14 @@ def active() -> bool:
     return ENABLED and AVAILABLE
 
 
+def contiguous(x: np.ndarray) -> np.ndarray:
+    """``x`` C-contiguous and writable, as every kernel takes its arrays: a read-only view (as
+    np.broadcast_to gives) is another array type to numba, which would compile every kernel it
+    reaches a second time."""
+    a = np.ascontiguousarray(x)
+    return a if a.flags.writeable else a.copy()
+
+
 def _compiled(function):
     """``function`` compiled once and cached on disk (every test process and batch worker
     would otherwise compile it again), releasing the GIL; as it is without numba."""

@@ -204,12 +204,12 @@ class SurfaceElements:
     def _compiled_at_pose(self, frames: Array, lengths: Array) -> PosedSurface:
         """:meth:`at_pose` by the compiled kernel (frames (B, 4, 4) or (F, B, 4, 4))."""
         batch = frames.shape[:-3]
-        flat = np.ascontiguousarray(frames.reshape(-1, *frames.shape[-3:]))
+        flat = kernels.contiguous(frames.reshape(-1, *frames.shape[-3:]))
         n = flat.shape[0]
         c, s, t = self.counts
         heads, axes, cap_lengths = np.empty((n, c, 3)), np.empty((n, c, 3)), np.empty((n, c))
         centers, tri = np.empty((n, s, 3)), np.empty((n, t, 3, 3))
-        kernels.pose_elements(flat, np.ascontiguousarray(lengths.reshape(n, -1)),
+        kernels.pose_elements(flat, kernels.contiguous(lengths.reshape(n, -1)),
                               self.capsule_bones, self.sphere_bones, self.sphere_centers,
                               self.triangle_bones, self.triangle_local, heads, axes,
                               cap_lengths, centers, tri)
@@ -275,14 +275,14 @@ class PosedSurface:
         one = self.capsule_heads.ndim == 2  # no batch axis: a frame axis of length 1
 
         def frames(x: Array) -> Array:
-            return np.ascontiguousarray(x[None] if one else x)
+            return kernels.contiguous(x[None] if one else x)
 
         el = self.elements
         rotations = frames(self.rotations) if self.frames is None else self.frames
         return CompiledSurface(rotations, el.capsule_bones, frames(self.capsule_heads),
                                frames(self.capsule_axes), frames(self.capsule_lengths),
-                               np.ascontiguousarray(el.capsule_radii), el.sphere_bones,
-                               frames(self.sphere_centers), np.ascontiguousarray(el.sphere_radii),
+                               kernels.contiguous(el.capsule_radii), el.sphere_bones,
+                               frames(self.sphere_centers), kernels.contiguous(el.sphere_radii),
                                frames(self.triangles), not one)
 
     def closest(self, points: ArrayLike, triangles: IntArray | None = None,
@@ -403,15 +403,15 @@ class CompiledSurface:
     def closest(self, p: Array, triangles: IntArray | None, full: bool) -> ClosestPoints:
         """:meth:`PosedSurface.closest` of points ``p`` (P, 3) or (F, P, 3), whose frame axis
         broadcasts with this surface's."""
-        tri = self.triangles if triangles is None else np.ascontiguousarray(
+        tri = self.triangles if triangles is None else kernels.contiguous(
             self.triangles[:, triangles])
         frames = broadcast_shape(p.shape[:-2] or (1,), self.triangles.shape[:1])
         batch = frames if p.ndim == 3 or self.batched else ()
         count = self.capsule_bones.size + self.sphere_bones.size + tri.shape[1] + 1
         out = _empty_closest((*batch, p.shape[-2]), count, full)
         lead = (-1, p.shape[-2], count)
-        kernels.closest_points(np.ascontiguousarray(p.reshape(-1, *p.shape[-2:])),
-                               *self.elements(tri), full, out.points.reshape(*lead, 3),
+        kernels.closest_points(kernels.contiguous(p.reshape(-1, *p.shape[-2:])),
+                               *self.elements(tri), bool(full), out.points.reshape(*lead, 3),
                                out.distances.reshape(lead), out.parameters.reshape(*lead, 4),
                                out.normals.reshape(*lead, 3))
         return out
@@ -419,7 +419,7 @@ class CompiledSurface:
     def points_from_parameters(self, q: Array, out: Array) -> None:
         """:meth:`PosedSurface.points_from_parameters` of ``q`` (P, E, 4) or (F, P, E, 4)
         into ``out`` (its batch axes none or one)."""
-        kernels.points_from_parameters(np.ascontiguousarray(q.reshape(-1, *q.shape[-3:])),
+        kernels.points_from_parameters(kernels.contiguous(q.reshape(-1, *q.shape[-3:])),
                                        *self.elements(), out.reshape(-1, *out.shape[-3:]))
 
 
@@ -715,8 +715,8 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
             and k.shape == v.shape[-2:-1]:
         out = np.empty(v.shape[:-1])
         e = v.shape[-2]
-        kernels.raw_weights(k.astype(np.int64), np.ascontiguousarray(v.reshape(-1, e, 3)),
-                            np.ascontiguousarray(n.reshape(-1, e, 3)), float(epsilon),
+        kernels.raw_weights(k.astype(np.int64), kernels.contiguous(v.reshape(-1, e, 3)),
+                            kernels.contiguous(n.reshape(-1, e, 3)), float(epsilon),
                             FACE_BEHIND_DEPTH, out.reshape(-1, e))
         return out
     length = np.sqrt(_dot3(v, v))
@@ -851,17 +851,17 @@ class ClosedShell:
         given = face_distances is not None and face_points is not None
         if given:
             lead = (*broadcast_shape(np.shape(face_distances)[:-1], (*shape, count)), t)
-            distances = np.ascontiguousarray(np.broadcast_to(face_distances, lead)
+            distances = kernels.contiguous(np.broadcast_to(face_distances, lead)
                                              .reshape(-1, count, t))
-            points = np.ascontiguousarray(np.broadcast_to(face_points, (*lead, 3))
+            points = kernels.contiguous(np.broadcast_to(face_points, (*lead, 3))
                                           .reshape(-1, count, t, 3))
         else:
             distances, points = np.zeros((1, 1, 1)), np.zeros((1, 1, 1, 3))
         faces = posed.triangles[..., self.faces, :, :]
         kernels.shell_penetration(
-            np.ascontiguousarray(p.reshape(-1, count, 3)),
-            np.ascontiguousarray(closed.reshape(-1, *closed.shape[-3:])),
-            np.ascontiguousarray(faces.reshape(-1, t, 3, 3)), given, distances, points,
+            kernels.contiguous(p.reshape(-1, count, 3)),
+            kernels.contiguous(closed.reshape(-1, *closed.shape[-3:])),
+            kernels.contiguous(faces.reshape(-1, t, 3, 3)), given, distances, points,
             depth.reshape(-1, count), nearest.reshape(-1, count, 3))
         return depth, nearest
 
