@@ -12,6 +12,10 @@ floor's height term.
 Everything here is arrays with leading batch axes ``...`` (frames of a take, or nothing). The
 one-off work lives in :class:`EgocentricMap`: the shared element set, the target table, the
 own-limb exclusion mask and the tau chains as index arrays, one set per body.
+
+Where numba is installed, :func:`encode_posed` and :func:`decode` hand the per-pair work to the
+compiled kernels of :mod:`.kernels` (for inputs with at most one batch axis); the numpy code
+here is their twin, with the same results, and serves everywhere else.
 """
 
 from __future__ import annotations

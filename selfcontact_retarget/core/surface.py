@@ -24,6 +24,11 @@ Capsules are round cones (radius linear from head to tail). Their "closest point
 projection onto the axis segment, pushed out radially by the radius there: exact for equal radii
 and for the end caps, and within a fraction of the taper otherwise. It is the point the
 parameters (t, direction) name, which is what encoding and decoding need to agree on.
+
+Where numba is installed, posing, the closest points, the parameters' points, the raw weights and
+the closed shell's penetration run as the compiled kernels of :mod:`.kernels` (for inputs with at
+most one batch axis); the numpy code here is their twin, with the same results, and serves
+everywhere else.
 """
 
 from __future__ import annotations
