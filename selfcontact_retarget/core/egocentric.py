@@ -12,6 +12,10 @@ floor's height term.
 Everything here is arrays with leading batch axes ``...`` (frames of a take, or nothing). The
 one-off work lives in :class:`EgocentricMap`: the shared element set, the target table, the
 own-limb exclusion mask and the tau chains as index arrays, one set per body.
+
+Where numba is installed, :func:`encode_posed` and :func:`decode` hand the per-pair work to the
+compiled kernels of :mod:`.kernels` (for inputs with at most one batch axis); the numpy code
+here is their twin, with the same results, and serves everywhere else.
 """
 
 from __future__ import annotations
@@ -24,10 +28,12 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels
 from .body_model import BodyModel
+from .conventions import DISTANCE_EPSILON
 from .humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
 from .pose import BodyPose
-from .surface import ClosestPoints, PosedSurface, SurfaceElements, raw_weights
+from .surface import FACE_BEHIND_DEPTH, ClosestPoints, PosedSurface, SurfaceElements, raw_weights
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -263,6 +269,13 @@ class BodyChains:
             target_roots=np.array([joint_index[s] for s in starts], dtype=np.int64),
             ankles=np.array([joint_index[a] for a in ankles], dtype=np.int64),
         )
+
+    @cached_property
+    def joints_read(self) -> int:
+        """How many joints (a prefix of ``topology.joint_names``) these chains read: the
+        compiled kernels take joint arrays at least this long."""
+        return 1 + max(int(a.max(initial=0)) for a in (
+            self.edge_heads, self.edge_tails, self.roots, self.target_roots, self.ankles))
 
     def edge_vectors(self, joints: Array) -> Array:
         """Edge vectors (..., N + 1, 3) from joint positions (..., J, 3); the last is zero
@@ -515,6 +528,9 @@ def encode_posed(ego: EgocentricMap, posed: PosedSurface, p: Array, joints: Arra
     ``closest``: ``posed.closest(p)`` when the caller has it already (it is reused, not
     computed again)."""
     res = posed.closest(p) if closest is None else closest
+    if kernels.active() and (parts := _encode_compiled(ego, p, joints, chains, res)) is not None:
+        v, lam, lam_g, tau, support, directions = parts
+        return Encoding(res.parameters, v, lam, lam_g, tau, p[..., 2], support, directions)
     f = p.shape[0]
     if p.ndim == 3 and joints.ndim == 3 and res.points.shape[0] == f > _FRAME_BLOCK:
         # many frames: in blocks whose temporaries stay in the cache (frame by frame the
@@ -535,6 +551,46 @@ _FRAME_BLOCK = 16
 
 def _blocks(frames: int) -> list[slice]:
     return [slice(start, start + _FRAME_BLOCK) for start in range(0, frames, _FRAME_BLOCK)]
+
+
+def _encode_compiled(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains,
+                     res: ClosestPoints
+                     ) -> tuple[Array, Array, Array, Array, IntArray, Array] | None:
+    """:func:`_encode_rows` by the compiled kernel, for targets ``p`` (P, 3) or (F, P, 3),
+    ``joints`` and closest points with the same batch axes; None for any other shapes (the
+    numpy path serves them)."""
+    batch = p.shape[:-2]
+    lead = (*batch, *ego.active.shape)
+    if len(batch) > 1 or p.shape[-2:] != (lead[-2], 3) or res.points.shape != (*lead, 3) \
+            or res.normals.shape != (*lead, 3) or not _fits_joints(joints, batch, chains) \
+            or chains.chains.shape[:2] != lead[-2:]:
+        return None
+    v, lam, lam_g, tau = np.empty((*lead, 3)), np.empty(lead), np.empty(lead), np.empty(lead)
+    support, directions = np.empty(batch or (1,), dtype=np.int64), np.empty((3, *lead))
+    flat = (-1, *lead[-2:])
+    kernels.encode_rows(
+        kernels.contiguous(p.reshape(-1, *p.shape[-2:])),
+        kernels.contiguous(joints.reshape(-1, *joints.shape[-2:])),
+        kernels.contiguous(res.points.reshape(*flat, 3)),
+        kernels.contiguous(res.normals.reshape(*flat, 3)), ego.kinds, ego.active,
+        DISTANCE_EPSILON, FACE_BEHIND_DEPTH, *_chain_arguments(chains), v.reshape(*flat, 3),
+        lam.reshape(flat), lam_g.reshape(flat), tau.reshape(flat), support,
+        directions.reshape(3, *flat))
+    return v, lam, lam_g, tau, (support if batch else support[0]), directions
+
+
+def _fits_joints(joints: Array, batch: tuple[int, ...], chains: BodyChains) -> bool:
+    """Whether joint positions (..., J, 3) have the batch axes ``batch`` and every joint the
+    chains read (what the compiled kernels need: they do not check their indices)."""
+    return joints.shape[:-2] == batch and joints.shape[-1] == 3 \
+        and joints.shape[-2] >= chains.joints_read
+
+
+def _chain_arguments(chains: BodyChains) -> tuple[IntArray, ...]:
+    """A body's chains as the compiled kernels take them: edge heads and tails, padded
+    chains, floor chains, element roots, target roots, ankles."""
+    return (chains.edge_heads, chains.edge_tails, chains.chains, chains.floor_chains,
+            chains.roots, chains.target_roots, chains.ankles)
 
 
 def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains,
@@ -565,6 +621,8 @@ def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
     destination's elements at ``pose`` where the caller has them already (they are reused)."""
     if posed is None:
         posed = ego.destination_elements.at_pose(pose)
+    if kernels.active() and (out := _decode_compiled(ego, encoding, pose, posed)) is not None:
+        return out
     f = encoding.lam.shape[0]
     if encoding.lam.ndim == 3 and pose.frames.ndim == 4 and pose.frames.shape[0] == f \
             and encoding.support.shape == (f,) and f > _FRAME_BLOCK:
@@ -572,6 +630,47 @@ def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
         return np.concatenate([_decode_rows(ego, encoding_of_frames(encoding, rows), pose[rows],
                                             posed.of_frames(rows)) for rows in _blocks(f)])
     return _decode_rows(ego, encoding, pose, posed)
+
+
+def _decode_compiled(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
+                     posed: PosedSurface) -> Array | None:
+    """:func:`_decode_rows` by the compiled kernel, for an encoding and a pose with the same
+    batch axes, none or one frame axis; None for any other shapes (the numpy path serves
+    them)."""
+    batch = encoding.lam.shape[:-2]
+    p, e = ego.active.shape
+    lead = (*batch, p, e)
+    arrays = posed.compiled_arrays
+    directions = encoding.directions
+    have = directions is not None
+    support = np.reshape(encoding.support, -1)
+    if len(batch) > 1 or pose.frames.shape[:-3] != batch or arrays is None \
+            or arrays.triangles.shape[0] != support.size or arrays.element_count != e \
+            or np.shape(encoding.support) != batch or not np.all((support == 0) | (support == 1)) \
+            or encoding.parameters.shape != (*lead, 4) or encoding.offsets.shape != (*lead, 3) \
+            or not encoding.lam.shape == encoding.lam_g.shape == encoding.tau.shape == lead \
+            or encoding.height.shape != lead[:-1] or (have and directions.shape != (3, *lead)):
+        return None
+    joints = pose.joint_positions()
+    if not _fits_joints(joints, batch, ego.destination_chains):
+        return None
+    flat = (-1, p, e)
+    targets = ego.destination_targets.positions(pose)
+    out = np.empty((*batch, p, 3))
+    kernels.decode_rows(
+        kernels.contiguous(encoding.parameters.reshape(*flat, 4)),
+        kernels.contiguous(encoding.offsets.reshape(*flat, 3)),
+        kernels.contiguous(encoding.lam.reshape(flat)),
+        kernels.contiguous(encoding.lam_g.reshape(flat)),
+        kernels.contiguous(encoding.tau.reshape(flat)),
+        kernels.contiguous(encoding.height.reshape(-1, p)),
+        kernels.contiguous(support.astype(np.int64, copy=False)),
+        kernels.contiguous(directions.reshape(3, *flat)) if have else np.zeros((3, 1, 1, 1)),
+        have, ego.active, TAU_EPSILON, *arrays.elements(),
+        kernels.contiguous(joints.reshape(-1, *joints.shape[-2:])),
+        kernels.contiguous(targets.reshape(-1, p, 3)),
+        *_chain_arguments(ego.destination_chains), out.reshape(-1, p, 3))
+    return out
 
 
 def encoding_of_frames(encoding: Encoding, rows: slice) -> Encoding:

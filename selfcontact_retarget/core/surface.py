@@ -24,6 +24,11 @@ Capsules are round cones (radius linear from head to tail). Their "closest point
 projection onto the axis segment, pushed out radially by the radius there: exact for equal radii
 and for the end caps, and within a fraction of the taper otherwise. It is the point the
 parameters (t, direction) name, which is what encoding and decoding need to agree on.
+
+Where numba is installed, posing, the closest points, the parameters' points, the raw weights and
+the closed shell's penetration run as the compiled kernels of :mod:`.kernels` (for inputs with at
+most one batch axis); the numpy code here is their twin, with the same results, and serves
+everywhere else.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .body_model import TORSO, BodyModel
 from .conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
 from .pose import BodyPose
@@ -186,6 +192,8 @@ class SurfaceElements:
         """The elements placed at ``pose`` (frames (..., B, 4, 4), lengths (..., B))."""
         frames = pose.frames
         lengths = pose.lengths
+        if kernels.active() and frames.ndim <= 4:
+            return self._compiled_at_pose(frames, lengths)
         rot = frames[..., :3, :3]
         origin = frames[..., :3, 3]
         cb = self.capsule_bones
@@ -197,6 +205,22 @@ class SurfaceElements:
         tb = self.triangle_bones
         tri = _rotate(rot[..., tb, :, :], self.triangle_local) + origin[..., tb, :]
         return PosedSurface(self, rot, cap_head, cap_axis, cap_length, sphere_center, tri)
+
+    def _compiled_at_pose(self, frames: Array, lengths: Array) -> PosedSurface:
+        """:meth:`at_pose` by the compiled kernel (frames (B, 4, 4) or (F, B, 4, 4))."""
+        batch = frames.shape[:-3]
+        flat = kernels.contiguous(frames.reshape(-1, *frames.shape[-3:]))
+        n = flat.shape[0]
+        c, s, t = self.counts
+        heads, axes, cap_lengths = np.empty((n, c, 3)), np.empty((n, c, 3)), np.empty((n, c))
+        centers, tri = np.empty((n, s, 3)), np.empty((n, t, 3, 3))
+        kernels.pose_elements(flat, kernels.contiguous(lengths.reshape(n, -1)),
+                              self.capsule_bones, self.sphere_bones, self.sphere_centers,
+                              self.triangle_bones, self.triangle_local, heads, axes,
+                              cap_lengths, centers, tri)
+        return PosedSurface(self, frames[..., :3, :3], heads.reshape(*batch, c, 3),
+                            axes.reshape(*batch, c, 3), cap_lengths.reshape(*batch, c),
+                            centers.reshape(*batch, s, 3), tri.reshape(*batch, t, 3, 3), flat)
 
 
 @dataclass(frozen=True, eq=False)
@@ -221,7 +245,9 @@ class PosedSurface:
 
     ``rotations`` (..., B, 3, 3) every bone's world rotation; ``capsule_heads`` (..., C, 3),
     ``capsule_axes`` (..., C, 3) unit, ``capsule_lengths`` (..., C); ``sphere_centers``
-    (..., S, 3); ``triangles`` (..., T, 3, 3) vertex positions."""
+    (..., S, 3); ``triangles`` (..., T, 3, 3) vertex positions; ``frames`` the bones' world
+    frames (F, B, 4, 4), one frame axis, contiguous, where the compiled path placed the
+    elements (the kernels read the rotations from them without a copy; None otherwise)."""
 
     elements: SurfaceElements
     rotations: Array
@@ -230,18 +256,39 @@ class PosedSurface:
     capsule_lengths: Array
     sphere_centers: Array
     triangles: Array
+    frames: Array | None = None
 
     def of_frames(self, rows: slice) -> PosedSurface:
         """These elements at some frames only (``rows`` of the leading axis of every array;
         a pose with a frame axis)."""
         return PosedSurface(self.elements, self.rotations[rows], self.capsule_heads[rows],
                             self.capsule_axes[rows], self.capsule_lengths[rows],
-                            self.sphere_centers[rows], self.triangles[rows])
+                            self.sphere_centers[rows], self.triangles[rows],
+                            None if self.frames is None else self.frames[rows])
 
     @property
     def triangle_normals(self) -> Array:
         """Outward unit normals (..., T, 3) (counter-clockwise winding seen from outside)."""
         return _normals_of(self.triangles)
+
+    @cached_property
+    def compiled_arrays(self) -> CompiledSurface | None:
+        """These elements as the compiled kernels take them (one frame axis, contiguous);
+        None where the pose has more than one batch axis (the numpy path serves those)."""
+        if self.capsule_heads.ndim > 3:
+            return None
+        one = self.capsule_heads.ndim == 2  # no batch axis: a frame axis of length 1
+
+        def frames(x: Array) -> Array:
+            return kernels.contiguous(x[None] if one else x)
+
+        el = self.elements
+        rotations = frames(self.rotations) if self.frames is None else self.frames
+        return CompiledSurface(rotations, el.capsule_bones, frames(self.capsule_heads),
+                               frames(self.capsule_axes), frames(self.capsule_lengths),
+                               kernels.contiguous(el.capsule_radii), el.sphere_bones,
+                               frames(self.sphere_centers), kernels.contiguous(el.sphere_radii),
+                               frames(self.triangles), not one)
 
     def closest(self, points: ArrayLike, triangles: IntArray | None = None,
                 full: bool = True) -> ClosestPoints:
@@ -253,6 +300,9 @@ class PosedSurface:
         nothing else (the parameters and normals are NaN)."""
         p = np.asarray(points, dtype=np.float64)
         el = self.elements
+        if kernels.active() and p.ndim in (2, 3) and p.shape[-1] == 3 \
+                and (arrays := self.compiled_arrays) is not None:
+            return arrays.closest(p, triangles, full)
         tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
         c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
         batch = broadcast_shape(p.shape[:-2], self.capsule_heads.shape[:-2])
@@ -283,6 +333,11 @@ class PosedSurface:
         c, s, t = el.counts
         lead = (*broadcast_shape(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
         out = np.empty((*lead, c + s + t + 1, 3))
+        if kernels.active() and len(lead) <= 2 and q.ndim <= 4 \
+                and q.shape[-2:] == (c + s + t + 1, 4) \
+                and (arrays := self.compiled_arrays) is not None:
+            arrays.points_from_parameters(q, out)
+            return out
         # component by component (see _parts), each kind into its slice of ``out``
         # Capsules: the axis point at t plus the radius there along the radial direction.
         cap = q[..., :c, :]
@@ -312,6 +367,65 @@ class PosedSurface:
         floor[..., :2] = q[..., c + s + t:, :2]
         floor[..., 2] = FLOOR_HEIGHT
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledSurface:
+    """A :class:`PosedSurface` as the compiled kernels (:mod:`.kernels`) take it: every posed
+    array with one frame axis (of length 1 for a pose without batch axes), C-contiguous.
+    ``rotations`` (F, B, 3, 3), or the bone frames (F, B, 4, 4) whose top-left they are;
+    ``capsule_bones`` (C,), ``capsule_heads``, ``capsule_axes`` (F, C, 3), ``capsule_lengths``
+    (F, C), ``capsule_radii`` (C, 2); ``sphere_bones`` (S,), ``sphere_centers`` (F, S, 3),
+    ``sphere_radii`` (S,); ``triangles`` (F, T, 3, 3)."""
+
+    rotations: Array
+    capsule_bones: IntArray
+    capsule_heads: Array
+    capsule_axes: Array
+    capsule_lengths: Array
+    capsule_radii: Array
+    sphere_bones: IntArray
+    sphere_centers: Array
+    sphere_radii: Array
+    triangles: Array
+    batched: bool
+    """Whether the pose had a frame axis (else the one here is of length 1, and answers have
+    none)."""
+
+    @property
+    def element_count(self) -> int:
+        """E: the capsules, spheres, triangles and the floor."""
+        return self.capsule_bones.size + self.sphere_bones.size + self.triangles.shape[1] + 1
+
+    def elements(self, triangles: Array | None = None) -> tuple:
+        """The kernels' element arguments, from the rotations to the triangles (these, or
+        ``triangles`` (F, T', 3, 3) in their place), then the floor's height."""
+        return (self.rotations, self.capsule_bones, self.capsule_heads, self.capsule_axes,
+                self.capsule_lengths, self.capsule_radii, self.sphere_bones, self.sphere_centers,
+                self.sphere_radii, self.triangles if triangles is None else triangles,
+                FLOOR_HEIGHT)
+
+    def closest(self, p: Array, triangles: IntArray | None, full: bool) -> ClosestPoints:
+        """:meth:`PosedSurface.closest` of points ``p`` (P, 3) or (F, P, 3), whose frame axis
+        broadcasts with this surface's."""
+        tri = self.triangles if triangles is None else kernels.contiguous(
+            self.triangles[:, triangles])
+        frames = broadcast_shape(p.shape[:-2] or (1,), self.triangles.shape[:1])
+        batch = frames if p.ndim == 3 or self.batched else ()
+        count = self.capsule_bones.size + self.sphere_bones.size + tri.shape[1] + 1
+        out = _empty_closest((*batch, p.shape[-2]), count, full)
+        lead = (-1, p.shape[-2], count)
+        kernels.closest_points(kernels.contiguous(p.reshape(-1, *p.shape[-2:])),
+                               *self.elements(tri), bool(full), out.points.reshape(*lead, 3),
+                               out.distances.reshape(lead), out.parameters.reshape(*lead, 4),
+                               out.normals.reshape(*lead, 3))
+        return out
+
+    def points_from_parameters(self, q: Array, out: Array) -> None:
+        """:meth:`PosedSurface.points_from_parameters` of ``q`` (P, E, 4) or (F, P, E, 4)
+        into ``out`` (its batch axes none or one)."""
+        kernels.points_from_parameters(kernels.contiguous(q.reshape(-1, *q.shape[-3:])),
+                                       *self.elements(), out.reshape(-1, *out.shape[-3:]))
 
 
 # ------------------------------------------------------------------------ per element kind
@@ -602,6 +716,14 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     k = np.asarray(kinds)
     v = np.asarray(offsets, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
+    if kernels.active() and v.shape == n.shape and v.ndim >= 2 and v.shape[-1] == 3 \
+            and k.shape == v.shape[-2:-1]:
+        out = np.empty(v.shape[:-1])
+        e = v.shape[-2]
+        kernels.raw_weights(k.astype(np.int64), kernels.contiguous(v.reshape(-1, e, 3)),
+                            kernels.contiguous(n.reshape(-1, e, 3)), float(epsilon),
+                            FACE_BEHIND_DEPTH, out.reshape(-1, e))
+        return out
     length = np.sqrt(_dot3(v, v))
     clamped = np.maximum(length, epsilon)
     inv_sq = 1.0 / (clamped * clamped)
@@ -683,6 +805,8 @@ class ClosedShell:
         the points inside only)."""
         p = np.asarray(points, dtype=np.float64)
         closed = self.at_pose(posed)
+        if kernels.active() and p.ndim <= 3 and closed.ndim <= 4:
+            return self._compiled_penetration(posed, p, closed, face_distances, face_points)
         # the bounding box of each pose's shell, taken once rather than once per point
         low = closed.min(axis=(-3, -2))[..., None, :]
         high = closed.max(axis=(-3, -2))[..., None, :]
@@ -717,6 +841,33 @@ class ClosedShell:
         rows = np.arange(len(best))
         depth[inside] = distance[rows, best]
         nearest[inside] = surface[rows, best]
+        return depth, nearest
+
+
+    def _compiled_penetration(self, posed: PosedSurface, p: Array, closed: Array,
+                              face_distances: ArrayLike | None, face_points: ArrayLike | None
+                              ) -> tuple[Array, Array]:
+        """:meth:`penetration` by the compiled kernel, for points (P, 3) or (F, P, 3) and a
+        pose with none or one batch axis; ``closed`` the shell at ``posed``."""
+        shape = broadcast_shape(p.shape[:-2], closed.shape[:-3])
+        count = p.shape[-2]
+        depth, nearest = np.empty((*shape, count)), np.empty((*shape, count, 3))
+        t = len(self.faces)
+        given = face_distances is not None and face_points is not None
+        if given:
+            lead = (*broadcast_shape(np.shape(face_distances)[:-1], (*shape, count)), t)
+            distances = kernels.contiguous(np.broadcast_to(face_distances, lead)
+                                             .reshape(-1, count, t))
+            points = kernels.contiguous(np.broadcast_to(face_points, (*lead, 3))
+                                          .reshape(-1, count, t, 3))
+        else:
+            distances, points = np.zeros((1, 1, 1)), np.zeros((1, 1, 1, 3))
+        faces = posed.triangles[..., self.faces, :, :]
+        kernels.shell_penetration(
+            kernels.contiguous(p.reshape(-1, count, 3)),
+            kernels.contiguous(closed.reshape(-1, *closed.shape[-3:])),
+            kernels.contiguous(faces.reshape(-1, t, 3, 3)), given, distances, points,
+            depth.reshape(-1, count), nearest.reshape(-1, count, 3))
         return depth, nearest
 
 
