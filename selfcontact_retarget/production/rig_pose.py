@@ -163,11 +163,13 @@ class RigPoseMap:
         frame_count = by_bone.shape[1]
         pose = np.empty((n, frame_count, 4, 4))
         basis = np.empty((n, frame_count, 4, 4))
+        rigid = self._rigid and (base_basis is None or _all_rigid(
+            base[np.setdiff1d(np.arange(n), self.mapped)]))
         # One vectorised step per depth of the rig's tree, parents before children.
         for lv in self._levels:
             if lv.driven.size:
                 carried = self._carried(pose, lv.driven, lv.driven_parent)
-                b = self._relative(carried, target[lv.driven_k])
+                b = self._relative(carried, target[lv.driven_k], rigid)
                 if not lv.driven_free.all():
                     b[~lv.driven_free, :, :3, 3] = 0.0
                 basis[lv.driven] = b
@@ -183,11 +185,13 @@ class RigPoseMap:
         """(R, F, 4, 4) -> (*batch, R, 4, 4), a view where the batch is one axis or none."""
         return np.moveaxis(by_bone, 0, 1).reshape(*batch, by_bone.shape[0], 4, 4)
 
-    def _relative(self, carried: Array, target: Array) -> Array:
-        """``carried^-1 @ target`` (..., 4, 4). With a similarity armature matrix every pose
-        matrix here is rigid (a rigid motion conjugated by a similarity is rigid): then
-        ``[Rc^T Rt | Rc^T (tt - tc)]``, one 3x3 by 3x4 product and no inverse."""
-        if not self._rigid:
+    @staticmethod
+    def _relative(carried: Array, target: Array, rigid: bool) -> Array:
+        """``carried^-1 @ target`` (..., 4, 4). With a similarity armature matrix and rigid
+        bases on the unmapped bones (``rigid``) every pose matrix here is rigid (a rigid motion
+        conjugated by a similarity is rigid): then ``[Rc^T Rt | Rc^T (tt - tc)]``, one 3x3 by
+        3x4 product and no inverse."""
+        if not rigid:
             return np.linalg.inv(carried) @ target
         rt = np.swapaxes(carried[..., :3, :3], -1, -2)
         out = np.empty_like(target)
@@ -220,6 +224,13 @@ class RigPoseMap:
         (..., B, 4) (w, x, y, z) and the root bone's head (..., 3)."""
         pose = world_from_local(self.profile.body.skeleton, local_quats, root)
         return self.basis_from_canonical_world(pose.frames, base_basis)
+
+
+def _all_rigid(frames: Array) -> bool:
+    """Whether every frame (N, 4, 4) is a rigid motion, to float32 rounding (Blender's)."""
+    r = frames[:, :3, :3]
+    return bool(np.allclose(np.swapaxes(r, -1, -2) @ r, np.eye(3), atol=1e-6)
+                and np.all(np.linalg.det(r) > 0) and np.allclose(frames[:, 3], (0, 0, 0, 1)))
 
 
 def _depths(parents: NDArray[np.int64]) -> NDArray[np.int64]:
