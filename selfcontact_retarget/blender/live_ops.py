@@ -44,18 +44,27 @@ def _bases(armature: bpy.types.Object) -> np.ndarray:
 class ArmaturePoseWriter:
     """Writes solved poses onto ``armature``: every pose bone's basis in one ``foreach_set``
     (bones the avatar profile does not map keep the basis they had at the start), then one
-    update."""
+    update.
+
+    What does not change during a session is made once here: each mapped bone's chain of
+    constant matrices (:class:`~..production.rig_pose.BasisChains`, the rest offsets and the
+    unmapped bones' bases folded in) and the float32 buffer of every basis, whose unmapped
+    rows stay as they were; a tick fills the mapped rows only."""
 
     def __init__(self, armature: bpy.types.Object, pose_map: RigPoseMap) -> None:
         self.armature = armature
         self.pose_map = pose_map
         self.start_bases = _bases(armature)
-        self._buffer = np.empty(len(self.start_bases) * 16, dtype=np.float32)
+        self.chains = pose_map.basis_chains(self.start_bases)
+        # Blender's matrices are column-major: each (4, 4) row of the buffer is a transpose
+        self._buffer = np.ascontiguousarray(self.start_bases.transpose(0, 2, 1),
+                                            dtype=np.float32)
+        self._flat = self._buffer.reshape(-1)
 
     def __call__(self, local_quats: np.ndarray, root: np.ndarray) -> None:
-        basis = self.pose_map.basis_from_local(local_quats, root, self.start_bases)
-        self._buffer[:] = basis.transpose(0, 2, 1).ravel()
-        self.armature.pose.bones.foreach_set("matrix_basis", self._buffer)
+        bases = self.chains.mapped_bases(local_quats, root)
+        self._buffer[self.pose_map.mapped] = bases.transpose(0, 2, 1)
+        self.armature.pose.bones.foreach_set("matrix_basis", self._flat)
         self.armature.update_tag()
         bpy.context.view_layer.update()
 

@@ -37,12 +37,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core import transforms as tf
-from ..core.pose import world_from_local
+from ..core.pose import rest_local_frames, world_from_local
 from ..core.profiles import AvatarProfile
 
 Array = NDArray[np.float64]
 
-__all__ = ["RigPoseMap"]
+__all__ = ["BasisChains", "RigPoseMap"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,12 +225,263 @@ class RigPoseMap:
         pose = world_from_local(self.profile.body.skeleton, local_quats, root)
         return self.basis_from_canonical_world(pose.frames, base_basis)
 
+    def basis_chains(self, base_basis: ArrayLike | None = None) -> BasisChains:
+        """:meth:`basis_from_local` with ``base_basis`` (R, 4, 4) (identity when None) fixed,
+        as a product chain per mapped bone (see :class:`BasisChains`), built once."""
+        return BasisChains.build(self, base_basis)
+
+
+@dataclass(frozen=True, eq=False)
+class BasisChains:
+    """The bases of one rig's mapped bones straight from the solver's output, the bases of
+    its unmapped bones fixed: what a live session writes every tick.
+
+    A mapped bone r (canonical bone b) has the basis ``B_r = (P_a K_r)^-1 T_r``, with
+    ``T_r = A^-1 W_b Right_r`` its target pose, ``P_a = T_a`` the pose of its nearest mapped
+    ancestor a (canonical bone c), and ``K_r`` the rest offsets and fixed bases of the
+    unmapped bones between them (constant). So
+
+        B_r = K_r^-1 Right_a^-1 (W_c^-1 W_b) Right_r,
+
+    and ``W_c^-1 W_b`` is the product of the canonical local frames on the path from c to b
+    (up to their common ancestor inverted, then down), each a constant rest-local frame times
+    the bone's local rotation. A bone with no mapped ancestor has ``B_r = K_r^-1 A^-1 W_b
+    Right_r``, ``W_b`` from the canonical root, whose head is the solver's root location.
+
+    Every chain is thus ``C_0 V_1 C_1 ... V_L C_L``: ``constants`` (L + 1, M, 4, 4) multiplied
+    together once, at build, and per frame ``V``, a local rotation, its transpose, the root's
+    translation or the identity (``factors`` (L, M), shorter chains padded with the identity):
+    2 L stacked products a frame and no walk through the tree. A bone that takes no
+    translation (``follow_joints=False``) keeps its chain's rotation, which does not depend on
+    where its ancestors are (with ``follow_joints`` every ancestor is translated: ``P_a = T_a``).
+
+    ``base`` (R, 4, 4): the bases of every rig bone, those of the mapped ones replaced per
+    frame."""
+
+    pose_map: RigPoseMap
+    base: Array
+    constants: Array
+    factors: NDArray[np.int64]
+    _untranslated: NDArray[np.int64]
+
+    @classmethod
+    def build(cls, pose_map: RigPoseMap, base_basis: ArrayLike | None = None) -> BasisChains:
+        n = len(pose_map.rig_bones)
+        base = np.array(np.broadcast_to(np.eye(4) if base_basis is None else
+                                        np.asarray(base_basis, dtype=np.float64), (n, 4, 4)))
+        canonical = _CanonicalFactors.of(pose_map)
+        driven_k = np.full(n, -1, dtype=np.int64)
+        driven_k[pose_map.mapped] = np.arange(len(pose_map.mapped))
+        right_inverse = np.linalg.inv(pose_map._right)
+        chains = []
+        for k, (r, b) in enumerate(zip(pose_map.mapped, pose_map.canonical, strict=True)):
+            fixed, ancestor = _fixed_below_mapped(pose_map, base, driven_k, int(r))
+            if ancestor < 0:
+                middle = [np.linalg.inv(pose_map.profile.rig.armature_matrix),
+                          *canonical.world(int(b))]
+            else:
+                ka = driven_k[ancestor]
+                middle = [right_inverse[ka],
+                          *canonical.relative(int(pose_map.canonical[ka]), int(b))]
+            chains.append(_alternating([np.linalg.inv(fixed), *middle, pose_map._right[k]]))
+        length = max((len(f) for _, f in chains), default=0)
+        constants = np.broadcast_to(np.eye(4), (length + 1, len(chains), 4, 4)).copy()
+        factors = np.full((length, len(chains)), canonical.layout.identity, dtype=np.int64)
+        for k, (consts, facs) in enumerate(chains):
+            constants[:len(consts), k] = consts
+            factors[:len(facs), k] = facs
+        return cls(pose_map, base, constants, factors,
+                   np.flatnonzero(~pose_map.translated))
+
+    def mapped_bases(self, local_quats: ArrayLike, root: ArrayLike) -> Array:
+        """Bases (..., M, 4, 4) of the mapped bones (``pose_map.mapped``) for the solver's
+        output: rest-relative local rotations (..., B, 4) (w, x, y, z) and the root bone's
+        head (..., 3)."""
+        q = np.asarray(local_quats, dtype=np.float64)
+        root = np.asarray(root, dtype=np.float64)
+        b = len(self.pose_map.profile.body.skeleton.topology.bones)
+        if q.shape[-2:] != (b, 4) or root.shape[-1:] != (3,):
+            raise ValueError(f"expected local rotations (..., {b}, 4) and a root (..., 3), "
+                             f"got {q.shape} and {root.shape}")
+        batch = np.broadcast_shapes(q.shape[:-2], root.shape[:-1])
+        table = _factor_table(q, root, batch)
+        out = np.array(np.broadcast_to(self.constants[0], (*batch, *self.constants.shape[1:])))
+        for step, index in enumerate(self.factors):
+            out = out @ table[..., index, :, :] @ self.constants[step + 1]
+        if self._untranslated.size:
+            out[..., self._untranslated, :3, 3] = 0.0
+        return out
+
+    def basis_from_local(self, local_quats: ArrayLike, root: ArrayLike) -> Array:
+        """Bases (..., R, 4, 4) of every rig bone, as :meth:`RigPoseMap.basis_from_local`
+        gives them with this ``base``."""
+        mapped = self.mapped_bases(local_quats, root)
+        out = np.array(np.broadcast_to(self.base, (*mapped.shape[:-3], *self.base.shape)))
+        out[..., self.pose_map.mapped, :, :] = mapped
+        return out
+
+
+@dataclass(frozen=True)
+class _FactorLayout:
+    """Where a chain's per-frame factors sit in :func:`_factor_table` for ``bones`` canonical
+    bones: each bone's rotation then its transpose, the identity, the root translation."""
+
+    bones: int
+
+    def rotation(self, bone: int) -> int:
+        return 2 * bone
+
+    def transposed(self, bone: int) -> int:
+        return 2 * bone + 1
+
+    @property
+    def identity(self) -> int:
+        return 2 * self.bones
+
+    @property
+    def root_translation(self) -> int:
+        return 2 * self.bones + 1
+
+
+def _quadratic_rotation_terms() -> Array:
+    """(16, 32): the products ``q_a q_b`` of a unit quaternion (w, x, y, z), flattened (a, b),
+    -> its rotation as a 4x4 matrix and that matrix's transpose, each flattened."""
+    w, x, y, z = range(4)
+    entries = {  # (row, column): [(coefficient, a, b), ...]
+        (0, 0): [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)],
+        (0, 1): [(2, x, y), (-2, w, z)], (0, 2): [(2, x, z), (2, w, y)],
+        (1, 0): [(2, x, y), (2, w, z)], (1, 2): [(2, y, z), (-2, w, x)],
+        (1, 1): [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)],
+        (2, 0): [(2, x, z), (-2, w, y)], (2, 1): [(2, y, z), (2, w, x)],
+        (2, 2): [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)],
+        (3, 3): [(1, w, w), (1, x, x), (1, y, y), (1, z, z)],  # |q|^2: 1 once divided
+    }
+    terms = np.zeros((4, 4, 2, 4, 4))
+    for (i, j), products in entries.items():
+        for coefficient, a, b in products:
+            terms[a, b, 0, i, j] += coefficient
+            terms[a, b, 1, j, i] += coefficient
+    return terms.reshape(16, 32)
+
+
+_ROTATION_TERMS = _quadratic_rotation_terms()
+_TABLE_TAIL = np.stack([np.eye(4), np.eye(4)])
+
+
+def _factor_table(quats: Array, root: Array, batch: tuple[int, ...]) -> Array:
+    """The per-frame chain factors (..., 2 B + 2, 4, 4) in :class:`_FactorLayout`'s order,
+    from local rotations (..., B, 4) (w, x, y, z; normalised here) and the root (..., 3): the
+    rotation matrices as one product of the quaternions' quadratic terms."""
+    b = quats.shape[-2]
+    products = quats[..., :, None] * quats[..., None, :]
+    products /= np.einsum("...ii->...", products)[..., None, None]
+    table = np.empty((*batch, 2 * b + 2, 4, 4))
+    table[..., :2 * b, :, :] = (products.reshape(*quats.shape[:-1], 16) @ _ROTATION_TERMS
+                                ).reshape(*quats.shape[:-2], 2 * b, 4, 4)
+    table[..., 2 * b:, :, :] = _TABLE_TAIL
+    table[..., 2 * b + 1, :3, 3] = root
+    return table
+
+
+def _fixed_below_mapped(pose_map: RigPoseMap, base: Array, driven_k: NDArray[np.int64],
+                        bone: int) -> tuple[Array, int]:
+    """``K`` (4, 4): the product of rest offsets and ``base`` bases from the nearest mapped
+    ancestor of rig bone ``bone`` (or from the rig's root) down to ``bone``, and that ancestor
+    (-1: none)."""
+    fixed = pose_map._offsets[bone]
+    p = pose_map.parents[bone]
+    while p >= 0 and driven_k[p] < 0:
+        fixed = pose_map._offsets[p] @ base[p] @ fixed
+        p = pose_map.parents[p]
+    return fixed, int(p)
+
+
+@dataclass(frozen=True, eq=False)
+class _CanonicalFactors:
+    """The canonical skeleton's frames as chains of constants (4, 4) and factor indices
+    (:class:`_FactorLayout`): ``parents`` (B,), ``rest_local`` (B, 4, 4) each bone's rest
+    frame in its parent's, ``root_rest`` the root's rest rotation alone."""
+
+    parents: tuple[int, ...]
+    rest_local: Array
+    rest_local_inverse: Array
+    root_rest: Array
+    layout: _FactorLayout
+
+    @classmethod
+    def of(cls, pose_map: RigPoseMap) -> _CanonicalFactors:
+        skeleton = pose_map.profile.body.skeleton
+        parents = tuple(skeleton.topology.parent_indices)
+        roots = [b for b, p in enumerate(parents) if p < 0]
+        if roots != [0]:
+            raise ValueError(f"expected a canonical skeleton whose one root is bone 0; got "
+                             f"roots {roots}")
+        rest_local = rest_local_frames(skeleton)
+        root_rest = rest_local[0].copy()
+        root_rest[:3, 3] = 0.0
+        return cls(parents, rest_local, np.linalg.inv(rest_local), root_rest,
+                   _FactorLayout(len(parents)))
+
+    def down(self, bone: int) -> list[Array | int]:
+        """``W_p^-1 W_b`` with p the parent of b (b's world frame for the root)."""
+        if bone == 0:
+            return [self.layout.root_translation, self.root_rest, self.layout.rotation(0)]
+        return [self.rest_local[bone], self.layout.rotation(bone)]
+
+    def up(self, bone: int) -> list[Array | int]:
+        """``W_b^-1 W_p``: :meth:`down` inverted (b not the root)."""
+        return [self.layout.transposed(bone), self.rest_local_inverse[bone]]
+
+    def world(self, bone: int) -> list[Array | int]:
+        """``W_b``: down from the root."""
+        return [item for b in reversed(_ancestry(self.parents, bone)) for item in self.down(b)]
+
+    def relative(self, start: int, end: int) -> list[Array | int]:
+        """``W_start^-1 W_end``: up to the common ancestor, then down."""
+        above, below = _canonical_path(self.parents, start, end)
+        return ([item for b in above for item in self.up(b)]
+                + [item for b in below for item in self.down(b)])
+
 
 def _all_rigid(frames: Array) -> bool:
     """Whether every frame (N, 4, 4) is a rigid motion, to float32 rounding (Blender's)."""
     r = frames[:, :3, :3]
     return bool(np.allclose(np.swapaxes(r, -1, -2) @ r, np.eye(3), atol=1e-6)
                 and np.all(np.linalg.det(r) > 0) and np.allclose(frames[:, 3], (0, 0, 0, 1)))
+
+
+def _ancestry(parents: Sequence[int], bone: int) -> list[int]:
+    """``bone`` and its ancestors up to the root, bone first."""
+    out = [bone]
+    while parents[out[-1]] >= 0:
+        out.append(parents[out[-1]])
+    return out
+
+
+def _canonical_path(parents: Sequence[int], start: int, end: int) -> tuple[list[int], list[int]]:
+    """The bones from ``start`` up to (not including) the common ancestor of ``start`` and
+    ``end``, start first, and those from below that ancestor down to ``end``, end last."""
+    from_start = _ancestry(parents, start)
+    from_end = _ancestry(parents, end)
+    common = set(from_start) & set(from_end)
+    above = [b for b in from_start if b not in common]
+    below = [b for b in from_end if b not in common]
+    return above, below[::-1]
+
+
+def _alternating(chain: list[Array | int]) -> tuple[list[Array], list[int]]:
+    """A product of constant matrices and factor indices -> constants ``C_0 .. C_n`` and
+    factors ``V_1 .. V_n`` with the product ``C_0 V_1 C_1 ... V_n C_n`` (adjacent constants
+    multiplied together)."""
+    constants: list[Array] = [np.eye(4)]
+    factors: list[int] = []
+    for item in chain:
+        if isinstance(item, np.ndarray):
+            constants[-1] = constants[-1] @ item
+        else:
+            factors.append(int(item))
+            constants.append(np.eye(4))
+    return constants, factors
 
 
 def _depths(parents: NDArray[np.int64]) -> NDArray[np.int64]:

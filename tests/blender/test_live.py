@@ -43,6 +43,9 @@ def test_300_ticks_write_the_batch_poses_and_cancel_restores_the_start():
         if k % 50 == 49:
             want = pm.basis_from_local(batch.local_quats[k], batch.root[k], start)
             written.append(np.abs(bases(armature) - want).max())
+            # what the writer computes before Blender's float32: the rig map's bases
+            chained = run.writer.chains.basis_from_local(batch.local_quats[k], batch.root[k])
+            assert np.abs(chained - want).max() < 1e-9
     assert len(written) == 6 and max(written) < 1e-4
     status = run.status
     assert status.frames == 300 and status.solve_ms > 0 and status.rate_hz > 0
