@@ -34,9 +34,11 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from . import solver_kernels
 from . import transforms as tf
 from .arm_contacts import (
     CONTACT_FAR,
+    CONTACT_NEAR,
     FingersUnderElbow,
     HandFingers,
     Limb,
@@ -290,8 +292,7 @@ class RetargetSolver:
         # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
         # reproduces only as far as skin gives under a touch.
         source_depth, _ = _penetration(self._solid_full, posed, user_targets, user_res)
-        near = _smoothed_nearness(_source_nearness(self._touchable, user_res.distances),
-                                  data.times, state)
+        near = _nearness(self._touchable, user_res.distances, data.times, state)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding,
                                    np.minimum(source_depth, SKIN_GIVE), near,
@@ -310,6 +311,16 @@ class RetargetSolver:
         u = user.pose
         f = u.frames.shape[0]
         rot = np.empty((f, av.bone_count, 3, 3))
+        if solver_kernels.ik_compiled() and av.parents_first:
+            root, frames = np.empty((f, 3)), np.empty((f, av.bone_count, 4, 4))
+            k = self._raw_arrays
+            solver_kernels.raw_pose_kernel(
+                _writable(u.frames), av.copied, av.copied_from, av.user_pelvis, av.pelvis,
+                k.pelvis_from_user, self.scale, k.pelvis_rest, av.pelvis_length, av.spine,
+                k.spine_rest, k.spine_lengths, _writable(user.spine_bend), k.clavicles,
+                k.user_rest_relative, av.rest_rot, av.parents, av.rest_offsets, rot, root,
+                frames)
+            return BodyPose(av.topology, frames, av.frame_lengths(f))
         rot[:, av.copied] = u.frames[:, av.copied_from, :3, :3]
         rot[:, av.pelvis] = u.frames[:, av.user_pelvis, :3, :3] @ self._pelvis_from_user
         root = u.frames[:, av.user_pelvis, :3, 3] * self.scale
@@ -331,6 +342,36 @@ class RetargetSolver:
             rot[:, avatar_c] = rot[:, avatar_parent] @ av.rest_rot[avatar_c] @ user_local
         return av.forward(rot, root)
 
+    @cached_property
+    def _again_arrays(self) -> tuple[NDArray[np.int64], ...]:
+        """:meth:`_fingertips_again`'s indices as its kernel takes them (built once): the
+        tips, the other arm's elements, its resting targets, its elbow (1,) and each finger's
+        elements (5, K), -1 padded."""
+        tips, other_arm, resting, elbow, fingers = self._again
+        width = max([e.size for e in fingers] + [1])
+        padded = np.full((len(fingers), width), -1, dtype=np.int64)
+        for k, e in enumerate(fingers):
+            padded[k, :e.size] = e
+        return (np.asarray(tips, dtype=np.int64), np.asarray(other_arm, dtype=np.int64),
+                np.asarray(resting, dtype=np.int64), np.array([elbow], dtype=np.int64), padded)
+
+    @cached_property
+    def _hand_arrays(self) -> dict[str, _FingerArrays]:
+        """Each hand's fingers as the compiled limb kernel takes them (built once)."""
+        fingers = self._avatar.fingers or {}
+        return {s: _FingerArrays.of(hand) for s, hand in fingers.items()}
+
+    @cached_property
+    def _raw_arrays(self) -> _RawPoseArrays:
+        av = self._avatar
+        return _RawPoseArrays(
+            np.ascontiguousarray(self._pelvis_from_user),
+            np.ascontiguousarray(av.rest_world[av.pelvis]),
+            np.ascontiguousarray(av.rest_world[av.spine]),
+            np.ascontiguousarray(av.spine_lengths.reshape(1, -1)),
+            np.array(av.clavicles, dtype=np.int64).reshape(-1, 4),
+            np.ascontiguousarray(self.rig.rest_relative[:, :3, :3]))
+
     def _fingertips_again(self, distances: Array) -> FingersUnderElbow | None:
         """How far each fingertip of the first-solved hand is decoded again on the pose with
         the other arm placed (:meth:`_ik`), from the performer's signed ``distances``
@@ -341,6 +382,12 @@ class RetargetSolver:
         if self._again is None:
             return None
         tips, other_arm, resting, elbow, fingers = self._again
+        if solver_kernels.compiled() and distances.ndim == 3:
+            touch, held, under = (np.empty((distances.shape[0], tips.size)) for _ in range(3))
+            solver_kernels.fingertips_again_kernel(
+                _writable(distances), *self._again_arrays, CONTACT_FAR,
+                CONTACT_FAR - CONTACT_NEAR, touch, held, under)
+            return FingersUnderElbow(touch, held, under)
         far = np.full(distances.shape[:1] + tips.shape, np.inf)
         tip_near = (np.min(np.abs(distances[:, tips][..., other_arm]), axis=-1)
                     if other_arm.size else far)
@@ -430,10 +477,78 @@ class RetargetSolver:
         stack = self._limb_stacks.get(tuple(limbs))
         if stack is None:
             stack = self._limb_stacks[tuple(limbs)] = _LimbStack.of(av, limbs)
+        if solver_kernels.ik_compiled() and av.parents_first and (
+                av.fingers is None or len(finger_sides) == 1):
+            self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
+                              finger_sides)
+            return
         upper, lower, effector = stack.upper, stack.lower, stack.effector
         world = decoded[:, stack.frame_targets]  # (F, L, 3, 3)
         frame_rot, frame_org = rigid_fit(np.broadcast_to(stack.frame_local, world.shape), world)
         root = pose.frames[:, upper][..., :3, 3]
+        self._reach_assists(stack, limbs, rot, pose, decoded, near, allowed, frame_rot,
+                            frame_org, root)
+        reference = user_frames[:, stack.user_upper][..., :3, 0]
+        sol = solve_two_bone(root, rot[:, upper], stack.upper_lengths, stack.lower_lengths,
+                             frame_org, decoded[:, stack.pole_targets], reference)
+        rot[:, upper], rot[:, lower] = sol.upper, sol.lower
+        previous = rot[:, effector].copy()
+        rot[:, effector] = frame_rot
+        for k, limb in enumerate(limbs):
+            if limb.children.size:
+                # metacarpals keep their orientation relative to the hand
+                turn = frame_rot[:, k] @ np.swapaxes(previous[:, k], -1, -2)
+                rot[:, limb.children] = turn[:, None] @ rot[:, limb.children]
+        if av.fingers is None:
+            return
+        placed = av.forward(rot, pose.frames[:, 0, :3, 3])
+        for s in finger_sides:
+            self._solve_fingers(rot, placed, decoded, allowed, near, s)
+
+    def _place_limbs(self, stack: _LimbStack, rot: Array, pose: BodyPose, decoded: Array,
+                     near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
+                     finger_sides: list[str]) -> None:
+        """:meth:`_solve_limbs` by the compiled kernels (``solver_kernels``): the frames
+        fitted, the reach assists (numpy code, where a target they answer to touches), then
+        the limbs and the fingers of the one side in ``finger_sides`` placed in one call."""
+        av = self._avatar
+        f, count = decoded.shape[0], len(limbs)
+        frames = _writable(pose.frames)
+        decoded = _writable(decoded)
+        near = _writable(near)
+        frame_rot, frame_org = np.empty((f, count, 3, 3)), np.empty((f, count, 3))
+        root = np.empty((f, count, 3))
+        solver_kernels.fit_limbs_kernel(frames, decoded, stack.upper, stack.frame_targets,
+                                        stack.frame_local, frame_rot, frame_org, root)
+        if stack.contact_targets.size and solver_kernels.any_below(
+                near, stack.contact_targets, CONTACT_FAR):
+            self._reach_assists(stack, limbs, rot, pose, decoded, near, allowed, frame_rot,
+                                frame_org, root)
+        hand = self._hand_arrays[finger_sides[0]] if av.fingers is not None \
+            else _FingerArrays.none()
+        placed = np.empty(frames.shape) if hand.fingers else np.empty((1, 1, 4, 4))
+        n = f if hand.fingers else 1
+        meta, bases = np.empty((n, 5, 3, 3)), np.empty((n, 5, 3))
+        tips, off = np.empty((n, 5, 3)), np.zeros(n, dtype=bool)
+        solver_kernels.place_limbs_kernel(
+            frames, decoded, near, _writable(user_frames), stack.upper, stack.lower,
+            stack.effector, stack.children, stack.pole_targets, stack.user_upper,
+            stack.upper_lengths, stack.lower_lengths, frame_rot, frame_org, root, rot,
+            hand.fingers, hand.metacarpals, hand.phalanges, hand.tip_targets, *hand.chains,
+            FINGERTIP_ON_TARGET ** 2, CONTACT_FAR, av.parents, av.rest_offsets, placed, meta,
+            bases, tips, off)
+        if hand.fingers and off.any():
+            at = BodyPose(pose.topology, placed, av.frame_lengths(f))
+            self._tips_kept_out(finger_sides[0], rot, at, allowed, tips, meta, bases,
+                                np.flatnonzero(off))
+
+    def _reach_assists(self, stack: _LimbStack, limbs: list[Limb], rot: Array, pose: BodyPose,
+                       decoded: Array, near: Array, allowed: Array, frame_rot: Array,
+                       frame_org: Array, root: Array) -> None:
+        """The reach assists of :meth:`_solve_limbs`, moving the effectors' fitted origins
+        ``frame_org`` (F, L, 3) and the arms' roots ``root`` (F, L, 3) in place (their frames
+        ``frame_rot`` (F, L, 3, 3)) and turning the clavicles in ``rot`` (F, B, 3, 3)."""
+        av = self._avatar
         fitted = frame_org.copy()
         if av.fingers is not None:
             for k, limb in enumerate(limbs):
@@ -452,22 +567,6 @@ class RetargetSolver:
                 if limbs[k].side:
                     frame_org[:, k] = self._hand_kept_out(limbs[k], pose, decoded, allowed,
                                                           frame_org[:, k], fitted[:, k])
-        reference = user_frames[:, stack.user_upper][..., :3, 0]
-        sol = solve_two_bone(root, rot[:, upper], stack.upper_lengths, stack.lower_lengths,
-                             frame_org, decoded[:, stack.pole_targets], reference)
-        rot[:, upper], rot[:, lower] = sol.upper, sol.lower
-        previous = rot[:, effector].copy()
-        rot[:, effector] = frame_rot
-        for k, limb in enumerate(limbs):
-            if limb.children.size:
-                # metacarpals keep their orientation relative to the hand
-                turn = frame_rot[:, k] @ np.swapaxes(previous[:, k], -1, -2)
-                rot[:, limb.children] = turn[:, None] @ rot[:, limb.children]
-        if av.fingers is None:
-            return
-        placed = av.forward(rot, pose.frames[:, 0, :3, 3])
-        for s in finger_sides:
-            self._solve_fingers(rot, placed, decoded, allowed, near, s)
 
     def _solve_fingers(self, rot: Array, placed: BodyPose, decoded: Array, allowed: Array,
                        near: Array, side: str) -> None:
@@ -490,13 +589,23 @@ class RetargetSolver:
         miss = np.sum((tips - target) ** 2, axis=-1)
         off = np.flatnonzero(np.any((miss > FINGERTIP_ON_TARGET ** 2)
                                     & (near[:, fingers.tip_targets] < CONTACT_FAR), axis=-1))
-        if off.size:
-            idx, sub, solid = self._fingertips[side]
-            at = BodyPose(placed.topology, placed.frames[off], placed.lengths[off])
-            out = _pushed_out(sub, solid, tips[off], at, allowed[off][:, idx])
-            again = finger_rotations(fingers.chains, meta_rot[off], bases[off], out)
-            phal[off] = again
         rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
+        if off.size:
+            self._tips_kept_out(side, rot, placed, allowed, tips, meta_rot, bases, off)
+
+    def _tips_kept_out(self, side: str, rot: Array, placed: BodyPose, allowed: Array,
+                       tips: Array, meta_rot: Array, bases: Array, off: NDArray[np.int64]
+                       ) -> None:
+        """The fingers of ``side`` in frames ``off`` aimed at the tips they reached (``tips``
+        (F, 5, 3), from the metacarpals ``meta_rot`` (F, 5, 3, 3) and bases (F, 5, 3) at
+        ``placed``) pushed out of the solid elements (:meth:`_solve_fingers`), their world
+        rotations written into ``rot`` (F, B, 3, 3)."""
+        fingers = self._avatar.fingers[side]
+        idx, sub, solid = self._fingertips[side]
+        at = BodyPose(placed.topology, placed.frames[off], placed.lengths[off])
+        out = _pushed_out(sub, solid, tips[off], at, allowed[off][:, idx])
+        again = finger_rotations(fingers.chains, meta_rot[off], bases[off], out)
+        rot[off[:, None], fingers.phalanges.reshape(-1)] = again.reshape(len(off), -1, 3, 3)
 
 
     def _hand_kept_out(self, limb: Limb, pose: BodyPose, decoded: Array, allowed: Array,
@@ -519,6 +628,22 @@ class RetargetSolver:
 
 
 @dataclass(frozen=True, eq=False)
+class _RawPoseArrays:
+    """The raw pose's constants as ``solver_kernels.raw_pose_kernel`` takes them (built
+    once): the pelvis's turn from the performer's (3, 3), its rest rotation (3, 3), the
+    vertebrae's (N, 3, 3) and lengths (1, N), the clavicles' bones (2, 4) (performer's
+    clavicle, its parent, avatar's clavicle, its parent) and the performer's rest rotations
+    relative to their parents (B_u, 3, 3)."""
+
+    pelvis_from_user: Array
+    pelvis_rest: Array
+    spine_rest: Array
+    spine_lengths: Array
+    clavicles: NDArray[np.int64]
+    user_rest_relative: Array
+
+
+@dataclass(frozen=True, eq=False)
 class _LimbStack:
     """L limbs solved together (:meth:`RetargetSolver._solve_limbs`): their bones, targets and
     lengths as arrays over the limb axis (L,), built once per set of limbs. ``frame_targets``
@@ -536,6 +661,11 @@ class _LimbStack:
     lower_lengths: Array
     arms: NDArray[np.int64]
     arm_limbs: list[Limb]
+    children: NDArray[np.int64]
+    """(L, C) each effector's children, -1 padded (the compiled path's)."""
+    contact_targets: NDArray[np.int64]
+    """The targets whose nearness to a contact can start a reach assist: the hands'
+    fingertips and the arms' elbows (the compiled path runs the assists only then)."""
 
     @classmethod
     def of(cls, av: _AvatarRig, limbs: list[Limb]) -> _LimbStack:
@@ -545,12 +675,52 @@ class _LimbStack:
         upper = ints([limb.upper for limb in limbs])
         lower = ints([limb.lower for limb in limbs])
         arms = [k for k, limb in enumerate(limbs) if limb.clavicle >= 0]
+        width = max(limb.children.size for limb in limbs)
+        children = np.full((len(limbs), width), -1, dtype=np.int64)
+        for k, limb in enumerate(limbs):
+            children[k, :limb.children.size] = limb.children
+        contact = [limbs[k].pole_target for k in arms]
+        if av.fingers is not None:
+            contact += [t for limb in limbs if limb.side
+                        for t in av.fingers[limb.side].tip_targets.tolist()]
         return cls(upper, lower, ints([limb.effector for limb in limbs]),
-                   np.stack([limb.frame_targets for limb in limbs]),
-                   np.stack([limb.frame_local for limb in limbs]),
+                   ints(np.stack([limb.frame_targets for limb in limbs])),
+                   np.ascontiguousarray(np.stack([limb.frame_local for limb in limbs]),
+                                        dtype=np.float64),
                    ints([limb.pole_target for limb in limbs]),
-                   ints([limb.user_upper for limb in limbs]), av.lengths[upper],
-                   av.lengths[lower], ints(arms), [limbs[k] for k in arms])
+                   ints([limb.user_upper for limb in limbs]),
+                   np.ascontiguousarray(av.lengths[upper], dtype=np.float64),
+                   np.ascontiguousarray(av.lengths[lower], dtype=np.float64), ints(arms),
+                   [limbs[k] for k in arms], children, ints(contact))
+
+
+@dataclass(frozen=True, eq=False)
+class _FingerArrays:
+    """One hand's fingers as ``solver_kernels.place_limbs_kernel`` takes them: whether there
+    are any, the metacarpals (5,), phalanges (5, 3) and tip targets (5,), and the chains'
+    arrays (``FingerChains.kernel_arrays``)."""
+
+    fingers: bool
+    metacarpals: NDArray[np.int64]
+    phalanges: NDArray[np.int64]
+    tip_targets: NDArray[np.int64]
+    chains: tuple[Array, ...]
+
+    @staticmethod
+    def of(hand: HandFingers) -> _FingerArrays:
+        return _FingerArrays(True, np.ascontiguousarray(hand.metacarpals, dtype=np.int64),
+                             np.ascontiguousarray(hand.phalanges, dtype=np.int64),
+                             np.ascontiguousarray(hand.tip_targets, dtype=np.int64),
+                             hand.chains.kernel_arrays)
+
+    @staticmethod
+    def none() -> _FingerArrays:
+        """No fingers: arrays of the kernel's types that it does not read."""
+        ints = np.zeros(5, dtype=np.int64)
+        return _FingerArrays(False, ints, np.zeros((5, 3), dtype=np.int64), ints,
+                             (np.zeros((5, 3, 3, 3)), np.zeros((5, 3)), np.zeros((5, 3, 3)),
+                              np.zeros(5), np.zeros((5, 4)), np.zeros((5, 5))))
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -573,6 +743,9 @@ class _AvatarRig:
     clavicles: tuple[tuple[int, int, int, int], ...]
     parents: NDArray[np.int64]
     ancestry: Array
+    parents_first: bool
+    """Whether every bone's parent comes before it (the compiled forward kinematics walks the
+    bones in order)."""
     _frame_lengths: dict[int, Array] = field(default_factory=dict)
     """The bone lengths broadcast to (F, B), per frame count F (a pose's, every step)."""
 
@@ -649,11 +822,18 @@ class _AvatarRig:
                  user_topology.parent_indices[user_topo_index[f"clavicle_{s}"]],
                  index[f"clavicle_{s}"], topo.parent_indices[index[f"clavicle_{s}"]])
                 for s in SIDES),
-            parents=np.maximum(parents, 0), ancestry=_ancestry(topo.parent_indices))
+            parents=np.maximum(parents, 0), ancestry=_ancestry(topo.parent_indices),
+            parents_first=bool(np.all(parents[1:] < np.arange(1, len(parents)))
+                               and (parents[1:] >= 0).all()))
 
     def forward(self, rot: Array, root: Array) -> BodyPose:
         """World frames (F, B, 4, 4) from world rotations (F, B, 3, 3) and the root's head
         (F, 3): each bone's head at its rest offset in its parent's frame."""
+        if solver_kernels.compiled() and self.parents_first:
+            frames = np.empty((*rot.shape[:2], 4, 4))
+            solver_kernels.forward_kernel(_writable(rot), _writable(root), self.parents,
+                                          self.rest_offsets, frames)
+            return BodyPose(self.topology, frames, self.frame_lengths(rot.shape[0]))
         # Every bone's head offset in the world at once (its rest offset turned by its
         # parent), then each head as the root plus the offsets along its ancestry: one
         # product with a fixed 0/1 matrix instead of a loop over the tree's depth levels.
@@ -662,11 +842,15 @@ class _AvatarRig:
         world = (r[..., 0] * off[:, 0:1] + r[..., 1] * off[:, 1:2] + r[..., 2] * off[:, 2:3])
         org = root[:, None, :] + self.ancestry @ world
         frames = tf.rigid_from_rotation_translation(rot, org)
-        lengths = self._frame_lengths.get(rot.shape[0])
+        return BodyPose(self.topology, frames, self.frame_lengths(rot.shape[0]))
+
+    def frame_lengths(self, count: int) -> Array:
+        """The bone lengths broadcast to (F, B) for ``count`` frames (built once per count)."""
+        lengths = self._frame_lengths.get(count)
         if lengths is None:
-            lengths = np.broadcast_to(self.lengths, (rot.shape[0], self.bone_count))
-            self._frame_lengths[rot.shape[0]] = lengths
-        return BodyPose(self.topology, frames, lengths)
+            lengths = np.broadcast_to(self.lengths, (count, self.bone_count))
+            self._frame_lengths[count] = lengths
+        return lengths
 
 
 def _neutral_finger_chains(chains: FingerChains, avatar: BodyModel, user: BodyModel,
@@ -746,6 +930,25 @@ class _SolidElements:
         return bool(self.torso.any())
 
     @cached_property
+    def kernel_arrays(self) -> tuple:
+        """These elements as ``solver_kernels.penetration_kernel`` takes them (built once):
+        ``touching`` (P, E'), whether there is a shell, its closed triangles (T + K, 3) as
+        indices into the posed triangles' flattened vertices, its faces (T,) among the
+        triangles, their positions (T,) among the E' elements where they are queried (else
+        none), and ``torso_active`` (P,)."""
+        none = np.zeros(0, dtype=np.int64)
+        if self.shell is None:
+            return (self.touching, False, np.zeros((0, 3), dtype=np.int64), none, none,
+                    np.ascontiguousarray(self.torso_active))
+        shell = self.shell
+        flat = shell.corners[shell.triangles]  # (T + K, 3) into the faces' 3 T vertices
+        closed = 3 * shell.faces[flat // 3] + flat % 3
+        columns = np.flatnonzero(self.torso) if self.torso_queried else none
+        return (np.ascontiguousarray(self.touching), True, closed.astype(np.int64),
+                shell.faces.astype(np.int64), columns.astype(np.int64),
+                np.ascontiguousarray(self.torso_active))
+
+    @cached_property
     def torso_everywhere(self) -> bool:
         return bool(self.torso_active.all())
 
@@ -771,6 +974,14 @@ def _penetration(solid: _SolidElements, posed: PosedSurface, points: Array,
     closest points ``res`` on ``solid``'s elements (E' of them): capsules, the skull sphere,
     the floor, and the torso closed over its open loops (the depth of a target inside it is
     the distance to the nearest point of the closed surface, a cap's included)."""
+    if solver_kernels.surface_compiled() and (arrays := posed.compiled_arrays) is not None \
+            and points.ndim == 3 and res.distances.shape[:-1] == points.shape[:-1]:
+        amount, surface = np.empty(points.shape[:-1]), np.empty(points.shape)
+        touching, has_shell, closed, faces, columns, torso_active = solid.kernel_arrays
+        solver_kernels.penetration_kernel(
+            _writable(res.distances), _writable(res.points), touching, _writable(points),
+            has_shell, arrays.triangles, closed, faces, columns, torso_active, amount, surface)
+        return amount, surface
     depth = np.where(solid.touching, np.maximum(-res.distances, 0.0), 0.0)
     deepest = np.argmax(depth, axis=-1)
     amount = np.maximum.reduce(depth, axis=-1)  # the depth at ``deepest``
@@ -804,6 +1015,15 @@ def _pushed_out(ego: EgocentricMap, solid: _SolidElements, points: Array, pose: 
     the caller has them (the decoding's)."""
     if posed is None:
         posed = ego.destination_elements.at_pose(pose)
+    if solver_kernels.surface_compiled() and solid.triangles is not None \
+            and solid.triangles.size == 0 and (arrays := posed.compiled_arrays) is not None \
+            and points.ndim == 3 and arrays.triangles.shape[0] == points.shape[0]:
+        out = np.empty(points.shape)
+        touching, has_shell, closed, faces, _, torso_active = solid.kernel_arrays
+        solver_kernels.pushed_out_kernel(_writable(points), _writable(allowed),
+                                         *arrays.elements(), touching, has_shell, closed, faces,
+                                         torso_active, out)
+        return out
     res = posed.closest(points, solid.triangles, full=False)  # depths and points only
     amount, surface = _penetration(solid, posed, points, res)
     excess = amount - allowed
@@ -828,6 +1048,27 @@ elbow contact gap p95 26 mm rather than 24)."""
 NEARNESS_FAR = 1.0
 """Metres: nearness is capped here before filtering (no target without an element it may
 touch, inf, or a held non-finite one reaches the filter's sums; every weight is 0 far sooner)."""
+
+
+def _nearness(touchable: NDArray[np.bool_], distances: Array, times: Array,
+              state: _LiveState) -> Array:
+    """:func:`_source_nearness` through :func:`_smoothed_nearness` (F, P), from the signed
+    ``distances`` (F, P, E) at ``times`` (F,), continuing from ``state`` (updated in place);
+    one compiled call per block of frames where ``solver_kernels`` serve."""
+    if not (solver_kernels.compiled() and distances.ndim == 3 and len(times)):
+        return _smoothed_nearness(_source_nearness(touchable, distances), times, state)
+    out = np.empty(distances.shape[:2])
+    for start in range(0, len(times), DEFAULT_CHUNK):
+        rows = slice(start, start + DEFAULT_CHUNK)
+        block = out[rows]
+        previous = state.near is not None
+        solver_kernels.nearness_kernel(
+            _writable(distances[rows]), touchable, _writable(times[rows]), previous,
+            state.near if previous else block[0], state.near_time, NEARNESS_SMOOTHING,
+            NEARNESS_FAR, block)
+        state.near = block[-1].copy()
+        state.near_time = float(times[rows][-1])
+    return out
 
 
 def _smoothed_nearness(near: Array, times: Array, state: _LiveState) -> Array:
@@ -866,6 +1107,14 @@ def _filtered_block(x: Array, times: Array, state: _LiveState) -> Array:
     state.near = y[-1].copy()
     state.near_time = float(times[-1])
     return y
+
+
+def _writable(x: Array) -> Array:
+    """``x`` as the compiled kernels take it: float64, C-contiguous and writable (a copy only
+    where it is not already)."""
+    if x.dtype == np.float64 and x.flags.c_contiguous and x.flags.writeable:
+        return x
+    return np.array(x, dtype=np.float64, order="C")
 
 
 def _slice(data: TrackerArrays, start: int, stop: int) -> TrackerArrays:
