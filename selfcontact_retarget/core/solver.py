@@ -1127,6 +1127,11 @@ def _hold_non_finite(quats: Array, root: Array, state: _LiveState, times: Array
                      ) -> NDArray[np.bool_]:
     """Replace frames with any non-finite value by the last good frame (in place); returns
     which frames were replaced."""
+    if len(quats) and np.isfinite(quats).all() and np.isfinite(root).all():
+        # every frame good (the common case, in two checks)
+        state.last_quats = quats[-1].copy()
+        state.last_root = root[-1].copy()
+        return np.zeros(len(quats), dtype=bool)
     bad = ~(np.all(np.isfinite(quats), axis=(-2, -1)) & np.all(np.isfinite(root), axis=-1))
     if not bad.any():
         if len(bad):

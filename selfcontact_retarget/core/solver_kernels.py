@@ -486,13 +486,17 @@ def nearness_kernel(distances: Array, touchable: NDArray[np.bool_], times: Array
         since[f] = 0.0 if f == 0 else since[f - 1] + decay[f]
     if not has_previous:
         gain[0] = 1.0
+    acc = np.empty(count)
     for t in range(n_frames):
+        for j in range(count):
+            acc[j] = 0.0
+        for s in range(t + 1):
+            weight = math.exp(-max(since[t] - since[s], 0.0)) * gain[s]
+            for j in range(count):
+                acc[j] += weight * x[s, j]
         carried = math.exp(-(decay[0] + since[t])) if has_previous else 0.0
         for j in range(count):
-            acc = 0.0
-            for s in range(t + 1):
-                acc += math.exp(-max(since[t] - since[s], 0.0)) * gain[s] * x[s, j]
-            out[t, j] = acc + carried * previous[j] if has_previous else acc
+            out[t, j] = acc[j] + carried * previous[j] if has_previous else acc[j]
 
 
 # ------------------------------------------------------------------ fingers again
