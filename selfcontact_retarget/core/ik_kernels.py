@@ -16,23 +16,16 @@ whatever leading axes they have) and write into output arrays the wrappers alloc
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .compiled import AVAILABLE, jit
 from .conventions import UNIT_EPSILON
-
-try:
-    import numba
-except ImportError:  # numba is optional: the numpy code in ik does the same work
-    numba = None
 
 Array = NDArray[np.float64]
 
-AVAILABLE: bool = numba is not None
-"""Whether numba could be imported (the kernels can be compiled)."""
 
 _state = {"compiled": AVAILABLE}
 
@@ -51,12 +44,7 @@ def use_compiled(on: bool) -> None:
     _state["compiled"] = bool(on)
 
 
-def _jit(function: Callable[..., Any]) -> Callable[..., Any]:
-    """numba's njit, cached on disk and lazy (compiled at the first call, for the argument
-    types it gets); the plain function where numba is absent."""
-    if numba is None:
-        return function
-    return numba.njit(cache=True, nogil=True)(function)
+_jit = jit
 
 
 # ----------------------------------------------------------------------- 3 x 3 helpers

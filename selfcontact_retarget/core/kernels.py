@@ -19,21 +19,11 @@ importable (:data:`AVAILABLE`); the tests flip it to check both paths in one pro
 
 from __future__ import annotations
 
-import logging
 import math
 
 import numpy as np
 
-logger = logging.getLogger(__name__)
-
-try:
-    import numba
-except ImportError as _error:  # a Python without the wheel: the numpy path serves
-    numba = None
-    logger.info("numba is not importable (%s): the egocentric step runs on numpy", _error)
-
-AVAILABLE = numba is not None
-"""Whether numba could be imported (the kernels below are compiled)."""
+from .compiled import AVAILABLE, jit
 
 ENABLED = AVAILABLE
 """Whether the compiled kernels serve the egocentric step (flip it to run the numpy path)."""
@@ -52,12 +42,7 @@ def contiguous(x: np.ndarray) -> np.ndarray:
     return a if a.flags.writeable else a.copy()
 
 
-def _compiled(function):
-    """``function`` compiled once and cached on disk (every test process and batch worker
-    would otherwise compile it again), releasing the GIL; as it is without numba."""
-    if numba is None:
-        return function
-    return numba.njit(cache=True, nogil=True)(function)
+_compiled = jit
 
 
 # The element kinds, as .surface.KIND_* (that module imports this one; a test checks that

@@ -11,32 +11,23 @@ rounding. ``solver`` dispatches here while :func:`compiled` is True and the kern
 calls are switched on too (:func:`ik_compiled`, :func:`surface_compiled`).
 
 Kernels take contiguous float64 arrays (int64 indices) with a leading frame axis and write
-into arrays their callers allocate. numba caches each kernel on disk with this file; it does
-not see a change to the ``ik_kernels`` or ``kernels`` loops they call, so a checkout that
-edits those clears ``__pycache__`` (a release compiles afresh).
+into arrays their callers allocate. They are cached on disk by :func:`.compiled.jit`, keyed on
+the sources of every kernel module, so an edit to a loop they call compiles them afresh.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import ik_kernels
 from . import kernels as surface_kernels
-
-try:
-    import numba
-except ImportError:  # numba is optional: the numpy code in solver does the same work
-    numba = None
+from .compiled import AVAILABLE, jit
 
 Array = NDArray[np.float64]
 
-AVAILABLE: bool = numba is not None and ik_kernels.AVAILABLE and surface_kernels.AVAILABLE
-"""Whether numba could be imported (the kernels can be compiled)."""
 
 _state = {"compiled": AVAILABLE}
 
@@ -65,11 +56,7 @@ def surface_compiled() -> bool:
     return _state["compiled"] and surface_kernels.active()
 
 
-def _jit(function: Callable[..., Any]) -> Callable[..., Any]:
-    """numba's njit, cached on disk and lazy; the plain function where numba is absent."""
-    if numba is None:
-        return function
-    return numba.njit(cache=True, nogil=True)(function)
+_jit = jit
 
 
 _matmul33 = ik_kernels._matmul33

@@ -1,0 +1,95 @@
+"""numba for the core's kernel modules: whether it is there, and the one way they compile.
+
+numba caches a compiled function on disk, keyed on the source file that defines it; it does not
+notice a change to a compiled function it calls from another file. The kernel modules call one
+another's loops (``solver_kernels`` calls ``ik_kernels`` and ``kernels``), so a cache keyed on
+one file could serve a kernel compiled with the old version of a loop it calls. Every kernel
+here is therefore cached in a folder named after a digest of all the kernel modules' sources
+(the files of this package named ``kernels.py`` or ``*_kernels.py``): an edit to any of them
+starts a fresh cache, and an unchanged checkout reuses the one it made.
+
+The cache lives under ``NUMBA_CACHE_DIR`` when that is set, else in the user's cache folder
+(``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS, ``%LOCALAPPDATA%``
+on Windows), never beside the sources, which an installed extension may not be able to write.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import sys
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any, TypeVar
+
+logger = logging.getLogger(__name__)
+
+try:
+    import numba
+    from numba.core import config as numba_config
+except ImportError as _error:  # a Python without the wheel: every caller has its numpy twin
+    numba = None
+    numba_config = None
+    logger.info("numba is not importable (%s): the solver runs its numpy code", _error)
+
+AVAILABLE: bool = numba is not None
+"""Whether numba could be imported (the kernels can be compiled)."""
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def kernel_sources(folder: Path = PACKAGE_DIR) -> list[Path]:
+    """The kernel modules of ``folder``: ``kernels.py`` and every ``*_kernels.py``, sorted."""
+    return sorted(p for p in folder.glob("*.py")
+                  if p.name == "kernels.py" or p.name.endswith("_kernels.py"))
+
+
+def sources_digest(paths: Iterable[Path]) -> str:
+    """A short hex digest of the files' names and contents (16 characters)."""
+    digest = hashlib.sha256()
+    for path in paths:
+        digest.update(path.name.encode())
+        digest.update(b"\0")
+        digest.update(path.read_bytes())
+        digest.update(b"\0")
+    return digest.hexdigest()[:16]
+
+
+def user_cache_folder() -> Path:
+    """The platform's per-user cache folder."""
+    home = Path.home()
+    if sys.platform == "win32":
+        return Path(os.environ.get("LOCALAPPDATA") or home / "AppData" / "Local")
+    if sys.platform == "darwin":
+        return home / "Library" / "Caches"
+    return Path(os.environ.get("XDG_CACHE_HOME") or home / ".cache")
+
+
+def cache_folder() -> Path:
+    """Where this checkout's kernels are cached (see the module's docstring)."""
+    root = os.environ.get("NUMBA_CACHE_DIR") or user_cache_folder() / "selfcontact_retarget"
+    return Path(root) / f"kernels-{sources_digest(kernel_sources())}"
+
+
+_CACHE_FOLDER: Path | None = None
+
+
+def jit(function: F) -> F:
+    """``function`` compiled by numba at its first call (for the argument types it gets),
+    releasing the GIL and cached in :func:`cache_folder`; ``function`` itself without numba."""
+    if numba is None:
+        return function
+    global _CACHE_FOLDER
+    if _CACHE_FOLDER is None:
+        _CACHE_FOLDER = cache_folder()
+    # numba picks a function's cache locator when it is decorated, from its config; the
+    # setting is put back at once so that no other numba user in the process is moved
+    before = numba_config.CACHE_DIR
+    numba_config.CACHE_DIR = str(_CACHE_FOLDER)
+    try:
+        return numba.njit(cache=True, nogil=True)(function)
+    finally:
+        numba_config.CACHE_DIR = before

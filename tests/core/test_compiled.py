@@ -1,0 +1,59 @@
+"""The kernels' shared compilation: their cache is keyed on every kernel module's source, so an
+edit to a loop one kernel calls from another file never leaves a stale compiled kernel."""
+
+import importlib.util
+import sys
+
+import numpy as np
+import pytest
+
+from selfcontact_retarget.core import compiled
+
+
+def test_the_kernel_modules_are_the_ones_keyed() -> None:
+    names = [p.name for p in compiled.kernel_sources()]
+    assert {"kernels.py", "ik_kernels.py", "solver_kernels.py"} <= set(names)
+    assert "compiled.py" not in names and "solver.py" not in names
+
+
+def test_an_edit_to_any_kernel_module_changes_the_cache_folder(tmp_path) -> None:
+    for name in ("kernels.py", "ik_kernels.py", "solver.py"):
+        (tmp_path / name).write_text(f"# {name}\n")
+    before = compiled.sources_digest(compiled.kernel_sources(tmp_path))
+    (tmp_path / "solver.py").write_text("# edited, not a kernel module\n")
+    assert compiled.sources_digest(compiled.kernel_sources(tmp_path)) == before
+    (tmp_path / "ik_kernels.py").write_text("# ik_kernels.py, edited\n")
+    assert compiled.sources_digest(compiled.kernel_sources(tmp_path)) != before
+
+
+def test_the_cache_folder_follows_numba_cache_dir(monkeypatch, tmp_path) -> None:
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    folder = compiled.cache_folder()
+    assert folder.parent == tmp_path
+    assert folder.name == "kernels-" + compiled.sources_digest(compiled.kernel_sources())
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    if sys.platform.startswith("linux"):
+        assert compiled.cache_folder().parent == tmp_path / "xdg" / "selfcontact_retarget"
+
+
+@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba is not installed")
+def test_a_compiled_function_is_cached_in_the_keyed_folder_only(monkeypatch, tmp_path) -> None:
+    from numba.core import config
+
+    monkeypatch.setattr(compiled, "_CACHE_FOLDER", tmp_path / "cache")
+    module_file = tmp_path / "probe_module.py"
+    module_file.write_text(
+        "from selfcontact_retarget.core.compiled import jit\n\n"
+        "@jit\n"
+        "def twice(x):\n"
+        "    return 2.0 * x\n")
+    spec = importlib.util.spec_from_file_location("probe_module", module_file)
+    module = importlib.util.module_from_spec(spec)
+    setting_before = config.CACHE_DIR
+    spec.loader.exec_module(module)
+    assert setting_before == config.CACHE_DIR, "other numba users in the process are moved"
+    assert module.twice(np.float64(1.5)) == 3.0
+    cached = list((tmp_path / "cache").rglob("*.nbi"))
+    assert cached, "the compiled function left no cache index in the keyed folder"
+    assert not (tmp_path / "__pycache__").exists()
