@@ -292,11 +292,18 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
     align = _rotation_between(tf.normalized(reach), axis)
     upper = align @ upper
     lower = align @ lower
-    middle = l1[..., None] * upper[..., :, 2]
+    # The middle joint lies off the axis toward axis x hinge (a positive flexion about the
+    # hinge bends the lower bone to the upper's -Y): beta is taken from that direction
+    # rather than from the middle joint's own offset, the same direction while the limb is
+    # bent, which near straight or folded flat shrinks to a rounding residue (a target twice
+    # the limb's length away leaves it at e-12 of the length) and would turn the limb at
+    # random about its axis.
+    hinge = upper[..., :, 0]
+    bend = cross3(axis, hinge)
     # the pole's offset from the axis both gives beta and, by its length, the blend's t
     pole_offset = _across(axis, pole - root)
-    beta = _angle_between_across(axis, _across(axis, middle), pole_offset)
-    gamma = signed_angle_about(axis, upper[..., :, 0], reference)
+    beta = _angle_between_across(axis, bend, pole_offset)
+    gamma = signed_angle_about(axis, hinge, reference)
     t = swivel_blend(_norm(pole_offset))
     # delta = t beta + (1 - t) gamma, blended along the shorter way from gamma to beta: both
     # are angles mod 2 pi, and a plain average of pi - e and -pi + e would turn the wrong way.

@@ -361,7 +361,6 @@ def solve_two_bone_kernel(root: Array, upper: Array, l1: Array, l2: Array, targe
     align = np.empty((3, 3))
     axis = np.empty(3)
     reach = np.empty(3)
-    middle = np.empty(3)
     offset = np.empty(3)
     pole_offset = np.empty(3)
     pa = np.empty(3)
@@ -396,10 +395,12 @@ def solve_two_bone_kernel(root: Array, upper: Array, l1: Array, l2: Array, targe
         _matmul33(align, u, turned)
         _matmul33(align, lower, flex)
         for i in range(3):
-            middle[i] = a * turned[i, 2]
             offset[i] = pole[n, i] - root[n, i]
         _across3(axis, offset, pole_offset)
-        _across3(axis, middle, pa)
+        # the middle joint's side of the axis from the hinge: axis x hinge (ik.solve_two_bone)
+        pa[0] = axis[1] * turned[2, 0] - axis[2] * turned[1, 0]
+        pa[1] = axis[2] * turned[0, 0] - axis[0] * turned[2, 0]
+        pa[2] = axis[0] * turned[1, 0] - axis[1] * turned[0, 0]
         beta = _angle_across(axis, pa, pole_offset)
         for i in range(3):
             offset[i] = turned[i, 0]

@@ -137,6 +137,58 @@ def test_two_bone_out_of_reach_and_degenerate_targets_stay_finite() -> None:
         assert all(np.all(np.isfinite(x)) for x in (sol.upper, sol.lower, sol.effector))
 
 
+def test_a_bent_limb_bends_toward_the_axis_cross_its_hinge() -> None:
+    """The swivel's beta is read from axis x hinge rather than from the middle joint's offset
+    from the axis: the same direction wherever the limb bends, so reachable limbs are solved
+    as before (and the pole's half-plane test above holds)."""
+    l1, l2 = 0.3, 0.25
+    n = 200
+    root = RNG.normal(size=(n, 3))
+    upper = tf.axis_angle_matrix(RNG.normal(size=(n, 3)), RNG.uniform(0, np.pi, size=n))
+    target = root + RNG.uniform(0.06, 0.54, size=(n, 1)) * tf.normalized(RNG.normal(size=(n, 3)))
+    sol = solve_two_bone(root, upper, l1, l2, target, root + RNG.normal(size=(n, 3)),
+                         RNG.normal(size=(n, 3)))
+    axis = tf.normalized(target - root)
+    offset = sol.middle - root - np.sum((sol.middle - root) * axis, axis=-1)[:, None] * axis
+    bend = np.cross(axis, sol.upper[..., :, 0])
+    assert np.all(np.linalg.norm(offset, axis=-1) > 1e-3)
+    np.testing.assert_allclose(tf.normalized(offset), bend, atol=1e-9)
+
+
+def test_a_straight_or_folded_limb_keeps_its_swivel_under_tiny_perturbations() -> None:
+    """Twice out of reach the softened reach leaves the limb straight to e-12 of its length,
+    and nearer than |l1 - l2| it folds flat: in both the middle joint's offset from the axis
+    is a rounding residue, whose direction turned the limb about its axis at random (by up to
+    a half turn for a target moved by 1e-9). Read from the hinge, the swivel moves the limb
+    by no more than 1e-6 for such a move, and the bend still faces the pole (t = 1), or the
+    hinge the source's where the pole is on the axis (t = 0)."""
+    l1, l2 = 0.3, 0.25
+    rng = np.random.default_rng(21)
+    n = 40
+    root = rng.normal(size=(n, 3))
+    upper = tf.axis_angle_matrix(rng.normal(size=(n, 3)), rng.uniform(0, np.pi, size=n))
+    direction = tf.normalized(rng.normal(size=(n, 3)))
+    side = tf.normalized(np.cross(direction, rng.normal(size=(n, 3))))
+    pole = root + 0.2 * direction + 0.3 * side  # 30 cm off the axis: t = 1
+    reference = rng.normal(size=(n, 3))
+    for distance in (2.0 * (l1 + l2), 0.8 * (l1 - l2)):
+        target = root + distance * direction
+        moved = target + rng.normal(scale=1e-9, size=(n, 3))
+        sol = solve_two_bone(root, upper, l1, l2, target, pole, reference)
+        nudged = solve_two_bone(root, upper, l1, l2, moved, pole, reference)
+        for got, again in ((sol.middle, nudged.middle), (sol.upper, nudged.upper),
+                           (sol.lower, nudged.lower)):
+            assert np.all(np.isfinite(got))
+            np.testing.assert_allclose(again, got, rtol=0, atol=1e-6)
+        bend = np.cross(direction, sol.upper[..., :, 0])
+        np.testing.assert_allclose(signed_angle_about(direction, bend, pole - root), 0.0,
+                                   atol=1e-9)
+        on_axis = solve_two_bone(root, upper, l1, l2, target, root + 0.1 * direction,
+                                 reference)
+        np.testing.assert_allclose(
+            signed_angle_about(direction, on_axis.upper[..., :, 0], reference), 0.0, atol=1e-9)
+
+
 def test_two_bone_batches_like_single_solves() -> None:
     roots = RNG.normal(size=(6, 3))
     uppers = tf.axis_angle_matrix(RNG.normal(size=(6, 3)), RNG.uniform(0, 3, size=6))

@@ -12,7 +12,6 @@ import pytest
 
 from selfcontact_retarget.core import ik, ik_kernels
 from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.frame import TRACKER_ROLES
 from selfcontact_retarget.core.reconstruction import (
     TrackerArrays,
     UserRig,
@@ -87,11 +86,10 @@ def test_two_bone_matches(shape: tuple[int, ...]) -> None:
     # per-limb lengths along the last axis (as the solver's stacked limbs have them)
     l1 = rng.uniform(0.2, 0.35, size=shape[-1:])
     l2 = rng.uniform(0.2, 0.35, size=shape[-1:])
-    # Targets from a bent limb to a little beyond its reach (the softened reach). Far beyond
-    # it the limb is straight to the last bit, and nearer than |l1 - l2| folded flat: in both
-    # the middle joint's offset from the axis, whose direction gives beta, is a rounding
-    # residue, and the joints are compared alone (test_two_bone_matches_in_degenerate_cases).
-    reach = rng.uniform(0.45, 1.03, size=shape) * (l1 + l2)
+    # Targets from folded flat (nearer than |l1 - l2|) through bent to twice the reach (the
+    # softened reach straight to e-12 of the length): the swivel is taken from the hinge, not
+    # from the middle joint's vanishing offset from the axis, so both paths agree throughout.
+    reach = rng.uniform(0.0, 2.0, size=shape) * (l1 + l2)
     target = root + reach[..., None] * tf.normalized(rng.normal(size=(*shape, 3)))
     pole = root + rng.normal(scale=0.3, size=(*shape, 3))
     reference = rng.normal(size=(*shape, 3))
@@ -117,8 +115,7 @@ def test_two_bone_matches_in_degenerate_cases() -> None:
                           target[4], rng.normal(size=3)])
     compiled, numpy = on_both(ik.solve_two_bone, root, upper, 0.3, 0.25, target, pole,
                               reference)
-    assert_same(compiled.middle, numpy.middle)
-    assert_same(compiled.effector, numpy.effector)
+    assert_same(compiled, numpy)
     assert tf.is_rotation(compiled.upper).all() and tf.is_rotation(compiled.lower).all()
 
 
@@ -257,10 +254,6 @@ def messy() -> tuple[Any, Any, TrackerArrays]:
     # where the target's yaw is atan2 of a rounding residue against a negative z (+-pi,
     # capped to either limit), so the last bit decides it on either path alike.
     data.curls[:] = np.minimum(data.curls, 0.6)
-    # The right hand's tracker held still while the body moves on puts its target twice the
-    # avatar's arm length away, where the straight arm's swivel is a rounding residue's (see
-    # test_two_bone_matches): kept tracking here.
-    data.pose_valid[:, TRACKER_ROLES.index("hand_r")] = True
     return calibrated(user, skip=("ring_r",)), avatar(1.3, vertebrae=4, clavicle=3), data
 
 
