@@ -430,11 +430,64 @@ THUMB_TURN = np.radians(45.0)
 """The thumb's wrist-to-base bone is turned this much about its axis before measuring."""
 
 
+YAW_POLE_FADE = np.sin(np.radians(10.0))
+"""Within this angle's sine of +-Y (straight into the palm or out of its back, seen from a
+finger's base) a tip target's yaw fades to 0, smoothly, reaching it at the pole: near the
+pole the yaw is the angle of the target's offset across the finger, a few millimetres or a
+rounding residue, which sweeps through half a turn as a fist's tip passes under the base."""
+
+IN_PLANE_FLEXION = np.sin(np.radians(10.0))
+"""A finger whose first phalanx flexes within this angle's sine of its measurement frame's Y-Z
+plane (every finger but the thumb, whose frame is turned 45 degrees) curls through that
+frame's pole: see :func:`leaned_yaw_pitch`."""
+
+
 def yaw_pitch(directions: Array) -> tuple[Array, Array]:
-    """Yaw (about +Y) and pitch (about +X, positive toward -Y) (...) of unit directions
-    (..., 3) expressed in a frame whose +Z is the reference: d = Ry(yaw) Rx(pitch) Z."""
+    """Yaw (about +Y, in (-pi, pi]) and pitch (about +X, positive toward -Y, in
+    [-pi/2, pi/2]) (...) of unit directions (..., 3) expressed in a frame whose +Z is the
+    reference: d = Ry(yaw) Rx(pitch) Z."""
     x, y, z = directions[..., 0], directions[..., 1], directions[..., 2]
     return np.arctan2(x, z), np.arctan2(-y, np.sqrt(x * x + z * z))
+
+
+def leaned_yaw_pitch(directions: Array, lean: Array) -> tuple[Array, Array, Array]:
+    """Yaw (about +Y) and pitch (about +X, positive toward -Y, in (-pi, pi]) (...) of unit
+    directions (..., 3) for a finger that flexes in the Y-Z plane but for a small ``lean``
+    (...) out of it (the sine of its flexed tip's angle from the plane, from a rest pose whose
+    phalanges roll a little): d = Ry(yaw) Rx(pitch) (lean, 0, sqrt(1 - lean^2)), so that the
+    finger's own flexed tip, turned at its base by pitch alone, has yaw 0. Also their distance
+    (...) from the Y axis.
+
+    Such a finger curls its tip through -Y, under its base, and on behind it. There yaw read
+    from the whole circle (:func:`yaw_pitch`) flips by half a turn and the pitch folds back;
+    this reading keeps the yaw within a quarter turn of the tip's own and lets the pitch grow
+    on past 90 degrees, the two readings meeting where the tip passes the pole. (Nearer the
+    pole than the lean, no pitch reaches the direction: the pitch nearest it is taken.)"""
+    x, y, z = directions[..., 0], directions[..., 1], directions[..., 2]
+    across2 = x * x + z * z
+    ahead = np.where(z < 0.0, -1.0, 1.0)
+    # (lean, q) is the finger's tip, pitched, in the X-Z plane: q its component along +Z
+    q = ahead * np.sqrt(np.maximum(across2 - lean * lean, 0.0))
+    yaw = np.arctan2(q * x - lean * z, lean * x + q * z)
+    return yaw, np.arctan2(-y, q), np.sqrt(across2)
+
+
+def yaw_faded_at_pole(yaw: Array, across: Array) -> Array:
+    """``yaw`` (...) faded to 0 as ``across`` (...), the direction's distance from the Y axis,
+    falls below :data:`YAW_POLE_FADE` (smoothstep: no kink where the fade starts)."""
+    t = np.minimum(across / YAW_POLE_FADE, 1.0)
+    return yaw * (t * t * (3.0 - 2.0 * t))
+
+
+def capped_pitch(pitch: Array, low: Array, high: Array) -> Array:
+    """Pitch angles (...) clamped to [``low``, ``high``] round the circle: an angle outside
+    goes to the nearer end, half a turn from the range's middle deciding which, so that a
+    fingertip curling on past the cap (under and behind its base: beyond 90 degrees, and
+    beyond 180 where the last phalanx is the longest) stays at the cap rather than flipping
+    to the other end. Within [-pi/2, pi/2] this is the plain clamp for the caps of
+    :data:`FINGER_LIMITS` and :data:`THUMB_LIMITS`."""
+    middle = 0.5 * (low + high)
+    return np.clip(middle + _wrap(pitch - middle), low, high)
 
 
 def yaw_pitch_matrix(yaw: Array, pitch: Array) -> Array:
@@ -476,10 +529,18 @@ class FingerChains:
         return _eq3_terms(self.lengths[:, 0], self.lengths[:, 1], self.lengths[:, 2])
 
     @cached_property
+    def through_pole(self) -> NDArray[np.bool_]:
+        """(F,) whether each finger curls through its measurement frame's pole: its first
+        phalanx flexes (toward its rest -Y) within :data:`IN_PLANE_FLEXION` of that frame's
+        Y-Z plane (see :func:`leaned_yaw_pitch`)."""
+        flexing = np.einsum("fji,fj->fi", self.measure, -self.rest_local[:, 0, :, 1])
+        return np.abs(flexing[:, 0]) < IN_PLANE_FLEXION
+
+    @cached_property
     def kernel_arrays(self) -> tuple[Array, ...]:
         """The chains' arrays as the compiled finger kernels take them (built once)."""
         return kernels.chain_arrays(self.rest_local, self.lengths, self.measure, self.yaw_sign,
-                                    self.limits, self.eq3_terms)
+                                    self.limits, self.eq3_terms, self.through_pole)
 
 
 def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Array,
@@ -538,14 +599,24 @@ def finger_rotations(chains: FingerChains, metacarpals: Array, bases: Array,
     to_local = np.swapaxes(frame, -1, -2)
     want = tf.normalized(np.einsum("...ij,...j->...i", to_local, reach))
     have = tf.normalized(np.einsum("...ij,...j->...i", to_local, tips - bases))
-    # the target's direction and the flexed tip's, side by side on a leading axis of 2 (the
-    # same elementwise work as one after the other)
-    yaw, pitch = yaw_pitch(np.stack([want, have]))
+    # The target's direction by yaw and pitch, capped, for the flexed tip turned back to +Z
+    # by the inverse of its own yaw and pitch. A finger flexing in the Y-Z plane reads both
+    # as leaned_yaw_pitch does, where its own tip has yaw 0 and pitch that of its projection
+    # on the plane; the thumb, flexing out of that plane, by yaw_pitch.
+    pole = chains.through_pole
+    leaned = leaned_yaw_pitch(want, np.where(pole, have[..., 0], 0.0))
+    plain = yaw_pitch(want)
+    yaw = np.where(pole, leaned[0], plain[0])
+    pitch = np.where(pole, leaned[1], plain[1])
     lim = chains.limits
-    yaw[0] = np.clip(yaw[0] * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
-    pitch[0] = np.clip(pitch[0], lim[:, 2], lim[:, 3])
-    turns = yaw_pitch_matrix(yaw, pitch)
-    turn = turns[0] @ np.swapaxes(turns[1], -1, -2)
+    yaw = np.clip(yaw * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
+    yaw = yaw_faded_at_pole(yaw, leaned[2])
+    pitch = capped_pitch(pitch, lim[:, 2], lim[:, 3])
+    have_yaw, have_pitch = yaw_pitch(have)
+    have_yaw = np.where(pole, 0.0, have_yaw)
+    have_pitch = np.where(pole, np.arctan2(-have[..., 1], have[..., 2]), have_pitch)
+    turn = yaw_pitch_matrix(yaw, pitch) @ np.swapaxes(yaw_pitch_matrix(have_yaw, have_pitch),
+                                                      -1, -2)
     world_turn = frame @ turn @ to_local
     return world_turn[..., None, :, :] @ rots
 

@@ -36,6 +36,9 @@ AVAILABLE: bool = numba is not None
 
 _state = {"compiled": AVAILABLE}
 
+YAW_POLE_FADE = math.sin(math.radians(10.0))
+"""``ik.YAW_POLE_FADE`` (the same value; ``ik`` imports this module, not the other way)."""
+
 
 def compiled() -> bool:
     """Whether ``ik`` runs these compiled kernels (True by default where numba is installed)."""
@@ -497,12 +500,14 @@ def _local_direction(frame: Array, v: Array, out: Array) -> None:
 
 @_jit
 def finger_rotations_kernel(rest_local: Array, lengths: Array, measure: Array,
-                            yaw_sign: Array, limits: Array, eq3: Array, metacarpals: Array,
-                            bases: Array, targets: Array, rots: Array, tips: Array) -> None:
+                            yaw_sign: Array, limits: Array, eq3: Array, through_pole: Array,
+                            metacarpals: Array, bases: Array, targets: Array, rots: Array,
+                            tips: Array) -> None:
     """``ik.solve_fingers``: ``rest_local`` (F, 3, 3, 3), ``lengths`` (F, 3), ``measure``
-    (F, 3, 3), ``yaw_sign`` (F,), ``limits`` (F, 4), ``eq3`` (5, F) Eq. 3's length terms;
-    ``metacarpals`` (N, F, 3, 3), ``bases``, ``targets`` (N, F, 3); phalanx rotations
-    (N, F, 3, 3, 3) into ``rots`` and the tips they reach (N, F, 3) into ``tips``."""
+    (F, 3, 3), ``yaw_sign`` (F,), ``limits`` (F, 4), ``eq3`` (5, F) Eq. 3's length terms,
+    ``through_pole`` (F,) 1.0 where ``ik.FingerChains.through_pole``; ``metacarpals``
+    (N, F, 3, 3), ``bases``, ``targets`` (N, F, 3); phalanx rotations (N, F, 3, 3, 3) into
+    ``rots`` and the tips they reach (N, F, 3) into ``tips``."""
     frame = np.empty((3, 3))
     want_turn = np.empty((3, 3))
     have_turn = np.empty((3, 3))
@@ -532,16 +537,37 @@ def finger_rotations_kernel(rest_local: Array, lengths: Array, measure: Array,
             for i in range(3):
                 reach[i] = flexed_tip[i] - bases[n, f, i]
             _local_direction(frame, reach, have)
+            # the target's yaw and pitch (ik.leaned_yaw_pitch for a finger flexing in the
+            # Y-Z plane, leaning as its flexed tip does; ik.yaw_pitch for the thumb), capped
+            # (the pitch round the circle, ik.capped_pitch), the yaw faded at the pole
+            pole = through_pole[f] > 0.5
+            across2 = want[0] * want[0] + want[2] * want[2]
+            if pole:
+                lean = have[0]
+                q = math.sqrt(max(across2 - lean * lean, 0.0))
+                if want[2] < 0.0:
+                    q = -q
+                yaw = math.atan2(q * want[0] - lean * want[2], lean * want[0] + q * want[2])
+                pitch = math.atan2(-want[1], q)
+            else:
+                yaw = math.atan2(want[0], want[2])
+                pitch = math.atan2(-want[1], math.sqrt(across2))
             sign = yaw_sign[f]
-            yaw = math.atan2(want[0], want[2])
-            pitch = math.atan2(-want[1], math.sqrt(want[0] * want[0] + want[2] * want[2]))
             yaw = min(max(yaw * sign, limits[f, 0]), limits[f, 1]) * sign
-            pitch = min(max(pitch, limits[f, 2]), limits[f, 3])
+            fade = min(math.sqrt(across2) / YAW_POLE_FADE, 1.0)
+            yaw = yaw * (fade * fade * (3.0 - 2.0 * fade))
+            middle = 0.5 * (limits[f, 2] + limits[f, 3])
+            pitch = min(max(middle + _wrap_angle(pitch - middle), limits[f, 2]), limits[f, 3])
             _yaw_pitch_matrix33(yaw, pitch, want_turn)
-            _yaw_pitch_matrix33(math.atan2(have[0], have[2]),
-                                math.atan2(-have[1], math.sqrt(have[0] * have[0]
-                                                               + have[2] * have[2])),
-                                have_turn)
+            # the flexed tip's own yaw and pitch (for a finger flexing in the Y-Z plane, its
+            # projection's pitch with yaw 0)
+            if pole:
+                _yaw_pitch_matrix33(0.0, math.atan2(-have[1], have[2]), have_turn)
+            else:
+                _yaw_pitch_matrix33(math.atan2(have[0], have[2]),
+                                    math.atan2(-have[1], math.sqrt(have[0] * have[0]
+                                                                   + have[2] * have[2])),
+                                    have_turn)
             # turn = want_turn @ have_turn^T; world_turn = frame @ turn @ frame^T
             for i in range(3):
                 for j in range(3):
@@ -765,12 +791,15 @@ def _finger_batch(metacarpals: Array, points: list[Array], angles: list[Array]
 
 
 def chain_arrays(rest_local: Array, lengths: Array, measure: Array, yaw_sign: Array,
-                 limits: Array, eq3_terms: tuple[Array, ...]) -> tuple[Array, ...]:
+                 limits: Array, eq3_terms: tuple[Array, ...], through_pole: NDArray[np.bool_]
+                 ) -> tuple[Array, ...]:
     """F finger chains' arrays as the finger kernels take them (contiguous float64):
     ``rest_local`` (F, 3, 3, 3), ``lengths`` (F, 3), ``measure`` (F, 3, 3), ``yaw_sign``
-    (F,), ``limits`` (F, 4) and Eq. 3's five length terms stacked (5, F)."""
+    (F,), ``limits`` (F, 4), Eq. 3's five length terms stacked (5, F) and ``through_pole``
+    (F,) as 1.0 or 0.0."""
     return tuple(np.ascontiguousarray(a, dtype=np.float64)
-                 for a in (rest_local, lengths, measure, yaw_sign, limits, np.stack(eq3_terms)))
+                 for a in (rest_local, lengths, measure, yaw_sign, limits, np.stack(eq3_terms),
+                           through_pole))
 
 
 def finger_tips_from_flexion(chains: tuple[Array, ...], metacarpals: Array, bases: Array,

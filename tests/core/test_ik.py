@@ -6,12 +6,16 @@ import pytest
 from selfcontact_retarget.core import transforms as tf
 from selfcontact_retarget.core.ik import (
     FINGER_FLEXION_CAP,
+    FINGER_LIMITS,
+    THUMB_LIMITS,
     FingerChains,
+    FingerLimits,
     bent_spine,
     finger_eq3_roots,
     finger_flexion_from_distance,
     finger_tips_from_flexion,
     rigid_fit,
+    rotation_about,
     signed_angle_about,
     soft_reach,
     solve_fingers,
@@ -243,6 +247,55 @@ def test_finger_targets_outside_the_caps_are_clamped() -> None:
     direction = tf.normalized(reached[0])
     assert np.degrees(np.arctan2(direction[0], direction[2])) == pytest.approx(15.0, abs=1e-6)
     assert np.linalg.norm(reached[0]) == pytest.approx(chains.lengths.sum(), abs=1e-12)
+
+
+def one_finger(lengths: list[float], roll: float = 0.0, turn: float = 0.0,
+               limits: FingerLimits = FINGER_LIMITS) -> FingerChains:
+    """One finger straight along its metacarpal, its two distal phalanges rolled by ``roll``
+    about their axes at rest (their hinges out of the first's: the curl leaves the plane),
+    its measurement frame turned by ``turn`` about the first phalanx (the thumb's 45
+    degrees)."""
+    rest = np.broadcast_to(np.eye(3), (1, 3, 3, 3)).copy()
+    rest[0, 1] = rest[0, 2] = rotation_about(np.array([0.0, 0.0, 1.0]), roll)
+    measure = rotation_about(np.array([0.0, 0.0, 1.0]), turn)[None]
+    return FingerChains(rest, np.array([lengths]), measure, np.ones(1),
+                        np.array([[limits.yaw_min, limits.yaw_max, limits.pitch_min,
+                                   limits.pitch_max]]))
+
+
+@pytest.mark.parametrize("chains, yaw_bound", [
+    (one_finger([0.045, 0.028, 0.022]), 1e-9),
+    (one_finger([0.032, 0.032, 0.040]), 1e-9),  # a fist puts the tip above the base too
+    (one_finger([0.045, 0.028, 0.022], roll=np.radians(6.0)), np.radians(1.5)),
+    (one_finger([0.032, 0.032, 0.040], roll=np.radians(6.0)), np.radians(1.5)),
+    (one_finger([0.04, 0.03, 0.025], turn=np.radians(45.0), limits=THUMB_LIMITS), None),
+], ids=["finger", "long tip", "rolled", "rolled long tip", "thumb"])
+def test_a_curl_swept_to_a_fist_turns_a_finger_smoothly(chains: FingerChains,
+                                                        yaw_bound: float | None) -> None:
+    """The glove's tip estimate (every joint flexed alike, the base included) from open to
+    90 degrees in 200 steps, solved back. The tip passes under the base and on behind it,
+    where the target's yaw was read from the whole circle: it flipped to a cap (+-15
+    degrees) and the pitch folded back, the finger turning by up to a half turn in a step.
+    Now each phalanx turns by at most 2.5 degrees a step (each joint flexes 0.45), the yaw
+    of a finger flexing in its plane (its hinge's turn about the palm normal) stays 0, or
+    within 1.5 degrees where its rest pose rolls by 6, and the open finger is at rest."""
+    steps = 201
+    meta = np.broadcast_to(tf.axis_angle_matrix(RNG.normal(size=3), 1.0), (steps, 1, 3, 3))
+    bases = np.broadcast_to(RNG.normal(size=3), (steps, 1, 3))
+    flex = np.linspace(0.0, np.pi / 2, steps)[:, None]
+    _, tips = finger_tips_from_flexion(chains, meta, bases, flex, flex)
+    rots, _ = solve_fingers(chains, meta, bases, tips)
+    assert np.all(np.isfinite(rots))
+    turn = np.swapaxes(rots[:-1], -1, -2) @ rots[1:]
+    cos = (np.trace(turn, axis1=-2, axis2=-1) - 1.0) / 2.0
+    assert np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max() < 2.5
+    r0, r1, r2 = chains.rest_local[0]
+    np.testing.assert_allclose(meta[0, 0].T @ rots[0, 0], [r0, r0 @ r1, r0 @ r1 @ r2],
+                               atol=1e-12)
+    if yaw_bound is not None:
+        # the first phalanx in the measurement frame
+        hinge = (np.swapaxes(meta[:, 0] @ chains.measure[0], -1, -2) @ rots[:, 0, 0])[:, :, 0]
+        assert np.abs(np.arctan2(-hinge[:, 2], hinge[:, 0])).max() <= yaw_bound
 
 
 def curved_rest_spine(n: int = 12) -> tuple[np.ndarray, np.ndarray]:

@@ -250,10 +250,6 @@ def messy() -> tuple[Any, Any, TrackerArrays]:
 
     user, offsets = performer(np.random.default_rng(5))
     data = messy_take(user, offsets)
-    # Curls short of a fist: a fist curls the glove's tip estimate behind the finger's base,
-    # where the target's yaw is atan2 of a rounding residue against a negative z (+-pi,
-    # capped to either limit), so the last bit decides it on either path alike.
-    data.curls[:] = np.minimum(data.curls, 0.6)
     return calibrated(user, skip=("ring_r",)), avatar(1.3, vertebrae=4, clavicle=3), data
 
 

@@ -237,3 +237,39 @@ def test_live_steps_equal_the_batch_solve_with_curls(users) -> None:
         np.testing.assert_allclose(quats, batch.local_quats[k], atol=1e-9)
         np.testing.assert_allclose(root, batch.root[k], atol=1e-9)
     assert np.all(np.isfinite(batch.local_quats))
+
+
+def test_a_glove_curl_swept_to_a_fist_turns_the_fingers_smoothly(users) -> None:
+    """Glove curls alone, open to a full fist (1.4 rad at every joint, the base included) in
+    100 steps. Past about half the curl the tip estimate passes under the finger's base and
+    behind it, where the tip's yaw was read from the whole circle: it flipped to either
+    +-15 degree cap, and the pitch folded back, twisting every finger by up to 180 degrees
+    between two steps. Now every phalanx turns by at most 4 degrees a step (each joint
+    flexes 0.8 degrees a step), the four fingers' yaw (their hinge's turn about the palm
+    normal) stays 0, and the open hand is the rest pose."""
+    user, user_c, offsets = users
+    rig = UserRig.build(user_c)
+    one = limb_pose(user, np.random.default_rng(9), frames=1)
+    steps = 101
+    truth = BodyPose(one.topology, np.repeat(one.frames, steps, axis=0),
+                     np.repeat(one.lengths, steps, axis=0))
+    data = tracker_arrays(truth, offsets, times=np.arange(steps) / 100.0)
+    data.marker_valid[:] = False
+    data.curls[:] = np.linspace(0.0, 1.0, steps)[:, None]
+    frames = reconstruct(rig, data).pose.frames
+    fingers = rig.stacked_fingers
+    meta = frames[:, fingers.metacarpals, :3, :3]  # (S, 10, 3, 3)
+    phalanx = frames[:, fingers.phalanges, :3, :3]  # (S, 10, 3, 3, 3)
+    assert np.all(np.isfinite(phalanx))
+    turn = np.swapaxes(phalanx[:-1], -1, -2) @ phalanx[1:]
+    cos = (np.trace(turn, axis1=-2, axis2=-1) - 1.0) / 2.0
+    assert np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max() < 4.0
+    # the first phalanx in its rest frame (the measurement frame of the four fingers)
+    local = np.swapaxes(meta @ fingers.chains.measure, -1, -2) @ phalanx[:, :, 0]
+    hinge = local[..., :, 0]
+    yaw = np.arctan2(-hinge[..., 2], hinge[..., 0])
+    four = [k for k in range(10) if k not in (0, 5)]  # the thumbs yaw as they curl
+    np.testing.assert_allclose(yaw[:, four], 0.0, atol=1e-9)
+    rest = fingers.chains.rest_local[:, 0]
+    np.testing.assert_allclose(np.swapaxes(meta[0], -1, -2) @ phalanx[0, :, 0], rest,
+                               atol=1e-9)
