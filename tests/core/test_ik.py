@@ -6,12 +6,16 @@ import pytest
 from selfcontact_retarget.core import transforms as tf
 from selfcontact_retarget.core.ik import (
     FINGER_FLEXION_CAP,
+    FINGER_LIMITS,
+    THUMB_LIMITS,
     FingerChains,
+    FingerLimits,
     bent_spine,
     finger_eq3_roots,
     finger_flexion_from_distance,
     finger_tips_from_flexion,
     rigid_fit,
+    rotation_about,
     signed_angle_about,
     soft_reach,
     solve_fingers,
@@ -137,6 +141,58 @@ def test_two_bone_out_of_reach_and_degenerate_targets_stay_finite() -> None:
         assert all(np.all(np.isfinite(x)) for x in (sol.upper, sol.lower, sol.effector))
 
 
+def test_a_bent_limb_bends_toward_the_axis_cross_its_hinge() -> None:
+    """The swivel's beta is read from axis x hinge rather than from the middle joint's offset
+    from the axis: the same direction wherever the limb bends, so reachable limbs are solved
+    as before (and the pole's half-plane test above holds)."""
+    l1, l2 = 0.3, 0.25
+    n = 200
+    root = RNG.normal(size=(n, 3))
+    upper = tf.axis_angle_matrix(RNG.normal(size=(n, 3)), RNG.uniform(0, np.pi, size=n))
+    target = root + RNG.uniform(0.06, 0.54, size=(n, 1)) * tf.normalized(RNG.normal(size=(n, 3)))
+    sol = solve_two_bone(root, upper, l1, l2, target, root + RNG.normal(size=(n, 3)),
+                         RNG.normal(size=(n, 3)))
+    axis = tf.normalized(target - root)
+    offset = sol.middle - root - np.sum((sol.middle - root) * axis, axis=-1)[:, None] * axis
+    bend = np.cross(axis, sol.upper[..., :, 0])
+    assert np.all(np.linalg.norm(offset, axis=-1) > 1e-3)
+    np.testing.assert_allclose(tf.normalized(offset), bend, atol=1e-9)
+
+
+def test_a_straight_or_folded_limb_keeps_its_swivel_under_tiny_perturbations() -> None:
+    """Twice out of reach the softened reach leaves the limb straight to e-12 of its length,
+    and nearer than |l1 - l2| it folds flat: in both the middle joint's offset from the axis
+    is a rounding residue, whose direction turned the limb about its axis at random (by up to
+    a half turn for a target moved by 1e-9). Read from the hinge, the swivel moves the limb
+    by no more than 1e-6 for such a move, and the bend still faces the pole (t = 1), or the
+    hinge the source's where the pole is on the axis (t = 0)."""
+    l1, l2 = 0.3, 0.25
+    rng = np.random.default_rng(21)
+    n = 40
+    root = rng.normal(size=(n, 3))
+    upper = tf.axis_angle_matrix(rng.normal(size=(n, 3)), rng.uniform(0, np.pi, size=n))
+    direction = tf.normalized(rng.normal(size=(n, 3)))
+    side = tf.normalized(np.cross(direction, rng.normal(size=(n, 3))))
+    pole = root + 0.2 * direction + 0.3 * side  # 30 cm off the axis: t = 1
+    reference = rng.normal(size=(n, 3))
+    for distance in (2.0 * (l1 + l2), 0.8 * (l1 - l2)):
+        target = root + distance * direction
+        moved = target + rng.normal(scale=1e-9, size=(n, 3))
+        sol = solve_two_bone(root, upper, l1, l2, target, pole, reference)
+        nudged = solve_two_bone(root, upper, l1, l2, moved, pole, reference)
+        for got, again in ((sol.middle, nudged.middle), (sol.upper, nudged.upper),
+                           (sol.lower, nudged.lower)):
+            assert np.all(np.isfinite(got))
+            np.testing.assert_allclose(again, got, rtol=0, atol=1e-6)
+        bend = np.cross(direction, sol.upper[..., :, 0])
+        np.testing.assert_allclose(signed_angle_about(direction, bend, pole - root), 0.0,
+                                   atol=1e-9)
+        on_axis = solve_two_bone(root, upper, l1, l2, target, root + 0.1 * direction,
+                                 reference)
+        np.testing.assert_allclose(
+            signed_angle_about(direction, on_axis.upper[..., :, 0], reference), 0.0, atol=1e-9)
+
+
 def test_two_bone_batches_like_single_solves() -> None:
     roots = RNG.normal(size=(6, 3))
     uppers = tf.axis_angle_matrix(RNG.normal(size=(6, 3)), RNG.uniform(0, 3, size=6))
@@ -191,6 +247,55 @@ def test_finger_targets_outside_the_caps_are_clamped() -> None:
     direction = tf.normalized(reached[0])
     assert np.degrees(np.arctan2(direction[0], direction[2])) == pytest.approx(15.0, abs=1e-6)
     assert np.linalg.norm(reached[0]) == pytest.approx(chains.lengths.sum(), abs=1e-12)
+
+
+def one_finger(lengths: list[float], roll: float = 0.0, turn: float = 0.0,
+               limits: FingerLimits = FINGER_LIMITS) -> FingerChains:
+    """One finger straight along its metacarpal, its two distal phalanges rolled by ``roll``
+    about their axes at rest (their hinges out of the first's: the curl leaves the plane),
+    its measurement frame turned by ``turn`` about the first phalanx (the thumb's 45
+    degrees)."""
+    rest = np.broadcast_to(np.eye(3), (1, 3, 3, 3)).copy()
+    rest[0, 1] = rest[0, 2] = rotation_about(np.array([0.0, 0.0, 1.0]), roll)
+    measure = rotation_about(np.array([0.0, 0.0, 1.0]), turn)[None]
+    return FingerChains(rest, np.array([lengths]), measure, np.ones(1),
+                        np.array([[limits.yaw_min, limits.yaw_max, limits.pitch_min,
+                                   limits.pitch_max]]))
+
+
+@pytest.mark.parametrize("chains, yaw_bound", [
+    (one_finger([0.045, 0.028, 0.022]), 1e-9),
+    (one_finger([0.032, 0.032, 0.040]), 1e-9),  # a fist puts the tip above the base too
+    (one_finger([0.045, 0.028, 0.022], roll=np.radians(6.0)), np.radians(1.5)),
+    (one_finger([0.032, 0.032, 0.040], roll=np.radians(6.0)), np.radians(1.5)),
+    (one_finger([0.04, 0.03, 0.025], turn=np.radians(45.0), limits=THUMB_LIMITS), None),
+], ids=["finger", "long tip", "rolled", "rolled long tip", "thumb"])
+def test_a_curl_swept_to_a_fist_turns_a_finger_smoothly(chains: FingerChains,
+                                                        yaw_bound: float | None) -> None:
+    """The glove's tip estimate (every joint flexed alike, the base included) from open to
+    90 degrees in 200 steps, solved back. The tip passes under the base and on behind it,
+    where the target's yaw was read from the whole circle: it flipped to a cap (+-15
+    degrees) and the pitch folded back, the finger turning by up to a half turn in a step.
+    Now each phalanx turns by at most 2.5 degrees a step (each joint flexes 0.45), the yaw
+    of a finger flexing in its plane (its hinge's turn about the palm normal) stays 0, or
+    within 1.5 degrees where its rest pose rolls by 6, and the open finger is at rest."""
+    steps = 201
+    meta = np.broadcast_to(tf.axis_angle_matrix(RNG.normal(size=3), 1.0), (steps, 1, 3, 3))
+    bases = np.broadcast_to(RNG.normal(size=3), (steps, 1, 3))
+    flex = np.linspace(0.0, np.pi / 2, steps)[:, None]
+    _, tips = finger_tips_from_flexion(chains, meta, bases, flex, flex)
+    rots, _ = solve_fingers(chains, meta, bases, tips)
+    assert np.all(np.isfinite(rots))
+    turn = np.swapaxes(rots[:-1], -1, -2) @ rots[1:]
+    cos = (np.trace(turn, axis1=-2, axis2=-1) - 1.0) / 2.0
+    assert np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max() < 2.5
+    r0, r1, r2 = chains.rest_local[0]
+    np.testing.assert_allclose(meta[0, 0].T @ rots[0, 0], [r0, r0 @ r1, r0 @ r1 @ r2],
+                               atol=1e-12)
+    if yaw_bound is not None:
+        # the first phalanx in the measurement frame
+        hinge = (np.swapaxes(meta[:, 0] @ chains.measure[0], -1, -2) @ rots[:, 0, 0])[:, :, 0]
+        assert np.abs(np.arctan2(-hinge[:, 2], hinge[:, 0])).max() <= yaw_bound
 
 
 def curved_rest_spine(n: int = 12) -> tuple[np.ndarray, np.ndarray]:
