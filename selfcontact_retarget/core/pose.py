@@ -18,7 +18,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import transforms
+from . import ik_kernels, pose_kernels, transforms
 from .body_model import Skeleton
 from .humanoid import Topology
 
@@ -147,6 +147,8 @@ def world_from_local(skeleton: Skeleton, local_quats: ArrayLike,
 def local_from_world(skeleton: Skeleton, pose: BodyPose) -> tuple[Array, Array]:
     """Inverse of :func:`world_from_local` for the rotations: the rest-relative local rotations
     (..., B, 4) (w, x, y, z) and the root's head position (..., 3) of ``pose``."""
+    if ik_kernels.compiled():
+        return _local_from_world_compiled(skeleton, pose)
     parents, roots, rest_local_t = _local_layout(skeleton)
     world = pose.frames[..., :3, :3]
     parent_world = world[..., parents, :, :]
@@ -155,6 +157,25 @@ def local_from_world(skeleton: Skeleton, pose: BodyPose) -> tuple[Array, Array]:
     relative = np.swapaxes(parent_world, -1, -2) @ world
     local = rest_local_t @ relative
     return transforms.quat_wxyz_from_matrix(local), pose.frames[..., 0, :3, 3].copy()
+
+
+def _local_from_world_compiled(skeleton: Skeleton, pose: BodyPose) -> tuple[Array, Array]:
+    """:func:`local_from_world` in one compiled call (the same quaternions)."""
+    parents = _parent_indices(skeleton)
+    _, _, rest_local_t = _local_layout(skeleton)
+    batch = pose.frames.shape[:-3]
+    n = len(parents)
+    quats, root = np.empty((*batch, n, 4)), np.empty((*batch, 3))
+    pose_kernels.local_rotations_kernel(ik_kernels._rows(pose.frames, batch, (n, 4, 4)),
+                                        parents, rest_local_t, quats.reshape(-1, n, 4),
+                                        root.reshape(-1, 3))
+    return quats, root
+
+
+@lru_cache(maxsize=32)
+def _parent_indices(skeleton: Skeleton) -> NDArray[np.int64]:
+    """Each bone's parent (B,), -1 for a root (as the compiled kernel takes them)."""
+    return np.array(skeleton.topology.parent_indices, dtype=np.int64)
 
 
 @lru_cache(maxsize=32)

@@ -36,7 +36,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from . import ik_kernels
+from . import ik_kernels, reconstruction_kernels
 from . import transforms as tf
 from .frame import (
     FINGER_CHANNELS,
@@ -373,6 +373,11 @@ class UserRig:
         """The index arrays and constants :func:`reconstruct` uses every frame."""
         return ReconstructionLayout.build(self)
 
+    @cached_property
+    def kernel_layout(self) -> KernelLayout:
+        """The rig as the compiled reconstruction takes it (built once)."""
+        return KernelLayout.build(self)
+
 
 @dataclass(frozen=True, eq=False)
 class ReconstructionLayout:
@@ -415,6 +420,64 @@ class ReconstructionLayout:
             spine_lengths=rig.lengths[spine].copy(),
             rest_hips=np.stack([rig.rest_relative[rig.index(f"thigh_{s}"), :3, 3]
                                 for s in SIDES]))
+
+
+@dataclass(frozen=True, eq=False)
+class KernelLayout:
+    """A rig as ``reconstruction_kernels.reconstruct_kernel`` reads it: ``arrays``, its rig
+    arguments in the kernel's order (contiguous copies), among them the slots of the trunk's
+    roles, bones and joints and the limbs' table (see the kernel module's slot names), a
+    joint's row in the joint table or -1 where the profile did not calibrate it."""
+
+    arrays: tuple[Array | NDArray[np.int64] | BoolArray | int, ...]
+
+    @classmethod
+    def build(cls, rig: UserRig) -> KernelLayout:
+        lay = rig.layout
+        fingers = rig.stacked_fingers
+        topo = rig.topology
+
+        def column(role: str, name: str) -> int:
+            return lay.joint_column.get((role, name), -1)
+
+        limbs = []
+        limb_joints = []
+        for upper, lower, end, middle, tip in (("upperarm", "forearm", "hand", "elbow", "wrist"),
+                                               ("thigh", "shin", "foot", "knee", "ankle")):
+            for s in SIDES:
+                names = (f"{upper}_{s}", f"{lower}_{s}", f"{end}_{s}")
+                limbs.append([rig.role(n) for n in names] + [rig.index(n) for n in names])
+                limb_joints.append([column(names[0], f"{middle}_{s}"),
+                                    column(names[1], f"{middle}_{s}"),
+                                    column(names[2], f"{tip}_{s}")])
+        roles = [rig.role(r) for r in ("root", "hmd", "thigh_l", "thigh_r", "upperarm_l",
+                                       "upperarm_r")]
+        bones = [rig.index(b) for b in ("pelvis", "head", "clavicle_l", "clavicle_r")]
+        bones.append(int(lay.spine[topo.clavicle_vertebra - 1]))
+        trunk = [column("thigh_l", "hip_l"), column("thigh_r", "hip_r"),
+                 column("hmd", "skull_base"), column("upperarm_l", "shoulder_l"),
+                 column("upperarm_r", "shoulder_r")]
+
+        def ints(values: object) -> NDArray[np.int64]:
+            return np.array(values, dtype=np.int64, order="C")
+
+        def floats(values: object) -> Array:
+            return np.array(values, dtype=np.float64, order="C")
+
+        return cls((
+            np.array(rig.mounted, dtype=bool), ints(roles), ints(bones),
+            int(topo.clavicle_vertebra), ints(trunk), ints(limbs), ints(limb_joints),
+            ints(lay.joint_roles), floats(lay.joint_local).reshape(-1, 3),
+            floats(rig.bone_in_tracker), floats(lay.rest_trackers),
+            floats(lay.rest_root_inverse), floats(rig.rest), floats(rig.rest_relative),
+            floats(rig.lengths), floats(lay.rest_hips), ints(lay.spine), floats(lay.spine_rest),
+            floats(lay.spine_lengths).reshape(1, -1), floats(rig.rest_shoulder_line),
+            ints(fingers.hands), ints(fingers.metacarpals), ints(fingers.phalanges),
+            ints(fingers.channels), floats(fingers.meta_rest_rot),
+            floats(fingers.meta_rest_offset), floats(fingers.meta_lengths).reshape(-1),
+            *(floats(a) for a in fingers.chains.kernel_arrays),
+            floats(rig.curl_open), floats(rig.curl_span), floats(rig.curl_fist),
+            np.array(rig.has_curl, dtype=bool)))
 
 
 def _finger_chains(topo: Topology, rest: Array, lengths: Array, side: str) -> FingerChains:
@@ -467,6 +530,8 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     """The performer's pose for every frame of ``data``; ``state`` (updated in place) carries
     held poses between calls (a fresh one when None)."""
     state = HoldState.empty() if state is None else state
+    if ik_kernels.compiled():
+        return _reconstruct_compiled(rig, data, state)
     f = len(data)
     topo = rig.topology
     lay = rig.layout
@@ -592,6 +657,38 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     _fingers(rig, data, state, rot, org)
     frames = tf.rigid_from_rotation_translation(rot, org)
     return UserPose(BodyPose(topo, frames, lengths), bend)
+
+
+def _reconstruct_compiled(rig: UserRig, data: TrackerArrays, state: HoldState) -> UserPose:
+    """:func:`reconstruct` in one compiled call (the same poses, to rounding)."""
+    f, r = data.pose_valid.shape
+    b = len(rig.topology.bones)
+    frames, lengths, bend = np.empty((f, b, 4, 4)), np.empty((f, b)), np.empty((f, 3))
+    usable = np.empty((f, r), dtype=bool)
+    # the kernel updates the state's arrays in place: they must be ones it can write
+    state.poses, state.markers_local = _writable(state.poses), _writable(state.markers_local)
+    state.marker_times, state.curls = _writable(state.marker_times), _writable(state.curls)
+    state.has_pose = _writable(state.has_pose, np.bool_)
+    state.has_marker = _writable(state.has_marker, np.bool_)
+    bad = reconstruction_kernels.reconstruct_kernel(
+        _writable(data.times), _writable(data.poses), _writable(data.pose_valid, np.bool_),
+        _writable(data.markers), _writable(data.marker_valid, np.bool_),
+        _writable(data.curls), state.poses, state.has_pose, state.markers_local,
+        state.has_marker, state.marker_times, state.curls, *rig.kernel_layout.arrays,
+        usable, frames, lengths, bend)
+    if bad or state.reported:
+        _report(state, rig.layout.mounted_roles, usable[:, rig.mounted], "tracker", data.times)
+    return UserPose(BodyPose(rig.topology, frames, lengths), bend)
+
+
+def _writable(values: Array, dtype: type = np.float64) -> Array:
+    """``values`` as the compiled kernels take them: a C-ordered writable array of ``dtype``
+    (itself where it is one already; a read-only or strided array would compile the kernel
+    again for its own type)."""
+    if (type(values) is np.ndarray and values.dtype == dtype and values.flags.c_contiguous
+            and values.flags.writeable):
+        return values
+    return np.array(values, dtype=dtype, order="C")
 
 
 def _stacked(bones: list[tuple[int, Array, Array, Array]]

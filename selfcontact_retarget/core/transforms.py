@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import ik_kernels, pose_kernels
 from .conventions import UNIT_EPSILON
 
 Array = NDArray[np.float64]
@@ -120,6 +121,11 @@ def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
     Shepperd's method: the branch with the largest diagonal term keeps the square root away from
     zero."""
     m = np.asarray(rotations, dtype=np.float64)
+    if ik_kernels.compiled() and m.shape[-2:] == (3, 3):
+        out = np.empty((*m.shape[:-2], 4))
+        pose_kernels.quat_kernel(ik_kernels._rows(m, m.shape[:-2], (3, 3)),
+                                 out.reshape(-1, 4))
+        return out
     diagonal = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], axis=-1)
     trace = np.add.reduce(diagonal, axis=-1)
     # Branch 0 picks w, branches 1..3 pick x, y, z as the largest component.

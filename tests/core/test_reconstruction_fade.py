@@ -1,11 +1,12 @@
 """Lost fingertip markers: held in the hand frame, fading to the glove's curl estimate."""
 
+import copy
 import dataclasses
 
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import reconstruction
+from selfcontact_retarget.core import ik_kernels, reconstruction
 from selfcontact_retarget.core.frame import (
     FINGER_CHANNELS,
     FINGERTIP_MARKERS,
@@ -68,7 +69,8 @@ def still_take(user: UserProfile, offsets: dict) -> TrackerArrays:
 def targets_of(monkeypatch, rig: UserRig, data: TrackerArrays,
                state: HoldState | None = None) -> tuple[np.ndarray, BodyPose]:
     """The fingertip targets (F, 10, 3) the reconstruction solves the fingers onto, and the
-    pose."""
+    pose, from the numpy code (whose steps can be watched); where the compiled kernels are on,
+    their pose (from the same state) is checked to be the same."""
     seen: list[np.ndarray] = []
     solve = reconstruction.solve_fingers
 
@@ -76,9 +78,19 @@ def targets_of(monkeypatch, rig: UserRig, data: TrackerArrays,
         seen.append(targets.copy())
         return solve(chains, metacarpals, bases, targets)
 
+    compiled = ik_kernels.compiled()
+    twin_state = copy.deepcopy(state)
     monkeypatch.setattr(reconstruction, "solve_fingers", spy)
-    pose = reconstruct(rig, data, state).pose
-    monkeypatch.setattr(reconstruction, "solve_fingers", solve)
+    ik_kernels.use_compiled(False)
+    try:
+        pose = reconstruct(rig, data, state).pose
+    finally:
+        ik_kernels.use_compiled(compiled)
+        monkeypatch.setattr(reconstruction, "solve_fingers", solve)
+    if compiled:
+        twin = reconstruct(rig, data, twin_state).pose
+        np.testing.assert_allclose(twin.frames, pose.frames, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(twin.lengths, pose.lengths, rtol=0, atol=1e-9)
     return np.concatenate(seen), pose
 
 
