@@ -424,12 +424,47 @@ class ReconstructionLayout:
 
 @dataclass(frozen=True, eq=False)
 class KernelLayout:
-    """A rig as ``reconstruction_kernels.reconstruct_kernel`` reads it: ``arrays``, its rig
-    arguments in the kernel's order (contiguous copies), among them the slots of the trunk's
-    roles, bones and joints and the limbs' table (see the kernel module's slot names), a
-    joint's row in the joint table or -1 where the profile did not calibrate it."""
+    """A rig as the kernels of ``reconstruction_kernels`` read it (contiguous copies, built
+    once): ``roles`` (6,), ``bones`` (5,) and ``trunk_joints`` (5,) the trunk's slots and
+    ``limbs`` (4, 6), ``limb_joints`` (4, 3) the limbs' table as that module names them, a
+    joint's row in the joint table (``joint_roles`` (K,), ``joint_local`` (K, 3)) or -1 where
+    the profile did not calibrate it; the rest of the rig's arrays as
+    :class:`UserRig`, :class:`ReconstructionLayout` and :class:`StackedFingers` hold them
+    (``spine_lengths`` (1, N), ``meta_lengths`` (10,); ``chains`` the finger kernels'
+    arrays)."""
 
-    arrays: tuple[Array | NDArray[np.int64] | BoolArray | int, ...]
+    mounted: BoolArray
+    roles: NDArray[np.int64]
+    bones: NDArray[np.int64]
+    clavicle_vertebra: int
+    trunk_joints: NDArray[np.int64]
+    limbs: NDArray[np.int64]
+    limb_joints: NDArray[np.int64]
+    joint_roles: NDArray[np.int64]
+    joint_local: Array
+    bone_in_tracker: Array
+    rest_trackers: Array
+    rest_root_inverse: Array
+    rest: Array
+    rest_relative: Array
+    lengths: Array
+    rest_hips: Array
+    spine: NDArray[np.int64]
+    spine_rest: Array
+    spine_lengths: Array
+    rest_shoulder_line: Array
+    hands: NDArray[np.int64]
+    metacarpals: NDArray[np.int64]
+    phalanges: NDArray[np.int64]
+    channels: NDArray[np.int64]
+    meta_rest_rot: Array
+    meta_rest_offset: Array
+    meta_lengths: Array
+    chains: tuple[Array, ...]
+    curl_open: Array
+    curl_span: Array
+    curl_fist: Array
+    has_curl: BoolArray
 
     @classmethod
     def build(cls, rig: UserRig) -> KernelLayout:
@@ -464,20 +499,27 @@ class KernelLayout:
         def floats(values: object) -> Array:
             return np.array(values, dtype=np.float64, order="C")
 
-        return cls((
-            np.array(rig.mounted, dtype=bool), ints(roles), ints(bones),
-            int(topo.clavicle_vertebra), ints(trunk), ints(limbs), ints(limb_joints),
-            ints(lay.joint_roles), floats(lay.joint_local).reshape(-1, 3),
-            floats(rig.bone_in_tracker), floats(lay.rest_trackers),
-            floats(lay.rest_root_inverse), floats(rig.rest), floats(rig.rest_relative),
-            floats(rig.lengths), floats(lay.rest_hips), ints(lay.spine), floats(lay.spine_rest),
-            floats(lay.spine_lengths).reshape(1, -1), floats(rig.rest_shoulder_line),
-            ints(fingers.hands), ints(fingers.metacarpals), ints(fingers.phalanges),
-            ints(fingers.channels), floats(fingers.meta_rest_rot),
-            floats(fingers.meta_rest_offset), floats(fingers.meta_lengths).reshape(-1),
-            *(floats(a) for a in fingers.chains.kernel_arrays),
-            floats(rig.curl_open), floats(rig.curl_span), floats(rig.curl_fist),
-            np.array(rig.has_curl, dtype=bool)))
+        return cls(
+            mounted=np.array(rig.mounted, dtype=bool), roles=ints(roles), bones=ints(bones),
+            clavicle_vertebra=int(topo.clavicle_vertebra), trunk_joints=ints(trunk),
+            limbs=ints(limbs), limb_joints=ints(limb_joints),
+            joint_roles=ints(lay.joint_roles),
+            joint_local=floats(lay.joint_local).reshape(-1, 3),
+            bone_in_tracker=floats(rig.bone_in_tracker),
+            rest_trackers=floats(lay.rest_trackers),
+            rest_root_inverse=floats(lay.rest_root_inverse), rest=floats(rig.rest),
+            rest_relative=floats(rig.rest_relative), lengths=floats(rig.lengths),
+            rest_hips=floats(lay.rest_hips), spine=ints(lay.spine),
+            spine_rest=floats(lay.spine_rest),
+            spine_lengths=floats(lay.spine_lengths).reshape(1, -1),
+            rest_shoulder_line=floats(rig.rest_shoulder_line), hands=ints(fingers.hands),
+            metacarpals=ints(fingers.metacarpals), phalanges=ints(fingers.phalanges),
+            channels=ints(fingers.channels), meta_rest_rot=floats(fingers.meta_rest_rot),
+            meta_rest_offset=floats(fingers.meta_rest_offset),
+            meta_lengths=floats(fingers.meta_lengths).reshape(-1),
+            chains=tuple(floats(a) for a in fingers.chains.kernel_arrays),
+            curl_open=floats(rig.curl_open), curl_span=floats(rig.curl_span),
+            curl_fist=floats(rig.curl_fist), has_curl=np.array(rig.has_curl, dtype=bool))
 
 
 def _finger_chains(topo: Topology, rest: Array, lengths: Array, side: str) -> FingerChains:
@@ -660,25 +702,70 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
 
 
 def _reconstruct_compiled(rig: UserRig, data: TrackerArrays, state: HoldState) -> UserPose:
-    """:func:`reconstruct` in one compiled call (the same poses, to rounding)."""
+    """:func:`reconstruct` in a handful of compiled calls (the same poses, to rounding)."""
+    k = rig.kernel_layout
     f, r = data.pose_valid.shape
-    b = len(rig.topology.bones)
-    frames, lengths, bend = np.empty((f, b, 4, 4)), np.empty((f, b)), np.empty((f, 3))
-    usable = np.empty((f, r), dtype=bool)
-    # the kernel updates the state's arrays in place: they must be ones it can write
+    n, nf = len(k.spine), len(k.hands)
+    # the kernels update the state's arrays in place: they must be ones they can write
     state.poses, state.markers_local = _writable(state.poses), _writable(state.markers_local)
     state.marker_times, state.curls = _writable(state.marker_times), _writable(state.curls)
     state.has_pose = _writable(state.has_pose, np.bool_)
     state.has_marker = _writable(state.has_marker, np.bool_)
-    bad = reconstruction_kernels.reconstruct_kernel(
-        _writable(data.times), _writable(data.poses), _writable(data.pose_valid, np.bool_),
-        _writable(data.markers), _writable(data.marker_valid, np.bool_),
-        _writable(data.curls), state.poses, state.has_pose, state.markers_local,
-        state.has_marker, state.marker_times, state.curls, *rig.kernel_layout.arrays,
-        usable, frames, lengths, bend)
+    usable = np.empty((f, r), dtype=bool)
+    filled, bones = np.empty((f, r, 4, 4)), np.empty((f, r, 4, 4))
+    pelvis_rot, delta = np.empty((f, 3, 3)), np.empty((f, 3, 3))
+    pelvis_org, skull, spine_root, line = (np.empty((f, 3)) for _ in range(4))
+    shoulders = np.empty((f, 2, 3))
+    bad = reconstruction_kernels.trunk_kernel(
+        _writable(data.poses), _writable(data.pose_valid, np.bool_), state.poses,
+        state.has_pose, k.mounted, k.rest_trackers, k.rest_root_inverse, k.bone_in_tracker,
+        k.roles, k.bones, k.trunk_joints, k.joint_roles, k.joint_local, k.rest, k.lengths,
+        k.rest_hips, usable, filled, bones, pelvis_rot, pelvis_org, skull, shoulders, delta,
+        spine_root, line)
     if bad or state.reported:
         _report(state, rig.layout.mounted_roles, usable[:, rig.mounted], "tracker", data.times)
+    bend = np.empty((f, 3))
+    ik_kernels.solve_spine_bend_kernel(delta, spine_root, k.spine_rest, k.spine_lengths, skull,
+                                       line, k.rest_shoulder_line, k.clavicle_vertebra,
+                                       SPINE_ITERATIONS, bend)
+    world, joints = np.empty((f, n, 3, 3)), np.empty((f, n + 1, 3))
+    ik_kernels.bent_spine_kernel(delta, spine_root, k.spine_rest, k.spine_lengths, bend, world,
+                                 joints)
+    spine_rot, spine_joints = np.empty((f, n, 3, 3)), np.empty((f, n + 1, 3))
+    ik_kernels.join_spine_kernel(world, joints, skull, spine_rot, spine_joints)
+    frames, lengths = np.empty((f, len(k.lengths), 4, 4)), np.empty((f, len(k.lengths)))
+    reconstruction_kernels.body_kernel(
+        filled, bones, k.mounted, k.roles, k.bones, k.clavicle_vertebra, k.limbs,
+        k.limb_joints, k.joint_roles, k.joint_local, k.rest_relative, k.lengths, k.rest_hips,
+        k.spine, pelvis_rot, pelvis_org, skull, shoulders, spine_rot, spine_joints, frames,
+        lengths)
+    times = _writable(data.times)
+    meta_rot, bases = np.empty((f, nf, 3, 3)), np.empty((f, nf, 3))
+    flex, seen_time, marker_tips = np.empty((f, nf)), np.empty((f, nf)), np.empty((f, nf, 3))
+    curl_known, marker_known = np.empty((f, nf), dtype=bool), np.empty((f, nf), dtype=bool)
+    curled = reconstruction_kernels.finger_holds_kernel(
+        times, _writable(data.markers), _writable(data.marker_valid, np.bool_),
+        _writable(data.curls), state.markers_local, state.has_marker, state.marker_times,
+        state.curls, k.hands, k.metacarpals, k.channels, k.meta_rest_rot, k.meta_rest_offset,
+        k.meta_lengths, k.curl_open, k.curl_span, k.curl_fist, k.has_curl, frames, meta_rot,
+        bases, flex, curl_known, marker_tips, marker_known, seen_time)
+    tips = marker_tips
+    if curled:
+        curl_rots, curl_tips = np.empty((f, nf, 3, 3, 3)), np.empty((f, nf, 3))
+        ik_kernels.finger_chain_kernel(k.chains[0], k.chains[1], meta_rot, bases, flex, flex,
+                                       True, curl_rots, curl_tips)
+        tips = np.empty((f, nf, 3))
+        reconstruction_kernels.finger_targets_kernel(times, seen_time, curl_known,
+                                                     marker_known, marker_tips, curl_tips,
+                                                     tips)
+    rots, reached = np.empty((f, nf, 3, 3, 3)), np.empty((f, nf, 3))
+    ik_kernels.finger_rotations_kernel(*k.chains, meta_rot, bases, tips, rots, reached)
+    reconstruction_kernels.phalanges_kernel(k.phalanges, k.lengths, bases, rots, frames)
     return UserPose(BodyPose(rig.topology, frames, lengths), bend)
+
+
+SPINE_ITERATIONS: int = 8
+"""The spine bend's Gauss-Newton iterations (``ik.solve_spine_bend``'s default)."""
 
 
 def _writable(values: Array, dtype: type = np.float64) -> Array:

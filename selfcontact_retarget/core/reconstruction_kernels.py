@@ -1,16 +1,22 @@
-"""Compiled kernel for :func:`reconstruction.reconstruct`: a whole call (F frames) in one loop
-nest, from the tracker arrays, the hold state and the rig's index and offset arrays.
+"""Compiled kernels for :func:`reconstruction.reconstruct`: a whole call (F frames) in a
+handful of compiled calls, from the tracker arrays, the hold state and the rig's index and
+offset arrays.
 
 A live frame's reconstruction is a hundred tiny numpy operations, each costing more in set-up
-than in arithmetic; this kernel does the same arithmetic frame by frame, mirroring the numpy
-code step for step (it calls the spine, finger and pose kernels of ``ik_kernels`` on all F
-frames at once, as the numpy code calls their twins), so the two paths agree to rounding (to
-1e-9 where the spine's finite differences amplify it). ``reconstruction`` runs it while
-``ik_kernels.compiled()`` is True; its numpy code is the reference and the fallback.
+than in arithmetic; these kernels do the same arithmetic frame by frame, mirroring the numpy
+code step for step, so the two paths agree to rounding (to 1e-9 where the spine's finite
+differences amplify it). ``reconstruction`` runs them while ``ik_kernels.compiled()`` is
+True, in order: :func:`trunk_kernel` (the held poses and the trunk), the spine's three
+kernels of ``ik_kernels``, :func:`body_kernel` (every bone but the fingers),
+:func:`finger_holds_kernel`, the finger kernels of ``ik_kernels`` (with
+:func:`finger_targets_kernel` where curls count) and :func:`phalanges_kernel`. The kernels of
+``ik_kernels`` are called between them rather than from inside one kernel: each is compiled
+once for every caller, and a kernel calling them would compile them again into itself (the
+first run's compilation took three times as long that way).
 
 Which joints a profile calibrated and which optional trackers it wears are worked out once,
 into the index arrays of :class:`reconstruction.KernelLayout` (-1 where a joint is not
-calibrated): the kernel reads them rather than branching on names.
+calibrated): the kernels read them rather than branching on names.
 """
 
 from __future__ import annotations
@@ -22,20 +28,9 @@ from numpy.typing import NDArray
 
 from .conventions import UNIT_EPSILON
 from .ik import FINGER_FLEXION_CAP
-from .ik_kernels import (
-    _jit,
-    bent_spine_kernel,
-    finger_chain_kernel,
-    finger_rotations_kernel,
-    join_spine_kernel,
-    solve_spine_bend_kernel,
-    usable_poses_kernel,
-)
+from .ik_kernels import _jit, usable_poses_kernel
 
 Array = NDArray[np.float64]
-
-SPINE_ITERATIONS: int = 8
-"""Gauss-Newton iterations of the spine's bend (``ik.solve_spine_bend``'s default)."""
 
 MARKER_FADE_TIME: float = 0.25
 """``reconstruction.MARKER_FADE_TIME`` (seconds), repeated here so that this module does not
@@ -467,21 +462,22 @@ def _curl_flexion(value: float, known: bool, open_value: float, span: float,
 
 
 @_jit
-def _fingers(times: Array, markers: Array, marker_valid: NDArray[np.bool_], curls: Array,
-             held_markers: Array, has_marker: NDArray[np.bool_], marker_times: Array,
-             held_curls: Array, hands: NDArray[np.int64], metacarpals: NDArray[np.int64],
-             phalanges: NDArray[np.int64], channels: NDArray[np.int64], meta_rest_rot: Array,
-             meta_rest_offset: Array, meta_lengths: Array, chain_rest_local: Array,
-             chain_lengths: Array, chain_measure: Array, chain_yaw_sign: Array,
-             chain_limits: Array, chain_eq3: Array, curl_open: Array, curl_span: Array,
-             curl_fist: Array, has_curl: NDArray[np.bool_], rest_lengths: Array,
-             out_frames: Array) -> None:
-    """``reconstruction._fingers``: metacarpals rigid in their hands, phalanges onto the held
-    (fading) markers or the curls' tips by Eq. 3, for every frame of ``out_frames``
-    (F, B, 4, 4), whose hands are already placed."""
+def finger_holds_kernel(times: Array, markers: Array, marker_valid: NDArray[np.bool_],
+                        curls: Array, held_markers: Array, has_marker: NDArray[np.bool_],
+                        marker_times: Array, held_curls: Array, hands: NDArray[np.int64],
+                        metacarpals: NDArray[np.int64], channels: NDArray[np.int64],
+                        meta_rest_rot: Array, meta_rest_offset: Array, meta_lengths: Array,
+                        curl_open: Array, curl_span: Array, curl_fist: Array,
+                        has_curl: NDArray[np.bool_], out_frames: Array, meta_rot: Array,
+                        bases: Array, flex: Array, curl_known: NDArray[np.bool_],
+                        marker_tips: Array, marker_known: NDArray[np.bool_],
+                        seen_time: Array) -> bool:
+    """``reconstruction._fingers`` up to the tips: the metacarpals placed rigid in their hands
+    (already in ``out_frames`` (F, B, 4, 4)), their rotations ``meta_rot`` (F, 10, 3, 3) and
+    the fingers' ``bases`` (F, 10, 3); the curls' flexion ``flex`` (F, 10) and the held
+    markers (see :func:`_finger_holds`), the state updated. Returns whether the curls' tips
+    are needed (some marker unknown or some curl known), as the numpy code decides it."""
     f_count, n = times.shape[0], hands.shape[0]
-    meta_rot = np.empty((f_count, n, 3, 3))
-    bases = np.empty((f_count, n, 3))
     origin = np.empty(3)
     for f in range(f_count):
         for k in range(n):
@@ -499,10 +495,6 @@ def _fingers(times: Array, markers: Array, marker_valid: NDArray[np.bool_], curl
                 meta[i, 3] = origin[i]
                 bases[f, k, i] = origin[i] + meta_lengths[k] * meta_rot[f, k, i, 2]
     curl_value = np.empty((f_count, n))
-    curl_known = np.empty((f_count, n), dtype=np.bool_)
-    marker_tips = np.empty((f_count, n, 3))
-    marker_known = np.empty((f_count, n), dtype=np.bool_)
-    seen_time = np.empty((f_count, n))
     _finger_holds(times, markers, marker_valid, curls, held_markers, has_marker, marker_times,
                   held_curls, hands, channels, has_curl, out_frames, curl_value, curl_known,
                   marker_tips, marker_known, seen_time)
@@ -511,34 +503,37 @@ def _fingers(times: Array, markers: Array, marker_valid: NDArray[np.bool_], curl
         for k in range(n):
             every_marker = every_marker and marker_known[f, k]
             any_curl = any_curl or curl_known[f, k]
-    tips = marker_tips
-    if not (every_marker and not any_curl):
-        flex = np.empty((f_count, n))
-        for f in range(f_count):
-            for k in range(n):
-                c = channels[k]
-                flex[f, k] = _curl_flexion(curl_value[f, k], curl_known[f, k], curl_open[c],
-                                           curl_span[c], curl_fist[c])
-        curl_rots = np.empty((f_count, n, 3, 3, 3))
-        curl_tips = np.empty((f_count, n, 3))
-        finger_chain_kernel(chain_rest_local, chain_lengths, meta_rot, bases, flex, flex, True,
-                            curl_rots, curl_tips)
-        tips = np.empty((f_count, n, 3))
-        for f in range(f_count):
-            for k in range(n):
-                fade = _fade_weight(times[f] - seen_time[f, k]) if curl_known[f, k] else 0.0
-                for i in range(3):
-                    if marker_known[f, k]:
-                        tips[f, k, i] = marker_tips[f, k, i] + fade * (
-                            curl_tips[f, k, i] - marker_tips[f, k, i])
-                    else:
-                        tips[f, k, i] = curl_tips[f, k, i]
-    rots = np.empty((f_count, n, 3, 3, 3))
-    reached = np.empty((f_count, n, 3))
-    finger_rotations_kernel(chain_rest_local, chain_lengths, chain_measure, chain_yaw_sign,
-                            chain_limits, chain_eq3, meta_rot, bases, tips, rots, reached)
-    for f in range(f_count):
-        for k in range(n):
+            c = channels[k]
+            flex[f, k] = _curl_flexion(curl_value[f, k], curl_known[f, k], curl_open[c],
+                                       curl_span[c], curl_fist[c])
+    return not (every_marker and not any_curl)
+
+
+@_jit
+def finger_targets_kernel(times: Array, seen_time: Array, curl_known: NDArray[np.bool_],
+                          marker_known: NDArray[np.bool_], marker_tips: Array,
+                          curl_tips: Array, tips: Array) -> None:
+    """The fingertip targets (F, 10, 3) into ``tips``: a known marker's held tip faded toward
+    the curl's tip by the time since it was seen (where the curl is known), else the curl's
+    tip."""
+    for f in range(times.shape[0]):
+        for k in range(seen_time.shape[1]):
+            fade = _fade_weight(times[f] - seen_time[f, k]) if curl_known[f, k] else 0.0
+            for i in range(3):
+                if marker_known[f, k]:
+                    tips[f, k, i] = marker_tips[f, k, i] + fade * (
+                        curl_tips[f, k, i] - marker_tips[f, k, i])
+                else:
+                    tips[f, k, i] = curl_tips[f, k, i]
+
+
+@_jit
+def phalanges_kernel(phalanges: NDArray[np.int64], rest_lengths: Array, bases: Array,
+                     rots: Array, out_frames: Array) -> None:
+    """The phalanges (10, 3) placed into ``out_frames`` (F, B, 4, 4): rotations ``rots``
+    (F, 10, 3, 3, 3), each head at the previous one's tail from the finger's base (F, 10, 3)."""
+    for f in range(bases.shape[0]):
+        for k in range(phalanges.shape[0]):
             p0, p1, p2 = phalanges[k, 0], phalanges[k, 1], phalanges[k, 2]
             for j in range(3):
                 _set_rotation(out_frames[f, phalanges[k, j]], rots[f, k, j])
@@ -549,73 +544,55 @@ def _fingers(times: Array, markers: Array, marker_valid: NDArray[np.bool_], curl
                                            + rest_lengths[p1] * rots[f, k, 1, i, 2])
 
 
-# ---------------------------------------------------------------------------- the whole
+# ------------------------------------------------------------------------- the trunk
 
 
 @_jit
-def reconstruct_kernel(times: Array, poses: Array, pose_valid: NDArray[np.bool_],
-                       markers: Array, marker_valid: NDArray[np.bool_], curls: Array,
-                       held_poses: Array, has_pose: NDArray[np.bool_], held_markers: Array,
-                       has_marker: NDArray[np.bool_], marker_times: Array, held_curls: Array,
-                       mounted: NDArray[np.bool_], roles: NDArray[np.int64],
-                       bone_ids: NDArray[np.int64], clavicle_vertebra: int,
-                       trunk_joints: NDArray[np.int64], limbs: NDArray[np.int64],
-                       limb_joints: NDArray[np.int64], joint_roles: NDArray[np.int64],
-                       joint_local: Array, bone_in_tracker: Array, rest_trackers: Array,
-                       rest_root_inverse: Array, rest: Array, rest_relative: Array,
-                       rest_lengths: Array, rest_hips: Array, spine: NDArray[np.int64],
-                       spine_rest: Array, spine_lengths: Array, rest_line: Array,
-                       hands: NDArray[np.int64], metacarpals: NDArray[np.int64],
-                       phalanges: NDArray[np.int64], channels: NDArray[np.int64],
-                       meta_rest_rot: Array, meta_rest_offset: Array, meta_lengths: Array,
-                       chain_rest_local: Array, chain_lengths: Array, chain_measure: Array,
-                       chain_yaw_sign: Array, chain_limits: Array, chain_eq3: Array,
-                       curl_open: Array, curl_span: Array, curl_fist: Array,
-                       has_curl: NDArray[np.bool_], usable: NDArray[np.bool_],
-                       out_frames: Array, out_lengths: Array, bend: Array) -> int:
-    """``reconstruction.reconstruct`` of F frames: the tracker arrays (``times`` (F,),
-    ``poses`` (F, R, 4, 4), ``pose_valid`` (F, R), ``markers`` (F, M, 3), ``marker_valid``
-    (F, M), ``curls`` (F, C)), the hold state's arrays (updated in place) and the rig's
-    layout in; ``usable`` (F, R), the bone frames (F, B, 4, 4), lengths (F, B) and the
-    spine's bend (F, 3) out. Returns how many worn roles' poses were not usable."""
-    f_count, r_count = pose_valid.shape
-    filled = np.empty((f_count, r_count, 4, 4))
+def trunk_kernel(poses: Array, pose_valid: NDArray[np.bool_], held_poses: Array,
+                 has_pose: NDArray[np.bool_], mounted: NDArray[np.bool_], rest_trackers: Array,
+                 rest_root_inverse: Array, bone_in_tracker: Array, roles: NDArray[np.int64],
+                 bone_ids: NDArray[np.int64], trunk_joints: NDArray[np.int64],
+                 joint_roles: NDArray[np.int64], joint_local: Array, rest: Array,
+                 rest_lengths: Array, rest_hips: Array, usable: NDArray[np.bool_],
+                 filled: Array, bones: Array, pelvis_rot: Array, pelvis_org: Array,
+                 skull: Array, shoulders: Array, delta: Array, spine_root: Array,
+                 line: Array) -> int:
+    """The tracker poses held (``usable`` (F, R), ``filled`` (F, R, 4, 4), the state's
+    ``held_poses`` and ``has_pose`` updated), their bones' frames ``bones`` (F, R, 4, 4) and
+    the trunk as :func:`_trunk` gives it. Returns how many worn roles' poses were not
+    usable."""
     bad = _held_poses(poses, pose_valid, held_poses, has_pose, mounted, rest_trackers,
                       rest_root_inverse, roles[ROLE_ROOT], usable, filled)
-    bones = np.empty((f_count, r_count, 4, 4))
-    for f in range(f_count):
-        for r in range(r_count):
+    for f in range(filled.shape[0]):
+        for r in range(filled.shape[1]):
             if mounted[r]:
                 _matmul44(filled[f, r], bone_in_tracker[r], bones[f, r])
-    b_count = rest_lengths.shape[0]
-    for f in range(f_count):
-        for b in range(b_count):
+    _trunk(filled, bones, roles, bone_ids, trunk_joints, joint_roles, joint_local, rest,
+           rest_lengths, rest_hips, pelvis_rot, pelvis_org, skull, shoulders, delta,
+           spine_root, line)
+    return bad
+
+
+@_jit
+def body_kernel(filled: Array, bones: Array, mounted: NDArray[np.bool_],
+                roles: NDArray[np.int64], bone_ids: NDArray[np.int64], clavicle_vertebra: int,
+                limbs: NDArray[np.int64], limb_joints: NDArray[np.int64],
+                joint_roles: NDArray[np.int64], joint_local: Array, rest_relative: Array,
+                rest_lengths: Array, rest_hips: Array, spine: NDArray[np.int64],
+                pelvis_rot: Array, pelvis_org: Array, skull: Array, shoulders: Array,
+                spine_rot: Array, spine_joints: Array, out_frames: Array,
+                out_lengths: Array) -> None:
+    """Every bone but the fingers' into ``out_frames`` (F, B, 4, 4) and ``out_lengths``
+    (F, B) (see :func:`_body`); the others left as the numpy code leaves a bone it does not
+    place (a zero rotation at the origin, the rest length)."""
+    for f in range(out_frames.shape[0]):
+        for b in range(rest_lengths.shape[0]):
             out_lengths[f, b] = rest_lengths[b]
             for i in range(4):
                 for j in range(4):
                     out_frames[f, b, i, j] = 0.0
             out_frames[f, b, 3, 3] = 1.0
-    n = spine.shape[0]
-    pelvis_rot, delta = np.empty((f_count, 3, 3)), np.empty((f_count, 3, 3))
-    pelvis_org, skull = np.empty((f_count, 3)), np.empty((f_count, 3))
-    spine_root, line = np.empty((f_count, 3)), np.empty((f_count, 3))
-    shoulders = np.empty((f_count, 2, 3))
-    _trunk(filled, bones, roles, bone_ids, trunk_joints, joint_roles, joint_local, rest,
-           rest_lengths, rest_hips, pelvis_rot, pelvis_org, skull, shoulders, delta,
-           spine_root, line)
-    solve_spine_bend_kernel(delta, spine_root, spine_rest, spine_lengths, skull, line,
-                            rest_line, clavicle_vertebra, SPINE_ITERATIONS, bend)
-    world, joints = np.empty((f_count, n, 3, 3)), np.empty((f_count, n + 1, 3))
-    bent_spine_kernel(delta, spine_root, spine_rest, spine_lengths, bend, world, joints)
-    spine_rot, spine_joints = np.empty((f_count, n, 3, 3)), np.empty((f_count, n + 1, 3))
-    join_spine_kernel(world, joints, skull, spine_rot, spine_joints)
     _body(filled, bones, mounted, roles[ROLE_HMD], bone_ids, clavicle_vertebra, limbs,
           limb_joints, joint_roles, joint_local, rest_relative, rest_lengths, rest_hips, spine,
           pelvis_rot, pelvis_org, skull, shoulders, spine_rot, spine_joints, out_frames,
           out_lengths)
-    _fingers(times, markers, marker_valid, curls, held_markers, has_marker, marker_times,
-             held_curls, hands, metacarpals, phalanges, channels, meta_rest_rot,
-             meta_rest_offset, meta_lengths, chain_rest_local, chain_lengths, chain_measure,
-             chain_yaw_sign, chain_limits, chain_eq3, curl_open, curl_span, curl_fist,
-             has_curl, rest_lengths, out_frames)
-    return bad

@@ -160,7 +160,7 @@ def test_uncalibrated_joints_fall_back_alike(users) -> None:
     mounts = tuple(dataclasses.replace(m, joints={}) if m.role == "forearm_l" else m
                    for m in mounts)
     rig = UserRig.build(dataclasses.replace(user, trackers=mounts))
-    assert rig.kernel_layout.arrays[4].min() == -1  # some trunk joints not calibrated
+    assert rig.kernel_layout.trunk_joints.min() == -1  # some trunk joints not calibrated
     truth = limb_pose(user, np.random.default_rng(13), frames=6, finger_flex=True)
     assert_paths_agree(rig, tracker_arrays(truth, offsets), (1, 6))
 
@@ -232,7 +232,7 @@ def test_the_fade_time_is_the_modules_own() -> None:
 
 def test_the_layout_names_every_standard_role(users) -> None:
     user, _ = users["standard"]
-    roles = UserRig.build(user).kernel_layout.arrays[1]
+    roles = UserRig.build(user).kernel_layout.roles
     assert {TRACKER_ROLES[r] for r in roles} <= set(STANDARD_ROLES)
 
 
