@@ -36,7 +36,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from . import ik_kernels
+from . import ik_kernels, reconstruction_kernels
 from . import transforms as tf
 from .frame import (
     FINGER_CHANNELS,
@@ -373,6 +373,11 @@ class UserRig:
         """The index arrays and constants :func:`reconstruct` uses every frame."""
         return ReconstructionLayout.build(self)
 
+    @cached_property
+    def kernel_layout(self) -> KernelLayout:
+        """The rig as the compiled reconstruction takes it (built once)."""
+        return KernelLayout.build(self)
+
 
 @dataclass(frozen=True, eq=False)
 class ReconstructionLayout:
@@ -415,6 +420,106 @@ class ReconstructionLayout:
             spine_lengths=rig.lengths[spine].copy(),
             rest_hips=np.stack([rig.rest_relative[rig.index(f"thigh_{s}"), :3, 3]
                                 for s in SIDES]))
+
+
+@dataclass(frozen=True, eq=False)
+class KernelLayout:
+    """A rig as the kernels of ``reconstruction_kernels`` read it (contiguous copies, built
+    once): ``roles`` (6,), ``bones`` (5,) and ``trunk_joints`` (5,) the trunk's slots and
+    ``limbs`` (4, 6), ``limb_joints`` (4, 3) the limbs' table as that module names them, a
+    joint's row in the joint table (``joint_roles`` (K,), ``joint_local`` (K, 3)) or -1 where
+    the profile did not calibrate it; the rest of the rig's arrays as
+    :class:`UserRig`, :class:`ReconstructionLayout` and :class:`StackedFingers` hold them
+    (``spine_lengths`` (1, N), ``meta_lengths`` (10,); ``chains`` the finger kernels'
+    arrays)."""
+
+    mounted: BoolArray
+    roles: NDArray[np.int64]
+    bones: NDArray[np.int64]
+    clavicle_vertebra: int
+    trunk_joints: NDArray[np.int64]
+    limbs: NDArray[np.int64]
+    limb_joints: NDArray[np.int64]
+    joint_roles: NDArray[np.int64]
+    joint_local: Array
+    bone_in_tracker: Array
+    rest_trackers: Array
+    rest_root_inverse: Array
+    rest: Array
+    rest_relative: Array
+    lengths: Array
+    rest_hips: Array
+    spine: NDArray[np.int64]
+    spine_rest: Array
+    spine_lengths: Array
+    rest_shoulder_line: Array
+    hands: NDArray[np.int64]
+    metacarpals: NDArray[np.int64]
+    phalanges: NDArray[np.int64]
+    channels: NDArray[np.int64]
+    meta_rest_rot: Array
+    meta_rest_offset: Array
+    meta_lengths: Array
+    chains: tuple[Array, ...]
+    curl_open: Array
+    curl_span: Array
+    curl_fist: Array
+    has_curl: BoolArray
+
+    @classmethod
+    def build(cls, rig: UserRig) -> KernelLayout:
+        lay = rig.layout
+        fingers = rig.stacked_fingers
+        topo = rig.topology
+
+        def column(role: str, name: str) -> int:
+            return lay.joint_column.get((role, name), -1)
+
+        limbs = []
+        limb_joints = []
+        for upper, lower, end, middle, tip in (("upperarm", "forearm", "hand", "elbow", "wrist"),
+                                               ("thigh", "shin", "foot", "knee", "ankle")):
+            for s in SIDES:
+                names = (f"{upper}_{s}", f"{lower}_{s}", f"{end}_{s}")
+                limbs.append([rig.role(n) for n in names] + [rig.index(n) for n in names])
+                limb_joints.append([column(names[0], f"{middle}_{s}"),
+                                    column(names[1], f"{middle}_{s}"),
+                                    column(names[2], f"{tip}_{s}")])
+        roles = [rig.role(r) for r in ("root", "hmd", "thigh_l", "thigh_r", "upperarm_l",
+                                       "upperarm_r")]
+        bones = [rig.index(b) for b in ("pelvis", "head", "clavicle_l", "clavicle_r")]
+        bones.append(int(lay.spine[topo.clavicle_vertebra - 1]))
+        trunk = [column("thigh_l", "hip_l"), column("thigh_r", "hip_r"),
+                 column("hmd", "skull_base"), column("upperarm_l", "shoulder_l"),
+                 column("upperarm_r", "shoulder_r")]
+
+        def ints(values: object) -> NDArray[np.int64]:
+            return np.array(values, dtype=np.int64, order="C")
+
+        def floats(values: object) -> Array:
+            return np.array(values, dtype=np.float64, order="C")
+
+        return cls(
+            mounted=np.array(rig.mounted, dtype=bool), roles=ints(roles), bones=ints(bones),
+            clavicle_vertebra=int(topo.clavicle_vertebra), trunk_joints=ints(trunk),
+            limbs=ints(limbs), limb_joints=ints(limb_joints),
+            joint_roles=ints(lay.joint_roles),
+            joint_local=floats(lay.joint_local).reshape(-1, 3),
+            bone_in_tracker=floats(rig.bone_in_tracker),
+            rest_trackers=floats(lay.rest_trackers),
+            rest_root_inverse=floats(lay.rest_root_inverse), rest=floats(rig.rest),
+            rest_relative=floats(rig.rest_relative), lengths=floats(rig.lengths),
+            rest_hips=floats(lay.rest_hips), spine=ints(lay.spine),
+            spine_rest=floats(lay.spine_rest),
+            spine_lengths=floats(lay.spine_lengths).reshape(1, -1),
+            rest_shoulder_line=floats(rig.rest_shoulder_line), hands=ints(fingers.hands),
+            metacarpals=ints(fingers.metacarpals), phalanges=ints(fingers.phalanges),
+            channels=ints(fingers.channels), meta_rest_rot=floats(fingers.meta_rest_rot),
+            meta_rest_offset=floats(fingers.meta_rest_offset),
+            meta_lengths=floats(fingers.meta_lengths).reshape(-1),
+            chains=tuple(floats(a) for a in fingers.chains.kernel_arrays),
+            curl_open=floats(rig.curl_open), curl_span=floats(rig.curl_span),
+            curl_fist=floats(rig.curl_fist), has_curl=np.array(rig.has_curl, dtype=bool))
 
 
 def _finger_chains(topo: Topology, rest: Array, lengths: Array, side: str) -> FingerChains:
@@ -467,6 +572,8 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     """The performer's pose for every frame of ``data``; ``state`` (updated in place) carries
     held poses between calls (a fresh one when None)."""
     state = HoldState.empty() if state is None else state
+    if ik_kernels.compiled():
+        return _reconstruct_compiled(rig, data, state)
     f = len(data)
     topo = rig.topology
     lay = rig.layout
@@ -592,6 +699,83 @@ def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = Non
     _fingers(rig, data, state, rot, org)
     frames = tf.rigid_from_rotation_translation(rot, org)
     return UserPose(BodyPose(topo, frames, lengths), bend)
+
+
+def _reconstruct_compiled(rig: UserRig, data: TrackerArrays, state: HoldState) -> UserPose:
+    """:func:`reconstruct` in a handful of compiled calls (the same poses, to rounding)."""
+    k = rig.kernel_layout
+    f, r = data.pose_valid.shape
+    n, nf = len(k.spine), len(k.hands)
+    # the kernels update the state's arrays in place: they must be ones they can write
+    state.poses, state.markers_local = _writable(state.poses), _writable(state.markers_local)
+    state.marker_times, state.curls = _writable(state.marker_times), _writable(state.curls)
+    state.has_pose = _writable(state.has_pose, np.bool_)
+    state.has_marker = _writable(state.has_marker, np.bool_)
+    usable = np.empty((f, r), dtype=bool)
+    filled, bones = np.empty((f, r, 4, 4)), np.empty((f, r, 4, 4))
+    pelvis_rot, delta = np.empty((f, 3, 3)), np.empty((f, 3, 3))
+    pelvis_org, skull, spine_root, line = (np.empty((f, 3)) for _ in range(4))
+    shoulders = np.empty((f, 2, 3))
+    bad = reconstruction_kernels.trunk_kernel(
+        _writable(data.poses), _writable(data.pose_valid, np.bool_), state.poses,
+        state.has_pose, k.mounted, k.rest_trackers, k.rest_root_inverse, k.bone_in_tracker,
+        k.roles, k.bones, k.trunk_joints, k.joint_roles, k.joint_local, k.rest, k.lengths,
+        k.rest_hips, usable, filled, bones, pelvis_rot, pelvis_org, skull, shoulders, delta,
+        spine_root, line)
+    if bad or state.reported:
+        _report(state, rig.layout.mounted_roles, usable[:, rig.mounted], "tracker", data.times)
+    bend = np.empty((f, 3))
+    ik_kernels.solve_spine_bend_kernel(delta, spine_root, k.spine_rest, k.spine_lengths, skull,
+                                       line, k.rest_shoulder_line, k.clavicle_vertebra,
+                                       SPINE_ITERATIONS, bend)
+    world, joints = np.empty((f, n, 3, 3)), np.empty((f, n + 1, 3))
+    ik_kernels.bent_spine_kernel(delta, spine_root, k.spine_rest, k.spine_lengths, bend, world,
+                                 joints)
+    spine_rot, spine_joints = np.empty((f, n, 3, 3)), np.empty((f, n + 1, 3))
+    ik_kernels.join_spine_kernel(world, joints, skull, spine_rot, spine_joints)
+    frames, lengths = np.empty((f, len(k.lengths), 4, 4)), np.empty((f, len(k.lengths)))
+    reconstruction_kernels.body_kernel(
+        filled, bones, k.mounted, k.roles, k.bones, k.clavicle_vertebra, k.limbs,
+        k.limb_joints, k.joint_roles, k.joint_local, k.rest_relative, k.lengths, k.rest_hips,
+        k.spine, pelvis_rot, pelvis_org, skull, shoulders, spine_rot, spine_joints, frames,
+        lengths)
+    times = _writable(data.times)
+    meta_rot, bases = np.empty((f, nf, 3, 3)), np.empty((f, nf, 3))
+    flex, seen_time, marker_tips = np.empty((f, nf)), np.empty((f, nf)), np.empty((f, nf, 3))
+    curl_known, marker_known = np.empty((f, nf), dtype=bool), np.empty((f, nf), dtype=bool)
+    curled = reconstruction_kernels.finger_holds_kernel(
+        times, _writable(data.markers), _writable(data.marker_valid, np.bool_),
+        _writable(data.curls), state.markers_local, state.has_marker, state.marker_times,
+        state.curls, k.hands, k.metacarpals, k.channels, k.meta_rest_rot, k.meta_rest_offset,
+        k.meta_lengths, k.curl_open, k.curl_span, k.curl_fist, k.has_curl, frames, meta_rot,
+        bases, flex, curl_known, marker_tips, marker_known, seen_time)
+    tips = marker_tips
+    if curled:
+        curl_rots, curl_tips = np.empty((f, nf, 3, 3, 3)), np.empty((f, nf, 3))
+        ik_kernels.finger_chain_kernel(k.chains[0], k.chains[1], meta_rot, bases, flex, flex,
+                                       True, curl_rots, curl_tips)
+        tips = np.empty((f, nf, 3))
+        reconstruction_kernels.finger_targets_kernel(times, seen_time, curl_known,
+                                                     marker_known, marker_tips, curl_tips,
+                                                     tips)
+    rots, reached = np.empty((f, nf, 3, 3, 3)), np.empty((f, nf, 3))
+    ik_kernels.finger_rotations_kernel(*k.chains, meta_rot, bases, tips, rots, reached)
+    reconstruction_kernels.phalanges_kernel(k.phalanges, k.lengths, bases, rots, frames)
+    return UserPose(BodyPose(rig.topology, frames, lengths), bend)
+
+
+SPINE_ITERATIONS: int = 8
+"""The spine bend's Gauss-Newton iterations (``ik.solve_spine_bend``'s default)."""
+
+
+def _writable(values: Array, dtype: type = np.float64) -> Array:
+    """``values`` as the compiled kernels take them: a C-ordered writable array of ``dtype``
+    (itself where it is one already; a read-only or strided array would compile the kernel
+    again for its own type)."""
+    if (type(values) is np.ndarray and values.dtype == dtype and values.flags.c_contiguous
+            and values.flags.writeable):
+        return values
+    return np.array(values, dtype=dtype, order="C")
 
 
 def _stacked(bones: list[tuple[int, Array, Array, Array]]
