@@ -719,7 +719,7 @@ class _FingerArrays:
         ints = np.zeros(5, dtype=np.int64)
         return _FingerArrays(False, ints, np.zeros((5, 3), dtype=np.int64), ints,
                              (np.zeros((5, 3, 3, 3)), np.zeros((5, 3)), np.zeros((5, 3, 3)),
-                              np.zeros(5), np.zeros((5, 4)), np.zeros((5, 5))))
+                              np.zeros(5), np.zeros((5, 4)), np.zeros((5, 5)), np.zeros(5)))
 
 
 

@@ -215,8 +215,8 @@ def place_limbs_kernel(pose_frames: Array, decoded: Array, near: Array, user_fra
                        rot: Array, fingers: bool, metacarpals: NDArray[np.int64],
                        phalanges: NDArray[np.int64], tip_targets: NDArray[np.int64],
                        rest_local: Array, lengths: Array, measure: Array, yaw_sign: Array,
-                       limits: Array, eq3: Array, on_target_sq: float, contact_far: float,
-                       parents: NDArray[np.int64], offsets: Array, placed: Array,
+                       limits: Array, eq3: Array, through_pole: Array, on_target_sq: float,
+                       contact_far: float, parents: NDArray[np.int64], offsets: Array, placed: Array,
                        meta: Array, bases: Array, tips: Array, off: NDArray[np.bool_]) -> None:
     """The rest of ``solver.RetargetSolver._solve_limbs`` for L limbs, writing world
     rotations into ``rot`` (F, B, 3, 3): two-bone IK of each limb from its ``root``
@@ -293,8 +293,8 @@ def place_limbs_kernel(pose_frames: Array, decoded: Array, near: Array, user_fra
                 targets[f, k, i] = decoded[f, tip_targets[k], i]
                 for j in range(3):
                     meta[f, k, i, j] = rot[f, metacarpals[k], i, j]
-    _finger_rotations(rest_local, lengths, measure, yaw_sign, limits, eq3, meta, bases, targets,
-                      phal, tips)
+    _finger_rotations(rest_local, lengths, measure, yaw_sign, limits, eq3, through_pole, meta,
+                      bases, targets, phal, tips)
     for f in range(n_frames):
         missed = False
         for k in range(n_fingers):
