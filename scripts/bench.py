@@ -24,7 +24,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from selfcontact_retarget.core import kernels  # noqa: E402
+from selfcontact_retarget.core import compiled  # noqa: E402
 from selfcontact_retarget.core import transforms as tf  # noqa: E402
 from selfcontact_retarget.core.egocentric import decode, encode  # noqa: E402
 from selfcontact_retarget.core.humanoid import SIDES  # noqa: E402
@@ -138,8 +138,8 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
         "machine": {"platform": platform.platform(), "processor": platform.machine(),
                     "cpus": os.cpu_count(), "python": platform.python_version(),
                     "numpy": np.__version__,
-                    "numba": kernels.numba.__version__ if kernels.AVAILABLE else None,
-                    "compiled_kernels": kernels.active()},
+                    "numba": compiled.NUMBA_VERSION,
+                    "compiled_kernels": compiled.kernels_in_use()},
         "live_step_ms": _ms(step_times),
         "live_step_from_tracker_frame_ms": _ms(public),
         "batch_frames_per_s": frames / batch_s,
@@ -180,7 +180,7 @@ def format_figures(f: dict[str, Any]) -> str:
     m = f["machine"]
     lines = [
         f"machine: {m['platform']} ({m['processor']}, {m['cpus']} CPUs), Python {m['python']}, "
-        f"numpy {m['numpy']}, egocentric step "
+        f"numpy {m['numpy']}, solver "
         + (f"compiled (numba {m['numba']})" if m["compiled_kernels"] else "on numpy"),
         f"live step: median {f['live_step_ms']['median']:.3f} ms, p99 "
         f"{f['live_step_ms']['p99']:.3f} ms (from a TrackerFrame: median "

@@ -203,7 +203,7 @@ def _bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also measure in Blender (bpy): our bake against bpy.ops.nla.bake "
                         "on the same take, and a live tick with its pose write")
     parser.add_argument("--numpy", action="store_true",
-                        help="run the egocentric step on numpy, not the compiled kernels (as "
+                        help="run the solver on numpy, not the compiled kernels (as "
                         "where numba is not installed)")
 
 
@@ -214,9 +214,9 @@ def _run_bench(args: argparse.Namespace) -> int:
     if not script.is_file():
         raise CommandError(f"the benchmark runs from a source checkout; {script} is missing")
     if args.numpy:
-        from .core import kernels
+        from .core import compiled
 
-        kernels.ENABLED = False
+        compiled.use_kernels(False)
     bench = runpy.run_path(str(script))
     figures = bench["run_benchmark"](frames=args.frames)
     text = "" if args.json else bench["format_figures"](figures)

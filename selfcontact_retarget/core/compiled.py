@@ -36,6 +36,8 @@ except ImportError as _error:  # a Python without the wheel: every caller has it
 AVAILABLE: bool = numba is not None
 """Whether numba could be imported (the kernels can be compiled)."""
 
+NUMBA_VERSION: str | None = None if numba is None else numba.__version__
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -93,3 +95,22 @@ def jit(function: F) -> F:
         return numba.njit(cache=True, nogil=True)(function)
     finally:
         numba_config.CACHE_DIR = before
+
+
+def use_kernels(on: bool) -> None:
+    """Switch every kernel module at once: the compiled kernels (True, numba needed) or the
+    numpy code they mirror (False), as where numba is not installed."""
+    from . import ik_kernels, kernels, solver_kernels
+
+    if on and not AVAILABLE:
+        raise RuntimeError("the compiled kernels need numba, which could not be imported")
+    kernels.ENABLED = bool(on)
+    ik_kernels.use_compiled(on)
+    solver_kernels.use_compiled(on)
+
+
+def kernels_in_use() -> bool:
+    """Whether every kernel module runs compiled now."""
+    from . import ik_kernels, kernels, solver_kernels
+
+    return kernels.active() and ik_kernels.compiled() and solver_kernels.compiled()

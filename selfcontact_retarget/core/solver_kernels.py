@@ -216,8 +216,9 @@ def place_limbs_kernel(pose_frames: Array, decoded: Array, near: Array, user_fra
                        phalanges: NDArray[np.int64], tip_targets: NDArray[np.int64],
                        rest_local: Array, lengths: Array, measure: Array, yaw_sign: Array,
                        limits: Array, eq3: Array, through_pole: Array, on_target_sq: float,
-                       contact_far: float, parents: NDArray[np.int64], offsets: Array, placed: Array,
-                       meta: Array, bases: Array, tips: Array, off: NDArray[np.bool_]) -> None:
+                       contact_far: float, parents: NDArray[np.int64], offsets: Array,
+                       placed: Array, meta: Array, bases: Array, tips: Array,
+                       off: NDArray[np.bool_]) -> None:
     """The rest of ``solver.RetargetSolver._solve_limbs`` for L limbs, writing world
     rotations into ``rot`` (F, B, 3, 3): two-bone IK of each limb from its ``root``
     (F, L, 3) to its effector's fitted origin ``frame_org`` (F, L, 3), the swivel from its

@@ -57,3 +57,22 @@ def test_a_compiled_function_is_cached_in_the_keyed_folder_only(monkeypatch, tmp
     cached = list((tmp_path / "cache").rglob("*.nbi"))
     assert cached, "the compiled function left no cache index in the keyed folder"
     assert not (tmp_path / "__pycache__").exists()
+
+
+@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba is not installed")
+def test_one_switch_turns_every_kernel_module_off_and_on() -> None:
+    from selfcontact_retarget.core import ik_kernels, kernels, solver_kernels
+
+    try:
+        compiled.use_kernels(False)
+        assert not (kernels.active() or ik_kernels.compiled() or solver_kernels.compiled())
+        assert not compiled.kernels_in_use()
+    finally:
+        compiled.use_kernels(True)
+    assert compiled.kernels_in_use()
+
+
+def test_asking_for_the_kernels_without_numba_raises(monkeypatch) -> None:
+    monkeypatch.setattr(compiled, "AVAILABLE", False)
+    with pytest.raises(RuntimeError, match="numba"):
+        compiled.use_kernels(True)
