@@ -36,6 +36,8 @@ MARKER_FADE_TIME: float = 0.25
 """``reconstruction.MARKER_FADE_TIME`` (seconds), repeated here so that this module does not
 import the module it serves; a test holds the two equal."""
 
+_FLOAT_MAX = float(np.finfo(np.float64).max)  # np.nan_to_num's stand-in for an infinity
+
 # Slots of the ``roles`` and ``bones`` index arrays the kernel reads.
 ROLE_ROOT, ROLE_HMD, ROLE_THIGH_L, ROLE_THIGH_R, ROLE_UPPERARM_L, ROLE_UPPERARM_R = range(6)
 BONE_PELVIS, BONE_HEAD, BONE_CLAVICLE_L, BONE_CLAVICLE_R, BONE_CLAVICLE_VERTEBRA = range(5)
@@ -455,9 +457,9 @@ def _curl_flexion(value: float, known: bool, open_value: float, span: float,
     if flex != flex:
         flex = 0.0
     elif flex == math.inf:
-        flex = np.finfo(np.float64).max
+        flex = _FLOAT_MAX
     elif flex == -math.inf:
-        flex = -np.finfo(np.float64).max
+        flex = -_FLOAT_MAX
     return min(flex, FINGER_FLEXION_CAP)
 
 
