@@ -439,34 +439,31 @@ rounding residue, which sweeps through half a turn as a fist's tip passes under 
 IN_PLANE_FLEXION = np.sin(np.radians(10.0))
 """A finger whose first phalanx flexes within this angle's sine of its measurement frame's Y-Z
 plane (every finger but the thumb, whose frame is turned 45 degrees) curls through that
-frame's pole: see :func:`leaned_yaw_pitch`."""
+frame's pole: see :func:`finger_yaw_pitch`."""
 
 
-def yaw_pitch(directions: Array) -> tuple[Array, Array]:
-    """Yaw (about +Y, in (-pi, pi]) and pitch (about +X, positive toward -Y, in
-    [-pi/2, pi/2]) (...) of unit directions (..., 3) expressed in a frame whose +Z is the
-    reference: d = Ry(yaw) Rx(pitch) Z."""
-    x, y, z = directions[..., 0], directions[..., 1], directions[..., 2]
-    return np.arctan2(x, z), np.arctan2(-y, np.sqrt(x * x + z * z))
+def finger_yaw_pitch(directions: Array, lean: Array, through_pole: NDArray[np.bool_]
+                     ) -> tuple[Array, Array, Array]:
+    """Yaw (about +Y) and pitch (about +X, positive toward -Y) (...) of unit directions
+    (..., 3) seen from a finger's base in its measurement frame (+Z the extended finger), and
+    their distance (...) from the Y axis.
 
-
-def leaned_yaw_pitch(directions: Array, lean: Array) -> tuple[Array, Array, Array]:
-    """Yaw (about +Y) and pitch (about +X, positive toward -Y, in (-pi, pi]) (...) of unit
-    directions (..., 3) for a finger that flexes in the Y-Z plane but for a small ``lean``
-    (...) out of it (the sine of its flexed tip's angle from the plane, from a rest pose whose
-    phalanges roll a little): d = Ry(yaw) Rx(pitch) (lean, 0, sqrt(1 - lean^2)), so that the
-    finger's own flexed tip, turned at its base by pitch alone, has yaw 0. Also their distance
-    (...) from the Y axis.
-
-    Such a finger curls its tip through -Y, under its base, and on behind it. There yaw read
-    from the whole circle (:func:`yaw_pitch`) flips by half a turn and the pitch folds back;
-    this reading keeps the yaw within a quarter turn of the tip's own and lets the pitch grow
-    on past 90 degrees, the two readings meeting where the tip passes the pole. (Nearer the
-    pole than the lean, no pitch reaches the direction: the pitch nearest it is taken.)"""
+    The thumb (``through_pole`` (...) False) flexes out of that frame's Y-Z plane and curls
+    its tip sideways, round toward +-X: its directions are read d = Ry(yaw) Rx(pitch) Z with
+    yaw from the whole circle and pitch in [-pi/2, pi/2]. The other fingers flex in the
+    plane, but for a small ``lean`` (...) out of it (the sine of the flexed tip's angle from
+    the plane, from a rest pose whose phalanges roll a little), and curl their tips through
+    -Y, under the base, and on behind it, where that reading's yaw flips by half a turn and
+    its pitch folds back. They are read d = Ry(yaw) Rx(pitch) (lean, 0, sqrt(1 - lean^2)),
+    yaw within a quarter turn and pitch in (-pi, pi], growing on past 90 degrees: the
+    finger's own flexed tip, turned at its base by pitch alone, has yaw 0, and the two
+    readings of a tip meet where it passes the pole. (Nearer the pole than the lean, no pitch
+    reaches the direction: the pitch nearest it is taken.) With no lean and ahead of the base
+    the two readings agree, to rounding."""
     x, y, z = directions[..., 0], directions[..., 1], directions[..., 2]
     across2 = x * x + z * z
-    ahead = np.where(z < 0.0, -1.0, 1.0)
-    # (lean, q) is the finger's tip, pitched, in the X-Z plane: q its component along +Z
+    ahead = np.where(through_pole & (z < 0.0), -1.0, 1.0)
+    # (lean, q): the finger's pitched tip seen along Y, q its part along +Z
     q = ahead * np.sqrt(np.maximum(across2 - lean * lean, 0.0))
     yaw = np.arctan2(q * x - lean * z, lean * x + q * z)
     return yaw, np.arctan2(-y, q), np.sqrt(across2)
@@ -532,7 +529,7 @@ class FingerChains:
     def through_pole(self) -> NDArray[np.bool_]:
         """(F,) whether each finger curls through its measurement frame's pole: its first
         phalanx flexes (toward its rest -Y) within :data:`IN_PLANE_FLEXION` of that frame's
-        Y-Z plane (see :func:`leaned_yaw_pitch`)."""
+        Y-Z plane (see :func:`finger_yaw_pitch`)."""
         flexing = np.einsum("fji,fj->fi", self.measure, -self.rest_local[:, 0, :, 1])
         return np.abs(flexing[:, 0]) < IN_PLANE_FLEXION
 
@@ -599,24 +596,18 @@ def finger_rotations(chains: FingerChains, metacarpals: Array, bases: Array,
     to_local = np.swapaxes(frame, -1, -2)
     want = tf.normalized(np.einsum("...ij,...j->...i", to_local, reach))
     have = tf.normalized(np.einsum("...ij,...j->...i", to_local, tips - bases))
-    # The target's direction by yaw and pitch, capped, for the flexed tip turned back to +Z
-    # by the inverse of its own yaw and pitch. A finger flexing in the Y-Z plane reads both
-    # as leaned_yaw_pitch does, where its own tip has yaw 0 and pitch that of its projection
-    # on the plane; the thumb, flexing out of that plane, by yaw_pitch.
+    # the target's direction and the flexed tip's, side by side on a leading axis of 2 (the
+    # same elementwise work as one after the other), read alike, leaning as the flexed tip
+    # does: the turn is the target's capped yaw and pitch after the tip's own undone
     pole = chains.through_pole
-    leaned = leaned_yaw_pitch(want, np.where(pole, have[..., 0], 0.0))
-    plain = yaw_pitch(want)
-    yaw = np.where(pole, leaned[0], plain[0])
-    pitch = np.where(pole, leaned[1], plain[1])
+    lean = np.where(pole, have[..., 0], 0.0)
+    yaw, pitch, across = finger_yaw_pitch(np.stack([want, have]), lean, pole)
     lim = chains.limits
-    yaw = np.clip(yaw * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
-    yaw = yaw_faded_at_pole(yaw, leaned[2])
-    pitch = capped_pitch(pitch, lim[:, 2], lim[:, 3])
-    have_yaw, have_pitch = yaw_pitch(have)
-    have_yaw = np.where(pole, 0.0, have_yaw)
-    have_pitch = np.where(pole, np.arctan2(-have[..., 1], have[..., 2]), have_pitch)
-    turn = yaw_pitch_matrix(yaw, pitch) @ np.swapaxes(yaw_pitch_matrix(have_yaw, have_pitch),
-                                                      -1, -2)
+    yaw[0] = np.clip(yaw[0] * chains.yaw_sign, lim[:, 0], lim[:, 1]) * chains.yaw_sign
+    yaw[0] = yaw_faded_at_pole(yaw[0], across[0])
+    pitch[0] = capped_pitch(pitch[0], lim[:, 2], lim[:, 3])
+    turns = yaw_pitch_matrix(yaw, pitch)
+    turn = turns[0] @ np.swapaxes(turns[1], -1, -2)
     world_turn = frame @ turn @ to_local
     return world_turn[..., None, :, :] @ rots
 

@@ -491,6 +491,18 @@ def _yaw_pitch_matrix33(yaw: float, pitch: float, out: Array) -> None:
 
 
 @_jit
+def _finger_yaw_pitch(d: Array, lean: float, through_pole: bool) -> tuple[float, float, float]:
+    """``ik.finger_yaw_pitch`` of one unit direction ``d`` (3,): yaw, pitch, and the distance
+    from the Y axis."""
+    across2 = d[0] * d[0] + d[2] * d[2]
+    q = math.sqrt(max(across2 - lean * lean, 0.0))
+    if through_pole and d[2] < 0.0:
+        q = -q
+    yaw = math.atan2(q * d[0] - lean * d[2], lean * d[0] + q * d[2])
+    return yaw, math.atan2(-d[1], q), math.sqrt(across2)
+
+
+@_jit
 def _local_direction(frame: Array, v: Array, out: Array) -> None:
     """out = normalized(frame^T v)."""
     for i in range(3):
@@ -537,37 +549,20 @@ def finger_rotations_kernel(rest_local: Array, lengths: Array, measure: Array,
             for i in range(3):
                 reach[i] = flexed_tip[i] - bases[n, f, i]
             _local_direction(frame, reach, have)
-            # the target's yaw and pitch (ik.leaned_yaw_pitch for a finger flexing in the
-            # Y-Z plane, leaning as its flexed tip does; ik.yaw_pitch for the thumb), capped
-            # (the pitch round the circle, ik.capped_pitch), the yaw faded at the pole
+            # both directions read by ik.finger_yaw_pitch, leaning as the flexed tip does; the
+            # target's yaw capped and faded at the pole, its pitch capped round the circle
             pole = through_pole[f] > 0.5
-            across2 = want[0] * want[0] + want[2] * want[2]
-            if pole:
-                lean = have[0]
-                q = math.sqrt(max(across2 - lean * lean, 0.0))
-                if want[2] < 0.0:
-                    q = -q
-                yaw = math.atan2(q * want[0] - lean * want[2], lean * want[0] + q * want[2])
-                pitch = math.atan2(-want[1], q)
-            else:
-                yaw = math.atan2(want[0], want[2])
-                pitch = math.atan2(-want[1], math.sqrt(across2))
+            lean = have[0] if pole else 0.0
+            yaw, pitch, across = _finger_yaw_pitch(want, lean, pole)
             sign = yaw_sign[f]
             yaw = min(max(yaw * sign, limits[f, 0]), limits[f, 1]) * sign
-            fade = min(math.sqrt(across2) / YAW_POLE_FADE, 1.0)
+            fade = min(across / YAW_POLE_FADE, 1.0)
             yaw = yaw * (fade * fade * (3.0 - 2.0 * fade))
             middle = 0.5 * (limits[f, 2] + limits[f, 3])
             pitch = min(max(middle + _wrap_angle(pitch - middle), limits[f, 2]), limits[f, 3])
             _yaw_pitch_matrix33(yaw, pitch, want_turn)
-            # the flexed tip's own yaw and pitch (for a finger flexing in the Y-Z plane, its
-            # projection's pitch with yaw 0)
-            if pole:
-                _yaw_pitch_matrix33(0.0, math.atan2(-have[1], have[2]), have_turn)
-            else:
-                _yaw_pitch_matrix33(math.atan2(have[0], have[2]),
-                                    math.atan2(-have[1], math.sqrt(have[0] * have[0]
-                                                                   + have[2] * have[2])),
-                                    have_turn)
+            yaw, pitch, _ = _finger_yaw_pitch(have, lean, pole)
+            _yaw_pitch_matrix33(yaw, pitch, have_turn)
             # turn = want_turn @ have_turn^T; world_turn = frame @ turn @ frame^T
             for i in range(3):
                 for j in range(3):
