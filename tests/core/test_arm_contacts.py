@@ -112,3 +112,65 @@ def test_fingers_under_an_elbow_follow_the_arm_once_the_elbow_missed_its_target(
     assert weights[:, 1] == pytest.approx(0.0)
     # a finger nothing of the other arm touches is decoded again whatever the elbow did
     assert weights[:, 2] == pytest.approx(1.0)
+
+
+def test_a_hand_is_lifted_out_of_the_thigh_as_far_as_its_touching_fingertip_sinks() -> None:
+    """The index tip target on the right thigh's skin 3 cm beyond the straight finger's reach,
+    the hand placed so that the straight finger's tip sinks about 1 cm into the thigh: the hand
+    is carried out by that depth, along the thigh's outward direction, and the finger solved
+    from there sinks less deep; a hand whose fingertips touch nothing stays put."""
+    user, _ = performer(np.random.default_rng(4))
+    profile = avatar(1.75)
+    solver = RetargetSolver(user, profile)
+    rig = solver._avatar
+    fingers, limb = rig.fingers["r"], rig.limbs["r"][0]
+    sk = profile.body.skeleton
+    pose = BodyPose(profile.body.topology, sk.rest_frames[None], sk.lengths[None])
+    hand_rot = pose.frames[:, limb.effector, :3, :3]
+    hand_org = pose.frames[:, limb.effector, :3, 3]
+    direction = pose.frames[0, fingers.phalanges[INDEX, 0], :3, 2]
+    p = len(solver.ego.targets)
+    decoded = np.zeros((1, p, 3))
+    decoded[0, fingers.tip_targets] = pose.frames[0, fingers.phalanges[:, 2], :3, 3]
+    decoded[0, fingers.tip_targets[INDEX]] = (pose.frames[0, fingers.phalanges[INDEX, 0], :3, 3]
+                                              + (fingers.chains.lengths[INDEX].sum() + 0.03)
+                                              * direction)
+    _, reached = solve_fingers(fingers.chains, pose.frames[:, fingers.metacarpals, :3, :3],
+                               pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3],
+                               decoded[:, fingers.tip_targets])
+    tip = reached[0, INDEX]  # the straight finger's tip, toward its target
+    elements = solver.ego.destination_elements.at_pose(pose)
+    thigh = solver.ego.names.index("thigh_r")
+    on_thigh = elements.closest(tip[None, None]).points[0, 0, thigh]
+    outward = (tip - on_thigh) / np.linalg.norm(tip - on_thigh)
+    shift = (on_thigh - 0.01 * outward) - tip  # the hand carried so the tip is 1 cm inside
+    decoded += shift
+    # the target itself outside the thigh (decoded targets are pushed out of it), on its skin
+    far = elements.closest(decoded[:, fingers.tip_targets[INDEX]][:, None])
+    skin, depth = far.points[0, 0, thigh], far.distances[0, 0, thigh]
+    decoded[0, fingers.tip_targets[INDEX]] = skin + np.sign(depth) * (
+        decoded[0, fingers.tip_targets[INDEX]] - skin) / abs(depth) * 0.001
+    near = np.ones((1, p))
+    near[0, fingers.tip_targets[INDEX]] = 0.0
+    allowed = np.zeros((1, p))
+    origin = hand_org + shift
+
+    def index_depth(hand_origin: np.ndarray) -> float:
+        bases = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3] + (hand_origin - hand_org)
+        _, reached = solve_fingers(fingers.chains, pose.frames[:, fingers.metacarpals, :3, :3],
+                                   bases, decoded[:, fingers.tip_targets])
+        d = elements.closest(reached[:, INDEX:INDEX + 1]).distances[0, 0, thigh]
+        return max(-float(d), 0.0)
+
+    before = index_depth(origin[0])
+    assert before > 0.007
+    lifted = solver._hand_lifted_by_fingertips(limb, pose, decoded, allowed, near, hand_rot,
+                                               origin)
+    moved = lifted[0] - origin[0]
+    assert np.linalg.norm(moved) == pytest.approx(before, abs=1e-3)
+    assert moved @ outward > 0.95 * np.linalg.norm(moved)
+    # one step: the finger re-aims at its target from the lifted hand, so its tip comes out
+    # by less than the hand did (the target's chord from the base still crosses the thigh)
+    assert index_depth(lifted[0]) < 0.75 * before
+    np.testing.assert_array_equal(solver._hand_lifted_by_fingertips(
+        limb, pose, decoded, allowed, np.ones((1, p)), hand_rot, origin), origin)

@@ -98,9 +98,10 @@ def test_elbow_contacts_are_kept_on_bodies_the_arms_do_not_fit(report) -> None:
 
 
 def test_contact_gap_p95(report) -> None:
-    """Every contact's p95, against the 15 mm target, which every body meets (heavy 14.9 mm,
-    tall 14.8). The heavy body was at 17.2 mm before a hand giving way to its elbow was held
-    back to what its touching fingertips can follow: in the arms-crossed hold its right hand
+    """Every contact's p95, against the 15 mm target, which every body meets (heavy 14.97 mm,
+    14.91 before a hand was lifted by the fingertips it would sink, tall 14.8). The heavy
+    body was at 17.2 mm before a hand giving way to its elbow was held back to what its
+    touching fingertips can follow: in the arms-crossed hold its right hand
     gave way 2 cm toward the elbow's target on the left fingers, and the short pinky, at its
     flexion cap round the much thicker left upper arm, missed its target there by 2 to 3 cm.
     The elbow now misses its target instead, and the left fingers it rests on follow the arm
@@ -138,9 +139,10 @@ def test_live_steps_equal_the_batch_solve_where_the_elbow_is_assisted(session) -
 
 def test_penetration_p95(report) -> None:
     """Targets sinking into the avatar's elements, p95 over frames, against the 5 mm target,
-    which every body meets (the heavy one at 4.6 mm: 9.1 before a hand that gives way to its
+    which every body meets (the heavy one at 4.2 mm: 9.1 before a hand that gives way to its
     elbow was kept out of the chest, and fingertips beyond reach round its thick upper arms
-    out of the trunk)."""
+    out of the trunk; 4.6 before a hand was lifted as far as its fingertips would sink into
+    the trunk or legs)."""
     name, rep = report
     p95 = rep.retargeted.penetration.p95
     assert p95 <= 5.0, f"{name}: penetration p95 {p95:.1f} mm (bound 5 mm)"
