@@ -1,7 +1,14 @@
 """The solver's contact target with the performer's profile from user calibration, not the true
 one: the default performer calibrated from its own simulated captures (realistic noise), its
 contact script retargeted onto the child, heavy and tall true bodies. The same measurement as
-``tests/core/test_solver_quality.py``; only the performer's profile differs."""
+``tests/core/test_solver_quality.py``; only the performer's profile differs.
+
+The calibrated spine is straight (no capture sees the vertebrae) where the performer's has an S
+curve of about 2 cm, so a strongly bent trunk (the elbow on the opposite knee) is reconstructed
+with its sternum and upper back 3 to 4.5 cm off: the right hand's targets, decoded from that
+torso, put the hand too near the heavy body's trunk, and its pinky, beyond reach and at its yaw
+cap, sank 8 to 16 mm into it (penetration p95 8.0 mm) until a hand is lifted by the fingertips
+it would sink (``RetargetSolver._hand_lifted_by_fingertips``): now 4.1 mm."""
 
 from __future__ import annotations
 
@@ -13,9 +20,12 @@ from selfcontact_retarget.calibration.captures import captures_from_takes
 from selfcontact_retarget.calibration.user import calibrate_user
 from selfcontact_retarget.core.metrics import quality_report
 from selfcontact_retarget.core.solver import RetargetSolver
+from tests.core import test_solver_quality as true_profile
 from tests.core.test_solver_quality import (  # the same assertions, on this module's report
     arrays_of,
     test_contacts_are_kept_within_five_millimetres_median,  # noqa: F401
+    test_jitter_is_no_worse_than_the_baseline,  # noqa: F401
+    test_penetration_p95,  # noqa: F401
     test_retargeting_beats_the_baseline,  # noqa: F401
 )
 
@@ -45,3 +55,22 @@ def report(request, session):
     solver = RetargetSolver(profile, avatar)
     _, details = solver.solve_with_detail(arrays_of(recorded.performance))
     return request.param, quality_report(solver.ego, details)
+
+
+P95_SHORT_OF_TARGET = {
+    "heavy": "15.1 mm (14.97 with the true profile): in the hands-on-hips hold the right pinky "
+             "is 9.9 mm from the performer's thigh (11.1 with the true profile), a source "
+             "contact on 6 frames more, which on the heavy body ends on the belly 27 mm off",
+    "tall": "16.2 mm (14.8 with the true profile): the left pinky and ring on the chest in the "
+            "arms-crossed hold, at their yaw caps, 1.5 to 2 mm further off; a calibrated spine "
+            "with the performer's S curve would give 15.7",
+}
+
+
+def test_contact_gap_p95(report, request) -> None:
+    """The 15 mm target on every body; where the calibrated profile still misses it, the
+    figure and what drives it (strict: a body that meets it again fails here until listed)."""
+    name, _ = report
+    if name in P95_SHORT_OF_TARGET:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=P95_SHORT_OF_TARGET[name]))
+    true_profile.test_contact_gap_p95(report)
