@@ -30,7 +30,7 @@ CHANNEL_PROPERTY = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation
                     **{o: "rotation_euler" for o in EULER_ORDERS}}
 
 __all__ = ["CHANNEL_PROPERTY", "EULER_ORDERS", "ROTATION_MODES", "continuous_quats",
-           "reduce_keys", "rotation_channels", "rotations_from_channels"]
+           "reduce_keys", "rotation_channels", "rotations_from_channels", "unwrapped"]
 
 
 def continuous_quats(quats: Array) -> Array:
@@ -60,8 +60,33 @@ def rotation_channels(rotations: Array, mode: str) -> Array:
         axis[np.linalg.norm(axis, axis=-1) == 0] = (0.0, 1.0, 0.0)
         return np.concatenate([angle[..., None], axis], axis=-1)
     if mode in EULER_ORDERS:
-        return np.unwrap(_euler_from_matrix(r, mode), axis=0)
+        return unwrapped(_euler_from_matrix(r, mode))
     raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
+
+
+def unwrapped(angles: Array) -> Array:
+    """The values of ``np.unwrap(angles, axis=0)`` for angles (F, ...) in radians: each
+    frame's jump of pi or more from the one before is undone by whole turns. A take's Euler
+    angles jump on few frames if any, so the corrections are worked out only there and summed
+    only along the channels that have one (``np.unwrap`` makes some eight passes over the
+    whole array)."""
+    given = np.asarray(angles, dtype=np.float64)
+    a = given.reshape(len(given), int(np.prod(given.shape[1:])))  # (F, channels)
+    out = a.copy()
+    step = np.diff(a, axis=0)
+    jumps = np.abs(step) >= np.pi
+    if not jumps.any():
+        return out.reshape(given.shape)
+    channels = jumps.any(axis=0)
+    step, jumps = step[:, channels], jumps[:, channels]
+    jump = step[jumps]
+    # np.unwrap's rule: the jump brought into [-pi, pi), +pi where a positive jump lands on -pi
+    wrapped = np.mod(jump + np.pi, 2.0 * np.pi) - np.pi
+    wrapped[(wrapped == -np.pi) & (jump > 0)] = np.pi
+    correction = np.zeros_like(step)
+    correction[jumps] = wrapped - jump
+    out[1:, channels] = a[1:, channels] + np.cumsum(correction, axis=0)
+    return out.reshape(given.shape)
 
 
 def _euler_from_matrix(r: Array, order: str) -> Array:

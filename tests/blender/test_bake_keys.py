@@ -13,6 +13,7 @@ from selfcontact_retarget.production.keys import (
     reduce_keys,
     rotation_channels,
     rotations_from_channels,
+    unwrapped,
 )
 
 
@@ -76,3 +77,17 @@ def test_no_reduction_keeps_every_key():
 def test_an_unknown_rotation_mode_is_refused():
     with pytest.raises(ValueError, match="expected one of"):
         rotation_channels(np.eye(3)[None], "EULER")
+
+
+def test_unwrapped_gives_numpys_unwrap():
+    rng = np.random.default_rng(11)
+    walk = np.cumsum(rng.normal(scale=0.8, size=(500, 7, 3)), axis=0)
+    wrapped = np.mod(walk + np.pi, 2 * np.pi) - np.pi  # jumps of about 2 pi
+    wrapped[40, 2, 1] = wrapped[39, 2, 1] + np.pi  # a jump of exactly pi either way
+    wrapped[90, 3, 0] = wrapped[89, 3, 0] - np.pi
+    wrapped[:, 5] = 0.1 * np.sin(np.arange(500) / 30)[:, None]  # channels without a jump
+    for angles in (wrapped, wrapped[:, 5], wrapped[:, 2, 1], wrapped[:1], np.zeros((0, 3))):
+        got = unwrapped(angles)
+        assert got.shape == angles.shape
+        assert np.array_equal(got, np.unwrap(angles, axis=0))
+    assert np.abs(np.diff(unwrapped(wrapped), axis=0)).max() < np.pi + 1e-12
