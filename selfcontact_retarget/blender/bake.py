@@ -5,8 +5,11 @@ with one keyframe strip whose channel bag holds f-curves for the mapped bones on
 ``keyframe_points.add`` + ``foreach_set`` (DESIGN section 8: the same path works on Blender 4.5
 and 5.x). Each bone is keyed in its own rotation mode; location is keyed on the root-most mapped
 bones and, with ``follow_joints``, on the bones that must move off their parents to land on
-the solved joints (see ``production/rig_pose.py``). The action is pushed onto a new NLA track as a
-strip named after the take; the armature's active action, if it has one, is left alone.
+the solved joints (see ``production/rig_pose.py``). The bases come straight from the solver's
+local rotations, each mapped bone's chain of constant matrices worked over the whole take
+(``BasisChains.take_bases``), and every curve's values from them in one array. The action is
+pushed onto a new NLA track as a strip named after the take; the armature's active action, if
+it has one, is left alone.
 
 ``bake_frames`` does the Blender part for poses already solved; ``bake_take`` solves and bakes
 a take onto several armatures; ``SELFCONTACT_OT_bake_take`` is the operator around it.
@@ -28,7 +31,13 @@ from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 from ..core.profiles import AvatarProfile, ProfileError, UserProfile, load_user_profile
 from ..core.solver import AvatarFrames
 from ..core.take import Take, TakeError, read_take
-from ..production.keys import CHANNEL_PROPERTY, ROTATION_MODES, reduce_keys, rotation_channels
+from ..production.keys import (
+    CHANNEL_PROPERTY,
+    EULER_ORDERS,
+    ROTATION_MODES,
+    reduce_keys,
+    rotation_channels,
+)
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
 from .progress import window_progress
@@ -125,6 +134,53 @@ def _interleaved(frames: np.ndarray, values: np.ndarray) -> np.ndarray:
     return co.reshape(values.shape[1], -1)
 
 
+@dataclass(frozen=True)
+class _CurveLayout:
+    """Where each mapped bone's f-curves sit among a bake's: bone k's are the curves
+    ``first[k]`` to ``first[k + 1]``, its ``rotations[k]`` rotation channels (in its mode),
+    then its location's x, y, z if it is keyed."""
+
+    first: np.ndarray
+    rotations: np.ndarray
+
+    @classmethod
+    def of(cls, modes: Sequence[str], with_location: np.ndarray) -> "_CurveLayout":
+        """From the mapped bones' rotation modes (M,) and whether each has location keys."""
+        rotations = np.array([3 if m in EULER_ORDERS else 4 for m in modes], dtype=np.int64)
+        sizes = rotations + np.where(with_location, 3, 0)
+        return cls(np.concatenate([[0], np.cumsum(sizes)]), rotations)
+
+    @property
+    def count(self) -> int:
+        return int(self.first[-1])
+
+    def curves(self, bone: int) -> slice:
+        return slice(int(self.first[bone]), int(self.first[bone + 1]))
+
+    def rotation(self, bone: int) -> slice:
+        return slice(int(self.first[bone]), int(self.first[bone] + self.rotations[bone]))
+
+    def location(self, bone: int) -> slice | None:
+        start = int(self.first[bone] + self.rotations[bone])
+        return slice(start, start + 3) if start < self.first[bone + 1] else None
+
+    def values(self, basis: np.ndarray, modes: Sequence[str]) -> np.ndarray:
+        """(F, count) every curve's values from the mapped bones' bases (F, M, 4, 4) and
+        their rotation modes (M,): the channels of all bones of one mode worked out together."""
+        out = np.empty((len(basis), self.count))
+        for mode in sorted(set(modes)):
+            bones = [k for k, m in enumerate(modes) if m == mode]
+            channels = rotation_channels(basis[:, bones, :3, :3], mode)  # (F, M_mode, C)
+            columns = np.concatenate([np.arange(self.first[k], self.first[k] + self.rotations[k])
+                                      for k in bones])
+            out[:, columns] = channels.reshape(len(basis), -1)
+        moved = [k for k in range(len(modes)) if self.location(k) is not None]
+        if moved:
+            columns = (self.first[moved] + self.rotations[moved])[:, None] + np.arange(3)
+            out[:, columns.ravel()] = basis[:, moved, :3, 3:].reshape(len(basis), -1)
+        return out
+
+
 def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: AvatarFrames,
                 take_name: str, *, frame_start: float | None = None, fps: float | None = None,
                 reduce_degrees: float = 0.0, reduce_metres: float = 1e-3,
@@ -148,55 +204,47 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
     first = float(scene.frame_start if frame_start is None else frame_start)
     key_frames = first + (frames.times - frames.times[0]) * rate
     pm = rig_pose_map(armature, profile, follow_joints)
-    basis = pm.basis_from_local(frames.local_quats, frames.root)[:, pm.mapped]
+    basis = pm.basis_chains().take_bases(frames.local_quats, frames.root)  # (F, M, 4, 4)
     # location curves only where the bone does move (the rest stay at the rest offset)
-    moves = np.max(np.abs(basis[..., :3, 3]), axis=(0, 2)) > LOCATION_EPSILON
+    moves = np.abs(basis[..., :3, 3]).max(axis=(0, 2)) > LOCATION_EPSILON
     with_location = pm.translated & (moves | _root_most(pm))
+    pose_bones = armature.pose.bones
+    modes = [pose_bones[pm.rig_bones[r]].rotation_mode for r in pm.mapped]
+    switched = [pm.rig_bones[r] for r, m in zip(pm.mapped, modes, strict=True)
+                if m not in ROTATION_MODES]
+    modes = [m if m in ROTATION_MODES else "QUATERNION" for m in modes]
+    layout = _CurveLayout.of(modes, with_location)
+    values = layout.values(basis, modes)
 
     action = bpy.data.actions.new(f"{take_name}.{armature.name}")
     slot = action.slots.new(id_type="OBJECT", name=armature.name)
     layer = action.layers.new("Self-Contact")
     bag = layer.strips.new(type="KEYFRAME").channelbag(slot, ensure=True)
-    pose_bones = armature.pose.bones
-    fcurves = keys = 0
-    switched = []
-    modes = []
-    for r in pm.mapped:
-        mode = pose_bones[pm.rig_bones[r]].rotation_mode
-        if mode not in ROTATION_MODES:
-            switched.append(pm.rig_bones[r])
-            mode = "QUATERNION"
-        modes.append(mode)
-    # Channel values of all bones of one rotation mode at once (F, M_mode, C).
-    channels: dict[int, np.ndarray] = {}
-    for mode in set(modes):
-        ks = [k for k, m in enumerate(modes) if m == mode]
-        values = rotation_channels(basis[:, ks, :3, :3], mode)
-        for j, k in enumerate(ks):
-            channels[k] = values[:, j]
+    keeps = [reduce_keys(key_frames, values[:, layout.rotation(k)], modes[k], reduce_degrees,
+                         None if layout.location(k) is None else values[:, layout.location(k)],
+                         reduce_metres) for k in range(len(modes))]
+    # every curve's (frame, value) pairs in one conversion where every key stays
+    every_co = _interleaved(key_frames, values) if all(k.all() for k in keeps) else None
     total = len(pm.mapped)
+    keys = 0
     for k, r in enumerate(pm.mapped):
         name = pm.rig_bones[r]
-        mode = modes[k]
-        rot = channels[k]
-        loc = basis[:, k, :3, 3] if with_location[k] else None
-        keep = reduce_keys(key_frames, rot, mode, reduce_degrees, loc, reduce_metres)
-        kf = key_frames[keep]
+        keep = keeps[k]
+        curves = layout.curves(k)
+        co = (every_co[curves] if every_co is not None
+              else _interleaved(key_frames[keep], values[keep][:, curves]))
         group = bag.groups.new(name)
         bone_path = f'pose.bones["{bpy.utils.escape_identifier(name)}"]'
-        interpolation = np.full(len(kf), _LINEAR, dtype=_INTERPOLATION_DTYPE)
-        rot_path = f"{bone_path}.{CHANNEL_PROPERTY[mode]}"
-        for c, co in enumerate(_interleaved(kf, rot[keep])):
-            _new_fcurve(bag, rot_path, c, group, co, interpolation)
-        fcurves += rot.shape[1]
-        if loc is not None:
-            loc_path = f"{bone_path}.location"
-            for c, co in enumerate(_interleaved(kf, loc[keep])):
-                _new_fcurve(bag, loc_path, c, group, co, interpolation)
-            fcurves += 3
-        keys += int(keep.sum()) * (rot.shape[1] + (3 if loc is not None else 0))
+        interpolation = np.full(int(keep.sum()), _LINEAR, dtype=_INTERPOLATION_DTYPE)
+        rotations = int(layout.rotations[k])
+        for c, curve in enumerate(co):
+            path, index = ((f"{bone_path}.{CHANNEL_PROPERTY[modes[k]]}", c) if c < rotations
+                           else (f"{bone_path}.location", c - rotations))
+            _new_fcurve(bag, path, index, group, curve, interpolation)
+        keys += len(interpolation) * len(co)
         if k % 8 == 7 or k == total - 1:
             report(0.9 * (k + 1) / total, f"{armature.name}: {k + 1}/{total} bones keyed")
+    fcurves = layout.count
     if switched:
         logger.warning("%s: bones %s had an unknown rotation mode; keyed as quaternions",
                        armature.name, switched)

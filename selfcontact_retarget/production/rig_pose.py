@@ -42,7 +42,13 @@ from ..core.profiles import AvatarProfile
 
 Array = NDArray[np.float64]
 
-__all__ = ["BasisChains", "RigPoseMap"]
+__all__ = ["TAKE_BLOCK", "BasisChains", "RigPoseMap"]
+
+TAKE_BLOCK = 128
+"""Frames that :meth:`BasisChains.take_bases` works at a time: about 50 mapped bones' 4x4
+matrices over 128 frames are 400 kB, a step's temporaries a few times that, where a long take's
+do not stay in the processor's cache (on 9000 frames, blocks of 128 took 0.19 s, one block
+0.33 s)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -296,13 +302,9 @@ class BasisChains:
     def mapped_bases(self, local_quats: ArrayLike, root: ArrayLike) -> Array:
         """Bases (..., M, 4, 4) of the mapped bones (``pose_map.mapped``) for the solver's
         output: rest-relative local rotations (..., B, 4) (w, x, y, z) and the root bone's
-        head (..., 3)."""
-        q = np.asarray(local_quats, dtype=np.float64)
-        root = np.asarray(root, dtype=np.float64)
-        b = len(self.pose_map.profile.body.skeleton.topology.bones)
-        if q.shape[-2:] != (b, 4) or root.shape[-1:] != (3,):
-            raise ValueError(f"expected local rotations (..., {b}, 4) and a root (..., 3), "
-                             f"got {q.shape} and {root.shape}")
+        head (..., 3). Made for a frame or a few (a live tick); a take goes faster through
+        :meth:`take_bases`."""
+        q, root = self._checked(local_quats, root)
         batch = np.broadcast_shapes(q.shape[:-2], root.shape[:-1])
         table = _factor_table(q, root, batch)
         out = np.array(np.broadcast_to(self.constants[0], (*batch, *self.constants.shape[1:])))
@@ -311,6 +313,71 @@ class BasisChains:
         if self._untranslated.size:
             out[..., self._untranslated, :3, 3] = 0.0
         return out
+
+    def take_bases(self, local_quats: ArrayLike, root: ArrayLike) -> Array:
+        """:meth:`mapped_bases` of a whole take: bases (F, M, 4, 4) of the mapped bones from
+        local rotations (F, B, 4) (w, x, y, z) and root heads (F, 3).
+
+        The same chains, worked one step at a time and only on the bones whose chain has a
+        factor at that step (most chains have one or two): a rotation factor multiplies the
+        first three columns by a 3x3 rotation made from just that bone's quaternion
+        (conjugated for a transposed factor), the root's translation adds one matrix-vector
+        product, the first step's left factor is the constant itself. Where
+        :meth:`mapped_bases` builds the 4x4 rotation and its transpose of every canonical
+        bone for every frame and multiplies the padded chains whole, this touches each frame's
+        arrays a few times; and it goes through the take ``TAKE_BLOCK`` frames at a time, so
+        that a step's temporaries stay in the processor's cache."""
+        q, root = self._checked(local_quats, root)
+        if q.ndim != 3 or root.shape != (len(q), 3):
+            raise ValueError(f"expected local rotations (F, B, 4) and roots (F, 3) of the "
+                             f"same F frames, got {q.shape} and {root.shape}")
+        out = np.empty((len(q), self.constants.shape[1], 4, 4))
+        layout = _FactorLayout(q.shape[1])
+        for start in range(0, len(q), TAKE_BLOCK):
+            block = slice(start, start + TAKE_BLOCK)
+            self._block_bases(q[block], root[block], layout, out[block])
+        return out
+
+    def _block_bases(self, q: Array, root: Array, layout: _FactorLayout, out: Array) -> None:
+        """:meth:`take_bases` of a few frames into ``out`` (F, M, 4, 4)."""
+        frames, mapped = out.shape[:2]
+        # chains without a factor (none in practice) are their first constant
+        idle = (np.arange(mapped) if not len(self.factors)
+                else np.flatnonzero(self.factors[0] == layout.identity))
+        out[:, idle] = self.constants[0, idle]
+        for step, index in enumerate(self.factors):
+            bones = np.flatnonzero(index != layout.identity)
+            every = bones.size == mapped
+            if step == 0:  # the first constant, the same on every frame
+                left = self.constants[0][None, bones]
+            elif every:
+                left = out
+            else:
+                left = out[:, bones]
+            factor = index[bones]
+            part = np.empty((frames, bones.size, 4, 4))
+            np.matmul(left[..., :3], _factor_rotations(q, factor, layout), out=part[..., :3])
+            part[..., 3] = left[..., 3]
+            moved = np.flatnonzero(factor == layout.root_translation)
+            if moved.size:
+                part[:, moved, :, 3:] += left[:, moved, :, :3] @ root[:, None, :, None]
+            if every:
+                np.matmul(part, self.constants[step + 1], out=out)
+            else:
+                out[:, bones] = part @ self.constants[step + 1, bones]
+        if self._untranslated.size:
+            out[:, self._untranslated, :3, 3] = 0.0
+
+    def _checked(self, local_quats: ArrayLike, root: ArrayLike) -> tuple[Array, Array]:
+        """Local rotations (..., B, 4) and root (..., 3) as float arrays; ValueError when B is
+        not the canonical skeleton's bone count or the root not 3-vectors."""
+        q = np.asarray(local_quats, dtype=np.float64)
+        root = np.asarray(root, dtype=np.float64)
+        b = len(self.pose_map.profile.body.skeleton.topology.bones)
+        if q.shape[-2:] != (b, 4) or root.shape[-1:] != (3,):
+            raise ValueError(f"expected local rotations (..., {b}, 4) and a root (..., 3), "
+                             f"got {q.shape} and {root.shape}")
+        return q, root
 
     def basis_from_local(self, local_quats: ArrayLike, root: ArrayLike) -> Array:
         """Bases (..., R, 4, 4) of every rig bone, as :meth:`RigPoseMap.basis_from_local`
@@ -381,6 +448,39 @@ def _factor_table(quats: Array, root: Array, batch: tuple[int, ...]) -> Array:
     table[..., 2 * b:, :, :] = _TABLE_TAIL
     table[..., 2 * b + 1, :3, 3] = root
     return table
+
+
+def _factor_rotations(quats: Array, factors: NDArray[np.int64], layout: _FactorLayout
+                      ) -> Array:
+    """The rotations (F, N, 3, 3) of chain factors (N,) (:class:`_FactorLayout` indices, no
+    identity) over frames of local rotations (F, B, 4) (w, x, y, z; normalised here): a bone's
+    rotation, its transpose (the conjugate's), or none for the root's translation. Worked
+    entry by entry on whole (F, N) arrays of each quaternion component, not on small axes."""
+    is_root = factors == layout.root_translation
+    # component-major (4, F, N): each component one contiguous array
+    w, x, y, z = quats.transpose(2, 0, 1)[:, :, np.where(is_root, 0, factors // 2)]
+    transposed = (factors % 2 == 1) & ~is_root
+    x[:, transposed] *= -1.0
+    y[:, transposed] *= -1.0
+    z[:, transposed] *= -1.0
+    w[:, is_root] = 1.0
+    x[:, is_root] = y[:, is_root] = z[:, is_root] = 0.0
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    xs, ys, zs = x * s, y * s, z * s
+    wx, wy, wz = w * xs, w * ys, w * zs
+    xx, xy, xz = x * xs, x * ys, x * zs
+    yy, yz, zz = y * ys, y * zs, z * zs
+    out = np.empty((*w.shape, 3, 3))
+    out[..., 0, 0] = 1.0 - (yy + zz)
+    out[..., 0, 1] = xy - wz
+    out[..., 0, 2] = xz + wy
+    out[..., 1, 0] = xy + wz
+    out[..., 1, 1] = 1.0 - (xx + zz)
+    out[..., 1, 2] = yz - wx
+    out[..., 2, 0] = xz - wy
+    out[..., 2, 1] = yz + wx
+    out[..., 2, 2] = 1.0 - (xx + yy)
+    return out
 
 
 def _fixed_below_mapped(pose_map: RigPoseMap, base: Array, driven_k: NDArray[np.int64],

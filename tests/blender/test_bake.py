@@ -13,6 +13,7 @@ from selfcontact_retarget.blender.scene_arrays import matrix_array  # noqa: E402
 from selfcontact_retarget.core.pose import world_from_local  # noqa: E402
 from selfcontact_retarget.core.profiles import save_profile  # noqa: E402
 from selfcontact_retarget.core.take import write_take  # noqa: E402
+from selfcontact_retarget.production.keys import CHANNEL_PROPERTY, rotation_channels  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import MIXAMO, bases, calibrated, performance, pose_matrices  # noqa: E402
@@ -76,6 +77,55 @@ def test_keys_reproduce_the_solver_poses_on_mapped_bones_only(solved_woman, foll
         _assert_plays(profile, armature, world_from_local(
             profile.body.skeleton, solved.local_quats[k], solved.root[k]).frames,
             follow_joints=follow_joints)
+
+
+def _curve_values(action, path, index):
+    bag = action.layers[0].strips[0].channelbag(action.slots[0])
+    fc = bag.fcurves.find(path, index=index)
+    if fc is None:
+        return None
+    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    return co[1::2]
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5])
+def test_keys_are_the_rig_tree_walks_channels(solved_woman, scale):
+    """The bake's bases (each bone's product chain over the whole take) key what the rig's
+    tree walk gives (the unmapped "Root" carrying the pelvis), on an armature as it comes and
+    on one calibrated at half scale (the tree walk's general, non-rigid path): every f-curve
+    within float32 rounding (plus 1e-9) of the tree walk's channel values."""
+    user, take, profile, solved = solved_woman
+    armature, _ = calibrated()
+    if scale != 1.0:
+        from selfcontact_retarget.blender.avatar_ops import calibrate_armature
+
+        armature.scale = (scale, scale, scale)
+        bpy.context.view_layer.update()
+        profile = calibrate_armature(armature)[0].profile
+        solved = build_solver(user, profile).solve(take)
+    bake = bake_frames(armature, profile, solved, "walk")
+    action = bpy.data.actions[bake.action]
+    pm = rig_pose_map(armature, profile)
+    assert "Root" in pm.rig_bones and pm.rig_bones.index("Root") not in pm.mapped
+    want = pm.basis_from_local(solved.local_quats, solved.root)[:, pm.mapped]
+    located = 0
+    for k, r in enumerate(pm.mapped):
+        name = pm.rig_bones[r]
+        mode = armature.pose.bones[name].rotation_mode
+        path = f'pose.bones["{name}"]'
+        channels = [(f"{path}.{CHANNEL_PROPERTY[mode]}", c, v)
+                    for c, v in enumerate(rotation_channels(want[:, k, :3, :3], mode).T)]
+        if _curve_values(action, f"{path}.location", 0) is not None:
+            located += 1
+            channels += [(f"{path}.location", c, want[:, k, c, 3]) for c in range(3)]
+        for curve, index, values in channels:
+            got = _curve_values(action, curve, index)
+            # float32 keys: half a float32 step of rounding, 1e-9 of the bases' own
+            bound = 0.5 * np.spacing(np.abs(values).astype(np.float32)) + 1e-9
+            assert np.all(np.abs(got - values) <= bound), (curve, index)
+    assert located >= 1 and bake.fcurves == sum(
+        len(s.channelbag(action.slots[0]).fcurves) for s in action.layers[0].strips)
 
 
 def test_a_scaled_moved_armature_plays_the_poses_where_it_stands(solved_woman):

@@ -12,7 +12,7 @@ import pytest
 
 from selfcontact_retarget.core import transforms as tf
 from selfcontact_retarget.core.profiles import AvatarProfile, RigBinding
-from selfcontact_retarget.production.rig_pose import RigPoseMap
+from selfcontact_retarget.production.rig_pose import TAKE_BLOCK, RigPoseMap
 from tests.core.bodies import standing_body
 
 UNMAPPED = ("index_metacarpal_l", "middle_metacarpal_r", "spine_04")
@@ -101,6 +101,30 @@ def test_chains_give_the_tree_walks_bases(kind, follow_joints):
     if not follow_joints:
         below_root = pm.mapped[~pm.translated]
         assert below_root.size and np.all(got[:, below_root, :3, 3] == 0.0)
+
+
+@pytest.mark.parametrize("kind", ["rigid", "scaled", "sheared"])
+@pytest.mark.parametrize("follow_joints", [True, False])
+def test_a_takes_bases_are_the_tree_walks(kind, follow_joints):
+    """The bake's path: a whole take at once, over several blocks of frames and a part one."""
+    rng = np.random.default_rng(3)
+    pm = _test_rig(_armature_matrix(kind), follow_joints, rng)
+    bones = len(pm.profile.body.skeleton.topology.bones)
+    base = _random_rigid(rng, len(pm.rig_bones), 0.05)
+    base[:, :3, :3] *= rng.uniform(0.8, 1.2, size=(len(base), 1, 1))  # scaled unmapped bones
+    chains = pm.basis_chains(base)
+    layout = chains.factors[chains.factors < 2 * bones]
+    assert np.any(layout % 2 == 1)  # the clavicle under the head: transposed rotations
+    frames = 2 * TAKE_BLOCK + 37
+    quats = rng.normal(size=(frames, bones, 4))
+    root = rng.uniform(-1.0, 1.0, size=(frames, 3))
+    want = pm.basis_from_local(quats, root, base)[:, pm.mapped]
+    got = chains.take_bases(quats, root)
+    assert got.shape == want.shape == (frames, len(pm.mapped), 4, 4)
+    assert np.abs(got - want).max() < 1e-9
+    assert np.abs(chains.take_bases(quats[:1], root[:1]) - want[:1]).max() < 1e-9
+    with pytest.raises(ValueError, match=r"same F frames"):
+        chains.take_bases(quats, root[:-1])
 
 
 def test_chains_refuse_rotations_of_another_skeleton():
