@@ -47,8 +47,8 @@ __all__ = ["TAKE_BLOCK", "BasisChains", "RigPoseMap"]
 TAKE_BLOCK = 128
 """Frames that :meth:`BasisChains.take_bases` works at a time: about 50 mapped bones' 4x4
 matrices over 128 frames are 400 kB, a step's temporaries a few times that, where a long take's
-do not stay in the processor's cache (on 9000 frames, blocks of 128 took 0.19 s, one block
-0.33 s)."""
+do not stay in the processor's cache (on 9000 frames, blocks of 128 took 0.07 to 0.10 s, one
+block 0.13 to 0.25 s)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,48 +325,62 @@ class BasisChains:
         product, the first step's left factor is the constant itself. Where
         :meth:`mapped_bases` builds the 4x4 rotation and its transpose of every canonical
         bone for every frame and multiplies the padded chains whole, this touches each frame's
-        arrays a few times; and it goes through the take ``TAKE_BLOCK`` frames at a time, so
-        that a step's temporaries stay in the processor's cache."""
+        arrays a few times (on 900 frames of a 50-bone rig, 6 ms where the tree walk of
+        :meth:`RigPoseMap.basis_from_local` took 21 to 34). It goes through the take
+        ``TAKE_BLOCK`` frames at a time, so that a step's temporaries stay in the processor's
+        cache."""
         q, root = self._checked(local_quats, root)
         if q.ndim != 3 or root.shape != (len(q), 3):
             raise ValueError(f"expected local rotations (F, B, 4) and roots (F, 3) of the "
                              f"same F frames, got {q.shape} and {root.shape}")
         out = np.empty((len(q), self.constants.shape[1], 4, 4))
         layout = _FactorLayout(q.shape[1])
+        steps = [np.flatnonzero(index != layout.identity) for index in self.factors]
+        factors = np.concatenate([index[bones] for index, bones in zip(
+            self.factors, steps, strict=True)]) if steps else np.zeros(0, dtype=np.int64)
         for start in range(0, len(q), TAKE_BLOCK):
             block = slice(start, start + TAKE_BLOCK)
-            self._block_bases(q[block], root[block], layout, out[block])
+            out[block] = np.moveaxis(self._block_bases(q[block], root[block], layout, steps,
+                                                       factors), 0, 1)
         return out
 
-    def _block_bases(self, q: Array, root: Array, layout: _FactorLayout, out: Array) -> None:
-        """:meth:`take_bases` of a few frames into ``out`` (F, M, 4, 4)."""
-        frames, mapped = out.shape[:2]
+    def _block_bases(self, q: Array, root: Array, layout: _FactorLayout,
+                     steps: list[NDArray[np.int64]], factors: NDArray[np.int64]) -> Array:
+        """:meth:`take_bases` of a few frames, bone-major (M, F, 4, 4): ``steps`` the bones
+        with a factor at each step, ``factors`` those factors one step after the other. Bone-
+        major, a bone's matrices over the frames are one (4 F, 4) block, and the products with
+        its step's constant one matrix product each."""
+        frames, mapped = len(q), self.constants.shape[1]
+        out = np.empty((mapped, frames, 4, 4))
         # chains without a factor (none in practice) are their first constant
-        idle = (np.arange(mapped) if not len(self.factors)
-                else np.flatnonzero(self.factors[0] == layout.identity))
-        out[:, idle] = self.constants[0, idle]
-        for step, index in enumerate(self.factors):
-            bones = np.flatnonzero(index != layout.identity)
+        idle = np.setdiff1d(np.arange(mapped), steps[0] if steps else ())
+        out[idle] = self.constants[0, idle, None]
+        rotations = _factor_rotations(q, factors, layout)  # (all steps' factors, F, 3, 3)
+        done = 0
+        for step, bones in enumerate(steps):
             every = bones.size == mapped
             if step == 0:  # the first constant, the same on every frame
-                left = self.constants[0][None, bones]
+                left = self.constants[0, bones, None]
             elif every:
                 left = out
             else:
-                left = out[:, bones]
-            factor = index[bones]
-            part = np.empty((frames, bones.size, 4, 4))
-            np.matmul(left[..., :3], _factor_rotations(q, factor, layout), out=part[..., :3])
+                left = out[bones]
+            factor = factors[done:done + bones.size]
+            part = np.empty((bones.size, frames, 4, 4))
+            np.matmul(left[..., :3], rotations[done:done + bones.size], out=part[..., :3])
             part[..., 3] = left[..., 3]
             moved = np.flatnonzero(factor == layout.root_translation)
             if moved.size:
-                part[:, moved, :, 3:] += left[:, moved, :, :3] @ root[:, None, :, None]
+                part[moved, :, :, 3:] += left[moved, :, :, :3] @ root[None, :, :, None]
+            done += bones.size
+            flat = part.reshape(bones.size, 4 * frames, 4)
             if every:
-                np.matmul(part, self.constants[step + 1], out=out)
+                np.matmul(flat, self.constants[step + 1], out=out.reshape(mapped, -1, 4))
             else:
-                out[:, bones] = part @ self.constants[step + 1, bones]
+                out[bones] = (flat @ self.constants[step + 1, bones]).reshape(part.shape)
         if self._untranslated.size:
-            out[:, self._untranslated, :3, 3] = 0.0
+            out[self._untranslated, :, :3, 3] = 0.0
+        return out
 
     def _checked(self, local_quats: ArrayLike, root: ArrayLike) -> tuple[Array, Array]:
         """Local rotations (..., B, 4) and root (..., 3) as float arrays; ValueError when B is
@@ -452,19 +466,19 @@ def _factor_table(quats: Array, root: Array, batch: tuple[int, ...]) -> Array:
 
 def _factor_rotations(quats: Array, factors: NDArray[np.int64], layout: _FactorLayout
                       ) -> Array:
-    """The rotations (F, N, 3, 3) of chain factors (N,) (:class:`_FactorLayout` indices, no
+    """The rotations (N, F, 3, 3) of chain factors (N,) (:class:`_FactorLayout` indices, no
     identity) over frames of local rotations (F, B, 4) (w, x, y, z; normalised here): a bone's
     rotation, its transpose (the conjugate's), or none for the root's translation. Worked
-    entry by entry on whole (F, N) arrays of each quaternion component, not on small axes."""
+    entry by entry on whole (N, F) arrays of each quaternion component, not on small axes."""
     is_root = factors == layout.root_translation
-    # component-major (4, F, N): each component one contiguous array
-    w, x, y, z = quats.transpose(2, 0, 1)[:, :, np.where(is_root, 0, factors // 2)]
+    # component-major (4, N, F): each component one contiguous array
+    w, x, y, z = quats.transpose(2, 1, 0)[:, np.where(is_root, 0, factors // 2)]
     transposed = (factors % 2 == 1) & ~is_root
-    x[:, transposed] *= -1.0
-    y[:, transposed] *= -1.0
-    z[:, transposed] *= -1.0
-    w[:, is_root] = 1.0
-    x[:, is_root] = y[:, is_root] = z[:, is_root] = 0.0
+    x[transposed] *= -1.0
+    y[transposed] *= -1.0
+    z[transposed] *= -1.0
+    w[is_root] = 1.0
+    x[is_root] = y[is_root] = z[is_root] = 0.0
     s = 2.0 / (w * w + x * x + y * y + z * z)
     xs, ys, zs = x * s, y * s, z * s
     wx, wy, wz = w * xs, w * ys, w * zs
