@@ -170,7 +170,10 @@ class _CurveLayout:
         out = np.empty((len(basis), self.count))
         for mode in sorted(set(modes)):
             bones = [k for k, m in enumerate(modes) if m == mode]
-            channels = rotation_channels(basis[:, bones, :3, :3], mode)  # (F, M_mode, C)
+            # all bones in one mode (the usual rig): their rotations as a view, not a copy
+            rotations = (basis[..., :3, :3] if len(bones) == len(modes)
+                         else basis[:, bones, :3, :3])
+            channels = rotation_channels(rotations, mode)  # (F, M_mode, C)
             columns = np.concatenate([np.arange(self.first[k], self.first[k] + self.rotations[k])
                                       for k in bones])
             out[:, columns] = channels.reshape(len(basis), -1)
