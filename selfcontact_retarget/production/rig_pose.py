@@ -353,7 +353,7 @@ class BasisChains:
         frames, mapped = len(q), self.constants.shape[1]
         out = np.empty((mapped, frames, 4, 4))
         # chains without a factor (none in practice) are their first constant
-        idle = np.setdiff1d(np.arange(mapped), steps[0] if steps else ())
+        idle = np.setdiff1d(np.arange(mapped), steps[0] if steps else np.zeros(0, np.int64))
         out[idle] = self.constants[0, idle, None]
         rotations = _factor_rotations(q, factors, layout)  # (all steps' factors, F, 3, 3)
         done = 0
