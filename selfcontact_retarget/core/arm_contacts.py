@@ -100,7 +100,7 @@ def contact_weight(distance: Array) -> Array:
     return smoothstep((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR))
 
 
-def finger_base_offsets(fingers: HandFingers, limb: Limb, pose: BodyPose, frame_rot: Array
+def _base_offsets(fingers: HandFingers, limb: Limb, pose: BodyPose, frame_rot: Array
                   ) -> Array:
     """The finger bases' offsets (F, 5, 3) from the hand's origin with the hand turned to
     ``frame_rot`` (F, 3, 3): they keep their place in the hand's frame at ``pose``."""
@@ -130,7 +130,7 @@ def fingertips_reach(fingers: HandFingers, limb: Limb, pose: BodyPose, decoded: 
     weight = contact_weight(near[:, tips])  # (F, 5)
     if not np.any(weight > 0.0):
         return frame_org  # no fingertip touches: nothing to give way to (the common case)
-    bases = frame_org[:, None] + finger_base_offsets(fingers, limb, pose, frame_rot)
+    bases = frame_org[:, None] + _base_offsets(fingers, limb, pose, frame_rot)
     reach = decoded[:, tips] - bases
     distance = np.sqrt(np.sum(reach * reach, axis=-1))
     straight = fingers.chains.lengths.sum(axis=-1)
@@ -160,7 +160,7 @@ def held_by_fingertips(fingers: HandFingers, limb: Limb, pose: BodyPose, decoded
     if not np.any(weight > 0.0):
         return after  # no fingertip holds the hand
     bases = (np.stack([before, after])[:, :, None]
-             + finger_base_offsets(fingers, limb, pose, frame_rot)[None])  # (2, F, 5, 3)
+             + _base_offsets(fingers, limb, pose, frame_rot)[None])  # (2, F, 5, 3)
     # the metacarpals keep their orientation relative to the hand
     hand = pose.frames[:, None, limb.effector, :3, :3]
     metacarpals = frame_rot[:, None] @ (np.swapaxes(hand, -1, -2)

@@ -44,7 +44,6 @@ from .arm_contacts import (
     Limb,
     assist_reach,
     contact_weight,
-    finger_base_offsets,
     fingertips_reach,
 )
 from .body_model import BodyModel
@@ -471,10 +470,8 @@ class RetargetSolver:
         each of the performer's targets is to an element it may touch
         (:func:`_source_nearness`): an arm whose elbow touches is helped to reach
         (:func:`arm_contacts.assist_reach`), a hand whose fingertip touches gives way to it
-        (:func:`arm_contacts.fingertips_reach`) and is lifted as far as its fingertips would
-        sink into the trunk or legs (:meth:`_hand_lifted_by_fingertips`); a hand so moved is
-        kept out of the solid elements as its targets are (``allowed`` (F, P),
-        :func:`_pushed_out`)."""
+        (:func:`arm_contacts.fingertips_reach`); a hand so moved is kept out of the solid
+        elements as its targets are (``allowed`` (F, P), :func:`_pushed_out`)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
         stack = self._limb_stacks.get(tuple(limbs))
@@ -568,10 +565,6 @@ class RetargetSolver:
                 frame_rot[:, arms], root[:, arms], frame_org[:, arms])
             for k in arms:
                 if limbs[k].side:
-                    if av.fingers is not None:
-                        frame_org[:, k] = self._hand_lifted_by_fingertips(
-                            limbs[k], pose, decoded, allowed, near, frame_rot[:, k],
-                            frame_org[:, k])
                     frame_org[:, k] = self._hand_kept_out(limbs[k], pose, decoded, allowed,
                                                           frame_org[:, k], fitted[:, k])
 
@@ -614,54 +607,6 @@ class RetargetSolver:
         again = finger_rotations(fingers.chains, meta_rot[off], bases[off], out)
         rot[off[:, None], fingers.phalanges.reshape(-1)] = again.reshape(len(off), -1, 3, 3)
 
-
-    def _hand_lifted_by_fingertips(self, limb: Limb, pose: BodyPose, decoded: Array,
-                                   allowed: Array, near: Array, frame_rot: Array,
-                                   origin: Array) -> Array:
-        """The hand's origin (F, 3), turned to ``frame_rot`` (F, 3, 3), carried out of the
-        trunk and legs as far as its fingertips, solved from there, would sink deeper than
-        ``allowed`` (F, P) into them: by the largest of their corrections, each weighted by
-        how much the performer's tip touches (``near`` (F, P), :func:`contact_weight`).
-
-        A fingertip target beyond its finger's reach or caps leaves the tip where the straight
-        or capped finger puts it; where the hand itself lies too near the trunk no finger can
-        lift it out again. A calibrated spine is straight where the performer's is curved, so
-        a strongly bent trunk is reconstructed with its chest and upper back a few centimetres
-        off, and the hand's targets decoded from it put the hand that much too near: on the
-        heavy body the pinky, beyond reach and at its yaw cap, sank 8 to 16 mm into the trunk
-        (the elbow on the opposite knee). The hand's frame targets are kept out after this
-        (:meth:`_hand_kept_out`), so a hand on the hip is not lifted into the thigh."""
-        fingers = self._avatar.fingers[limb.side]
-        tips = fingers.tip_targets
-        weight = contact_weight(near[:, tips])  # (F, 5)
-        rows = np.flatnonzero(np.any(weight > 0.0, axis=-1))
-        if not rows.size:
-            return origin
-        at = BodyPose(pose.topology, pose.frames[rows], pose.lengths[rows])
-        turn = frame_rot[rows]
-        bases = origin[rows, None] + finger_base_offsets(fingers, limb, at, turn)
-        # the metacarpals keep their orientation relative to the hand
-        hand = at.frames[:, None, limb.effector, :3, :3]
-        metacarpals = turn[:, None] @ (np.swapaxes(hand, -1, -2)
-                                       @ at.frames[:, fingers.metacarpals, :3, :3])
-        target = decoded[rows][:, tips]
-        _, reached = solve_fingers(fingers.chains, metacarpals, bases, target)
-        # a tip within FINGERTIP_ON_TARGET of its target is as far out as the (pushed-out)
-        # target already: only frames with a touching tip off its target are checked
-        miss = np.sum((reached - target) ** 2, axis=-1)
-        off = np.flatnonzero(np.any((miss > FINGERTIP_ON_TARGET ** 2) & (weight[rows] > 0.0),
-                                    axis=-1))
-        if not off.size:
-            return origin
-        rows, reached = rows[off], reached[off]
-        at = BodyPose(pose.topology, at.frames[off], at.lengths[off])
-        idx, sub, solid = self._fingertips[limb.side]
-        correction = (_pushed_out(sub, solid, reached, at, allowed[rows][:, idx]) - reached) \
-            * weight[rows][..., None]
-        largest = np.argmax(np.sum(correction * correction, axis=-1), axis=-1)
-        out = origin.copy()
-        out[rows] += np.take_along_axis(correction, largest[:, None, None], axis=1)[:, 0]
-        return out
 
     def _hand_kept_out(self, limb: Limb, pose: BodyPose, decoded: Array, allowed: Array,
                        origin: Array, fitted: Array) -> Array:

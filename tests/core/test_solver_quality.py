@@ -140,10 +140,9 @@ def test_live_steps_equal_the_batch_solve_where_the_elbow_is_assisted(session) -
 
 def test_penetration_p95(report) -> None:
     """Targets sinking into the avatar's elements, p95 over frames, against the 5 mm target,
-    which every body meets (the heavy one at 4.5 mm: 9.1 before a hand that gives way to its
+    which every body meets (the heavy one at 4.7 mm: 9.1 before a hand that gives way to its
     elbow was kept out of the chest, and fingertips beyond reach round its thick upper arms
-    out of the trunk; 4.6 before a hand was lifted as far as its fingertips would sink into
-    the trunk or legs)."""
+    out of the trunk)."""
     name, rep = report
     p95 = rep.retargeted.penetration.p95
     assert p95 <= 5.0, f"{name}: penetration p95 {p95:.1f} mm (bound 5 mm)"
