@@ -116,6 +116,12 @@ class TargetArrays:
     bones: IntArray
     offsets: Array
 
+    @cached_property
+    def last_bone(self) -> int:
+        """The highest bone index the targets read (-1 for none): a pose for the compiled
+        path needs more bones than this (the kernel does not check its indices)."""
+        return int(self.bones.max(initial=-1))
+
     @classmethod
     def build(cls, topology: Topology, targets: Sequence[TargetSpec]) -> TargetArrays:
         return cls(np.array([topology.bone_index[t.bone] for t in targets], dtype=np.int64),
@@ -124,6 +130,17 @@ class TargetArrays:
 
     def positions(self, pose: BodyPose) -> Array:
         """World target positions (..., P, 3) at ``pose``."""
+        frames = pose.frames
+        if kernels.active() and frames.ndim <= 4 and frames.shape[-3] > self.last_bone:
+            # one call, not a dozen numpy operations (the same products and sums)
+            out = np.empty((*frames.shape[:-3], self.bones.size, 3))
+            batched = frames.ndim == 4
+            kernels.target_positions(kernels.contiguous(frames if batched else frames[None]),
+                                     kernels.contiguous(pose.lengths if batched
+                                                        else pose.lengths[None]),
+                                     self.bones, self.offsets,
+                                     out if batched else out[None])
+            return out
         f = pose.frames[..., self.bones, :, :]
         length = pose.lengths[..., self.bones]
         scale = length[..., None] * self.offsets[:, 0:1]
@@ -277,6 +294,14 @@ class BodyChains:
         return 1 + max(int(a.max(initial=0)) for a in (
             self.edge_heads, self.edge_tails, self.roots, self.target_roots, self.ankles))
 
+    @cached_property
+    def kernel_arguments(self) -> tuple[IntArray, ...]:
+        """These chains as the compiled kernels take them (contiguous, taken once): edge heads
+        and tails, padded chains, floor chains, element roots, target roots, ankles."""
+        return tuple(kernels.contiguous(a) for a in (
+            self.edge_heads, self.edge_tails, self.chains, self.floor_chains, self.roots,
+            self.target_roots, self.ankles))
+
     def edge_vectors(self, joints: Array) -> Array:
         """Edge vectors (..., N + 1, 3) from joint positions (..., J, 3); the last is zero
         (the padding of shorter chains)."""
@@ -353,6 +378,29 @@ class EgocentricMap:
         frame asks)."""
         return np.array([m == "torso" for m in self.destination_elements.meshes])
 
+    @cached_property
+    def _pose_tables(self) -> dict[int, tuple[Topology, IntArray, Array, int]]:
+        return {}
+
+    def pose_tables(self, topology: Topology) -> tuple[IntArray, Array, int]:
+        """What the compiled decoding places the destination's joints and raw targets from, for
+        a pose of ``topology`` (built once per topology): the joints' owning bones then the
+        targets' bones (J + P,), the joints' tail flags (1 for a tail joint, else 0; first
+        column) then the targets' (along, across) (J + P, 2), and the highest bone index
+        among them."""
+        hit = self._pose_tables.get(id(topology))
+        if hit is None or hit[0] is not topology:
+            owners = [topology.joint_owner[j] for j in topology.joint_names]
+            index = np.array([b for b, _ in owners] + self.destination_targets.bones.tolist(),
+                             dtype=np.int64)
+            flags = np.array([[1.0 if tail else 0.0, 0.0] for _, tail in owners],
+                             dtype=np.float64).reshape(-1, 2)
+            offsets = np.ascontiguousarray(np.concatenate([flags,
+                                                           self.destination_targets.offsets]))
+            hit = (topology, index, offsets, int(index.max(initial=-1)))
+            self._pose_tables[id(topology)] = hit
+        return hit[1:]
+
 
 # ------------------------------------------------------------------------------ encoding
 
@@ -382,11 +430,56 @@ def encoding_of_targets(encoding: Encoding, index: Sequence[int]) -> Encoding:
     """The encoding of some targets only (their positions ``index`` in the target table), for
     decoding them with a map built on those targets."""
     idx = np.asarray(index, dtype=np.int64)
+    if kernels.active() and idx.ndim == 1 \
+            and (out := _targets_compiled(encoding, idx)) is not None:
+        return out
     directions = None if encoding.directions is None else encoding.directions[..., idx, :]
     return Encoding(encoding.parameters[..., idx, :, :], encoding.offsets[..., idx, :, :],
                     encoding.lam[..., idx, :], encoding.lam_g[..., idx, :],
                     encoding.tau[..., idx, :], encoding.height[..., idx], encoding.support,
                     directions)
+
+
+def _targets_compiled(encoding: Encoding, idx: IntArray) -> Encoding | None:
+    """:func:`encoding_of_targets` by one compiled gather, for an encoding with none or one
+    frame axis; None for any other shapes or an index out of range (the numpy path serves
+    them, and says what is wrong)."""
+    lam = encoding.lam
+    lead = lam.shape
+    batched = lam.ndim == 3
+    have = encoding.directions is not None
+    if lam.ndim not in (2, 3) or encoding.parameters.shape != (*lead, 4) \
+            or encoding.offsets.shape != (*lead, 3) or encoding.lam_g.shape != lead \
+            or encoding.tau.shape != lead or encoding.height.shape != lead[:-1] \
+            or (have and encoding.directions.shape != (3, *lead)):
+        return None
+    # the gathered arrays with a frame axis, as the kernel writes them (views without it)
+    frames = lead[0] if batched else 1
+    picked = (frames, idx.size, lead[-1])
+    parameters, offsets = np.empty((*picked, 4)), np.empty((*picked, 3))
+    lam_, lam_g, tau = np.empty(picked), np.empty(picked), np.empty(picked)
+    height = np.empty(picked[:-1])
+    directions = np.empty((3, *picked)) if have else _NO_DIRECTIONS
+    if not kernels.gather_targets(
+            kernels.contiguous(idx), *(kernels.contiguous(x if batched else x[None]) for x in (
+                encoding.parameters, encoding.offsets, lam, encoding.lam_g, encoding.tau,
+                encoding.height)),
+            (kernels.contiguous(encoding.directions if batched else encoding.directions[:, None])
+             if have else _NO_DIRECTIONS), have, parameters, offsets, lam_, lam_g, tau, height,
+            directions):
+        return None
+    if batched:
+        return Encoding(parameters, offsets, lam_, lam_g, tau, height, encoding.support,
+                        directions if have else None)
+    return Encoding(parameters[0], offsets[0], lam_[0], lam_g[0], tau[0], height[0],
+                    encoding.support, directions[:, 0] if have else None)
+
+
+_NO_DIRECTIONS = np.zeros((3, 1, 1, 1))
+"""The directions argument of a kernel told that there are none (never read)."""
+
+_ALL_ROWS = np.zeros(0, dtype=np.int64)
+"""The rows argument of the decoding kernel for every target of the encoding, in order."""
 
 
 def chain_extents(chains: BodyChains, chain_index: IntArray, directions: Array,
@@ -567,16 +660,17 @@ def _encode_compiled(ego: EgocentricMap, p: Array, joints: Array, chains: BodyCh
         return None
     v, lam, lam_g, tau = np.empty((*lead, 3)), np.empty(lead), np.empty(lead), np.empty(lead)
     support, directions = np.empty(batch or (1,), dtype=np.int64), np.empty((3, *lead))
-    flat = (-1, *lead[-2:])
+    batched = bool(batch)
+
+    def framed(x: Array) -> Array:
+        return kernels.contiguous(x if batched else x[None])
+
     kernels.encode_rows(
-        kernels.contiguous(p.reshape(-1, *p.shape[-2:])),
-        kernels.contiguous(joints.reshape(-1, *joints.shape[-2:])),
-        kernels.contiguous(res.points.reshape(*flat, 3)),
-        kernels.contiguous(res.normals.reshape(*flat, 3)), ego.kinds, ego.active,
-        DISTANCE_EPSILON, FACE_BEHIND_DEPTH, *_chain_arguments(chains), v.reshape(*flat, 3),
-        lam.reshape(flat), lam_g.reshape(flat), tau.reshape(flat), support,
-        directions.reshape(3, *flat))
-    return v, lam, lam_g, tau, (support if batch else support[0]), directions
+        framed(p), framed(joints), framed(res.points), framed(res.normals), ego.kinds,
+        ego.active, DISTANCE_EPSILON, FACE_BEHIND_DEPTH, *chains.kernel_arguments, framed(v),
+        framed(lam), framed(lam_g), framed(tau), support,
+        directions if batched else directions[:, None])
+    return v, lam, lam_g, tau, (support if batched else support[0]), directions
 
 
 def _fits_joints(joints: Array, batch: tuple[int, ...], chains: BodyChains) -> bool:
@@ -584,13 +678,6 @@ def _fits_joints(joints: Array, batch: tuple[int, ...], chains: BodyChains) -> b
     chains read (what the compiled kernels need: they do not check their indices)."""
     return joints.shape[:-2] == batch and joints.shape[-1] == 3 \
         and joints.shape[-2] >= chains.joints_read
-
-
-def _chain_arguments(chains: BodyChains) -> tuple[IntArray, ...]:
-    """A body's chains as the compiled kernels take them: edge heads and tails, padded
-    chains, floor chains, element roots, target roots, ankles."""
-    return (chains.edge_heads, chains.edge_tails, chains.chains, chains.floor_chains,
-            chains.roots, chains.target_roots, chains.ankles)
 
 
 def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains,
@@ -614,15 +701,22 @@ def _encode_rows(ego: EgocentricMap, p: Array, joints: Array, chains: BodyChains
 
 
 def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
-           posed: PosedSurface | None = None) -> Array:
+           posed: PosedSurface | None = None, rows: Sequence[int] | None = None) -> Array:
     """Target positions (..., P, 3) on the destination body, from its (raw) ``pose``, by Eq. 1:
     x, y from the body elements with lambda, z from the body elements and the floor with
     lambda_g, each offset scaled by tau'/tau along the same direction. ``posed``: the
-    destination's elements at ``pose`` where the caller has them already (they are reused)."""
+    destination's elements at ``pose`` where the caller has them already (they are reused).
+    ``rows`` (P,): decode only these targets of ``encoding`` (their positions in its target
+    table; ``ego`` a map built on those targets), as ``decode(ego, encoding_of_targets(
+    encoding, rows), ...)`` does, without gathering them first where the kernels serve."""
     if posed is None:
         posed = ego.destination_elements.at_pose(pose)
-    if kernels.active() and (out := _decode_compiled(ego, encoding, pose, posed)) is not None:
+    picked = None if rows is None else np.asarray(rows, dtype=np.int64)
+    if kernels.active() and (picked is None or picked.ndim == 1) \
+            and (out := _decode_compiled(ego, encoding, pose, posed, picked)) is not None:
         return out
+    if picked is not None:
+        encoding = encoding_of_targets(encoding, picked)
     f = encoding.lam.shape[0]
     if encoding.lam.ndim == 3 and pose.frames.ndim == 4 and pose.frames.shape[0] == f \
             and encoding.support.shape == (f,) and f > _FRAME_BLOCK:
@@ -633,44 +727,53 @@ def decode(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
 
 
 def _decode_compiled(ego: EgocentricMap, encoding: Encoding, pose: BodyPose,
-                     posed: PosedSurface) -> Array | None:
+                     posed: PosedSurface, rows: IntArray | None = None) -> Array | None:
     """:func:`_decode_rows` by the compiled kernel, for an encoding and a pose with the same
-    batch axes, none or one frame axis; None for any other shapes (the numpy path serves
-    them)."""
-    batch = encoding.lam.shape[:-2]
-    p, e = ego.active.shape
-    lead = (*batch, p, e)
+    batch axes, none or one frame axis (of the encoding's targets ``rows`` where given, see
+    :func:`decode`); None for any other shapes (the numpy path serves them). The kernel
+    places the destination's joints and raw targets itself, from the pose's frames (what
+    :meth:`BodyPose.joint_positions` and :meth:`TargetArrays.positions` give, in the same
+    order of operations)."""
+    lam = encoding.lam
+    frames = pose.frames
+    lead = lam.shape
+    batch = lead[:-2]
     arrays = posed.compiled_arrays
     directions = encoding.directions
     have = directions is not None
-    support = np.reshape(encoding.support, -1)
-    if len(batch) > 1 or pose.frames.shape[:-3] != batch or arrays is None \
-            or arrays.triangles.shape[0] != support.size or arrays.element_count != e \
-            or np.shape(encoding.support) != batch or not np.all((support == 0) | (support == 1)) \
-            or encoding.parameters.shape != (*lead, 4) or encoding.offsets.shape != (*lead, 3) \
-            or not encoding.lam.shape == encoding.lam_g.shape == encoding.tau.shape == lead \
-            or encoding.height.shape != lead[:-1] or (have and directions.shape != (3, *lead)):
+    support = np.asarray(encoding.support)
+    # cheap checks only: what the kernel would read past, and nothing the encoding always has
+    count, elements = ego.active.shape
+    if arrays is None or len(batch) > 1 or lead[-1] != elements \
+            or (lead[-2] != count if rows is None else rows.size != count) \
+            or frames.shape[:-3] != batch or arrays.triangles.shape[0] != (batch[0] if batch
+                                                                           else 1) \
+            or arrays.element_count != lead[-1] or support.shape != batch \
+            or support.dtype.kind not in "biu" or encoding.parameters.shape != (*lead, 4) \
+            or encoding.offsets.shape != (*lead, 3) or encoding.lam_g.shape != lead \
+            or encoding.tau.shape != lead or encoding.height.shape != batch + lead[-2:-1] \
+            or (have and directions.shape != (3, *lead)):
         return None
-    joints = pose.joint_positions()
-    if not _fits_joints(joints, batch, ego.destination_chains):
+    index, offsets, last_bone = ego.pose_tables(pose.topology)
+    if frames.shape[-3] <= last_bone \
+            or index.size - count < ego.destination_chains.joints_read:
         return None
-    flat = (-1, p, e)
-    targets = ego.destination_targets.positions(pose)
-    out = np.empty((*batch, p, 3))
-    kernels.decode_rows(
-        kernels.contiguous(encoding.parameters.reshape(*flat, 4)),
-        kernels.contiguous(encoding.offsets.reshape(*flat, 3)),
-        kernels.contiguous(encoding.lam.reshape(flat)),
-        kernels.contiguous(encoding.lam_g.reshape(flat)),
-        kernels.contiguous(encoding.tau.reshape(flat)),
-        kernels.contiguous(encoding.height.reshape(-1, p)),
-        kernels.contiguous(support.astype(np.int64, copy=False)),
-        kernels.contiguous(directions.reshape(3, *flat)) if have else np.zeros((3, 1, 1, 1)),
-        have, ego.active, TAU_EPSILON, *arrays.elements(),
-        kernels.contiguous(joints.reshape(-1, *joints.shape[-2:])),
-        kernels.contiguous(targets.reshape(-1, p, 3)),
-        *_chain_arguments(ego.destination_chains), out.reshape(-1, p, 3))
-    return out
+    batched = bool(batch)
+
+    def framed(x: Array) -> Array:
+        return kernels.contiguous(x if batched else x[None])
+
+    out = np.empty((*batch, count, 3))
+    decoded = kernels.decode_pose(
+        framed(encoding.parameters), framed(encoding.offsets), framed(lam),
+        framed(encoding.lam_g), framed(encoding.tau), framed(encoding.height),
+        kernels.contiguous(support.reshape(-1).astype(np.int64, copy=False)),
+        (kernels.contiguous(directions if batched else directions[:, None]) if have
+         else _NO_DIRECTIONS), have, _ALL_ROWS if rows is None else kernels.contiguous(rows),
+        ego.active, TAU_EPSILON, *arrays.elements(),
+        framed(frames), framed(pose.lengths), index, offsets,
+        *ego.destination_chains.kernel_arguments, out if batched else out[None])
+    return out if decoded else None
 
 
 def encoding_of_frames(encoding: Encoding, rows: slice) -> Encoding:

@@ -526,70 +526,177 @@ def encode_rows(p, joints, points, normals, kinds, active, epsilon, behind_depth
 
 
 @_compiled
-def decode_rows(parameters, offsets, lam, lam_g, tau, height, support, directions,
-                have_directions, active, tau_epsilon, rotations, capsule_bones, capsule_heads,
+def target_positions(frames, lengths, bones, offsets, out):
+    """.egocentric.TargetArrays.positions for F frames: bone ``frames`` (F, B, 4, 4) and
+    ``lengths`` (F, B), the targets' ``bones`` (P,) and (along, across) ``offsets`` (P, 2);
+    writes ``out`` (F, P, 3)."""
+    for f in range(out.shape[0]):
+        _frame_targets(frames, lengths, f, bones, offsets, out[f])
+
+
+@_compiled
+def _frame_targets(frames, lengths, f, bones, offsets, out):
+    """One frame of :func:`target_positions` into ``out`` (P, 3): the origin, plus the bone's
+    +Z scaled by along, plus its +X scaled by across (in that order, as numpy sums them)."""
+    for j in range(bones.shape[0]):
+        b = bones[j]
+        scale = lengths[f, b] * offsets[j, 0]
+        side = lengths[f, b] * offsets[j, 1]
+        for k in range(3):
+            out[j, k] = (frames[f, b, k, 3] + scale * frames[f, b, k, 2]) \
+                + side * frames[f, b, k, 0]
+
+
+@_compiled
+def _frame_joints(frames, lengths, f, owners, tails, out):
+    """.pose.BodyPose.joint_positions of frame ``f`` into ``out`` (1, J, 3): each joint the
+    head of its owning bone (``owners`` (J,)) plus ``tails`` (J,) (1 for a tail joint, else 0)
+    times the bone's length along its +Z."""
+    for n in range(owners.shape[0]):
+        b = owners[n]
+        for k in range(3):
+            out[0, n, k] = frames[f, b, k, 3] + tails[n] * (lengths[f, b] * frames[f, b, k, 2])
+
+
+@_compiled
+def gather_targets(rows, parameters, offsets, lam, lam_g, tau, height, directions,
+                   have_directions, out_parameters, out_offsets, out_lam, out_lam_g, out_tau,
+                   out_height, out_directions):
+    """.egocentric.encoding_of_targets for F frames: targets ``rows`` (P',) of an encoding
+    (``parameters`` (F, P, E, 4), ``offsets`` (F, P, E, 3), ``lam``, ``lam_g``, ``tau``
+    (F, P, E), ``height`` (F, P), ``directions`` (3, F, P, E) where ``have_directions``) into
+    the ``out_*`` arrays (P' targets). False (nothing written) where a row is out of range."""
+    count = lam.shape[1]
+    for r in range(rows.shape[0]):
+        if rows[r] < -count or rows[r] >= count:
+            return False
+    for f in range(lam.shape[0]):
+        for r in range(rows.shape[0]):
+            j = rows[r] if rows[r] >= 0 else rows[r] + count
+            out_height[f, r] = height[f, j]
+            for i in range(lam.shape[2]):
+                out_lam[f, r, i] = lam[f, j, i]
+                out_lam_g[f, r, i] = lam_g[f, j, i]
+                out_tau[f, r, i] = tau[f, j, i]
+                for k in range(3):
+                    out_offsets[f, r, i, k] = offsets[f, j, i, k]
+                for k in range(4):
+                    out_parameters[f, r, i, k] = parameters[f, j, i, k]
+                if have_directions:
+                    for k in range(3):
+                        out_directions[k, f, r, i] = directions[k, f, j, i]
+    return True
+
+
+@_compiled
+def decode_pose(parameters, offsets, lam, lam_g, tau, height, support, directions,
+                have_directions, rows, active, tau_epsilon, rotations, capsule_bones, capsule_heads,
                 capsule_axes, capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
-                sphere_radii, triangles, floor_height, joints, targets, edge_heads, edge_tails,
-                chains, floor_chains, roots, target_roots, ankles, out):
+                sphere_radii, triangles, floor_height, frames, lengths, pose_index, pose_offsets,
+                edge_heads, edge_tails, chains, floor_chains, roots, target_roots, ankles, out):
     """.egocentric._decode_rows for F frames: the encoding's arrays (``parameters``
     (F, P, E, 4), ``offsets`` (F, P, E, 3), ``lam``, ``lam_g``, ``tau`` (F, P, E), ``height``
     (F, P), ``support`` (F,), unit ``directions`` (3, F, P, E), read where
-    ``have_directions``, else taken from the offsets); the destination's posed elements (as
-    :func:`closest_points`), ``joints`` (F, J, 3), raw ``targets`` (F, P, 3) and chains.
-    Writes the decoded targets ``out`` (F, P, 3)."""
-    frames, count, elements = lam.shape
+    ``have_directions``, else taken from the offsets); ``rows`` (P',) the encoding's targets
+    to decode (none: all P, in order), P' those of ``active`` (P', E); the destination's
+    posed elements (as :func:`closest_points`); its bone ``frames`` (F, B, 4, 4) and
+    ``lengths`` (F, B), from which the joints and raw targets are placed here: ``pose_index``
+    (J + P',) the joints' owning bones then the targets' bones, ``pose_offsets`` (J + P', 2)
+    the joints' tail flags
+    (first column) then the targets' (along, across); and the chains. Writes the decoded
+    targets ``out`` (F, P', 3); False (nothing written) where a support is neither 0 nor 1
+    or a row is out of range."""
+    for f in range(support.shape[0]):
+        if support[f] != 0 and support[f] != 1:
+            return False
+    encoded = lam.shape[1]
+    for r in range(rows.shape[0]):
+        if rows[r] < -encoded or rows[r] >= encoded:
+            return False
+    picked = rows.shape[0] > 0
+    count, elements = active.shape[0], lam.shape[2]
     floor = elements - 1
     x = np.empty((count, elements, 3))
     mask = np.empty((count, elements), dtype=np.bool_)
     tau_dst = np.empty((count, elements))
     edges = np.empty((edge_heads.shape[0] + 1, 3))
     d = np.empty((3, count, elements))
-    for f in range(frames):
+    joint_count = pose_index.shape[0] - count
+    owners, bones = pose_index[:joint_count], pose_index[joint_count:]
+    tails, target_offsets = pose_offsets[:joint_count, 0], pose_offsets[joint_count:]
+    joints = np.empty((1, joint_count, 3))
+    targets = np.empty((count, 3))
+    own = np.empty((1, count, elements, 4))  # this frame's parameters of the picked rows
+    for f in range(lam.shape[0]):
         fs = f if capsule_heads.shape[0] > 1 else 0
-        _points_of_frame(parameters, f, rotations, capsule_bones, capsule_heads, capsule_axes,
-                         capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
-                         sphere_radii, triangles, fs, floor_height, x)
+        _frame_joints(frames, lengths, f, owners, tails, joints)
+        _frame_targets(frames, lengths, f, bones, target_offsets, targets)
+        if picked:
+            for j in range(count):
+                jj = _row(rows, j, encoded)
+                for i in range(elements):
+                    for k in range(4):
+                        own[0, j, i, k] = parameters[f, jj, i, k]
+            _points_of_frame(own, 0, rotations, capsule_bones, capsule_heads, capsule_axes,
+                             capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
+                             sphere_radii, triangles, fs, floor_height, x)
+        else:
+            _points_of_frame(parameters, f, rotations, capsule_bones, capsule_heads,
+                             capsule_axes, capsule_lengths, capsule_radii, sphere_bones,
+                             sphere_centers, sphere_radii, triangles, fs, floor_height, x)
         for j in range(count):
+            jj = _row(rows, j, encoded) if picked else j
             for i in range(elements):
-                mask[j, i] = active[j, i] and (lam_g[f, j, i] > 0 or lam[f, j, i] > 0)
+                mask[j, i] = active[j, i] and (lam_g[f, jj, i] > 0 or lam[f, jj, i] > 0)
                 if have_directions:
-                    ux, uy, uz = directions[0, f, j, i], directions[1, f, j, i], \
-                        directions[2, f, j, i]
+                    ux, uy, uz = directions[0, f, jj, i], directions[1, f, jj, i], \
+                        directions[2, f, jj, i]
                 elif i == floor:
                     ux, uy, uz = 0.0, 0.0, 1.0
                 else:
-                    ux, uy, uz = _unit(offsets[f, j, i, 0], offsets[f, j, i, 1],
-                                       offsets[f, j, i, 2])
+                    ux, uy, uz = _unit(offsets[f, jj, i, 0], offsets[f, jj, i, 1],
+                                       offsets[f, jj, i, 2])
                 d[0, j, i] = ux
                 d[1, j, i] = uy
                 d[2, j, i] = uz
-        _frame_tau(f, joints, d, x, targets[f], support[f], mask, edge_heads, edge_tails,
+        _frame_tau(0, joints, d, x, targets, support[f], mask, edge_heads, edge_tails,
                    chains, floor_chains, roots, target_roots, ankles, edges, tau_dst)
         for j in range(count):
+            jj = _row(rows, j, encoded) if picked else j
             hx = hy = 0.0
             vertical = 0.0
             seen = 0.0
             ratio = 1.0
             for i in range(elements):
-                src = tau[f, j, i]
+                src = tau[f, jj, i]
                 ratio = tau_dst[j, i] / src if src > tau_epsilon else 1.0
                 if i == floor:
                     break
-                qx = x[j, i, 0] + offsets[f, j, i, 0] * ratio
-                qy = x[j, i, 1] + offsets[f, j, i, 1] * ratio
-                qz = x[j, i, 2] + offsets[f, j, i, 2] * ratio
-                weight = lam[f, j, i]
+                qx = x[j, i, 0] + offsets[f, jj, i, 0] * ratio
+                qy = x[j, i, 1] + offsets[f, jj, i, 1] * ratio
+                qz = x[j, i, 2] + offsets[f, jj, i, 2] * ratio
+                weight = lam[f, jj, i]
                 hx += weight * qx
                 hy += weight * qy
                 seen += weight
-                vertical += lam_g[f, j, i] * qz
+                vertical += lam_g[f, jj, i] * qz
             if seen > 0:
                 out[f, j, 0] = hx
                 out[f, j, 1] = hy
             else:  # a target that sees no body element keeps its raw position across
-                out[f, j, 0] = targets[f, j, 0]
-                out[f, j, 1] = targets[f, j, 1]
-            out[f, j, 2] = vertical + lam_g[f, j, floor] * (height[f, j] * ratio)
+                out[f, j, 0] = targets[j, 0]
+                out[f, j, 1] = targets[j, 1]
+            out[f, j, 2] = vertical + lam_g[f, jj, floor] * (height[f, jj] * ratio)
+    return True
+
+
+
+
+@_compiled
+def _row(rows, j, count):
+    """Row ``j`` of ``rows`` as a position among ``count`` (a negative one from the end)."""
+    r = rows[j]
+    return r + count if r < 0 else r
 
 
 # ------------------------------------------------------------------------------ penetration

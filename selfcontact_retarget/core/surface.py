@@ -206,21 +206,35 @@ class SurfaceElements:
         tri = _rotate(rot[..., tb, :, :], self.triangle_local) + origin[..., tb, :]
         return PosedSurface(self, rot, cap_head, cap_axis, cap_length, sphere_center, tri)
 
+    @cached_property
+    def kernel_constants(self) -> tuple[Array, ...]:
+        """The arrays the compiled kernels read, contiguous (taken once): capsule bones and
+        radii, sphere bones, centres and radii, triangle bones and local vertices."""
+        return tuple(kernels.contiguous(a) for a in (
+            self.capsule_bones, self.capsule_radii, self.sphere_bones, self.sphere_centers,
+            self.sphere_radii, self.triangle_bones, self.triangle_local))
+
     def _compiled_at_pose(self, frames: Array, lengths: Array) -> PosedSurface:
-        """:meth:`at_pose` by the compiled kernel (frames (B, 4, 4) or (F, B, 4, 4))."""
-        batch = frames.shape[:-3]
-        flat = kernels.contiguous(frames.reshape(-1, *frames.shape[-3:]))
+        """:meth:`at_pose` by the compiled kernel (frames (B, 4, 4) or (F, B, 4, 4)); the
+        kernels' view of the placed elements comes with it (:attr:`PosedSurface.compiled`)."""
+        batched = frames.ndim == 4
+        flat = kernels.contiguous(frames if batched else frames[None])
         n = flat.shape[0]
-        c, s, t = self.counts
+        c, s, t = self.capsule_bones.size, self.sphere_bones.size, self.triangle_bones.shape[0]
         heads, axes, cap_lengths = np.empty((n, c, 3)), np.empty((n, c, 3)), np.empty((n, c))
         centers, tri = np.empty((n, s, 3)), np.empty((n, t, 3, 3))
-        kernels.pose_elements(flat, kernels.contiguous(lengths.reshape(n, -1)),
-                              self.capsule_bones, self.sphere_bones, self.sphere_centers,
-                              self.triangle_bones, self.triangle_local, heads, axes,
-                              cap_lengths, centers, tri)
-        return PosedSurface(self, frames[..., :3, :3], heads.reshape(*batch, c, 3),
-                            axes.reshape(*batch, c, 3), cap_lengths.reshape(*batch, c),
-                            centers.reshape(*batch, s, 3), tri.reshape(*batch, t, 3, 3), flat)
+        capsule_bones, capsule_radii, sphere_bones, sphere_local, sphere_radii, \
+            triangle_bones, triangle_local = self.kernel_constants
+        kernels.pose_elements(flat, kernels.contiguous(lengths if batched else lengths[None]),
+                              capsule_bones, sphere_bones, sphere_local, triangle_bones,
+                              triangle_local, heads, axes, cap_lengths, centers, tri)
+        compiled = CompiledSurface(flat, capsule_bones, heads, axes, cap_lengths, capsule_radii,
+                                   sphere_bones, centers, sphere_radii, tri, batched)
+        if batched:
+            return PosedSurface(self, frames[..., :3, :3], heads, axes, cap_lengths, centers,
+                                tri, flat, compiled)
+        return PosedSurface(self, frames[..., :3, :3], heads[0], axes[0], cap_lengths[0],
+                            centers[0], tri[0], flat, compiled)
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,7 +261,9 @@ class PosedSurface:
     ``capsule_axes`` (..., C, 3) unit, ``capsule_lengths`` (..., C); ``sphere_centers``
     (..., S, 3); ``triangles`` (..., T, 3, 3) vertex positions; ``frames`` the bones' world
     frames (F, B, 4, 4), one frame axis, contiguous, where the compiled path placed the
-    elements (the kernels read the rotations from them without a copy; None otherwise)."""
+    elements (the kernels read the rotations from them without a copy; None otherwise);
+    ``compiled`` the kernels' view of these arrays where the compiled path placed them (see
+    :attr:`compiled_arrays`)."""
 
     elements: SurfaceElements
     rotations: Array
@@ -257,6 +273,7 @@ class PosedSurface:
     sphere_centers: Array
     triangles: Array
     frames: Array | None = None
+    compiled: CompiledSurface | None = None
 
     def of_frames(self, rows: slice) -> PosedSurface:
         """These elements at some frames only (``rows`` of the leading axis of every array;
@@ -275,6 +292,8 @@ class PosedSurface:
     def compiled_arrays(self) -> CompiledSurface | None:
         """These elements as the compiled kernels take them (one frame axis, contiguous);
         None where the pose has more than one batch axis (the numpy path serves those)."""
+        if self.compiled is not None:
+            return self.compiled
         if self.capsule_heads.ndim > 3:
             return None
         one = self.capsule_heads.ndim == 2  # no batch axis: a frame axis of length 1
@@ -282,13 +301,13 @@ class PosedSurface:
         def frames(x: Array) -> Array:
             return kernels.contiguous(x[None] if one else x)
 
-        el = self.elements
+        capsule_bones, capsule_radii, sphere_bones, _, sphere_radii, _, _ = \
+            self.elements.kernel_constants
         rotations = frames(self.rotations) if self.frames is None else self.frames
-        return CompiledSurface(rotations, el.capsule_bones, frames(self.capsule_heads),
+        return CompiledSurface(rotations, capsule_bones, frames(self.capsule_heads),
                                frames(self.capsule_axes), frames(self.capsule_lengths),
-                               kernels.contiguous(el.capsule_radii), el.sphere_bones,
-                               frames(self.sphere_centers), kernels.contiguous(el.sphere_radii),
-                               frames(self.triangles), not one)
+                               capsule_radii, sphere_bones, frames(self.sphere_centers),
+                               sphere_radii, frames(self.triangles), not one)
 
     def closest(self, points: ArrayLike, triangles: IntArray | None = None,
                 full: bool = True) -> ClosestPoints:
