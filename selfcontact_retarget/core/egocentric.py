@@ -428,51 +428,16 @@ class Encoding:
 
 def encoding_of_targets(encoding: Encoding, index: Sequence[int]) -> Encoding:
     """The encoding of some targets only (their positions ``index`` in the target table), for
-    decoding them with a map built on those targets."""
+    decoding them with a map built on those targets (:func:`decode` takes ``rows`` to do
+    this without the copies)."""
     idx = np.asarray(index, dtype=np.int64)
-    if kernels.active() and idx.ndim == 1 \
-            and (out := _targets_compiled(encoding, idx)) is not None:
-        return out
-    directions = None if encoding.directions is None else encoding.directions[..., idx, :]
-    return Encoding(encoding.parameters[..., idx, :, :], encoding.offsets[..., idx, :, :],
-                    encoding.lam[..., idx, :], encoding.lam_g[..., idx, :],
-                    encoding.tau[..., idx, :], encoding.height[..., idx], encoding.support,
-                    directions)
-
-
-def _targets_compiled(encoding: Encoding, idx: IntArray) -> Encoding | None:
-    """:func:`encoding_of_targets` by one compiled gather, for an encoding with none or one
-    frame axis; None for any other shapes or an index out of range (the numpy path serves
-    them, and says what is wrong)."""
-    lam = encoding.lam
-    lead = lam.shape
-    batched = lam.ndim == 3
-    have = encoding.directions is not None
-    if lam.ndim not in (2, 3) or encoding.parameters.shape != (*lead, 4) \
-            or encoding.offsets.shape != (*lead, 3) or encoding.lam_g.shape != lead \
-            or encoding.tau.shape != lead or encoding.height.shape != lead[:-1] \
-            or (have and encoding.directions.shape != (3, *lead)):
-        return None
-    # the gathered arrays with a frame axis, as the kernel writes them (views without it)
-    frames = lead[0] if batched else 1
-    picked = (frames, idx.size, lead[-1])
-    parameters, offsets = np.empty((*picked, 4)), np.empty((*picked, 3))
-    lam_, lam_g, tau = np.empty(picked), np.empty(picked), np.empty(picked)
-    height = np.empty(picked[:-1])
-    directions = np.empty((3, *picked)) if have else _NO_DIRECTIONS
-    if not kernels.gather_targets(
-            kernels.contiguous(idx), *(kernels.contiguous(x if batched else x[None]) for x in (
-                encoding.parameters, encoding.offsets, lam, encoding.lam_g, encoding.tau,
-                encoding.height)),
-            (kernels.contiguous(encoding.directions if batched else encoding.directions[:, None])
-             if have else _NO_DIRECTIONS), have, parameters, offsets, lam_, lam_g, tau, height,
-            directions):
-        return None
-    if batched:
-        return Encoding(parameters, offsets, lam_, lam_g, tau, height, encoding.support,
-                        directions if have else None)
-    return Encoding(parameters[0], offsets[0], lam_[0], lam_g[0], tau[0], height[0],
-                    encoding.support, directions[:, 0] if have else None)
+    # np.take along the target axis: the same gather as an index after an ellipsis, at a
+    # third of its set-up
+    directions = None if encoding.directions is None else encoding.directions.take(idx, -2)
+    return Encoding(encoding.parameters.take(idx, -3), encoding.offsets.take(idx, -3),
+                    encoding.lam.take(idx, -2), encoding.lam_g.take(idx, -2),
+                    encoding.tau.take(idx, -2), encoding.height.take(idx, -1),
+                    encoding.support, directions)
 
 
 _NO_DIRECTIONS = np.zeros((3, 1, 1, 1))

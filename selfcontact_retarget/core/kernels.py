@@ -559,36 +559,6 @@ def _frame_joints(frames, lengths, f, owners, tails, out):
 
 
 @_compiled
-def gather_targets(rows, parameters, offsets, lam, lam_g, tau, height, directions,
-                   have_directions, out_parameters, out_offsets, out_lam, out_lam_g, out_tau,
-                   out_height, out_directions):
-    """.egocentric.encoding_of_targets for F frames: targets ``rows`` (P',) of an encoding
-    (``parameters`` (F, P, E, 4), ``offsets`` (F, P, E, 3), ``lam``, ``lam_g``, ``tau``
-    (F, P, E), ``height`` (F, P), ``directions`` (3, F, P, E) where ``have_directions``) into
-    the ``out_*`` arrays (P' targets). False (nothing written) where a row is out of range."""
-    count = lam.shape[1]
-    for r in range(rows.shape[0]):
-        if rows[r] < -count or rows[r] >= count:
-            return False
-    for f in range(lam.shape[0]):
-        for r in range(rows.shape[0]):
-            j = rows[r] if rows[r] >= 0 else rows[r] + count
-            out_height[f, r] = height[f, j]
-            for i in range(lam.shape[2]):
-                out_lam[f, r, i] = lam[f, j, i]
-                out_lam_g[f, r, i] = lam_g[f, j, i]
-                out_tau[f, r, i] = tau[f, j, i]
-                for k in range(3):
-                    out_offsets[f, r, i, k] = offsets[f, j, i, k]
-                for k in range(4):
-                    out_parameters[f, r, i, k] = parameters[f, j, i, k]
-                if have_directions:
-                    for k in range(3):
-                        out_directions[k, f, r, i] = directions[k, f, j, i]
-    return True
-
-
-@_compiled
 def decode_pose(parameters, offsets, lam, lam_g, tau, height, support, directions,
                 have_directions, rows, active, tau_epsilon, rotations, capsule_bones, capsule_heads,
                 capsule_axes, capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
@@ -626,24 +596,22 @@ def decode_pose(parameters, offsets, lam, lam_g, tau, height, support, direction
     tails, target_offsets = pose_offsets[:joint_count, 0], pose_offsets[joint_count:]
     joints = np.empty((1, joint_count, 3))
     targets = np.empty((count, 3))
-    own = np.empty((1, count, elements, 4))  # this frame's parameters of the picked rows
+    own = np.empty((1, count if picked else 0, elements, 4))  # the picked rows' parameters
     for f in range(lam.shape[0]):
         fs = f if capsule_heads.shape[0] > 1 else 0
         _frame_joints(frames, lengths, f, owners, tails, joints)
         _frame_targets(frames, lengths, f, bones, target_offsets, targets)
+        named, fq = parameters, f
         if picked:
             for j in range(count):
                 jj = _row(rows, j, encoded)
                 for i in range(elements):
                     for k in range(4):
                         own[0, j, i, k] = parameters[f, jj, i, k]
-            _points_of_frame(own, 0, rotations, capsule_bones, capsule_heads, capsule_axes,
-                             capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
-                             sphere_radii, triangles, fs, floor_height, x)
-        else:
-            _points_of_frame(parameters, f, rotations, capsule_bones, capsule_heads,
-                             capsule_axes, capsule_lengths, capsule_radii, sphere_bones,
-                             sphere_centers, sphere_radii, triangles, fs, floor_height, x)
+            named, fq = own, 0
+        _points_of_frame(named, fq, rotations, capsule_bones, capsule_heads, capsule_axes,
+                         capsule_lengths, capsule_radii, sphere_bones, sphere_centers,
+                         sphere_radii, triangles, fs, floor_height, x)
         for j in range(count):
             jj = _row(rows, j, encoded) if picked else j
             for i in range(elements):

@@ -1,6 +1,6 @@
 """Decoding some targets of an encoding in place (``decode(..., rows=...)``) against decoding
 the gathered encoding of those targets, on the compiled and the numpy path alike; and the
-compiled target positions and gathers against numpy's."""
+compiled target positions against numpy's."""
 
 import dataclasses
 from collections.abc import Iterator
