@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from .compiled import AVAILABLE, jit, numba  # noqa: F401  (numba: its version, for the benchmark)
+from .compiled import AVAILABLE, jit
 
 ENABLED = AVAILABLE
 """Whether the compiled kernels serve the egocentric step (flip it to run the numpy path)."""
