@@ -12,6 +12,8 @@ arm). The solver's limb stage (``solver``, step 5) runs these, F frames at a tim
   (:func:`held_by_fingertips` bounds it), its clavicle turns so the shoulder reaches.
 - :func:`held_by_fingertips`: a hand giving way moves no further than its touching fingertips
   can follow.
+- :func:`other_arm_share`: how far the first-solved hand's fingertip targets are kept out of
+  the other arm before that arm is placed: by its share of the tips' contacts.
 - :class:`FingersUnderElbow`: how far the first-solved hand's fingertips on the other arm are
   decoded again once that arm is placed, the fingers the other elbow rests on included as far as
   that elbow missed its target.
@@ -221,6 +223,26 @@ def assist_reach(lengths: Array, rot: Array, pose: BodyPose, decoded: Array, nea
     rot[:, clavicle] = turn @ rot[:, clavicle]
     shoulder = head + np.einsum("...ij,...j->...i", turn, shoulder - head)
     return shoulder, effector
+
+
+def other_arm_share(to_other_arm: Array, to_settled: Array) -> Array:
+    """The other arm's share (...) of a fingertip's contacts, from the performer's distances
+    (metres, (...) each, unsigned: a tip inside an element is as near it as its depth) to the
+    nearest element of the other arm and to the nearest of the trunk, head and legs: 1/d^2
+    weights, as the egocentric weights, d clamped to [DISTANCE_EPSILON, 1 m] (no element:
+    1 m).
+
+    The first-solved hand's fingertip targets are decoded on the raw pose, where the other
+    arm is not yet placed, and kept out of the solid elements there; out of the other arm
+    only by this share. A tip on the chest under the other arm (the left pinky and ring in
+    the arms-crossed hold, 5 to 7 mm from the chest and 18 to 25 mm inside the crude right
+    forearm and upper arm, whose capsules overlap the chest where that arm rests on it)
+    keeps to the chest: on the tall body its target was decoded 3 cm inside the raw right
+    upper arm and pushed 2 to 3 cm along the chest out of it, and the right elbow, decoded on
+    the left fingers, followed it off."""
+    other = np.clip(to_other_arm, DISTANCE_EPSILON, 1.0)
+    settled = np.clip(to_settled, DISTANCE_EPSILON, 1.0)
+    return settled * settled / (settled * settled + other * other)
 
 
 @dataclass(frozen=True, eq=False)

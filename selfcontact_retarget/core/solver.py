@@ -46,6 +46,7 @@ from .arm_contacts import (
     contact_weight,
     finger_base_offsets,
     fingertips_reach,
+    other_arm_share,
 )
 from .body_model import BodyModel
 from .egocentric import (
@@ -223,6 +224,10 @@ class RetargetSolver:
                 sub = dataclasses.replace(sub, active=sub.active & settled)
                 self._fingertips[s] = (idx, sub, _SolidElements.of(sub))
         self._touchable = self.ego.active & (self.ego.kinds != KIND_FLOOR)
+        if self._again is not None:
+            # (5, E) the trunk's, head's and legs' elements the first hand's fingertips touch
+            self._tips_settled = self._fingertips[SIDES[0]][1].active & \
+                self._touchable[self._again[0]]
         self._solid_full = _SolidElements.of(self.ego, source=True)
         self._solid = _SolidElements.of(self.ego)
         self._arm_solid = {s: _SolidElements.of(sub) for s, (_, sub) in
@@ -297,7 +302,8 @@ class RetargetSolver:
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding,
                                    np.minimum(source_depth, SKIN_GIVE), near,
-                                   self._fingertips_again(user_res.distances))
+                                   self._fingertips_again(user_res.distances),
+                                   user_res.distances)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = _hold_non_finite(quats, root, state, data.times)
         if details is not None:
@@ -402,13 +408,16 @@ class RetargetSolver:
                                  contact_weight(under))
 
     def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
-            allowed: Array, near: Array, again: FingersUnderElbow | None = None
-            ) -> tuple[BodyPose, Array]:
+            allowed: Array, near: Array, again: FingersUnderElbow | None = None,
+            distances: Array | None = None) -> tuple[BodyPose, Array]:
         """The avatar's final pose and the decoded targets (F, P, 3); ``allowed`` (F, P) how
         deep each decoded target may sink into the avatar (as deep as the performer's did);
         ``near`` (F, P) how near each of the performer's targets is to touching
         (:func:`_source_nearness`); ``again`` how far the first-solved hand's fingertips are
-        decoded again once the other arm is placed (:meth:`_fingertips_again`).
+        decoded again once the other arm is placed (:meth:`_fingertips_again`); ``distances``
+        (F, P, E) the performer's signed distances of every target to every element (None:
+        the first hand's fingertips are kept out of the raw pose's other arm wholly,
+        :meth:`_first_tips_kept_out`).
 
         Limbs that touch each other are solved in turn (Gauss-Seidel sweeps): the legs from
         targets decoded on the raw pose; then each arm from its targets decoded again on the
@@ -419,8 +428,10 @@ class RetargetSolver:
         rot = raw.frames[..., :3, :3].copy()
         root = raw.frames[:, 0, :3, 3]
         posed = self.ego.destination_elements.at_pose(raw)
-        decoded = _pushed_out(self.ego, self._solid, decode(self.ego, encoding, raw, posed), raw,
-                              allowed, posed)
+        unpushed = decode(self.ego, encoding, raw, posed)
+        decoded = _pushed_out(self.ego, self._solid, unpushed, raw, allowed, posed)
+        if distances is not None:
+            self._first_tips_kept_out(decoded, unpushed, raw, allowed, distances)
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
@@ -462,6 +473,32 @@ class RetargetSolver:
         decoded[:, idx] += weight[..., None] * (redecoded - decoded[:, idx])
         self._solve_fingers(rot, pose, decoded, allowed, near, SIDES[0])
         return av.forward(rot, root), decoded
+
+    def _first_tips_kept_out(self, decoded: Array, unpushed: Array, raw: BodyPose,
+                             allowed: Array, distances: Array) -> None:
+        """The first-solved hand's fingertip targets in ``decoded`` (F, P, 3), pushed out of
+        the solid elements at the ``raw`` pose from where they were decoded (``unpushed``
+        (F, P, 3)), kept out of the other arm there only by its share of each tip's contacts
+        (:func:`arm_contacts.other_arm_share`, from the performer's signed ``distances``
+        (F, P, E)), out of the trunk and legs wholly (as deep as ``allowed`` (F, P)); in
+        place. The other arm is placed after this hand, from targets decoded on it; a tip that
+        touches that arm is decoded again once it is (:class:`arm_contacts.FingersUnderElbow`)."""
+        if self._again is None:
+            return
+        tips, other_arm = self._again[0], self._again[1]
+        rows = np.flatnonzero(np.any(decoded[:, tips] != unpushed[:, tips], axis=(-2, -1)))
+        if not rows.size:
+            return  # no tip sank into anything (the common case)
+        _, sub, solid = self._fingertips[SIDES[0]]
+        at = BodyPose(raw.topology, raw.frames[rows], raw.lengths[rows])
+        settled = _pushed_out(sub, solid, unpushed[rows][:, tips], at, allowed[rows][:, tips])
+        near = np.abs(distances[rows][:, tips])  # (R, 5, E)
+        to_other = (np.min(near[..., other_arm], axis=-1) if other_arm.size
+                    else np.full(near.shape[:-1], np.inf))
+        to_settled = np.min(np.where(self._tips_settled, near, np.inf), axis=-1)
+        share = other_arm_share(to_other, to_settled)[..., None]
+        pushed = decoded[rows[:, None], tips]
+        decoded[rows[:, None], tips] = settled + share * (pushed - settled)
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
                      allowed: Array, user_frames: Array, limbs: list[Limb],

@@ -57,11 +57,12 @@ def report(request, session):
     return request.param, quality_report(solver.ego, details)
 
 
-P95_SHORT_OF_TARGET = {
-    "tall": "15.25 mm (14.8 with the true profile): the left pinky and ring on the chest in the "
-            "arms-crossed hold, at their yaw caps, 1.5 to 2 mm further off than with the true "
-            "profile: the calibrated spine is straight, the performer's S-curved",
-}
+P95_SHORT_OF_TARGET: dict[str, str] = {}
+"""Bodies whose p95 the calibrated profile still misses, with the figure and what drives it:
+none since the first-solved hand's fingertips are kept out of the unplaced other arm only by
+its share of their contacts (``arm_contacts.other_arm_share``): the tall body was at 15.25 mm
+(the left pinky and ring on the chest in the arms-crossed hold pushed 2 to 3 cm along it out of
+the raw right upper arm), now 11.7; heavy 14.6, child 4.8."""
 
 
 def test_contact_gap_p95(report, request) -> None:

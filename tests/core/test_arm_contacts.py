@@ -14,7 +14,7 @@ from selfcontact_retarget.core.arm_contacts import (
 )
 from selfcontact_retarget.core.ik import solve_fingers, yaw_pitch_matrix
 from selfcontact_retarget.core.pose import BodyPose
-from selfcontact_retarget.core.solver import RetargetSolver
+from selfcontact_retarget.core.solver import RetargetSolver, _pushed_out
 from tests.core.test_solver_fixtures import avatar, performer
 
 INDEX = 1
@@ -174,3 +174,62 @@ def test_a_hand_is_lifted_out_of_the_thigh_as_far_as_its_touching_fingertip_sink
     assert index_depth(lifted[0]) < 0.75 * before
     np.testing.assert_array_equal(solver._hand_lifted_by_fingertips(
         limb, pose, decoded, allowed, np.ones((1, p)), hand_rot, origin), origin)
+
+
+def test_first_hand_fingertips_keep_out_of_the_unplaced_other_arm_by_its_share() -> None:
+    """The left hand is solved before the right arm is placed: its index tip target decoded
+    inside the raw pose's right upper arm is pushed out of it only by that arm's share of the
+    performer's tip contacts (a tip on the chest 5 mm off, 2 cm from the arm, stays nearly
+    where it was decoded; one on the arm is pushed out), and its middle tip target inside the
+    left thigh is pushed out of it whatever the share."""
+    user, _ = performer(np.random.default_rng(4))
+    profile = avatar(1.75)
+    solver = RetargetSolver(user, profile)
+    ego = solver.ego
+    sk = profile.body.skeleton
+    pose = BodyPose(profile.body.topology, sk.rest_frames[None], sk.lengths[None])
+    names = [t.name for t in ego.targets]
+    index, middle = names.index("index_tip_l"), names.index("middle_tip_l")
+    arm = ego.names.index("upperarm_r")
+    torso = np.flatnonzero(ego.torso_faces)
+    bone = profile.body.topology.bone_index["upperarm_r"]
+    frame = pose.frames[0, bone]
+    unpushed = ego.destination_targets.positions(pose).copy()
+    # 3 mm off the right upper arm's axis, half way down it (inside its capsule); the same in
+    # the left thigh
+    unpushed[0, index] = frame[:3, 3] + 0.5 * sk.lengths[bone] * frame[:3, 2] \
+        + 0.003 * frame[:3, 0]
+    thigh = profile.body.topology.bone_index["thigh_l"]
+    unpushed[0, middle] = pose.frames[0, thigh, :3, 3] + 0.5 * sk.lengths[thigh] \
+        * pose.frames[0, thigh, :3, 2] + 0.003 * pose.frames[0, thigh, :3, 0]
+    allowed = np.zeros((1, len(names)))
+    pushed = _pushed_out(ego, solver._solid, unpushed, pose, allowed)
+    depth = -ego.destination_elements.at_pose(pose).closest(
+        unpushed[:, index:index + 1]).distances[0, 0, arm]
+    assert depth > 0.02  # well inside the arm: pushed out by that much
+    assert np.linalg.norm(pushed[0, index] - unpushed[0, index]) == pytest.approx(depth, 1e-6)
+    assert np.linalg.norm(pushed[0, middle] - unpushed[0, middle]) > 0.02
+
+    def kept_out(to_arm: float, to_chest: float) -> np.ndarray:
+        distances = np.ones((1, len(names), len(ego.names)))
+        distances[0, [index, middle], arm] = -to_arm
+        distances[0, [index, middle], torso[0]] = to_chest
+        decoded = pushed.copy()
+        solver._first_tips_kept_out(decoded, unpushed, pose, allowed, distances)
+        return decoded
+
+    on_chest = kept_out(0.02, 0.005)
+    share = 0.005 ** 2 / (0.005 ** 2 + 0.02 ** 2)
+    np.testing.assert_allclose(on_chest[0, index],
+                               unpushed[0, index] + share * (pushed[0, index] - unpushed[0, index]),
+                               atol=1e-9)
+    on_arm = kept_out(0.005, 0.02)
+    np.testing.assert_allclose(on_arm[0, index], unpushed[0, index]
+                               + (1.0 - share) * (pushed[0, index] - unpushed[0, index]),
+                               atol=1e-9)
+    # out of the thigh wholly either way, as the full push put it
+    np.testing.assert_allclose(on_chest[0, middle], pushed[0, middle], atol=1e-9)
+    np.testing.assert_allclose(on_arm[0, middle], pushed[0, middle], atol=1e-9)
+    # every other target as the full push put it
+    others = np.setdiff1d(np.arange(len(names)), [index, middle])
+    np.testing.assert_array_equal(on_chest[0, others], pushed[0, others])

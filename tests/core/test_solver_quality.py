@@ -98,9 +98,15 @@ def test_elbow_contacts_are_kept_on_bodies_the_arms_do_not_fit(report) -> None:
 
 
 def test_contact_gap_p95(report) -> None:
-    """Every contact's p95, against the 15 mm target, which every body meets (heavy 14.1 mm,
-    tall 14.8; the heavy body 14.9 before a fingertip target under and behind its finger's
-    base kept its yaw, where it had flipped to a cap and folded the base back). The heavy
+    """Every contact's p95, against the 15 mm target, which every body meets (heavy 14.5 mm,
+    tall 11.6: 14.1 and 14.8 before the first-solved hand's fingertips were kept out of the
+    unplaced other arm only by its share of their contacts, ``arm_contacts.other_arm_share``:
+    the tall body's left pinky on the chest in the arms-crossed hold was pushed 2 to 3 cm along
+    it out of the raw right upper arm, and the right elbow, decoded on those fingers, followed;
+    the heavy body's left ring tip, as near the right forearm as the chest, is now pushed out of
+    that forearm's raw place by half; the heavy body 14.9 before a fingertip target under and
+    behind its finger's base kept its yaw, where it had flipped to a cap and folded the base
+    back). The heavy
     body was at 17.2 mm before a hand giving way to its elbow was held back to what its
     touching fingertips can follow: in the arms-crossed hold its right hand
     gave way 2 cm toward the elbow's target on the left fingers, and the short pinky, at its
