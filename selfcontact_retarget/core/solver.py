@@ -226,8 +226,11 @@ class RetargetSolver:
         self._touchable = self.ego.active & (self.ego.kinds != KIND_FLOOR)
         if self._again is not None:
             # (5, E) the trunk's, head's and legs' elements the first hand's fingertips touch
-            self._tips_settled = self._fingertips[SIDES[0]][1].active & \
-                self._touchable[self._again[0]]
+            tips = self._again[0]
+            self._tips_settled = self._fingertips[SIDES[0]][1].active & self._touchable[tips]
+            in_a_row = bool(np.all(np.diff(tips) == 1))
+            self._first_tips_span = slice(int(tips[0]), int(tips[-1]) + 1) if in_a_row \
+                else tips
         self._solid_full = _SolidElements.of(self.ego, source=True)
         self._solid = _SolidElements.of(self.ego)
         self._arm_solid = {s: _SolidElements.of(sub) for s, (_, sub) in
@@ -486,9 +489,11 @@ class RetargetSolver:
         if self._again is None:
             return
         tips, other_arm = self._again[0], self._again[1]
-        rows = np.flatnonzero(np.any(decoded[:, tips] != unpushed[:, tips], axis=(-2, -1)))
-        if not rows.size:
+        span = self._first_tips_span  # the tips as a slice where they are in a row (views)
+        moved = decoded[:, span] != unpushed[:, span]
+        if not moved.any():
             return  # no tip sank into anything (the common case)
+        rows = np.flatnonzero(np.any(moved, axis=(-2, -1)))
         _, sub, solid = self._fingertips[SIDES[0]]
         at = BodyPose(raw.topology, raw.frames[rows], raw.lengths[rows])
         settled = _pushed_out(sub, solid, unpushed[rows][:, tips], at, allowed[rows][:, tips])
