@@ -135,26 +135,33 @@ class TrackerArrays:
         markers = np.zeros((f, len(FINGERTIP_MARKERS), 3))
         mvalid = np.zeros((f, len(FINGERTIP_MARKERS)), dtype=bool)
         curls = np.full((f, len(FINGER_CHANNELS)), np.nan)
-        # each frame's channels gathered in Python, then written with one assignment per
+        # each frame's channels looked up by name once, then written with one assignment per
         # array (a live step builds one frame: per-channel writes were most of its cost)
         for i, frame in enumerate(frames):
-            roles = [r for r, role in enumerate(TRACKER_ROLES)
-                     if frame.poses.get(role) is not None]
-            if roles:
-                got = [frame.poses[TRACKER_ROLES[r]] for r in roles]
-                poses[i, roles] = [pose.matrix for pose in got]
-                valid[i, roles] = [pose.valid for pose in got]
-            seen = [m for m, name in enumerate(FINGERTIP_MARKERS)
-                    if frame.markers.get(name) is not None]
+            got = [(r, pose) for role, pose in frame.poses.items()
+                   if pose is not None and (r := _ROLE_SLOT.get(role)) is not None]
+            if got:
+                roles = [r for r, _ in got]
+                poses[i, roles] = [pose.matrix for _, pose in got]
+                valid[i, roles] = [pose.valid for _, pose in got]
+            seen = [(m, marker) for name, marker in frame.markers.items()
+                    if marker is not None and (m := _MARKER_SLOT.get(name)) is not None]
             if seen:
-                got_markers = [frame.markers[FINGERTIP_MARKERS[m]] for m in seen]
-                markers[i, seen] = [marker.position for marker in got_markers]
-                mvalid[i, seen] = [marker.valid for marker in got_markers]
-            read = [c for c, name in enumerate(FINGER_CHANNELS) if name in frame.curls]
+                slots = [m for m, _ in seen]
+                markers[i, slots] = [marker.position for _, marker in seen]
+                mvalid[i, slots] = [marker.valid for _, marker in seen]
+            read = [(c, value) for name, value in frame.curls.items()
+                    if (c := _CURL_SLOT.get(name)) is not None]
             if read:
-                curls[i, read] = [frame.curls[FINGER_CHANNELS[c]] for c in read]
+                curls[i, [c for c, _ in read]] = [value for _, value in read]
         return cls(np.array([fr.time for fr in frames], dtype=np.float64), poses, valid,
                    markers, mvalid, curls)
+
+
+_ROLE_SLOT = {role: r for r, role in enumerate(TRACKER_ROLES)}
+_MARKER_SLOT = {name: m for m, name in enumerate(FINGERTIP_MARKERS)}
+_CURL_SLOT = {name: c for c, name in enumerate(FINGER_CHANNELS)}
+"""Each tracker role's, marker's and curl channel's column in :class:`TrackerArrays`."""
 
 
 def usable_poses(poses: Array, valid: BoolArray) -> BoolArray:

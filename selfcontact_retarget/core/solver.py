@@ -53,7 +53,6 @@ from .egocentric import (
     Encoding,
     decode,
     encode_posed,
-    encoding_of_targets,
     limb_of_bone,
 )
 from .frame import TrackerFrame
@@ -449,8 +448,8 @@ class RetargetSolver:
                 idx, sub = self._arm_targets[s]
                 posed = sub.destination_elements.at_pose(pose)
                 decoded[:, idx] = _pushed_out(
-                    sub, self._arm_solid[s], decode(sub, encoding_of_targets(encoding, idx),
-                                                    pose, posed), pose, allowed[:, idx], posed)
+                    sub, self._arm_solid[s], decode(sub, encoding, pose, posed, rows=idx), pose,
+                    allowed[:, idx], posed)
                 self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
                                   [av.limbs[s][0]], [s])
         if again is None or self.sweeps == 0 or not np.any(again.touch > 0.0):
@@ -470,7 +469,7 @@ class RetargetSolver:
         idx, sub, solid = self._tips_decoded
         posed = sub.destination_elements.at_pose(pose)
         redecoded = _pushed_out(sub, solid,
-                                decode(sub, encoding_of_targets(encoding, idx), pose, posed),
+                                decode(sub, encoding, pose, posed, rows=idx),
                                 pose, allowed[:, idx], posed)
         decoded[:, idx] += weight[..., None] * (redecoded - decoded[:, idx])
         self._solve_fingers(rot, pose, decoded, allowed, near, SIDES[0])
