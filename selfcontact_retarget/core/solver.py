@@ -61,7 +61,6 @@ from .ik import (
     THUMB_TURN,
     FingerChains,
     bent_spine,
-    finger_rotations,
     rigid_fit,
     rotation_about,
     solve_fingers,
@@ -101,6 +100,16 @@ to oscillate between two touching arms rather than settle, so one is the default
 FINGERTIP_ON_TARGET = 0.001
 """Metres: a fingertip this near its (pushed-out) target needs no check of its own
 penetration (:meth:`RetargetSolver._solve_fingers`)."""
+
+TIP_KEEP_OUT_PASSES = 3
+"""How many times a fingertip kept out of the solid elements is aimed again by what it still
+sinks (:meth:`RetargetSolver._tips_kept_out`): a capped finger's tip comes out by the part of
+each push its free joints can follow."""
+
+PRESSED_YAW_GIVE = np.radians(15.0)
+"""Radians a finger's yaw caps give way by when a solid element pushes its tip out
+(:meth:`RetargetSolver._tips_kept_out`): a fingertip pressed sideways against a body spreads
+past what the finger reaches by itself (its passive abduction), rather than sinking in."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -362,6 +371,15 @@ class RetargetSolver:
             padded[k, :e.size] = e
         return (np.asarray(tips, dtype=np.int64), np.asarray(other_arm, dtype=np.int64),
                 np.asarray(resting, dtype=np.int64), np.array([elbow], dtype=np.int64), padded)
+
+    @cached_property
+    def _pressed_chains(self) -> dict[str, FingerChains]:
+        """Each hand's finger chains with their yaw caps widened by :data:`PRESSED_YAW_GIVE`,
+        for tips pushed out of a solid element (built once)."""
+        give = np.array([-PRESSED_YAW_GIVE, PRESSED_YAW_GIVE, 0.0, 0.0])
+        fingers = self._avatar.fingers or {}
+        return {s: dataclasses.replace(hand.chains, limits=hand.chains.limits + give)
+                for s, hand in fingers.items()}
 
     @cached_property
     def _hand_arrays(self) -> dict[str, _FingerArrays]:
@@ -639,13 +657,26 @@ class RetargetSolver:
                        ) -> None:
         """The fingers of ``side`` in frames ``off`` aimed at the tips they reached (``tips``
         (F, 5, 3), from the metacarpals ``meta_rot`` (F, 5, 3, 3) and bases (F, 5, 3) at
-        ``placed``) pushed out of the solid elements (:meth:`_solve_fingers`), their world
-        rotations written into ``rot`` (F, B, 3, 3)."""
+        ``placed``) pushed out of the solid elements (:meth:`_solve_fingers`), aimed again
+        by what they still sink (:data:`TIP_KEEP_OUT_PASSES`, yaw caps widened by
+        :data:`PRESSED_YAW_GIVE`), their world rotations written into ``rot`` (F, B, 3, 3)."""
         fingers = self._avatar.fingers[side]
         idx, sub, solid = self._fingertips[side]
         at = BodyPose(placed.topology, placed.frames[off], placed.lengths[off])
-        out = _pushed_out(sub, solid, tips[off], at, allowed[off][:, idx])
-        again = finger_rotations(fingers.chains, meta_rot[off], bases[off], out)
+        deep, meta, base = allowed[off][:, idx], meta_rot[off], bases[off]
+        chains = self._pressed_chains[side]
+        aim = _pushed_out(sub, solid, tips[off], at, deep)
+        again, reached = solve_fingers(chains, meta, base, aim)
+        # A finger at a cap cannot follow its tip's push out (the pinky at its yaw cap beside
+        # the trunk): its yaw caps give way a little (pressed against a body, not by itself),
+        # and the aim is carried on by what the reached tip still needs, so that what the caps
+        # leave free (flexion, the finger's reach) takes the tip the rest of the way out.
+        for _ in range(TIP_KEEP_OUT_PASSES):
+            correction = _pushed_out(sub, solid, reached, at, deep) - reached
+            if not np.any(correction != 0.0):
+                break
+            aim = aim + correction
+            again, reached = solve_fingers(chains, meta, base, aim)
         rot[off[:, None], fingers.phalanges.reshape(-1)] = again.reshape(len(off), -1, 3, 3)
 
 

@@ -66,11 +66,11 @@ its share of their contacts (``arm_contacts.other_arm_share``): the tall body wa
 the raw right upper arm), now 11.7; heavy 14.6, child 4.8."""
 
 
-PENETRATION_SHORT_OF_TARGET = {
-    "heavy": "8.2 mm (4.7 with the true profile): the right pinky, beyond reach and at its yaw "
-             "cap, in the heavy trunk with the elbow on the opposite knee, where the straight "
-             "calibrated spine puts the chest a few centimetres off",
-}
+PENETRATION_SHORT_OF_TARGET: dict[str, str] = {}
+"""Bodies whose penetration p95 the calibrated profile still misses: none since a fingertip
+kept out of a solid element is aimed again by what it still sinks, its yaw caps giving way by
+``solver.PRESSED_YAW_GIVE`` (the heavy body was at 8.2 mm: the right pinky, beyond reach and at
+its yaw cap, in the trunk with the elbow on the opposite knee), now 4.8."""
 
 
 def test_penetration_p95(report, request) -> None:

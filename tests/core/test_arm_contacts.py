@@ -12,7 +12,8 @@ from selfcontact_retarget.core.arm_contacts import (
     FingersUnderElbow,
     held_by_fingertips,
 )
-from selfcontact_retarget.core.ik import solve_fingers, yaw_pitch_matrix
+from selfcontact_retarget.core.humanoid import FINGERS
+from selfcontact_retarget.core.ik import finger_rotations, solve_fingers, yaw_pitch_matrix
 from selfcontact_retarget.core.pose import BodyPose
 from selfcontact_retarget.core.solver import RetargetSolver, _pushed_out
 from tests.core.test_solver_fixtures import avatar, performer
@@ -171,3 +172,55 @@ def test_first_hand_fingertips_keep_out_of_the_unplaced_other_arm_by_its_share()
     # every other target as the full push put it
     others = np.setdiff1d(np.arange(len(names)), [index, middle])
     np.testing.assert_array_equal(on_chest[0, others], pushed[0, others])
+
+
+def test_a_fingertip_at_its_yaw_cap_is_kept_out_of_a_solid_by_the_cap_giving_way() -> None:
+    """The right pinky aimed 20 degrees past its yaw cap, its hand placed so the tip it reaches
+    sinks 6 mm into the right thigh, pushed out along the way the cap stops it: aimed again at
+    its pushed-out tip with its own caps it stays in (the cap holds it where it was); the
+    solver's keep-out lets the cap give way by up to PRESSED_YAW_GIVE and the tip comes out."""
+    user, _ = performer(np.random.default_rng(4))
+    profile = avatar(1.75)
+    solver = RetargetSolver(user, profile)
+    fingers = solver._avatar.fingers["r"]
+    chains, pinky = fingers.chains, FINGERS.index("pinky")
+    sk = profile.body.skeleton
+    pose = BodyPose(profile.body.topology, sk.rest_frames[None], sk.lengths[None])
+    meta = pose.frames[:, fingers.metacarpals, :3, :3]
+    bases = pose.frames[:, fingers.phalanges[:, 0]][..., :3, 3].copy()
+    measure = meta[0, pinky] @ chains.measure[pinky]
+    yaw = chains.yaw_sign[pinky] * (chains.limits[pinky, 1] + np.radians(20.0))
+    aim = yaw_pitch_matrix(np.array(yaw), np.array(0.0)) @ np.array([0.0, 0.0, 1.0])
+    targets = bases + 0.0
+    targets[0, pinky] = bases[0, pinky] + 0.99 * chains.lengths[pinky].sum() * (measure @ aim)
+    _, tips = solve_fingers(chains, meta, bases, targets)
+    # the thigh's outward normal there: the way the capped yaw would carry the tip on
+    thigh = profile.body.topology.bone_index["thigh_r"]
+    axis = pose.frames[0, thigh, :3, 2]
+    side = measure[:, 0] * np.sign(yaw)
+    normal = side - (side @ axis) * axis
+    normal /= np.linalg.norm(normal)
+    centre = pose.frames[0, thigh, :3, 3] + 0.5 * sk.lengths[thigh] * axis
+    ego = solver.ego
+    element = ego.names.index("thigh_r")
+    posed = ego.destination_elements.at_pose(pose)
+    radius = -posed.closest(centre[None, None]).distances[0, 0, element]
+    shift = centre + (radius - 0.006) * normal - tips[0, pinky]
+    bases, tips = bases + shift, tips + shift
+
+    def depth(rot: np.ndarray) -> float:
+        z = rot[0, fingers.phalanges[pinky], :, 2]
+        reached = bases[0, pinky] + chains.lengths[pinky] @ z
+        return -float(posed.closest(reached[None, None]).distances[0, 0, element])
+
+    idx, sub, solid = solver._fingertips["r"]
+    allowed = np.zeros((1, len(ego.targets)))
+    out = _pushed_out(sub, solid, tips, pose, allowed[:, idx])
+    assert np.linalg.norm(out[0, pinky] - tips[0, pinky]) == pytest.approx(0.006, abs=1e-4)
+    capped = pose.frames[..., :3, :3].copy()
+    capped[:, fingers.phalanges.reshape(-1)] = finger_rotations(
+        chains, meta, bases, out).reshape(1, -1, 3, 3)
+    assert depth(capped) > 0.004  # the cap holds the tip in
+    rot = pose.frames[..., :3, :3].copy()
+    solver._tips_kept_out("r", rot, pose, allowed, tips, meta, bases, np.array([0]))
+    assert depth(rot) < 0.0005
