@@ -26,9 +26,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .conventions import UNIT_EPSILON
 from .ik import FINGER_FLEXION_CAP
 from .ik_kernels import _jit, usable_poses_kernel
+from .ik_kernels import _unit3 as _unit
 
 Array = NDArray[np.float64]
 
@@ -81,18 +81,6 @@ def _rotate(frame: Array, v0: float, v1: float, v2: float, out: Array) -> None:
     """out = R v of the rotation in ``frame``'s upper-left 3 x 3 (``rotate_vectors``)."""
     for i in range(3):
         out[i] = frame[i, 0] * v0 + frame[i, 1] * v1 + frame[i, 2] * v2
-
-
-@_jit
-def _unit(v: Array) -> None:
-    """``transforms.normalized`` of one vector (3,) in place (a tiny one becomes zero)."""
-    norm = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if norm > UNIT_EPSILON:
-        v[0] /= norm
-        v[1] /= norm
-        v[2] /= norm
-    else:
-        v[0] = v[1] = v[2] = 0.0
 
 
 @_jit
