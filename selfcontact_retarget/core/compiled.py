@@ -10,7 +10,8 @@ starts a fresh cache, and an unchanged checkout reuses the one it made.
 
 The cache lives under ``NUMBA_CACHE_DIR`` when that is set, else in the user's cache folder
 (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS, ``%LOCALAPPDATA%``
-on Windows), never beside the sources, which an installed extension may not be able to write.
+on Windows) rather than beside the sources, which an installed extension may not be able to
+write; where that folder cannot be made, numba falls back to its own locations.
 """
 
 from __future__ import annotations
