@@ -615,6 +615,23 @@ def _det33(m: Array) -> float:
 
 
 @_jit
+def frame_zx33(z: Array, hint: Array, x: Array, frame: Array) -> None:
+    """``ik.rotation_from_axes_zx`` of one axis ``z`` and hint (3,) into the upper-left 3 x 3
+    of ``frame`` (``z`` is normalised in place, ``x`` is scratch)."""
+    _unit3(z)
+    dot = hint[0] * z[0] + hint[1] * z[1] + hint[2] * z[2]
+    for i in range(3):
+        x[i] = hint[i] - dot * z[i]
+    _unit3(x)
+    for i in range(3):
+        frame[i, 0] = x[i]
+        frame[i, 2] = z[i]
+    frame[0, 1] = z[1] * x[2] - z[2] * x[1]
+    frame[1, 1] = z[2] * x[0] - z[0] * x[2]
+    frame[2, 1] = z[0] * x[1] - z[1] * x[0]
+
+
+@_jit
 def rotation_from_axes_zx_kernel(z_axis: Array, x_hint: Array, out: Array) -> None:
     """``ik.rotation_from_axes_zx``: rotations (N, 3, 3) into ``out`` whose Z column is
     ``z_axis`` (N, 3) normalised and whose X column is ``x_hint`` (N, 3) made orthogonal to
@@ -624,18 +641,7 @@ def rotation_from_axes_zx_kernel(z_axis: Array, x_hint: Array, out: Array) -> No
     for n in range(z_axis.shape[0]):
         for i in range(3):
             z[i] = z_axis[n, i]
-        _unit3(z)
-        dot = x_hint[n, 0] * z[0] + x_hint[n, 1] * z[1] + x_hint[n, 2] * z[2]
-        for i in range(3):
-            x[i] = x_hint[n, i] - dot * z[i]
-        _unit3(x)
-        r = out[n]
-        for i in range(3):
-            r[i, 0] = x[i]
-            r[i, 2] = z[i]
-        r[0, 1] = z[1] * x[2] - z[2] * x[1]
-        r[1, 1] = z[2] * x[0] - z[0] * x[2]
-        r[2, 1] = z[0] * x[1] - z[1] * x[0]
+        frame_zx33(z, x_hint[n], x, out[n])
 
 
 @_jit

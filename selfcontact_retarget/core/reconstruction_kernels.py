@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from .ik import FINGER_FLEXION_CAP
 from .ik_kernels import _jit, usable_poses_kernel
 from .ik_kernels import _unit3 as _unit
+from .ik_kernels import frame_zx33 as _frame_zx
 
 Array = NDArray[np.float64]
 
@@ -81,23 +82,6 @@ def _rotate(frame: Array, v0: float, v1: float, v2: float, out: Array) -> None:
     """out = R v of the rotation in ``frame``'s upper-left 3 x 3 (``rotate_vectors``)."""
     for i in range(3):
         out[i] = frame[i, 0] * v0 + frame[i, 1] * v1 + frame[i, 2] * v2
-
-
-@_jit
-def _frame_zx(z: Array, hint: Array, x: Array, frame: Array) -> None:
-    """``ik.rotation_from_axes_zx`` of one axis ``z`` and hint (3,) into the upper-left 3 x 3
-    of ``frame`` (``z`` is normalised in place, ``x`` is scratch)."""
-    _unit(z)
-    dot = hint[0] * z[0] + hint[1] * z[1] + hint[2] * z[2]
-    for i in range(3):
-        x[i] = hint[i] - dot * z[i]
-    _unit(x)
-    for i in range(3):
-        frame[i, 0] = x[i]
-        frame[i, 2] = z[i]
-    frame[0, 1] = z[1] * x[2] - z[2] * x[1]
-    frame[1, 1] = z[2] * x[0] - z[0] * x[2]
-    frame[2, 1] = z[0] * x[1] - z[1] * x[0]
 
 
 @_jit
