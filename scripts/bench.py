@@ -25,12 +25,12 @@ if str(ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 
 from selfcontact_retarget.core import compiled  # noqa: E402
-from selfcontact_retarget.core import transforms as tf  # noqa: E402
-from selfcontact_retarget.core.egocentric import decode, encode  # noqa: E402
-from selfcontact_retarget.core.humanoid import SIDES  # noqa: E402
-from selfcontact_retarget.core.pose import BodyPose, world_from_local  # noqa: E402
-from selfcontact_retarget.core.reconstruction import TrackerArrays  # noqa: E402
-from selfcontact_retarget.core.solver import RetargetSolver  # noqa: E402
+from selfcontact_retarget.core.geometry import transforms as tf  # noqa: E402
+from selfcontact_retarget.core.model.humanoid import SIDES  # noqa: E402
+from selfcontact_retarget.core.model.pose import BodyPose, world_from_local  # noqa: E402
+from selfcontact_retarget.core.retarget.egocentric import decode, encode  # noqa: E402
+from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays  # noqa: E402
+from selfcontact_retarget.core.retarget.solver import RetargetSolver  # noqa: E402
 
 
 def smooth_motion(user, frames: int, rate: float = 90.0) -> BodyPose:
@@ -89,7 +89,7 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
     solver = RetargetSolver(user, target)
     frame_list = [_frame(data, k) for k in range(min(live_steps + 20, frames))]
     live = RetargetSolver(user, target)
-    from selfcontact_retarget.core.solver import _LiveState
+    from selfcontact_retarget.core.retarget.solver import _LiveState
 
     state = _LiveState()
     for piece in frame_list[:20]:  # warm up caches and lazy imports
@@ -156,7 +156,7 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
 
 
 def frame_from_arrays(data: TrackerArrays, k: int):
-    from selfcontact_retarget.core.frame import (
+    from selfcontact_retarget.core.formats.frame import (
         FINGERTIP_MARKERS,
         TRACKER_ROLES,
         MarkerPoint,

@@ -71,7 +71,7 @@ def _calibrate_user_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _run_calibrate_user(args: argparse.Namespace) -> int:
     from .calibration.user import calibrate_session, compare_profiles, report_json, report_text
-    from .core.profiles import load_user_profile, save_profile
+    from .core.formats.profiles import load_user_profile, save_profile
 
     truth = load_user_profile(args.truth) if args.truth else None
     calibration = calibrate_session(args.session, args.name)
@@ -150,7 +150,7 @@ def _run_devices_bench(args: argparse.Namespace) -> int:
 
 
 def _calibrate_avatar_arguments(parser: argparse.ArgumentParser) -> None:
-    from .core.rig_presets import PRESET_NAMES
+    from .core.model.rig_presets import PRESET_NAMES
 
     parser.add_argument("file", type=Path, metavar="FILE",
                         help="the avatar: .blend, .glb/.gltf, .fbx or .vrm (with the VRM add-on)")
@@ -183,7 +183,7 @@ def _solve_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_solve(args: argparse.Namespace) -> int:
-    from .core.solver import solve_take_files
+    from .core.retarget.solver import solve_take_files
 
     def progress(done: int, total: int) -> None:
         print(f"\rsolved {done}/{total} frames", end="" if done < total else "\n",
@@ -314,7 +314,7 @@ def _run_retarget(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise CommandError(f"retarget needs Blender's Python module bpy (pip install bpy, or "
                            f"use blender -b -P scripts/blender_retarget.py -- ...): {exc}") from exc
-    from .core.take import TakeError
+    from .core.formats.take import TakeError
 
     try:
         retarget_file(args.user, args.avatar, args.take, args.out, args.report, args.reduce,

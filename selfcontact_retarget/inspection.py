@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .core.profiles import AvatarProfile, ProfileError, UserProfile, load_profile
-from .core.take import MAGIC, read_take
+from .core.formats.profiles import AvatarProfile, ProfileError, UserProfile, load_profile
+from .core.formats.take import MAGIC, read_take
 
 
 @dataclass(frozen=True)

@@ -27,10 +27,10 @@ import numpy as np
 from bpy.props import EnumProperty, StringProperty
 
 from ..calibration.avatar import AvatarCalibration, calibrate_avatar
-from ..core import transforms
-from ..core.body_model import CrudeMesh, MeshPoint
-from ..core.profiles import AvatarProfile, dumps_profile, loads_profile, save_profile
-from ..core.rig_presets import RigMapping
+from ..core.formats.profiles import AvatarProfile, dumps_profile, loads_profile, save_profile
+from ..core.geometry import transforms
+from ..core.model.body_model import CrudeMesh, MeshPoint
+from ..core.model.rig_presets import RigMapping
 from .progress import window_progress
 from .properties import object_settings
 from .rig_mapping import (
@@ -214,7 +214,7 @@ def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, pr
                                  say: Callable[[str], None]) -> int:
     """The ``calibrate-avatar`` command: load, calibrate, write the profile, and ``say`` the
     detected rig, the unmapped bones and the time taken. Returns the exit status."""
-    from ..core.profiles import save_profile
+    from ..core.formats.profiles import save_profile
     from . import registration
 
     # The profile is stored on the armature on the way (as in the UI), which needs the

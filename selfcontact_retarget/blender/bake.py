@@ -28,9 +28,9 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..core.profiles import AvatarProfile, ProfileError, UserProfile, load_user_profile
-from ..core.solver import AvatarFrames
-from ..core.take import Take, TakeError, read_take
+from ..core.formats.profiles import AvatarProfile, ProfileError, UserProfile, load_user_profile
+from ..core.formats.take import Take, TakeError, read_take
+from ..core.retarget.solver import AvatarFrames
 from ..production.keys import (
     CHANNEL_PROPERTY,
     EULER_ORDERS,

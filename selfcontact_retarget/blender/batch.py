@@ -18,8 +18,8 @@ from pathlib import Path
 
 import bpy
 
-from ..core.profiles import UserProfile, load_user_profile
-from ..core.take import Take, read_take
+from ..core.formats.profiles import UserProfile, load_user_profile
+from ..core.formats.take import Take, read_take
 
 __all__ = ["parse_avatar_spec", "retarget_file"]
 
@@ -66,7 +66,7 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
 def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                      armature_name: str | None, out_blend: Path, report_path: Path | None,
                      reduce_degrees: float, say: Callable[[str], None], start: float) -> dict:
-    from ..core.metrics import quality_report
+    from ..core.retarget.metrics import quality_report
     from ..production.solving import build_solver
     from .avatar_ops import (
         calibrate_armature,

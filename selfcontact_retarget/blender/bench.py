@@ -34,7 +34,7 @@ from typing import Any
 import bpy
 import numpy as np
 
-from ..core.take import Take
+from ..core.formats.take import Take
 from .bake import bake_frames
 
 __all__ = ["format_blender_figures", "run_blender_benchmark"]
@@ -131,7 +131,7 @@ def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
         rec = session.performance
         assert rec is not None
         s = rec.streams
-        from ..core.take import TakeHeader
+        from ..core.formats.take import TakeHeader
 
         header = TakeHeader(roles=s.roles, markers=s.marker_names, curls=s.curl_names,
                             splays=s.splay_names, rate=RATE)

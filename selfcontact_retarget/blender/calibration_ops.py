@@ -24,8 +24,8 @@ import numpy as np
 from bpy.props import FloatProperty, StringProperty
 
 from ..calibration.session import CaptureSession, SessionSettings
-from ..core.calibration_steps import CALIBRATION_STEPS, CalibrationStep
-from ..core.profiles import ProfileError, UserProfile, load_user_profile
+from ..core.formats.profiles import ProfileError, UserProfile, load_user_profile
+from ..core.model.calibration_steps import CALIBRATION_STEPS, CalibrationStep
 from .overlay import OverlayLines, profile_lines
 from .properties import scene_settings
 

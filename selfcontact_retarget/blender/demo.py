@@ -28,8 +28,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core.profiles import AvatarProfile, save_profile
-from ..core.take import read_take
+from ..core.formats.profiles import AvatarProfile, save_profile
+from ..core.formats.take import read_take
 from .bake import BakeResult, bake_frames
 
 __all__ = ["AVATAR_DIR", "DemoAvatar", "KeyFrame", "contact_key_frames", "run_demo",
@@ -223,7 +223,7 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
     """Run the whole demo into ``out_dir`` (see the module docstring); returns the report."""
     from .. import register
     from ..calibration.user import calibrate_session
-    from ..core.metrics import quality_report
+    from ..core.retarget.metrics import quality_report
     from ..production.solving import build_solver
     from ..simulation.session import simulate_session
     from .avatar_ops import calibrate_armature

@@ -21,7 +21,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, FloatProperty, StringProperty
 
-from ..core.profiles import AvatarProfile, ProfileError, UserProfile, load_user_profile
+from ..core.formats.profiles import AvatarProfile, ProfileError, UserProfile, load_user_profile
 from ..production.live import LiveSession, LiveStatus
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver

@@ -15,8 +15,8 @@ import bpy
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms
-from ..core.profiles import AvatarProfile, ProfileError, loads_profile
+from ..core.formats.profiles import AvatarProfile, ProfileError, loads_profile
+from ..core.geometry import transforms
 from .properties import object_settings
 from .scene_arrays import matrix_array
 

@@ -8,8 +8,8 @@ import logging
 
 import bpy
 
-from ..core.humanoid import FINGERS, SIDES, Topology
-from ..core.rig_presets import (
+from ..core.model.humanoid import FINGERS, SIDES, Topology
+from ..core.model.rig_presets import (
     NAMES_PRESET,
     PRESETS,
     RigMapping,

@@ -17,7 +17,7 @@ from mathutils.bvhtree import BVHTree
 from numpy.typing import NDArray
 
 from ..calibration.avatar import RayCast, RigRest
-from ..core.rig_presets import RigBones
+from ..core.model.rig_presets import RigBones
 
 Array = NDArray[np.float64]
 

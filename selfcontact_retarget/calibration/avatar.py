@@ -31,8 +31,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import __version__
-from ..core import transforms
-from ..core.body_model import (
+from ..core.conventions import UP
+from ..core.formats.profiles import AvatarProfile, RigBinding
+from ..core.geometry import transforms
+from ..core.geometry.fitting import FitError, fit_sphere
+from ..core.model.body_model import (
     BELLY_CENTRE,
     TORSO,
     BodyModel,
@@ -45,9 +48,7 @@ from ..core.body_model import (
     palm_layout,
     sole_layout,
 )
-from ..core.conventions import UP
-from ..core.fitting import FitError, fit_sphere
-from ..core.humanoid import (
+from ..core.model.humanoid import (
     FINGERS,
     SIDES,
     BoneKind,
@@ -57,8 +58,7 @@ from ..core.humanoid import (
     side_name,
     vertebra_joint_name,
 )
-from ..core.profiles import AvatarProfile, RigBinding
-from ..core.rig_presets import RigMapping
+from ..core.model.rig_presets import RigMapping
 
 Array = NDArray[np.float64]
 RayCast = Callable[[Array, Array], tuple[Array, NDArray[np.bool_]]]

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms
-from ..core.frame import TrackerFrame
-from ..core.take import Take, TakeError, TakeHeader, TakeWriter, read_take
+from ..core.formats.frame import TrackerFrame
+from ..core.formats.take import Take, TakeError, TakeHeader, TakeWriter, read_take
+from ..core.geometry import transforms
 
 log = logging.getLogger(__name__)
 

@@ -46,12 +46,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms
-from ..core.calibration_steps import CALIBRATION_STEPS, CalibrationStep
-from ..core.fitting import rotation_spread_deg
-from ..core.frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_ROLES, TrackerFrame
-from ..core.profiles import UserProfile, load_user_profile, save_profile
-from ..core.take import TakeHeader
+from ..core.formats.frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_ROLES, TrackerFrame
+from ..core.formats.profiles import UserProfile, load_user_profile, save_profile
+from ..core.formats.take import TakeHeader
+from ..core.geometry import transforms
+from ..core.geometry.fitting import rotation_spread_deg
+from ..core.model.calibration_steps import CALIBRATION_STEPS, CalibrationStep
 from .captures import (
     CaptureError,
     calibration_dir,

@@ -53,8 +53,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms
-from ..core.body_model import (
+from ..core.conventions import UP
+from ..core.formats.frame import FINGER_CHANNELS, MOUNT_JOINTS, TRACKER_BONES
+from ..core.formats.profiles import CurlCalibration, TrackerMount, UserProfile
+from ..core.geometry import transforms
+from ..core.geometry.fitting import (
+    FitError,
+    fit_circle,
+    fit_plane,
+    fit_rotation_centre,
+    fit_sphere,
+    rotation_spread_deg,
+)
+from ..core.model.body_model import (
     BELLY_CENTRE,
     BELLY_CORNERS,
     MESH_LAYOUTS,
@@ -67,7 +78,7 @@ from ..core.body_model import (
     belly_centre_from_corners,
     crude_mesh_from_world,
 )
-from ..core.calibration_steps import (
+from ..core.model.calibration_steps import (
     CALIBRATION_STEPS,
     JAW_POINTS,
     PALM_POINTS,
@@ -77,17 +88,7 @@ from ..core.calibration_steps import (
     CalibrationStep,
     step,
 )
-from ..core.conventions import UP
-from ..core.fitting import (
-    FitError,
-    fit_circle,
-    fit_plane,
-    fit_rotation_centre,
-    fit_sphere,
-    rotation_spread_deg,
-)
-from ..core.frame import FINGER_CHANNELS, MOUNT_JOINTS, TRACKER_BONES
-from ..core.humanoid import (
+from ..core.model.humanoid import (
     FINGERS,
     SIDES,
     USER_TOPOLOGY,
@@ -98,7 +99,6 @@ from ..core.humanoid import (
     other_side,
     vertebra_joint_name,
 )
-from ..core.profiles import CurlCalibration, TrackerMount, UserProfile
 from .captures import Capture, CaptureError, LoadedCaptures, load_session_captures
 
 log = logging.getLogger(__name__)

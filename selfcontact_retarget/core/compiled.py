@@ -2,11 +2,11 @@
 
 numba caches a compiled function on disk, keyed on the source file that defines it; it does not
 notice a change to a compiled function it calls from another file. The kernel modules call one
-another's loops (``solver_kernels`` calls ``ik_kernels`` and ``kernels``), so a cache keyed on
-one file could serve a kernel compiled with the old version of a loop it calls. Every kernel
-here is therefore cached in a folder named after a digest of all the kernel modules' sources
-(the files of this package named ``kernels.py`` or ``*_kernels.py``): an edit to any of them
-starts a fresh cache, and an unchanged checkout reuses the one it made.
+another's loops (``kernels.solver`` calls ``kernels.ik`` and ``kernels.egocentric``), so a cache
+keyed on one file could serve a kernel compiled with the old version of a loop it calls. Every
+kernel is therefore cached in a folder named after a digest of all the modules of the
+``kernels`` package: an edit to any of them starts a fresh cache, and an unchanged checkout
+reuses the one it made.
 
 The cache lives under ``NUMBA_CACHE_DIR`` when that is set, else in the user's cache folder
 (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS, ``%LOCALAPPDATA%``
@@ -22,7 +22,7 @@ import os
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 logger = logging.getLogger(__name__)
 
@@ -44,10 +44,12 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-def kernel_sources(folder: Path = PACKAGE_DIR) -> list[Path]:
-    """The kernel modules of ``folder``: ``kernels.py`` and every ``*_kernels.py``, sorted."""
-    return sorted(p for p in folder.glob("*.py")
-                  if p.name == "kernels.py" or p.name.endswith("_kernels.py"))
+KERNELS_DIR = PACKAGE_DIR / "kernels"
+
+
+def kernel_sources(folder: Path = KERNELS_DIR) -> list[Path]:
+    """The kernel modules of ``folder`` (every ``*.py`` of the kernels package), sorted."""
+    return sorted(folder.glob("*.py"))
 
 
 def sources_digest(paths: Iterable[Path]) -> str:
@@ -98,20 +100,34 @@ def jit(function: F) -> F:
         numba_config.CACHE_DIR = before
 
 
+class _Switch(NamedTuple):
+    turn: Callable[[bool], None]
+    is_on: Callable[[], bool]
+
+
+_SWITCHES: dict[str, _Switch] = {}
+_DEFAULT_ON: list[bool] = [AVAILABLE]
+
+
+def register_switch(module: str, turn: Callable[[bool], None], is_on: Callable[[], bool]) -> bool:
+    """Let :func:`use_kernels` switch kernel module ``module`` (its ``turn(on)`` and ``is_on()``);
+    returns the state the module starts in. The kernel modules call this when they are imported,
+    so that this module never imports them (no import circle)."""
+    _SWITCHES[module] = _Switch(turn, is_on)
+    return _DEFAULT_ON[0]
+
+
 def use_kernels(on: bool) -> None:
     """Switch every kernel module at once: the compiled kernels (True, numba needed) or the
-    numpy code they mirror (False), as where numba is not installed."""
-    from . import ik_kernels, kernels, solver_kernels
-
+    numpy code they mirror (False), as where numba is not installed. Modules imported later
+    start in the same state."""
     if on and not AVAILABLE:
         raise RuntimeError("the compiled kernels need numba, which could not be imported")
-    kernels.ENABLED = bool(on)
-    ik_kernels.use_compiled(on)
-    solver_kernels.use_compiled(on)
+    _DEFAULT_ON[0] = bool(on)
+    for switch in _SWITCHES.values():
+        switch.turn(bool(on))
 
 
 def kernels_in_use() -> bool:
     """Whether every kernel module runs compiled now."""
-    from . import ik_kernels, kernels, solver_kernels
-
-    return kernels.active() and ik_kernels.compiled() and solver_kernels.compiled()
+    return _DEFAULT_ON[0] if not _SWITCHES else all(s.is_on() for s in _SWITCHES.values())

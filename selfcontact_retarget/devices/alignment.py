@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core import transforms
-from ..core.frame import TrackerFrame
+from ..core.formats.frame import TrackerFrame
+from ..core.geometry import transforms
 from .documents import check_document_header, read_json_document, write_json_document
 
 log = logging.getLogger(__name__)

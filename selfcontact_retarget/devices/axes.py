@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core import transforms
+from ..core.geometry import transforms
 
 Array = NDArray[np.float64]
 

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..core.frame import STANDARD_ROLES
+from ..core.formats.frame import STANDARD_ROLES
 from . import osc
 from .axes import unity_pose_from_blender
 from .vmc import FINGER_BONES, VmcSource

@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Protocol
 
-from ..core.frame import TrackerFrame
-from ..core.humanoid import FINGERS
+from ..core.formats.frame import TrackerFrame
+from ..core.model.humanoid import FINGERS
 from .documents import check_document_header, read_json_document
 from .sources import SourceError, SourceSpec, SourceUnavailable, ThreadedSource
 

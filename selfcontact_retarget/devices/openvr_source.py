@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.frame import RigidPose, TrackerFrame
+from ..core.formats.frame import RigidPose, TrackerFrame
 from .axes import blender_from_openvr_pose
 from .roles import RoleMap, load_role_map
 from .sources import SourceError, SourceSpec, SourceUnavailable, ThreadedSource

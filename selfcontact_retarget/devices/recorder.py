@@ -22,8 +22,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ..core.frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_ROLES, TrackerFrame
-from ..core.take import TakeHeader, TakeWriter
+from ..core.formats.frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_ROLES, TrackerFrame
+from ..core.formats.take import TakeHeader, TakeWriter
 from .serial_glove import BUTTON_KEYS
 from .sources import JOIN_TIMEOUT, BaseSource
 

@@ -13,8 +13,8 @@ import logging
 import os
 from pathlib import Path
 
-from ..core.frame import TrackerFrame
-from ..core.take import Take, TakeError, read_take
+from ..core.formats.frame import TrackerFrame
+from ..core.formats.take import Take, TakeError, read_take
 from .sources import SourceError, SourceSpec, SourceState, ThreadedSource
 
 log = logging.getLogger(__name__)

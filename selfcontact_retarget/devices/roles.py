@@ -20,7 +20,7 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..core.frame import TRACKER_ROLES
+from ..core.formats.frame import TRACKER_ROLES
 from .documents import check_document_header, read_json_document, write_json_document
 
 ROLES_FORMAT = "selfcontact_retarget.roles"

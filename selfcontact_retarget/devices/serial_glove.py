@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-from ..core.frame import TrackerFrame
-from ..core.humanoid import FINGERS
+from ..core.formats.frame import TrackerFrame
+from ..core.model.humanoid import FINGERS
 from .sources import SourceError, SourceSpec, SourceUnavailable, ThreadedSource
 
 log = logging.getLogger(__name__)

@@ -24,8 +24,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from ..core.frame import TrackerFrame
-from ..core.take import Take, TakeHeader
+from ..core.formats.frame import TrackerFrame
+from ..core.formats.take import Take, TakeHeader
 from .replay import ReplaySource
 from .sources import JOIN_TIMEOUT, BaseSource, Clock, SourceError, SourceSpec, SourceState
 
@@ -117,7 +117,7 @@ def calibration_script(session, noise, seed: int = 0, steps=None,
     """Every calibration step of ``session``'s performer in a row (standing at ease first),
     joined by eased moves of :data:`LEAD_FRAMES`, read ``laps`` times through its devices with
     ``noise`` (a NoiseSettings); ``steps`` defaults to the whole catalogue."""
-    from ..core.calibration_steps import CALIBRATION_STEPS
+    from ..core.model.calibration_steps import CALIBRATION_STEPS
     from ..simulation.motions import RATE, Stage, calibration_clip, neutral_clip, sequence
     from ..simulation.wearables import read_devices
 

@@ -41,9 +41,9 @@ from urllib.parse import parse_qsl, unquote, urlsplit
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms
 from ..core.conventions import ORTHONORMAL_TOLERANCE
-from ..core.frame import MarkerPoint, RigidPose, TrackerFrame
+from ..core.formats.frame import MarkerPoint, RigidPose, TrackerFrame
+from ..core.geometry import transforms
 
 log = logging.getLogger(__name__)
 

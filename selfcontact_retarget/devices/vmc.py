@@ -30,8 +30,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from ..core.frame import RigidPose, TrackerFrame
-from ..core.humanoid import FINGERS
+from ..core.formats.frame import RigidPose, TrackerFrame
+from ..core.model.humanoid import FINGERS
 from . import osc
 from .axes import blender_from_unity_pose
 from .roles import RoleMap, load_role_map

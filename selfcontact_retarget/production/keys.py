@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from ..core import transforms as tf
+from ..core.geometry import transforms as tf
 
 Array = NDArray[np.float64]
 

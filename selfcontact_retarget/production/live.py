@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.frame import TrackerFrame
-from ..core.solver import AvatarFrames, RetargetSolver
+from ..core.formats.frame import TrackerFrame
+from ..core.retarget.solver import AvatarFrames, RetargetSolver
 
 log = logging.getLogger(__name__)
 

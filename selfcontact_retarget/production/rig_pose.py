@@ -36,9 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core import transforms as tf
-from ..core.pose import rest_local_frames, world_from_local
-from ..core.profiles import AvatarProfile
+from ..core.formats.profiles import AvatarProfile
+from ..core.geometry import transforms as tf
+from ..core.model.pose import rest_local_frames, world_from_local
 
 Array = NDArray[np.float64]
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..core.profiles import AvatarProfile, UserProfile
-from ..core.solver import RetargetSolver
+from ..core.formats.profiles import AvatarProfile, UserProfile
+from ..core.retarget.solver import RetargetSolver
 
 __all__ = ["build_solver"]
 

@@ -28,8 +28,8 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms as tf
-from ..core.body_model import (
+from ..core.geometry import transforms as tf
+from ..core.model.body_model import (
     BELLY_CENTRE,
     BELLY_CORNERS,
     BodyModel,
@@ -40,7 +40,7 @@ from ..core.body_model import (
     belly_centre_from_corners,
     crude_mesh_from_world,
 )
-from ..core.humanoid import (
+from ..core.model.humanoid import (
     FINGERS,
     SIDES,
     USER_TOPOLOGY,

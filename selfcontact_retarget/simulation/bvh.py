@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms as tf
-from ..core.humanoid import FINGERS, SIDES
+from ..core.geometry import transforms as tf
+from ..core.model.humanoid import FINGERS, SIDES
 from .kinematics import rotation_x
 from .motions import CURL_RELAXED, RATE, Clip, Stage
 

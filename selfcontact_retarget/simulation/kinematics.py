@@ -21,10 +21,10 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core import transforms as tf
-from ..core.body_model import Skeleton
-from ..core.humanoid import FINGERS, finger_bone_name
-from ..core.pose import BodyPose, _depth_levels, rest_local_frames, world_from_local
+from ..core.geometry import transforms as tf
+from ..core.model.body_model import Skeleton
+from ..core.model.humanoid import FINGERS, finger_bone_name
+from ..core.model.pose import BodyPose, _depth_levels, rest_local_frames, world_from_local
 
 Array = NDArray[np.float64]
 

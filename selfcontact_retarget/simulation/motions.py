@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms as tf
-from ..core.calibration_steps import CalibrationStep
-from ..core.humanoid import finger_bone_name, other_side
+from ..core.geometry import transforms as tf
+from ..core.model.calibration_steps import CalibrationStep
+from ..core.model.humanoid import finger_bone_name, other_side
 from .bodies import Performer
 from .kinematics import (
     PoseBuilder,

@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.calibration_steps import CALIBRATION_STEPS, CalibrationStep
-from ..core.profiles import AvatarProfile, RigBinding, UserProfile, save_profile
-from ..core.surface import SurfaceElements
-from ..core.take import TakeHeader, write_take_arrays
+from ..core.formats.profiles import AvatarProfile, RigBinding, UserProfile, save_profile
+from ..core.formats.take import TakeHeader, write_take_arrays
+from ..core.model.calibration_steps import CALIBRATION_STEPS, CalibrationStep
+from ..core.model.surface import SurfaceElements
 from .bodies import Performer, performer_body
 from .motions import (
     CONTACT_SCRIPTS,
@@ -279,7 +279,7 @@ def contact_truth(performer: Performer, frames: Array, lengths: Array,
     triangle), less the toucher's radius."""
     if not specs:
         return ()
-    from ..core.pose import BodyPose
+    from ..core.model.pose import BodyPose
 
     everything = SurfaceElements.from_body(performer.body)
     pose = BodyPose(performer.topology, frames, lengths)

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms as tf
-from ..core.body_model import BodyModel
-from ..core.humanoid import finger_bone_name
+from ..core.geometry import transforms as tf
+from ..core.model.body_model import BodyModel
+from ..core.model.humanoid import finger_bone_name
 from .kinematics import PoseBuilder, hand_rotation_aligning
 
 Array = NDArray[np.float64]

@@ -22,16 +22,16 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms as tf
-from ..core.frame import (
+from ..core.formats.frame import (
     FINGER_CHANNELS,
     FINGERTIP_MARKERS,
     MOUNT_JOINTS,
     STANDARD_ROLES,
     TRACKER_BONES,
 )
-from ..core.humanoid import FINGERS
-from ..core.profiles import CurlCalibration, TrackerMount
+from ..core.formats.profiles import CurlCalibration, TrackerMount
+from ..core.geometry import transforms as tf
+from ..core.model.humanoid import FINGERS
 from .bodies import Performer
 from .kinematics import mean_flexion, rotvec_matrix
 from .motions import CURL_FIST

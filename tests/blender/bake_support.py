@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from selfcontact_retarget.core.profiles import UserProfile
-from selfcontact_retarget.core.take import Take, TakeHeader
+from selfcontact_retarget.core.formats.profiles import UserProfile
+from selfcontact_retarget.core.formats.take import Take, TakeHeader
 from selfcontact_retarget.simulation.session import RATE, simulate
 
 AVATARS = Path(__file__).resolve().parents[2] / "assets" / "avatars"

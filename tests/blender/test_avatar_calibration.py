@@ -16,8 +16,8 @@ from mathutils.bvhtree import BVHTree  # noqa: E402
 
 from selfcontact_retarget.blender.avatar_ops import calibrate_armature, open_avatar_file  # noqa: E402
 from selfcontact_retarget.blender.scene_arrays import rest_pose, skinned_meshes  # noqa: E402
-from selfcontact_retarget.core import transforms  # noqa: E402
-from selfcontact_retarget.core.profiles import AvatarProfile  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import AvatarProfile  # noqa: E402
+from selfcontact_retarget.core.geometry import transforms  # noqa: E402
 from tests.core.bodies import palm_outward_normal  # noqa: E402
 
 from .bake_support import AVATARS  # noqa: E402

@@ -15,7 +15,7 @@ bpy = pytest.importorskip("bpy")
 import selfcontact_retarget  # noqa: E402
 from selfcontact_retarget import cli  # noqa: E402
 from selfcontact_retarget.blender import registration  # noqa: E402
-from selfcontact_retarget.core.profiles import load_avatar_profile  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import load_avatar_profile  # noqa: E402
 
 pytestmark = pytest.mark.blender
 

@@ -19,8 +19,8 @@ from selfcontact_retarget.blender.avatar_ops import (  # noqa: E402
 from selfcontact_retarget.blender.avatar_panels import mapping_summary  # noqa: E402
 from selfcontact_retarget.blender.properties import object_settings  # noqa: E402
 from selfcontact_retarget.blender.rig_mapping import stored_mapping  # noqa: E402
-from selfcontact_retarget.core import transforms  # noqa: E402
-from selfcontact_retarget.core.profiles import dumps_profile, load_avatar_profile  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import dumps_profile, load_avatar_profile  # noqa: E402
+from selfcontact_retarget.core.geometry import transforms  # noqa: E402
 
 from .bake_support import MIXAMO, RIG, WOMAN  # noqa: E402
 

@@ -10,9 +10,9 @@ bpy = pytest.importorskip("bpy")
 from selfcontact_retarget.blender.bake import bake_frames, rig_pose_map  # noqa: E402
 from selfcontact_retarget.blender.overlay import posed_canonical_frames  # noqa: E402
 from selfcontact_retarget.blender.scene_arrays import matrix_array  # noqa: E402
-from selfcontact_retarget.core.pose import world_from_local  # noqa: E402
-from selfcontact_retarget.core.profiles import save_profile  # noqa: E402
-from selfcontact_retarget.core.take import write_take  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import save_profile  # noqa: E402
+from selfcontact_retarget.core.formats.take import write_take  # noqa: E402
+from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
 from selfcontact_retarget.production.keys import CHANNEL_PROPERTY, rotation_channels  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 

@@ -10,8 +10,8 @@ import pytest
 
 pytest.importorskip("bpy")
 
-from selfcontact_retarget.core.profiles import save_profile
-from selfcontact_retarget.core.take import write_take
+from selfcontact_retarget.core.formats.profiles import save_profile
+from selfcontact_retarget.core.formats.take import write_take
 from selfcontact_retarget.production.jobs import plan_jobs
 
 from .bake_support import AVATARS, performance

@@ -18,7 +18,7 @@ from selfcontact_retarget.blender import (  # noqa: E402
 )
 from selfcontact_retarget.blender.properties import scene_settings  # noqa: E402
 from selfcontact_retarget.calibration.session import StepStatus  # noqa: E402
-from selfcontact_retarget.core.calibration_steps import CALIBRATION_STEPS  # noqa: E402
+from selfcontact_retarget.core.model.calibration_steps import CALIBRATION_STEPS  # noqa: E402
 from selfcontact_retarget.devices.simulated import CalibrationPerformerSource  # noqa: E402
 
 STEPS = tuple(s for s in CALIBRATION_STEPS

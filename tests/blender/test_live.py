@@ -11,7 +11,7 @@ bpy = pytest.importorskip("bpy")
 
 from selfcontact_retarget.blender.bake import rig_pose_map  # noqa: E402
 from selfcontact_retarget.blender.live_ops import active_run, start_live  # noqa: E402
-from selfcontact_retarget.core.take import read_take  # noqa: E402
+from selfcontact_retarget.core.formats.take import read_take  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import bases, calibrated, performance  # noqa: E402
@@ -79,7 +79,7 @@ def test_recording_the_stream_and_the_result_from_a_sim_source(tmp_path):
 
 
 def test_the_operator_refuses_an_uncalibrated_armature(tmp_path):
-    from selfcontact_retarget.core.profiles import save_profile
+    from selfcontact_retarget.core.formats.profiles import save_profile
 
     user, _ = performance()
     path = tmp_path / "user.json"

@@ -5,7 +5,7 @@ recording needs a source and never overwrites a take."""
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.take import write_take
+from selfcontact_retarget.core.formats.take import write_take
 from selfcontact_retarget.production.live import LiveSession
 from selfcontact_retarget.production.solving import build_solver
 

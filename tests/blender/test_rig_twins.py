@@ -10,7 +10,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from selfcontact_retarget.core.pose import world_from_local  # noqa: E402
+from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import MIXAMO, WOMAN, calibrated, performance  # noqa: E402

@@ -11,8 +11,8 @@ from functools import lru_cache
 import numpy as np
 
 from selfcontact_retarget.calibration.captures import LoadedCaptures, captures_from_takes
-from selfcontact_retarget.core.profiles import UserProfile
-from selfcontact_retarget.core.take import Take, TakeHeader
+from selfcontact_retarget.core.formats.profiles import UserProfile
+from selfcontact_retarget.core.formats.take import Take, TakeHeader
 from selfcontact_retarget.simulation.session import Recording, simulate
 
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from selfcontact_retarget.calibration.avatar import RigRest, calibrate_avatar, measure_capsule
-from selfcontact_retarget.core import transforms
-from selfcontact_retarget.core.body_model import TORSO
-from selfcontact_retarget.core.profiles import AvatarProfile, dumps_profile, loads_profile
-from selfcontact_retarget.core.rig_presets import RigBones, detect_rig
+from selfcontact_retarget.core.formats.profiles import AvatarProfile, dumps_profile, loads_profile
+from selfcontact_retarget.core.geometry import transforms
+from selfcontact_retarget.core.model.body_model import TORSO
+from selfcontact_retarget.core.model.rig_presets import RigBones, detect_rig
 from tests.core.bodies import palm_outward_normal
 
 # ------------------------------------------------------------------------- analytic shapes

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from selfcontact_retarget.core.rig_presets import (
+from selfcontact_retarget.core.model.rig_presets import (
     NAMES_PRESET,
     PRESET_NAMES,
     RigBones,

@@ -8,9 +8,9 @@ import pytest
 
 from selfcontact_retarget.calibration import captures
 from selfcontact_retarget.calibration.captures import CaptureError
-from selfcontact_retarget.core import transforms
-from selfcontact_retarget.core.frame import MarkerPoint, RigidPose, TrackerFrame
-from selfcontact_retarget.core.take import TakeHeader, read_take
+from selfcontact_retarget.core.formats.frame import MarkerPoint, RigidPose, TrackerFrame
+from selfcontact_retarget.core.formats.take import TakeHeader, read_take
+from selfcontact_retarget.core.geometry import transforms
 
 HEADER = TakeHeader(roles=("hand_l", "hand_r"), markers=("index_tip_r",), curls=("index_l",),
                     rate=90.0)

@@ -20,8 +20,8 @@ from selfcontact_retarget.calibration.session import (
     motion_spread_deg,
 )
 from selfcontact_retarget.calibration.user import compare_profiles
-from selfcontact_retarget.core.calibration_steps import CALIBRATION_STEPS, step
-from selfcontact_retarget.core.profiles import load_user_profile
+from selfcontact_retarget.core.formats.profiles import load_user_profile
+from selfcontact_retarget.core.model.calibration_steps import CALIBRATION_STEPS, step
 from selfcontact_retarget.devices.simulated import CUE_BUTTON, source_from_spec
 from selfcontact_retarget.devices.sources import parse_spec
 
@@ -252,7 +252,7 @@ def test_quick_check_refusals():
     seg = source.segments["wrist_top_l"]
     frames = [take.frame(i) for i in range(seg.start, seg.start + touch.min_frames)]
     assert check_capture(touch, frames) is None
-    from selfcontact_retarget.core.frame import MarkerPoint, TrackerFrame
+    from selfcontact_retarget.core.formats.frame import MarkerPoint, TrackerFrame
 
     blind = [TrackerFrame(f.time, f.poses, {**f.markers, "index_tip_r": MarkerPoint(
         np.zeros(3), False)}) for f in frames]

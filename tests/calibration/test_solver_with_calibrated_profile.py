@@ -20,8 +20,8 @@ import pytest
 
 from selfcontact_retarget.calibration.captures import captures_from_takes
 from selfcontact_retarget.calibration.user import calibrate_user
-from selfcontact_retarget.core.metrics import quality_report
-from selfcontact_retarget.core.solver import RetargetSolver
+from selfcontact_retarget.core.retarget.metrics import quality_report
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
 from tests.core import test_solver_quality as true_profile
 from tests.core.test_solver_quality import (  # the same assertions, on this module's report
     arrays_of,

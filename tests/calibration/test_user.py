@@ -17,11 +17,15 @@ from selfcontact_retarget.calibration.user import (
     compare_profiles,
 )
 from selfcontact_retarget.cli import main
-from selfcontact_retarget.core.calibration_steps import CALIBRATION_STEPS, step
-from selfcontact_retarget.core.frame import STANDARD_ROLES
-from selfcontact_retarget.core.profiles import dumps_profile, load_user_profile, loads_profile
-from selfcontact_retarget.core.reconstruction import UserRig
-from selfcontact_retarget.core.take import Take
+from selfcontact_retarget.core.formats.frame import STANDARD_ROLES
+from selfcontact_retarget.core.formats.profiles import (
+    dumps_profile,
+    load_user_profile,
+    loads_profile,
+)
+from selfcontact_retarget.core.formats.take import Take
+from selfcontact_retarget.core.model.calibration_steps import CALIBRATION_STEPS, step
+from selfcontact_retarget.core.retarget.reconstruction import UserRig
 
 from .sessions import calibration_session
 from .test_user_accuracy import hand_frame_errors_deg

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from selfcontact_retarget.calibration.user import calibrate_user, compare_profiles
-from selfcontact_retarget.core.humanoid import FINGERS, SIDES
+from selfcontact_retarget.core.model.humanoid import FINGERS, SIDES
 
 from .sessions import calibration_session
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from selfcontact_retarget import __version__
-from selfcontact_retarget.core.frame import RigidPose, TrackerFrame
-from selfcontact_retarget.core.profiles import save_profile
-from selfcontact_retarget.core.take import TakeHeader, write_take
+from selfcontact_retarget.core.formats.frame import RigidPose, TrackerFrame
+from selfcontact_retarget.core.formats.profiles import save_profile
+from selfcontact_retarget.core.formats.take import TakeHeader, write_take
 from tests.core.profile_samples import sample_avatar, sample_user
 
 ROOT = Path(__file__).resolve().parents[2]

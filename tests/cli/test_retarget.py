@@ -12,8 +12,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from selfcontact_retarget.cli import main  # noqa: E402
-from selfcontact_retarget.core.profiles import save_profile  # noqa: E402
-from selfcontact_retarget.core.take import write_take  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import save_profile  # noqa: E402
+from selfcontact_retarget.core.formats.take import write_take  # noqa: E402
 
 from ..blender.bake_support import AVATARS, performance  # noqa: E402
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from selfcontact_retarget.core.body_model import (
+from selfcontact_retarget.core.model.body_model import (
     MESH_LAYOUTS,
     BodyModel,
     Capsule,
@@ -18,7 +18,7 @@ from selfcontact_retarget.core.body_model import (
     Sphere,
     oriented_outward,
 )
-from selfcontact_retarget.core.humanoid import (
+from selfcontact_retarget.core.model.humanoid import (
     FINGERS,
     SIDES,
     BoneKind,

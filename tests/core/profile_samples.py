@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from selfcontact_retarget.core.body_model import MissingPart
-from selfcontact_retarget.core.humanoid import Topology
-from selfcontact_retarget.core.profiles import (
+from selfcontact_retarget.core.formats.profiles import (
     AvatarProfile,
     CurlCalibration,
     RigBinding,
     TrackerMount,
     UserProfile,
 )
+from selfcontact_retarget.core.model.body_model import MissingPart
+from selfcontact_retarget.core.model.humanoid import Topology
 from tests.core.bodies import standing_body
 
 

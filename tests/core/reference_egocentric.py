@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from selfcontact_retarget.core.body_model import BodyModel
 from selfcontact_retarget.core.conventions import DISTANCE_EPSILON
-from selfcontact_retarget.core.humanoid import BoneKind, Topology
-from selfcontact_retarget.core.pose import BodyPose
-from selfcontact_retarget.core.surface import FACE_BEHIND_DEPTH
+from selfcontact_retarget.core.model.body_model import BodyModel
+from selfcontact_retarget.core.model.humanoid import BoneKind, Topology
+from selfcontact_retarget.core.model.pose import BodyPose
+from selfcontact_retarget.core.model.surface import FACE_BEHIND_DEPTH
 
 EPS = DISTANCE_EPSILON
 TAU_EPS = 1e-6

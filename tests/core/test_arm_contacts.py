@@ -5,17 +5,17 @@ is on its target."""
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.arm_contacts import (
+from selfcontact_retarget.core.model.humanoid import FINGERS
+from selfcontact_retarget.core.model.pose import BodyPose
+from selfcontact_retarget.core.retarget.arm_contacts import (
     ELBOW_MISS_FROM,
     ELBOW_MISSED,
     FINGERTIP_FOLLOW,
     FingersUnderElbow,
     held_by_fingertips,
 )
-from selfcontact_retarget.core.humanoid import FINGERS
-from selfcontact_retarget.core.ik import finger_rotations, solve_fingers, yaw_pitch_matrix
-from selfcontact_retarget.core.pose import BodyPose
-from selfcontact_retarget.core.solver import RetargetSolver, _pushed_out
+from selfcontact_retarget.core.retarget.ik import finger_rotations, solve_fingers, yaw_pitch_matrix
+from selfcontact_retarget.core.retarget.solver import RetargetSolver, _pushed_out
 from tests.core.test_solver_fixtures import avatar, performer
 
 INDEX = 1

@@ -11,19 +11,22 @@ from selfcontact_retarget.core import compiled
 
 
 def test_the_kernel_modules_are_the_ones_keyed() -> None:
-    names = [p.name for p in compiled.kernel_sources()]
-    assert {"kernels.py", "ik_kernels.py", "solver_kernels.py"} <= set(names)
-    assert "compiled.py" not in names and "solver.py" not in names
+    sources = compiled.kernel_sources()
+    assert {"egocentric.py", "ik.py", "solver.py"} <= {p.name for p in sources}
+    assert all(p.parent.name == "kernels" for p in sources)
 
 
 def test_an_edit_to_any_kernel_module_changes_the_cache_folder(tmp_path) -> None:
-    for name in ("kernels.py", "ik_kernels.py", "solver.py"):
-        (tmp_path / name).write_text(f"# {name}\n")
-    before = compiled.sources_digest(compiled.kernel_sources(tmp_path))
+    kernels = tmp_path / "kernels"
+    kernels.mkdir()
+    for name in ("egocentric.py", "ik.py"):
+        (kernels / name).write_text(f"# {name}\n")
+    (tmp_path / "solver.py").write_text("# solver.py\n")
+    before = compiled.sources_digest(compiled.kernel_sources(kernels))
     (tmp_path / "solver.py").write_text("# edited, not a kernel module\n")
-    assert compiled.sources_digest(compiled.kernel_sources(tmp_path)) == before
-    (tmp_path / "ik_kernels.py").write_text("# ik_kernels.py, edited\n")
-    assert compiled.sources_digest(compiled.kernel_sources(tmp_path)) != before
+    assert compiled.sources_digest(compiled.kernel_sources(kernels)) == before
+    (kernels / "ik.py").write_text("# ik.py, edited\n")
+    assert compiled.sources_digest(compiled.kernel_sources(kernels)) != before
 
 
 def test_the_cache_folder_follows_numba_cache_dir(monkeypatch, tmp_path) -> None:
@@ -61,7 +64,9 @@ def test_a_compiled_function_is_cached_in_the_keyed_folder_only(monkeypatch, tmp
 
 @pytest.mark.skipif(not compiled.AVAILABLE, reason="numba is not installed")
 def test_one_switch_turns_every_kernel_module_off_and_on() -> None:
-    from selfcontact_retarget.core import ik_kernels, kernels, solver_kernels
+    from selfcontact_retarget.core.kernels import egocentric as kernels
+    from selfcontact_retarget.core.kernels import ik as ik_kernels
+    from selfcontact_retarget.core.kernels import solver as solver_kernels
 
     try:
         compiled.use_kernels(False)

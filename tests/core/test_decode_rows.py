@@ -8,8 +8,8 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import kernels
-from selfcontact_retarget.core.egocentric import (
+from selfcontact_retarget.core.kernels import egocentric as kernels
+from selfcontact_retarget.core.retarget.egocentric import (
     EgocentricMap,
     decode,
     encode,

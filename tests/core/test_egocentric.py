@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.body_model import (
+from selfcontact_retarget.core.model.body_model import (
     BodyModel,
     Capsule,
     CrudeMesh,
@@ -11,7 +11,9 @@ from selfcontact_retarget.core.body_model import (
     Skeleton,
     Sphere,
 )
-from selfcontact_retarget.core.egocentric import (
+from selfcontact_retarget.core.model.humanoid import Topology
+from selfcontact_retarget.core.model.pose import BodyPose
+from selfcontact_retarget.core.retarget.egocentric import (
     TARGETS,
     EgocentricMap,
     chain_graph,
@@ -19,8 +21,6 @@ from selfcontact_retarget.core.egocentric import (
     encode,
     limb_of_bone,
 )
-from selfcontact_retarget.core.humanoid import Topology
-from selfcontact_retarget.core.pose import BodyPose
 from tests.core import reference_egocentric as ref
 from tests.core.bodies import standing_body
 from tests.core.test_surface import random_pose

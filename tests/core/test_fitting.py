@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import fitting, transforms
-from selfcontact_retarget.core.fitting import FitError
+from selfcontact_retarget.core.geometry import fitting, transforms
+from selfcontact_retarget.core.geometry.fitting import FitError
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:

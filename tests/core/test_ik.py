@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.ik import (
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.retarget.ik import (
     FINGER_FLEXION_CAP,
     FINGER_LIMITS,
     THUMB_LIMITS,
@@ -350,7 +350,7 @@ def test_soft_reach_is_continuous_monotonic_and_bounded() -> None:
 
 
 def test_fast_rotation_and_cross_agree_with_transforms() -> None:
-    from selfcontact_retarget.core.ik import cross3, rotation_about
+    from selfcontact_retarget.core.retarget.ik import cross3, rotation_about
 
     axes = RNG.normal(size=(7, 3))
     angles = RNG.uniform(-4, 4, size=7)
@@ -363,7 +363,7 @@ def test_fast_rotation_and_cross_agree_with_transforms() -> None:
 def test_fast_rotation_helpers_match_the_transforms_module() -> None:
     """The hot-path builders in ik (fewer array operations) give the matrices of their
     transforms counterparts, parallel and opposite directions included."""
-    from selfcontact_retarget.core.ik import (
+    from selfcontact_retarget.core.retarget.ik import (
         rotation_about,
         rotation_between,
         rotation_from_axes_zx,

@@ -10,9 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import ik, ik_kernels
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.reconstruction import (
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.kernels import ik as ik_kernels
+from selfcontact_retarget.core.retarget import ik
+from selfcontact_retarget.core.retarget.reconstruction import (
     TrackerArrays,
     UserRig,
     finger_chains_of,
@@ -20,7 +21,7 @@ from selfcontact_retarget.core.reconstruction import (
     reconstruct,
     usable_poses,
 )
-from selfcontact_retarget.core.solver import RetargetSolver
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
 
 pytestmark = pytest.mark.skipif(not ik_kernels.AVAILABLE, reason="numba is not installed")
 
@@ -269,7 +270,7 @@ def test_solver_matches_live_and_batch(messy) -> None:
         return RetargetSolver(user, target, chunk=8).solve(data)
 
     def live():
-        from selfcontact_retarget.core.solver import _LiveState
+        from selfcontact_retarget.core.retarget.solver import _LiveState
 
         solver, state = RetargetSolver(user, target), _LiveState()
         return [solver._solve_arrays(TrackerArrays(

@@ -9,10 +9,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import kernels
-from selfcontact_retarget.core.egocentric import EgocentricMap, decode, encode
-from selfcontact_retarget.core.pose import BodyPose
-from selfcontact_retarget.core.surface import (
+from selfcontact_retarget.core.kernels import egocentric as kernels
+from selfcontact_retarget.core.model.pose import BodyPose
+from selfcontact_retarget.core.model.surface import (
     KIND_CAPSULE,
     KIND_FLOOR,
     KIND_SPHERE,
@@ -20,6 +19,7 @@ from selfcontact_retarget.core.surface import (
     SurfaceElements,
     raw_weights,
 )
+from selfcontact_retarget.core.retarget.egocentric import EgocentricMap, decode, encode
 from tests.core.bodies import standing_body
 from tests.core.test_egocentric import random_body
 from tests.core.test_surface import random_pose
@@ -218,7 +218,7 @@ def test_inputs_of_the_wrong_shape_fail_as_on_numpy() -> None:
 def test_the_benchmark_take_retargets_the_same() -> None:
     # the benchmark's performer, avatar and motion (tests/core/test_solver_fixtures)
     from scripts.bench import setup
-    from selfcontact_retarget.core.solver import RetargetSolver
+    from selfcontact_retarget.core.retarget.solver import RetargetSolver
 
     user, target, data = setup(48)
     solver = RetargetSolver(user, target)

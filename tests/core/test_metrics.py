@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.egocentric import EgocentricMap
-from selfcontact_retarget.core.metrics import (
+from selfcontact_retarget.core.model.pose import BodyPose, rest_pose
+from selfcontact_retarget.core.retarget.egocentric import EgocentricMap
+from selfcontact_retarget.core.retarget.metrics import (
     Stats,
     contact_gaps,
     jitter,
     penetration_depths,
     source_contacts,
 )
-from selfcontact_retarget.core.pose import BodyPose, rest_pose
 from tests.core.bodies import standing_body
 
 BODY = standing_body()

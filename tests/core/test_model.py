@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.body_model import (
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.model.body_model import (
     BELLY_CENTRE,
     BELLY_CORNERS,
     MESH_LAYOUTS,
@@ -14,8 +14,8 @@ from selfcontact_retarget.core.body_model import (
     belly_centre_from_corners,
     crude_mesh_from_world,
 )
-from selfcontact_retarget.core.humanoid import FINGERS, SIDES, BoneKind, Topology
-from selfcontact_retarget.core.pose import local_from_world, rest_pose, world_from_local
+from selfcontact_retarget.core.model.humanoid import FINGERS, SIDES, BoneKind, Topology
+from selfcontact_retarget.core.model.pose import local_from_world, rest_pose, world_from_local
 from tests.core.bodies import standing_body, standing_joints
 
 RNG = np.random.default_rng(99)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.profiles import (
+from selfcontact_retarget.core.formats.profiles import (
     AvatarProfile,
     ProfileError,
     UserProfile,

@@ -5,8 +5,8 @@ solve from the moved shoulder putting the elbow where neither alone could."""
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.ik import (
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.retarget.ik import (
     CLAVICLE_TURN_CAP,
     clavicle_reach_turn,
     effector_given_way,

@@ -5,12 +5,12 @@ import logging
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.frame import TRACKER_ROLES
-from selfcontact_retarget.core.humanoid import FINGERS, SIDES, finger_bone_name
-from selfcontact_retarget.core.pose import BodyPose, rest_pose, world_from_local
-from selfcontact_retarget.core.profiles import UserProfile
-from selfcontact_retarget.core.reconstruction import (
+from selfcontact_retarget.core.formats.frame import TRACKER_ROLES
+from selfcontact_retarget.core.formats.profiles import UserProfile
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.model.humanoid import FINGERS, SIDES, finger_bone_name
+from selfcontact_retarget.core.model.pose import BodyPose, rest_pose, world_from_local
+from selfcontact_retarget.core.retarget.reconstruction import (
     HoldState,
     TrackerArrays,
     UserRig,

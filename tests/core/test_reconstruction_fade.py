@@ -6,8 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import ik_kernels, reconstruction
-from selfcontact_retarget.core.frame import (
+from selfcontact_retarget.core.formats.frame import (
     FINGER_CHANNELS,
     FINGERTIP_MARKERS,
     TRACKER_ROLES,
@@ -15,9 +14,11 @@ from selfcontact_retarget.core.frame import (
     RigidPose,
     TrackerFrame,
 )
-from selfcontact_retarget.core.pose import BodyPose
-from selfcontact_retarget.core.profiles import CurlCalibration, UserProfile
-from selfcontact_retarget.core.reconstruction import (
+from selfcontact_retarget.core.formats.profiles import CurlCalibration, UserProfile
+from selfcontact_retarget.core.kernels import ik as ik_kernels
+from selfcontact_retarget.core.model.pose import BodyPose
+from selfcontact_retarget.core.retarget import reconstruction
+from selfcontact_retarget.core.retarget.reconstruction import (
     MARKER_FADE_TIME,
     HoldState,
     TrackerArrays,
@@ -25,7 +26,7 @@ from selfcontact_retarget.core.reconstruction import (
     marker_fade_weight,
     reconstruct,
 )
-from selfcontact_retarget.core.solver import RetargetSolver
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
 from tests.core.test_reconstruction import limb_pose
 from tests.core.test_solver_fixtures import avatar, performer, tracker_arrays
 

@@ -12,17 +12,15 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import (
-    ik_kernels,
-    pose_kernels,
-    reconstruction,
-    reconstruction_kernels,
-)
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.frame import STANDARD_ROLES, TRACKER_ROLES
-from selfcontact_retarget.core.pose import BodyPose, local_from_world
-from selfcontact_retarget.core.profiles import UserProfile
-from selfcontact_retarget.core.reconstruction import (
+from selfcontact_retarget.core.formats.frame import STANDARD_ROLES, TRACKER_ROLES
+from selfcontact_retarget.core.formats.profiles import UserProfile
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.kernels import ik as ik_kernels
+from selfcontact_retarget.core.kernels import pose as pose_kernels
+from selfcontact_retarget.core.kernels import reconstruction as reconstruction_kernels
+from selfcontact_retarget.core.model.pose import BodyPose, local_from_world
+from selfcontact_retarget.core.retarget import reconstruction
+from selfcontact_retarget.core.retarget.reconstruction import (
     HoldState,
     TrackerArrays,
     UserRig,

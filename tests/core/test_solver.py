@@ -5,17 +5,17 @@ import logging
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.body_model import BodyModel
-from selfcontact_retarget.core.frame import (
+from selfcontact_retarget.core.formats.frame import (
     FINGERTIP_MARKERS,
     TRACKER_ROLES,
     MarkerPoint,
     RigidPose,
     TrackerFrame,
 )
-from selfcontact_retarget.core.metrics import penetration_depths, source_penetration_depths
-from selfcontact_retarget.core.reconstruction import TrackerArrays
-from selfcontact_retarget.core.solver import SKIN_GIVE, RetargetSolver
+from selfcontact_retarget.core.model.body_model import BodyModel
+from selfcontact_retarget.core.retarget.metrics import penetration_depths, source_penetration_depths
+from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays
+from selfcontact_retarget.core.retarget.solver import SKIN_GIVE, RetargetSolver
 from tests.core.test_egocentric import scaled_body
 from tests.core.test_reconstruction import limb_pose
 from tests.core.test_solver_fixtures import avatar, avatar_profile, performer, tracker_arrays
@@ -132,7 +132,7 @@ def test_a_profile_without_a_standard_mount_is_refused() -> None:
 
 
 def test_an_avatar_without_fingers(user_and_offsets) -> None:
-    from selfcontact_retarget.core.humanoid import Topology
+    from selfcontact_retarget.core.model.humanoid import Topology
     from tests.core.test_solver_fixtures import hinge_body
 
     user, offsets = user_and_offsets
@@ -149,7 +149,7 @@ def test_nearness_filter_is_the_recurrence_in_any_blocks() -> None:
     """The contact nearness filter: batch, blocks of the chunk size and one frame at a time
     all give the one-pole recurrence y_t = a_t y_(t-1) + (1 - a_t) x_t, uneven frame times
     and non-finite input (held as far) included; a step settles as exp(-t / tau)."""
-    from selfcontact_retarget.core.solver import (
+    from selfcontact_retarget.core.retarget.solver import (
         NEARNESS_FAR,
         NEARNESS_SMOOTHING,
         _LiveState,

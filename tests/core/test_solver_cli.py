@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from selfcontact_retarget.cli import main
-from selfcontact_retarget.core.profiles import save_profile
+from selfcontact_retarget.core.formats.profiles import save_profile
 
 simulation = pytest.importorskip("selfcontact_retarget.simulation.session")
 bodies = pytest.importorskip("selfcontact_retarget.simulation.bodies")

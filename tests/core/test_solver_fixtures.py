@@ -9,19 +9,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.body_model import BodyModel, Skeleton
-from selfcontact_retarget.core.frame import (
+from selfcontact_retarget.core.formats.frame import (
     FINGERTIP_MARKERS,
     MOUNT_JOINTS,
     STANDARD_ROLES,
     TRACKER_BONES,
     TRACKER_ROLES,
 )
-from selfcontact_retarget.core.humanoid import Topology
-from selfcontact_retarget.core.pose import BodyPose
-from selfcontact_retarget.core.profiles import AvatarProfile, RigBinding, TrackerMount, UserProfile
-from selfcontact_retarget.core.reconstruction import TrackerArrays
+from selfcontact_retarget.core.formats.profiles import (
+    AvatarProfile,
+    RigBinding,
+    TrackerMount,
+    UserProfile,
+)
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.model.body_model import BodyModel, Skeleton
+from selfcontact_retarget.core.model.humanoid import Topology
+from selfcontact_retarget.core.model.pose import BodyPose
+from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays
 from tests.core.bodies import standing_body, standing_joints, x_hint
 
 

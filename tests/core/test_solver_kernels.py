@@ -11,10 +11,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import solver_kernels
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.reconstruction import TrackerArrays, reconstruct
-from selfcontact_retarget.core.solver import (
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.kernels import solver as solver_kernels
+from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays, reconstruct
+from selfcontact_retarget.core.retarget.solver import (
     DEFAULT_CHUNK,
     RetargetSolver,
     _LiveState,

@@ -7,11 +7,15 @@ import logging
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.egocentric import TARGETS
-from selfcontact_retarget.core.frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_ROLES
-from selfcontact_retarget.core.metrics import quality_report
-from selfcontact_retarget.core.reconstruction import TrackerArrays
-from selfcontact_retarget.core.solver import RetargetSolver
+from selfcontact_retarget.core.formats.frame import (
+    FINGER_CHANNELS,
+    FINGERTIP_MARKERS,
+    TRACKER_ROLES,
+)
+from selfcontact_retarget.core.retarget.egocentric import TARGETS
+from selfcontact_retarget.core.retarget.metrics import quality_report
+from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
 
 simulation = pytest.importorskip("selfcontact_retarget.simulation.session")
 bodies = pytest.importorskip("selfcontact_retarget.simulation.bodies")
@@ -123,7 +127,7 @@ def test_live_steps_equal_the_batch_solve_where_the_elbow_is_assisted(session) -
     """The hand-on-shoulder and arms-crossed holds, where the reach assist turns the right
     clavicle on the heavy body: one frame at a time as the live step runs them, and in the
     batch's chunks, the same poses."""
-    from selfcontact_retarget.core.solver import _LiveState, _slice
+    from selfcontact_retarget.core.retarget.solver import _LiveState, _slice
 
     avatar = simulation.true_profiles(bodies.performer_body("heavy"), session.wearables)[1]
     data = arrays_of(session.performance)

@@ -8,13 +8,13 @@ import logging
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.body_model import Skeleton
-from selfcontact_retarget.core.humanoid import FINGERS, SIDES, finger_bone_name
-from selfcontact_retarget.core.ik import rotation_about
-from selfcontact_retarget.core.pose import world_from_local
-from selfcontact_retarget.core.reconstruction import TrackerArrays
-from selfcontact_retarget.core.solver import RetargetSolver
-from selfcontact_retarget.core.transforms import quat_wxyz_from_matrix
+from selfcontact_retarget.core.geometry.transforms import quat_wxyz_from_matrix
+from selfcontact_retarget.core.model.body_model import Skeleton
+from selfcontact_retarget.core.model.humanoid import FINGERS, SIDES, finger_bone_name
+from selfcontact_retarget.core.model.pose import world_from_local
+from selfcontact_retarget.core.retarget.ik import rotation_about
+from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
 
 from .test_solver_quality import arrays_of
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.body_model import BodyModel, Capsule
 from selfcontact_retarget.core.conventions import DISTANCE_EPSILON
-from selfcontact_retarget.core.pose import BodyPose, rest_pose, world_from_local
-from selfcontact_retarget.core.surface import (
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.model.body_model import BodyModel, Capsule
+from selfcontact_retarget.core.model.pose import BodyPose, rest_pose, world_from_local
+from selfcontact_retarget.core.model.surface import (
     FLOOR,
     KIND_CAPSULE,
     KIND_FLOOR,

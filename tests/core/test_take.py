@@ -7,8 +7,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from selfcontact_retarget.core.frame import MarkerPoint, RigidPose, TrackerFrame, pose_problem
-from selfcontact_retarget.core.take import (
+from selfcontact_retarget.core.formats.frame import (
+    MarkerPoint,
+    RigidPose,
+    TrackerFrame,
+    pose_problem,
+)
+from selfcontact_retarget.core.formats.take import (
     TakeError,
     TakeHeader,
     TakeWriter,
@@ -133,7 +138,7 @@ def test_writer_never_overwrites_and_flushes(tmp_path: Path) -> None:
 
 
 def test_unknown_channels_are_dropped_not_fatal(tmp_path: Path, caplog) -> None:
-    caplog.set_level(logging.WARNING, logger="selfcontact_retarget.core.take")
+    caplog.set_level(logging.WARNING, logger="selfcontact_retarget.core.formats.take")
     path = tmp_path / "u.take"
     frame = TrackerFrame(0.0, {"foot_l": RigidPose(np.eye(4))}, {}, {"pinky_r": 3.0}, {},
                          frozenset({"menu"}))

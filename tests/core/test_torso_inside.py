@@ -6,12 +6,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.body_model import BodyModel
-from selfcontact_retarget.core.egocentric import EgocentricMap
-from selfcontact_retarget.core.pose import BodyPose, rest_pose, world_from_local
-from selfcontact_retarget.core.solver import _pushed_out, _SolidElements
-from selfcontact_retarget.core.surface import (
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.model.body_model import BodyModel
+from selfcontact_retarget.core.model.pose import BodyPose, rest_pose, world_from_local
+from selfcontact_retarget.core.model.surface import (
     ClosedShell,
     PosedSurface,
     SurfaceElements,
@@ -20,6 +18,8 @@ from selfcontact_retarget.core.surface import (
     loop_caps,
     winding_numbers,
 )
+from selfcontact_retarget.core.retarget.egocentric import EgocentricMap
+from selfcontact_retarget.core.retarget.solver import _pushed_out, _SolidElements
 from selfcontact_retarget.simulation import bodies
 
 RNG = np.random.default_rng(7)

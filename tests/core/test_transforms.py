@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from selfcontact_retarget.core import transforms as tf
+from selfcontact_retarget.core.geometry import transforms as tf
 
 RNG = np.random.default_rng(1234)
 

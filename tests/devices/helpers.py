@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from selfcontact_retarget.core import transforms
+from selfcontact_retarget.core.geometry import transforms
 
 WAIT = 3.0
 """Seconds any test waits for a thread to do something before failing (never hangs)."""

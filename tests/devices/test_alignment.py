@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms
-from selfcontact_retarget.core.frame import RigidPose, TrackerFrame
+from selfcontact_retarget.core.formats.frame import RigidPose, TrackerFrame
+from selfcontact_retarget.core.geometry import transforms
 from selfcontact_retarget.devices.alignment import (
     Alignment,
     AlignmentError,
@@ -81,7 +81,7 @@ def test_capture_keeps_pairs_only_when_the_point_moves() -> None:
 
 
 def _marker(position):
-    from selfcontact_retarget.core.frame import MarkerPoint
+    from selfcontact_retarget.core.formats.frame import MarkerPoint
 
     return MarkerPoint(position)
 

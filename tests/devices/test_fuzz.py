@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from selfcontact_retarget.core.frame import RigidPose, TrackerFrame, pose_problem
+from selfcontact_retarget.core.formats.frame import RigidPose, TrackerFrame, pose_problem
 from selfcontact_retarget.devices import osc
 from selfcontact_retarget.devices.alignment import AlignmentError, alignment_from_json
 from selfcontact_retarget.devices.hid_glove import (

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.frame import MarkerPoint, RigidPose, TrackerFrame
-from selfcontact_retarget.core.take import TakeHeader, read_take, write_take
+from selfcontact_retarget.core.formats.frame import MarkerPoint, RigidPose, TrackerFrame
+from selfcontact_retarget.core.formats.take import TakeHeader, read_take, write_take
 from selfcontact_retarget.devices.recorder import Recorder, default_header
 from selfcontact_retarget.devices.sources import SourceState, make_source, open_source
 

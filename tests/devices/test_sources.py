@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.frame import MarkerPoint, RigidPose, TrackerFrame
+from selfcontact_retarget.core.formats.frame import MarkerPoint, RigidPose, TrackerFrame
 from selfcontact_retarget.devices import sources
 from selfcontact_retarget.devices.sources import (
     BaseSource,

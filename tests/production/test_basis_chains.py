@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.profiles import AvatarProfile, RigBinding
+from selfcontact_retarget.core.formats.profiles import AvatarProfile, RigBinding
+from selfcontact_retarget.core.geometry import transforms as tf
 from selfcontact_retarget.production.rig_pose import TAKE_BLOCK, RigPoseMap
 from tests.core.bodies import standing_body
 

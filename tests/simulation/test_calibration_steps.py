@@ -2,8 +2,9 @@
 
 import pytest
 
-from selfcontact_retarget.core.body_model import MESH_LAYOUTS
-from selfcontact_retarget.core.calibration_steps import (
+from selfcontact_retarget.core.formats.frame import FINGERTIP_MARKERS, STANDARD_ROLES
+from selfcontact_retarget.core.model.body_model import MESH_LAYOUTS
+from selfcontact_retarget.core.model.calibration_steps import (
     CALIBRATION_STEPS,
     STEPS_BY_NAME,
     TORSO_MEASURED,
@@ -11,8 +12,7 @@ from selfcontact_retarget.core.calibration_steps import (
     required_steps,
     step,
 )
-from selfcontact_retarget.core.frame import FINGERTIP_MARKERS, STANDARD_ROLES
-from selfcontact_retarget.core.humanoid import FINGERS, SIDES, USER_TOPOLOGY
+from selfcontact_retarget.core.model.humanoid import FINGERS, SIDES, USER_TOPOLOGY
 
 
 def test_names_are_unique_and_cover_appendix_b() -> None:

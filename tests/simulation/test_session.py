@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from selfcontact_retarget.cli import main
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.calibration_steps import CALIBRATION_STEPS, step
-from selfcontact_retarget.core.frame import MOUNT_JOINTS, STANDARD_ROLES
-from selfcontact_retarget.core.profiles import load_avatar_profile, load_user_profile
-from selfcontact_retarget.core.take import read_take
+from selfcontact_retarget.core.formats.frame import MOUNT_JOINTS, STANDARD_ROLES
+from selfcontact_retarget.core.formats.profiles import load_avatar_profile, load_user_profile
+from selfcontact_retarget.core.formats.take import read_take
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.model.calibration_steps import CALIBRATION_STEPS, step
 from selfcontact_retarget.simulation import motions
 from selfcontact_retarget.simulation.bodies import PRESETS, performer_body
 from selfcontact_retarget.simulation.session import CONTACT_DISTANCE, simulate, write_session
@@ -79,7 +79,7 @@ def test_without_noise_streams_are_the_truth_exactly(body: str) -> None:
         assert np.max(np.abs(rec.streams.poses[:, r] - expected)) < 1e-9
         # joints stored in the tracker frame land on the true joints
         tracker = rec.streams.poses[:, r]
-        from selfcontact_retarget.core.pose import BodyPose
+        from selfcontact_retarget.core.model.pose import BodyPose
         pose = BodyPose(session.performer.topology, rec.frames, rec.lengths)
         for joint in MOUNT_JOINTS[role]:
             if "_j" in joint or "_tip_" in joint or "_base_" in joint:

@@ -3,8 +3,13 @@
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.frame import MarkerPoint, RigidPose, TrackerFrame
-from selfcontact_retarget.core.take import TakeHeader, TakeWriter, read_take, write_take_arrays
+from selfcontact_retarget.core.formats.frame import MarkerPoint, RigidPose, TrackerFrame
+from selfcontact_retarget.core.formats.take import (
+    TakeHeader,
+    TakeWriter,
+    read_take,
+    write_take_arrays,
+)
 from selfcontact_retarget.simulation.kinematics import rotvec_matrix
 
 

@@ -22,9 +22,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from . import ik_kernels
-from . import kernels as surface_kernels
-from .compiled import AVAILABLE, jit
+from ..compiled import AVAILABLE, jit, register_switch
+from . import egocentric as surface_kernels
+from . import ik as ik_kernels
 
 Array = NDArray[np.float64]
 
@@ -43,6 +43,9 @@ def use_compiled(on: bool) -> None:
     if on and not AVAILABLE:
         raise RuntimeError("compiled solver kernels need numba, which could not be imported")
     _state["compiled"] = bool(on)
+
+
+_state["compiled"] = register_switch(__name__, use_compiled, compiled) and AVAILABLE
 
 
 def ik_compiled() -> bool:

@@ -23,15 +23,23 @@ import math
 
 import numpy as np
 
-from .compiled import AVAILABLE, jit
+from ..compiled import AVAILABLE, jit, register_switch
 
 ENABLED = AVAILABLE
+
+
+def _turn(on: bool) -> None:
+    global ENABLED
+    ENABLED = bool(on)
 """Whether the compiled kernels serve the egocentric step (flip it to run the numpy path)."""
 
 
 def active() -> bool:
     """Whether the compiled path serves now."""
     return ENABLED and AVAILABLE
+
+
+ENABLED = register_switch(__name__, _turn, active) and AVAILABLE
 
 
 def contiguous(x: np.ndarray) -> np.ndarray:

@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import ik_kernels, pose_kernels
-from .conventions import UNIT_EPSILON
+from ..conventions import UNIT_EPSILON
+from ..kernels import ik as ik_kernels
+from ..kernels import pose as pose_kernels
 
 Array = NDArray[np.float64]
 

@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..model.pose import BodyPose
+from ..model.surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosestPoints, PosedSurface
 from .egocentric import EgocentricMap
-from .pose import BodyPose
 from .solver import SolveDetail
-from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosestPoints, PosedSurface
 
 Array = NDArray[np.float64]
 

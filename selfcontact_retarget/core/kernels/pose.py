@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .ik_kernels import _jit
+from .ik import _jit
 
 Array = NDArray[np.float64]
 

@@ -13,8 +13,8 @@ from functools import cached_property, lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import ik_kernels as kernels
-from . import transforms as tf
+from ..geometry import transforms as tf
+from ..kernels import ik as kernels
 
 Array = NDArray[np.float64]
 

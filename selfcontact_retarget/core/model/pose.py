@@ -18,7 +18,9 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import ik_kernels, pose_kernels, transforms
+from ..geometry import transforms
+from ..kernels import ik as ik_kernels
+from ..kernels import pose as pose_kernels
 from .body_model import Skeleton
 from .humanoid import Topology
 

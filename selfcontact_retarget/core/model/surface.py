@@ -40,11 +40,11 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import kernels
+from ..conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
+from ..geometry.transforms import broadcast_shape
+from ..kernels import egocentric as kernels
 from .body_model import TORSO, BodyModel
-from .conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
 from .pose import BodyPose
-from .transforms import broadcast_shape
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]

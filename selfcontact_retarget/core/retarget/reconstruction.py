@@ -36,9 +36,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from . import ik_kernels, reconstruction_kernels
-from . import transforms as tf
-from .frame import (
+from ..formats.frame import (
     FINGER_CHANNELS,
     FINGERTIP_MARKERS,
     STANDARD_ROLES,
@@ -46,7 +44,13 @@ from .frame import (
     TRACKER_ROLES,
     TrackerFrame,
 )
-from .humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
+from ..formats.profiles import UserProfile
+from ..formats.take import Take
+from ..geometry import transforms as tf
+from ..kernels import ik as ik_kernels
+from ..kernels import reconstruction as reconstruction_kernels
+from ..model.humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
+from ..model.pose import BodyPose
 from .ik import (
     FINGER_FLEXION_CAP,
     FINGER_LIMITS,
@@ -62,9 +66,6 @@ from .ik import (
     solve_fingers,
     solve_spine_bend,
 )
-from .pose import BodyPose
-from .profiles import UserProfile
-from .take import Take
 
 log = logging.getLogger(__name__)
 

@@ -34,8 +34,22 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from . import solver_kernels
-from . import transforms as tf
+from ..formats.frame import TrackerFrame
+from ..formats.profiles import AvatarProfile, UserProfile
+from ..formats.take import Take
+from ..geometry import transforms as tf
+from ..kernels import solver as solver_kernels
+from ..model.body_model import BodyModel
+from ..model.humanoid import FINGERS, SIDES, Topology, finger_bone_name
+from ..model.pose import BodyPose, local_from_world
+from ..model.surface import (
+    KIND_CAPSULE,
+    KIND_FLOOR,
+    KIND_SPHERE,
+    ClosedShell,
+    ClosestPoints,
+    PosedSurface,
+)
 from .arm_contacts import (
     CONTACT_FAR,
     CONTACT_NEAR,
@@ -47,16 +61,7 @@ from .arm_contacts import (
     fingertips_reach,
     other_arm_share,
 )
-from .body_model import BodyModel
-from .egocentric import (
-    EgocentricMap,
-    Encoding,
-    decode,
-    encode_posed,
-    limb_of_bone,
-)
-from .frame import TrackerFrame
-from .humanoid import FINGERS, SIDES, Topology, finger_bone_name
+from .egocentric import EgocentricMap, Encoding, decode, encode_posed, limb_of_bone
 from .ik import (
     THUMB_TURN,
     FingerChains,
@@ -66,8 +71,6 @@ from .ik import (
     solve_fingers,
     solve_two_bone,
 )
-from .pose import BodyPose, local_from_world
-from .profiles import AvatarProfile, UserProfile
 from .reconstruction import (
     HoldState,
     TrackerArrays,
@@ -76,8 +79,6 @@ from .reconstruction import (
     finger_chains_of,
     reconstruct,
 )
-from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosedShell, ClosestPoints, PosedSurface
-from .take import Take
 
 log = logging.getLogger(__name__)
 
@@ -1243,9 +1244,9 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
     import os
     from pathlib import Path
 
+    from ..formats.profiles import load_avatar_profile, load_user_profile
+    from ..formats.take import read_take
     from .metrics import quality_report
-    from .profiles import load_avatar_profile, load_user_profile
-    from .take import read_take
 
     user = load_user_profile(user_path)
     avatar = load_avatar_profile(avatar_path)

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .conventions import DISTANCE_EPSILON
+from ..conventions import DISTANCE_EPSILON
+from ..model.pose import BodyPose
 from .ik import FingerChains, clavicle_reach_turn, effector_given_way, elbow_goal, solve_fingers
-from .pose import BodyPose
 
 Array = NDArray[np.float64]
 

@@ -28,12 +28,18 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels
-from .body_model import BodyModel
-from .conventions import DISTANCE_EPSILON
-from .humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
-from .pose import BodyPose
-from .surface import FACE_BEHIND_DEPTH, ClosestPoints, PosedSurface, SurfaceElements, raw_weights
+from ..conventions import DISTANCE_EPSILON
+from ..kernels import egocentric as kernels
+from ..model.body_model import BodyModel
+from ..model.humanoid import FINGERS, SIDES, BoneKind, Topology, finger_bone_name
+from ..model.pose import BodyPose
+from ..model.surface import (
+    FACE_BEHIND_DEPTH,
+    ClosestPoints,
+    PosedSurface,
+    SurfaceElements,
+    raw_weights,
+)
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]

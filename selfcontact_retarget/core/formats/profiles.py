@@ -19,8 +19,9 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from . import transforms
-from .body_model import (
+from ..conventions import ORTHONORMAL_TOLERANCE
+from ..geometry import transforms
+from ..model.body_model import (
     MESH_LAYOUTS,
     BodyModel,
     Capsule,
@@ -30,9 +31,8 @@ from .body_model import (
     Skeleton,
     Sphere,
 )
-from .conventions import ORTHONORMAL_TOLERANCE
+from ..model.humanoid import Topology
 from .frame import TRACKER_ROLES
-from .humanoid import Topology
 
 Array = NDArray[np.float64]
 T = TypeVar("T")

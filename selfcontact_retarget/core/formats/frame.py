@@ -15,9 +15,9 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import transforms
-from .conventions import ORTHONORMAL_TOLERANCE
-from .humanoid import FINGERS, SIDES
+from ..conventions import ORTHONORMAL_TOLERANCE
+from ..geometry import transforms
+from ..model.humanoid import FINGERS, SIDES
 
 Array = NDArray[np.float64]
 

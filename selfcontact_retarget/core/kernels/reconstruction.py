@@ -26,10 +26,10 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .ik import FINGER_FLEXION_CAP
-from .ik_kernels import _jit, usable_poses_kernel
-from .ik_kernels import _unit3 as _unit
-from .ik_kernels import frame_zx33 as _frame_zx
+from ..retarget.ik import FINGER_FLEXION_CAP
+from .ik import _jit, usable_poses_kernel
+from .ik import _unit3 as _unit
+from .ik import frame_zx33 as _frame_zx
 
 Array = NDArray[np.float64]
 

@@ -23,8 +23,8 @@ from typing import Protocol, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import transforms
-from .conventions import ORTHONORMAL_TOLERANCE
+from ..conventions import ORTHONORMAL_TOLERANCE
+from ..geometry import transforms
 from .humanoid import SIDES, Topology, side_name
 
 Array = NDArray[np.float64]

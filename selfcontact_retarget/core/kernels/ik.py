@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .compiled import AVAILABLE, jit
-from .conventions import UNIT_EPSILON
+from ..compiled import AVAILABLE, jit, register_switch
+from ..conventions import UNIT_EPSILON
 
 Array = NDArray[np.float64]
 
@@ -45,6 +45,9 @@ def use_compiled(on: bool) -> None:
     if on and not AVAILABLE:
         raise RuntimeError("compiled IK kernels need numba, which could not be imported")
     _state["compiled"] = bool(on)
+
+
+_state["compiled"] = register_switch(__name__, use_compiled, compiled) and AVAILABLE
 
 
 _jit = jit
