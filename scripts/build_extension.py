@@ -253,8 +253,8 @@ def load_manifest(path: Path) -> Manifest:
 
 
 def package_version(package_dir: Path) -> str:
-    """``__version__`` of the package, read from its ``__init__.py`` without importing it."""
-    init = package_dir / "__init__.py"
+    """``__version__`` of the package, read from its ``version.py`` without importing it."""
+    init = package_dir / "version.py"
     tree = ast.parse(init.read_text(encoding="utf-8"), filename=str(init))
     for node in tree.body:
         if (

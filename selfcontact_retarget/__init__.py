@@ -8,7 +8,7 @@ Every import inside the package is relative, because Blender imports the extensi
 ``bl_ext.<repository>.selfcontact_retarget``.
 """
 
-__version__ = "0.1.0"
+from .version import __version__
 
 __all__ = ["__version__", "register", "unregister"]
 

@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import __version__
+from .version import __version__
 
 log = logging.getLogger("selfcontact_retarget")
 
@@ -164,7 +164,7 @@ def _calibrate_avatar_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _run_calibrate_avatar(args: argparse.Namespace) -> int:
     try:
-        from .blender.avatar_ops import run_calibrate_avatar_command
+        from .blender.avatar_cli import run_calibrate_avatar_command
     except ImportError as exc:
         raise CommandError(f"calibrate-avatar needs Blender's Python module bpy (pip install "
                            f"bpy, or run inside Blender): {exc}") from exc

@@ -70,7 +70,6 @@ __all__ = [
     "open_avatar_file",
     "pick_armature",
     "point_empties",
-    "run_calibrate_avatar_command",
     "stored_avatar_profile",
 ]
 
@@ -208,60 +207,6 @@ def calibrate_file(path: Path, armature: str | None = None, preset: str = "auto"
     # A file carries its own stored mapping (edited in the panel); 'auto' honours it.
     calibration, mapping = calibrate_armature(obj, preset, progress)
     return FileCalibration(obj.name, mapping, calibration, time.perf_counter() - start)
-
-
-def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, preset: str,
-                                 say: Callable[[str], None]) -> int:
-    """The ``calibrate-avatar`` command: load, calibrate, write the profile, and ``say`` the
-    detected rig, the unmapped bones and the time taken. Returns the exit status."""
-    from ..core.formats.profiles import save_profile
-    from . import registration
-
-    # The profile is stored on the armature on the way (as in the UI), which needs the
-    # extension's properties; unregister afterwards, as a bpy 4.5 module otherwise hangs at exit.
-    registered_here = not registration.is_registered()
-    registration.register()
-    try:
-        return _calibrate_and_report(path, out, armature, preset, say, save_profile)
-    finally:
-        if registered_here:
-            registration.unregister()
-
-
-def _calibrate_and_report(path: Path, out: Path, armature: str | None, preset: str,
-                          say: Callable[[str], None],
-                          save: Callable[[AvatarProfile, Path], None]) -> int:
-    last = [-1.0]
-
-    def progress(fraction: float, text: str) -> None:
-        if fraction - last[0] >= 0.2 or fraction >= 1.0:
-            last[0] = fraction
-            logger.info("calibrating: %3.0f%% %s", 100 * fraction, text)
-
-    start = time.perf_counter()
-    try:
-        result = calibrate_file(path, armature, preset, progress)
-    except ValueError:
-        say(f"time taken: {time.perf_counter() - start:.2f} s (failed)")
-        raise
-    mapping = result.mapping
-    topo = mapping.topology
-    assert topo is not None
-    save(result.calibration.profile, out)
-    say(f"armature: {result.armature}")
-    say(f"detected rig: {mapping.preset} (score {mapping.score:.2f}); {topo.vertebrae} "
-        f"vertebrae, clavicles on vertebra {topo.clavicle_vertebra}, "
-        f"{'with' if topo.fingers else 'without'} fingers")
-    say("unmapped bones: none" if not mapping.unmapped else
-        f"unmapped bones: {', '.join(mapping.unmapped)}")
-    for note in mapping.notes:
-        say(f"note: {note}")
-    for warning in result.calibration.warnings:
-        say(f"warning: {warning}")
-    say(f"rays cast: {result.calibration.rays}")
-    say(f"time taken: {result.seconds:.2f} s")
-    say(f"wrote {out}")
-    return 0
 
 
 # ------------------------------------------------------------------------- point empties

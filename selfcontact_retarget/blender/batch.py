@@ -51,16 +51,10 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
     for problem in take.problems:
         logger.warning("%s: %s", take_path, problem)
     file, armature_name = parse_avatar_spec(avatar_spec)
-    # The extension's properties hold the stored profile; unregister afterwards, as a bpy 4.5
-    # module otherwise hangs at exit.
-    registered_here = not registration.is_registered()
-    registration.register()
-    try:
+    # The extension's properties hold the stored profile.
+    with registration.extension_registered():
         return _retarget_loaded(user, take, take_path, file, armature_name, out_blend,
                                 report_path, reduce_degrees, say, start)
-    finally:
-        if registered_here:
-            registration.unregister()
 
 
 def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,

@@ -123,9 +123,7 @@ def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
     from .bake import rig_pose_map
     from .live_ops import ArmaturePoseWriter
 
-    registered_here = not registration.is_registered()
-    registration.register()
-    try:
+    with registration.extension_registered():
         session = simulate("default", seed=0, script="contacts", noise="realistic",
                            calibration=False)
         rec = session.performance
@@ -216,9 +214,6 @@ def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
             "bake_speedup": nla_bake_s / bake_s,
             "live_tick_ms": _ms(ticks), "live_write_ms": _ms(writes),
         }
-    finally:
-        if registered_here:
-            registration.unregister()
 
 
 def format_blender_figures(f: dict[str, Any]) -> str:

@@ -28,6 +28,7 @@ from ..core.formats.profiles import ProfileError, UserProfile, load_user_profile
 from ..core.model.calibration_steps import CALIBRATION_STEPS, CalibrationStep
 from .overlay import OverlayLines, profile_lines
 from .properties import scene_settings
+from .registry import is_registered
 
 __all__ = ["CALIBRATION_OPERATOR_CLASSES", "CalibrationRun", "active_calibration",
            "start_calibration", "user_overlay_lines"]
@@ -152,10 +153,10 @@ def _remove_handler() -> None:
 
 
 def _draw() -> None:
-    from . import overlay, registration
+    from . import overlay
 
     profile = shown_profile()
-    if profile is None or not registration.is_registered():
+    if profile is None or not is_registered():
         _remove_handler()
         return
     import gpu

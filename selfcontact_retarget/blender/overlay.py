@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from ..core.formats.profiles import AvatarProfile, ProfileError, loads_profile
 from ..core.geometry import transforms
 from .properties import object_settings
+from .registry import is_registered
 from .scene_arrays import matrix_array
 
 __all__ = ["OverlayLines", "is_enabled", "posed_canonical_frames", "profile_lines", "toggle"]
@@ -163,9 +164,7 @@ def scene_lines(scene: bpy.types.Scene) -> list[OverlayLines]:
 
 
 def _draw() -> None:
-    from . import registration
-
-    if not registration.is_registered():
+    if not is_registered():
         _remove_handler()
         return
     import gpu

@@ -2,7 +2,7 @@
 
 import bpy
 
-from .. import __version__
+from ..version import __version__
 from .avatar_ops import SELFCONTACT_OT_clear_avatar_profile
 from .properties import has_avatar_profile
 

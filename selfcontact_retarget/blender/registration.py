@@ -6,6 +6,8 @@ no-op when nothing is registered, so a disable after a failed enable never raise
 """
 
 import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import bpy
 
@@ -22,8 +24,9 @@ from .properties import (
     register_root_properties,
     unregister_root_properties,
 )
+from .registry import REGISTERED, is_registered
 
-__all__ = ["CLASSES", "is_registered", "register", "unregister"]
+__all__ = ["CLASSES", "extension_registered", "is_registered", "register", "unregister"]
 
 logger = logging.getLogger(__name__)
 
@@ -34,37 +37,29 @@ CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BAKE_O
                              *LIVE_PANEL_CLASSES, *CALIBRATION_OPERATOR_CLASSES,
                              *CALIBRATION_PANEL_CLASSES)
 
-_registered: list[type] = []
-
-
-def is_registered() -> bool:
-    """Whether :func:`register` has run (and :func:`unregister` has not since)."""
-    return bool(_registered)
-
-
 def register() -> None:
     """Register all classes, then the root properties ``Object/Scene.selfcontact``."""
-    if _registered:
+    if REGISTERED:
         logger.debug("already registered; register() does nothing")
         return
     try:
         for cls in CLASSES:
             bpy.utils.register_class(cls)
-            _registered.append(cls)
+            REGISTERED.append(cls)
         register_root_properties()
     except Exception:
-        logger.exception("registration failed; rolling back %d classes", len(_registered))
+        logger.exception("registration failed; rolling back %d classes", len(REGISTERED))
         _unregister_all()
         raise
-    logger.info("registered %d classes", len(_registered))
+    logger.info("registered %d classes", len(REGISTERED))
 
 
 def unregister() -> None:
     """Remove the root properties, then unregister the classes in reverse order."""
-    if not _registered:
+    if not REGISTERED:
         logger.debug("not registered; unregister() does nothing")
         return
-    count = len(_registered)
+    count = len(REGISTERED)
     _unregister_all()
     logger.info("unregistered %d classes", count)
 
@@ -72,11 +67,25 @@ def unregister() -> None:
 def _unregister_all() -> None:
     unregister_root_properties()
     errors: list[str] = []
-    while _registered:
-        cls = _registered.pop()
+    while REGISTERED:
+        cls = REGISTERED.pop()
         try:
             bpy.utils.unregister_class(cls)
         except RuntimeError as error:
             errors.append(f"{cls.__name__}: {error}")
     if errors:
         raise RuntimeError("could not unregister: " + "; ".join(errors))
+
+
+@contextmanager
+def extension_registered() -> Iterator[None]:
+    """The extension registered for a headless command (its properties hold the stored
+    profiles), and unregistered after unless it was registered before: a bpy 4.5 module
+    otherwise hangs at exit."""
+    registered_here = not is_registered()
+    register()
+    try:
+        yield
+    finally:
+        if registered_here:
+            unregister()

@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import __version__
 from ..core.conventions import UP
 from ..core.formats.profiles import AvatarProfile, RigBinding
 from ..core.geometry import transforms
@@ -59,6 +58,7 @@ from ..core.model.humanoid import (
     vertebra_joint_name,
 )
 from ..core.model.rig_presets import RigMapping
+from ..version import __version__
 
 Array = NDArray[np.float64]
 RayCast = Callable[[Array, Array], tuple[Array, NDArray[np.bool_]]]

@@ -29,6 +29,10 @@ Array = NDArray[np.float64]
 
 _state = {"compiled": AVAILABLE}
 
+FINGER_FLEXION_CAP = np.pi / 2
+"""Largest flexion (radians) of a finger's two distal joints (Appendix D); ``ik`` and the
+reconstruction use it from here."""
+
 YAW_POLE_FADE = math.sin(math.radians(10.0))
 """``ik.YAW_POLE_FADE`` (the same value; ``ik`` imports this module, not the other way)."""
 

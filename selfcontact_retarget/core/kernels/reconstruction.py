@@ -26,8 +26,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ..retarget.ik import FINGER_FLEXION_CAP
-from .ik import _jit, usable_poses_kernel
+from .ik import FINGER_FLEXION_CAP, _jit, usable_poses_kernel
 from .ik import _unit3 as _unit
 from .ik import frame_zx33 as _frame_zx
 

@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..geometry import transforms as tf
 from ..kernels import ik as kernels
+from ..kernels.ik import FINGER_FLEXION_CAP
 
 Array = NDArray[np.float64]
 
@@ -132,9 +133,6 @@ def _norm(v: Array) -> Array:
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     return np.sqrt(x * x + y * y + z * z)
 
-
-FINGER_FLEXION_CAP = np.pi / 2
-"""Largest flexion (radians) of a finger's two distal joints (Appendix D)."""
 
 EQ3_CLAMP = 0.9999
 """Eq. 3 clamps the cosine root to [-0.9999, 0.9999] before the arccos."""

@@ -34,13 +34,26 @@ from numpy.typing import NDArray
 
 from ..model.pose import BodyPose
 from ..model.surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosestPoints, PosedSurface
-from .egocentric import EgocentricMap
-from .solver import SolveDetail
+from .egocentric import EgocentricMap, Encoding
 
 Array = NDArray[np.float64]
 
 CONTACT_DISTANCE = 0.01
 """Metres: a target this close to an element (either side) is in contact with it."""
+
+
+@dataclass(frozen=True, eq=False)
+class SolveDetail:
+    """What a batch solve computed on the way, for quality reports (F frames): the performer's
+    pose, its target points (F, P, 3) and encoding, the avatar's raw (baseline) and final
+    poses, and the decoded targets (F, P, 3)."""
+
+    user: BodyPose
+    user_targets: Array
+    encoding: Encoding
+    raw: BodyPose
+    avatar: BodyPose
+    decoded: Array
 
 
 @dataclass(frozen=True)

@@ -71,6 +71,7 @@ from .ik import (
     solve_fingers,
     solve_two_bone,
 )
+from .metrics import SolveDetail
 from .reconstruction import (
     HoldState,
     TrackerArrays,
@@ -125,20 +126,6 @@ class AvatarFrames:
     local_quats: Array
     root: Array
     held: NDArray[np.bool_]
-
-
-@dataclass(frozen=True, eq=False)
-class SolveDetail:
-    """What a batch solve computed on the way, for quality reports (F frames): the performer's
-    pose, its target points (F, P, 3) and encoding, the avatar's raw (baseline) and final
-    poses, and the decoded targets (F, P, 3)."""
-
-    user: BodyPose
-    user_targets: Array
-    encoding: Encoding
-    raw: BodyPose
-    avatar: BodyPose
-    decoded: Array
 
 
 @dataclass
