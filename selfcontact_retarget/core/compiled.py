@@ -12,6 +12,13 @@ The cache lives under ``NUMBA_CACHE_DIR`` when that is set, else in the user's c
 (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS, ``%LOCALAPPDATA%``
 on Windows) rather than beside the sources, which an installed extension may not be able to
 write; where that folder cannot be made, numba falls back to its own locations.
+
+The kernels are the only implementation of the formulas they hold (the readable numpy
+references they are tested against live in the tests). Where numba cannot be imported,
+:func:`jit` returns the function itself and the same code runs as plain Python: the same
+results, slower. :func:`use_kernels` switches to that plain-Python run in a process that has
+numba (a test, ``bench --numpy``): every kernel the package's modules name is swapped for its
+Python function and back, so a kernel's calls to other kernels run uncompiled too.
 """
 
 from __future__ import annotations
@@ -29,10 +36,10 @@ logger = logging.getLogger(__name__)
 try:
     import numba
     from numba.core import config as numba_config
-except ImportError as _error:  # a Python without the wheel: every caller has its numpy twin
+except ImportError as _error:  # a Python without the wheel: the kernels run as plain Python
     numba = None
     numba_config = None
-    logger.info("numba is not importable (%s): the solver runs its numpy code", _error)
+    logger.info("numba is not importable (%s): the kernels run uncompiled", _error)
 
 AVAILABLE: bool = numba is not None
 """Whether numba could be imported (the kernels can be compiled)."""
@@ -82,9 +89,23 @@ def cache_folder() -> Path:
 _CACHE_FOLDER: Path | None = None
 
 
+class _Kernel(NamedTuple):
+    python: Callable[..., Any]
+    compiled: Any
+
+
+_KERNELS: dict[int, _Kernel] = {}
+"""Every kernel :func:`jit` made, by the id of its Python function and of its compiled one
+(the registry keeps both alive, so the ids stay theirs)."""
+
+_COMPILED: list[bool] = [AVAILABLE]
+"""Whether the kernels run compiled now (:func:`use_kernels`)."""
+
+
 def jit(function: F) -> F:
     """``function`` compiled by numba at its first call (for the argument types it gets),
-    releasing the GIL and cached in :func:`cache_folder`; ``function`` itself without numba."""
+    releasing the GIL and cached in :func:`cache_folder`; ``function`` itself without numba,
+    and while :func:`use_kernels` has the kernels run uncompiled."""
     if numba is None:
         return function
     global _CACHE_FOLDER
@@ -95,9 +116,26 @@ def jit(function: F) -> F:
     before = numba_config.CACHE_DIR
     numba_config.CACHE_DIR = str(_CACHE_FOLDER)
     try:
-        return numba.njit(cache=True, nogil=True)(function)
+        dispatcher = numba.njit(cache=True, nogil=True)(function)
     finally:
         numba_config.CACHE_DIR = before
+    kernel = _Kernel(function, dispatcher)
+    _KERNELS[id(function)] = _KERNELS[id(dispatcher)] = kernel
+    return dispatcher if _COMPILED[0] else function
+
+
+def _bind(on: bool) -> None:
+    """Every kernel named in a module of the package bound as compiled (True) or as its Python
+    function (False): a kernel's calls resolve to its module's names when it runs as Python."""
+    package = __name__.partition(".")[0]
+    for name, module in list(sys.modules.items()):
+        if module is None or not (name == package or name.startswith(package + ".")):
+            continue
+        names = vars(module)
+        for key, value in list(names.items()):
+            kernel = _KERNELS.get(id(value))
+            if kernel is not None and (value is kernel.python or value is kernel.compiled):
+                names[key] = kernel.compiled if on else kernel.python
 
 
 class _Switch(NamedTuple):
@@ -106,28 +144,34 @@ class _Switch(NamedTuple):
 
 
 _SWITCHES: dict[str, _Switch] = {}
-_DEFAULT_ON: list[bool] = [AVAILABLE]
 
 
 def register_switch(module: str, turn: Callable[[bool], None], is_on: Callable[[], bool]) -> bool:
-    """Let :func:`use_kernels` switch kernel module ``module`` (its ``turn(on)`` and ``is_on()``);
-    returns the state the module starts in. The kernel modules call this when they are imported,
-    so that this module never imports them (no import circle)."""
+    """Let :func:`use_kernels` also switch kernel module ``module`` between its kernels and
+    code of its own (its ``turn(on)`` and ``is_on()``); returns the state the module starts
+    in. The kernel modules call this when they are imported, so that this module never
+    imports them (no import circle)."""
     _SWITCHES[module] = _Switch(turn, is_on)
-    return _DEFAULT_ON[0]
+    return _COMPILED[0]
 
 
 def use_kernels(on: bool) -> None:
-    """Switch every kernel module at once: the compiled kernels (True, numba needed) or the
-    numpy code they mirror (False), as where numba is not installed. Modules imported later
-    start in the same state."""
+    """Run every kernel compiled (True, numba needed) or as the plain Python it is written in
+    (False), as where numba is not installed: the same code and results, far slower. Kernels
+    decorated later start in the same state."""
     if on and not AVAILABLE:
         raise RuntimeError("the compiled kernels need numba, which could not be imported")
-    _DEFAULT_ON[0] = bool(on)
+    _COMPILED[0] = bool(on) and AVAILABLE
+    _bind(_COMPILED[0])
     for switch in _SWITCHES.values():
         switch.turn(bool(on))
 
 
+def running_compiled() -> bool:
+    """Whether the kernels run compiled now (False without numba)."""
+    return _COMPILED[0]
+
+
 def kernels_in_use() -> bool:
     """Whether every kernel module runs compiled now."""
-    return _DEFAULT_ON[0] if not _SWITCHES else all(s.is_on() for s in _SWITCHES.values())
+    return _COMPILED[0] and all(s.is_on() for s in _SWITCHES.values())

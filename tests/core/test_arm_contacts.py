@@ -14,8 +14,9 @@ from selfcontact_retarget.core.retarget.arm_contacts import (
     FingersUnderElbow,
     held_by_fingertips,
 )
-from selfcontact_retarget.core.retarget.ik import finger_rotations, solve_fingers, yaw_pitch_matrix
+from selfcontact_retarget.core.retarget.ik import finger_rotations, solve_fingers
 from selfcontact_retarget.core.retarget.solver import RetargetSolver, _pushed_out
+from tests.core.reference.ik import yaw_pitch_matrix
 from tests.core.test_solver_fixtures import avatar, performer
 
 INDEX = 1

@@ -11,12 +11,10 @@ from selfcontact_retarget.core.retarget.ik import (
     FingerChains,
     FingerLimits,
     bent_spine,
-    finger_eq3_roots,
     finger_flexion_from_distance,
     finger_tips_from_flexion,
     rigid_fit,
     rotation_about,
-    signed_angle_about,
     soft_reach,
     solve_fingers,
     solve_spine_bend,
@@ -24,6 +22,7 @@ from selfcontact_retarget.core.retarget.ik import (
     swivel_blend,
     two_bone_flexion,
 )
+from tests.core.reference.ik import finger_eq3_roots, signed_angle_about
 
 RNG = np.random.default_rng(5)
 
@@ -367,8 +366,8 @@ def test_fast_rotation_helpers_match_the_transforms_module() -> None:
         rotation_about,
         rotation_between,
         rotation_from_axes_zx,
-        yaw_pitch_matrix,
     )
+    from tests.core.reference.ik import yaw_pitch_matrix
 
     a = RNG.normal(size=(6, 4, 3))
     b = RNG.normal(size=(6, 4, 3))

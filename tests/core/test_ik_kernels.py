@@ -1,6 +1,7 @@
-"""The compiled IK kernels against the numpy code they mirror: the same results to 1e-9 on
-seeded random inputs, one frame and batches, the degenerate cases included, and the whole
-solver (live steps and a batch solve) the same on either path."""
+"""The IK kernels (the production code) against the numpy reference in tests/core/reference:
+the same results to 1e-9 on seeded random inputs, one frame and batches, the degenerate cases
+included; and the kernels run as plain Python (as where numba is not installed) the same as
+compiled."""
 
 from __future__ import annotations
 
@@ -10,38 +11,34 @@ from typing import Any
 import numpy as np
 import pytest
 
+from selfcontact_retarget.core import compiled as compiled_kernels
 from selfcontact_retarget.core.geometry import transforms as tf
-from selfcontact_retarget.core.kernels import ik as ik_kernels
 from selfcontact_retarget.core.retarget import ik
-from selfcontact_retarget.core.retarget.reconstruction import (
-    TrackerArrays,
-    UserRig,
-    finger_chains_of,
-    join_spine,
-    reconstruct,
-    usable_poses,
-)
-from selfcontact_retarget.core.retarget.solver import RetargetSolver
-
-pytestmark = pytest.mark.skipif(not ik_kernels.AVAILABLE, reason="numba is not installed")
+from selfcontact_retarget.core.retarget.reconstruction import finger_chains_of
+from tests.core.reference import ik as reference
 
 TOL = 1e-9
 
 
-@pytest.fixture(autouse=True)
-def _restore_switch() -> Iterator[None]:
-    before = ik_kernels.compiled()
-    yield
-    ik_kernels.use_compiled(before)
-
-
 def on_both(function: Callable[..., Any], *args: Any) -> tuple[Any, Any]:
-    """``function(*args)`` compiled, then with the numpy code (inputs copied for each)."""
+    """``function`` of ``ik`` (the kernels), then the reference's of the same name, on the same
+    ``args`` (copied for each)."""
     out = []
-    for on in (True, False):
-        ik_kernels.use_compiled(on)
-        out.append(function(*(np.copy(a) if isinstance(a, np.ndarray) else a for a in args)))
+    for module in (ik, reference):
+        own = getattr(module, function.__name__)
+        out.append(own(*(np.copy(a) if isinstance(a, np.ndarray) else a for a in args)))
     return out[0], out[1]
+
+
+@pytest.fixture
+def uncompiled() -> Iterator[None]:
+    """The kernels run as plain Python for the test (numba's compiled ones back after)."""
+    before = compiled_kernels.running_compiled()
+    compiled_kernels.use_kernels(False)
+    try:
+        yield
+    finally:
+        compiled_kernels.use_kernels(before)
 
 
 def assert_same(compiled: Any, numpy: Any) -> None:
@@ -60,23 +57,6 @@ def assert_same(compiled: Any, numpy: Any) -> None:
 
 def rotations(rng: np.random.Generator, *shape: int) -> np.ndarray:
     return tf.axis_angle_matrix(rng.normal(size=(*shape, 3)), rng.uniform(0, np.pi, size=shape))
-
-
-def test_the_switch_runs_one_path_or_the_other(monkeypatch) -> None:
-    calls = []
-    monkeypatch.setattr(ik_kernels, "rigid_fit", lambda *a: calls.append(a) or (0, 0))
-    local = np.random.default_rng(0).normal(size=(3, 3))
-    ik_kernels.use_compiled(True)
-    ik.rigid_fit(local, local)
-    ik_kernels.use_compiled(False)
-    ik.rigid_fit(local, local)
-    assert len(calls) == 1 and not ik_kernels.compiled()
-
-
-def test_asking_for_the_kernels_without_numba_raises(monkeypatch) -> None:
-    monkeypatch.setattr(ik_kernels, "AVAILABLE", False)
-    with pytest.raises(RuntimeError, match="numba"):
-        ik_kernels.use_compiled(True)
 
 
 @pytest.mark.parametrize("shape", [(), (7,), (5, 3)])
@@ -138,21 +118,6 @@ def test_bone_frames_match(shape: tuple[int, ...]) -> None:
     hint = rng.normal(size=(*shape, 3))
     assert_same(*on_both(ik.rotation_from_axes_zx, z, hint))
     assert_same(*on_both(ik.rotation_from_axes_zx, z, np.array([1.0, 0.0, 0.0])))
-
-
-def test_usable_poses_match() -> None:
-    rng = np.random.default_rng(18)
-    poses = tf.rigid_from_rotation_translation(rotations(rng, 4, 6), rng.normal(size=(4, 6, 3)))
-    poses[0, 1, 2, 3] = np.nan
-    poses[1, 2, 0, 0] = np.inf
-    poses[1, 3, 3, 1] = 1e-6                   # a bottom row that is not 0 0 0 1
-    poses[2, 0, :3, :3] *= 1.01                # a scaled rotation
-    poses[2, 1, :3, 0] *= -1.0                 # a reflection
-    poses[3, 2, :3, :3] += 1e-5                # orthonormal within 1e-3: usable
-    valid = rng.uniform(size=(4, 6)) > 0.2
-    compiled, numpy = on_both(usable_poses, poses, valid)
-    np.testing.assert_array_equal(compiled, numpy)
-    assert compiled.shape == (4, 6) and compiled[3, 2] == valid[3, 2] and not compiled[2, 1]
 
 
 @pytest.fixture(scope="module")
@@ -232,56 +197,49 @@ def test_spine_bend_matches_where_no_bend_fits() -> None:
 
 
 @pytest.mark.parametrize("frames", [1, 9])
-def test_bent_and_joined_spine_match(frames: int) -> None:
+def test_bent_spine_matches(frames: int) -> None:
     rng = np.random.default_rng(16)
     rest, lengths, delta, root, bend = spine_case(rng, frames)
     assert_same(*on_both(ik.bent_spine, delta, root, rest, lengths, bend))
     per_frame = np.broadcast_to(lengths, (frames, len(lengths))) * rng.uniform(0.9, 1.1)
-    world, joints = ik.bent_spine(delta, root, rest, per_frame, bend)
     assert_same(*on_both(ik.bent_spine, delta, root, rest, per_frame, bend))
-    end = joints[:, -1] + rng.normal(scale=0.05, size=(frames, 3))
-    end[0] = joints[0, 0] - (joints[0, -1] - joints[0, 0])  # straight back: a half turn
-    assert_same(*on_both(join_spine, world, joints, end))
 
 
-@pytest.fixture(scope="module")
-def messy() -> tuple[Any, Any, TrackerArrays]:
-    from tests.core.test_reconstruction_fade import calibrated, messy_take
-    from tests.core.test_solver_fixtures import avatar, performer
-
-    user, offsets = performer(np.random.default_rng(5))
-    data = messy_take(user, offsets)
-    return calibrated(user, skip=("ring_r",)), avatar(1.3, vertebrae=4, clavicle=3), data
-
-
-def test_reconstruction_matches(messy) -> None:
-    user, _, data = messy
-    rig = UserRig.build(user)
-    compiled, numpy = on_both(lambda: reconstruct(rig, data))
-    assert_same(compiled.pose.frames, numpy.pose.frames)
-    assert_same(compiled.pose.lengths, numpy.pose.lengths)
-    assert_same(compiled.spine_bend, numpy.spine_bend)
+@pytest.mark.parametrize("shape", [(), (6,), (2, 3)])
+def test_the_limbs_formulas_match(shape: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(19)
+    l1, l2 = rng.uniform(0.1, 0.4, size=shape), rng.uniform(0.1, 0.4, size=shape)
+    d = rng.uniform(0.0, 1.2, size=shape) * (l1 + l2)
+    assert_same(*on_both(ik.two_bone_flexion, l1, l2, d))
+    assert_same(*on_both(ik.soft_reach, d, l1 + l2))
+    assert_same(*on_both(ik.soft_reach, d, l1 + l2, 1.0 / 3.0))
+    assert_same(*on_both(ik.swivel_blend, rng.uniform(0.0, 0.3, size=shape)))
+    l3 = rng.uniform(0.01, 0.03, size=shape)
+    assert_same(*on_both(ik.finger_flexion_from_distance, l1 / 10, l2 / 10, l3,
+                         d / 10 * (1 + l3)))
 
 
-def test_solver_matches_live_and_batch(messy) -> None:
-    user, target, data = messy
+@pytest.mark.skipif(not compiled_kernels.AVAILABLE, reason="numba is not installed")
+def test_the_kernels_run_as_plain_python_alike(uncompiled, hands) -> None:
+    """As where numba is not installed: every kernel the IK calls is its Python function, and
+    gives the compiled kernels' results."""
+    from selfcontact_retarget.core.kernels import ik as ik_kernels
 
-    def batch():
-        return RetargetSolver(user, target, chunk=8).solve(data)
-
-    def live():
-        from selfcontact_retarget.core.retarget.solver import _LiveState
-
-        solver, state = RetargetSolver(user, target), _LiveState()
-        return [solver._solve_arrays(TrackerArrays(
-            data.times[k:k + 1], data.poses[k:k + 1], data.pose_valid[k:k + 1],
-            data.markers[k:k + 1], data.marker_valid[k:k + 1], data.curls[k:k + 1]), state)
-            for k in range(len(data))]
-
-    compiled, numpy = on_both(batch)
-    assert_same(compiled.local_quats, numpy.local_quats)
-    assert_same(compiled.root, numpy.root)
-    compiled, numpy = on_both(live)
-    for a, b in zip(compiled, numpy, strict=True):
-        assert_same(a.local_quats, b.local_quats)
-        assert_same(a.root, b.root)
+    assert not ik_kernels.compiled()
+    assert not hasattr(ik_kernels.solve_two_bone_kernel, "py_func")
+    rng = np.random.default_rng(20)
+    root, upper = rng.normal(size=(3, 3)), rotations(rng, 3)
+    target, pole = root + rng.normal(scale=0.3, size=(3, 3)), rng.normal(size=(3, 3))
+    reference_axis = rng.normal(size=(3, 3))
+    meta, bases = rotations(rng, 2, 5), rng.normal(scale=0.1, size=(2, 5, 3))
+    targets = bases + rng.normal(scale=0.07, size=(2, 5, 3))
+    rest, lengths, delta, spine_root, bend = spine_case(rng, 2)
+    calls = (lambda: ik.solve_two_bone(root, upper, 0.3, 0.25, target, pole, reference_axis),
+             lambda: ik.solve_fingers(hands[0], meta, bases, targets),
+             lambda: ik.bent_spine(delta, spine_root, rest, lengths, bend),
+             lambda: ik.rigid_fit(bases[0], targets[0]))
+    python = [call() for call in calls]
+    compiled_kernels.use_kernels(True)
+    assert hasattr(ik_kernels.solve_two_bone_kernel, "py_func")
+    for call, plain in zip(calls, python, strict=True):
+        assert_same(call(), plain)

@@ -16,7 +16,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .ik import _jit
+from ..compiled import jit
+
+_jit = jit
 
 Array = NDArray[np.float64]
 

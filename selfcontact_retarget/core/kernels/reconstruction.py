@@ -26,9 +26,13 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .ik import FINGER_FLEXION_CAP, _jit, usable_poses_kernel
-from .ik import _unit3 as _unit
-from .ik import frame_zx33 as _frame_zx
+from ..compiled import jit
+from .ik import usable_poses_kernel
+from .ik_fingers import FINGER_FLEXION_CAP
+from .linalg import _unit3 as _unit
+from .linalg import frame_zx33 as _frame_zx
+
+_jit = jit
 
 Array = NDArray[np.float64]
 
