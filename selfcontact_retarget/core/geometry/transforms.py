@@ -12,7 +12,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..conventions import UNIT_EPSILON
-from ..kernels import ik as ik_kernels
 from ..kernels import pose as pose_kernels
 
 Array = NDArray[np.float64]
@@ -120,42 +119,8 @@ def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
     """Unit quaternions (..., 4) (w, x, y, z), w >= 0, from rotation matrices (..., 3, 3).
 
     Shepperd's method: the branch with the largest diagonal term keeps the square root away from
-    zero."""
-    m = np.asarray(rotations, dtype=np.float64)
-    if ik_kernels.compiled() and m.shape[-2:] == (3, 3):
-        out = np.empty((*m.shape[:-2], 4))
-        pose_kernels.quat_kernel(ik_kernels._rows(m, m.shape[:-2], (3, 3)),
-                                 out.reshape(-1, 4))
-        return out
-    diagonal = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], axis=-1)
-    trace = np.add.reduce(diagonal, axis=-1)
-    # Branch 0 picks w, branches 1..3 pick x, y, z as the largest component.
-    candidates = np.concatenate([trace[..., None], 2.0 * diagonal - trace[..., None]], axis=-1)
-    branch = np.argmax(candidates, axis=-1)
-    largest = np.maximum.reduce(candidates, axis=-1)  # the candidate at ``branch``
-    s = 2.0 * np.sqrt(np.maximum(1.0 + largest, 1e-300))  # 4 * |largest component|
-    d21 = m[..., 2, 1] - m[..., 1, 2]
-    d02 = m[..., 0, 2] - m[..., 2, 0]
-    d10 = m[..., 1, 0] - m[..., 0, 1]
-    s01 = m[..., 0, 1] + m[..., 1, 0]
-    s02 = m[..., 0, 2] + m[..., 2, 0]
-    s12 = m[..., 1, 2] + m[..., 2, 1]
-    quarter = s / 4.0
-    # Every branch's quaternion is a fixed arrangement of the same seven values: one gather
-    # picks each frame's arrangement (the values np.select of the four stacked branches gives).
-    values = np.stack([quarter, d21 / s, d02 / s, d10 / s, s01 / s, s02 / s, s12 / s], axis=-1)
-    # (a gather from the flat values: row r's arrangement offset by 7 r)
-    rows = np.arange(0, 7 * branch.size, 7).reshape(*branch.shape, 1)
-    q = values.reshape(-1)[rows + _BRANCH_LAYOUT[branch]]
-    w, x, y, z = q[..., 0:1], q[..., 1:2], q[..., 2:3], q[..., 3:4]
-    q /= np.sqrt(w * w + x * x + y * y + z * z)  # np.linalg.norm's sum, in its order
-    np.negative(q, out=q, where=q[..., :1] < 0)
-    return q
-
-
-_BRANCH_LAYOUT = np.array([[0, 1, 2, 3], [1, 0, 4, 5], [2, 4, 0, 6], [3, 5, 6, 0]])
-"""Per Shepperd branch, the positions in (s / 4, d21, d02, d10, s01, s02, s12) / s of the
-quaternion's (w, x, y, z)."""
+    zero (compiled: ``kernels.pose``)."""
+    return pose_kernels.quats_from_rotations(rotations)
 
 
 def matrix_from_quat_wxyz(quaternions: ArrayLike) -> Array:

@@ -1,12 +1,12 @@
 """Compiled kernels for rotations to quaternions and world poses to local rotations: the
 avatar's pose leaves the solver through :func:`pose.local_from_world` every frame, a dozen
-whole-array numpy steps that cost a live frame more in set-up than in arithmetic.
+whole-array numpy steps that would cost a live frame more in set-up than in arithmetic.
 
-Each kernel does the numpy code's arithmetic in its order (Shepperd's branch chosen as
-``np.argmax`` chooses it, the same sums and divisions), so a matrix's quaternion is the same
-to the last bit, and a pose's local rotations the same to rounding (numpy's matrix products
-may order their sums otherwise); ``transforms`` and ``pose`` dispatch here while
-``ik_kernels.compiled()`` is True.
+The only implementation of both (``transforms.quat_wxyz_from_matrix`` and
+``pose.local_from_world`` call them, in the callers' shapes, through the wrappers below); the
+numpy reference the tests hold them to is ``tests/core/reference/pose.py``: Shepperd's branch
+chosen as ``np.argmax`` chooses it, the same sums and divisions, so a matrix's quaternion is
+the same to the last bit, and a pose's local rotations the same to rounding.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..compiled import jit
+from .arrays import rows
 
 _jit = jit
 
@@ -25,7 +26,9 @@ Array = NDArray[np.float64]
 
 @_jit
 def _quat_from_rotation(m: Array, out: Array) -> None:
-    """``transforms.quat_wxyz_from_matrix`` of one 3 x 3 ``m`` into ``out`` (4,)."""
+    """The unit quaternion (w, x, y, z), w >= 0, of one 3 x 3 rotation ``m`` into ``out`` (4,)
+    by Shepperd's method: the branch with the largest of the trace and the diagonal's
+    2 m_ii - trace keeps the square root away from zero (a NaN anywhere gives NaNs)."""
     d0, d1, d2 = m[0, 0], m[1, 1], m[2, 2]
     trace = d0 + d1 + d2
     c0, c1, c2, c3 = trace, 2.0 * d0 - trace, 2.0 * d1 - trace, 2.0 * d2 - trace
@@ -74,7 +77,7 @@ def quat_kernel(rotations: Array, out: Array) -> None:
 @_jit
 def local_rotations_kernel(frames: Array, parents: NDArray[np.int64], rest_local_t: Array,
                            quats: Array, roots: Array) -> None:
-    """``pose.local_from_world``: the rest-relative local rotations (N, B, 4) of world
+    """The rest-relative local rotations (N, B, 4) of world
     ``frames`` (N, B, 4, 4) into ``quats`` and the first bone's head (N, 3) into ``roots``;
     ``parents`` (B,) (-1 for a root, whose parent frame is the identity), ``rest_local_t``
     (B, 3, 3) the transposed rest-local rotations."""
@@ -99,3 +102,27 @@ def local_rotations_kernel(frames: Array, parents: NDArray[np.int64], rest_local
             _quat_from_rotation(local, quats[n, b])
         for i in range(3):
             roots[n, i] = world[0, i, 3]
+
+
+def quats_from_rotations(rotations: Array) -> Array:
+    """Quaternions (..., 4) (w, x, y, z), w >= 0, of rotations (..., 3, 3) of any dtype and
+    layout."""
+    m = np.asarray(rotations)
+    if m.shape[-2:] != (3, 3):
+        raise ValueError(f"rotation matrices must be (..., 3, 3), got {m.shape}")
+    batch = m.shape[:-2]
+    out = np.empty((*batch, 4))
+    quat_kernel(rows(m, batch, (3, 3)), out.reshape(-1, 4))
+    return out
+
+
+def local_rotations(frames: Array, parents: NDArray[np.int64], rest_local_t: Array
+                    ) -> tuple[Array, Array]:
+    """:func:`local_rotations_kernel` of world ``frames`` (..., B, 4, 4): local rotations
+    (..., B, 4) and the first bone's head (..., 3)."""
+    batch = np.shape(frames)[:-3]
+    n = len(parents)
+    quats, root = np.empty((*batch, n, 4)), np.empty((*batch, 3))
+    local_rotations_kernel(rows(frames, batch, (n, 4, 4)), parents, rest_local_t,
+                           quats.reshape(-1, n, 4), root.reshape(-1, 3))
+    return quats, root

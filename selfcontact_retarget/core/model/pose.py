@@ -19,7 +19,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..geometry import transforms
-from ..kernels import ik as ik_kernels
 from ..kernels import pose as pose_kernels
 from .body_model import Skeleton
 from .humanoid import Topology
@@ -149,29 +148,8 @@ def world_from_local(skeleton: Skeleton, local_quats: ArrayLike,
 def local_from_world(skeleton: Skeleton, pose: BodyPose) -> tuple[Array, Array]:
     """Inverse of :func:`world_from_local` for the rotations: the rest-relative local rotations
     (..., B, 4) (w, x, y, z) and the root's head position (..., 3) of ``pose``."""
-    if ik_kernels.compiled():
-        return _local_from_world_compiled(skeleton, pose)
-    parents, roots, rest_local_t = _local_layout(skeleton)
-    world = pose.frames[..., :3, :3]
-    parent_world = world[..., parents, :, :]
-    if roots.size:
-        parent_world[..., roots, :, :] = np.eye(3)
-    relative = np.swapaxes(parent_world, -1, -2) @ world
-    local = rest_local_t @ relative
-    return transforms.quat_wxyz_from_matrix(local), pose.frames[..., 0, :3, 3].copy()
-
-
-def _local_from_world_compiled(skeleton: Skeleton, pose: BodyPose) -> tuple[Array, Array]:
-    """:func:`local_from_world` in one compiled call (the same quaternions)."""
-    parents = _parent_indices(skeleton)
-    _, _, rest_local_t = _local_layout(skeleton)
-    batch = pose.frames.shape[:-3]
-    n = len(parents)
-    quats, root = np.empty((*batch, n, 4)), np.empty((*batch, 3))
-    pose_kernels.local_rotations_kernel(ik_kernels._rows(pose.frames, batch, (n, 4, 4)),
-                                        parents, rest_local_t, quats.reshape(-1, n, 4),
-                                        root.reshape(-1, 3))
-    return quats, root
+    return pose_kernels.local_rotations(pose.frames, _parent_indices(skeleton),
+                                        _rest_local_transposed(skeleton))
 
 
 @lru_cache(maxsize=32)
@@ -181,13 +159,10 @@ def _parent_indices(skeleton: Skeleton) -> NDArray[np.int64]:
 
 
 @lru_cache(maxsize=32)
-def _local_layout(skeleton: Skeleton) -> tuple[NDArray[np.int64], NDArray[np.int64], Array]:
-    """For :func:`local_from_world`, once per skeleton: each bone's parent (B,) (itself for a
-    root), the roots (R,), and the transposed rest-local rotations (B, 3, 3)."""
-    parents = np.array(skeleton.topology.parent_indices)
+def _rest_local_transposed(skeleton: Skeleton) -> Array:
+    """The transposed rest-local rotations (B, 3, 3), once per skeleton."""
     rest_local = rest_local_frames(skeleton)[:, :3, :3]
-    return (np.maximum(parents, 0), np.flatnonzero(parents < 0),
-            np.ascontiguousarray(np.swapaxes(rest_local, -1, -2)))
+    return np.ascontiguousarray(np.swapaxes(rest_local, -1, -2))
 
 
 def rest_pose(skeleton: Skeleton) -> BodyPose:
