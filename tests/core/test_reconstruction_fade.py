@@ -15,9 +15,7 @@ from selfcontact_retarget.core.formats.frame import (
     TrackerFrame,
 )
 from selfcontact_retarget.core.formats.profiles import CurlCalibration, UserProfile
-from selfcontact_retarget.core.kernels import ik as ik_kernels
 from selfcontact_retarget.core.model.pose import BodyPose
-from selfcontact_retarget.core.retarget import reconstruction
 from selfcontact_retarget.core.retarget.reconstruction import (
     MARKER_FADE_TIME,
     HoldState,
@@ -27,6 +25,7 @@ from selfcontact_retarget.core.retarget.reconstruction import (
     reconstruct,
 )
 from selfcontact_retarget.core.retarget.solver import RetargetSolver
+from tests.core.reference import reconstruction as reference
 from tests.core.test_reconstruction import limb_pose
 from tests.core.test_solver_fixtures import avatar, performer, tracker_arrays
 
@@ -70,28 +69,24 @@ def still_take(user: UserProfile, offsets: dict) -> TrackerArrays:
 def targets_of(monkeypatch, rig: UserRig, data: TrackerArrays,
                state: HoldState | None = None) -> tuple[np.ndarray, BodyPose]:
     """The fingertip targets (F, 10, 3) the reconstruction solves the fingers onto, and the
-    pose, from the numpy code (whose steps can be watched); where the compiled kernels are on,
-    their pose (from the same state) is checked to be the same."""
+    pose, from the numpy reference (whose steps can be watched); the kernels' pose (from the
+    same state) is checked to be the same."""
     seen: list[np.ndarray] = []
-    solve = reconstruction.solve_fingers
+    solve = reference.solve_fingers
 
     def spy(chains, metacarpals, bases, targets):
         seen.append(targets.copy())
         return solve(chains, metacarpals, bases, targets)
 
-    compiled = ik_kernels.compiled()
     twin_state = copy.deepcopy(state)
-    monkeypatch.setattr(reconstruction, "solve_fingers", spy)
-    ik_kernels.use_compiled(False)
+    monkeypatch.setattr(reference, "solve_fingers", spy)
     try:
-        pose = reconstruct(rig, data, state).pose
+        pose = reference.reconstruct(rig, data, state).pose
     finally:
-        ik_kernels.use_compiled(compiled)
-        monkeypatch.setattr(reconstruction, "solve_fingers", solve)
-    if compiled:
-        twin = reconstruct(rig, data, twin_state).pose
-        np.testing.assert_allclose(twin.frames, pose.frames, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(twin.lengths, pose.lengths, rtol=0, atol=1e-9)
+        monkeypatch.setattr(reference, "solve_fingers", solve)
+    twin = reconstruct(rig, data, twin_state).pose
+    np.testing.assert_allclose(twin.frames, pose.frames, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(twin.lengths, pose.lengths, rtol=0, atol=1e-9)
     return np.concatenate(seen), pose
 
 

@@ -1,46 +1,38 @@
-"""The compiled reconstruction (and local rotations, quaternions) against the numpy code it
-mirrors: the same poses, bends and hold state to 1e-9 on seeded inputs, one frame and whole
-takes in chunks, with the optional trackers worn or not, joints left uncalibrated, roles
-never seen, broken poses, lost markers and curls held and fading over frames."""
+"""The reconstruction's kernels (the production code) against the numpy reference in
+tests/core/reference: the same poses, bends and hold state to 1e-9 on seeded inputs, one frame
+and whole takes in chunks, with the optional trackers worn or not, joints left uncalibrated,
+roles never seen, broken poses, lost markers and curls held and fading over frames."""
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
+from selfcontact_retarget.core import compiled as compiled_kernels
 from selfcontact_retarget.core.formats.frame import STANDARD_ROLES, TRACKER_ROLES
 from selfcontact_retarget.core.formats.profiles import UserProfile
 from selfcontact_retarget.core.geometry import transforms as tf
-from selfcontact_retarget.core.kernels import ik as ik_kernels
-from selfcontact_retarget.core.kernels import pose as pose_kernels
 from selfcontact_retarget.core.kernels import reconstruction as reconstruction_kernels
-from selfcontact_retarget.core.model.pose import BodyPose, local_from_world
 from selfcontact_retarget.core.retarget import reconstruction
 from selfcontact_retarget.core.retarget.reconstruction import (
     HoldState,
     TrackerArrays,
     UserRig,
+    join_spine,
     reconstruct,
+    usable_poses,
 )
+from tests.core.reference import reconstruction as reference
+from tests.core.test_ik_kernels import rotations, spine_case
 from tests.core.test_reconstruction import limb_pose
 from tests.core.test_reconstruction_fade import calibrated, messy_take
 from tests.core.test_solver_fixtures import performer, tracker_arrays
 
-pytestmark = pytest.mark.skipif(not ik_kernels.AVAILABLE, reason="numba is not installed")
-
 TOL = 1e-9
 STATE_FIELDS = ("poses", "has_pose", "markers_local", "has_marker", "marker_times", "curls")
-
-
-@pytest.fixture(autouse=True)
-def _restore_switch() -> Iterator[None]:
-    before = ik_kernels.compiled()
-    yield
-    ik_kernels.use_compiled(before)
 
 
 def piece(data: TrackerArrays, a: int, b: int) -> TrackerArrays:
@@ -50,10 +42,11 @@ def piece(data: TrackerArrays, a: int, b: int) -> TrackerArrays:
 
 def chunked(rig: UserRig, data: TrackerArrays, size: int, compiled: bool
             ) -> tuple[list[reconstruction.UserPose], HoldState]:
-    """``data`` reconstructed ``size`` frames a call, one hold state throughout."""
-    ik_kernels.use_compiled(compiled)
+    """``data`` reconstructed ``size`` frames a call, one hold state throughout, by the kernels
+    (``compiled``) or the reference."""
+    function = reconstruct if compiled else reference.reconstruct
     state = HoldState.empty()
-    out = [reconstruct(rig, piece(data, k, min(len(data), k + size)), state)
+    out = [function(rig, piece(data, k, min(len(data), k + size)), state)
            for k in range(0, len(data), size)]
     return out, state
 
@@ -99,7 +92,6 @@ def test_a_moving_performer_matches(users, roles) -> None:
     truth = limb_pose(user, np.random.default_rng(11), frames=12, finger_flex=True)
     data = tracker_arrays(truth, offsets)
     # the compiled pose is the true one where the tracker model is exact
-    ik_kernels.use_compiled(True)
     pose = reconstruct(rig, data).pose
     np.testing.assert_allclose(pose.frames, truth.frames, atol=1e-6)
     # trackers slid off their calibrated places: bones rescaled to join, the spine bent
@@ -133,8 +125,7 @@ def test_a_held_root_and_head_match(users) -> None:
     data = messy(user, offsets)
     data.pose_valid[2:5, TRACKER_ROLES.index("root")] = False
     data.poses[8, TRACKER_ROLES.index("hmd"), 3, 0] = 0.5  # valid, but not rigid
-    ik_kernels.use_compiled(False)
-    assert np.linalg.norm(reconstruct(rig, data).spine_bend, axis=-1).max() > 0.5
+    assert np.linalg.norm(reference.reconstruct(rig, data).spine_bend, axis=-1).max() > 0.5
     assert_paths_agree(rig, data, (1, len(data)), tol=1e-7)
 
 
@@ -169,7 +160,7 @@ def test_a_bone_of_coincident_joints_matches() -> None:
     head = rng.normal(size=(1, 1, 3))
     hint = tf.normalized(rng.normal(size=(1, 1, 3)))
     rot_n, org_n, len_n = np.zeros((1, 4, 3, 3)), np.zeros((1, 4, 3)), np.full((1, 4), 0.3)
-    reconstruction._place(rot_n, org_n, len_n, np.array([2]), head, head.copy(), hint)
+    reference._place(rot_n, org_n, len_n, np.array([2]), head, head.copy(), hint)
     frame, lengths = np.eye(4), np.full(4, 0.3)
     reconstruction_kernels._place(frame, lengths, 2, head[0, 0], head[0, 0].copy(),
                                   hint[0, 0], np.empty(3), np.empty(3))
@@ -183,13 +174,11 @@ def test_held_state_carries_over_alike(users) -> None:
     user, offsets = users["standard"]
     rig = UserRig.build(calibrated(user))
     data = messy(user, offsets)
-    ik_kernels.use_compiled(False)
     state = HoldState.empty()
-    reconstruct(rig, piece(data, 0, 10), state)
+    reference.reconstruct(rig, piece(data, 0, 10), state)
     twin = dataclasses.replace(state, **{n: getattr(state, n).copy() for n in STATE_FIELDS},
                                reported=set(state.reported))
-    numpy = reconstruct(rig, piece(data, 10, len(data)), state)
-    ik_kernels.use_compiled(True)
+    numpy = reference.reconstruct(rig, piece(data, 10, len(data)), state)
     compiled = reconstruct(rig, piece(data, 10, len(data)), twin)
     np.testing.assert_allclose(compiled.pose.frames, numpy.pose.frames, rtol=0, atol=TOL)
 
@@ -199,7 +188,6 @@ def test_read_only_and_strided_input_is_taken_as_is(users) -> None:
     rig = UserRig.build(user)
     truth = limb_pose(user, np.random.default_rng(14), frames=8, finger_flex=True)
     data = tracker_arrays(truth, offsets)
-    ik_kernels.use_compiled(True)
     plain = reconstruct(rig, data).pose
     every_other = TrackerArrays(*(np.repeat(a, 2, axis=0)[::2] for a in (
         data.times, data.poses, data.pose_valid, data.markers, data.marker_valid, data.curls)))
@@ -224,11 +212,64 @@ def test_losses_are_reported_once_alike(users, caplog) -> None:
     assert messages[0] == messages[1] and len(messages[0]) == 2  # lost, then back
 
 
-def test_the_fade_time_is_the_modules_own() -> None:
-    assert reconstruction_kernels.MARKER_FADE_TIME == reconstruction.MARKER_FADE_TIME
-
-
 def test_the_layout_names_every_standard_role(users) -> None:
     user, _ = users["standard"]
     roles = UserRig.build(user).kernel_layout.roles
     assert {TRACKER_ROLES[r] for r in roles} <= set(STANDARD_ROLES)
+
+
+def test_usable_poses_match() -> None:
+    rng = np.random.default_rng(18)
+    poses = tf.rigid_from_rotation_translation(rotations(rng, 4, 6), rng.normal(size=(4, 6, 3)))
+    poses[0, 1, 2, 3] = np.nan
+    poses[1, 2, 0, 0] = np.inf
+    poses[1, 3, 3, 1] = 1e-6                   # a bottom row that is not 0 0 0 1
+    poses[2, 0, :3, :3] *= 1.01                # a scaled rotation
+    poses[2, 1, :3, 0] *= -1.0                 # a reflection
+    poses[3, 2, :3, :3] += 1e-5                # orthonormal within 1e-3: usable
+    valid = rng.uniform(size=(4, 6)) > 0.2
+    compiled = usable_poses(poses, valid)
+    np.testing.assert_array_equal(compiled, reference.usable_poses(poses, valid))
+    assert compiled.shape == (4, 6) and compiled[3, 2] == valid[3, 2] and not compiled[2, 1]
+
+
+@pytest.mark.parametrize("frames", [1, 9])
+def test_joined_spine_matches(frames: int) -> None:
+    from selfcontact_retarget.core.retarget import ik
+
+    rng = np.random.default_rng(16)
+    rest, lengths, delta, root, bend = spine_case(rng, frames)
+    per_frame = np.broadcast_to(lengths, (frames, len(lengths))) * rng.uniform(0.9, 1.1)
+    world, joints = ik.bent_spine(delta, root, rest, per_frame, bend)
+    end = joints[:, -1] + rng.normal(scale=0.05, size=(frames, 3))
+    end[0] = joints[0, 0] - (joints[0, -1] - joints[0, 0])  # straight back: a half turn
+    for a, b in zip(join_spine(world, joints, end), reference.join_spine(world, joints, end),
+                    strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=TOL)
+
+
+def test_the_fade_weight_matches() -> None:
+    elapsed = np.array([[0.0, 0.01, 0.25, 1.0], [1e6, -0.1, np.nan, np.inf]])
+    np.testing.assert_allclose(reconstruction.marker_fade_weight(elapsed),
+                               reference.marker_fade_weight(elapsed), rtol=0, atol=1e-15)
+
+
+@pytest.mark.skipif(not compiled_kernels.AVAILABLE, reason="numba is not installed")
+def test_the_kernels_run_as_plain_python_alike(users) -> None:
+    """As where numba is not installed: the same kernels, run as Python, give the same poses and
+    hold state."""
+    user, offsets = users["standard"]
+    rig = UserRig.build(calibrated(user))
+    data = piece(messy(user, offsets), 8, 12)
+    want, want_state = chunked(rig, data, 2, True)
+    compiled_kernels.use_kernels(False)
+    try:
+        got, got_state = chunked(rig, data, 2, True)
+    finally:
+        compiled_kernels.use_kernels(True)
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_allclose(a.pose.frames, b.pose.frames, rtol=0, atol=TOL)
+        np.testing.assert_allclose(a.spine_bend, b.spine_bend, rtol=0, atol=TOL)
+    for name in STATE_FIELDS:
+        np.testing.assert_allclose(getattr(got_state, name), getattr(want_state, name),
+                                   rtol=0, atol=TOL)

@@ -35,3 +35,23 @@ def batch_shape(*shapes: tuple[int, ...]) -> tuple[int, ...]:
         if shape != longest[len(longest) - len(shape):]:
             return np.broadcast_shapes(*shapes)
     return longest
+
+
+def elementwise(kernel: Any, *values: Any) -> Array:
+    """``kernel`` (its (N,) inputs, then ``out``) of ``values`` broadcast together, in their
+    broadcast shape."""
+    arrays = [np.asarray(v, dtype=np.float64) for v in values]
+    shape = batch_shape(*(a.shape for a in arrays))
+    out = np.empty(shape)
+    kernel(*(rows(a, shape, ()).reshape(-1) for a in arrays), out.reshape(-1))
+    return out
+
+
+def writable(values: Array, dtype: type = np.float64) -> Array:
+    """``values`` as the compiled kernels take them: a C-ordered writable array of ``dtype``
+    (itself where it is one already; a read-only or strided array would compile the kernel
+    again for its own type)."""
+    if (type(values) is np.ndarray and values.dtype == dtype and values.flags.c_contiguous
+            and values.flags.writeable):
+        return values
+    return np.array(values, dtype=dtype, order="C")

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from ..compiled import jit, running_compiled
 from .arrays import batch_shape as _batch_shape
+from .arrays import elementwise
 from .arrays import rows as _rows
 from .ik_fingers import (
     EQ3_CLAMP,
@@ -295,29 +296,19 @@ def usable_poses(poses: Array, valid: NDArray[np.bool_]) -> NDArray[np.bool_]:
     return out
 
 
-def _elementwise(kernel: Any, *values: Any) -> Array:
-    """``kernel`` (its (N,) inputs, then ``out``) of ``values`` broadcast together, in their
-    broadcast shape."""
-    arrays = [np.asarray(v, dtype=np.float64) for v in values]
-    shape = _batch_shape(*(a.shape for a in arrays))
-    out = np.empty(shape)
-    kernel(*(_rows(a, shape, ()).reshape(-1) for a in arrays), out.reshape(-1))
-    return out
-
-
 def soft_reach(d: Any, length: Any, softness: Any) -> Array:
     """``ik.soft_reach`` compiled: the softened reach (...) of distances ``d``."""
-    return _elementwise(soft_reach_kernel, d, length, softness)
+    return elementwise(soft_reach_kernel, d, length, softness)
 
 
 def two_bone_flexion(l1: Any, l2: Any, d: Any) -> Array:
     """``ik.two_bone_flexion`` compiled: Eq. 5 / 6's flexion (...)."""
-    return _elementwise(two_bone_flexion_kernel, l1, l2, d)
+    return elementwise(two_bone_flexion_kernel, l1, l2, d)
 
 
 def swivel_blend(r: Any) -> Array:
     """``ik.swivel_blend`` compiled: Eq. 7's t (...)."""
-    return _elementwise(swivel_blend_kernel, r)
+    return elementwise(swivel_blend_kernel, r)
 
 
 def eq3_flexion(terms: tuple[Array, ...], d: Any) -> Array:

@@ -2,17 +2,17 @@
 handful of compiled calls, from the tracker arrays, the hold state and the rig's index and
 offset arrays.
 
-A live frame's reconstruction is a hundred tiny numpy operations, each costing more in set-up
-than in arithmetic; these kernels do the same arithmetic frame by frame, mirroring the numpy
-code step for step, so the two paths agree to rounding (to 1e-9 where the spine's finite
-differences amplify it). ``reconstruction`` runs them while ``ik_kernels.compiled()`` is
-True, in order: :func:`trunk_kernel` (the held poses and the trunk), the spine's three
-kernels of ``ik_kernels``, :func:`body_kernel` (every bone but the fingers),
-:func:`finger_holds_kernel`, the finger kernels of ``ik_kernels`` (with
-:func:`finger_targets_kernel` where curls count) and :func:`phalanges_kernel`. The kernels of
-``ik_kernels`` are called between them rather than from inside one kernel: each is compiled
-once for every caller, and a kernel calling them would compile them again into itself (the
-first run's compilation took three times as long that way).
+A live frame's reconstruction would be a hundred tiny numpy operations, each costing more in
+set-up than in arithmetic; these kernels are its only implementation, frame by frame (the
+numpy reference the tests hold them to, to 1e-9 and to 1e-7 where the spine's finite
+differences amplify rounding, is ``tests/core/reference/reconstruction.py``).
+``reconstruction`` runs them in order: :func:`trunk_kernel` (the held poses and the trunk),
+the spine's three kernels of ``ik_spine``, :func:`body_kernel` (every bone but the fingers),
+:func:`finger_holds_kernel`, the finger kernels of ``ik_fingers`` (with
+:func:`finger_targets_kernel` where curls count) and :func:`phalanges_kernel`. The IK kernels
+are called between them rather than from inside one kernel: each is compiled once for every
+caller, and a kernel calling them would compile them again into itself (the first run's
+compilation took three times as long that way).
 
 Which joints a profile calibrated and which optional trackers it wears are worked out once,
 into the index arrays of :class:`reconstruction.KernelLayout` (-1 where a joint is not
@@ -37,8 +37,14 @@ _jit = jit
 Array = NDArray[np.float64]
 
 MARKER_FADE_TIME: float = 0.25
-"""``reconstruction.MARKER_FADE_TIME`` (seconds), repeated here so that this module does not
-import the module it serves; a test holds the two equal."""
+"""Seconds: the time constant with which a lost fingertip marker's held target fades to the
+glove's curl estimate (the weight on the curl is ``1 - exp(-elapsed / MARKER_FADE_TIME)``,
+``elapsed`` the time since the marker was last seen). Short occlusions (a fingertip passing
+behind the palm, tens of milliseconds) barely move the finger, so it does not twitch toward a
+curl estimate that disagrees with the markers by a few millimetres; a marker lost for good
+hands the finger to the glove within about a second (98 % after 4 time constants), before the
+frozen finger looks dead. The fade is a closed form in the frames' times, not a per-frame
+filter, so a live step and a whole take agree exactly whatever the frame rate or chunking."""
 
 _FLOAT_MAX = float(np.finfo(np.float64).max)  # np.nan_to_num's stand-in for an infinity
 
@@ -419,6 +425,13 @@ def _fade_weight(elapsed: float) -> float:
 
 
 @_jit
+def fade_weight_kernel(elapsed: Array, out: Array) -> None:
+    """:func:`_fade_weight` of (N,) times into ``out`` (N,)."""
+    for n in range(elapsed.shape[0]):
+        out[n] = _fade_weight(elapsed[n])
+
+
+@_jit
 def _curl_flexion(value: float, known: bool, open_value: float, span: float,
                   fist: float) -> float:
     """A finger's flexion from its (held) curl reading: 0 where unknown; clipped to
@@ -453,7 +466,8 @@ def finger_holds_kernel(times: Array, markers: Array, marker_valid: NDArray[np.b
     (already in ``out_frames`` (F, B, 4, 4)), their rotations ``meta_rot`` (F, 10, 3, 3) and
     the fingers' ``bases`` (F, 10, 3); the curls' flexion ``flex`` (F, 10) and the held
     markers (see :func:`_finger_holds`), the state updated. Returns whether the curls' tips
-    are needed (some marker unknown or some curl known), as the numpy code decides it."""
+    are needed (some marker unknown or some curl known: every finger has its marker and none
+    a curl, the curl tips would weigh nothing and stand in for no lost marker)."""
     f_count, n = times.shape[0], hands.shape[0]
     origin = np.empty(3)
     for f in range(f_count):
@@ -560,7 +574,7 @@ def body_kernel(filled: Array, bones: Array, mounted: NDArray[np.bool_],
                 spine_rot: Array, spine_joints: Array, out_frames: Array,
                 out_lengths: Array) -> None:
     """Every bone but the fingers' into ``out_frames`` (F, B, 4, 4) and ``out_lengths``
-    (F, B) (see :func:`_body`); the others left as the numpy code leaves a bone it does not
+    (F, B) (see :func:`_body`); the others left as the reference leaves a bone it does not
     place (a zero rotation at the origin, the rest length)."""
     for f in range(out_frames.shape[0]):
         for b in range(rest_lengths.shape[0]):
