@@ -181,7 +181,8 @@ def format_figures(f: dict[str, Any]) -> str:
     lines = [
         f"machine: {m['platform']} ({m['processor']}, {m['cpus']} CPUs), Python {m['python']}, "
         f"numpy {m['numpy']}, solver "
-        + (f"compiled (numba {m['numba']})" if m["compiled_kernels"] else "on numpy"),
+        + (f"compiled (numba {m['numba']})" if m["compiled_kernels"]
+           else "uncompiled (plain Python, as without numba)"),
         f"live step: median {f['live_step_ms']['median']:.3f} ms, p99 "
         f"{f['live_step_ms']['p99']:.3f} ms (from a TrackerFrame: median "
         f"{f['live_step_from_tracker_frame_ms']['median']:.3f} ms)",

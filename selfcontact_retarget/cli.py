@@ -197,14 +197,14 @@ def _run_solve(args: argparse.Namespace) -> int:
 
 def _bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
-    parser.add_argument("--frames", type=int, default=10_000,
-                        help="frames of the batch take (default 10000)")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="frames of the batch take (default 10000; 100 with --numpy)")
     parser.add_argument("--blender", action="store_true",
                         help="also measure in Blender (bpy): our bake against bpy.ops.nla.bake "
                         "on the same take, and a live tick with its pose write")
-    parser.add_argument("--numpy", action="store_true",
-                        help="run the solver on numpy, not the compiled kernels (as "
-                        "where numba is not installed)")
+    parser.add_argument("--numpy", "--uncompiled", dest="numpy", action="store_true",
+                        help="run the kernels uncompiled, as plain Python, as where numba is "
+                        "not installed (the same results, far slower: a short take)")
 
 
 def _run_bench(args: argparse.Namespace) -> int:
@@ -218,7 +218,8 @@ def _run_bench(args: argparse.Namespace) -> int:
 
         compiled.use_kernels(False)
     bench = runpy.run_path(str(script))
-    figures = bench["run_benchmark"](frames=args.frames)
+    frames = args.frames if args.frames is not None else (100 if args.numpy else 10_000)
+    figures = bench["run_benchmark"](frames=frames)
     text = "" if args.json else bench["format_figures"](figures)
     if args.blender:
         try:

@@ -81,3 +81,31 @@ def test_asking_for_the_kernels_without_numba_raises(monkeypatch) -> None:
     monkeypatch.setattr(compiled, "AVAILABLE", False)
     with pytest.raises(RuntimeError, match="numba"):
         compiled.use_kernels(True)
+
+
+@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba is not installed")
+def test_uncompiled_kernels_are_their_python_functions_wherever_named(monkeypatch,
+                                                                      tmp_path) -> None:
+    """Off, every name of a kernel in the package's modules (its own module's, another kernel
+    module's alias) is its Python function, so that a kernel's calls run uncompiled too; on
+    again, the compiled ones; a kernel decorated while off starts as its Python function."""
+    from selfcontact_retarget.core.kernels import ik, ik_limbs, linalg, solver
+
+    compiled_two_bone = ik_limbs.solve_two_bone_kernel
+    try:
+        compiled.use_kernels(False)
+        assert not compiled.running_compiled()
+        assert ik_limbs.solve_two_bone_kernel is compiled_two_bone.py_func
+        assert ik.solve_two_bone_kernel is ik_limbs.solve_two_bone_kernel
+        assert solver._solve_two_bone is ik_limbs.solve_two_bone_kernel
+        assert not hasattr(linalg._matmul33, "py_func") and not hasattr(ik_limbs._matmul33,
+                                                                          "py_func")
+        monkeypatch.setattr(compiled, "_CACHE_FOLDER", tmp_path / "cache")
+        late = compiled.jit(lambda x: 2.0 * x)
+        assert not hasattr(late, "py_func") and late(1.5) == 3.0
+    finally:
+        compiled.use_kernels(True)
+    assert compiled.running_compiled()
+    assert ik_limbs.solve_two_bone_kernel is compiled_two_bone
+    assert solver._solve_two_bone is compiled_two_bone
+    assert hasattr(linalg._matmul33, "py_func") and hasattr(ik_limbs._matmul33, "py_func")

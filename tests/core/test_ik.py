@@ -362,12 +362,8 @@ def test_fast_rotation_and_cross_agree_with_transforms() -> None:
 def test_fast_rotation_helpers_match_the_transforms_module() -> None:
     """The hot-path builders in ik (fewer array operations) give the matrices of their
     transforms counterparts, parallel and opposite directions included."""
-    from selfcontact_retarget.core.retarget.ik import (
-        rotation_about,
-        rotation_between,
-        rotation_from_axes_zx,
-    )
-    from tests.core.reference.ik import yaw_pitch_matrix
+    from selfcontact_retarget.core.retarget.ik import rotation_about, rotation_from_axes_zx
+    from tests.core.reference.ik import rotation_between, yaw_pitch_matrix
 
     a = RNG.normal(size=(6, 4, 3))
     b = RNG.normal(size=(6, 4, 3))

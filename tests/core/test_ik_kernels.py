@@ -243,3 +243,14 @@ def test_the_kernels_run_as_plain_python_alike(uncompiled, hands) -> None:
     assert hasattr(ik_kernels.solve_two_bone_kernel, "py_func")
     for call, plain in zip(calls, python, strict=True):
         assert_same(call(), plain)
+
+
+@pytest.mark.parametrize("shape", [(), (7,), (3, 4)])
+def test_rotations_about_match(shape: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(21)
+    axes = rng.normal(size=(*shape, 3))
+    angles = rng.uniform(-4, 4, size=shape)
+    if shape:
+        axes.reshape(-1, 3)[0] = 0.0  # a zero axis: the identity
+    assert_same(*on_both(ik.rotation_about, axes, angles))
+    assert_same(*on_both(ik.rotation_about, np.array([0.0, 0.0, 2.0]), angles))

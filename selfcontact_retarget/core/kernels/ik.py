@@ -42,7 +42,12 @@ from .ik_limbs import (
     two_bone_flexion_kernel,
 )
 from .ik_spine import bent_spine_kernel, join_spine_kernel, solve_spine_bend_kernel
-from .linalg import _det33, _matmul33, frame_zx33
+from .linalg import (
+    _det33,
+    _matmul33,
+    _rotation_about33,
+    frame_zx33,
+)
 
 __all__ = ["EQ3_CLAMP", "FINGER_FLEXION_CAP", "SOFT_REACH", "SWIVEL_NEAR", "YAW_POLE_FADE",
            "_matmul33", "bent_spine_kernel",
@@ -109,6 +114,14 @@ def rotation_from_axes_zx_kernel(z_axis: Array, x_hint: Array, out: Array) -> No
         for i in range(3):
             z[i] = z_axis[n, i]
         frame_zx33(z, x_hint[n], x, out[n])
+
+
+@_jit
+def rotation_about_kernel(axes: Array, angles: Array, out: Array) -> None:
+    """Rotations (N, 3, 3) into ``out`` by ``angles`` (N,) about ``axes`` (N, 3) (normalised
+    here; a zero axis gives the identity), right-hand rule (Rodrigues)."""
+    for n in range(axes.shape[0]):
+        _rotation_about33(axes[n, 0], axes[n, 1], axes[n, 2], angles[n], out[n])
 
 
 @_jit
@@ -276,6 +289,18 @@ def rigid_fit(local: Array, world: Array) -> tuple[Array, Array]:
     rigid_fit_kernel(_rows(local, batch, (k, 3)), _rows(world, batch, (k, 3)), rotations,
                      translations)
     return rotations.reshape(*batch, 3, 3), translations.reshape(*batch, 3)
+
+
+def rotation_about(axis: Any, angle: Any) -> Array:
+    """``ik.rotation_about`` compiled: rotations (..., 3, 3) by ``angle`` (...) about
+    ``axis`` (..., 3)."""
+    axis = np.asarray(axis)
+    angle = np.asarray(angle)
+    batch = _batch_shape(axis.shape[:-1], angle.shape)
+    out = np.empty((*batch, 3, 3))
+    rotation_about_kernel(_rows(axis, batch, (3,)), _rows(angle, batch, ()).reshape(-1),
+                          out.reshape(-1, 3, 3))
+    return out
 
 
 def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:

@@ -88,7 +88,7 @@ def _flex_finger(meta: Array, rest_local: Array, lengths: Array, base: Array, al
 
 @_jit
 def _chain_tip(lengths: Array, base: Array, rots: Array, tip: Array) -> None:
-    """``base`` plus each phalanx's length along its +Z (``ik._chain_reach``'s sum order)."""
+    """``base`` plus each phalanx's length along its +Z (the sum in the reference's order)."""
     for i in range(3):
         tip[i] = base[i] + (lengths[0] * rots[0, i, 2] + lengths[1] * rots[1, i, 2]
                             + lengths[2] * rots[2, i, 2])
@@ -179,7 +179,7 @@ def finger_rotations_kernel(rest_local: Array, lengths: Array, measure: Array,
             for i in range(3):
                 reach[i] = targets[n, f, i] - bases[n, f, i]
             d = math.sqrt(reach[0] * reach[0] + reach[1] * reach[1] + reach[2] * reach[2])
-            # Eq. 3 (ik._eq3_flexion)
+            # Eq. 3
             alpha = eq3_flexion1(eq3[0, f], eq3[1, f], eq3[2, f], eq3[3, f], eq3[4, f], d)
             _flex_finger(metacarpals[n, f], rest_local[f], lengths[f], bases[n, f], alpha,
                          0.0, False, turn, scratch, flexed, flexed_tip)

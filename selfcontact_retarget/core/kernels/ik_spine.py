@@ -31,7 +31,7 @@ _jit = jit
 
 @_jit
 def _spine_turn(bend: Array, k: int, n: int, out: Array) -> None:
-    """Vertebra k's (1-based) turn by k / n of the uniform ``bend`` (3,) (``ik._spine_turns``)."""
+    """Vertebra k's (1-based) turn by k / n of the uniform ``bend`` (3,)."""
     angle = math.sqrt(bend[0] * bend[0] + bend[1] * bend[1] + bend[2] * bend[2])
     if angle > UNIT_EPSILON:
         _rodrigues33(bend[0] / angle, bend[1] / angle, bend[2] / angle, angle * k / n, out)

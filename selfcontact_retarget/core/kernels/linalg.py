@@ -30,7 +30,7 @@ def _matmul33(a: Array, b: Array, out: Array) -> None:
 
 @_jit
 def _rodrigues33(kx: float, ky: float, kz: float, angle: float, out: Array) -> None:
-    """Rotation by ``angle`` about the unit axis k (``ik._rodrigues``'s sums, entry by entry)."""
+    """Rotation by ``angle`` about the unit axis k into ``out`` (Rodrigues, entry by entry)."""
     c = math.cos(angle)
     s = math.sin(angle)
     one_c = 1.0 - c
@@ -77,8 +77,8 @@ def _unit3(v: Array) -> None:
 
 @_jit
 def _rotation_between33(a: Array, b: Array, out: Array) -> None:
-    """``ik._rotation_between`` of unit (or zero) directions ``a``, ``b`` (3,): the smallest
-    rotation taking a onto b; opposite directions turn by pi about an axis orthogonal to a."""
+    """The smallest rotation taking unit (or zero) direction ``a`` onto ``b`` (3,) into
+    ``out``; opposite directions turn by pi about an axis orthogonal to a."""
     x = a[1] * b[2] - a[2] * b[1]
     y = a[2] * b[0] - a[0] * b[2]
     z = a[0] * b[1] - a[1] * b[0]
@@ -146,7 +146,7 @@ def frame_zx33(z: Array, hint: Array, x: Array, frame: Array) -> None:
 
 @_jit
 def _across3(axis: Array, v: Array, out: Array) -> None:
-    """The part of ``v`` orthogonal to unit ``axis`` (``ik._across``)."""
+    """The part of ``v`` orthogonal to unit ``axis`` into ``out``."""
     dot = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2]
     for i in range(3):
         out[i] = v[i] - dot * axis[i]
@@ -154,7 +154,7 @@ def _across3(axis: Array, v: Array, out: Array) -> None:
 
 @_jit
 def _angle_across(axis: Array, pa: Array, pb: Array) -> float:
-    """``ik._angle_between_across``: the signed angle about ``axis`` from ``pa`` to ``pb``."""
+    """The signed angle about ``axis`` from ``pa`` to ``pb``."""
     cx = pa[1] * pb[2] - pa[2] * pb[1]
     cy = pa[2] * pb[0] - pa[0] * pb[2]
     cz = pa[0] * pb[1] - pa[1] * pb[0]
@@ -164,7 +164,7 @@ def _angle_across(axis: Array, pa: Array, pb: Array) -> float:
 
 @_jit
 def _wrap_angle(angle: float) -> float:
-    """``ik._wrap``: pi - mod(pi - angle, 2 pi) (Python's float modulo is numpy's: the sign of
-    the divisor, the same rounding)."""
+    """``angle`` wrapped into (-pi, pi]: pi - mod(pi - angle, 2 pi) (Python's float modulo is
+    numpy's: the sign of the divisor, the same rounding)."""
     return math.pi - (math.pi - angle) % (2.0 * math.pi)
 

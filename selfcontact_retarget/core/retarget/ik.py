@@ -24,6 +24,7 @@ __all__ = ["EQ3_CLAMP", "FINGER_FLEXION_CAP", "SOFT_REACH", "SWIVEL_NEAR", "YAW_
 
 Array = NDArray[np.float64]
 
+
 def cross3(a: Array, b: Array) -> Array:
     """Cross products (...) of (..., 3) vectors, component by component (np.cross's set-up
     costs more than the arithmetic for the small arrays of a live frame)."""
@@ -40,49 +41,9 @@ def cross3(a: Array, b: Array) -> Array:
 
 def rotation_about(axis: ArrayLike, angle: ArrayLike) -> Array:
     """Rotations (..., 3, 3) by ``angle`` (...) about ``axis`` (..., 3) (normalised here; a
-    zero axis gives the identity), right-hand rule: Rodrigues in whole-array operations.
-    Same as ``transforms.axis_angle_matrix``, with far fewer array operations."""
-    k, turning = _unit_axes(axis)
-    return _rodrigues(k, turning, angle)
-
-
-def _rodrigues(k: Array, turning: NDArray[np.bool_] | bool, angle: ArrayLike) -> Array:
-    """:func:`rotation_about` of unit axes ``k`` (..., 3) (zero where ``turning`` (..., 1) is
-    False; True: none is)."""
-    theta = np.asarray(angle, dtype=np.float64)
-    shape = tf.broadcast_shape(k.shape[:-1], theta.shape)
-    c, s = np.cos(theta), np.sin(theta)
-    # k k^T (1 - cos) + cos I + sin [k]x: the cosine on the diagonal and sin k, signed, off it
-    # gathered from (cos, sin k) in one indexing, then one sum per entry (the same products,
-    # each entry the same single addition: x + (-y) is x - y)
-    terms = np.empty((*shape, 4))
-    terms[..., 0] = c
-    np.multiply(k, s[..., None], out=terms[..., 1:])
-    out = k[..., :, None] * k[..., None, :] * (1.0 - c)[..., None, None]
-    out += (terms[..., _RODRIGUES_TERMS] * _RODRIGUES_SIGNS).reshape(*shape, 3, 3)
-    if turning is not True:
-        # a zero axis turns nothing (Rodrigues' k k^T term vanishes with it, the cosine must too)
-        zero = np.broadcast_to(~turning[..., 0], shape)
-        if zero.any():
-            out[zero] = np.eye(3)
-    return out
-
-
-_RODRIGUES_TERMS = np.array([0, 3, 2, 3, 0, 1, 2, 1, 0])
-"""Row-major, which of (cos, sin k_x, sin k_y, sin k_z) each entry of cos I + sin [k]x is."""
-_RODRIGUES_SIGNS = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
-
-
-def _unit_axes(axis: ArrayLike) -> tuple[Array, NDArray[np.bool_] | bool]:
-    """``transforms.normalized(axis)`` (..., 3) and which axes (..., 1) were long enough to
-    normalise (True: every one; the others are zero)."""
-    v = np.asarray(axis, dtype=np.float64)
-    x, y, z = v[..., 0:1], v[..., 1:2], v[..., 2:3]
-    norms = np.sqrt(x * x + y * y + z * z)
-    long_enough = norms > tf.UNIT_EPSILON
-    if long_enough.all():
-        return v / norms, True
-    return np.divide(v, norms, out=np.zeros(v.shape), where=long_enough), long_enough
+    zero axis gives the identity), right-hand rule: Rodrigues, compiled. Same as
+    ``transforms.axis_angle_matrix``, at a fraction of its cost for a live frame's arrays."""
+    return kernels.rotation_about(axis, angle)
 
 
 def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
@@ -90,42 +51,6 @@ def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
     orthogonal to it, Y = Z x X; (..., 3) in, (..., 3, 3) out) compiled: the same values for
     the few array operations a live frame can afford."""
     return kernels.rotation_from_axes_zx(z_axis, x_hint)
-
-def rotation_between(from_vectors: Array, to_vectors: Array) -> Array:
-    """``transforms.rotation_between`` (the smallest rotation (..., 3, 3) taking direction
-    ``from_vectors`` onto ``to_vectors`` (..., 3); opposite directions turn by pi about an axis
-    orthogonal to ``from_vectors``), built by :func:`rotation_about`: fewer array
-    operations, equal to rounding."""
-    return _rotation_between(tf.normalized(from_vectors), tf.normalized(to_vectors))
-
-
-def _rotation_between(a: Array, b: Array) -> Array:
-    """:func:`rotation_between` of unit directions ``a`` and ``b`` (..., 3)."""
-    axis = cross3(a, b)
-    sin = _norm(axis)
-    cos = np.add.reduce(a * b, axis=-1)
-    angle = np.arctan2(sin, cos)
-    weak = sin < 1e-12
-    if not weak.any():
-        # the axis's length is its sine: normalised as rotation_about would, without taking
-        # it again (the same sum in the same order)
-        norms = sin[..., None]
-        turning = norms > tf.UNIT_EPSILON
-        if turning.all():
-            return _rodrigues(axis / norms, True, angle)
-        return rotation_about(axis, angle)
-    fallback = cross3(a, np.array([1.0, 0.0, 0.0]))
-    tiny = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
-    fallback = np.where(tiny, cross3(a, np.array([0.0, 1.0, 0.0])), fallback)
-    axis = np.where(weak[..., None], fallback, axis)
-    return rotation_about(axis, angle)
-
-
-def _norm(v: Array) -> Array:
-    """Lengths (...) of vectors (..., 3): ``np.linalg.norm(v, axis=-1)``'s sum in its order,
-    without its set-up."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    return np.sqrt(x * x + y * y + z * z)
 
 
 # ------------------------------------------------------------------------------- Eq. 3

@@ -22,29 +22,14 @@ from selfcontact_retarget.core.retarget.ik import (
     FingerChains,
     LimbSolution,
     _eq3_terms,
+    cross3,
 )
 
 Array = NDArray[np.float64]
 
 
-def cross3(a: Array, b: Array) -> Array:
-    """Cross products (...) of (..., 3) vectors, component by component (np.cross's set-up
-    costs more than the arithmetic for the small arrays of a live frame)."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(tf.broadcast_shape(a.shape, b.shape))
-    out[..., 0] = ay * bz - az * by
-    out[..., 1] = az * bx - ax * bz
-    out[..., 2] = ax * by - ay * bx
-    return out
-
-
 def rotation_about(axis: ArrayLike, angle: ArrayLike) -> Array:
-    """Rotations (..., 3, 3) by ``angle`` (...) about ``axis`` (..., 3) (normalised here; a
-    zero axis gives the identity), right-hand rule: Rodrigues in whole-array operations.
-    Same as ``transforms.axis_angle_matrix``, with far fewer array operations."""
+    """``ik.rotation_about`` in numpy (see its docstring)."""
     k, turning = _unit_axes(axis)
     return _rodrigues(k, turning, angle)
 
@@ -89,10 +74,7 @@ def _unit_axes(axis: ArrayLike) -> tuple[Array, NDArray[np.bool_] | bool]:
 
 
 def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
-    """``transforms.rotation_from_axes_zx`` (Z column ``z_axis``, X column ``x_hint`` made
-    orthogonal to it, Y = Z x X; (..., 3) in, (..., 3, 3) out) with the cross product and the
-    assembly written out: the same values for the few array operations a live frame can
-    afford."""
+    """``ik.rotation_from_axes_zx`` in numpy (see its docstring)."""
     z = tf.normalized(z_axis)
     x_raw = np.asarray(x_hint, dtype=np.float64)
     x = tf.normalized(x_raw - np.add.reduce(x_raw * z, axis=-1, keepdims=True) * z)
@@ -146,15 +128,7 @@ def _norm(v: Array) -> Array:
 
 def finger_flexion_from_distance(l1: ArrayLike, l2: ArrayLike, l3: ArrayLike,
                                  d: ArrayLike) -> Array:
-    """Flexion alpha (...) of a finger's two distal joints (radians, equal at both) that puts
-    its tip at distance ``d`` from its base, phalanx lengths ``l1, l2, l3`` (Eq. 3).
-
-    With x the cosine of the interior angle, d^2 = a x^2 + b x + c1 with a = 4 l1 l3,
-    b = -2 (l1 + l3) l2, c1 = l1^2 + l2^2 + l3^2 - 2 l1 l3. The smaller root is the one in
-    [-1, 1] (the other is always above 1); x = -1 is the extended finger. The root is clamped
-    to [-0.9999, 0.9999] as the seed does; at the extended end the result is snapped to 0 so
-    that an extended (or over-stretched) finger gets no flexion rather than the clamp's 0.8
-    degrees. The result is capped at 90 degrees."""
+    """``ik.finger_flexion_from_distance`` in numpy (see its docstring)."""
     l1, l2, l3, d = (np.asarray(v, dtype=np.float64) for v in (l1, l2, l3, d))
     return _eq3_flexion(_eq3_terms(l1, l2, l3), d)
 
@@ -183,10 +157,7 @@ def finger_eq3_roots(l1: float, l2: float, l3: float, d: float) -> tuple[float, 
 
 
 def two_bone_flexion(l1: ArrayLike, l2: ArrayLike, d: ArrayLike) -> Array:
-    """Flexion alpha (...) of the middle joint of a two-bone chain whose ends are ``d`` apart
-    (Eq. 5, 6, with the law of cosines' whole numerator over 2 l1 l2, DESIGN section 9):
-    pi when cos >= 1 (folded), 0 when cos <= -1 (out of reach: straight), else
-    pi - arccos(cos)."""
+    """``ik.two_bone_flexion`` in numpy (see its docstring)."""
     l1, l2, d = (np.asarray(v, dtype=np.float64) for v in (l1, l2, d))
     cos_a = (l1 * l1 + l2 * l2 - d * d) / (2.0 * l1 * l2)
     inner = np.pi - np.arccos(np.clip(cos_a, -1.0, 1.0))
@@ -194,7 +165,7 @@ def two_bone_flexion(l1: ArrayLike, l2: ArrayLike, d: ArrayLike) -> Array:
 
 
 def swivel_blend(r: ArrayLike) -> Array:
-    """t (...) of Eq. 7: 0 up to 5 cm from the axis, 1 from 15 cm, linear in between."""
+    """``ik.swivel_blend`` in numpy (see its docstring)."""
     return np.clip((np.asarray(r, dtype=np.float64) - SWIVEL_NEAR) * 10.0, 0.0, 1.0)
 
 
@@ -223,12 +194,7 @@ def _angle_between_across(axis: Array, pa: Array, pb: Array) -> Array:
 
 
 def soft_reach(d: ArrayLike, length: ArrayLike, softness: float = SOFT_REACH) -> Array:
-    """The distance (...) the limb actually extends to for a target ``d`` away: ``d`` itself up
-    to ``length (1 - softness)``, then approaching ``length`` exponentially. Near full
-    extension the middle joint's position is hypersensitive to d (a millimetre of tracker
-    noise swings a nearly straight knee by centimetres); softening the last 2 % keeps it
-    still at the cost of the effector falling short by at most 0.74 % of the limb's length
-    there (the exponential's 1/e of the softened band), and never more."""
+    """``ik.soft_reach`` in numpy (see its docstring)."""
     d = np.asarray(d, dtype=np.float64)
     length = np.asarray(length, dtype=np.float64)
     band = softness * length
@@ -239,18 +205,7 @@ def soft_reach(d: ArrayLike, length: ArrayLike, softness: float = SOFT_REACH) ->
 
 def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, target: Array,
                    pole: Array, reference: Array) -> LimbSolution:
-    """Analytic two-bone IK (Appendix E). ``root`` (..., 3) the shoulder or hip; ``upper``
-    (..., 3, 3) the upper bone's current world rotation (its +X the hinge); ``l1``, ``l2``
-    lengths; ``target`` (..., 3) for the effector; ``pole`` (..., 3) the reprojected elbow or
-    knee target; ``reference`` (..., 3) the source body's hinge axis (its upper bone's +X):
-    the source's own swivel gamma turns the limb's hinge onto it about the root-target axis.
-    (The hinge rather than the source's middle joint: the hinge stays well defined when the
-    limb is straight, where the middle joint's offset from the axis is noise.)
-
-    Flex by Eq. 5/6 about +X (for the softened reach, :func:`soft_reach`), align the effector
-    onto the target, then turn about the root-target axis by delta = t beta + (1 - t) gamma
-    (Eq. 7, 8). Out-of-reach targets get a (nearly) straight limb pointing at them; nothing
-    divides by a vanishing length."""
+    """``ik.solve_two_bone`` in numpy (see its docstring)."""
     l1 = np.asarray(l1, dtype=np.float64)
     l2 = np.asarray(l2, dtype=np.float64)
     to_target = target - root
@@ -290,8 +245,7 @@ def solve_two_bone(root: Array, upper: Array, l1: ArrayLike, l2: ArrayLike, targ
 
 
 def rigid_fit(local: Array, world: Array) -> tuple[Array, Array]:
-    """Least-squares rotation (..., 3, 3) and translation (..., 3) mapping ``local`` points
-    (..., K, 3) onto ``world`` points (..., K, 3) (Kabsch, reflections refused)."""
+    """``ik.rigid_fit`` in numpy (see its docstring)."""
     # the centroids: np.mean's sum and division, without its wrapper
     lc = np.add.reduce(local, axis=-2, keepdims=True) / local.shape[-2]
     wc = np.add.reduce(world, axis=-2, keepdims=True) / world.shape[-2]
@@ -374,9 +328,7 @@ def yaw_pitch_matrix(yaw: Array, pitch: Array) -> Array:
 def finger_tips_from_flexion(chains: FingerChains, metacarpals: Array, bases: Array,
                              alpha: Array, base_pitch: Array | None = None
                              ) -> tuple[Array, Array]:
-    """Phalanx world rotations (..., F, 3, 3, 3) and tips (..., F, 3) with the two distal
-    joints flexed by ``alpha`` (..., F) and, optionally, the base flexed by ``base_pitch``.
-    ``metacarpals`` (..., F, 3, 3) world rotations, ``bases`` (..., F, 3) positions."""
+    """``ik.finger_tips_from_flexion`` in numpy (see its docstring)."""
     r1 = metacarpals @ chains.rest_local[:, 0]
     if base_pitch is not None:
         r1 = r1 @ _rx(base_pitch)  # (no base flexion turns by the identity: nothing to do)
@@ -399,19 +351,14 @@ def _chain_reach(lengths: Array, rots: Array) -> Array:
 
 def solve_fingers(chains: FingerChains, metacarpals: Array, bases: Array,
                   targets: Array) -> tuple[Array, Array]:
-    """Flexion by Eq. 3, then realignment (Appendix D) of F fingers onto tip ``targets``
-    (..., F, 3). Returns phalanx world rotations (..., F, 3, 3, 3) and the tips reached
-    (..., F, 3). The target's yaw and pitch seen from the base in the measurement frame are
-    capped; the rotation taking the flexed tip's direction onto the capped target direction is
-    applied at the base and carried down the chain."""
+    """``ik.solve_fingers`` in numpy (see its docstring)."""
     rots = finger_rotations(chains, metacarpals, bases, targets)
     return rots, bases + _chain_reach(chains.lengths, rots)
 
 
 def finger_rotations(chains: FingerChains, metacarpals: Array, bases: Array,
                      targets: Array) -> Array:
-    """:func:`solve_fingers`' phalanx rotations (..., F, 3, 3, 3) alone, for a caller that
-    needs not the tips they reach."""
+    """``ik.finger_rotations`` in numpy (see its docstring)."""
     reach = targets - bases
     x, y, z = reach[..., 0], reach[..., 1], reach[..., 2]
     alpha = _eq3_flexion(chains.eq3_terms, np.sqrt(x * x + y * y + z * z))
@@ -489,14 +436,7 @@ _SKEW_BASIS[0, 5], _SKEW_BASIS[1, 6], _SKEW_BASIS[0, 7] = -1.0, -1.0, 1.0
 
 def bent_spine(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
                bend: Array) -> tuple[Array, Array]:
-    """A spine bent uniformly: every vertebra turned by the same rotation bend / N relative to
-    its rest orientation, so that the curvature added to the rest curve is uniform (the
-    uniform-curvature arc when the rest spine is straight).
-
-    ``pelvis_delta`` (F, 3, 3) the pelvis's world rotation times its rest rotation's transpose;
-    ``spine_root`` (F, 3); ``rest_rot`` (N, 3, 3) the vertebrae's world rest rotations;
-    ``lengths`` (N,) or (F, N); ``bend`` (F, 3) the total rotation vector in the pelvis's
-    rest-aligned axes. Returns world rotations (F, N, 3, 3) and joints (F, N + 1, 3)."""
+    """``ik.bent_spine`` in numpy (see its docstring)."""
     f, n = bend.shape[0], rest_rot.shape[0]
     world = pelvis_delta[:, None] @ _spine_turns(bend, n) @ rest_rot
     steps = np.asarray(lengths, dtype=np.float64)[..., None] * world[..., :, 2]
@@ -521,11 +461,7 @@ def _bent_spine_end(pelvis_delta: Array, spine_root: Array, rest_rot: Array, len
 def solve_spine_bend(pelvis_delta: Array, spine_root: Array, rest_rot: Array, lengths: Array,
                      end: Array, shoulder_line: Array, rest_line: Array, clavicle_vertebra: int,
                      iterations: int = 8) -> Array:
-    """The uniform bend (F, 3) (see :func:`bent_spine`) whose spine ends nearest ``end``
-    (F, 3) while its clavicle vertebra carries the rest shoulder line ``rest_line`` (3,) onto
-    the measured unit ``shoulder_line`` (F, 3) (which fixes the twist). Gauss-Newton with
-    finite differences, damped, a fixed number of iterations (every frame the same work); the
-    line residual is weighted as a 0.3 m lever."""
+    """``ik.solve_spine_bend`` in numpy (see its docstring)."""
     f = spine_root.shape[0]
     n = rest_rot.shape[0]
     bend = np.zeros((f, 3))

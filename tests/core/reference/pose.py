@@ -17,10 +17,7 @@ Array = NDArray[np.float64]
 
 
 def quat_wxyz_from_matrix(rotations: ArrayLike) -> Array:
-    """Unit quaternions (..., 4) (w, x, y, z), w >= 0, from rotation matrices (..., 3, 3).
-
-    Shepperd's method: the branch with the largest diagonal term keeps the square root away from
-    zero."""
+    """``transforms.quat_wxyz_from_matrix`` in numpy (see its docstring)."""
     m = np.asarray(rotations, dtype=np.float64)
     diagonal = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], axis=-1)
     trace = np.add.reduce(diagonal, axis=-1)
@@ -54,8 +51,7 @@ quaternion's (w, x, y, z)."""
 
 
 def local_from_world(skeleton: Skeleton, pose: BodyPose) -> tuple[Array, Array]:
-    """Inverse of :func:`world_from_local` for the rotations: the rest-relative local rotations
-    (..., B, 4) (w, x, y, z) and the root's head position (..., 3) of ``pose``."""
+    """``pose.local_from_world`` in numpy (see its docstring)."""
     parents, roots, rest_local_t = _local_layout(skeleton)
     world = pose.frames[..., :3, :3]
     parent_world = world[..., parents, :, :]

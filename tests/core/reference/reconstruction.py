@@ -38,8 +38,7 @@ BoolArray = NDArray[np.bool_]
 
 
 def usable_poses(poses: Array, valid: BoolArray) -> BoolArray:
-    """(F, R): valid and a proper rigid transform (finite, last row 0 0 0 1, orthonormal
-    rotation within 1e-3)."""
+    """``reconstruction.usable_poses`` in numpy (see its docstring)."""
     finite = np.all(np.isfinite(poses), axis=(-2, -1))
     safe = np.where(finite[..., None, None], poses, np.eye(4))
     bottom = np.all(np.abs(safe[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])) < 1e-9, axis=-1)
@@ -74,8 +73,7 @@ def _forward_fill(values: Array, good: BoolArray, initial: Array, has_initial: B
 
 
 def reconstruct(rig: UserRig, data: TrackerArrays, state: HoldState | None = None) -> UserPose:
-    """The performer's pose for every frame of ``data``; ``state`` (updated in place) carries
-    held poses between calls (a fresh one when None)."""
+    """``reconstruction.reconstruct`` in numpy (see its docstring)."""
     state = HoldState.empty() if state is None else state
     f = len(data)
     topo = rig.topology
@@ -228,8 +226,7 @@ def _place(rot: Array, org: Array, lengths: Array, bones: NDArray[np.int64], hea
 
 
 def join_spine(rotations: Array, joints: Array, end: Array) -> tuple[Array, Array]:
-    """The spine (rotations (F, N, 3, 3), joints (F, N + 1, 3)) turned about its root and
-    rescaled so that its last joint is exactly ``end`` (F, 3): bones rescaled to join."""
+    """``reconstruction.join_spine`` in numpy (see its docstring)."""
     start = joints[:, 0]
     reach = joints[:, -1] - start
     chord = end - start
@@ -335,10 +332,7 @@ def _fingers(rig: UserRig, data: TrackerArrays, state: HoldState, rot: Array,
 
 
 def marker_fade_weight(elapsed: Array) -> Array:
-    """The weight (same shape as ``elapsed``, in [0, 1]) of the curl estimate in a lost
-    marker's target, ``elapsed`` seconds after it was last seen: ``1 - exp(-elapsed / tau)``
-    with tau = :data:`MARKER_FADE_TIME`. Zero for a marker seen now, for time running backwards
-    and for non-finite times (the held position stays: nothing is invented from bad clocks)."""
+    """``reconstruction.marker_fade_weight`` in numpy (see its docstring)."""
     elapsed = np.asarray(elapsed, dtype=np.float64)
     ok = np.isfinite(elapsed) & (elapsed > 0)
     return np.where(ok, -np.expm1(-np.where(ok, elapsed, 0.0) / MARKER_FADE_TIME), 0.0)
