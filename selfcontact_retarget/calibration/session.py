@@ -59,7 +59,8 @@ from .captures import (
     load_session_captures,
     store_capture,
 )
-from .user import STILL_TOUCH_MM, UserCalibration, calibrate_session, usable_minimum
+from .user import calibrate_session
+from .user_steps import STILL_TOUCH_MM, UserCalibration, usable_minimum
 
 log = logging.getLogger(__name__)
 

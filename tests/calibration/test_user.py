@@ -386,7 +386,7 @@ def test_glove_open_and_fist_readings_and_fist_flexion(realistic, calibrated):
 
 
 def test_fist_flexion_from_reach_inverts_the_curl():
-    from selfcontact_retarget.calibration.user import fist_flexion_from_reach
+    from selfcontact_retarget.calibration.user_steps import fist_flexion_from_reach
 
     lengths, radius = (0.045, 0.027, 0.02), 0.008
     for alpha in (0.0, 0.4, 1.0, 1.45):
