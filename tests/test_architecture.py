@@ -19,7 +19,6 @@ LONG_MODULES: dict[str, str] = {
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
     "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
     "calibration/session.py": "to split: the guided steps and their storage",
-    "calibration/user.py": "to split by body part",
     "core/kernels/egocentric.py": "to split: posing, closest points, encoding and decoding",
     "core/kernels/ik.py": "to split: spine, limbs and fingers",
     "core/model/rig_presets.py": "to split: the name tables and the matching",
@@ -30,7 +29,6 @@ LONG_MODULES: dict[str, str] = {
     "core/retarget/solver.py": "to split by stage",
     "devices/sources.py": "to split: the protocol and the source registry",
     "production/rig_pose.py": "to split: rig maps and basis chains",
-    "simulation/motions.py": "to split: the motion scripts and their building blocks",
 }
 """Modules allowed past :data:`MAX_LINES`, each with why it is one piece."""
 

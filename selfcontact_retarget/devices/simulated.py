@@ -118,7 +118,8 @@ def calibration_script(session, noise, seed: int = 0, steps=None,
     joined by eased moves of :data:`LEAD_FRAMES`, read ``laps`` times through its devices with
     ``noise`` (a NoiseSettings); ``steps`` defaults to the whole catalogue."""
     from ..core.model.calibration_steps import CALIBRATION_STEPS
-    from ..simulation.motions import RATE, Stage, calibration_clip, neutral_clip, sequence
+    from ..simulation.motion_calibration import calibration_clip
+    from ..simulation.motions import RATE, Stage, neutral_clip, sequence
     from ..simulation.wearables import read_devices
 
     if laps < 1:

@@ -39,19 +39,9 @@ from ..core.formats.take import TakeHeader, write_take_arrays
 from ..core.model.calibration_steps import CALIBRATION_STEPS, CalibrationStep
 from ..core.model.surface import SurfaceElements
 from .bodies import Performer, performer_body
-from .motions import (
-    CONTACT_SCRIPTS,
-    FREE_SCRIPTS,
-    RATE,
-    Clip,
-    ContactSpec,
-    Stage,
-    calibration_clip,
-    contact_clip,
-    free_clip,
-    neutral_clip,
-    sequence,
-)
+from .motion_calibration import calibration_clip
+from .motion_contacts import CONTACT_SCRIPTS, contact_clip
+from .motions import FREE_SCRIPTS, RATE, Clip, ContactSpec, Stage, free_clip, neutral_clip, sequence
 from .touch import Toucher
 from .wearables import (
     DeviceStreams,

@@ -16,7 +16,7 @@ from selfcontact_retarget.core.formats.profiles import load_avatar_profile, load
 from selfcontact_retarget.core.formats.take import read_take
 from selfcontact_retarget.core.geometry import transforms as tf
 from selfcontact_retarget.core.model.calibration_steps import CALIBRATION_STEPS, step
-from selfcontact_retarget.simulation import motions
+from selfcontact_retarget.simulation import motion_calibration, motions
 from selfcontact_retarget.simulation.bodies import PRESETS, performer_body
 from selfcontact_retarget.simulation.session import CONTACT_DISTANCE, simulate, write_session
 from selfcontact_retarget.simulation.wearables import NoiseSettings
@@ -142,13 +142,13 @@ def test_every_calibration_gesture_touches_its_point() -> None:
     performer = performer_body("default")
     stage = motions.Stage(performer)
     for k, s in enumerate(CALIBRATION_STEPS):
-        clip = motions.calibration_clip(stage, s, phase=0.7 * k)
+        clip = motion_calibration.calibration_clip(stage, s, phase=0.7 * k)
         assert len(clip) >= s.min_frames, s.name
         if s.kind != "touch":
             continue
         frames = stage.rig.pose(clip.local, clip.root).frames
-        q, _ = motions._target_of(stage, s).world(performer.body, frames)
-        w = motions._toucher_of(s).world(performer.body, frames)
+        q, _ = motion_calibration._target_of(stage, s).world(performer.body, frames)
+        w = motion_calibration._toucher_of(s).world(performer.body, frames)
         assert np.max(np.linalg.norm(w - q, axis=-1)) < 1e-9, s.name
 
 
