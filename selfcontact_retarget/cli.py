@@ -104,7 +104,9 @@ def _calibrate_guided_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_calibrate_guided(args: argparse.Namespace) -> int:
-    from .calibration.session import CaptureSession, SessionSettings, guide_in_terminal
+    from .calibration.session import CaptureSession
+    from .calibration.session_state import SessionSettings
+    from .calibration.terminal_guide import guide_in_terminal
     from .devices import SourceError
 
     if args.rounds < 1:

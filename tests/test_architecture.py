@@ -18,7 +18,6 @@ MAX_LINES = 600
 LONG_MODULES: dict[str, str] = {
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
     "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
-    "calibration/session.py": "to split: the guided steps and their storage",
     "core/kernels/egocentric.py": "to split: posing, closest points, encoding and decoding",
     "core/kernels/ik.py": "to split: spine, limbs and fingers",
     "core/model/rig_presets.py": "to split: the name tables and the matching",

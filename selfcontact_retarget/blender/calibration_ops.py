@@ -23,7 +23,8 @@ import bpy
 import numpy as np
 from bpy.props import FloatProperty, StringProperty
 
-from ..calibration.session import CaptureSession, SessionSettings
+from ..calibration.session import CaptureSession
+from ..calibration.session_state import SessionSettings
 from ..core.formats.profiles import ProfileError, UserProfile, load_user_profile
 from ..core.model.calibration_steps import CALIBRATION_STEPS, CalibrationStep
 from .overlay import OverlayLines, profile_lines

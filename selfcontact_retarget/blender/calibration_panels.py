@@ -4,7 +4,7 @@ saving or loading the profile."""
 
 import bpy
 
-from ..calibration.session import StepStatus
+from ..calibration.session_state import StepStatus
 from .calibration_ops import (
     SELFCONTACT_OT_calibration_capture,
     SELFCONTACT_OT_calibration_compute,

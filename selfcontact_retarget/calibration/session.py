@@ -35,23 +35,22 @@ Nothing here imports bpy: the Blender operator is a thin shell that calls :meth:
 from __future__ import annotations
 
 import collections
-import enum
 import logging
 import os
 import threading
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
-from ..core.formats.frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_ROLES, TrackerFrame
+from ..core.formats.frame import TrackerFrame
 from ..core.formats.profiles import UserProfile, load_user_profile, save_profile
-from ..core.formats.take import TakeHeader
-from ..core.geometry import transforms
-from ..core.geometry.fitting import rotation_spread_deg
 from ..core.model.calibration_steps import CALIBRATION_STEPS, CalibrationStep
+from .capture_checks import (
+    capture_header,
+    check_capture,
+    motion_spread_deg,
+)
 from .captures import (
     CaptureError,
     calibration_dir,
@@ -59,143 +58,20 @@ from .captures import (
     load_session_captures,
     store_capture,
 )
+from .session_state import (
+    QUEUE_FRAMES,
+    SPREAD_EVERY,
+    CaptureProgress,
+    Phase,
+    SessionSettings,
+    StepState,
+    StepStatus,
+    _Recording,
+)
 from .user import calibrate_session
-from .user_steps import STILL_TOUCH_MM, UserCalibration, usable_minimum
+from .user_steps import UserCalibration
 
 log = logging.getLogger(__name__)
-
-Array = NDArray[np.float64]
-
-DEFAULT_TRIGGER_BUTTONS: tuple[str, ...] = ("calibrate_l", "calibrate_r", "a_l", "a_r")
-"""Glove and controller buttons that start (or, during a motion, stop) a capture: the gloves'
-calibrate button and the controllers' A button."""
-
-MOTION_PAIRS: dict[str, tuple[str, str]] = {
-    "elbow_flex": ("upperarm", "hand"),
-    "knee_flex": ("thigh", "foot"),
-    "shoulder_swing": ("root", "upperarm"),
-    "hip_swing": ("root", "thigh"),
-}
-"""Per motion step (name without side): the tracker held still and the tracker that turns
-relative to it; their relative rotation's spread is what the fits need (the same measure
-:mod:`.user` refuses a motion by)."""
-
-SPREAD_EVERY = 10
-"""Frames between two updates of a motion's angular spread while it records."""
-
-QUEUE_FRAMES = 16384
-"""Frames the session holds between two ticks (three minutes at 90 Hz); older ones are dropped
-when nothing ticks it for longer."""
-
-
-class StepStatus(enum.Enum):
-    TODO = "to do"
-    CAPTURED = "captured"
-    OK = "ok"
-    REDO = "redo"
-    SKIPPED = "skipped"
-
-
-class Phase(enum.Enum):
-    IDLE = "idle"
-    COUNTDOWN = "countdown"
-    RECORDING = "recording"
-
-
-@dataclass(frozen=True)
-class SessionSettings:
-    """How captures start and end. ``trigger_buttons``: frame buttons that start a capture
-    (pressed, not held); ``countdown``: seconds between the trigger and the first recorded frame
-    (time for a performer who pressed a button to get into position); ``motion_timeout``:
-    seconds a motion may record before it stops without enough spread; ``spread_margin_deg``:
-    degrees a motion turns beyond its step's minimum before it stops, and
-    ``motion_frames_factor``: how many times its step's ``min_frames`` it records at least (the
-    fits trim outliers in a second pass, so a motion that only just reaches the minimum can
-    fall short of it after, and a swing's centre of rotation comes out centimetres better from
-    a third more frames)."""
-
-    trigger_buttons: tuple[str, ...] = DEFAULT_TRIGGER_BUTTONS
-    countdown: float = 0.0
-    motion_timeout: float = 30.0
-    spread_margin_deg: float = 10.0
-    motion_frames_factor: float = 4.0 / 3.0
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.countdown) and self.countdown >= 0):
-            raise ValueError(f"countdown must be >= 0 seconds, got {self.countdown}")
-        if not (np.isfinite(self.motion_timeout) and self.motion_timeout > 0):
-            raise ValueError(f"motion_timeout must be > 0 seconds, got {self.motion_timeout}")
-        if not (np.isfinite(self.spread_margin_deg) and self.spread_margin_deg >= 0):
-            raise ValueError(f"spread_margin_deg must be >= 0, got {self.spread_margin_deg}")
-        if not (np.isfinite(self.motion_frames_factor) and self.motion_frames_factor >= 1):
-            raise ValueError(f"motion_frames_factor must be >= 1, got "
-                             f"{self.motion_frames_factor}")
-
-    def target_frames(self, step: CalibrationStep) -> int:
-        """The frames a capture of ``step`` records (a motion: at least this many)."""
-        if step.kind != "motion":
-            return step.min_frames
-        return int(np.ceil(step.min_frames * self.motion_frames_factor - 1e-9))
-        object.__setattr__(self, "trigger_buttons", tuple(self.trigger_buttons))
-
-
-@dataclass(frozen=True)
-class StepState:
-    """Where one step stands: its status, why (for redo, the fit's or the check's reason), the
-    stored capture and how many frames it holds."""
-
-    step: CalibrationStep
-    status: StepStatus = StepStatus.TODO
-    reason: str = ""
-    path: Path | None = None
-    frames: int = 0
-
-    @property
-    def name(self) -> str:
-        return self.step.name
-
-
-@dataclass(frozen=True)
-class CaptureProgress:
-    """A capture under way: frames recorded against the frames it needs, and for a motion the
-    angular spread so far against the spread it needs (degrees); ``countdown`` the seconds left
-    before recording starts."""
-
-    step: CalibrationStep
-    phase: Phase
-    frames: int
-    min_frames: int
-    spread_deg: float = 0.0
-    min_spread_deg: float = 0.0
-    countdown: float = 0.0
-
-    @property
-    def fraction(self) -> float:
-        """How far the capture is, 0..1 (the lagging one of frames and spread)."""
-        if self.phase is Phase.COUNTDOWN:
-            return 0.0
-        done = min(1.0, self.frames / max(1, self.min_frames))
-        if self.min_spread_deg > 0:
-            done = min(done, self.spread_deg / self.min_spread_deg)
-        return max(0.0, done)
-
-    @property
-    def text(self) -> str:
-        if self.phase is Phase.COUNTDOWN:
-            return f"{self.step.name}: get ready, recording in {self.countdown:.1f} s"
-        parts = [f"{self.step.name}: {self.frames}/{self.min_frames} frames"]
-        if self.min_spread_deg > 0:
-            parts.append(f"{self.spread_deg:.0f}/{self.min_spread_deg:.0f} degrees")
-        return ", ".join(parts)
-
-
-@dataclass
-class _Recording:
-    step: CalibrationStep
-    started_at: float | None  # frame time recording starts (None: the next frame)
-    frames: list[TrackerFrame] = field(default_factory=list)
-    spread_deg: float = 0.0
-    needed_spread: float = 0.0
 
 
 class CaptureSession:
@@ -615,219 +491,3 @@ def _reason(name: str, verdict: str) -> str:
 def load_profile(path: str | os.PathLike[str]) -> UserProfile:
     """A saved user profile (a clear ProfileError naming the field for a bad file)."""
     return load_user_profile(Path(path).expanduser())
-
-
-# ----------------------------------------------------------------- capture helpers
-
-
-def capture_header(frames: Sequence[TrackerFrame], rate: float,
-                   metadata: dict[str, object] | None = None) -> TakeHeader:
-    """The take header of a capture: every role, marker and glove channel the frames carry
-    (roles that were never valid are left out, so a calibration does not take an absent
-    optional tracker for a lost one), in the project's canonical order."""
-    roles: set[str] = set()
-    markers: set[str] = set()
-    curls: set[str] = set()
-    splays: set[str] = set()
-    buttons: set[str] = set()
-    for frame in frames:
-        roles.update(r for r, p in frame.poses.items() if p.valid)
-        markers.update(frame.markers)
-        curls.update(frame.curls)
-        splays.update(frame.splays)
-        buttons.update(frame.buttons)
-
-    def ordered(found: set[str], canonical: Iterable[str]) -> tuple[str, ...]:
-        canon = list(canonical)
-        return tuple(sorted(found, key=lambda n: (canon.index(n) if n in canon else len(canon),
-                                                  n)))
-
-    return TakeHeader(roles=ordered(roles, TRACKER_ROLES),
-                      markers=ordered(markers, FINGERTIP_MARKERS),
-                      curls=ordered(curls, FINGER_CHANNELS), splays=ordered(splays,
-                                                                             FINGER_CHANNELS),
-                      buttons=tuple(sorted(buttons))[:64], rate=rate,
-                      metadata=dict(metadata or {}))
-
-
-def _poses(frames: Sequence[TrackerFrame], role: str) -> Array:
-    """World frames (F, 4, 4) of ``role``; NaN where it was absent or invalid."""
-    out = np.full((len(frames), 4, 4), np.nan)
-    for i, frame in enumerate(frames):
-        m = frame.valid_pose(role)
-        if m is not None:
-            out[i] = m
-    return out
-
-
-def _marker(frames: Sequence[TrackerFrame], name: str) -> Array:
-    out = np.full((len(frames), 3), np.nan)
-    for i, frame in enumerate(frames):
-        mk = frame.markers.get(name)
-        if mk is not None and mk.valid:
-            out[i] = mk.position
-    return out
-
-
-def motion_pair(step: CalibrationStep) -> tuple[str, str] | None:
-    """(still tracker, turning tracker) of a motion step, None for other steps."""
-    if step.kind != "motion" or step.side is None:
-        return None
-    base = step.name[: -len(step.side) - 1]
-    pair = MOTION_PAIRS.get(base)
-    if pair is None:
-        return None
-    still, turning = pair
-    return (still if still == "root" else f"{still}_{step.side}", f"{turning}_{step.side}")
-
-
-def motion_spread_deg(step: CalibrationStep, frames: Sequence[TrackerFrame]) -> float:
-    """The largest turn (degrees) between two of ``frames`` of the step's turning tracker
-    relative to its still one (0 when either is never tracked or the step is no motion)."""
-    pair = motion_pair(step)
-    if pair is None:
-        return 0.0
-    still, turning = _poses(frames, pair[0]), _poses(frames, pair[1])
-    good = np.all(np.isfinite(still.reshape(len(frames), -1)), axis=1) & \
-        np.all(np.isfinite(turning.reshape(len(frames), -1)), axis=1)
-    if good.sum() < 2:
-        return 0.0
-    relative = np.swapaxes(still[good, :3, :3], -1, -2) @ turning[good, :3, :3]
-    return rotation_spread_deg(relative)
-
-
-def check_capture(step: CalibrationStep, frames: Sequence[TrackerFrame],
-                  spread_deg: float | None = None) -> str | None:
-    """A quick look at a fresh capture before any fit: why it must be redone (too few frames,
-    the step's tracker or toucher not tracked, a toucher that wandered, a motion that turned
-    too little), or None when it looks usable. The fits say the rest when the profile is
-    computed."""
-    n = len(frames)
-    if n < step.min_frames:
-        return f"{n} frames; it needs at least {step.min_frames}"
-    need = usable_minimum(step)
-    frame_poses = _poses(frames, step.frame_role)
-    tracked = np.all(np.isfinite(frame_poses.reshape(n, -1)), axis=1)
-    if tracked.sum() < need:
-        return (f"tracker '{step.frame_role}' was tracked in {int(tracked.sum())} of {n} "
-                f"frames; it needs at least {need}")
-    if step.kind == "motion":
-        spread = motion_spread_deg(step, frames) if spread_deg is None else spread_deg
-        if spread < step.min_spread_deg:
-            return (f"the joint turned {spread:.0f} degrees; it needs at least "
-                    f"{step.min_spread_deg:.0f} (move it through its whole range)")
-        return None
-    if step.kind != "touch" or step.toucher is None:
-        return None
-    if step.toucher.startswith("palm_"):
-        # The palm's centre rides the hand tracker: the tracker stands in for it here.
-        world = _poses(frames, f"hand_{step.toucher[-1]}")[:, :3, 3]
-        what = f"tracker 'hand_{step.toucher[-1]}'"
-    else:
-        world = _marker(frames, step.toucher)
-        what = f"marker '{step.toucher}'"
-    local = transforms.transform_points(transforms.rigid_inverse(
-        np.where(tracked[:, None, None], frame_poses, np.eye(4))), world)
-    good = tracked & np.all(np.isfinite(local), axis=1)
-    if good.sum() < need:
-        return (f"the toucher ({what}) was seen in {int(good.sum())} of {n} frames; it needs "
-                f"at least {need}")
-    pts = local[good]
-    rms = 1000.0 * float(np.sqrt(np.mean(np.sum((pts - pts.mean(0)) ** 2, axis=1))))
-    if rms > STILL_TOUCH_MM:
-        return (f"the toucher moved {rms:.0f} mm (RMS) during the touch; hold it still "
-                f"(within {STILL_TOUCH_MM:.0f} mm)")
-    return None
-
-
-# ------------------------------------------------------------------ in a terminal
-
-TERMINAL_HELP = ("Enter: capture (or stop a motion)   s: skip   r STEP: redo STEP   "
-                 "g STEP: do STEP   c: compute now   q: quit")
-
-
-def guide_in_terminal(session: CaptureSession, profile_path: str | os.PathLike[str],
-                      commands: Iterable[str] | None, say, rounds: int = 3,
-                      tick_seconds: float = 1.0 / 60.0, sleep=None) -> UserCalibration | None:
-    """Run ``session`` as a terminal program: ``commands`` are the lines typed (read on a
-    thread; None: only the frames' buttons trigger), ``say`` prints a line. When every step is
-    captured the profile is computed; steps it refuses are asked for again, up to ``rounds``
-    computations; then the profile is saved to ``profile_path`` and returned (None when the
-    performer quit before any computation). ``sleep`` waits between ticks (``time.sleep``)."""
-    import queue
-    import time
-
-    wait = time.sleep if sleep is None else sleep
-    typed: queue.Queue[str | None] = queue.Queue()
-    if commands is not None:
-        def read() -> None:
-            try:
-                for line in commands:
-                    typed.put(line.strip())
-            except (OSError, ValueError) as error:  # no terminal: the buttons still work
-                log.info("no typed commands: %s", error)
-            typed.put(None)
-
-        threading.Thread(target=read, name="calibration commands", daemon=True).start()
-    session.start()
-    say(TERMINAL_HELP)
-    last_line = ""
-    last_progress = -1
-    result: UserCalibration | None = None
-    computed = 0
-    quit_now = False
-    while not quit_now:
-        while not typed.empty():
-            line = typed.get()
-            if line is None:
-                continue  # input closed: the glove buttons still work
-            word, _, arg = line.partition(" ")
-            try:
-                if word == "":
-                    session.trigger()
-                elif word == "s":
-                    session.skip()
-                elif word in ("r", "g") and arg:
-                    (session.redo if word == "r" else session.select)(arg.strip())
-                elif word == "c":
-                    result = session.compute_profile()
-                    computed += 1
-                    _say_verdicts(session, say)
-                elif word == "q":
-                    quit_now = True
-                else:
-                    say(f"? {line!r}; {TERMINAL_HELP}")
-            except (KeyError, RuntimeError) as error:
-                say(str(error).strip('"'))
-        session.tick()
-        progress = session.progress
-        if progress is not None and progress.phase is Phase.RECORDING:
-            # A progress line every tenth of the way, not every frame.
-            decile = int(10 * progress.fraction)
-            if decile != last_progress:
-                last_progress = decile
-                say(f"  {progress.text}")
-        elif session.message != last_line:
-            last_line = session.message
-            last_progress = -1
-            say(session.message)
-        if session.complete and not session.recording:
-            result = session.compute_profile()
-            computed += 1
-            _say_verdicts(session, say)
-            if session.complete or computed >= rounds:
-                break
-        wait(tick_seconds)
-    session.close()
-    if result is None:
-        return None
-    session.save_profile(profile_path)
-    say(f"wrote {profile_path}")
-    return result
-
-
-def _say_verdicts(session: CaptureSession, say) -> None:
-    bad = [st for st in session.states if st.status is StepStatus.REDO]
-    for st in bad:
-        say(f"  redo {st.name}: {st.reason}")
-    say(session.message)

@@ -17,7 +17,7 @@ from selfcontact_retarget.blender import (  # noqa: E402
     registration,
 )
 from selfcontact_retarget.blender.properties import scene_settings  # noqa: E402
-from selfcontact_retarget.calibration.session import StepStatus  # noqa: E402
+from selfcontact_retarget.calibration.session_state import StepStatus  # noqa: E402
 from selfcontact_retarget.core.model.calibration_steps import CALIBRATION_STEPS  # noqa: E402
 from selfcontact_retarget.devices.simulated import CalibrationPerformerSource  # noqa: E402
 

@@ -9,16 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from selfcontact_retarget.calibration.capture_checks import check_capture, motion_spread_deg
 from selfcontact_retarget.calibration.captures import calibration_dir, load_capture
-from selfcontact_retarget.calibration.session import (
-    CaptureSession,
-    Phase,
-    SessionSettings,
-    StepStatus,
-    check_capture,
-    guide_in_terminal,
-    motion_spread_deg,
-)
+from selfcontact_retarget.calibration.session import CaptureSession
+from selfcontact_retarget.calibration.session_state import Phase, SessionSettings, StepStatus
+from selfcontact_retarget.calibration.terminal_guide import guide_in_terminal
 from selfcontact_retarget.calibration.user import compare_profiles
 from selfcontact_retarget.core.formats.profiles import load_user_profile
 from selfcontact_retarget.core.model.calibration_steps import CALIBRATION_STEPS, step
