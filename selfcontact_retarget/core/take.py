@@ -269,11 +269,16 @@ class TakeWriter:
             log.warning("take %s: %s is not in the header; it is not recorded", self.path, what)
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
-            self._file = None
+        """Flush, sync and close the file; it is closed even when the flush fails (a full
+        disk), which then raises after closing."""
+        file, self._file = self._file, None
+        if file is None:
+            return
+        try:
+            file.flush()
+            os.fsync(file.fileno())
+        finally:
+            file.close()
 
     def __enter__(self) -> TakeWriter:
         return self

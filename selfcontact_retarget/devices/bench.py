@@ -5,6 +5,12 @@ A sender thread sends full-body VMC bundles (11 tracker/HMD poses and 30 finger 
 absolute deadlines; the main thread polls the source as a viewport would (every ``poll_interval``
 seconds) and times each ``poll()`` call. Printed by ``python -m selfcontact_retarget
 devices-bench``; it measures, it does not assert.
+
+Besides loss it reports the frames the source published per second and how fresh they were:
+each bench packet puts the headset somewhere else, so the headset of a published frame names
+the packet it came from, and ``lag`` is how many packets had been sent after that one when the
+frame went out (0: the newest). Under overload the reader skips older packets
+(``superseded``) to keep publishing the newest.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..core.frame import STANDARD_ROLES
+from ..core.frame import STANDARD_ROLES, TrackerFrame
 from . import osc
 from .axes import unity_pose_from_blender
 from .vmc import FINGER_BONES, VmcSource
@@ -40,6 +46,10 @@ class VmcBenchResult:
     malformed: int
     send_rate: float
     frames_published: int
+    frames_per_s: float
+    superseded: int
+    lag_p50_packets: float
+    lag_p99_packets: float
     polls: int
     poll_p50_us: float
     poll_p99_us: float
@@ -56,6 +66,9 @@ class VmcBenchResult:
             f"({self.packet_bytes} bytes each) on {self.machine}",
             f"  sent {self.sent} ({self.send_rate:.0f}/s), received {self.received}, lost "
             f"{self.lost}, malformed {self.malformed}, frames published {self.frames_published}",
+            f"  published {self.frames_per_s:.0f} frames/s, {self.superseded} packets superseded "
+            f"unparsed, lag behind the newest packet sent: p50 {self.lag_p50_packets:.0f}, p99 "
+            f"{self.lag_p99_packets:.0f} packets",
             f"  poll(): {self.polls} calls, p50 {self.poll_p50_us:.1f} us, p99 "
             f"{self.poll_p99_us:.1f} us, max {self.poll_max_us:.1f} us",
         ])
@@ -90,6 +103,21 @@ def bench_packets(count: int, seed: int = 0) -> list[bytes]:
     return packets
 
 
+def _packet_keys(packets: list[bytes]) -> dict[tuple[float, ...], int]:
+    """The headset position (rounded) each packet gives a fresh receiver -> packet index."""
+    keys = {}
+    for k, packet in enumerate(packets):
+        probe = VmcSource("vmc://probe")
+        probe.feed(packet, 0.0)
+        keys[_hmd_key(probe.state.frame(0.0, 1.0))] = k
+    return keys
+
+
+def _hmd_key(frame: TrackerFrame) -> tuple[float, ...]:
+    pose = frame.poses.get("hmd")
+    return () if pose is None else tuple(np.round(pose.matrix[:3, 3], 6).tolist())
+
+
 def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval: float = 0.001,
                       progress: Callable[[float], None] | None = None) -> VmcBenchResult:
     """Send ``rate`` packets/s for ``seconds`` to a VMC source on loopback; count and time."""
@@ -103,8 +131,19 @@ def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval:
             time.sleep(0.005)
         port = source.bound_port
         packets = bench_packets(200)
+        keys = _packet_keys(packets)
         total = round(seconds * rate)
         sent = 0
+        lags: list[int] = []
+
+        def on_frame(frame: TrackerFrame) -> None:
+            k = keys.get(_hmd_key(frame))
+            if k is not None and sent:
+                # signed, as the sender may count a packet only after the reader published it
+                half = len(packets) // 2
+                lags.append(max(0, (sent - 1 - k + half) % len(packets) - half))
+
+        source.add_listener(on_frame)
         done = threading.Event()
         send_span = [0.0]
 
@@ -129,6 +168,7 @@ def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval:
         sender = threading.Thread(target=send, name="vmc bench sender", daemon=True)
         durations: list[int] = []
         sender.start()
+        first_frames = source.status.frames
         last_report = time.monotonic()
         while not done.is_set():
             t0 = time.perf_counter_ns()
@@ -139,6 +179,7 @@ def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval:
                 last_report = time.monotonic()
                 progress(sent / max(total, 1))
         sender.join(5.0)
+        sending_frames = source.status.frames - first_frames
         # Let the reader drain what is still queued.
         drain_deadline = time.monotonic() + 2.0
         while source.status.received < sent and time.monotonic() < drain_deadline:
@@ -147,11 +188,17 @@ def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval:
     finally:
         source.close()
     d = np.array(durations, dtype=np.float64) / 1000.0
+    lag = np.array(lags, dtype=np.float64)
     return VmcBenchResult(
         seconds=seconds, target_rate=rate, sent=sent, received=status.received,
         lost=sent - status.received, malformed=status.malformed,
         send_rate=sent / send_span[0] if send_span[0] > 0 else 0.0,
-        frames_published=status.frames, polls=len(d),
+        frames_published=status.frames,
+        frames_per_s=sending_frames / send_span[0] if send_span[0] > 0 else 0.0,
+        superseded=source.superseded,
+        lag_p50_packets=float(np.percentile(lag, 50)) if len(lag) else 0.0,
+        lag_p99_packets=float(np.percentile(lag, 99)) if len(lag) else 0.0,
+        polls=len(d),
         poll_p50_us=float(np.percentile(d, 50)) if len(d) else 0.0,
         poll_p99_us=float(np.percentile(d, 99)) if len(d) else 0.0,
         poll_max_us=float(d.max()) if len(d) else 0.0,

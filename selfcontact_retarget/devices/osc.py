@@ -33,8 +33,6 @@ class OscMessage:
 
 _INT = struct.Struct(">i")
 _FLOAT = struct.Struct(">f")
-_INT64 = struct.Struct(">q")
-_DOUBLE = struct.Struct(">d")
 _UINT64 = struct.Struct(">Q")
 
 
@@ -63,6 +61,48 @@ def _unpack(fmt: struct.Struct, data: bytes, offset: int, tag: str) -> tuple[obj
     return fmt.unpack_from(data, offset)[0], offset + fmt.size
 
 
+_FIXED_TAGS = {"f": "f", "i": "i", "d": "d", "h": "q", "t": "Q", "c": "i", "r": "i", "m": "i"}
+"""Type tags of fixed size -> their struct code (big endian); a run of them unpacks at once."""
+_CONSTANT_TAGS: dict[str, OscArgument] = {"T": True, "F": False, "N": None, "I": None}
+_PLAN_CACHE: dict[str, tuple[tuple[str, object], ...]] = {}
+_PLAN_CACHE_SIZE = 256
+_PLAN_CACHE_TAGS = 32
+"""Plans are cached for type tag strings up to this long (what real senders repeat), for at
+most :data:`_PLAN_CACHE_SIZE` of them, so a sender of random tags cannot grow memory."""
+
+
+def _plan(tags: str, address: str) -> tuple[tuple[str, object], ...]:
+    """How to read the arguments ``tags`` (without the comma) names: steps ("run", Struct),
+    ("const", value), ("str", None) or ("blob", None)."""
+    plan = _PLAN_CACHE.get(tags)
+    if plan is not None:
+        return plan
+    steps: list[tuple[str, object]] = []
+    run = ""
+    for tag in tags:
+        code = _FIXED_TAGS.get(tag)
+        if code is not None:
+            run += code
+            continue
+        if run:
+            steps.append(("run", struct.Struct(">" + run)))
+            run = ""
+        if tag in _CONSTANT_TAGS:
+            steps.append(("const", _CONSTANT_TAGS[tag]))
+        elif tag in "sS":
+            steps.append(("str", None))
+        elif tag == "b":
+            steps.append(("blob", None))
+        else:
+            raise OscError(f"unknown OSC type tag {tag!r} in {',' + tags!r} for {address}")
+    if run:
+        steps.append(("run", struct.Struct(">" + run)))
+    plan = tuple(steps)
+    if len(tags) <= _PLAN_CACHE_TAGS and len(_PLAN_CACHE) < _PLAN_CACHE_SIZE:
+        _PLAN_CACHE[tags] = plan
+    return plan
+
+
 def parse_message(data: bytes) -> OscMessage:
     """One OSC message from ``data`` (bytes, length a multiple of 4)."""
     if not data.startswith(b"/"):
@@ -74,39 +114,27 @@ def parse_message(data: bytes) -> OscMessage:
     if not tags.startswith(","):
         raise OscError(f"OSC type tags start with ',', got {tags[:8]!r} for {address}")
     args: list[OscArgument] = []
-    for tag in tags[1:]:
-        value: object
-        if tag == "f":
-            value, offset = _unpack(_FLOAT, data, offset, tag)
-        elif tag == "i":
-            value, offset = _unpack(_INT, data, offset, tag)
-        elif tag in "sS":
-            value, offset = _read_string(data, offset)
-        elif tag == "d":
-            value, offset = _unpack(_DOUBLE, data, offset, tag)
-        elif tag == "h":
-            value, offset = _unpack(_INT64, data, offset, tag)
-        elif tag == "t":
-            value, offset = _unpack(_UINT64, data, offset, tag)
-        elif tag in "crm":
-            value, offset = _unpack(_INT, data, offset, tag)
-        elif tag == "b":
-            size, offset = _unpack(_INT, data, offset, tag)
+    for kind, how in _plan(tags[1:], address):
+        if kind == "run":
+            assert isinstance(how, struct.Struct)
+            if offset + how.size > len(data):
+                raise OscError(f"OSC arguments {how.format[1:]!r} at byte {offset} need "
+                               f"{how.size} bytes; the packet has {len(data) - offset} left")
+            args.extend(how.unpack_from(data, offset))
+            offset += how.size
+        elif kind == "const":
+            args.append(how)  # type: ignore[arg-type]
+        elif kind == "str":
+            text, offset = _read_string(data, offset)
+            args.append(text)
+        else:
+            size, offset = _unpack(_INT, data, offset, "b")
             assert isinstance(size, int)
             if size < 0 or offset + size > len(data):
                 raise OscError(f"OSC blob of {size} bytes at byte {offset} does not fit the "
                                f"packet ({len(data) - offset} bytes left)")
-            value = data[offset: offset + size]
+            args.append(data[offset: offset + size])
             offset = (offset + size + 3) & ~3
-        elif tag == "T":
-            value = True
-        elif tag == "F":
-            value = False
-        elif tag in "NI":
-            value = None
-        else:
-            raise OscError(f"unknown OSC type tag {tag!r} in {tags!r} for {address}")
-        args.append(value)  # type: ignore[arg-type]
     return OscMessage(address, tuple(args))
 
 

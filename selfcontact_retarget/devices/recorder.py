@@ -2,14 +2,22 @@
 
 ::
 
-    with open_source("vmc://127.0.0.1:39539") as source, Recorder(source, "session.take"):
+    source = make_source("vmc://127.0.0.1:39539")      # made, not opened yet
+    with Recorder(source, "session.take"), source:     # listening before the first frame
         ...  # poll and retarget as usual; every frame the source publishes is written
 
+The recorder must listen before the source opens: a source opened first (``open_source``)
+publishes its first frames before anyone records them (the recorder logs how many it missed).
 The recorder listens to the source's frames (every frame a reader publishes, not only the ones
 polled; a merged source publishes at the poll rate) and hands them to a writer thread through a
 bounded queue, so a slow disk never holds up the reader and memory never grows: if the queue is
 full the frame is counted in :attr:`Recorder.dropped`. Stale repeats are not written. The take
 file is flushed after every record (core/take.py), so a crash keeps everything before it.
+
+A write that fails (a full disk) stops the recording, never the source: every frame written
+before it stays in the file (a partial last record is dropped by the reader), the file is closed,
+:attr:`Recorder.error` says why and the source's ``status`` lists "recording ... failed" until
+the source is recorded again.
 """
 
 from __future__ import annotations
@@ -63,6 +71,8 @@ class Recorder:
         self.dropped = 0
         self.written = 0
         self.error: str | None = None
+        self.failed_frames = 0
+        """Frames published after a write failed, which were not written."""
         self._queue: queue.Queue[TrackerFrame | None] = queue.Queue(QUEUE_FRAMES)
         self._thread: threading.Thread | None = None
         self._writer: TakeWriter | None = None
@@ -75,6 +85,11 @@ class Recorder:
                                         daemon=True)
         self._thread.start()
         self.source.add_listener(self._on_frame)
+        self._report(None)
+        missed = self.source.status.frames
+        if missed:
+            log.warning("recording %s: %d frame(s) went out before the recorder listened; make "
+                        "the Recorder before opening the source", self.path, missed)
         log.info("recording %s to %s", self.source.spec, self.path)
         return self
 
@@ -91,10 +106,32 @@ class Recorder:
         if self.dropped:
             log.warning("recording %s: %d frame(s) dropped because the disk fell behind",
                         self.path, self.dropped)
+        if self.failed_frames:
+            log.warning("recording %s: %d frame(s) after the failure were not written",
+                        self.path, self.failed_frames)
         return self.written
+
+    @property
+    def failed(self) -> bool:
+        """Whether a write failed (see :attr:`error`)."""
+        return self.error is not None
+
+    def _report(self, text: str | None) -> None:
+        report = getattr(self.source, "report_problem", None)
+        if report is not None:
+            report("recording", text)
+
+    def _fail(self, exc: Exception) -> None:
+        if self.error is None:
+            self.error = str(exc)
+            log.error("recording %s stopped: %s", self.path, exc)
+            self._report(f"recording {self.path} failed after {self.written} frame(s): {exc}")
 
     def _on_frame(self, frame: TrackerFrame) -> None:
         if frame.stale:
+            return
+        if self.error is not None:
+            self.failed_frames += 1
             return
         try:
             self._queue.put_nowait(frame)
@@ -109,15 +146,19 @@ class Recorder:
                 frame = self._queue.get()
                 if frame is None:
                     break
-                if self.error is None:
-                    try:
-                        writer.append(frame)
-                        self.written += 1
-                    except (OSError, ValueError) as exc:
-                        self.error = str(exc)
-                        log.error("recording %s stopped: %s", self.path, exc)
+                if self.error is not None:
+                    self.failed_frames += 1
+                    continue
+                try:
+                    writer.append(frame)
+                    self.written += 1
+                except (OSError, ValueError) as exc:
+                    self._fail(exc)
         finally:
-            writer.close()
+            try:
+                writer.close()  # closes the file even when its last flush fails
+            except OSError as exc:
+                self._fail(exc)
 
     def __enter__(self) -> Recorder:
         return self.start()

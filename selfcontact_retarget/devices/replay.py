@@ -13,6 +13,8 @@ import logging
 import os
 from pathlib import Path
 
+import numpy as np
+
 from ..core.frame import TrackerFrame
 from ..core.take import Take, TakeError, read_take
 from .sources import SourceError, SourceSpec, SourceState, ThreadedSource
@@ -22,9 +24,22 @@ log = logging.getLogger(__name__)
 MAX_CATCH_UP = 256
 """Frames a late reader sends at once to catch up with the clock."""
 
+MIN_WRAP_GAP = 1e-3
+"""Seconds (take time) at least between a looping take's last frame and its first again, so a
+take of one instant or an absurd header rate cannot make a lap take no time."""
+
+MIN_WAIT = 1e-3
+"""Seconds the reader waits at least between batches, so frames due faster than it can send
+them are skipped (counted in nothing: they are stale the moment they would go out) rather
+than spun through."""
+
 
 class ReplaySource(ThreadedSource):
-    """Plays ``take`` (already read) in real time on its own thread."""
+    """Plays ``take`` (already read) in real time on its own thread.
+
+    The take's times must never go back (repeated times play together); the position in the
+    take is computed from the clock, so however late the reader or degenerate the take, one
+    batch is bounded by :data:`MAX_CATCH_UP` frames and the thread stops on ``close()``."""
 
     def __init__(self, spec: str, take: Take, speed: float = 1.0, loop: bool = False,
                  stale_after: float = 0.5) -> None:
@@ -33,61 +48,77 @@ class ReplaySource(ThreadedSource):
             raise SourceError(f"{spec}: speed must be > 0, got {speed}")
         if len(take) == 0:
             raise SourceError(f"{spec}: the take has no frames")
+        times = np.asarray(take.times, dtype=np.float64)
+        if not np.all(np.isfinite(times)):
+            bad = int(np.flatnonzero(~np.isfinite(times))[0])
+            raise SourceError(f"{spec}: frame {bad} has no time ({times[bad]}); replay needs "
+                              "finite frame times")
+        back = np.flatnonzero(np.diff(times) < 0)
+        if back.size:
+            i = int(back[0]) + 1
+            raise SourceError(f"{spec}: the take's times go back at frame {i} ({times[i]!r} s "
+                              f"after {times[i - 1]!r} s); replay needs times that never "
+                              "decrease")
         self.take = take
         self.speed = float(speed)
         self.loop = loop
-        self._index = 0
-        self._lap = 0
+        self._offsets = times - times[0]
+        self._period = float(self._offsets[-1]) + max(1.0 / take.header.rate, MIN_WRAP_GAP)
+        self._next = 0  # play-order number of the next frame: lap * len(take) + index
         self._start_clock = 0.0
-        times = take.times
-        self._t0 = float(times[0])
-        self._period = float(times[-1] - times[0]) + 1.0 / take.header.rate
         self._ended = False
 
     @property
     def position(self) -> tuple[int, int]:
         """(lap, index of the next frame)."""
-        return self._lap, self._index
+        lap, index = divmod(self._next, len(self.take))
+        return lap, index
 
     def _connect(self) -> None:
         self._start_clock = self.clock()
         self._ended = False
-        self._index = 0
-        self._lap = 0
+        self._next = 0
 
-    def _due(self, index: int, lap: int) -> float:
-        take_time = float(self.take.times[index]) - self._t0 + lap * self._period
-        return self._start_clock + take_time / self.speed
+    def _due(self, number: int) -> float:
+        """Clock time at which frame ``number`` (in play order) is due."""
+        lap, index = divmod(number, len(self.take))
+        return self._start_clock + (float(self._offsets[index]) + lap * self._period) \
+            / self.speed
+
+    def _due_count(self, now: float) -> int:
+        """How many frames (in play order) are due at clock time ``now``."""
+        n = len(self.take)
+        elapsed = (now - self._start_clock) * self.speed
+        if not elapsed >= 0.0:
+            return 0
+        lap = int(elapsed // self._period) if self.loop else 0
+        within = elapsed - lap * self._period
+        count = lap * n + int(np.searchsorted(self._offsets, within, side="right"))
+        return count if self.loop else min(count, n)
 
     def _read(self) -> None:
         if self._ended:
             self._stop_event.wait(self.read_timeout)
             return
-        now = self.clock()
-        due: list[tuple[int, int]] = []
-        while self._due(self._index, self._lap) <= now:
-            due.append((self._index, self._lap))
-            self._index += 1
-            if self._index >= len(self.take):
-                if not self.loop:
-                    break
-                self._index = 0
-                self._lap += 1
+        n = len(self.take)
+        due = max(self._due_count(self.clock()), self._next)
         # Every due frame goes out in order, so a recorder copies the take whole; after a long
         # stall only the last MAX_CATCH_UP are sent rather than a flood.
-        for index, lap in due[-MAX_CATCH_UP:]:
+        for number in range(max(self._next, due - MAX_CATCH_UP), due):
+            lap, index = divmod(number, n)
             frame = self.take.frame(index)
             if lap:
                 frame = TrackerFrame(frame.time + lap * self._period, frame.poses,
                                      frame.markers, frame.curls, frame.splays, frame.buttons)
             self._count_received()
             self._publish(frame)
-        if self._index >= len(self.take) and not self.loop:
+        self._next = due
+        if not self.loop and self._next >= n:
             self._ended = True
-            self._set_state(SourceState.ENDED, f"{len(self.take)} frames played")
+            self._set_state(SourceState.ENDED, f"{n} frames played")
             return
-        wait = self._due(self._index, self._lap) - self.clock()
-        self._stop_event.wait(min(max(wait, 0.0), self.read_timeout))
+        wait = self._due(self._next) - self.clock()
+        self._stop_event.wait(min(max(wait, MIN_WAIT), self.read_timeout))
 
 
 def open_take(path: str | os.PathLike[str], spec: str) -> Take:

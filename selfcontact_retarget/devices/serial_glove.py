@@ -193,19 +193,28 @@ def frame_from_sample(sample: GloveSample, hand: str, scale: GloveScale,
 
 class LineSplitter:
     """Bytes in, complete lines out; a run longer than :data:`MAX_LINE` without a newline is
-    dropped and counted."""
+    dropped and counted, up to and including the newline that ends it (its tail is no line)."""
 
     def __init__(self) -> None:
         self.buffer = bytearray()
         self.overflows = 0
+        self._discarding = False
 
     def feed(self, data: bytes) -> list[bytes]:
         self.buffer += data
+        if self._discarding:
+            end = self.buffer.find(b"\n")
+            if end < 0:
+                self.buffer.clear()
+                return []
+            del self.buffer[: end + 1]
+            self._discarding = False
         *lines, rest = bytes(self.buffer).split(b"\n")
         self.buffer = bytearray(rest)
         if len(self.buffer) > MAX_LINE:
             self.buffer.clear()
             self.overflows += 1
+            self._discarding = True
         out = []
         for line in lines:
             if len(line) > MAX_LINE:

@@ -97,9 +97,11 @@ class SourceState(enum.Enum):
 class SourceStatus:
     """What a source is doing. ``received``: raw units read (packets, lines, reports);
     ``frames``: frames published; ``malformed``: input skipped as unparseable; ``rejected``: poses
-    refused (NaN, infinite, not rigid); ``reconnects``: times the device came back;
+    refused (NaN, infinite, not rigid); ``reconnects``: times data flowed again after the device
+    was lost (one unplug and replug is one, however often the reader retried meanwhile);
     ``time_regressions``: times the input clock went backwards; ``age``: seconds since the last
-    frame (None before the first)."""
+    frame (None before the first); ``problems``: faults beside the stream itself that a person
+    must see (a recording that failed), one line each."""
 
     spec: str
     state: SourceState
@@ -111,6 +113,7 @@ class SourceStatus:
     reconnects: int = 0
     time_regressions: int = 0
     age: float | None = None
+    problems: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -129,6 +132,7 @@ class SourceStatus:
                 parts.append(f"{value} {name.replace('_', ' ')}")
         if self.age is not None and self.state is not SourceState.STREAMING:
             parts.append(f"last data {self.age:.1f} s ago")
+        parts.extend(self.problems)
         return ", ".join(parts)
 
     def __str__(self) -> str:
@@ -407,6 +411,7 @@ class BaseSource:
         self._latest: TrackerFrame | None = None
         self._latest_stale: TrackerFrame | None = None
         self._last_receipt: float | None = None
+        self._last_receipt_monotonic = 0.0
         self._state = SourceState.CLOSED
         self._message = "not opened"
         self._counts = _Counters()
@@ -415,7 +420,9 @@ class BaseSource:
         self._time_offset = 0.0
         self._last_output_time = -math.inf
         self._listeners: list[FrameListener] = []
-        self._ever_connected = False
+        self._ever_published = False
+        self._lost = False
+        self._problems: dict[str, str] = {}
 
     # ------------------------------------------------------------------------ protocol
 
@@ -459,12 +466,22 @@ class BaseSource:
         now = self.clock()
         with self._lock:
             state, message = self._state, self._message
-            age = None if self._last_receipt is None else max(0.0, now - self._last_receipt)
+            age = self._age_locked(now)
             if state is SourceState.STREAMING and self._is_stale_locked(now):
                 state, message = SourceState.STALE, f"no data for {age:.1f} s"
             c = self._counts
             return SourceStatus(self.spec, state, message, c.received, c.frames, c.malformed,
-                                c.rejected, c.reconnects, c.time_regressions, age)
+                                c.rejected, c.reconnects, c.time_regressions, age,
+                                tuple(self._problems.values()))
+
+    def report_problem(self, key: str, text: str | None) -> None:
+        """Show ``text`` in :attr:`status` until it is replaced or cleared (``None``); ``key``
+        names the problem's origin (one line per key)."""
+        with self._lock:
+            if text is None:
+                self._problems.pop(key, None)
+            else:
+                self._problems[key] = text
 
     def __enter__(self) -> BaseSource:
         self.open()
@@ -504,11 +521,11 @@ class BaseSource:
                 return
             previous = self._state
             self._state, self._message = state, message
-            if state in (SourceState.WAITING, SourceState.STREAMING) and self._ever_connected \
-                    and previous in (SourceState.DISCONNECTED, SourceState.UNAVAILABLE):
-                self._counts.reconnects += 1
-            if state in (SourceState.WAITING, SourceState.STREAMING):
-                self._ever_connected = True
+            # A reconnect is counted when data flows again (in _publish): a reader retrying
+            # through a device that enumerates, opens and fails again is one unplug, not three.
+            if state in (SourceState.DISCONNECTED, SourceState.UNAVAILABLE) and \
+                    self._ever_published:
+                self._lost = True
         if state is not previous:
             level = logging.INFO if state in (SourceState.STREAMING, SourceState.CLOSED,
                                               SourceState.WAITING, SourceState.CONNECTING,
@@ -524,11 +541,22 @@ class BaseSource:
             log.debug("%s: skipped malformed input (%d so far): %s", self.spec,
                       self._counts.malformed, what)
 
+    def _age_locked(self, now: float) -> float | None:
+        """Seconds since the last frame. A clock that went back since then (a wall clock set
+        back, an injected clock) cannot say; the real monotonic time since it does."""
+        if self._last_receipt is None:
+            return None
+        age = now - self._last_receipt
+        if age < 0.0:
+            age = time.monotonic() - self._last_receipt_monotonic
+        return max(0.0, age)
+
     def _is_stale_locked(self, now: float) -> bool:
         if self._state in (SourceState.DISCONNECTED, SourceState.UNAVAILABLE, SourceState.ENDED,
                            SourceState.CLOSED):
             return True
-        return self._last_receipt is not None and now - self._last_receipt > self.stale_after
+        age = self._age_locked(now)
+        return age is not None and age > self.stale_after
 
     def _publish(self, frame: TrackerFrame, receipt: float | None = None) -> TrackerFrame:
         """Sanitise ``frame`` (bad poses out, world frame applied, time made monotonic), make it
@@ -539,7 +567,12 @@ class BaseSource:
             self._latest = clean
             self._latest_stale = None
             self._last_receipt = now
+            self._last_receipt_monotonic = time.monotonic()
             self._counts.frames += 1
+            self._ever_published = True
+            if self._lost:
+                self._lost = False
+                self._counts.reconnects += 1
             # A late frame from a reader that outlived close() must not reopen the source.
             newly_streaming = self._state not in (SourceState.STREAMING, SourceState.CLOSED)
         if newly_streaming:
@@ -755,12 +788,15 @@ class MergedSource(BaseSource):
         if self._state is SourceState.CLOSED:
             worst = SourceState.CLOSED
         ages = [p.age for p in parts if p.age is not None]
+        with self._lock:
+            own = tuple(self._problems.values())
         return SourceStatus(
             self.spec, worst, "; ".join(p.text for p in parts),
             sum(p.received for p in parts), self._counts.frames,
             sum(p.malformed for p in parts), sum(p.rejected for p in parts),
             sum(p.reconnects for p in parts), sum(p.time_regressions for p in parts),
             min(ages) if ages else None,
+            own + tuple(problem for p in parts for problem in p.problems),
         )
 
 

@@ -18,6 +18,16 @@ Trackers are named by serial; a :class:`~.roles.RoleMap` (``roles=PATH``) gives 
 a serial that is itself a role name ("hand_l") is taken as that role. Devices without a role
 are listed in :attr:`VmcSource.devices` so a user can assign them. Unity axes are converted to
 Blender's (see :mod:`.axes`). A device not heard from for ``stale`` seconds is marked invalid.
+
+Devices with a role are always kept; devices without one share a table of
+:data:`MAX_UNASSIGNED` entries where the one heard least recently gives way, so a sender
+inventing names can neither grow memory nor lock a real tracker out.
+
+Overload: each read drains every packet queued on the socket (a ``recv`` is cheap) and parses
+only the newest that fit :data:`PARSE_BUDGET` (at least the newest one): the older ones carry
+values the newer ones replace. A sender far faster than the parser therefore still gets its
+newest data published at the rate the reader can build frames; the packets left unparsed are
+counted in :attr:`VmcSource.superseded`.
 """
 
 from __future__ import annotations
@@ -25,6 +35,8 @@ from __future__ import annotations
 import logging
 import math
 import socket
+import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -46,8 +58,19 @@ RECEIVE_BUFFER = 4 * 1024 * 1024
 """Bytes asked of the kernel for the socket's receive buffer, so bursts are held while the
 reader thread is descheduled instead of dropped."""
 
-MAX_DEVICES = 64
-"""Distinct devices remembered; messages naming more are counted as malformed."""
+MAX_UNASSIGNED = 64
+"""Devices without a role remembered at once (the least recently heard gives way)."""
+
+MAX_DRAIN = 4096
+"""Packets one read takes off the socket at most before it builds a frame."""
+
+PARSE_BUDGET = 0.001
+"""Seconds of parsing one read spends at most (by the measured cost per byte) on the newest
+packets it drained; older packets beyond it are superseded unparsed."""
+
+INITIAL_PARSE_COST = 5e-7
+"""Seconds of parsing per byte assumed until measured (about three times what a full-body
+bundle costs on a 2-core development machine)."""
 
 _UNITY_FINGERS = {"Thumb": "thumb", "Index": "index", "Middle": "middle", "Ring": "ring",
                   "Little": "pinky"}
@@ -85,6 +108,7 @@ class VmcState:
         self.raw: dict[tuple[str, str], tuple[tuple[float, ...], float]] = {}
         self.finger_angles: dict[str, list[float]] = {}
         self.malformed = 0
+        self._unassigned: OrderedDict[tuple[str, str], None] = OrderedDict()
 
     def handle(self, message: osc.OscMessage, receipt: float) -> bool:
         """Take one message; returns False when it was malformed (counted), True otherwise
@@ -101,22 +125,26 @@ class VmcState:
                 and not isinstance(args[0], bool):
             args = args[1:]  # VMC 2.7+ puts an "active" flag first
         if len(args) != 8 or not isinstance(args[0], str) or \
-                not all(isinstance(a, (int, float)) and not isinstance(a, bool)
-                        for a in args[1:]):
+                not all(type(a) is float or type(a) is int for a in args[1:]):  # no bools
             self.malformed += 1
             return False
         name = args[0]
-        values = tuple(float(a) for a in args[1:])  # type: ignore[arg-type]
+        values = tuple(map(float, args[1:]))  # type: ignore[arg-type]
         if kind == "bone":
             finger = FINGER_BONES.get(name)
             if finger is not None:
                 self._finger(finger, values)  # type: ignore[arg-type]
             return True
         key = (kind, name)
-        if key not in self.raw and len(self.raw) >= MAX_DEVICES:
-            # A sender inventing names must not make memory grow.
-            self.malformed += 1
-            return False
+        if key in self._unassigned:
+            self._unassigned.move_to_end(key)
+        elif key not in self.raw and self.role_map.role(name) is None:
+            # Unassigned devices share a bounded table: inventing names neither grows memory
+            # nor keeps a device with a role out.
+            if len(self._unassigned) >= MAX_UNASSIGNED:
+                oldest, _ = self._unassigned.popitem(last=False)
+                del self.raw[oldest]
+            self._unassigned[key] = None
         self.raw[key] = (values, receipt)  # type: ignore[assignment]
         return True
 
@@ -149,7 +177,8 @@ class VmcState:
             for k, matrix in zip(keys, matrices, strict=True):
                 role = self.role_of(*k)
                 assert role is not None
-                fresh = time - self.raw[k][1] <= stale_after
+                # a receipt later than ``time`` (the clock went back) proves nothing fresh
+                fresh = 0.0 <= time - self.raw[k][1] <= stale_after
                 poses[role] = RigidPose(matrix, fresh)
         curls = {channel: min(1.0, max(0.0, sum(a) / 3.0 / (math.pi / 2.0)))
                  for channel, a in self.finger_angles.items()}
@@ -174,7 +203,11 @@ class VmcSource(ThreadedSource):
         super().__init__(spec, stale_after=stale_after)
         self.host, self.port = host, port
         self.state = VmcState(role_map)
+        self.superseded = 0
+        """Packets drained but not parsed because newer ones came with them (overload)."""
         self._socket: socket.socket | None = None
+        self._parse_cost = INITIAL_PARSE_COST
+        """Seconds of parsing per byte, a moving average of what reads measured."""
 
     @property
     def devices(self) -> tuple[VmcDevice, ...]:
@@ -216,7 +249,7 @@ class VmcSource(ThreadedSource):
         sock.setblocking(False)
         try:
             # Drain what else is queued so one frame carries the newest of everything.
-            for _ in range(256):
+            for _ in range(MAX_DRAIN):
                 try:
                     packets.append(sock.recv(MAX_PACKET))
                 except (BlockingIOError, InterruptedError):
@@ -225,9 +258,27 @@ class VmcSource(ThreadedSource):
             sock.settimeout(self.read_timeout)
         now = self.clock()
         self._count_received(len(packets))
-        used = [self.feed(packet, now) for packet in packets]
+        newest = self._within_budget(packets)
+        self.superseded += len(packets) - len(newest)
+        t0 = time.perf_counter()
+        used = [self.feed(packet, now) for packet in newest]
+        parsed = sum(len(packet) for packet in newest)
+        if parsed:
+            cost = (time.perf_counter() - t0) / parsed
+            self._parse_cost = 0.8 * self._parse_cost + 0.2 * cost
         if any(used):
             self._publish(self.state.frame(now, self.stale_after), now)
+
+    def _within_budget(self, packets: list[bytes]) -> list[bytes]:
+        """The newest of ``packets`` (oldest first) that parse within :data:`PARSE_BUDGET`
+        by the measured cost, at least the last one, in their order of arrival."""
+        allowed = PARSE_BUDGET / max(self._parse_cost, 1e-12)
+        first = len(packets) - 1
+        total = len(packets[first])
+        while first > 0 and total + len(packets[first - 1]) <= allowed:
+            first -= 1
+            total += len(packets[first])
+        return packets[first:]
 
     def feed(self, packet: bytes, receipt: float) -> bool:
         """Parse one UDP payload into the state; returns whether it was valid OSC (malformed

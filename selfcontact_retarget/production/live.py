@@ -92,11 +92,12 @@ class LiveSession:
         """Open the source (and the recorder) and forget any previous state."""
         self.solver.reset()
         if self.source is not None:
-            self.source.open()  # type: ignore[attr-defined]
             if self._record_path is not None:
                 from ..devices.recorder import Recorder
 
+                # listening before the source opens, so its first frames are recorded too
                 self._recorder = Recorder(self.source, self._record_path).start()  # type: ignore[arg-type]
+            self.source.open()  # type: ignore[attr-defined]
         self.running = True
 
     def tick(self, frame: TrackerFrame | None = None) -> bool:

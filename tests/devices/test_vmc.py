@@ -159,13 +159,14 @@ def test_binding_loopback_is_the_default() -> None:
 
 
 def test_a_sender_inventing_names_cannot_grow_memory() -> None:
-    from selfcontact_retarget.devices.vmc import MAX_DEVICES, VmcSource
+    from selfcontact_retarget.devices.vmc import MAX_UNASSIGNED, VmcSource
 
     source = VmcSource("vmc://fuzz")
-    for i in range(MAX_DEVICES + 10):
+    for i in range(MAX_UNASSIGNED + 10):
         source.feed(_pose_message("/VMC/Ext/Tra/Pos", f"LHR-{i}", np.eye(4)), 1.0)
-    assert len(source.devices) == MAX_DEVICES
-    assert source.status.malformed == 10
+    serials = [d.serial for d in source.devices]
+    assert len(serials) == MAX_UNASSIGNED  # the ten heard first gave way
+    assert serials[0] == "LHR-10" and serials[-1] == f"LHR-{MAX_UNASSIGNED + 9}"
 
 
 def test_a_busy_port_is_reported_and_taken_once_free() -> None:
