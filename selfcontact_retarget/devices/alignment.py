@@ -256,7 +256,7 @@ def alignment_from_json(data: Any, source: str = "<alignment>") -> Alignment:
             matrix = np.array(entry.get("world_from_system"), dtype=np.float64)
             numbers = [float(entry.get(k, 0.0)) for k in ("rms", "max_error")]
             samples = int(entry.get("samples", 0))
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise AlignmentError(f"{where}: world_from_system must be a 4x4 list of numbers and "
                                  f"rms, max_error, samples numbers") from None
         try:

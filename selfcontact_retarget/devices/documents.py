@@ -8,22 +8,20 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 from typing import Any
+
+from ..core.formats.files import read_json, write_text_atomically
 
 
 def read_json_document(path: str | os.PathLike[str], what: str,
                        error: type[ValueError]) -> Any:
     """The parsed JSON of the file at ``path``; ``error`` naming ``what`` when it cannot be read
-    or is not JSON."""
+    or is not JSON the project reads (not UTF-8, nested absurdly deep, too large: see
+    core/formats/files.py)."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise error(f"cannot read {what} {path}: {exc}") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise error(f"{what} {path} is not valid JSON: {exc}") from None
+        return read_json(path, error)
+    except error as exc:
+        raise error(f"{what} {exc}") from None
 
 
 def check_document_header(data: Any, source: str, document_format: str, version: int,
@@ -40,9 +38,6 @@ def check_document_header(data: Any, source: str, document_format: str, version:
 
 def write_json_document(document: Any, path: str | os.PathLike[str], *,
                         sort_keys: bool = False) -> None:
-    """Write ``document`` as JSON to ``path`` atomically (a temporary file renamed over it, so
-    a crash never leaves half a file)."""
-    target = Path(path)
-    tmp = target.with_name(target.name + ".tmp")
-    tmp.write_text(json.dumps(document, indent=1, sort_keys=sort_keys), encoding="utf-8")
-    os.replace(tmp, target)
+    """Write ``document`` as JSON to ``path`` atomically (a unique temporary file, synced, then
+    renamed over it: a crash never leaves half a file, concurrent writers never collide)."""
+    write_text_atomically(path, json.dumps(document, indent=1, sort_keys=sort_keys))

@@ -130,19 +130,33 @@ def _int_field(data: Mapping[str, Any], key: str, where: str, lo: int, hi: int) 
             value = int(value, 0)
         except ValueError:
             raise ReportMapError(f"{where}.{key}: expected an integer (or '0x..' text), got "
-                                 f"{value!r}") from None
+                                 f"{_shown(value)}") from None
     if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
         raise ReportMapError(f"{where}.{key}: expected an integer in [{lo}, {hi}], got "
-                             f"{value!r}")
+                             f"{_shown(value)}")
     return value
 
 
 def _number(data: Mapping[str, Any], key: str, where: str, default: float) -> float:
     value = data.get(key, default)
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or \
-            not math.isfinite(value):
-        raise ReportMapError(f"{where}.{key}: expected a finite number, got {value!r}")
-    return float(value)
+    try:
+        number = float(value) if isinstance(value, (int, float)) and \
+            not isinstance(value, bool) else math.nan
+    except OverflowError:  # an integer beyond any float
+        number = math.nan
+    if not math.isfinite(number):
+        raise ReportMapError(f"{where}.{key}: expected a finite number, got "
+                             f"{_shown(value)}")
+    return number
+
+
+def _shown(value: Any) -> str:
+    """``value`` for an error message, cut short (an integer too long to print included)."""
+    try:
+        text = repr(value)
+    except ValueError:
+        return "an integer too long to print"
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _value_fields(data: Any, where: str, length: int) -> dict[str, ValueField]:
@@ -159,7 +173,7 @@ def _value_fields(data: Any, where: str, length: int) -> dict[str, ValueField]:
         if not isinstance(spec, dict):
             raise ReportMapError(f"{here}: expected an object with offset, type, scale")
         kind = spec.get("type", "u8")
-        if kind not in VALUE_TYPES:
+        if not isinstance(kind, str) or kind not in VALUE_TYPES:
             raise ReportMapError(f"{here}.type: expected one of {list(VALUE_TYPES)}, got "
                                  f"{kind!r}")
         offset = _int_field(spec, "offset", here, 0, length - VALUE_TYPES[kind].size)
