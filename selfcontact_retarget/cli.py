@@ -6,6 +6,8 @@ that owns the work; the functions here only parse, call and report. Commands imp
 modules lazily so ``--help`` stays fast and bpy is only loaded by commands that need Blender.
 
 Exit status: 0 success, 1 the work failed (a bad input file, a failed job), 2 usage errors.
+Outputs are checked before any work (:func:`_output`): an existing file is replaced only with
+``--force`` (and then atomically), an input is never an output.
 """
 
 from __future__ import annotations
@@ -34,6 +36,22 @@ class Command:
 
 class CommandError(Exception):
     """A failure to report on one line (the input is bad, the work could not be done)."""
+
+
+def _force_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--force", action="store_true",
+                        help="replace outputs that exist (atomically); without it the command "
+                        "refuses to overwrite anything")
+
+
+def _output(args: argparse.Namespace, option: str, inputs: Sequence[object] = ()) -> Path:
+    """The path of output ``option`` ("out", "report") once it may be written; checked
+    before the work starts (see core/formats/files.py's check_output)."""
+    from .core.formats.files import check_output
+
+    return check_output(getattr(args, option), force=args.force,
+                        inputs=[Path(str(i)) for i in inputs if i is not None],
+                        option=f"--{option}")
 
 
 # ------------------------------------------------------------------------------- inspect
@@ -67,24 +85,31 @@ def _calibrate_user_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true",
                         help="print the report as one JSON object on stdout")
     parser.add_argument("--name", default="performer", help="the performer's name")
+    _force_argument(parser)
 
 
 def _run_calibrate_user(args: argparse.Namespace) -> int:
     from .calibration.user import calibrate_session, compare_profiles, report_json, report_text
     from .core.profiles import load_user_profile, save_profile
 
+    out = _output(args, "out", [args.truth])
     truth = load_user_profile(args.truth) if args.truth else None
     calibration = calibrate_session(args.session, args.name)
-    save_profile(calibration.profile, args.out)
     errors = compare_profiles(calibration.profile, truth) if truth is not None else None
+    if not calibration.failures:
+        save_profile(calibration.profile, out)
     if args.json:
         print(json.dumps(report_json(calibration, errors), indent=1))
     else:
         print(report_text(calibration, errors))
-        print(f"wrote {args.out}")
-    # The profile is written either way (it lists what is missing); a failed step still fails
-    # the command so scripts notice.
-    return 1 if calibration.failures else 0
+    if calibration.failures:
+        # A failed run leaves --out as it was: a good profile is not replaced by a worse one.
+        log.error("%s not written: %d step(s) failed; redo them and run again", out,
+                  len(calibration.failures))
+        return 1
+    if not args.json:
+        print(f"wrote {out}")
+    return 0
 
 
 # ---------------------------------------------------------------------- calibrate-guided
@@ -101,6 +126,7 @@ def _calibrate_guided_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rounds", type=int, default=3,
                         help="computations (and rounds of redoing refused steps) at most (3)")
     parser.add_argument("--name", default="performer", help="the performer's name")
+    _force_argument(parser)
 
 
 def _run_calibrate_guided(args: argparse.Namespace) -> int:
@@ -109,6 +135,7 @@ def _run_calibrate_guided(args: argparse.Namespace) -> int:
 
     if args.rounds < 1:
         raise CommandError(f"--rounds must be at least 1, got {args.rounds}")
+    _output(args, "out")
     try:
         settings = SessionSettings(countdown=args.countdown)
         session = CaptureSession(args.session, args.source, settings=settings,
@@ -160,9 +187,11 @@ def _calibrate_avatar_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the armature object (default: the one that deforms a mesh)")
     parser.add_argument("--rig", choices=("auto", *PRESET_NAMES), default="auto",
                         help="bone-name preset of the rig (default: detect it)")
+    _force_argument(parser)
 
 
 def _run_calibrate_avatar(args: argparse.Namespace) -> int:
+    _output(args, "out", [args.file])
     try:
         from .blender.avatar_ops import run_calibrate_avatar_command
     except ImportError as exc:
@@ -180,10 +209,24 @@ def _solve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--take", type=Path, required=True, help="the take to retarget (.take)")
     parser.add_argument("--out", type=Path, required=True, help="where to write the poses (.npz)")
     parser.add_argument("--report", type=Path, help="also write the quality report (.json)")
+    _force_argument(parser)
+
+
+def _check_outputs(args: argparse.Namespace, inputs: Sequence[object]) -> None:
+    """--out and, if given, --report may be written, and are not the same file."""
+    from .core.formats.files import same_file
+
+    _output(args, "out", inputs)
+    if args.report is not None:
+        _output(args, "report", inputs)
+        if same_file(args.out, args.report):
+            raise CommandError(f"--out and --report both name {args.out}; give two files")
 
 
 def _run_solve(args: argparse.Namespace) -> int:
     from .core.solver import solve_take_files
+
+    _check_outputs(args, [args.user, args.avatar, args.take])
 
     def progress(done: int, total: int) -> None:
         print(f"\rsolved {done}/{total} frames", end="" if done < total else "\n",
@@ -306,15 +349,18 @@ def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="drop keys where interpolation stays within DEGREES (default: 0, "
                         "a key on every frame)")
+    _force_argument(parser)
 
 
 def _run_retarget(args: argparse.Namespace) -> int:
     try:
-        from .blender.batch import retarget_file
+        from .blender.batch import parse_avatar_spec, retarget_file
     except ImportError as exc:
         raise CommandError(f"retarget needs Blender's Python module bpy (pip install bpy, or "
                            f"use blender -b -P scripts/blender_retarget.py -- ...): {exc}") from exc
     from .core.take import TakeError
+
+    _check_outputs(args, [args.user, parse_avatar_spec(args.avatar)[0], args.take])
 
     try:
         retarget_file(args.user, args.avatar, args.take, args.out, args.report, args.reduce,

@@ -32,6 +32,8 @@ class FileSummary:
 
 def summarize_file(path: Path) -> FileSummary:
     """Summary of a profile or take at ``path``; ValueError if it is neither."""
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder; expected a profile (.json) or a take (.take)")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     with open(path, "rb") as f:

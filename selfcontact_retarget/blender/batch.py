@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import bpy
 
+from ..core.formats.files import write_text_atomically
 from ..core.profiles import UserProfile, load_user_profile
 from ..core.take import Take, read_take
 
@@ -109,9 +109,7 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
     })
     if report_path is not None:
         report_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = report_path.with_name(report_path.name + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
-        os.replace(tmp, report_path)
+        write_text_atomically(report_path, json.dumps(doc, indent=1))
     say(f"wrote {out_blend} (action {bake.action!r}, contact gap median "
         f"{doc['contact_gap_mm']['median']:.1f} mm, baseline "
         f"{doc['baseline_contact_gap_mm']['median']:.1f} mm)")

@@ -4,6 +4,11 @@ Both profiles are a :class:`BodyModel` plus what their side needs. A file carrie
 and version and is validated on load: a bad file gives one :class:`ProfileError` naming the field
 (``body.bones.forearm_l.x_axis[1]: expected a finite number, got NaN``), never a traceback from
 deep inside. Floats are written with ``repr`` precision, so a save/load round trip is exact.
+
+Values are finite and within bounds no body reaches (:data:`MAX_EXTENT`, :data:`MIN_SIZE`,
+:data:`MAX_VERTEBRAE`, ...): a sacrum 1e300 m high or a 1e6 m pelvis is an error naming the
+bound, not a body to solve. Files are read through core/formats/files.py (encodings, nesting,
+numbers beyond any float) and written atomically under a unique temporary name.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from .body_model import (
     Sphere,
 )
 from .conventions import ORTHONORMAL_TOLERANCE
+from .formats.files import parse_json, read_text, write_text_atomically
 from .frame import TRACKER_ROLES
 from .humanoid import Topology
 
@@ -40,6 +46,19 @@ T = TypeVar("T")
 USER_SCHEMA = "selfcontact_retarget.user_profile"
 AVATAR_SCHEMA = "selfcontact_retarget.avatar_profile"
 SCHEMA_VERSION = 1
+
+MAX_EXTENT = 100.0
+"""Metres: no bone head, length, radius, point or tracker offset in a profile is larger."""
+MIN_SIZE = 1e-4
+"""Metres: no bone length or radius is smaller."""
+MAX_RIG_VALUE = 1e6
+"""Largest entry of a rig's rest and armature matrices (armature units, whatever their scale)."""
+MAX_READING = 1e9
+"""Largest raw flex-sensor reading of a glove calibration."""
+MAX_FLEXION = 2.0 * math.pi
+"""Radians: the largest flexion a fist may give."""
+MAX_VERTEBRAE = 64
+"""The most vertebrae a profile's spine may have."""
 
 
 class ProfileError(ValueError):
@@ -199,12 +218,9 @@ def dumps_profile(profile: Profile) -> str:
 
 
 def save_profile(profile: Profile, path: str | os.PathLike[str]) -> None:
-    """Write ``profile`` to ``path`` atomically (a temporary file renamed over it)."""
-    target = Path(path)
-    text = dumps_profile(profile)
-    tmp = target.with_name(target.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, target)
+    """Write ``profile`` to ``path`` atomically (a unique temporary file in the same folder,
+    synced, renamed over it: concurrent savers never fail, the last one wins)."""
+    write_text_atomically(path, dumps_profile(profile))
 
 
 # ------------------------------------------------------------------------------- reading
@@ -261,33 +277,49 @@ class _Field:
             raise self.fail("an integer")
         return self.value
 
-    def number(self, positive: bool = False) -> float:
+    def number(self, bound: float | None = None) -> float:
+        """A finite number, within +-``bound`` if given."""
         v = self.value
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise self.fail("a finite number")
-        if not math.isfinite(v):
+        try:
+            x = float(v)
+        except OverflowError:  # an integer beyond any float
+            raise self.fail("a finite number") from None
+        if not math.isfinite(x):
             raise self.fail("a finite number")
-        if positive and v <= 0:
-            raise self.fail("a positive number")
-        return float(v)
+        if bound is not None and abs(x) > bound:
+            raise self.fail(f"a number within +-{bound:g}")
+        return x
 
-    def vector(self, size: int) -> Array:
+    def length(self) -> float:
+        """A length or radius in metres, in [MIN_SIZE, MAX_EXTENT]."""
+        x = self.number()
+        if not MIN_SIZE <= x <= MAX_EXTENT:
+            raise self.fail(f"a length in metres in [{MIN_SIZE:g}, {MAX_EXTENT:g}]")
+        return x
+
+    def vector(self, size: int, bound: float | None = None) -> Array:
         items = self.list()
         if len(items) != size:
             raise self.fail(f"a list of {size} finite numbers")
-        return np.array([item.number() for item in items])
+        return np.array([item.number(bound) for item in items])
 
-    def matrix(self, rows: int, cols: int) -> Array:
+    def matrix(self, rows: int, cols: int, bound: float | None = None) -> Array:
         items = self.list()
         if len(items) != rows:
             raise self.fail(f"a {rows} x {cols} matrix (a list of {rows} rows)")
-        return np.array([row.vector(cols) for row in items])
+        return np.array([row.vector(cols, bound) for row in items])
 
 
 def _describe(value: Any) -> str:
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)
-    text = json.dumps(value, allow_nan=True) if not isinstance(value, float) else repr(value)
+    try:
+        text = json.dumps(value, allow_nan=True) if not isinstance(value, float) else \
+            repr(value)
+    except ValueError:  # an integer too long to print
+        return "an integer of thousands of digits"
     return text if len(text) <= 60 else text[:57] + "..."
 
 
@@ -300,6 +332,8 @@ def _bone_name(field_: _Field, topology: Topology) -> str:
 
 def _read_topology(f: _Field) -> Topology:
     vertebrae = f["vertebrae"].integer()
+    if vertebrae > MAX_VERTEBRAE:
+        raise f["vertebrae"].fail(f"at most {MAX_VERTEBRAE} vertebrae")
     clavicle = f["clavicle_vertebra"].integer()
     fingers = f["fingers"].boolean()
     try:
@@ -318,13 +352,14 @@ def _read_skeleton(f: _Field, topology: Topology) -> Skeleton:
     lengths = np.zeros(len(topology.bones))
     for i, bone in enumerate(topology.bones):
         b = f[bone.name]
-        axes = [b[key].vector(3) for key in ("x_axis", "y_axis", "z_axis")]
+        axes = [b[key].vector(3, 2.0) for key in ("x_axis", "y_axis", "z_axis")]
         rotation = np.stack(axes, axis=-1)
         if not transforms.is_rotation(rotation, ORTHONORMAL_TOLERANCE):
             raise ProfileError(f"{b.path}: x_axis, y_axis and z_axis must be orthonormal and "
                                "right-handed (y = z cross x)")
-        frames[i] = transforms.rigid_from_rotation_translation(rotation, b["head"].vector(3))
-        lengths[i] = b["length"].number(positive=True)
+        frames[i] = transforms.rigid_from_rotation_translation(rotation,
+                                                               b["head"].vector(3, MAX_EXTENT))
+        lengths[i] = b["length"].length()
     return Skeleton(topology, frames, lengths)
 
 
@@ -335,14 +370,13 @@ def _read_capsules(f: _Field, topology: Topology) -> tuple[Capsule, ...]:
         if bone != name:
             raise ProfileError(f"{c.path}.bone: a capsule is named after its bone; expected "
                                f"'{name}', got '{bone}'")
-        capsules.append(Capsule(bone, c["radius_head"].number(positive=True),
-                                c["radius_tail"].number(positive=True)))
+        capsules.append(Capsule(bone, c["radius_head"].length(), c["radius_tail"].length()))
     return tuple(capsules)
 
 
 def _read_spheres(f: _Field, topology: Topology) -> tuple[Sphere, ...]:
-    return tuple(Sphere(name, _bone_name(s["bone"], topology), s["center"].vector(3),
-                        s["radius"].number(positive=True)) for name, s in f.items())
+    return tuple(Sphere(name, _bone_name(s["bone"], topology), s["center"].vector(3, MAX_EXTENT),
+                        s["radius"].length()) for name, s in f.items())
 
 
 def _read_meshes(f: _Field, topology: Topology) -> tuple[CrudeMesh, ...]:
@@ -362,7 +396,7 @@ def _read_meshes(f: _Field, topology: Topology) -> tuple[CrudeMesh, ...]:
         for point_name in layout.point_names:
             p = points_field[point_name]
             points.append(MeshPoint(point_name, _bone_name(p["bone"], topology),
-                                    p["position"].vector(3)))
+                                    p["position"].vector(3, MAX_EXTENT)))
         triangles = []
         for t in m["triangles"].list():
             items = t.list()
@@ -393,8 +427,8 @@ def _read_body(f: _Field) -> BodyModel:
         raise ProfileError(f"{f.path}: {exc}") from exc
 
 
-def _read_rigid(f: _Field) -> Array:
-    m = f.matrix(4, 4)
+def _read_rigid(f: _Field, bound: float) -> Array:
+    m = f.matrix(4, 4, bound)
     if not (transforms.is_rotation(m[:3, :3], ORTHONORMAL_TOLERANCE)
             and np.allclose(m[3], [0, 0, 0, 1])):
         raise f.fail("a rigid 4 x 4 matrix (orthonormal rotation, last row 0 0 0 1)")
@@ -412,15 +446,17 @@ def _read_trackers(f: _Field, topology: Topology) -> tuple[TrackerMount, ...]:
             if joint not in topology.joint_owner:
                 raise ProfileError(f"{p.path}: '{joint}' is not a joint of "
                                    f"{topology.describe()}")
-            joints[joint] = p.vector(3)
+            joints[joint] = p.vector(3, MAX_EXTENT)
         mounts.append(TrackerMount(role, _bone_name(t["bone"], topology),
-                                   _read_rigid(t["bone_in_tracker"]), joints))
+                                   _read_rigid(t["bone_in_tracker"], MAX_EXTENT), joints))
     return tuple(mounts)
 
 
 def _read_curls(f: _Field) -> tuple[CurlCalibration, ...]:
-    return tuple(CurlCalibration(channel, c["open"].number(), c["fist"].number(),
-                                 c["fist_flexion"].number()) for channel, c in f.items())
+    return tuple(CurlCalibration(channel, c["open"].number(MAX_READING),
+                                 c["fist"].number(MAX_READING),
+                                 c["fist_flexion"].number(MAX_FLEXION))
+                 for channel, c in f.items())
 
 
 def _read_metadata(f: _Field) -> dict[str, Any]:
@@ -432,7 +468,7 @@ def _read_user(doc: _Field) -> UserProfile:
     return UserProfile(
         body=body,
         trackers=_read_trackers(doc["trackers"], body.topology),
-        sacrum_height=doc["sacrum_height"].number(positive=True),
+        sacrum_height=doc["sacrum_height"].length(),
         curls=_read_curls(doc.get("curls", {})),
         name=doc["name"].string(),
         metadata=_read_metadata(doc.get("metadata", {})),
@@ -448,11 +484,12 @@ def _read_avatar(doc: _Field) -> AvatarProfile:
         bone_map[canonical] = rig_name.string()
     rig = RigBinding(
         armature=r["armature"].string(), preset=r["preset"].string(), bone_map=bone_map,
-        rig_rest={name: _read_rigid(m) for name, m in r.get("rig_rest", {}).items()},
-        armature_matrix=r["armature_matrix"].matrix(4, 4),
+        rig_rest={name: _read_rigid(m, MAX_RIG_VALUE)
+                  for name, m in r.get("rig_rest", {}).items()},
+        armature_matrix=r["armature_matrix"].matrix(4, 4, MAX_RIG_VALUE),
         source_file=r.get("source_file", "").string(),
     )
-    return AvatarProfile(body=body, rig=rig, sacrum_height=doc["sacrum_height"].number(True),
+    return AvatarProfile(body=body, rig=rig, sacrum_height=doc["sacrum_height"].length(),
                          name=doc["name"].string(),
                          metadata=_read_metadata(doc.get("metadata", {})))
 
@@ -482,13 +519,8 @@ def profile_from_json(data: Any, expect: type[T] | None = None) -> Profile:
 
 def loads_profile(text: str, source: str = "<text>", expect: type[T] | None = None) -> Profile:
     """Profile from JSON text; ``source`` names it in errors."""
-    try:
-        # NaN and Infinity parse here so that the field check below can name where they are.
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        ending = " (the file looks truncated)" if exc.pos >= len(text.rstrip()) else ""
-        raise ProfileError(f"{source}: not valid JSON at line {exc.lineno} column {exc.colno}: "
-                           f"{exc.msg}{ending}") from exc
+    # NaN and Infinity parse here so that the field check below can name where they are.
+    data = parse_json(text, source, ProfileError)
     try:
         return profile_from_json(data, expect)
     except ProfileError as exc:
@@ -498,12 +530,7 @@ def loads_profile(text: str, source: str = "<text>", expect: type[T] | None = No
 def load_profile(path: str | os.PathLike[str], expect: type[T] | None = None) -> Profile:
     """Read and validate a profile file."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise ProfileError(f"{p}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") \
-            from exc
-    return loads_profile(text, str(p), expect)
+    return loads_profile(read_text(p, ProfileError), str(p), expect)
 
 
 def load_user_profile(path: str | os.PathLike[str]) -> UserProfile:

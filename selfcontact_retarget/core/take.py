@@ -28,6 +28,7 @@ from typing import Any, BinaryIO
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .formats.files import parse_json
 from .frame import MarkerPoint, RigidPose, TrackerFrame
 
 log = logging.getLogger(__name__)
@@ -96,7 +97,7 @@ class TakeHeader:
                 buttons=tuple(data["buttons"]), rate=float(data["rate"]),
                 metadata=dict(data.get("metadata", {})),
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise TakeError(f"take header is malformed: {exc}") from exc
 
     def record_dtype(self) -> np.dtype:
@@ -386,9 +387,15 @@ def _parse_header(data: bytes, path: str | os.PathLike[str]) -> tuple[TakeHeader
     if crc != _record_crc(text):
         raise TakeError(f"{path}: the take header is corrupt (CRC mismatch)")
     try:
-        header = TakeHeader.from_json(json.loads(text.decode("utf-8")))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TakeError(f"{path}: the take header is not valid JSON: {exc}") from exc
+        decoded = text.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise TakeError(f"{path}: the take header is not UTF-8 text: {exc}") from None
+    # through files.parse_json: deep nesting and numbers beyond any float give a TakeError
+    document = parse_json(decoded, f"{path}: the take header", TakeError)
+    try:
+        header = TakeHeader.from_json(document)
+    except TakeError as exc:
+        raise TakeError(f"{path}: {exc}") from None
     return header, end + 4
 
 

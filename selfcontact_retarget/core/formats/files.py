@@ -7,7 +7,7 @@ digits read as floats (so a 401-digit number is ``inf`` and fails the caller's "
 check instead of overflowing deep inside).
 
 Writing: :func:`check_output` refuses, before any work, an output that exists (unless
-``force``), that is one of the command's inputs, or whose folder is missing;
+``force``) or that is one of the command's inputs;
 :func:`atomic_output` (and :func:`write_bytes_atomically`, :func:`write_text_atomically`)
 writes to a unique temporary name in the target's folder, syncs it to disk and renames it over
 the target, so a reader sees the old file or the new one, never half of one, and concurrent
@@ -38,8 +38,7 @@ PathLike = str | os.PathLike[str]
 
 
 class OutputError(ValueError):
-    """An output that must not be written: it exists (and no ``--force``), it is an input, or
-    its folder is missing."""
+    """An output that must not be written: it exists (and no ``--force``) or it is an input."""
 
 
 # ---------------------------------------------------------------------------------- reading
@@ -131,9 +130,8 @@ def same_file(a: PathLike, b: PathLike) -> bool:
 
 def check_output(path: PathLike, *, force: bool = False, inputs: Iterable[PathLike] = (),
                  option: str = "--out") -> Path:
-    """``path`` once it may be written: not one of ``inputs``, not a folder, its folder
-    existing, and not an existing file unless ``force``; else :class:`OutputError` naming
-    ``option``."""
+    """``path`` once it may be written: not one of ``inputs``, not a folder, and not an existing
+    file unless ``force``; else :class:`OutputError` naming ``option``."""
     out = Path(path)
     for source in inputs:
         if same_file(out, source):
@@ -141,9 +139,6 @@ def check_output(path: PathLike, *, force: bool = False, inputs: Iterable[PathLi
                               "overwritten, write the output to another file")
     if out.is_dir():
         raise OutputError(f"{option} {out}: is a folder, expected a file to write")
-    parent = out.parent
-    if not parent.is_dir():
-        raise OutputError(f"{option} {out}: the folder {parent} does not exist")
     if out.exists() and not force:
         raise OutputError(f"{option} {out}: already exists; pass --force to replace it")
     return out
