@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -365,6 +366,32 @@ def test_command_without_captures(tmp_path, capsys):
     status = main(["calibrate-user", str(tmp_path), "--out", str(tmp_path / "u.json")])
     assert status == 1
     assert not (tmp_path / "u.json").exists()
+
+
+def test_command_leaves_an_existing_profile_alone_unless_forced_and_the_run_succeeds(
+        session_dir, tmp_path, caplog):
+    import shutil
+
+    out = tmp_path / "user.json"
+    out.write_text("the performer's good profile")
+    args = ["calibrate-user", str(session_dir), "--out", str(out)]
+    assert main(args) == 1  # exists, no --force: refused before any work
+    assert "already exists; pass --force" in caplog.text
+    # a run with a step that fails leaves --out as it was, even with --force
+    broken = tmp_path / "session"
+    shutil.copytree(session_dir / "calibration", broken / "calibration")
+    (broken / "calibration" / "palms_together.take").unlink()
+    caplog.clear()
+    assert main(["calibrate-user", str(broken), "--out", str(out), "--force"]) == 1
+    assert out.read_text() == "the performer's good profile"
+    assert re.search(r"not written: \d+ step\(s\) failed", caplog.text)
+    # the truth profile is an input: never the output
+    truth = session_dir / "truth" / "profile.json"
+    before = truth.read_bytes()
+    assert main([*args[:2], "--out", str(truth), "--truth", str(truth), "--force"]) == 1
+    assert truth.read_bytes() == before
+    assert main([*args, "--force"]) == 0
+    assert load_user_profile(out).tracker("hand_l") is not None
 
 
 # ------------------------------------------------------------------------------- gloves

@@ -59,3 +59,9 @@ def test_inspect_bad_files_give_one_line(tmp_path: Path) -> None:
     assert "not valid JSON" in result.stderr and "Traceback" not in result.stderr
     result = run_cli("inspect", str(tmp_path / "missing.take"))
     assert result.returncode == 1 and "no such file" in result.stderr
+
+
+def test_inspect_a_folder_says_it_is_one(tmp_path: Path) -> None:
+    result = run_cli("inspect", str(tmp_path))
+    assert result.returncode == 1 and "is a folder" in result.stderr
+    assert "no such file" not in result.stderr and "Traceback" not in result.stderr

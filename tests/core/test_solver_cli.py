@@ -71,3 +71,26 @@ def test_solve_without_a_report_and_bad_input(files, tmp_path, capsys) -> None:
                  "--take", str(files["take"]), "--out", str(out)]) == 1
     assert main(["solve", "--user", str(files["user"]), "--avatar", str(tmp_path / "none.json"),
                  "--take", str(files["take"]), "--out", str(out)]) == 1
+
+
+def test_solve_never_overwrites_unasked_and_never_writes_an_input(files, tmp_path,
+                                                                  caplog) -> None:
+    common = ["solve", "--user", str(files["user"]), "--avatar", str(files["avatar"]),
+              "--take", str(files["take"])]
+    out = tmp_path / "p.npz"
+    out.write_bytes(b"earlier poses")
+    assert main([*common, "--out", str(out)]) == 1
+    assert out.read_bytes() == b"earlier poses" and "pass --force" in caplog.text
+    for given in ("user", "avatar", "take"):  # an input is never the output, even forced
+        before = files[given].read_bytes()
+        assert main([*common, "--out", str(files[given]), "--force"]) == 1
+        assert files[given].read_bytes() == before
+    assert main([*common, "--out", str(out), "--report", str(out), "--force"]) == 1
+    # a run that fails (an unreadable take) leaves the forced output as it was
+    bad = tmp_path / "bad.take"
+    bad.write_bytes(b"not a take")
+    assert main([*common[:5], "--take", str(bad), "--out", str(out), "--force"]) == 1
+    assert out.read_bytes() == b"earlier poses"
+    assert main([*common, "--out", str(out), "--force"]) == 0
+    assert np.load(out)["local_quats"].shape[0] == 600
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.take", "p.npz"]
