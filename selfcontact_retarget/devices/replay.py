@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.frame import TrackerFrame
-from ..core.take import Take, TakeError, read_take
+from ..core.formats.frame import TrackerFrame
+from ..core.formats.take import Take, TakeError, read_take
 from .sources import SourceError, SourceSpec, SourceState, ThreadedSource
 
 log = logging.getLogger(__name__)

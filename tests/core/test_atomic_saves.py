@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 import selfcontact_retarget.core.formats.files as files
-from selfcontact_retarget.core.profiles import load_user_profile, save_profile
+from selfcontact_retarget.core.formats.profiles import load_user_profile, save_profile
 from selfcontact_retarget.devices.roles import RoleMap, load_role_map, save_role_map
 
 from .profile_samples import sample_user

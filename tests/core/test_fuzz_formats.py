@@ -17,14 +17,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from selfcontact_retarget.core.frame import RigidPose, TrackerFrame
-from selfcontact_retarget.core.profiles import (
+from selfcontact_retarget.core.formats.frame import RigidPose, TrackerFrame
+from selfcontact_retarget.core.formats.profiles import (
     MAX_EXTENT,
     ProfileError,
     dumps_profile,
     loads_profile,
 )
-from selfcontact_retarget.core.take import MAGIC, TakeError, TakeHeader, read_take, write_take
+from selfcontact_retarget.core.formats.take import (
+    MAGIC,
+    TakeError,
+    TakeHeader,
+    read_take,
+    write_take,
+)
 from selfcontact_retarget.inspection import summarize_file
 
 from .profile_samples import sample_avatar, sample_user

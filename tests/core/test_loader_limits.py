@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from selfcontact_retarget.cli import main
-from selfcontact_retarget.core.profiles import (
+from selfcontact_retarget.core.formats.profiles import (
     MAX_EXTENT,
     MIN_SIZE,
     ProfileError,
@@ -20,7 +20,7 @@ from selfcontact_retarget.core.profiles import (
     load_profile,
     profile_from_json,
 )
-from selfcontact_retarget.core.take import MAGIC, TakeError, TakeHeader, read_take
+from selfcontact_retarget.core.formats.take import MAGIC, TakeError, TakeHeader, read_take
 from selfcontact_retarget.devices.hid_glove import ReportMapError, load_report_map
 from selfcontact_retarget.devices.roles import RoleMapError, load_role_map
 

@@ -14,9 +14,9 @@ import time
 import numpy as np
 import pytest
 
-import selfcontact_retarget.core.take as take_module
-from selfcontact_retarget.core.frame import RigidPose, TrackerFrame
-from selfcontact_retarget.core.take import TakeHeader, read_take, write_take
+import selfcontact_retarget.core.formats.take as take_module
+from selfcontact_retarget.core.formats.frame import RigidPose, TrackerFrame
+from selfcontact_retarget.core.formats.take import TakeHeader, read_take, write_take
 from selfcontact_retarget.devices import osc
 from selfcontact_retarget.devices.axes import unity_pose_from_blender
 from selfcontact_retarget.devices.hid_glove import HidGloveSource, report_map_from_json

@@ -24,8 +24,9 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from . import transforms
-from .body_model import (
+from ..conventions import ORTHONORMAL_TOLERANCE
+from ..geometry import transforms
+from ..model.body_model import (
     MESH_LAYOUTS,
     BodyModel,
     Capsule,
@@ -35,10 +36,9 @@ from .body_model import (
     Skeleton,
     Sphere,
 )
-from .conventions import ORTHONORMAL_TOLERANCE
-from .formats.files import parse_json, read_text, write_text_atomically
+from ..model.humanoid import Topology
+from .files import parse_json, read_text, write_text_atomically
 from .frame import TRACKER_ROLES
-from .humanoid import Topology
 
 Array = NDArray[np.float64]
 T = TypeVar("T")

@@ -28,7 +28,7 @@ from typing import Any, BinaryIO
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .formats.files import parse_json
+from .files import parse_json
 from .frame import MarkerPoint, RigidPose, TrackerFrame
 
 log = logging.getLogger(__name__)

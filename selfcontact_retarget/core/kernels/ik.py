@@ -21,13 +21,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .compiled import AVAILABLE, jit
-from .conventions import UNIT_EPSILON
+from ..compiled import AVAILABLE, jit, register_switch
+from ..conventions import UNIT_EPSILON
 
 Array = NDArray[np.float64]
 
 
 _state = {"compiled": AVAILABLE}
+
+FINGER_FLEXION_CAP = np.pi / 2
+"""Largest flexion (radians) of a finger's two distal joints (Appendix D); ``ik`` and the
+reconstruction use it from here."""
 
 YAW_POLE_FADE = math.sin(math.radians(10.0))
 """``ik.YAW_POLE_FADE`` (the same value; ``ik`` imports this module, not the other way)."""
@@ -45,6 +49,9 @@ def use_compiled(on: bool) -> None:
     if on and not AVAILABLE:
         raise RuntimeError("compiled IK kernels need numba, which could not be imported")
     _state["compiled"] = bool(on)
+
+
+_state["compiled"] = register_switch(__name__, use_compiled, compiled) and AVAILABLE
 
 
 _jit = jit
