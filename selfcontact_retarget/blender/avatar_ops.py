@@ -158,9 +158,33 @@ class FileCalibration:
     seconds: float
 
 
+FILE_SIGNATURES: dict[str, tuple[bytes, ...]] = {
+    ".blend": (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd"),  # plain, gzip, zstd
+    ".glb": (b"glTF",), ".vrm": (b"glTF",), ".gltf": (b"{",),
+}
+"""How avatar files start, checked before Blender is asked to load one (an FBX, binary or
+text, is left to its importer)."""
+
+
 def open_avatar_file(path: Path) -> None:
     """Load ``path`` into Blender: open a .blend, or import a .glb/.gltf, .fbx or .vrm into an
-    empty scene. ValueError for another suffix or a .vrm without the VRM add-on."""
+    empty scene. ValueError for another suffix, a .vrm without the VRM add-on, or a file
+    Blender cannot read (its operators raise RuntimeError; the first line of it is kept)."""
+    suffix = path.suffix.lower()
+    if path.is_file() and suffix in FILE_SIGNATURES:
+        with open(path, "rb") as f:
+            start = f.read(32)
+        if not start.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(FILE_SIGNATURES[suffix]):
+            raise ValueError(f"{path}: not a {suffix} file (it starts with {start[:12]!r})")
+    try:
+        _load_avatar_file(path)
+    except RuntimeError as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"{path}: Blender cannot read it as a {path.suffix.lower()} file "
+                         f"({reason.removeprefix('Error: ')})") from None
+
+
+def _load_avatar_file(path: Path) -> None:
     suffix = path.suffix.lower()
     if suffix not in AVATAR_FILE_SUFFIXES:
         raise ValueError(f"{path}: expected a {', '.join(AVATAR_FILE_SUFFIXES)} file, got "

@@ -64,3 +64,44 @@ def test_bad_input_ends_in_one_line(inputs, tmp_path, avatar, message):
     assert len(errors) == 1 and message in errors[0], proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "x.blend").exists()
+
+
+@pytest.mark.parametrize(("command", "content", "message"), [
+    ("retarget", b"not a blend file at all", "not a .blend file"),
+    ("retarget", b"BLENDER-v404" + bytes(range(256)) * 4, "Blender cannot read it as a .blend"),
+    ("calibrate-avatar", b"not a blend file at all", "not a .blend file"),
+    ("calibrate-avatar", b"BLENDER-v404" + bytes(range(256)) * 4,
+     "Blender cannot read it as a .blend"),
+])
+def test_a_file_that_is_not_a_blend_ends_in_one_line(inputs, tmp_path, caplog, command,
+                                                     content, message):
+    avatar = tmp_path / "avatar.blend"
+    avatar.write_bytes(content)
+    if command == "retarget":
+        args = ["--user", str(inputs / "user.json"), "--avatar", str(avatar), "--take",
+                str(inputs / "clap.take"), "--out", str(tmp_path / "x.blend")]
+    else:
+        args = [str(avatar), "--out", str(tmp_path / "x.json")]
+    assert main([command, *args]) == 1  # a RuntimeError from bpy would escape main here
+    errors = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(errors) == 1 and message in errors[0] and "\n" not in errors[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["avatar.blend"]
+
+
+def test_retarget_never_writes_over_its_avatar_nor_over_an_output_unasked(inputs, tmp_path,
+                                                                         caplog):
+    avatar = tmp_path / "child.blend"
+    avatar.write_bytes((AVATARS / "mpfb_child_game_engine.blend").read_bytes())
+    before = avatar.read_bytes()
+    common = ["retarget", "--user", str(inputs / "user.json"), "--take",
+              str(inputs / "clap.take")]
+    assert main([*common, "--avatar", f"{avatar}:Human.rig", "--out", str(avatar),
+                 "--force"]) == 1
+    assert avatar.read_bytes() == before and "an input is never overwritten" in caplog.text
+    out = tmp_path / "out.blend"
+    out.write_bytes(b"an earlier result")
+    caplog.clear()
+    assert main([*common, "--avatar", str(avatar), "--out", str(out)]) == 1
+    assert out.read_bytes() == b"an earlier result" and "pass --force" in caplog.text
+    assert main([*common, "--avatar", str(avatar), "--out", str(out), "--report",
+                 str(inputs / "clap.take"), "--force"]) == 1

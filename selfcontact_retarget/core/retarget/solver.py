@@ -1228,9 +1228,8 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
     with ``report_path``, the quality report (JSON). Returns the report document (with
     ``frames_per_s``, the solve's throughput without the report's own work)."""
     import json
-    import os
-    from pathlib import Path
 
+    from ..formats.files import atomic_output, write_text_atomically
     from ..formats.profiles import load_avatar_profile, load_user_profile
     from ..formats.take import read_take
     from .metrics import quality_report
@@ -1246,12 +1245,10 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
     elapsed = time.perf_counter() - t0
     fps = len(frames.times) / elapsed if elapsed > 0 else float("inf")
     rig_bones = np.array([avatar.rig.bone_map.get(b, "") for b in frames.bone_names])
-    out = Path(out_path)
-    tmp = out.with_name(out.name + ".tmp.npz")
-    np.savez(tmp, bone_names=np.array(frames.bone_names), rig_bones=rig_bones,
-             times=frames.times, local_quats=frames.local_quats, root=frames.root,
-             held=frames.held)
-    os.replace(tmp, out)
+    with atomic_output(out_path) as f:  # a unique temporary file, synced, renamed over
+        np.savez(f, bone_names=np.array(frames.bone_names), rig_bones=rig_bones,
+                 times=frames.times, local_quats=frames.local_quats, root=frames.root,
+                 held=frames.held)
     doc: dict = {"frames": len(frames.times), "frames_per_s": fps,
                  "held_frames": int(frames.held.sum())}
     if report_path is not None:
@@ -1259,8 +1256,5 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
         doc["held_frames"] = int(frames.held.sum())
         doc["user"] = user.name
         doc["avatar"] = avatar.name
-        rp = Path(report_path)
-        tmp_r = rp.with_name(rp.name + ".tmp")
-        tmp_r.write_text(json.dumps(doc, indent=1), encoding="utf-8")
-        os.replace(tmp_r, rp)
+        write_text_atomically(report_path, json.dumps(doc, indent=1))
     return doc
