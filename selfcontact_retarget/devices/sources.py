@@ -358,14 +358,17 @@ def pose_ok_mask(matrices: Array) -> NDArray[np.bool_]:
     determinant +1 (tolerance as core.frame.pose_problem). (N,)."""
     m = np.asarray(matrices, dtype=np.float64)
     # Entries far beyond 1 in the rotation cannot be a rotation; screening them out first keeps
-    # the determinant of garbage from overflowing.
-    finite = np.all(np.isfinite(m), axis=(-2, -1)) & \
-        np.all(np.abs(np.nan_to_num(m[:, :3, :3])) <= 2.0, axis=(-2, -1)) & \
-        np.all(np.abs(np.nan_to_num(m[:, :3, 3])) <= MAX_POSITION, axis=-1)
-    safe = np.where(finite[:, None, None], m, np.eye(4))
-    bottom = np.all(np.abs(safe[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])) <= 1e-9, axis=-1)
-    rigid = transforms.is_rotation(safe[:, :3, :3], 1e3 * ORTHONORMAL_TOLERANCE)
-    return finite & bottom & rigid
+    # the determinant of garbage from overflowing. A comparison with NaN is false, so these
+    # bounds also screen out every row with a NaN (or an infinity).
+    with np.errstate(invalid="ignore"):
+        bounded = np.all(np.abs(m[:, :3, :3]) <= 2.0, axis=(-2, -1)) & \
+            np.all(np.abs(m[:, :3, 3]) <= MAX_POSITION, axis=-1) & \
+            np.all(np.abs(m[:, 3] - _BOTTOM_ROW) <= 1e-9, axis=-1)
+    safe = m if bounded.all() else np.where(bounded[:, None, None], m, np.eye(4))
+    return bounded & transforms.is_rotation(safe[:, :3, :3], 1e3 * ORTHONORMAL_TOLERANCE)
+
+
+_BOTTOM_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 def stale_copy(frame: TrackerFrame) -> TrackerFrame:

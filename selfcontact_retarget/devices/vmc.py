@@ -85,6 +85,11 @@ FINGER_BONES: MappingProxyType[str, tuple[str, int]] = MappingProxyType({
 
 assert set(_UNITY_FINGERS.values()) == set(FINGERS)
 
+_KINDS = MappingProxyType({"/VMC/Ext/Tra/Pos": "tracker", "/VMC/Ext/Hmd/Pos": "hmd",
+                           "/VMC/Ext/Con/Pos": "controller", "/VMC/Ext/Bone/Pos": "bone"})
+"""The VMC addresses used -> the kind of device they speak of."""
+_SEVEN_FLOATS = (float,) * 7
+
 
 @dataclass(frozen=True)
 class VmcDevice:
@@ -116,20 +121,23 @@ class VmcState:
         address = message.address
         if not address.startswith("/VMC/Ext/"):
             return True
-        kind = {"/VMC/Ext/Tra/Pos": "tracker", "/VMC/Ext/Hmd/Pos": "hmd",
-                "/VMC/Ext/Con/Pos": "controller", "/VMC/Ext/Bone/Pos": "bone"}.get(address)
+        kind = _KINDS.get(address)
         if kind is None:
             return True
         args = message.arguments
         if kind == "controller" and args and isinstance(args[0], int) \
                 and not isinstance(args[0], bool):
             args = args[1:]  # VMC 2.7+ puts an "active" flag first
-        if len(args) != 8 or not isinstance(args[0], str) or \
-                not all(type(a) is float or type(a) is int for a in args[1:]):  # no bools
+        if len(args) != 8 or not isinstance(args[0], str):
             self.malformed += 1
             return False
+        values = args[1:]
+        if tuple(map(type, values)) != _SEVEN_FLOATS:  # what senders send: no conversion
+            if not all(type(a) is float or type(a) is int for a in values):  # no bools
+                self.malformed += 1
+                return False
+            values = tuple(map(float, values))  # type: ignore[arg-type]
         name = args[0]
-        values = tuple(map(float, args[1:]))  # type: ignore[arg-type]
         if kind == "bone":
             finger = FINGER_BONES.get(name)
             if finger is not None:
@@ -169,14 +177,12 @@ class VmcState:
     def frame(self, time: float, stale_after: float) -> TrackerFrame:
         """The current state as a TrackerFrame in Blender axes; devices silent for longer than
         ``stale_after`` seconds are invalid."""
-        keys = [k for k in self.raw if self.role_of(*k) is not None]
+        roles = [(k, role) for k in self.raw if (role := self.role_of(*k)) is not None]
         poses: dict[str, RigidPose] = {}
-        if keys:
-            values = np.array([self.raw[k][0] for k in keys], dtype=np.float64)
+        if roles:
+            values = np.array([self.raw[k][0] for k, _ in roles], dtype=np.float64)
             matrices = blender_from_unity_pose(values[:, :3], values[:, 3:])
-            for k, matrix in zip(keys, matrices, strict=True):
-                role = self.role_of(*k)
-                assert role is not None
+            for (k, role), matrix in zip(roles, matrices, strict=True):
                 # a receipt later than ``time`` (the clock went back) proves nothing fresh
                 fresh = 0.0 <= time - self.raw[k][1] <= stale_after
                 poses[role] = RigidPose(matrix, fresh)
