@@ -82,7 +82,7 @@ def test_import_refuses_a_profile_of_another_rig_and_a_broken_file(woman, tmp_pa
     doc["body"]["capsules"]["forearm_l"]["radius_head"] = -1
     broken.write_text(json.dumps(doc))
     with pytest.raises(RuntimeError, match=r"capsules\.forearm_l\.radius_head: expected a "
-                       r"positive number"):
+                       r"length in metres in \[0\.0001, 100\], got -1"):
         bpy.ops.selfcontact.import_avatar_profile(armature_name=RIG, filepath=str(broken))
     assert stored_avatar_profile(bpy.data.objects[RIG]) is None
 
