@@ -4,12 +4,9 @@
 into one TrackerFrame stream; see :mod:`.sources` for the protocol and README.md ("Devices") for
 the schemes."""
 
+from .source_base import Source, SourceError, SourceState, SourceStatus
 from .sources import (
     MergedSource,
-    Source,
-    SourceError,
-    SourceState,
-    SourceStatus,
     make_source,
     open_source,
     open_sources,

@@ -35,7 +35,8 @@ from typing import Any, Protocol
 from ..core.formats.frame import TrackerFrame
 from ..core.model.humanoid import FINGERS
 from .documents import check_document_header, read_json_document
-from .sources import SourceError, SourceSpec, SourceUnavailable, ThreadedSource
+from .source_base import SourceError, SourceUnavailable, ThreadedSource
+from .sources import SourceSpec
 
 log = logging.getLogger(__name__)
 

@@ -25,7 +25,8 @@ import numpy as np
 from ..core.formats.frame import RigidPose, TrackerFrame
 from .axes import blender_from_openvr_pose
 from .roles import RoleMap, load_role_map
-from .sources import SourceError, SourceSpec, SourceUnavailable, ThreadedSource
+from .source_base import SourceError, SourceUnavailable, ThreadedSource
+from .sources import SourceSpec
 
 log = logging.getLogger(__name__)
 

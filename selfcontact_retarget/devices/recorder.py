@@ -33,7 +33,7 @@ from typing import Any
 from ..core.formats.frame import FINGER_CHANNELS, FINGERTIP_MARKERS, TRACKER_ROLES, TrackerFrame
 from ..core.formats.take import TakeHeader, TakeWriter
 from .serial_glove import BUTTON_KEYS
-from .sources import JOIN_TIMEOUT, BaseSource
+from .source_base import JOIN_TIMEOUT, BaseSource
 
 log = logging.getLogger(__name__)
 

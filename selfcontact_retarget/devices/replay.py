@@ -17,7 +17,8 @@ import numpy as np
 
 from ..core.formats.frame import TrackerFrame
 from ..core.formats.take import Take, TakeError, read_take
-from .sources import SourceError, SourceSpec, SourceState, ThreadedSource
+from .source_base import SourceError, SourceState, ThreadedSource
+from .sources import SourceSpec
 
 log = logging.getLogger(__name__)
 

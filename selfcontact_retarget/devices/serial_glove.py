@@ -32,7 +32,8 @@ from typing import Any
 
 from ..core.formats.frame import TrackerFrame
 from ..core.model.humanoid import FINGERS
-from .sources import SourceError, SourceSpec, SourceUnavailable, ThreadedSource
+from .source_base import SourceError, SourceUnavailable, ThreadedSource
+from .sources import SourceSpec
 
 log = logging.getLogger(__name__)
 

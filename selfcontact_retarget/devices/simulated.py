@@ -27,7 +27,8 @@ import numpy as np
 from ..core.formats.frame import TrackerFrame
 from ..core.formats.take import Take, TakeHeader
 from .replay import ReplaySource
-from .sources import JOIN_TIMEOUT, BaseSource, Clock, SourceError, SourceSpec, SourceState
+from .source_base import JOIN_TIMEOUT, BaseSource, Clock, SourceError, SourceState
+from .sources import SourceSpec
 
 log = logging.getLogger(__name__)
 

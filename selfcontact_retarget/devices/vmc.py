@@ -47,7 +47,8 @@ from ..core.model.humanoid import FINGERS
 from . import osc
 from .axes import blender_from_unity_pose
 from .roles import RoleMap, load_role_map
-from .sources import SourceError, SourceSpec, ThreadedSource
+from .source_base import SourceError, ThreadedSource
+from .sources import SourceSpec
 
 log = logging.getLogger(__name__)
 

@@ -173,7 +173,7 @@ def hostile_takes(draw, valid: bytes) -> bytes:
 def test_take_reader_raises_only_take_errors_and_replay_never_hangs(tmp_path_factory,
                                                                     data) -> None:
     from selfcontact_retarget.devices.replay import ReplaySource
-    from selfcontact_retarget.devices.sources import SourceError
+    from selfcontact_retarget.devices.source_base import SourceError
 
     from ..devices.helpers import ManualClock
 

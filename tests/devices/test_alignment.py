@@ -20,7 +20,8 @@ from selfcontact_retarget.devices.alignment import (
     load_alignment,
     save_alignment,
 )
-from selfcontact_retarget.devices.sources import BaseSource, open_sources
+from selfcontact_retarget.devices.source_base import BaseSource
+from selfcontact_retarget.devices.sources import open_sources
 
 from .helpers import random_rigid
 

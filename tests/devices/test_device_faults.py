@@ -23,13 +23,13 @@ from selfcontact_retarget.devices.hid_glove import HidGloveSource, report_map_fr
 from selfcontact_retarget.devices.recorder import Recorder
 from selfcontact_retarget.devices.roles import RoleMap
 from selfcontact_retarget.devices.serial_glove import LineSplitter, SerialGloveSource
-from selfcontact_retarget.devices.sources import (
+from selfcontact_retarget.devices.source_base import (
     JOIN_TIMEOUT,
     BaseSource,
     SourceError,
     SourceState,
-    make_source,
 )
+from selfcontact_retarget.devices.sources import make_source
 from selfcontact_retarget.devices.vmc import MAX_UNASSIGNED, VmcSource
 
 from .helpers import ManualClock, random_rigid, wait_until

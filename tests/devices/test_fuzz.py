@@ -25,7 +25,8 @@ from selfcontact_retarget.devices.serial_glove import (
     SerialGloveSource,
     parse_glove_line,
 )
-from selfcontact_retarget.devices.sources import BaseSource, SourceError, make_source, parse_spec
+from selfcontact_retarget.devices.source_base import BaseSource, SourceError
+from selfcontact_retarget.devices.sources import make_source, parse_spec
 from selfcontact_retarget.devices.vmc import FINGER_BONES, VmcSource
 
 from .test_hid_glove import MAP

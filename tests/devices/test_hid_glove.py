@@ -16,7 +16,8 @@ from selfcontact_retarget.devices.hid_glove import (
     load_report_map,
     report_map_from_json,
 )
-from selfcontact_retarget.devices.sources import SourceError, SourceState, open_source
+from selfcontact_retarget.devices.source_base import SourceError, SourceState
+from selfcontact_retarget.devices.sources import open_source
 
 from .helpers import wait_until
 

@@ -11,7 +11,8 @@ import numpy as np
 from selfcontact_retarget.devices.axes import openvr_pose_from_blender
 from selfcontact_retarget.devices.openvr_source import OpenVRSource
 from selfcontact_retarget.devices.roles import RoleMap
-from selfcontact_retarget.devices.sources import SourceState, open_source
+from selfcontact_retarget.devices.source_base import SourceState
+from selfcontact_retarget.devices.sources import open_source
 
 from .helpers import random_rigid, wait_until
 

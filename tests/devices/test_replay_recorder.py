@@ -8,7 +8,8 @@ import pytest
 from selfcontact_retarget.core.formats.frame import MarkerPoint, RigidPose, TrackerFrame
 from selfcontact_retarget.core.formats.take import TakeHeader, read_take, write_take
 from selfcontact_retarget.devices.recorder import Recorder, default_header
-from selfcontact_retarget.devices.sources import SourceState, make_source, open_source
+from selfcontact_retarget.devices.source_base import SourceState
+from selfcontact_retarget.devices.sources import make_source, open_source
 
 from .helpers import random_rigid, wait_until
 

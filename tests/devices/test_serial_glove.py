@@ -16,7 +16,8 @@ from selfcontact_retarget.devices.serial_glove import (
     frame_from_sample,
     parse_glove_line,
 )
-from selfcontact_retarget.devices.sources import SourceState, open_source
+from selfcontact_retarget.devices.source_base import SourceState
+from selfcontact_retarget.devices.sources import open_source
 
 from .helpers import wait_until
 

@@ -9,16 +9,13 @@ import pytest
 
 from selfcontact_retarget.core.formats.frame import MarkerPoint, RigidPose, TrackerFrame
 from selfcontact_retarget.devices import sources
-from selfcontact_retarget.devices.sources import (
+from selfcontact_retarget.devices.source_base import (
     BaseSource,
-    MergedSource,
     SourceError,
     SourceState,
     ThreadedSource,
-    merge_frames,
-    open_source,
-    parse_spec,
 )
+from selfcontact_retarget.devices.sources import MergedSource, merge_frames, open_source, parse_spec
 
 from .helpers import ManualClock, random_rigid, wait_until
 

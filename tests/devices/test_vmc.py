@@ -12,7 +12,8 @@ import pytest
 
 from selfcontact_retarget.devices import osc
 from selfcontact_retarget.devices.axes import blender_from_unity_pose, unity_pose_from_blender
-from selfcontact_retarget.devices.sources import SourceState, open_source
+from selfcontact_retarget.devices.source_base import SourceState
+from selfcontact_retarget.devices.sources import open_source
 
 from .helpers import random_rigid, wait_until
 

@@ -11,7 +11,8 @@ import pytest
 
 from selfcontact_retarget.core.formats.frame import STANDARD_ROLES
 from selfcontact_retarget.core.geometry import transforms as tf
-from selfcontact_retarget.devices.sources import SourceError, make_source, open_source
+from selfcontact_retarget.devices.source_base import SourceError
+from selfcontact_retarget.devices.sources import make_source, open_source
 from selfcontact_retarget.simulation.bodies import performer_body
 from selfcontact_retarget.simulation.bvh import BvhError, bvh_clip, canonical_part, read_bvh
 from selfcontact_retarget.simulation.motions import Stage
