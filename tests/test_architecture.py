@@ -23,7 +23,6 @@ LONG_MODULES: dict[str, str] = {
     "core/model/surface.py": "to split by element kind",
     "core/retarget/egocentric.py": "to split: the map, encoding and decoding",
     "core/retarget/solver.py": "to split by stage",
-    "production/rig_pose.py": "to split: rig maps and basis chains",
 }
 """Modules allowed past :data:`MAX_LINES`, each with why it is one piece."""
 

@@ -39,6 +39,13 @@ from numpy.typing import ArrayLike, NDArray
 from ..core.formats.profiles import AvatarProfile
 from ..core.geometry import transforms as tf
 from ..core.model.pose import rest_local_frames, world_from_local
+from .bone_tree import (
+    all_rigid,
+    alternating,
+    ancestry,
+    canonical_path,
+    depths,
+)
 
 Array = NDArray[np.float64]
 
@@ -124,7 +131,7 @@ class RigPoseMap:
         right = tf.rigid_inverse(w0[canonical]) @ a @ rest[mapped]
         driven_k = np.full(len(names), -1, dtype=np.int64)
         driven_k[mapped] = np.arange(len(mapped))
-        depth = _depths(parent_idx)
+        depth = depths(parent_idx)
         free = np.zeros(len(names), dtype=bool)  # mapped bones that take a translation
         for r in mapped:
             p = parent_idx[r]
@@ -169,7 +176,7 @@ class RigPoseMap:
         frame_count = by_bone.shape[1]
         pose = np.empty((n, frame_count, 4, 4))
         basis = np.empty((n, frame_count, 4, 4))
-        rigid = self._rigid and (base_basis is None or _all_rigid(
+        rigid = self._rigid and (base_basis is None or all_rigid(
             base[np.setdiff1d(np.arange(n), self.mapped)]))
         # One vectorised step per depth of the rig's tree, parents before children.
         for lv in self._levels:
@@ -289,7 +296,7 @@ class BasisChains:
                 ka = driven_k[ancestor]
                 middle = [right_inverse[ka],
                           *canonical.relative(int(pose_map.canonical[ka]), int(b))]
-            chains.append(_alternating([np.linalg.inv(fixed), *middle, pose_map._right[k]]))
+            chains.append(alternating([np.linalg.inv(fixed), *middle, pose_map._right[k]]))
         length = max((len(f) for _, f in chains), default=0)
         constants = np.broadcast_to(np.eye(4), (length + 1, len(chains), 4, 4)).copy()
         factors = np.full((length, len(chains)), canonical.layout.identity, dtype=np.int64)
@@ -548,65 +555,12 @@ class _CanonicalFactors:
 
     def world(self, bone: int) -> list[Array | int]:
         """``W_b``: down from the root."""
-        return [item for b in reversed(_ancestry(self.parents, bone)) for item in self.down(b)]
+        return [item for b in reversed(ancestry(self.parents, bone)) for item in self.down(b)]
 
     def relative(self, start: int, end: int) -> list[Array | int]:
         """``W_start^-1 W_end``: up to the common ancestor, then down."""
-        above, below = _canonical_path(self.parents, start, end)
+        above, below = canonical_path(self.parents, start, end)
         return ([item for b in above for item in self.up(b)]
                 + [item for b in below for item in self.down(b)])
 
 
-def _all_rigid(frames: Array) -> bool:
-    """Whether every frame (N, 4, 4) is a rigid motion, to float32 rounding (Blender's)."""
-    r = frames[:, :3, :3]
-    return bool(np.allclose(np.swapaxes(r, -1, -2) @ r, np.eye(3), atol=1e-6)
-                and np.all(np.linalg.det(r) > 0) and np.allclose(frames[:, 3], (0, 0, 0, 1)))
-
-
-def _ancestry(parents: Sequence[int], bone: int) -> list[int]:
-    """``bone`` and its ancestors up to the root, bone first."""
-    out = [bone]
-    while parents[out[-1]] >= 0:
-        out.append(parents[out[-1]])
-    return out
-
-
-def _canonical_path(parents: Sequence[int], start: int, end: int) -> tuple[list[int], list[int]]:
-    """The bones from ``start`` up to (not including) the common ancestor of ``start`` and
-    ``end``, start first, and those from below that ancestor down to ``end``, end last."""
-    from_start = _ancestry(parents, start)
-    from_end = _ancestry(parents, end)
-    common = set(from_start) & set(from_end)
-    above = [b for b in from_start if b not in common]
-    below = [b for b in from_end if b not in common]
-    return above, below[::-1]
-
-
-def _alternating(chain: list[Array | int]) -> tuple[list[Array], list[int]]:
-    """A product of constant matrices and factor indices -> constants ``C_0 .. C_n`` and
-    factors ``V_1 .. V_n`` with the product ``C_0 V_1 C_1 ... V_n C_n`` (adjacent constants
-    multiplied together)."""
-    constants: list[Array] = [np.eye(4)]
-    factors: list[int] = []
-    for item in chain:
-        if isinstance(item, np.ndarray):
-            constants[-1] = constants[-1] @ item
-        else:
-            factors.append(int(item))
-            constants.append(np.eye(4))
-    return constants, factors
-
-
-def _depths(parents: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Depth of every bone below its root (0 for roots); ValueError on a cycle."""
-    depth = np.zeros(len(parents), dtype=np.int64)
-    for i in range(len(parents)):
-        k, d = i, 0
-        while parents[k] >= 0:
-            k = parents[k]
-            d += 1
-            if d > len(parents):
-                raise ValueError("the armature's bone parents form a cycle")
-        depth[i] = d
-    return depth
