@@ -42,17 +42,13 @@ from .ik_limbs import (
     two_bone_flexion_kernel,
 )
 from .ik_spine import bent_spine_kernel, join_spine_kernel, solve_spine_bend_kernel
-from .linalg import (
-    _det33,
-    _matmul33,
-    _rotation_about33,
-    frame_zx33,
-)
+from .linalg import _det33, _matmul33, _rotation_about33, frame_zx33
 
 __all__ = ["EQ3_CLAMP", "FINGER_FLEXION_CAP", "SOFT_REACH", "SWIVEL_NEAR", "YAW_POLE_FADE",
-           "_matmul33", "bent_spine_kernel",
-           "finger_chain_kernel", "finger_rotations_kernel", "join_spine_kernel",
-           "solve_spine_bend_kernel", "solve_two_bone_kernel"]
+           "_matmul33", "bent_spine_kernel", "finger_chain_kernel", "finger_rotations_kernel",
+           "join_spine_kernel", "solve_spine_bend_kernel", "solve_two_bone_kernel"]
+"""The stages' kernels and constants, named here too for the callers that take them from
+this module (the solver's kernels, the reconstruction)."""
 
 Array = NDArray[np.float64]
 
