@@ -14,6 +14,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -306,45 +307,102 @@ def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="drop keys where interpolation stays within DEGREES (default: 0, "
                         "a key on every frame)")
+    parser.add_argument("--if-changed", action="store_true",
+                        help="as a farm task: skip when OUT exists and REPORT records the same "
+                        "inputs' digest, else write both atomically; a failure leaves no "
+                        "output, only <REPORT stem>.failed.json")
 
 
 def _run_retarget(args: argparse.Namespace) -> int:
-    try:
-        from .blender.batch import retarget_file
-    except ImportError as exc:
-        raise CommandError(f"retarget needs Blender's Python module bpy (pip install bpy, or "
-                           f"use blender -b -P scripts/blender_retarget.py -- ...): {exc}") from exc
-    from .core.take import TakeError
+    def retarget(out_blend: Path, report: Path | None) -> dict:
+        try:
+            from .blender.batch import retarget_file
+        except ImportError as exc:
+            raise CommandError(f"retarget needs Blender's Python module bpy (pip install bpy, "
+                               "or use blender -b -P scripts/blender_retarget.py -- ...): "
+                               f"{exc}") from exc
+        from .core.take import TakeError
 
-    try:
-        retarget_file(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
-                      say=lambda line: print(line, file=sys.stderr, flush=True))
-    except TakeError as exc:
-        raise CommandError(str(exc)) from exc
+        try:
+            return retarget_file(args.user, args.avatar, args.take, out_blend, report,
+                                 args.reduce, say=lambda line: print(line, file=sys.stderr,
+                                                                     flush=True))
+        except TakeError as exc:
+            raise CommandError(str(exc)) from exc
+
+    if not args.if_changed:
+        retarget(args.out, args.report)
+        return 0
+    if args.report is None:
+        raise CommandError("--if-changed needs --report: the report records the inputs' digest")
+    from .production.farm import run_task
+
+    # A farm cancels a task with SIGTERM: end it as Ctrl-C does, partial files removed.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    run_task(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
+             lambda tmp: retarget(tmp, None), say=lambda line: print(line, file=sys.stderr))
     return 0
 
 
 def _batch_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--user", type=Path, required=True, help="the performer's profile (.json)")
-    parser.add_argument("--avatars", nargs="+", required=True, metavar="FILE[:ARMATURE]",
+    parser.add_argument("--user", type=Path, help="the performer's profile (.json)")
+    parser.add_argument("--avatars", nargs="+", metavar="FILE[:ARMATURE]",
                         help="the avatars (.blend, .glb/.gltf, .fbx, .vrm)")
-    parser.add_argument("--takes", nargs="+", type=Path, required=True, metavar="TAKE",
+    parser.add_argument("--takes", nargs="+", type=Path, metavar="TAKE",
                         help="the takes to retarget onto every avatar")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+    parser.add_argument("--out", type=Path, metavar="DIR",
                         help="the folder for <take>__<avatar>.blend/.json/.log and summary.json")
     parser.add_argument("--workers", type=int, default=None,
                         help="jobs at once (default: the number of CPUs)")
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="key reduction threshold in degrees (default: 0, off)")
+    farm = parser.add_mutually_exclusive_group()
+    farm.add_argument("--plan", type=Path, metavar="BUNDLE",
+                      help="write the batch as a farm job instead of running it: an Open Job "
+                      "Description job bundle (template.yaml, parameter_values.yaml, "
+                      "asset_references.yaml) and commands.txt, one shell command a task")
+    farm.add_argument("--collect", type=Path, metavar="BUNDLE",
+                      help="merge the reports of a planned job's tasks into summary.json "
+                      "(in --out, default the planned folder), listing failed and missing ones")
+    parser.add_argument("--executable", default="blender", metavar="PROGRAM",
+                        help="with --plan: what runs each task, Blender's binary or a Python "
+                        "with bpy (default: blender)")
 
 
 def _run_batch(args: argparse.Namespace) -> int:
-    from .production.jobs import run_batch
+    from .production.jobs import BatchInterruptedError, run_batch, summary_table
 
+    if args.collect is not None:
+        from .production.farm import collect
+
+        results, summary = collect(args.collect, args.out)
+        print(summary_table(results), flush=True)
+        bad = sum(1 for r in results if not r.ok)
+        print(f"collect: {len(results) - bad} ok, {bad} not ok; wrote {summary}")
+        return 1 if bad else 0
+    absent = [flag for flag, value in (("--user", args.user), ("--avatars", args.avatars),
+                                       ("--takes", args.takes), ("--out", args.out))
+              if value is None]
+    if absent:
+        raise CommandError(f"batch needs {', '.join(absent)} (or --collect BUNDLE)")
+    if args.plan is not None:
+        from .production.farm import plan_farm, write_bundle
+
+        plan = plan_farm(args.user, args.avatars, args.takes, args.out, args.executable,
+                         args.reduce)
+        write_bundle(plan, args.plan)
+        print(f"planned {len(plan.tasks)} tasks in {args.plan} (template.yaml, commands.txt); "
+              f"outputs go to {plan.out_dir}; then: batch --collect {args.plan}")
+        return 0
     if args.workers is not None and args.workers < 1:
         raise CommandError(f"--workers must be at least 1, got {args.workers}")
-    results = run_batch(args.user, args.avatars, args.takes, args.out, args.workers,
-                        say=lambda line: print(line, flush=True), reduce_degrees=args.reduce)
+    try:
+        results = run_batch(args.user, args.avatars, args.takes, args.out, args.workers,
+                            say=lambda line: print(line, flush=True),
+                            reduce_degrees=args.reduce)
+    except BatchInterruptedError as exc:
+        print(exc, flush=True)
+        return 128 + exc.signum
     return 1 if any(not r.ok for r in results) else 0
 
 
@@ -403,6 +461,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args._run(args))
+    except KeyboardInterrupt:
+        log.error("interrupted")
+        return 130
     except (CommandError, ValueError, OSError) as exc:
         # Bad input files and failed work end in one readable line, not a traceback.
         log.error("%s", exc)

@@ -20,18 +20,11 @@ import bpy
 
 from ..core.profiles import UserProfile, load_user_profile
 from ..core.take import Take, read_take
+from ..production.jobs import parse_avatar_spec
 
 __all__ = ["parse_avatar_spec", "retarget_file"]
 
 logger = logging.getLogger(__name__)
-
-
-def parse_avatar_spec(spec: str) -> tuple[Path, str | None]:
-    """``FILE[:ARMATURE]`` -> (file, armature name or None)."""
-    if Path(spec).exists() or ":" not in spec:
-        return Path(spec), None
-    file, armature = spec.rsplit(":", 1)
-    return Path(file), (armature or None)
 
 
 def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend: Path,

@@ -5,24 +5,36 @@ Each job is its own process (``python -m selfcontact_retarget retarget ...``, or
 Blender), so a job that fails, even one that crashes its interpreter, never stops the others,
 and every job starts from an empty Blender scene. A progress line is printed as each job ends, a
 summary table at the end, and ``summary.json`` is written beside the results.
+
+Ctrl-C or SIGTERM stops the batch: no further job starts, the running ones are ended (each job
+runs in its own session, so a terminal's Ctrl-C reaches the batch alone and the batch ends them),
+the interrupted job leaves no output of its own, and ``summary.json`` marks every job ``ok``,
+``failed``, ``interrupted`` or ``not started``; :class:`BatchInterruptedError` says how it
+ended.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-__all__ = ["BatchJob", "JobResult", "default_command", "plan_jobs", "run_batch",
-           "summary_table"]
+__all__ = ["BatchInterruptedError", "BatchJob", "JobResult", "avatar_label", "default_command",
+           "output_base", "parse_avatar_spec", "plan_jobs", "retarget_arguments", "run_batch",
+           "summary_table", "write_json_atomic", "write_summary"]
 
 PACKAGE_PARENT = Path(__file__).resolve().parents[2]
+# How long an ended job's process has, after SIGTERM, before it is killed.
+TERMINATE_GRACE_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -49,12 +61,51 @@ class JobResult:
     contact_gap_mm: float | None = None
     baseline_contact_gap_mm: float | None = None
     out: str = ""
+    state: str = "ok"  # ok, failed, interrupted, not started (batch); missing, stale (collect)
 
 
-def _stem(avatar: str) -> str:
-    file, _, armature = avatar.partition(":") if not Path(avatar).exists() else (avatar, "", "")
-    name = Path(file).stem
-    return f"{name}-{armature}" if armature else name
+class BatchInterruptedError(Exception):
+    """The batch was stopped by a signal; ``summary.json`` is written, ``results`` in job
+    order."""
+
+    def __init__(self, signum: int, results: list[JobResult], summary: Path) -> None:
+        self.signum = signum
+        self.results = results
+        self.summary = summary
+        counts = _state_counts(results)
+        super().__init__(f"batch interrupted by {signal.Signals(signum).name}: "
+                         + ", ".join(f"{n} {state}" for state, n in counts.items())
+                         + f"; summary in {summary}")
+
+
+def parse_avatar_spec(spec: str) -> tuple[Path, str | None]:
+    """``FILE[:ARMATURE]`` -> (file, armature name or None); a spec naming an existing file is
+    that file (so ``C:\\x.blend`` or a name with a colon stays whole)."""
+    if Path(spec).exists() or ":" not in spec:
+        return Path(spec), None
+    file, armature = spec.rsplit(":", 1)
+    return Path(file), (armature or None)
+
+
+def avatar_label(avatar: str) -> str:
+    """An avatar's part of the output names: ``<file stem>[-<armature>]``."""
+    file, armature = parse_avatar_spec(avatar)
+    return f"{file.stem}-{armature}" if armature else file.stem
+
+
+def output_base(take: Path | str, avatar: str) -> str:
+    """The name a (take, avatar) job writes under: ``<take>__<avatar>[-<armature>]``."""
+    return f"{Path(take).stem}__{avatar_label(avatar)}"
+
+
+def retarget_arguments(user: str, avatar: str, take: str, out_blend: str, report: str,
+                       reduce_degrees: float = 0.0) -> list[str]:
+    """The ``retarget`` command line of one job (after the program that runs it)."""
+    args = ["retarget", "--user", user, "--avatar", avatar, "--take", take, "--out", out_blend,
+            "--report", report]
+    if reduce_degrees > 0:
+        args += ["--reduce", str(reduce_degrees)]
+    return args
 
 
 def plan_jobs(takes: Sequence[Path], avatars: Sequence[str], out_dir: Path) -> list[BatchJob]:
@@ -64,7 +115,7 @@ def plan_jobs(takes: Sequence[Path], avatars: Sequence[str], out_dir: Path) -> l
     seen: dict[str, tuple[Path, str]] = {}
     for take in takes:
         for avatar in avatars:
-            base = f"{Path(take).stem}__{_stem(avatar)}"
+            base = output_base(take, avatar)
             if base in seen:
                 raise ValueError(f"{take} onto {avatar} would write the same files as "
                                  f"{seen[base][0]} onto {seen[base][1]} ({base}.blend); rename "
@@ -95,24 +146,86 @@ def _last_error(text: str) -> str:
     return lines[-1] if lines else "no output"
 
 
-def _run_job(job: BatchJob, user: Path, command: Sequence[str], reduce_degrees: float
-             ) -> JobResult:
+class _Launcher:
+    """Starts the jobs' processes until told to stop, then ends the running ones."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._stopping = False
+        self._running: set[subprocess.Popen] = set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stopping
+
+    def run(self, args: Sequence[str], env: dict[str, str]) -> tuple[int, str] | None:
+        """Run ``args`` to its end: (exit status, output), or None when stopping already."""
+        with self._lock:
+            if self._stopping:
+                return None
+            # A session of its own: a terminal's Ctrl-C reaches the batch, which ends the job.
+            proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, text=True, env=env,
+                                    start_new_session=os.name == "posix")
+            self._running.add(proc)
+        try:
+            output, _ = proc.communicate()
+        finally:
+            with self._lock:
+                self._running.discard(proc)
+        return proc.returncode, output
+
+    def stop(self) -> None:
+        """Start no more processes; SIGTERM the running ones, SIGKILL them after a grace."""
+        with self._lock:
+            self._stopping = True
+            running = list(self._running)
+        for proc in running:
+            proc.terminate()
+        deadline = time.monotonic() + TERMINATE_GRACE_S
+        for proc in running:
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def _discard_outputs(job: BatchJob, since: float) -> None:
+    """Remove what an interrupted job wrote: its report, and its .blend (and Blender's
+    ``.blend@`` temporary) when written after ``since`` (an earlier run's are kept)."""
+    job.report.unlink(missing_ok=True)
+    job.out_blend.with_name(job.out_blend.name + "@").unlink(missing_ok=True)
+    try:
+        if job.out_blend.stat().st_mtime >= since:
+            job.out_blend.unlink()
+    except FileNotFoundError:
+        pass
+
+
+def _run_job(job: BatchJob, user: Path, command: Sequence[str], reduce_degrees: float,
+             launcher: _Launcher) -> JobResult:
     start = time.perf_counter()
-    args = [*command, "retarget", "--user", str(user), "--avatar", job.avatar, "--take",
-            str(job.take), "--out", str(job.out_blend), "--report", str(job.report)]
-    if reduce_degrees > 0:
-        args += ["--reduce", str(reduce_degrees)]
+    args = [*command, *retarget_arguments(str(user), job.avatar, str(job.take),
+                                          str(job.out_blend), str(job.report), reduce_degrees)]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PACKAGE_PARENT),
                                                     env.get("PYTHONPATH", "")) if p)
     job.report.unlink(missing_ok=True)
-    proc = subprocess.run(args, capture_output=True, text=True, env=env, check=False)
-    job.log.write_text(proc.stdout + proc.stderr, encoding="utf-8")
+    started_at = time.time() - 1.0  # file times may be coarser than the clock
+    ran = launcher.run(args, env)
+    if ran is None:
+        return JobResult(str(job.take), job.avatar, False, 0.0, "not started",
+                         state="not started")
+    returncode, output = ran
+    job.log.write_text(output, encoding="utf-8")
     seconds = time.perf_counter() - start
-    if proc.returncode != 0 or not job.report.is_file():
-        why = _last_error(proc.stderr or proc.stdout)
+    if launcher.stopping and returncode != 0:
+        _discard_outputs(job, started_at)
+        return JobResult(str(job.take), job.avatar, False, seconds, "interrupted",
+                         state="interrupted")
+    if returncode != 0 or not job.report.is_file():
         return JobResult(str(job.take), job.avatar, False, seconds,
-                         f"exit {proc.returncode}: {why}")
+                         f"exit {returncode}: {_last_error(output)}", state="failed")
     doc = json.loads(job.report.read_text(encoding="utf-8"))
     return JobResult(str(job.take), job.avatar, True, seconds, "",
                      doc["contact_gap_mm"]["median"], doc["baseline_contact_gap_mm"]["median"],
@@ -137,12 +250,78 @@ def summary_table(results: Sequence[JobResult]) -> str:
     return "\n".join(lines)
 
 
+def _state_counts(results: Sequence[JobResult]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for r in results:
+        counts[r.state] = counts.get(r.state, 0) + 1
+    return counts
+
+
+def write_summary(path: Path, results: Sequence[JobResult], **extra: object) -> None:
+    """``summary.json``: every job in order, ``failed`` (how many did not succeed), the count
+    of each state, and the jobs that did not succeed by state (``"failed": ["<take> onto
+    <avatar>: <error>"]``, ``"missing": [...]``, ...), atomically."""
+    not_ok: dict[str, list[str]] = {}
+    for r in results:
+        if not r.ok:
+            not_ok.setdefault(r.state, []).append(
+                f"{Path(r.take).name} onto {r.avatar}" + (f": {r.error}" if r.error else ""))
+    doc = {"jobs": [asdict(r) for r in results], "failed": sum(1 for r in results if not r.ok),
+           "states": _state_counts(results), "not_ok": not_ok, **extra}
+    write_json_atomic(path, doc)
+
+
+def write_json_atomic(path: Path, doc: object) -> None:
+    """Write ``doc`` as JSON under a temporary name of this process, then rename it over
+    ``path``: a reader sees the old file or the whole new one, never half of one."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{threading.get_ident()}.part")
+    try:
+        tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+@contextmanager
+def _signals_raise() -> Iterator[list[int]]:
+    """Within: the first SIGINT or SIGTERM raises KeyboardInterrupt (later ones are ignored);
+    yields the list that receives the signal's number. Signal handlers can only be set from
+    the main thread; elsewhere nothing changes."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        if not caught:
+            caught.append(signum)
+            raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield caught
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, signal.SIG_DFL if h is None else h)
+
+
+def _result_after_stop(job: BatchJob, future: Future | None) -> JobResult:
+    """A job's result once the pool has stopped: what it returned, or "not started"."""
+    if future is not None and future.done() and not future.cancelled():
+        try:
+            return future.result()
+        except Exception as exc:
+            return JobResult(str(job.take), job.avatar, False, 0.0, str(exc), state="failed")
+    return JobResult(str(job.take), job.avatar, False, 0.0, "not started", state="not started")
+
+
 def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
               workers: int | None = None, say: Callable[[str], None] = print,
               command: Sequence[str] | None = None, reduce_degrees: float = 0.0
               ) -> list[JobResult]:
     """Run every take onto every avatar with ``workers`` processes at once (default: the CPU
-    count, at most the number of jobs); returns the results in job order."""
+    count, at most the number of jobs); returns the results in job order. Raises
+    :class:`BatchInterruptedError` (after writing ``summary.json``) on SIGINT or SIGTERM."""
     if not avatars or not takes:
         raise ValueError("expected at least one avatar and one take")
     if not Path(user).is_file():
@@ -155,26 +334,42 @@ def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir
         "workers")
     results: dict[int, JobResult] = {}
     start = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=n) as pool:
-        futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees): k
-                   for k, job in enumerate(jobs)}
-        for future in as_completed(futures):
-            k = futures[future]
-            try:
-                result = future.result()
-            except Exception as exc:  # a job that could not even start
-                result = JobResult(str(jobs[k].take), jobs[k].avatar, False, 0.0, str(exc))
-            results[k] = result
-            mark = "ok" if result.ok else "FAILED"
-            say(f"[{len(results)}/{len(jobs)}] {mark} {Path(result.take).name} onto "
-                f"{result.avatar} ({result.seconds:.1f} s)"
-                + ("" if result.ok else f": {result.error}"))
+    launcher = _Launcher()
+    pool = ThreadPoolExecutor(max_workers=n)
+    futures: dict[Future, int] = {}
+    with _signals_raise() as caught:
+        try:
+            futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees, launcher): k
+                       for k, job in enumerate(jobs)}
+            for future in as_completed(futures):
+                k = futures[future]
+                try:
+                    result = future.result()
+                except Exception as exc:  # a job that could not even start
+                    result = JobResult(str(jobs[k].take), jobs[k].avatar, False, 0.0, str(exc),
+                                       state="failed")
+                results[k] = result
+                mark = "ok" if result.ok else "FAILED"
+                say(f"[{len(results)}/{len(jobs)}] {mark} {Path(result.take).name} onto "
+                    f"{result.avatar} ({result.seconds:.1f} s)"
+                    + ("" if result.ok else f": {result.error}"))
+        except KeyboardInterrupt:
+            launcher.stop()
+            pool.shutdown(wait=True, cancel_futures=True)
+            for k, job in enumerate(jobs):
+                if k not in results:
+                    results[k] = _result_after_stop(job, next(
+                        (f for f, i in futures.items() if i == k), None))
+            ordered = [results[k] for k in range(len(jobs))]
+            write_summary(out_dir / "summary.json", ordered, interrupted=True)
+            raise BatchInterruptedError(caught[0] if caught else signal.SIGINT, ordered,
+                                   out_dir / "summary.json") from None
+        finally:
+            pool.shutdown(wait=True)
     ordered = [results[k] for k in range(len(jobs))]
     say(summary_table(ordered))
     failed = sum(1 for r in ordered if not r.ok)
     say(f"batch: {len(jobs) - failed} ok, {failed} failed in "
         f"{time.perf_counter() - start:.1f} s")
-    (out_dir / "summary.json").write_text(
-        json.dumps({"jobs": [asdict(r) for r in ordered], "failed": failed}, indent=1),
-        encoding="utf-8")
+    write_summary(out_dir / "summary.json", ordered)
     return ordered
