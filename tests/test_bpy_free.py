@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PURE = ("core", "calibration", "devices", "simulation")
+PURE = ("core", "calibration", "devices", "simulation", "production")
 
 
 def _modules(package: str) -> list[str]:

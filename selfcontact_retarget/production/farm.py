@@ -178,6 +178,7 @@ def run_task(user: Path, avatar: str, take: Path, out_blend: Path, report: Path,
         os.replace(tmp, out_blend)
         write_json_atomic(report, doc)
         failure.unlink(missing_ok=True)
+        say(f"{out_blend.name}: in place (inputs digest {digest[:12]})")
     except BaseException as exc:
         for partial in (tmp, tmp.with_name(tmp.name + "@")):  # Blender saves via "<file>@"
             partial.unlink(missing_ok=True)
