@@ -34,7 +34,7 @@ from typing import Any
 import bpy
 import numpy as np
 
-from ..core.take import Take
+from ..core.formats.take import Take
 from .bake import bake_frames
 
 __all__ = ["format_blender_figures", "run_blender_benchmark"]
@@ -123,15 +123,13 @@ def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
     from .bake import rig_pose_map
     from .live_ops import ArmaturePoseWriter
 
-    registered_here = not registration.is_registered()
-    registration.register()
-    try:
+    with registration.extension_registered():
         session = simulate("default", seed=0, script="contacts", noise="realistic",
                            calibration=False)
         rec = session.performance
         assert rec is not None
         s = rec.streams
-        from ..core.take import TakeHeader
+        from ..core.formats.take import TakeHeader
 
         header = TakeHeader(roles=s.roles, markers=s.marker_names, curls=s.curl_names,
                             splays=s.splay_names, rate=RATE)
@@ -216,9 +214,6 @@ def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
             "bake_speedup": nla_bake_s / bake_s,
             "live_tick_ms": _ms(ticks), "live_write_ms": _ms(writes),
         }
-    finally:
-        if registered_here:
-            registration.unregister()
 
 
 def format_blender_figures(f: dict[str, Any]) -> str:
