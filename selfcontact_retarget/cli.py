@@ -364,7 +364,7 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
     farm.add_argument("--collect", type=Path, metavar="BUNDLE",
                       help="merge the reports of a planned job's tasks into summary.json "
                       "(in --out, default the planned folder), listing failed and missing ones")
-    parser.add_argument("--executable", default="blender", metavar="PROGRAM",
+    parser.add_argument("--executable", metavar="PROGRAM",
                         help="with --plan: what runs each task, Blender's binary or a Python "
                         "with bpy (default: blender)")
 
@@ -385,11 +385,14 @@ def _run_batch(args: argparse.Namespace) -> int:
               if value is None]
     if absent:
         raise CommandError(f"batch needs {', '.join(absent)} (or --collect BUNDLE)")
+    if args.executable is not None and args.plan is None:
+        raise CommandError("--executable names what runs a planned job's tasks; it goes with "
+                           "--plan BUNDLE")
     if args.plan is not None:
         from .production.farm import plan_farm, write_bundle
 
-        plan = plan_farm(args.user, args.avatars, args.takes, args.out, args.executable,
-                         args.reduce)
+        plan = plan_farm(args.user, args.avatars, args.takes, args.out,
+                         args.executable or "blender", args.reduce)
         write_bundle(plan, args.plan)
         print(f"planned {len(plan.tasks)} tasks in {args.plan} (template.yaml, commands.txt); "
               f"outputs go to {plan.out_dir}; then: batch --collect {args.plan}")

@@ -264,3 +264,26 @@ def test_collect_names_every_tasks_state(bundle):
                                         "no result"]
     with pytest.raises(ValueError, match="written by batch --plan"):
         collect(out)
+
+
+def test_the_command_line_plans_and_collects(tmp_path, capsys, caplog):
+    from selfcontact_retarget.cli import main
+
+    user, avatars, takes = _inputs(tmp_path / "project")
+    inputs = ["--user", str(user), "--avatars", *avatars, "--takes", *map(str, takes)]
+    assert main(["batch", *inputs, "--out", str(tmp_path / "out"), "--plan",
+                 str(tmp_path / "job")]) == 0
+    assert "planned 4 tasks" in capsys.readouterr().out
+    assert main(["batch", *inputs, "--out", str(tmp_path / "out"), "--plan",
+                 str(tmp_path / "job")]) == 1  # an existing bundle is never overwritten
+    (tmp_path / "out").mkdir()
+    assert main(["batch", "--collect", str(tmp_path / "job")]) == 1
+    assert "collect: 0 ok, 4 not ok" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert doc["states"] == {"missing": 4}
+    caplog.clear()
+    assert main(["batch", "--user", str(user), "--out", str(tmp_path / "o")]) == 1
+    assert main(["batch", *inputs, "--out", str(tmp_path / "o"), "--executable", "blender"]) == 1
+    assert [r.getMessage() for r in caplog.records] == [
+        "batch needs --avatars, --takes (or --collect BUNDLE)",
+        "--executable names what runs a planned job's tasks; it goes with --plan BUNDLE"]
