@@ -31,6 +31,7 @@ from other inputs) or missing.
 from __future__ import annotations
 
 import functools
+import glob
 import hashlib
 import json
 import logging
@@ -142,9 +143,10 @@ def outputs_current(out_blend: Path, report: Path, digest: str) -> bool:
 
 
 def _remove_partials(*outputs: Path) -> None:
-    """Remove the temporary files earlier runs of a task left (a run killed outright)."""
+    """Remove the temporary files earlier runs of a task left (a run killed outright): every
+    temporary name of an output starts ``.<name>.``."""
     for out in outputs:
-        for stale in out.parent.glob(f".{out.name}.*.part*"):
+        for stale in out.parent.glob(f".{glob.escape(out.name)}.*"):
             stale.unlink(missing_ok=True)
 
 

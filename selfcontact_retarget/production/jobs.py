@@ -28,6 +28,8 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ..core.formats.files import write_text_atomically
+
 __all__ = ["BatchInterruptedError", "BatchJob", "JobResult", "avatar_label", "default_command",
            "output_base", "parse_avatar_spec", "plan_jobs", "retarget_arguments", "run_batch",
            "summary_table", "write_json_atomic", "write_summary"]
@@ -272,14 +274,8 @@ def write_summary(path: Path, results: Sequence[JobResult], **extra: object) -> 
 
 
 def write_json_atomic(path: Path, doc: object) -> None:
-    """Write ``doc`` as JSON under a temporary name of this process, then rename it over
-    ``path``: a reader sees the old file or the whole new one, never half of one."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{threading.get_ident()}.part")
-    try:
-        tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    """Write ``doc`` as JSON atomically (a reader sees the old file or the whole new one)."""
+    write_text_atomically(path, json.dumps(doc, indent=1))
 
 
 @contextmanager
