@@ -29,9 +29,8 @@ MIN_WRAP_GAP = 1e-3
 take of one instant or an absurd header rate cannot make a lap take no time."""
 
 MIN_WAIT = 1e-3
-"""Seconds the reader waits at least between batches, so frames due faster than it can send
-them are skipped (counted in nothing: they are stale the moment they would go out) rather
-than spun through."""
+"""Seconds the reader waits at least between batches: frames falling due faster than that go
+out at most :data:`MAX_CATCH_UP` a batch (the older ones skipped), never in a busy loop."""
 
 
 class ReplaySource(ThreadedSource):
