@@ -65,7 +65,7 @@ MAX_UNASSIGNED = 64
 MAX_DRAIN = 4096
 """Packets one read takes off the socket at most before it builds a frame."""
 
-PARSE_BUDGET = 0.001
+PARSE_BUDGET = 0.0005
 """Seconds of parsing one read spends at most (by the measured cost per byte) on the newest
 packets it drained; older packets beyond it are superseded unparsed."""
 
