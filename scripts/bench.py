@@ -89,9 +89,9 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
     solver = RetargetSolver(user, target)
     frame_list = [_frame(data, k) for k in range(min(live_steps + 20, frames))]
     live = RetargetSolver(user, target)
-    from selfcontact_retarget.core.retarget.solver import _LiveState
+    from selfcontact_retarget.core.retarget.live_state import LiveState
 
-    state = _LiveState()
+    state = LiveState()
     for piece in frame_list[:20]:  # warm up caches and lazy imports
         live._solve_arrays(piece, state)
     step_times = []

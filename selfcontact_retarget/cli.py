@@ -183,7 +183,7 @@ def _solve_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_solve(args: argparse.Namespace) -> int:
-    from .core.retarget.solver import solve_take_files
+    from .core.retarget.take_files import solve_take_files
 
     def progress(done: int, total: int) -> None:
         print(f"\rsolved {done}/{total} frames", end="" if done < total else "\n",

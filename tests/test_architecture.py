@@ -27,7 +27,6 @@ LONG_MODULES: dict[str, str] = {
     "core/retarget/egocentric.py": "to split: the map, encoding and decoding",
     "core/retarget/ik.py": "to split: spine, limbs and fingers",
     "core/retarget/reconstruction.py": "to split: trunk, limbs and hands",
-    "core/retarget/solver.py": "to split by stage",
     "devices/sources.py": "to split: the protocol and the source registry",
     "production/rig_pose.py": "to split: rig maps and basis chains",
     "simulation/motions.py": "to split: the motion scripts and their building blocks",

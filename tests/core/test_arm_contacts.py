@@ -15,7 +15,8 @@ from selfcontact_retarget.core.retarget.arm_contacts import (
     held_by_fingertips,
 )
 from selfcontact_retarget.core.retarget.ik import finger_rotations, solve_fingers, yaw_pitch_matrix
-from selfcontact_retarget.core.retarget.solver import RetargetSolver, _pushed_out
+from selfcontact_retarget.core.retarget.solid import pushed_out
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
 from tests.core.test_solver_fixtures import avatar, performer
 
 INDEX = 1
@@ -142,7 +143,7 @@ def test_first_hand_fingertips_keep_out_of_the_unplaced_other_arm_by_its_share()
     unpushed[0, middle] = pose.frames[0, thigh, :3, 3] + 0.5 * sk.lengths[thigh] \
         * pose.frames[0, thigh, :3, 2] + 0.003 * pose.frames[0, thigh, :3, 0]
     allowed = np.zeros((1, len(names)))
-    pushed = _pushed_out(ego, solver._solid, unpushed, pose, allowed)
+    pushed = pushed_out(ego, solver._solid, unpushed, pose, allowed)
     depth = -ego.destination_elements.at_pose(pose).closest(
         unpushed[:, index:index + 1]).distances[0, 0, arm]
     assert depth > 0.02  # well inside the arm: pushed out by that much
@@ -215,7 +216,7 @@ def test_a_fingertip_at_its_yaw_cap_is_kept_out_of_a_solid_by_the_cap_giving_way
 
     idx, sub, solid = solver._fingertips["r"]
     allowed = np.zeros((1, len(ego.targets)))
-    out = _pushed_out(sub, solid, tips, pose, allowed[:, idx])
+    out = pushed_out(sub, solid, tips, pose, allowed[:, idx])
     assert np.linalg.norm(out[0, pinky] - tips[0, pinky]) == pytest.approx(0.006, abs=1e-4)
     capped = pose.frames[..., :3, :3].copy()
     capped[:, fingers.phalanges.reshape(-1)] = finger_rotations(

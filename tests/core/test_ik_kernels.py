@@ -270,9 +270,9 @@ def test_solver_matches_live_and_batch(messy) -> None:
         return RetargetSolver(user, target, chunk=8).solve(data)
 
     def live():
-        from selfcontact_retarget.core.retarget.solver import _LiveState
+        from selfcontact_retarget.core.retarget.live_state import LiveState
 
-        solver, state = RetargetSolver(user, target), _LiveState()
+        solver, state = RetargetSolver(user, target), LiveState()
         return [solver._solve_arrays(TrackerArrays(
             data.times[k:k + 1], data.poses[k:k + 1], data.pose_valid[k:k + 1],
             data.markers[k:k + 1], data.marker_valid[k:k + 1], data.curls[k:k + 1]), state)

@@ -149,11 +149,11 @@ def test_nearness_filter_is_the_recurrence_in_any_blocks() -> None:
     """The contact nearness filter: batch, blocks of the chunk size and one frame at a time
     all give the one-pole recurrence y_t = a_t y_(t-1) + (1 - a_t) x_t, uneven frame times
     and non-finite input (held as far) included; a step settles as exp(-t / tau)."""
-    from selfcontact_retarget.core.retarget.solver import (
+    from selfcontact_retarget.core.retarget.live_state import LiveState
+    from selfcontact_retarget.core.retarget.nearness import (
         NEARNESS_FAR,
         NEARNESS_SMOOTHING,
-        _LiveState,
-        _smoothed_nearness,
+        smoothed_nearness,
     )
 
     rng = np.random.default_rng(3)
@@ -166,13 +166,13 @@ def test_nearness_filter_is_the_recurrence_in_any_blocks() -> None:
     for t in range(1, len(times)):
         a = np.exp(-(times[t] - times[t - 1]) / NEARNESS_SMOOTHING)
         expected[t] = a * expected[t - 1] + (1.0 - a) * x[t]
-    np.testing.assert_allclose(_smoothed_nearness(near, times, _LiveState()), expected,
+    np.testing.assert_allclose(smoothed_nearness(near, times, LiveState()), expected,
                                rtol=0, atol=1e-12)
-    state = _LiveState()
-    one = np.concatenate([_smoothed_nearness(near[t:t + 1], times[t:t + 1], state)
+    state = LiveState()
+    one = np.concatenate([smoothed_nearness(near[t:t + 1], times[t:t + 1], state)
                           for t in range(len(times))])
     np.testing.assert_allclose(one, expected, rtol=0, atol=1e-12)
-    step = _smoothed_nearness(np.r_[np.zeros((1, 1)), np.ones((9, 1))],
-                              np.arange(10) * 0.01, _LiveState())
+    step = smoothed_nearness(np.r_[np.zeros((1, 1)), np.ones((9, 1))],
+                             np.arange(10) * 0.01, LiveState())
     np.testing.assert_allclose(step[1:, 0], 1.0 - np.exp(-np.arange(1, 10) * 0.01
                                                          / NEARNESS_SMOOTHING), atol=1e-12)

@@ -13,15 +13,11 @@ import pytest
 
 from selfcontact_retarget.core.geometry import transforms as tf
 from selfcontact_retarget.core.kernels import solver as solver_kernels
+from selfcontact_retarget.core.retarget.live_state import DEFAULT_CHUNK, LiveState
+from selfcontact_retarget.core.retarget.nearness import nearness
 from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays, reconstruct
-from selfcontact_retarget.core.retarget.solver import (
-    DEFAULT_CHUNK,
-    RetargetSolver,
-    _LiveState,
-    _nearness,
-    _penetration,
-    _pushed_out,
-)
+from selfcontact_retarget.core.retarget.solid import penetration, pushed_out
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
 
 pytestmark = pytest.mark.skipif(not solver_kernels.AVAILABLE, reason="numba is not installed")
 
@@ -129,8 +125,8 @@ def test_pushed_out_targets_match(solver, bench, frames: int) -> None:
     ego = solver.ego
     posed = ego.destination_elements.at_pose(raw)
     allowed = np.random.default_rng(1).uniform(0.0, 0.01, size=points.shape[:-1])
-    compiled, numpy = on_both(lambda: _pushed_out(ego, solver._solid, points, raw, allowed,
-                                                  posed))
+    compiled, numpy = on_both(lambda: pushed_out(ego, solver._solid, points, raw, allowed,
+                                                 posed))
     assert_same(compiled, numpy)
     assert np.any(np.abs(numpy - points) > 1e-3), "no point was pushed out: nothing checked"
 
@@ -145,7 +141,7 @@ def test_performer_penetration_matches(solver, bench, frames: int) -> None:
     # some targets pressed into the trunk, so that the closed torso's depth counts
     points = targets + rng.normal(scale=0.06, size=targets.shape)
     res = posed.closest(points)
-    compiled, numpy = on_both(lambda: _penetration(solver._solid_full, posed, points, res))
+    compiled, numpy = on_both(lambda: penetration(solver._solid_full, posed, points, res))
     assert_same(compiled, numpy)
     assert np.any(numpy[0] > 0.0)
 
@@ -155,7 +151,7 @@ def test_a_nan_point_gives_nan_where_numpy_does(solver, bench) -> None:
     points[1, 3] = np.nan
     ego = solver.ego
     allowed = np.zeros(points.shape[:-1])
-    compiled, numpy = on_both(lambda: _pushed_out(ego, solver._solid, points, raw, allowed))
+    compiled, numpy = on_both(lambda: pushed_out(ego, solver._solid, points, raw, allowed))
     assert np.array_equal(np.isnan(compiled), np.isnan(numpy))
     assert_same(np.nan_to_num(compiled), np.nan_to_num(numpy))
 
@@ -171,9 +167,9 @@ def test_smoothed_nearness_matches_in_blocks_and_live(solver, frames: int) -> No
     times[frames + 1] = times[frames]  # a repeated time stamp
 
     def run() -> list[np.ndarray]:
-        state = _LiveState()
-        return [_nearness(solver._touchable, distances[k:k + frames], times[k:k + frames],
-                          state) for k in range(0, 3 * frames, frames)] + [state.near]
+        state = LiveState()
+        return [nearness(solver._touchable, distances[k:k + frames], times[k:k + frames],
+                         state) for k in range(0, 3 * frames, frames)] + [state.near]
 
     assert_same(*on_both(run))
 
@@ -194,7 +190,7 @@ def test_fingers_decoded_again_weigh_the_same(solver, bench) -> None:
 
 def live_and_batch(user: Any, target: Any, data: TrackerArrays) -> tuple[Any, ...]:
     batch = RetargetSolver(user, target, chunk=16).solve(data)
-    solver, state = RetargetSolver(user, target), _LiveState()
+    solver, state = RetargetSolver(user, target), LiveState()
     live = [solver._solve_arrays(frames_of(data, k, k + 1), state) for k in range(len(data))]
     return (batch.local_quats, batch.root, np.concatenate([a.local_quats for a in live]),
             np.concatenate([a.root for a in live]))

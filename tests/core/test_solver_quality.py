@@ -127,17 +127,17 @@ def test_live_steps_equal_the_batch_solve_where_the_elbow_is_assisted(session) -
     """The hand-on-shoulder and arms-crossed holds, where the reach assist turns the right
     clavicle on the heavy body: one frame at a time as the live step runs them, and in the
     batch's chunks, the same poses."""
-    from selfcontact_retarget.core.retarget.solver import _LiveState, _slice
+    from selfcontact_retarget.core.retarget.live_state import LiveState, slice_arrays
 
     avatar = simulation.true_profiles(bodies.performer_body("heavy"), session.wearables)[1]
     data = arrays_of(session.performance)
     inside = np.flatnonzero((data.times >= 14.0) & (data.times <= 18.8))
-    data = _slice(data, int(inside[0]), int(inside[-1]) + 1)
+    data = slice_arrays(data, int(inside[0]), int(inside[-1]) + 1)
     batch, details = RetargetSolver(session.profile, avatar).solve_with_detail(data)
     live = RetargetSolver(session.profile, avatar)
-    state = _LiveState()
+    state = LiveState()
     for k in range(len(data)):
-        one = live._solve_arrays(_slice(data, k, k + 1), state)
+        one = live._solve_arrays(slice_arrays(data, k, k + 1), state)
         np.testing.assert_allclose(one.local_quats[0], batch.local_quats[k], atol=1e-9)
         np.testing.assert_allclose(one.root[0], batch.root[k], atol=1e-9)
     # the assist did work here: the right clavicle turned from its raw pose by over 5 degrees

@@ -19,7 +19,7 @@ from selfcontact_retarget.core.model.surface import (
     winding_numbers,
 )
 from selfcontact_retarget.core.retarget.egocentric import EgocentricMap
-from selfcontact_retarget.core.retarget.solver import _pushed_out, _SolidElements
+from selfcontact_retarget.core.retarget.solid import SolidElements, pushed_out
 from selfcontact_retarget.simulation import bodies
 
 RNG = np.random.default_rng(7)
@@ -248,7 +248,7 @@ def test_push_out_moves_a_target_inside_the_trunk_to_the_nearest_surface_point()
     p = torso_points(ego.destination_elements, ego.destination_elements.at_pose(rest))
     hand = names.index("hand_side_l")
     points[0, hand] = 0.6 * p["sternum"] + 0.4 * p["back_lower"]  # inside, well clear of limbs
-    solid = _SolidElements.of(ego)
+    solid = SolidElements.of(ego)
     # the closest points on every element, the torso's faces among them (the push-out's own
     # query leaves them to the shell, for the targets inside only)
     res = posed.closest(points)
@@ -259,7 +259,7 @@ def test_push_out_moves_a_target_inside_the_trunk_to_the_nearest_surface_point()
     np.testing.assert_array_equal(lazy_depth, depth)
     np.testing.assert_array_equal(lazy_nearest, nearest)
     assert depth[0, hand] > 0.02
-    moved = _pushed_out(ego, solid, points, pose, np.zeros(points.shape[:2]))
+    moved = pushed_out(ego, solid, points, pose, np.zeros(points.shape[:2]))
     np.testing.assert_allclose(moved[0, hand], nearest[0, hand], atol=1e-12)
     # the feet are nowhere near the trunk: only the floor may push them
     for toe in ("toe_l", "toe_r"):

@@ -77,7 +77,7 @@ _shell_penetration = surface_kernels.shell_penetration
 @_jit
 def forward_kernel(rot: Array, root: Array, parents: NDArray[np.int64], offsets: Array,
                    frames: Array) -> None:
-    """``solver._AvatarRig.forward``: world frames (F, B, 4, 4) into ``frames`` from world
+    """``avatar_rig.AvatarRig.forward``: world frames (F, B, 4, 4) into ``frames`` from world
     rotations ``rot`` (F, B, 3, 3) and the root's head ``root`` (F, 3); each bone's head at its
     rest offset ``offsets`` (B, 3) in its parent's frame (``parents`` (B,), every parent before
     its children, the root its own)."""
@@ -321,7 +321,7 @@ def place_limbs_kernel(pose_frames: Array, decoded: Array, near: Array, user_fra
 @_jit
 def _deepest(distances: Array, points: Array, touching: NDArray[np.bool_], amount: Array,
              surface: Array) -> None:
-    """``solver._penetration``'s first part: each target's deepest penetration (F, P) into
+    """``solid.penetration``'s first part: each target's deepest penetration (F, P) into
     the elements it may touch (``touching`` (P, E)) from their signed ``distances`` (F, P, E)
     and closest ``points`` (F, P, E, 3), and the surface point (F, P, 3) there: np.argmax's
     first largest depth, or its first NaN, which is then the amount (np.maximum's)."""
@@ -352,7 +352,7 @@ def penetration_kernel(distances: Array, points: Array, touching: NDArray[np.boo
                        closed_index: NDArray[np.int64], faces: NDArray[np.int64],
                        face_columns: NDArray[np.int64], torso_active: NDArray[np.bool_],
                        amount: Array, surface: Array) -> None:
-    """``solver._penetration``: the deepest penetration (F, P) into ``amount`` and the surface
+    """``solid.penetration``: the deepest penetration (F, P) into ``amount`` and the surface
     point (F, P, 3) into ``surface`` of targets ``p`` (F, P, 3), from their closest points on
     the solid elements (``distances`` (F, P, E), ``points`` (F, P, E, 3), ``touching``
     (P, E)) and, with ``has_shell``, the torso closed over its open loops: its triangles
@@ -412,7 +412,7 @@ def pushed_out_kernel(p: Array, allowed: Array, rotations: Array,
                       touching: NDArray[np.bool_], has_shell: bool,
                       closed_index: NDArray[np.int64], faces: NDArray[np.int64],
                       torso_active: NDArray[np.bool_], out: Array) -> None:
-    """``solver._pushed_out`` of targets ``p`` (F, P, 3) allowed to sink ``allowed`` (F, P)
+    """``solid.pushed_out`` of targets ``p`` (F, P, 3) allowed to sink ``allowed`` (F, P)
     into the destination's capsules, spheres, floor and closed torso (posed as the
     ``kernels.closest_points`` arguments give them, no triangle queried: ``triangles``
     (F, T_all, 3, 3) serve the shell only); the moved targets (F, P, 3) into ``out``."""
@@ -446,7 +446,7 @@ def pushed_out_kernel(p: Array, allowed: Array, rotations: Array,
 def nearness_kernel(distances: Array, touchable: NDArray[np.bool_], times: Array,
                     has_previous: bool, previous: Array, previous_time: float, smoothing: float,
                     far: float, out: Array) -> None:
-    """``solver._source_nearness`` then ``solver._filtered_block``: each target's nearness
+    """``nearness.source_nearness`` then ``nearness.filtered_block``: each target's nearness
     (F, P) to the nearest element it may touch (``touchable`` (P, E)) from its signed
     ``distances`` (F, P, E), capped at ``far`` (a NaN or inf too), through the one-pole filter
     of time constant ``smoothing`` over ``times`` (F,), continuing from ``previous`` (P,) at

@@ -1,0 +1,237 @@
+"""The limb and finger stages of the avatar IK (DESIGN section 2, step 5), as the methods
+:class:`solver.RetargetSolver` takes from :class:`LimbStages`: two-bone IK and effector frames
+of stacked limbs with their reach assists, then the fingers by Eq. 3 and realignment, fingertips
+and hands kept out of the solid elements. They read the arrays the solver builds once."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..kernels import solver as solver_kernels
+from ..model.pose import BodyPose
+from .arm_contacts import CONTACT_FAR, Limb, assist_reach, fingertips_reach
+from .avatar_rig import AvatarRig, FingerArrays, LimbStack, writable
+from .egocentric import EgocentricMap
+from .ik import FingerChains, rigid_fit, solve_fingers, solve_two_bone
+from .solid import SolidElements, pushed_out
+
+Array = NDArray[np.float64]
+
+
+FINGERTIP_ON_TARGET = 0.001
+"""Metres: a fingertip this near its (pushed-out) target needs no check of its own
+penetration (:meth:`RetargetSolver._solve_fingers`)."""
+
+TIP_KEEP_OUT_PASSES = 3
+"""How many times a fingertip kept out of the solid elements is aimed again by what it still
+sinks (:meth:`RetargetSolver._tips_kept_out`): a capped finger's tip comes out by the part of
+each push its free joints can follow."""
+
+PRESSED_YAW_GIVE = np.radians(15.0)
+"""Radians a finger's yaw caps give way by when a solid element pushes its tip out
+(:meth:`RetargetSolver._tips_kept_out`): a fingertip pressed sideways against a body spreads
+past what the finger reaches by itself (its passive abduction), rather than sinking in."""
+
+
+class LimbStages:
+    """The limb and finger stages of :class:`solver.RetargetSolver` (its ``_avatar``,
+    ``_limb_stacks``, ``_hand_frames`` and ``_fingertips``, built in its ``__init__``)."""
+
+    _avatar: AvatarRig
+    _limb_stacks: dict[tuple[Limb, ...], LimbStack]
+    _hand_frames: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
+    _fingertips: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
+
+    @cached_property
+    def _pressed_chains(self) -> dict[str, FingerChains]:
+        """Each hand's finger chains with their yaw caps widened by :data:`PRESSED_YAW_GIVE`,
+        for tips pushed out of a solid element (built once)."""
+        give = np.array([-PRESSED_YAW_GIVE, PRESSED_YAW_GIVE, 0.0, 0.0])
+        fingers = self._avatar.fingers or {}
+        return {s: dataclasses.replace(hand.chains, limits=hand.chains.limits + give)
+                for s, hand in fingers.items()}
+
+    @cached_property
+    def _hand_arrays(self) -> dict[str, FingerArrays]:
+        """Each hand's fingers as the compiled limb kernel takes them (built once)."""
+        fingers = self._avatar.fingers or {}
+        return {s: FingerArrays.of(hand) for s, hand in fingers.items()}
+
+    def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
+                     allowed: Array, user_frames: Array, limbs: list[Limb],
+                     finger_sides: list[str]) -> None:
+        """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
+        writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
+        each of the performer's targets is to an element it may touch
+        (:func:`source_nearness`): an arm whose elbow touches is helped to reach
+        (:func:`arm_contacts.assist_reach`), a hand whose fingertip touches gives way to it
+        (:func:`arm_contacts.fingertips_reach`); a hand so moved is kept out of the solid
+        elements as its targets are (``allowed`` (F, P), :func:`pushed_out`)."""
+        av = self._avatar
+        # every limb at once, stacked on a limb axis L (the limbs share no bone)
+        stack = self._limb_stacks.get(tuple(limbs))
+        if stack is None:
+            stack = self._limb_stacks[tuple(limbs)] = LimbStack.of(av, limbs)
+        if solver_kernels.ik_compiled() and av.parents_first and (
+                av.fingers is None or len(finger_sides) == 1):
+            self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
+                              finger_sides)
+            return
+        upper, lower, effector = stack.upper, stack.lower, stack.effector
+        world = decoded[:, stack.frame_targets]  # (F, L, 3, 3)
+        frame_rot, frame_org = rigid_fit(np.broadcast_to(stack.frame_local, world.shape), world)
+        root = pose.frames[:, upper][..., :3, 3]
+        self._reach_assists(stack, limbs, rot, pose, decoded, near, allowed, frame_rot,
+                            frame_org, root)
+        reference = user_frames[:, stack.user_upper][..., :3, 0]
+        sol = solve_two_bone(root, rot[:, upper], stack.upper_lengths, stack.lower_lengths,
+                             frame_org, decoded[:, stack.pole_targets], reference)
+        rot[:, upper], rot[:, lower] = sol.upper, sol.lower
+        previous = rot[:, effector].copy()
+        rot[:, effector] = frame_rot
+        for k, limb in enumerate(limbs):
+            if limb.children.size:
+                # metacarpals keep their orientation relative to the hand
+                turn = frame_rot[:, k] @ np.swapaxes(previous[:, k], -1, -2)
+                rot[:, limb.children] = turn[:, None] @ rot[:, limb.children]
+        if av.fingers is None:
+            return
+        placed = av.forward(rot, pose.frames[:, 0, :3, 3])
+        for s in finger_sides:
+            self._solve_fingers(rot, placed, decoded, allowed, near, s)
+
+    def _place_limbs(self, stack: LimbStack, rot: Array, pose: BodyPose, decoded: Array,
+                     near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
+                     finger_sides: list[str]) -> None:
+        """:meth:`_solve_limbs` by the compiled kernels (``solver_kernels``): the frames
+        fitted, the reach assists (numpy code, where a target they answer to touches), then
+        the limbs and the fingers of the one side in ``finger_sides`` placed in one call."""
+        av = self._avatar
+        f, count = decoded.shape[0], len(limbs)
+        frames = writable(pose.frames)
+        decoded = writable(decoded)
+        near = writable(near)
+        frame_rot, frame_org = np.empty((f, count, 3, 3)), np.empty((f, count, 3))
+        root = np.empty((f, count, 3))
+        solver_kernels.fit_limbs_kernel(frames, decoded, stack.upper, stack.frame_targets,
+                                        stack.frame_local, frame_rot, frame_org, root)
+        if stack.contact_targets.size and solver_kernels.any_below(
+                near, stack.contact_targets, CONTACT_FAR):
+            self._reach_assists(stack, limbs, rot, pose, decoded, near, allowed, frame_rot,
+                                frame_org, root)
+        hand = self._hand_arrays[finger_sides[0]] if av.fingers is not None \
+            else FingerArrays.none()
+        placed = np.empty(frames.shape) if hand.fingers else np.empty((1, 1, 4, 4))
+        n = f if hand.fingers else 1
+        meta, bases = np.empty((n, 5, 3, 3)), np.empty((n, 5, 3))
+        tips, off = np.empty((n, 5, 3)), np.zeros(n, dtype=bool)
+        solver_kernels.place_limbs_kernel(
+            frames, decoded, near, writable(user_frames), stack.upper, stack.lower,
+            stack.effector, stack.children, stack.pole_targets, stack.user_upper,
+            stack.upper_lengths, stack.lower_lengths, frame_rot, frame_org, root, rot,
+            hand.fingers, hand.metacarpals, hand.phalanges, hand.tip_targets, *hand.chains,
+            FINGERTIP_ON_TARGET ** 2, CONTACT_FAR, av.parents, av.rest_offsets, placed, meta,
+            bases, tips, off)
+        if hand.fingers and off.any():
+            at = BodyPose(pose.topology, placed, av.frame_lengths(f))
+            self._tips_kept_out(finger_sides[0], rot, at, allowed, tips, meta, bases,
+                                np.flatnonzero(off))
+
+    def _reach_assists(self, stack: LimbStack, limbs: list[Limb], rot: Array, pose: BodyPose,
+                       decoded: Array, near: Array, allowed: Array, frame_rot: Array,
+                       frame_org: Array, root: Array) -> None:
+        """The reach assists of :meth:`_solve_limbs`, moving the effectors' fitted origins
+        ``frame_org`` (F, L, 3) and the arms' roots ``root`` (F, L, 3) in place (their frames
+        ``frame_rot`` (F, L, 3, 3)) and turning the clavicles in ``rot`` (F, B, 3, 3)."""
+        av = self._avatar
+        fitted = frame_org.copy()
+        if av.fingers is not None:
+            for k, limb in enumerate(limbs):
+                if limb.side:
+                    frame_org[:, k] = fingertips_reach(av.fingers[limb.side], limb, pose,
+                                                       decoded, near, frame_rot[:, k],
+                                                       frame_org[:, k])
+        arms = stack.arms
+        if arms.size:
+            hands = [av.fingers[limb.side] if av.fingers is not None and limb.side else None
+                     for limb in stack.arm_limbs]
+            root[:, arms], frame_org[:, arms] = assist_reach(
+                av.lengths, rot, pose, decoded, near, stack.arm_limbs, hands,
+                frame_rot[:, arms], root[:, arms], frame_org[:, arms])
+            for k in arms:
+                if limbs[k].side:
+                    frame_org[:, k] = self._hand_kept_out(limbs[k], pose, decoded, allowed,
+                                                          frame_org[:, k], fitted[:, k])
+
+    def _solve_fingers(self, rot: Array, placed: BodyPose, decoded: Array, allowed: Array,
+                       near: Array, side: str) -> None:
+        """The fingers of ``side`` onto their decoded tip targets (``decoded`` (F, P, 3)) from
+        their hand as it stands in ``placed`` (whose rotations are ``rot`` (F, B, 3, 3)),
+        writing their world rotations into ``rot`` in place; ``allowed`` (F, P) as deep as a
+        tip may sink (:func:`pushed_out`), ``near`` (F, P) how near each of the performer's
+        targets is to touching (:func:`smoothed_nearness`)."""
+        fingers = self._avatar.fingers[side]
+        meta_rot = rot[:, fingers.metacarpals]
+        bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]
+        phal, tips = solve_fingers(fingers.chains, meta_rot, bases,
+                                   decoded[:, fingers.tip_targets])
+        # A tip target beyond the finger's reach or caps leaves the tip where the straight or
+        # capped finger puts it, which can be inside the chest (fingers round a thick upper
+        # arm): the tip reached, pushed out as its target was, is aimed at instead. Checked
+        # only where it matters: a tip within FINGERTIP_ON_TARGET of its target is as far out
+        # as the target already, and one whose performer's tip touches nothing is left be.
+        target = decoded[:, fingers.tip_targets]
+        miss = np.sum((tips - target) ** 2, axis=-1)
+        off = np.flatnonzero(np.any((miss > FINGERTIP_ON_TARGET ** 2)
+                                    & (near[:, fingers.tip_targets] < CONTACT_FAR), axis=-1))
+        rot[:, fingers.phalanges.reshape(-1)] = phal.reshape(len(phal), -1, 3, 3)
+        if off.size:
+            self._tips_kept_out(side, rot, placed, allowed, tips, meta_rot, bases, off)
+
+    def _tips_kept_out(self, side: str, rot: Array, placed: BodyPose, allowed: Array,
+                       tips: Array, meta_rot: Array, bases: Array, off: NDArray[np.int64]
+                       ) -> None:
+        """The fingers of ``side`` in frames ``off`` aimed at the tips they reached (``tips``
+        (F, 5, 3), from the metacarpals ``meta_rot`` (F, 5, 3, 3) and bases (F, 5, 3) at
+        ``placed``) pushed out of the solid elements (:meth:`_solve_fingers`), aimed again
+        by what they still sink (:data:`TIP_KEEP_OUT_PASSES`, yaw caps widened by
+        :data:`PRESSED_YAW_GIVE`), their world rotations written into ``rot`` (F, B, 3, 3)."""
+        fingers = self._avatar.fingers[side]
+        idx, sub, solid = self._fingertips[side]
+        at = BodyPose(placed.topology, placed.frames[off], placed.lengths[off])
+        deep, meta, base = allowed[off][:, idx], meta_rot[off], bases[off]
+        chains = self._pressed_chains[side]
+        aim = pushed_out(sub, solid, tips[off], at, deep)
+        again, reached = solve_fingers(chains, meta, base, aim)
+        # A finger at a cap cannot follow its tip's push out (the pinky at its yaw cap beside
+        # the trunk): its yaw caps give way a little (pressed against a body, not by itself),
+        # and the aim is carried on by what the reached tip still needs, so that what the caps
+        # leave free (flexion, the finger's reach) takes the tip the rest of the way out.
+        for _ in range(TIP_KEEP_OUT_PASSES):
+            correction = pushed_out(sub, solid, reached, at, deep) - reached
+            if not np.any(correction != 0.0):
+                break
+            aim = aim + correction
+            again, reached = solve_fingers(chains, meta, base, aim)
+        rot[off[:, None], fingers.phalanges.reshape(-1)] = again.reshape(len(off), -1, 3, 3)
+
+
+    def _hand_kept_out(self, limb: Limb, pose: BodyPose, decoded: Array, allowed: Array,
+                       origin: Array, fitted: Array) -> Array:
+        """The hand's origin (F, 3) moved from where its targets put it (``fitted`` (F, 3)) to
+        ``origin`` (F, 3) by the reach assists, carried back out as far as its frame targets
+        then sink deeper than ``allowed`` (F, P) into the solid elements at ``pose`` (the
+        trunk is the raw pose's throughout): by the largest of their corrections. Giving way
+        toward an elbow on the chest would otherwise press the hand into it."""
+        moved = origin - fitted
+        if not np.any(moved != 0.0):
+            return origin  # nothing gave way: the targets were pushed out already
+        idx, sub, solid = self._hand_frames[limb.side]
+        points = decoded[:, idx] + moved[:, None]
+        correction = pushed_out(sub, solid, points, pose, allowed[:, idx]) - points
+        largest = np.argmax(np.sum(correction * correction, axis=-1), axis=-1)
+        return origin + np.take_along_axis(correction, largest[:, None, None], axis=1)[:, 0]
