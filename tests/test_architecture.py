@@ -23,7 +23,7 @@ LONG_MODULES: dict[str, str] = {
     "core/kernels/egocentric.py": "to split: posing, closest points, encoding and decoding",
     "core/kernels/ik.py": "to split: spine, limbs and fingers",
     "core/model/rig_presets.py": "to split: the name tables and the matching",
-    "core/model/surface.py": "to split by element kind",
+    "core/model/surface.py": "to shrink: its numpy twins of the kernels go to the tests",
     "core/retarget/egocentric.py": "to split: the map, encoding and decoding",
     "core/retarget/ik.py": "to split: spine, limbs and fingers",
     "core/retarget/reconstruction.py": "to split: trunk, limbs and hands",

@@ -106,7 +106,7 @@ def _ratio(num: float, den: float) -> float:
 def _triangle_frame(tri, frame, t, out):
     """Per-triangle constants of triangle ``t`` of ``tri`` (F, T, 3, 3) at ``frame`` into
     row ``t`` of ``out`` (T, 16): a (3), ab (3), ac (3), ab.ab, ab.ac, ac.ac, 0, and its unit
-    normal (as .surface._normals_of)."""
+    normal (as geometry.closest.normals_of)."""
     for k in range(3):
         a = tri[frame, t, 0, k]
         out[t, k] = a
@@ -130,8 +130,8 @@ def _triangle_frame(tri, frame, t, out):
 @_compiled
 def _closest_on_triangle(px, py, pz, constants, t):
     """Barycentric closest point of (px, py, pz) on triangle ``t`` of ``constants`` (T, 16)
-    (see :func:`_triangle_frame`), region by region as .surface._closest_triangles: (u, v, w) and
-    the offset o = p - x."""
+    (see :func:`_triangle_frame`), region by region as geometry.closest.closest_triangles:
+    (u, v, w) and the offset o = p - x."""
     apx, apy, apz = px - constants[t, 0], py - constants[t, 1], pz - constants[t, 2]
     bx, by, bz = constants[t, 3], constants[t, 4], constants[t, 5]
     cx, cy, cz = constants[t, 6], constants[t, 7], constants[t, 8]
@@ -222,7 +222,7 @@ def pose_elements(frames, lengths, capsule_bones, sphere_bones, sphere_local, tr
 @_compiled
 def _place(frames, f, b, local, out):
     """Bone ``b``'s frame ``f`` applied to the point ``local`` (3,), into ``out`` (3,) (the
-    products and sums of .surface._rotate, then the origin)."""
+    products and sums of geometry.closest.rotate, then the origin)."""
     for i in range(3):
         out[i] = (frames[f, b, i, 0] * local[0] + frames[f, b, i, 1] * local[1]
                   + frames[f, b, i, 2] * local[2]) + frames[f, b, i, 3]
@@ -744,7 +744,7 @@ def shell_penetration(p, closed, faces, have_face_closest, face_distances, face_
 
 @_compiled
 def _winding_number(px, py, pz, closed, fc):
-    """.surface.winding_numbers of one point with respect to triangles ``closed[fc]``
+    """geometry.winding.winding_numbers of one point with respect to triangles ``closed[fc]``
     (T, 3, 3)."""
     total = 0.0
     for t in range(closed.shape[1]):

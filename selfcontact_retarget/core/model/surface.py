@@ -41,7 +41,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
+from ..geometry.closest import (
+    ClosestPoints,
+    closest_capsules,
+    closest_floor,
+    closest_spheres,
+    closest_triangles,
+    dot3,
+    empty_closest,
+    normals_of,
+    rotate,
+    select,
+    slice_closest,
+)
 from ..geometry.transforms import broadcast_shape
+from ..geometry.winding import consistently_wound, inside_shell, loop_caps
 from ..kernels import egocentric as kernels
 from .body_model import TORSO, BodyModel
 from .pose import BodyPose
@@ -201,9 +215,9 @@ class SurfaceElements:
         cap_axis = rot[..., cb, :, :][..., 2]
         cap_length = lengths[..., cb]
         sb = self.sphere_bones
-        sphere_center = _rotate(rot[..., sb, :, :], self.sphere_centers) + origin[..., sb, :]
+        sphere_center = rotate(rot[..., sb, :, :], self.sphere_centers) + origin[..., sb, :]
         tb = self.triangle_bones
-        tri = _rotate(rot[..., tb, :, :], self.triangle_local) + origin[..., tb, :]
+        tri = rotate(rot[..., tb, :, :], self.triangle_local) + origin[..., tb, :]
         return PosedSurface(self, rot, cap_head, cap_axis, cap_length, sphere_center, tri)
 
     @cached_property
@@ -235,22 +249,6 @@ class SurfaceElements:
                                 tri, flat, compiled)
         return PosedSurface(self, frames[..., :3, :3], heads[0], axes[0], cap_lengths[0],
                             centers[0], tri[0], flat, compiled)
-
-
-@dataclass(frozen=True, eq=False)
-class ClosestPoints:
-    """Closest points of P query points on E elements (leading batch axes ``...``).
-
-    ``points`` (..., P, E, 3) on the surfaces; ``distances`` (..., P, E) signed (negative
-    inside a capsule or sphere, behind a triangle, below the floor); ``parameters``
-    (..., P, E, 4) as described in the module docstring; ``normals`` (..., P, E, 3) unit: the
-    capsule axis for capsules, the outward normal for triangles and the floor, the outward
-    radial direction for spheres."""
-
-    points: Array
-    distances: Array
-    parameters: Array
-    normals: Array
 
 
 @dataclass(frozen=True, eq=False)
@@ -286,7 +284,7 @@ class PosedSurface:
     @property
     def triangle_normals(self) -> Array:
         """Outward unit normals (..., T, 3) (counter-clockwise winding seen from outside)."""
-        return _normals_of(self.triangles)
+        return normals_of(self.triangles)
 
     @cached_property
     def compiled_arrays(self) -> CompiledSurface | None:
@@ -325,7 +323,7 @@ class PosedSurface:
         tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
         c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
         batch = broadcast_shape(p.shape[:-2], self.capsule_heads.shape[:-2])
-        out = _empty_closest((*batch, p.shape[-2]), c + s + t + 1, full)
+        out = empty_closest((*batch, p.shape[-2]), c + s + t + 1, full)
         parts = (p, self.rotations, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
                  self.sphere_centers, tri)
         lasts = (2, 3, 2, 2, 1, 2, 3)  # the trailing (non-batch) axes of each
@@ -432,7 +430,7 @@ class CompiledSurface:
         frames = broadcast_shape(p.shape[:-2] or (1,), self.triangles.shape[:1])
         batch = frames if p.ndim == 3 or self.batched else ()
         count = self.capsule_bones.size + self.sphere_bones.size + tri.shape[1] + 1
-        out = _empty_closest((*batch, p.shape[-2]), count, full)
+        out = empty_closest((*batch, p.shape[-2]), count, full)
         lead = (-1, p.shape[-2], count)
         kernels.closest_points(kernels.contiguous(p.reshape(-1, *p.shape[-2:])),
                                *self.elements(tri), bool(full), out.points.reshape(*lead, 3),
@@ -463,256 +461,16 @@ def _fill_closest(elements: SurfaceElements, p: Array, rotations: Array, capsule
     slice of the elements (with ``full`` False, the points and distances only)."""
     el = elements
     c, s, t = len(el.capsule_bones), len(el.sphere_bones), triangles.shape[-3]
-    _closest_capsules(p, capsule_heads, capsule_axes, capsule_lengths, el.capsule_radii,
-                      rotations[..., el.capsule_bones, :, :], out=_slice_closest(out, 0, c),
-                      full=full)
-    _closest_spheres(p, sphere_centers, el.sphere_radii, rotations[..., el.sphere_bones, :, :],
-                     out=_slice_closest(out, c, c + s), full=full)
+    closest_capsules(p, capsule_heads, capsule_axes, capsule_lengths, el.capsule_radii,
+                     rotations[..., el.capsule_bones, :, :], out=slice_closest(out, 0, c),
+                     full=full)
+    closest_spheres(p, sphere_centers, el.sphere_radii, rotations[..., el.sphere_bones, :, :],
+                    out=slice_closest(out, c, c + s), full=full)
     if t:
-        _closest_triangles(p, triangles, _normals_of(triangles),
-                           out=_slice_closest(out, c + s, c + s + t), full=full)
-    _closest_floor(p, out=_slice_closest(out, c + s + t, c + s + t + 1), full=full)
+        closest_triangles(p, triangles, normals_of(triangles),
+                          out=slice_closest(out, c + s, c + s + t), full=full)
+    closest_floor(p, out=slice_closest(out, c + s + t, c + s + t + 1), full=full)
 
-
-def _empty_closest(lead: tuple[int, ...], count: int, full: bool = True) -> ClosestPoints:
-    """Uninitialised :class:`ClosestPoints` for ``count`` elements, leading axes ``lead``
-    (without ``full``, the parameters and normals NaN: they are not computed)."""
-    if full:
-        parameters, normals = np.empty((*lead, count, 4)), np.empty((*lead, count, 3))
-    else:
-        parameters, normals = np.full((*lead, count, 4), np.nan), np.full((*lead, count, 3),
-                                                                          np.nan)
-    return ClosestPoints(np.empty((*lead, count, 3)), np.empty((*lead, count)), parameters,
-                         normals)
-
-
-def _slice_closest(out: ClosestPoints, start: int, stop: int) -> ClosestPoints:
-    """Views of elements ``start:stop`` of ``out``."""
-    return ClosestPoints(out.points[..., start:stop, :], out.distances[..., start:stop],
-                         out.parameters[..., start:stop, :], out.normals[..., start:stop, :])
-
-
-def _answer(out: ClosestPoints) -> tuple[Array, Array, Array, Array]:
-    return out.points, out.distances, out.parameters, out.normals
-
-
-def _parts(x: Array, where: tuple) -> tuple[Array, Array, Array]:
-    """The x, y, z components of vectors ``x`` (..., 3), each indexed by ``where`` (views).
-
-    The per-pair work below runs on components: an operation on (..., P, E, 3) arrays
-    broadcast from (..., P, 1, 3) and (..., 1, E, 3) runs an inner loop of 3 per pair, one on
-    (..., P, E) components a loop of E, with the same products and sums in the same order."""
-    return x[(*where, 0)], x[(*where, 1)], x[(*where, 2)]
-
-
-_PER_POINT = (Ellipsis, slice(None), None)     # (..., P, 3) -> (..., P, 1)
-_PER_ELEMENT = (Ellipsis, None, slice(None))   # (..., E, 3) -> (..., 1, E)
-
-
-def _closest_capsules(p: Array, heads: Array, axes: Array, lengths: Array, radii: Array,
-                      rotations: Array, out: ClosestPoints | None = None, full: bool = True
-                      ) -> tuple[Array, Array, Array, Array]:
-    """p (..., P, 3); heads, axes (..., C, 3); lengths (..., C); radii (C, 2); rotations
-    (..., C, 3, 3). Returns points, distances, parameters, axes over (..., P, C), written into
-    ``out`` when given."""
-    if out is None:
-        lead = (*np.broadcast_shapes(p.shape[:-2], heads.shape[:-2]), p.shape[-2])
-        out = _empty_closest(lead, heads.shape[-2])
-    px, py, pz = _parts(p, _PER_POINT)
-    hx, hy, hz = _parts(heads, _PER_ELEMENT)
-    ax, ay, az = _parts(axes, _PER_ELEMENT)
-    lengths_ = lengths[..., None, :]
-    t = np.clip(((px - hx) * ax + (py - hy) * ay + (pz - hz) * az) / lengths_, 0.0, 1.0)
-    reach = t * lengths_
-    # the axis point, and the radial offset from it
-    qx, qy, qz = hx + reach * ax, hy + reach * ay, hz + reach * az
-    rx, ry, rz = px - qx, py - qy, pz - qz
-    dist_axis = np.sqrt(rx * rx + ry * ry + rz * rz)
-    radius = radii[:, 0] + t * (radii[:, 1] - radii[:, 0])
-    # a point on the axis itself takes the bone's +Y (a direction orthogonal to the axis) so
-    # the parameters stay defined
-    ux, uy, uz = _unit_or(rx, ry, rz, dist_axis,
-                          (rotations[..., None, :, k, 1] for k in range(3)))
-    points = out.points
-    np.add(qx, radius * ux, out=points[..., 0])
-    np.add(qy, radius * uy, out=points[..., 1])
-    np.add(qz, radius * uz, out=points[..., 2])
-    np.subtract(dist_axis, radius, out=out.distances)
-    if full:
-        out.parameters[..., 0] = t
-        _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., 1:])
-        out.normals[...] = axes[..., None, :, :]
-    return _answer(out)
-
-
-def _unit_or(x: Array, y: Array, z: Array, length: Array,
-             fallback: Iterable[Array]) -> tuple[Array, Array, Array]:
-    """The components of (x, y, z) / length, each (...), and those of ``fallback`` (three
-    arrays, broadcastable) where ``length`` is too small to give a direction."""
-    away = length > 1e-12
-    if away.all():
-        return x / length, y / length, z / length
-    safe = np.maximum(length, 1e-300)
-    fx, fy, fz = fallback
-    return (np.where(away, x / safe, fx), np.where(away, y / safe, fy),
-            np.where(away, z / safe, fz))
-
-
-def _closest_spheres(p: Array, centers: Array, radii: Array, rotations: Array,
-                     out: ClosestPoints | None = None, full: bool = True
-                     ) -> tuple[Array, Array, Array, Array]:
-    """p (..., P, 3); centers (..., S, 3); radii (S,); rotations (..., S, 3, 3)."""
-    if out is None:
-        lead = (*np.broadcast_shapes(p.shape[:-2], centers.shape[:-2]), p.shape[-2])
-        out = _empty_closest(lead, centers.shape[-2])
-    px, py, pz = _parts(p, _PER_POINT)
-    cx, cy, cz = _parts(centers, _PER_ELEMENT)
-    dx, dy, dz = px - cx, py - cy, pz - cz
-    dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-    # A point at the very centre has no direction: take the bone's +Z (any direction would do).
-    ux, uy, uz = _unit_or(dx, dy, dz, dist, (rotations[..., None, :, k, 2] for k in range(3)))
-    points, normals = out.points, out.normals
-    for k, (c, u) in enumerate(((cx, ux), (cy, uy), (cz, uz))):
-        np.add(c, radii * u, out=points[..., k])
-        if full:
-            normals[..., k] = u
-    np.subtract(dist, radii, out=out.distances)
-    if full:
-        _rotate_back_into(rotations[..., None, :, :, :], ux, uy, uz, out.parameters[..., :3])
-        out.parameters[..., 3] = 0.0
-    return _answer(out)
-
-
-def _select(conditions: list[Array], choices: list[Array], default: Array) -> Array:
-    """``np.select``: where several conditions hold, the first one's choice. Applied as
-    ``np.where`` from the last condition to the first, which costs a third of np.select's
-    general set-up for the small arrays of a live frame."""
-    out = default
-    for condition, choice in zip(conditions[::-1], choices[::-1], strict=True):
-        out = np.where(condition, choice, out)
-    return out
-
-
-def _normals_of(t: Array) -> Array:
-    """Outward unit normals (..., T, 3) of triangles (..., T, 3, 3)."""
-    a = t[..., 1, :] - t[..., 0, :]
-    b = t[..., 2, :] - t[..., 0, :]
-    # np.cross and np.linalg.norm written out (the same products, differences and sums)
-    n = np.empty(a.shape)
-    n[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    n[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    n[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    x, y, z = n[..., 0:1], n[..., 1:2], n[..., 2:3]
-    return n / np.maximum(np.sqrt(x * x + y * y + z * z), 1e-300)
-
-
-def _dot3(a: Array, b: Array) -> Array:
-    """Dot products over the last axis (size 3), component by component: much faster than a
-    reduction over a 3-long axis."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
-
-
-def _rotate(rotations: Array, vectors: Array) -> Array:
-    """``rotations @ vectors`` (..., 3) for rotations (..., 3, 3) and vectors (..., 3)
-    (broadcasting), column by column: an einsum's set-up and its broadcast strides cost more
-    than these few products."""
-    return (rotations[..., :, 0] * vectors[..., 0:1] + rotations[..., :, 1] * vectors[..., 1:2]
-            + rotations[..., :, 2] * vectors[..., 2:3])
-
-
-def _rotate_back_into(rotations: Array, x: Array, y: Array, z: Array, out: Array) -> None:
-    """``rotations^T @ (x, y, z)`` written into ``out`` (..., 3), from the vectors' components
-    (...): each output component the dot product with one column, as :func:`_rotate_back`."""
-    for i in range(3):
-        np.add(rotations[..., 0, i] * x + rotations[..., 1, i] * y, rotations[..., 2, i] * z,
-               out=out[..., i])
-
-
-def _closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints | None = None,
-                       full: bool = True) -> tuple[Array, Array, Array, Array]:
-    """p (..., P, 3); tri (..., T, 3, 3); normals (..., T, 3). Barycentric closest points
-    (Ericson, Real-Time Collision Detection, 5.1.5), region by region. Only the two dot
-    products with the query point are per pair; the other four follow from per-triangle ones
-    (b - a and c - a against themselves and each other)."""
-    if out is None:
-        lead = (*np.broadcast_shapes(p.shape[:-2], tri.shape[:-3]), p.shape[-2])
-        out = _empty_closest(lead, tri.shape[-3])
-    a = tri[..., 0, :]
-    ab = tri[..., 1, :] - a
-    ac = tri[..., 2, :] - a
-    ab_ab = _dot3(ab, ab)[..., None, :]
-    ab_ac = _dot3(ab, ac)[..., None, :]
-    ac_ac = _dot3(ac, ac)[..., None, :]
-    px, py, pz = _parts(p, _PER_POINT)
-    ax, ay, az = _parts(a, _PER_ELEMENT)
-    bx, by, bz = _parts(ab, _PER_ELEMENT)
-    cx, cy, cz = _parts(ac, _PER_ELEMENT)
-    apx, apy, apz = px - ax, py - ay, pz - az
-    d1 = bx * apx + by * apy + bz * apz
-    d2 = cx * apx + cy * apy + cz * apz
-    d3 = d1 - ab_ab
-    d4 = d2 - ab_ac
-    d5 = d1 - ab_ac
-    d6 = d2 - ac_ac
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-
-    def ratio(num: Array, den: Array) -> Array:
-        return np.clip(num / np.where(np.abs(den) > 1e-300, den, 1.0), 0.0, 1.0)
-
-    # Barycentric (v, w) of b and c for every region; the first region that applies wins.
-    inside_den = va + vb + vc
-    v_in = ratio(vb, inside_den)
-    w_in = ratio(vc, inside_den)
-    t_ab = ratio(d1, d1 - d3)
-    t_ac = ratio(d2, d2 - d6)
-    t_bc = ratio(d4 - d3, (d4 - d3) + (d5 - d6))
-    conditions = [
-        (d1 <= 0) & (d2 <= 0),                              # vertex A
-        (d3 >= 0) & (d4 <= d3),                             # vertex B
-        (d6 >= 0) & (d5 <= d6),                             # vertex C
-        (vc <= 0) & (d1 >= 0) & (d3 <= 0),                  # edge AB
-        (vb <= 0) & (d2 >= 0) & (d6 <= 0),                  # edge AC
-        (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),    # edge BC
-    ]
-    v = _select(conditions, [0.0, 1.0, 0.0, t_ab, 0.0, 1 - t_bc], v_in)
-    w = _select(conditions, [0.0, 0.0, 1.0, 0.0, t_ac, t_bc], w_in)
-    if full:
-        # exact vertex and edge weights where the region says so (1 - v - w would round)
-        u = _select(conditions[:5], [1.0, 0.0, 0.0, 1 - t_ab, 1 - t_ac], 1.0 - v - w)
-        params = out.parameters
-        params[..., 0] = u
-        params[..., 1] = v
-        params[..., 2] = w
-        params[..., 3] = 0.0
-    ox, oy, oz = apx - v * bx - w * cx, apy - v * by - w * cy, apz - v * bz - w * cz
-    points = out.points
-    np.subtract(px, ox, out=points[..., 0])
-    np.subtract(py, oy, out=points[..., 1])
-    np.subtract(pz, oz, out=points[..., 2])
-    nx, ny, nz = _parts(normals, _PER_ELEMENT)
-    signed = np.sqrt(ox * ox + oy * oy + oz * oz, out=out.distances)
-    np.negative(signed, out=signed, where=ox * nx + oy * ny + oz * nz < 0)
-    if full:
-        out.normals[...] = normals[..., None, :, :]
-    return _answer(out)
-
-
-def _closest_floor(p: Array, out: ClosestPoints | None = None, full: bool = True
-                   ) -> tuple[Array, Array, Array, Array]:
-    """p (..., P, 3): the point under each on the floor plane."""
-    if out is None:
-        out = _empty_closest(p.shape[:-1], 1)
-    q = p[..., :, None, :]
-    out.points[...] = q
-    out.points[..., 2] = FLOOR_HEIGHT
-    np.subtract(q[..., 2], FLOOR_HEIGHT, out=out.distances)
-    if full:
-        out.parameters[..., :2] = q[..., :2]
-        out.parameters[..., 2:] = 0.0
-        out.normals[...] = (0.0, 0.0, 1.0)
-    return _answer(out)
 
 
 # ---------------------------------------------------------------------------- raw weights
@@ -743,7 +501,7 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
                             kernels.contiguous(n.reshape(-1, e, 3)), float(epsilon),
                             FACE_BEHIND_DEPTH, out.reshape(-1, e))
         return out
-    length = np.sqrt(_dot3(v, v))
+    length = np.sqrt(dot3(v, v))
     clamped = np.maximum(length, epsilon)
     inv_sq = 1.0 / (clamped * clamped)
     vn = v[..., 0] * n[..., 0] + v[..., 1] * n[..., 1] + v[..., 2] * n[..., 2]
@@ -756,8 +514,8 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     # its target jump when it flickered across the face).
     behind = np.abs(cos) * np.clip(1.0 - length / FACE_BEHIND_DEPTH, 0.0, 1.0)
     facing = np.where(cos >= 0.0, cos, behind)
-    factor = _select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, facing],
-                     np.ones_like(sin))
+    factor = select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, facing],
+                    np.ones_like(sin))
     # Closer than epsilon the target touches: the offset's direction is rounding noise there,
     # so the angle factor is 1 (a touching element always weighs fully).
     factor = np.where(length < epsilon, 1.0, factor)
@@ -834,7 +592,7 @@ class ClosedShell:
             p = np.broadcast_to(p, (*shape, *p.shape[-2:]))
         # one (view of the) shell per point, so that an index over (..., P) picks its shell
         closed = np.broadcast_to(closed[..., None, :, :, :], (*p.shape[:-1], *closed.shape[-3:]))
-        inside = np.nonzero(_inside(p, closed, low, high))
+        inside = np.nonzero(inside_shell(p, closed, low, high))
         depth = np.zeros(p.shape[:-1])
         nearest = p.copy()
         if inside[0].size == 0:
@@ -842,14 +600,14 @@ class ClosedShell:
         t = len(self.faces)
         q = p[inside]  # (N, 3)
         caps = closed[inside][:, t:]  # (N, K, 3, 3)
-        cap_points, cap_distances, _, _ = _closest_triangles(q[:, None, :], caps,
-                                                             _normals_of(caps))
+        cap_points, cap_distances, _, _ = closest_triangles(q[:, None, :], caps,
+                                                            normals_of(caps))
         if face_distances is None or face_points is None:
             # the mesh's own faces (as posed, in their own winding), one per point inside
             faces = posed.triangles[..., self.faces, :, :]
             faces = np.broadcast_to(faces[..., None, :, :, :],
                                     (*p.shape[:-1], *faces.shape[-3:]))[inside]
-            face_p, face_d, _, _ = _closest_triangles(q[:, None, :], faces, _normals_of(faces))
+            face_p, face_d, _, _ = closest_triangles(q[:, None, :], faces, normals_of(faces))
             faces_d, faces_p = face_d[:, 0], face_p[:, 0]
         else:
             faces_d = np.broadcast_to(face_distances, (*p.shape[:-1], t))[inside]
@@ -890,118 +648,3 @@ class ClosedShell:
         return depth, nearest
 
 
-def _inside(points: Array, closed: Array, low: Array, high: Array) -> NDArray[np.bool_]:
-    """Whether points (..., P, 3) are inside their closed triangles (..., P, T, 3, 3): the
-    winding number, taken only for the points within the triangles' bounding box ``low`` to
-    ``high`` (broadcasting with the points) (most targets, most of the time, are nowhere near
-    the trunk)."""
-    near = np.nonzero(np.logical_and.reduce((points >= low) & (points <= high), axis=-1))
-    inside = np.zeros(points.shape[:-1], dtype=bool)
-    if near[0].size:
-        inside[near] = winding_numbers(points[near][:, None, :], closed[near])[:, 0] > 0.5
-    return inside
-
-
-def winding_numbers(points: ArrayLike, triangles: ArrayLike) -> Array:
-    """Generalised winding numbers (..., P) of points (..., P, 3) with respect to triangles
-    (..., T, 3, 3): the sum of the triangles' signed solid angles seen from each point (Van
-    Oosterom and Strackee's formula) over 4 pi. For a closed surface wound counter-clockwise
-    seen from outside it is 1 inside and 0 outside; it degrades smoothly across holes, which is
-    why one half is the inside threshold."""
-    p = np.asarray(points, dtype=np.float64)
-    t = np.asarray(triangles, dtype=np.float64)
-    # vertex minus point, one (..., P, T) array per vertex and component: far less memory
-    # traffic than (..., P, T, 3, 3) slices
-    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (
-        [t[..., None, :, k, i] - p[..., :, None, i] for i in range(3)] for k in range(3))
-    la = np.sqrt(ax * ax + ay * ay + az * az)
-    lb = np.sqrt(bx * bx + by * by + bz * bz)
-    lc = np.sqrt(cx * cx + cy * cy + cz * cz)
-    triple = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
-    den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc
-           + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la)
-    return np.arctan2(triple, den).sum(axis=-1) / (2.0 * np.pi)
-
-
-def consistently_wound(triangles: ArrayLike) -> IntArray:
-    """Triangles (T, 3) (vertex indices) rewound so that every edge two of them share runs
-    opposite ways in the two: each connected piece takes the winding most of its triangles
-    already have. Raises ``ValueError`` for an edge of more than two triangles or a piece that
-    cannot be wound consistently (a Moebius strip)."""
-    tri = np.array(triangles, dtype=np.int64).reshape(-1, 3)
-    by_edge: dict[tuple[int, int], list[int]] = {}
-    for f, (a, b, c) in enumerate(tri.tolist()):
-        for edge in ((a, b), (b, c), (c, a)):
-            by_edge.setdefault((min(edge), max(edge)), []).append(f)
-    if any(len(faces) > 2 for faces in by_edge.values()):
-        raise ValueError("expected a manifold mesh (each edge in at most two triangles)")
-
-    def runs_forward(f: int, edge: tuple[int, int]) -> bool:
-        """Whether triangle f, as it is wound so far, runs ``edge`` from its first vertex."""
-        a, b, c = tri[f].tolist()
-        return (edge in ((a, b), (b, c), (c, a))) != bool(flip[f])
-
-    flip = np.zeros(len(tri), dtype=bool)
-    seen = np.zeros(len(tri), dtype=bool)
-    for start in range(len(tri)):
-        if seen[start]:
-            continue
-        piece, queue = [start], [start]
-        seen[start] = True
-        while queue:
-            f = queue.pop()
-            a, b, c = tri[f].tolist()
-            for edge in ((a, b), (b, c), (c, a)):
-                for g in by_edge[(min(edge), max(edge))]:
-                    if g == f:
-                        continue
-                    if not seen[g]:
-                        # wound so that g runs the shared edge against f
-                        flip[g] = runs_forward(g, edge) == runs_forward(f, edge)
-                        seen[g] = True
-                        piece.append(g)
-                        queue.append(g)
-                    elif runs_forward(g, edge) == runs_forward(f, edge):
-                        raise ValueError("the mesh cannot be wound consistently")
-        if 2 * int(flip[piece].sum()) > len(piece):
-            flip[piece] = ~flip[piece]
-    out = tri.copy()
-    out[flip] = out[flip][:, [0, 2, 1]]
-    return out
-
-
-def boundary_loops(triangles: ArrayLike) -> list[IntArray]:
-    """The boundary loops of consistently wound triangles (T, 3): the edges only one triangle
-    uses, chained head to tail in the direction those triangles run them, each loop (n,) its
-    vertex indices starting at its lowest. Raises ``ValueError`` where two boundary edges leave
-    one vertex (two loops touching there)."""
-    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    directed = {(int(a), int(b)) for t in tri for a, b in ((t[0], t[1]), (t[1], t[2]),
-                                                            (t[2], t[0]))}
-    following: dict[int, int] = {}
-    for a, b in directed:
-        if (b, a) in directed:
-            continue
-        if a in following:
-            raise ValueError(f"expected boundary loops that do not touch; vertex {a} starts "
-                             "two boundary edges")
-        following[a] = b
-    loops: list[IntArray] = []
-    while following:
-        start = min(following)
-        loop = [start]
-        nxt = following.pop(start)
-        while nxt != start:
-            loop.append(nxt)
-            nxt = following.pop(nxt)
-        loops.append(np.array(loop, dtype=np.int64))
-    return loops
-
-
-def loop_caps(triangles: ArrayLike) -> IntArray:
-    """Cap triangles (K, 3) that close consistently wound triangles (T, 3): a fan over each
-    boundary loop from its first vertex, wound against the loop's edges (as a neighbouring
-    face would run them), so that the closed surface keeps one winding."""
-    caps = [(loop[0], loop[k + 1], loop[k]) for loop in boundary_loops(triangles)
-            for k in range(1, len(loop) - 1)]
-    return np.array(caps, dtype=np.int64).reshape(-1, 3)
