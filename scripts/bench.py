@@ -139,7 +139,7 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
                     "cpus": os.cpu_count(), "python": platform.python_version(),
                     "numpy": np.__version__,
                     "numba": compiled.NUMBA_VERSION,
-                    "compiled_kernels": compiled.kernels_in_use()},
+                    "compiled_kernels": compiled.running_compiled()},
         "live_step_ms": _ms(step_times),
         "live_step_from_tracker_frame_ms": _ms(public),
         "batch_frames_per_s": frames / batch_s,
@@ -181,7 +181,8 @@ def format_figures(f: dict[str, Any]) -> str:
     lines = [
         f"machine: {m['platform']} ({m['processor']}, {m['cpus']} CPUs), Python {m['python']}, "
         f"numpy {m['numpy']}, solver "
-        + (f"compiled (numba {m['numba']})" if m["compiled_kernels"] else "on numpy"),
+        + (f"compiled (numba {m['numba']})" if m["compiled_kernels"]
+           else "uncompiled (plain Python)"),
         f"live step: median {f['live_step_ms']['median']:.3f} ms, p99 "
         f"{f['live_step_ms']['p99']:.3f} ms (from a TrackerFrame: median "
         f"{f['live_step_from_tracker_frame_ms']['median']:.3f} ms)",

@@ -205,8 +205,9 @@ def _bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also measure in Blender (bpy): our bake against bpy.ops.nla.bake "
                         "on the same take, and a live tick with its pose write")
     parser.add_argument("--numpy", action="store_true",
-                        help="run the solver on numpy, not the compiled kernels (as "
-                        "where numba is not installed)")
+                        help="run the kernels uncompiled, as the plain Python they are "
+                        "written in (as where numba is not installed: the same results, "
+                        "far slower; use a small --frames)")
 
 
 def _run_bench(args: argparse.Namespace) -> int:

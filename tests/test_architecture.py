@@ -18,10 +18,7 @@ MAX_LINES = 600
 LONG_MODULES: dict[str, str] = {
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
     "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
-    "core/kernels/egocentric.py": "to split: posing, closest points, encoding and decoding",
     "core/model/rig_presets.py": "to split: the name tables and the matching",
-    "core/model/surface.py": "to shrink: its numpy twins of the kernels go to the tests",
-    "core/retarget/egocentric.py": "to split: the map, encoding and decoding",
     "devices/sources.py": "to split: the protocol and the source registry",
     "production/rig_pose.py": "to split: rig maps and basis chains",
 }

@@ -2,7 +2,7 @@
 
 numba caches a compiled function on disk, keyed on the source file that defines it; it does not
 notice a change to a compiled function it calls from another file. The kernel modules call one
-another's loops (``kernels.solver`` calls ``kernels.ik`` and ``kernels.egocentric``), so a cache
+another's loops (``kernels.solver`` calls ``kernels.ik`` and ``kernels.surface``), so a cache
 keyed on one file could serve a kernel compiled with the old version of a loop it calls. Every
 kernel is therefore cached in a folder named after a digest of all the modules of the
 ``kernels`` package: an edit to any of them starts a fresh cache, and an unchanged checkout
@@ -138,23 +138,6 @@ def _bind(on: bool) -> None:
                 names[key] = kernel.compiled if on else kernel.python
 
 
-class _Switch(NamedTuple):
-    turn: Callable[[bool], None]
-    is_on: Callable[[], bool]
-
-
-_SWITCHES: dict[str, _Switch] = {}
-
-
-def register_switch(module: str, turn: Callable[[bool], None], is_on: Callable[[], bool]) -> bool:
-    """Let :func:`use_kernels` also switch kernel module ``module`` between its kernels and
-    code of its own (its ``turn(on)`` and ``is_on()``); returns the state the module starts
-    in. The kernel modules call this when they are imported, so that this module never
-    imports them (no import circle)."""
-    _SWITCHES[module] = _Switch(turn, is_on)
-    return _COMPILED[0]
-
-
 def use_kernels(on: bool) -> None:
     """Run every kernel compiled (True, numba needed) or as the plain Python it is written in
     (False), as where numba is not installed: the same code and results, far slower. Kernels
@@ -163,15 +146,8 @@ def use_kernels(on: bool) -> None:
         raise RuntimeError("the compiled kernels need numba, which could not be imported")
     _COMPILED[0] = bool(on) and AVAILABLE
     _bind(_COMPILED[0])
-    for switch in _SWITCHES.values():
-        switch.turn(bool(on))
 
 
 def running_compiled() -> bool:
     """Whether the kernels run compiled now (False without numba)."""
     return _COMPILED[0]
-
-
-def kernels_in_use() -> bool:
-    """Whether every kernel module runs compiled now."""
-    return _COMPILED[0] and all(s.is_on() for s in _SWITCHES.values())

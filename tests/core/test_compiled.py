@@ -63,18 +63,23 @@ def test_a_compiled_function_is_cached_in_the_keyed_folder_only(monkeypatch, tmp
 
 
 @pytest.mark.skipif(not compiled.AVAILABLE, reason="numba is not installed")
-def test_one_switch_turns_every_kernel_module_off_and_on() -> None:
-    from selfcontact_retarget.core.kernels import egocentric as kernels
+def test_one_switch_runs_every_kernel_uncompiled_and_compiled_again() -> None:
     from selfcontact_retarget.core.kernels import ik as ik_kernels
     from selfcontact_retarget.core.kernels import solver as solver_kernels
+    from selfcontact_retarget.core.kernels import surface as kernels
 
     try:
         compiled.use_kernels(False)
-        assert not (kernels.active() or ik_kernels.compiled() or solver_kernels.compiled())
-        assert not compiled.kernels_in_use()
+        assert not (compiled.running_compiled() or ik_kernels.compiled()
+                    or solver_kernels.compiled())
+        # the modules name the kernels' Python functions, which call one another's
+        assert not hasattr(kernels.closest_points, "py_func")
+        assert not hasattr(solver_kernels.pushed_out_kernel, "py_func")
     finally:
         compiled.use_kernels(True)
-    assert compiled.kernels_in_use()
+    assert compiled.running_compiled()
+    assert hasattr(kernels.closest_points, "py_func")
+    assert hasattr(solver_kernels.pushed_out_kernel, "py_func")
 
 
 def test_asking_for_the_kernels_without_numba_raises(monkeypatch) -> None:

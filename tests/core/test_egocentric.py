@@ -13,14 +13,9 @@ from selfcontact_retarget.core.model.body_model import (
 )
 from selfcontact_retarget.core.model.humanoid import Topology
 from selfcontact_retarget.core.model.pose import BodyPose
-from selfcontact_retarget.core.retarget.egocentric import (
-    TARGETS,
-    EgocentricMap,
-    chain_graph,
-    decode,
-    encode,
-    limb_of_bone,
-)
+from selfcontact_retarget.core.retarget.chains import chain_graph
+from selfcontact_retarget.core.retarget.egocentric import EgocentricMap, decode, encode
+from selfcontact_retarget.core.retarget.targets import TARGETS, limb_of_bone
 from tests.core import reference_egocentric as ref
 from tests.core.bodies import standing_body
 from tests.core.test_surface import random_pose

@@ -1,15 +1,16 @@
-"""The compiled kernels against the numpy path: the same posed elements, closest points,
-weights, torso penetrations, encodings and decodings (to rounding) on random bodies and poses
-and on the benchmark's take."""
+"""The egocentric kernels against their numpy reference (tests/core/reference): the same posed
+elements, closest points, weights, torso penetrations, encodings and decodings (to rounding) on
+random bodies and poses and on the benchmark's take."""
 
 import dataclasses
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.kernels import egocentric as kernels
+from selfcontact_retarget.core.kernels import surface as kernels
 from selfcontact_retarget.core.model.pose import BodyPose
 from selfcontact_retarget.core.model.surface import (
     KIND_CAPSULE,
@@ -19,30 +20,39 @@ from selfcontact_retarget.core.model.surface import (
     SurfaceElements,
     raw_weights,
 )
+from selfcontact_retarget.core.retarget import egocentric
 from selfcontact_retarget.core.retarget.egocentric import EgocentricMap, decode, encode
 from tests.core.bodies import standing_body
+from tests.core.reference import egocentric as reference_egocentric
+from tests.core.reference import surface as reference_surface
 from tests.core.test_egocentric import random_body
 from tests.core.test_surface import random_pose
 from tests.core.test_torso_inside import shell_and_points
 
-pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
-
 TOLERANCE = 1e-9
 
+KERNELS = SimpleNamespace(
+    at_pose=lambda elements, pose: elements.at_pose(pose),
+    closest=lambda posed, *a, **k: posed.closest(*a, **k),
+    points_from_parameters=lambda posed, q: posed.points_from_parameters(q),
+    raw_weights=raw_weights,
+    penetration=lambda shell, *a: shell.penetration(*a),
+    positions=lambda targets, pose: targets.positions(pose),
+    encode=egocentric.encode, decode=egocentric.decode)
+"""The production code (the kernels)."""
 
-@pytest.fixture(autouse=True)
-def _restore_switch() -> Iterator[None]:
-    before = kernels.ENABLED
-    yield
-    kernels.ENABLED = before
+REFERENCE = SimpleNamespace(
+    at_pose=reference_surface.at_pose, closest=reference_surface.closest,
+    points_from_parameters=reference_surface.points_from_parameters,
+    raw_weights=reference_surface.raw_weights, penetration=reference_surface.penetration,
+    positions=reference_egocentric.positions, encode=reference_egocentric.encode,
+    decode=reference_egocentric.decode)
+"""The numpy reference, called as :data:`KERNELS`."""
 
 
-def both_paths(compute: Callable[[], Any]) -> tuple[Any, Any]:
-    """``compute()`` by the compiled kernels, then by numpy."""
-    kernels.ENABLED = True
-    compiled = compute()
-    kernels.ENABLED = False
-    return compiled, compute()
+def both_paths(compute: Callable[[SimpleNamespace], Any]) -> tuple[Any, Any]:
+    """``compute(path)`` by the kernels, then by the numpy reference."""
+    return compute(KERNELS), compute(REFERENCE)
 
 
 def assert_same(compiled: np.ndarray, reference: np.ndarray) -> None:
@@ -69,15 +79,15 @@ def test_closest_points_and_weights_agree(pose_batch: tuple[int, ...],
     points[..., 0, :] = first.capsule_heads[3] + 0.3 * first.capsule_axes[3]
     points[..., 1, :] = first.sphere_centers[0]
 
-    def query() -> tuple[np.ndarray, ...]:
-        posed = elements.at_pose(pose)
-        res = posed.closest(points)
+    def query(path: SimpleNamespace) -> tuple[np.ndarray, ...]:
+        posed = path.at_pose(elements, pose)
+        res = path.closest(posed, points)
         v = points[..., :, None, :] - res.points
         return (posed.rotations, posed.capsule_heads, posed.capsule_axes,
                 posed.capsule_lengths, posed.sphere_centers, posed.triangles,
                 res.points, res.distances, res.parameters, res.normals,
-                posed.points_from_parameters(res.parameters),
-                raw_weights(elements.kinds, v, np.broadcast_to(res.normals, v.shape)))
+                path.points_from_parameters(posed, res.parameters),
+                path.raw_weights(elements.kinds, v, np.broadcast_to(res.normals, v.shape)))
 
     for compiled, reference in zip(*both_paths(query), strict=True):
         assert_same(compiled, reference)
@@ -91,8 +101,8 @@ def test_closest_points_of_some_triangles_only_agree() -> None:
     points = rng.normal(scale=0.3, size=(3, 7, 3)) + np.array([0.0, 0.0, 1.2])
     some = np.array([0, 4, 5], dtype=np.int64)
 
-    def query() -> tuple[np.ndarray, ...]:
-        res = elements.at_pose(pose).closest(points, some, full=False)
+    def query(path: SimpleNamespace) -> tuple[np.ndarray, ...]:
+        res = path.closest(path.at_pose(elements, pose), points, some, full=False)
         return res.points, res.distances, res.parameters, res.normals
 
     for compiled, reference in zip(*both_paths(query), strict=True):
@@ -111,13 +121,13 @@ def test_torso_penetration_agrees(given: bool, batch: str) -> None:
     elif batch == "one point set":
         points = points[2]
 
-    def depths() -> tuple[np.ndarray, np.ndarray]:
-        posed = elements.at_pose(pose)
+    def depths(path: SimpleNamespace) -> tuple[np.ndarray, np.ndarray]:
+        posed = path.at_pose(elements, pose)
         if not given:
-            return shell.penetration(posed, points)
-        res = posed.closest(points)
-        return shell.penetration(posed, points, res.distances[..., torso],
-                                 res.points[..., torso, :])
+            return path.penetration(shell, posed, points)
+        res = path.closest(posed, points)
+        return path.penetration(shell, posed, points, res.distances[..., torso],
+                                res.points[..., torso, :])
 
     (depth, nearest), (ref_depth, ref_nearest) = both_paths(depths)
     assert np.count_nonzero(ref_depth) > 3
@@ -132,7 +142,7 @@ def test_raw_weights_near_and_behind_faces_agree() -> None:
     normals = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (200, 5, 3))
     scale = np.exp(rng.uniform(np.log(1e-6), np.log(0.3), size=(200, 5, 1)))
     offsets = rng.normal(size=(200, 5, 3)) * scale
-    compiled, reference = both_paths(lambda: raw_weights(kinds, offsets, normals))
+    compiled, reference = both_paths(lambda path: path.raw_weights(kinds, offsets, normals))
     assert_same(compiled, reference)
 
 
@@ -146,11 +156,11 @@ def test_encoding_and_decoding_agree_on_random_bodies(seed: int, batch: tuple[in
     pose = random_pose(source, rng, batch=batch, spread=0.8)
     raw = random_pose(destination, rng, batch=batch, spread=0.8)
 
-    def retarget() -> tuple[Any, np.ndarray, np.ndarray]:
-        enc = encode(ego, pose)
+    def retarget(path: SimpleNamespace) -> tuple[Any, np.ndarray, np.ndarray]:
+        enc = path.encode(ego, pose)
         # the decoding takes the directions from the encoding, or again from the offsets
-        return (enc, decode(ego, enc, raw),
-                decode(ego, dataclasses.replace(enc, directions=None), raw))
+        return (enc, path.decode(ego, enc, raw),
+                path.decode(ego, dataclasses.replace(enc, directions=None), raw))
 
     (enc, dec, dec_again), (ref_enc, ref_dec, ref_dec_again) = both_paths(retarget)
     for field in dataclasses.fields(enc):
@@ -163,7 +173,7 @@ def test_encoding_and_decoding_agree_on_random_bodies(seed: int, batch: tuple[in
 
 def test_a_pose_with_nan_gives_nan_where_numpy_does() -> None:
     # a lost tracker can leave NaN in a pose: the solver holds the frames whose results are not
-    # finite, so the compiled path must put NaN exactly where numpy does (and agree elsewhere)
+    # finite, so the kernels must put NaN exactly where numpy does (and agree elsewhere)
     rng = np.random.default_rng(21)
     source, destination = random_body(rng), random_body(rng, vertebrae=4)
     ego = EgocentricMap.build(source, destination)
@@ -176,14 +186,14 @@ def test_a_pose_with_nan_gives_nan_where_numpy_does() -> None:
     shell = ego.source_elements.torso_shell
     assert shell is not None
 
-    def retarget() -> tuple[np.ndarray, ...]:
-        posed = ego.source_elements.at_pose(pose)
-        points = ego.source_targets.positions(pose)
-        res = posed.closest(points)
-        enc = encode(ego, pose)
-        depth, nearest = shell.penetration(posed, points)
+    def retarget(path: SimpleNamespace) -> tuple[np.ndarray, ...]:
+        posed = path.at_pose(ego.source_elements, pose)
+        points = path.positions(ego.source_targets, pose)
+        res = path.closest(posed, points)
+        enc = path.encode(ego, pose)
+        depth, nearest = path.penetration(shell, posed, points)
         return (res.points, res.distances, res.parameters, enc.lam, enc.lam_g, enc.tau,
-                decode(ego, enc, raw), depth, nearest)
+                path.decode(ego, enc, raw), depth, nearest)
 
     with np.errstate(invalid="ignore"):
         both = both_paths(retarget)
@@ -192,9 +202,9 @@ def test_a_pose_with_nan_gives_nan_where_numpy_does() -> None:
         assert_same(compiled, reference)
 
 
-def test_inputs_of_the_wrong_shape_fail_as_on_numpy() -> None:
-    # the kernels do not check their indices: a wrong input must reach the numpy path, which
-    # says what it expected, rather than a compiled loop reading past an array
+def test_inputs_of_the_wrong_shape_are_refused() -> None:
+    # the kernels do not check their indices: a wrong input is refused before it reaches them,
+    # saying what was expected, rather than a compiled loop reading past an array
     rng = np.random.default_rng(22)
     source, destination = random_body(rng), random_body(rng, vertebrae=4)
     ego = EgocentricMap.build(source, destination)
@@ -204,18 +214,20 @@ def test_inputs_of_the_wrong_shape_fail_as_on_numpy() -> None:
     enc = encode(ego, pose)
     wrong_support = dataclasses.replace(enc, support=np.array([0, 2]))
     few_elements = np.zeros((2, 3, len(ego.names) - 1, 4))
-    for compute in (lambda: decode(ego, wrong_support, raw),
-                    lambda: posed.points_from_parameters(few_elements)):
-        raised = []
-        for enabled in (True, False):
-            kernels.ENABLED = enabled
-            with pytest.raises((IndexError, ValueError)) as error:
-                compute()
-            raised.append(error.type)
-        assert raised[0] is raised[1]
+    few_bones = SimpleNamespace(frames=raw.frames[:, :3], lengths=raw.lengths[:, :3])
+    for compute, expected in ((lambda: decode(ego, wrong_support, raw), "supporting ankle"),
+                              (lambda: posed.points_from_parameters(few_elements),
+                               "element parameters"),
+                              (lambda: posed.closest(np.zeros((2, 4))), "points"),
+                              (lambda: ego.destination_elements.at_pose(few_bones),
+                               "bone frames"),
+                              (lambda: ego.destination_targets.positions(few_bones),
+                               "bone frames")):
+        with pytest.raises(ValueError, match=expected):
+            compute()
 
 
-def test_the_benchmark_take_retargets_the_same() -> None:
+def test_the_benchmark_take_encodes_and_decodes_the_same() -> None:
     # the benchmark's performer, avatar and motion (tests/core/test_solver_fixtures)
     from scripts.bench import setup
     from selfcontact_retarget.core.retarget.solver import RetargetSolver
@@ -223,14 +235,14 @@ def test_the_benchmark_take_retargets_the_same() -> None:
     user, target, data = setup(48)
     solver = RetargetSolver(user, target)
 
-    def solve() -> tuple[np.ndarray, ...]:
-        frames, details = solver.solve_with_detail(data)
-        detail = details[0]
-        ego = solver.ego
-        enc = encode(ego, detail.user)
-        return (frames.local_quats, frames.root, detail.decoded, enc.lam, enc.tau,
-                decode(ego, enc, detail.raw), decode(ego, encode(ego, detail.user[5]),
-                                                     detail.raw[5]))
+    _, details = solver.solve_with_detail(data)
+    detail = details[0]
+    ego = solver.ego
 
-    for compiled, reference in zip(*both_paths(solve), strict=True):
+    def retarget(path: SimpleNamespace) -> tuple[np.ndarray, ...]:
+        enc = path.encode(ego, detail.user)
+        return (enc.lam, enc.tau, path.decode(ego, enc, detail.raw),
+                path.decode(ego, path.encode(ego, detail.user[5]), detail.raw[5]))
+
+    for compiled, reference in zip(*both_paths(retarget), strict=True):
         assert_same(compiled, reference)

@@ -153,8 +153,12 @@ def test_nearness_filter_is_the_recurrence_in_any_blocks() -> None:
     from selfcontact_retarget.core.retarget.nearness import (
         NEARNESS_FAR,
         NEARNESS_SMOOTHING,
-        smoothed_nearness,
+        nearness,
     )
+
+    def smoothed_nearness(near: np.ndarray, times: np.ndarray, state: LiveState) -> np.ndarray:
+        # each target's one element it may touch, at the distance ``near``
+        return nearness(np.ones((near.shape[1], 1), dtype=bool), near[..., None], times, state)
 
     rng = np.random.default_rng(3)
     times = np.cumsum(rng.uniform(0.005, 0.02, 150))

@@ -1,43 +1,30 @@
-"""The solver's compiled kernels (core/solver_kernels.py) against the numpy code they mirror:
-each stage the same to 1e-9 on seeded inputs, one frame and batches, NaN where numpy has it,
-and the whole solver (live steps and batch solves, contacts and reach assists included) the
-same on either path."""
+"""The solver's kernels (core/kernels/solver.py) against their numpy reference
+(tests/core/reference/solver.py): each stage the same to 1e-9 on seeded inputs, one frame and
+batches, NaN where numpy has it, and the whole solver (live steps and batch solves, contacts and
+reach assists included) the same with the reference's stages."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
 
 from selfcontact_retarget.core.geometry import transforms as tf
-from selfcontact_retarget.core.kernels import solver as solver_kernels
 from selfcontact_retarget.core.retarget.live_state import DEFAULT_CHUNK, LiveState
 from selfcontact_retarget.core.retarget.nearness import nearness
 from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays, reconstruct
 from selfcontact_retarget.core.retarget.solid import penetration, pushed_out
 from selfcontact_retarget.core.retarget.solver import RetargetSolver
-
-pytestmark = pytest.mark.skipif(not solver_kernels.AVAILABLE, reason="numba is not installed")
+from tests.core.reference import solver as reference
 
 TOL = 1e-9
 
 
-@pytest.fixture(autouse=True)
-def _restore_switch() -> Iterator[None]:
-    before = solver_kernels.compiled()
-    yield
-    solver_kernels.use_compiled(before)
-
-
-def on_both(function: Callable[[], Any]) -> tuple[Any, Any]:
-    """``function()`` with the kernels, then with the numpy code."""
-    out = []
-    for on in (True, False):
-        solver_kernels.use_compiled(on)
-        out.append(function())
-    return out[0], out[1]
+def on_both(kernels: Callable[[], Any], numpy: Callable[[], Any]) -> tuple[Any, Any]:
+    """``kernels()``, then ``numpy()`` (the reference)."""
+    return kernels(), numpy()
 
 
 def assert_same(compiled: Any, numpy: Any) -> None:
@@ -69,26 +56,6 @@ def solver(bench) -> RetargetSolver:
     return RetargetSolver(user, target)
 
 
-def test_asking_for_the_kernels_without_numba_raises(monkeypatch) -> None:
-    monkeypatch.setattr(solver_kernels, "AVAILABLE", False)
-    with pytest.raises(RuntimeError, match="numba"):
-        solver_kernels.use_compiled(True)
-
-
-def test_the_switch_runs_one_path_or_the_other(solver, monkeypatch) -> None:
-    calls = []
-    kernel = solver_kernels.forward_kernel
-    monkeypatch.setattr(solver_kernels, "forward_kernel", lambda *a: calls.append(a) or
-                        kernel(*a))
-    av = solver._avatar
-    rot = np.broadcast_to(np.eye(3), (1, av.bone_count, 3, 3)).copy()
-    solver_kernels.use_compiled(True)
-    av.forward(rot, np.zeros((1, 3)))
-    solver_kernels.use_compiled(False)
-    av.forward(rot, np.zeros((1, 3)))
-    assert len(calls) == 1
-
-
 @pytest.mark.parametrize("frames", [1, 7])
 def test_forward_kinematics_match(solver, frames: int) -> None:
     rng = np.random.default_rng(frames)
@@ -96,7 +63,8 @@ def test_forward_kinematics_match(solver, frames: int) -> None:
     rot = tf.axis_angle_matrix(rng.normal(size=(frames, av.bone_count, 3)),
                                rng.uniform(0, np.pi, size=(frames, av.bone_count)))
     root = rng.normal(size=(frames, 3))
-    compiled, numpy = on_both(lambda: av.forward(rot, root))
+    compiled, numpy = on_both(lambda: av.forward(rot, root),
+                              lambda: reference.forward(av, rot, root))
     assert_same(compiled.frames, numpy.frames)
     assert_same(compiled.lengths, numpy.lengths)
 
@@ -104,7 +72,8 @@ def test_forward_kinematics_match(solver, frames: int) -> None:
 @pytest.mark.parametrize("frames", [(0, 1), (0, 30)])
 def test_raw_pose_matches(solver, bench, frames: tuple[int, int]) -> None:
     user = reconstruct(solver.rig, frames_of(bench[2], *frames))
-    compiled, numpy = on_both(lambda: solver._raw_pose(user))
+    compiled, numpy = on_both(lambda: solver._raw_pose(user),
+                              lambda: reference.raw_pose(solver, user))
     assert_same(compiled.frames, numpy.frames)
 
 
@@ -125,8 +94,9 @@ def test_pushed_out_targets_match(solver, bench, frames: int) -> None:
     ego = solver.ego
     posed = ego.destination_elements.at_pose(raw)
     allowed = np.random.default_rng(1).uniform(0.0, 0.01, size=points.shape[:-1])
-    compiled, numpy = on_both(lambda: pushed_out(ego, solver._solid, points, raw, allowed,
-                                                 posed))
+    compiled, numpy = on_both(
+        lambda: pushed_out(ego, solver._solid, points, raw, allowed, posed),
+        lambda: reference.pushed_out(ego, solver._solid, points, raw, allowed, posed))
     assert_same(compiled, numpy)
     assert np.any(np.abs(numpy - points) > 1e-3), "no point was pushed out: nothing checked"
 
@@ -141,7 +111,9 @@ def test_performer_penetration_matches(solver, bench, frames: int) -> None:
     # some targets pressed into the trunk, so that the closed torso's depth counts
     points = targets + rng.normal(scale=0.06, size=targets.shape)
     res = posed.closest(points)
-    compiled, numpy = on_both(lambda: penetration(solver._solid_full, posed, points, res))
+    compiled, numpy = on_both(lambda: penetration(solver._solid_full, posed, points, res),
+                              lambda: reference.penetration(solver._solid_full, posed, points,
+                                                            res))
     assert_same(compiled, numpy)
     assert np.any(numpy[0] > 0.0)
 
@@ -151,7 +123,9 @@ def test_a_nan_point_gives_nan_where_numpy_does(solver, bench) -> None:
     points[1, 3] = np.nan
     ego = solver.ego
     allowed = np.zeros(points.shape[:-1])
-    compiled, numpy = on_both(lambda: pushed_out(ego, solver._solid, points, raw, allowed))
+    compiled, numpy = on_both(lambda: pushed_out(ego, solver._solid, points, raw, allowed),
+                              lambda: reference.pushed_out(ego, solver._solid, points, raw,
+                                                           allowed))
     assert np.array_equal(np.isnan(compiled), np.isnan(numpy))
     assert_same(np.nan_to_num(compiled), np.nan_to_num(numpy))
 
@@ -166,12 +140,12 @@ def test_smoothed_nearness_matches_in_blocks_and_live(solver, frames: int) -> No
     times = np.cumsum(rng.uniform(0.005, 0.02, size=3 * frames))
     times[frames + 1] = times[frames]  # a repeated time stamp
 
-    def run() -> list[np.ndarray]:
+    def run(function: Callable[..., np.ndarray]) -> list[np.ndarray]:
         state = LiveState()
-        return [nearness(solver._touchable, distances[k:k + frames], times[k:k + frames],
+        return [function(solver._touchable, distances[k:k + frames], times[k:k + frames],
                          state) for k in range(0, 3 * frames, frames)] + [state.near]
 
-    assert_same(*on_both(run))
+    assert_same(*on_both(lambda: run(nearness), lambda: run(reference.nearness)))
 
 
 def test_fingers_decoded_again_weigh_the_same(solver, bench) -> None:
@@ -180,11 +154,13 @@ def test_fingers_decoded_again_weigh_the_same(solver, bench) -> None:
     # the targets pulled toward one another, so that some tip touches the other arm
     points = 0.5 * points + 0.5 * points.mean(axis=-2, keepdims=True)
     distances = posed.closest(points).distances
-    compiled, numpy = on_both(lambda: solver._fingertips_again(distances))
+    compiled, numpy = on_both(lambda: solver._fingertips_again(distances),
+                              lambda: reference.fingertips_again(solver, distances))
     for name in ("touch", "held", "under_elbow"):
         assert_same(getattr(compiled, name), getattr(numpy, name))
     distances[2, 7] = np.nan
-    compiled, numpy = on_both(lambda: solver._fingertips_again(distances))
+    compiled, numpy = on_both(lambda: solver._fingertips_again(distances),
+                              lambda: reference.fingertips_again(solver, distances))
     assert np.array_equal(np.isnan(compiled.held), np.isnan(numpy.held))
 
 
@@ -196,9 +172,17 @@ def live_and_batch(user: Any, target: Any, data: TrackerArrays) -> tuple[Any, ..
             np.concatenate([a.root for a in live]))
 
 
-def test_the_benchmark_take_retargets_the_same(bench) -> None:
+def by_the_reference(monkeypatch: pytest.MonkeyPatch, solve: Callable[[], Any]) -> Any:
+    """``solve()`` with the solver's stages by the numpy reference."""
+    with reference.installed(monkeypatch):
+        return solve()
+
+
+def test_the_benchmark_take_retargets_the_same(bench, monkeypatch) -> None:
     user, target, data = bench
-    assert_same(*on_both(lambda: live_and_batch(user, target, data)))
+    assert_same(*on_both(lambda: live_and_batch(user, target, data),
+                         lambda: by_the_reference(monkeypatch, lambda: live_and_batch(
+                             user, target, data))))
 
 
 def test_a_contact_take_retargets_the_same_with_its_reach_assists(monkeypatch) -> None:
@@ -217,11 +201,13 @@ def test_a_contact_take_retargets_the_same_with_its_reach_assists(monkeypatch) -
     original = RetargetSolver._reach_assists
 
     def counted(self, *args):
-        assists.append(solver_kernels.compiled())
+        assists.append(RetargetSolver._raw_pose is not reference.raw_pose)
         return original(self, *args)
 
     monkeypatch.setattr(RetargetSolver, "_reach_assists", counted)
     held = slice(1500, 1900)  # the arms-crossed hold
     piece = frames_of(data, held.start, held.stop)
-    assert_same(*on_both(lambda: live_and_batch(session.profile, avatar, piece)))
+    assert_same(*on_both(lambda: live_and_batch(session.profile, avatar, piece),
+                         lambda: by_the_reference(monkeypatch, lambda: live_and_batch(
+                             session.profile, avatar, piece))))
     assert True in assists and False in assists

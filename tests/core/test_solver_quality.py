@@ -12,10 +12,10 @@ from selfcontact_retarget.core.formats.frame import (
     FINGERTIP_MARKERS,
     TRACKER_ROLES,
 )
-from selfcontact_retarget.core.retarget.egocentric import TARGETS
 from selfcontact_retarget.core.retarget.metrics import quality_report
 from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays
 from selfcontact_retarget.core.retarget.solver import RetargetSolver
+from selfcontact_retarget.core.retarget.targets import TARGETS
 
 simulation = pytest.importorskip("selfcontact_retarget.simulation.session")
 bodies = pytest.importorskip("selfcontact_retarget.simulation.bodies")

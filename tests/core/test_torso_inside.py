@@ -7,18 +7,14 @@ import numpy as np
 import pytest
 
 from selfcontact_retarget.core.geometry import transforms as tf
-from selfcontact_retarget.core.geometry.winding import (
-    boundary_loops,
-    consistently_wound,
-    loop_caps,
-    winding_numbers,
-)
+from selfcontact_retarget.core.geometry.winding import boundary_loops, consistently_wound, loop_caps
 from selfcontact_retarget.core.model.body_model import BodyModel
 from selfcontact_retarget.core.model.pose import BodyPose, rest_pose, world_from_local
 from selfcontact_retarget.core.model.surface import ClosedShell, PosedSurface, SurfaceElements
 from selfcontact_retarget.core.retarget.egocentric import EgocentricMap
 from selfcontact_retarget.core.retarget.solid import SolidElements, pushed_out
 from selfcontact_retarget.simulation import bodies
+from tests.core.reference.winding import winding_numbers
 
 RNG = np.random.default_rng(7)
 

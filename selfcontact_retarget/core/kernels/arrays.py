@@ -55,3 +55,11 @@ def writable(values: Array, dtype: type = np.float64) -> Array:
             and values.flags.writeable):
         return values
     return np.array(values, dtype=dtype, order="C")
+
+
+def contiguous(x: np.ndarray) -> np.ndarray:
+    """``x`` C-contiguous and writable, as every kernel takes its arrays: a read-only view (as
+    np.broadcast_to gives) is another array type to numba, which would compile every kernel it
+    reaches a second time."""
+    a = np.ascontiguousarray(x)
+    return a if a.flags.writeable else a.copy()

@@ -4,11 +4,12 @@ solid elements, and the performer's smoothed nearness.
 
 A live frame runs each of these stages as a few dozen numpy operations on arrays of a handful
 of elements, where numpy's set-up per call costs far more than the arithmetic. Each kernel here
-runs one stage as one call, frame by frame, by the same formulas in the same order as the numpy
-code in ``solver`` (which stays, as their twin and their fallback), calling the compiled loops
-of ``ik_kernels`` and ``kernels`` for the steps those already do; so both paths agree to
-rounding. ``solver`` dispatches here while :func:`compiled` is True and the kernels a stage
-calls are switched on too (:func:`ik_compiled`, :func:`surface_compiled`).
+runs one stage as one call, frame by frame, calling the loops of ``kernels.ik`` and
+``kernels.surface`` for the steps those already do. They are the only implementation of
+these stages (plain Python where numba is not installed: the same results, slower); the
+solver's modules (``retarget.avatar_rig``, ``solid``, ``nearness``, ``limb_stages``,
+``solver``) call them always, and their numpy reference, which the agreement tests hold them
+to (to rounding), is ``tests/core/reference/solver.py``.
 
 Kernels take contiguous float64 arrays (int64 indices) with a leading frame axis and write
 into arrays their callers allocate. They are cached on disk by :func:`.compiled.jit`, keyed on
@@ -22,41 +23,17 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ..compiled import AVAILABLE, jit, register_switch
-from . import egocentric as surface_kernels
+from ..compiled import jit, running_compiled
 from . import ik as ik_kernels
+from . import surface as surface_kernels
 
 Array = NDArray[np.float64]
 
 
-_state = {"compiled": AVAILABLE}
-
-
 def compiled() -> bool:
-    """Whether ``solver`` runs these kernels (True by default where numba is installed)."""
-    return _state["compiled"]
-
-
-def use_compiled(on: bool) -> None:
-    """Switch ``solver`` between these kernels (True) and its numpy code (False); True without
-    numba raises, so that a caller asking for the kernels never silently gets the numpy code."""
-    if on and not AVAILABLE:
-        raise RuntimeError("compiled solver kernels need numba, which could not be imported")
-    _state["compiled"] = bool(on)
-
-
-_state["compiled"] = register_switch(__name__, use_compiled, compiled) and AVAILABLE
-
-
-def ik_compiled() -> bool:
-    """Whether the stages that call ``ik_kernels`` run compiled (both switches on)."""
-    return _state["compiled"] and ik_kernels.compiled()
-
-
-def surface_compiled() -> bool:
-    """Whether the stages that call the egocentric step's ``kernels`` run compiled (both
-    switches on)."""
-    return _state["compiled"] and surface_kernels.active()
+    """Whether these kernels run compiled now (``core.compiled.use_kernels``; False without
+    numba)."""
+    return running_compiled()
 
 
 _jit = jit
@@ -446,7 +423,7 @@ def pushed_out_kernel(p: Array, allowed: Array, rotations: Array,
 def nearness_kernel(distances: Array, touchable: NDArray[np.bool_], times: Array,
                     has_previous: bool, previous: Array, previous_time: float, smoothing: float,
                     far: float, out: Array) -> None:
-    """``nearness.source_nearness`` then ``nearness.filtered_block``: each target's nearness
+    """``nearness.nearness`` for one block of frames: each target's nearness
     (F, P) to the nearest element it may touch (``touchable`` (P, E)) from its signed
     ``distances`` (F, P, E), capped at ``far`` (a NaN or inf too), through the one-pole filter
     of time constant ``smoothing`` over ``times`` (F,), continuing from ``previous`` (P,) at

@@ -25,10 +25,11 @@ projection onto the axis segment, pushed out radially by the radius there: exact
 and for the end caps, and within a fraction of the taper otherwise. It is the point the
 parameters (t, direction) name, which is what encoding and decoding need to agree on.
 
-Where numba is installed, posing, the closest points, the parameters' points, the raw weights and
-the closed shell's penetration run as the compiled kernels of :mod:`.kernels` (for inputs with at
-most one batch axis); the numpy code here is their twin, with the same results, and serves
-everywhere else.
+Posing, the closest points, the parameters' points, the raw weights and the closed shell's
+penetration are the compiled kernels of ``kernels.surface`` (plain Python where numba is not
+installed), the only implementation of their formulas: the methods here bring any batch axes to
+the kernels' one frame axis and back, and refuse inputs of the wrong shape. Their numpy
+reference is ``tests/core/reference/surface.py``.
 """
 
 from __future__ import annotations
@@ -41,22 +42,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..conventions import DISTANCE_EPSILON, FLOOR_HEIGHT
-from ..geometry.closest import (
-    ClosestPoints,
-    closest_capsules,
-    closest_floor,
-    closest_spheres,
-    closest_triangles,
-    dot3,
-    empty_closest,
-    normals_of,
-    rotate,
-    select,
-    slice_closest,
-)
+from ..geometry.closest import ClosestPoints, empty_closest, normals_of
 from ..geometry.transforms import broadcast_shape
-from ..geometry.winding import consistently_wound, inside_shell, loop_caps
-from ..kernels import egocentric as kernels
+from ..geometry.winding import consistently_wound, loop_caps
+from ..kernels import surface as kernels
+from ..kernels.arrays import contiguous
 from .body_model import TORSO, BodyModel
 from .pose import BodyPose
 
@@ -202,29 +192,41 @@ class SurfaceElements:
         every frame asks); None where these elements hold no torso face."""
         return ClosedShell.of(self, TORSO_MESH)
 
+    @cached_property
+    def last_bone(self) -> int:
+        """The highest bone index the elements ride on (-1 for none): a pose needs more bones
+        than this (the kernels do not check their indices)."""
+        return int(max(self.capsule_bones.max(initial=-1), self.sphere_bones.max(initial=-1),
+                       self.triangle_bones.max(initial=-1)))
+
     def at_pose(self, pose: BodyPose) -> PosedSurface:
         """The elements placed at ``pose`` (frames (..., B, 4, 4), lengths (..., B))."""
         frames = pose.frames
         lengths = pose.lengths
-        if kernels.active() and frames.ndim <= 4:
+        if frames.ndim < 3 or frames.shape[-2:] != (4, 4) or frames.shape[-3] <= self.last_bone:
+            raise ValueError(f"expected bone frames (..., B, 4, 4) with B > {self.last_bone}, "
+                             f"got an array of shape {frames.shape}")
+        if lengths.shape != frames.shape[:-2]:
+            lengths = np.broadcast_to(lengths, frames.shape[:-2])
+        if frames.ndim <= 4:
             return self._compiled_at_pose(frames, lengths)
-        rot = frames[..., :3, :3]
-        origin = frames[..., :3, 3]
-        cb = self.capsule_bones
-        cap_head = origin[..., cb, :]
-        cap_axis = rot[..., cb, :, :][..., 2]
-        cap_length = lengths[..., cb]
-        sb = self.sphere_bones
-        sphere_center = rotate(rot[..., sb, :, :], self.sphere_centers) + origin[..., sb, :]
-        tb = self.triangle_bones
-        tri = rotate(rot[..., tb, :, :], self.triangle_local) + origin[..., tb, :]
-        return PosedSurface(self, rot, cap_head, cap_axis, cap_length, sphere_center, tri)
+        # more batch axes: placed along one frame axis, given back the pose's axes
+        batch = frames.shape[:-3]
+        flat = self._compiled_at_pose(frames.reshape(-1, *frames.shape[-3:]),
+                                      lengths.reshape(-1, lengths.shape[-1]))
+
+        def back(x: Array) -> Array:
+            return x.reshape(*batch, *x.shape[1:])
+
+        return PosedSurface(self, frames[..., :3, :3], back(flat.capsule_heads),
+                            back(flat.capsule_axes), back(flat.capsule_lengths),
+                            back(flat.sphere_centers), back(flat.triangles))
 
     @cached_property
     def kernel_constants(self) -> tuple[Array, ...]:
         """The arrays the compiled kernels read, contiguous (taken once): capsule bones and
         radii, sphere bones, centres and radii, triangle bones and local vertices."""
-        return tuple(kernels.contiguous(a) for a in (
+        return tuple(contiguous(a) for a in (
             self.capsule_bones, self.capsule_radii, self.sphere_bones, self.sphere_centers,
             self.sphere_radii, self.triangle_bones, self.triangle_local))
 
@@ -232,14 +234,14 @@ class SurfaceElements:
         """:meth:`at_pose` by the compiled kernel (frames (B, 4, 4) or (F, B, 4, 4)); the
         kernels' view of the placed elements comes with it (:attr:`PosedSurface.compiled`)."""
         batched = frames.ndim == 4
-        flat = kernels.contiguous(frames if batched else frames[None])
+        flat = contiguous(frames if batched else frames[None])
         n = flat.shape[0]
         c, s, t = self.capsule_bones.size, self.sphere_bones.size, self.triangle_bones.shape[0]
         heads, axes, cap_lengths = np.empty((n, c, 3)), np.empty((n, c, 3)), np.empty((n, c))
         centers, tri = np.empty((n, s, 3)), np.empty((n, t, 3, 3))
         capsule_bones, capsule_radii, sphere_bones, sphere_local, sphere_radii, \
             triangle_bones, triangle_local = self.kernel_constants
-        kernels.pose_elements(flat, kernels.contiguous(lengths if batched else lengths[None]),
+        kernels.pose_elements(flat, contiguous(lengths if batched else lengths[None]),
                               capsule_bones, sphere_bones, sphere_local, triangle_bones,
                               triangle_local, heads, axes, cap_lengths, centers, tri)
         compiled = CompiledSurface(flat, capsule_bones, heads, axes, cap_lengths, capsule_radii,
@@ -289,7 +291,7 @@ class PosedSurface:
     @cached_property
     def compiled_arrays(self) -> CompiledSurface | None:
         """These elements as the compiled kernels take them (one frame axis, contiguous);
-        None where the pose has more than one batch axis (the numpy path serves those)."""
+        None where the pose has more than one batch axis (:meth:`flattened` serves those)."""
         if self.compiled is not None:
             return self.compiled
         if self.capsule_heads.ndim > 3:
@@ -297,7 +299,7 @@ class PosedSurface:
         one = self.capsule_heads.ndim == 2  # no batch axis: a frame axis of length 1
 
         def frames(x: Array) -> Array:
-            return kernels.contiguous(x[None] if one else x)
+            return contiguous(x[None] if one else x)
 
         capsule_bones, capsule_radii, sphere_bones, _, sphere_radii, _, _ = \
             self.elements.kernel_constants
@@ -306,6 +308,21 @@ class PosedSurface:
                                frames(self.capsule_axes), frames(self.capsule_lengths),
                                capsule_radii, sphere_bones, frames(self.sphere_centers),
                                sphere_radii, frames(self.triangles), not one)
+
+    def flattened(self, batch: tuple[int, ...]) -> CompiledSurface:
+        """These elements broadcast to the batch axes ``batch`` (their own broadcast to it) as
+        the kernels take them, those axes flattened into one frame axis."""
+        def frames(x: Array, tail: int) -> Array:
+            shape = x.shape[x.ndim - tail:]
+            return contiguous(np.broadcast_to(x, (*batch, *shape)).reshape(-1, *shape))
+
+        capsule_bones, capsule_radii, sphere_bones, _, sphere_radii, _, _ = \
+            self.elements.kernel_constants
+        return CompiledSurface(frames(self.rotations, 3), capsule_bones,
+                               frames(self.capsule_heads, 2), frames(self.capsule_axes, 2),
+                               frames(self.capsule_lengths, 1), capsule_radii, sphere_bones,
+                               frames(self.sphere_centers, 2), sphere_radii,
+                               frames(self.triangles, 3), True)
 
     def closest(self, points: ArrayLike, triangles: IntArray | None = None,
                 full: bool = True) -> ClosestPoints:
@@ -316,73 +333,35 @@ class PosedSurface:
         ``full`` False only the points and distances are computed, for a caller that reads
         nothing else (the parameters and normals are NaN)."""
         p = np.asarray(points, dtype=np.float64)
-        el = self.elements
-        if kernels.active() and p.ndim in (2, 3) and p.shape[-1] == 3 \
-                and (arrays := self.compiled_arrays) is not None:
+        if p.ndim < 2 or p.shape[-1] != 3:
+            raise ValueError(f"expected points (..., P, 3), got an array of shape {p.shape}")
+        if p.ndim <= 3 and (arrays := self.compiled_arrays) is not None:
             return arrays.closest(p, triangles, full)
-        tri = self.triangles if triangles is None else self.triangles[..., triangles, :, :]
-        c, s, t = len(el.capsule_bones), len(el.sphere_bones), tri.shape[-3]
+        # more batch axes: along one frame axis, given back the batch axes
         batch = broadcast_shape(p.shape[:-2], self.capsule_heads.shape[:-2])
-        out = empty_closest((*batch, p.shape[-2]), c + s + t + 1, full)
-        parts = (p, self.rotations, self.capsule_heads, self.capsule_axes, self.capsule_lengths,
-                 self.sphere_centers, tri)
-        lasts = (2, 3, 2, 2, 1, 2, 3)  # the trailing (non-batch) axes of each
-        if len(batch) != 1 or batch[0] <= _BLOCK_FRAMES:
-            _fill_closest(el, *parts, out, full)
-            return out
-        # Many frames: in blocks, so that each block's temporaries stay in the cache (the
-        # same work frame by frame); a part without the frame axis serves every block.
-        for start in range(0, batch[0], _BLOCK_FRAMES):
-            rows = slice(start, start + _BLOCK_FRAMES)
-            block = [x[rows] if x.ndim > last and x.shape[0] > 1 else x
-                     for x, last in zip(parts, lasts, strict=True)]
-            _fill_closest(el, *block, ClosestPoints(out.points[rows], out.distances[rows],
-                                                    out.parameters[rows], out.normals[rows]),
-                          full)
-        return out
+        flat = np.broadcast_to(p, (*batch, *p.shape[-2:])).reshape(-1, *p.shape[-2:])
+        res = self.flattened(batch).closest(flat, triangles, full)
+        return ClosestPoints(*(x.reshape(*batch, *x.shape[1:]) for x in (
+            res.points, res.distances, res.parameters, res.normals)))
 
     def points_from_parameters(self, parameters: ArrayLike) -> Array:
         """World points (..., P, E, 3) named by element ``parameters`` (..., P, E, 4) on these
         elements (as :meth:`closest` returns them, possibly from another body). The floor's
         parameters name the point itself."""
         q = np.asarray(parameters, dtype=np.float64)
-        el = self.elements
-        c, s, t = el.counts
-        lead = (*broadcast_shape(q.shape[:-3], self.capsule_heads.shape[:-2]), q.shape[-3])
-        out = np.empty((*lead, c + s + t + 1, 3))
-        if kernels.active() and len(lead) <= 2 and q.ndim <= 4 \
-                and q.shape[-2:] == (c + s + t + 1, 4) \
-                and (arrays := self.compiled_arrays) is not None:
+        count = self.elements.counts
+        elements = sum(count) + 1
+        if q.ndim < 3 or q.shape[-2:] != (elements, 4):
+            raise ValueError(f"expected element parameters (..., P, {elements}, 4), got an "
+                             f"array of shape {q.shape}")
+        batch = broadcast_shape(q.shape[:-3], self.capsule_heads.shape[:-2])
+        out = np.empty((*batch, q.shape[-3], elements, 3))
+        if len(batch) <= 1 and q.ndim <= 4 and (arrays := self.compiled_arrays) is not None:
             arrays.points_from_parameters(q, out)
             return out
-        # component by component (see _parts), each kind into its slice of ``out``
-        # Capsules: the axis point at t plus the radius there along the radial direction.
-        cap = q[..., :c, :]
-        tt = cap[..., 0]
-        radius = el.capsule_radii[:, 0] + tt * (el.capsule_radii[:, 1] - el.capsule_radii[:, 0])
-        rot_c = self.rotations[..., None, el.capsule_bones, :, :]
-        reach = tt * self.capsule_lengths[..., None, :]
-        for i in range(3):
-            radial = (rot_c[..., i, 0] * cap[..., 1] + rot_c[..., i, 1] * cap[..., 2]
-                      + rot_c[..., i, 2] * cap[..., 3])
-            axis_point = (self.capsule_heads[..., None, :, i]
-                          + reach * self.capsule_axes[..., None, :, i])
-            np.add(axis_point, radius * radial, out=out[..., :c, i])
-        sph = q[..., c:c + s, :]
-        rot_s = self.rotations[..., None, el.sphere_bones, :, :]
-        for i in range(3):
-            direction = (rot_s[..., i, 0] * sph[..., 0] + rot_s[..., i, 1] * sph[..., 1]
-                         + rot_s[..., i, 2] * sph[..., 2])
-            np.add(self.sphere_centers[..., None, :, i], el.sphere_radii * direction,
-                   out=out[..., c:c + s, i])
-        tri = q[..., c + s:c + s + t, :]
-        corners = self.triangles[..., None, :, :, :]
-        for i in range(3):
-            np.add(tri[..., 0] * corners[..., 0, i] + tri[..., 1] * corners[..., 1, i],
-                   tri[..., 2] * corners[..., 2, i], out=out[..., c + s:c + s + t, i])
-        floor = out[..., c + s + t:, :]
-        floor[..., :2] = q[..., c + s + t:, :2]
-        floor[..., 2] = FLOOR_HEIGHT
+        # more batch axes: along one frame axis
+        flat = np.broadcast_to(q, (*batch, *q.shape[-3:])).reshape(-1, *q.shape[-3:])
+        self.flattened(batch).points_from_parameters(flat, out)
         return out
 
 
@@ -425,14 +404,14 @@ class CompiledSurface:
     def closest(self, p: Array, triangles: IntArray | None, full: bool) -> ClosestPoints:
         """:meth:`PosedSurface.closest` of points ``p`` (P, 3) or (F, P, 3), whose frame axis
         broadcasts with this surface's."""
-        tri = self.triangles if triangles is None else kernels.contiguous(
+        tri = self.triangles if triangles is None else contiguous(
             self.triangles[:, triangles])
         frames = broadcast_shape(p.shape[:-2] or (1,), self.triangles.shape[:1])
         batch = frames if p.ndim == 3 or self.batched else ()
         count = self.capsule_bones.size + self.sphere_bones.size + tri.shape[1] + 1
         out = empty_closest((*batch, p.shape[-2]), count, full)
         lead = (-1, p.shape[-2], count)
-        kernels.closest_points(kernels.contiguous(p.reshape(-1, *p.shape[-2:])),
+        kernels.closest_points(contiguous(p.reshape(-1, *p.shape[-2:])),
                                *self.elements(tri), bool(full), out.points.reshape(*lead, 3),
                                out.distances.reshape(lead), out.parameters.reshape(*lead, 4),
                                out.normals.reshape(*lead, 3))
@@ -441,36 +420,8 @@ class CompiledSurface:
     def points_from_parameters(self, q: Array, out: Array) -> None:
         """:meth:`PosedSurface.points_from_parameters` of ``q`` (P, E, 4) or (F, P, E, 4)
         into ``out`` (its batch axes none or one)."""
-        kernels.points_from_parameters(kernels.contiguous(q.reshape(-1, *q.shape[-3:])),
+        kernels.points_from_parameters(contiguous(q.reshape(-1, *q.shape[-3:])),
                                        *self.elements(), out.reshape(-1, *out.shape[-3:]))
-
-
-# ------------------------------------------------------------------------ per element kind
-
-
-_BLOCK_FRAMES = 16
-"""Frames per block of a many-frame closest-point query (measured: about the fastest; the
-temporaries of 16 frames of 26 targets on 40 triangles fit a core's cache)."""
-
-
-def _fill_closest(elements: SurfaceElements, p: Array, rotations: Array, capsule_heads: Array,
-                  capsule_axes: Array, capsule_lengths: Array, sphere_centers: Array,
-                  triangles: Array, out: ClosestPoints, full: bool = True) -> None:
-    """:meth:`PosedSurface.closest` of points ``p`` (..., P, 3) written into ``out``, from the
-    posed arrays (see :class:`PosedSurface`; ``triangles`` those queried): each kind into its
-    slice of the elements (with ``full`` False, the points and distances only)."""
-    el = elements
-    c, s, t = len(el.capsule_bones), len(el.sphere_bones), triangles.shape[-3]
-    closest_capsules(p, capsule_heads, capsule_axes, capsule_lengths, el.capsule_radii,
-                     rotations[..., el.capsule_bones, :, :], out=slice_closest(out, 0, c),
-                     full=full)
-    closest_spheres(p, sphere_centers, el.sphere_radii, rotations[..., el.sphere_bones, :, :],
-                    out=slice_closest(out, c, c + s), full=full)
-    if t:
-        closest_triangles(p, triangles, normals_of(triangles),
-                          out=slice_closest(out, c + s, c + s + t), full=full)
-    closest_floor(p, out=slice_closest(out, c + s + t, c + s + t + 1), full=full)
-
 
 
 # ---------------------------------------------------------------------------- raw weights
@@ -493,36 +444,19 @@ def raw_weights(kinds: ArrayLike, offsets: ArrayLike, normals: ArrayLike,
     k = np.asarray(kinds)
     v = np.asarray(offsets, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
-    if kernels.active() and v.shape == n.shape and v.ndim >= 2 and v.shape[-1] == 3 \
-            and k.shape == v.shape[-2:-1]:
-        out = np.empty(v.shape[:-1])
-        e = v.shape[-2]
-        kernels.raw_weights(k.astype(np.int64), kernels.contiguous(v.reshape(-1, e, 3)),
-                            kernels.contiguous(n.reshape(-1, e, 3)), float(epsilon),
-                            FACE_BEHIND_DEPTH, out.reshape(-1, e))
-        return out
-    length = np.sqrt(dot3(v, v))
-    clamped = np.maximum(length, epsilon)
-    inv_sq = 1.0 / (clamped * clamped)
-    vn = v[..., 0] * n[..., 0] + v[..., 1] * n[..., 1] + v[..., 2] * n[..., 2]
-    cos = vn / np.maximum(length, 1e-300)
-    sin = np.sqrt(np.maximum(0.0, 1.0 - cos * cos))
-    # A target a little behind a face (skin pressed in, or tracking error) still touches it:
-    # its weight fades from full at the face to 0 at FACE_BEHIND_DEPTH behind, continuous
-    # with the front's max(0, cos) at the face, rather than dropping to 0 the moment the
-    # target crosses it (which left a touching elbow decoded from farther elements and made
-    # its target jump when it flickered across the face).
-    behind = np.abs(cos) * np.clip(1.0 - length / FACE_BEHIND_DEPTH, 0.0, 1.0)
-    facing = np.where(cos >= 0.0, cos, behind)
-    factor = select([k == KIND_CAPSULE, k == KIND_TRIANGLE], [sin, facing],
-                    np.ones_like(sin))
-    # Closer than epsilon the target touches: the offset's direction is rounding noise there,
-    # so the angle factor is 1 (a touching element always weighs fully).
-    factor = np.where(length < epsilon, 1.0, factor)
-    # The floor's offset is vertical (its normal is up), so h = v.n; a point at or below the
-    # floor takes the clamped, largest weight.
-    height = np.maximum(vn, epsilon)
-    return np.where(k == KIND_FLOOR, 1.0 / (height * height), factor * inv_sq)
+    if v.ndim < 2 or v.shape[-1] != 3 or k.shape != v.shape[-2:-1] \
+            or k.dtype.kind not in "biu":
+        raise ValueError(f"expected offsets (..., P, E, 3) and E element kinds, got offsets of "
+                         f"shape {v.shape} and kinds of shape {k.shape}")
+    if n.shape != v.shape:
+        shape = np.broadcast_shapes(v.shape, n.shape)
+        v, n = np.broadcast_to(v, shape), np.broadcast_to(n, shape)
+    out = np.empty(v.shape[:-1])
+    e = v.shape[-2]
+    kernels.raw_weights(k.astype(np.int64), contiguous(v.reshape(-1, e, 3)),
+                        contiguous(n.reshape(-1, e, 3)), float(epsilon),
+                        FACE_BEHIND_DEPTH, out.reshape(-1, e))
+    return out
 
 
 # ------------------------------------------------------------------------ closed crude meshes
@@ -581,51 +515,24 @@ class ClosedShell:
         answers them, where the caller has them (None: computed here, as the caps' are, for
         the points inside only)."""
         p = np.asarray(points, dtype=np.float64)
+        if p.ndim < 2 or p.shape[-1] != 3:
+            raise ValueError(f"expected points (..., P, 3), got an array of shape {p.shape}")
         closed = self.at_pose(posed)
-        if kernels.active() and p.ndim <= 3 and closed.ndim <= 4:
-            return self._compiled_penetration(posed, p, closed, face_distances, face_points)
-        # the bounding box of each pose's shell, taken once rather than once per point
-        low = closed.min(axis=(-3, -2))[..., None, :]
-        high = closed.max(axis=(-3, -2))[..., None, :]
-        shape = broadcast_shape(p.shape[:-2], closed.shape[:-3])
-        if p.shape[:-2] != shape:
+        faces = posed.triangles[..., self.faces, :, :]
+        if p.ndim > 3 or closed.ndim > 4:
+            # more batch axes: every array broadcast to them all, along one frame axis
+            shape = broadcast_shape(p.shape[:-2], closed.shape[:-3])
             p = np.broadcast_to(p, (*shape, *p.shape[-2:]))
-        # one (view of the) shell per point, so that an index over (..., P) picks its shell
-        closed = np.broadcast_to(closed[..., None, :, :, :], (*p.shape[:-1], *closed.shape[-3:]))
-        inside = np.nonzero(inside_shell(p, closed, low, high))
-        depth = np.zeros(p.shape[:-1])
-        nearest = p.copy()
-        if inside[0].size == 0:
-            return depth, nearest
-        t = len(self.faces)
-        q = p[inside]  # (N, 3)
-        caps = closed[inside][:, t:]  # (N, K, 3, 3)
-        cap_points, cap_distances, _, _ = closest_triangles(q[:, None, :], caps,
-                                                            normals_of(caps))
-        if face_distances is None or face_points is None:
-            # the mesh's own faces (as posed, in their own winding), one per point inside
-            faces = posed.triangles[..., self.faces, :, :]
-            faces = np.broadcast_to(faces[..., None, :, :, :],
-                                    (*p.shape[:-1], *faces.shape[-3:]))[inside]
-            face_p, face_d, _, _ = closest_triangles(q[:, None, :], faces, normals_of(faces))
-            faces_d, faces_p = face_d[:, 0], face_p[:, 0]
-        else:
-            faces_d = np.broadcast_to(face_distances, (*p.shape[:-1], t))[inside]
-            faces_p = np.broadcast_to(face_points, (*p.shape[:-1], t, 3))[inside]
-        distance = np.concatenate([np.abs(faces_d), np.abs(cap_distances[:, 0])], axis=-1)
-        surface = np.concatenate([faces_p, cap_points[:, 0]], axis=-2)
-        best = np.argmin(distance, axis=-1)
-        rows = np.arange(len(best))
-        depth[inside] = distance[rows, best]
-        nearest[inside] = surface[rows, best]
-        return depth, nearest
+            closed = np.broadcast_to(closed, (*shape, *closed.shape[-3:]))
+            faces = np.broadcast_to(faces, (*shape, *faces.shape[-3:]))
+        return self._compiled_penetration(p, closed, faces, face_distances, face_points)
 
-
-    def _compiled_penetration(self, posed: PosedSurface, p: Array, closed: Array,
+    def _compiled_penetration(self, p: Array, closed: Array, faces: Array,
                               face_distances: ArrayLike | None, face_points: ArrayLike | None
                               ) -> tuple[Array, Array]:
-        """:meth:`penetration` by the compiled kernel, for points (P, 3) or (F, P, 3) and a
-        pose with none or one batch axis; ``closed`` the shell at ``posed``."""
+        """:meth:`penetration` by the compiled kernel, for points (..., P, 3), the closed shell
+        (..., T + K, 3, 3) and the mesh's faces (..., T, 3, 3) whose batch axes are one,
+        none, or the same."""
         shape = broadcast_shape(p.shape[:-2], closed.shape[:-3])
         count = p.shape[-2]
         depth, nearest = np.empty((*shape, count)), np.empty((*shape, count, 3))
@@ -633,17 +540,16 @@ class ClosedShell:
         given = face_distances is not None and face_points is not None
         if given:
             lead = (*broadcast_shape(np.shape(face_distances)[:-1], (*shape, count)), t)
-            distances = kernels.contiguous(np.broadcast_to(face_distances, lead)
+            distances = contiguous(np.broadcast_to(face_distances, lead)
                                              .reshape(-1, count, t))
-            points = kernels.contiguous(np.broadcast_to(face_points, (*lead, 3))
+            points = contiguous(np.broadcast_to(face_points, (*lead, 3))
                                           .reshape(-1, count, t, 3))
         else:
             distances, points = np.zeros((1, 1, 1)), np.zeros((1, 1, 1, 3))
-        faces = posed.triangles[..., self.faces, :, :]
         kernels.shell_penetration(
-            kernels.contiguous(p.reshape(-1, count, 3)),
-            kernels.contiguous(closed.reshape(-1, *closed.shape[-3:])),
-            kernels.contiguous(faces.reshape(-1, t, 3, 3)), given, distances, points,
+            contiguous(p.reshape(-1, count, 3)),
+            contiguous(closed.reshape(-1, *closed.shape[-3:])),
+            contiguous(faces.reshape(-1, t, 3, 3)), given, distances, points,
             depth.reshape(-1, count), nearest.reshape(-1, count, 3))
         return depth, nearest
 

@@ -137,10 +137,6 @@ class AvatarRig:
     fingers: dict[str, HandFingers] | None
     clavicles: tuple[tuple[int, int, int, int], ...]
     parents: NDArray[np.int64]
-    ancestry: Array
-    parents_first: bool
-    """Whether every bone's parent comes before it (the compiled forward kinematics walks the
-    bones in order)."""
     _frame_lengths: dict[int, Array] = field(default_factory=dict)
     """The bone lengths broadcast to (F, B), per frame count F (a pose's, every step)."""
 
@@ -151,6 +147,10 @@ class AvatarRig:
         sk = body.skeleton
         user_topo_index = user_topology.bone_index
         parents = np.array(topo.parent_indices)
+        if not (np.all(parents[1:] < np.arange(1, len(parents))) and (parents[1:] >= 0).all()):
+            # the kernels' forward kinematics walk the bones in order
+            raise ValueError("expected an avatar skeleton whose bones come after their parents "
+                             f"(the canonical order), got parents {topo.parent_indices}")
         rest = sk.rest_frames
         rel = rest.copy()
         rel[1:] = tf.rigid_inverse(rest[parents[1:]]) @ rest[1:]
@@ -217,26 +217,14 @@ class AvatarRig:
                  user_topology.parent_indices[user_topo_index[f"clavicle_{s}"]],
                  index[f"clavicle_{s}"], topo.parent_indices[index[f"clavicle_{s}"]])
                 for s in SIDES),
-            parents=np.maximum(parents, 0), ancestry=ancestry(topo.parent_indices),
-            parents_first=bool(np.all(parents[1:] < np.arange(1, len(parents)))
-                               and (parents[1:] >= 0).all()))
+            parents=np.maximum(parents, 0))
 
     def forward(self, rot: Array, root: Array) -> BodyPose:
         """World frames (F, B, 4, 4) from world rotations (F, B, 3, 3) and the root's head
         (F, 3): each bone's head at its rest offset in its parent's frame."""
-        if solver_kernels.compiled() and self.parents_first:
-            frames = np.empty((*rot.shape[:2], 4, 4))
-            solver_kernels.forward_kernel(writable(rot), writable(root), self.parents,
-                                          self.rest_offsets, frames)
-            return BodyPose(self.topology, frames, self.frame_lengths(rot.shape[0]))
-        # Every bone's head offset in the world at once (its rest offset turned by its
-        # parent), then each head as the root plus the offsets along its ancestry: one
-        # product with a fixed 0/1 matrix instead of a loop over the tree's depth levels.
-        r = rot[:, self.parents]
-        off = self.rest_offsets
-        world = (r[..., 0] * off[:, 0:1] + r[..., 1] * off[:, 1:2] + r[..., 2] * off[:, 2:3])
-        org = root[:, None, :] + self.ancestry @ world
-        frames = tf.rigid_from_rotation_translation(rot, org)
+        frames = np.empty((*rot.shape[:2], 4, 4))
+        solver_kernels.forward_kernel(writable(rot), writable(root), self.parents,
+                                      self.rest_offsets, frames)
         return BodyPose(self.topology, frames, self.frame_lengths(rot.shape[0]))
 
     def frame_lengths(self, count: int) -> Array:
@@ -275,19 +263,6 @@ def neutral_finger_chains(chains: FingerChains, avatar: BodyModel, user: BodyMod
     turn = np.where([f == "thumb" for f in FINGERS], THUMB_TURN, 0.0) * chains.yaw_sign
     measure = rest_local[:, 0] @ rotation_about(np.array([0.0, 0.0, 1.0]), turn)
     return FingerChains(rest_local, chains.lengths, measure, chains.yaw_sign, chains.limits)
-
-
-def ancestry(parents: tuple[int, ...]) -> Array:
-    """(B, B) 0/1: entry (b, a) is 1 where bone a is b itself or an ancestor of b below the
-    root (the root's own offset is its head, so it is left out)."""
-    b = len(parents)
-    out = np.zeros((b, b))
-    for bone in range(b):
-        a = bone
-        while a > 0:
-            out[bone, a] = 1.0
-            a = parents[a]
-    return out
 
 
 def writable(x: Array) -> Array:

@@ -16,7 +16,7 @@ from ..model.pose import BodyPose
 from .arm_contacts import CONTACT_FAR, Limb, assist_reach, fingertips_reach
 from .avatar_rig import AvatarRig, FingerArrays, LimbStack, writable
 from .egocentric import EgocentricMap
-from .ik import FingerChains, rigid_fit, solve_fingers, solve_two_bone
+from .ik import FingerChains, solve_fingers
 from .solid import SolidElements, pushed_out
 
 Array = NDArray[np.float64]
@@ -67,7 +67,7 @@ class LimbStages:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
-        (:func:`source_nearness`): an arm whose elbow touches is helped to reach
+        (:func:`nearness.nearness`): an arm whose elbow touches is helped to reach
         (:func:`arm_contacts.assist_reach`), a hand whose fingertip touches gives way to it
         (:func:`arm_contacts.fingertips_reach`); a hand so moved is kept out of the solid
         elements as its targets are (``allowed`` (F, P), :func:`pushed_out`)."""
@@ -76,33 +76,11 @@ class LimbStages:
         stack = self._limb_stacks.get(tuple(limbs))
         if stack is None:
             stack = self._limb_stacks[tuple(limbs)] = LimbStack.of(av, limbs)
-        if solver_kernels.ik_compiled() and av.parents_first and (
-                av.fingers is None or len(finger_sides) == 1):
-            self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
-                              finger_sides)
-            return
-        upper, lower, effector = stack.upper, stack.lower, stack.effector
-        world = decoded[:, stack.frame_targets]  # (F, L, 3, 3)
-        frame_rot, frame_org = rigid_fit(np.broadcast_to(stack.frame_local, world.shape), world)
-        root = pose.frames[:, upper][..., :3, 3]
-        self._reach_assists(stack, limbs, rot, pose, decoded, near, allowed, frame_rot,
-                            frame_org, root)
-        reference = user_frames[:, stack.user_upper][..., :3, 0]
-        sol = solve_two_bone(root, rot[:, upper], stack.upper_lengths, stack.lower_lengths,
-                             frame_org, decoded[:, stack.pole_targets], reference)
-        rot[:, upper], rot[:, lower] = sol.upper, sol.lower
-        previous = rot[:, effector].copy()
-        rot[:, effector] = frame_rot
-        for k, limb in enumerate(limbs):
-            if limb.children.size:
-                # metacarpals keep their orientation relative to the hand
-                turn = frame_rot[:, k] @ np.swapaxes(previous[:, k], -1, -2)
-                rot[:, limb.children] = turn[:, None] @ rot[:, limb.children]
-        if av.fingers is None:
-            return
-        placed = av.forward(rot, pose.frames[:, 0, :3, 3])
-        for s in finger_sides:
-            self._solve_fingers(rot, placed, decoded, allowed, near, s)
+        if av.fingers is not None and len(finger_sides) != 1:
+            raise ValueError(f"expected the fingers of one side placed with the limbs, got "
+                             f"{finger_sides}")
+        self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
+                          finger_sides)
 
     def _place_limbs(self, stack: LimbStack, rot: Array, pose: BodyPose, decoded: Array,
                      near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
@@ -173,7 +151,7 @@ class LimbStages:
         their hand as it stands in ``placed`` (whose rotations are ``rot`` (F, B, 3, 3)),
         writing their world rotations into ``rot`` in place; ``allowed`` (F, P) as deep as a
         tip may sink (:func:`pushed_out`), ``near`` (F, P) how near each of the performer's
-        targets is to touching (:func:`smoothed_nearness`)."""
+        targets is to touching (:func:`nearness.nearness`)."""
         fingers = self._avatar.fingers[side]
         meta_rot = rot[:, fingers.metacarpals]
         bases = placed.frames[:, fingers.phalanges[:, 0]][..., :3, 3]

@@ -103,34 +103,16 @@ def penetration(solid: SolidElements, posed: PosedSurface, points: Array,
     closest points ``res`` on ``solid``'s elements (E' of them): capsules, the skull sphere,
     the floor, and the torso closed over its open loops (the depth of a target inside it is
     the distance to the nearest point of the closed surface, a cap's included)."""
-    if solver_kernels.surface_compiled() and (arrays := posed.compiled_arrays) is not None \
-            and points.ndim == 3 and res.distances.shape[:-1] == points.shape[:-1]:
-        amount, surface = np.empty(points.shape[:-1]), np.empty(points.shape)
-        touching, has_shell, closed, faces, columns, torso_active = solid.kernel_arrays
-        solver_kernels.penetration_kernel(
-            writable(res.distances), writable(res.points), touching, writable(points),
-            has_shell, arrays.triangles, closed, faces, columns, torso_active, amount, surface)
-        return amount, surface
-    depth = np.where(solid.touching, np.maximum(-res.distances, 0.0), 0.0)
-    deepest = np.argmax(depth, axis=-1)
-    amount = np.maximum.reduce(depth, axis=-1)  # the depth at ``deepest``
-    # each target's point at ``deepest``, by one gather from the (F P E, 3) points
-    elements = res.points.shape[-2]
-    rows = np.arange(0, deepest.size * elements, elements) + deepest.reshape(-1)
-    surface = res.points.reshape(-1, 3)[rows].reshape(*deepest.shape, 3)
-    if solid.shell is not None:
-        if solid.torso_queried:
-            torso = solid.torso
-            inside, nearest = solid.shell.penetration(posed, points, res.distances[..., torso],
-                                                      res.points[..., torso, :])
-        else:
-            inside, nearest = solid.shell.penetration(posed, points)
-        if not solid.torso_everywhere:
-            inside = np.where(solid.torso_active, inside, 0.0)
-        deeper = inside > amount
-        if deeper.any():
-            amount = np.where(deeper, inside, amount)
-            surface = np.where(deeper[..., None], nearest, surface)
+    arrays = posed.compiled_arrays
+    if arrays is None or points.ndim != 3 or res.distances.shape[:-1] != points.shape[:-1]:
+        raise ValueError(f"expected targets (F, P, 3), their closest points on the solid "
+                         f"elements (F, P, E') and a pose of one frame axis, got targets of "
+                         f"shape {points.shape} and distances of shape {res.distances.shape}")
+    amount, surface = np.empty(points.shape[:-1]), np.empty(points.shape)
+    touching, has_shell, closed, faces, columns, torso_active = solid.kernel_arrays
+    solver_kernels.penetration_kernel(
+        writable(res.distances), writable(res.points), touching, writable(points), has_shell,
+        arrays.triangles, closed, faces, columns, torso_active, amount, surface)
     return amount, surface
 
 
@@ -144,17 +126,15 @@ def pushed_out(ego: EgocentricMap, solid: SolidElements, points: Array, pose: Bo
     the caller has them (the decoding's)."""
     if posed is None:
         posed = ego.destination_elements.at_pose(pose)
-    if solver_kernels.surface_compiled() and solid.triangles is not None \
-            and solid.triangles.size == 0 and (arrays := posed.compiled_arrays) is not None \
-            and points.ndim == 3 and arrays.triangles.shape[0] == points.shape[0]:
-        out = np.empty(points.shape)
-        touching, has_shell, closed, faces, _, torso_active = solid.kernel_arrays
-        solver_kernels.pushed_out_kernel(writable(points), writable(allowed),
-                                         *arrays.elements(), touching, has_shell, closed, faces,
-                                         torso_active, out)
-        return out
-    res = posed.closest(points, solid.triangles, full=False)  # depths and points only
-    amount, surface = penetration(solid, posed, points, res)
-    excess = amount - allowed
-    share = np.where(excess > 0, excess / np.where(amount > 0, amount, 1.0), 0.0)
-    return points + share[..., None] * (surface - points)
+    arrays = posed.compiled_arrays
+    if solid.triangles is None or solid.triangles.size or arrays is None \
+            or points.ndim != 3 or arrays.triangles.shape[0] != points.shape[0]:
+        raise ValueError(f"expected targets (F, P, 3) at a pose of F frames and the "
+                         f"destination's solid elements, got targets of shape {points.shape} "
+                         f"and a pose of {None if arrays is None else arrays.triangles.shape[0]}"
+                         " frames")
+    out = np.empty(points.shape)
+    touching, has_shell, closed, faces, _, torso_active = solid.kernel_arrays
+    solver_kernels.pushed_out_kernel(writable(points), writable(allowed), *arrays.elements(),
+                                     touching, has_shell, closed, faces, torso_active, out)
+    return out

@@ -46,18 +46,17 @@ from .arm_contacts import (
     CONTACT_NEAR,
     FingersUnderElbow,
     Limb,
-    contact_weight,
     other_arm_share,
 )
 from .avatar_rig import AvatarRig, LimbStack, RawPoseArrays, writable
-from .egocentric import EgocentricMap, Encoding, decode, encode_posed, limb_of_bone
-from .ik import bent_spine
+from .egocentric import EgocentricMap, Encoding, decode, encode_posed
 from .limb_stages import LimbStages
 from .live_state import DEFAULT_CHUNK, LiveState, hold_non_finite, slice_arrays
 from .metrics import SolveDetail
 from .nearness import nearness
 from .reconstruction import TrackerArrays, UserPose, UserRig, reconstruct
 from .solid import SolidElements, penetration, pushed_out
+from .targets import limb_of_bone
 
 log = logging.getLogger(__name__)
 
@@ -264,36 +263,14 @@ class RetargetSolver(LimbStages):
         u = user.pose
         f = u.frames.shape[0]
         rot = np.empty((f, av.bone_count, 3, 3))
-        if solver_kernels.ik_compiled() and av.parents_first:
-            root, frames = np.empty((f, 3)), np.empty((f, av.bone_count, 4, 4))
-            k = self._raw_arrays
-            solver_kernels.raw_pose_kernel(
-                writable(u.frames), av.copied, av.copied_from, av.user_pelvis, av.pelvis,
-                k.pelvis_from_user, self.scale, k.pelvis_rest, av.pelvis_length, av.spine,
-                k.spine_rest, k.spine_lengths, writable(user.spine_bend), k.clavicles,
-                k.user_rest_relative, av.rest_rot, av.parents, av.rest_offsets, rot, root,
-                frames)
-            return BodyPose(av.topology, frames, av.frame_lengths(f))
-        rot[:, av.copied] = u.frames[:, av.copied_from, :3, :3]
-        rot[:, av.pelvis] = u.frames[:, av.user_pelvis, :3, :3] @ self._pelvis_from_user
-        root = u.frames[:, av.user_pelvis, :3, 3] * self.scale
-        # the spine: the performer's uniform bend spread over the avatar's own vertebrae
-        pelvis_rot = rot[:, av.pelvis]
-        delta = pelvis_rot @ av.rest_world[av.pelvis].T
-        spine_root = root + av.pelvis_length * pelvis_rot[:, :, 2]
-        spine_rot, _ = bent_spine(delta, spine_root, av.rest_world[av.spine],
-                                  av.spine_lengths, user.spine_bend)
-        rot[:, av.spine] = spine_rot
-        # Clavicles keep their rotation from rest relative to the vertebra they hang from:
-        # the clavicle vertebra sits at different heights of different spines, so a world copy
-        # of the performer's (long, steep) clavicle would lift a short-backed avatar's
-        # shoulders.
-        for user_c, user_parent, avatar_c, avatar_parent in av.clavicles:
-            user_local = (self.rig.rest_relative[user_c, :3, :3].T
-                          @ np.swapaxes(u.frames[:, user_parent, :3, :3], -1, -2)
-                          @ u.frames[:, user_c, :3, :3])
-            rot[:, avatar_c] = rot[:, avatar_parent] @ av.rest_rot[avatar_c] @ user_local
-        return av.forward(rot, root)
+        root, frames = np.empty((f, 3)), np.empty((f, av.bone_count, 4, 4))
+        k = self._raw_arrays
+        solver_kernels.raw_pose_kernel(
+            writable(u.frames), av.copied, av.copied_from, av.user_pelvis, av.pelvis,
+            k.pelvis_from_user, self.scale, k.pelvis_rest, av.pelvis_length, av.spine,
+            k.spine_rest, k.spine_lengths, writable(user.spine_bend), k.clavicles,
+            k.user_rest_relative, av.rest_rot, av.parents, av.rest_offsets, rot, root, frames)
+        return BodyPose(av.topology, frames, av.frame_lengths(f))
 
     @cached_property
     def _again_arrays(self) -> tuple[NDArray[np.int64], ...]:
@@ -328,24 +305,15 @@ class RetargetSolver(LimbStages):
         (:class:`arm_contacts.FingersUnderElbow`). None without fingers."""
         if self._again is None:
             return None
-        tips, other_arm, resting, elbow, fingers = self._again
-        if solver_kernels.compiled() and distances.ndim == 3:
-            touch, held, under = (np.empty((distances.shape[0], tips.size)) for _ in range(3))
-            solver_kernels.fingertips_again_kernel(
-                writable(distances), *self._again_arrays, CONTACT_FAR,
-                CONTACT_FAR - CONTACT_NEAR, touch, held, under)
-            return FingersUnderElbow(touch, held, under)
-        far = np.full(distances.shape[:1] + tips.shape, np.inf)
-        tip_near = (np.min(np.abs(distances[:, tips][..., other_arm]), axis=-1)
-                    if other_arm.size else far)
-        near = np.abs(distances[:, resting])
-        held = np.stack([np.min(near[..., e], axis=(-2, -1)) if e.size else far[:, 0]
-                         for e in fingers], axis=-1)
-        at_elbow = np.abs(distances[:, elbow])
-        under = np.stack([np.min(at_elbow[..., e], axis=-1) if e.size else far[:, 0]
-                          for e in fingers], axis=-1)
-        return FingersUnderElbow(contact_weight(tip_near), contact_weight(held),
-                                 contact_weight(under))
+        if distances.ndim != 3:
+            raise ValueError(f"expected signed distances (F, P, E), got an array of shape "
+                             f"{distances.shape}")
+        tips = self._again[0]
+        touch, held, under = (np.empty((distances.shape[0], tips.size)) for _ in range(3))
+        solver_kernels.fingertips_again_kernel(
+            writable(distances), *self._again_arrays, CONTACT_FAR, CONTACT_FAR - CONTACT_NEAR,
+            touch, held, under)
+        return FingersUnderElbow(touch, held, under)
 
     def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
             allowed: Array, near: Array, again: FingersUnderElbow | None = None,
@@ -353,7 +321,7 @@ class RetargetSolver(LimbStages):
         """The avatar's final pose and the decoded targets (F, P, 3); ``allowed`` (F, P) how
         deep each decoded target may sink into the avatar (as deep as the performer's did);
         ``near`` (F, P) how near each of the performer's targets is to touching
-        (:func:`source_nearness`); ``again`` how far the first-solved hand's fingertips are
+        (:func:`nearness.nearness`); ``again`` how far the first-solved hand's fingertips are
         decoded again once the other arm is placed (:meth:`_fingertips_again`); ``distances``
         (F, P, E) the performer's signed distances of every target to every element (None:
         the first hand's fingertips are kept out of the raw pose's other arm wholly,
