@@ -19,8 +19,6 @@ LONG_MODULES: dict[str, str] = {
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
     "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
     "core/model/rig_presets.py": "to split: the name tables and the matching",
-    "devices/sources.py": "to split: the protocol and the source registry",
-    "production/rig_pose.py": "to split: rig maps and basis chains",
 }
 """Modules allowed past :data:`MAX_LINES`, each with why it is one piece."""
 
