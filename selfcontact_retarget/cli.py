@@ -227,7 +227,7 @@ def _check_outputs(args: argparse.Namespace, inputs: Sequence[object]) -> None:
 
 
 def _run_solve(args: argparse.Namespace) -> int:
-    from .core.retarget.solver import solve_take_files
+    from .core.retarget.take_files import solve_take_files
 
     _check_outputs(args, [args.user, args.avatar, args.take])
 
