@@ -1,0 +1,369 @@
+"""A skinned triangle mesh: linear-blend skinning for a batch of poses, and the measures taken
+on the deformed skin (the gap between two parts, how deep points sink into the body, the share
+of vertices inside it).
+
+Everything works on integer part labels that the caller gives meaning to (the avatar profile
+labels vertices with body regions); nothing here knows about bones by name.
+
+Inside/outside is decided on the whole body, never by the side of one part's nearest face: a
+point is inside where its generalised winding number with respect to the body's triangles is
+above one half. The triangles the query points themselves belong to (a hand's own arm) are left
+out of the sum; the hole that leaves (at the shoulder) subtends a small solid angle from
+anywhere the points can reach, so the number degrades by that little.
+
+Speed: the triangles are grouped at rest into clusters that never span two labels (a grid over
+the rest positions, per label). At a pose, a cluster seen from farther than ``FAR_FACTOR`` times
+its radius adds its dipole term (its area-weighted normal over the distance cubed, Barill et al.
+2018, order one); nearer clusters add their triangles' exact solid angles. Distances to the
+surface take only the clusters whose bounding sphere can hold the nearest point. Work is done
+in chunks of pairs, so memory stays bounded whatever the mesh.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .. import skin_kernels
+from ..kernels import contiguous
+from ..surface import _closest_triangles, _normals_of, winding_numbers
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+INFLUENCES = 4
+"""Bone influences per vertex."""
+
+FAR_FACTOR = 2.5
+"""A cluster farther than this many of its radii adds its dipole term, not its triangles."""
+
+CLUSTER_CELL = 0.06
+"""Metres: the grid cell that groups triangles into clusters at rest."""
+
+PAIR_CHUNK = 1 << 18
+"""Point-triangle pairs evaluated at a time (a few tens of MB of temporaries)."""
+
+FRAME_CHUNK = 32
+"""Frames skinned at a time."""
+
+WEIGHT_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Skin:
+    """A skinned mesh in rest: ``rest`` (V, 3) positions, ``bones`` (V, 4) the bone index of
+    each influence (into the bone axis of the matrices :meth:`posed` takes), ``weights`` (V, 4)
+    their weights (non-negative, each row summing to 1; an unused influence has weight 0),
+    ``triangles`` (T, 3) vertex indices wound counter-clockwise seen from outside, and
+    ``labels`` (V,) a part label per vertex (any non-negative integers)."""
+
+    rest: Array
+    bones: IntArray
+    weights: Array
+    triangles: IntArray
+    labels: IntArray
+
+    def __post_init__(self) -> None:
+        rest = np.asarray(self.rest, dtype=np.float64)
+        v = len(rest)
+        checks = (("rest", rest, (v, 3)),
+                  ("bones", np.asarray(self.bones), (v, INFLUENCES)),
+                  ("weights", np.asarray(self.weights), (v, INFLUENCES)),
+                  ("labels", np.asarray(self.labels), (v,)))
+        for name, value, shape in checks:
+            if value.shape != shape:
+                raise ValueError(f"Skin.{name}: expected shape {shape}, got {value.shape}")
+        tri = np.asarray(self.triangles)
+        if tri.ndim != 2 or tri.shape[1] != 3:
+            raise ValueError(f"Skin.triangles: expected shape (T, 3), got {tri.shape}")
+        weights = np.asarray(self.weights, dtype=np.float64)
+        if not (np.all(np.isfinite(rest)) and np.all(np.isfinite(weights))):
+            raise ValueError("Skin: expected finite rest positions and weights")
+        if np.any(weights < 0) or np.any(np.abs(weights.sum(axis=1) - 1.0) > WEIGHT_TOLERANCE):
+            raise ValueError("Skin.weights: expected non-negative weights summing to 1 per "
+                             "vertex")
+        if tri.size and (tri.min() < 0 or tri.max() >= v):
+            raise ValueError(f"Skin.triangles: expected vertex indices in [0, {v}), got "
+                             f"[{tri.min()}, {tri.max()}]")
+        bones = np.asarray(self.bones, dtype=np.int64)
+        if bones.size and bones.min() < 0:
+            raise ValueError("Skin.bones: expected non-negative bone indices")
+        labels = np.asarray(self.labels, dtype=np.int64)
+        if labels.size and labels.min() < 0:
+            raise ValueError("Skin.labels: expected non-negative labels")
+        object.__setattr__(self, "rest", rest)
+        object.__setattr__(self, "weights", weights)
+        object.__setattr__(self, "bones", bones)
+        object.__setattr__(self, "triangles", tri.astype(np.int64))
+        object.__setattr__(self, "labels", labels)
+
+    @property
+    def vertex_count(self) -> int:
+        return len(self.rest)
+
+    def posed(self, matrices: ArrayLike) -> Array:
+        """Linear-blend skinning: vertex positions (..., V, 3) for bone matrices
+        (..., B, 4, 4) (each bone's rigid motion from rest to the pose, in the rest positions'
+        space): sum over influences of weight * (M_bone @ rest)."""
+        m = np.asarray(matrices, dtype=np.float64)
+        if m.ndim < 3 or m.shape[-2:] != (4, 4):
+            raise ValueError(f"expected bone matrices (..., B, 4, 4), got shape {m.shape}")
+        if self.bones.size and self.bones.max() >= m.shape[-3]:
+            raise ValueError(f"the skin uses bone {int(self.bones.max())}, the matrices have "
+                             f"{m.shape[-3]} bones")
+        lead = m.shape[:-3]
+        flat = m.reshape(-1, *m.shape[-3:])
+        out = np.empty((len(flat), self.vertex_count, 3))
+        for start in range(0, len(flat), FRAME_CHUNK):
+            block = flat[start:start + FRAME_CHUNK]
+            # blend the 3x4 matrices first (weights summing to 1), then move each vertex once
+            blended = np.einsum("vk,fvkij->fvij", self.weights, block[:, self.bones, :3, :])
+            out[start:start + FRAME_CHUNK] = (
+                np.einsum("fvij,vj->fvi", blended[..., :3], self.rest) + blended[..., 3])
+        return out.reshape(*lead, self.vertex_count, 3)
+
+
+def triangle_labels(skin: Skin, priority: ArrayLike) -> IntArray:
+    """A label per triangle (T,): of its three vertices' labels, the one with the highest
+    ``priority`` (L,) (a triangle with a fingertip vertex belongs to the finger)."""
+    rank = np.asarray(priority, dtype=np.float64)[skin.labels[skin.triangles]]
+    pick = np.argmax(rank, axis=1)
+    return skin.labels[skin.triangles[np.arange(len(pick)), pick]]
+
+
+# ----------------------------------------------------------------------------- clusters
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceClusters:
+    """Triangles (T, 3) grouped for fast queries: ``order`` (T,) the triangles sorted by
+    cluster, ``starts`` (C + 1,) where each cluster's run begins in ``order``, and ``label``
+    (C,) each cluster's triangle label."""
+
+    triangles: IntArray
+    order: IntArray
+    starts: IntArray
+    label: IntArray
+
+    @classmethod
+    def of(cls, rest: ArrayLike, triangles: ArrayLike, labels: ArrayLike,
+           cell: float = CLUSTER_CELL) -> SurfaceClusters:
+        """Clusters of ``triangles`` (T, 3) over vertices ``rest`` (V, 3): one per (label,
+        grid cell of side ``cell`` holding the triangle's centroid); ``labels`` (T,)."""
+        tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        lab = np.asarray(labels, dtype=np.int64).reshape(-1)
+        if len(lab) != len(tri):
+            raise ValueError(f"expected one label per triangle ({len(tri)}), got {len(lab)}")
+        if cell <= 0:
+            raise ValueError(f"expected a positive cluster cell, got {cell}")
+        centroid = np.asarray(rest, dtype=np.float64)[tri].mean(axis=1)
+        keys = np.column_stack([lab, np.floor(centroid / cell).astype(np.int64)])
+        _, cluster = np.unique(keys, axis=0, return_inverse=True)
+        cluster = cluster.reshape(-1)
+        order = np.argsort(cluster, kind="stable")
+        counts = np.bincount(cluster, minlength=int(cluster.max(initial=-1)) + 1)
+        starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        return cls(tri, order, starts, lab[order[starts[:-1]]] if len(tri) else lab[:0])
+
+    @property
+    def count(self) -> int:
+        return len(self.starts) - 1
+
+    def at(self, vertices: ArrayLike) -> PosedClusters:
+        """The clusters over vertex positions (V, 3) of one pose."""
+        v = np.asarray(vertices, dtype=np.float64)
+        corners = v[self.triangles[self.order]]  # (T, 3, 3), sorted by cluster
+        cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        area = 0.5 * np.linalg.norm(cross, axis=1)
+        starts = self.starts[:-1]
+        # the dipole of a cluster: its area-weighted normal at its area-weighted centroid
+        moment = np.add.reduceat(0.5 * cross, starts, axis=0) if len(corners) else cross
+        total = np.add.reduceat(area, starts) if len(corners) else area
+        weighted = np.add.reduceat(area[:, None] * corners.mean(axis=1), starts, axis=0) \
+            if len(corners) else cross
+        plain = np.add.reduceat(corners.mean(axis=1), starts, axis=0) / np.diff(
+            self.starts)[:, None] if len(corners) else cross
+        centre = np.where(total[:, None] > 0, weighted / np.maximum(total, 1e-300)[:, None],
+                          plain)
+        owner = np.repeat(np.arange(self.count), np.diff(self.starts))
+        reach = np.linalg.norm(corners - centre[owner][:, None, :], axis=2).max(axis=1)
+        radius = np.maximum.reduceat(reach, starts) if len(corners) else reach
+        return PosedClusters(self, corners, centre, radius, moment)
+
+
+@dataclass(frozen=True, eq=False)
+class PosedClusters:
+    """:class:`SurfaceClusters` at one pose: ``corners`` (T, 3, 3) the triangles in cluster
+    order, per cluster its ``centre`` (C, 3), ``radius`` (C,) (every corner within it) and
+    dipole ``moment`` (C, 3) (half the sum of its triangles' edge cross products)."""
+
+    clusters: SurfaceClusters
+    corners: Array
+    centre: Array
+    radius: Array
+    moment: Array
+
+    def _chosen(self, labels: BoolArray | None) -> IntArray:
+        """The clusters whose label is chosen by ``labels`` (L,) (None: all)."""
+        c = self.clusters
+        if labels is None:
+            return np.arange(c.count)
+        chosen = np.asarray(labels, dtype=bool)
+        within = c.label < len(chosen)
+        keep = np.zeros(c.count, dtype=bool)
+        keep[within] = chosen[c.label[within]]
+        return np.flatnonzero(keep)
+
+    def _mask(self, chosen: IntArray) -> BoolArray:
+        mask = np.zeros(self.clusters.count, dtype=np.bool_)
+        mask[chosen] = True
+        return mask
+
+    @cached_property
+    def _corners4(self) -> Array:
+        """``corners`` (1, T, 3, 3) as the compiled kernels take them."""
+        return contiguous(self.corners[None])
+
+    @cached_property
+    def _constants(self) -> Array:
+        """The triangles' closest-point constants (T, 16) for the compiled kernels."""
+        out = np.empty((len(self.corners), 16))
+        skin_kernels.triangle_constants(self._corners4, out)
+        return out
+
+    def _pairs(self, points: IntArray, clusters: IntArray) -> tuple[IntArray, IntArray]:
+        """The (point, triangle) pairs (N,) of every triangle of each listed cluster, the
+        triangles as rows of ``corners``."""
+        starts = self.clusters.starts
+        size = starts[clusters + 1] - starts[clusters]
+        point = np.repeat(points, size)
+        first = np.repeat(starts[clusters] - np.cumsum(size) + size, size)
+        return point, first + np.arange(len(point))
+
+    def winding_numbers(self, points: ArrayLike, labels: BoolArray | None = None) -> Array:
+        """Generalised winding numbers (P,) of points (P, 3) with respect to the triangles
+        whose label is chosen by ``labels`` (L,) of bool (None: all): near clusters exactly,
+        far ones by their dipoles."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        chosen = self._chosen(labels)
+        out = np.zeros(len(p))
+        if len(p) == 0 or len(chosen) == 0:
+            return out
+        if skin_kernels.active():
+            skin_kernels.cluster_winding(contiguous(p), self._corners4, self.clusters.starts,
+                                         self.centre, self.radius, self.moment,
+                                         self._mask(chosen), FAR_FACTOR, out)
+            return out
+        block = max(1, PAIR_CHUNK // max(len(chosen), 1))
+        for lo in range(0, len(p), block):
+            q = p[lo:lo + block]
+            offset = self.centre[chosen][None] - q[:, None]  # (n, C, 3)
+            distance = np.linalg.norm(offset, axis=2)
+            far = distance > FAR_FACTOR * self.radius[chosen][None]
+            dipole = np.einsum("ncj,cj->nc", offset, self.moment[chosen])
+            term = np.where(far, dipole / np.maximum(distance, 1e-300) ** 3, 0.0)
+            out[lo:lo + block] = term.sum(axis=1) / (4.0 * np.pi)
+            near_point, near_cluster = np.nonzero(~far)
+            self._add_exact(q, near_point, chosen[near_cluster], out[lo:lo + block])
+        return out
+
+    def _add_exact(self, q: Array, point: IntArray, cluster: IntArray, out: Array) -> None:
+        """Add the exact winding numbers of clusters' triangles to ``out`` at each (point,
+        cluster) pair, in chunks of pairs."""
+        pair_point, pair_tri = self._pairs(point, cluster)
+        for lo in range(0, len(pair_point), PAIR_CHUNK):
+            pp = pair_point[lo:lo + PAIR_CHUNK]
+            w = winding_numbers(q[pp][:, None, :], self.corners[pair_tri[lo:lo + PAIR_CHUNK]]
+                                [:, None])[:, 0]
+            out += np.bincount(pp, weights=w, minlength=len(out))
+
+    def distances(self, points: ArrayLike, labels: BoolArray | None = None) -> Array:
+        """Unsigned distances (P,) from points (P, 3) to the triangles whose label is chosen
+        by ``labels`` (None: all); inf where no triangle is chosen."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        chosen = self._chosen(labels)
+        out = np.full(len(p), np.inf)
+        if len(p) == 0 or len(chosen) == 0:
+            return out
+        if skin_kernels.active():
+            skin_kernels.cluster_distances(contiguous(p), self._constants, self.clusters.starts,
+                                           self.centre, self.radius, self._mask(chosen), False,
+                                           out)
+            return out
+        block = max(1, PAIR_CHUNK // max(len(chosen), 1))
+        for lo in range(0, len(p), block):
+            q = p[lo:lo + block]
+            centre = np.linalg.norm(self.centre[chosen][None] - q[:, None], axis=2)
+            radius = self.radius[chosen][None]
+            # every point of a cluster lies within its radius of its centre: the nearest
+            # surface point is no farther than the best upper bound, and a cluster can hold
+            # it only where its lower bound is below that
+            upper = (centre + radius).min(axis=1)
+            near_point, near_cluster = np.nonzero(centre - radius <= upper[:, None])
+            out[lo:lo + block] = self._nearest(q, near_point, chosen[near_cluster])
+        return out
+
+    def _nearest(self, q: Array, point: IntArray, cluster: IntArray) -> Array:
+        """The smallest distance (n,) from each of points ``q`` (n, 3) to the listed clusters'
+        triangles, over the (point, cluster) pairs."""
+        best = np.full(len(q), np.inf)
+        pair_point, pair_tri = self._pairs(point, cluster)
+        for lo in range(0, len(pair_point), PAIR_CHUNK):
+            pp = pair_point[lo:lo + PAIR_CHUNK]
+            tri = self.corners[pair_tri[lo:lo + PAIR_CHUNK]][:, None]
+            _, d, _, _ = _closest_triangles(q[pp][:, None, :], tri, _normals_of(tri),
+                                            full=False)
+            np.minimum.at(best, pp, np.abs(d[:, 0, 0]))
+        return best
+
+
+# ----------------------------------------------------------------------------- measures
+
+
+def penetration_depths(posed: PosedClusters, points: ArrayLike, body: BoolArray
+                       ) -> tuple[Array, BoolArray]:
+    """How deep points (P, 3) lie inside the body made of the triangles whose label ``body``
+    (L,) chooses (their winding number above one half), metres (P,) (0 outside), and which
+    are inside (P,)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    inside = posed.winding_numbers(p, body) > 0.5
+    depth = np.zeros(len(p))
+    if inside.any():
+        depth[inside] = posed.distances(p[inside], body)
+    return depth, inside
+
+
+def region_gap(posed: PosedClusters, points: ArrayLike, touched: BoolArray) -> float:
+    """The smallest distance (metres) from points (P, 3) (the toucher's vertices) to the
+    triangles whose label ``touched`` (L,) chooses; inf where there is none of either."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    chosen = posed._chosen(touched)
+    if len(p) == 0 or len(chosen) == 0:
+        return float("inf")
+    if skin_kernels.active():
+        out = np.empty(len(p))
+        skin_kernels.cluster_distances(contiguous(p), posed._constants, posed.clusters.starts,
+                                       posed.centre, posed.radius, posed._mask(chosen), True, out)
+        return float(out.min())
+    centre = np.linalg.norm(posed.centre[chosen][None] - p[:, None], axis=2)
+    radius = posed.radius[chosen][None]
+    # one bound for all the points: only the pairs that can beat the best of them
+    upper = float((centre + radius).min())
+    near_point, near_cluster = np.nonzero(centre - radius <= upper)
+    return float(posed._nearest(p, near_point, chosen[near_cluster]).min())
+
+
+def inside_share(inside: ArrayLike) -> float:
+    """The share of points inside the body (the penetration ratio of MeshRet, NeurIPS 2024),
+    over every frame and point of ``inside`` (..., P) of bool; 0 for none."""
+    a = np.asarray(inside, dtype=bool)
+    return float(a.mean()) if a.size else 0.0
+
+
+__all__ = ["CLUSTER_CELL", "FAR_FACTOR", "INFLUENCES", "PosedClusters", "Skin",
+           "SurfaceClusters", "inside_share", "penetration_depths", "region_gap",
+           "triangle_labels"]
