@@ -27,6 +27,7 @@ import numpy as np
 from bpy.props import EnumProperty, StringProperty
 
 from ..calibration.avatar import AvatarCalibration, calibrate_avatar
+from ..calibration.avatar_skin import SKIN_VERTEX_BUDGET
 from ..core import transforms
 from ..core.body_model import CrudeMesh, MeshPoint
 from ..core.profiles import AvatarProfile, dumps_profile, loads_profile, save_profile
@@ -41,11 +42,13 @@ from .rig_mapping import (
 )
 from .scene_arrays import (
     armature_rest,
+    armature_skin,
     bvh_ray_cast,
     evaluated_meshes,
     matrix_array,
     rest_pose,
     skinned_meshes,
+    skinned_rest_mesh,
 )
 
 __all__ = [
@@ -114,6 +117,7 @@ def store_avatar_profile(armature: bpy.types.Object, profile: AvatarProfile) -> 
 
 def calibrate_armature(armature: bpy.types.Object, preset: str = "auto",
                        progress: Callable[[float, str], None] | None = None,
+                       skin_budget: int = SKIN_VERTEX_BUDGET,
                        ) -> tuple[AvatarCalibration, RigMapping]:
     """Calibrate ``armature`` from its skinned meshes in the rest pose and store the profile on
     it. ``preset`` 'auto' uses the stored mapping when there is one (the panel's edits win),
@@ -132,6 +136,7 @@ def calibrate_armature(armature: bpy.types.Object, preset: str = "auto",
                          "mesh object with an Armature modifier using it")
     with rest_pose(armature):
         arrays = evaluated_meshes(meshes)
+        rest_mesh = skinned_rest_mesh(meshes)
     if len(arrays.triangles) == 0:
         names = ", ".join(m.name for m in meshes)
         raise ValueError(f"the meshes deformed by {armature.name!r} ({names}) have no faces "
@@ -141,6 +146,9 @@ def calibrate_armature(armature: bpy.types.Object, preset: str = "auto",
         armature_rest(armature), mapping, bvh_ray_cast(tree), name=armature.name,
         armature=armature.name, source_file=bpy.path.abspath(bpy.data.filepath),
         progress=progress)
+    calibration = dataclasses.replace(calibration, profile=dataclasses.replace(
+        calibration.profile, skin=armature_skin(armature, rest_mesh, calibration.profile,
+                                                skin_budget)))
     store_avatar_profile(armature, calibration.profile)
     return calibration, mapping
 

@@ -17,12 +17,16 @@ from mathutils.bvhtree import BVHTree
 from numpy.typing import NDArray
 
 from ..calibration.avatar import RayCast, RigRest
+from ..calibration.avatar_skin import SKIN_VERTEX_BUDGET, SkinnedMesh, avatar_skin
+from ..core.avatar_skin import AvatarSkin
+from ..core.profiles import AvatarProfile
 from ..core.rig_presets import RigBones
 
 Array = NDArray[np.float64]
 
-__all__ = ["MeshArrays", "armature_bones", "armature_rest", "bvh_ray_cast", "evaluated_meshes",
-           "matrix_array", "rest_pose", "skinned_meshes"]
+__all__ = ["MeshArrays", "armature_bones", "armature_rest", "armature_skin", "bvh_ray_cast",
+           "evaluated_meshes", "evaluated_vertices", "matrix_array", "rest_pose",
+           "skinned_meshes", "skinned_rest_mesh"]
 
 
 def matrix_array(matrix: object) -> Array:
@@ -145,3 +149,95 @@ def bvh_ray_cast(tree: BVHTree) -> RayCast:
         return hits, mask
 
     return cast
+
+
+@contextlib.contextmanager
+def _armature_off(objects: Sequence[bpy.types.Object]) -> Iterator[None]:
+    """Each object's Armature modifier and those after it hidden from the viewport while the
+    block runs (what the modifier deforms is then what is evaluated)."""
+    hidden = []
+    try:
+        for obj in objects:
+            after = False
+            for modifier in obj.modifiers:
+                after = after or modifier.type == "ARMATURE"
+                if after and modifier.show_viewport:
+                    modifier.show_viewport = False
+                    hidden.append(modifier)
+        bpy.context.view_layer.update()
+        yield
+    finally:
+        for modifier in hidden:
+            modifier.show_viewport = True
+        bpy.context.view_layer.update()
+
+
+def skinned_rest_mesh(objects: Sequence[bpy.types.Object]) -> SkinnedMesh:
+    """The mesh ``objects`` show in rest before their Armature modifiers (shape keys and the
+    modifiers above it applied), in world space, joined in the given order, with their vertex
+    groups' weights."""
+    depsgraph_objects = list(objects)
+    names: list[str] = []
+    index_of: dict[str, int] = {}
+    starts, groups, weights = [np.zeros(1, dtype=np.int64)], [], []
+    with _armature_off(depsgraph_objects):
+        arrays = evaluated_meshes(depsgraph_objects)
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        offset = 0
+        for obj in depsgraph_objects:
+            column = []
+            for g in obj.vertex_groups:
+                column.append(index_of.setdefault(g.name, len(names)))
+                if column[-1] == len(names):
+                    names.append(g.name)
+            evaluated = obj.evaluated_get(depsgraph)
+            mesh = evaluated.to_mesh()
+            try:
+                counts = np.empty(len(mesh.vertices), dtype=np.int64)
+                g_index, g_weight = [], []
+                for k, vertex in enumerate(mesh.vertices):
+                    pairs = [(column[g.group], g.weight) for g in vertex.groups
+                             if g.group < len(column)]
+                    counts[k] = len(pairs)
+                    g_index.extend(p[0] for p in pairs)
+                    g_weight.extend(p[1] for p in pairs)
+            finally:
+                evaluated.to_mesh_clear()
+            starts.append(np.cumsum(counts) + offset)
+            offset += int(counts.sum())
+            groups.append(np.array(g_index, dtype=np.int64))
+            weights.append(np.array(g_weight, dtype=np.float64))
+    return SkinnedMesh(arrays.vertices, arrays.triangles, np.concatenate(starts),
+                       np.concatenate([np.zeros(0, dtype=np.int64), *groups]),
+                       np.concatenate([np.zeros(0), *weights]), tuple(names),
+                       ", ".join(o.name for o in depsgraph_objects))
+
+
+def evaluated_vertices(objects: Sequence[bpy.types.Object]) -> Array:
+    """World vertices (V, 3) of the evaluated ``objects`` as the scene shows them now (every
+    modifier, constraint, driver and shape key), joined in the given order."""
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    out = []
+    for obj in objects:
+        evaluated = obj.evaluated_get(depsgraph)
+        mesh = evaluated.to_mesh()
+        try:
+            co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+            mesh.vertices.foreach_get("co", co)
+            world = matrix_array(evaluated.matrix_world)
+            out.append(co.reshape(-1, 3).astype(np.float64) @ world[:3, :3].T + world[:3, 3])
+        finally:
+            evaluated.to_mesh_clear()
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def armature_skin(armature: bpy.types.Object, mesh: SkinnedMesh, profile: AvatarProfile,
+                  budget: int = SKIN_VERTEX_BUDGET) -> AvatarSkin:
+    """The skin of ``profile`` (calibrated on ``armature``) from ``mesh``, read from the
+    meshes ``armature`` deforms by :func:`skinned_rest_mesh`."""
+    bones = armature.data.bones
+    names = [b.name for b in bones]
+    index = {n: i for i, n in enumerate(names)}
+    parents = [index[b.parent.name] if b.parent else -1 for b in bones]
+    return avatar_skin(mesh, names, parents, [b.use_deform for b in bones],
+                       profile.rig.bone_map, profile.body.skeleton, budget)

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import transforms
+from .avatar_skin import AvatarSkin, read_skin, skin_to_json
 from .body_model import (
     MESH_LAYOUTS,
     BodyModel,
@@ -40,6 +41,9 @@ T = TypeVar("T")
 USER_SCHEMA = "selfcontact_retarget.user_profile"
 AVATAR_SCHEMA = "selfcontact_retarget.avatar_profile"
 SCHEMA_VERSION = 1
+"""The user profile's schema version."""
+AVATAR_SCHEMA_VERSION = 2
+"""The avatar profile's schema version (2: the skin)."""
 
 
 class ProfileError(ValueError):
@@ -116,14 +120,15 @@ class RigBinding:
 
 @dataclass(frozen=True, eq=False)
 class AvatarProfile:
-    """A calibrated avatar: body model, rig binding, standing sacrum height (metres) and
-    free-form ``metadata``."""
+    """A calibrated avatar: body model, rig binding, standing sacrum height (metres),
+    free-form ``metadata`` and its ``skin`` (None for a profile made without a mesh)."""
 
     body: BodyModel
     rig: RigBinding
     sacrum_height: float
     name: str = "avatar"
     metadata: Mapping[str, Any] = field(default_factory=dict)
+    skin: AvatarSkin | None = None
 
 
 Profile = UserProfile | AvatarProfile
@@ -182,7 +187,7 @@ def profile_to_json(profile: Profile) -> dict[str, Any]:
         }
     rig = profile.rig
     return {
-        "schema": AVATAR_SCHEMA, "version": SCHEMA_VERSION, "name": profile.name,
+        "schema": AVATAR_SCHEMA, "version": AVATAR_SCHEMA_VERSION, "name": profile.name,
         "body": body_to_json(profile.body),
         "rig": {"armature": rig.armature, "preset": rig.preset, "source_file": rig.source_file,
                 "bone_map": dict(rig.bone_map),
@@ -190,6 +195,8 @@ def profile_to_json(profile: Profile) -> dict[str, Any]:
                 "armature_matrix": _matrix(rig.armature_matrix)},
         "sacrum_height": float(profile.sacrum_height),
         "metadata": dict(profile.metadata),
+        "skin": None if profile.skin is None else skin_to_json(profile.skin,
+                                                               profile.body.topology),
     }
 
 
@@ -452,9 +459,11 @@ def _read_avatar(doc: _Field) -> AvatarProfile:
         armature_matrix=r["armature_matrix"].matrix(4, 4),
         source_file=r.get("source_file", "").string(),
     )
+    skin = doc.get("skin", None)
     return AvatarProfile(body=body, rig=rig, sacrum_height=doc["sacrum_height"].number(True),
                          name=doc["name"].string(),
-                         metadata=_read_metadata(doc.get("metadata", {})))
+                         metadata=_read_metadata(doc.get("metadata", {})),
+                         skin=None if skin.value is None else read_skin(skin, body.topology))
 
 
 _READERS: dict[str, Callable[[_Field], Profile]] = {USER_SCHEMA: _read_user,
@@ -471,9 +480,15 @@ def profile_from_json(data: Any, expect: type[T] | None = None) -> Profile:
         raise ProfileError(f"schema: '{schema}' is not a profile schema (expected "
                            f"'{USER_SCHEMA}' or '{AVATAR_SCHEMA}')")
     version = doc["version"].integer()
-    if version != SCHEMA_VERSION:
+    expected = AVATAR_SCHEMA_VERSION if schema == AVATAR_SCHEMA else SCHEMA_VERSION
+    if schema == AVATAR_SCHEMA and version < expected:
+        raise ProfileError(f"version: this avatar profile has schema version {version}, "
+                           f"without the avatar's skin that version {expected} adds; "
+                           "recalibrate the avatar (Calibrate Avatar in the Self-Contact "
+                           "panel, or python -m selfcontact_retarget calibrate-avatar)")
+    if version != expected:
         raise ProfileError(f"version: schema version {version} is not supported (this version "
-                           f"of selfcontact_retarget reads version {SCHEMA_VERSION})")
+                           f"of selfcontact_retarget reads version {expected})")
     profile = reader(doc)
     if expect is not None and not isinstance(profile, expect):
         raise ProfileError(f"schema: expected a {expect.__name__}, got '{schema}'")

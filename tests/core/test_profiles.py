@@ -147,3 +147,52 @@ def test_not_utf8(tmp_path: Path) -> None:
 
 def test_user_profile_type() -> None:
     assert isinstance(sample_user(), UserProfile)
+
+
+def _skinned_avatar():
+    import dataclasses
+
+    from selfcontact_retarget.core.geometry.skin import Skin
+    from selfcontact_retarget.core.profiles import AvatarSkin
+    from tests.core.meshes import uv_sphere
+
+    avatar = sample_avatar()
+    v, t = uv_sphere(0.1, rings=6, segments=8)
+    rng = np.random.default_rng(2)
+    bones = rng.integers(0, len(avatar.body.topology.bones) + 1, size=(len(v), 4))
+    weights = rng.random((len(v), 4))
+    weights /= weights.sum(axis=1, keepdims=True)
+    skin = Skin(v, bones, weights, t, rng.integers(0, 5, size=len(v)))
+    return dataclasses.replace(avatar, skin=AvatarSkin(skin, bones[:, 0],
+                                                       np.arange(len(v)) * 2, "Body"))
+
+
+def test_avatar_skin_round_trip_is_exact(tmp_path: Path) -> None:
+    avatar = _skinned_avatar()
+    save_profile(avatar, tmp_path / "a.json")
+    again = load_avatar_profile(tmp_path / "a.json").skin
+    for name in ("rest", "bones", "weights", "triangles", "labels"):
+        np.testing.assert_array_equal(getattr(again.skin, name), getattr(avatar.skin.skin, name))
+    np.testing.assert_array_equal(again.dominant, avatar.skin.dominant)
+    np.testing.assert_array_equal(again.source_vertices, avatar.skin.source_vertices)
+    assert again.mesh == "Body"
+
+
+def test_an_avatar_profile_of_schema_one_says_to_recalibrate(tmp_path: Path) -> None:
+    from selfcontact_retarget.core.profiles import profile_to_json
+
+    doc = profile_to_json(sample_avatar())
+    doc["version"] = 1
+    del doc["skin"]
+    _expect_error(tmp_path, doc, "schema version 1", "recalibrate the avatar")
+
+
+def test_a_damaged_skin_names_its_field(tmp_path: Path) -> None:
+    from selfcontact_retarget.core.profiles import profile_to_json
+
+    doc = profile_to_json(_skinned_avatar())
+    doc["skin"]["weights"] = doc["skin"]["weights"][:-8]
+    _expect_error(tmp_path, doc, "skin.weights", "values of <f8")
+    doc = profile_to_json(_skinned_avatar())
+    doc["skin"]["bone_names"] = doc["skin"]["bone_names"][1:]
+    _expect_error(tmp_path, doc, "skin.bone_names", "recalibrate")

@@ -1,0 +1,111 @@
+"""The avatar profile's skin (:class:`AvatarSkin`) and its part of the profile file.
+
+The skin's arrays are stored packed: base64 of their little-endian bytes (exact, and a tenth of
+the text a list of numbers takes), each named with its type and checked for its length on load.
+"""
+
+from __future__ import annotations
+
+import base64
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import transforms
+from .geometry.skin import Skin
+from .humanoid import Topology
+from .skin_regions import REGIONS
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class AvatarSkin:
+    """The avatar's skin, decimated, in the world it was calibrated in: ``skin`` its rest
+    vertices, weights on the canonical bones (bone index B, one past the topology's bones,
+    stays in rest) and each vertex's region (an index into ``skin_regions.REGIONS``);
+    ``dominant`` (V,) each vertex's heaviest bone; ``source_vertices`` (V,) each vertex's index
+    in the evaluated rest mesh it was taken from (``mesh``, the mesh objects joined in name
+    order)."""
+
+    skin: Skin
+    dominant: NDArray[np.int64]
+    source_vertices: NDArray[np.int64]
+    mesh: str = ""
+
+    def bone_matrices(self, frames: Array, rest_frames: Array) -> Array:
+        """Each skinning bone's motion (..., B + 1, 4, 4) from canonical world ``frames``
+        (..., B, 4, 4) and their rest ``rest_frames`` (B, 4, 4): W_b W0_b^-1, and the
+        identity for the static bone."""
+        w = np.asarray(frames, dtype=np.float64)
+        out = np.empty((*w.shape[:-3], w.shape[-3] + 1, 4, 4))
+        out[..., :-1, :, :] = w @ transforms.rigid_inverse(rest_frames)
+        out[..., -1, :, :] = np.eye(4)
+        return out
+
+    def vertices(self, frames: Array, rest_frames: Array) -> Array:
+        """The skin's vertices (..., V, 3) at canonical world ``frames`` (..., B, 4, 4)."""
+        return self.skin.posed(self.bone_matrices(frames, rest_frames))
+
+
+def _packed(a: Array, dtype: str) -> str:
+    """An array's values as base64 of little-endian ``dtype``: exact, and a tenth of the text."""
+    return base64.b64encode(np.ascontiguousarray(a, dtype=np.dtype(dtype).newbyteorder("<"))
+                            .tobytes()).decode("ascii")
+
+
+_SKIN_ARRAYS = (("rest", "<f8", 3), ("bones", "<i2", 4), ("weights", "<f8", 4),
+                ("triangles", "<i4", 3), ("regions", "<u1", 1), ("dominant", "<i2", 1),
+                ("source_vertices", "<i4", 1))
+"""The skin's packed arrays: name, stored type, values per row."""
+
+
+def skin_to_json(skin: AvatarSkin, topology: Topology) -> dict[str, Any]:
+    """The skin's JSON document (arrays packed as base64)."""
+    s = skin.skin
+    values = {"rest": s.rest, "bones": s.bones, "weights": s.weights, "triangles": s.triangles,
+              "regions": s.labels, "dominant": skin.dominant,
+              "source_vertices": skin.source_vertices}
+    return {"mesh": skin.mesh, "vertices": s.vertex_count, "triangle_count": len(s.triangles),
+            "bone_names": [*topology.bone_names, ""], "region_names": list(REGIONS),
+            **{name: _packed(values[name], dtype) for name, dtype, _ in _SKIN_ARRAYS}}
+
+
+def _unpacked(f: Any, dtype: str, rows: int, width: int) -> NDArray[Any]:
+    try:
+        raw = base64.b64decode(f.string(), validate=True)
+    except ValueError:
+        raise f.fail("base64 text") from None
+    if len(raw) != rows * width * np.dtype(dtype).itemsize:
+        raise f.fail(f"{rows * width} values of {dtype}")
+    a = np.frombuffer(raw, dtype=dtype).astype(np.float64 if dtype[1] == "f" else np.int64)
+    return a.reshape(rows, width) if width > 1 else a
+
+
+def read_skin(f: Any, topology: Topology) -> AvatarSkin:
+    """The skin of an avatar profile document (``f`` the profile reader's field of it; its
+    errors name the field)."""
+    bones = [b.string() for b in f["bone_names"].list()]
+    if bones != [*topology.bone_names, ""]:
+        raise f["bone_names"].fail(f"the body's {len(topology.bone_names)} bones and '' (the skin "
+                              "was made for another skeleton; recalibrate the avatar)")
+    if [r.string() for r in f["region_names"].list()] != list(REGIONS):
+        raise f["region_names"].fail(f"the regions {list(REGIONS)}")
+    v, t = f["vertices"].integer(), f["triangle_count"].integer()
+    rows = {"triangles": t}
+    a = {name: _unpacked(f[name], dtype, rows.get(name, v), width)
+         for name, dtype, width in _SKIN_ARRAYS}
+    if a["bones"].size and (a["bones"].max() > len(topology.bones) or a["bones"].min() < 0):
+        raise f["bones"].fail(f"bone indices in [0, {len(topology.bones)}]")
+    if a["regions"].size and a["regions"].max() >= len(REGIONS):
+        raise f["regions"].fail(f"region indices below {len(REGIONS)}")
+    try:
+        skin = Skin(a["rest"], a["bones"], a["weights"], a["triangles"], a["regions"])
+    except ValueError as exc:
+        raise f.fail(f"a valid skin ({exc})") from None
+    return AvatarSkin(skin, a["dominant"], a["source_vertices"], f["mesh"].string())
+
+
+__all__ = ["AvatarSkin", "read_skin", "skin_to_json"]
