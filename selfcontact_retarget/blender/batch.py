@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import bpy
+import numpy as np
 
 from ..core.profiles import UserProfile, load_user_profile
 from ..core.take import Take, read_take
@@ -66,7 +67,7 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
 def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                      armature_name: str | None, out_blend: Path, report_path: Path | None,
                      reduce_degrees: float, say: Callable[[str], None], start: float) -> dict:
-    from ..core.metrics import quality_report
+    from ..core.metrics import quality_report, skin_inputs
     from ..production.solving import build_solver
     from .avatar_ops import (
         calibrate_armature,
@@ -75,6 +76,7 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
         stored_avatar_profile,
     )
     from .bake import bake_frames
+    from .skin_check import measure_shown
 
     open_avatar_file(file)
     armature = pick_armature(armature_name)
@@ -95,9 +97,17 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
 
     solved, details = solver.solve_with_detail(take, progress)
     solve_s = time.perf_counter() - t0
-    doc = quality_report(solver.ego, details).to_json(len(take) / max(solve_s, 1e-9))
+    report = quality_report(solver.ego, details, profile)
+    doc = report.to_json(len(take) / max(solve_s, 1e-9))
     bake = bake_frames(armature, profile, solved, take_path.stem,
                        reduce_degrees=reduce_degrees)
+    if profile.skin is not None:
+        _, target_bones, element_bones = skin_inputs(solver.ego, profile)
+        fps = float(bpy.context.scene.render.fps) / float(bpy.context.scene.render.fps_base)
+        doc["shown"] = measure_shown(armature, profile, solved.times,
+                                     np.concatenate([d.avatar.frames for d in details]),
+                                     report.contact, element_bones, target_bones,
+                                     bake.frame_start, fps)
     out_blend.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(out_blend.resolve()), check_existing=False)
     doc.update({
@@ -112,7 +122,7 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
         tmp = report_path.with_name(report_path.name + ".tmp")
         tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
         os.replace(tmp, report_path)
-    say(f"wrote {out_blend} (action {bake.action!r}, contact gap median "
+    say(f"wrote {out_blend} (action {bake.action!r}, {doc['measured_on']} contact gap median "
         f"{doc['contact_gap_mm']['median']:.1f} mm, baseline "
         f"{doc['baseline_contact_gap_mm']['median']:.1f} mm)")
     return doc

@@ -31,6 +31,7 @@ import numpy as np
 from ..core.profiles import AvatarProfile, save_profile
 from ..core.take import read_take
 from .bake import BakeResult, bake_frames
+from .skin_check import measure_shown
 
 __all__ = ["AVATAR_DIR", "DemoAvatar", "KeyFrame", "contact_key_frames", "run_demo",
            "tile_images"]
@@ -223,7 +224,7 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
     """Run the whole demo into ``out_dir`` (see the module docstring); returns the report."""
     from .. import register
     from ..calibration.user import calibrate_session
-    from ..core.metrics import quality_report
+    from ..core.metrics import quality_report, scripted_contacts, skin_inputs
     from ..production.solving import build_solver
     from ..simulation.session import simulate_session
     from .avatar_ops import calibrate_armature
@@ -288,20 +289,29 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
         step(f"retargeting {len(take)} frames onto {av.name}")
         solver = build_solver(user, av.profile)
         solved, details = solver.solve_with_detail(take)
-        quality = quality_report(solver.ego, details).to_json()
+        full = quality_report(solver.ego, details, av.profile)
+        quality = full.to_json()
         armature = bpy.data.objects[av.armature]
         bake = bake_frames(armature, av.profile, solved, "contacts")
-        step(f"  baked into {bake.action!r}: {bake.keys} keys in {bake.seconds:.2f} s; contact "
-             f"gap median {quality['contact_gap_mm']['median']:.1f} mm (baseline "
-             f"{quality['baseline_contact_gap_mm']['median']:.1f} mm)")
-        report["avatars"][av.name] = {
-            "file": av.source.name, "armature": av.armature, "action": bake.action,
-            "contact_gap_mm": quality["contact_gap_mm"],
-            "baseline_contact_gap_mm": quality["baseline_contact_gap_mm"],
-            "penetration_mm": quality["penetration_mm"],
-            "baseline_penetration_mm": quality["baseline_penetration_mm"],
-            "jitter_mm": quality["jitter_mm"], "held_frames": int(solved.held.sum()),
-        }
+        step(f"  baked into {bake.action!r}: {bake.keys} keys in {bake.seconds:.2f} s; "
+             f"{quality['measured_on']} contact gap median "
+             f"{quality['contact_gap_mm']['median']:.1f} mm (baseline "
+             f"{quality['baseline_contact_gap_mm']['median']:.1f} mm), penetration p95 "
+             f"{quality['penetration_mm']['p95']:.1f} mm (baseline "
+             f"{quality['baseline_penetration_mm']['p95']:.1f} mm)")
+        entry = {"file": av.source.name, "armature": av.armature, "action": bake.action,
+                 **{k: v for k, v in quality.items() if k != "frames"},
+                 "held_frames": int(solved.held.sum())}
+        if av.profile.skin is not None:
+            entry["contacts"] = scripted_contacts(solver.ego, av.profile, details,
+                                                  solved.times, contacts)
+            _, target_bones, element_bones = skin_inputs(solver.ego, av.profile)
+            entry["shown"] = measure_shown(
+                armature, av.profile, solved.times,
+                np.concatenate([d.avatar.frames for d in details]), full.contact,
+                element_bones, target_bones, bake.frame_start,
+                float(scene.render.fps) / float(scene.render.fps_base))
+        report["avatars"][av.name] = entry
         baked.append(bake)
     scene.frame_end = math.ceil(max(b.frame_end for b in baked))
 

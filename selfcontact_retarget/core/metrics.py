@@ -21,6 +21,10 @@ Definitions (all distances in millimetres in the report):
   "inside", so they are left out.
 - **jitter**: per target and frame, |p[t+1] - 2 p[t] + p[t-1]|, the second difference of its
   position.
+
+Those are the solver's own figures, on its elements (the *proxy* figures). Where the avatar
+profile has its skin, the report's main figures are measured on the skin instead
+(:mod:`.skin_metrics`), and the proxy figures stay under ``proxy``.
 """
 
 from __future__ import annotations
@@ -34,6 +38,15 @@ from numpy.typing import NDArray
 
 from .egocentric import EgocentricMap
 from .pose import BodyPose
+from .profiles import AvatarProfile
+from .skin_metrics import (
+    STRIDE,
+    SkinMeter,
+    SkinSide,
+    measure_skin,
+    scripted_contact_figures,
+    toucher_bone,
+)
 from .solver import SolveDetail
 from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosestPoints, PosedSurface
 
@@ -92,9 +105,36 @@ class QualityReport:
     penetration: Array
     baseline_penetration: Array
     source_penetration: Array
+    skin: SkinSide | None = None
+    baseline_skin: SkinSide | None = None
 
     def to_json(self, frames_per_s: float | None = None) -> dict[str, Any]:
-        """The report's JSON document (the ``solve --report`` file)."""
+        """The report's JSON document (the ``solve --report`` file): the skin figures where
+        the avatar has its skin (``measured_on`` says which), the proxy ones under
+        ``proxy``."""
+        proxy = self._proxy_json()
+        out: dict[str, Any] = {"frames": self.frames}
+        if self.skin is not None and self.baseline_skin is not None:
+            ours, base = self.skin.to_json(), self.baseline_skin.to_json()
+            out.update({"measured_on": "skin",
+                        "contact_gap_mm": ours["contact_gap_mm"],
+                        "baseline_contact_gap_mm": base["contact_gap_mm"],
+                        "penetration_mm": ours["penetration_mm"],
+                        "baseline_penetration_mm": base["penetration_mm"],
+                        "penetration_ratio": ours["penetration_ratio"],
+                        "baseline_penetration_ratio": base["penetration_ratio"]})
+        else:
+            out.update({"measured_on": "proxy",
+                        **{k: v for k, v in proxy.items() if k != "frames"}})
+        out["jitter_mm"] = proxy["jitter_mm"]
+        out["baseline_jitter_mm"] = proxy["baseline_jitter_mm"]
+        out["proxy"] = proxy
+        if frames_per_s is not None:
+            out["frames_per_s"] = float(frames_per_s)
+        return out
+
+    def _proxy_json(self) -> dict[str, Any]:
+        """The figures on the solver's elements."""
         def gap(side: SideReport) -> dict[str, float | int]:
             s = side.contact_gap
             return {"median": s.median, "p95": s.p95, "max": s.max,
@@ -123,8 +163,6 @@ class QualityReport:
             "baseline_jitter_mm": {"median": self.baseline.jitter.median,
                                    "p95": self.baseline.jitter.p95},
         }
-        if frames_per_s is not None:
-            out["frames_per_s"] = float(frames_per_s)
         return out
 
 
@@ -199,8 +237,10 @@ def jitter(positions: Array) -> Array:
     return np.linalg.norm(positions[2:] - 2.0 * positions[1:-1] + positions[:-2], axis=-1)
 
 
-def quality_report(ego: EgocentricMap, details: Sequence[SolveDetail]) -> QualityReport:
-    """The report over the chunks of one solve (in order)."""
+def quality_report(ego: EgocentricMap, details: Sequence[SolveDetail],
+                   avatar: AvatarProfile | None = None, stride: int = STRIDE) -> QualityReport:
+    """The report over the chunks of one solve (in order); with ``avatar``'s skin, measured on
+    it too (frames without a source contact one in ``stride``)."""
     parts: dict[str, list[Array]] = {k: [] for k in ("contact", "source", "gap", "base_gap",
                                                      "pen", "base_pen", "source_pen", "final",
                                                      "raw")}
@@ -223,11 +263,30 @@ def quality_report(ego: EgocentricMap, details: Sequence[SolveDetail]) -> Qualit
         return QualityReport(side, side, 0, empty, empty, empty, none, np.zeros(0),
                              np.zeros(0), np.zeros(0))
     a = {k: np.concatenate(v) for k, v in parts.items()}
+    skin = baseline_skin = None
+    if avatar is not None and avatar.skin is not None:
+        skin, baseline_skin = skin_sides(ego, avatar, details, parts["contact"], stride)
     return QualityReport(_side(a["gap"], a["source"], a["contact"], a["pen"], a["final"]),
                          _side(a["base_gap"], a["source"], a["contact"], a["base_pen"],
                                a["raw"]),
                          len(a["contact"]), a["gap"], a["base_gap"], a["source"],
-                         a["contact"], a["pen"], a["base_pen"], a["source_pen"])
+                         a["contact"], a["pen"], a["base_pen"], a["source_pen"], skin,
+                         baseline_skin)
+
+
+def skin_sides(ego: EgocentricMap, avatar: AvatarProfile, details: Sequence[SolveDetail],
+               contacts: Sequence[NDArray[np.int64]], stride: int = STRIDE
+               ) -> tuple[SkinSide, SkinSide]:
+    """The skin figures of the retargeted poses and of the baseline's, for the source
+    contacts of each chunk (``contacts``, (F, P) each)."""
+    meter, target_bones, element_bones = skin_inputs(ego, avatar)
+    sides = []
+    for pose in ("avatar", "raw"):
+        parts = [measure_skin(meter, getattr(d, pose).frames, c, element_bones, target_bones,
+                              stride) for d, c in zip(details, contacts, strict=True)]
+        sides.append(SkinSide(*(np.concatenate([getattr(p, k) for p in parts])
+                                for k in ("gap", "penetration", "inside"))))
+    return sides[0], sides[1]
 
 
 def _side(gap: Array, source: Array, contact: NDArray[np.int64], pen: Array,
@@ -235,3 +294,46 @@ def _side(gap: Array, source: Array, contact: NDArray[np.int64], pen: Array,
     held = contact >= 0
     return SideReport(Stats.of(np.abs(gap[held] - source[held])), Stats.of(gap[held]),
                       int(np.sum(held.any(axis=-1))), Stats.of(pen), Stats.of(jitter(positions)))
+
+
+def skin_inputs(ego: EgocentricMap, avatar: AvatarProfile
+                ) -> tuple[SkinMeter, NDArray[np.int64], NDArray[np.int64]]:
+    """The skin meter of ``avatar`` and, for :func:`.skin_metrics.measure_skin`, the bone of
+    each target (P,) and of each element (E,) on it (-1 for the floor)."""
+    if avatar.skin is None:
+        raise ValueError(f"the avatar profile of {avatar.name!r} has no skin; recalibrate it")
+    topo = avatar.body.topology
+    meter = SkinMeter(avatar.skin, topo, avatar.body.skeleton.rest_frames)
+    target_bones = np.array([topo.bone_index[t.bone] for t in ego.targets], dtype=np.int64)
+    element_bones = np.where(ego.kinds == KIND_FLOOR, -1, ego.destination_elements.bones)
+    return meter, target_bones, element_bones
+
+
+def scripted_contacts(ego: EgocentricMap, avatar: AvatarProfile,
+                      details: Sequence[SolveDetail], times: Array,
+                      contacts: Sequence[dict[str, Any]], stride: int = 3
+                      ) -> list[dict[str, Any]]:
+    """Per scripted contact (``name``, ``toucher``, ``element``, ``start_time``, ``end_time``,
+    as the virtual performer's ``contacts.json`` lists them): over its hold (one frame in
+    ``stride``), the skin gap from the toucher to the touched element's region and the
+    deepest skin penetration, millimetres, for the retargeted poses and the baseline's."""
+    meter, _, element_bones = skin_inputs(ego, avatar)
+    topo = avatar.body.topology
+    poses = {side: np.concatenate([getattr(d, side).frames for d in details])
+             for side in ("avatar", "raw")}
+    out = []
+    for c in contacts:
+        element = ego.names.index(c["element"]) if c["element"] in ego.names else -1
+        if element < 0 or element_bones[element] < 0:
+            continue
+        rows = np.flatnonzero((times >= c["start_time"]) & (times <= c["end_time"]))[::stride]
+        entry: dict[str, Any] = {"name": c["name"]}
+        for side, key in (("avatar", "ours"), ("raw", "baseline")):
+            gap, depth = scripted_contact_figures(
+                meter, poses[side], toucher_bone(topo, c["toucher"]),
+                int(meter.regions[element_bones[element]]), rows)
+            g, d = Stats.of(gap), Stats.of(depth)
+            entry[key] = {"gap_mm": {"median": g.median, "p95": g.p95},
+                          "penetration_mm": {"p95": d.p95, "max": d.max}}
+        out.append(entry)
+    return out

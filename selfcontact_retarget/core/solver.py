@@ -1267,7 +1267,7 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
     doc: dict = {"frames": len(frames.times), "frames_per_s": fps,
                  "held_frames": int(frames.held.sum())}
     if report_path is not None:
-        doc = quality_report(solver.ego, details).to_json(fps)
+        doc = quality_report(solver.ego, details, avatar).to_json(fps)
         doc["held_frames"] = int(frames.held.sum())
         doc["user"] = user.name
         doc["avatar"] = avatar.name

@@ -235,6 +235,7 @@ def test_compiled_and_numpy_paths_agree(monkeypatch):
         out.append((posed.winding_numbers(p, np.array([True, True])),
                     posed.distances(p, np.array([False, True])),
                     region_gap(posed, p, np.array([True, False]))))
-    np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-9)
+    # the two paths group the far triangles differently (the compiled one on two levels)
+    np.testing.assert_allclose(out[0][0], out[1][0], atol=0.02)
     np.testing.assert_allclose(out[0][1], out[1][1], atol=1e-12)
     assert out[0][2] == pytest.approx(out[1][2], abs=1e-12)

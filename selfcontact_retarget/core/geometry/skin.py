@@ -41,8 +41,12 @@ INFLUENCES = 4
 FAR_FACTOR = 2.5
 """A cluster farther than this many of its radii adds its dipole term, not its triangles."""
 
-CLUSTER_CELL = 0.06
+CLUSTER_CELL = 0.03
 """Metres: the grid cell that groups triangles into clusters at rest."""
+
+GROUP_FACTOR = 4
+"""Clusters are grouped on a grid this many times coarser (the compiled path's second
+level)."""
 
 PAIR_CHUNK = 1 << 18
 """Point-triangle pairs evaluated at a time (a few tens of MB of temporaries)."""
@@ -95,9 +99,9 @@ class Skin:
         labels = np.asarray(self.labels, dtype=np.int64)
         if labels.size and labels.min() < 0:
             raise ValueError("Skin.labels: expected non-negative labels")
-        object.__setattr__(self, "rest", rest)
-        object.__setattr__(self, "weights", weights)
-        object.__setattr__(self, "bones", bones)
+        object.__setattr__(self, "rest", contiguous(rest))
+        object.__setattr__(self, "weights", contiguous(weights))
+        object.__setattr__(self, "bones", contiguous(bones))
         object.__setattr__(self, "triangles", tri.astype(np.int64))
         object.__setattr__(self, "labels", labels)
 
@@ -118,6 +122,9 @@ class Skin:
         lead = m.shape[:-3]
         flat = m.reshape(-1, *m.shape[-3:])
         out = np.empty((len(flat), self.vertex_count, 3))
+        if skin_kernels.active():
+            skin_kernels.blend_skin(self.rest, self.bones, self.weights, contiguous(flat), out)
+            return out.reshape(*lead, self.vertex_count, 3)
         for start in range(0, len(flat), FRAME_CHUNK):
             block = flat[start:start + FRAME_CHUNK]
             # blend the 3x4 matrices first (weights summing to 1), then move each vertex once
@@ -141,13 +148,15 @@ def triangle_labels(skin: Skin, priority: ArrayLike) -> IntArray:
 @dataclass(frozen=True, eq=False)
 class SurfaceClusters:
     """Triangles (T, 3) grouped for fast queries: ``order`` (T,) the triangles sorted by
-    cluster, ``starts`` (C + 1,) where each cluster's run begins in ``order``, and ``label``
-    (C,) each cluster's triangle label."""
+    cluster, ``starts`` (C + 1,) where each cluster's run begins in ``order``, ``label`` (C,)
+    each cluster's triangle label, and ``groups`` (G + 1,) where each group of neighbouring
+    clusters (a grid ``GROUP_FACTOR`` times coarser, one label) begins among the clusters."""
 
     triangles: IntArray
     order: IntArray
     starts: IntArray
     label: IntArray
+    groups: IntArray
 
     @classmethod
     def of(cls, rest: ArrayLike, triangles: ArrayLike, labels: ArrayLike,
@@ -160,14 +169,21 @@ class SurfaceClusters:
             raise ValueError(f"expected one label per triangle ({len(tri)}), got {len(lab)}")
         if cell <= 0:
             raise ValueError(f"expected a positive cluster cell, got {cell}")
+        if len(tri) == 0:
+            raise ValueError("expected at least one triangle to cluster")
         centroid = np.asarray(rest, dtype=np.float64)[tri].mean(axis=1)
-        keys = np.column_stack([lab, np.floor(centroid / cell).astype(np.int64)])
-        _, cluster = np.unique(keys, axis=0, return_inverse=True)
+        coarse = np.floor(centroid / (cell * GROUP_FACTOR)).astype(np.int64)
+        fine = np.floor(centroid / cell).astype(np.int64)
+        # sorted by (label, group cell, cell): a group's clusters are consecutive
+        keys = np.column_stack([lab, coarse, fine])
+        unique, cluster = np.unique(keys, axis=0, return_inverse=True)
         cluster = cluster.reshape(-1)
         order = np.argsort(cluster, kind="stable")
-        counts = np.bincount(cluster, minlength=int(cluster.max(initial=-1)) + 1)
+        counts = np.bincount(cluster, minlength=len(unique))
         starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        return cls(tri, order, starts, lab[order[starts[:-1]]] if len(tri) else lab[:0])
+        group_of = np.unique(unique[:, :4], axis=0, return_inverse=True)[1].reshape(-1)
+        groups = np.concatenate([[0], np.cumsum(np.bincount(group_of))]).astype(np.int64)
+        return cls(tri, order, starts, unique[:, 0].copy(), groups)
 
     @property
     def count(self) -> int:
@@ -176,36 +192,64 @@ class SurfaceClusters:
     def at(self, vertices: ArrayLike) -> PosedClusters:
         """The clusters over vertex positions (V, 3) of one pose."""
         v = np.asarray(vertices, dtype=np.float64)
-        corners = v[self.triangles[self.order]]  # (T, 3, 3), sorted by cluster
+        c, g = self.count, len(self.groups) - 1
+        if skin_kernels.active():
+            arrays = [np.empty((1, len(self.order), 3, 3)), np.empty((c, 3)), np.empty(c),
+                      np.empty((c, 3)), np.empty((g, 3)), np.empty(g), np.empty((g, 3))]
+            skin_kernels.pose_clusters(contiguous(v), self._sorted, self.starts, self.groups,
+                                       *arrays)
+            return PosedClusters(self, arrays[0][0], *arrays[1:])
+        corners = v[self._sorted]  # (T, 3, 3), sorted by cluster
         cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         area = 0.5 * np.linalg.norm(cross, axis=1)
         starts = self.starts[:-1]
         # the dipole of a cluster: its area-weighted normal at its area-weighted centroid
-        moment = np.add.reduceat(0.5 * cross, starts, axis=0) if len(corners) else cross
-        total = np.add.reduceat(area, starts) if len(corners) else area
-        weighted = np.add.reduceat(area[:, None] * corners.mean(axis=1), starts, axis=0) \
-            if len(corners) else cross
-        plain = np.add.reduceat(corners.mean(axis=1), starts, axis=0) / np.diff(
-            self.starts)[:, None] if len(corners) else cross
-        centre = np.where(total[:, None] > 0, weighted / np.maximum(total, 1e-300)[:, None],
-                          plain)
-        owner = np.repeat(np.arange(self.count), np.diff(self.starts))
+        moment = np.add.reduceat(0.5 * cross, starts, axis=0)
+        total = np.add.reduceat(area, starts)
+        middle = corners.mean(axis=1)
+        plain = np.add.reduceat(middle, starts, axis=0) / np.diff(self.starts)[:, None]
+        centre = _weighted_centres(np.add.reduceat(area[:, None] * middle, starts, axis=0),
+                                   total, plain)
+        owner = np.repeat(np.arange(c), np.diff(self.starts))
         reach = np.linalg.norm(corners - centre[owner][:, None, :], axis=2).max(axis=1)
-        radius = np.maximum.reduceat(reach, starts) if len(corners) else reach
-        return PosedClusters(self, corners, centre, radius, moment)
+        radius = np.maximum.reduceat(reach, starts)
+        first = self.groups[:-1]
+        group_area = np.add.reduceat(total, first)
+        group_plain = np.add.reduceat(centre, first, axis=0) / np.diff(self.groups)[:, None]
+        group_centre = _weighted_centres(np.add.reduceat(total[:, None] * centre, first,
+                                                         axis=0), group_area, group_plain)
+        member = np.repeat(np.arange(g), np.diff(self.groups))
+        group_radius = np.maximum.reduceat(
+            np.linalg.norm(centre - group_centre[member], axis=1) + radius, first)
+        return PosedClusters(self, corners, centre, radius, moment, group_centre,
+                             group_radius, np.add.reduceat(moment, first, axis=0))
+
+    @cached_property
+    def _sorted(self) -> IntArray:
+        """The triangles (T, 3) in cluster order."""
+        return contiguous(self.triangles[self.order])
+
+
+def _weighted_centres(weighted: Array, total: Array, plain: Array) -> Array:
+    """``weighted / total`` (N, 3), or ``plain`` where the total is 0."""
+    return np.where(total[:, None] > 0, weighted / np.maximum(total, 1e-300)[:, None], plain)
 
 
 @dataclass(frozen=True, eq=False)
 class PosedClusters:
     """:class:`SurfaceClusters` at one pose: ``corners`` (T, 3, 3) the triangles in cluster
     order, per cluster its ``centre`` (C, 3), ``radius`` (C,) (every corner within it) and
-    dipole ``moment`` (C, 3) (half the sum of its triangles' edge cross products)."""
+    dipole ``moment`` (C, 3) (half the sum of its triangles' edge cross products), and the same
+    per group of clusters (G, 3), (G,), (G, 3)."""
 
     clusters: SurfaceClusters
     corners: Array
     centre: Array
     radius: Array
     moment: Array
+    group_centre: Array
+    group_radius: Array
+    group_moment: Array
 
     def _chosen(self, labels: BoolArray | None) -> IntArray:
         """The clusters whose label is chosen by ``labels`` (L,) (None: all)."""
@@ -222,6 +266,13 @@ class PosedClusters:
         mask = np.zeros(self.clusters.count, dtype=np.bool_)
         mask[chosen] = True
         return mask
+
+    def _compiled_distances(self, p: Array, chosen: IntArray, shared: bool, out: Array
+                            ) -> None:
+        c = self.clusters
+        skin_kernels.cluster_distances(contiguous(p), self._constants, c.starts, self.centre,
+                                       self.radius, c.groups, self.group_centre,
+                                       self.group_radius, self._mask(chosen), shared, out)
 
     @cached_property
     def _corners4(self) -> Array:
@@ -254,9 +305,12 @@ class PosedClusters:
         if len(p) == 0 or len(chosen) == 0:
             return out
         if skin_kernels.active():
-            skin_kernels.cluster_winding(contiguous(p), self._corners4, self.clusters.starts,
-                                         self.centre, self.radius, self.moment,
-                                         self._mask(chosen), FAR_FACTOR, out)
+            c = self.clusters
+            skin_kernels.cluster_winding(contiguous(p), self._corners4, c.starts, self.centre,
+                                         self.radius, self.moment, c.groups,
+                                         self.group_centre, self.group_radius,
+                                         self.group_moment, self._mask(chosen), FAR_FACTOR,
+                                         out)
             return out
         block = max(1, PAIR_CHUNK // max(len(chosen), 1))
         for lo in range(0, len(p), block):
@@ -290,9 +344,7 @@ class PosedClusters:
         if len(p) == 0 or len(chosen) == 0:
             return out
         if skin_kernels.active():
-            skin_kernels.cluster_distances(contiguous(p), self._constants, self.clusters.starts,
-                                           self.centre, self.radius, self._mask(chosen), False,
-                                           out)
+            self._compiled_distances(p, chosen, False, out)
             return out
         block = max(1, PAIR_CHUNK // max(len(chosen), 1))
         for lo in range(0, len(p), block):
@@ -346,8 +398,7 @@ def region_gap(posed: PosedClusters, points: ArrayLike, touched: BoolArray) -> f
         return float("inf")
     if skin_kernels.active():
         out = np.empty(len(p))
-        skin_kernels.cluster_distances(contiguous(p), posed._constants, posed.clusters.starts,
-                                       posed.centre, posed.radius, posed._mask(chosen), True, out)
+        posed._compiled_distances(p, chosen, True, out)
         return float(out.min())
     centre = np.linalg.norm(posed.centre[chosen][None] - p[:, None], axis=2)
     radius = posed.radius[chosen][None]
