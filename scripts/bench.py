@@ -25,12 +25,12 @@ if str(ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 
 from selfcontact_retarget.core import compiled  # noqa: E402
-from selfcontact_retarget.core import transforms as tf  # noqa: E402
-from selfcontact_retarget.core.egocentric import decode, encode  # noqa: E402
-from selfcontact_retarget.core.humanoid import SIDES  # noqa: E402
-from selfcontact_retarget.core.pose import BodyPose, world_from_local  # noqa: E402
-from selfcontact_retarget.core.reconstruction import TrackerArrays  # noqa: E402
-from selfcontact_retarget.core.solver import RetargetSolver  # noqa: E402
+from selfcontact_retarget.core.geometry import transforms as tf  # noqa: E402
+from selfcontact_retarget.core.model.humanoid import SIDES  # noqa: E402
+from selfcontact_retarget.core.model.pose import BodyPose, world_from_local  # noqa: E402
+from selfcontact_retarget.core.retarget.egocentric import decode, encode  # noqa: E402
+from selfcontact_retarget.core.retarget.reconstruction import TrackerArrays  # noqa: E402
+from selfcontact_retarget.core.retarget.solver import RetargetSolver  # noqa: E402
 
 
 def smooth_motion(user, frames: int, rate: float = 90.0) -> BodyPose:
@@ -89,7 +89,7 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
     solver = RetargetSolver(user, target)
     frame_list = [_frame(data, k) for k in range(min(live_steps + 20, frames))]
     live = RetargetSolver(user, target)
-    from selfcontact_retarget.core.solver import _LiveState
+    from selfcontact_retarget.core.retarget.solver import _LiveState
 
     state = _LiveState()
     for piece in frame_list[:20]:  # warm up caches and lazy imports
@@ -152,11 +152,73 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
         "speedup_over_reference": {"step": scalar_ms / vec_ms,
                                    "batch": vec_batch_fps * scalar_ms / 1000.0},
         "targets": len(ego.targets), "elements": len(ego.names),
+        **skin_figures(target, d.avatar.frames[:40]),
     }
 
 
+def bench_skin(body) -> Any:
+    """A skin for the benchmark's avatar, about as big as a calibrated one (6,000 vertices): a
+    capsule mesh around every limb and finger capsule, one bone each, and a box trunk on the
+    vertebrae."""
+    from selfcontact_retarget.core.formats.avatar_skin import AvatarSkin
+    from selfcontact_retarget.core.geometry.skin import Skin
+    from selfcontact_retarget.core.model.skin_regions import bone_regions
+    from tests.core.meshes import box, capsule
+
+    topo = body.topology
+    vertices, triangles, bones = [], [], []
+    count = 0
+    for c in body.capsules:
+        b = topo.bone_index[c.bone]
+        length = float(body.skeleton.lengths[b])
+        radius = float(np.mean(c.radii))
+        v, t = capsule(radius, length / 2, rings=5, segments=16)
+        v[:, 2] += length / 2
+        frame = body.skeleton.rest_frames[b]
+        vertices.append(v @ frame[:3, :3].T + frame[:3, 3])
+        triangles.append(t + count)
+        bones.append(np.full(len(v), b))
+        count += len(v)
+    spine = [topo.bone_index[n] for n in topo.spine_bone_names]
+    joints = body.skeleton.rest_frames[spine, :3, 3]
+    half = np.array([0.15, 0.1, 0.0])
+    for b, a, c in zip(spine, joints[:-1], joints[1:], strict=False):
+        v, t = box(np.minimum(a, c) - half, np.maximum(a, c) + half)
+        vertices.append(v)
+        triangles.append(t + count)
+        bones.append(np.full(len(v), b))
+        count += len(v)
+    rest = np.concatenate(vertices)
+    influences = np.zeros((len(rest), 4), dtype=np.int64)
+    influences[:, 0] = np.concatenate(bones)
+    weights = np.zeros((len(rest), 4))
+    weights[:, 0] = 1.0
+    skin = Skin(rest, influences, weights, np.concatenate(triangles),
+                bone_regions(topo)[influences[:, 0]])
+    return AvatarSkin(skin, influences[:, 0], np.arange(len(rest)))
+
+
+def skin_figures(target, frames: np.ndarray) -> dict[str, Any]:
+    """``skin_measure_ms``: one frame of the quality report's skin measures (skinning, both
+    sides' penetration and two contact gaps) on :func:`bench_skin`, over solved poses."""
+    from selfcontact_retarget.core.model.skin_regions import REGION_INDEX
+    from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
+
+    skin = bench_skin(target.body)
+    topo = target.body.topology
+    meter = SkinMeter(skin, topo, target.body.skeleton.rest_frames)
+    contacts = [(0, topo.bone_index[f"hand_{s}"], REGION_INDEX["torso"]) for s in SIDES]
+    meter.measure_frame(meter.vertices(frames[0]), contacts)  # compile and cache
+    times = []
+    for f in frames:
+        t0 = time.perf_counter()
+        meter.measure_frame(meter.vertices(f), contacts)
+        times.append(time.perf_counter() - t0)
+    return {"skin_measure_ms": _ms(times), "skin_vertices": skin.skin.vertex_count}
+
+
 def frame_from_arrays(data: TrackerArrays, k: int):
-    from selfcontact_retarget.core.frame import (
+    from selfcontact_retarget.core.formats.frame import (
         FINGERTIP_MARKERS,
         TRACKER_ROLES,
         MarkerPoint,
@@ -191,6 +253,8 @@ def format_figures(f: dict[str, Any]) -> str:
         f"{f['reference']['egocentric_step_ms']['median']:.1f} ms a frame "
         f"(x{f['speedup_over_reference']['step']:.0f} live, "
         f"x{f['speedup_over_reference']['batch']:.0f} batched)",
+        f"skin measure: {f['skin_measure_ms']['median']:.1f} ms a frame "
+        f"({f['skin_vertices']} vertices)",
     ]
     return "\n".join(lines)
 

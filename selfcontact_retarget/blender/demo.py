@@ -7,9 +7,12 @@ it into an action, and writes into ``OUT``:
 
 - ``demo.blend``: the avatars with their baked actions (NLA strips named after the take);
 - ``report.json``: per avatar, the contact gap of the retargeting and of the baseline that only
-  copies the performer's bone orientations (millimetres), and the other quality figures;
+  copies the performer's bone orientations (millimetres), and the other quality figures,
+  measured on the skin (the solver's proxy figures under ``proxy``), per scripted contact
+  (``contacts``) and on the evaluated mesh after the bake (``shown``);
 - ``contact_sheet.png``: a Workbench render of the avatars side by side at the middle of each
-  scripted contact's hold;
+  scripted contact's hold, then a close-up of each avatar's worst contact on the skin (also
+  alone in ``skin_closeups.png``);
 - ``session/`` (the simulated captures and take) and ``user.json`` (the calibrated performer).
 
 Only data bundled with the project is used (``assets/avatars``).
@@ -28,9 +31,10 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core.profiles import AvatarProfile, save_profile
-from ..core.take import read_take
+from ..core.formats.profiles import AvatarProfile, save_profile
+from ..core.formats.take import read_take
 from .bake import BakeResult, bake_frames
+from .demo_closeups import render_closeups
 from .skin_check import measure_shown
 
 __all__ = ["AVATAR_DIR", "DemoAvatar", "KeyFrame", "contact_key_frames", "run_demo",
@@ -224,7 +228,7 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
     """Run the whole demo into ``out_dir`` (see the module docstring); returns the report."""
     from .. import register
     from ..calibration.user import calibrate_session
-    from ..core.metrics import quality_report, scripted_contacts, skin_inputs
+    from ..core.retarget.metrics import quality_report, scripted_contacts, skin_inputs
     from ..production.solving import build_solver
     from ..simulation.session import simulate_session
     from .avatar_ops import calibrate_armature
@@ -235,7 +239,8 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
     files = sorted(AVATAR_DIR.glob("*.blend")) if avatar_files is None else list(avatar_files)
     if not files:
         raise ValueError(f"no avatars to retarget onto: expected .blend files in {AVATAR_DIR}")
-    for stale in ("demo.blend", "report.json", "contact_sheet.png", "user.json"):
+    for stale in ("demo.blend", "report.json", "contact_sheet.png", "skin_closeups.png",
+                  "user.json"):
         (out / stale).unlink(missing_ok=True)
     session_dir = out / "session"
     if session_dir.exists():
@@ -336,7 +341,16 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
         bpy.ops.render.render(write_still=True)
         tiles.append(_read_png(tile_path))
         step(f"  rendered {key.name} (t = {key.time:.2f} s)")
-    _write_png(tile_images(tiles, columns), out / "contact_sheet.png")
+    fps = float(scene.render.fps) / float(scene.render.fps_base)
+    closeups = render_closeups(
+        [(av.name, bpy.data.objects[av.armature], av.profile, report["avatars"][av.name])
+         for av in avatars], contacts,
+        lambda t: float(scene.frame_start) + (t - float(take.times[0])) * fps, label,
+        frames_dir, _read_png)
+    step(f"  rendered {len(closeups)} close-ups of each avatar's worst skin contact")
+    _write_png(tile_images(tiles + closeups, columns), out / "contact_sheet.png")
+    if closeups:
+        _write_png(tile_images(closeups, columns), out / "skin_closeups.png")
     report["key_frames"] = [{"name": k.name, "time": k.time, "frame": k.frame} for k in keys]
     scene.frame_set(int(keys[0].frame) if keys else 1)
     _label(label, "")

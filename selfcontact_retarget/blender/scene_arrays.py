@@ -18,9 +18,9 @@ from numpy.typing import NDArray
 
 from ..calibration.avatar import RayCast, RigRest
 from ..calibration.avatar_skin import SKIN_VERTEX_BUDGET, SkinnedMesh, avatar_skin
-from ..core.avatar_skin import AvatarSkin
-from ..core.profiles import AvatarProfile
-from ..core.rig_presets import RigBones
+from ..core.formats.avatar_skin import AvatarSkin
+from ..core.formats.profiles import AvatarProfile
+from ..core.model.rig_presets import RigBones
 
 Array = NDArray[np.float64]
 

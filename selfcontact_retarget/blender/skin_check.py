@@ -17,9 +17,9 @@ from collections.abc import Sequence
 import bpy
 import numpy as np
 
-from ..core.metrics import Stats
-from ..core.profiles import AvatarProfile
-from ..core.skin_metrics import SkinMeter
+from ..core.formats.profiles import AvatarProfile
+from ..core.retarget.metrics import Stats
+from ..core.retarget.skin_metrics import SkinMeter
 from .scene_arrays import evaluated_vertices, matrix_array, skinned_meshes
 
 __all__ = ["SHOWN_FRAMES", "measure_shown"]
@@ -35,8 +35,8 @@ def measure_shown(armature: bpy.types.Object, profile: AvatarProfile, times: np.
     """Measure the evaluated mesh of ``armature`` at up to ``count`` frames that have a source
     contact: ``times`` (F,) of the solved canonical world ``frames`` (F, B, 4, 4), ``contact``
     (F, P) each target's source contact element (-1 none), ``element_bones`` (E,) and
-    ``target_bones`` (P,) as :func:`..core.skin_metrics.measure_skin` takes them; the take's
-    first time plays at scene frame ``frame_start``, ``fps`` frames a second."""
+    ``target_bones`` (P,) as :func:`..core.retarget.skin_metrics.measure_skin` takes them;
+    the take's first time plays at scene frame ``frame_start``, ``fps`` frames a second."""
     if profile.skin is None:
         return {"frames": 0, "note": "the avatar profile has no skin: recalibrate it"}
     scene = bpy.context.scene

@@ -24,13 +24,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core import transforms
-from ..core.body_model import Skeleton
+from ..core.formats.avatar_skin import AvatarSkin
+from ..core.geometry import transforms
 from ..core.geometry.skin import INFLUENCES, Skin
-from ..core.humanoid import BoneKind, Topology
-from ..core.pose import world_from_local
-from ..core.profiles import AvatarSkin
-from ..core.skin_regions import REGION_INDEX, bone_regions
+from ..core.model.body_model import Skeleton
+from ..core.model.humanoid import BoneKind, Topology
+from ..core.model.pose import world_from_local
+from ..core.model.skin_regions import REGION_INDEX, bone_regions
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]

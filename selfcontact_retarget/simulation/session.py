@@ -34,24 +34,14 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.calibration_steps import CALIBRATION_STEPS, CalibrationStep
-from ..core.profiles import AvatarProfile, RigBinding, UserProfile, save_profile
-from ..core.surface import SurfaceElements
-from ..core.take import TakeHeader, write_take_arrays
+from ..core.formats.profiles import AvatarProfile, RigBinding, UserProfile, save_profile
+from ..core.formats.take import TakeHeader, write_take_arrays
+from ..core.model.calibration_steps import CALIBRATION_STEPS, CalibrationStep
+from ..core.model.surface import SurfaceElements
 from .bodies import Performer, performer_body
-from .motions import (
-    CONTACT_SCRIPTS,
-    FREE_SCRIPTS,
-    RATE,
-    Clip,
-    ContactSpec,
-    Stage,
-    calibration_clip,
-    contact_clip,
-    free_clip,
-    neutral_clip,
-    sequence,
-)
+from .motion_calibration import calibration_clip
+from .motion_contacts import CONTACT_SCRIPTS, contact_clip
+from .motions import FREE_SCRIPTS, RATE, Clip, ContactSpec, Stage, free_clip, neutral_clip, sequence
 from .touch import Toucher
 from .wearables import (
     DeviceStreams,
@@ -279,7 +269,7 @@ def contact_truth(performer: Performer, frames: Array, lengths: Array,
     triangle), less the toucher's radius."""
     if not specs:
         return ()
-    from ..core.pose import BodyPose
+    from ..core.model.pose import BodyPose
 
     everything = SurfaceElements.from_body(performer.body)
     pose = BodyPose(performer.topology, frames, lengths)

@@ -16,9 +16,9 @@ from selfcontact_retarget.blender.scene_arrays import (  # noqa: E402
     skinned_meshes,
 )
 from selfcontact_retarget.calibration.avatar_skin import SKIN_VERTEX_BUDGET  # noqa: E402
-from selfcontact_retarget.core.pose import world_from_local  # noqa: E402
-from selfcontact_retarget.core.profiles import dumps_profile, loads_profile  # noqa: E402
-from selfcontact_retarget.core.skin_regions import REGION_INDEX, REGIONS  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import dumps_profile, loads_profile  # noqa: E402
+from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
+from selfcontact_retarget.core.model.skin_regions import REGION_INDEX, REGIONS  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import AVATARS, performance  # noqa: E402

@@ -13,8 +13,8 @@ from selfcontact_retarget.calibration.avatar_skin import (
     sample_motions,
     skinned_mesh,
 )
-from selfcontact_retarget.core.humanoid import Topology
-from selfcontact_retarget.core.skin_regions import REGION_INDEX, bone_regions
+from selfcontact_retarget.core.model.humanoid import Topology
+from selfcontact_retarget.core.model.skin_regions import REGION_INDEX, bone_regions
 from tests.core.bodies import standing_body
 
 TOPOLOGY = Topology(vertebrae=3, clavicle_vertebra=3, fingers=True)

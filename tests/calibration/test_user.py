@@ -17,11 +17,15 @@ from selfcontact_retarget.calibration.user import (
     compare_profiles,
 )
 from selfcontact_retarget.cli import main
-from selfcontact_retarget.core.calibration_steps import CALIBRATION_STEPS, step
-from selfcontact_retarget.core.frame import STANDARD_ROLES
-from selfcontact_retarget.core.profiles import dumps_profile, load_user_profile, loads_profile
-from selfcontact_retarget.core.reconstruction import UserRig
-from selfcontact_retarget.core.take import Take
+from selfcontact_retarget.core.formats.frame import STANDARD_ROLES
+from selfcontact_retarget.core.formats.profiles import (
+    dumps_profile,
+    load_user_profile,
+    loads_profile,
+)
+from selfcontact_retarget.core.formats.take import Take
+from selfcontact_retarget.core.model.calibration_steps import CALIBRATION_STEPS, step
+from selfcontact_retarget.core.retarget.reconstruction import UserRig
 
 from .sessions import calibration_session
 from .test_user_accuracy import hand_frame_errors_deg
@@ -382,7 +386,7 @@ def test_glove_open_and_fist_readings_and_fist_flexion(realistic, calibrated):
 
 
 def test_fist_flexion_from_reach_inverts_the_curl():
-    from selfcontact_retarget.calibration.user import fist_flexion_from_reach
+    from selfcontact_retarget.calibration.user_steps import fist_flexion_from_reach
 
     lengths, radius = (0.045, 0.027, 0.02), 0.008
     for alpha in (0.0, 0.4, 1.0, 1.45):

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.profiles import (
+from selfcontact_retarget.core.formats.profiles import (
     AvatarProfile,
     ProfileError,
     UserProfile,
@@ -152,8 +152,8 @@ def test_user_profile_type() -> None:
 def _skinned_avatar():
     import dataclasses
 
+    from selfcontact_retarget.core.formats.profiles import AvatarSkin
     from selfcontact_retarget.core.geometry.skin import Skin
-    from selfcontact_retarget.core.profiles import AvatarSkin
     from tests.core.meshes import uv_sphere
 
     avatar = sample_avatar()
@@ -179,7 +179,7 @@ def test_avatar_skin_round_trip_is_exact(tmp_path: Path) -> None:
 
 
 def test_an_avatar_profile_of_schema_one_says_to_recalibrate(tmp_path: Path) -> None:
-    from selfcontact_retarget.core.profiles import profile_to_json
+    from selfcontact_retarget.core.formats.profiles import profile_to_json
 
     doc = profile_to_json(sample_avatar())
     doc["version"] = 1
@@ -188,7 +188,7 @@ def test_an_avatar_profile_of_schema_one_says_to_recalibrate(tmp_path: Path) -> 
 
 
 def test_a_damaged_skin_names_its_field(tmp_path: Path) -> None:
-    from selfcontact_retarget.core.profiles import profile_to_json
+    from selfcontact_retarget.core.formats.profiles import profile_to_json
 
     doc = profile_to_json(_skinned_avatar())
     doc["skin"]["weights"] = doc["skin"]["weights"][:-8]

@@ -5,7 +5,6 @@ UV sphere, a capsule and two spheres touching, by both the compiled and the nump
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import skin_kernels
 from selfcontact_retarget.core.compiled import AVAILABLE
 from selfcontact_retarget.core.geometry import skin as skin_module
 from selfcontact_retarget.core.geometry.skin import (
@@ -16,7 +15,12 @@ from selfcontact_retarget.core.geometry.skin import (
     region_gap,
     triangle_labels,
 )
-from selfcontact_retarget.core.surface import _closest_triangles, _normals_of, winding_numbers
+from selfcontact_retarget.core.geometry.triangles import (
+    closest_on_triangles,
+    triangle_normals,
+    winding_numbers,
+)
+from selfcontact_retarget.core.kernels import skin as skin_kernels
 
 from .meshes import box, capsule, uv_sphere
 
@@ -45,7 +49,8 @@ def posed_body(vertices, triangles, labels=None, cell=0.06):
 def exact_distances(points, vertices, triangles):
     """Brute force: every point against every triangle."""
     tri = vertices[triangles]
-    _, d, _, _ = _closest_triangles(np.asarray(points, float), tri, _normals_of(tri), full=False)
+    _, d, _, _ = closest_on_triangles(np.asarray(points, float), tri, triangle_normals(tri),
+                                      full=False)
     return np.abs(d).min(axis=-1)
 
 

@@ -4,11 +4,11 @@ left hand, the hand moved by its bone to known distances from the torso's face a
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core.avatar_skin import AvatarSkin
+from selfcontact_retarget.core.formats.avatar_skin import AvatarSkin
 from selfcontact_retarget.core.geometry.skin import Skin
-from selfcontact_retarget.core.humanoid import Topology
-from selfcontact_retarget.core.skin_metrics import SkinMeter, measure_skin, toucher_bone
-from selfcontact_retarget.core.skin_regions import REGION_INDEX
+from selfcontact_retarget.core.model.humanoid import Topology
+from selfcontact_retarget.core.model.skin_regions import REGION_INDEX
+from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter, measure_skin, toucher_bone
 from tests.core.bodies import standing_body
 from tests.core.meshes import box
 
@@ -69,9 +69,9 @@ def test_measure_skin_takes_contact_frames_and_one_in_stride_of_the_others():
     side = measure_skin(meter, frames, contact, np.array([PELVIS]), np.array([HAND]),
                         stride=4)
     measured = np.flatnonzero(np.isfinite(side.penetration))
-    assert measured.tolist() == [0, 4, 8]  # contact frames 3 to 5: the even one, 4
-    np.testing.assert_allclose(side.gap[4], [0.01], atol=1e-12)
-    assert np.isnan(side.gap[3, 0]) and np.isnan(side.gap[0, 0])
+    assert measured.tolist() == [0, 3, 8]  # of the contact frames 3 to 5, one in three
+    np.testing.assert_allclose(side.gap[3], [0.01], atol=1e-12)
+    assert np.isnan(side.gap[4, 0]) and np.isnan(side.gap[0, 0])
     doc = side.to_json()
     assert doc["contact_gap_mm"]["median"] == pytest.approx(10.0)
     assert doc["penetration_ratio"] == 0.0

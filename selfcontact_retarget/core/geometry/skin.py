@@ -27,9 +27,9 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .. import skin_kernels
-from ..kernels import contiguous
-from ..surface import _closest_triangles, _normals_of, winding_numbers
+from ..kernels import skin as skin_kernels
+from ..kernels.egocentric import contiguous
+from .triangles import closest_on_triangles, triangle_normals, winding_numbers
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -367,8 +367,8 @@ class PosedClusters:
         for lo in range(0, len(pair_point), PAIR_CHUNK):
             pp = pair_point[lo:lo + PAIR_CHUNK]
             tri = self.corners[pair_tri[lo:lo + PAIR_CHUNK]][:, None]
-            _, d, _, _ = _closest_triangles(q[pp][:, None, :], tri, _normals_of(tri),
-                                            full=False)
+            _, d, _, _ = closest_on_triangles(q[pp][:, None, :], tri, triangle_normals(tri),
+                                              full=False)
             np.minimum.at(best, pp, np.abs(d[:, 0, 0]))
         return best
 

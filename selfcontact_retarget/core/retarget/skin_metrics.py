@@ -30,10 +30,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .avatar_skin import AvatarSkin
-from .geometry.skin import SurfaceClusters, penetration_depths, region_gap, triangle_labels
-from .humanoid import SIDES, Topology
-from .skin_regions import (
+from ..formats.avatar_skin import AvatarSkin
+from ..geometry.skin import SurfaceClusters, penetration_depths, region_gap, triangle_labels
+from ..model.humanoid import SIDES, Topology
+from ..model.skin_regions import (
     MEASURED_PARTS,
     REGIONS,
     arm_regions,
@@ -42,14 +42,15 @@ from .skin_regions import (
     region_priority,
     regions_mask,
 )
+from .stats import Stats
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-STRIDE = 8
+STRIDE = 12
 """Frames without a source contact are measured one in this many."""
 
-CONTACT_STRIDE = 2
+CONTACT_STRIDE = 3
 """Frames with a source contact are measured one in this many."""
 
 
@@ -124,8 +125,6 @@ class SkinSide:
     inside: Array
 
     def to_json(self) -> dict[str, Any]:
-        from .metrics import Stats
-
         g = Stats.of(self.gap[np.isfinite(self.gap)])
         p = Stats.of(self.penetration[np.isfinite(self.penetration)])
         ratio = self.inside[np.isfinite(self.inside)]
@@ -184,5 +183,5 @@ def scripted_contact_figures(meter: SkinMeter, frames: Array, toucher: int, regi
     return gaps, depths
 
 
-__all__ = ["CONTACT_STRIDE", "STRIDE", "SkinMeter", "SkinSide", "measure_skin", "scripted_contact_figures",
-           "toucher_bone"]
+__all__ = ["CONTACT_STRIDE", "STRIDE", "SkinMeter", "SkinSide", "measure_skin",
+           "scripted_contact_figures", "toucher_bone"]

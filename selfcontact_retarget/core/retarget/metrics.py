@@ -36,9 +36,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .egocentric import EgocentricMap
-from .pose import BodyPose
-from .profiles import AvatarProfile
+from ..formats.profiles import AvatarProfile
+from ..model.pose import BodyPose
+from ..model.surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosestPoints, PosedSurface
+from .egocentric import EgocentricMap, Encoding
 from .skin_metrics import (
     STRIDE,
     SkinMeter,
@@ -47,8 +48,7 @@ from .skin_metrics import (
     scripted_contact_figures,
     toucher_bone,
 )
-from .solver import SolveDetail
-from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosestPoints, PosedSurface
+from .stats import Stats
 
 Array = NDArray[np.float64]
 
@@ -56,22 +56,18 @@ CONTACT_DISTANCE = 0.01
 """Metres: a target this close to an element (either side) is in contact with it."""
 
 
-@dataclass(frozen=True)
-class Stats:
-    """Summary of a set of values in millimetres; ``count`` values (0: all fields 0)."""
+@dataclass(frozen=True, eq=False)
+class SolveDetail:
+    """What a batch solve computed on the way, for quality reports (F frames): the performer's
+    pose, its target points (F, P, 3) and encoding, the avatar's raw (baseline) and final
+    poses, and the decoded targets (F, P, 3)."""
 
-    median: float
-    p95: float
-    max: float
-    count: int
-
-    @classmethod
-    def of(cls, values_m: Array) -> Stats:
-        v = np.asarray(values_m, dtype=np.float64).ravel() * 1000.0
-        v = v[np.isfinite(v)]
-        if v.size == 0:
-            return cls(0.0, 0.0, 0.0, 0)
-        return cls(float(np.median(v)), float(np.percentile(v, 95)), float(v.max()), int(v.size))
+    user: BodyPose
+    user_targets: Array
+    encoding: Encoding
+    raw: BodyPose
+    avatar: BodyPose
+    decoded: Array
 
 
 @dataclass(frozen=True)
@@ -311,7 +307,7 @@ def skin_inputs(ego: EgocentricMap, avatar: AvatarProfile
 
 def scripted_contacts(ego: EgocentricMap, avatar: AvatarProfile,
                       details: Sequence[SolveDetail], times: Array,
-                      contacts: Sequence[dict[str, Any]], stride: int = 3
+                      contacts: Sequence[dict[str, Any]], stride: int = 6
                       ) -> list[dict[str, Any]]:
     """Per scripted contact (``name``, ``toucher``, ``element``, ``start_time``, ``end_time``,
     as the virtual performer's ``contacts.json`` lists them): over its hold (one frame in

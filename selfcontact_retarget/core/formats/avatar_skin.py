@@ -13,10 +13,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import transforms
-from .geometry.skin import Skin
-from .humanoid import Topology
-from .skin_regions import REGIONS
+from ..geometry import transforms
+from ..geometry.skin import Skin
+from ..model.humanoid import Topology
+from ..model.skin_regions import REGIONS
 
 Array = NDArray[np.float64]
 

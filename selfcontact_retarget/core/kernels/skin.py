@@ -1,11 +1,11 @@
-"""Compiled kernels of the skin measures (:mod:`.geometry.skin`): winding numbers and distances
-over clustered triangles, one pose at a time.
+"""Compiled kernels of the skin measures (:mod:`..geometry.skin`): skinning, and winding
+numbers and distances over clustered triangles, one pose at a time.
 
-The same arithmetic as the numpy path of :class:`.geometry.skin.PosedClusters` (a far
-cluster's dipole term, a near one's exact solid angles by :func:`.kernels._winding_number`, the
-closest point on a triangle by :func:`.kernels._closest_on_triangle`), as loops over (point,
+The same arithmetic as the numpy path of :class:`..geometry.skin.PosedClusters` (a far
+cluster's dipole term, a near one's exact solid angles by :func:`.egocentric._winding_number`,
+the closest point on a triangle by :func:`.egocentric._closest_on_triangle`), as loops over (point,
 cluster, triangle): the numpy path must gather every (point, triangle) pair it evaluates, which
-costs more than the arithmetic. Conventions as in :mod:`.kernels`: float64 C-contiguous arrays,
+costs more than the arithmetic. Conventions as in :mod:`.egocentric`: float64 C-contiguous arrays,
 int64 indices, outputs written into arrays the caller gives.
 """
 
@@ -15,11 +15,16 @@ import math
 
 import numpy as np
 
-from .compiled import AVAILABLE, jit
-from .kernels import _closest_on_triangle, _triangle_frame, _winding_number
+from ..compiled import AVAILABLE, jit, register_switch
+from .egocentric import _closest_on_triangle, _triangle_frame, _winding_number
 
 ENABLED = AVAILABLE
 """Whether the compiled kernels serve the skin measures (flip it to run the numpy path)."""
+
+
+def _turn(on: bool) -> None:
+    global ENABLED
+    ENABLED = bool(on)
 
 
 def active() -> bool:
@@ -27,10 +32,13 @@ def active() -> bool:
     return ENABLED and AVAILABLE
 
 
+ENABLED = register_switch(__name__, _turn, active) and AVAILABLE
+
+
 @jit
 def triangle_constants(corners, out):
     """Per-triangle constants (T, 16) of ``corners`` (1, T, 3, 3), as
-    :func:`.kernels._triangle_frame` writes them."""
+    :func:`.egocentric._triangle_frame` writes them."""
     for t in range(corners.shape[1]):
         _triangle_frame(corners, 0, t, out)
 

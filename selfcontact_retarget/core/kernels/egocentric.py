@@ -23,15 +23,23 @@ import math
 
 import numpy as np
 
-from .compiled import AVAILABLE, jit
+from ..compiled import AVAILABLE, jit, register_switch
 
 ENABLED = AVAILABLE
+
+
+def _turn(on: bool) -> None:
+    global ENABLED
+    ENABLED = bool(on)
 """Whether the compiled kernels serve the egocentric step (flip it to run the numpy path)."""
 
 
 def active() -> bool:
     """Whether the compiled path serves now."""
     return ENABLED and AVAILABLE
+
+
+ENABLED = register_switch(__name__, _turn, active) and AVAILABLE
 
 
 def contiguous(x: np.ndarray) -> np.ndarray:
@@ -98,7 +106,7 @@ def _ratio(num: float, den: float) -> float:
 def _triangle_frame(tri, frame, t, out):
     """Per-triangle constants of triangle ``t`` of ``tri`` (F, T, 3, 3) at ``frame`` into
     row ``t`` of ``out`` (T, 16): a (3), ab (3), ac (3), ab.ab, ab.ac, ac.ac, 0, and its unit
-    normal (as .surface._normals_of)."""
+    normal (as ..geometry.triangles.triangle_normals)."""
     for k in range(3):
         a = tri[frame, t, 0, k]
         out[t, k] = a
@@ -122,8 +130,8 @@ def _triangle_frame(tri, frame, t, out):
 @_compiled
 def _closest_on_triangle(px, py, pz, constants, t):
     """Barycentric closest point of (px, py, pz) on triangle ``t`` of ``constants`` (T, 16)
-    (see :func:`_triangle_frame`), region by region as .surface._closest_triangles: (u, v, w) and
-    the offset o = p - x."""
+    (see :func:`_triangle_frame`), region by region as
+    ..geometry.triangles.closest_on_triangles: (u, v, w) and the offset o = p - x."""
     apx, apy, apz = px - constants[t, 0], py - constants[t, 1], pz - constants[t, 2]
     bx, by, bz = constants[t, 3], constants[t, 4], constants[t, 5]
     cx, cy, cz = constants[t, 6], constants[t, 7], constants[t, 8]
@@ -736,7 +744,7 @@ def shell_penetration(p, closed, faces, have_face_closest, face_distances, face_
 
 @_compiled
 def _winding_number(px, py, pz, closed, fc):
-    """.surface.winding_numbers of one point with respect to triangles ``closed[fc]``
+    """..geometry.triangles.winding_numbers of one point with respect to triangles ``closed[fc]``
     (T, 3, 3)."""
     total = 0.0
     for t in range(closed.shape[1]):

@@ -19,9 +19,9 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from . import transforms
-from .avatar_skin import AvatarSkin, read_skin, skin_to_json
-from .body_model import (
+from ..conventions import ORTHONORMAL_TOLERANCE
+from ..geometry import transforms
+from ..model.body_model import (
     MESH_LAYOUTS,
     BodyModel,
     Capsule,
@@ -31,9 +31,9 @@ from .body_model import (
     Skeleton,
     Sphere,
 )
-from .conventions import ORTHONORMAL_TOLERANCE
+from ..model.humanoid import Topology
+from .avatar_skin import AvatarSkin, read_skin, skin_to_json
 from .frame import TRACKER_ROLES
-from .humanoid import Topology
 
 Array = NDArray[np.float64]
 T = TypeVar("T")
