@@ -20,7 +20,7 @@ from selfcontact_retarget.core.geometry.triangles import (
     triangle_normals,
     winding_numbers,
 )
-from selfcontact_retarget.core.kernels import skin as skin_kernels
+from selfcontact_retarget.core.kernels import egocentric as kernel_switch
 
 from .meshes import box, capsule, uv_sphere
 
@@ -29,7 +29,7 @@ PATHS = [False, True] if AVAILABLE else [False]
 
 @pytest.fixture(params=PATHS, ids=lambda on: "compiled" if on else "numpy")
 def compiled(request, monkeypatch):
-    monkeypatch.setattr(skin_kernels, "ENABLED", request.param)
+    monkeypatch.setattr(kernel_switch, "ENABLED", request.param)
     return request.param
 
 
@@ -218,7 +218,7 @@ def test_spheres_overlapping_sink_by_the_overlap(compiled):
 
 
 def test_small_chunks_give_the_same_answers(monkeypatch):
-    monkeypatch.setattr(skin_kernels, "ENABLED", False)
+    monkeypatch.setattr(kernel_switch, "ENABLED", False)
     v, t, labels = two_spheres(-0.01)
     posed = SurfaceClusters.of(v, t, labels[t[:, 0]]).at(v)
     p = v[labels == 0]
@@ -236,7 +236,7 @@ def test_compiled_and_numpy_paths_agree(monkeypatch):
     p = np.random.default_rng(9).normal(size=(300, 3)) * 0.1 + [0, 0, 0.1]
     out = []
     for on in (True, False):
-        monkeypatch.setattr(skin_kernels, "ENABLED", on)
+        monkeypatch.setattr(kernel_switch, "ENABLED", on)
         out.append((posed.winding_numbers(p, np.array([True, True])),
                     posed.distances(p, np.array([False, True])),
                     region_gap(posed, p, np.array([True, False]))))

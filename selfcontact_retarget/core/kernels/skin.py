@@ -15,24 +15,12 @@ import math
 
 import numpy as np
 
-from ..compiled import AVAILABLE, jit, register_switch
-from .egocentric import _closest_on_triangle, _triangle_frame, _winding_number
+from ..compiled import jit
+from .egocentric import _closest_on_triangle, _triangle_frame, _winding_number, active
 
-ENABLED = AVAILABLE
-"""Whether the compiled kernels serve the skin measures (flip it to run the numpy path)."""
-
-
-def _turn(on: bool) -> None:
-    global ENABLED
-    ENABLED = bool(on)
-
-
-def active() -> bool:
-    """Whether the compiled path serves now."""
-    return ENABLED and AVAILABLE
-
-
-ENABLED = register_switch(__name__, _turn, active) and AVAILABLE
+# The skin kernels serve where the egocentric ones do: one switch (``egocentric.ENABLED``)
+__all__ = ["active", "blend_skin", "cluster_distances", "cluster_winding", "pose_clusters",
+           "triangle_constants"]
 
 
 @jit
