@@ -7,9 +7,12 @@ it into an action, and writes into ``OUT``:
 
 - ``demo.blend``: the avatars with their baked actions (NLA strips named after the take);
 - ``report.json``: per avatar, the contact gap of the retargeting and of the baseline that only
-  copies the performer's bone orientations (millimetres), and the other quality figures;
+  copies the performer's bone orientations (millimetres), and the other quality figures,
+  measured on the skin (the solver's proxy figures under ``proxy``), per scripted contact
+  (``contacts``) and on the evaluated mesh after the bake (``shown``);
 - ``contact_sheet.png``: a Workbench render of the avatars side by side at the middle of each
-  scripted contact's hold;
+  scripted contact's hold, then a close-up of each avatar's worst contact on the skin (also
+  alone in ``skin_closeups.png``);
 - ``session/`` (the simulated captures and take) and ``user.json`` (the calibrated performer).
 
 Only data bundled with the project is used (``assets/avatars``).
@@ -31,6 +34,8 @@ import numpy as np
 from ..core.formats.profiles import AvatarProfile, save_profile
 from ..core.formats.take import read_take
 from .bake import BakeResult, bake_frames
+from .demo_closeups import render_closeups
+from .skin_check import measure_shown
 
 __all__ = ["AVATAR_DIR", "DemoAvatar", "KeyFrame", "contact_key_frames", "run_demo",
            "tile_images"]
@@ -223,7 +228,7 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
     """Run the whole demo into ``out_dir`` (see the module docstring); returns the report."""
     from .. import register
     from ..calibration.user import calibrate_session
-    from ..core.retarget.metrics import quality_report
+    from ..core.retarget.metrics import quality_report, scripted_contacts, skin_inputs
     from ..production.solving import build_solver
     from ..simulation.session import simulate_session
     from .avatar_ops import calibrate_armature
@@ -234,7 +239,8 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
     files = sorted(AVATAR_DIR.glob("*.blend")) if avatar_files is None else list(avatar_files)
     if not files:
         raise ValueError(f"no avatars to retarget onto: expected .blend files in {AVATAR_DIR}")
-    for stale in ("demo.blend", "report.json", "contact_sheet.png", "user.json"):
+    for stale in ("demo.blend", "report.json", "contact_sheet.png", "skin_closeups.png",
+                  "user.json"):
         (out / stale).unlink(missing_ok=True)
     session_dir = out / "session"
     if session_dir.exists():
@@ -288,20 +294,29 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
         step(f"retargeting {len(take)} frames onto {av.name}")
         solver = build_solver(user, av.profile)
         solved, details = solver.solve_with_detail(take)
-        quality = quality_report(solver.ego, details).to_json()
+        full = quality_report(solver.ego, details, av.profile)
+        quality = full.to_json()
         armature = bpy.data.objects[av.armature]
         bake = bake_frames(armature, av.profile, solved, "contacts")
-        step(f"  baked into {bake.action!r}: {bake.keys} keys in {bake.seconds:.2f} s; contact "
-             f"gap median {quality['contact_gap_mm']['median']:.1f} mm (baseline "
-             f"{quality['baseline_contact_gap_mm']['median']:.1f} mm)")
-        report["avatars"][av.name] = {
-            "file": av.source.name, "armature": av.armature, "action": bake.action,
-            "contact_gap_mm": quality["contact_gap_mm"],
-            "baseline_contact_gap_mm": quality["baseline_contact_gap_mm"],
-            "penetration_mm": quality["penetration_mm"],
-            "baseline_penetration_mm": quality["baseline_penetration_mm"],
-            "jitter_mm": quality["jitter_mm"], "held_frames": int(solved.held.sum()),
-        }
+        step(f"  baked into {bake.action!r}: {bake.keys} keys in {bake.seconds:.2f} s; "
+             f"{quality['measured_on']} contact gap median "
+             f"{quality['contact_gap_mm']['median']:.1f} mm (baseline "
+             f"{quality['baseline_contact_gap_mm']['median']:.1f} mm), penetration p95 "
+             f"{quality['penetration_mm']['p95']:.1f} mm (baseline "
+             f"{quality['baseline_penetration_mm']['p95']:.1f} mm)")
+        entry = {"file": av.source.name, "armature": av.armature, "action": bake.action,
+                 **{k: v for k, v in quality.items() if k != "frames"},
+                 "held_frames": int(solved.held.sum())}
+        if av.profile.skin is not None:
+            entry["contacts"] = scripted_contacts(solver.ego, av.profile, details,
+                                                  solved.times, contacts)
+            _, target_bones, element_bones = skin_inputs(solver.ego, av.profile)
+            entry["shown"] = measure_shown(
+                armature, av.profile, solved.times,
+                np.concatenate([d.avatar.frames for d in details]), full.contact,
+                element_bones, target_bones, bake.frame_start,
+                float(scene.render.fps) / float(scene.render.fps_base))
+        report["avatars"][av.name] = entry
         baked.append(bake)
     scene.frame_end = math.ceil(max(b.frame_end for b in baked))
 
@@ -326,7 +341,16 @@ def run_demo(out_dir: str | Path, say: Callable[[str], None] = print,
         bpy.ops.render.render(write_still=True)
         tiles.append(_read_png(tile_path))
         step(f"  rendered {key.name} (t = {key.time:.2f} s)")
-    _write_png(tile_images(tiles, columns), out / "contact_sheet.png")
+    fps = float(scene.render.fps) / float(scene.render.fps_base)
+    closeups = render_closeups(
+        [(av.name, bpy.data.objects[av.armature], av.profile, report["avatars"][av.name])
+         for av in avatars], contacts,
+        lambda t: float(scene.frame_start) + (t - float(take.times[0])) * fps, label,
+        frames_dir, _read_png)
+    step(f"  rendered {len(closeups)} close-ups of each avatar's worst skin contact")
+    _write_png(tile_images(tiles + closeups, columns), out / "contact_sheet.png")
+    if closeups:
+        _write_png(tile_images(closeups, columns), out / "skin_closeups.png")
     report["key_frames"] = [{"name": k.name, "time": k.time, "frame": k.frame} for k in keys]
     scene.frame_set(int(keys[0].frame) if keys else 1)
     _label(label, "")
