@@ -4,6 +4,7 @@ per bone."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import bpy
@@ -116,8 +117,7 @@ def _with_toes(armature: bpy.types.Object, mapping: RigMapping) -> RigMapping:
         foot = mapping.bone_map.get(f"foot_{side}")
         if foot and foot in bones and bones[foot].children:
             toes[side] = sorted(bones[foot].children, key=lambda b: b.name)[0].name
-    return RigMapping(mapping.preset, mapping.score, mapping.bone_map, mapping.topology,
-                      mapping.unmapped, toes, mapping.notes)
+    return dataclasses.replace(mapping, toe_bones=toes)
 
 
 def armature_mapping(armature: bpy.types.Object, preset: str = "auto") -> RigMapping:

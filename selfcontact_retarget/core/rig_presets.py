@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 from .humanoid import (
@@ -27,6 +27,7 @@ from .humanoid import (
     SIDES,
     Topology,
     finger_bone_name,
+    finger_joint_name,
     side_name,
     vertebra_bone_name,
 )
@@ -344,6 +345,13 @@ class RigMapping:
     unmapped: tuple[str, ...] = ()
     toe_bones: Mapping[str, str] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    finger_tips: Mapping[str, str] = field(default_factory=dict)
+    """Canonical fingertip joint (``index_tip_l``) -> the rig's tip bone past the last
+    phalanx, whose head is where the rig puts the fingertip, for rigs that have one."""
+
+    def with_finger_tips(self, tips: Mapping[str, str]) -> RigMapping:
+        """This mapping with ``tips`` as its fingertip bones."""
+        return replace(self, finger_tips=dict(tips))
 
     @property
     def complete(self) -> bool:
@@ -373,7 +381,7 @@ def _all_slots() -> list[tuple[str, str | None, str | None]]:
     return slots
 
 
-def _canonical_of_slot(slot: str, side: str | None, finger: str | None) -> str:
+def canonical_of_slot(slot: str, side: str | None, finger: str | None) -> str:
     if finger is not None:
         return finger_bone_name(finger, slot, side or "")
     if side is None:
@@ -419,16 +427,26 @@ def _name_slots(bones: RigBones) -> dict[tuple[str, str | None, str | None], str
             found[key] = name
     for (side, finger), names in fingers.items():
         chain = sorted(names, key=bones.depth)
-        has_meta = len(chain) >= 4 or any(
-            re.search(r"meta|palm", n, re.IGNORECASE) for n in chain[:1])
-        if finger == "thumb" and len(chain) == 4:
-            has_meta = True
+        has_meta = len(chain) >= 5 or _names_a_metacarpal(chain)
+        if len(chain) == 4 and not has_meta:
+            # three phalanges and a tip bone past the last (HandIndex1..4, index_04): the tip
+            # is found as the last phalanx's child
+            chain.pop()
         if has_meta:
             found[("metacarpal", side, finger)] = chain[0]
             chain = chain[1:]
         for segment, name in zip(FINGER_SEGMENTS, chain, strict=False):
             found[(segment, side, finger)] = name
     return found
+
+
+def _names_a_metacarpal(chain: Sequence[str]) -> bool:
+    """Whether the first of a finger's bones (ordered from the hand) is named as a
+    metacarpal: ``meta``/``palm`` in it, or numbered 0 where the next is numbered 1."""
+    if re.search(r"meta|palm", chain[0], re.IGNORECASE):
+        return True
+    digits = [re.findall(r"\d+", split_bone_name(n).base) for n in chain[:2]]
+    return len(chain) >= 2 and all(digits) and (int(digits[0][-1]), int(digits[1][-1])) == (0, 1)
 
 
 def _common_ancestor(bones: RigBones, names: Sequence[str]) -> str | None:
@@ -439,7 +457,7 @@ def _common_ancestor(bones: RigBones, names: Sequence[str]) -> str | None:
     return None
 
 
-def _build_mapping(bones: RigBones, preset: str, score: float,
+def build_mapping(bones: RigBones, preset: str, score: float,
                    slots: Mapping[tuple[str, str | None, str | None], str],
                    notes: list[str], expected: Callable[[tuple[str, str | None, str | None]],
                                                         str],
@@ -451,7 +469,7 @@ def _build_mapping(bones: RigBones, preset: str, score: float,
     unmapped: list[str] = []
     for key in _required_slots():
         if key not in slots:
-            unmapped.append(f"{_canonical_of_slot(*key)} (expected {expected(key)})")
+            unmapped.append(f"{canonical_of_slot(*key)} (expected {expected(key)})")
     pelvis, head = slots.get(("pelvis", None, None)), slots.get(("head", None, None))
     thighs = [slots[("thigh", s, None)] for s in SIDES if ("thigh", s, None) in slots]
     vertebrae: list[str] = []
@@ -487,7 +505,7 @@ def _build_mapping(bones: RigBones, preset: str, score: float,
     for side in SIDES:
         for slot in LIMB_SLOTS:
             if (slot, side, None) in slots:
-                bone_map[_canonical_of_slot(slot, side, None)] = slots[(slot, side, None)]
+                bone_map[canonical_of_slot(slot, side, None)] = slots[(slot, side, None)]
     # Fingers: all five on both hands, or none.
     finger_keys = [(seg, side, finger) for side in SIDES for finger in FINGERS
                    for seg in FINGER_SEGMENTS]
@@ -499,7 +517,7 @@ def _build_mapping(bones: RigBones, preset: str, score: float,
                     if (seg, side, finger) in slots:
                         bone_map[finger_bone_name(finger, seg, side)] = slots[(seg, side, finger)]
     elif any(k in slots for k in finger_keys):
-        lacking = [_canonical_of_slot(*k) for k in finger_keys if k not in slots]
+        lacking = [canonical_of_slot(*k) for k in finger_keys if k not in slots]
         notes.append(f"fingers are not retargeted: {len(lacking)} finger bones are missing "
                      f"(first: {lacking[0]})")
     toes = {side: slots[(TOE_SLOT, side, None)] for side in SIDES
@@ -518,13 +536,22 @@ def _build_mapping(bones: RigBones, preset: str, score: float,
             break
         topology = Topology(vertebrae=len(vertebrae), clavicle_vertebra=clavicle_vertebra,
                             fingers=have_fingers)
+    # A last phalanx with one child, a leaf, has a tip bone: its head is the rig's fingertip.
+    tips = {}
+    for side in SIDES:
+        for finger in FINGERS if have_fingers else ():
+            last = slots[("03", side, finger)]
+            below = bones.children(last)
+            if len(below) == 1 and not bones.children(below[0]):
+                tips[finger_joint_name(finger, "tip", side)] = below[0]
     rig_names = list(bone_map.values())
     dupes = sorted({n for n in rig_names if rig_names.count(n) > 1})
     if dupes:
         unmapped.append(f"rig bone '{dupes[0]}' is mapped to several canonical bones "
                         f"({', '.join(c for c, r in bone_map.items() if r == dupes[0])})")
         topology = None
-    return RigMapping(preset, score, bone_map, topology, tuple(unmapped), toes, tuple(notes))
+    return RigMapping(preset, score, bone_map, topology, tuple(unmapped), toes, tuple(notes),
+                      tips)
 
 
 def _preset_expected(preset: RigPreset) -> Callable[[tuple[str, str | None, str | None]], str]:
@@ -567,14 +594,14 @@ def match_preset(bones: RigBones, preset: str, fill_by_names: bool = True) -> Ri
             if key not in slots and name not in used:
                 slots[key] = name
                 used.add(name)
-                notes.append(f"{_canonical_of_slot(*key)}: '{name}' found by name")
-    return _build_mapping(bones, preset, preset_score(bones, preset), slots, notes,
+                notes.append(f"{canonical_of_slot(*key)}: '{name}' found by name")
+    return build_mapping(bones, preset, preset_score(bones, preset), slots, notes,
                           _preset_expected(p))
 
 
 def match_by_names(bones: RigBones) -> RigMapping:
     """Map ``bones`` by matching their names one by one (no preset)."""
-    return _build_mapping(bones, NAMES_PRESET, 0.0, _name_slots(bones), [], _names_expected)
+    return build_mapping(bones, NAMES_PRESET, 0.0, _name_slots(bones), [], _names_expected)
 
 
 def match_vrm_humanoid(bones: RigBones, humanoid: Mapping[str, str]) -> RigMapping:
@@ -582,7 +609,7 @@ def match_vrm_humanoid(bones: RigBones, humanoid: Mapping[str, str]) -> RigMappi
     slots = {k: v for k, v in vrm_humanoid_to_slots(humanoid).items() if v in bones.index}
     missing = sorted(v for v in vrm_humanoid_to_slots(humanoid).values() if v not in bones.index)
     notes = [f"VRM humanoid names bone '{missing[0]}', which the armature lacks"] if missing else []
-    return _build_mapping(bones, "vrm", 1.0, slots, notes,
+    return build_mapping(bones, "vrm", 1.0, slots, notes,
                           lambda key: "the VRM humanoid bone for it")
 
 
@@ -605,10 +632,9 @@ def detect_rig(bones: RigBones, preset: str = "auto",
     best = max(PRESET_NAMES, key=lambda n: (scores[n], -PRESET_NAMES.index(n)))
     if scores[best] < 0.45:
         by_names = match_by_names(bones)
-        return RigMapping(by_names.preset, scores[best], by_names.bone_map, by_names.topology,
-                          by_names.unmapped, by_names.toe_bones,
-                          (f"no preset fits (best: {best}, score {scores[best]:.2f}); "
-                           "bones matched by name", *by_names.notes))
+        return replace(by_names, score=scores[best],
+                       notes=(f"no preset fits (best: {best}, score {scores[best]:.2f}); "
+                              "bones matched by name", *by_names.notes))
     return match_preset(bones, best)
 
 
@@ -622,7 +648,7 @@ def mapping_from_bone_map(bones: RigBones, bone_map: Mapping[str, str], preset: 
     slots: dict[tuple[str, str | None, str | None], str] = {}
     notes: list[str] = []
     lacking: list[str] = []
-    reverse = {_canonical_of_slot(*k): k for k in _all_slots()}
+    reverse = {canonical_of_slot(*k): k for k in _all_slots()}
     spine: dict[int, str] = {}
     for canonical, rig in bone_map.items():
         if not rig:
@@ -636,12 +662,11 @@ def mapping_from_bone_map(bones: RigBones, bone_map: Mapping[str, str], preset: 
             spine[int(canonical[-2:])] = rig
     # Spine rows in order; an emptied row drops that bone from the spine.
     chosen = [spine[k] for k in sorted(spine)]
-    mapping = _build_mapping(bones, preset, score, slots, notes, _names_expected, chosen)
+    mapping = build_mapping(bones, preset, score, slots, notes, _names_expected, chosen)
     if lacking:
         unmapped = tuple(u for u in mapping.unmapped
                          if not any(u.startswith(c.split(" ")[0] + " ") for c in lacking))
-        return RigMapping(mapping.preset, mapping.score, mapping.bone_map, None,
-                          (*lacking, *unmapped), mapping.toe_bones, mapping.notes)
+        return replace(mapping, topology=None, unmapped=(*lacking, *unmapped))
     return mapping
 
 
