@@ -158,8 +158,10 @@ def _calibrate_avatar_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the avatar profile to write")
     parser.add_argument("--armature", metavar="NAME",
                         help="the armature object (default: the one that deforms a mesh)")
-    parser.add_argument("--rig", choices=("auto", *PRESET_NAMES), default="auto",
-                        help="bone-name preset of the rig (default: detect it)")
+    parser.add_argument("--rig", choices=("auto", *PRESET_NAMES, "structure"), default="auto",
+                        help="bone-name preset of the rig, or 'structure' to map from the "
+                        "hierarchy and rest pose (default: detect it; names that leave bones "
+                        "unmapped fall back to the structure)")
 
 
 def _run_calibrate_avatar(args: argparse.Namespace) -> int:

@@ -18,8 +18,9 @@ from ..core.rig_presets import (
     mapping_from_bone_map,
     slot_names,
 )
+from ..core.skeleton_mapping import STRUCTURE_PRESET, SkeletonRest, map_by_structure
 from .properties import object_settings
-from .scene_arrays import armature_bones
+from .scene_arrays import armature_bones, armature_rest
 
 __all__ = ["RIG_PRESET_ITEMS", "armature_mapping", "detect_armature_mapping", "store_mapping",
            "stored_mapping", "vrm_humanoid_table"]
@@ -30,6 +31,8 @@ RIG_PRESET_ITEMS = [
     ("auto", "Auto-detect", "Score every preset on the bone names and keep the best"),
     *((name, preset.label, f"Map with the {preset.label} bone names")
       for name, preset in PRESETS.items()),
+    (STRUCTURE_PRESET, "By structure", "Map from the hierarchy and the rest pose, whatever "
+     "the bones are called"),
 ]
 
 
@@ -65,10 +68,41 @@ def vrm_humanoid_table(armature: bpy.types.Object) -> dict[str, str] | None:
     return table or None
 
 
+def armature_skeleton(armature: bpy.types.Object) -> SkeletonRest:
+    """The armature's bones as the structure mapper reads them (world space, Z up)."""
+    rest = armature_rest(armature)
+    bones = armature_bones(armature)
+    world = rest.armature_matrix
+    return SkeletonRest.of(rest.names, bones.parents,
+                           rest.heads @ world[:3, :3].T + world[:3, 3],
+                           rest.tails @ world[:3, :3].T + world[:3, 3])
+
+
 def detect_armature_mapping(armature: bpy.types.Object, preset: str = "auto") -> RigMapping:
     """Map ``armature`` with ``preset`` ('auto' scores every preset; a VRM humanoid stored by
-    the VRM add-on is used when present)."""
-    return detect_rig(armature_bones(armature), preset, vrm_humanoid_table(armature))
+    the VRM add-on is used when present). When names leave required bones unmapped, 'auto'
+    maps by structure (the hierarchy and rest geometry) instead, and 'structure' always does."""
+    if preset == STRUCTURE_PRESET:
+        return _by_structure(armature)
+    mapping = detect_rig(armature_bones(armature), preset, vrm_humanoid_table(armature))
+    if mapping.complete or preset != "auto":
+        return mapping
+    structure = _by_structure(armature)
+    if not structure.complete:
+        return mapping
+    return dataclasses.replace(structure, notes=(
+        f"bone names leave {len(mapping.unmapped)} required bones unmapped (rig "
+        f"'{mapping.preset}'); mapped by structure", *structure.notes))
+
+
+def _by_structure(armature: bpy.types.Object) -> RigMapping:
+    result = map_by_structure(armature_skeleton(armature))
+    weak = [m for m in result.matches if m.confidence < 0.6]
+    notes = [f"{m.canonical} <- '{m.bone}' is a weak guess ({m.confidence:.2f}: {m.reason})"
+             for m in weak[:6]]
+    for line in result.report():
+        logger.debug("%s: %s", armature.name, line)
+    return dataclasses.replace(result.mapping, notes=(*result.mapping.notes, *notes))
 
 
 def _rows(mapping: RigMapping) -> list[str]:
