@@ -162,6 +162,13 @@ def _calibrate_avatar_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bone-name preset of the rig, or 'structure' to map from the "
                         "hierarchy and rest pose (default: detect it; names that leave bones "
                         "unmapped fall back to the structure)")
+    _map_argument(parser)
+
+
+def _map_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", type=Path, metavar="FILE", dest="bone_map",
+                        help="a bone map file (JSON, saved from the panel's Save Preset) to map "
+                        "the avatar with instead of detecting its rig")
 
 
 def _run_calibrate_avatar(args: argparse.Namespace) -> int:
@@ -170,7 +177,8 @@ def _run_calibrate_avatar(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise CommandError(f"calibrate-avatar needs Blender's Python module bpy (pip install "
                            f"bpy, or run inside Blender): {exc}") from exc
-    return run_calibrate_avatar_command(args.file, args.out, args.armature, args.rig, print)
+    return run_calibrate_avatar_command(args.file, args.out, args.armature, args.rig, print,
+                                        args.bone_map)
 
 
 # --------------------------------------------------------------------------------- solve
@@ -308,6 +316,7 @@ def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="drop keys where interpolation stays within DEGREES (default: 0, "
                         "a key on every frame)")
+    _map_argument(parser)
 
 
 def _run_retarget(args: argparse.Namespace) -> int:
@@ -320,7 +329,8 @@ def _run_retarget(args: argparse.Namespace) -> int:
 
     try:
         retarget_file(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
-                      say=lambda line: print(line, file=sys.stderr, flush=True))
+                      say=lambda line: print(line, file=sys.stderr, flush=True),
+                      bone_map=args.bone_map)
     except TakeError as exc:
         raise CommandError(str(exc)) from exc
     return 0
@@ -338,6 +348,7 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
                         help="jobs at once (default: the number of CPUs)")
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="key reduction threshold in degrees (default: 0, off)")
+    _map_argument(parser)
 
 
 def _run_batch(args: argparse.Namespace) -> int:
@@ -346,7 +357,8 @@ def _run_batch(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise CommandError(f"--workers must be at least 1, got {args.workers}")
     results = run_batch(args.user, args.avatars, args.takes, args.out, args.workers,
-                        say=lambda line: print(line, flush=True), reduce_degrees=args.reduce)
+                        say=lambda line: print(line, flush=True), reduce_degrees=args.reduce,
+                        bone_map=args.bone_map)
     return 1 if any(not r.ok for r in results) else 0
 
 

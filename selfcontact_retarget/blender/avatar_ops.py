@@ -200,18 +200,25 @@ def pick_armature(name: str | None) -> bpy.types.Object:
 
 
 def calibrate_file(path: Path, armature: str | None = None, preset: str = "auto",
-                   progress: Callable[[float, str], None] | None = None) -> FileCalibration:
-    """Load an avatar file and calibrate its armature (the profile is stored on it too)."""
+                   progress: Callable[[float, str], None] | None = None,
+                   bone_map: Path | None = None) -> FileCalibration:
+    """Load an avatar file and calibrate its armature (the profile is stored on it too); with
+    ``bone_map``, a bone map file, mapped as that file says."""
     start = time.perf_counter()
     open_avatar_file(path)
     obj = pick_armature(armature)
+    if bone_map is not None:
+        from .bone_map_ops import apply_bone_map_file
+
+        apply_bone_map_file(obj, bone_map, require_complete=True)
+        preset = "auto"  # the stored mapping, the file's, is used
     # A file carries its own stored mapping (edited in the panel); 'auto' honours it.
     calibration, mapping = calibrate_armature(obj, preset, progress)
     return FileCalibration(obj.name, mapping, calibration, time.perf_counter() - start)
 
 
 def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, preset: str,
-                                 say: Callable[[str], None]) -> int:
+                                 say: Callable[[str], None], bone_map: Path | None = None) -> int:
     """The ``calibrate-avatar`` command: load, calibrate, write the profile, and ``say`` the
     detected rig, the unmapped bones and the time taken. Returns the exit status."""
     from ..core.profiles import save_profile
@@ -222,7 +229,7 @@ def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, pr
     registered_here = not registration.is_registered()
     registration.register()
     try:
-        return _calibrate_and_report(path, out, armature, preset, say, save_profile)
+        return _calibrate_and_report(path, out, armature, preset, say, save_profile, bone_map)
     finally:
         if registered_here:
             registration.unregister()
@@ -230,7 +237,8 @@ def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, pr
 
 def _calibrate_and_report(path: Path, out: Path, armature: str | None, preset: str,
                           say: Callable[[str], None],
-                          save: Callable[[AvatarProfile, Path], None]) -> int:
+                          save: Callable[[AvatarProfile, Path], None],
+                          bone_map: Path | None = None) -> int:
     last = [-1.0]
 
     def progress(fraction: float, text: str) -> None:
@@ -240,7 +248,7 @@ def _calibrate_and_report(path: Path, out: Path, armature: str | None, preset: s
 
     start = time.perf_counter()
     try:
-        result = calibrate_file(path, armature, preset, progress)
+        result = calibrate_file(path, armature, preset, progress, bone_map)
     except ValueError:
         say(f"time taken: {time.perf_counter() - start:.2f} s (failed)")
         raise
@@ -258,10 +266,14 @@ def _calibrate_and_report(path: Path, out: Path, armature: str | None, preset: s
         say(f"note: {note}")
     for warning in result.calibration.warnings:
         say(f"warning: {warning}")
+    for error in result.calibration.errors:
+        say(f"error: {error}")
     say(f"rays cast: {result.calibration.rays}")
     say(f"time taken: {result.seconds:.2f} s")
     say(f"wrote {out}")
-    return 0
+    # The profile is written all the same (what was measured stays usable); the status says a
+    # part was left out.
+    return 1 if result.calibration.errors else 0
 
 
 # ------------------------------------------------------------------------- point empties

@@ -16,6 +16,7 @@ from .avatar_ops import (
     SELFCONTACT_OT_toggle_avatar_overlay,
     point_empties,
 )
+from .bone_map_ops import SELFCONTACT_OT_bone_map_load, SELFCONTACT_OT_bone_map_save
 from .panels import SIDEBAR_CATEGORY
 from .properties import has_avatar_profile, object_settings
 from .rig_mapping import stored_mapping
@@ -80,6 +81,11 @@ class SELFCONTACT_PT_avatar(bpy.types.Panel):
         row = box.row(align=True)
         op = row.operator(SELFCONTACT_OT_detect_rig.bl_idname, icon="VIEWZOOM")
         op.armature_name = obj.name
+        row = box.row(align=True)
+        op = row.operator(SELFCONTACT_OT_bone_map_save.bl_idname, icon="FILE_TICK")
+        op.armature_name = obj.name
+        row.operator_menu_enum(SELFCONTACT_OT_bone_map_load.bl_idname, "preset",
+                               text="Load Preset", icon="FILE_FOLDER")
         for line in mapping_summary(obj):
             box.label(text=line, icon="ERROR" if line.startswith("Unmapped") else "NONE")
         if len(settings.rig_bone_map):

@@ -40,6 +40,7 @@ from ..production.keys import (
 )
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
+from .control_rig import check_keys_move_the_mesh
 from .progress import window_progress
 from .properties import scene_settings
 
@@ -200,6 +201,7 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
                          "armature")
     if len(frames.times) == 0:
         raise ValueError(f"take {take_name!r} has no frames to bake")
+    check_keys_move_the_mesh(armature, profile.rig.bone_map)
     report = progress or (lambda fraction, text: None)
     start = time.perf_counter()
     scene = bpy.context.scene

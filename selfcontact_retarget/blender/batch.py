@@ -36,9 +36,11 @@ def parse_avatar_spec(spec: str) -> tuple[Path, str | None]:
 
 def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend: Path,
                   report_path: Path | None = None, reduce_degrees: float = 0.0,
-                  say: Callable[[str], None] = lambda line: None) -> dict:
+                  say: Callable[[str], None] = lambda line: None,
+                  bone_map: Path | None = None) -> dict:
     """Retarget ``take_path`` onto the avatar of ``avatar_spec`` and save ``out_blend``;
-    returns the report document (also written to ``report_path``)."""
+    returns the report document (also written to ``report_path``). With ``bone_map``, a bone
+    map file, the avatar is mapped as that file says and calibrated afresh."""
     from . import registration
 
     start = time.perf_counter()
@@ -57,7 +59,7 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
     registration.register()
     try:
         return _retarget_loaded(user, take, take_path, file, armature_name, out_blend,
-                                report_path, reduce_degrees, say, start)
+                                report_path, reduce_degrees, say, start, bone_map)
     finally:
         if registered_here:
             registration.unregister()
@@ -65,7 +67,8 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
 
 def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                      armature_name: str | None, out_blend: Path, report_path: Path | None,
-                     reduce_degrees: float, say: Callable[[str], None], start: float) -> dict:
+                     reduce_degrees: float, say: Callable[[str], None], start: float,
+                     bone_map: Path | None = None) -> dict:
     from ..core.metrics import quality_report
     from ..production.solving import build_solver
     from .avatar_ops import (
@@ -79,10 +82,20 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
     open_avatar_file(file)
     armature = pick_armature(armature_name)
     profile = stored_avatar_profile(armature)
+    if bone_map is not None:
+        from .bone_map_ops import apply_bone_map_file
+
+        apply_bone_map_file(armature, bone_map, require_complete=True)
+        say(f"{armature.name}: mapped with {bone_map}; calibrating it")
+        profile = None
     calibrated_now = profile is None
     if profile is None:
-        say(f"{armature.name}: no avatar profile stored; calibrating it")
+        if bone_map is None:
+            say(f"{armature.name}: no avatar profile stored; calibrating it")
         profile = calibrate_armature(armature)[0].profile
+    from .control_rig import check_keys_move_the_mesh
+
+    check_keys_move_the_mesh(armature, profile.rig.bone_map)  # before the solve, not after
     say(f"retargeting {len(take)} frames of {take_path.name} onto {armature.name}")
     solver = build_solver(user, profile)
     t0 = time.perf_counter()

@@ -26,6 +26,7 @@ from ..production.live import LiveSession, LiveStatus
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
 from .bake import BakeResult, bake_frames, rig_pose_map
+from .control_rig import check_keys_move_the_mesh
 from .properties import scene_settings
 
 __all__ = ["LIVE_OPERATOR_CLASSES", "ArmaturePoseWriter", "LiveRun", "SELFCONTACT_OT_live",
@@ -144,6 +145,7 @@ def start_live(armature: bpy.types.Object, user: UserProfile, source_spec: str,
     profile = stored_avatar_profile(armature)
     if profile is None:
         raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it first")
+    check_keys_move_the_mesh(armature, profile.rig.bone_map)
     run = LiveRun(armature, profile, user, source_spec, record_take, record_action)
     run.session.start()
     _active = run

@@ -12,6 +12,7 @@ import bpy
 from .avatar_ops import OPERATOR_CLASSES
 from .avatar_panels import AVATAR_PANEL_CLASSES
 from .bake import BAKE_OPERATOR_CLASSES
+from .bone_map_ops import BONE_MAP_OPERATOR_CLASSES
 from .calibration_ops import CALIBRATION_OPERATOR_CLASSES
 from .calibration_panels import CALIBRATION_PANEL_CLASSES
 from .live_ops import LIVE_OPERATOR_CLASSES
@@ -29,7 +30,8 @@ logger = logging.getLogger(__name__)
 
 # Registration order: property groups before the pointers that use them, operators before the
 # panels whose buttons call them. Unregistration runs in reverse.
-CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BAKE_OPERATOR_CLASSES,
+CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BONE_MAP_OPERATOR_CLASSES,
+                             *BAKE_OPERATOR_CLASSES,
                              *LIVE_OPERATOR_CLASSES, *PANEL_CLASSES, *AVATAR_PANEL_CLASSES,
                              *LIVE_PANEL_CLASSES, *CALIBRATION_OPERATOR_CLASSES,
                              *CALIBRATION_PANEL_CLASSES)

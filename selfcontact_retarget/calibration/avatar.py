@@ -130,6 +130,9 @@ class AvatarCalibration:
     profile: AvatarProfile
     rays: int
     warnings: tuple[str, ...] = ()
+    errors: tuple[str, ...] = ()
+    """Parts that could not be measured and are left out of the profile (a finger whose rays
+    all missed), each named with why; the rest of the profile is usable."""
 
 
 class _Rays:
@@ -178,6 +181,8 @@ class _Body:
     forward: Array
     warnings: list[str]
     palm_normals: dict[str, Array] = field(default_factory=dict)
+    failed_fingers: dict[tuple[str, str], str] = field(default_factory=dict)
+    """(finger, side) -> why it could not be measured; such a finger is left out."""
 
 
 def _canonical_joints(rig: RigRest, mapping: RigMapping, rays: _Rays,
@@ -216,17 +221,15 @@ def _canonical_joints(rig: RigRest, mapping: RigMapping, rays: _Rays,
                         "head bone's tail")
     if np.linalg.norm(j["head_top"] - j["skull_base"]) < 1e-3:
         j["head_top"] = j["skull_base"] + 0.1 * UP
+    failed: dict[tuple[str, str], str] = {}
     for s in SIDES:
         if topo.fingers:
             for finger in FINGERS:
                 for joint, segment in (("base", "01"), ("j1", "02"), ("j2", "03")):
                     j[finger_joint_name(finger, joint, s)] = head(
                         bm[finger_bone_name(finger, segment, s)])
-                j[finger_joint_name(finger, "tip", s)] = _fingertip(
-                    j[finger_joint_name(finger, "base", s)], j[finger_joint_name(finger, "j1", s)],
-                    j[finger_joint_name(finger, "j2", s)],
-                    rig.world_tail(bm[finger_bone_name(finger, "03", s)]), rays,
-                    finger_joint_name(finger, "tip", s), warnings)
+                j[finger_joint_name(finger, "tip", s)] = _rig_fingertip(
+                    rig, mapping, j, finger, s, rays, failed)
             j[side_name("hand_end", s)] = j[finger_joint_name("middle", "base", s)]
         else:
             hand = bm[side_name("hand", s)]
@@ -235,19 +238,40 @@ def _canonical_joints(rig: RigRest, mapping: RigMapping, rays: _Rays,
                 end = j[side_name("wrist", s)] + 0.08 * _unit(
                     j[side_name("wrist", s)] - j[side_name("elbow", s)])
             j[side_name("hand_end", s)] = end
-    return _Body(topo, j, left, forward, warnings)
+    return _Body(topo, j, left, forward, warnings, failed_fingers=failed)
+
+
+def _rig_fingertip(rig: RigRest, mapping: RigMapping, joints: Mapping[str, Array], finger: str,
+                   side: str, rays: _Rays, failed: dict[tuple[str, str], str]) -> Array:
+    """The fingertip joint of one finger from the rig and rays (:func:`_fingertip`). A tip bone
+    past the last phalanx (four-segment fingers) gives the rig's own fingertip: the last
+    phalanx then points at its tail. A finger whose tip rays all miss is recorded in ``failed``."""
+    name = finger_joint_name(finger, "tip", side)
+    last = mapping.bone_map[finger_bone_name(finger, "03", side)]
+    tip_bone = mapping.finger_tips.get(name)
+    rig_tail = rig.world_tail(tip_bone if tip_bone else last)
+    j2 = joints[finger_joint_name(finger, "j2", side)]
+    direction = _unit(rig_tail - j2) if tip_bone else None
+    problems: list[str] = []
+    tip = _fingertip(joints[finger_joint_name(finger, "base", side)],
+                     joints[finger_joint_name(finger, "j1", side)], j2, rig_tail, rays, name,
+                     problems, direction)
+    if problems:
+        failed[(finger, side)] = problems[0]
+    return tip
 
 
 def _fingertip(base: Array, j1: Array, j2: Array, rig_tail: Array, rays: _Rays, name: str,
-               warnings: list[str]) -> Array:
+               warnings: list[str], direction: Array | None = None) -> Array:
     """The fingertip joint (3,): the last phalanx continues the finger's curl (the turn from
     the first to the second phalanx, applied once more); a ray from beyond the tip back along it
     finds where the finger ends, and the joint sits one finger radius inside that end (the
     capsule's round end then meets the skin, as on the performer's model). Rig tails are not
     trusted (glTF stores none)."""
-    d1, d2 = _unit(j1 - base), _unit(j2 - j1)
-    turn = transforms.rotation_between(d1, d2)
-    direction = _unit(turn @ d2)
+    if direction is None:
+        d1, d2 = _unit(j1 - base), _unit(j2 - j1)
+        turn = transforms.rotation_between(d1, d2)
+        direction = _unit(turn @ d2)
     length2 = float(np.linalg.norm(j2 - j1))
     reach = 3.0 * length2 + 0.01
     tip, ok = rays((j2 + reach * direction)[None], -direction[None])
@@ -746,6 +770,7 @@ def calibrate_avatar(rig: RigRest, mapping: RigMapping, ray_cast: RayCast, name:
     skeleton = _skeleton(body)
     report(0.2, "capsules")
     capsules = _capsules(skeleton, rays, warnings, missing)
+    capsules, errors = _leave_out_failed_fingers(body, capsules, missing)
     report(0.6, "torso")
     meshes = [_torso(body, skeleton, rays)]
     report(0.7, "head")
@@ -774,8 +799,32 @@ def calibrate_avatar(rig: RigRest, mapping: RigMapping, ray_cast: RayCast, name:
                             name=name, metadata=metadata)
     for w in warnings:
         logger.info("%s: %s", name, w)
+    for e in errors:
+        logger.error("%s: %s", name, e)
     report(1.0, "done")
-    return AvatarCalibration(profile, rays.count, tuple(warnings))
+    return AvatarCalibration(profile, rays.count, tuple(warnings), tuple(errors))
+
+
+def _leave_out_failed_fingers(body: _Body, capsules: list[Capsule], missing: list[MissingPart]
+                              ) -> tuple[list[Capsule], list[str]]:
+    """Fingers that could not be measured (no fingertip on the mesh, or a phalanx no ray from
+    its axis hit) are left out of the contacts: their capsules dropped, each named in the
+    profile's missing parts and as an error."""
+    failed = dict(body.failed_fingers)
+    topo = body.topology
+    for part in missing:
+        if part.name in topo.bone_index:
+            bone = topo.bone(part.name)
+            if bone.kind == BoneKind.PHALANX and bone.finger is not None:
+                failed.setdefault((bone.finger, bone.side or "l"),
+                                  f"capsule {part.name}: {part.reason}")
+    errors = []
+    for (finger, side), why in sorted(failed.items()):
+        missing.append(MissingPart(side_name(finger, side), f"left out: {why}"))
+        errors.append(f"finger {finger} {side}: {why}; the finger is left out of the contacts "
+                      "(check that its bones lie inside the mesh)")
+    left_out = {finger_bone_name(f, seg, s) for f, s in failed for seg in ("01", "02", "03")}
+    return [c for c in capsules if c.bone not in left_out], errors
 
 
 __all__ = ["AvatarCalibration", "Progress", "RayCast", "RigRest", "calibrate_avatar",

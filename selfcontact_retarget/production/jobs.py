@@ -95,13 +95,15 @@ def _last_error(text: str) -> str:
     return lines[-1] if lines else "no output"
 
 
-def _run_job(job: BatchJob, user: Path, command: Sequence[str], reduce_degrees: float
-             ) -> JobResult:
+def _run_job(job: BatchJob, user: Path, command: Sequence[str], reduce_degrees: float,
+             bone_map: Path | None = None) -> JobResult:
     start = time.perf_counter()
     args = [*command, "retarget", "--user", str(user), "--avatar", job.avatar, "--take",
             str(job.take), "--out", str(job.out_blend), "--report", str(job.report)]
     if reduce_degrees > 0:
         args += ["--reduce", str(reduce_degrees)]
+    if bone_map is not None:
+        args += ["--map", str(bone_map)]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PACKAGE_PARENT),
                                                     env.get("PYTHONPATH", "")) if p)
@@ -139,14 +141,20 @@ def summary_table(results: Sequence[JobResult]) -> str:
 
 def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
               workers: int | None = None, say: Callable[[str], None] = print,
-              command: Sequence[str] | None = None, reduce_degrees: float = 0.0
-              ) -> list[JobResult]:
+              command: Sequence[str] | None = None, reduce_degrees: float = 0.0,
+              bone_map: Path | None = None) -> list[JobResult]:
     """Run every take onto every avatar with ``workers`` processes at once (default: the CPU
-    count, at most the number of jobs); returns the results in job order."""
+    count, at most the number of jobs); returns the results in job order. ``bone_map``, a bone
+    map file, maps every avatar."""
     if not avatars or not takes:
         raise ValueError("expected at least one avatar and one take")
     if not Path(user).is_file():
         raise ValueError(f"--user {user}: no such file")
+    if bone_map is not None:
+        from ..core.bone_map_file import load_bone_map
+
+        load_bone_map(bone_map)  # a bad map fails once here, not in every job
+        bone_map = Path(bone_map).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(takes, avatars, out_dir)
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
@@ -156,7 +164,7 @@ def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir
     results: dict[int, JobResult] = {}
     start = time.perf_counter()
     with ThreadPoolExecutor(max_workers=n) as pool:
-        futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees): k
+        futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees, bone_map): k
                    for k, job in enumerate(jobs)}
         for future in as_completed(futures):
             k = futures[future]

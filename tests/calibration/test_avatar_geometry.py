@@ -585,3 +585,25 @@ def test_bone_frames_follow_the_project_conventions(calibrated):
             assert x @ sk.frame(bone.name.replace("upperarm", "forearm"))[:3, 0] > 0.95
         elif kind == "thigh":
             assert x @ sk.frame(bone.name.replace("thigh", "shin"))[:3, 0] > 0.95
+
+
+def test_a_finger_whose_rays_all_miss_is_an_error_and_is_left_out():
+    rig, mapping, cast, _, _ = build()
+    last = rig.index(mapping.bone_map["index_03_l"])
+    a, b = rig.heads[last], rig.tails[last]
+
+    def index_l_missing(origins, directions):
+        """No hit for a ray starting near the left index's last phalanx or beyond its tip."""
+        hits, mask = cast(origins, directions)
+        t = np.clip((origins - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, None)
+        near = np.linalg.norm(origins - (a + t[:, None] * (b - a)), axis=-1) < 0.01
+        return hits, mask & ~near
+
+    calibration = calibrate_avatar(rig, mapping, index_l_missing)
+    assert len(calibration.errors) == 1 and "finger index l" in calibration.errors[0]
+    body = calibration.profile.body
+    assert "index_l" in {m.name for m in body.missing}
+    bones = {c.bone for c in body.capsules}
+    assert not bones & {"index_01_l", "index_02_l", "index_03_l"}
+    assert {"index_01_r", "middle_03_l"} <= bones
+    assert not [w for w in calibration.warnings if "fingertip" in w]

@@ -1,0 +1,41 @@
+"""``batch --map FILE``: the map is checked once, then handed to every job's command."""
+
+import json
+import sys
+
+import pytest
+
+from selfcontact_retarget.core.bone_map_file import BoneMapError, BoneMapFile, save_bone_map
+from selfcontact_retarget.production.jobs import run_batch
+
+FAKE_JOB = """
+import json, sys
+args = sys.argv[1:]
+report = args[args.index("--report") + 1]
+json.dump({"argv": args, "contact_gap_mm": {"median": 1.0},
+           "baseline_contact_gap_mm": {"median": 2.0}}, open(report, "w"))
+"""
+
+
+def test_every_job_gets_the_map(tmp_path):
+    bone_map = save_bone_map(tmp_path / "map.json", BoneMapFile({"pelvis": "hips"}))
+    (tmp_path / "user.json").write_text("{}")
+    script = tmp_path / "fake_job.py"
+    script.write_text(FAKE_JOB)
+    results = run_batch(tmp_path / "user.json", ["a.blend", "b.blend"], [tmp_path / "t.take"],
+                        tmp_path / "out", workers=1, say=lambda line: None,
+                        command=[sys.executable, str(script)], bone_map=bone_map)
+    assert all(r.ok for r in results)
+    for name in ("t__a", "t__b"):
+        argv = json.loads((tmp_path / "out" / f"{name}.json").read_text())["argv"]
+        assert argv[argv.index("--map") + 1] == str(bone_map.resolve())
+
+
+def test_a_bad_map_fails_before_any_job(tmp_path):
+    (tmp_path / "map.json").write_text('{"format": "nope"}')
+    (tmp_path / "user.json").write_text("{}")
+    with pytest.raises(BoneMapError, match="format"):
+        run_batch(tmp_path / "user.json", ["a.blend"], [tmp_path / "t.take"], tmp_path / "out",
+                  say=lambda line: None, command=[sys.executable, "-c", "pass"],
+                  bone_map=tmp_path / "map.json")
+    assert not (tmp_path / "out" / "summary.json").exists()
