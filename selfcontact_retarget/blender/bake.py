@@ -40,7 +40,7 @@ from ..production.keys import (
 )
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
-from .control_rig import check_keys_move_the_mesh
+from .control_rig import control_keys, control_rig_solver, key_properties
 from .progress import window_progress
 from .properties import scene_settings
 
@@ -201,22 +201,28 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
                          "armature")
     if len(frames.times) == 0:
         raise ValueError(f"take {take_name!r} has no frames to bake")
-    check_keys_move_the_mesh(armature, profile.rig.bone_map)
+    control = control_rig_solver(armature, profile)  # a control rig: keys on its controls
     report = progress or (lambda fraction, text: None)
     start = time.perf_counter()
     scene = bpy.context.scene
     rate = scene_fps(scene) if fps is None else float(fps)
     first = float(scene.frame_start if frame_start is None else frame_start)
     key_frames = first + (frames.times - frames.times[0]) * rate
-    pm = rig_pose_map(armature, profile, follow_joints)
-    basis = pm.basis_chains().take_bases(frames.local_quats, frames.root)  # (F, M, 4, 4)
-    # location curves only where the bone does move (the rest stay at the rest offset)
-    moves = np.abs(basis[..., :3, 3]).max(axis=(0, 2)) > LOCATION_EPSILON
-    with_location = pm.translated & (moves | _root_most(pm))
+    if control is None:
+        pm = rig_pose_map(armature, profile, follow_joints)
+        basis = pm.basis_chains().take_bases(frames.local_quats, frames.root)  # (F, M, 4, 4)
+        keyed = [pm.rig_bones[r] for r in pm.mapped]
+        # location curves only where the bone does move (the rest stay at the rest offset)
+        moves = np.abs(basis[..., :3, 3]).max(axis=(0, 2)) > LOCATION_EPSILON
+        with_location = pm.translated & (moves | _root_most(pm))
+        properties: tuple[tuple[str, str, float], ...] = ()
+    else:
+        basis = control.bases(frames.local_quats, frames.root)  # (F, C, 4, 4)
+        keyed, with_location = control_keys(armature, control, basis, LOCATION_EPSILON)
+        properties = control.control_map.properties
     pose_bones = armature.pose.bones
-    modes = [pose_bones[pm.rig_bones[r]].rotation_mode for r in pm.mapped]
-    switched = [pm.rig_bones[r] for r, m in zip(pm.mapped, modes, strict=True)
-                if m not in ROTATION_MODES]
+    modes = [pose_bones[name].rotation_mode for name in keyed]
+    switched = [name for name, m in zip(keyed, modes, strict=True) if m not in ROTATION_MODES]
     modes = [m if m in ROTATION_MODES else "QUATERNION" for m in modes]
     layout = _CurveLayout.of(modes, with_location)
     values = layout.values(basis, modes)
@@ -230,10 +236,9 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
                          reduce_metres) for k in range(len(modes))]
     # every curve's (frame, value) pairs in one conversion where every key stays
     every_co = _interleaved(key_frames, values) if all(k.all() for k in keeps) else None
-    total = len(pm.mapped)
+    total = len(keyed)
     keys = 0
-    for k, r in enumerate(pm.mapped):
-        name = pm.rig_bones[r]
+    for k, name in enumerate(keyed):
         keep = keeps[k]
         curves = layout.curves(k)
         co = (every_co[curves] if every_co is not None
@@ -249,7 +254,7 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
         keys += len(interpolation) * len(co)
         if k % 8 == 7 or k == total - 1:
             report(0.9 * (k + 1) / total, f"{armature.name}: {k + 1}/{total} bones keyed")
-    fcurves = layout.count
+    fcurves = layout.count + key_properties(bag, properties, key_frames[0], key_frames[-1])
     if switched:
         logger.warning("%s: bones %s had an unknown rotation mode; keyed as quaternions",
                        armature.name, switched)

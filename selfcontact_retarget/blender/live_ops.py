@@ -26,7 +26,7 @@ from ..production.live import LiveSession, LiveStatus
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
 from .bake import BakeResult, bake_frames, rig_pose_map
-from .control_rig import check_keys_move_the_mesh
+from .control_rig import ControlRigPoseWriter, check_keys_move_the_mesh, control_rig_solver
 from .properties import scene_settings
 
 __all__ = ["LIVE_OPERATOR_CLASSES", "ArmaturePoseWriter", "LiveRun", "SELFCONTACT_OT_live",
@@ -88,7 +88,10 @@ class LiveRun:
         self.profile = profile
         self.source_spec = source_spec
         self.record_action = record_action
-        self.writer = ArmaturePoseWriter(armature, rig_pose_map(armature, profile))
+        control = control_rig_solver(armature, profile)  # a control rig: its controls move
+        self.writer: ArmaturePoseWriter | ControlRigPoseWriter = (
+            ArmaturePoseWriter(armature, rig_pose_map(armature, profile)) if control is None
+            else ControlRigPoseWriter(armature, control))
         source = open_source(source_spec) if source_spec else None
         self.session = LiveSession(build_solver(user, profile), source, self.writer,
                                    record_take=record_take or None, keep_result=record_action)

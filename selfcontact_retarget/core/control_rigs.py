@@ -35,6 +35,11 @@ class BoneConstraint:
     target: str = ""
     influence: float = 1.0
     active: bool = True
+    space: str = "WORLD"
+    """'WORLD' when owner and target spaces are both world, else e.g. 'LOCAL/LOCAL'."""
+    plain: bool = True
+    """Whether it has the default options (all axes, replace, no offset or inversion, the
+    target's head), the only ones a control rig solve reproduces."""
 
     @property
     def drives(self) -> bool:
