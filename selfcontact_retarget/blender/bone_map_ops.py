@@ -12,13 +12,13 @@ from typing import ClassVar
 import bpy
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core.bone_map_file import (
+from ..core.formats.bone_map_file import (
     BoneMapFile,
     load_bone_map,
     mapping_from_file,
     save_bone_map,
 )
-from ..core.rig_presets import RigMapping
+from ..core.model.rig_presets import RigMapping
 from .avatar_ops import _ArmatureOperator
 from .rig_mapping import armature_mapping, store_mapping
 from .scene_arrays import armature_bones

@@ -13,13 +13,13 @@ from collections.abc import Iterator, Mapping, Sequence
 import bpy
 import numpy as np
 
-from ..core.control_rigs import (
+from ..core.formats.profiles import AvatarProfile
+from ..core.model.control_rigs import (
     BoneConstraint,
     control_rig_kind,
     driven_mapped_bones,
     refusal,
 )
-from ..core.profiles import AvatarProfile
 from ..production.control_rig import ControlRigSolver, rigify_control_map
 
 __all__ = ["ControlRigPoseWriter", "armature_constraints", "check_keys_move_the_mesh",

@@ -1,6 +1,6 @@
-"""Map an armature onto the canonical humanoid: read its bones, apply ``core.rig_presets``, and
-keep the mapping on the armature (``Object.selfcontact.rig_bone_map``) where the panel edits it
-per bone."""
+"""Map an armature onto the canonical humanoid: read its bones, apply ``core.model.rig_presets``
+(or, where names fail, ``core.model.skeleton_mapping``), and keep the mapping on the armature
+(``Object.selfcontact.rig_bone_map``) where the panel edits it per bone."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import logging
 
 import bpy
 
-from ..core.humanoid import FINGERS, SIDES, Topology
-from ..core.rig_presets import (
+from ..core.model.humanoid import FINGERS, SIDES, Topology
+from ..core.model.rig_presets import (
     NAMES_PRESET,
     PRESETS,
     RigMapping,
@@ -18,7 +18,7 @@ from ..core.rig_presets import (
     mapping_from_bone_map,
     slot_names,
 )
-from ..core.skeleton_mapping import STRUCTURE_PRESET, SkeletonRest, map_by_structure
+from ..core.model.skeleton_mapping import STRUCTURE_PRESET, SkeletonRest, map_by_structure
 from .properties import object_settings
 from .scene_arrays import armature_bones, armature_rest
 

@@ -29,11 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core import transforms as tf
-from ..core.control_rigs import BoneConstraint, ControlRigError
-from ..core.humanoid import FINGERS, SIDES
-from ..core.pose import world_from_local
-from ..core.profiles import AvatarProfile
+from ..core.formats.profiles import AvatarProfile
+from ..core.geometry import transforms as tf
+from ..core.model.control_rigs import BoneConstraint, ControlRigError
+from ..core.model.humanoid import FINGERS, SIDES
+from ..core.model.pose import world_from_local
 
 Array = NDArray[np.float64]
 

@@ -151,7 +151,7 @@ def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir
     if not Path(user).is_file():
         raise ValueError(f"--user {user}: no such file")
     if bone_map is not None:
-        from ..core.bone_map_file import load_bone_map
+        from ..core.formats.bone_map_file import load_bone_map
 
         load_bone_map(bone_map)  # a bad map fails once here, not in every job
         bone_map = Path(bone_map).resolve()

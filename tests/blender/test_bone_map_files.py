@@ -20,9 +20,9 @@ from selfcontact_retarget.blender.rig_mapping import (  # noqa: E402
     store_mapping,
     stored_mapping,
 )
-from selfcontact_retarget.core.bone_map_file import BoneMapFile, save_bone_map  # noqa: E402
-from selfcontact_retarget.core.profiles import load_avatar_profile, save_profile  # noqa: E402
-from selfcontact_retarget.core.take import write_take  # noqa: E402
+from selfcontact_retarget.core.formats.bone_map_file import BoneMapFile, save_bone_map  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import load_avatar_profile, save_profile  # noqa: E402
+from selfcontact_retarget.core.formats.take import write_take  # noqa: E402
 
 from .bake_support import RIG, WOMAN, performance  # noqa: E402
 

@@ -16,9 +16,9 @@ from selfcontact_retarget.blender.control_rig import (  # noqa: E402
     control_rig_solver,
 )
 from selfcontact_retarget.blender.rig_mapping import detect_armature_mapping  # noqa: E402
-from selfcontact_retarget.core.control_rigs import ControlRigError  # noqa: E402
-from selfcontact_retarget.core.profiles import save_profile  # noqa: E402
-from selfcontact_retarget.core.take import write_take  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import save_profile  # noqa: E402
+from selfcontact_retarget.core.formats.take import write_take  # noqa: E402
+from selfcontact_retarget.core.model.control_rigs import ControlRigError  # noqa: E402
 
 from .bake_support import RIG, WOMAN, performance  # noqa: E402
 

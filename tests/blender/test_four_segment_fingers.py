@@ -11,7 +11,7 @@ from selfcontact_retarget.blender.avatar_ops import (  # noqa: E402
     calibrate_armature,
     open_avatar_file,
 )
-from selfcontact_retarget.core.humanoid import FINGERS, SIDES, finger_joint_name  # noqa: E402
+from selfcontact_retarget.core.model.humanoid import FINGERS, SIDES, finger_joint_name  # noqa: E402
 
 from .bake_support import RIG, WOMAN  # noqa: E402
 

@@ -24,9 +24,9 @@ from selfcontact_retarget.blender.scene_arrays import (  # noqa: E402
     matrix_array,
     skinned_meshes,
 )
-from selfcontact_retarget.core.pose import world_from_local  # noqa: E402
-from selfcontact_retarget.core.profiles import save_profile  # noqa: E402
-from selfcontact_retarget.core.take import Take, TakeHeader, write_take  # noqa: E402
+from selfcontact_retarget.core.formats.profiles import save_profile  # noqa: E402
+from selfcontact_retarget.core.formats.take import Take, TakeHeader, write_take  # noqa: E402
+from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 from selfcontact_retarget.simulation.session import RATE  # noqa: E402
 

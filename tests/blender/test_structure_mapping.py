@@ -12,7 +12,7 @@ from selfcontact_retarget.blender.avatar_ops import (  # noqa: E402
 )
 from selfcontact_retarget.blender.bake import rig_pose_map  # noqa: E402
 from selfcontact_retarget.blender.rig_mapping import detect_armature_mapping  # noqa: E402
-from selfcontact_retarget.core.skeleton_mapping import STRUCTURE_PRESET  # noqa: E402
+from selfcontact_retarget.core.model.skeleton_mapping import STRUCTURE_PRESET  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import RIG, WOMAN, performance  # noqa: E402

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from selfcontact_retarget.core.bone_map_file import (
+from selfcontact_retarget.core.formats.bone_map_file import (
     BONE_MAP_FORMAT,
     BoneMapError,
     BoneMapFile,
@@ -13,7 +13,7 @@ from selfcontact_retarget.core.bone_map_file import (
     mapping_from_file,
     save_bone_map,
 )
-from selfcontact_retarget.core.rig_presets import RigBones, detect_rig
+from selfcontact_retarget.core.model.rig_presets import RigBones, detect_rig
 from tests.calibration.test_avatar_rig_presets import mixamo_rig, ue_rig
 
 

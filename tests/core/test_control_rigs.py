@@ -1,7 +1,7 @@
 """Which mapped bones constraints drive (keys on them would not move the mesh), and the
 refusal's message."""
 
-from selfcontact_retarget.core.control_rigs import (
+from selfcontact_retarget.core.model.control_rigs import (
     BoneConstraint,
     ControlRigError,
     control_rig_kind,

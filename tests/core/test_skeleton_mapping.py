@@ -4,9 +4,9 @@ bones renamed and shuffled, map back onto the canonical bones they were made fro
 import numpy as np
 import pytest
 
-from selfcontact_retarget.core import transforms as tf
-from selfcontact_retarget.core.humanoid import FINGERS, SIDES, finger_bone_name
-from selfcontact_retarget.core.skeleton_mapping import (
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.model.humanoid import FINGERS, SIDES, finger_bone_name
+from selfcontact_retarget.core.model.skeleton_mapping import (
     STRUCTURE_PRESET,
     SkeletonRest,
     map_by_structure,

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from selfcontact_retarget.core.bone_map_file import BoneMapError, BoneMapFile, save_bone_map
+from selfcontact_retarget.core.formats.bone_map_file import BoneMapError, BoneMapFile, save_bone_map
 from selfcontact_retarget.production.jobs import run_batch
 
 FAKE_JOB = """

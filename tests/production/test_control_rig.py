@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from selfcontact_retarget.core.control_rigs import BoneConstraint, ControlRigError
+from selfcontact_retarget.core.model.control_rigs import BoneConstraint, ControlRigError
 from selfcontact_retarget.production.control_rig import ControlMap, ControlRigSolver
 from tests.core.profile_samples import sample_avatar
 

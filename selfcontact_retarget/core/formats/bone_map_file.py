@@ -20,8 +20,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .humanoid import FINGERS, SIDES, Topology, finger_joint_name
-from .rig_presets import RigBones, RigMapping, mapping_from_bone_map, slot_names
+from ..model.humanoid import FINGERS, SIDES, Topology, finger_joint_name
+from ..model.rig_presets import RigBones, RigMapping, mapping_from_bone_map, slot_names
 
 BONE_MAP_FORMAT = "selfcontact_retarget.bone_map"
 BONE_MAP_VERSION = 1
