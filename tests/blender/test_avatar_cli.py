@@ -113,7 +113,9 @@ def test_a_wrong_armature_name_and_a_rig_missing_a_bone(tmp_path, caplog):
     broken = tmp_path / "broken.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(broken))
     caplog.clear()
-    status = cli.main(["calibrate-avatar", str(broken), "--out", str(tmp_path / "x.json")])
+    # (by the names of its preset: auto would map it by structure, test_structure_mapping.py)
+    status = cli.main(["calibrate-avatar", str(broken), "--out", str(tmp_path / "x.json"),
+                       "--rig", "mpfb"])
     assert status == 1
     text = " ".join(r.getMessage() for r in caplog.records)
     assert "forearm_r (expected a bone named 'lowerarm_r')" in text

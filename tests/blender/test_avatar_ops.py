@@ -91,8 +91,9 @@ def test_a_missing_required_bone_is_named():
     open_avatar_file(WOMAN)
     armature = bpy.data.objects[RIG]
     armature.data.bones["calf_l"].name = "bone_017"
+    # by the preset's names (auto maps it by structure: test_structure_mapping.py)
     with pytest.raises(RuntimeError, match=r"shin_l \(expected a bone named 'calf_l'\)"):
-        bpy.ops.selfcontact.calibrate_avatar(armature_name=RIG)
+        bpy.ops.selfcontact.calibrate_avatar(armature_name=RIG, rig="mpfb")
     assert stored_avatar_profile(armature) is None
     # The mapping is stored anyway, with the gap shown in the panel summary.
     assert any("shin_l" in line for line in mapping_summary(armature))

@@ -76,7 +76,8 @@ def test_vrm0_humanoid_data_is_read_and_odd_layouts_fall_back():
 
 def test_an_incomplete_mapping_keeps_rows_for_what_is_missing(woman):
     woman.data.bones["hand_r"].name = "bone_99"
-    mapping = detect_armature_mapping(woman)
+    # by its names (auto would map it by structure instead: see test_structure_mapping.py)
+    mapping = detect_armature_mapping(woman, "mpfb")
     assert not mapping.complete
     store_mapping(woman, mapping)
     rows = {r.canonical: r.bone for r in object_settings(woman).rig_bone_map}
