@@ -80,6 +80,24 @@ def _read_constraints(armature: bpy.types.Object,
     return out
 
 
+def _set_properties(bones: bpy.types.bpy_prop_collection,
+                    properties: Sequence[tuple[str, str, float]]) -> list[tuple[str, str, object]]:
+    """Set custom bone ``properties``; returns what to put back (None: it did not exist)."""
+    was = [(b, p, bones[b].get(p)) for b, p, _ in properties]
+    for b, p, v in properties:
+        bones[b][p] = v
+    return was
+
+
+def _put_back(bones: bpy.types.bpy_prop_collection,
+              was: Sequence[tuple[str, str, object]]) -> None:
+    for b, p, v in was:
+        if v is None:
+            del bones[b][p]
+        else:
+            bones[b][p] = v
+
+
 @contextlib.contextmanager
 def _neutral(armature: bpy.types.Object, properties: Sequence[tuple[str, str, float]]
              ) -> Iterator[bpy.types.Object]:
@@ -89,18 +107,15 @@ def _neutral(armature: bpy.types.Object, properties: Sequence[tuple[str, str, fl
     n = len(bones)
     saved = np.empty(n * 16, dtype=np.float32)
     bones.foreach_get("matrix_basis", saved)
-    was = [(b, p, bones[b][p]) for b, p, _ in properties if p in bones[b]]
+    was = _set_properties(bones, properties)
     try:
         bones.foreach_set("matrix_basis", np.tile(np.eye(4, dtype=np.float32).ravel(), n))
-        for b, p, v in properties:
-            bones[b][p] = v
         armature.update_tag()
         bpy.context.view_layer.update()
         yield armature.evaluated_get(bpy.context.evaluated_depsgraph_get())
     finally:
         bones.foreach_set("matrix_basis", saved)
-        for b, p, v in was:
-            bones[b][p] = v
+        _put_back(bones, was)
         armature.update_tag()
         bpy.context.view_layer.update()
 
@@ -135,8 +150,9 @@ def control_rig_solver(armature: bpy.types.Object, profile: AvatarProfile
     flat = np.empty(len(data) * 16, dtype=np.float32)
     data.foreach_get("matrix_local", flat)
     rest = flat.reshape(-1, 4, 4).transpose(0, 2, 1).astype(np.float64)
+    no_rotation = [b.name for b in data if not b.use_inherit_rotation]
     return ControlRigSolver.build(profile, control_map, names, parents, rest, constraints,
-                                  neutral)
+                                  neutral, no_rotation)
 
 
 def control_keys(armature: bpy.types.Object, solver: ControlRigSolver, basis: np.ndarray,
@@ -190,9 +206,7 @@ class ControlRigPoseWriter:
         self._buffer = flat.reshape(-1, 4, 4)
         self._flat = flat
         properties = solver.control_map.properties
-        self._was = [(b, p, bones[b][p]) for b, p, _ in properties if p in bones[b]]
-        for b, p, v in properties:
-            bones[b][p] = v
+        self._was = _set_properties(bones, properties)
 
     def __call__(self, local_quats: np.ndarray, root: np.ndarray) -> None:
         bases = self.solver.bases(np.asarray(local_quats)[None], np.asarray(root)[None])[0]
@@ -206,7 +220,6 @@ class ControlRigPoseWriter:
         """Put back the bases and switches the armature had when this writer was made."""
         bones = self.armature.pose.bones
         bones.foreach_set("matrix_basis", self._start)
-        for b, p, v in self._was:
-            bones[b][p] = v
+        _put_back(bones, self._was)
         self.armature.update_tag()
         bpy.context.view_layer.update()

@@ -193,12 +193,14 @@ class ControlRigSolver:
     @classmethod
     def build(cls, profile: AvatarProfile, control_map: ControlMap, names: Sequence[str],
               parents: Sequence[int], rest: ArrayLike, constraints: Sequence[BoneConstraint],
-              neutral: ArrayLike) -> ControlRigSolver:
+              neutral: ArrayLike, no_inherit_rotation: Collection[str] = ()
+              ) -> ControlRigSolver:
         """From the armature: bone ``names`` (R,), ``parents`` (R,) indices (-1: none),
         ``rest`` (R, 4, 4) matrices and ``neutral`` (R, 4, 4) pose matrices (every basis at
-        rest, the map's properties set), both in armature space, and every pose-bone
-        constraint (influences as they are with those properties). ControlRigError when the
-        network between the controls and the root holds what this does not reproduce."""
+        rest, the map's properties set), both in armature space, every pose-bone constraint
+        (influences as they are with those properties), and the bones that do not inherit
+        their parent's rotation. ControlRigError when the network between the controls and
+        the root holds what this does not reproduce."""
         index = {n: i for i, n in enumerate(names)}
         rest_m = np.asarray(rest, dtype=np.float64).copy()
         rest_m[:, :3, :3] = tf.orthonormalized(rest_m[:, :3, :3])
@@ -265,6 +267,11 @@ class ControlRigSolver:
         affected: set[int] = set()
         steps: list[_Step] = []
         for b in order:
+            p = plan(b)[0] if b not in row else int(parent[b])
+            if names[b] in no_inherit_rotation and p >= 0 and (p in affected or b in row):
+                raise ControlRigError(f"bone '{names[b]}' between the controls and the root does "
+                                      "not inherit its parent's rotation, which the retarget "
+                                      "does not reproduce")
             if b in row:
                 affected.add(b)
                 steps.append(_Step(b, int(parent[b]), control=row[b]))

@@ -25,9 +25,9 @@ def _rest(rng):
     return rest
 
 
-def _solver(rest, constraints=CONSTRAINTS):
+def _solver(rest, constraints=CONSTRAINTS, no_inherit_rotation=()):
     return ControlRigSolver.build(sample_avatar(), CONTROLS, NAMES, PARENTS, rest,
-                                  constraints, rest)
+                                  constraints, rest, no_inherit_rotation)
 
 
 def _forward(rest, bases):
@@ -86,6 +86,8 @@ def test_unreproduced_constraints_and_constrained_controls_are_refused():
         _solver(rest, (BoneConstraint("mch", "COPY_ROTATION", "root_ctrl", plain=False),))
     with pytest.raises(ControlRigError, match="control 'ctrl' is itself constrained"):
         _solver(rest, (BoneConstraint("ctrl", "COPY_ROTATION", "still"),))
+    with pytest.raises(ControlRigError, match=r"'mch'.*inherit"):
+        _solver(rest, no_inherit_rotation=("mch",))
     # a constraint on a bone no control moves is the rig's own business
     _solver(rest, (BoneConstraint("still", "DAMPED_TRACK", "root_ctrl", influence=0.0),
                    BoneConstraint("mch", "LIMIT_ROTATION")))
