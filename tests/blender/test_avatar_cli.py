@@ -140,5 +140,6 @@ def test_the_command_is_listed_and_runs_as_a_module():
                              "--help"], capture_output=True, text=True, cwd=ROOT, timeout=120,
                             check=False)
     assert result.returncode == 0
-    assert "--rig {auto,mpfb,mixamo,rigify,vrm,cmu}" in result.stdout
+    assert "--rig {auto,mpfb,mixamo,rigify,vrm,cmu,structure}" in result.stdout
+    assert "--map FILE" in result.stdout
     assert "--armature NAME" in result.stdout and "--out AVATAR.json" in result.stdout

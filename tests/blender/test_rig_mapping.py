@@ -150,6 +150,9 @@ class FakeLayout:
     def prop_search(self, *args, **kwargs):
         self.log.append(("prop_search",))
 
+    def operator_menu_enum(self, idname, prop, text="", icon="NONE"):
+        self.log.append(("menu", idname, prop))
+
 
 def draw_panel(obj):
     log = []
@@ -168,6 +171,8 @@ def test_the_avatar_panel_draws_before_and_after_calibration(woman):
     assert ("label", "Rig not mapped yet: Detect Rig") in before
     ops = [e[1] for e in before if e[0] == "operator"]
     assert "selfcontact.detect_rig" in ops and "selfcontact.calibrate_avatar" in ops
+    assert "selfcontact.bone_map_save" in ops
+    assert ("menu", "selfcontact.bone_map_load", "preset") in before
     assert all(e[2].armature_name == RIG for e in before
                if e[0] == "operator" and e[1] != "selfcontact.toggle_avatar_overlay")
     bpy.ops.selfcontact.calibrate_avatar(armature_name=RIG)
