@@ -39,3 +39,18 @@ def test_a_bad_map_fails_before_any_job(tmp_path):
                   say=lambda line: None, command=[sys.executable, "-c", "pass"],
                   bone_map=tmp_path / "map.json")
     assert not (tmp_path / "out" / "summary.json").exists()
+
+
+@pytest.mark.parametrize("command", [
+    ["calibrate-avatar", "a.blend", "--out", "a.json"],
+    ["retarget", "--user", "u.json", "--avatar", "a.blend", "--take", "t.take", "--out", "o.blend"],
+    ["batch", "--user", "u.json", "--avatars", "a.blend", "--takes", "t.take", "--out", "out"],
+])
+def test_map_is_an_option_of_the_commands_that_take_an_avatar(command):
+    from pathlib import Path
+
+    from selfcontact_retarget.cli import build_parser
+
+    args = build_parser().parse_args([*command, "--map", "rig_map.json"])
+    assert args.bone_map == Path("rig_map.json")
+    assert build_parser().parse_args(command).bone_map is None
