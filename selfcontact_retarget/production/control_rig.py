@@ -130,7 +130,8 @@ def _slerp_rotations(a: Array, b: Array, w: float) -> Array:
 
 
 def _scales(m: Array) -> Array:
-    return np.linalg.norm(m[:, :3, :3], axis=-2)
+    """The lengths (F, 3) of the three axes of poses (F, 4, 4)."""
+    return np.sqrt(np.einsum("fij,fij->fj", m[:, :3, :3], m[:, :3, :3]))
 
 
 def _blend(old: Array, new: Array, w: float) -> Array:
@@ -312,7 +313,8 @@ class ControlRigSolver:
                    offsets, right)
 
     def bases_from_world(self, frames: ArrayLike) -> Array:
-        """Control bases (F, C, 4, 4) for canonical world frames (F, B, 4, 4)."""
+        """Control bases (F, C, 4, 4) for canonical world frames (F, B, 4, 4). Every pose on the
+        way is rigid (unit scales), so inverses are transposes."""
         w = np.asarray(frames, dtype=np.float64)
         f = w.shape[0]
         a_inv = np.linalg.inv(self.profile.rig.armature_matrix)
@@ -336,7 +338,7 @@ class ControlRigSolver:
                 continue
             if step.control >= 0:
                 p = target[:, step.control]
-                out[:, step.control] = np.linalg.inv(carried) @ p
+                out[:, step.control] = tf.rigid_inverse(carried) @ p
                 pose[b] = p
                 continue
             m = carried
@@ -344,8 +346,8 @@ class ControlRigSolver:
                 if local:
                     # in the owner's and the target's local spaces (their rest under their
                     # parents): the target's local transform onto the owner's
-                    own = np.linalg.inv(carried) @ m
-                    theirs = np.linalg.inv(carry[t]) @ pose[t]
+                    own = tf.rigid_inverse(carried) @ m
+                    theirs = tf.rigid_inverse(carry[t]) @ pose[t]
                     m_new = carried @ _solution(kind, own, theirs)
                 else:
                     m_new = _solution(kind, m, pose[t])
