@@ -35,6 +35,7 @@ from .progress import window_progress
 from .properties import object_settings
 from .rig_mapping import (
     RIG_PRESET_ITEMS,
+    apply_bone_map_file,
     armature_mapping,
     detect_armature_mapping,
     store_mapping,
@@ -207,8 +208,6 @@ def calibrate_file(path: Path, armature: str | None = None, preset: str = "auto"
     open_avatar_file(path)
     obj = pick_armature(armature)
     if bone_map is not None:
-        from .bone_map_ops import apply_bone_map_file
-
         apply_bone_map_file(obj, bone_map, require_complete=True)
         preset = "auto"  # the stored mapping, the file's, is used
     # A file carries its own stored mapping (edited in the panel); 'auto' honours it.

@@ -77,7 +77,7 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
     armature = pick_armature(armature_name)
     profile = stored_avatar_profile(armature)
     if bone_map is not None:
-        from .bone_map_ops import apply_bone_map_file
+        from .rig_mapping import apply_bone_map_file
 
         apply_bone_map_file(armature, bone_map, require_complete=True)
         say(f"{armature.name}: mapped with {bone_map}; calibrating it")

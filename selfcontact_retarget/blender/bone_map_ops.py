@@ -12,20 +12,12 @@ from typing import ClassVar
 import bpy
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from ..core.formats.bone_map_file import (
-    BoneMapFile,
-    load_bone_map,
-    mapping_from_file,
-    save_bone_map,
-)
-from ..core.model.rig_presets import RigMapping
+from ..core.formats.bone_map_file import BoneMapFile, save_bone_map
 from .avatar_ops import _ArmatureOperator
-from .rig_mapping import armature_mapping, store_mapping
-from .scene_arrays import armature_bones
+from .rig_mapping import apply_bone_map_file, armature_mapping
 
 __all__ = ["BONE_MAP_OPERATOR_CLASSES", "SELFCONTACT_OT_bone_map_load",
-           "SELFCONTACT_OT_bone_map_save", "apply_bone_map_file", "bone_map_presets_dir",
-           "save_armature_bone_map"]
+           "SELFCONTACT_OT_bone_map_save", "bone_map_presets_dir", "save_armature_bone_map"]
 
 logger = logging.getLogger(__name__)
 
@@ -48,19 +40,6 @@ def _preset_path(name: str, directory: str = "") -> Path:
                          "special characters)")
     folder = Path(directory) if directory else bone_map_presets_dir(create=True)
     return folder / (clean if clean.endswith(PRESET_SUFFIX) else clean + PRESET_SUFFIX)
-
-
-def apply_bone_map_file(armature: bpy.types.Object, path: str | Path,
-                        require_complete: bool = False) -> RigMapping:
-    """Map ``armature`` with the bone map file at ``path`` and store that mapping on it (also
-    when incomplete, so the panel shows which bones the armature lacks). ``require_complete``:
-    a ValueError naming the bones the map leaves unmapped (or names and the armature lacks)."""
-    mapping = mapping_from_file(armature_bones(armature), load_bone_map(path))
-    store_mapping(armature, mapping)
-    if require_complete and not mapping.complete:
-        raise ValueError(f"the bone map {path} does not fit {armature.name!r}: "
-                         f"{mapping.unmapped_message()}")
-    return mapping
 
 
 def save_armature_bone_map(armature: bpy.types.Object, path: str | Path,

@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from pathlib import Path
 
 import bpy
 
+from ..core.formats.bone_map_file import load_bone_map, mapping_from_file
 from ..core.model.humanoid import FINGERS, SIDES, Topology
 from ..core.model.rig_presets import (
     NAMES_PRESET,
@@ -22,8 +24,8 @@ from ..core.model.skeleton_mapping import STRUCTURE_PRESET, SkeletonRest, map_by
 from .properties import object_settings
 from .scene_arrays import armature_bones, armature_rest
 
-__all__ = ["RIG_PRESET_ITEMS", "armature_mapping", "detect_armature_mapping", "store_mapping",
-           "stored_mapping", "vrm_humanoid_table"]
+__all__ = ["RIG_PRESET_ITEMS", "apply_bone_map_file", "armature_mapping", "armature_skeleton",
+           "detect_armature_mapping", "store_mapping", "stored_mapping", "vrm_humanoid_table"]
 
 logger = logging.getLogger(__name__)
 
@@ -163,4 +165,17 @@ def armature_mapping(armature: bpy.types.Object, preset: str = "auto") -> RigMap
             return stored
     mapping = detect_armature_mapping(armature, preset)
     store_mapping(armature, mapping)
+    return mapping
+
+
+def apply_bone_map_file(armature: bpy.types.Object, path: str | Path,
+                        require_complete: bool = False) -> RigMapping:
+    """Map ``armature`` with the bone map file at ``path`` and store that mapping on it (also
+    when incomplete, so the panel shows which bones the armature lacks). ``require_complete``:
+    a ValueError naming the bones the map leaves unmapped (or names and the armature lacks)."""
+    mapping = mapping_from_file(armature_bones(armature), load_bone_map(path))
+    store_mapping(armature, mapping)
+    if require_complete and not mapping.complete:
+        raise ValueError(f"the bone map {path} does not fit {armature.name!r}: "
+                         f"{mapping.unmapped_message()}")
     return mapping
