@@ -6,6 +6,8 @@ that owns the work; the functions here only parse, call and report. Commands imp
 modules lazily so ``--help`` stays fast and bpy is only loaded by commands that need Blender.
 
 Exit status: 0 success, 1 the work failed (a bad input file, a failed job), 2 usage errors.
+Outputs are checked before any work (:func:`_output`): an existing file is replaced only with
+``--force`` (and then atomically), an input is never an output.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,6 +37,22 @@ class Command:
 
 class CommandError(Exception):
     """A failure to report on one line (the input is bad, the work could not be done)."""
+
+
+def _force_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--force", action="store_true",
+                        help="replace outputs that exist (atomically); without it the command "
+                        "refuses to overwrite anything")
+
+
+def _output(args: argparse.Namespace, option: str, inputs: Sequence[object] = ()) -> Path:
+    """The path of output ``option`` ("out", "report") once it may be written; checked
+    before the work starts (see core/formats/files.py's check_output)."""
+    from .core.formats.files import check_output
+
+    return check_output(getattr(args, option), force=args.force,
+                        inputs=[Path(str(i)) for i in inputs if i is not None],
+                        option=f"--{option}")
 
 
 # ------------------------------------------------------------------------------- inspect
@@ -67,24 +86,31 @@ def _calibrate_user_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true",
                         help="print the report as one JSON object on stdout")
     parser.add_argument("--name", default="performer", help="the performer's name")
+    _force_argument(parser)
 
 
 def _run_calibrate_user(args: argparse.Namespace) -> int:
     from .calibration.user import calibrate_session, compare_profiles, report_json, report_text
     from .core.formats.profiles import load_user_profile, save_profile
 
+    out = _output(args, "out", [args.truth])
     truth = load_user_profile(args.truth) if args.truth else None
     calibration = calibrate_session(args.session, args.name)
-    save_profile(calibration.profile, args.out)
     errors = compare_profiles(calibration.profile, truth) if truth is not None else None
+    if not calibration.failures:
+        save_profile(calibration.profile, out)
     if args.json:
         print(json.dumps(report_json(calibration, errors), indent=1))
     else:
         print(report_text(calibration, errors))
-        print(f"wrote {args.out}")
-    # The profile is written either way (it lists what is missing); a failed step still fails
-    # the command so scripts notice.
-    return 1 if calibration.failures else 0
+    if calibration.failures:
+        # A failed run leaves --out as it was: a good profile is not replaced by a worse one.
+        log.error("%s not written: %d step(s) failed; redo them and run again", out,
+                  len(calibration.failures))
+        return 1
+    if not args.json:
+        print(f"wrote {out}")
+    return 0
 
 
 # ---------------------------------------------------------------------- calibrate-guided
@@ -101,6 +127,7 @@ def _calibrate_guided_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rounds", type=int, default=3,
                         help="computations (and rounds of redoing refused steps) at most (3)")
     parser.add_argument("--name", default="performer", help="the performer's name")
+    _force_argument(parser)
 
 
 def _run_calibrate_guided(args: argparse.Namespace) -> int:
@@ -111,6 +138,7 @@ def _run_calibrate_guided(args: argparse.Namespace) -> int:
 
     if args.rounds < 1:
         raise CommandError(f"--rounds must be at least 1, got {args.rounds}")
+    _output(args, "out")
     try:
         settings = SessionSettings(countdown=args.countdown)
         session = CaptureSession(args.session, args.source, settings=settings,
@@ -164,6 +192,7 @@ def _calibrate_avatar_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bone-name preset of the rig, or 'structure' to map from the "
                         "hierarchy and rest pose (default: detect it; names that leave bones "
                         "unmapped fall back to the structure)")
+    _force_argument(parser)
     _map_argument(parser)
 
 
@@ -174,6 +203,7 @@ def _map_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_calibrate_avatar(args: argparse.Namespace) -> int:
+    _output(args, "out", [args.file])
     try:
         from .blender.avatar_cli import run_calibrate_avatar_command
     except ImportError as exc:
@@ -192,10 +222,24 @@ def _solve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--take", type=Path, required=True, help="the take to retarget (.take)")
     parser.add_argument("--out", type=Path, required=True, help="where to write the poses (.npz)")
     parser.add_argument("--report", type=Path, help="also write the quality report (.json)")
+    _force_argument(parser)
+
+
+def _check_outputs(args: argparse.Namespace, inputs: Sequence[object]) -> None:
+    """--out and, if given, --report may be written, and are not the same file."""
+    from .core.formats.files import same_file
+
+    _output(args, "out", inputs)
+    if args.report is not None:
+        _output(args, "report", inputs)
+        if same_file(args.out, args.report):
+            raise CommandError(f"--out and --report both name {args.out}; give two files")
 
 
 def _run_solve(args: argparse.Namespace) -> int:
     from .core.retarget.solver import solve_take_files
+
+    _check_outputs(args, [args.user, args.avatar, args.take])
 
     def progress(done: int, total: int) -> None:
         print(f"\rsolved {done}/{total} frames", end="" if done < total else "\n",
@@ -209,14 +253,14 @@ def _run_solve(args: argparse.Namespace) -> int:
 
 def _bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
-    parser.add_argument("--frames", type=int, default=10_000,
-                        help="frames of the batch take (default 10000)")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="frames of the batch take (default 10000; 100 with --numpy)")
     parser.add_argument("--blender", action="store_true",
                         help="also measure in Blender (bpy): our bake against bpy.ops.nla.bake "
                         "on the same take, and a live tick with its pose write")
-    parser.add_argument("--numpy", action="store_true",
-                        help="run the solver on numpy, not the compiled kernels (as "
-                        "where numba is not installed)")
+    parser.add_argument("--numpy", "--uncompiled", dest="numpy", action="store_true",
+                        help="run the kernels uncompiled, as plain Python, as where numba is "
+                        "not installed (the same results, far slower: a short take)")
 
 
 def _run_bench(args: argparse.Namespace) -> int:
@@ -230,7 +274,8 @@ def _run_bench(args: argparse.Namespace) -> int:
 
         compiled.use_kernels(False)
     bench = runpy.run_path(str(script))
-    figures = bench["run_benchmark"](frames=args.frames)
+    frames = args.frames if args.frames is not None else (100 if args.numpy else 10_000)
+    figures = bench["run_benchmark"](frames=frames)
     text = "" if args.json else bench["format_figures"](figures)
     if args.blender:
         try:
@@ -318,49 +363,120 @@ def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="drop keys where interpolation stays within DEGREES (default: 0, "
                         "a key on every frame)")
+    parser.add_argument("--if-changed", action="store_true",
+                        help="as a farm task: skip when OUT exists and REPORT records the same "
+                        "inputs' digest, else (re)write both atomically; a failure leaves no "
+                        "output, only <REPORT stem>.failed.json")
+    _force_argument(parser)
     _map_argument(parser)
 
 
 def _run_retarget(args: argparse.Namespace) -> int:
-    try:
-        from .blender.batch import retarget_file
-    except ImportError as exc:
-        raise CommandError(f"retarget needs Blender's Python module bpy (pip install bpy, or "
-                           f"use blender -b -P scripts/blender_retarget.py -- ...): {exc}") from exc
-    from .core.formats.take import TakeError
+    from .production.jobs import parse_avatar_spec
 
-    try:
-        retarget_file(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
-                      say=lambda line: print(line, file=sys.stderr, flush=True),
-                      bone_map=args.bone_map)
-    except TakeError as exc:
-        raise CommandError(str(exc)) from exc
+    def retarget(out_blend: Path, report: Path | None) -> dict:
+        try:
+            from .blender.batch import retarget_file
+        except ImportError as exc:
+            raise CommandError(f"retarget needs Blender's Python module bpy (pip install bpy, "
+                               "or use blender -b -P scripts/blender_retarget.py -- ...): "
+                               f"{exc}") from exc
+        from .core.formats.take import TakeError
+
+        try:
+            return retarget_file(args.user, args.avatar, args.take, out_blend, report,
+                                 args.reduce, say=lambda line: print(line, file=sys.stderr,
+                                                                     flush=True),
+                                 bone_map=args.bone_map)
+        except TakeError as exc:
+            raise CommandError(str(exc)) from exc
+
+    inputs = [args.user, parse_avatar_spec(args.avatar)[0], args.take,
+              *([args.bone_map] if args.bone_map is not None else [])]
+    if not args.if_changed:
+        _check_outputs(args, inputs)
+        retarget(args.out, args.report)
+        return 0
+    if args.report is None:
+        raise CommandError("--if-changed needs --report: the report records the inputs' digest")
+    # --if-changed replaces the task's own outputs when its inputs changed; an input is still
+    # never an output
+    _check_outputs(argparse.Namespace(**{**vars(args), "force": True}), inputs)
+    from .production.farm import run_task
+
+    # A farm cancels a task with SIGTERM: end it as Ctrl-C does, partial files removed.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    run_task(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
+             lambda tmp: retarget(tmp, None), say=lambda line: print(line, file=sys.stderr))
     return 0
 
 
 def _batch_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--user", type=Path, required=True, help="the performer's profile (.json)")
-    parser.add_argument("--avatars", nargs="+", required=True, metavar="FILE[:ARMATURE]",
+    parser.add_argument("--user", type=Path, help="the performer's profile (.json)")
+    parser.add_argument("--avatars", nargs="+", metavar="FILE[:ARMATURE]",
                         help="the avatars (.blend, .glb/.gltf, .fbx, .vrm)")
-    parser.add_argument("--takes", nargs="+", type=Path, required=True, metavar="TAKE",
+    parser.add_argument("--takes", nargs="+", type=Path, metavar="TAKE",
                         help="the takes to retarget onto every avatar")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+    parser.add_argument("--out", type=Path, metavar="DIR",
                         help="the folder for <take>__<avatar>.blend/.json/.log and summary.json")
     parser.add_argument("--workers", type=int, default=None,
                         help="jobs at once (default: the number of CPUs)")
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="key reduction threshold in degrees (default: 0, off)")
+    farm = parser.add_mutually_exclusive_group()
+    farm.add_argument("--plan", type=Path, metavar="BUNDLE",
+                      help="write the batch as a farm job instead of running it: an Open Job "
+                      "Description job bundle (template.yaml, parameter_values.yaml, "
+                      "asset_references.yaml) and commands.txt, one shell command a task")
+    farm.add_argument("--collect", type=Path, metavar="BUNDLE",
+                      help="merge the reports of a planned job's tasks into summary.json "
+                      "(in --out, default the planned folder), listing failed and missing ones")
+    parser.add_argument("--executable", metavar="PROGRAM",
+                        help="with --plan: what runs each task, Blender's binary or a Python "
+                        "with bpy (default: blender)")
     _map_argument(parser)
 
 
 def _run_batch(args: argparse.Namespace) -> int:
-    from .production.jobs import run_batch
+    from .production.jobs import BatchInterruptedError, run_batch, summary_table
 
+    if args.collect is not None:
+        from .production.farm import collect
+
+        results, summary = collect(args.collect, args.out)
+        print(summary_table(results), flush=True)
+        bad = sum(1 for r in results if not r.ok)
+        print(f"collect: {len(results) - bad} ok, {bad} not ok; wrote {summary}")
+        return 1 if bad else 0
+    absent = [flag for flag, value in (("--user", args.user), ("--avatars", args.avatars),
+                                       ("--takes", args.takes), ("--out", args.out))
+              if value is None]
+    if absent:
+        raise CommandError(f"batch needs {', '.join(absent)} (or --collect BUNDLE)")
+    if args.executable is not None and args.plan is None:
+        raise CommandError("--executable names what runs a planned job's tasks; it goes with "
+                           "--plan BUNDLE")
+    if args.plan is not None and args.bone_map is not None:
+        raise CommandError("--map does not go into a planned farm job; calibrate the avatars "
+                           "with calibrate-avatar --map and save them, then plan the batch")
+    if args.plan is not None:
+        from .production.farm import plan_farm, write_bundle
+
+        plan = plan_farm(args.user, args.avatars, args.takes, args.out,
+                         args.executable or "blender", args.reduce)
+        write_bundle(plan, args.plan)
+        print(f"planned {len(plan.tasks)} tasks in {args.plan} (template.yaml, commands.txt); "
+              f"outputs go to {plan.out_dir}; then: batch --collect {args.plan}")
+        return 0
     if args.workers is not None and args.workers < 1:
         raise CommandError(f"--workers must be at least 1, got {args.workers}")
-    results = run_batch(args.user, args.avatars, args.takes, args.out, args.workers,
-                        say=lambda line: print(line, flush=True), reduce_degrees=args.reduce,
-                        bone_map=args.bone_map)
+    try:
+        results = run_batch(args.user, args.avatars, args.takes, args.out, args.workers,
+                            say=lambda line: print(line, flush=True),
+                            reduce_degrees=args.reduce, bone_map=args.bone_map)
+    except BatchInterruptedError as exc:
+        print(exc, flush=True)
+        return 128 + exc.signum
     return 1 if any(not r.ok for r in results) else 0
 
 
@@ -419,6 +535,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args._run(args))
+    except KeyboardInterrupt:
+        log.error("interrupted")
+        return 130
     except (CommandError, ValueError, OSError) as exc:
         # Bad input files and failed work end in one readable line, not a traceback.
         log.error("%s", exc)

@@ -19,15 +19,10 @@ LONG_MODULES: dict[str, str] = {
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
     "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
     "core/kernels/egocentric.py": "to split: posing, closest points, encoding and decoding",
-    "core/kernels/ik.py": "to split: spine, limbs and fingers",
     "core/model/rig_presets.py": "to split: the name tables and the matching",
     "core/model/surface.py": "to split by element kind",
     "core/retarget/egocentric.py": "to split: the map, encoding and decoding",
-    "core/retarget/ik.py": "to split: spine, limbs and fingers",
-    "core/retarget/reconstruction.py": "to split: trunk, limbs and hands",
     "core/retarget/solver.py": "to split by stage",
-    "devices/sources.py": "to split: the protocol and the source registry",
-    "production/rig_pose.py": "to split: rig maps and basis chains",
 }
 """Modules allowed past :data:`MAX_LINES`, each with why it is one piece."""
 
