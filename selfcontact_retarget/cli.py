@@ -188,9 +188,18 @@ def _calibrate_avatar_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the avatar profile to write")
     parser.add_argument("--armature", metavar="NAME",
                         help="the armature object (default: the one that deforms a mesh)")
-    parser.add_argument("--rig", choices=("auto", *PRESET_NAMES), default="auto",
-                        help="bone-name preset of the rig (default: detect it)")
+    parser.add_argument("--rig", choices=("auto", *PRESET_NAMES, "structure"), default="auto",
+                        help="bone-name preset of the rig, or 'structure' to map from the "
+                        "hierarchy and rest pose (default: detect it; names that leave bones "
+                        "unmapped fall back to the structure)")
     _force_argument(parser)
+    _map_argument(parser)
+
+
+def _map_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", type=Path, metavar="FILE", dest="bone_map",
+                        help="a bone map file (JSON, saved from the panel's Save Preset) to map "
+                        "the avatar with instead of detecting its rig")
 
 
 def _run_calibrate_avatar(args: argparse.Namespace) -> int:
@@ -200,7 +209,8 @@ def _run_calibrate_avatar(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise CommandError(f"calibrate-avatar needs Blender's Python module bpy (pip install "
                            f"bpy, or run inside Blender): {exc}") from exc
-    return run_calibrate_avatar_command(args.file, args.out, args.armature, args.rig, print)
+    return run_calibrate_avatar_command(args.file, args.out, args.armature, args.rig, print,
+                                        args.bone_map)
 
 
 # --------------------------------------------------------------------------------- solve
@@ -358,6 +368,7 @@ def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
                         "inputs' digest, else (re)write both atomically; a failure leaves no "
                         "output, only <REPORT stem>.failed.json")
     _force_argument(parser)
+    _map_argument(parser)
 
 
 def _run_retarget(args: argparse.Namespace) -> int:
@@ -375,11 +386,13 @@ def _run_retarget(args: argparse.Namespace) -> int:
         try:
             return retarget_file(args.user, args.avatar, args.take, out_blend, report,
                                  args.reduce, say=lambda line: print(line, file=sys.stderr,
-                                                                     flush=True))
+                                                                     flush=True),
+                                 bone_map=args.bone_map)
         except TakeError as exc:
             raise CommandError(str(exc)) from exc
 
-    inputs = [args.user, parse_avatar_spec(args.avatar)[0], args.take]
+    inputs = [args.user, parse_avatar_spec(args.avatar)[0], args.take,
+              *([args.bone_map] if args.bone_map is not None else [])]
     if not args.if_changed:
         _check_outputs(args, inputs)
         retarget(args.out, args.report)
@@ -421,6 +434,7 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executable", metavar="PROGRAM",
                         help="with --plan: what runs each task, Blender's binary or a Python "
                         "with bpy (default: blender)")
+    _map_argument(parser)
 
 
 def _run_batch(args: argparse.Namespace) -> int:
@@ -442,6 +456,9 @@ def _run_batch(args: argparse.Namespace) -> int:
     if args.executable is not None and args.plan is None:
         raise CommandError("--executable names what runs a planned job's tasks; it goes with "
                            "--plan BUNDLE")
+    if args.plan is not None and args.bone_map is not None:
+        raise CommandError("--map does not go into a planned farm job; calibrate the avatars "
+                           "with calibrate-avatar --map and save them, then plan the batch")
     if args.plan is not None:
         from .production.farm import plan_farm, write_bundle
 
@@ -456,7 +473,7 @@ def _run_batch(args: argparse.Namespace) -> int:
     try:
         results = run_batch(args.user, args.avatars, args.takes, args.out, args.workers,
                             say=lambda line: print(line, flush=True),
-                            reduce_degrees=args.reduce)
+                            reduce_degrees=args.reduce, bone_map=args.bone_map)
     except BatchInterruptedError as exc:
         print(exc, flush=True)
         return 128 + exc.signum

@@ -15,18 +15,19 @@ logger = logging.getLogger(__name__)
 
 
 def run_calibrate_avatar_command(path: Path, out: Path, armature: str | None, preset: str,
-                                 say: Callable[[str], None]) -> int:
+                                 say: Callable[[str], None], bone_map: Path | None = None) -> int:
     """The ``calibrate-avatar`` command: load, calibrate, write the profile, and ``say`` the
     detected rig, the unmapped bones and the time taken. Returns the exit status."""
     # The profile is stored on the armature on the way (as in the UI), which needs the
     # extension's properties.
     with extension_registered():
-        return _calibrate_and_report(path, out, armature, preset, say, save_profile)
+        return _calibrate_and_report(path, out, armature, preset, say, save_profile, bone_map)
 
 
 def _calibrate_and_report(path: Path, out: Path, armature: str | None, preset: str,
                           say: Callable[[str], None],
-                          save: Callable[[AvatarProfile, Path], None]) -> int:
+                          save: Callable[[AvatarProfile, Path], None],
+                          bone_map: Path | None = None) -> int:
     last = [-1.0]
 
     def progress(fraction: float, text: str) -> None:
@@ -36,7 +37,7 @@ def _calibrate_and_report(path: Path, out: Path, armature: str | None, preset: s
 
     start = time.perf_counter()
     try:
-        result = calibrate_file(path, armature, preset, progress)
+        result = calibrate_file(path, armature, preset, progress, bone_map)
     except ValueError:
         say(f"time taken: {time.perf_counter() - start:.2f} s (failed)")
         raise
@@ -54,7 +55,11 @@ def _calibrate_and_report(path: Path, out: Path, armature: str | None, preset: s
         say(f"note: {note}")
     for warning in result.calibration.warnings:
         say(f"warning: {warning}")
+    for error in result.calibration.errors:
+        say(f"error: {error}")
     say(f"rays cast: {result.calibration.rays}")
     say(f"time taken: {result.seconds:.2f} s")
     say(f"wrote {out}")
-    return 0
+    # The profile is written all the same (what was measured stays usable); the status says a
+    # part was left out.
+    return 1 if result.calibration.errors else 0

@@ -36,6 +36,7 @@ from .progress import window_progress
 from .properties import object_settings
 from .rig_mapping import (
     RIG_PRESET_ITEMS,
+    apply_bone_map_file,
     armature_mapping,
     detect_armature_mapping,
     store_mapping,
@@ -231,11 +232,16 @@ def pick_armature(name: str | None) -> bpy.types.Object:
 
 
 def calibrate_file(path: Path, armature: str | None = None, preset: str = "auto",
-                   progress: Callable[[float, str], None] | None = None) -> FileCalibration:
-    """Load an avatar file and calibrate its armature (the profile is stored on it too)."""
+                   progress: Callable[[float, str], None] | None = None,
+                   bone_map: Path | None = None) -> FileCalibration:
+    """Load an avatar file and calibrate its armature (the profile is stored on it too); with
+    ``bone_map``, a bone map file, mapped as that file says."""
     start = time.perf_counter()
     open_avatar_file(path)
     obj = pick_armature(armature)
+    if bone_map is not None:
+        apply_bone_map_file(obj, bone_map, require_complete=True)
+        preset = "auto"  # the stored mapping, the file's, is used
     # A file carries its own stored mapping (edited in the panel); 'auto' honours it.
     calibration, mapping = calibrate_armature(obj, preset, progress)
     return FileCalibration(obj.name, mapping, calibration, time.perf_counter() - start)

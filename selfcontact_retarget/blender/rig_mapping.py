@@ -1,13 +1,16 @@
-"""Map an armature onto the canonical humanoid: read its bones, apply ``core.rig_presets``, and
-keep the mapping on the armature (``Object.selfcontact.rig_bone_map``) where the panel edits it
-per bone."""
+"""Map an armature onto the canonical humanoid: read its bones, apply ``core.model.rig_presets``
+(or, where names fail, ``core.model.skeleton_mapping``), and keep the mapping on the armature
+(``Object.selfcontact.rig_bone_map``) where the panel edits it per bone."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+from pathlib import Path
 
 import bpy
 
+from ..core.formats.bone_map_file import load_bone_map, mapping_from_file
 from ..core.model.humanoid import FINGERS, SIDES, Topology
 from ..core.model.rig_presets import (
     NAMES_PRESET,
@@ -17,11 +20,12 @@ from ..core.model.rig_presets import (
     mapping_from_bone_map,
     slot_names,
 )
+from ..core.model.skeleton_mapping import STRUCTURE_PRESET, SkeletonRest, map_by_structure
 from .properties import object_settings
-from .scene_arrays import armature_bones
+from .scene_arrays import armature_bones, armature_rest
 
-__all__ = ["RIG_PRESET_ITEMS", "armature_mapping", "detect_armature_mapping", "store_mapping",
-           "stored_mapping", "vrm_humanoid_table"]
+__all__ = ["RIG_PRESET_ITEMS", "apply_bone_map_file", "armature_mapping", "armature_skeleton",
+           "detect_armature_mapping", "store_mapping", "stored_mapping", "vrm_humanoid_table"]
 
 logger = logging.getLogger(__name__)
 
@@ -29,6 +33,8 @@ RIG_PRESET_ITEMS = [
     ("auto", "Auto-detect", "Score every preset on the bone names and keep the best"),
     *((name, preset.label, f"Map with the {preset.label} bone names")
       for name, preset in PRESETS.items()),
+    (STRUCTURE_PRESET, "By structure", "Map from the hierarchy and the rest pose, whatever "
+     "the bones are called"),
 ]
 
 
@@ -64,10 +70,41 @@ def vrm_humanoid_table(armature: bpy.types.Object) -> dict[str, str] | None:
     return table or None
 
 
+def armature_skeleton(armature: bpy.types.Object) -> SkeletonRest:
+    """The armature's bones as the structure mapper reads them (world space, Z up)."""
+    rest = armature_rest(armature)
+    bones = armature_bones(armature)
+    world = rest.armature_matrix
+    return SkeletonRest.of(rest.names, bones.parents,
+                           rest.heads @ world[:3, :3].T + world[:3, 3],
+                           rest.tails @ world[:3, :3].T + world[:3, 3])
+
+
 def detect_armature_mapping(armature: bpy.types.Object, preset: str = "auto") -> RigMapping:
     """Map ``armature`` with ``preset`` ('auto' scores every preset; a VRM humanoid stored by
-    the VRM add-on is used when present)."""
-    return detect_rig(armature_bones(armature), preset, vrm_humanoid_table(armature))
+    the VRM add-on is used when present). When names leave required bones unmapped, 'auto'
+    maps by structure (the hierarchy and rest geometry) instead, and 'structure' always does."""
+    if preset == STRUCTURE_PRESET:
+        return _by_structure(armature)
+    mapping = detect_rig(armature_bones(armature), preset, vrm_humanoid_table(armature))
+    if mapping.complete or preset != "auto":
+        return mapping
+    structure = _by_structure(armature)
+    if not structure.complete:
+        return mapping
+    return dataclasses.replace(structure, notes=(
+        f"bone names leave {len(mapping.unmapped)} required bones unmapped (rig "
+        f"'{mapping.preset}'); mapped by structure", *structure.notes))
+
+
+def _by_structure(armature: bpy.types.Object) -> RigMapping:
+    result = map_by_structure(armature_skeleton(armature))
+    weak = [m for m in result.matches if m.confidence < 0.6]
+    notes = [f"{m.canonical} <- '{m.bone}' is a weak guess ({m.confidence:.2f}: {m.reason})"
+             for m in weak[:6]]
+    for line in result.report():
+        logger.debug("%s: %s", armature.name, line)
+    return dataclasses.replace(result.mapping, notes=(*result.mapping.notes, *notes))
 
 
 def _rows(mapping: RigMapping) -> list[str]:
@@ -116,8 +153,7 @@ def _with_toes(armature: bpy.types.Object, mapping: RigMapping) -> RigMapping:
         foot = mapping.bone_map.get(f"foot_{side}")
         if foot and foot in bones and bones[foot].children:
             toes[side] = sorted(bones[foot].children, key=lambda b: b.name)[0].name
-    return RigMapping(mapping.preset, mapping.score, mapping.bone_map, mapping.topology,
-                      mapping.unmapped, toes, mapping.notes)
+    return dataclasses.replace(mapping, toe_bones=toes)
 
 
 def armature_mapping(armature: bpy.types.Object, preset: str = "auto") -> RigMapping:
@@ -129,4 +165,17 @@ def armature_mapping(armature: bpy.types.Object, preset: str = "auto") -> RigMap
             return stored
     mapping = detect_armature_mapping(armature, preset)
     store_mapping(armature, mapping)
+    return mapping
+
+
+def apply_bone_map_file(armature: bpy.types.Object, path: str | Path,
+                        require_complete: bool = False) -> RigMapping:
+    """Map ``armature`` with the bone map file at ``path`` and store that mapping on it (also
+    when incomplete, so the panel shows which bones the armature lacks). ``require_complete``:
+    a ValueError naming the bones the map leaves unmapped (or names and the armature lacks)."""
+    mapping = mapping_from_file(armature_bones(armature), load_bone_map(path))
+    store_mapping(armature, mapping)
+    if require_complete and not mapping.complete:
+        raise ValueError(f"the bone map {path} does not fit {armature.name!r}: "
+                         f"{mapping.unmapped_message()}")
     return mapping

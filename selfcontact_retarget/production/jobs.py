@@ -101,12 +101,14 @@ def output_base(take: Path | str, avatar: str) -> str:
 
 
 def retarget_arguments(user: str, avatar: str, take: str, out_blend: str, report: str,
-                       reduce_degrees: float = 0.0) -> list[str]:
+                       reduce_degrees: float = 0.0, bone_map: str | None = None) -> list[str]:
     """The ``retarget`` command line of one job (after the program that runs it)."""
     args = ["retarget", "--user", user, "--avatar", avatar, "--take", take, "--out", out_blend,
             "--report", report]
     if reduce_degrees > 0:
         args += ["--reduce", str(reduce_degrees)]
+    if bone_map is not None:
+        args += ["--map", bone_map]
     return args
 
 
@@ -205,10 +207,11 @@ def _discard_outputs(job: BatchJob, since: float) -> None:
 
 
 def _run_job(job: BatchJob, user: Path, command: Sequence[str], reduce_degrees: float,
-             launcher: _Launcher) -> JobResult:
+             launcher: _Launcher, bone_map: Path | None = None) -> JobResult:
     start = time.perf_counter()
     args = [*command, *retarget_arguments(str(user), job.avatar, str(job.take),
-                                          str(job.out_blend), str(job.report), reduce_degrees)]
+                                          str(job.out_blend), str(job.report), reduce_degrees,
+                                          None if bone_map is None else str(bone_map))]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PACKAGE_PARENT),
                                                     env.get("PYTHONPATH", "")) if p)
@@ -313,15 +316,21 @@ def _result_after_stop(job: BatchJob, future: Future | None) -> JobResult:
 
 def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
               workers: int | None = None, say: Callable[[str], None] = print,
-              command: Sequence[str] | None = None, reduce_degrees: float = 0.0
-              ) -> list[JobResult]:
+              command: Sequence[str] | None = None, reduce_degrees: float = 0.0,
+              bone_map: Path | None = None) -> list[JobResult]:
     """Run every take onto every avatar with ``workers`` processes at once (default: the CPU
-    count, at most the number of jobs); returns the results in job order. Raises
-    :class:`BatchInterruptedError` (after writing ``summary.json``) on SIGINT or SIGTERM."""
+    count, at most the number of jobs); returns the results in job order. ``bone_map``, a bone
+    map file, maps every avatar. Raises :class:`BatchInterruptedError` (after writing
+    ``summary.json``) on SIGINT or SIGTERM."""
     if not avatars or not takes:
         raise ValueError("expected at least one avatar and one take")
     if not Path(user).is_file():
         raise ValueError(f"--user {user}: no such file")
+    if bone_map is not None:
+        from ..core.formats.bone_map_file import load_bone_map
+
+        load_bone_map(bone_map)  # a bad map fails once here, not in every job
+        bone_map = Path(bone_map).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(takes, avatars, out_dir)
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
@@ -335,7 +344,8 @@ def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir
     futures: dict[Future, int] = {}
     with _signals_raise() as caught:
         try:
-            futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees, launcher): k
+            futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees, launcher,
+                                   bone_map): k
                        for k, job in enumerate(jobs)}
             for future in as_completed(futures):
                 k = futures[future]
