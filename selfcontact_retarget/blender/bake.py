@@ -7,9 +7,9 @@ and 5.x). Each bone is keyed in its own rotation mode; location is keyed on the 
 bones and, with ``follow_joints``, on the bones that must move off their parents to land on
 the solved joints (see ``production/rig_pose.py``). The bases come straight from the solver's
 local rotations, each mapped bone's chain of constant matrices worked over the whole take
-(``BasisChains.take_bases``), and every curve's values from them in one array. The action is
-pushed onto a new NLA track as a strip named after the take; the armature's active action, if
-it has one, is left alone.
+(``BasisChains.take_bases``), and every curve's values from them in one array. The action goes
+on a new NLA track at the top of the armature's stack, as a strip named after the take that
+plays (``takes.py``: earlier takes muted, an active action pushed down onto a muted track).
 
 ``bake_frames`` does the Blender part for poses already solved; ``bake_take`` solves and bakes
 a take onto several armatures; ``SELFCONTACT_OT_bake_take`` is the operator around it.
@@ -38,10 +38,12 @@ from ..production.keys import (
     reduce_keys,
     rotation_channels,
 )
+from ..production.resample import resample_avatar_frames
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
 from .progress import window_progress
 from .properties import scene_settings
+from .takes import add_take_track, grow_frame_range, keeps_frame_range, push_down_active_action
 
 __all__ = ["BAKE_OPERATOR_CLASSES", "BakeResult", "SELFCONTACT_OT_bake_take", "bake_frames",
            "bake_take", "rig_pose_map", "scene_fps"]
@@ -77,6 +79,8 @@ class BakeResult:
     fcurves: int
     keys: int
     seconds: float
+    pushed_down: str | None = None
+    """The action the armature was playing, now on a muted NLA track (None: it played none)."""
 
 
 def rig_pose_map(armature: bpy.types.Object, profile: AvatarProfile,
@@ -187,10 +191,16 @@ class _CurveLayout:
 def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: AvatarFrames,
                 take_name: str, *, frame_start: float | None = None, fps: float | None = None,
                 reduce_degrees: float = 0.0, reduce_metres: float = 1e-3,
-                follow_joints: bool = True, progress: Progress | None = None) -> BakeResult:
+                follow_joints: bool = True, resample: bool = True,
+                keep_frame_range: bool | None = None,
+                progress: Progress | None = None) -> BakeResult:
     """Bake solved poses ``frames`` of ``armature`` (calibrated as ``profile``) into a new
-    action pushed as an NLA strip named ``take_name``. Times map to frames at ``fps`` (the
-    scene's by default) from ``frame_start`` (the scene's start by default). With
+    action on a new NLA track named ``take_name`` at the top of its stack (see ``takes.py``:
+    the earlier takes muted, an active action pushed down). Times map to frames at ``fps`` (the
+    scene's by default) from ``frame_start`` (the scene's start by default); with ``resample``
+    the keys land on whole frames, the poses slerped between the solved samples
+    (``production/resample.py``), else on the samples' own (sub-)frames. The scene's frame
+    range grows to hold the take unless ``keep_frame_range`` (None: the scene's setting). With
     ``reduce_degrees`` > 0, keys are dropped where linear interpolation stays within that
     rotation error (and ``reduce_metres`` of location). ``follow_joints`` (see
     ``production/rig_pose.py``) keys location wherever a bone must move off its parent to land
@@ -205,7 +215,11 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
     scene = bpy.context.scene
     rate = scene_fps(scene) if fps is None else float(fps)
     first = float(scene.frame_start if frame_start is None else frame_start)
-    key_frames = first + (frames.times - frames.times[0]) * rate
+    if resample:
+        frames = resample_avatar_frames(frames, rate)
+        key_frames = first + np.arange(len(frames.times), dtype=np.float64)
+    else:
+        key_frames = first + (frames.times - frames.times[0]) * rate
     pm = rig_pose_map(armature, profile, follow_joints)
     basis = pm.basis_chains().take_bases(frames.local_quats, frames.root)  # (F, M, 4, 4)
     # location curves only where the bone does move (the rest stay at the rest offset)
@@ -252,26 +266,28 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
         logger.warning("%s: bones %s had an unknown rotation mode; keyed as quaternions",
                        armature.name, switched)
 
-    anim = armature.animation_data or armature.animation_data_create()
-    track = anim.nla_tracks.new()
-    track.name = take_name
-    strip = track.strips.new(take_name, int(np.floor(key_frames[0])), action)
-    strip.action_slot = slot
+    pushed_down = push_down_active_action(armature)
+    track, strip = add_take_track(armature, action, slot, take_name,
+                                  int(np.floor(key_frames[0])))
+    if not (keeps_frame_range(scene) if keep_frame_range is None else keep_frame_range):
+        grow_frame_range(scene, key_frames[0], key_frames[-1])
     seconds = time.perf_counter() - start
     report(1.0, f"{armature.name}: baked {keys} keys into {action.name!r}")
     logger.info("%s: baked %d frames of %r into action %r (%d f-curves, %d keys) in %.2f s",
                 armature.name, len(frames.times), take_name, action.name, fcurves, keys,
                 seconds)
     return BakeResult(armature.name, action.name, slot.name_display, track.name, strip.name,
-                      float(key_frames[0]), float(key_frames[-1]), fcurves, keys, seconds)
+                      float(key_frames[0]), float(key_frames[-1]), fcurves, keys, seconds,
+                      pushed_down)
 
 
 def bake_take(take: Take, take_name: str, user: UserProfile,
               avatars: Sequence[tuple[bpy.types.Object, AvatarProfile]], *,
               frame_start: float | None = None, reduce_degrees: float = 0.0,
-              follow_joints: bool = True, progress: Progress | None = None
-              ) -> list[BakeResult]:
-    """Retarget ``take`` onto every (armature, profile) of ``avatars`` and bake each."""
+              follow_joints: bool = True, resample: bool = True,
+              progress: Progress | None = None) -> list[BakeResult]:
+    """Retarget ``take`` onto every (armature, profile) of ``avatars`` and bake each (see
+    :func:`bake_frames` for ``resample``)."""
     report = progress or (lambda fraction, text: None)
     results = []
     n = len(avatars)
@@ -284,7 +300,7 @@ def bake_take(take: Take, take_name: str, user: UserProfile,
             0.5 * done / max(total, 1), f"{a}: solved {done}/{total} frames"))
         results.append(bake_frames(armature, profile, solved, take_name,
                                    frame_start=frame_start, reduce_degrees=reduce_degrees,
-                                   follow_joints=follow_joints,
+                                   follow_joints=follow_joints, resample=resample,
                                    progress=lambda f, t: part(0.5 + 0.5 * f, t)))
     return results
 
@@ -332,6 +348,10 @@ class SELFCONTACT_OT_bake_take(bpy.types.Operator):
         description="Move bones whose canonical joint sits off the rig's bone head (clavicles, "
         "finger bases) so contacts land where they were solved; off keeps every bone on its "
         "parent")
+    source_rate: BoolProperty(
+        name="Keep Source Rate", default=False,
+        description="Key the take's own samples, on sub-frames where its rate is not the "
+        "scene's; off: keys on the scene's whole frames, poses interpolated between samples")
     frame_start: IntProperty(name="Start Frame", default=-1,
                              description="Frame of the take's first sample; -1: the scene's "
                              "start frame")
@@ -370,7 +390,8 @@ class SELFCONTACT_OT_bake_take(bpy.types.Operator):
                                     frame_start=None if self.frame_start < 0
                                     else self.frame_start,
                                     reduce_degrees=self.reduce_degrees,
-                                    follow_joints=self.follow_joints, progress=progress)
+                                    follow_joints=self.follow_joints,
+                                    resample=not self.source_rate, progress=progress)
         except (ValueError, ProfileError, TakeError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

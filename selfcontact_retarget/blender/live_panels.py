@@ -6,6 +6,7 @@ from .bake import SELFCONTACT_OT_bake_take
 from .live_ops import SELFCONTACT_OT_live, SELFCONTACT_OT_live_stop, active_run
 from .panels import SIDEBAR_CATEGORY
 from .properties import scene_settings
+from .takes import draw_takes
 
 __all__ = ["LIVE_PANEL_CLASSES", "SELFCONTACT_PT_live"]
 
@@ -44,6 +45,8 @@ class SELFCONTACT_PT_live(bpy.types.Panel):
             row.operator(SELFCONTACT_OT_live_stop.bl_idname, text="Cancel",
                          icon="X").cancel = True
         layout.operator(SELFCONTACT_OT_bake_take.bl_idname, icon="ACTION")
+        layout.prop(settings, "keep_frame_range")
+        draw_takes(layout, context)
 
 
 LIVE_PANEL_CLASSES: tuple[type[bpy.types.Panel], ...] = (SELFCONTACT_PT_live,)

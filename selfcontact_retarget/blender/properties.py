@@ -66,6 +66,8 @@ class SelfContactObjectSettings(bpy.types.PropertyGroup):
         description="Which rig bone drives each canonical bone (editable per bone)",
     )
     rig_bone_map_index: IntProperty(name="Active Mapping Row", default=0, min=0)
+    take_index: IntProperty(name="Active Take", default=0, min=0,
+                            description="The row of the take list the panel highlights")
 
     avatar_profile_json: StringProperty(
         name="Avatar Profile",
@@ -124,6 +126,12 @@ class SelfContactSceneSettings(bpy.types.PropertyGroup):
     live_record_action: BoolProperty(
         name="Record Action",
         description="Bake the poses of a live session into a new action when it stops",
+        default=False,
+    )
+    keep_frame_range: BoolProperty(
+        name="Keep Frame Range",
+        description="Leave the scene's frame range as it is when a take is baked or played "
+        "(off: it grows to hold each new take)",
         default=False,
     )
     calibration: PointerProperty(type=SelfContactCalibrationSettings,

@@ -22,6 +22,7 @@ from .properties import (
     register_root_properties,
     unregister_root_properties,
 )
+from .takes import TAKE_OPERATOR_CLASSES
 
 __all__ = ["CLASSES", "is_registered", "register", "unregister"]
 
@@ -30,6 +31,7 @@ logger = logging.getLogger(__name__)
 # Registration order: property groups before the pointers that use them, operators before the
 # panels whose buttons call them. Unregistration runs in reverse.
 CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BAKE_OPERATOR_CLASSES,
+                             *TAKE_OPERATOR_CLASSES,
                              *LIVE_OPERATOR_CLASSES, *PANEL_CLASSES, *AVATAR_PANEL_CLASSES,
                              *LIVE_PANEL_CLASSES, *CALIBRATION_OPERATOR_CLASSES,
                              *CALIBRATION_PANEL_CLASSES)

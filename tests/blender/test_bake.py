@@ -65,7 +65,8 @@ def _fcurve_bones(action):
 def test_keys_reproduce_the_solver_poses_on_mapped_bones_only(solved_woman, follow_joints):
     _user, take, profile, solved = solved_woman
     armature, _ = calibrated()
-    bake = bake_frames(armature, profile, solved, "clap", follow_joints=follow_joints)
+    bake = bake_frames(armature, profile, solved, "clap", follow_joints=follow_joints,
+                       resample=False)
     action = bpy.data.actions[bake.action]
     keyed, bag = _fcurve_bones(action)
     assert keyed == set(profile.rig.bone_map.values())
@@ -104,7 +105,7 @@ def test_keys_are_the_rig_tree_walks_channels(solved_woman, scale):
         bpy.context.view_layer.update()
         profile = calibrate_armature(armature)[0].profile
         solved = build_solver(user, profile).solve(take)
-    bake = bake_frames(armature, profile, solved, "walk")
+    bake = bake_frames(armature, profile, solved, "walk", resample=False)
     action = bpy.data.actions[bake.action]
     pm = rig_pose_map(armature, profile)
     assert "Root" in pm.rig_bones and pm.rig_bones.index("Root") not in pm.mapped
@@ -141,7 +142,7 @@ def test_a_scaled_moved_armature_plays_the_poses_where_it_stands(solved_woman):
     armature.location = (3.0, 0.0, 0.0)  # moved after calibration
     armature.rotation_euler = (0.0, 0.0, 0.5)
     bpy.context.view_layer.update()
-    bake = bake_frames(armature, profile, solved, "scaled")
+    bake = bake_frames(armature, profile, solved, "scaled", resample=False)
     moved = matrix_array(armature.matrix_world) @ np.linalg.inv(profile.rig.armature_matrix)
     for k in (0, 120, len(take) - 1):
         _frame_of(bpy.context.scene, bake, solved.times, k)
@@ -177,7 +178,12 @@ def test_existing_actions_are_untouched_and_every_bake_is_a_new_strip(solved_wom
     after = snapshot(bpy.data.actions["Existing"])
     assert before.keys() == after.keys()
     assert all(np.array_equal(before[k], after[k]) for k in before)
-    assert armature.animation_data.action == existing  # still the active action
+    # the active action was pushed down onto a muted track (unchanged), the takes play above it
+    assert armature.animation_data.action is None
+    assert first.pushed_down == "Existing" and second.pushed_down is None
+    pushed = [t for t in armature.animation_data.nla_tracks
+              if any(s.action == existing for s in t.strips)]
+    assert len(pushed) == 1 and pushed[0].mute
     assert first.action != second.action and {first.action, second.action} <= set(
         bpy.data.actions.keys())
     tracks = armature.animation_data.nla_tracks
@@ -188,13 +194,15 @@ def test_existing_actions_are_untouched_and_every_bake_is_a_new_strip(solved_wom
     for t in tracks:
         for s in t.strips:
             assert s.action_slot is not None and s.action_slot.name_display == armature.name
+    assert [t.name for t in tracks if not t.mute] == [second.track]  # the newest take plays
 
 
 def test_key_reduction_stays_within_its_bound(solved_woman):
     _user, take, profile, solved = solved_woman
     armature, _ = calibrated()
-    full = bake_frames(armature, profile, solved, "full")
-    reduced = bake_frames(armature, profile, solved, "reduced", reduce_degrees=1.0)
+    full = bake_frames(armature, profile, solved, "full", resample=False)
+    reduced = bake_frames(armature, profile, solved, "reduced", reduce_degrees=1.0,
+                          resample=False)
     assert reduced.keys < 0.7 * full.keys
     pm = rig_pose_map(armature, profile)
     want = pm.basis_from_local(solved.local_quats, solved.root)
