@@ -306,6 +306,9 @@ def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="drop keys where interpolation stays within DEGREES (default: 0, "
                         "a key on every frame)")
+    parser.add_argument("--source-rate", action="store_true",
+                        help="key the take's own samples (sub-frames where its rate is not the "
+                        "scene's); default: the scene's whole frames")
 
 
 def _run_retarget(args: argparse.Namespace) -> int:
@@ -318,7 +321,8 @@ def _run_retarget(args: argparse.Namespace) -> int:
 
     try:
         retarget_file(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
-                      say=lambda line: print(line, file=sys.stderr, flush=True))
+                      say=lambda line: print(line, file=sys.stderr, flush=True),
+                      resample=not args.source_rate)
     except TakeError as exc:
         raise CommandError(str(exc)) from exc
     return 0

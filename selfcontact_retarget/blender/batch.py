@@ -36,9 +36,11 @@ def parse_avatar_spec(spec: str) -> tuple[Path, str | None]:
 
 def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend: Path,
                   report_path: Path | None = None, reduce_degrees: float = 0.0,
-                  say: Callable[[str], None] = lambda line: None) -> dict:
+                  say: Callable[[str], None] = lambda line: None,
+                  resample: bool = True) -> dict:
     """Retarget ``take_path`` onto the avatar of ``avatar_spec`` and save ``out_blend``;
-    returns the report document (also written to ``report_path``)."""
+    returns the report document (also written to ``report_path``). ``resample`` keys the
+    scene's whole frames (else the take's own samples, see ``bake.bake_frames``)."""
     from . import registration
 
     start = time.perf_counter()
@@ -57,7 +59,7 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
     registration.register()
     try:
         return _retarget_loaded(user, take, take_path, file, armature_name, out_blend,
-                                report_path, reduce_degrees, say, start)
+                                report_path, reduce_degrees, say, start, resample)
     finally:
         if registered_here:
             registration.unregister()
@@ -65,7 +67,8 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
 
 def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                      armature_name: str | None, out_blend: Path, report_path: Path | None,
-                     reduce_degrees: float, say: Callable[[str], None], start: float) -> dict:
+                     reduce_degrees: float, say: Callable[[str], None], start: float,
+                     resample: bool) -> dict:
     from ..core.metrics import quality_report
     from ..production.solving import build_solver
     from .avatar_ops import (
@@ -97,13 +100,16 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
     solve_s = time.perf_counter() - t0
     doc = quality_report(solver.ego, details).to_json(len(take) / max(solve_s, 1e-9))
     bake = bake_frames(armature, profile, solved, take_path.stem,
-                       reduce_degrees=reduce_degrees)
+                       reduce_degrees=reduce_degrees, resample=resample)
+    if bake.pushed_down:
+        say(f"{armature.name}: its action {bake.pushed_down!r} now waits on a muted NLA track")
     out_blend.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(out_blend.resolve()), check_existing=False)
     doc.update({
         "take": str(take_path), "avatar": str(file), "armature": armature.name,
         "user": user.name, "calibrated_avatar": calibrated_now, "action": bake.action,
-        "nla_strip": bake.strip, "frame_start": bake.frame_start, "frame_end": bake.frame_end,
+        "nla_strip": bake.strip, "pushed_down_action": bake.pushed_down,
+        "frame_start": bake.frame_start, "frame_end": bake.frame_end,
         "keys": bake.keys, "held_frames": int(solved.held.sum()), "solve_s": solve_s,
         "bake_s": bake.seconds, "seconds": time.perf_counter() - start, "out": str(out_blend),
     })

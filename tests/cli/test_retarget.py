@@ -1,12 +1,14 @@
 """The retarget command: a take onto an avatar file, calibrated on the fly, saved as a .blend
 whose armature plays the baked action from an NLA strip named after the take; the report has
-the solver's quality fields; bad input ends in one line."""
+the solver's quality fields; bad input ends in one line; a glTF character that arrives walking
+plays the take, its walk kept on a muted track."""
 
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
@@ -14,6 +16,7 @@ bpy = pytest.importorskip("bpy")
 from selfcontact_retarget.cli import main  # noqa: E402
 from selfcontact_retarget.core.profiles import save_profile  # noqa: E402
 from selfcontact_retarget.core.take import write_take  # noqa: E402
+from selfcontact_retarget.production.keys import CHANNEL_PROPERTY  # noqa: E402
 
 from ..blender.bake_support import AVATARS, performance  # noqa: E402
 
@@ -64,3 +67,55 @@ def test_bad_input_ends_in_one_line(inputs, tmp_path, avatar, message):
     assert len(errors) == 1 and message in errors[0], proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "x.blend").exists()
+
+
+def _walking_glb(path: Path) -> None:
+    """A bundled avatar with a walk keyed on its thighs (its active action), exported as .glb."""
+    bpy.ops.wm.open_mainfile(filepath=str(AVATARS / "mpfb_female_average_game_engine.blend"))
+    armature = bpy.data.objects["Human.rig"]
+    for name, sign in (("thigh_l", 1.0), ("thigh_r", -1.0)):
+        bone = armature.pose.bones[name]
+        bone.rotation_mode = "XYZ"
+        for frame, angle in ((1, 0.4), (13, -0.4), (25, 0.4)):
+            bone.rotation_euler = (sign * angle, 0.0, 0.0)
+            bone.keyframe_insert("rotation_euler", frame=frame)
+    armature.animation_data.action.name = "Walk"
+    bpy.ops.export_scene.gltf(filepath=str(path), export_animations=True)
+
+
+def _channels(bone) -> np.ndarray:
+    mode = bone.rotation_mode
+    return np.array(bone.rotation_quaternion if mode == "QUATERNION" else
+                    bone.rotation_axis_angle if mode == "AXIS_ANGLE" else bone.rotation_euler)
+
+
+def test_a_glb_that_walks_plays_the_take_and_keeps_the_walk_on_a_muted_track(inputs, tmp_path):
+    glb = tmp_path / "walker.glb"
+    _walking_glb(glb)
+    out, report = tmp_path / "walker.blend", tmp_path / "walker.json"
+    assert main(["retarget", "--user", str(inputs / "user.json"), "--avatar", str(glb),
+                 "--take", str(inputs / "clap.take"), "--out", str(out), "--report",
+                 str(report)]) == 0
+    doc = json.loads(report.read_text())
+    assert doc["pushed_down_action"] == "Walk"
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    armature = bpy.data.objects[doc["armature"]]
+    anim = armature.animation_data
+    assert anim.action is None
+    walk = bpy.data.actions["Walk"]
+    walking = [t for t in anim.nla_tracks if any(s.action == walk for s in t.strips)]
+    assert walking and all(t.mute for t in walking)
+    playing = [t for t in anim.nla_tracks if not t.mute]
+    assert [t.name for t in playing] == ["clap"] and anim.nla_tracks[-1].name == "clap"
+    # the evaluated pose is the take's, not the walk's
+    take = playing[0].strips[0].action
+    bag = take.layers[0].strips[0].channelbag(playing[0].strips[0].action_slot)
+    scene = bpy.context.scene
+    for frame in (doc["frame_start"] + 3, doc["frame_start"] + 12):
+        scene.frame_set(int(frame))
+        for name in ("thigh_l", "upperarm_r"):
+            bone = armature.pose.bones[name]
+            path = f'pose.bones["{name}"].{CHANNEL_PROPERTY[bone.rotation_mode]}'
+            want = [bag.fcurves.find(path, index=c).evaluate(frame)
+                    for c in range(len(_channels(bone)))]
+            assert np.abs(_channels(bone) - want).max() < 1e-5
