@@ -35,7 +35,7 @@ from ..production.keys import (
     CHANNEL_PROPERTY,
     EULER_ORDERS,
     ROTATION_MODES,
-    reduce_keys,
+    reduce_bone_keys,
     rotation_channels,
 )
 from ..production.resample import resample_avatar_frames
@@ -168,6 +168,26 @@ class _CurveLayout:
         start = int(self.first[bone] + self.rotations[bone])
         return slice(start, start + 3) if start < self.first[bone + 1] else None
 
+    def located(self) -> list[int]:
+        """The bones with location curves."""
+        return [k for k in range(len(self.rotations)) if self.location(k) is not None]
+
+    def reduced(self, frames: np.ndarray, values: np.ndarray, modes: Sequence[str],
+                with_location: np.ndarray, degrees: float, metres: float) -> np.ndarray:
+        """(M, F) which keys each mapped bone keeps (``production/keys.reduce_bone_keys``)
+        from every curve's ``values`` (F, count), the bones of one rotation mode together."""
+        keep = np.ones((len(modes), len(frames)), dtype=bool)
+        if degrees <= 0:
+            return keep
+        for mode in sorted(set(modes)):
+            bones = [k for k, m in enumerate(modes) if m == mode]
+            rotation = np.stack([values[:, self.rotation(k)] for k in bones], axis=1)
+            location = np.stack([values[:, self.location(k)] if with_location[k]
+                                 else np.zeros((len(frames), 3)) for k in bones], axis=1)
+            keep[bones] = reduce_bone_keys(frames, rotation, mode, degrees, location,
+                                           with_location[bones], metres).T
+        return keep
+
     def values(self, basis: np.ndarray, modes: Sequence[str]) -> np.ndarray:
         """(F, count) every curve's values from the mapped bones' bases (F, M, 4, 4) and
         their rotation modes (M,): the channels of all bones of one mode worked out together."""
@@ -181,7 +201,7 @@ class _CurveLayout:
             columns = np.concatenate([np.arange(self.first[k], self.first[k] + self.rotations[k])
                                       for k in bones])
             out[:, columns] = channels.reshape(len(basis), -1)
-        moved = [k for k in range(len(modes)) if self.location(k) is not None]
+        moved = self.located()
         if moved:
             columns = (self.first[moved] + self.rotations[moved])[:, None] + np.arange(3)
             out[:, columns.ravel()] = basis[:, moved, :3, 3:].reshape(len(basis), -1)
@@ -237,9 +257,8 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
     slot = action.slots.new(id_type="OBJECT", name=armature.name)
     layer = action.layers.new("Self-Contact")
     bag = layer.strips.new(type="KEYFRAME").channelbag(slot, ensure=True)
-    keeps = [reduce_keys(key_frames, values[:, layout.rotation(k)], modes[k], reduce_degrees,
-                         None if layout.location(k) is None else values[:, layout.location(k)],
-                         reduce_metres) for k in range(len(modes))]
+    keeps = layout.reduced(key_frames, values, modes, with_location, reduce_degrees,
+                           reduce_metres)
     # every curve's (frame, value) pairs in one conversion where every key stays
     every_co = _interleaved(key_frames, values) if all(k.all() for k in keeps) else None
     total = len(pm.mapped)

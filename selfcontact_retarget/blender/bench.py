@@ -11,6 +11,8 @@ and a live tick with its pose write, measured in one run on the same take and av
   rotation and scale of every mapped bone (``nla_fcurves``, ``nla_keys``), ours the bones'
   rotations and location only where a bone moves off its parent (``blender.fcurves``,
   ``blender.keys``): the ratio is of the two ways to the same playback, not of equal work;
+- ``reduce_s``: the same bake with key reduction at ``reduce_degrees`` (0.5), one after each
+  of Blender's runs; ``reduce_ratio`` its median over ``bake_s``'s (the target: at most 2);
 - ``live_tick_ms``: :meth:`LiveSession.tick` on the take's frames (solve, one ``foreach_set``
   of every bone's basis and one view-layer update), median and p99; ``live_write_ms`` the write
   part alone.
@@ -37,7 +39,10 @@ import numpy as np
 from ..core.take import Take
 from .bake import bake_frames
 
-__all__ = ["format_blender_figures", "run_blender_benchmark"]
+__all__ = ["REDUCE", "format_blender_figures", "run_blender_benchmark"]
+
+REDUCE = 0.5
+"""Degrees: the key reduction the benchmark times (as ``retarget --reduce 0.5``)."""
 
 logger = logging.getLogger(__name__)
 
@@ -108,6 +113,15 @@ def _nla_bake(armature: bpy.types.Object, source: bpy.types.Object, bones: list[
     return seconds
 
 
+def _drop_last_take(source: bpy.types.Object, bake: Any) -> None:
+    """Remove a timed bake's action and track, and play the first bake again (the constraint
+    source of Blender's path)."""
+    bpy.data.actions.remove(bpy.data.actions[bake.action])
+    tracks = source.animation_data.nla_tracks
+    tracks.remove(tracks[-1])
+    tracks[-1].mute = False
+
+
 def run_blender_benchmark(frames: int = 900, live_ticks: int = 400) -> dict[str, Any]:
     """Every Blender figure, measured now (seconds and milliseconds)."""
     with c_output_to_stderr():
@@ -168,7 +182,8 @@ def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
                 p = pm.parents[p]
             if p < 0:
                 roots.add(pm.rig_bones[r])
-        nla_runs = []
+        nla_runs: list[float] = []
+        reduce_runs: list[float] = []
         for _ in range(2):
             nla_runs.append(_nla_bake(armature, source, bones, roots, 1, len(take)))
             baked = armature.animation_data.action
@@ -178,13 +193,16 @@ def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
             for _ in range(2):
                 extra = bake_frames(source, profile, solved, "bench")
                 bake_runs.append(extra.seconds)
-                bpy.data.actions.remove(bpy.data.actions[extra.action])
-                source.animation_data.nla_tracks.remove(source.animation_data.nla_tracks[-1])
+                _drop_last_take(source, extra)
+            reduced = bake_frames(source, profile, solved, "bench", reduce_degrees=REDUCE)
+            reduce_runs.append(reduced.seconds)
+            _drop_last_take(source, reduced)
         nla_runs.append(_nla_bake(armature, source, bones, roots, 1, len(take)))
         baked = armature.animation_data.action
         armature.animation_data.action = None
         bpy.data.actions.remove(baked)
         bake_s = float(np.median(bake_runs))
+        reduce_s = float(np.median(reduce_runs))
         nla_bake_s = float(np.median(nla_runs))
 
         # live: a fresh armature state, the take's frames handed to tick() one by one
@@ -214,6 +232,8 @@ def _measure(frames: int, live_ticks: int) -> dict[str, Any]:
             "nla_bake_s": nla_bake_s, "nla_bake_runs_s": nla_runs,
             "nla_fcurves": nla_fcurves, "nla_keys": nla_keys,
             "bake_speedup": nla_bake_s / bake_s,
+            "reduce_degrees": REDUCE, "reduce_s": reduce_s, "reduce_runs_s": reduce_runs,
+            "reduce_keys": reduced.keys, "reduce_ratio": reduce_s / bake_s,
             "live_tick_ms": _ms(ticks), "live_write_ms": _ms(writes),
         }
     finally:
@@ -229,6 +249,8 @@ def format_blender_figures(f: dict[str, Any]) -> str:
         f"bake: {f['bake_s']:.3f} s ({b['fcurves']} f-curves, {b['keys']} keys); "
         f"bpy.ops.nla.bake with constraints: {f['nla_bake_s']:.3f} s ({f['nla_fcurves']} "
         f"f-curves, {f['nla_keys']} keys) (x{f['bake_speedup']:.1f})",
+        f"bake with key reduction ({f['reduce_degrees']} degrees): {f['reduce_s']:.3f} s, "
+        f"{f['reduce_keys']} keys (x{f['reduce_ratio']:.2f} the bake)",
         f"live tick (solve + pose write): median {f['live_tick_ms']['median']:.2f} ms, p99 "
         f"{f['live_tick_ms']['p99']:.2f} ms; pose write alone: median "
         f"{f['live_write_ms']['median']:.2f} ms",

@@ -8,18 +8,17 @@ angles unwrapped, so interpolating between keys never swings the long way round.
 Reduction keeps, per bone, the fewest keys (first and last always) such that linear
 interpolation between kept keys, evaluated like Blender does, stays within the rotation
 tolerance (degrees) and the location tolerance (metres) at every original frame
-(Ramer-Douglas-Peucker over the frame axis, all channels of a bone together).
+(Ramer-Douglas-Peucker over the frame axis, all channels of a bone together), worked out for
+every bone of a rotation mode at once.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from ..core import transforms as tf
+from . import keys_kernels
 
 Array = NDArray[np.float64]
 
@@ -30,7 +29,9 @@ CHANNEL_PROPERTY = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation
                     **{o: "rotation_euler" for o in EULER_ORDERS}}
 
 __all__ = ["CHANNEL_PROPERTY", "EULER_ORDERS", "ROTATION_MODES", "continuous_quats",
-           "reduce_keys", "rotation_channels", "rotations_from_channels", "unwrapped"]
+           "quats_from_channels", "reduce_bone_keys", "reduce_keys", "rotation_channels",
+           "rotations_from_channels",
+           "unwrapped"]
 
 
 def continuous_quats(quats: Array) -> Array:
@@ -102,27 +103,44 @@ def _euler_from_matrix(r: Array, order: str) -> Array:
     return out
 
 
+def _quats_from_euler(angles: Array, order: str) -> Array:
+    """Unit quaternions (..., 4) (w, x, y, z) of Blender Euler angles (..., 3) (X, Y, Z) in
+    ``order``: with order "ijk", ``R = R_k R_j R_i`` (i applied first)."""
+    half = 0.5 * np.asarray(angles, dtype=np.float64)
+    out = None
+    for name in order:
+        a = "XYZ".index(name)
+        q = np.zeros((*half.shape[:-1], 4))
+        q[..., 0] = np.cos(half[..., a])
+        q[..., 1 + a] = np.sin(half[..., a])
+        out = q if out is None else tf.quat_wxyz_multiply(q, out)
+    assert out is not None
+    return out
+
+
+def quats_from_channels(values: Array, mode: str) -> Array:
+    """Channel values (..., C) in ``mode`` -> unit quaternions (..., 4) (w, x, y, z) of the
+    rotations Blender evaluates from them."""
+    v = np.asarray(values, dtype=np.float64)
+    if mode == "QUATERNION":
+        n = np.linalg.norm(v, axis=-1, keepdims=True)
+        return v / np.where(n > 0, n, 1.0)
+    if mode == "AXIS_ANGLE":
+        axis = tf.normalized(v[..., 1:])
+        half = 0.5 * v[..., :1]
+        return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+    if mode in EULER_ORDERS:
+        return _quats_from_euler(v, mode)
+    raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
+
+
 def rotations_from_channels(values: Array, mode: str) -> Array:
     """Channel values (..., C) in ``mode`` -> rotations (..., 3, 3), as Blender evaluates them
     (a quaternion is normalised first)."""
     v = np.asarray(values, dtype=np.float64)
-    if mode == "QUATERNION":
-        n = np.linalg.norm(v, axis=-1, keepdims=True)
-        return tf.matrix_from_quat_wxyz(v / np.where(n > 0, n, 1.0))
     if mode == "AXIS_ANGLE":
         return tf.axis_angle_matrix(v[..., 1:], v[..., 0])
-    if mode in EULER_ORDERS:
-        # scipy's lowercase (extrinsic) sequence 'yzx' is Blender's 'YZX' (Y applied first),
-        # but it takes the angles in sequence order, Blender stores them as X, Y, Z.
-        sequence = ["XYZ".index(c) for c in mode]
-        flat = v.reshape(-1, 3)[:, sequence]
-        return Rotation.from_euler(mode.lower(), flat).as_matrix().reshape(*v.shape[:-1], 3, 3)
-    raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
-
-
-def _lerp_segment(frames: Array, values: Array, a: int, b: int) -> Array:
-    t = (frames[a:b + 1] - frames[a]) / (frames[b] - frames[a])
-    return values[a] + t[:, None] * (values[b] - values[a])
+    return tf.matrix_from_quat_wxyz(quats_from_channels(v, mode))
 
 
 def reduce_keys(frames: Array, rotation: Array | None, mode: str, degrees: float,
@@ -130,42 +148,110 @@ def reduce_keys(frames: Array, rotation: Array | None, mode: str, degrees: float
     """Which keys (F,) to keep for one bone: ``rotation`` (F, C) channel values in ``mode``
     and/or ``location`` (F, 3), ``frames`` (F,) increasing. Linear interpolation between the
     kept keys stays within ``degrees`` of the rotation and ``metres`` of the location at every
-    frame. ``degrees`` <= 0 keeps every key."""
-    n = len(frames)
-    keep = np.zeros(n, dtype=bool)
+    frame. ``degrees`` <= 0 keeps every key. One bone of :func:`reduce_bone_keys`."""
+    return reduce_bone_keys(frames, None if rotation is None else rotation[:, None], mode,
+                            degrees, None if location is None else location[:, None],
+                            metres=metres)[:, 0]
+
+
+def _around(keep: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """For keys ``keep`` (M, F): each frame's nearest kept key at or before it and at or after
+    it, (M, F) indices each (a kept frame is both its own)."""
+    index = np.arange(keep.shape[1])
+    left = np.maximum.accumulate(np.where(keep, index, 0), axis=1)
+    right = np.minimum.accumulate(np.where(keep, index, keep.shape[1] - 1)[:, ::-1],
+                                  axis=1)[:, ::-1]
+    return left, right
+
+
+def reduce_bone_keys(frames: Array, rotations: Array | None, mode: str, degrees: float,
+                     locations: Array | None = None, located: NDArray[np.bool_] | None = None,
+                     metres: float = 1e-3) -> NDArray[np.bool_]:
+    """Which keys (F, M) to keep for M bones keyed in one rotation ``mode``: ``rotations``
+    (F, M, C) channel values and/or ``locations`` (F, M, 3) (only for the bones ``located``
+    (M,), default all), ``frames`` (F,) increasing. For each bone, the keys that
+    Ramer-Douglas-Peucker keeps (first and last always; a segment whose worst frame is off by
+    more than ``degrees`` of rotation or ``metres`` of location splits at that frame, the first
+    such where several tie), found for every bone and every open segment at once: each round
+    interpolates the frames of the segments still open between their kept ends and splits
+    those still off, so a take costs as many array passes as its deepest split, each over the
+    frames still undecided."""
+    lead = rotations if rotations is not None else locations
+    if lead is None:
+        raise ValueError("expected rotation or location channels to reduce, got neither")
+    n, bones = len(frames), lead.shape[1]
+    keep = np.zeros((bones, n), dtype=bool)
     if n <= 2 or degrees <= 0:
         keep[:] = True
-        return keep
-    keep[0] = keep[-1] = True
+        return keep.T
+    frames = np.asarray(frames, dtype=np.float64)
+    if keys_kernels.ENABLED and rotations is not None:
+        _reduce_compiled(frames, rotations, mode, np.radians(degrees), locations, located,
+                         metres, keep)
+        return keep.T
+    keep[:, 0] = keep[:, -1] = True
+    # flat (M * F) views, bone-major: a segment's frames are one contiguous run
+    rot = None if rotations is None else np.swapaxes(
+        np.asarray(rotations, np.float64), 0, 1).reshape(bones * n, -1)
+    true_rot = None if rot is None else quats_from_channels(rot, mode)  # (M F, 4)
+    loc = None
+    if locations is not None:
+        loc = np.swapaxes(np.asarray(locations, np.float64), 0, 1)
+        if located is not None:
+            loc = np.where(np.asarray(located)[:, None, None], loc, 0.0)
+        loc = loc.reshape(bones * n, 3)
     limit = np.radians(degrees)
-    true_rot = None if rotation is None else rotations_from_channels(rotation, mode)
-    errors: list[Callable[[int, int], Array]] = []
-    if rotation is not None:
-        assert true_rot is not None
+    undecided = ~keep  # frames of open segments, not kept
+    while True:
+        left, right = _around(keep)
+        flat = np.flatnonzero(undecided)  # (P,) open (bone, frame) pairs
+        if not len(flat):
+            break
+        bone, frame = np.divmod(flat, n)
+        a, b = left.ravel()[flat], right.ravel()[flat]
+        u = ((frames[frame] - frames[a]) / (frames[b] - frames[a]))[:, None]
+        ia, ib = bone * n + a, bone * n + b
+        err = np.zeros(len(flat))
+        if rot is not None:
+            assert true_rot is not None
+            approx = quats_from_channels(rot[ia] + u * (rot[ib] - rot[ia]), mode)
+            err = tf.quat_wxyz_angle(approx, true_rot[flat]) / limit
+        if loc is not None:
+            off = loc[ia] + u * (loc[ib] - loc[ia]) - loc[flat]
+            err = np.maximum(err, np.linalg.norm(off, axis=-1) / metres)
+        # each open segment's worst frame (the first of its largest error), where that
+        # error exceeds the bound; a segment within it is decided. The pairs are in flat
+        # order, so each segment's (bone * F + its left key) is one run of them.
+        starts = np.flatnonzero(np.r_[True, ia[1:] != ia[:-1]])
+        run = np.cumsum(np.r_[True, ia[1:] != ia[:-1]]) - 1
+        worst = np.maximum.reduceat(err, starts)
+        hits = np.flatnonzero(err == worst[run])
+        firsts = hits[np.r_[True, run[hits][1:] != run[hits][:-1]]]
+        over = worst > 1.0
+        split = flat[firsts[over]]
+        keep.ravel()[split] = True
+        undecided.ravel()[flat[~over[run]]] = False
+        undecided.ravel()[split] = False
+    return keep.T
 
-        def rotation_error(a: int, b: int) -> Array:
-            approx = rotations_from_channels(_lerp_segment(frames, rotation, a, b), mode)
-            rel = np.swapaxes(approx, -1, -2) @ true_rot[a:b + 1]
-            cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
-            return np.arccos(np.clip(cos, -1.0, 1.0)) / limit
 
-        errors.append(rotation_error)
-    if location is not None:
-        def location_error(a: int, b: int) -> Array:
-            approx = _lerp_segment(frames, location, a, b)
-            return np.linalg.norm(approx - location[a:b + 1], axis=-1) / metres
-
-        errors.append(location_error)
-    stack = [(0, n - 1)]
-    while stack:
-        a, b = stack.pop()
-        if b - a < 2:
-            continue
-        err = np.max([e(a, b) for e in errors], axis=0)
-        k = int(np.argmax(err))
-        if err[k] > 1.0:
-            m = a + k
-            keep[m] = True
-            stack.append((a, m))
-            stack.append((m, b))
-    return keep
+def _reduce_compiled(frames: Array, rotations: Array, mode: str, limit: float,
+                     locations: Array | None, located: NDArray[np.bool_] | None, metres: float,
+                     keep: NDArray[np.bool_]) -> None:
+    """:func:`reduce_bone_keys` by ``keys_kernels.reduce_keys_kernel`` into ``keep`` (M, F)."""
+    channels = np.ascontiguousarray(np.swapaxes(np.asarray(rotations, np.float64), 0, 1))
+    bones, n = channels.shape[:2]
+    if locations is None:
+        loc = np.zeros((bones, n, 3))
+        with_location = np.zeros(bones, dtype=bool)
+    else:
+        loc = np.ascontiguousarray(np.swapaxes(np.asarray(locations, np.float64), 0, 1))
+        with_location = (np.ones(bones, dtype=bool) if located is None
+                         else np.asarray(located, dtype=bool))
+    kind = (keys_kernels.QUATERNION if mode == "QUATERNION" else keys_kernels.AXIS_ANGLE
+            if mode == "AXIS_ANGLE" else keys_kernels.EULER)
+    order = np.array(["XYZ".index(c) for c in mode] if mode in EULER_ORDERS else [0, 1, 2],
+                     dtype=np.int64)
+    true_quats = np.empty((bones, n, 4))
+    keys_kernels.reduce_keys_kernel(frames, channels, true_quats, kind, order, loc,
+                                    with_location, float(limit), float(metres), keep)

@@ -18,6 +18,8 @@ def test_blender_benchmark_reports_both_bakes_and_the_live_tick():
     assert f["blender"]["frames"] == 45 and f["blender"]["bones_keyed"] > 40
     assert f["bake_s"] > 0 and f["nla_bake_s"] > 0
     assert f["bake_speedup"] == pytest.approx(f["nla_bake_s"] / f["bake_s"])
+    assert f["reduce_ratio"] == pytest.approx(f["reduce_s"] / f["bake_s"])
+    assert 0 < f["reduce_keys"] < f["blender"]["keys"]
     assert f["live_tick_ms"]["samples"] == 30 and f["live_tick_ms"]["p99"] >= \
         f["live_tick_ms"]["median"] > 0
     assert "bpy.ops.nla.bake" in format_blender_figures(f)

@@ -6,6 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from selfcontact_retarget.core import transforms as tf
+from selfcontact_retarget.production import keys_kernels
 from selfcontact_retarget.production.keys import (
     EULER_ORDERS,
     ROTATION_MODES,
@@ -32,6 +33,15 @@ def test_channels_give_the_rotations_back_in_every_mode(mode):
     assert np.abs(rotations_from_channels(values, mode) - rot).max() < 1e-9
 
 
+@pytest.mark.parametrize("mode", EULER_ORDERS)
+def test_euler_channels_are_scipys_extrinsic_sequence(mode):
+    """Blender's 'YZX' applies Y first: scipy's extrinsic 'yzx' with the angles taken in that
+    sequence (Blender stores them as X, Y, Z)."""
+    angles = np.random.default_rng(7).uniform(-3, 3, size=(100, 3))
+    want = Rotation.from_euler(mode.lower(), angles[:, ["XYZ".index(c) for c in mode]])
+    assert np.abs(rotations_from_channels(angles, mode) - want.as_matrix()).max() < 1e-12
+
+
 @pytest.mark.parametrize("mode", ("QUATERNION", *EULER_ORDERS))
 def test_channels_are_continuous_along_time(mode):
     rot = _smooth_rotations(400, 1)
@@ -48,9 +58,15 @@ def test_quaternion_signs_follow_the_previous_frame():
     assert np.allclose(np.abs(np.sum(out * q, axis=-1)), 1.0)
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize(("mode", "degrees"), [("QUATERNION", 0.5), ("XYZ", 1.0),
-                                               ("ZXY", 2.0)])
-def test_reduction_keeps_its_error_bound_and_drops_keys(mode, degrees):
+                                               ("ZXY", 2.0), ("AXIS_ANGLE", 1.0)])
+def test_reduction_keeps_its_error_bound_and_drops_keys(mode, degrees, compiled, monkeypatch):
+    """Both ways (the compiled greedy walk, the numpy code's Ramer-Douglas-Peucker) keep the
+    bound, measured here by Blender's own interpolation of the kept keys."""
+    if compiled and not keys_kernels.AVAILABLE:
+        pytest.skip("numba is not importable")
+    monkeypatch.setattr(keys_kernels, "ENABLED", compiled)
     rot = _smooth_rotations(300, 4)
     frames = np.arange(300, dtype=np.float64)
     values = rotation_channels(rot, mode)
