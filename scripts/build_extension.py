@@ -1,26 +1,31 @@
 #!/usr/bin/env python3
-"""Build one installable Blender extension zip per platform.
+"""Build one installable Blender extension zip per platform and Blender generation.
 
-For each platform (linux-x64, windows-x64, macos-arm64) this
+Blender 4.5 LTS and 5.0 bundle Python 3.11 (numpy 1.26); Blender 5.1 and newer bundle Python 3.13
+(numpy 2.x). A compiled wheel serves one Python only, so each platform (linux-x64, windows-x64,
+macos-arm64) gets two zips, one per generation, each carrying only the wheels its Python loads
+and saying in its manifest which Blender versions it is for (``blender_version_min`` and, for the
+older generation, ``blender_version_max``). For each platform and generation this
 
 1. picks, from the ``wheels`` list of ``blender_manifest.toml`` (the source of truth), the wheels
-   that platform uses: the cp311 ones serve Blender 4.5 LTS and 5.0 (Python 3.11, numpy 1.26),
-   the cp313 ones Blender 5.1 and newer (Python 3.13, numpy 2.x), pure-Python wheels serve both;
+   that platform and that Python use (pure-Python wheels serve both);
 2. makes sure those wheel files are in the wheels folder (default ``build/wheels/``, git-ignored),
    downloading the missing ones with ``pip download --only-binary=:all: --no-deps --platform ...
    --python-version ...`` and checking that pip fetched exactly the file the manifest names;
 3. stages the manifest, ``LICENSE``, the contents of the ``selfcontact_retarget`` package (the
    package directory becomes the extension's root, without ``__pycache__``) and the wheels into
-   ``<out>/stage/<platform>/``, rewriting the staged manifest's ``wheels`` and ``platforms`` to
-   match what was staged;
-4. zips the staging folder into ``<out>/selfcontact_retarget-<version>-<platform>.zip``.
+   ``<out>/stage/<platform>-<generation>/``, rewriting the staged manifest's ``wheels``,
+   ``platforms`` and Blender range to match what was staged;
+4. zips the staging folder into
+   ``<out>/selfcontact_retarget-<version>-<platform>-blender<first version>.zip`` and refuses a
+   zip over :data:`MAX_ZIP_BYTES`.
 
 Offline use: ``--no-download`` uses only wheel files already in the wheels folder and fails,
 naming them, when some are missing; ``--without-wheels`` bundles no wheels at all (the staged
 manifest then has no ``wheels`` key), for installing into a Blender whose Python already has
-scipy, pyserial and hidapi (for example the bpy module in this project's test venv). The tests use
-``--without-wheels`` for the zip they install, and check the wheel selection, download commands
-and staging separately, without network.
+numba, pyserial and hidapi (for example the bpy module in this project's test venv). The tests
+use ``--without-wheels`` for the zip they install, and check the wheel selection, download
+commands and staging separately, without network.
 
 Run with any Python >= 3.11 that has pip: ``python scripts/build_extension.py [--platform ...]``.
 """
@@ -55,6 +60,31 @@ EXCLUDED_FILE_NAMES = frozenset({".DS_Store", "Thumbs.db"})
 
 # A fixed time for every zip entry, so the same inputs give the same archive.
 ZIP_DATE_TIME = (1980, 1, 1, 0, 0, 0)
+
+MAX_ZIP_BYTES = 90 * 2**20
+"""The largest zip the build writes (90 MiB): Blender downloads and unpacks it on install."""
+
+
+@dataclass(frozen=True)
+class Generation:
+    """Blender versions that bundle one Python: ``python`` ("3.11"), the first Blender version
+    (``blender_min``) and the first one it no longer serves (``blender_max``; None: every later
+    one)."""
+
+    python: str
+    blender_min: str
+    blender_max: str | None
+
+    @property
+    def label(self) -> str:
+        """The zip name's part: ``blender`` and the first version's major.minor ("blender4.5")."""
+        return "blender" + ".".join(self.blender_min.split(".")[:2])
+
+
+GENERATIONS: tuple[Generation, ...] = (
+    Generation("3.11", "4.5.0", "5.1.0"),  # Blender 4.5 LTS and 5.0: Python 3.11, numpy 1.26
+    Generation("3.13", "5.1.0", None),  # Blender 5.1 and newer: Python 3.13, numpy 2.x
+)
 
 
 class BuildError(Exception):
@@ -152,6 +182,13 @@ def wheels_for_platform(wheels: Iterable[Wheel], platform: str) -> list[Wheel]:
             f"unknown platform {platform!r}; expected one of {', '.join(SUPPORTED_PLATFORMS)}"
         )
     return [wheel for wheel in wheels if wheel.runs_on(platform)]
+
+
+def wheels_for_generation(wheels: Iterable[Wheel], platform: str,
+                          generation: Generation) -> list[Wheel]:
+    """The wheels Blender of ``generation`` on ``platform`` loads, in manifest order."""
+    return [wheel for wheel in wheels_for_platform(wheels, platform)
+            if not wheel.python_versions() or generation.python in wheel.python_versions()]
 
 
 def wheel_coverage_problems(wheels: Sequence[Wheel], platforms: Sequence[str]) -> list[str]:
@@ -292,11 +329,30 @@ def _replace_top_level_array(text: str, key: str, replacement: str | None) -> st
     return text[:insert_at] + replacement + "\n\n" + text[insert_at:]
 
 
-def rewrite_manifest(text: str, *, wheels: Sequence[str], platforms: Sequence[str]) -> str:
-    """The manifest text with ``wheels`` and ``platforms`` set to what was staged.
+def _replace_top_level_string(text: str, key: str, value: str | None) -> str:
+    """Set (or, with None, remove) the top-level ``key = "..."`` assignment in TOML text; a new
+    one goes after ``blender_version_min`` when that is there, else before the first table."""
+    pattern = re.compile(rf'^{re.escape(key)}\s*=\s*"[^"\n]*"\s*?$\n?', re.MULTILINE)
+    first_table = re.search(r"^\[", text, re.MULTILINE)
+    top = [m for m in pattern.finditer(text)
+           if first_table is None or m.start() < first_table.start()]
+    line = "" if value is None else f'{key} = "{value}"\n'
+    if top:
+        return text[: top[0].start()] + line + text[top[0].end() :]
+    if value is None:
+        return text
+    anchor = re.search(r'^blender_version_min\s*=.*$\n?', text, re.MULTILINE)
+    at = anchor.end() if anchor else (first_table.start() if first_table else len(text))
+    return text[:at] + line + text[at:]
+
+
+def rewrite_manifest(text: str, *, wheels: Sequence[str], platforms: Sequence[str],
+                     generation: Generation | None = None) -> str:
+    """The manifest text with ``wheels`` and ``platforms`` set to what was staged, and with a
+    ``generation``, the Blender range that generation serves.
 
     An empty ``wheels`` removes the key. The result is parsed again and checked to differ from
-    the input only in those two keys.
+    the input only in those keys.
     """
     original = tomllib.loads(text)
     rewritten = _replace_top_level_array(
@@ -305,17 +361,28 @@ def rewrite_manifest(text: str, *, wheels: Sequence[str], platforms: Sequence[st
     rewritten = _replace_top_level_array(
         rewritten, "platforms", _toml_string_array("platforms", platforms)
     )
-    expected = {k: v for k, v in original.items() if k not in ("wheels", "platforms")}
+    changed = ["wheels", "platforms"]
+    if generation is not None:
+        rewritten = _replace_top_level_string(rewritten, "blender_version_min",
+                                              generation.blender_min)
+        rewritten = _replace_top_level_string(rewritten, "blender_version_max",
+                                              generation.blender_max)
+        changed += ["blender_version_min", "blender_version_max"]
+    expected = {k: v for k, v in original.items() if k not in changed}
     expected["platforms"] = list(platforms)
     if wheels:
         expected["wheels"] = list(wheels)
+    if generation is not None:
+        expected["blender_version_min"] = generation.blender_min
+        if generation.blender_max is not None:
+            expected["blender_version_max"] = generation.blender_max
     try:
         got = tomllib.loads(rewritten)
     except tomllib.TOMLDecodeError as error:
         raise BuildError(f"rewriting the manifest produced invalid TOML: {error}") from error
     if got != expected:
         raise BuildError(
-            "rewriting the manifest changed more than 'wheels' and 'platforms': "
+            f"rewriting the manifest changed more than {', '.join(changed)}: "
             f"expected {expected!r}, got {got!r}"
         )
     return rewritten
@@ -400,8 +467,10 @@ def stage_platform(
     license_file: Path,
     wheels_dir: Path | None,
     stage_dir: Path,
+    generation: Generation | None = None,
 ) -> list[str]:
-    """Fill ``stage_dir`` (emptied first) for ``platform``; return the staged wheel paths.
+    """Fill ``stage_dir`` (emptied first) for ``platform`` and ``generation`` (None: every
+    Python's wheels, the manifest's own Blender range); return the staged wheel paths.
 
     ``wheels_dir`` None stages no wheels.
     """
@@ -423,13 +492,16 @@ def stage_platform(
     staged_wheels: list[str] = []
     if wheels_dir is not None:
         (stage_dir / "wheels").mkdir()
-        for wheel in wheels_for_platform(manifest.wheels, platform):
+        chosen = (wheels_for_platform(manifest.wheels, platform) if generation is None
+                  else wheels_for_generation(manifest.wheels, platform, generation))
+        for wheel in chosen:
             shutil.copy2(wheels_dir / wheel.filename, stage_dir / "wheels" / wheel.filename)
             staged_wheels.append(wheel.path)
 
-    text = rewrite_manifest(manifest.text, wheels=staged_wheels, platforms=[platform])
+    text = rewrite_manifest(manifest.text, wheels=staged_wheels, platforms=[platform],
+                            generation=generation)
     (stage_dir / MANIFEST_NAME).write_text(text, encoding="utf-8")
-    logger.info("staged %s in %s (%d wheels)", platform, stage_dir, len(staged_wheels))
+    logger.debug("staged %s in %s (%d wheels)", platform, stage_dir, len(staged_wheels))
     return staged_wheels
 
 
@@ -448,21 +520,25 @@ def zip_directory(source_dir: Path, zip_path: Path) -> None:
     tmp_path.replace(zip_path)
 
 
-def zip_name(manifest: Manifest, platform: str) -> str:
-    """Blender's split-platform naming: ``<id>-<version>-<platform, dashes as underscores>.zip``."""
-    return f"{manifest.id}-{manifest.version}-{platform.replace('-', '_')}.zip"
+def zip_name(manifest: Manifest, platform: str, generation: Generation) -> str:
+    """Blender's split-platform naming plus the generation:
+    ``<id>-<version>-<platform, dashes as underscores>-<generation label>.zip``."""
+    return (f"{manifest.id}-{manifest.version}-{platform.replace('-', '_')}-"
+            f"{generation.label}.zip")
 
 
 def build(
     *,
     platforms: Sequence[str] | None = None,
+    pythons: Sequence[str] | None = None,
     out_dir: Path = DEFAULT_OUT_DIR,
     wheels_dir: Path = DEFAULT_WHEELS_DIR,
     download: bool = True,
     with_wheels: bool = True,
     repo_root: Path = REPO_ROOT,
 ) -> list[Path]:
-    """Build the zips; return their paths (one per platform, in the order given)."""
+    """Build the zips; return their paths (per platform in the order given, one per
+    generation of :data:`GENERATIONS`, or of those whose Python is in ``pythons``)."""
     manifest = load_manifest(repo_root / MANIFEST_NAME)
     package_dir = repo_root / PACKAGE_NAME
     init_version = package_version(package_dir)
@@ -478,30 +554,41 @@ def build(
             f"platforms {not_declared} are not in the manifest's platforms "
             f"{list(manifest.platforms)}"
         )
+    generations = [g for g in GENERATIONS if not pythons or g.python in pythons]
+    if not generations:
+        raise BuildError(f"Pythons {list(pythons or [])}: expected some of "
+                         f"{[g.python for g in GENERATIONS]}")
     if with_wheels:
-        needed = {w.filename: w for p in chosen for w in wheels_for_platform(manifest.wheels, p)}
+        needed = {w.filename: w for p in chosen for g in generations
+                  for w in wheels_for_generation(manifest.wheels, p, g)}
         ensure_wheels(list(needed.values()), wheels_dir, download=download)
     else:
         logger.warning(
-            "building without wheels: scipy, pyserial and hidapi must already be importable "
+            "building without wheels: numba, pyserial and hidapi must already be importable "
             "in the Blender that installs these zips"
         )
 
     zips = []
     for platform in chosen:
-        stage_dir = out_dir / "stage" / platform
-        stage_platform(
-            manifest,
-            platform,
-            package_dir=package_dir,
-            license_file=repo_root / "LICENSE",
-            wheels_dir=wheels_dir if with_wheels else None,
-            stage_dir=stage_dir,
-        )
-        zip_path = out_dir / zip_name(manifest, platform)
-        zip_directory(stage_dir, zip_path)
-        logger.info("wrote %s (%.1f MiB)", zip_path, zip_path.stat().st_size / 2**20)
-        zips.append(zip_path)
+        for generation in generations:
+            stage_dir = out_dir / "stage" / f"{platform}-{generation.label}"
+            stage_platform(
+                manifest,
+                platform,
+                package_dir=package_dir,
+                license_file=repo_root / "LICENSE",
+                wheels_dir=wheels_dir if with_wheels else None,
+                stage_dir=stage_dir,
+                generation=generation,
+            )
+            zip_path = out_dir / zip_name(manifest, platform, generation)
+            zip_directory(stage_dir, zip_path)
+            size = zip_path.stat().st_size
+            if size > MAX_ZIP_BYTES:
+                raise BuildError(f"{zip_path.name} is {size / 2**20:.1f} MiB; expected at most "
+                                 f"{MAX_ZIP_BYTES / 2**20:.0f} MiB")
+            logger.info("wrote %s (%.1f MiB)", zip_path, size / 2**20)
+            zips.append(zip_path)
     return zips
 
 
@@ -528,6 +615,14 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         default=DEFAULT_WHEELS_DIR,
         help=f"where wheels are cached and downloaded (default: {DEFAULT_WHEELS_DIR})",
     )
+    parser.add_argument(
+        "--python",
+        dest="pythons",
+        action="append",
+        choices=[g.python for g in GENERATIONS],
+        help="Blender generation by its Python (repeatable; default: every generation): 3.11 "
+        "for Blender 4.5 LTS and 5.0, 3.13 for Blender 5.1 and newer",
+    )
     wheel_mode = parser.add_mutually_exclusive_group()
     wheel_mode.add_argument(
         "--no-download",
@@ -552,6 +647,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         zips = build(
             platforms=args.platforms,
+            pythons=args.pythons,
             out_dir=args.out.resolve(),
             wheels_dir=args.wheels_dir.resolve(),
             download=not args.no_download,
@@ -561,7 +657,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         logger.error("%s", error)
         return 1
     for zip_path in zips:
-        logger.info("built %s", zip_path)
+        logger.debug("built %s", zip_path)
     return 0
 
 

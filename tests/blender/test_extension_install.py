@@ -1,10 +1,11 @@
-"""The built linux zip installs into Blender as an extension, enables, registers its operator and
-panel, and disables cleanly, twice in a row.
+"""The built linux zip of this bpy's generation (Blender 4.5 LTS and 5.0 on Python 3.11, 5.1
+and newer on Python 3.13) installs into Blender as an extension, enables, registers its
+operator and panel, and disables cleanly, twice in a row.
 
 Each install runs in its own isolated interpreter (tests/blender/install_probe.py) because
 BLENDER_USER_RESOURCES must be set before bpy is imported; the throwaway user folder keeps the
 machine's own Blender settings out of it. No network: the zips are built either without wheels
-(scipy, pyserial and hidapi already live in the test venv beside bpy) or with a small wheel the
+(numba, pyserial and hidapi already live in the test venv beside bpy) or with a small wheel the
 test makes, which checks that Blender unpacks the bundled wheels and puts them on sys.path.
 """
 
@@ -31,6 +32,7 @@ from tests.packaging.build_support import (
 pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
 build = load_build_script()
+PYTHON = f"{sys.version_info.major}.{sys.version_info.minor}"
 PROBE = Path(__file__).with_name("install_probe.py")
 ADDON_MODULE = "bl_ext.user_default.selfcontact_retarget"
 
@@ -83,7 +85,8 @@ def assert_two_clean_cycles(facts: dict[str, Any], user: Path) -> None:
 def test_the_linux_zip_installs_enables_and_disables_twice(tmp_path):
     root = copy_build_inputs(tmp_path / "repo")
     (zip_path,) = build.build(
-        platforms=["linux-x64"], out_dir=tmp_path / "out", with_wheels=False, repo_root=root
+        platforms=["linux-x64"], pythons=[PYTHON], out_dir=tmp_path / "out", with_wheels=False,
+        repo_root=root,
     )
     work = tmp_path / "run"
     work.mkdir()
@@ -101,6 +104,7 @@ def test_a_bundled_wheel_is_unpacked_and_importable_inside_blender(tmp_path):
     )
     (zip_path,) = build.build(
         platforms=["linux-x64"],
+        pythons=[PYTHON],
         out_dir=tmp_path / "out",
         wheels_dir=tmp_path / "wheels",
         download=False,

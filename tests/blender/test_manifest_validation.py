@@ -58,16 +58,23 @@ def test_the_source_manifest_is_valid_with_every_wheel_and_platform(tmp_path, ca
 @pytest.mark.parametrize("platform", PLATFORMS)
 def test_each_staged_build_folder_and_zip_is_valid(built, platform, capfd):
     stage_root, zips = built
-    for path in (stage_root / platform, zips[PLATFORMS.index(platform)]):
-        status, output = blender_validate(path, capfd)
-        assert status == 0, f"{path}:\n{output}"
+    for generation in build.GENERATIONS:
+        (zip_path,) = [z for z in zips if z.name.endswith(f"{platform.replace('-', '_')}-"
+                                                          f"{generation.label}.zip")]
+        for path in (stage_root / f"{platform}-{generation.label}", zip_path):
+            status, output = blender_validate(path, capfd)
+            assert status == 0, f"{path}:\n{output}"
 
 
+@pytest.mark.parametrize("generation", build.GENERATIONS, ids=lambda g: g.label)
 @pytest.mark.parametrize("platform", PLATFORMS)
-def test_each_platforms_rewritten_manifest_with_its_wheels_is_valid(tmp_path, platform, capfd):
+def test_each_platforms_rewritten_manifest_with_its_wheels_is_valid(tmp_path, platform,
+                                                                    generation, capfd):
     manifest = build.load_manifest(MANIFEST)
-    wheels = [w.path for w in build.wheels_for_platform(manifest.wheels, platform)]
-    text = build.rewrite_manifest(manifest.text, wheels=wheels, platforms=[platform])
+    wheels = [w.path for w in build.wheels_for_generation(manifest.wheels, platform,
+                                                          generation)]
+    text = build.rewrite_manifest(manifest.text, wheels=wheels, platforms=[platform],
+                                  generation=generation)
     status, output = blender_validate(extension_dir(tmp_path, text), capfd)
     assert status == 0, output
 

@@ -57,7 +57,7 @@ def test_manifest_declares_the_three_platforms(manifest):
 def test_each_platform_gets_its_compiled_wheels_for_both_pythons_and_pyserial(manifest, platform):
     chosen = build.wheels_for_platform(manifest.wheels, platform)
     summary = sorted((w.distribution, w.python_versions()) for w in chosen)
-    compiled = ("hidapi", "llvmlite", "numba", "scipy")
+    compiled = ("hidapi", "llvmlite", "numba")
     assert summary == sorted(
         [(name, (version,)) for name in compiled for version in ("3.11", "3.13")]
         + [("pyserial", ())]
@@ -74,7 +74,7 @@ def test_no_numpy_wheel_is_bundled(manifest):
 
 
 @pytest.mark.parametrize("python_version", ["3.11", "3.13"])
-@pytest.mark.parametrize("distribution", ["scipy", "hidapi", "pyserial", "numba", "llvmlite"])
+@pytest.mark.parametrize("distribution", ["hidapi", "pyserial", "numba", "llvmlite"])
 def test_bundled_wheel_versions_match_the_pyproject_pins(manifest, distribution, python_version):
     versions = {
         w.version
@@ -101,10 +101,10 @@ def test_coverage_problems_name_the_missing_and_duplicated_wheels(manifest):
     assert build.wheel_coverage_problems(without_win_hidapi_313, PLATFORMS) == [
         "windows-x64, Python 3.13: no hidapi wheel listed"
     ]
-    extra = build.parse_wheel("./wheels/scipy-1.17.0-cp311-cp311-win_amd64.whl")
+    extra = build.parse_wheel("./wheels/numba-0.68.0-cp311-cp311-win_amd64.whl")
     problems = build.wheel_coverage_problems([*manifest.wheels, extra], PLATFORMS)
     assert len(problems) == 1
-    assert problems[0].startswith("windows-x64, Python 3.11: 2 scipy wheels listed, expected one")
+    assert problems[0].startswith("windows-x64, Python 3.11: 2 numba wheels listed, expected one")
     assert build.wheel_coverage_problems(manifest.wheels, PLATFORMS) == []
 
 
@@ -235,11 +235,12 @@ def test_build_without_wheels_makes_one_clean_zip_per_platform(tmp_path):
     zips = build.build(out_dir=out, with_wheels=False, repo_root=root)
 
     assert [z.name for z in zips] == [
-        "selfcontact_retarget-0.1.0-linux_x64.zip",
-        "selfcontact_retarget-0.1.0-windows_x64.zip",
-        "selfcontact_retarget-0.1.0-macos_arm64.zip",
+        f"selfcontact_retarget-0.1.0-{p}-{g}.zip"
+        for p in ("linux_x64", "windows_x64", "macos_arm64")
+        for g in ("blender4.5", "blender5.1")
     ]
-    for platform, zip_path in zip(PLATFORMS, zips, strict=True):
+    for k, zip_path in enumerate(zips):
+        platform = PLATFORMS[k // 2]
         names = zip_names(zip_path)
         for expected in (
             "blender_manifest.toml",
@@ -255,6 +256,35 @@ def test_build_without_wheels_makes_one_clean_zip_per_platform(tmp_path):
         data = read_zip_manifest(zip_path)
         assert data["platforms"] == [platform]
         assert "wheels" not in data
+        # Blender 4.5 LTS and 5.0 (Python 3.11), or 5.1 and newer (Python 3.13)
+        if k % 2 == 0:
+            assert (data["blender_version_min"], data["blender_version_max"]) == ("4.5.0",
+                                                                                  "5.1.0")
+        else:
+            assert data["blender_version_min"] == "5.1.0" and "blender_version_max" not in data
+
+
+@pytest.mark.parametrize("platform", PLATFORMS)
+def test_each_generation_stages_only_its_pythons_wheels(manifest, platform, tmp_path):
+    """A zip of each platform and generation: its Python's compiled wheels and the pure ones,
+    named in its manifest (the wheel files are stand-ins: staging copies, it does not read)."""
+    wheels_dir = tmp_path / "wheels"
+    wheels_dir.mkdir()
+    for wheel in manifest.wheels:
+        (wheels_dir / wheel.filename).write_bytes(wheel.filename.encode())
+    for generation, tag in zip(build.GENERATIONS, ("cp311", "cp313"), strict=True):
+        stage = tmp_path / "stage" / f"{platform}-{generation.label}"
+        staged = build.stage_platform(manifest, platform,
+                                      package_dir=REPO_ROOT / "selfcontact_retarget",
+                                      license_file=REPO_ROOT / "LICENSE", wheels_dir=wheels_dir,
+                                      stage_dir=stage, generation=generation)
+        names = sorted(p.name for p in (stage / "wheels").iterdir())
+        assert names == sorted(p.rsplit("/", 1)[-1] for p in staged)
+        assert sorted(build.parse_wheel(n).distribution for n in names) == [
+            "hidapi", "llvmlite", "numba", "pyserial"]
+        assert all(tag in n or "py3-none-any" in n for n in names)
+        data = tomllib.loads((stage / "blender_manifest.toml").read_text(encoding="utf-8"))
+        assert data["wheels"] == staged and data["blender_version_min"] == generation.blender_min
 
 
 def test_build_with_wheels_stages_exactly_the_listed_wheels(tmp_path):
@@ -267,6 +297,7 @@ def test_build_with_wheels_stages_exactly_the_listed_wheels(tmp_path):
 
     (zip_path,) = build.build(
         platforms=["linux-x64"],
+        pythons=["3.13"],
         out_dir=tmp_path / "out",
         wheels_dir=wheels_dir,
         download=False,
@@ -285,7 +316,8 @@ def test_build_with_wheels_stages_exactly_the_listed_wheels(tmp_path):
 def test_builds_are_byte_for_byte_reproducible(tmp_path):
     root = copy_build_inputs(tmp_path / "repo")
     first, second = (
-        build.build(platforms=["linux-x64"], out_dir=out, with_wheels=False, repo_root=root)
+        build.build(platforms=["linux-x64"], pythons=["3.11"], out_dir=out, with_wheels=False,
+                    repo_root=root)
         for out in (tmp_path / "a", tmp_path / "b")
     )
     assert first[0].read_bytes() == second[0].read_bytes()
@@ -312,6 +344,6 @@ def test_main_reports_missing_wheels_and_exits_1(tmp_path, caplog):
         ]
     )
     assert status == 1
-    assert "9 wheel(s) missing" in caplog.text
-    assert "scipy-1.18.1-cp313-cp313-win_amd64.whl" in caplog.text
+    assert "7 wheel(s) missing" in caplog.text
+    assert "llvmlite-0.50.0-cp313-cp313-win_amd64.whl" in caplog.text
     assert not (tmp_path / "out").exists()
