@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms as tf
+from ..core.geometry import transforms as tf
 from . import keys_kernels
 
 Array = NDArray[np.float64]

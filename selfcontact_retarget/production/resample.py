@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core.solver import AvatarFrames
+from ..core.retarget.solver import AvatarFrames
 
 Array = NDArray[np.float64]
 

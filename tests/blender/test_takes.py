@@ -14,8 +14,8 @@ from selfcontact_retarget.blender.bake import bake_frames  # noqa: E402
 from selfcontact_retarget.blender.overlay import posed_canonical_frames  # noqa: E402
 from selfcontact_retarget.blender.scene_arrays import matrix_array  # noqa: E402
 from selfcontact_retarget.blender.takes import take_tracks  # noqa: E402
-from selfcontact_retarget.core.pose import world_from_local  # noqa: E402
-from selfcontact_retarget.core.solver import AvatarFrames  # noqa: E402
+from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
+from selfcontact_retarget.core.retarget.solver import AvatarFrames  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import calibrated, performance, pose_matrices  # noqa: E402

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from selfcontact_retarget.core.solver import AvatarFrames
+from selfcontact_retarget.core.retarget.solver import AvatarFrames
 from selfcontact_retarget.production.resample import (
     quat_wxyz_slerp,
     resample_avatar_frames,
