@@ -12,6 +12,12 @@ The cache lives under ``NUMBA_CACHE_DIR`` when that is set, else in the user's c
 (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux, ``~/Library/Caches`` on macOS, ``%LOCALAPPDATA%``
 on Windows) rather than beside the sources, which an installed extension may not be able to
 write; where that folder cannot be made, numba falls back to its own locations.
+
+Inside that folder each kernel module's functions sit under the module's name in the package
+(``core.kernels.ik``), not under a hash of the folder it was loaded from as numba's own
+locators file them: the same sources installed somewhere else (a new extension folder, a
+second checkout) find the kernels already compiled. numba still checks each cached function
+against a hash of its source file's contents, so an edited module compiles afresh.
 """
 
 from __future__ import annotations
@@ -81,6 +87,78 @@ def cache_folder() -> Path:
 
 _CACHE_FOLDER: Path | None = None
 
+PACKAGE_ROOT = PACKAGE_DIR.parent
+"""The package's own folder: the kernel modules under it are filed by their name in it."""
+
+
+_JITTED: set[Any] = set()
+"""The code objects of the functions :func:`jit` compiled (the locator files only those)."""
+
+
+def cache_subfolder(source: str | os.PathLike[str], root: Path = PACKAGE_ROOT) -> str:
+    """The folder name (in the cache folder) of the kernels defined in ``source``: the module's
+    dotted name under ``root`` ("core.kernels.ik"), the same wherever the package is; a file
+    outside ``root`` gets its stem and a hash of its full path."""
+    path = Path(source).resolve()
+    try:
+        relative = path.relative_to(root.resolve())
+    except ValueError:
+        return f"{path.stem}-{hashlib.sha256(str(path).encode()).hexdigest()[:12]}"
+    return ".".join(relative.with_suffix("").parts)
+
+
+def _package_locator() -> type | None:
+    """numba's user-provided-folder locator, filing this package's kernels under
+    :func:`cache_subfolder` in :func:`cache_folder` (see the module's docstring); None where
+    numba's caching module lacks the classes it builds on."""
+    from numba.core import caching
+
+    base = getattr(caching, "UserProvidedCacheLocator", None) or getattr(
+        caching, "_UserProvidedCacheLocator", None)
+    if base is None:
+        return None
+
+    class PackageCacheLocator(base):  # type: ignore[misc, valid-type]
+        """Caches a kernel of this package in the shared folder under its module's name."""
+
+        def __init__(self, py_func: Any, py_file: str) -> None:
+            super().__init__(py_func, py_file)
+            assert _CACHE_FOLDER is not None
+            self._cache_path = str(_CACHE_FOLDER / cache_subfolder(py_file))
+
+        @classmethod
+        def from_function(cls, py_func: Any, py_file: str) -> Any:
+            # (numba's own from_function asks for its CACHE_DIR setting, which stays unset)
+            if (_CACHE_FOLDER is None or getattr(py_func, "__code__", None) not in _JITTED
+                    or not os.path.exists(py_file)):
+                return None
+            locator = cls(py_func, py_file)
+            try:
+                locator.ensure_cache_path()
+            except OSError:  # the folder cannot be made: numba's own locators take over
+                return None
+            return locator
+
+    return PackageCacheLocator
+
+
+def _install_locator() -> None:
+    """Put the package's locator first in numba's list (once); other numba users' functions
+    fall through it to numba's own locators."""
+    from numba.core import caching
+
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
+    classes = getattr(impl, "_locator_classes", None)
+    if classes is None or any(getattr(c, "__name__", "") == "PackageCacheLocator"
+                              for c in classes):
+        return
+    locator = _package_locator()
+    if locator is None:
+        logger.debug("numba's caching has no user-provided locator: kernels are cached by "
+                     "numba's own locators")
+        return
+    classes.insert(0, locator)
+
 
 def jit(function: F) -> F:
     """``function`` compiled by numba at its first call (for the argument types it gets),
@@ -90,14 +168,9 @@ def jit(function: F) -> F:
     global _CACHE_FOLDER
     if _CACHE_FOLDER is None:
         _CACHE_FOLDER = cache_folder()
-    # numba picks a function's cache locator when it is decorated, from its config; the
-    # setting is put back at once so that no other numba user in the process is moved
-    before = numba_config.CACHE_DIR
-    numba_config.CACHE_DIR = str(_CACHE_FOLDER)
-    try:
-        return numba.njit(cache=True, nogil=True)(function)
-    finally:
-        numba_config.CACHE_DIR = before
+    _install_locator()
+    _JITTED.add(function.__code__)
+    return numba.njit(cache=True, nogil=True)(function)
 
 
 class _Switch(NamedTuple):

@@ -3,6 +3,7 @@ edit to a loop one kernel calls from another file never leaves a stale compiled 
 
 import importlib.util
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,3 +82,42 @@ def test_asking_for_the_kernels_without_numba_raises(monkeypatch) -> None:
     monkeypatch.setattr(compiled, "AVAILABLE", False)
     with pytest.raises(RuntimeError, match="numba"):
         compiled.use_kernels(True)
+
+
+_PROBE = """
+import json, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from selfcontact_retarget.core.kernels import pose
+out = np.empty((2, 4))
+pose.quat_kernel(np.broadcast_to(np.eye(3), (2, 3, 3)).copy(), out)
+stats = pose.quat_kernel.stats
+print(json.dumps({"hits": sum(stats.cache_hits.values()), "file": pose.__file__,
+                  "misses": sum(stats.cache_misses.values()), "quat": out[0].tolist()}))
+"""
+
+
+@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba is not installed")
+def test_the_same_sources_installed_elsewhere_load_the_cached_kernels(tmp_path) -> None:
+    """Two copies of the package in two folders (a new install location) share one cache:
+    the second loads the kernel the first compiled, nothing is compiled again."""
+    import json
+    import os
+    import shutil
+    import subprocess
+
+    package = Path(compiled.__file__).resolve().parents[1]
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("PYTHONPATH", None)
+    runs = []
+    for where in ("first install", "second install"):
+        root = tmp_path / where
+        shutil.copytree(package, root / "selfcontact_retarget",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        done = subprocess.run([sys.executable, "-c", _PROBE, str(root)], env=env, timeout=300,
+                              capture_output=True, text=True, check=True)
+        runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
+        assert Path(runs[-1]["file"]).is_relative_to(root)
+    assert runs[0]["misses"] >= 1 and runs[0]["quat"] == [1.0, 0.0, 0.0, 0.0]
+    assert runs[1] | {"file": ""} == {"hits": 1, "misses": 0, "file": "",
+                                      "quat": [1.0, 0.0, 0.0, 0.0]}
