@@ -41,6 +41,7 @@ from ..production.keys import (
 from ..production.resample import resample_avatar_frames
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
+from .kernel_wait import WaitsForKernels
 from .progress import window_progress
 from .properties import scene_settings
 from .takes import add_take_track, grow_frame_range, keeps_frame_range, push_down_active_action
@@ -341,7 +342,7 @@ def _armatures_to_bake(context: bpy.types.Context, names: str) -> list[bpy.types
                      "armature_names")
 
 
-class SELFCONTACT_OT_bake_take(bpy.types.Operator):
+class SELFCONTACT_OT_bake_take(WaitsForKernels, bpy.types.Operator):
     """Retarget a take onto the selected calibrated avatars, each into a new Action pushed as
     an NLA strip named after the take"""
 
@@ -382,6 +383,12 @@ class SELFCONTACT_OT_bake_take(bpy.types.Operator):
         return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
+        return self.run_when_ready(context, self._bake)
+
+    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        return self.wait_modal(context, event) or {"PASS_THROUGH"}
+
+    def _bake(self, context: bpy.types.Context) -> set[str]:
         from .avatar_ops import stored_avatar_profile
 
         try:

@@ -63,6 +63,7 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                      armature_name: str | None, out_blend: Path, report_path: Path | None,
                      reduce_degrees: float, say: Callable[[str], None], start: float,
                      resample: bool) -> dict:
+    from ..core.compiled import kernels_cached, kernels_in_use
     from ..core.retarget.metrics import quality_report
     from ..production.solving import build_solver
     from .avatar_ops import (
@@ -81,6 +82,9 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
         say(f"{armature.name}: no avatar profile stored; calibrating it")
         profile = calibrate_armature(armature)[0].profile
     say(f"retargeting {len(take)} frames of {take_path.name} onto {armature.name}")
+    if kernels_in_use() and not kernels_cached():
+        say("compiling the solver's kernels first (once per machine and version: about a "
+            "minute; later runs load them in a second or two)")
     solver = build_solver(user, profile)
     t0 = time.perf_counter()
     last = [-1.0]

@@ -26,6 +26,7 @@ from ..production.live import LiveSession, LiveStatus
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
 from .bake import BakeResult, bake_frames, rig_pose_map
+from .kernel_wait import WaitsForKernels
 from .properties import scene_settings
 
 __all__ = ["LIVE_OPERATOR_CLASSES", "ArmaturePoseWriter", "LiveRun", "SELFCONTACT_OT_live",
@@ -150,7 +151,7 @@ def start_live(armature: bpy.types.Object, user: UserProfile, source_spec: str,
     return run
 
 
-class SELFCONTACT_OT_live(bpy.types.Operator):
+class SELFCONTACT_OT_live(WaitsForKernels, bpy.types.Operator):
     """Puppeteer the armature live from a tracking source (Esc cancels and restores the pose)"""
 
     bl_idname = "selfcontact.live"
@@ -174,6 +175,9 @@ class SELFCONTACT_OT_live(bpy.types.Operator):
     _timer = None
 
     def execute(self, context: bpy.types.Context) -> set[str]:
+        return self.run_when_ready(context, self._start)
+
+    def _start(self, context: bpy.types.Context) -> set[str]:
         from .avatar_ops import find_armature
 
         settings = scene_settings(context.scene)
@@ -202,7 +206,8 @@ class SELFCONTACT_OT_live(bpy.types.Operator):
             return {"FINISHED"}
         wm = context.window_manager
         self._timer = wm.event_timer_add(1.0 / self.rate, window=context.window)
-        wm.modal_handler_add(self)
+        if not self._modal_running:  # modal already while it waited for the kernels
+            wm.modal_handler_add(self)
         self.report({"INFO"}, f"Live on {run.armature_name!r} from {spec} (Esc cancels)")
         return {"RUNNING_MODAL"}
 
@@ -214,6 +219,9 @@ class SELFCONTACT_OT_live(bpy.types.Operator):
             area.tag_redraw()
 
     def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        waited = self.wait_modal(context, event)
+        if waited is not None:
+            return waited
         run = _active
         if run is None:
             self._end(context)

@@ -2,8 +2,10 @@
 
 import bpy
 
+from ..production.warmup import WARMUP
 from ..version import __version__
 from .avatar_ops import SELFCONTACT_OT_clear_avatar_profile
+from .kernel_wait import kernel_status_line
 from .properties import has_avatar_profile
 
 __all__ = ["PANEL_CLASSES", "SELFCONTACT_PT_main", "avatar_profile_status"]
@@ -34,6 +36,8 @@ class SELFCONTACT_PT_main(bpy.types.Panel):
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
         layout.label(text=f"selfcontact_retarget {__version__}")
+        layout.label(text=kernel_status_line(),
+                     icon="CHECKMARK" if WARMUP.status.ready else "TIME")
         obj = context.active_object
         box = layout.box()
         box.label(text=avatar_profile_status(obj), icon="ARMATURE_DATA")

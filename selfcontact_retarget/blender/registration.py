@@ -16,6 +16,7 @@ from .avatar_panels import AVATAR_PANEL_CLASSES
 from .bake import BAKE_OPERATOR_CLASSES
 from .calibration_ops import CALIBRATION_OPERATOR_CLASSES
 from .calibration_panels import CALIBRATION_PANEL_CLASSES
+from .kernel_wait import start_warmup, stop_warmup
 from .live_ops import LIVE_OPERATOR_CLASSES
 from .live_panels import LIVE_PANEL_CLASSES
 from .panels import PANEL_CLASSES
@@ -53,7 +54,8 @@ def register() -> None:
         logger.exception("registration failed; rolling back %d classes", len(REGISTERED))
         _unregister_all()
         raise
-    logger.info("registered %d classes", len(REGISTERED))
+    logger.debug("registered %d classes", len(REGISTERED))
+    start_warmup()
 
 
 def unregister() -> None:
@@ -62,8 +64,9 @@ def unregister() -> None:
         logger.debug("not registered; unregister() does nothing")
         return
     count = len(REGISTERED)
+    stop_warmup()
     _unregister_all()
-    logger.info("unregistered %d classes", count)
+    logger.debug("unregistered %d classes", count)
 
 
 def _unregister_all() -> None:

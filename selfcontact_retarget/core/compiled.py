@@ -190,6 +190,12 @@ def register_switch(module: str, turn: Callable[[bool], None], is_on: Callable[[
     return _DEFAULT_ON[0]
 
 
+def kernels_cached(module: str = "core.kernels.solver") -> bool:
+    """Whether kernel module ``module`` (dotted, under the package) has compiled kernels in
+    :func:`cache_folder` already (so a first call loads rather than compiles)."""
+    return AVAILABLE and any((cache_folder() / module).glob("*.nbi"))
+
+
 def use_kernels(on: bool) -> None:
     """Switch every kernel module at once: the compiled kernels (True, numba needed) or the
     numpy code they mirror (False), as where numba is not installed. Modules imported later
