@@ -397,11 +397,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def configure_logging(verbose: bool) -> None:
+    """One handler on standard error: the package's INFO and up (DEBUG with ``-v``), other
+    libraries' warnings and errors only (Blender's importers keep their own INFO lines on
+    their own handlers, so those were printed twice)."""
+    root = logging.getLogger()
+    for old in [h for h in root.handlers if getattr(h, "_selfcontact", False)]:
+        root.removeHandler(old)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+    handler._selfcontact = True  # type: ignore[attr-defined]
+
+    def wanted(record: logging.LogRecord) -> bool:
+        return (verbose or record.levelno >= logging.WARNING
+                or record.name.split(".")[0] == "selfcontact_retarget")
+
+    handler.addFilter(wanted)
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG if verbose else logging.INFO)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s: %(message)s", stream=sys.stderr)
+    configure_logging(args.verbose)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2

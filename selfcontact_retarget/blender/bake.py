@@ -293,7 +293,7 @@ def bake_frames(armature: bpy.types.Object, profile: AvatarProfile, frames: Avat
         grow_frame_range(scene, key_frames[0], key_frames[-1])
     seconds = time.perf_counter() - start
     report(1.0, f"{armature.name}: baked {keys} keys into {action.name!r}")
-    logger.info("%s: baked %d frames of %r into action %r (%d f-curves, %d keys) in %.2f s",
+    logger.debug("%s: baked %d frames of %r into action %r (%d f-curves, %d keys) in %.2f s",
                 armature.name, len(frames.times), take_name, action.name, fcurves, keys,
                 seconds)
     return BakeResult(armature.name, action.name, slot.name_display, track.name, strip.name,

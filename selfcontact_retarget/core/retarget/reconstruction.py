@@ -36,6 +36,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from ..folded_log import FoldedLog
 from ..formats.frame import (
     FINGER_CHANNELS,
     FINGERTIP_MARKERS,
@@ -196,6 +197,7 @@ class HoldState:
     marker_times: Array
     curls: Array
     reported: set[str] = field(default_factory=set)
+    events: FoldedLog = field(default_factory=lambda: FoldedLog(log, "tracking"))
 
     @classmethod
     def empty(cls) -> HoldState:
@@ -243,17 +245,20 @@ def _report(state: HoldState, names: Sequence[str], good: BoolArray, what: str,
         if name in state.reported:
             if any_good[k]:
                 first = int(np.argmax(column))
-                log.info("%s '%s' is back at t=%.3f s", what, name, times[first])
+                state.events.event(logging.INFO, "back", name, "%s '%s' is back at t=%.3f s",
+                                   what, name, times[first])
                 state.reported.discard(name)
                 if not column[first:].all():
                     lost = first + int(np.argmin(column[first:]))
-                    log.warning("%s '%s' lost at t=%.3f s; holding its last pose", what, name,
-                                times[lost])
+                    state.events.event(logging.WARNING, "lost", name,
+                                       "%s '%s' lost at t=%.3f s; holding its last pose", what,
+                                       name, times[lost])
                     state.reported.add(name)
         elif not all_good[k]:
             lost = int(np.argmin(column))
-            log.warning("%s '%s' missing or invalid at t=%.3f s; holding its last pose", what,
-                        name, times[lost])
+            state.events.event(logging.WARNING, "lost", name,
+                               "%s '%s' missing or invalid at t=%.3f s; holding its last pose",
+                               what, name, times[lost])
             state.reported.add(name)
 
 

@@ -269,6 +269,7 @@ class RetargetSolver:
             parts.append(out)
             if progress is not None:
                 progress(start + len(piece), total)
+        state.hold.events.flush()  # the take's folded tracking events, counted
         if not parts:
             b = len(self.bone_names)
             return AvatarFrames(self.bone_names, np.zeros(0), np.zeros((0, b, 4)),
