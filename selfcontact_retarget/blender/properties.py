@@ -16,7 +16,9 @@ import bpy
 from bpy.props import (
     BoolProperty,
     CollectionProperty,
+    EnumProperty,
     FloatProperty,
+    FloatVectorProperty,
     IntProperty,
     PointerProperty,
     StringProperty,
@@ -32,6 +34,8 @@ __all__ = [
     "scene_settings",
     "unregister_root_properties",
 ]
+
+from ..core.formats.frame import TRACKER_ROLES
 
 _ROOT_PROPERTY = "selfcontact"
 
@@ -101,6 +105,21 @@ class SelfContactCalibrationSettings(bpy.types.PropertyGroup):
                                  default=False)
 
 
+ROLE_ITEMS = [("NONE", "No Role", "This device plays no role"),
+              *((r, r, f"The {r} tracker") for r in TRACKER_ROLES)]
+
+
+class SelfContactTrackerItem(bpy.types.PropertyGroup):
+    """A device an open source sees (the Trackers panel's list)."""
+
+    source: StringProperty(name="Source", default="")
+    kind: StringProperty(name="Kind", default="", description="tracker, hmd or controller")
+    serial: StringProperty(name="Serial", default="")
+    role: EnumProperty(name="Role", items=ROLE_ITEMS, default="NONE")
+    position: FloatVectorProperty(name="Position", size=3, subtype="TRANSLATION",
+                                  unit="LENGTH")
+
+
 class SelfContactSceneSettings(bpy.types.PropertyGroup):
     """Per-scene settings shared by live retargeting, baking and calibration."""
 
@@ -134,6 +153,23 @@ class SelfContactSceneSettings(bpy.types.PropertyGroup):
         "(off: it grows to hold each new take)",
         default=False,
     )
+    trackers_source: StringProperty(
+        name="Trackers Source", default="openvr://",
+        description="The source whose devices the Trackers panel lists: openvr://, "
+        "vmc://127.0.0.1:39539, ...")
+    trackers: CollectionProperty(type=SelfContactTrackerItem, name="Devices")
+    trackers_index: IntProperty(name="Active Device", default=0, min=0)
+    role_map_path: StringProperty(name="Role Map", subtype="FILE_PATH", default="",
+                                  description="The role map file (serial number -> role)")
+    alignment_path: StringProperty(name="Alignment", subtype="FILE_PATH", default="",
+                                   description="The alignment file of several tracking "
+                                   "systems")
+    alignment_rms_mm: FloatProperty(name="Alignment RMS", default=0.0, min=0.0,
+                                    description="The last captured alignment's RMS residual "
+                                    "(mm)")
+    alignment_max_mm: FloatProperty(name="Alignment Largest", default=0.0, min=0.0,
+                                    description="Its largest residual (mm)")
+    alignment_samples: IntProperty(name="Alignment Points", default=0, min=0)
     calibration: PointerProperty(type=SelfContactCalibrationSettings,
                                  name="Performer Calibration")
 
@@ -142,6 +178,7 @@ PROPERTY_GROUP_CLASSES: tuple[type[bpy.types.PropertyGroup], ...] = (
     SelfContactBoneMapItem,
     SelfContactObjectSettings,
     SelfContactCalibrationSettings,
+    SelfContactTrackerItem,
     SelfContactSceneSettings,
 )
 

@@ -27,6 +27,7 @@ from .properties import (
 )
 from .registry import REGISTERED, is_registered
 from .takes import TAKE_OPERATOR_CLASSES
+from .trackers import TRACKER_CLASSES, close_sources
 
 __all__ = ["CLASSES", "extension_registered", "is_registered", "register", "unregister"]
 
@@ -38,7 +39,7 @@ CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BAKE_O
                              *TAKE_OPERATOR_CLASSES,
                              *LIVE_OPERATOR_CLASSES, *PANEL_CLASSES, *AVATAR_PANEL_CLASSES,
                              *LIVE_PANEL_CLASSES, *CALIBRATION_OPERATOR_CLASSES,
-                             *CALIBRATION_PANEL_CLASSES)
+                             *CALIBRATION_PANEL_CLASSES, *TRACKER_CLASSES)
 
 def register() -> None:
     """Register all classes, then the root properties ``Object/Scene.selfcontact``."""
@@ -65,6 +66,7 @@ def unregister() -> None:
         return
     count = len(REGISTERED)
     stop_warmup()
+    close_sources()
     _unregister_all()
     logger.debug("unregistered %d classes", count)
 

@@ -7,7 +7,9 @@ roles ("hand_l"). A :class:`RoleMap` holds that assignment::
      "roles": {"LHR-1A2B3C4D": "hand_l", "LHR-55AA0011": "root"}}
 
 :func:`guess_roles` proposes an assignment from one standing sample (the performer upright,
-arms down or in a T), which the user confirms and saves.
+arms down or in a T), which the user confirms and saves; :class:`MovedDevicePick` finds the one
+device the user moves ("move the tracker you want as the left hand"), and :func:`seen_devices`
+lists what a source (or each part of a merged one) hears, for a panel to show.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -59,6 +62,14 @@ class RoleMap:
         if role is not None:
             return role
         return serial if serial in TRACKER_ROLES and serial not in self.roles.values() else None
+
+    def with_role(self, serial: str, role: str | None) -> RoleMap:
+        """A copy where ``serial`` plays ``role`` (None: no role); a device that played that
+        role before gives it up."""
+        roles = {s: r for s, r in self.roles.items() if s != serial and r != role}
+        if role is not None:
+            roles[serial] = role
+        return RoleMap(roles)
 
     def to_json(self) -> dict[str, object]:
         return {"format": ROLES_FORMAT, "version": ROLES_VERSION, "roles": dict(self.roles)}
@@ -128,3 +139,73 @@ def guess_roles(positions: Mapping[str, ArrayLike], hmd: str | None = None) -> R
     sided(by_reach[:2], "hand")
     sided(by_reach[2:4], "upperarm")
     return RoleMap(roles)
+
+
+@dataclass(frozen=True)
+class SeenDevice:
+    """A device a source hears: the source's spec, the device's ``kind`` ("tracker", "hmd",
+    "controller"), its serial, last position (3,) in Blender axes and its role (None: none)."""
+
+    source: str
+    kind: str
+    serial: str
+    position: tuple[float, float, float]
+    role: str | None
+
+
+def seen_devices(source: Any) -> list[SeenDevice]:
+    """Every device ``source`` (or each part of a merged source) lists in its ``devices``
+    (OpenVR and VMC sources do; a source that names its poses by role has none to assign)."""
+    out = []
+    for part in getattr(source, "sources", None) or (source,):
+        for device in getattr(part, "devices", ()) or ():
+            out.append(SeenDevice(getattr(part, "spec", ""), device.kind, device.serial,
+                                  tuple(float(v) for v in device.position), device.role))
+    return out
+
+
+@dataclass
+class MovedDevicePick:
+    """Which of several devices the user is moving: fed samples of every device's position
+    (serial -> (3,), metres), it names the one whose largest distance from where it was first
+    seen reaches ``threshold`` while every other device's stays under ``1 / margin`` of it
+    (another device carried along, or a performer walking with all of them, is no answer)."""
+
+    threshold: float = 0.15
+    margin: float = 3.0
+    first: dict[str, np.ndarray] = field(default_factory=dict)
+    reach: dict[str, float] = field(default_factory=dict)
+
+    def add(self, positions: Mapping[str, ArrayLike]) -> str | None:
+        """Take one sample; the serial of the moved device once it is clear, else None."""
+        for serial, position in positions.items():
+            p = np.asarray(position, dtype=np.float64)
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                continue
+            start = self.first.setdefault(serial, p)
+            self.reach[serial] = max(self.reach.get(serial, 0.0),
+                                     float(np.linalg.norm(p - start)))
+        return self.moved()
+
+    def moved(self) -> str | None:
+        """The moved device's serial, or None while it is not clear which."""
+        if not self.reach:
+            return None
+        ranked = sorted(self.reach.items(), key=lambda item: -item[1])
+        best, reach = ranked[0]
+        second = ranked[1][1] if len(ranked) > 1 else 0.0
+        if reach >= self.threshold and second * self.margin <= reach:
+            return best
+        return None
+
+
+def apply_role_map(source: Any, role_map: RoleMap) -> list[str]:
+    """Give ``role_map`` to every part of ``source`` that reads one (OpenVR keeps it on the
+    source, VMC on its stream state); returns the specs that took it."""
+    taken = []
+    for part in getattr(source, "sources", None) or (source,):
+        holder = part if hasattr(part, "role_map") else getattr(part, "state", None)
+        if holder is not None and hasattr(holder, "role_map"):
+            holder.role_map = role_map
+            taken.append(getattr(part, "spec", ""))
+    return taken
