@@ -356,11 +356,9 @@ def rewrite_manifest(text: str, *, wheels: Sequence[str], platforms: Sequence[st
     """
     original = tomllib.loads(text)
     rewritten = _replace_top_level_array(
-        text, "wheels", _toml_string_array("wheels", wheels) if wheels else None
-    )
-    rewritten = _replace_top_level_array(
-        rewritten, "platforms", _toml_string_array("platforms", platforms)
-    )
+        text, "wheels", _toml_string_array("wheels", wheels) if wheels else None)
+    rewritten = _replace_top_level_array(rewritten, "platforms",
+                                         _toml_string_array("platforms", platforms))
     changed = ["wheels", "platforms"]
     if generation is not None:
         rewritten = _replace_top_level_string(rewritten, "blender_version_min",
@@ -381,42 +379,24 @@ def rewrite_manifest(text: str, *, wheels: Sequence[str], platforms: Sequence[st
     except tomllib.TOMLDecodeError as error:
         raise BuildError(f"rewriting the manifest produced invalid TOML: {error}") from error
     if got != expected:
-        raise BuildError(
-            f"rewriting the manifest changed more than {', '.join(changed)}: "
-            f"expected {expected!r}, got {got!r}"
-        )
+        raise BuildError(f"rewriting the manifest changed more than {', '.join(changed)}: "
+                         f"expected {expected!r}, got {got!r}")
     return rewritten
 
 
 def pip_download_command(wheel: Wheel, dest: Path) -> list[str]:
     """The ``pip download`` command that fetches exactly ``wheel`` for its platform and Python."""
-    command = [
-        sys.executable,
-        "-m",
-        "pip",
-        "download",
-        "--only-binary=:all:",
-        "--no-deps",
-        "--dest",
-        str(dest),
-    ]
+    command = [sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--no-deps",
+               "--dest", str(dest)]
     if not wheel.is_pure:
         versions = wheel.python_versions()
         if len(versions) != 1:
-            raise BuildError(
-                f"{wheel.filename}: expected exactly one CPython tag (cpXY) for a platform wheel, "
-                f"got {'.'.join(wheel.python_tags)}"
-            )
+            raise BuildError(f"{wheel.filename}: expected exactly one CPython tag (cpXY) for a "
+                             f"platform wheel, got {'.'.join(wheel.python_tags)}")
         for platform_tag in wheel.platform_tags:
             command += ["--platform", platform_tag]
-        command += [
-            "--python-version",
-            versions[0],
-            "--implementation",
-            "cp",
-            "--abi",
-            wheel.abi_tag,
-        ]
+        command += ["--python-version", versions[0], "--implementation", "cp", "--abi",
+                    wheel.abi_tag]
     command.append(f"{wheel.distribution}=={wheel.version}")
     return command
 
@@ -427,11 +407,10 @@ def ensure_wheels(wheels: Sequence[Wheel], wheels_dir: Path, *, download: bool) 
     if not missing:
         return
     if not download:
-        raise BuildError(
-            f"{len(missing)} wheel(s) missing from {wheels_dir} and --no-download was given: "
-            + ", ".join(wheel.filename for wheel in missing)
-            + " (run without --no-download to fetch them, or build with --without-wheels)"
-        )
+        raise BuildError(f"{len(missing)} wheel(s) missing from {wheels_dir} and --no-download "
+                         "was given: " + ", ".join(wheel.filename for wheel in missing)
+                         + " (run without --no-download to fetch them, or build with "
+                         "--without-wheels)")
     wheels_dir.mkdir(parents=True, exist_ok=True)
     for wheel in missing:
         command = pip_download_command(wheel, wheels_dir)
@@ -439,10 +418,8 @@ def ensure_wheels(wheels: Sequence[Wheel], wheels_dir: Path, *, download: bool) 
         logger.debug("running %s", " ".join(command))
         result = subprocess.run(command, capture_output=True, text=True, check=False)
         if result.returncode != 0:
-            raise BuildError(
-                f"pip download of {wheel.filename} failed (exit {result.returncode}):\n"
-                + result.stderr.strip()
-            )
+            raise BuildError(f"pip download of {wheel.filename} failed (exit "
+                             f"{result.returncode}):\n" + result.stderr.strip())
         if not (wheels_dir / wheel.filename).is_file():
             got = sorted(p.name for p in wheels_dir.glob(f"{wheel.distribution}-*.whl"))
             raise BuildError(
@@ -452,11 +429,8 @@ def ensure_wheels(wheels: Sequence[Wheel], wheels_dir: Path, *, download: bool) 
 
 
 def _excluded(path: Path) -> bool:
-    return (
-        path.name in EXCLUDED_FILE_NAMES
-        or path.name.endswith(EXCLUDED_SUFFIXES)
-        or any(part in EXCLUDED_DIR_NAMES for part in path.parts)
-    )
+    return (path.name in EXCLUDED_FILE_NAMES or path.name.endswith(EXCLUDED_SUFFIXES)
+            or any(part in EXCLUDED_DIR_NAMES for part in path.parts))
 
 
 def stage_platform(
@@ -527,33 +501,28 @@ def zip_name(manifest: Manifest, platform: str, generation: Generation) -> str:
             f"{generation.label}.zip")
 
 
-def build(
-    *,
-    platforms: Sequence[str] | None = None,
-    pythons: Sequence[str] | None = None,
-    out_dir: Path = DEFAULT_OUT_DIR,
-    wheels_dir: Path = DEFAULT_WHEELS_DIR,
-    download: bool = True,
-    with_wheels: bool = True,
-    repo_root: Path = REPO_ROOT,
-) -> list[Path]:
+def _checked_platforms(manifest: Manifest, platforms: Sequence[str] | None) -> list[str]:
+    chosen = list(platforms) if platforms else list(manifest.platforms)
+    not_declared = [p for p in chosen if p not in manifest.platforms]
+    if not_declared:
+        raise BuildError(f"platforms {not_declared} are not in the manifest's platforms "
+                         f"{list(manifest.platforms)}")
+    return chosen
+
+
+def build(*, platforms: Sequence[str] | None = None, pythons: Sequence[str] | None = None,
+          out_dir: Path = DEFAULT_OUT_DIR, wheels_dir: Path = DEFAULT_WHEELS_DIR,
+          download: bool = True, with_wheels: bool = True,
+          repo_root: Path = REPO_ROOT) -> list[Path]:
     """Build the zips; return their paths (per platform in the order given, one per
     generation of :data:`GENERATIONS`, or of those whose Python is in ``pythons``)."""
     manifest = load_manifest(repo_root / MANIFEST_NAME)
     package_dir = repo_root / PACKAGE_NAME
     init_version = package_version(package_dir)
     if init_version != manifest.version:
-        raise BuildError(
-            f"version mismatch: {MANIFEST_NAME} says {manifest.version!r}, "
-            f"{PACKAGE_NAME}/__init__.py says {init_version!r}"
-        )
-    chosen = list(platforms) if platforms else list(manifest.platforms)
-    not_declared = [p for p in chosen if p not in manifest.platforms]
-    if not_declared:
-        raise BuildError(
-            f"platforms {not_declared} are not in the manifest's platforms "
-            f"{list(manifest.platforms)}"
-        )
+        raise BuildError(f"version mismatch: {MANIFEST_NAME} says {manifest.version!r}, "
+                         f"{PACKAGE_NAME}/__init__.py says {init_version!r}")
+    chosen = _checked_platforms(manifest, platforms)
     generations = [g for g in GENERATIONS if not pythons or g.python in pythons]
     if not generations:
         raise BuildError(f"Pythons {list(pythons or [])}: expected some of "
@@ -563,24 +532,16 @@ def build(
                   for w in wheels_for_generation(manifest.wheels, p, g)}
         ensure_wheels(list(needed.values()), wheels_dir, download=download)
     else:
-        logger.warning(
-            "building without wheels: numba, pyserial and hidapi must already be importable "
-            "in the Blender that installs these zips"
-        )
-
+        logger.warning("building without wheels: numba, pyserial and hidapi must already be "
+                       "importable in the Blender that installs these zips")
     zips = []
     for platform in chosen:
         for generation in generations:
             stage_dir = out_dir / "stage" / f"{platform}-{generation.label}"
-            stage_platform(
-                manifest,
-                platform,
-                package_dir=package_dir,
-                license_file=repo_root / "LICENSE",
-                wheels_dir=wheels_dir if with_wheels else None,
-                stage_dir=stage_dir,
-                generation=generation,
-            )
+            stage_platform(manifest, platform, package_dir=package_dir,
+                           license_file=repo_root / "LICENSE",
+                           wheels_dir=wheels_dir if with_wheels else None,
+                           stage_dir=stage_dir, generation=generation)
             zip_path = out_dir / zip_name(manifest, platform, generation)
             zip_directory(stage_dir, zip_path)
             size = zip_path.stat().st_size
@@ -593,47 +554,28 @@ def build(
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        description="Build the selfcontact_retarget Blender extension, one zip per platform.",
-    )
-    parser.add_argument(
-        "--platform",
-        dest="platforms",
-        action="append",
-        choices=SUPPORTED_PLATFORMS,
-        help="platform to build (repeatable; default: every platform in the manifest)",
-    )
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=DEFAULT_OUT_DIR,
-        help=f"output folder for zips and staging (default: {DEFAULT_OUT_DIR})",
-    )
-    parser.add_argument(
-        "--wheels-dir",
-        type=Path,
-        default=DEFAULT_WHEELS_DIR,
-        help=f"where wheels are cached and downloaded (default: {DEFAULT_WHEELS_DIR})",
-    )
-    parser.add_argument(
-        "--python",
-        dest="pythons",
-        action="append",
-        choices=[g.python for g in GENERATIONS],
-        help="Blender generation by its Python (repeatable; default: every generation): 3.11 "
-        "for Blender 4.5 LTS and 5.0, 3.13 for Blender 5.1 and newer",
-    )
+    parser = argparse.ArgumentParser(description="Build the selfcontact_retarget Blender "
+                                     "extension, one zip per platform and Blender generation.")
+    parser.add_argument("--platform", dest="platforms", action="append",
+                        choices=SUPPORTED_PLATFORMS,
+                        help="platform to build (repeatable; default: every platform in the "
+                        "manifest)")
+    parser.add_argument("--python", dest="pythons", action="append",
+                        choices=[g.python for g in GENERATIONS],
+                        help="Blender generation by its Python (repeatable; default: every "
+                        "generation): 3.11 for Blender 4.5 LTS and 5.0, 3.13 for 5.1 and newer")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT_DIR,
+                        help=f"output folder for zips and staging (default: {DEFAULT_OUT_DIR})")
+    parser.add_argument("--wheels-dir", type=Path, default=DEFAULT_WHEELS_DIR,
+                        help="where wheels are cached and downloaded (default: "
+                        f"{DEFAULT_WHEELS_DIR})")
     wheel_mode = parser.add_mutually_exclusive_group()
-    wheel_mode.add_argument(
-        "--no-download",
-        action="store_true",
-        help="use only wheel files already in --wheels-dir; fail if any is missing",
-    )
-    wheel_mode.add_argument(
-        "--without-wheels",
-        action="store_true",
-        help="bundle no wheels (for a Blender whose Python already has the dependencies)",
-    )
+    wheel_mode.add_argument("--no-download", action="store_true",
+                            help="use only wheel files already in --wheels-dir; fail if any "
+                            "is missing")
+    wheel_mode.add_argument("--without-wheels", action="store_true",
+                            help="bundle no wheels (for a Blender whose Python already has "
+                            "the dependencies)")
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("-v", "--verbose", action="store_true", help="log debug details")
     verbosity.add_argument("-q", "--quiet", action="store_true", help="log warnings only")
@@ -645,19 +587,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s: %(message)s")
     try:
-        zips = build(
-            platforms=args.platforms,
-            pythons=args.pythons,
-            out_dir=args.out.resolve(),
-            wheels_dir=args.wheels_dir.resolve(),
-            download=not args.no_download,
-            with_wheels=not args.without_wheels,
-        )
+        build(platforms=args.platforms, pythons=args.pythons, out_dir=args.out.resolve(),
+              wheels_dir=args.wheels_dir.resolve(), download=not args.no_download,
+              with_wheels=not args.without_wheels)
     except BuildError as error:
         logger.error("%s", error)
         return 1
-    for zip_path in zips:
-        logger.debug("built %s", zip_path)
     return 0
 
 
