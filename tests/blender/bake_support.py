@@ -58,6 +58,16 @@ def calibrated(path: Path = WOMAN):
     return armature, calibration.profile
 
 
+def solved_on(path: Path = WOMAN):
+    """``performance()`` solved onto the calibrated avatar of ``path``: (user, take, avatar
+    profile, solved frames); the avatar stays open and calibrated in the scene."""
+    from selfcontact_retarget.production.solving import build_solver
+
+    user, take = performance()
+    _armature, profile = calibrated(path)
+    return user, take, profile, build_solver(user, profile).solve(take)
+
+
 def pose_matrices(armature) -> dict[str, np.ndarray]:
     """Every pose bone's matrix (4, 4) in armature space, read with foreach_get."""
     bones = armature.pose.bones

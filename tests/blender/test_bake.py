@@ -16,7 +16,14 @@ from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
 from selfcontact_retarget.production.keys import CHANNEL_PROPERTY, rotation_channels  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
-from .bake_support import MIXAMO, bases, calibrated, performance, pose_matrices  # noqa: E402
+from .bake_support import (  # noqa: E402
+    MIXAMO,
+    bases,
+    calibrated,
+    performance,
+    pose_matrices,
+    solved_on,
+)
 
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 
@@ -24,9 +31,7 @@ pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 @pytest.fixture(scope="module")
 def solved_woman():
     """The performance solved onto the calibrated woman (the profile and the poses)."""
-    user, take = performance()
-    _armature, profile = calibrated()
-    return user, take, profile, build_solver(user, profile).solve(take)
+    return solved_on()
 
 
 def _frame_of(scene, bake, times, k):

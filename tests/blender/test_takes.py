@@ -16,18 +16,16 @@ from selfcontact_retarget.blender.scene_arrays import matrix_array  # noqa: E402
 from selfcontact_retarget.blender.takes import take_tracks  # noqa: E402
 from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
 from selfcontact_retarget.core.retarget.solver import AvatarFrames  # noqa: E402
-from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
-from .bake_support import calibrated, performance, pose_matrices  # noqa: E402
+from .bake_support import calibrated, pose_matrices, solved_on  # noqa: E402
 
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 
 
 @pytest.fixture(scope="module")
 def solved_woman():
-    user, take = performance()
-    _armature, profile = calibrated()
-    return profile, build_solver(user, profile).solve(take)
+    _user, _take, profile, solved = solved_on()
+    return profile, solved
 
 
 def _reversed(frames: AvatarFrames) -> AvatarFrames:
