@@ -61,7 +61,8 @@ def whole_frame_times(times: ArrayLike, rate: float) -> Array:
 def sample_poses(times: ArrayLike, local_quats: ArrayLike, root: ArrayLike, at: ArrayLike
                  ) -> tuple[Array, Array]:
     """Poses at times ``at`` (K,) (within the samples' span, else clamped to its ends) from
-    samples at ``times`` (F,) increasing: local rotations ``local_quats`` (F, B, 4) slerped
+    samples at ``times`` (F,) not decreasing (a repeated time, as a live session may record,
+    takes the first of its samples): local rotations ``local_quats`` (F, B, 4) slerped
     between the two samples around each time, ``root`` (F, 3) interpolated linearly. Returns
     (quats (K, B, 4), root (K, 3))."""
     t = np.asarray(times, dtype=np.float64)
@@ -71,7 +72,8 @@ def sample_poses(times: ArrayLike, local_quats: ArrayLike, root: ArrayLike, at: 
     if len(t) == 1:
         return np.repeat(q, len(at), axis=0), np.repeat(r, len(at), axis=0)
     left = np.clip(np.searchsorted(t, at, side="right") - 1, 0, len(t) - 2)
-    u = (at - t[left]) / (t[left + 1] - t[left])
+    span = t[left + 1] - t[left]
+    u = np.where(span > 0, (at - t[left]) / np.where(span > 0, span, 1.0), 0.0)
     quats = quat_wxyz_slerp(q[left], q[left + 1], u[:, None])
     return quats, r[left] + u[:, None] * (r[left + 1] - r[left])
 

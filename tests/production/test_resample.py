@@ -68,3 +68,10 @@ def test_samples_on_frames_are_kept_and_between_them_slerped():
             got = Rotation.from_quat(np.roll(q[k, bone], -1)).as_matrix()
             assert np.abs(got - want).max() < 1e-9
         assert np.allclose(r[k], (1 - u) * root[left] + u * root[left + 1])
+
+
+def test_a_repeated_sample_time_gives_no_nan():
+    times = np.array([0.0, 0.1, 0.1, 0.2])
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1, 1))
+    q, r = sample_poses(times, quats, np.zeros((4, 3)), np.linspace(0, 0.2, 7))
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(r))
