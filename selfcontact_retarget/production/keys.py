@@ -8,8 +8,8 @@ angles unwrapped, so interpolating between keys never swings the long way round.
 Reduction keeps, per bone, the fewest keys (first and last always) such that linear
 interpolation between kept keys, evaluated like Blender does, stays within the rotation
 tolerance (degrees) and the location tolerance (metres) at every original frame
-(Ramer-Douglas-Peucker over the frame axis, all channels of a bone together), worked out for
-every bone of a rotation mode at once.
+(a greedy walk along the frame axis, all channels of a bone together, in
+``keys_kernels.py``).
 """
 
 from __future__ import annotations
@@ -154,91 +154,32 @@ def reduce_keys(frames: Array, rotation: Array | None, mode: str, degrees: float
                             metres=metres)[:, 0]
 
 
-def _around(keep: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """For keys ``keep`` (M, F): each frame's nearest kept key at or before it and at or after
-    it, (M, F) indices each (a kept frame is both its own)."""
-    index = np.arange(keep.shape[1])
-    left = np.maximum.accumulate(np.where(keep, index, 0), axis=1)
-    right = np.minimum.accumulate(np.where(keep, index, keep.shape[1] - 1)[:, ::-1],
-                                  axis=1)[:, ::-1]
-    return left, right
-
-
 def reduce_bone_keys(frames: Array, rotations: Array | None, mode: str, degrees: float,
                      locations: Array | None = None, located: NDArray[np.bool_] | None = None,
                      metres: float = 1e-3) -> NDArray[np.bool_]:
     """Which keys (F, M) to keep for M bones keyed in one rotation ``mode``: ``rotations``
-    (F, M, C) channel values and/or ``locations`` (F, M, 3) (only for the bones ``located``
-    (M,), default all), ``frames`` (F,) increasing. For each bone, the keys that
-    Ramer-Douglas-Peucker keeps (first and last always; a segment whose worst frame is off by
-    more than ``degrees`` of rotation or ``metres`` of location splits at that frame, the first
-    such where several tie), found for every bone and every open segment at once: each round
-    interpolates the frames of the segments still open between their kept ends and splits
-    those still off, so a take costs as many array passes as its deepest split, each over the
-    frames still undecided."""
-    lead = rotations if rotations is not None else locations
-    if lead is None:
-        raise ValueError("expected rotation or location channels to reduce, got neither")
-    n, bones = len(frames), lead.shape[1]
+    (F, M, C) channel values, ``locations`` (F, M, 3) (only for the bones ``located`` (M,),
+    default all), ``frames`` (F,) increasing; the first and last keys always. From each kept
+    key the next is the farthest whose linear interpolation keeps every frame between within
+    ``degrees`` of the rotation and ``metres`` of the location (``keys_kernels``).
+    ``degrees`` <= 0 keeps every key."""
+    if rotations is None:
+        raise ValueError("expected rotation channels to reduce, got none")
+    n, bones = len(frames), np.shape(rotations)[1]
     keep = np.zeros((bones, n), dtype=bool)
     if n <= 2 or degrees <= 0:
         keep[:] = True
         return keep.T
-    frames = np.asarray(frames, dtype=np.float64)
-    if keys_kernels.ENABLED and rotations is not None:
-        _reduce_compiled(frames, rotations, mode, np.radians(degrees), locations, located,
-                         metres, keep)
-        return keep.T
-    keep[:, 0] = keep[:, -1] = True
-    # flat (M * F) views, bone-major: a segment's frames are one contiguous run
-    rot = None if rotations is None else np.swapaxes(
-        np.asarray(rotations, np.float64), 0, 1).reshape(bones * n, -1)
-    true_rot = None if rot is None else quats_from_channels(rot, mode)  # (M F, 4)
-    loc = None
-    if locations is not None:
-        loc = np.swapaxes(np.asarray(locations, np.float64), 0, 1)
-        if located is not None:
-            loc = np.where(np.asarray(located)[:, None, None], loc, 0.0)
-        loc = loc.reshape(bones * n, 3)
-    limit = np.radians(degrees)
-    undecided = ~keep  # frames of open segments, not kept
-    while True:
-        left, right = _around(keep)
-        flat = np.flatnonzero(undecided)  # (P,) open (bone, frame) pairs
-        if not len(flat):
-            break
-        bone, frame = np.divmod(flat, n)
-        a, b = left.ravel()[flat], right.ravel()[flat]
-        u = ((frames[frame] - frames[a]) / (frames[b] - frames[a]))[:, None]
-        ia, ib = bone * n + a, bone * n + b
-        err = np.zeros(len(flat))
-        if rot is not None:
-            assert true_rot is not None
-            approx = quats_from_channels(rot[ia] + u * (rot[ib] - rot[ia]), mode)
-            err = tf.quat_wxyz_angle(approx, true_rot[flat]) / limit
-        if loc is not None:
-            off = loc[ia] + u * (loc[ib] - loc[ia]) - loc[flat]
-            err = np.maximum(err, np.linalg.norm(off, axis=-1) / metres)
-        # each open segment's worst frame (the first of its largest error), where that
-        # error exceeds the bound; a segment within it is decided. The pairs are in flat
-        # order, so each segment's (bone * F + its left key) is one run of them.
-        starts = np.flatnonzero(np.r_[True, ia[1:] != ia[:-1]])
-        run = np.cumsum(np.r_[True, ia[1:] != ia[:-1]]) - 1
-        worst = np.maximum.reduceat(err, starts)
-        hits = np.flatnonzero(err == worst[run])
-        firsts = hits[np.r_[True, run[hits][1:] != run[hits][:-1]]]
-        over = worst > 1.0
-        split = flat[firsts[over]]
-        keep.ravel()[split] = True
-        undecided.ravel()[flat[~over[run]]] = False
-        undecided.ravel()[split] = False
+    _reduce_compiled(np.asarray(frames, dtype=np.float64), rotations, mode, np.radians(degrees),
+                     locations, located, metres, keep)
     return keep.T
 
 
 def _reduce_compiled(frames: Array, rotations: Array, mode: str, limit: float,
                      locations: Array | None, located: NDArray[np.bool_] | None, metres: float,
                      keep: NDArray[np.bool_]) -> None:
-    """:func:`reduce_bone_keys` by ``keys_kernels.reduce_keys_kernel`` into ``keep`` (M, F)."""
+    """:func:`reduce_bone_keys`'s work by ``keys_kernels.reduce_keys_kernel`` into ``keep``
+    (M, F)."""
     channels = np.ascontiguousarray(np.swapaxes(np.asarray(rotations, np.float64), 0, 1))
     bones, n = channels.shape[:2]
     if locations is None:

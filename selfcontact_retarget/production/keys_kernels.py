@@ -1,15 +1,14 @@
-"""The compiled kernel of key reduction: each bone's keys walked once, greedily.
+"""The kernel of key reduction: each bone's keys walked once, greedily.
 
-The numpy code of ``keys.reduce_bone_keys`` (Ramer-Douglas-Peucker) splits every open segment
-of every bone at once, one round per level of the deepest split: a take that keeps half its
-keys at half a degree needs some 35 rounds over most of its frames. Here each bone is walked
-from its first key: the next key is the farthest one found whose interpolation keeps every
-frame between within the bounds (the span doubled while it does, then the gap to the first
-that did not halved), each frame checked in scalars (the interpolated channels to the unit
-quaternion Blender evaluates, its dot with the true rotation's against the cosine of half the
-bound; the location's squared distance), stopping at the first frame off. The keys differ from
-RDP's; the bound is the same, and the keys are about as few. ``keys.reduce_bone_keys`` calls it
-where numba is there.
+Ramer-Douglas-Peucker in numpy (every open segment of every bone split at once, one round per
+level of the deepest split) took 44 times the bake on a take that keeps half its keys at half a
+degree: some 35 rounds over most of its frames. Here each bone is walked from its first key:
+the next key is the farthest one found whose interpolation keeps every frame between within
+the bounds (the span doubled while it does, then the gap to the first that did not halved),
+each frame checked in scalars (the interpolated channels to the unit quaternion Blender
+evaluates, its dot with the true rotation's against the cosine of half the bound; the
+location's squared distance), stopping at the first frame off. Compiled by numba where it is
+there, else run as the Python it is written in (``core/compiled.py``).
 """
 
 from __future__ import annotations
@@ -19,13 +18,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.compiled import AVAILABLE, jit
+from ..core.compiled import jit
 
 Array = NDArray[np.float64]
-
-ENABLED = AVAILABLE
-"""Whether ``keys.reduce_bone_keys`` runs this kernel (False: its numpy code, as where numba
-cannot be imported)."""
 
 QUATERNION, EULER, AXIS_ANGLE = 0, 1, 2
 """The rotation-mode codes of :func:`reduce_keys_kernel`."""

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from selfcontact_retarget.core import compiled as kernels
 from selfcontact_retarget.core.geometry import transforms as tf
-from selfcontact_retarget.production import keys_kernels
 from selfcontact_retarget.production.keys import (
     EULER_ORDERS,
     ROTATION_MODES,
@@ -61,12 +61,19 @@ def test_quaternion_signs_follow_the_previous_frame():
 @pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize(("mode", "degrees"), [("QUATERNION", 0.5), ("XYZ", 1.0),
                                                ("ZXY", 2.0), ("AXIS_ANGLE", 1.0)])
-def test_reduction_keeps_its_error_bound_and_drops_keys(mode, degrees, compiled, monkeypatch):
-    """Both ways (the compiled greedy walk, the numpy code's Ramer-Douglas-Peucker) keep the
-    bound, measured here by Blender's own interpolation of the kept keys."""
-    if compiled and not keys_kernels.AVAILABLE:
+def test_reduction_keeps_its_error_bound_and_drops_keys(mode, degrees, compiled):
+    """The kernel, compiled and as plain Python, keeps the bound, measured here by Blender's
+    own interpolation of the kept keys."""
+    if compiled and not kernels.AVAILABLE:
         pytest.skip("numba is not importable")
-    monkeypatch.setattr(keys_kernels, "ENABLED", compiled)
+    kernels.use_kernels(compiled)
+    try:
+        _reduction_keeps_its_error_bound(mode, degrees)
+    finally:
+        kernels.use_kernels(kernels.AVAILABLE)
+
+
+def _reduction_keeps_its_error_bound(mode, degrees):
     rot = _smooth_rotations(300, 4)
     frames = np.arange(300, dtype=np.float64)
     values = rotation_channels(rot, mode)
