@@ -4,7 +4,8 @@ A tracking source that flickers (a tracker hidden for a few frames, again and ag
 otherwise log a line per loss and per return: 146 lines for the demo's four avatars. A
 :class:`FoldedLog` logs the first event of a window (5 s of the wall clock) as it comes, keeps
 the others of that window at debug level (``-v`` shows them), and says how many there were and
-of what when the window closes (the next event after it, or :meth:`FoldedLog.flush`).
+of what when the window closes (the next event after it, or :meth:`FoldedLog.flush`), at the
+level of the most serious event it counted.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ class FoldedLog:
         self._last = 0.0
         self._kinds: Counter[str] = Counter()
         self._names: dict[str, None] = {}
+        self._level = logging.INFO
 
     def event(self, level: int, kind: str, name: str, message: str, *args: object) -> None:
         """One event of ``kind`` ("lost", "back") about ``name``: logged at ``level`` if it
@@ -35,6 +37,7 @@ class FoldedLog:
         now = self.clock()
         if self._start is not None and now - self._start < self.window:
             self._kinds[kind] += 1
+            self._level = max(self._level, level)
             self._names[name] = None
             self._last = now
             self.logger.debug(message, *args)
@@ -48,9 +51,10 @@ class FoldedLog:
         if self._kinds:
             total = sum(self._kinds.values())
             kinds = ", ".join(f"{kind} {count}" for kind, count in sorted(self._kinds.items()))
-            self.logger.info("%s: %d more %s events within %.1f s (%s: %s; -v lists them)",
-                             self.source, total, self.source, self._last - (self._start or 0),
-                             kinds, ", ".join(self._names))
+            self.logger.log(self._level, "%s: %d more %s events within %.1f s (%s: %s; -v "
+                            "lists them)", self.source, total, self.source,
+                            self._last - (self._start or 0), kinds, ", ".join(self._names))
         self._start = None
+        self._level = logging.INFO
         self._kinds.clear()
         self._names.clear()

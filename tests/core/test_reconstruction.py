@@ -138,11 +138,16 @@ def test_missing_and_nan_trackers_are_held_with_a_warning(setup, caplog) -> None
     foot = TRACKER_ROLES.index("foot_r")
     data.pose_valid[5:8, hand] = False
     data.poses[3, foot, 0, 0] = np.nan
+    state = HoldState.empty()
     with caplog.at_level(logging.WARNING):
-        out = reconstruct(rig, data).pose
+        out = reconstruct(rig, data, state).pose
+        # the first loss is said at once, the second folded into the window's count (a
+        # warning too), said when the window closes: here, the end of the take
+        state.events.flush()
     assert np.all(np.isfinite(out.frames))
     messages = " ".join(r.getMessage() for r in caplog.records)
     assert "hand_l" in messages and "foot_r" in messages
+    assert len(caplog.records) == 2
     # held: the hand keeps its frame-4 tracker pose while lost
     clean = reconstruct(rig, tracker_arrays(truth, offsets)).pose
     ih = user.body.topology.bone_index["hand_l"]
