@@ -207,9 +207,12 @@ def test_losses_are_reported_once_alike(users, caplog) -> None:
     for compiled in (True, False):
         caplog.clear()
         with caplog.at_level(logging.INFO, logger="selfcontact_retarget"):
-            chunked(rig, data, 1, compiled)
+            _, state = chunked(rig, data, 1, compiled)
+            state.events.flush()  # the take ends: its folded events counted
         messages.append([r.getMessage() for r in caplog.records])
-    assert messages[0] == messages[1] and len(messages[0]) == 2  # lost, then back
+    # lost, then its return folded into the count when the window closes
+    assert messages[0] == messages[1] and len(messages[0]) == 2
+    assert "foot_l" in messages[0][0] and "back 1: foot_l" in messages[0][1]
 
 
 def test_the_layout_names_every_standard_role(users) -> None:
