@@ -25,6 +25,7 @@ LONG_MODULES: dict[str, str] = {
 LAYERS: dict[str, frozenset[str]] = {
     "core.conventions": frozenset(),
     "core.compiled": frozenset(),
+    "core.folded_log": frozenset(),
     "core.kernels": frozenset({"core.conventions", "core.compiled"}),
     "core.geometry": frozenset({"core.conventions", "core.compiled", "core.kernels"}),
     "core.model": frozenset({"core.conventions", "core.compiled", "core.kernels",
@@ -39,10 +40,10 @@ LAYERS: dict[str, frozenset[str]] = {
     "production": frozenset({"core", "calibration", "simulation", "devices"}),
 }
 """What each layer may import of the project (a layer may always import itself). Any layer may
-import ``version``; ``blender``, ``cli`` and the package's other top modules sit on top and may
-import anything."""
+import ``version`` and ``core.folded_log``; ``blender``, ``cli`` and the package's other top
+modules sit on top and may import anything."""
 
-ANYWHERE = frozenset({"version"})
+ANYWHERE = frozenset({"version", "core.folded_log"})
 
 
 def module_name(path: Path, root: Path = PACKAGE_DIR) -> str:

@@ -8,18 +8,17 @@ angles unwrapped, so interpolating between keys never swings the long way round.
 Reduction keeps, per bone, the fewest keys (first and last always) such that linear
 interpolation between kept keys, evaluated like Blender does, stays within the rotation
 tolerance (degrees) and the location tolerance (metres) at every original frame
-(Ramer-Douglas-Peucker over the frame axis, all channels of a bone together).
+(a greedy walk along the frame axis, all channels of a bone together, in
+``keys_kernels.py``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from ..core.geometry import transforms as tf
+from . import keys_kernels
 
 Array = NDArray[np.float64]
 
@@ -30,7 +29,9 @@ CHANNEL_PROPERTY = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation
                     **{o: "rotation_euler" for o in EULER_ORDERS}}
 
 __all__ = ["CHANNEL_PROPERTY", "EULER_ORDERS", "ROTATION_MODES", "continuous_quats",
-           "reduce_keys", "rotation_channels", "rotations_from_channels", "unwrapped"]
+           "quats_from_channels", "reduce_bone_keys", "reduce_keys", "rotation_channels",
+           "rotations_from_channels",
+           "unwrapped"]
 
 
 def continuous_quats(quats: Array) -> Array:
@@ -102,27 +103,44 @@ def _euler_from_matrix(r: Array, order: str) -> Array:
     return out
 
 
+def _quats_from_euler(angles: Array, order: str) -> Array:
+    """Unit quaternions (..., 4) (w, x, y, z) of Blender Euler angles (..., 3) (X, Y, Z) in
+    ``order``: with order "ijk", ``R = R_k R_j R_i`` (i applied first)."""
+    half = 0.5 * np.asarray(angles, dtype=np.float64)
+    out = None
+    for name in order:
+        a = "XYZ".index(name)
+        q = np.zeros((*half.shape[:-1], 4))
+        q[..., 0] = np.cos(half[..., a])
+        q[..., 1 + a] = np.sin(half[..., a])
+        out = q if out is None else tf.quat_wxyz_multiply(q, out)
+    assert out is not None
+    return out
+
+
+def quats_from_channels(values: Array, mode: str) -> Array:
+    """Channel values (..., C) in ``mode`` -> unit quaternions (..., 4) (w, x, y, z) of the
+    rotations Blender evaluates from them."""
+    v = np.asarray(values, dtype=np.float64)
+    if mode == "QUATERNION":
+        n = np.linalg.norm(v, axis=-1, keepdims=True)
+        return v / np.where(n > 0, n, 1.0)
+    if mode == "AXIS_ANGLE":
+        axis = tf.normalized(v[..., 1:])
+        half = 0.5 * v[..., :1]
+        return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+    if mode in EULER_ORDERS:
+        return _quats_from_euler(v, mode)
+    raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
+
+
 def rotations_from_channels(values: Array, mode: str) -> Array:
     """Channel values (..., C) in ``mode`` -> rotations (..., 3, 3), as Blender evaluates them
     (a quaternion is normalised first)."""
     v = np.asarray(values, dtype=np.float64)
-    if mode == "QUATERNION":
-        n = np.linalg.norm(v, axis=-1, keepdims=True)
-        return tf.matrix_from_quat_wxyz(v / np.where(n > 0, n, 1.0))
     if mode == "AXIS_ANGLE":
         return tf.axis_angle_matrix(v[..., 1:], v[..., 0])
-    if mode in EULER_ORDERS:
-        # scipy's lowercase (extrinsic) sequence 'yzx' is Blender's 'YZX' (Y applied first),
-        # but it takes the angles in sequence order, Blender stores them as X, Y, Z.
-        sequence = ["XYZ".index(c) for c in mode]
-        flat = v.reshape(-1, 3)[:, sequence]
-        return Rotation.from_euler(mode.lower(), flat).as_matrix().reshape(*v.shape[:-1], 3, 3)
-    raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
-
-
-def _lerp_segment(frames: Array, values: Array, a: int, b: int) -> Array:
-    t = (frames[a:b + 1] - frames[a]) / (frames[b] - frames[a])
-    return values[a] + t[:, None] * (values[b] - values[a])
+    return tf.matrix_from_quat_wxyz(quats_from_channels(v, mode))
 
 
 def reduce_keys(frames: Array, rotation: Array | None, mode: str, degrees: float,
@@ -130,42 +148,51 @@ def reduce_keys(frames: Array, rotation: Array | None, mode: str, degrees: float
     """Which keys (F,) to keep for one bone: ``rotation`` (F, C) channel values in ``mode``
     and/or ``location`` (F, 3), ``frames`` (F,) increasing. Linear interpolation between the
     kept keys stays within ``degrees`` of the rotation and ``metres`` of the location at every
-    frame. ``degrees`` <= 0 keeps every key."""
-    n = len(frames)
-    keep = np.zeros(n, dtype=bool)
+    frame. ``degrees`` <= 0 keeps every key. One bone of :func:`reduce_bone_keys`."""
+    return reduce_bone_keys(frames, None if rotation is None else rotation[:, None], mode,
+                            degrees, None if location is None else location[:, None],
+                            metres=metres)[:, 0]
+
+
+def reduce_bone_keys(frames: Array, rotations: Array | None, mode: str, degrees: float,
+                     locations: Array | None = None, located: NDArray[np.bool_] | None = None,
+                     metres: float = 1e-3) -> NDArray[np.bool_]:
+    """Which keys (F, M) to keep for M bones keyed in one rotation ``mode``: ``rotations``
+    (F, M, C) channel values, ``locations`` (F, M, 3) (only for the bones ``located`` (M,),
+    default all), ``frames`` (F,) increasing; the first and last keys always. From each kept
+    key the next is the farthest whose linear interpolation keeps every frame between within
+    ``degrees`` of the rotation and ``metres`` of the location (``keys_kernels``).
+    ``degrees`` <= 0 keeps every key."""
+    if rotations is None:
+        raise ValueError("expected rotation channels to reduce, got none")
+    n, bones = len(frames), np.shape(rotations)[1]
+    keep = np.zeros((bones, n), dtype=bool)
     if n <= 2 or degrees <= 0:
         keep[:] = True
-        return keep
-    keep[0] = keep[-1] = True
-    limit = np.radians(degrees)
-    true_rot = None if rotation is None else rotations_from_channels(rotation, mode)
-    errors: list[Callable[[int, int], Array]] = []
-    if rotation is not None:
-        assert true_rot is not None
+        return keep.T
+    _reduce_compiled(np.asarray(frames, dtype=np.float64), rotations, mode, np.radians(degrees),
+                     locations, located, metres, keep)
+    return keep.T
 
-        def rotation_error(a: int, b: int) -> Array:
-            approx = rotations_from_channels(_lerp_segment(frames, rotation, a, b), mode)
-            rel = np.swapaxes(approx, -1, -2) @ true_rot[a:b + 1]
-            cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
-            return np.arccos(np.clip(cos, -1.0, 1.0)) / limit
 
-        errors.append(rotation_error)
-    if location is not None:
-        def location_error(a: int, b: int) -> Array:
-            approx = _lerp_segment(frames, location, a, b)
-            return np.linalg.norm(approx - location[a:b + 1], axis=-1) / metres
-
-        errors.append(location_error)
-    stack = [(0, n - 1)]
-    while stack:
-        a, b = stack.pop()
-        if b - a < 2:
-            continue
-        err = np.max([e(a, b) for e in errors], axis=0)
-        k = int(np.argmax(err))
-        if err[k] > 1.0:
-            m = a + k
-            keep[m] = True
-            stack.append((a, m))
-            stack.append((m, b))
-    return keep
+def _reduce_compiled(frames: Array, rotations: Array, mode: str, limit: float,
+                     locations: Array | None, located: NDArray[np.bool_] | None, metres: float,
+                     keep: NDArray[np.bool_]) -> None:
+    """:func:`reduce_bone_keys`'s work by ``keys_kernels.reduce_keys_kernel`` into ``keep``
+    (M, F)."""
+    channels = np.ascontiguousarray(np.swapaxes(np.asarray(rotations, np.float64), 0, 1))
+    bones, n = channels.shape[:2]
+    if locations is None:
+        loc = np.zeros((bones, n, 3))
+        with_location = np.zeros(bones, dtype=bool)
+    else:
+        loc = np.ascontiguousarray(np.swapaxes(np.asarray(locations, np.float64), 0, 1))
+        with_location = (np.ones(bones, dtype=bool) if located is None
+                         else np.asarray(located, dtype=bool))
+    kind = (keys_kernels.QUATERNION if mode == "QUATERNION" else keys_kernels.AXIS_ANGLE
+            if mode == "AXIS_ANGLE" else keys_kernels.EULER)
+    order = np.array(["XYZ".index(c) for c in mode] if mode in EULER_ORDERS else [0, 1, 2],
+                     dtype=np.int64)
+    true_quats = np.empty((bones, n, 4))
+    keys_kernels.reduce_keys_kernel(frames, channels, true_quats, kind, order, loc,
+                                    with_location, float(limit), float(metres), keep)
