@@ -73,6 +73,8 @@ class PerformerParameters:
     hand_ratio: float = 1.0
     shoulder_ratio: float = 1.0
     """Shoulder and hip width factor."""
+    hip_ratio: float = 1.0
+    """Hip width factor on top of ``shoulder_ratio`` (legs set apart as far)."""
     girth: float = 1.0
     """Limb radius factor."""
     finger_radius: float = 0.0085
@@ -217,10 +219,11 @@ def _build(p: PerformerParameters) -> Performer:
     right["shoulder"] = np.array([-0.185 * sw, 0.02 * s, shoulder_z])
     right["elbow"] = right["shoulder"] + upper_arm * arm_down
     right["wrist"] = right["elbow"] + forearm * arm_down
-    right["hip"] = np.array([-0.088 * sw, 0.0, hip_z])
-    right["knee"] = np.array([-0.095 * sw, -0.01 * s, ankle_z + shin])
-    right["ankle"] = np.array([-0.100 * sw, 0.02 * s, ankle_z])
-    right["toe"] = np.array([-0.108 * sw, -0.13 * s, 0.022 * s])
+    hw = sw * p.hip_ratio
+    right["hip"] = np.array([-0.088 * hw, 0.0, hip_z])
+    right["knee"] = np.array([-0.095 * hw, -0.01 * s, ankle_z + shin])
+    right["ankle"] = np.array([-0.100 * hw, 0.02 * s, ankle_z])
+    right["toe"] = np.array([-0.108 * hw, -0.13 * s, 0.022 * s])
     # The right hand: its frame at rest (z along the forearm, x the character's right).
     hand_rot = tf.rotation_from_axes_zx(arm_down, np.array([-1.0, 0.0, 0.0]))
     wrist = right["wrist"]
