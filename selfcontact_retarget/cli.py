@@ -174,23 +174,71 @@ def _run_calibrate_avatar(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------- solve
 
 
+def _source_arguments(parser: argparse.ArgumentParser, many: bool = False) -> None:
+    """What to retarget: a take (with the performer's ``--user`` profile) or a mocap clip."""
+    what = parser.add_mutually_exclusive_group(required=True)
+    if many:
+        what.add_argument("--takes", nargs="+", type=Path, metavar="TAKE",
+                          help="the takes to retarget onto every avatar")
+        what.add_argument("--sources", nargs="+", metavar="CLIP",
+                          help="the mocap clips (.bvh, .amc) to retarget onto every avatar")
+    else:
+        what.add_argument("--take", type=Path, help="the take to retarget (.take)")
+        what.add_argument("--source", metavar="CLIP[:ACTION]",
+                          help="a mocap clip to retarget directly: .bvh, or .amc beside its "
+                          ".asf (or SKELETON.asf:MOTION.amc)")
+    parser.add_argument("--user", type=Path, help="the performer's profile (.json), for a take")
+    parser.add_argument("--source-profile", type=Path, metavar="P",
+                        help="a clip's body as a user profile (default: the parametric body "
+                        "fitted to the clip's skeleton)")
+    parser.add_argument("--range", metavar="A:B",
+                        help="a clip's source frames A up to B (not included), from 0")
+
+
+def _check_source(args: argparse.Namespace) -> None:
+    take = getattr(args, "take", None) or getattr(args, "takes", None)
+    if take and args.user is None:
+        raise CommandError("--take needs the performer's profile: --user USER.json")
+    if not take and args.user is not None:
+        raise CommandError("--user is the performer of a take; a clip's body is fitted to its "
+                           "skeleton, or given with --source-profile")
+    if take and (args.source_profile is not None or args.range is not None
+                 or getattr(args, "fps", None) not in (None, "scene")):
+        raise CommandError("--source-profile, --range and --fps are for a clip (--source)")
+
+
 def _solve_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--user", type=Path, required=True, help="the performer's profile (.json)")
+    _source_arguments(parser)
     parser.add_argument("--avatar", type=Path, required=True, help="the avatar's profile (.json)")
-    parser.add_argument("--take", type=Path, required=True, help="the take to retarget (.take)")
     parser.add_argument("--out", type=Path, required=True, help="where to write the poses (.npz)")
     parser.add_argument("--report", type=Path, help="also write the quality report (.json)")
+    parser.add_argument("--fps", metavar="source|N",
+                        help="a clip's poses at its own rate (source, the default) or N frames "
+                        "a second")
 
 
 def _run_solve(args: argparse.Namespace) -> int:
     from .core.solver import solve_take_files
 
+    _check_source(args)
+
     def progress(done: int, total: int) -> None:
         print(f"\rsolved {done}/{total} frames", end="" if done < total else "\n",
               file=sys.stderr, flush=True)
 
-    doc = solve_take_files(str(args.user), str(args.avatar), str(args.take), str(args.out),
-                           None if args.report is None else str(args.report), progress)
+    report = None if args.report is None else str(args.report)
+    if args.source is not None:
+        from .production.clips import parse_fps, parse_range, solve_clip_files
+
+        fps = parse_fps(args.fps)
+        if fps == "scene":
+            raise CommandError("--fps scene needs a scene: use retarget, or source or N here")
+        doc = solve_clip_files(args.source, str(args.avatar), str(args.out), report,
+                               None if args.source_profile is None else str(args.source_profile),
+                               fps, parse_range(args.range), progress)
+    else:
+        doc = solve_take_files(str(args.user), str(args.avatar), str(args.take), str(args.out),
+                               report, progress)
     print(json.dumps(doc, indent=1))
     return 0
 
@@ -293,12 +341,18 @@ def _run_demo(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------- retarget, batch
 
 
+def _fps_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fps", metavar="scene|source|N",
+                        help="a clip's poses at the avatar scene's rate (scene, the default), "
+                        "the clip's own (source) or N frames a second")
+
+
 def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--user", type=Path, required=True, help="the performer's profile (.json)")
+    _source_arguments(parser)
     parser.add_argument("--avatar", required=True, metavar="FILE[:ARMATURE]",
                         help="the avatar: .blend, .glb/.gltf, .fbx or .vrm, optionally naming "
                         "its armature; calibrated on the fly if it has no stored profile")
-    parser.add_argument("--take", type=Path, required=True, help="the take to retarget (.take)")
+    _fps_argument(parser)
     parser.add_argument("--out", type=Path, required=True, metavar="OUT.blend",
                         help="the .blend to write, with the baked action on an NLA strip")
     parser.add_argument("--report", type=Path, metavar="REPORT.json",
@@ -316,20 +370,29 @@ def _run_retarget(args: argparse.Namespace) -> int:
                            f"use blender -b -P scripts/blender_retarget.py -- ...): {exc}") from exc
     from .core.take import TakeError
 
+    _check_source(args)
+    say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
     try:
-        retarget_file(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
-                      say=lambda line: print(line, file=sys.stderr, flush=True))
+        if args.source is not None:
+            from .blender.batch import retarget_clip_file
+            from .production.clips import parse_fps, parse_range
+
+            retarget_clip_file(args.source, args.avatar, args.out, args.report, args.reduce,
+                               say, args.source_profile, parse_fps(args.fps or "scene"),
+                               parse_range(args.range))
+        else:
+            retarget_file(args.user, args.avatar, args.take, args.out, args.report,
+                          args.reduce, say=say)
     except TakeError as exc:
         raise CommandError(str(exc)) from exc
     return 0
 
 
 def _batch_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--user", type=Path, required=True, help="the performer's profile (.json)")
+    _source_arguments(parser, many=True)
     parser.add_argument("--avatars", nargs="+", required=True, metavar="FILE[:ARMATURE]",
                         help="the avatars (.blend, .glb/.gltf, .fbx, .vrm)")
-    parser.add_argument("--takes", nargs="+", type=Path, required=True, metavar="TAKE",
-                        help="the takes to retarget onto every avatar")
+    _fps_argument(parser)
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="the folder for <take>__<avatar>.blend/.json/.log and summary.json")
     parser.add_argument("--workers", type=int, default=None,
@@ -341,10 +404,23 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
 def _run_batch(args: argparse.Namespace) -> int:
     from .production.jobs import run_batch
 
+    _check_source(args)
     if args.workers is not None and args.workers < 1:
         raise CommandError(f"--workers must be at least 1, got {args.workers}")
-    results = run_batch(args.user, args.avatars, args.takes, args.out, args.workers,
-                        say=lambda line: print(line, flush=True), reduce_degrees=args.reduce)
+    clip_options: list[str] = []
+    if args.sources:
+        from .production.clips import parse_fps, parse_range
+
+        parse_fps(args.fps)
+        parse_range(args.range)
+        for flag, value in (("--source-profile", args.source_profile), ("--fps", args.fps),
+                            ("--range", args.range)):
+            if value is not None:
+                clip_options += [flag, str(value)]
+    results = run_batch(args.user, args.avatars, args.takes or [Path(s) for s in args.sources],
+                        args.out, args.workers, say=lambda line: print(line, flush=True),
+                        reduce_degrees=args.reduce, clips=bool(args.sources),
+                        clip_options=clip_options)
     return 1 if any(not r.ok for r in results) else 0
 
 
@@ -362,13 +438,15 @@ COMMANDS: tuple[Command, ...] = (
             "Blender's bpy in-process)", _calibrate_avatar_arguments, _run_calibrate_avatar),
     Command("devices-bench", "measure the device layer: VMC packets over loopback, loss and "
             "poll() cost", _devices_bench_arguments, _run_devices_bench),
-    Command("solve", "retarget a take onto an avatar (poses .npz, optional quality report)",
+    Command("solve", "retarget a take or a mocap clip onto an avatar (poses .npz, optional "
+            "quality report)",
             _solve_arguments, _run_solve),
     Command("bench", "benchmark the retargeting solver (live step and batch throughput)",
             _bench_arguments, _run_bench),
-    Command("retarget", "retarget a take onto an avatar file and save a .blend with the baked "
-            "action (runs bpy in-process)", _retarget_arguments, _run_retarget),
-    Command("batch", "retarget many takes onto many avatar files in parallel, with a summary",
+    Command("retarget", "retarget a take or a mocap clip onto an avatar file and save a .blend "
+            "with the baked action (runs bpy in-process)", _retarget_arguments, _run_retarget),
+    Command("batch", "retarget many takes or clips onto many avatar files in parallel, with a "
+            "summary",
             _batch_arguments, _run_batch),
     Command("demo", "simulate a performer, calibrate, retarget the contact script onto the "
             "bundled avatars, bake, render a contact sheet", _demo_arguments, _run_demo),

@@ -64,6 +64,7 @@ from .ik import (
     rigid_fit,
     rotation_about,
     solve_fingers,
+    solve_spine_bend,
     solve_two_bone,
 )
 from .pose import BodyPose, local_from_world
@@ -281,20 +282,54 @@ class RetargetSolver:
             parts.append(out)
             if progress is not None:
                 progress(start + len(piece), total)
-        if not parts:
-            b = len(self.bone_names)
-            return AvatarFrames(self.bone_names, np.zeros(0), np.zeros((0, b, 4)),
-                                np.zeros((0, 3)), np.zeros(0, dtype=bool)), details
-        return AvatarFrames(self.bone_names, np.concatenate([p.times for p in parts]),
-                            np.concatenate([p.local_quats for p in parts]),
-                            np.concatenate([p.root for p in parts]),
-                            np.concatenate([p.held for p in parts])), details
+        return _joined(parts, self.bone_names), details
 
     # -------------------------------------------------------------------------- the work
 
+    def solve_poses(self, user: UserPose, times: Array,
+                    progress: Callable[[int, int], None] | None = None,
+                    detail: bool = False) -> tuple[AvatarFrames, list[SolveDetail]]:
+        """The avatar's poses for F source poses known whole (a mocap clip's: no trackers, no
+        reconstruction; see :meth:`user_pose_of`) at ``times`` (F,), in chunks like
+        :meth:`solve`; with ``detail`` also the per-chunk :class:`SolveDetail`."""
+        state = _LiveState()
+        parts: list[AvatarFrames] = []
+        details: list[SolveDetail] = []
+        total = len(times)
+        for start in range(0, total, self.chunk):
+            stop = min(total, start + self.chunk)
+            piece = UserPose(user.pose[start:stop], user.spine_bend[start:stop])
+            parts.append(self._solve_user(piece, times[start:stop], state,
+                                          details if detail else None))
+            if progress is not None:
+                progress(stop, total)
+        return _joined(parts, self.bone_names), details
+
+    def user_pose_of(self, pose: BodyPose) -> UserPose:
+        """A source pose known whole (F frames of the source body's bone frames) with the
+        uniform spine bend its avatar raw pose spreads over the avatar's vertebrae: the bend
+        whose spine ends at the pose's skull base and carries its shoulder line, as
+        :func:`reconstruct` finds it from trackers."""
+        rig = self.rig
+        lay = rig.layout
+        ip = rig.index("pelvis")
+        pelvis = pose.frames[:, ip]
+        delta = pelvis[:, :3, :3] @ rig.rest[ip, :3, :3].T
+        spine_root = pelvis[:, :3, 3] + rig.lengths[ip] * pelvis[:, :3, 2]
+        line = tf.normalized(pose.joint("shoulder_l") - pose.joint("shoulder_r"))
+        bend = solve_spine_bend(delta, spine_root, lay.spine_rest, lay.spine_lengths,
+                                pose.joint("skull_base"), line, rig.rest_shoulder_line,
+                                rig.topology.clavicle_vertebra)
+        return UserPose(pose, bend)
+
     def _solve_arrays(self, data: TrackerArrays, state: _LiveState,
                       details: list[SolveDetail] | None = None) -> AvatarFrames:
-        user = reconstruct(self.rig, data, state.hold)
+        return self._solve_user(reconstruct(self.rig, data, state.hold), data.times, state,
+                                details)
+
+    def _solve_user(self, user: UserPose, times: Array, state: _LiveState,
+                    details: list[SolveDetail] | None = None) -> AvatarFrames:
+        """Steps 2 to 6 (see the module docstring) for the source's poses ``user``."""
         ego = self.ego
         user_pose = user.pose
         user_targets = ego.source_targets.positions(user_pose)
@@ -308,19 +343,19 @@ class RetargetSolver:
         # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
         # reproduces only as far as skin gives under a touch.
         source_depth, _ = _penetration(self._solid_full, posed, user_targets, user_res)
-        near = _nearness(self._touchable, user_res.distances, data.times, state)
+        near = _nearness(self._touchable, user_res.distances, times, state)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding,
                                    np.minimum(source_depth, SKIN_GIVE), near,
                                    self._fingertips_again(user_res.distances),
                                    user_res.distances)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
-        held = _hold_non_finite(quats, root, state, data.times)
+        held = _hold_non_finite(quats, root, state, times)
         if details is not None:
             # (the directions served the decoding; a report keeps every chunk's encoding)
             kept = dataclasses.replace(encoding, directions=None)
             details.append(SolveDetail(user_pose, user_targets, kept, raw, avatar, decoded))
-        return AvatarFrames(self.bone_names, data.times, quats, root, held)
+        return AvatarFrames(self.bone_names, times, quats, root, held)
 
     def _raw_pose(self, user: UserPose) -> BodyPose:
         """The performer's world bone orientations on the avatar skeleton (F frames)."""
@@ -1181,6 +1216,18 @@ def _filtered_block(x: Array, times: Array, state: _LiveState) -> Array:
     return y
 
 
+def _joined(parts: list[AvatarFrames], bone_names: tuple[str, ...]) -> AvatarFrames:
+    """The chunks of one solve as one (no frames when there are none)."""
+    if not parts:
+        b = len(bone_names)
+        return AvatarFrames(bone_names, np.zeros(0), np.zeros((0, b, 4)), np.zeros((0, 3)),
+                            np.zeros(0, dtype=bool))
+    return AvatarFrames(bone_names, np.concatenate([p.times for p in parts]),
+                        np.concatenate([p.local_quats for p in parts]),
+                        np.concatenate([p.root for p in parts]),
+                        np.concatenate([p.held for p in parts]))
+
+
 def _writable(x: Array) -> Array:
     """``x`` as the compiled kernels take it: float64, C-contiguous and writable (a copy only
     where it is not already)."""
@@ -1239,10 +1286,6 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
     ``times``, ``local_quats`` (F, B, 4) (w, x, y, z), ``root`` (F, 3), ``held`` (F,)) and,
     with ``report_path``, the quality report (JSON). Returns the report document (with
     ``frames_per_s``, the solve's throughput without the report's own work)."""
-    import json
-    import os
-    from pathlib import Path
-
     from .metrics import quality_report
     from .profiles import load_avatar_profile, load_user_profile
     from .take import read_take
@@ -1257,13 +1300,7 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
     frames, details = solver.solve_with_detail(take, progress, detail=report_path is not None)
     elapsed = time.perf_counter() - t0
     fps = len(frames.times) / elapsed if elapsed > 0 else float("inf")
-    rig_bones = np.array([avatar.rig.bone_map.get(b, "") for b in frames.bone_names])
-    out = Path(out_path)
-    tmp = out.with_name(out.name + ".tmp.npz")
-    np.savez(tmp, bone_names=np.array(frames.bone_names), rig_bones=rig_bones,
-             times=frames.times, local_quats=frames.local_quats, root=frames.root,
-             held=frames.held)
-    os.replace(tmp, out)
+    write_poses(out_path, frames, avatar)
     doc: dict = {"frames": len(frames.times), "frames_per_s": fps,
                  "held_frames": int(frames.held.sum())}
     if report_path is not None:
@@ -1271,8 +1308,33 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
         doc["held_frames"] = int(frames.held.sum())
         doc["user"] = user.name
         doc["avatar"] = avatar.name
-        rp = Path(report_path)
-        tmp_r = rp.with_name(rp.name + ".tmp")
-        tmp_r.write_text(json.dumps(doc, indent=1), encoding="utf-8")
-        os.replace(tmp_r, rp)
+        write_json(report_path, doc)
     return doc
+
+
+def write_poses(out_path: str, frames: AvatarFrames, avatar: AvatarProfile) -> None:
+    """The poses as ``solve`` writes them (``.npz``: ``bone_names``, ``rig_bones`` (the avatar
+    rig's bone for each canonical bone, "" when unmapped), ``times``, ``local_quats``
+    (F, B, 4) (w, x, y, z), ``root`` (F, 3), ``held`` (F,)), replacing the file atomically."""
+    import os
+    from pathlib import Path
+
+    rig_bones = np.array([avatar.rig.bone_map.get(b, "") for b in frames.bone_names])
+    out = Path(out_path)
+    tmp = out.with_name(out.name + ".tmp.npz")
+    np.savez(tmp, bone_names=np.array(frames.bone_names), rig_bones=rig_bones,
+             times=frames.times, local_quats=frames.local_quats, root=frames.root,
+             held=frames.held)
+    os.replace(tmp, out)
+
+
+def write_json(path: str, doc: dict) -> None:
+    """A report document written to ``path`` atomically."""
+    import json
+    import os
+    from pathlib import Path
+
+    rp = Path(path)
+    tmp = rp.with_name(rp.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    os.replace(tmp, rp)

@@ -95,11 +95,13 @@ def _last_error(text: str) -> str:
     return lines[-1] if lines else "no output"
 
 
-def _run_job(job: BatchJob, user: Path, command: Sequence[str], reduce_degrees: float
-             ) -> JobResult:
+def _run_job(job: BatchJob, user: Path | None, command: Sequence[str], reduce_degrees: float,
+             clip_options: Sequence[str] | None = None) -> JobResult:
     start = time.perf_counter()
-    args = [*command, "retarget", "--user", str(user), "--avatar", job.avatar, "--take",
-            str(job.take), "--out", str(job.out_blend), "--report", str(job.report)]
+    what = ["--user", str(user), "--take", str(job.take)] if clip_options is None else \
+        ["--source", str(job.take), *clip_options]
+    args = [*command, "retarget", *what, "--avatar", job.avatar, "--out", str(job.out_blend),
+            "--report", str(job.report)]
     if reduce_degrees > 0:
         args += ["--reduce", str(reduce_degrees)]
     env = dict(os.environ)
@@ -137,15 +139,17 @@ def summary_table(results: Sequence[JobResult]) -> str:
     return "\n".join(lines)
 
 
-def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
+def run_batch(user: Path | None, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
               workers: int | None = None, say: Callable[[str], None] = print,
-              command: Sequence[str] | None = None, reduce_degrees: float = 0.0
-              ) -> list[JobResult]:
+              command: Sequence[str] | None = None, reduce_degrees: float = 0.0,
+              clips: bool = False, clip_options: Sequence[str] = ()) -> list[JobResult]:
     """Run every take onto every avatar with ``workers`` processes at once (default: the CPU
-    count, at most the number of jobs); returns the results in job order."""
+    count, at most the number of jobs); returns the results in job order. With ``clips``,
+    ``takes`` are mocap clips (``retarget --source``, with ``clip_options``) and ``user`` is
+    not used."""
     if not avatars or not takes:
-        raise ValueError("expected at least one avatar and one take")
-    if not Path(user).is_file():
+        raise ValueError("expected at least one avatar and one take or clip")
+    if not clips and (user is None or not Path(user).is_file()):
         raise ValueError(f"--user {user}: no such file")
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(takes, avatars, out_dir)
@@ -156,7 +160,8 @@ def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir
     results: dict[int, JobResult] = {}
     start = time.perf_counter()
     with ThreadPoolExecutor(max_workers=n) as pool:
-        futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees): k
+        futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees,
+                               list(clip_options) if clips else None): k
                    for k, job in enumerate(jobs)}
         for future in as_completed(futures):
             k = futures[future]

@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 
 __all__ = ["BvhError", "ClipError", "bvh_clip", "canonical_part", "clip_joints", "clip_motion",
-           "read_bvh"]
+           "read_bvh", "resample_motion"]
 
 MAX_SECONDS = 20 * 60.0
 """The longest clip the virtual performer plays (20 minutes: 108,000 frames at its rate)."""
@@ -66,7 +66,7 @@ def bvh_clip(stage: Stage, clip: SkeletonClip, name: str = "bvh") -> Clip:
                         f"most {MAX_SECONDS:.0f} s")
     local, root = clip_motion(stage.performer.skeleton, stage.rig, clip)
     times = np.arange(len(clip)) * clip.frame_time
-    local, root = _resample(local, root, times, RATE)
+    local, root = resample_motion(local, root, times, RATE)
     log.info("clip: %d frames at %.1f Hz -> %d frames at %.0f Hz", len(clip), clip.rate,
              len(root), RATE)
     return Clip(name, local, root)
@@ -225,7 +225,7 @@ def _basis(direction: Array, across: Array) -> Array:
     return tf.rotation_from_axes_zx(direction, across)
 
 
-def _resample(local: Array, root: Array, times: Array, rate: float) -> tuple[Array, Array]:
+def resample_motion(local: Array, root: Array, times: Array, rate: float) -> tuple[Array, Array]:
     """Local rotations (F, B, 3, 3) and root (F, 3) resampled at ``rate`` (normalised linear
     quaternion interpolation, the short way round)."""
     out_t = np.arange(0.0, times[-1] + 1e-9, 1.0 / rate)
