@@ -6,7 +6,9 @@ from a source checkout (the scalar reference lives in the tests).
 
 The performer is the test body (tests/core/bodies.py) with exact tracker mounts; the avatar
 is a 1.3 m body with 4 vertebrae (a different skeleton, so the egocentric step does real
-work); the take is a smooth full-body motion with fingertip markers.
+work); the take is a smooth full-body motion with fingertip markers, and the same motion is
+solved again as a mocap clip's source poses (``clip_frames_per_s``: no trackers, no
+reconstruction).
 """
 
 from __future__ import annotations
@@ -110,6 +112,12 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
     t0 = time.perf_counter()
     solver.solve(data)
     batch_s = time.perf_counter() - t0
+    # the same motion as a clip's source poses (no trackers, no reconstruction)
+    clip_poses = smooth_motion(user, frames)
+    clip_solver = RetargetSolver(user, target)
+    t0 = time.perf_counter()
+    clip_solver.solve_poses(clip_solver.user_pose_of(clip_poses), data.times)
+    clip_s = time.perf_counter() - t0
 
     # egocentric encode + decode only: vectorised one frame, vectorised batch, scalar reference
     ego = solver.ego
@@ -144,6 +152,7 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
         "live_step_from_tracker_frame_ms": _ms(public),
         "batch_frames_per_s": frames / batch_s,
         "batch_frames": frames,
+        "clip_frames_per_s": frames / clip_s,
         "egocentric_step_ms": {"median": vec_ms},
         "egocentric_batch_frames_per_s": vec_batch_fps,
         "reference": {"egocentric_step_ms": {"median": scalar_ms,
@@ -185,7 +194,8 @@ def format_figures(f: dict[str, Any]) -> str:
         f"live step: median {f['live_step_ms']['median']:.3f} ms, p99 "
         f"{f['live_step_ms']['p99']:.3f} ms (from a TrackerFrame: median "
         f"{f['live_step_from_tracker_frame_ms']['median']:.3f} ms)",
-        f"batch: {f['batch_frames_per_s']:.0f} frames/s over {f['batch_frames']} frames",
+        f"batch: {f['batch_frames_per_s']:.0f} frames/s over {f['batch_frames']} frames; the "
+        f"same motion as a clip's source poses {f['clip_frames_per_s']:.0f} frames/s",
         f"egocentric encode+decode: {f['egocentric_step_ms']['median']:.3f} ms a frame, "
         f"{f['egocentric_batch_frames_per_s']:.0f} frames/s batched; scalar reference "
         f"{f['reference']['egocentric_step_ms']['median']:.1f} ms a frame "

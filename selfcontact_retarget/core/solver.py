@@ -75,6 +75,7 @@ from .reconstruction import (
     UserPose,
     UserRig,
     finger_chains_of,
+    join_spine,
     reconstruct,
 )
 from .surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosedShell, ClosestPoints, PosedSurface
@@ -306,21 +307,38 @@ class RetargetSolver:
         return _joined(parts, self.bone_names), details
 
     def user_pose_of(self, pose: BodyPose) -> UserPose:
-        """A source pose known whole (F frames of the source body's bone frames) with the
-        uniform spine bend its avatar raw pose spreads over the avatar's vertebrae: the bend
-        whose spine ends at the pose's skull base and carries its shoulder line, as
-        :func:`reconstruct` finds it from trackers."""
+        """A source pose known whole (F frames of the source body's bone frames) as the
+        solver's source: its spine bent uniformly from the pelvis to its skull base, carrying
+        its shoulder line (the bend :func:`reconstruct` finds from trackers, which the avatar's
+        raw pose spreads over the avatar's vertebrae), and the clavicles joining the clavicle
+        vertebra to the shoulders, as reconstruction joins them; every other bone is kept."""
         rig = self.rig
         lay = rig.layout
+        topo = rig.topology
         ip = rig.index("pelvis")
         pelvis = pose.frames[:, ip]
         delta = pelvis[:, :3, :3] @ rig.rest[ip, :3, :3].T
         spine_root = pelvis[:, :3, 3] + rig.lengths[ip] * pelvis[:, :3, 2]
-        line = tf.normalized(pose.joint("shoulder_l") - pose.joint("shoulder_r"))
-        bend = solve_spine_bend(delta, spine_root, lay.spine_rest, lay.spine_lengths,
-                                pose.joint("skull_base"), line, rig.rest_shoulder_line,
-                                rig.topology.clavicle_vertebra)
-        return UserPose(pose, bend)
+        skull = pose.joint("skull_base")
+        shoulders = {side: pose.joint(f"shoulder_{side}") for side in SIDES}
+        line = tf.normalized(shoulders["l"] - shoulders["r"])
+        bend = solve_spine_bend(delta, spine_root, lay.spine_rest, lay.spine_lengths, skull,
+                                line, rig.rest_shoulder_line, topo.clavicle_vertebra)
+        spine_rot, joints = join_spine(*bent_spine(delta, spine_root, lay.spine_rest,
+                                                   lay.spine_lengths, bend), skull)
+        frames = pose.frames.copy()
+        lengths = np.array(pose.lengths, dtype=np.float64, copy=True)
+        frames[:, lay.spine] = tf.rigid_from_rotation_translation(spine_rot, joints[:, :-1])
+        lengths[:, lay.spine] = np.linalg.norm(joints[:, 1:] - joints[:, :-1], axis=-1)
+        head = joints[:, topo.clavicle_vertebra]
+        for side in SIDES:
+            ic = rig.index(f"clavicle_{side}")
+            hint = tf.rotate_vectors(spine_rot[:, topo.clavicle_vertebra - 1],
+                                     rig.rest_relative[ic, :3, 0])
+            frames[:, ic, :3, :3] = tf.rotation_from_axes_zx(shoulders[side] - head, hint)
+            frames[:, ic, :3, 3] = head
+            lengths[:, ic] = np.linalg.norm(shoulders[side] - head, axis=-1)
+        return UserPose(BodyPose(topo, frames, lengths), bend)
 
     def _solve_arrays(self, data: TrackerArrays, state: _LiveState,
                       details: list[SolveDetail] | None = None) -> AvatarFrames:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +41,7 @@ def bvh_text(frames: int = 4, frame_time: str = "0.033333", hips_cm: float = 92.
 
 
 def _names(text: str) -> list[str]:
-    words = text.split()
-    return [words[k + 1] for k, w in enumerate(words) if w in ("ROOT", "JOINT")]
+    return re.findall(r"(?:ROOT|JOINT) (\w+)", text)
 
 
 ASF = """# a two-bone arm on a root, lengths in 1/0.45 inch
