@@ -64,3 +64,28 @@ def test_bad_input_ends_in_one_line(inputs, tmp_path, avatar, message):
     assert len(errors) == 1 and message in errors[0], proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "x.blend").exists()
+
+
+def test_retarget_source_bakes_a_clip_at_the_scene_rate(tmp_path):
+    """A mocap clip straight onto an avatar file: resampled to the avatar scene's rate, baked
+    on an NLA strip named after the clip; the report names the source body."""
+    from ..clips.samples import bvh_text
+
+    clip = tmp_path / "walk.bvh"
+    clip.write_text(bvh_text(frames=16, frame_time="0.03125"))
+    out, report = tmp_path / "walk_child.blend", tmp_path / "walk.json"
+    status = main(["retarget", "--source", str(clip), "--avatar",
+                   str(AVATARS / "mpfb_child_game_engine.blend"), "--out", str(out),
+                   "--report", str(report), "--range", "2:14"])
+    assert status == 0
+    doc = json.loads(report.read_text())
+    assert doc["source_body"]["body"].startswith("parametric body fitted")
+    assert doc["source"]["first_frame"] == 2 and doc["source"]["source_rate"] == 32.0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    scene = bpy.context.scene
+    assert doc["source"]["rate"] == pytest.approx(scene.render.fps / scene.render.fps_base)
+    armature = bpy.data.objects[doc["armature"]]
+    strips = [s for t in armature.animation_data.nla_tracks for s in t.strips]
+    assert [s.name for s in strips] == ["walk"]
+    assert main(["retarget", "--source", str(clip), "--user", "u.json", "--avatar",
+                 str(AVATARS / "mpfb_child_game_engine.blend"), "--out", str(out)]) == 1
