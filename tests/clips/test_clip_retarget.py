@@ -97,7 +97,7 @@ def test_a_clip_onto_its_own_body_copies_its_bones() -> None:
     source = load_clip_source(CMU, frame_range=(100, 124))
     performer = _performer(source)
     avatar = true_profiles(performer, draw_wearables(performer, np.random.default_rng(0)))[1]
-    solver, frames, details, _ = solve_clip(source, avatar)
+    _, frames, details, _ = solve_clip(source, avatar)
     assert not frames.held.any() and np.isfinite(frames.local_quats).all()
     d = details[0]
     for joint in ("knee_l", "ankle_r", "toe_l"):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import time
 from pathlib import Path
 
@@ -16,6 +15,8 @@ from selfcontact_retarget.simulation.bodies import performer_body
 from selfcontact_retarget.simulation.bvh import BvhError, bvh_clip, canonical_part, read_bvh
 from selfcontact_retarget.simulation.motions import Stage
 from selfcontact_retarget.simulation.session import simulate
+
+from ..clips.samples import bvh_text
 
 CMU_CLIP = Path(__file__).resolve().parents[3] / "shared" / "assets" / "motion" / \
     "cmu_005_03_folding_arms.bvh"
@@ -38,35 +39,7 @@ def test_joint_names_of_the_common_conventions(name: str, expected) -> None:
 def _write_bvh(path: Path, frames: int = 30) -> None:
     """A small MotionBuilder-named T-pose skeleton (cm, Y up, facing +Z) whose left elbow
     bends over the clip."""
-    def joint(name, offset, children="", end=None):
-        site = f"End Site {{ OFFSET {end} }}" if end else ""
-        return (f"JOINT {name} {{ OFFSET {offset} CHANNELS 3 Zrotation Xrotation Yrotation "
-                f"{children} {site} }}")
-    left_arm = joint("LeftShoulder", "5 40 0", joint("LeftArm", "12 0 0", joint(
-        "LeftForeArm", "28 0 0", joint("LeftHand", "25 0 0", end="8 0 0"))))
-    right_arm = joint("RightShoulder", "-5 40 0", joint("RightArm", "-12 0 0", joint(
-        "RightForeArm", "-28 0 0", joint("RightHand", "-25 0 0", end="-8 0 0"))))
-    legs = "".join(joint(f"{s}UpLeg", f"{x} 0 0", joint(f"{s}Leg", "0 -42 0", joint(
-        f"{s}Foot", "0 -40 0", joint(f"{s}ToeBase", "0 -8 12", end="0 0 5"))))
-                   for s, x in (("Left", 9), ("Right", -9)))
-    spine = joint("Spine", "0 10 0", joint("Spine1", "0 15 0", left_arm + right_arm + joint(
-        "Neck", "0 45 0", joint("Head", "0 10 0", end="0 18 0"))))
-    text = ("HIERARCHY ROOT Hips { OFFSET 0 0 0 CHANNELS 6 Xposition Yposition Zposition "
-            f"Zrotation Xrotation Yrotation {legs} {spine} }}\n")
-    channels = text.count("CHANNELS 3") * 3 + 6
-    rows = []
-    for k in range(frames):
-        row = np.zeros(channels)
-        row[1] = 92.0  # hips height
-        row[2] = 0.5 * k  # walks forward
-        rows.append(row)
-    motion = np.array(rows)
-    # LeftForeArm's Z rotation is its 3rd joint's first channel: find its column.
-    order = re.findall(r"(?:ROOT|JOINT) (\w+)", text)
-    column = 6 + 3 * (order.index("LeftForeArm") - 1)
-    motion[:, column] = np.linspace(0, 90, frames)
-    body = "\n".join(" ".join(f"{v:.4f}" for v in r) for r in motion)
-    path.write_text(text + f"MOTION\nFrames: {frames}\nFrame Time: 0.033333\n{body}\n")
+    path.write_text(bvh_text(frames=frames))
 
 
 def test_a_bvh_drives_the_performer(tmp_path) -> None:

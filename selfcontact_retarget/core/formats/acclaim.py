@@ -20,16 +20,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from . import clip as formats
 from .bvh import axis_rotation
-from .clip import (
-    MAX_JOINTS,
-    UNIT_SCALES,
-    Y_UP_TO_Z_UP,
-    ClipError,
-    SkeletonClip,
-    check_finite,
-    check_frame_time,
-)
+from .clip import ClipError, SkeletonClip
 
 Array = NDArray[np.float64]
 
@@ -153,8 +146,8 @@ def parse_asf(text: str, where: str = "ASF") -> Asf:
                 root_orientation = _floats(words[1:], 3, "the root orientation", at)
         elif section == ":bonedata":
             if key == "begin":
-                if len(bones) >= MAX_JOINTS:
-                    raise AcclaimError(f"{at}: more than {MAX_JOINTS} bones")
+                if len(bones) >= formats.MAX_JOINTS:
+                    raise AcclaimError(f"{at}: more than {formats.MAX_JOINTS} bones")
                 current = {"line": number}
                 bones.append(current)
             elif key == "end":
@@ -263,7 +256,7 @@ def parse_amc(text: str, asf: Asf, where: str = "AMC") -> tuple[dict[str, Array]
         except ValueError:
             raise AcclaimError(f"{where}: bone '{name}' has a value that is not a number") \
                 from None
-        check_finite(out[name], where, f"bone '{name}'", error=AcclaimError)
+        formats.check_finite(out[name], where, f"bone '{name}'", error=AcclaimError)
     return out, degrees
 
 
@@ -272,7 +265,7 @@ def acclaim_skeleton_clip(asf: Asf, motion: dict[str, Array], degrees: bool,
                           where: str = "AMC") -> SkeletonClip:
     """The skeleton moving as ``motion`` says, Z up, metres (``unit`` what a file length over
     the ASF's length scale is; inches unless given)."""
-    metres = (INCH if unit is None else UNIT_SCALES[unit]) / asf.length_scale
+    metres = (INCH if unit is None else formats.UNIT_SCALES[unit]) / asf.length_scale
     to_rad = np.pi / 180.0 if degrees else 1.0
     f = len(motion["root"])
     n = len(asf.bones)
@@ -303,9 +296,9 @@ def acclaim_skeleton_clip(asf: Asf, motion: dict[str, Array], degrees: bool,
         pos[:, k] = ends[:, parent]
         ends[:, k] = pos[:, k] + bone.length * metres * np.einsum("fij,j->fi", rot[:, k],
                                                                   bone.direction)
-    z_rot = Y_UP_TO_Z_UP @ rot @ Y_UP_TO_Z_UP.T
-    z_pos = np.einsum("ij,fkj->fki", Y_UP_TO_Z_UP, pos)
-    z_ends = np.einsum("ij,fkj->fki", Y_UP_TO_Z_UP, ends)
+    z_rot = formats.Y_UP_TO_Z_UP @ rot @ formats.Y_UP_TO_Z_UP.T
+    z_pos = np.einsum("ij,fkj->fki", formats.Y_UP_TO_Z_UP, pos)
+    z_ends = np.einsum("ij,fkj->fki", formats.Y_UP_TO_Z_UP, ends)
     has_child = np.zeros(n, dtype=bool)
     has_child[[p for p in asf.parents if p >= 0]] = True
     z_ends[:, has_child] = np.nan
@@ -326,7 +319,7 @@ def read_asf_amc(asf_path: str | os.PathLike[str], amc_path: str | os.PathLike[s
     second (:data:`AMC_RATE` when None)."""
     asf = parse_asf(_read(asf_path, "ASF skeleton"), str(asf_path))
     motion, degrees = parse_amc(_read(amc_path, "AMC motion"), asf, str(amc_path))
-    frame_time = check_frame_time(1.0 / (AMC_RATE if rate is None else rate), str(amc_path),
+    frame_time = formats.check_frame_time(1.0 / (AMC_RATE if rate is None else rate), str(amc_path),
                                   AcclaimError)
     return acclaim_skeleton_clip(asf, motion, degrees, frame_time, unit, str(amc_path))
 
