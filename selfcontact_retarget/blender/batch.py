@@ -19,8 +19,8 @@ from pathlib import Path
 
 import bpy
 
-from ..core.profiles import UserProfile, load_user_profile
-from ..core.take import Take, read_take
+from ..core.formats.profiles import UserProfile, load_user_profile
+from ..core.formats.take import Take, read_take
 
 __all__ = ["parse_avatar_spec", "retarget_clip_file", "retarget_file"]
 
@@ -52,16 +52,10 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
     for problem in take.problems:
         logger.warning("%s: %s", take_path, problem)
     file, armature_name = parse_avatar_spec(avatar_spec)
-    # The extension's properties hold the stored profile; unregister afterwards, as a bpy 4.5
-    # module otherwise hangs at exit.
-    registered_here = not registration.is_registered()
-    registration.register()
-    try:
+    # The extension's properties hold the stored profile.
+    with registration.extension_registered():
         return _retarget_loaded(user, take, take_path, file, armature_name, out_blend,
                                 report_path, reduce_degrees, say, start)
-    finally:
-        if registered_here:
-            registration.unregister()
 
 
 def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
@@ -80,9 +74,7 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
     if out_blend.suffix.lower() != ".blend":
         raise ValueError(f"--out {out_blend}: expected a .blend file to write")
     file, armature_name = parse_avatar_spec(avatar_spec)
-    registered_here = not registration.is_registered()
-    registration.register()
-    try:
+    with registration.extension_registered():
         armature, profile, calibrated_now = _avatar_of(file, armature_name, say)
         rate = _scene_rate() if fps == "scene" else fps
         source = load_clip_source(source_spec, source_profile, rate, frame_range)
@@ -102,9 +94,6 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
                     "calibrated_avatar": calibrated_now, "avatar": str(file)})
         _write_report(report_path, doc)
         return doc
-    finally:
-        if registered_here:
-            registration.unregister()
 
 
 def _scene_rate() -> float:
@@ -136,7 +125,7 @@ def _avatar_of(file: Path, armature_name: str | None, say: Callable[[str], None]
 def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                      armature_name: str | None, out_blend: Path, report_path: Path | None,
                      reduce_degrees: float, say: Callable[[str], None], start: float) -> dict:
-    from ..core.metrics import quality_report
+    from ..core.retarget.metrics import quality_report
     from ..production.solving import build_solver
 
     armature, profile, calibrated_now = _avatar_of(file, armature_name, say)

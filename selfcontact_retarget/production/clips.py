@@ -26,10 +26,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..core.formats.clip import ClipError, read_clip
-from ..core.metrics import CONTACT_DISTANCE, QualityReport, Stats, quality_report
-from ..core.pose import BodyPose
-from ..core.profiles import AvatarProfile, UserProfile, load_user_profile
-from ..core.solver import AvatarFrames, RetargetSolver, SolveDetail
+from ..core.formats.profiles import AvatarProfile, UserProfile, load_user_profile
+from ..core.model.pose import BodyPose
+from ..core.retarget.metrics import (
+    CONTACT_DISTANCE,
+    QualityReport,
+    SolveDetail,
+    Stats,
+    quality_report,
+)
+from ..core.retarget.solver import AvatarFrames, RetargetSolver
 from ..simulation.bvh import clip_joints, clip_motion, resample_motion
 from ..simulation.kinematics import Rig
 from ..simulation.session import true_profiles
@@ -242,8 +248,8 @@ def solve_clip_files(source_spec: str, avatar_path: str, out_path: str,
                      progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """``solve --source``: the clip onto an avatar profile, the poses written as
     ``RetargetSolver``'s ``solve --take`` writes them, the report if asked."""
-    from ..core.profiles import load_avatar_profile
-    from ..core.solver import write_json, write_poses
+    from ..core.formats.profiles import load_avatar_profile
+    from ..core.retarget.solver import write_json, write_poses
 
     avatar = load_avatar_profile(avatar_path)
     source = load_clip_source(source_spec, source_profile, fps, frame_range)

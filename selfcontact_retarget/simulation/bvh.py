@@ -20,12 +20,12 @@ import os
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core import transforms as tf
-from ..core.body_model import Skeleton
 from ..core.formats.bvh import BvhError
 from ..core.formats.clip import ClipError, SkeletonClip, read_clip
 from ..core.formats.joint_names import Part, canonical_part, find_joints, missing_parts
-from ..core.humanoid import FINGERS, SIDES
+from ..core.geometry import transforms as tf
+from ..core.model.body_model import Skeleton
+from ..core.model.humanoid import FINGERS, SIDES
 from .kinematics import Rig, rotation_x
 from .motions import CURL_RELAXED, RATE, Clip, Stage
 

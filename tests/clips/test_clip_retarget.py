@@ -120,7 +120,7 @@ def _performer(source):
 
 
 def test_solve_source_writes_poses_and_a_report_naming_the_body(walk, tmp_path) -> None:
-    from selfcontact_retarget.core.profiles import save_profile
+    from selfcontact_retarget.core.formats.profiles import save_profile
 
     performer = fit_source_body(read_clip(walk), clip_joints(read_clip(walk))).performer
     avatar = true_profiles(performer, draw_wearables(performer, np.random.default_rng(1)))[1]

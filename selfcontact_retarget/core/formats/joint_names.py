@@ -14,7 +14,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Mapping, Sequence
 
-from ..humanoid import FINGERS, SIDES
+from ..model.humanoid import FINGERS, SIDES
 
 Part = tuple[str | None, str]
 """(side ``"l"``/``"r"`` or None, part): parts are clavicle, upperarm, forearm, hand, thigh,
