@@ -28,13 +28,7 @@ from numpy.typing import NDArray
 from ..core.formats.clip import ClipError, read_clip
 from ..core.formats.profiles import AvatarProfile, UserProfile, load_user_profile
 from ..core.model.pose import BodyPose
-from ..core.retarget.metrics import (
-    CONTACT_DISTANCE,
-    QualityReport,
-    SolveDetail,
-    Stats,
-    quality_report,
-)
+from ..core.retarget import metrics
 from ..core.retarget.solver import AvatarFrames, RetargetSolver
 from ..simulation.bvh import clip_joints, clip_motion, resample_motion
 from ..simulation.kinematics import Rig
@@ -161,7 +155,7 @@ def load_clip_source(spec: str | os.PathLike[str], source_profile: str | os.Path
 
 def solve_clip(source: ClipSource, avatar: AvatarProfile,
                progress: Callable[[int, int], None] | None = None, detail: bool = True
-               ) -> tuple[RetargetSolver, AvatarFrames, list[SolveDetail], float]:
+               ) -> tuple[RetargetSolver, AvatarFrames, list[metrics.SolveDetail], float]:
     """The clip's avatar poses: (solver, frames, per-chunk details, frames a second)."""
     solver = build_solver(source.profile, avatar)
     t0 = time.perf_counter()
@@ -171,7 +165,7 @@ def solve_clip(source: ClipSource, avatar: AvatarProfile,
     return solver, frames, details, len(source) / elapsed if elapsed > 0 else float("inf")
 
 
-def source_contact_list(report: QualityReport, solver: RetargetSolver, source: ClipSource
+def source_contact_list(report: metrics.QualityReport, solver: RetargetSolver, source: ClipSource
                         ) -> list[dict[str, Any]]:
     """Each run of frames where a target touches one element of the source body: the pair,
     its frames (first and last, as the clip file numbers them from 0) and the source's own gap
@@ -197,7 +191,7 @@ def source_contact_list(report: QualityReport, solver: RetargetSolver, source: C
     return sorted(out, key=lambda c: (c["frames"][0], c["target"]))
 
 
-def contact_frame_figures(report: QualityReport) -> dict[str, Any]:
+def contact_frame_figures(report: metrics.QualityReport) -> dict[str, Any]:
     """The figures the issue judges by: at frames where the source has a contact (gap under
     1 cm), the avatar's distance at each contact and the frame's penetration, retargeted and
     baseline; where it has none, penetration deeper than the source's own by
@@ -206,8 +200,8 @@ def contact_frame_figures(report: QualityReport) -> dict[str, Any]:
     frames = held.any(axis=-1)
 
     def side(gap: Array, pen: Array) -> dict[str, Any]:
-        g = Stats.of(gap[held])
-        p = Stats.of(pen[frames])
+        g = metrics.Stats.of(gap[held])
+        p = metrics.Stats.of(pen[frames])
         return {"gap_mm": {"median": g.median, "p95": g.p95, "max": g.max, "samples": g.count},
                 "penetration_mm": {"p95": p.p95, "max": p.max}}
 
@@ -217,17 +211,17 @@ def contact_frame_figures(report: QualityReport) -> dict[str, Any]:
                 "frames_over_10_mm": int(np.sum(extra > NEW_PENETRATION))}
 
     return {"contact_frames": int(frames.sum()), "frames": len(frames),
-            "contact_distance_m": CONTACT_DISTANCE,
+            "contact_distance_m": metrics.CONTACT_DISTANCE,
             "retargeted": side(report.gap, report.penetration),
             "baseline": side(report.baseline_gap, report.baseline_penetration),
             "new_penetration": new(report.penetration),
             "baseline_new_penetration": new(report.baseline_penetration)}
 
 
-def clip_report(solver: RetargetSolver, details: list[SolveDetail], source: ClipSource,
+def clip_report(solver: RetargetSolver, details: list[metrics.SolveDetail], source: ClipSource,
                 frames_per_s: float, held: int) -> dict[str, Any]:
     """The report document of a clip's solve (the ``solve --report`` fields and more)."""
-    report = quality_report(solver.ego, details)
+    report = metrics.quality_report(solver.ego, details)
     doc = report.to_json(frames_per_s)
     doc.update({
         "held_frames": held,
