@@ -3,6 +3,7 @@
 import bpy
 
 from .bake import SELFCONTACT_OT_bake_take
+from .clip_ops import SELFCONTACT_OT_retarget_action
 from .live_ops import SELFCONTACT_OT_live, SELFCONTACT_OT_live_stop, active_run
 from .panels import SIDEBAR_CATEGORY
 from .properties import scene_settings
@@ -44,6 +45,7 @@ class SELFCONTACT_PT_live(bpy.types.Panel):
             row.operator(SELFCONTACT_OT_live_stop.bl_idname, text="Cancel",
                          icon="X").cancel = True
         layout.operator(SELFCONTACT_OT_bake_take.bl_idname, icon="ACTION")
+        layout.operator(SELFCONTACT_OT_retarget_action.bl_idname, icon="ARMATURE_DATA")
 
 
 LIVE_PANEL_CLASSES: tuple[type[bpy.types.Panel], ...] = (SELFCONTACT_PT_live,)

@@ -16,6 +16,7 @@ from .avatar_panels import AVATAR_PANEL_CLASSES
 from .bake import BAKE_OPERATOR_CLASSES
 from .calibration_ops import CALIBRATION_OPERATOR_CLASSES
 from .calibration_panels import CALIBRATION_PANEL_CLASSES
+from .clip_ops import CLIP_OPERATOR_CLASSES
 from .live_ops import LIVE_OPERATOR_CLASSES
 from .live_panels import LIVE_PANEL_CLASSES
 from .panels import PANEL_CLASSES
@@ -33,6 +34,7 @@ logger = logging.getLogger(__name__)
 # Registration order: property groups before the pointers that use them, operators before the
 # panels whose buttons call them. Unregistration runs in reverse.
 CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BAKE_OPERATOR_CLASSES,
+                             *CLIP_OPERATOR_CLASSES,
                              *LIVE_OPERATOR_CLASSES, *PANEL_CLASSES, *AVATAR_PANEL_CLASSES,
                              *LIVE_PANEL_CLASSES, *CALIBRATION_OPERATOR_CLASSES,
                              *CALIBRATION_PANEL_CLASSES)

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.formats.clip import ClipError, read_clip
+from ..core.formats.clip import ClipError, SkeletonClip, read_clip
 from ..core.formats.profiles import AvatarProfile, UserProfile, load_user_profile
 from ..core.model.pose import BodyPose
 from ..core.retarget import metrics
@@ -124,8 +124,15 @@ def load_clip_source(spec: str | os.PathLike[str], source_profile: str | os.Path
         raise ClipError(f"{path}: expected a .bvh or an .amc clip here (.fbx, .glb and .blend "
                         "sources are read by Blender)")
     clip = read_clip(os.fspath(spec), unit, source_rate)
+    return clip_source(clip, path.stem, str(path), source_profile, fps, frame_range)
+
+
+def clip_source(clip: SkeletonClip, name: str, path: str,
+                source_profile: str | os.PathLike[str] | None = None, fps: float | None = None,
+                frame_range: tuple[int, int | None] | None = None) -> ClipSource:
+    """The source poses of a clip already read (a file's, or an armature's action read in
+    Blender); see :func:`load_clip_source`."""
     joints = clip_joints(clip)
-    name = path.stem
     if source_profile is not None:
         profile = load_user_profile(source_profile)
         body = {"body": "user profile", "profile": str(source_profile), "name": profile.name}
@@ -149,8 +156,7 @@ def load_clip_source(spec: str | os.PathLike[str], source_profile: str | os.Path
     pose = rig.pose(local, root)
     log.info("%s: %d source frames at %.4g frames/s (from frame %d of %d at %.4g)", path,
              len(root), rate, first, len(clip), clip.rate)
-    return ClipSource(name, str(path), profile, pose, times, float(rate), clip.rate, first,
-                      body)
+    return ClipSource(name, path, profile, pose, times, float(rate), clip.rate, first, body)
 
 
 def solve_clip(source: ClipSource, avatar: AvatarProfile,

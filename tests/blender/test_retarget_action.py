@@ -1,0 +1,74 @@
+"""Retarget Action: a source armature's action (Blender's own BVH import of a clip) and a clip
+file, each onto a calibrated avatar as a new action on a new NLA track that plays; the avatar's
+left elbow bends as the clip's does while its right arm stays."""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from ..clips.samples import bvh_text  # noqa: E402
+from .bake_support import AVATARS  # noqa: E402
+
+pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
+
+
+def _one_item_a_line(text: str) -> str:
+    """The sample BVH laid out a statement a line, as Blender's importer reads it."""
+    hierarchy, motion = text.split("MOTION", 1)
+    lines, line = [], []
+    for word in hierarchy.replace("{", " { ").replace("}", " } ").split():
+        if word in ("ROOT", "JOINT", "OFFSET", "CHANNELS", "End", "{", "}") and line:
+            lines.append(" ".join(line))
+            line = []
+        line.append(word)
+        if word in ("{", "}", "HIERARCHY"):
+            lines.append(" ".join(line))
+            line = []
+    lines.append(" ".join(line))
+    return "\n".join(x for x in lines if x) + "\nMOTION" + motion
+
+
+def _elbow_degrees(armature, side: str) -> float:
+    bones = armature.pose.bones
+    upper, lower = bones[f"upperarm_{side}"], bones[f"lowerarm_{side}"]
+    a = np.array(upper.tail - upper.head)
+    b = np.array(lower.tail - lower.head)
+    return float(np.degrees(np.arccos(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b))))
+
+
+def test_an_armatures_action_and_a_clip_file_retarget_onto_an_avatar(tmp_path) -> None:
+    import addon_utils
+
+    clip = tmp_path / "walk.bvh"
+    clip.write_text(_one_item_a_line(bvh_text(frames=24)))
+    bpy.ops.wm.open_mainfile(filepath=str(AVATARS / "mpfb_child_game_engine.blend"))
+    assert bpy.ops.selfcontact.calibrate_avatar(armature_name="Human.rig") == {"FINISHED"}
+    addon_utils.enable("io_anim_bvh", default_set=False)
+    bpy.ops.import_anim.bvh(filepath=str(clip), global_scale=0.01, update_scene_fps=False,
+                            update_scene_duration=True)
+    source = next(o for o in bpy.data.objects if o.type == "ARMATURE" and o.name != "Human.rig")
+    avatar = bpy.data.objects["Human.rig"]
+    tracks_before = len(avatar.animation_data.nla_tracks) if avatar.animation_data else 0
+    result = bpy.ops.selfcontact.retarget_action(source_armature=source.name,
+                                                 armature_names="Human.rig")
+    assert result == {"FINISHED"}
+    tracks = avatar.animation_data.nla_tracks
+    assert len(tracks) == tracks_before + 1
+    strip = tracks[-1].strips[0]
+    assert strip.name == source.animation_data.action.name
+    assert strip.action is not source.animation_data.action
+    scene = bpy.context.scene
+    scene.frame_set(int(strip.frame_start))
+    left0, right0 = _elbow_degrees(avatar, "l"), _elbow_degrees(avatar, "r")
+    scene.frame_set(int(strip.frame_end))
+    left1, right1 = _elbow_degrees(avatar, "l"), _elbow_degrees(avatar, "r")
+    assert left1 - left0 > 60.0, (left0, left1)
+    assert abs(right1 - right0) < 10.0, (right0, right1)
+    # the source keeps its own action; a clip file goes the same way onto a new track
+    assert source.animation_data.action is not None
+    assert bpy.ops.selfcontact.retarget_action(filepath=str(clip),
+                                               armature_names="Human.rig") == {"FINISHED"}
+    assert len(avatar.animation_data.nla_tracks) == tracks_before + 2
+    with pytest.raises(RuntimeError, match="no source"):
+        bpy.ops.selfcontact.retarget_action(armature_names="Human.rig")
