@@ -84,24 +84,20 @@ class SELFCONTACT_OT_retarget_action(bpy.types.Operator):
     bl_label = "Retarget Action"
     bl_options: ClassVar[set[str]] = {"REGISTER", "UNDO"}
 
-    source_armature: StringProperty(
-        name="Source Armature", default="",
-        description="The armature whose action is retargeted (empty: use Clip File)")
-    action_name: StringProperty(name="Action", default="",
-                                description="The source's action; empty: its active action")
-    filepath: StringProperty(name="Clip File", subtype="FILE_PATH", default="",
-                             description="A mocap clip (.bvh, .amc) instead of an armature")
-    armature_names: StringProperty(
-        name="Targets", default="",
-        description="Comma-separated calibrated armatures to retarget onto; empty: the "
-        "selected calibrated armatures")
-    source_profile_path: StringProperty(
-        name="Source Profile", subtype="FILE_PATH", default="",
-        description="The source's body as a user profile; empty: the parametric body fitted "
-        "to its skeleton")
-    reduce_degrees: FloatProperty(
-        name="Key Reduction", default=0.0, min=0.0, max=10.0,
-        description="Drop keys where interpolation stays within this rotation error (degrees)")
+    source_armature: StringProperty(name="Source Armature", default="", description=(
+        "The armature whose action is retargeted (empty: use Clip File)"))
+    action_name: StringProperty(name="Action", default="", description=(
+        "The source's action; empty: its active action"))
+    filepath: StringProperty(name="Clip File", subtype="FILE_PATH", default="", description=(
+        "A mocap clip (.bvh, .amc) instead of an armature"))
+    armature_names: StringProperty(name="Targets", default="", description=(
+        "Comma-separated calibrated armatures; empty: the selected calibrated armatures"))
+    source_profile_path: StringProperty(name="Source Profile", subtype="FILE_PATH", description=(
+        "The source's body as a user profile; empty: the parametric body fitted to its "
+        "skeleton"), default="")
+    reduce_degrees: FloatProperty(name="Key Reduction", default=0.0, min=0.0, max=10.0,
+                                  description="Drop keys where interpolation stays within this "
+                                  "rotation error (degrees)")
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         from ..production.clips import clip_source, load_clip_source, solve_clip
