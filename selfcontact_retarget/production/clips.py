@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.formats.clip import ClipError, SkeletonClip, read_clip
+from ..core.formats.clip import ClipError, SkeletonClip
+from ..core.formats.clip_files import read_clip
 from ..core.formats.profiles import AvatarProfile, UserProfile, load_user_profile
 from ..core.model.pose import BodyPose
 from ..core.retarget import metrics

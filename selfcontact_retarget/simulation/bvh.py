@@ -21,7 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..core.formats.bvh import BvhError
-from ..core.formats.clip import ClipError, SkeletonClip, read_clip
+from ..core.formats.clip import ClipError, SkeletonClip
+from ..core.formats.clip_files import read_clip
 from ..core.formats.joint_names import Part, canonical_part, find_joints, missing_parts
 from ..core.geometry import transforms as tf
 from ..core.model.body_model import Skeleton

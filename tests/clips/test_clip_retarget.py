@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from selfcontact_retarget.cli import main
-from selfcontact_retarget.core.formats.clip import ClipError, read_clip
+from selfcontact_retarget.core.formats.clip import ClipError
+from selfcontact_retarget.core.formats.clip_files import read_clip
 from selfcontact_retarget.production.clips import (
     load_clip_source,
     parse_range,

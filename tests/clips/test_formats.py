@@ -11,7 +11,8 @@ import pytest
 
 from selfcontact_retarget.core.formats.acclaim import AcclaimError, read_asf_amc
 from selfcontact_retarget.core.formats.bvh import BvhError, parse_bvh, read_bvh
-from selfcontact_retarget.core.formats.clip import ClipError, read_clip
+from selfcontact_retarget.core.formats.clip import ClipError
+from selfcontact_retarget.core.formats.clip_files import read_clip
 from selfcontact_retarget.core.formats.joint_names import canonical_part
 
 from .samples import MOTION, amc_text, asf_text, bvh_text
