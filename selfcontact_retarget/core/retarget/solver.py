@@ -307,8 +307,10 @@ class RetargetSolver:
         pelvis = pose.frames[:, ip]
         delta = pelvis[:, :3, :3] @ rig.rest[ip, :3, :3].T
         spine_root = pelvis[:, :3, 3] + rig.lengths[ip] * pelvis[:, :3, 2]
-        skull = pose.joint("skull_base")
-        shoulders = {side: pose.joint(f"shoulder_{side}") for side in SIDES}
+        # (each joint is the head of the bone that starts there)
+        skull = pose.frames[:, rig.index("head"), :3, 3]
+        shoulders = {side: pose.frames[:, rig.index(f"upperarm_{side}"), :3, 3]
+                     for side in SIDES}
         line = tf.normalized(shoulders["l"] - shoulders["r"])
         bend = solve_spine_bend(delta, spine_root, lay.spine_rest, lay.spine_lengths, skull,
                                 line, rig.rest_shoulder_line, topo.clavicle_vertebra)
