@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import bpy
 
+from ..core.formats.files import write_text_atomically
 from ..core.formats.profiles import UserProfile, load_user_profile
 from ..core.formats.take import Take, read_take
 
@@ -184,6 +184,4 @@ def _solve_bake_save(armature: bpy.types.Object, profile, name: str,
 def _write_report(report_path: Path | None, doc: dict) -> None:
     if report_path is not None:
         report_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = report_path.with_name(report_path.name + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
-        os.replace(tmp, report_path)
+        write_text_atomically(report_path, json.dumps(doc, indent=1))

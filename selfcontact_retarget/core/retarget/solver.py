@@ -1324,25 +1324,19 @@ def write_poses(out_path: str, frames: AvatarFrames, avatar: AvatarProfile) -> N
     """The poses as ``solve`` writes them (``.npz``: ``bone_names``, ``rig_bones`` (the avatar
     rig's bone for each canonical bone, "" when unmapped), ``times``, ``local_quats``
     (F, B, 4) (w, x, y, z), ``root`` (F, 3), ``held`` (F,)), replacing the file atomically."""
-    import os
-    from pathlib import Path
+    from ..formats.files import atomic_output
 
     rig_bones = np.array([avatar.rig.bone_map.get(b, "") for b in frames.bone_names])
-    out = Path(out_path)
-    tmp = out.with_name(out.name + ".tmp.npz")
-    np.savez(tmp, bone_names=np.array(frames.bone_names), rig_bones=rig_bones,
-             times=frames.times, local_quats=frames.local_quats, root=frames.root,
-             held=frames.held)
-    os.replace(tmp, out)
+    with atomic_output(out_path) as f:  # a unique temporary file, synced, renamed over
+        np.savez(f, bone_names=np.array(frames.bone_names), rig_bones=rig_bones,
+                 times=frames.times, local_quats=frames.local_quats, root=frames.root,
+                 held=frames.held)
 
 
 def write_json(path: str, doc: dict) -> None:
     """A report document written to ``path`` atomically."""
     import json
-    import os
-    from pathlib import Path
 
-    rp = Path(path)
-    tmp = rp.with_name(rp.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
-    os.replace(tmp, rp)
+    from ..formats.files import write_text_atomically
+
+    write_text_atomically(path, json.dumps(doc, indent=1))
