@@ -16,6 +16,7 @@ MAX_LINES = 600
 """The most lines a module may have (an allowed exception says why)."""
 
 LONG_MODULES: dict[str, str] = {
+    "cli.py": "to split: one module per command group (takes, clips, farm)",
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
     "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
     "core/model/rig_presets.py": "to split: the name tables and the matching",

@@ -125,10 +125,72 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
         "keys": bake.keys, "held_frames": int(solved.held.sum()), "solve_s": solve_s,
         "bake_s": bake.seconds, "seconds": time.perf_counter() - start, "out": str(out_blend),
     })
-    if report_path is not None:
-        report_path.parent.mkdir(parents=True, exist_ok=True)
-        write_text_atomically(report_path, json.dumps(doc, indent=1))
+    _write_report(report_path, doc)
     say(f"wrote {out_blend} (action {bake.action!r}, {doc['measured_on']} contact gap median "
         f"{doc['contact_gap_mm']['median']:.1f} mm, baseline "
         f"{doc['baseline_contact_gap_mm']['median']:.1f} mm)")
     return doc
+
+
+def _write_report(report_path: Path | None, doc: dict) -> None:
+    if report_path is not None:
+        report_path.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomically(report_path, json.dumps(doc, indent=1))
+
+
+def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
+                       report_path: Path | None = None, reduce_degrees: float = 0.0,
+                       say: Callable[[str], None] = lambda line: None,
+                       source_profile: Path | None = None, fps: float | str | None = "scene",
+                       frame_range: tuple[int, int | None] | None = None) -> dict:
+    """Retarget a mocap clip (``CLIP``, see ``production.clips``) onto the avatar of
+    ``avatar_spec`` and save ``out_blend``; ``fps`` is ``"scene"`` (the avatar file's scene
+    rate, so every solved pose lands on a scene frame), None (the clip's own) or a number.
+    Returns the report document (also written to ``report_path``)."""
+    from ..production.clips import clip_report, load_clip_source, solve_clip
+    from . import registration
+    from .avatar_ops import (
+        calibrate_armature,
+        open_avatar_file,
+        pick_armature,
+        stored_avatar_profile,
+    )
+    from .bake import bake_frames, scene_fps
+
+    start = time.perf_counter()
+    if out_blend.suffix.lower() != ".blend":
+        raise ValueError(f"--out {out_blend}: expected a .blend file to write")
+    file, armature_name = parse_avatar_spec(avatar_spec)
+    with registration.extension_registered():
+        open_avatar_file(file)
+        armature = pick_armature(armature_name)
+        profile = stored_avatar_profile(armature)
+        calibrated_now = profile is None
+        if profile is None:
+            say(f"{armature.name}: no avatar profile stored; calibrating it")
+            profile = calibrate_armature(armature)[0].profile
+        rate = float(scene_fps(bpy.context.scene)) if fps == "scene" else fps
+        source = load_clip_source(source_spec, source_profile, rate, frame_range)
+        say(f"retargeting {len(source)} frames of {source.name} ({source.rate:.4g} frames/s) "
+            f"onto {armature.name}; source body: {source.body['body']}")
+        t0 = time.perf_counter()
+        solver, solved, details, solve_fps = solve_clip(
+            source, profile, lambda done, total: None)
+        solve_s = time.perf_counter() - t0
+        doc = clip_report(solver, details, source, solve_fps, int(solved.held.sum()))
+        bake = bake_frames(armature, profile, solved, source.name,
+                           reduce_degrees=reduce_degrees, resample=fps == "scene")
+        out_blend.parent.mkdir(parents=True, exist_ok=True)
+        bpy.ops.wm.save_as_mainfile(filepath=str(out_blend.resolve()), check_existing=False)
+        doc.update({
+            "armature": armature.name, "action": bake.action, "nla_strip": bake.strip,
+            "pushed_down_action": bake.pushed_down, "frame_start": bake.frame_start,
+            "frame_end": bake.frame_end, "keys": bake.keys,
+            "held_frames": int(solved.held.sum()), "solve_s": solve_s, "bake_s": bake.seconds,
+            "seconds": time.perf_counter() - start, "out": str(out_blend),
+            "calibrated_avatar": calibrated_now, "avatar": str(file),
+        })
+        doc["source"] = doc.get("source", {}) | {"spec": str(source_spec)}
+        _write_report(report_path, doc)
+        say(f"wrote {out_blend} (action {bake.action!r})")
+        return doc

@@ -3,6 +3,7 @@
 import bpy
 
 from .bake import SELFCONTACT_OT_bake_take
+from .clip_ops import SELFCONTACT_OT_retarget_action
 from .live_ops import SELFCONTACT_OT_live, SELFCONTACT_OT_live_stop, active_run
 from .panels import SIDEBAR_CATEGORY
 from .properties import scene_settings
@@ -47,6 +48,7 @@ class SELFCONTACT_PT_live(bpy.types.Panel):
         layout.operator(SELFCONTACT_OT_bake_take.bl_idname, icon="ACTION")
         layout.prop(settings, "keep_frame_range")
         draw_takes(layout, context)
+        layout.operator(SELFCONTACT_OT_retarget_action.bl_idname, icon="ARMATURE_DATA")
 
 
 LIVE_PANEL_CLASSES: tuple[type[bpy.types.Panel], ...] = (SELFCONTACT_PT_live,)

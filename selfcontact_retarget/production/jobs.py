@@ -100,11 +100,14 @@ def output_base(take: Path | str, avatar: str) -> str:
     return f"{Path(take).stem}__{avatar_label(avatar)}"
 
 
-def retarget_arguments(user: str, avatar: str, take: str, out_blend: str, report: str,
-                       reduce_degrees: float = 0.0, bone_map: str | None = None) -> list[str]:
-    """The ``retarget`` command line of one job (after the program that runs it)."""
-    args = ["retarget", "--user", user, "--avatar", avatar, "--take", take, "--out", out_blend,
-            "--report", report]
+def retarget_arguments(user: str | None, avatar: str, take: str, out_blend: str, report: str,
+                       reduce_degrees: float = 0.0, bone_map: str | None = None,
+                       clip_options: Sequence[str] | None = None) -> list[str]:
+    """The ``retarget`` command line of one job (after the program that runs it): a take with
+    ``user``'s profile, or with ``clip_options`` a mocap clip (``--source``)."""
+    what = ["--user", str(user), "--take", take] if clip_options is None else \
+        ["--source", take, *clip_options]
+    args = ["retarget", *what, "--avatar", avatar, "--out", out_blend, "--report", report]
     if reduce_degrees > 0:
         args += ["--reduce", str(reduce_degrees)]
     if bone_map is not None:
@@ -206,12 +209,15 @@ def _discard_outputs(job: BatchJob, since: float) -> None:
         pass
 
 
-def _run_job(job: BatchJob, user: Path, command: Sequence[str], reduce_degrees: float,
-             launcher: _Launcher, bone_map: Path | None = None) -> JobResult:
+def _run_job(job: BatchJob, user: Path | None, command: Sequence[str], reduce_degrees: float,
+             launcher: _Launcher, bone_map: Path | None = None,
+             clip_options: Sequence[str] | None = None) -> JobResult:
     start = time.perf_counter()
-    args = [*command, *retarget_arguments(str(user), job.avatar, str(job.take),
-                                          str(job.out_blend), str(job.report), reduce_degrees,
-                                          None if bone_map is None else str(bone_map))]
+    args = [*command, *retarget_arguments(None if user is None else str(user), job.avatar,
+                                          str(job.take), str(job.out_blend), str(job.report),
+                                          reduce_degrees,
+                                          None if bone_map is None else str(bone_map),
+                                          clip_options)]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PACKAGE_PARENT),
                                                     env.get("PYTHONPATH", "")) if p)
@@ -314,17 +320,19 @@ def _result_after_stop(job: BatchJob, future: Future | None) -> JobResult:
     return JobResult(str(job.take), job.avatar, False, 0.0, "not started", state="not started")
 
 
-def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
+def run_batch(user: Path | None, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
               workers: int | None = None, say: Callable[[str], None] = print,
               command: Sequence[str] | None = None, reduce_degrees: float = 0.0,
-              bone_map: Path | None = None) -> list[JobResult]:
+              bone_map: Path | None = None, clips: bool = False,
+              clip_options: Sequence[str] = ()) -> list[JobResult]:
     """Run every take onto every avatar with ``workers`` processes at once (default: the CPU
     count, at most the number of jobs); returns the results in job order. ``bone_map``, a bone
-    map file, maps every avatar. Raises :class:`BatchInterruptedError` (after writing
-    ``summary.json``) on SIGINT or SIGTERM."""
+    map file, maps every avatar. With ``clips``, ``takes`` are mocap clips (``retarget
+    --source``, with ``clip_options``) and ``user`` is not used. Raises
+    :class:`BatchInterruptedError` (after writing ``summary.json``) on SIGINT or SIGTERM."""
     if not avatars or not takes:
-        raise ValueError("expected at least one avatar and one take")
-    if not Path(user).is_file():
+        raise ValueError("expected at least one avatar and one take or clip")
+    if not clips and (user is None or not Path(user).is_file()):
         raise ValueError(f"--user {user}: no such file")
     if bone_map is not None:
         from ..core.formats.bone_map_file import load_bone_map
@@ -345,7 +353,7 @@ def run_batch(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir
     with _signals_raise() as caught:
         try:
             futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees, launcher,
-                                   bone_map): k
+                                   bone_map, list(clip_options) if clips else None): k
                        for k, job in enumerate(jobs)}
             for future in as_completed(futures):
                 k = futures[future]

@@ -121,6 +121,31 @@ def test_a_glb_that_walks_plays_the_take_and_keeps_the_walk_on_a_muted_track(inp
             assert np.abs(_channels(bone) - want).max() < 1e-5
 
 
+def test_retarget_source_bakes_a_clip_at_the_scene_rate(tmp_path):
+    """A mocap clip straight onto an avatar file: resampled to the avatar scene's rate, baked
+    on an NLA strip named after the clip; the report names the source body."""
+    from ..clips.samples import bvh_text
+
+    clip = tmp_path / "walk.bvh"
+    clip.write_text(bvh_text(frames=16, frame_time="0.03125"))
+    out, report = tmp_path / "walk_child.blend", tmp_path / "walk.json"
+    status = main(["retarget", "--source", str(clip), "--avatar",
+                   str(AVATARS / "mpfb_child_game_engine.blend"), "--out", str(out),
+                   "--report", str(report), "--range", "2:14"])
+    assert status == 0
+    doc = json.loads(report.read_text())
+    assert doc["source_body"]["body"].startswith("parametric body fitted")
+    assert doc["source"]["first_frame"] == 2 and doc["source"]["source_rate"] == 32.0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    scene = bpy.context.scene
+    assert doc["source"]["rate"] == pytest.approx(scene.render.fps / scene.render.fps_base)
+    armature = bpy.data.objects[doc["armature"]]
+    strips = [s for t in armature.animation_data.nla_tracks for s in t.strips]
+    assert [s.name for s in strips] == ["walk"]
+    assert main(["retarget", "--source", str(clip), "--user", "u.json", "--avatar",
+                 str(AVATARS / "mpfb_child_game_engine.blend"), "--out", str(out)]) == 1
+
+
 @pytest.mark.parametrize(("command", "content", "message"), [
     ("retarget", b"not a blend file at all", "not a .blend file"),
     ("retarget", b"BLENDER-v404" + bytes(range(256)) * 4, "Blender cannot read it as a .blend"),

@@ -56,6 +56,7 @@ from .metrics import SolveDetail
 from .nearness import nearness
 from .reconstruction import TrackerArrays, UserPose, UserRig, reconstruct
 from .solid import SolidElements, penetration, pushed_out
+from .source_pose import user_pose_of
 from .targets import limb_of_bone
 
 log = logging.getLogger(__name__)
@@ -217,20 +218,42 @@ class RetargetSolver(LimbStages):
             if progress is not None:
                 progress(start + len(piece), total)
         state.hold.events.flush()  # the take's folded tracking events, counted
-        if not parts:
-            b = len(self.bone_names)
-            return AvatarFrames(self.bone_names, np.zeros(0), np.zeros((0, b, 4)),
-                                np.zeros((0, 3)), np.zeros(0, dtype=bool)), details
-        return AvatarFrames(self.bone_names, np.concatenate([p.times for p in parts]),
-                            np.concatenate([p.local_quats for p in parts]),
-                            np.concatenate([p.root for p in parts]),
-                            np.concatenate([p.held for p in parts])), details
+        return _joined(parts, self.bone_names), details
+
+    def solve_poses(self, user: UserPose, times: Array,
+                    progress: Callable[[int, int], None] | None = None,
+                    detail: bool = False) -> tuple[AvatarFrames, list[SolveDetail]]:
+        """The avatar's poses for F source poses known whole (a mocap clip's: no trackers, no
+        reconstruction; see :meth:`user_pose_of`) at ``times`` (F,), in chunks like
+        :meth:`solve`; with ``detail`` also the per-chunk :class:`SolveDetail`."""
+        state = LiveState()
+        parts: list[AvatarFrames] = []
+        details: list[SolveDetail] = []
+        total = len(times)
+        for start in range(0, total, self.chunk):
+            stop = min(total, start + self.chunk)
+            piece = UserPose(user.pose[start:stop], user.spine_bend[start:stop])
+            parts.append(self._solve_user(piece, times[start:stop], state,
+                                          details if detail else None))
+            if progress is not None:
+                progress(stop, total)
+        return _joined(parts, self.bone_names), details
+
+    def user_pose_of(self, pose: BodyPose) -> UserPose:
+        """A source pose known whole (F frames of the source body's bone frames) as the
+        solver's source (:func:`.source_pose.user_pose_of`)."""
+        return user_pose_of(self.rig, pose)
 
     # -------------------------------------------------------------------------- the work
 
     def _solve_arrays(self, data: TrackerArrays, state: LiveState,
                       details: list[SolveDetail] | None = None) -> AvatarFrames:
-        user = reconstruct(self.rig, data, state.hold)
+        return self._solve_user(reconstruct(self.rig, data, state.hold), data.times, state,
+                                details)
+
+    def _solve_user(self, user: UserPose, times: Array, state: LiveState,
+                    details: list[SolveDetail] | None = None) -> AvatarFrames:
+        """Steps 2 to 6 (see the module docstring) for the source's poses ``user``."""
         ego = self.ego
         user_pose = user.pose
         user_targets = ego.source_targets.positions(user_pose)
@@ -244,19 +267,19 @@ class RetargetSolver(LimbStages):
         # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
         # reproduces only as far as skin gives under a touch.
         source_depth, _ = penetration(self._solid_full, posed, user_targets, user_res)
-        near = nearness(self._touchable, user_res.distances, data.times, state)
+        near = nearness(self._touchable, user_res.distances, times, state)
         raw = self._raw_pose(user)
         avatar, decoded = self._ik(user_pose.frames, raw, encoding,
                                    np.minimum(source_depth, SKIN_GIVE), near,
                                    self._fingertips_again(user_res.distances),
                                    user_res.distances)
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
-        held = hold_non_finite(quats, root, state, data.times)
+        held = hold_non_finite(quats, root, state, times)
         if details is not None:
             # (the directions served the decoding; a report keeps every chunk's encoding)
             kept = dataclasses.replace(encoding, directions=None)
             details.append(SolveDetail(user_pose, user_targets, kept, raw, avatar, decoded))
-        return AvatarFrames(self.bone_names, data.times, quats, root, held)
+        return AvatarFrames(self.bone_names, times, quats, root, held)
 
     def _raw_pose(self, user: UserPose) -> BodyPose:
         """The performer's world bone orientations on the avatar skeleton (F frames)."""
@@ -410,3 +433,15 @@ class RetargetSolver(LimbStages):
         share = other_arm_share(to_other, to_settled)[..., None]
         pushed = decoded[rows[:, None], tips]
         decoded[rows[:, None], tips] = settled + share * (pushed - settled)
+
+
+def _joined(parts: list[AvatarFrames], bone_names: tuple[str, ...]) -> AvatarFrames:
+    """The chunks of one solve as one (no frames when there are none)."""
+    if not parts:
+        b = len(bone_names)
+        return AvatarFrames(bone_names, np.zeros(0), np.zeros((0, b, 4)), np.zeros((0, 3)),
+                            np.zeros(0, dtype=bool))
+    return AvatarFrames(bone_names, np.concatenate([p.times for p in parts]),
+                        np.concatenate([p.local_quats for p in parts]),
+                        np.concatenate([p.root for p in parts]),
+                        np.concatenate([p.held for p in parts]))
