@@ -250,7 +250,7 @@ def solve_clip_files(source_spec: str, avatar_path: str, out_path: str,
     """``solve --source``: the clip onto an avatar profile, the poses written as
     ``RetargetSolver``'s ``solve --take`` writes them, the report if asked."""
     from ..core.formats.profiles import load_avatar_profile
-    from ..core.retarget.solver import write_json, write_poses
+    from ..core.retarget.take_files import write_json, write_poses
 
     avatar = load_avatar_profile(avatar_path)
     source = load_clip_source(source_spec, source_profile, fps, frame_range)

@@ -58,7 +58,7 @@ def test_a_failed_preparation_says_so_and_counts_as_ready(caplog):
         raise RuntimeError("no performer")
 
     warmup = KernelWarmup(work)
-    if not compiled.kernels_in_use():
+    if not compiled.running_compiled():
         assert warmup.start().state == "numpy"
         return
     assert warmup.wait()
