@@ -105,9 +105,9 @@ def retarget_arguments(user: str | None, avatar: str, take: str, out_blend: str,
                        clip_options: Sequence[str] | None = None) -> list[str]:
     """The ``retarget`` command line of one job (after the program that runs it): a take with
     ``user``'s profile, or with ``clip_options`` a mocap clip (``--source``)."""
-    what = ["--user", str(user), "--take", take] if clip_options is None else \
-        ["--source", take, *clip_options]
-    args = ["retarget", *what, "--avatar", avatar, "--out", out_blend, "--report", report]
+    what = ["--user", str(user), "--avatar", avatar, "--take", take] if clip_options is None \
+        else ["--source", take, *clip_options, "--avatar", avatar]
+    args = ["retarget", *what, "--out", out_blend, "--report", report]
     if reduce_degrees > 0:
         args += ["--reduce", str(reduce_degrees)]
     if bone_map is not None:

@@ -285,5 +285,5 @@ def test_the_command_line_plans_and_collects(tmp_path, capsys, caplog):
     assert main(["batch", "--user", str(user), "--out", str(tmp_path / "o")]) == 1
     assert main(["batch", *inputs, "--out", str(tmp_path / "o"), "--executable", "blender"]) == 1
     assert [r.getMessage() for r in caplog.records] == [
-        "batch needs --avatars, --takes (or --collect BUNDLE)",
+        "batch needs --avatars, --takes or --sources (or --collect BUNDLE)",
         "--executable names what runs a planned job's tasks; it goes with --plan BUNDLE"]
