@@ -171,7 +171,7 @@ def bench_skin(body) -> Any:
     for c in body.capsules:
         b = topo.bone_index[c.bone]
         length = float(body.skeleton.lengths[b])
-        radius = float(np.mean(c.radii))
+        radius = 0.5 * (c.radius_head + c.radius_tail)
         v, t = capsule(radius, length / 2, rings=5, segments=16)
         v[:, 2] += length / 2
         frame = body.skeleton.rest_frames[b]
