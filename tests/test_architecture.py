@@ -18,17 +18,14 @@ MAX_LINES = 600
 LONG_MODULES: dict[str, str] = {
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
     "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
-    "core/kernels/egocentric.py": "to split: posing, closest points, encoding and decoding",
     "core/model/rig_presets.py": "to split: the name tables and the matching",
-    "core/model/surface.py": "to split by element kind",
-    "core/retarget/egocentric.py": "to split: the map, encoding and decoding",
-    "core/retarget/solver.py": "to split by stage",
 }
 """Modules allowed past :data:`MAX_LINES`, each with why it is one piece."""
 
 LAYERS: dict[str, frozenset[str]] = {
     "core.conventions": frozenset(),
     "core.compiled": frozenset(),
+    "core.folded_log": frozenset(),
     "core.kernels": frozenset({"core.conventions", "core.compiled"}),
     "core.geometry": frozenset({"core.conventions", "core.compiled", "core.kernels"}),
     "core.model": frozenset({"core.conventions", "core.compiled", "core.kernels",
@@ -43,10 +40,10 @@ LAYERS: dict[str, frozenset[str]] = {
     "production": frozenset({"core", "calibration", "simulation", "devices"}),
 }
 """What each layer may import of the project (a layer may always import itself). Any layer may
-import ``version``; ``blender``, ``cli`` and the package's other top modules sit on top and may
-import anything."""
+import ``version`` and ``core.folded_log``; ``blender``, ``cli`` and the package's other top
+modules sit on top and may import anything."""
 
-ANYWHERE = frozenset({"version"})
+ANYWHERE = frozenset({"version", "core.folded_log"})
 
 
 def module_name(path: Path, root: Path = PACKAGE_DIR) -> str:

@@ -21,25 +21,21 @@ import numpy as np
 from ..core.formats.files import write_text_atomically
 from ..core.formats.profiles import UserProfile, load_user_profile
 from ..core.formats.take import Take, read_take
+from ..production.jobs import parse_avatar_spec
 
 __all__ = ["parse_avatar_spec", "retarget_file"]
 
 logger = logging.getLogger(__name__)
 
 
-def parse_avatar_spec(spec: str) -> tuple[Path, str | None]:
-    """``FILE[:ARMATURE]`` -> (file, armature name or None)."""
-    if Path(spec).exists() or ":" not in spec:
-        return Path(spec), None
-    file, armature = spec.rsplit(":", 1)
-    return Path(file), (armature or None)
-
-
 def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend: Path,
                   report_path: Path | None = None, reduce_degrees: float = 0.0,
-                  say: Callable[[str], None] = lambda line: None) -> dict:
+                  say: Callable[[str], None] = lambda line: None,
+                  bone_map: Path | None = None, resample: bool = True) -> dict:
     """Retarget ``take_path`` onto the avatar of ``avatar_spec`` and save ``out_blend``;
-    returns the report document (also written to ``report_path``)."""
+    returns the report document (also written to ``report_path``). With ``bone_map``, a bone
+    map file, the avatar is mapped as that file says and calibrated afresh. ``resample`` keys
+    the scene's whole frames (else the take's own samples, see ``bake.bake_frames``)."""
     from . import registration
 
     start = time.perf_counter()
@@ -55,12 +51,14 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
     # The extension's properties hold the stored profile.
     with registration.extension_registered():
         return _retarget_loaded(user, take, take_path, file, armature_name, out_blend,
-                                report_path, reduce_degrees, say, start)
+                                report_path, reduce_degrees, say, start, bone_map, resample)
 
 
 def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                      armature_name: str | None, out_blend: Path, report_path: Path | None,
-                     reduce_degrees: float, say: Callable[[str], None], start: float) -> dict:
+                     reduce_degrees: float, say: Callable[[str], None], start: float,
+                     bone_map: Path | None = None, resample: bool = True) -> dict:
+    from ..core.compiled import kernels_cached, running_compiled
     from ..core.retarget.metrics import quality_report, skin_inputs
     from ..production.solving import build_solver
     from .avatar_ops import (
@@ -75,11 +73,24 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
     open_avatar_file(file)
     armature = pick_armature(armature_name)
     profile = stored_avatar_profile(armature)
+    if bone_map is not None:
+        from .rig_mapping import apply_bone_map_file
+
+        apply_bone_map_file(armature, bone_map, require_complete=True)
+        say(f"{armature.name}: mapped with {bone_map}; calibrating it")
+        profile = None
     calibrated_now = profile is None
     if profile is None:
-        say(f"{armature.name}: no avatar profile stored; calibrating it")
+        if bone_map is None:
+            say(f"{armature.name}: no avatar profile stored; calibrating it")
         profile = calibrate_armature(armature)[0].profile
+    from .control_rig import check_keys_move_the_mesh
+
+    check_keys_move_the_mesh(armature, profile.rig.bone_map)  # before the solve, not after
     say(f"retargeting {len(take)} frames of {take_path.name} onto {armature.name}")
+    if running_compiled() and not kernels_cached():
+        say("compiling the solver's kernels first (once per machine and version: about a "
+            "minute; later runs load them in a second or two)")
     solver = build_solver(user, profile)
     t0 = time.perf_counter()
     last = [-1.0]
@@ -94,7 +105,7 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
     report = quality_report(solver.ego, details, profile)
     doc = report.to_json(len(take) / max(solve_s, 1e-9))
     bake = bake_frames(armature, profile, solved, take_path.stem,
-                       reduce_degrees=reduce_degrees)
+                       reduce_degrees=reduce_degrees, resample=resample)
     if profile.skin is not None:
         _, target_bones, element_bones = skin_inputs(solver.ego, profile)
         fps = float(bpy.context.scene.render.fps) / float(bpy.context.scene.render.fps_base)
@@ -102,12 +113,15 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                                      np.concatenate([d.avatar.frames for d in details]),
                                      report.contact, element_bones, target_bones,
                                      bake.frame_start, fps)
+    if bake.pushed_down:
+        say(f"{armature.name}: its action {bake.pushed_down!r} now waits on a muted NLA track")
     out_blend.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(out_blend.resolve()), check_existing=False)
     doc.update({
         "take": str(take_path), "avatar": str(file), "armature": armature.name,
         "user": user.name, "calibrated_avatar": calibrated_now, "action": bake.action,
-        "nla_strip": bake.strip, "frame_start": bake.frame_start, "frame_end": bake.frame_end,
+        "nla_strip": bake.strip, "pushed_down_action": bake.pushed_down,
+        "frame_start": bake.frame_start, "frame_end": bake.frame_end,
         "keys": bake.keys, "held_frames": int(solved.held.sum()), "solve_s": solve_s,
         "bake_s": bake.seconds, "seconds": time.perf_counter() - start, "out": str(out_blend),
     })

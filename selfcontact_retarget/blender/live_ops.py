@@ -26,6 +26,8 @@ from ..production.live import LiveSession, LiveStatus
 from ..production.rig_pose import RigPoseMap
 from ..production.solving import build_solver
 from .bake import BakeResult, bake_frames, rig_pose_map
+from .control_rig import ControlRigPoseWriter, check_keys_move_the_mesh, control_rig_solver
+from .kernel_wait import WaitsForKernels
 from .properties import scene_settings
 
 __all__ = ["LIVE_OPERATOR_CLASSES", "ArmaturePoseWriter", "LiveRun", "SELFCONTACT_OT_live",
@@ -87,7 +89,10 @@ class LiveRun:
         self.profile = profile
         self.source_spec = source_spec
         self.record_action = record_action
-        self.writer = ArmaturePoseWriter(armature, rig_pose_map(armature, profile))
+        control = control_rig_solver(armature, profile)  # a control rig: its controls move
+        self.writer: ArmaturePoseWriter | ControlRigPoseWriter = (
+            ArmaturePoseWriter(armature, rig_pose_map(armature, profile)) if control is None
+            else ControlRigPoseWriter(armature, control))
         source = open_source(source_spec) if source_spec else None
         self.session = LiveSession(build_solver(user, profile), source, self.writer,
                                    record_take=record_take or None, keep_result=record_action)
@@ -144,13 +149,14 @@ def start_live(armature: bpy.types.Object, user: UserProfile, source_spec: str,
     profile = stored_avatar_profile(armature)
     if profile is None:
         raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it first")
+    check_keys_move_the_mesh(armature, profile.rig.bone_map)
     run = LiveRun(armature, profile, user, source_spec, record_take, record_action)
     run.session.start()
     _active = run
     return run
 
 
-class SELFCONTACT_OT_live(bpy.types.Operator):
+class SELFCONTACT_OT_live(WaitsForKernels, bpy.types.Operator):
     """Puppeteer the armature live from a tracking source (Esc cancels and restores the pose)"""
 
     bl_idname = "selfcontact.live"
@@ -174,6 +180,9 @@ class SELFCONTACT_OT_live(bpy.types.Operator):
     _timer = None
 
     def execute(self, context: bpy.types.Context) -> set[str]:
+        return self.run_when_ready(context, self._start)
+
+    def _start(self, context: bpy.types.Context) -> set[str]:
         from .avatar_ops import find_armature
 
         settings = scene_settings(context.scene)
@@ -202,7 +211,8 @@ class SELFCONTACT_OT_live(bpy.types.Operator):
             return {"FINISHED"}
         wm = context.window_manager
         self._timer = wm.event_timer_add(1.0 / self.rate, window=context.window)
-        wm.modal_handler_add(self)
+        if not self._modal_running:  # modal already while it waited for the kernels
+            wm.modal_handler_add(self)
         self.report({"INFO"}, f"Live on {run.armature_name!r} from {spec} (Esc cancels)")
         return {"RUNNING_MODAL"}
 
@@ -214,6 +224,9 @@ class SELFCONTACT_OT_live(bpy.types.Operator):
             area.tag_redraw()
 
     def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        waited = self.wait_modal(context, event)
+        if waited is not None:
+            return waited
         run = _active
         if run is None:
             self._end(context)

@@ -14,8 +14,10 @@ import bpy
 from .avatar_ops import OPERATOR_CLASSES
 from .avatar_panels import AVATAR_PANEL_CLASSES
 from .bake import BAKE_OPERATOR_CLASSES
+from .bone_map_ops import BONE_MAP_OPERATOR_CLASSES
 from .calibration_ops import CALIBRATION_OPERATOR_CLASSES
 from .calibration_panels import CALIBRATION_PANEL_CLASSES
+from .kernel_wait import start_warmup, stop_warmup
 from .live_ops import LIVE_OPERATOR_CLASSES
 from .live_panels import LIVE_PANEL_CLASSES
 from .panels import PANEL_CLASSES
@@ -25,6 +27,8 @@ from .properties import (
     unregister_root_properties,
 )
 from .registry import REGISTERED, is_registered
+from .takes import TAKE_OPERATOR_CLASSES
+from .trackers import TRACKER_CLASSES, close_sources
 
 __all__ = ["CLASSES", "extension_registered", "is_registered", "register", "unregister"]
 
@@ -32,10 +36,11 @@ logger = logging.getLogger(__name__)
 
 # Registration order: property groups before the pointers that use them, operators before the
 # panels whose buttons call them. Unregistration runs in reverse.
-CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BAKE_OPERATOR_CLASSES,
+CLASSES: tuple[type, ...] = (*PROPERTY_GROUP_CLASSES, *OPERATOR_CLASSES, *BONE_MAP_OPERATOR_CLASSES,
+                             *BAKE_OPERATOR_CLASSES, *TAKE_OPERATOR_CLASSES,
                              *LIVE_OPERATOR_CLASSES, *PANEL_CLASSES, *AVATAR_PANEL_CLASSES,
                              *LIVE_PANEL_CLASSES, *CALIBRATION_OPERATOR_CLASSES,
-                             *CALIBRATION_PANEL_CLASSES)
+                             *CALIBRATION_PANEL_CLASSES, *TRACKER_CLASSES)
 
 def register() -> None:
     """Register all classes, then the root properties ``Object/Scene.selfcontact``."""
@@ -51,7 +56,8 @@ def register() -> None:
         logger.exception("registration failed; rolling back %d classes", len(REGISTERED))
         _unregister_all()
         raise
-    logger.info("registered %d classes", len(REGISTERED))
+    logger.debug("registered %d classes", len(REGISTERED))
+    start_warmup()
 
 
 def unregister() -> None:
@@ -60,8 +66,10 @@ def unregister() -> None:
         logger.debug("not registered; unregister() does nothing")
         return
     count = len(REGISTERED)
+    stop_warmup()
+    close_sources()
     _unregister_all()
-    logger.info("unregistered %d classes", count)
+    logger.debug("unregistered %d classes", count)
 
 
 def _unregister_all() -> None:

@@ -113,7 +113,9 @@ def test_a_wrong_armature_name_and_a_rig_missing_a_bone(tmp_path, caplog):
     broken = tmp_path / "broken.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(broken))
     caplog.clear()
-    status = cli.main(["calibrate-avatar", str(broken), "--out", str(tmp_path / "x.json")])
+    # (by the names of its preset: auto would map it by structure, test_structure_mapping.py)
+    status = cli.main(["calibrate-avatar", str(broken), "--out", str(tmp_path / "x.json"),
+                       "--rig", "mpfb"])
     assert status == 1
     text = " ".join(r.getMessage() for r in caplog.records)
     assert "forearm_r (expected a bone named 'lowerarm_r')" in text
@@ -138,5 +140,6 @@ def test_the_command_is_listed_and_runs_as_a_module():
                              "--help"], capture_output=True, text=True, cwd=ROOT, timeout=120,
                             check=False)
     assert result.returncode == 0
-    assert "--rig {auto,mpfb,mixamo,rigify,vrm,cmu}" in result.stdout
+    assert "--rig {auto,mpfb,mixamo,rigify,vrm,cmu,structure}" in result.stdout
+    assert "--map FILE" in result.stdout
     assert "--armature NAME" in result.stdout and "--out AVATAR.json" in result.stdout

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..kernels import skin as skin_kernels
-from ..kernels.egocentric import contiguous
+from ..kernels.arrays import contiguous
 from .triangles import closest_on_triangles, triangle_normals, winding_numbers
 
 Array = NDArray[np.float64]

@@ -1,5 +1,6 @@
-"""Triangles on arrays: closest points, normals, generalised winding numbers, and the
-winding, boundary loops and caps of a triangle mesh.
+"""Triangles on arrays in numpy: closest points and generalised winding numbers, for the skin
+measure's pairs that the compiled loops do not take (normals and the closest-point record are
+:mod:`.closest`'s; a mesh's winding, loops and caps are :mod:`.winding`'s).
 
 Shapes as everywhere: points (..., P, 3), triangles (..., T, 3, 3) (corner positions) or
 (T, 3) (vertex indices); the per-pair work runs on components (see :func:`components`).
@@ -7,41 +8,14 @@ Shapes as everywhere: points (..., P, 3), triangles (..., T, 3, 3) (corner posit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .closest import ClosestPoints, empty_closest
+from .closest import normals_of as triangle_normals
+
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-
-@dataclass(frozen=True, eq=False)
-class ClosestPoints:
-    """Closest points of P query points on E elements (leading batch axes ``...``).
-
-    ``points`` (..., P, E, 3) on the surfaces; ``distances`` (..., P, E) signed (negative
-    inside a capsule or sphere, behind a triangle, below the floor); ``parameters``
-    (..., P, E, 4) as described in the module docstring; ``normals`` (..., P, E, 3) unit: the
-    capsule axis for capsules, the outward normal for triangles and the floor, the outward
-    radial direction for spheres."""
-
-    points: Array
-    distances: Array
-    parameters: Array
-    normals: Array
-
-
-def empty_closest(lead: tuple[int, ...], count: int, full: bool = True) -> ClosestPoints:
-    """Uninitialised :class:`ClosestPoints` for ``count`` elements, leading axes ``lead``
-    (without ``full``, the parameters and normals NaN: they are not computed)."""
-    if full:
-        parameters, normals = np.empty((*lead, count, 4)), np.empty((*lead, count, 3))
-    else:
-        parameters, normals = np.full((*lead, count, 4), np.nan), np.full((*lead, count, 3),
-                                                                          np.nan)
-    return ClosestPoints(np.empty((*lead, count, 3)), np.empty((*lead, count)), parameters,
-                         normals)
 
 
 def answer(out: ClosestPoints) -> tuple[Array, Array, Array, Array]:
@@ -69,19 +43,6 @@ def select_first(conditions: list[Array], choices: list[Array], default: Array) 
     for condition, choice in zip(conditions[::-1], choices[::-1], strict=True):
         out = np.where(condition, choice, out)
     return out
-
-
-def triangle_normals(t: Array) -> Array:
-    """Outward unit normals (..., T, 3) of triangles (..., T, 3, 3)."""
-    a = t[..., 1, :] - t[..., 0, :]
-    b = t[..., 2, :] - t[..., 0, :]
-    # np.cross and np.linalg.norm written out (the same products, differences and sums)
-    n = np.empty(a.shape)
-    n[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    n[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    n[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    x, y, z = n[..., 0:1], n[..., 1:2], n[..., 2:3]
-    return n / np.maximum(np.sqrt(x * x + y * y + z * z), 1e-300)
 
 
 def dot3(a: Array, b: Array) -> Array:
@@ -182,91 +143,6 @@ def winding_numbers(points: ArrayLike, triangles: ArrayLike) -> Array:
     return np.arctan2(triple, den).sum(axis=-1) / (2.0 * np.pi)
 
 
-def consistently_wound(triangles: ArrayLike) -> IntArray:
-    """Triangles (T, 3) (vertex indices) rewound so that every edge two of them share runs
-    opposite ways in the two: each connected piece takes the winding most of its triangles
-    already have. Raises ``ValueError`` for an edge of more than two triangles or a piece that
-    cannot be wound consistently (a Moebius strip)."""
-    tri = np.array(triangles, dtype=np.int64).reshape(-1, 3)
-    by_edge: dict[tuple[int, int], list[int]] = {}
-    for f, (a, b, c) in enumerate(tri.tolist()):
-        for edge in ((a, b), (b, c), (c, a)):
-            by_edge.setdefault((min(edge), max(edge)), []).append(f)
-    if any(len(faces) > 2 for faces in by_edge.values()):
-        raise ValueError("expected a manifold mesh (each edge in at most two triangles)")
-
-    def runs_forward(f: int, edge: tuple[int, int]) -> bool:
-        """Whether triangle f, as it is wound so far, runs ``edge`` from its first vertex."""
-        a, b, c = tri[f].tolist()
-        return (edge in ((a, b), (b, c), (c, a))) != bool(flip[f])
-
-    flip = np.zeros(len(tri), dtype=bool)
-    seen = np.zeros(len(tri), dtype=bool)
-    for start in range(len(tri)):
-        if seen[start]:
-            continue
-        piece, queue = [start], [start]
-        seen[start] = True
-        while queue:
-            f = queue.pop()
-            a, b, c = tri[f].tolist()
-            for edge in ((a, b), (b, c), (c, a)):
-                for g in by_edge[(min(edge), max(edge))]:
-                    if g == f:
-                        continue
-                    if not seen[g]:
-                        # wound so that g runs the shared edge against f
-                        flip[g] = runs_forward(g, edge) == runs_forward(f, edge)
-                        seen[g] = True
-                        piece.append(g)
-                        queue.append(g)
-                    elif runs_forward(g, edge) == runs_forward(f, edge):
-                        raise ValueError("the mesh cannot be wound consistently")
-        if 2 * int(flip[piece].sum()) > len(piece):
-            flip[piece] = ~flip[piece]
-    out = tri.copy()
-    out[flip] = out[flip][:, [0, 2, 1]]
-    return out
-
-
-def boundary_loops(triangles: ArrayLike) -> list[IntArray]:
-    """The boundary loops of consistently wound triangles (T, 3): the edges only one triangle
-    uses, chained head to tail in the direction those triangles run them, each loop (n,) its
-    vertex indices starting at its lowest. Raises ``ValueError`` where two boundary edges leave
-    one vertex (two loops touching there)."""
-    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    directed = {(int(a), int(b)) for t in tri for a, b in ((t[0], t[1]), (t[1], t[2]),
-                                                            (t[2], t[0]))}
-    following: dict[int, int] = {}
-    for a, b in directed:
-        if (b, a) in directed:
-            continue
-        if a in following:
-            raise ValueError(f"expected boundary loops that do not touch; vertex {a} starts "
-                             "two boundary edges")
-        following[a] = b
-    loops: list[IntArray] = []
-    while following:
-        start = min(following)
-        loop = [start]
-        nxt = following.pop(start)
-        while nxt != start:
-            loop.append(nxt)
-            nxt = following.pop(nxt)
-        loops.append(np.array(loop, dtype=np.int64))
-    return loops
-
-
-def loop_caps(triangles: ArrayLike) -> IntArray:
-    """Cap triangles (K, 3) that close consistently wound triangles (T, 3): a fan over each
-    boundary loop from its first vertex, wound against the loop's edges (as a neighbouring
-    face would run them), so that the closed surface keeps one winding."""
-    caps = [(loop[0], loop[k + 1], loop[k]) for loop in boundary_loops(triangles)
-            for k in range(1, len(loop) - 1)]
-    return np.array(caps, dtype=np.int64).reshape(-1, 3)
-
-
-
-__all__ = ["PER_ELEMENT", "PER_POINT", "ClosestPoints", "answer", "boundary_loops",
-           "closest_on_triangles", "components", "consistently_wound", "dot3", "empty_closest",
-           "loop_caps", "select_first", "triangle_normals", "winding_numbers"]
+__all__ = ["PER_ELEMENT", "PER_POINT", "ClosestPoints", "answer", "closest_on_triangles",
+           "components", "dot3", "empty_closest", "select_first", "triangle_normals",
+           "winding_numbers"]

@@ -15,18 +15,24 @@ import math
 
 import numpy as np
 
-from ..compiled import jit
-from .egocentric import _closest_on_triangle, _triangle_frame, _winding_number, active
+from ..compiled import jit, running_compiled
+from .surface import _closest_on_triangle, _triangle_frame, _winding_number
 
-# The skin kernels serve where the egocentric ones do: one switch (``egocentric.ENABLED``)
 __all__ = ["active", "blend_skin", "cluster_distances", "cluster_winding", "pose_clusters",
            "triangle_constants"]
+
+
+def active() -> bool:
+    """Whether the skin measure runs these loops: while the kernels run compiled
+    (:func:`..compiled.running_compiled`). Uncompiled, the measure's numpy pairs are faster
+    than these loops run as Python, and give the same figures (a test holds them equal)."""
+    return running_compiled()
 
 
 @jit
 def triangle_constants(corners, out):
     """Per-triangle constants (T, 16) of ``corners`` (1, T, 3, 3), as
-    :func:`.egocentric._triangle_frame` writes them."""
+    :func:`.surface._triangle_frame` writes them."""
     for t in range(corners.shape[1]):
         _triangle_frame(corners, 0, t, out)
 

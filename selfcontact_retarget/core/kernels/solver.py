@@ -4,11 +4,12 @@ solid elements, and the performer's smoothed nearness.
 
 A live frame runs each of these stages as a few dozen numpy operations on arrays of a handful
 of elements, where numpy's set-up per call costs far more than the arithmetic. Each kernel here
-runs one stage as one call, frame by frame, by the same formulas in the same order as the numpy
-code in ``solver`` (which stays, as their twin and their fallback), calling the compiled loops
-of ``ik_kernels`` and ``kernels`` for the steps those already do; so both paths agree to
-rounding. ``solver`` dispatches here while :func:`compiled` is True and the kernels a stage
-calls are switched on too (:func:`ik_compiled`, :func:`surface_compiled`).
+runs one stage as one call, frame by frame, calling the loops of ``kernels.ik`` and
+``kernels.surface`` for the steps those already do. They are the only implementation of
+these stages (plain Python where numba is not installed: the same results, slower); the
+solver's modules (``retarget.avatar_rig``, ``solid``, ``nearness``, ``limb_stages``,
+``solver``) call them always, and their numpy reference, which the agreement tests hold them
+to (to rounding), is ``tests/core/reference/solver.py``.
 
 Kernels take contiguous float64 arrays (int64 indices) with a leading frame axis and write
 into arrays their callers allocate. They are cached on disk by :func:`.compiled.jit`, keyed on
@@ -22,41 +23,17 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ..compiled import AVAILABLE, jit, register_switch
-from . import egocentric as surface_kernels
+from ..compiled import jit, running_compiled
 from . import ik as ik_kernels
+from . import surface as surface_kernels
 
 Array = NDArray[np.float64]
 
 
-_state = {"compiled": AVAILABLE}
-
-
 def compiled() -> bool:
-    """Whether ``solver`` runs these kernels (True by default where numba is installed)."""
-    return _state["compiled"]
-
-
-def use_compiled(on: bool) -> None:
-    """Switch ``solver`` between these kernels (True) and its numpy code (False); True without
-    numba raises, so that a caller asking for the kernels never silently gets the numpy code."""
-    if on and not AVAILABLE:
-        raise RuntimeError("compiled solver kernels need numba, which could not be imported")
-    _state["compiled"] = bool(on)
-
-
-_state["compiled"] = register_switch(__name__, use_compiled, compiled) and AVAILABLE
-
-
-def ik_compiled() -> bool:
-    """Whether the stages that call ``ik_kernels`` run compiled (both switches on)."""
-    return _state["compiled"] and ik_kernels.compiled()
-
-
-def surface_compiled() -> bool:
-    """Whether the stages that call the egocentric step's ``kernels`` run compiled (both
-    switches on)."""
-    return _state["compiled"] and surface_kernels.active()
+    """Whether these kernels run compiled now (``core.compiled.use_kernels``; False without
+    numba)."""
+    return running_compiled()
 
 
 _jit = jit
@@ -77,7 +54,7 @@ _shell_penetration = surface_kernels.shell_penetration
 @_jit
 def forward_kernel(rot: Array, root: Array, parents: NDArray[np.int64], offsets: Array,
                    frames: Array) -> None:
-    """``solver._AvatarRig.forward``: world frames (F, B, 4, 4) into ``frames`` from world
+    """``avatar_rig.AvatarRig.forward``: world frames (F, B, 4, 4) into ``frames`` from world
     rotations ``rot`` (F, B, 3, 3) and the root's head ``root`` (F, 3); each bone's head at its
     rest offset ``offsets`` (B, 3) in its parent's frame (``parents`` (B,), every parent before
     its children, the root its own)."""
@@ -321,7 +298,7 @@ def place_limbs_kernel(pose_frames: Array, decoded: Array, near: Array, user_fra
 @_jit
 def _deepest(distances: Array, points: Array, touching: NDArray[np.bool_], amount: Array,
              surface: Array) -> None:
-    """``solver._penetration``'s first part: each target's deepest penetration (F, P) into
+    """``solid.penetration``'s first part: each target's deepest penetration (F, P) into
     the elements it may touch (``touching`` (P, E)) from their signed ``distances`` (F, P, E)
     and closest ``points`` (F, P, E, 3), and the surface point (F, P, 3) there: np.argmax's
     first largest depth, or its first NaN, which is then the amount (np.maximum's)."""
@@ -352,7 +329,7 @@ def penetration_kernel(distances: Array, points: Array, touching: NDArray[np.boo
                        closed_index: NDArray[np.int64], faces: NDArray[np.int64],
                        face_columns: NDArray[np.int64], torso_active: NDArray[np.bool_],
                        amount: Array, surface: Array) -> None:
-    """``solver._penetration``: the deepest penetration (F, P) into ``amount`` and the surface
+    """``solid.penetration``: the deepest penetration (F, P) into ``amount`` and the surface
     point (F, P, 3) into ``surface`` of targets ``p`` (F, P, 3), from their closest points on
     the solid elements (``distances`` (F, P, E), ``points`` (F, P, E, 3), ``touching``
     (P, E)) and, with ``has_shell``, the torso closed over its open loops: its triangles
@@ -412,7 +389,7 @@ def pushed_out_kernel(p: Array, allowed: Array, rotations: Array,
                       touching: NDArray[np.bool_], has_shell: bool,
                       closed_index: NDArray[np.int64], faces: NDArray[np.int64],
                       torso_active: NDArray[np.bool_], out: Array) -> None:
-    """``solver._pushed_out`` of targets ``p`` (F, P, 3) allowed to sink ``allowed`` (F, P)
+    """``solid.pushed_out`` of targets ``p`` (F, P, 3) allowed to sink ``allowed`` (F, P)
     into the destination's capsules, spheres, floor and closed torso (posed as the
     ``kernels.closest_points`` arguments give them, no triangle queried: ``triangles``
     (F, T_all, 3, 3) serve the shell only); the moved targets (F, P, 3) into ``out``."""
@@ -446,7 +423,7 @@ def pushed_out_kernel(p: Array, allowed: Array, rotations: Array,
 def nearness_kernel(distances: Array, touchable: NDArray[np.bool_], times: Array,
                     has_previous: bool, previous: Array, previous_time: float, smoothing: float,
                     far: float, out: Array) -> None:
-    """``solver._source_nearness`` then ``solver._filtered_block``: each target's nearness
+    """``nearness.nearness`` for one block of frames: each target's nearness
     (F, P) to the nearest element it may touch (``touchable`` (P, E)) from its signed
     ``distances`` (F, P, E), capped at ``far`` (a NaN or inf too), through the one-pole filter
     of time constant ``smoothing`` over ``times`` (F,), continuing from ``previous`` (P,) at
