@@ -83,3 +83,13 @@ def test_touchers_of_scripted_contacts():
     assert toucher_bone(TOPOLOGY, "elbow_r") == TOPOLOGY.bone_index["forearm_r"]
     with pytest.raises(ValueError, match="expected a toucher"):
         toucher_bone(TOPOLOGY, "nose")
+
+
+def test_the_benchmark_measures_a_skin_as_big_as_a_calibrated_one():
+    from scripts.bench import setup, skin_figures
+
+    _, target, _ = setup(10)
+    rest = target.body.skeleton.rest_frames
+    figures = skin_figures(target, np.stack([rest, rest]))
+    assert 5000 <= figures["skin_vertices"] <= 7000
+    assert figures["skin_measure_ms"]["samples"] == 2 and figures["skin_measure_ms"]["median"] > 0

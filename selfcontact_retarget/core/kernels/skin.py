@@ -2,10 +2,10 @@
 numbers and distances over clustered triangles, one pose at a time.
 
 The same arithmetic as the numpy path of :class:`..geometry.skin.PosedClusters` (a far
-cluster's dipole term, a near one's exact solid angles by :func:`.egocentric._winding_number`,
-the closest point on a triangle by :func:`.egocentric._closest_on_triangle`), as loops over (point,
+cluster's dipole term, a near one's exact solid angles by :func:`.surface._winding_number`,
+the closest point on a triangle by :func:`.surface._closest_on_triangle`), as loops over (point,
 cluster, triangle): the numpy path must gather every (point, triangle) pair it evaluates, which
-costs more than the arithmetic. Conventions as in :mod:`.egocentric`: float64 C-contiguous arrays,
+costs more than the arithmetic. Conventions as in :mod:`.surface`: float64 C-contiguous arrays,
 int64 indices, outputs written into arrays the caller gives.
 """
 
