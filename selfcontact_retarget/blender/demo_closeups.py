@@ -56,7 +56,7 @@ def render_closeups(avatars: Sequence[tuple[str, bpy.types.Object, AvatarProfile
             camera.location = (centre[0], centre[1] - 6.0, centre[2] + 6.0 * math.tan(
                 math.radians(8.0)))
             camera.data.ortho_scale = CLOSEUP_SCALE
-            label.location = (centre[0], centre[1] + 0.3, centre[2] + 0.2)
+            label.location = (centre[0], centre[1] - 0.3, centre[2] + 0.11)  # before the body
             label.data.size = 0.022
             label.data.body = (f"{name}: {contact['name'].replace('_', ' ')}, skin "
                                f"{worst['ours']['penetration_mm']['p95']:.0f} mm in "
