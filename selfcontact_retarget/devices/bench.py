@@ -1,10 +1,11 @@
 """Device-layer benchmark: VMC on loopback at a fixed packet rate, packets lost and poll cost.
 
-A sender thread sends full-body VMC bundles (11 tracker/HMD poses and 30 finger bones, about
-2 kB each) to a :class:`~.vmc.VmcSource` on 127.0.0.1 at ``rate`` packets per second, paced on
-absolute deadlines; the main thread polls the source as a viewport would (every ``poll_interval``
-seconds) and times each ``poll()`` call. Printed by ``python -m selfcontact_retarget
-devices-bench``; it measures, it does not assert.
+A sender process sends full-body VMC bundles (11 tracker/HMD poses and 30 finger bones, about
+3 kB each) to a :class:`~.vmc.VmcSource` on 127.0.0.1 at ``rate`` packets per second, paced on
+absolute deadlines (a process of its own, as a real sender is: a thread would share the reader's
+interpreter lock and fall short of the rate); the main thread polls the source as a viewport
+would (every ``poll_interval`` seconds) and times each ``poll()`` call. Printed by
+``python -m selfcontact_retarget devices-bench``; it measures, it does not assert.
 
 Besides loss it reports the frames the source published per second and how fresh they were:
 each bench packet puts the headset somewhere else, so the headset of a published frame names
@@ -15,11 +16,13 @@ frame went out (0: the newest). Under overload the reader skips older packets
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import multiprocessing
+import multiprocessing.synchronize
 import os
 import platform
 import socket
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -118,6 +121,27 @@ def _hmd_key(frame: TrackerFrame) -> tuple[float, ...]:
     return () if pose is None else tuple(np.round(pose.matrix[:3, 3], 6).tolist())
 
 
+def _send_packets(packets: list[bytes], port: int, total: int, rate: float,
+                  sent: ctypes.c_longlong, span: ctypes.c_double,
+                  ready: multiprocessing.synchronize.Event,
+                  go: multiprocessing.synchronize.Event) -> None:
+    """The sender process: ``total`` packets to ``port`` at ``rate``/s; counts into ``sent``."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ready.set()
+    go.wait()
+    start = time.monotonic()
+    try:
+        for k in range(total):
+            due = start + k / rate
+            while (wait := due - time.monotonic()) > 0:
+                time.sleep(min(wait, 0.002))
+            sock.sendto(packets[k % len(packets)], ("127.0.0.1", port))
+            sent.value = k + 1
+    finally:
+        span.value = time.monotonic() - start
+        sock.close()
+
+
 def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval: float = 0.001,
                       progress: Callable[[float], None] | None = None) -> VmcBenchResult:
     """Send ``rate`` packets/s for ``seconds`` to a VMC source on loopback; count and time."""
@@ -133,52 +157,41 @@ def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval:
         packets = bench_packets(200)
         keys = _packet_keys(packets)
         total = round(seconds * rate)
-        sent = 0
+        context = multiprocessing.get_context("spawn")
+        shared_sent = context.Value("q", 0, lock=False)
         lags: list[int] = []
 
         def on_frame(frame: TrackerFrame) -> None:
-            k = keys.get(_hmd_key(frame))
+            k, sent = keys.get(_hmd_key(frame)), shared_sent.value
             if k is not None and sent:
                 # signed, as the sender may count a packet only after the reader published it
                 half = len(packets) // 2
                 lags.append(max(0, (sent - 1 - k + half) % len(packets) - half))
 
         source.add_listener(on_frame)
-        done = threading.Event()
-        send_span = [0.0]
-
-        def send() -> None:
-            nonlocal sent
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            start = time.monotonic()
-            try:
-                while sent < total:
-                    due = start + sent / rate
-                    now = time.monotonic()
-                    if due > now:
-                        time.sleep(min(due - now, 0.002))
-                        continue
-                    sock.sendto(packets[sent % len(packets)], ("127.0.0.1", port))
-                    sent += 1
-            finally:
-                send_span[0] = time.monotonic() - start
-                sock.close()
-                done.set()
-
-        sender = threading.Thread(target=send, name="vmc bench sender", daemon=True)
-        durations: list[int] = []
+        send_span = context.Value("d", 0.0, lock=False)
+        ready, go = context.Event(), context.Event()
+        sender = context.Process(
+            target=_send_packets, name="vmc bench sender", daemon=True,
+            args=(packets, port, total, rate, shared_sent, send_span, ready, go))
         sender.start()
+        if not ready.wait(30.0):
+            sender.kill()
+            raise OSError("the VMC bench sender process did not start")
+        durations: list[int] = []
         first_frames = source.status.frames
         last_report = time.monotonic()
-        while not done.is_set():
+        go.set()
+        while sender.is_alive():
             t0 = time.perf_counter_ns()
             source.poll()
             durations.append(time.perf_counter_ns() - t0)
             time.sleep(poll_interval)
             if progress is not None and time.monotonic() - last_report >= 1.0:
                 last_report = time.monotonic()
-                progress(sent / max(total, 1))
+                progress(shared_sent.value / max(total, 1))
         sender.join(5.0)
+        sent = shared_sent.value
         sending_frames = source.status.frames - first_frames
         # Let the reader drain what is still queued.
         drain_deadline = time.monotonic() + 2.0
@@ -192,9 +205,9 @@ def run_vmc_benchmark(seconds: float = 5.0, rate: float = 1000.0, poll_interval:
     return VmcBenchResult(
         seconds=seconds, target_rate=rate, sent=sent, received=status.received,
         lost=sent - status.received, malformed=status.malformed,
-        send_rate=sent / send_span[0] if send_span[0] > 0 else 0.0,
+        send_rate=sent / send_span.value if send_span.value > 0 else 0.0,
         frames_published=status.frames,
-        frames_per_s=sending_frames / send_span[0] if send_span[0] > 0 else 0.0,
+        frames_per_s=sending_frames / send_span.value if send_span.value > 0 else 0.0,
         superseded=source.superseded,
         lag_p50_packets=float(np.percentile(lag, 50)) if len(lag) else 0.0,
         lag_p99_packets=float(np.percentile(lag, 99)) if len(lag) else 0.0,
