@@ -12,11 +12,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..kernels import solver as solver_kernels
+from ..model.humanoid import SIDES
 from ..model.pose import BodyPose
 from .arm_contacts import CONTACT_FAR, Limb, assist_reach, fingertips_reach
 from .avatar_rig import AvatarRig, FingerArrays, LimbStack, writable
 from .egocentric import EgocentricMap
 from .ik import FingerChains, solve_fingers
+from .skin_solid import SKIN_SINK, PosedSolid, SkinSolid
 from .solid import SolidElements, pushed_out
 
 Array = NDArray[np.float64]
@@ -45,6 +47,8 @@ class LimbStages:
     _limb_stacks: dict[tuple[Limb, ...], LimbStack]
     _hand_frames: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
     _fingertips: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
+    _skin_solid: SkinSolid | None
+    _elbow_depth: dict[str, float]
 
     @cached_property
     def _pressed_chains(self) -> dict[str, FingerChains]:
@@ -103,21 +107,89 @@ class LimbStages:
                                 frame_org, root)
         hand = self._hand_arrays[finger_sides[0]] if av.fingers is not None \
             else FingerArrays.none()
+        solid = None
+        if self._skin_solid is not None and stack.arms.size:
+            solid = self._skin_solid.at(frames)
+            self._hands_out_of_skin(solid, stack, limbs, frame_rot, frame_org, decoded)
         placed = np.empty(frames.shape) if hand.fingers else np.empty((1, 1, 4, 4))
         n = f if hand.fingers else 1
         meta, bases = np.empty((n, 5, 3, 3)), np.empty((n, 5, 3))
         tips, off = np.empty((n, 5, 3)), np.zeros(n, dtype=bool)
-        solver_kernels.place_limbs_kernel(
-            frames, decoded, near, writable(user_frames), stack.upper, stack.lower,
-            stack.effector, stack.children, stack.pole_targets, stack.user_upper,
-            stack.upper_lengths, stack.lower_lengths, frame_rot, frame_org, root, rot,
-            hand.fingers, hand.metacarpals, hand.phalanges, hand.tip_targets, *hand.chains,
-            FINGERTIP_ON_TARGET ** 2, CONTACT_FAR, av.parents, av.rest_offsets, placed, meta,
-            bases, tips, off)
+        before = rot.copy() if solid is not None else rot
+        aim = decoded
+        for attempt in range(2):
+            solver_kernels.place_limbs_kernel(
+                frames, aim, near, writable(user_frames), stack.upper, stack.lower,
+                stack.effector, stack.children, stack.pole_targets, stack.user_upper,
+                stack.upper_lengths, stack.lower_lengths, frame_rot, frame_org, root, rot,
+                hand.fingers, hand.metacarpals, hand.phalanges, hand.tip_targets,
+                *hand.chains, FINGERTIP_ON_TARGET ** 2, CONTACT_FAR, av.parents,
+                av.rest_offsets, placed, meta, bases, tips, off)
+            if solid is None or attempt:
+                break
+            aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded,
+                                             near)
+            if aim is None:
+                break
+            rot[:] = before
         if hand.fingers and off.any():
             at = BodyPose(pose.topology, placed, av.frame_lengths(f))
             self._tips_kept_out(finger_sides[0], rot, at, allowed, tips, meta, bases,
                                 np.flatnonzero(off))
+
+    def _skin_groups(self, side: str) -> NDArray[np.int64]:
+        """The skin solid's groups the hand and forearm of ``side`` are kept out of: the
+        second-solved arm's out of the first arm too, which is placed by then."""
+        return self._skin_solid.groups_for(side, side == SIDES[1])
+
+    def _hands_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
+                           frame_rot: Array, frame_org: Array, decoded: Array) -> None:
+        """Each arm's hand, fitted to its targets (``frame_rot`` (F, L, 3, 3), ``frame_org``
+        (F, L, 3)), carried out of the avatar's skin (``solid``) as one rigid body with its
+        fingertip targets (``decoded`` (F, P, 3)), which are then pushed out of the skin
+        themselves; in place. The torso's crude faces cut inside a round waist: a hand
+        decoded on them lies inside the waist the viewer sees."""
+        fingers = self._avatar.fingers
+        for k in stack.arms:
+            side = limbs[k].side
+            if not side:
+                continue
+            groups = self._skin_groups(side)
+            shift = solid.rigid_shift(self._skin_solid.hand_local[SIDES.index(side)],
+                                      frame_rot[:, k], frame_org[:, k], groups)
+            frame_org[:, k] += shift
+            if fingers is None:
+                continue
+            tips = fingers[side].tip_targets
+            moved = decoded[:, tips] + shift[:, None]
+            decoded[:, tips] = solid.pushed_out(moved, np.full(moved.shape[:-1], SKIN_SINK),
+                                                groups)
+
+    def _forearms_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
+                              rot: Array, root: Array, decoded: Array, near: Array
+                              ) -> Array | None:
+        """The targets (F, P, 3) to place the limbs from again so that each arm's forearm,
+        as placed (``rot`` (F, B, 3, 3) from ``root`` (F, L, 3)), comes out of the avatar's
+        skin (``solid``): its elbow's pole moved so that the elbow swings out, as little off
+        the body as it can where the performer's elbow touches something (``near`` (F, P)
+        below :data:`CONTACT_FAR` from its skin, the performer's forearm radius beyond its
+        joint); None where no forearm sinks in."""
+        aim = None
+        for k in stack.arms:
+            side = limbs[k].side
+            if not side:
+                continue
+            pole = stack.pole_targets[k]
+            poles, moved = solid.forearm_poles(
+                rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
+                stack.lower_lengths[k], side, self._skin_groups(side),
+                near[:, pole] < CONTACT_FAR + self._elbow_depth[side])
+            if not moved.any():
+                continue
+            if aim is None:
+                aim = decoded.copy()
+            aim[moved, pole] = poles[moved]
+        return aim
 
     def _reach_assists(self, stack: LimbStack, limbs: list[Limb], rot: Array, pose: BodyPose,
                        decoded: Array, near: Array, allowed: Array, frame_rot: Array,

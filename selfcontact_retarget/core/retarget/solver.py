@@ -55,6 +55,7 @@ from .live_state import DEFAULT_CHUNK, LiveState, hold_non_finite, slice_arrays
 from .metrics import SolveDetail
 from .nearness import nearness
 from .reconstruction import TrackerArrays, UserPose, UserRig, reconstruct
+from .skin_solid import SkinSolid
 from .solid import SolidElements, penetration, pushed_out
 from .source_pose import user_pose_of
 from .targets import limb_of_bone
@@ -92,7 +93,7 @@ class RetargetSolver(LimbStages):
 
     def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
                  avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK,
-                 sweeps: int = DEFAULT_SWEEPS) -> None:
+                 sweeps: int = DEFAULT_SWEEPS, skin: bool = True) -> None:
         if isinstance(avatar, AvatarProfile):
             body = avatar.body
             height = avatar.sacrum_height if avatar_sacrum_height is None else \
@@ -180,6 +181,15 @@ class RetargetSolver(LimbStages):
                            self._arm_targets.items()}
         self._live = LiveState()
         self._limb_stacks: dict[tuple[Limb, ...], LimbStack] = {}
+        # The avatar's skin as a solid the hands and forearms are kept out of (an avatar
+        # profile with its skin; ``skin=False`` solves on the elements alone).
+        self._skin_solid = (SkinSolid.of(avatar.skin, body.topology, body.skeleton.rest_frames)
+                            if skin and isinstance(avatar, AvatarProfile)
+                            and avatar.skin is not None else None)
+        # how far the performer's elbow joint lies inside its skin (its forearm's radius
+        # there): a performer's elbow touches where its target is that much nearer
+        capsules = {c.bone: c.radius_head for c in user.body.capsules}
+        self._elbow_depth = {s: float(capsules.get(f"forearm_{s}", 0.0)) for s in SIDES}
 
     # ------------------------------------------------------------------------------ API
 

@@ -1,0 +1,281 @@
+"""Compiled kernels of the skin solid (:mod:`..retarget.skin_solid`): the avatar's body as a
+union of balls inside its skin, fitted once at rest, carried by the bones as the skin is
+(linear-blend skinning of each ball's centre), and points or rigid point sets kept out of it.
+
+The fit is the shrinking-ball construction of the medial axis (Ma, Bae, Choi and Guibas 2012):
+a ball touching the surface at a vertex p from inside, centre p - r n (n the outward normal),
+grows until another vertex q would enter it, which happens at r = |p - q|^2 / (2 (p - q) . n)
+for every q behind p's tangent plane; its radius is the smallest such r. Such balls lie inside
+the skin (between vertices by at most their sag), so the union's depth at a point, the largest
+r - |x - c| over the balls, is close to its distance to the skin inside it.
+
+Balls are grouped by their heaviest bone (consecutive in the arrays); a group's bounding sphere
+at a pose skips it for points outside. Conventions as in :mod:`.surface`: float64
+C-contiguous arrays, int64 indices, outputs written into arrays the caller gives.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..compiled import jit
+from .linalg import _rotation_about33 as _rotation_about
+
+__all__ = ["deepest_kernel", "forearm_poles_kernel", "pose_balls_kernel", "pushed_out_kernel",
+           "rigid_shift_kernel", "shrinking_radii_kernel"]
+
+
+@jit
+def shrinking_radii_kernel(rest, normals, samples, largest, out):
+    """The shrinking-ball radius (S,) of each vertex ``samples`` (S,) of ``rest`` (V, 3), with
+    outward unit ``normals`` (V, 3), against every other vertex, at most ``largest``."""
+    for k in range(samples.shape[0]):
+        p = samples[k]
+        px, py, pz = rest[p, 0], rest[p, 1], rest[p, 2]
+        nx, ny, nz = normals[p, 0], normals[p, 1], normals[p, 2]
+        best = largest
+        for q in range(rest.shape[0]):
+            dx, dy, dz = px - rest[q, 0], py - rest[q, 1], pz - rest[q, 2]
+            behind = dx * nx + dy * ny + dz * nz
+            if behind <= 1e-9:
+                continue
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < 1e-12:
+                continue
+            r = d2 / (2.0 * behind)
+            if r < best:
+                best = r
+        out[k] = best
+
+
+@jit
+def pose_balls_kernel(centres, bones, weights, matrices, starts, radii, out_centres,
+                      group_centre, group_radius):
+    """The balls at F poses: each centre (N, 3) skinned by its ``bones`` and ``weights``
+    (N, 4) with the bone motions ``matrices`` (F, B, 4, 4) into ``out_centres`` (F, N, 3), and
+    each group's bounding sphere (the groups' runs ``starts`` (G + 1,), ``radii`` (N,)): its
+    centres' mean into ``group_centre`` (F, G, 3) and the radius holding its balls into
+    ``group_radius`` (F, G)."""
+    for f in range(matrices.shape[0]):
+        for n in range(centres.shape[0]):
+            x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
+            for i in range(3):
+                total = 0.0
+                for k in range(bones.shape[1]):
+                    w = weights[n, k]
+                    if w != 0.0:
+                        m = matrices[f, bones[n, k]]
+                        total += w * (m[i, 0] * x + m[i, 1] * y + m[i, 2] * z + m[i, 3])
+                out_centres[f, n, i] = total
+        for g in range(starts.shape[0] - 1):
+            a, b = starts[g], starts[g + 1]
+            cx, cy, cz = 0.0, 0.0, 0.0
+            for n in range(a, b):
+                cx += out_centres[f, n, 0]
+                cy += out_centres[f, n, 1]
+                cz += out_centres[f, n, 2]
+            count = max(b - a, 1)
+            cx, cy, cz = cx / count, cy / count, cz / count
+            reach = 0.0
+            for n in range(a, b):
+                dx = out_centres[f, n, 0] - cx
+                dy = out_centres[f, n, 1] - cy
+                dz = out_centres[f, n, 2] - cz
+                r = math.sqrt(dx * dx + dy * dy + dz * dz) + radii[n]
+                if r > reach:
+                    reach = r
+            group_centre[f, g, 0], group_centre[f, g, 1], group_centre[f, g, 2] = cx, cy, cz
+            group_radius[f, g] = reach
+
+
+@jit
+def _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, groups, out):
+    """The deepest ball of ``groups`` (the chosen groups' indices) that point (x, y, z) lies
+    in at pose ``f``: its depth r - |x - c| (0 when in none) and the unit direction from its
+    centre to the point, into ``out`` (4,)."""
+    best = 0.0
+    out[0], out[1], out[2], out[3] = 0.0, 0.0, 0.0, 0.0
+    for k in range(groups.shape[0]):
+        g = groups[k]
+        dx = x - group_centre[f, g, 0]
+        dy = y - group_centre[f, g, 1]
+        dz = z - group_centre[f, g, 2]
+        reach = group_radius[f, g]
+        if dx * dx + dy * dy + dz * dz >= reach * reach:
+            continue
+        for n in range(starts[g], starts[g + 1]):
+            dx = x - centres[f, n, 0]
+            dy = y - centres[f, n, 1]
+            dz = z - centres[f, n, 2]
+            r = radii[n]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 >= r * r:
+                continue
+            d = math.sqrt(d2)
+            if r - d > best:
+                best = r - d
+                out[0] = best
+                if d > 1e-12:
+                    out[1], out[2], out[3] = dx / d, dy / d, dz / d
+                else:
+                    out[1], out[2], out[3] = 0.0, 0.0, 1.0
+
+
+@jit
+def deepest_kernel(points, centres, radii, starts, group_centre, group_radius, groups,
+                   depth, direction):
+    """How deep each of ``points`` (F, P, 3) lies in the balls of ``groups`` (K,) at its pose
+    (``centres`` (F, N, 3) and the groups' bounds of :func:`pose_balls_kernel`): the depth of
+    the deepest ball into ``depth`` (F, P) (0 outside every ball) and the unit direction out
+    of it into ``direction`` (F, P, 3)."""
+    best = np.empty(4)
+    for f in range(points.shape[0]):
+        for p in range(points.shape[1]):
+            _deepest(points[f, p, 0], points[f, p, 1], points[f, p, 2], f, centres, radii,
+                     starts, group_centre, group_radius, groups, best)
+            depth[f, p] = best[0]
+            for i in range(3):
+                direction[f, p, i] = best[i + 1]
+
+
+@jit
+def pushed_out_kernel(points, allowed, centres, radii, starts, group_centre, group_radius,
+                      groups, passes, out):
+    """``points`` (F, P, 3) moved out of the balls of ``groups`` until they lie no deeper than
+    ``allowed`` (F, P) in any (at most ``passes`` moves, each out of the deepest ball), into
+    ``out`` (F, P, 3)."""
+    best = np.empty(4)
+    for f in range(points.shape[0]):
+        for p in range(points.shape[1]):
+            x, y, z = points[f, p, 0], points[f, p, 1], points[f, p, 2]
+            for _ in range(passes):
+                _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius,
+                         groups, best)
+                move = best[0] - allowed[f, p]
+                if move <= 0.0:
+                    break
+                x += move * best[1]
+                y += move * best[2]
+                z += move * best[3]
+            out[f, p, 0], out[f, p, 1], out[f, p, 2] = x, y, z
+
+
+@jit
+def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, starts,
+                       group_centre, group_radius, groups, passes, shift):
+    """The translation (F, 3) that carries a rigid point set out of the balls of ``groups``:
+    its points ``local`` (S, 3) placed by ``rotations`` (F, 3, 3) and ``origins`` (F, 3); each
+    pass moves the set by the push of its deepest point (its depth less ``allowed``, out of
+    its deepest ball), at most ``passes`` times, the sum into ``shift`` (F, 3)."""
+    best = np.empty(4)
+    for f in range(rotations.shape[0]):
+        sx, sy, sz = 0.0, 0.0, 0.0
+        for _ in range(passes):
+            deepest, mx, my, mz = allowed, 0.0, 0.0, 0.0
+            for s in range(local.shape[0]):
+                lx, ly, lz = local[s, 0], local[s, 1], local[s, 2]
+                x = (rotations[f, 0, 0] * lx + rotations[f, 0, 1] * ly
+                     + rotations[f, 0, 2] * lz + origins[f, 0] + sx)
+                y = (rotations[f, 1, 0] * lx + rotations[f, 1, 1] * ly
+                     + rotations[f, 1, 2] * lz + origins[f, 1] + sy)
+                z = (rotations[f, 2, 0] * lx + rotations[f, 2, 1] * ly
+                     + rotations[f, 2, 2] * lz + origins[f, 2] + sz)
+                _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius,
+                         groups, best)
+                if best[0] > deepest:
+                    deepest, mx, my, mz = best[0], best[1], best[2], best[3]
+            move = deepest - allowed
+            if move <= 0.0:
+                break
+            sx += move * mx
+            sy += move * my
+            sz += move * mz
+        shift[f, 0], shift[f, 1], shift[f, 2] = sx, sy, sz
+
+
+@jit
+def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre,
+                   group_radius, groups, best):
+    """The deepest of a forearm's samples ``local`` (S, 3), placed by rotation ``r`` (3, 3)
+    from its elbow (ex, ey, ez), in the balls of ``groups`` at pose ``f``."""
+    deepest = 0.0
+    for s in range(local.shape[0]):
+        lx, ly, lz = local[s, 0], local[s, 1], local[s, 2]
+        x = r[0, 0] * lx + r[0, 1] * ly + r[0, 2] * lz + ex
+        y = r[1, 0] * lx + r[1, 1] * ly + r[1, 2] * lz + ey
+        z = r[2, 0] * lx + r[2, 1] * ly + r[2, 2] * lz + ez
+        _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, groups,
+                 best)
+        if best[0] > deepest:
+            deepest = best[0]
+    return deepest
+
+
+@jit
+def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles,
+                         pole_reach, pinned, elbow_give, elbow_weight, centres, radii, starts,
+                         group_centre, group_radius, groups, poles, moved):
+    """Where an arm's elbow is to swing about the shoulder-wrist axis so that its forearm
+    comes out of the balls of ``groups``, for one limb placed at F poses: its upper and lower
+    bones ``upper``, ``lower`` of world rotations ``rot`` (F, B, 3, 3), from its ``root``
+    (F, 3), of lengths ``l1`` and ``l2``; the forearm's samples ``local`` (S, 3) in the lower
+    bone's frame. Where its deepest sample lies deeper than ``allowed``, the swivel turns by
+    the one of ``angles`` (K,) (radians) of least cost: the depth beyond ``allowed`` left,
+    and where the elbow is ``pinned`` (F,) (it touches something) ``elbow_weight`` times how
+    far the elbow moves beyond ``elbow_give``; of equal costs the smallest turn (the angles
+    come smallest first). The pole to solve the arm through again, the elbow so
+    turned carried at least ``pole_reach`` off the axis (so that the swivel follows it
+    wholly), goes into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
+    best = np.empty(4)
+    turn = np.empty((3, 3))
+    turned = np.empty((3, 3))
+    for f in range(rot.shape[0]):
+        moved[f] = False
+        ex = root[f, 0] + l1 * rot[f, upper, 0, 2]
+        ey = root[f, 1] + l1 * rot[f, upper, 1, 2]
+        ez = root[f, 2] + l1 * rot[f, upper, 2, 2]
+        r = rot[f, lower]
+        now = _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre,
+                             group_radius, groups, best)
+        if now <= allowed:
+            continue
+        wx = ex + l2 * r[0, 2] - root[f, 0]
+        wy = ey + l2 * r[1, 2] - root[f, 1]
+        wz = ez + l2 * r[2, 2] - root[f, 2]
+        length = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if length < 1e-9:
+            continue
+        wx, wy, wz = wx / length, wy / length, wz / length
+        least, pick = now - allowed, -1
+        for k in range(angles.shape[0]):
+            _rotation_about(wx, wy, wz, angles[k], turn)
+            for i in range(3):
+                for j in range(3):
+                    turned[i, j] = (turn[i, 0] * r[0, j] + turn[i, 1] * r[1, j]
+                                    + turn[i, 2] * r[2, j])
+            ox, oy, oz = ex - root[f, 0], ey - root[f, 1], ez - root[f, 2]
+            tx = root[f, 0] + turn[0, 0] * ox + turn[0, 1] * oy + turn[0, 2] * oz
+            ty = root[f, 1] + turn[1, 0] * ox + turn[1, 1] * oy + turn[1, 2] * oz
+            tz = root[f, 2] + turn[2, 0] * ox + turn[2, 1] * oy + turn[2, 2] * oz
+            cost = max(_forearm_depth(turned, tx, ty, tz, local, f, centres, radii, starts,
+                                      group_centre, group_radius, groups, best) - allowed,
+                       0.0)
+            if pinned[f]:
+                away = math.sqrt((tx - ex) ** 2 + (ty - ey) ** 2 + (tz - ez) ** 2)
+                cost += elbow_weight * max(away - elbow_give, 0.0)
+            if cost < least - 1e-4:
+                least, pick = cost, k
+                poles[f, 0], poles[f, 1], poles[f, 2] = tx, ty, tz
+        if pick < 0:
+            continue
+        ox, oy, oz = poles[f, 0] - root[f, 0], poles[f, 1] - root[f, 1], poles[f, 2] - root[f, 2]
+        along = ox * wx + oy * wy + oz * wz
+        ax, ay, az = ox - along * wx, oy - along * wy, oz - along * wz
+        across = math.sqrt(ax * ax + ay * ay + az * az)
+        scale = pole_reach / across if 1e-9 < across < pole_reach else 1.0
+        poles[f, 0] = root[f, 0] + along * wx + scale * ax
+        poles[f, 1] = root[f, 1] + along * wy + scale * ay
+        poles[f, 2] = root[f, 2] + along * wz + scale * az
+        moved[f] = True

@@ -1,0 +1,255 @@
+"""The avatar's skin as a solid the solver keeps hands and forearms out of (DESIGN section 10).
+
+The solver's own elements (capsules, crude meshes of a dozen points) are a coarse picture of an
+avatar's skin: the torso's flat faces cut 5 to 7 cm inside a round waist, so a hand placed on
+them sits inside the waist the viewer sees. :class:`SkinSolid` is made once from the avatar
+profile's skin: balls inside it (the shrinking-ball fit of ``kernels.skin_solid``, one per
+vertex of a grid of ``SAMPLE_CELL``), each carried by the bones as its vertex is, grouped by
+their heaviest bone. At a pose (:meth:`SkinSolid.at`) the union of the balls answers how deep a
+point lies inside the body, and which way is out, for a few dozen points a frame in
+microseconds: the hand's own skin samples (a rigid set in the hand's frame), the fingertip
+targets, and the forearm's samples once the arm is placed.
+
+A side's hand and forearm are kept out of every region but its own arm, and out of the other
+arm only once that arm is placed (:meth:`SkinSolid.groups_for`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..formats.avatar_skin import AvatarSkin
+from ..geometry import transforms
+from ..kernels import skin_solid as kernels
+from ..kernels.arrays import contiguous
+from ..model.humanoid import SIDES, Topology
+from ..model.skin_regions import ARM_PARTS, arm_regions, regions_mask
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+SAMPLE_CELL = 0.015
+"""Metres: the grid the balls' vertices and the hands' and forearms' samples are taken on
+(one vertex per cell and region)."""
+
+LARGEST_BALL = 0.15
+"""Metres: the largest ball radius (a flat belly's shrinking ball would grow without end)."""
+
+SMALLEST_BALL = 0.004
+"""Metres: balls smaller than this (ears, knuckles, a noisy vertex) are left out."""
+
+SKIN_SINK = 0.002
+"""Metres: how deep the hand's and forearm's skin may sink into the body's (skin gives a
+little under a touch; a hand kept exactly on the surface would leave air under its palm)."""
+
+PASSES = 4
+"""How many times a point (or a hand) is moved out of its deepest ball."""
+
+SWIVEL_TRIES = np.radians([5.0, -5.0, 10.0, -10.0, 15.0, -15.0, 20.0, -20.0, 30.0, -30.0,
+                           45.0, -45.0, 60.0, -60.0])
+"""The swivels (radians about the shoulder-wrist axis, smallest first) an arm whose forearm
+sinks into the body is tried at (:meth:`PosedSolid.forearm_poles`)."""
+
+ELBOW_GIVE = 0.01
+"""Metres: how far a touching elbow may swing (to free its forearm) before the swing costs
+anything."""
+
+ELBOW_WEIGHT = 2.0
+"""How much a millimetre of a touching elbow's swing costs against a millimetre of its
+forearm's depth in the body."""
+
+POLE_REACH = 0.2
+"""Metres: the least distance of the swivel's pole from the shoulder-wrist axis, where the
+two-bone IK follows its pole wholly (``kernels.ik_limbs.SWIVEL_NEAR`` + 0.1 and more)."""
+
+
+def vertex_normals(rest: Array, triangles: IntArray) -> Array:
+    """Area-weighted unit vertex normals (V, 3) of a mesh wound counter-clockwise seen from
+    outside (a vertex of no triangle gets (0, 0, 0))."""
+    corners = rest[triangles]
+    face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    out = np.zeros_like(rest)
+    for k in range(3):
+        np.add.at(out, triangles[:, k], face)
+    length = np.linalg.norm(out, axis=1)
+    return np.where(length[:, None] > 0, out / np.maximum(length, 1e-300)[:, None], 0.0)
+
+
+def grid_samples(rest: Array, labels: IntArray, chosen: NDArray[np.bool_],
+                 cell: float = SAMPLE_CELL) -> IntArray:
+    """The vertices (S,) of ``chosen`` (V,) kept one per (label, grid cell of side ``cell``),
+    in vertex order."""
+    index = np.flatnonzero(chosen)
+    if index.size == 0:
+        return index
+    keys = np.column_stack([labels[index], np.floor(rest[index] / cell).astype(np.int64)])
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return index[np.sort(first)]
+
+
+@dataclass(frozen=True, eq=False)
+class SkinSolid:
+    """Balls inside the avatar's skin, in rest: ``centres`` (N, 3), ``radii`` (N,), the skin
+    weights of their vertices ``bones`` and ``weights`` (N, 4), grouped by heaviest bone
+    (``starts`` (G + 1,) each group's run, ``group_regions`` (G,) its body region); per side
+    the hand's samples in the hand bone's frame ``hand_local`` (2, S, 3) and the forearm's in
+    the forearm's, ``forearm_local`` (2, S', 3) (S and S' padded by repeating a sample)."""
+
+    skin: AvatarSkin
+    rest_frames: Array
+    centres: Array
+    radii: Array
+    bones: IntArray
+    weights: Array
+    starts: IntArray
+    group_regions: IntArray
+    hand_local: Array
+    forearm_local: Array
+
+    @classmethod
+    def of(cls, skin: AvatarSkin, topology: Topology, rest_frames: Array) -> SkinSolid:
+        """The solid of ``skin`` (an avatar profile's) on ``topology`` at rest ``rest_frames``
+        (B, 4, 4)."""
+        s = skin.skin
+        labels = s.labels
+        normals = vertex_normals(s.rest, s.triangles)
+        samples = grid_samples(s.rest, labels, np.linalg.norm(normals, axis=1) > 0)
+        radii = np.empty(len(samples))
+        kernels.shrinking_radii_kernel(s.rest, contiguous(normals), samples.astype(np.int64),
+                                       LARGEST_BALL, radii)
+        keep = radii >= SMALLEST_BALL
+        samples, radii = samples[keep], radii[keep]
+        order = np.argsort(skin.dominant[samples], kind="stable")
+        samples, radii = samples[order], radii[order]
+        dominant = skin.dominant[samples]
+        cut = np.flatnonzero(np.diff(dominant)) + 1
+        starts = np.concatenate([[0], cut, [len(samples)]]).astype(np.int64)
+        centres = s.rest[samples] - radii[:, None] * normals[samples]
+        hands, forearms = [], []
+        for side in SIDES:
+            for name, out in ((f"hand_{side}", hands), (f"forearm_{side}", forearms)):
+                bone = topology.bone_index[name]
+                own = grid_samples(s.rest, labels, skin.dominant == bone)
+                frame = transforms.rigid_inverse(rest_frames[bone])
+                out.append(transforms.transform_points(frame, s.rest[own]))
+        return cls(skin, np.asarray(rest_frames, dtype=np.float64), contiguous(centres),
+                   contiguous(radii), contiguous(s.bones[samples]),
+                   contiguous(s.weights[samples]), starts,
+                   labels[samples[starts[:-1]]].astype(np.int64), _padded(hands),
+                   _padded(forearms))
+
+    @property
+    def ball_count(self) -> int:
+        return len(self.radii)
+
+    def groups_without(self, excluded: NDArray[np.bool_]) -> IntArray:
+        """The groups (K,) whose region ``excluded`` (R,) does not choose."""
+        return np.flatnonzero(~excluded[self.group_regions]).astype(np.int64)
+
+    @cached_property
+    def _groups(self) -> dict[tuple[str, bool], IntArray]:
+        out = {}
+        for side in SIDES:
+            own = regions_mask(arm_regions(side, ARM_PARTS))
+            both = own | regions_mask(arm_regions(SIDES[1 - SIDES.index(side)], ARM_PARTS))
+            out[(side, True)] = self.groups_without(own)
+            out[(side, False)] = self.groups_without(both)
+        return out
+
+    def groups_for(self, side: str, other_arm_placed: bool) -> IntArray:
+        """The groups side ``side``'s hand and forearm are kept out of: every region but its
+        own arm's, and but the other arm's until that arm is placed."""
+        return self._groups[(side, bool(other_arm_placed))]
+
+    def at(self, frames: Array) -> PosedSolid:
+        """The balls at canonical world ``frames`` (F, B, 4, 4)."""
+        matrices = contiguous(self.skin.bone_matrices(frames, self.rest_frames))
+        f, g = matrices.shape[0], len(self.starts) - 1
+        centres, group_centre, group_radius = (np.empty((f, self.ball_count, 3)),
+                                               np.empty((f, g, 3)), np.empty((f, g)))
+        kernels.pose_balls_kernel(self.centres, self.bones, self.weights, matrices,
+                                  self.starts, self.radii, centres, group_centre, group_radius)
+        return PosedSolid(self, centres, group_centre, group_radius)
+
+
+def _padded(sets: list[Array]) -> Array:
+    """Point sets (S_k, 3) as one array (K, S, 3), each padded by repeating its first point
+    (a repeated point changes no deepest point), or (K, 1, 3) zeros where all are empty."""
+    width = max([len(p) for p in sets] + [1])
+    out = np.zeros((len(sets), width, 3))
+    for k, p in enumerate(sets):
+        if len(p):
+            out[k, :len(p)] = p
+            out[k, len(p):] = p[0]
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class PosedSolid:
+    """A :class:`SkinSolid` at F poses: the balls' ``centres`` (F, N, 3) and each group's
+    bounding sphere, ``group_centre`` (F, G, 3) and ``group_radius`` (F, G)."""
+
+    solid: SkinSolid
+    centres: Array
+    group_centre: Array
+    group_radius: Array
+
+    def _balls(self, groups: IntArray) -> tuple:
+        s = self.solid
+        return (self.centres, s.radii, s.starts, self.group_centre, self.group_radius,
+                contiguous(groups))
+
+    def depths(self, points: Array, groups: IntArray) -> tuple[Array, Array]:
+        """How deep points (F, P, 3) lie in the balls of ``groups`` (F, P), and the unit
+        direction out (F, P, 3)."""
+        p = contiguous(points)
+        depth, direction = np.empty(p.shape[:-1]), np.empty(p.shape)
+        kernels.deepest_kernel(p, *self._balls(groups), depth, direction)
+        return depth, direction
+
+    def pushed_out(self, points: Array, allowed: Array, groups: IntArray) -> Array:
+        """Points (F, P, 3) moved out of the balls of ``groups`` to at most ``allowed``
+        (F, P) deep."""
+        p = contiguous(points)
+        out = np.empty(p.shape)
+        kernels.pushed_out_kernel(p, contiguous(allowed), *self._balls(groups), PASSES, out)
+        return out
+
+    def rigid_shift(self, local: Array, rotations: Array, origins: Array, groups: IntArray,
+                    allowed: float = SKIN_SINK) -> Array:
+        """The translation (F, 3) carrying the rigid points ``local`` (S, 3), placed by
+        ``rotations`` (F, 3, 3) and ``origins`` (F, 3), out of the balls of ``groups`` to at
+        most ``allowed`` deep."""
+        shift = np.empty((len(rotations), 3))
+        kernels.rigid_shift_kernel(contiguous(local), contiguous(rotations),
+                                   contiguous(origins), float(allowed),
+                                   *self._balls(groups), PASSES, shift)
+        return shift
+
+    def forearm_poles(self, rot: Array, root: Array, upper: int, lower: int, l1: float,
+                      l2: float, side: str, groups: IntArray, pinned: NDArray[np.bool_]
+                      ) -> tuple[Array, NDArray[np.bool_]]:
+        """Where the elbow of the arm of ``side`` (bones ``upper``, ``lower`` of lengths
+        ``l1``, ``l2``, placed by world rotations ``rot`` (F, B, 3, 3) from ``root`` (F, 3))
+        is to swing about the shoulder-wrist axis so that its forearm comes out of the balls
+        of ``groups``: the swivel of :data:`SWIVEL_TRIES` of least cost (the depth left, and
+        where the elbow is ``pinned`` (F,) by a touch, how far it moves), the pole
+        (F, 3) to solve it through again, and the frames (F,) where it is to swing
+        (``kernels.skin_solid.forearm_poles_kernel``)."""
+        f = len(rot)
+        poles, moved = np.empty((f, 3)), np.zeros(f, dtype=bool)
+        kernels.forearm_poles_kernel(
+            rot, contiguous(root), int(upper), int(lower), float(l1), float(l2),
+            self.solid.forearm_local[SIDES.index(side)], SKIN_SINK, SWIVEL_TRIES,
+            POLE_REACH, contiguous(pinned), ELBOW_GIVE, ELBOW_WEIGHT, *self._balls(groups),
+            poles, moved)
+        return poles, moved
+
+
+__all__ = ["ELBOW_GIVE", "ELBOW_WEIGHT", "LARGEST_BALL", "PASSES", "POLE_REACH",
+           "SAMPLE_CELL", "SKIN_SINK", "SMALLEST_BALL", "SWIVEL_TRIES",
+           "PosedSolid", "SkinSolid", "grid_samples", "vertex_normals"]
