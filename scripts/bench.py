@@ -101,6 +101,7 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
         t0 = time.perf_counter()
         live._solve_arrays(piece, state)
         step_times.append(time.perf_counter() - t0)
+    skin_steps = skin_step_figures(user, target, frame_list)
     # the public live entry point, TrackerFrame in (includes building the frame's arrays)
     public = []
     tracker_frames = [frame_from_arrays(data, k) for k in range(min(200, frames))]
@@ -162,7 +163,34 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
                                    "batch": vec_batch_fps * scalar_ms / 1000.0},
         "targets": len(ego.targets), "elements": len(ego.names),
         **skin_figures(target, d.avatar.frames[:40]),
+        **skin_steps,
     }
+
+
+def skin_step_figures(user, target, frame_list: list) -> dict[str, Any]:
+    """``live_step_skin_ms`` and ``live_step_proxy_only_ms``: the live step onto the
+    benchmark's avatar with its skin (:func:`bench_skin`), keeping hands and forearms out of
+    it, and without (``skin=False``, the elements alone), the two stepped in turn frame by
+    frame in this one run; ``live_step_skin_ratio`` the ratio of their medians."""
+    import dataclasses
+
+    from selfcontact_retarget.core.retarget.live_state import LiveState
+
+    skinned = dataclasses.replace(target, skin=bench_skin(target.body))
+    solvers = {"skin": RetargetSolver(user, skinned),
+               "proxy": RetargetSolver(user, skinned, skin=False)}
+    states = {k: LiveState() for k in solvers}
+    times: dict[str, list[float]] = {k: [] for k in solvers}
+    for k, piece in enumerate(frame_list):
+        for name, solver in solvers.items():
+            t0 = time.perf_counter()
+            solver._solve_arrays(piece, states[name])
+            if k >= 20:  # the first frames warm up caches and lazy imports
+                times[name].append(time.perf_counter() - t0)
+    skin, proxy = _ms(times["skin"]), _ms(times["proxy"])
+    return {"live_step_skin_ms": skin, "live_step_proxy_only_ms": proxy,
+            "live_step_skin_ratio": skin["median"] / proxy["median"],
+            "skin_balls": solvers["skin"]._skin_solid.ball_count}
 
 
 def bench_skin(body) -> Any:
@@ -266,6 +294,9 @@ def format_figures(f: dict[str, Any]) -> str:
         f"x{f['speedup_over_reference']['batch']:.0f} batched)",
         f"skin measure: {f['skin_measure_ms']['median']:.1f} ms a frame "
         f"({f['skin_vertices']} vertices)",
+        f"live step with the skin kept out: median {f['live_step_skin_ms']['median']:.3f} ms, "
+        f"proxy-only {f['live_step_proxy_only_ms']['median']:.3f} ms (ratio "
+        f"{f['live_step_skin_ratio']:.2f}, {f['skin_balls']} balls)",
     ]
     return "\n".join(lines)
 

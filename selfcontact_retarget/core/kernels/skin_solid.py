@@ -197,11 +197,14 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
 
 @jit
 def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre,
-                   group_radius, groups, best):
+                   group_radius, groups, best, near_elbow=0.0):
     """The deepest of a forearm's samples ``local`` (S, 3), placed by rotation ``r`` (3, 3)
-    from its elbow (ex, ey, ez), in the balls of ``groups`` at pose ``f``."""
+    from its elbow (ex, ey, ez), in the balls of ``groups`` at pose ``f`` (of the samples
+    nearer the elbow than ``near_elbow`` along the forearm only, where it is positive)."""
     deepest = 0.0
     for s in range(local.shape[0]):
+        if near_elbow > 0.0 and local[s, 2] >= near_elbow:
+            continue
         lx, ly, lz = local[s, 0], local[s, 1], local[s, 2]
         x = r[0, 0] * lx + r[0, 1] * ly + r[0, 2] * lz + ex
         y = r[1, 0] * lx + r[1, 1] * ly + r[1, 2] * lz + ey
@@ -215,8 +218,8 @@ def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre
 
 @jit
 def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles,
-                         pole_reach, pinned, elbow_give, elbow_weight, centres, radii, starts,
-                         group_centre, group_radius, groups, poles, moved):
+                         pole_reach, pinned, elbow_give, elbow_share, elbow_weight, centres,
+                         radii, starts, group_centre, group_radius, groups, poles, moved):
     """Where an arm's elbow is to swing about the shoulder-wrist axis so that its forearm
     comes out of the balls of ``groups``, for one limb placed at F poses: its upper and lower
     bones ``upper``, ``lower`` of world rotations ``rot`` (F, B, 3, 3), from its ``root``
@@ -224,8 +227,9 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     bone's frame. Where its deepest sample lies deeper than ``allowed``, the swivel turns by
     the one of ``angles`` (K,) (radians) of least cost: the depth beyond ``allowed`` left,
     and where the elbow is ``pinned`` (F,) (it touches something) ``elbow_weight`` times how
-    far the elbow moves beyond ``elbow_give``; of equal costs the smallest turn (the angles
-    come smallest first). The pole to solve the arm through again, the elbow so
+    far the elbow moves beyond ``elbow_give`` and the depth of its own skin (the samples
+    within ``elbow_share`` of the forearm's length from it) in the body; of equal costs the
+    smallest turn (the angles come smallest first). The pole to solve the arm through again, the elbow so
     turned carried at least ``pole_reach`` off the axis (so that the swivel follows it
     wholly), goes into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
     best = np.empty(4)
@@ -249,6 +253,12 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
             continue
         wx, wy, wz = wx / length, wy / length, wz / length
         least, pick = now - allowed, -1
+        # a touching elbow sunk into the body may come out to its surface for free
+        give = elbow_give
+        if pinned[f]:
+            give += _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts,
+                                   group_centre, group_radius, groups, best,
+                                   elbow_share * l2)
         for k in range(angles.shape[0]):
             _rotation_about(wx, wy, wz, angles[k], turn)
             for i in range(3):
@@ -264,7 +274,7 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
                        0.0)
             if pinned[f]:
                 away = math.sqrt((tx - ex) ** 2 + (ty - ey) ** 2 + (tz - ez) ** 2)
-                cost += elbow_weight * max(away - elbow_give, 0.0)
+                cost += elbow_weight * max(away - give, 0.0)
             if cost < least - 1e-4:
                 least, pick = cost, k
                 poles[f, 0], poles[f, 1], poles[f, 2] = tx, ty, tz

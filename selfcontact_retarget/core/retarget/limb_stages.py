@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from ..kernels import solver as solver_kernels
 from ..model.humanoid import SIDES
 from ..model.pose import BodyPose
-from .arm_contacts import CONTACT_FAR, Limb, assist_reach, fingertips_reach
+from .arm_contacts import CONTACT_FAR, CONTACT_NEAR, Limb, assist_reach, fingertips_reach
 from .avatar_rig import AvatarRig, FingerArrays, LimbStack, writable
 from .egocentric import EgocentricMap
 from .ik import FingerChains, solve_fingers
@@ -152,7 +152,7 @@ class LimbStages:
         fingers = self._avatar.fingers
         for k in stack.arms:
             side = limbs[k].side
-            if not side:
+            if not side or not self._skin_solid.sampled[SIDES.index(side), 0]:
                 continue
             groups = self._skin_groups(side)
             shift = solid.rigid_shift(self._skin_solid.hand_local[SIDES.index(side)],
@@ -172,7 +172,7 @@ class LimbStages:
         as placed (``rot`` (F, B, 3, 3) from ``root`` (F, L, 3)), comes out of the avatar's
         skin (``solid``): its elbow's pole moved so that the elbow swings out, as little off
         the body as it can where the performer's elbow touches something (``near`` (F, P)
-        below :data:`CONTACT_FAR` from its skin, the performer's forearm radius beyond its
+        within :data:`CONTACT_NEAR` of its skin, the performer's forearm radius beyond its
         joint); None where no forearm sinks in."""
         aim = None
         for k in stack.arms:
@@ -183,7 +183,7 @@ class LimbStages:
             poles, moved = solid.forearm_poles(
                 rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
                 stack.lower_lengths[k], side, self._skin_groups(side),
-                near[:, pole] < CONTACT_FAR + self._elbow_depth[side])
+                near[:, pole] < CONTACT_NEAR + self._elbow_depth[side])
             if not moved.any():
                 continue
             if aim is None:

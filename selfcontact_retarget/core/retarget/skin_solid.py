@@ -27,7 +27,7 @@ from ..geometry import transforms
 from ..kernels import skin_solid as kernels
 from ..kernels.arrays import contiguous
 from ..model.humanoid import SIDES, Topology
-from ..model.skin_regions import ARM_PARTS, arm_regions, regions_mask
+from ..model.skin_regions import ARM_PARTS, REGION_INDEX, arm_regions, regions_mask
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -56,7 +56,11 @@ sinks into the body is tried at (:meth:`PosedSolid.forearm_poles`)."""
 
 ELBOW_GIVE = 0.01
 """Metres: how far a touching elbow may swing (to free its forearm) before the swing costs
-anything."""
+anything, beyond how deep its own skin sinks into the body (out to the surface is free)."""
+
+ELBOW_SHARE = 0.2
+"""The forearm's samples within this share of its length from the elbow are the elbow's own
+skin."""
 
 ELBOW_WEIGHT = 2.0
 """How much a millimetre of a touching elbow's swing costs against a millimetre of its
@@ -97,7 +101,8 @@ class SkinSolid:
     weights of their vertices ``bones`` and ``weights`` (N, 4), grouped by heaviest bone
     (``starts`` (G + 1,) each group's run, ``group_regions`` (G,) its body region); per side
     the hand's samples in the hand bone's frame ``hand_local`` (2, S, 3) and the forearm's in
-    the forearm's, ``forearm_local`` (2, S', 3) (S and S' padded by repeating a sample)."""
+    the forearm's, ``forearm_local`` (2, S', 3) (S and S' padded by repeating a sample), and
+    ``sampled`` (2, 2) whether each side's hand and forearm have any."""
 
     skin: AvatarSkin
     rest_frames: Array
@@ -109,6 +114,7 @@ class SkinSolid:
     group_regions: IntArray
     hand_local: Array
     forearm_local: Array
+    sampled: NDArray[np.bool_]
 
     @classmethod
     def of(cls, skin: AvatarSkin, topology: Topology, rest_frames: Array) -> SkinSolid:
@@ -127,20 +133,26 @@ class SkinSolid:
         samples, radii = samples[order], radii[order]
         dominant = skin.dominant[samples]
         cut = np.flatnonzero(np.diff(dominant)) + 1
-        starts = np.concatenate([[0], cut, [len(samples)]]).astype(np.int64)
+        starts = (np.concatenate([[0], cut, [len(samples)]]) if len(samples)
+                  else np.zeros(1)).astype(np.int64)
         centres = s.rest[samples] - radii[:, None] * normals[samples]
-        hands, forearms = [], []
+        hands: list[Array] = []
+        forearms: list[Array] = []
         for side in SIDES:
             for name, out in ((f"hand_{side}", hands), (f"forearm_{side}", forearms)):
+                # the region's vertices (a palm's may ride its metacarpals), in its bone's
+                # frame
                 bone = topology.bone_index[name]
-                own = grid_samples(s.rest, labels, skin.dominant == bone)
+                own = grid_samples(s.rest, labels, labels == REGION_INDEX[name])
                 frame = transforms.rigid_inverse(rest_frames[bone])
                 out.append(transforms.transform_points(frame, s.rest[own]))
         return cls(skin, np.asarray(rest_frames, dtype=np.float64), contiguous(centres),
                    contiguous(radii), contiguous(s.bones[samples]),
                    contiguous(s.weights[samples]), starts,
                    labels[samples[starts[:-1]]].astype(np.int64), _padded(hands),
-                   _padded(forearms))
+                   _padded(forearms),
+                   np.array([[len(h) > 0, len(a) > 0] for h, a in zip(hands, forearms,
+                                                                      strict=True)]))
 
     @property
     def ball_count(self) -> int:
@@ -242,14 +254,16 @@ class PosedSolid:
         (``kernels.skin_solid.forearm_poles_kernel``)."""
         f = len(rot)
         poles, moved = np.empty((f, 3)), np.zeros(f, dtype=bool)
+        if not self.solid.sampled[SIDES.index(side), 1]:
+            return poles, moved
         kernels.forearm_poles_kernel(
             rot, contiguous(root), int(upper), int(lower), float(l1), float(l2),
             self.solid.forearm_local[SIDES.index(side)], SKIN_SINK, SWIVEL_TRIES,
-            POLE_REACH, contiguous(pinned), ELBOW_GIVE, ELBOW_WEIGHT, *self._balls(groups),
-            poles, moved)
+            POLE_REACH, contiguous(pinned), ELBOW_GIVE, ELBOW_SHARE, ELBOW_WEIGHT,
+            *self._balls(groups), poles, moved)
         return poles, moved
 
 
-__all__ = ["ELBOW_GIVE", "ELBOW_WEIGHT", "LARGEST_BALL", "PASSES", "POLE_REACH",
+__all__ = ["ELBOW_GIVE", "ELBOW_SHARE", "ELBOW_WEIGHT", "LARGEST_BALL", "PASSES", "POLE_REACH",
            "SAMPLE_CELL", "SKIN_SINK", "SMALLEST_BALL", "SWIVEL_TRIES",
            "PosedSolid", "SkinSolid", "grid_samples", "vertex_normals"]

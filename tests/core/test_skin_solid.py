@@ -1,0 +1,292 @@
+"""The skin solid (core/retarget/skin_solid.py): balls fitted inside analytic skins, their
+kernels against the numpy reference (tests/core/reference/skin_solid.py), and the solver keeping
+a hand and a forearm out of a skin its elements do not know about, measured on that skin by the
+quality report's winding numbers."""
+
+import numpy as np
+import pytest
+
+from selfcontact_retarget.core.formats.avatar_skin import AvatarSkin
+from selfcontact_retarget.core.formats.profiles import AvatarProfile
+from selfcontact_retarget.core.geometry import transforms as tf
+from selfcontact_retarget.core.geometry.skin import Skin
+from selfcontact_retarget.core.model.humanoid import SIDES
+from selfcontact_retarget.core.model.pose import BodyPose
+from selfcontact_retarget.core.model.skin_regions import REGION_INDEX
+from selfcontact_retarget.core.retarget import skin_solid
+from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
+from selfcontact_retarget.core.retarget.skin_solid import (
+    ELBOW_GIVE,
+    ELBOW_SHARE,
+    ELBOW_WEIGHT,
+    PASSES,
+    POLE_REACH,
+    SKIN_SINK,
+    SWIVEL_TRIES,
+    SkinSolid,
+    vertex_normals,
+)
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
+from tests.core.meshes import _rings, uv_sphere
+from tests.core.reference import skin_solid as reference
+from tests.core.test_solver_fixtures import avatar_profile, performer, tracker_arrays
+
+RNG = np.random.default_rng(5)
+
+
+def _part(vertices, triangles, bone: int, region: str):
+    return vertices, triangles, bone, REGION_INDEX[region]
+
+
+def _skin(parts) -> AvatarSkin:
+    """One skin of rigid parts (vertices (V, 3), triangles, bone, region), each on one bone."""
+    rest, tri, bones, labels, count = [], [], [], [], 0
+    for v, t, bone, region in parts:
+        rest.append(v)
+        tri.append(t + count)
+        bones.append(np.full(len(v), bone))
+        labels.append(np.full(len(v), region))
+        count += len(v)
+    influence = np.zeros((count, 4), dtype=np.int64)
+    influence[:, 0] = np.concatenate(bones)
+    weights = np.zeros((count, 4))
+    weights[:, 0] = 1.0
+    skin = Skin(np.concatenate(rest), influence, weights, np.concatenate(tri),
+                np.concatenate(labels))
+    return AvatarSkin(skin, influence[:, 0], np.arange(count))
+
+
+def _along(body, bone: str, radius: float):
+    """A closed tube (vertices (V, 3), triangles) round bone ``bone`` of ``body`` in rest, from
+    joint to joint with round ends, a ring of vertices every centimetre or so along it (the
+    skin measure takes vertices)."""
+    b = body.topology.bone_index[bone]
+    length = float(body.skeleton.lengths[b])
+    polar = np.linspace(np.pi, np.pi / 2, 5)
+    cap = [(radius * np.sin(a), radius * np.cos(a)) for a in polar]
+    middle = [(radius, z) for z in np.linspace(0.0, length, max(3, int(length / 0.01)))[1:-1]]
+    top = [(r, length - z) for r, z in reversed(cap)]
+    v, t = _rings(cap + middle + top, 16)
+    v[0, :2] = v[-1, :2] = 0.0
+    frame = body.skeleton.rest_frames[b]
+    return v @ frame[:3, :3].T + frame[:3, 3], t
+
+
+@pytest.fixture(scope="module")
+def user_and_offsets():
+    return performer(np.random.default_rng(8))
+
+
+def test_the_balls_of_a_sphere_are_the_sphere(user_and_offsets):
+    user, _ = user_and_offsets
+    body = user.body
+    pelvis = body.topology.bone_index["pelvis"]
+    v, t = uv_sphere(0.1, centre=(0.0, 0.3, 1.0), rings=24, segments=32)
+    solid = SkinSolid.of(_skin([_part(v, t, pelvis, "torso")]), body.topology,
+                         body.skeleton.rest_frames)
+    # every ball lies inside the sphere (a vertex normal off the radius shrinks its ball),
+    # and most are the sphere itself
+    inner = 0.1 - np.linalg.norm(solid.centres - [0.0, 0.3, 1.0], axis=-1)
+    assert np.all(solid.radii <= inner + 1e-4)  # (between vertices, by their sag)
+    assert np.mean(solid.radii > 0.098) > 0.25
+    posed = solid.at(body.skeleton.rest_frames[None])
+    groups = solid.groups_for("l", False)
+    points = np.array([[[0.0, 0.3, 1.0 + 0.05], [0.03, 0.3, 1.0], [0.0, 0.45, 1.0]]])
+    depth, way = posed.depths(points, groups)
+    np.testing.assert_allclose(depth[0], [0.05, 0.07, 0.0], atol=0.003)
+    np.testing.assert_allclose(way[0, :2], [[0, 0, 1], [1, 0, 0]], atol=0.05)
+    out = posed.pushed_out(points, np.full((1, 3), SKIN_SINK), groups)
+    np.testing.assert_allclose(np.linalg.norm(out[0] - [0.0, 0.3, 1.0], axis=-1),
+                               [0.1 - SKIN_SINK, 0.1 - SKIN_SINK, 0.15], atol=0.003)
+
+
+def test_vertex_normals_of_a_sphere_point_out():
+    v, t = uv_sphere(1.0, rings=12, segments=16)
+    n = vertex_normals(v, t)
+    np.testing.assert_allclose(np.einsum("vi,vi->v", n, v), 1.0, atol=0.02)
+
+
+def test_the_kernels_agree_with_the_numpy_reference():
+    rest = RNG.normal(size=(60, 3)) * 0.1
+    normals = RNG.normal(size=(60, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    samples = np.arange(0, 60, 3, dtype=np.int64)
+    radii = np.empty(len(samples))
+    skin_solid.kernels.shrinking_radii_kernel(rest, np.ascontiguousarray(normals), samples,
+                                              0.15, radii)
+    np.testing.assert_allclose(radii, reference.shrinking_radii(rest, normals, samples, 0.15),
+                               atol=1e-12)
+    n, b, f = 40, 5, 3
+    centres = RNG.normal(size=(n, 3)) * 0.1
+    bones = RNG.integers(0, b, size=(n, 4))
+    weights = RNG.random((n, 4))
+    weights /= weights.sum(axis=1, keepdims=True)
+    axes = RNG.normal(size=(f, b, 3))
+    matrices = np.tile(np.eye(4), (f, b, 1, 1))
+    matrices[..., :3, :3] = tf.axis_angle_matrix(tf.normalized(axes), RNG.random((f, b)))
+    matrices[..., :3, 3] = RNG.normal(size=(f, b, 3)) * 0.02
+    starts = np.array([0, 7, 20, 31, n], dtype=np.int64)
+    ball_radii = 0.03 + 0.05 * RNG.random(n)
+    posed = (np.empty((f, n, 3)), np.empty((f, 4, 3)), np.empty((f, 4)))
+    skin_solid.kernels.pose_balls_kernel(centres, bones, weights, matrices, starts, ball_radii,
+                                         *posed)
+    for got, want in zip(posed, reference.pose_balls(centres, bones, weights, matrices, starts,
+                                                     ball_radii), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    groups = np.array([0, 2, 3], dtype=np.int64)
+    balls = (posed[0], ball_radii, starts, posed[1], posed[2], groups)
+    points = RNG.normal(size=(f, 25, 3)) * 0.1
+    depth, way = np.empty((f, 25)), np.empty((f, 25, 3))
+    skin_solid.kernels.deepest_kernel(points, *balls, depth, way)
+    want_depth, want_way = reference.deepest(points, posed[0], ball_radii, starts, groups)
+    assert (depth > 0).sum() > 10
+    np.testing.assert_allclose(depth, want_depth, atol=1e-12)
+    np.testing.assert_allclose(way, want_way, atol=1e-12)
+    allowed = np.full((f, 25), 0.002)
+    out = np.empty(points.shape)
+    skin_solid.kernels.pushed_out_kernel(points, allowed, *balls, PASSES, out)
+    np.testing.assert_allclose(out, reference.pushed_out(points, allowed, posed[0], ball_radii,
+                                                         starts, groups, PASSES), atol=1e-12)
+    local = RNG.normal(size=(6, 3)) * 0.02
+    rotations = tf.axis_angle_matrix(tf.normalized(RNG.normal(size=(f, 3))), RNG.random(f))
+    origins = RNG.normal(size=(f, 3)) * 0.05
+    shift = np.empty((f, 3))
+    skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls, PASSES,
+                                          shift)
+    np.testing.assert_allclose(shift, reference.rigid_shift(local, rotations, origins, 0.002,
+                                                            posed[0], ball_radii, starts,
+                                                            groups, PASSES), atol=1e-12)
+    assert np.any(np.linalg.norm(shift, axis=-1) > 0.01)
+
+
+def _with_skin(user, parts) -> AvatarProfile:
+    profile = avatar_profile(user.body)
+    return AvatarProfile(profile.body, profile.rig, profile.sacrum_height,
+                         skin=_skin(parts))
+
+
+def _arm_parts(body, side: str):
+    index = body.topology.bone_index
+    return [_part(*_along(body, f"forearm_{side}", 0.03), index[f"forearm_{side}"],
+                  f"forearm_{side}"),
+            _part(*_along(body, f"hand_{side}", 0.02), index[f"hand_{side}"], f"hand_{side}")]
+
+
+def _turned(frames: np.ndarray, bones: list[int], centre: np.ndarray, rotation: np.ndarray
+            ) -> None:
+    """``frames`` (B, 4, 4) of ``bones`` turned by ``rotation`` (3, 3) about ``centre``, in
+    place (the bones as one rigid subtree)."""
+    turn = np.eye(4)
+    turn[:3, :3] = rotation
+    turn[:3, 3] = centre - rotation @ centre
+    frames[bones] = turn @ frames[bones]
+
+
+def _arm_in(user, angle: float, bend: float = 0.0, frames: int = 2) -> BodyPose:
+    """The performer at rest but for its left arm turned ``angle`` radians toward the body
+    about the front-back axis through its shoulder, its elbow flexed by ``bend`` radians
+    about its hinge, as a take of ``frames`` frames."""
+    skeleton, topo = user.body.skeleton, user.body.topology
+    moved = skeleton.rest_frames.copy()
+    arm = [k for k, name in enumerate(topo.bone_names) if name.endswith("_l") and any(
+        part in name for part in ("upperarm", "forearm", "hand", "thumb", "index", "middle",
+                                  "ring", "pinky"))]
+    below = [k for k in arm if not topo.bone_names[k].startswith("upperarm")]
+    elbow = topo.bone_index["forearm_l"]
+    _turned(moved, below, moved[elbow, :3, 3].copy(),
+            tf.axis_angle_matrix(moved[elbow, :3, 0], bend))
+    c, s_ = np.cos(angle), np.sin(angle)
+    _turned(moved, arm, moved[topo.bone_index["upperarm_l"], :3, 3].copy(),
+            np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]]))
+    return BodyPose(topo, np.broadcast_to(moved, (frames, *moved.shape)).copy(),
+                    np.broadcast_to(skeleton.lengths, (frames, len(skeleton.lengths))).copy())
+
+
+def _deepest_on_skin(profile: AvatarProfile, frames: np.ndarray) -> float:
+    meter = SkinMeter(profile.skin, profile.body.topology, profile.body.skeleton.rest_frames)
+    return max(meter.measure_frame(meter.vertices(f), [])[1] for f in frames)
+
+
+ANGLE = np.radians(12.0)
+
+
+def test_a_hand_is_carried_out_of_a_hip_the_elements_do_not_know(user_and_offsets):
+    # A round hip in the avatar's skin (on the pelvis) where the performer's free left hand
+    # comes as its arm swings in (clear of it at rest): the elements put the hand inside it,
+    # the skin solid carries it out.
+    user, offsets = user_and_offsets
+    body = user.body
+    pose = _arm_in(user, ANGLE)
+    hand = body.topology.bone_index["hand_l"]
+    wrist = pose.frames[0, hand, :3, 3]
+    middle = wrist + 0.5 * body.skeleton.lengths[hand] * pose.frames[0, hand, :3, 2]
+    hip = uv_sphere(0.06, centre=middle + [-0.05, 0.0, 0.0], rings=16, segments=24)
+    parts = [_part(*hip, body.topology.bone_index["pelvis"], "torso"),
+             *_arm_parts(body, "l"), *_arm_parts(body, "r")]
+    profile = _with_skin(user, parts)
+    take = tracker_arrays(pose, offsets)
+    _, [elements] = RetargetSolver(user, profile, skin=False).solve_with_detail(take)
+    _, [kept] = RetargetSolver(user, profile).solve_with_detail(take)
+    assert _deepest_on_skin(profile, elements.avatar.frames) > 0.02
+    assert _deepest_on_skin(profile, kept.avatar.frames) < SKIN_SINK + 0.003
+    # carried out, not flung
+    moved = np.linalg.norm(kept.avatar.frames[:, hand, :3, 3] - wrist, axis=-1)
+    assert np.all(moved < 0.06)
+    # the other arm, free of it, stays (but for its targets' small weights on this arm)
+    r = body.topology.bone_index["hand_r"]
+    np.testing.assert_allclose(kept.avatar.frames[:, r, :3, 3],
+                               elements.avatar.frames[:, r, :3, 3], atol=0.002)
+
+
+def test_a_forearm_swings_out_of_a_flank_the_elements_do_not_know(user_and_offsets):
+    # A bulge in the skin at the middle of the left forearm as it hangs, clear of the hand:
+    # the elbow swings about the shoulder-wrist axis until the forearm is out, the hand stays.
+    user, offsets = user_and_offsets
+    body = user.body
+    pose = _arm_in(user, 0.0, bend=np.radians(50.0))
+    index = body.topology.bone_index
+    elbow = pose.frames[0, index["forearm_l"], :3, 3]
+    wrist = pose.frames[0, index["hand_l"], :3, 3]
+    bulge = uv_sphere(0.05, centre=0.5 * (elbow + wrist) + [-0.05, 0.0, 0.0], rings=16,
+                      segments=24)
+    parts = [_part(*bulge, body.topology.bone_index["pelvis"], "torso"),
+             *_arm_parts(body, "l"), *_arm_parts(body, "r")]
+    profile = _with_skin(user, parts)
+    take = tracker_arrays(pose, offsets)
+    _, [elements] = RetargetSolver(user, profile, skin=False).solve_with_detail(take)
+    _, [kept] = RetargetSolver(user, profile).solve_with_detail(take)
+    assert _deepest_on_skin(profile, elements.avatar.frames) > 0.02
+    assert _deepest_on_skin(profile, kept.avatar.frames) < SKIN_SINK + 0.004
+    hand = body.topology.bone_index["hand_l"]
+    np.testing.assert_allclose(kept.avatar.frames[:, hand, :3, 3],
+                               elements.avatar.frames[:, hand, :3, 3], atol=0.005)
+
+
+def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
+    user, _ = user_and_offsets
+    body = user.body
+    index = body.topology.bone_index
+    pose = _arm_in(user, 0.0, bend=np.radians(50.0), frames=3)
+    frames = pose.frames
+    elbow = frames[0, index["forearm_l"], :3, 3]
+    wrist = frames[0, index["hand_l"], :3, 3]
+    bulge = uv_sphere(0.05, centre=0.5 * (elbow + wrist) + [-0.05, 0.0, 0.0], rings=12,
+                      segments=16)
+    solid = SkinSolid.of(_skin([_part(*bulge, index["pelvis"], "torso"),
+                                *_arm_parts(body, "l")]), body.topology,
+                         body.skeleton.rest_frames)
+    posed = solid.at(frames)
+    rot = np.ascontiguousarray(frames[..., :3, :3])
+    root = np.ascontiguousarray(frames[:, index["upperarm_l"], :3, 3])
+    pinned = np.array([False, True, False])
+    lengths = body.skeleton.lengths
+    args = (rot, root, index["upperarm_l"], index["forearm_l"], float(lengths[index[
+        "upperarm_l"]]), float(lengths[index["forearm_l"]]))
+    groups = solid.groups_for("l", False)
+    poles, moved = posed.forearm_poles(*args, "l", groups, pinned)
+    want_poles, want_moved = reference.forearm_poles(
+        *args, solid.forearm_local[SIDES.index("l")], SKIN_SINK, SWIVEL_TRIES, POLE_REACH,
+        pinned, ELBOW_GIVE, ELBOW_SHARE, ELBOW_WEIGHT, posed.centres, solid.radii, solid.starts, groups)
+    assert moved[[0, 2]].all()  # (the pinned elbow of frame 1 pays for a swing)
+    np.testing.assert_array_equal(moved, want_moved)
+    np.testing.assert_allclose(poles, want_poles, atol=1e-9)
