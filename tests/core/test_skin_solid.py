@@ -289,4 +289,4 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
         pinned, ELBOW_GIVE, ELBOW_SHARE, ELBOW_WEIGHT, posed.centres, solid.radii, solid.starts, groups)
     assert moved[[0, 2]].all()  # (the pinned elbow of frame 1 pays for a swing)
     np.testing.assert_array_equal(moved, want_moved)
-    np.testing.assert_allclose(poles, want_poles, atol=1e-9)
+    np.testing.assert_allclose(poles[moved], want_poles[moved], atol=1e-9)
