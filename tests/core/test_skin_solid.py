@@ -202,6 +202,20 @@ def _arm_in(user, angle: float, bend: float = 0.0, frames: int = 2) -> BodyPose:
                     np.broadcast_to(skeleton.lengths, (frames, len(skeleton.lengths))).copy())
 
 
+def _both_ways(user, offsets, pose: BodyPose, blob) -> tuple:
+    """The avatar (the performer's own body) with a skin of ``blob`` (a mesh on the pelvis
+    the elements do not know) and both arms, and the solves of ``pose`` without the skin solid
+    and with it (their details)."""
+    body = user.body
+    parts = [_part(*blob, body.topology.bone_index["pelvis"], "torso"),
+             *_arm_parts(body, "l"), *_arm_parts(body, "r")]
+    profile = _with_skin(user, parts)
+    take = tracker_arrays(pose, offsets)
+    _, [elements] = RetargetSolver(user, profile, skin=False).solve_with_detail(take)
+    _, [kept] = RetargetSolver(user, profile).solve_with_detail(take)
+    return profile, elements, kept
+
+
 def _deepest_on_skin(profile: AvatarProfile, frames: np.ndarray) -> float:
     meter = SkinMeter(profile.skin, profile.body.topology, profile.body.skeleton.rest_frames)
     return max(meter.measure_frame(meter.vertices(f), [])[1] for f in frames)
@@ -220,13 +234,8 @@ def test_a_hand_is_carried_out_of_a_hip_the_elements_do_not_know(user_and_offset
     hand = body.topology.bone_index["hand_l"]
     wrist = pose.frames[0, hand, :3, 3]
     middle = wrist + 0.5 * body.skeleton.lengths[hand] * pose.frames[0, hand, :3, 2]
-    hip = uv_sphere(0.06, centre=middle + [-0.05, 0.0, 0.0], rings=16, segments=24)
-    parts = [_part(*hip, body.topology.bone_index["pelvis"], "torso"),
-             *_arm_parts(body, "l"), *_arm_parts(body, "r")]
-    profile = _with_skin(user, parts)
-    take = tracker_arrays(pose, offsets)
-    _, [elements] = RetargetSolver(user, profile, skin=False).solve_with_detail(take)
-    _, [kept] = RetargetSolver(user, profile).solve_with_detail(take)
+    hip = uv_sphere(0.06, centre=middle + np.array([-0.05, 0.0, 0.0]), rings=16, segments=24)
+    profile, elements, kept = _both_ways(user, offsets, pose, hip)
     assert _deepest_on_skin(profile, elements.avatar.frames) > 0.02
     assert _deepest_on_skin(profile, kept.avatar.frames) < SKIN_SINK + 0.003
     # carried out, not flung
@@ -238,23 +247,24 @@ def test_a_hand_is_carried_out_of_a_hip_the_elements_do_not_know(user_and_offset
                                elements.avatar.frames[:, r, :3, 3], atol=0.002)
 
 
+def _bent_arm_and_bulge(user, frames: int = 2) -> tuple[BodyPose, tuple]:
+    """The performer's left elbow flexed 50 degrees, and a ball mesh 5 cm in radius 5 cm
+    inward of its forearm's middle (which it overlaps by 3 cm), clear of the hand."""
+    pose = _arm_in(user, 0.0, bend=np.radians(50.0), frames=frames)
+    index = user.body.topology.bone_index
+    elbow = pose.frames[0, index["forearm_l"], :3, 3]
+    wrist = pose.frames[0, index["hand_l"], :3, 3]
+    centre = 0.5 * (elbow + wrist) + np.array([-0.05, 0.0, 0.0])
+    return pose, uv_sphere(0.05, centre=centre, rings=16, segments=24)
+
+
 def test_a_forearm_swings_out_of_a_flank_the_elements_do_not_know(user_and_offsets):
-    # A bulge in the skin at the middle of the left forearm as it hangs, clear of the hand:
+    # A bulge in the skin beside the middle of the bent left forearm, clear of the hand:
     # the elbow swings about the shoulder-wrist axis until the forearm is out, the hand stays.
     user, offsets = user_and_offsets
     body = user.body
-    pose = _arm_in(user, 0.0, bend=np.radians(50.0))
-    index = body.topology.bone_index
-    elbow = pose.frames[0, index["forearm_l"], :3, 3]
-    wrist = pose.frames[0, index["hand_l"], :3, 3]
-    bulge = uv_sphere(0.05, centre=0.5 * (elbow + wrist) + [-0.05, 0.0, 0.0], rings=16,
-                      segments=24)
-    parts = [_part(*bulge, body.topology.bone_index["pelvis"], "torso"),
-             *_arm_parts(body, "l"), *_arm_parts(body, "r")]
-    profile = _with_skin(user, parts)
-    take = tracker_arrays(pose, offsets)
-    _, [elements] = RetargetSolver(user, profile, skin=False).solve_with_detail(take)
-    _, [kept] = RetargetSolver(user, profile).solve_with_detail(take)
+    pose, bulge = _bent_arm_and_bulge(user)
+    profile, elements, kept = _both_ways(user, offsets, pose, bulge)
     assert _deepest_on_skin(profile, elements.avatar.frames) > 0.02
     assert _deepest_on_skin(profile, kept.avatar.frames) < SKIN_SINK + 0.004
     hand = body.topology.bone_index["hand_l"]
@@ -266,12 +276,8 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     user, _ = user_and_offsets
     body = user.body
     index = body.topology.bone_index
-    pose = _arm_in(user, 0.0, bend=np.radians(50.0), frames=3)
+    pose, bulge = _bent_arm_and_bulge(user, frames=3)
     frames = pose.frames
-    elbow = frames[0, index["forearm_l"], :3, 3]
-    wrist = frames[0, index["hand_l"], :3, 3]
-    bulge = uv_sphere(0.05, centre=0.5 * (elbow + wrist) + [-0.05, 0.0, 0.0], rings=12,
-                      segments=16)
     solid = SkinSolid.of(_skin([_part(*bulge, index["pelvis"], "torso"),
                                 *_arm_parts(body, "l")]), body.topology,
                          body.skeleton.rest_frames)
@@ -286,7 +292,8 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     poles, moved = posed.forearm_poles(*args, "l", groups, pinned)
     want_poles, want_moved = reference.forearm_poles(
         *args, solid.forearm_local[SIDES.index("l")], SKIN_SINK, SWIVEL_TRIES, POLE_REACH,
-        pinned, ELBOW_GIVE, ELBOW_SHARE, ELBOW_WEIGHT, posed.centres, solid.radii, solid.starts, groups)
+        pinned, ELBOW_GIVE, ELBOW_SHARE, ELBOW_WEIGHT, posed.centres, solid.radii,
+        solid.starts, groups)
     assert moved[[0, 2]].all()  # (the pinned elbow of frame 1 pays for a swing)
     np.testing.assert_array_equal(moved, want_moved)
     np.testing.assert_allclose(poles[moved], want_poles[moved], atol=1e-9)

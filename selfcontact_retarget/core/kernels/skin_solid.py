@@ -22,6 +22,7 @@ import numpy as np
 
 from ..compiled import jit
 from .linalg import _rotation_about33 as _rotation_about
+from .skin import blend_skin
 
 __all__ = ["deepest_kernel", "forearm_poles_kernel", "pose_balls_kernel", "pushed_out_kernel",
            "rigid_shift_kernel", "shrinking_radii_kernel"]
@@ -54,21 +55,12 @@ def shrinking_radii_kernel(rest, normals, samples, largest, out):
 def pose_balls_kernel(centres, bones, weights, matrices, starts, radii, out_centres,
                       group_centre, group_radius):
     """The balls at F poses: each centre (N, 3) skinned by its ``bones`` and ``weights``
-    (N, 4) with the bone motions ``matrices`` (F, B, 4, 4) into ``out_centres`` (F, N, 3), and
-    each group's bounding sphere (the groups' runs ``starts`` (G + 1,), ``radii`` (N,)): its
-    centres' mean into ``group_centre`` (F, G, 3) and the radius holding its balls into
-    ``group_radius`` (F, G)."""
+    (N, 4) with the bone motions ``matrices`` (F, B, 4, 4) into ``out_centres`` (F, N, 3) (as
+    a skin vertex is, :func:`.skin.blend_skin`), and each group's bounding sphere (the groups'
+    runs ``starts`` (G + 1,), ``radii`` (N,)): its centres' mean into ``group_centre``
+    (F, G, 3) and the radius holding its balls into ``group_radius`` (F, G)."""
+    blend_skin(centres, bones, weights, matrices, out_centres)
     for f in range(matrices.shape[0]):
-        for n in range(centres.shape[0]):
-            x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
-            for i in range(3):
-                total = 0.0
-                for k in range(bones.shape[1]):
-                    w = weights[n, k]
-                    if w != 0.0:
-                        m = matrices[f, bones[n, k]]
-                        total += w * (m[i, 0] * x + m[i, 1] * y + m[i, 2] * z + m[i, 3])
-                out_centres[f, n, i] = total
         for g in range(starts.shape[0] - 1):
             a, b = starts[g], starts[g + 1]
             cx, cy, cz = 0.0, 0.0, 0.0
@@ -229,9 +221,10 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     and where the elbow is ``pinned`` (F,) (it touches something) ``elbow_weight`` times how
     far the elbow moves beyond ``elbow_give`` and the depth of its own skin (the samples
     within ``elbow_share`` of the forearm's length from it) in the body; of equal costs the
-    smallest turn (the angles come smallest first). The pole to solve the arm through again, the elbow so
-    turned carried at least ``pole_reach`` off the axis (so that the swivel follows it
-    wholly), goes into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
+    smallest turn (the angles come smallest first). The pole to solve the arm through again,
+    the elbow so turned carried at least ``pole_reach`` off the axis (so that the swivel
+    follows it wholly), goes into ``poles`` (F, 3), and ``moved`` (F,) says where there is
+    one."""
     best = np.empty(4)
     turn = np.empty((3, 3))
     turned = np.empty((3, 3))

@@ -13,6 +13,8 @@ Per batch of frames (DESIGN section 2):
 5. avatar IK: hands and feet from their three targets (rigid fit), two-bone IK of the four
    limbs with the swivel blend (an arm whose elbow touches something first turns its clavicle
    so the elbow can reach its target, ``arm_contacts``), fingers by Eq. 3 and realignment;
+   where the avatar profile has its skin, each hand is carried out of it with its fingertip
+   targets and a forearm sinking into it swings its elbow out (``skin_solid``);
    the trunk stays raw. The right arm's targets are decoded a second time on the pose with the
    legs and the left arm solved, so that limbs touching each other meet where the other one
    ended up;
@@ -89,7 +91,9 @@ class AvatarFrames:
 
 class RetargetSolver(LimbStages):
     """Retargets one performer (``user``) onto one avatar (``avatar``, an AvatarProfile or a
-    bare BodyModel with its standing ``avatar_sacrum_height``)."""
+    bare BodyModel with its standing ``avatar_sacrum_height``). Where the avatar profile has
+    its skin, the hands and forearms are kept out of it (:mod:`.skin_solid`); ``skin=False``
+    solves on the surface elements alone."""
 
     def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
                  avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK,
