@@ -14,11 +14,12 @@ from numpy.typing import NDArray
 from ..kernels import solver as solver_kernels
 from ..model.humanoid import SIDES
 from ..model.pose import BodyPose
+from ..model.skin_regions import REGIONS
 from .arm_contacts import CONTACT_FAR, CONTACT_NEAR, Limb, assist_reach, fingertips_reach
 from .avatar_rig import AvatarRig, FingerArrays, LimbStack, writable
 from .egocentric import EgocentricMap
 from .ik import FingerChains, solve_fingers
-from .skin_solid import SKIN_SINK, PosedSolid, SkinSolid
+from .skin_solid import SKIN_SINK, PosedSolid, SkinSolid, touched_regions
 from .solid import SolidElements, pushed_out
 
 Array = NDArray[np.float64]
@@ -49,6 +50,8 @@ class LimbStages:
     _fingertips: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
     _skin_solid: SkinSolid | None
     _elbow_depth: dict[str, float]
+    _touchable: NDArray[np.bool_]
+    _element_regions: NDArray[np.int64]
 
     @cached_property
     def _pressed_chains(self) -> dict[str, FingerChains]:
@@ -67,7 +70,7 @@ class LimbStages:
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
                      allowed: Array, user_frames: Array, limbs: list[Limb],
-                     finger_sides: list[str]) -> None:
+                     finger_sides: list[str], distances: Array | None = None) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
@@ -84,11 +87,11 @@ class LimbStages:
             raise ValueError(f"expected the fingers of one side placed with the limbs, got "
                              f"{finger_sides}")
         self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
-                          finger_sides)
+                          finger_sides, distances)
 
     def _place_limbs(self, stack: LimbStack, rot: Array, pose: BodyPose, decoded: Array,
                      near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
-                     finger_sides: list[str]) -> None:
+                     finger_sides: list[str], distances: Array | None = None) -> None:
         """:meth:`_solve_limbs` by the compiled kernels (``solver_kernels``): the frames
         fitted, the reach assists (numpy code, where a target they answer to touches), then
         the limbs and the fingers of the one side in ``finger_sides`` placed in one call."""
@@ -128,7 +131,7 @@ class LimbStages:
             if solid is None or attempt:
                 break
             aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded,
-                                             near)
+                                             distances)
             if aim is None:
                 break
             rot[:] = before
@@ -166,24 +169,29 @@ class LimbStages:
                                                 groups)
 
     def _forearms_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
-                              rot: Array, root: Array, decoded: Array, near: Array
-                              ) -> Array | None:
+                              rot: Array, root: Array, decoded: Array,
+                              distances: Array | None) -> Array | None:
         """The targets (F, P, 3) to place the limbs from again so that each arm's forearm,
         as placed (``rot`` (F, B, 3, 3) from ``root`` (F, L, 3)), comes out of the avatar's
-        skin (``solid``): its elbow's pole moved so that the elbow swings out, as little off
-        the body as it can where the performer's elbow touches something (``near`` (F, P)
-        within :data:`CONTACT_NEAR` of its skin, the performer's forearm radius beyond its
-        joint); None where no forearm sinks in."""
+        skin (``solid``): its elbow's pole moved so that the elbow swings out; where the
+        performer's elbow touches elements (``distances`` (F, P, E), within
+        :data:`CONTACT_NEAR` of its skin, the performer's forearm radius beyond the joint),
+        as little off their regions as it can. None where no forearm sinks in."""
         aim = None
         for k in stack.arms:
             side = limbs[k].side
             if not side:
                 continue
             pole = stack.pole_targets[k]
+            if distances is None:
+                touched = np.zeros((len(rot), len(REGIONS)), dtype=bool)
+            else:
+                touched = touched_regions(distances[:, pole], self._touchable[pole],
+                                          self._element_regions,
+                                          CONTACT_NEAR + self._elbow_depth[side])
             poles, moved = solid.forearm_poles(
                 rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
-                stack.lower_lengths[k], side, self._skin_groups(side),
-                near[:, pole] < CONTACT_NEAR + self._elbow_depth[side])
+                stack.lower_lengths[k], side, self._skin_groups(side), touched)
             if not moved.any():
                 continue
             if aim is None:

@@ -27,7 +27,7 @@ from ..geometry import transforms
 from ..kernels import skin_solid as kernels
 from ..kernels.arrays import contiguous
 from ..model.humanoid import SIDES, Topology
-from ..model.skin_regions import ARM_PARTS, REGION_INDEX, arm_regions, regions_mask
+from ..model.skin_regions import ARM_PARTS, REGION_INDEX, REGIONS, arm_regions, regions_mask
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -54,17 +54,20 @@ SWIVEL_TRIES = np.radians([5.0, -5.0, 10.0, -10.0, 15.0, -15.0, 20.0, -20.0, 30.
 """The swivels (radians about the shoulder-wrist axis, smallest first) an arm whose forearm
 sinks into the body is tried at (:meth:`PosedSolid.forearm_poles`)."""
 
-ELBOW_GIVE = 0.01
-"""Metres: how far a touching elbow may swing (to free its forearm) before the swing costs
-anything, beyond how deep its own skin sinks into the body (out to the surface is free)."""
+ELBOW_GIVE = 0.004
+"""Metres: how far off what it touches a touching elbow's skin may end, swung to free its
+forearm, before the swing costs anything (it may come out of the body for free)."""
 
 ELBOW_SHARE = 0.2
 """The forearm's samples within this share of its length from the elbow are the elbow's own
 skin."""
 
-ELBOW_WEIGHT = 2.0
-"""How much a millimetre of a touching elbow's swing costs against a millimetre of its
+ELBOW_WEIGHT = 5.0
+"""How much a millimetre of a touching elbow's gap costs against a millimetre of its
 forearm's depth in the body."""
+
+CLEARANCE_REACH = 0.1
+"""Metres: how far off the body a touching elbow's gap is measured (farther reads as this)."""
 
 POLE_REACH = 0.2
 """Metres: the least distance of the swivel's pole from the shoulder-wrist axis, where the
@@ -243,15 +246,15 @@ class PosedSolid:
         return shift
 
     def forearm_poles(self, rot: Array, root: Array, upper: int, lower: int, l1: float,
-                      l2: float, side: str, groups: IntArray, pinned: NDArray[np.bool_]
+                      l2: float, side: str, groups: IntArray, touched: NDArray[np.bool_]
                       ) -> tuple[Array, NDArray[np.bool_]]:
         """Where the elbow of the arm of ``side`` (bones ``upper``, ``lower`` of lengths
         ``l1``, ``l2``, placed by world rotations ``rot`` (F, B, 3, 3) from ``root`` (F, 3))
         is to swing about the shoulder-wrist axis so that its forearm comes out of the balls
         of ``groups``: the swivel of :data:`SWIVEL_TRIES` of least cost (the depth left, and
-        where the elbow is ``pinned`` (F,) by a touch, how far it moves), the pole
-        (F, 3) to solve it through again, and the frames (F,) where it is to swing
-        (``kernels.skin_solid.forearm_poles_kernel``)."""
+        where the elbow touches regions, ``touched`` (F, R), how far it ends off the nearest
+        of them), the pole (F, 3) to solve it through again, and the frames (F,) where it
+        is to swing (``kernels.skin_solid.forearm_poles_kernel``)."""
         f = len(rot)
         poles, moved = np.empty((f, 3)), np.zeros(f, dtype=bool)
         if not self.solid.sampled[SIDES.index(side), 1]:
@@ -259,11 +262,22 @@ class PosedSolid:
         kernels.forearm_poles_kernel(
             rot, contiguous(root), int(upper), int(lower), float(l1), float(l2),
             self.solid.forearm_local[SIDES.index(side)], SKIN_SINK, SWIVEL_TRIES,
-            POLE_REACH, contiguous(pinned), ELBOW_GIVE, ELBOW_SHARE, ELBOW_WEIGHT,
-            *self._balls(groups), poles, moved)
+            POLE_REACH, contiguous(touched), self.solid.group_regions, ELBOW_GIVE,
+            ELBOW_SHARE, ELBOW_WEIGHT, CLEARANCE_REACH, *self._balls(groups), poles, moved)
         return poles, moved
 
 
-__all__ = ["ELBOW_GIVE", "ELBOW_SHARE", "ELBOW_WEIGHT", "LARGEST_BALL", "PASSES", "POLE_REACH",
-           "SAMPLE_CELL", "SKIN_SINK", "SMALLEST_BALL", "SWIVEL_TRIES",
-           "PosedSolid", "SkinSolid", "grid_samples", "vertex_normals"]
+def touched_regions(distances: Array, touchable: NDArray[np.bool_], element_regions: IntArray,
+                    within: float) -> NDArray[np.bool_]:
+    """The regions (F, R) a performer's target touches: those of the elements it may touch
+    (``touchable`` (E,)) nearer than ``within`` by its signed ``distances`` (F, E);
+    ``element_regions`` (E,) each element's region on the avatar (-1 none)."""
+    out = np.empty((len(distances), len(REGIONS)), dtype=bool)
+    kernels.touched_regions_kernel(contiguous(distances), contiguous(touchable),
+                                   contiguous(element_regions), float(within), out)
+    return out
+
+
+__all__ = ["CLEARANCE_REACH", "ELBOW_GIVE", "ELBOW_SHARE", "ELBOW_WEIGHT", "LARGEST_BALL",
+           "PASSES", "POLE_REACH", "SAMPLE_CELL", "SKIN_SINK", "SMALLEST_BALL", "SWIVEL_TRIES",
+           "PosedSolid", "SkinSolid", "grid_samples", "touched_regions", "vertex_normals"]

@@ -203,9 +203,10 @@ def filtered_block(x: Array, times: Array, state: LiveState) -> Array:
 
 def solve_limbs(solver: RetargetSolver, rot: Array, pose: BodyPose, decoded: Array,
                 near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
-                finger_sides: list[str]) -> None:
+                finger_sides: list[str], distances: Array | None = None) -> None:
     """``RetargetSolver._solve_limbs``: two-bone IK and effector frames of ``limbs``, then the
-    fingers of ``finger_sides``, writing world rotations into ``rot`` (F, B, 3, 3)."""
+    fingers of ``finger_sides``, writing world rotations into ``rot`` (F, B, 3, 3) (on an
+    avatar without its skin: ``distances`` serve only the skin solid)."""
     av = solver._avatar
     stack = LimbStack.of(av, limbs)
     upper, lower, effector = stack.upper, stack.lower, stack.effector
