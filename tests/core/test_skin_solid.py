@@ -12,14 +12,10 @@ from selfcontact_retarget.core.geometry import transforms as tf
 from selfcontact_retarget.core.geometry.skin import Skin
 from selfcontact_retarget.core.model.humanoid import SIDES
 from selfcontact_retarget.core.model.pose import BodyPose
-from selfcontact_retarget.core.model.skin_regions import REGION_INDEX, REGIONS
+from selfcontact_retarget.core.model.skin_regions import REGION_INDEX
 from selfcontact_retarget.core.retarget import skin_solid
 from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
 from selfcontact_retarget.core.retarget.skin_solid import (
-    CLEARANCE_REACH,
-    ELBOW_GIVE,
-    ELBOW_SHARE,
-    ELBOW_WEIGHT,
     PASSES,
     POLE_REACH,
     SKIN_SINK,
@@ -267,7 +263,8 @@ def test_a_forearm_swings_out_of_a_flank_the_elements_do_not_know(user_and_offse
     pose, bulge = _bent_arm_and_bulge(user)
     profile, elements, kept = _both_ways(user, offsets, pose, bulge)
     assert _deepest_on_skin(profile, elements.avatar.frames) > 0.02
-    assert _deepest_on_skin(profile, kept.avatar.frames) < SKIN_SINK + 0.004
+    # (the forearm is tested at samples 2.5 cm apart, and the balls sag between vertices)
+    assert _deepest_on_skin(profile, kept.avatar.frames) < SKIN_SINK + 0.006
     hand = body.topology.bone_index["hand_l"]
     np.testing.assert_allclose(kept.avatar.frames[:, hand, :3, 3],
                                elements.avatar.frames[:, hand, :3, 3], atol=0.005)
@@ -279,37 +276,21 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     index = body.topology.bone_index
     pose, bulge = _bent_arm_and_bulge(user, frames=3)
     frames = pose.frames
-    # a thigh under the bent arm's elbow for frame 1's touch to hold it to
-    elbow = frames[0, index["forearm_l"], :3, 3]
-    thigh = uv_sphere(0.04, centre=elbow + np.array([0.0, 0.0, -0.07]), rings=8, segments=12)
     solid = SkinSolid.of(_skin([_part(*bulge, index["pelvis"], "torso"),
-                                _part(*thigh, index["thigh_l"], "thigh_l"),
                                 *_arm_parts(body, "l")]), body.topology,
                          body.skeleton.rest_frames)
     posed = solid.at(frames)
     rot = np.ascontiguousarray(frames[..., :3, :3])
     root = np.ascontiguousarray(frames[:, index["upperarm_l"], :3, 3])
-    touched = np.zeros((3, len(REGIONS)), dtype=bool)
-    touched[1, REGION_INDEX["thigh_l"]] = True
+    held = np.array([False, True, False])  # frame 1's elbow touches something: it stays
     lengths = body.skeleton.lengths
     args = (rot, root, index["upperarm_l"], index["forearm_l"], float(lengths[index[
         "upperarm_l"]]), float(lengths[index["forearm_l"]]))
     groups = solid.groups_for("l", False)
-    poles, moved = posed.forearm_poles(*args, "l", groups, touched)
+    poles, moved = posed.forearm_poles(*args, "l", groups, held)
     want_poles, want_moved = reference.forearm_poles(
         *args, solid.forearm_local[SIDES.index("l")], SKIN_SINK, SWIVEL_TRIES, POLE_REACH,
-        touched, solid.group_regions, ELBOW_GIVE, ELBOW_SHARE, ELBOW_WEIGHT, CLEARANCE_REACH,
-        posed.centres, solid.radii, solid.starts, groups)
-    assert moved[[0, 2]].all()
+        held, posed.centres, solid.radii, solid.starts, groups)
+    np.testing.assert_array_equal(moved, [True, False, True])
     np.testing.assert_array_equal(moved, want_moved)
     np.testing.assert_allclose(poles[moved], want_poles[moved], atol=1e-9)
-
-
-def test_touched_regions_agree_with_the_numpy_reference():
-    distances = RNG.normal(size=(6, 9)) * 0.05
-    touchable = RNG.random(9) > 0.3
-    regions = RNG.integers(-1, 5, size=9)
-    got = skin_solid.touched_regions(distances, touchable, regions, 0.02)
-    np.testing.assert_array_equal(got, reference.touched_regions(distances, touchable, regions,
-                                                                 0.02, len(REGIONS)))
-    assert got.any(axis=1).any() and not got.any(axis=1).all()

@@ -35,13 +35,17 @@ class AvatarSkin:
     source_vertices: NDArray[np.int64]
     mesh: str = ""
 
-    def bone_matrices(self, frames: Array, rest_frames: Array) -> Array:
+    def bone_matrices(self, frames: Array, rest_frames: Array,
+                      rest_inverse: Array | None = None) -> Array:
         """Each skinning bone's motion (..., B + 1, 4, 4) from canonical world ``frames``
         (..., B, 4, 4) and their rest ``rest_frames`` (B, 4, 4): W_b W0_b^-1, and the
-        identity for the static bone."""
+        identity for the static bone. ``rest_inverse``: W0^-1 (B, 4, 4) where the caller
+        keeps it (a live step's)."""
         w = np.asarray(frames, dtype=np.float64)
         out = np.empty((*w.shape[:-3], w.shape[-3] + 1, 4, 4))
-        out[..., :-1, :, :] = w @ transforms.rigid_inverse(rest_frames)
+        inverse = transforms.rigid_inverse(rest_frames) if rest_inverse is None \
+            else rest_inverse
+        out[..., :-1, :, :] = w @ inverse
         out[..., -1, :, :] = np.eye(4)
         return out
 

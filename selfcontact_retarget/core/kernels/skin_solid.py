@@ -25,7 +25,7 @@ from .linalg import _rotation_about33 as _rotation_about
 from .skin import blend_skin
 
 __all__ = ["deepest_kernel", "forearm_poles_kernel", "pose_balls_kernel", "pushed_out_kernel",
-           "rigid_shift_kernel", "shrinking_radii_kernel", "touched_regions_kernel"]
+           "rigid_shift_kernel", "shrinking_radii_kernel"]
 
 
 @jit
@@ -206,99 +206,18 @@ def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre
 
 
 @jit
-def _clearance(x, y, z, f, centres, radii, starts, group_centre, group_radius, groups,
-               group_regions, region, reach):
-    """How far point (x, y, z) lies outside the balls of those ``groups`` whose region is
-    ``region`` at pose ``f``: the least |x - c| - r (negative inside), at most ``reach``."""
-    least = reach
-    for k in range(groups.shape[0]):
-        g = groups[k]
-        if group_regions[g] != region:
-            continue
-        dx = x - group_centre[f, g, 0]
-        dy = y - group_centre[f, g, 1]
-        dz = z - group_centre[f, g, 2]
-        bound = group_radius[f, g] + reach
-        if dx * dx + dy * dy + dz * dz >= bound * bound:
-            continue
-        for n in range(starts[g], starts[g + 1]):
-            dx = x - centres[f, n, 0]
-            dy = y - centres[f, n, 1]
-            dz = z - centres[f, n, 2]
-            d = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[n]
-            if d < least:
-                least = d
-    return least
-
-
-@jit
-def _elbow_gap(r, ex, ey, ez, local, near_elbow, f, centres, radii, starts, group_centre,
-               group_radius, groups, group_regions, region, reach):
-    """How far the elbow's own skin (the samples of ``local`` (S, 3) nearer the elbow than
-    ``near_elbow`` along the forearm, placed by ``r`` from (ex, ey, ez)) ends off region
-    ``region``'s balls: the least clearance of them (negative inside)."""
-    gap = reach
-    for s in range(local.shape[0]):
-        if local[s, 2] >= near_elbow:
-            continue
-        lx, ly, lz = local[s, 0], local[s, 1], local[s, 2]
-        x = r[0, 0] * lx + r[0, 1] * ly + r[0, 2] * lz + ex
-        y = r[1, 0] * lx + r[1, 1] * ly + r[1, 2] * lz + ey
-        z = r[2, 0] * lx + r[2, 1] * ly + r[2, 2] * lz + ez
-        c = _clearance(x, y, z, f, centres, radii, starts, group_centre, group_radius, groups,
-                       group_regions, region, reach)
-        if c < gap:
-            gap = c
-    return gap
-
-
-@jit
-def touched_regions_kernel(distances, touchable, element_regions, within, out):
-    """Which regions (F, R) each frame's elbow touches: those of the ``touchable`` (E,)
-    elements nearer than ``within`` by the performer's signed ``distances`` (F, E) (their
-    size: a crude mesh's face far behind reads as far) (``element_regions`` (E,), -1
-    none)."""
-    for f in range(distances.shape[0]):
-        for k in range(out.shape[1]):
-            out[f, k] = False
-        for e in range(distances.shape[1]):
-            if touchable[e] and element_regions[e] >= 0 and abs(distances[f, e]) < within:
-                out[f, element_regions[e]] = True
-
-
-@jit
-def _held_cost(r, ex, ey, ez, local, near_elbow, f, centres, radii, starts, group_centre,
-               group_radius, groups, group_regions, touched, give, weight, reach):
-    """What holding a touching elbow costs at a swing: ``weight`` times how far beyond
-    ``give`` its own skin ends off the nearest of the regions it touches (``touched``
-    (F, R)); 0 where it touches none."""
-    nearest = -1.0
-    for region in range(touched.shape[1]):
-        if not touched[f, region]:
-            continue
-        gap = _elbow_gap(r, ex, ey, ez, local, near_elbow, f, centres, radii, starts,
-                         group_centre, group_radius, groups, group_regions, region, reach)
-        if nearest < 0.0 or gap < nearest:
-            nearest = max(gap, 0.0)
-    return weight * max(nearest - give, 0.0)
-
-
-@jit
 def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles,
-                         pole_reach, touched, group_regions, elbow_give, elbow_share,
-                         elbow_weight, reach, centres, radii, starts, group_centre,
-                         group_radius, groups, poles, moved):
+                         pole_reach, held, centres, radii, starts, group_centre, group_radius,
+                         groups, poles, moved):
     """Where an arm's elbow is to swing about the shoulder-wrist axis so that its forearm
     comes out of the balls of ``groups``, for one limb placed at F poses: its upper and lower
     bones ``upper``, ``lower`` of world rotations ``rot`` (F, B, 3, 3), from its ``root``
     (F, 3), of lengths ``l1`` and ``l2``; the forearm's samples ``local`` (S, 3) in the lower
     bone's frame. Where its deepest sample lies deeper than ``allowed``, the swivel turns by
-    the one of ``angles`` (K,) (radians) of least cost: the depth beyond ``allowed`` left,
-    and where the elbow touches regions (``touched`` (F, R); ``group_regions`` (G,) each
-    group's) ``elbow_weight`` times how far its own skin (the samples within ``elbow_share``
-    of the forearm's length from it) ends beyond ``elbow_give`` off the nearest of them
-    (measured up to ``reach``); of equal costs the smallest turn (the angles
-    come smallest first). The pole to solve the arm through again, the elbow so turned
+    the one of ``angles`` (K,) (radians) that leaves the least depth beyond ``allowed`` (of
+    equal depths the smallest turn: the angles come smallest first), not where the elbow is
+    ``held`` (F,) (it touches something, which a swing would take it off). The pole to solve
+    the arm through again, the elbow so turned
     carried at least ``pole_reach`` off the axis (so that the swivel follows it wholly), goes
     into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
     best = np.empty(4)
@@ -306,6 +225,8 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     turned = np.empty((3, 3))
     for f in range(rot.shape[0]):
         moved[f] = False
+        if held[f]:
+            continue
         ex = root[f, 0] + l1 * rot[f, upper, 0, 2]
         ey = root[f, 1] + l1 * rot[f, upper, 1, 2]
         ez = root[f, 2] + l1 * rot[f, upper, 2, 2]
@@ -321,10 +242,7 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
         if length < 1e-9:
             continue
         wx, wy, wz = wx / length, wy / length, wz / length
-        least = now - allowed + _held_cost(
-            r, ex, ey, ez, local, elbow_share * l2, f, centres, radii, starts, group_centre,
-            group_radius, groups, group_regions, touched, elbow_give, elbow_weight, reach)
-        pick = -1
+        least, pick = now - allowed, -1
         for k in range(angles.shape[0]):
             _rotation_about(wx, wy, wz, angles[k], turn)
             for i in range(3):
@@ -338,9 +256,6 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
             cost = max(_forearm_depth(turned, tx, ty, tz, local, f, centres, radii, starts,
                                       group_centre, group_radius, groups, best) - allowed,
                        0.0)
-            cost += _held_cost(turned, tx, ty, tz, local, elbow_share * l2, f, centres,
-                               radii, starts, group_centre, group_radius, groups,
-                               group_regions, touched, elbow_give, elbow_weight, reach)
             if cost < least - 1e-4:
                 least, pick = cost, k
                 poles[f, 0], poles[f, 1], poles[f, 2] = tx, ty, tz

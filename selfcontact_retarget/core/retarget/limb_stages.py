@@ -14,12 +14,11 @@ from numpy.typing import NDArray
 from ..kernels import solver as solver_kernels
 from ..model.humanoid import SIDES
 from ..model.pose import BodyPose
-from ..model.skin_regions import REGIONS
-from .arm_contacts import CONTACT_FAR, CONTACT_NEAR, Limb, assist_reach, fingertips_reach
+from .arm_contacts import CONTACT_FAR, Limb, assist_reach, fingertips_reach
 from .avatar_rig import AvatarRig, FingerArrays, LimbStack, writable
 from .egocentric import EgocentricMap
 from .ik import FingerChains, solve_fingers
-from .skin_solid import SKIN_SINK, PosedSolid, SkinSolid, touched_regions
+from .skin_solid import SKIN_SINK, PosedSolid, SkinSolid
 from .solid import SolidElements, pushed_out
 
 Array = NDArray[np.float64]
@@ -50,8 +49,6 @@ class LimbStages:
     _fingertips: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
     _skin_solid: SkinSolid | None
     _elbow_depth: dict[str, float]
-    _touchable: NDArray[np.bool_]
-    _element_regions: NDArray[np.int64]
 
     @cached_property
     def _pressed_chains(self) -> dict[str, FingerChains]:
@@ -70,7 +67,7 @@ class LimbStages:
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
                      allowed: Array, user_frames: Array, limbs: list[Limb],
-                     finger_sides: list[str], distances: Array | None = None) -> None:
+                     finger_sides: list[str]) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
@@ -87,11 +84,11 @@ class LimbStages:
             raise ValueError(f"expected the fingers of one side placed with the limbs, got "
                              f"{finger_sides}")
         self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
-                          finger_sides, distances)
+                          finger_sides)
 
     def _place_limbs(self, stack: LimbStack, rot: Array, pose: BodyPose, decoded: Array,
                      near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
-                     finger_sides: list[str], distances: Array | None = None) -> None:
+                     finger_sides: list[str]) -> None:
         """:meth:`_solve_limbs` by the compiled kernels (``solver_kernels``): the frames
         fitted, the reach assists (numpy code, where a target they answer to touches), then
         the limbs and the fingers of the one side in ``finger_sides`` placed in one call."""
@@ -119,26 +116,57 @@ class LimbStages:
         meta, bases = np.empty((n, 5, 3, 3)), np.empty((n, 5, 3))
         tips, off = np.empty((n, 5, 3)), np.zeros(n, dtype=bool)
         before = rot.copy() if solid is not None else rot
-        aim = decoded
-        for attempt in range(2):
-            solver_kernels.place_limbs_kernel(
-                frames, aim, near, writable(user_frames), stack.upper, stack.lower,
-                stack.effector, stack.children, stack.pole_targets, stack.user_upper,
-                stack.upper_lengths, stack.lower_lengths, frame_rot, frame_org, root, rot,
-                hand.fingers, hand.metacarpals, hand.phalanges, hand.tip_targets,
-                *hand.chains, FINGERTIP_ON_TARGET ** 2, CONTACT_FAR, av.parents,
-                av.rest_offsets, placed, meta, bases, tips, off)
-            if solid is None or attempt:
-                break
-            aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded,
-                                             distances)
-            if aim is None:
-                break
-            rot[:] = before
+        solver_kernels.place_limbs_kernel(
+            frames, decoded, near, writable(user_frames), stack.upper, stack.lower,
+            stack.effector, stack.children, stack.pole_targets, stack.user_upper,
+            stack.upper_lengths, stack.lower_lengths, frame_rot, frame_org, root, rot,
+            hand.fingers, hand.metacarpals, hand.phalanges, hand.tip_targets, *hand.chains,
+            FINGERTIP_ON_TARGET ** 2, CONTACT_FAR, av.parents, av.rest_offsets, placed, meta,
+            bases, tips, off)
+        if solid is not None:
+            self._arms_swung_out(solid, stack, limbs, frames, decoded, near, user_frames,
+                                 frame_rot, frame_org, root, rot, before, hand, placed,
+                                 meta, bases, tips, off)
         if hand.fingers and off.any():
             at = BodyPose(pose.topology, placed, av.frame_lengths(f))
             self._tips_kept_out(finger_sides[0], rot, at, allowed, tips, meta, bases,
                                 np.flatnonzero(off))
+
+    def _arms_swung_out(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
+                        frames: Array, decoded: Array, near: Array, user_frames: Array,
+                        frame_rot: Array, frame_org: Array, root: Array, rot: Array,
+                        before: Array, hand: FingerArrays, *placed_out: Array) -> None:
+        """The arms among ``limbs`` whose forearm, as placed, sinks into the avatar's skin
+        (``solid``) placed again with their elbows swung out
+        (:meth:`_forearms_out_of_skin`), from the same fitted hands (``frame_rot``,
+        ``frame_org``, ``root`` (F, L, ...)): only the arms, their upper and lower bones
+        started again from where they were before they were placed (``before``, the
+        rotations (F, B, 3, 3) then; the hand turns its children relative to itself, and is
+        already turned). ``placed_out`` the placing
+        kernel's outputs (its frames, the metacarpals, finger bases, tips and missed
+        frames), written again."""
+        arms = [k for k in stack.arms if limbs[k].side]
+        if not arms:
+            return
+        aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded, near)
+        if aim is None:
+            return
+        key = tuple(limbs[k] for k in arms)
+        sub = self._limb_stacks.get(key)
+        if sub is None:
+            sub = self._limb_stacks[key] = LimbStack.of(self._avatar, list(key))
+        # (the two-bone IK reads an upper bone's rotation as it stood before)
+        upper_lower = np.concatenate([stack.upper[arms], stack.lower[arms]])
+        rot[:, upper_lower] = before[:, upper_lower]
+        av = self._avatar
+        solver_kernels.place_limbs_kernel(
+            frames, aim, near, writable(user_frames), sub.upper, sub.lower, sub.effector,
+            sub.children, sub.pole_targets, sub.user_upper, sub.upper_lengths,
+            sub.lower_lengths, np.ascontiguousarray(frame_rot[:, arms]),
+            np.ascontiguousarray(frame_org[:, arms]), np.ascontiguousarray(root[:, arms]),
+            rot, hand.fingers, hand.metacarpals, hand.phalanges, hand.tip_targets,
+            *hand.chains, FINGERTIP_ON_TARGET ** 2, CONTACT_FAR, av.parents, av.rest_offsets,
+            *placed_out)
 
     def _skin_groups(self, side: str) -> NDArray[np.int64]:
         """The skin solid's groups the hand and forearm of ``side`` are kept out of: the
@@ -169,29 +197,24 @@ class LimbStages:
                                                 groups)
 
     def _forearms_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
-                              rot: Array, root: Array, decoded: Array,
-                              distances: Array | None) -> Array | None:
+                              rot: Array, root: Array, decoded: Array, near: Array
+                              ) -> Array | None:
         """The targets (F, P, 3) to place the limbs from again so that each arm's forearm,
         as placed (``rot`` (F, B, 3, 3) from ``root`` (F, L, 3)), comes out of the avatar's
-        skin (``solid``): its elbow's pole moved so that the elbow swings out; where the
-        performer's elbow touches elements (``distances`` (F, P, E), within
-        :data:`CONTACT_NEAR` of its skin, the performer's forearm radius beyond the joint),
-        as little off their regions as it can. None where no forearm sinks in."""
+        skin (``solid``): its elbow's pole moved so that the elbow swings out, but not where
+        the performer's elbow touches something or nearly (``near`` (F, P) within
+        :data:`CONTACT_FAR` of its skin, the performer's forearm radius beyond its joint:
+        a swing would take the avatar's elbow off it). None where no forearm is to swing."""
         aim = None
         for k in stack.arms:
             side = limbs[k].side
             if not side:
                 continue
             pole = stack.pole_targets[k]
-            if distances is None:
-                touched = np.zeros((len(rot), len(REGIONS)), dtype=bool)
-            else:
-                touched = touched_regions(distances[:, pole], self._touchable[pole],
-                                          self._element_regions,
-                                          CONTACT_NEAR + self._elbow_depth[side])
             poles, moved = solid.forearm_poles(
                 rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
-                stack.lower_lengths[k], side, self._skin_groups(side), touched)
+                stack.lower_lengths[k], side, self._skin_groups(side),
+                near[:, pole] < CONTACT_FAR + self._elbow_depth[side])
             if not moved.any():
                 continue
             if aim is None:

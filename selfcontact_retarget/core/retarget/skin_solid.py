@@ -27,14 +27,18 @@ from ..geometry import transforms
 from ..kernels import skin_solid as kernels
 from ..kernels.arrays import contiguous
 from ..model.humanoid import SIDES, Topology
-from ..model.skin_regions import ARM_PARTS, REGION_INDEX, REGIONS, arm_regions, regions_mask
+from ..model.skin_regions import ARM_PARTS, REGION_INDEX, arm_regions, regions_mask
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 SAMPLE_CELL = 0.015
-"""Metres: the grid the balls' vertices and the hands' and forearms' samples are taken on
-(one vertex per cell and region)."""
+"""Metres: the grid the balls' vertices and the hands' samples are taken on (one vertex per
+cell and region)."""
+
+FOREARM_SAMPLE_CELL = 0.025
+"""Metres: the grid the forearms' samples are taken on (a dozen or two a side: they are
+tested at every swing tried)."""
 
 LARGEST_BALL = 0.15
 """Metres: the largest ball radius (a flat belly's shrinking ball would grow without end)."""
@@ -53,21 +57,6 @@ SWIVEL_TRIES = np.radians([5.0, -5.0, 10.0, -10.0, 15.0, -15.0, 20.0, -20.0, 30.
                            45.0, -45.0, 60.0, -60.0])
 """The swivels (radians about the shoulder-wrist axis, smallest first) an arm whose forearm
 sinks into the body is tried at (:meth:`PosedSolid.forearm_poles`)."""
-
-ELBOW_GIVE = 0.004
-"""Metres: how far off what it touches a touching elbow's skin may end, swung to free its
-forearm, before the swing costs anything (it may come out of the body for free)."""
-
-ELBOW_SHARE = 0.2
-"""The forearm's samples within this share of its length from the elbow are the elbow's own
-skin."""
-
-ELBOW_WEIGHT = 5.0
-"""How much a millimetre of a touching elbow's gap costs against a millimetre of its
-forearm's depth in the body."""
-
-CLEARANCE_REACH = 0.1
-"""Metres: how far off the body a touching elbow's gap is measured (farther reads as this)."""
 
 POLE_REACH = 0.2
 """Metres: the least distance of the swivel's pole from the shoulder-wrist axis, where the
@@ -142,11 +131,12 @@ class SkinSolid:
         hands: list[Array] = []
         forearms: list[Array] = []
         for side in SIDES:
-            for name, out in ((f"hand_{side}", hands), (f"forearm_{side}", forearms)):
+            for name, out, cell in ((f"hand_{side}", hands, SAMPLE_CELL),
+                                    (f"forearm_{side}", forearms, FOREARM_SAMPLE_CELL)):
                 # the region's vertices (a palm's may ride its metacarpals), in its bone's
                 # frame
                 bone = topology.bone_index[name]
-                own = grid_samples(s.rest, labels, labels == REGION_INDEX[name])
+                own = grid_samples(s.rest, labels, labels == REGION_INDEX[name], cell)
                 frame = transforms.rigid_inverse(rest_frames[bone])
                 out.append(transforms.transform_points(frame, s.rest[own]))
         return cls(skin, np.asarray(rest_frames, dtype=np.float64), contiguous(centres),
@@ -156,6 +146,10 @@ class SkinSolid:
                    _padded(forearms),
                    np.array([[len(h) > 0, len(a) > 0] for h, a in zip(hands, forearms,
                                                                       strict=True)]))
+
+    @cached_property
+    def _rest_inverse(self) -> Array:
+        return transforms.rigid_inverse(self.rest_frames)
 
     @property
     def ball_count(self) -> int:
@@ -182,7 +176,8 @@ class SkinSolid:
 
     def at(self, frames: Array) -> PosedSolid:
         """The balls at canonical world ``frames`` (F, B, 4, 4)."""
-        matrices = contiguous(self.skin.bone_matrices(frames, self.rest_frames))
+        matrices = contiguous(self.skin.bone_matrices(frames, self.rest_frames,
+                                                      self._rest_inverse))
         f, g = matrices.shape[0], len(self.starts) - 1
         centres, group_centre, group_radius = (np.empty((f, self.ball_count, 3)),
                                                np.empty((f, g, 3)), np.empty((f, g)))
@@ -246,15 +241,15 @@ class PosedSolid:
         return shift
 
     def forearm_poles(self, rot: Array, root: Array, upper: int, lower: int, l1: float,
-                      l2: float, side: str, groups: IntArray, touched: NDArray[np.bool_]
+                      l2: float, side: str, groups: IntArray, held: NDArray[np.bool_]
                       ) -> tuple[Array, NDArray[np.bool_]]:
         """Where the elbow of the arm of ``side`` (bones ``upper``, ``lower`` of lengths
         ``l1``, ``l2``, placed by world rotations ``rot`` (F, B, 3, 3) from ``root`` (F, 3))
         is to swing about the shoulder-wrist axis so that its forearm comes out of the balls
-        of ``groups``: the swivel of :data:`SWIVEL_TRIES` of least cost (the depth left, and
-        where the elbow touches regions, ``touched`` (F, R), how far it ends off the nearest
-        of them), the pole (F, 3) to solve it through again, and the frames (F,) where it
-        is to swing (``kernels.skin_solid.forearm_poles_kernel``)."""
+        of ``groups``: the swivel of :data:`SWIVEL_TRIES` that leaves the least depth, not
+        where the elbow is ``held`` (F,) by a touch; the pole (F, 3) to solve it through
+        again, and the frames (F,) where it is to swing
+        (``kernels.skin_solid.forearm_poles_kernel``)."""
         f = len(rot)
         poles, moved = np.empty((f, 3)), np.zeros(f, dtype=bool)
         if not self.solid.sampled[SIDES.index(side), 1]:
@@ -262,22 +257,10 @@ class PosedSolid:
         kernels.forearm_poles_kernel(
             rot, contiguous(root), int(upper), int(lower), float(l1), float(l2),
             self.solid.forearm_local[SIDES.index(side)], SKIN_SINK, SWIVEL_TRIES,
-            POLE_REACH, contiguous(touched), self.solid.group_regions, ELBOW_GIVE,
-            ELBOW_SHARE, ELBOW_WEIGHT, CLEARANCE_REACH, *self._balls(groups), poles, moved)
+            POLE_REACH, contiguous(held), *self._balls(groups), poles, moved)
         return poles, moved
 
 
-def touched_regions(distances: Array, touchable: NDArray[np.bool_], element_regions: IntArray,
-                    within: float) -> NDArray[np.bool_]:
-    """The regions (F, R) a performer's target touches: those of the elements it may touch
-    (``touchable`` (E,)) nearer than ``within`` by its signed ``distances`` (F, E);
-    ``element_regions`` (E,) each element's region on the avatar (-1 none)."""
-    out = np.empty((len(distances), len(REGIONS)), dtype=bool)
-    kernels.touched_regions_kernel(contiguous(distances), contiguous(touchable),
-                                   contiguous(element_regions), float(within), out)
-    return out
-
-
-__all__ = ["CLEARANCE_REACH", "ELBOW_GIVE", "ELBOW_SHARE", "ELBOW_WEIGHT", "LARGEST_BALL",
-           "PASSES", "POLE_REACH", "SAMPLE_CELL", "SKIN_SINK", "SMALLEST_BALL", "SWIVEL_TRIES",
-           "PosedSolid", "SkinSolid", "grid_samples", "touched_regions", "vertex_normals"]
+__all__ = ["FOREARM_SAMPLE_CELL", "LARGEST_BALL", "PASSES", "POLE_REACH", "SAMPLE_CELL",
+           "SKIN_SINK", "SMALLEST_BALL", "SWIVEL_TRIES", "PosedSolid", "SkinSolid",
+           "grid_samples", "vertex_normals"]

@@ -42,7 +42,6 @@ from ..kernels import solver as solver_kernels
 from ..model.body_model import BodyModel
 from ..model.humanoid import FINGERS, SIDES, finger_bone_name
 from ..model.pose import BodyPose, local_from_world
-from ..model.skin_regions import bone_regions
 from ..model.surface import KIND_FLOOR
 from .arm_contacts import (
     CONTACT_FAR,
@@ -195,10 +194,6 @@ class RetargetSolver(LimbStages):
         # there): a performer's elbow touches where its target is that much nearer
         capsules = {c.bone: c.radius_head for c in user.body.capsules}
         self._elbow_depth = {s: float(capsules.get(f"forearm_{s}", 0.0)) for s in SIDES}
-        # each element's body region on the avatar's skin (-1: the floor)
-        bones = self.ego.destination_elements.bones
-        self._element_regions = np.where(
-            bones >= 0, bone_regions(body.topology)[np.maximum(bones, 0)], -1).astype(np.int64)
 
     # ------------------------------------------------------------------------------ API
 
@@ -388,7 +383,7 @@ class RetargetSolver(LimbStages):
         # call, exactly as they would one after the other.
         self._solve_limbs(rot, raw, decoded, near, allowed, user_frames,
                           [av.limbs["l"][1], av.limbs["r"][1], av.limbs[SIDES[0]][0]],
-                          [SIDES[0]], distances)
+                          [SIDES[0]])
         pose = raw
         for sweep in range(self.sweeps):
             for s in SIDES:
@@ -401,7 +396,7 @@ class RetargetSolver(LimbStages):
                     sub, self._arm_solid[s], decode(sub, encoding, pose, posed, rows=idx), pose,
                     allowed[:, idx], posed)
                 self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
-                                  [av.limbs[s][0]], [s], distances)
+                                  [av.limbs[s][0]], [s])
         if again is None or self.sweeps == 0 or not np.any(again.touch > 0.0):
             return av.forward(rot, root), decoded
         pose = av.forward(rot, root)

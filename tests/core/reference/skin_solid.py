@@ -86,64 +86,29 @@ def rigid_shift(local: Array, rotations: Array, origins: Array, allowed: float,
     return shift
 
 
-def clearance(points: Array, centres: Array, radii: Array, starts: NDArray[np.int64],
-              groups: NDArray[np.int64], reach: float) -> Array:
-    """The least |x - c| - r (F, P) over the chosen balls, at most ``reach``."""
-    n = _chosen(starts, groups)
-    if not n.size:
-        return np.full(points.shape[:-1], reach)
-    d = np.linalg.norm(points[:, :, None, :] - centres[:, None, n], axis=-1) - radii[n]
-    return np.minimum(d.min(axis=-1), reach)
-
-
-def touched_regions(distances: Array, touchable: NDArray[np.bool_],
-                    element_regions: NDArray[np.int64], within: float, count: int
-                    ) -> NDArray[np.bool_]:
-    out = np.zeros((len(distances), count), dtype=bool)
-    hit = touchable & (element_regions >= 0) & (np.abs(distances) < within)
-    for f, e in zip(*np.nonzero(hit), strict=True):
-        out[f, element_regions[e]] = True
-    return out
-
-
 def forearm_poles(rot: Array, root: Array, upper: int, lower: int, l1: float, l2: float,
                   local: Array, allowed: float, angles: Array, pole_reach: float,
-                  touched: NDArray[np.bool_], group_regions: NDArray[np.int64],
-                  elbow_give: float, elbow_share: float, elbow_weight: float, reach: float,
-                  centres: Array, radii: Array, starts: NDArray[np.int64],
-                  groups: NDArray[np.int64]) -> tuple[Array, NDArray[np.bool_]]:
+                  held: NDArray[np.bool_], centres: Array, radii: Array,
+                  starts: NDArray[np.int64], groups: NDArray[np.int64]
+                  ) -> tuple[Array, NDArray[np.bool_]]:
     elbow = root + l1 * rot[:, upper, :, 2]
     r = rot[:, lower]
-    own = local[local[:, 2] < elbow_share * l2]
 
-    def placed(turn: Array, samples: Array) -> tuple[Array, Array]:
-        """Samples (F, S, 3) and the elbow (F, 3) with the arm turned by ``turn`` about the
-        root."""
+    def depth_of(turn: Array) -> tuple[Array, Array]:
+        """The forearm's deepest depth (F,) and elbow (F, 3) with the arm turned by
+        ``turn`` (F, 3, 3) about the root."""
         e = root + np.einsum("fij,fj->fi", turn, elbow - root)
-        return np.einsum("fij,sj->fsi", turn @ r, samples) + e[:, None], e
+        world = np.einsum("fij,sj->fsi", turn @ r, local) + e[:, None]
+        return deepest(world, centres, radii, starts, groups)[0].max(axis=1), e
 
-    def cost_of(turn: Array) -> tuple[Array, Array, Array]:
-        world, e = placed(turn, local)
-        depth = deepest(world, centres, radii, starts, groups)[0].max(axis=1)
-        nearest = np.full(len(e), np.inf)
-        near, _ = placed(turn, own)
-        for f, region in zip(*np.nonzero(touched), strict=True):
-            chosen = groups[group_regions[groups] == region]
-            gap = clearance(near[f:f + 1], centres[f:f + 1], radii, starts, chosen,
-                            reach).min(initial=reach)
-            nearest[f] = min(nearest[f], max(gap, 0.0))
-        held = np.where(np.isfinite(nearest),
-                        elbow_weight * np.maximum(nearest - elbow_give, 0.0), 0.0)
-        return depth, held, e
-
-    now, held, _ = cost_of(np.broadcast_to(np.eye(3), r.shape))
+    now, _ = depth_of(np.broadcast_to(np.eye(3), r.shape))
     axis = tf.normalized(elbow + l2 * r[..., 2] - root)
-    least = now - allowed + held
+    least = now - allowed
     poles, pick = np.zeros(root.shape), np.full(len(rot), -1)
     for k, angle in enumerate(angles):
-        depth, held, e = cost_of(tf.axis_angle_matrix(axis, np.full(len(rot), angle)))
-        cost = np.maximum(depth - allowed, 0.0) + held
-        better = (now > allowed) & (cost < least - 1e-4)
+        depth, e = depth_of(tf.axis_angle_matrix(axis, np.full(len(rot), angle)))
+        cost = np.maximum(depth - allowed, 0.0)
+        better = ~held & (now > allowed) & (cost < least - 1e-4)
         least = np.where(better, cost, least)
         pick = np.where(better, k, pick)
         poles[better] = e[better]

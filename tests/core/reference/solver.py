@@ -203,10 +203,9 @@ def filtered_block(x: Array, times: Array, state: LiveState) -> Array:
 
 def solve_limbs(solver: RetargetSolver, rot: Array, pose: BodyPose, decoded: Array,
                 near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
-                finger_sides: list[str], distances: Array | None = None) -> None:
+                finger_sides: list[str]) -> None:
     """``RetargetSolver._solve_limbs``: two-bone IK and effector frames of ``limbs``, then the
-    fingers of ``finger_sides``, writing world rotations into ``rot`` (F, B, 3, 3) (on an
-    avatar without its skin: ``distances`` serve only the skin solid)."""
+    fingers of ``finger_sides``, writing world rotations into ``rot`` (F, B, 3, 3)."""
     av = solver._avatar
     stack = LimbStack.of(av, limbs)
     upper, lower, effector = stack.upper, stack.lower, stack.effector
