@@ -13,8 +13,12 @@ Every picture is made by the add-on's own code paths, nothing is staged by hand:
   (``LiveSession.tick`` with the live operator's pose writer) from the performer's trackers and
   gloves, the trackers drawn as spheres where they are;
 - ``clip.png``: a mocap clip (CMU 05_03, folding arms, BVH) performed by the virtual performer,
-  baked onto the woman as an action that plays from the NLA: four of its frames.
+  baked onto the woman as an action that plays from the NLA: four of its frames;
+- ``skin_closeup.png``: the demo's close-up of each avatar's worst contact measured on the skin
+  (what the quality report's skin figures look like).
 
+Each picture is written as RGB with PNG's strongest compression and box-downscaled by whole
+factors until it fits ``--max-kb`` (default 250 KB), so that the repository stays small.
 It takes a few minutes (the demo is most of it). Run from the repo root.
 """
 
@@ -23,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -49,6 +52,9 @@ CLIP = REPO.parent / "shared" / "assets" / "motion" / "cmu_005_03_folding_arms.b
 
 log = logging.getLogger("readme_pictures")
 
+MAX_KB = 250.0
+"""The most kilobytes one picture may take (``--max-kb``)."""
+
 
 def _one_avatar_scene(out: Path, fps: float) -> tuple[bpy.types.Object, object]:
     """A fresh scene with the calibrated woman, set up to render like the demo."""
@@ -64,13 +70,49 @@ def _one_avatar_scene(out: Path, fps: float) -> tuple[bpy.types.Object, object]:
     return armature, profile
 
 
+def downscale(pixels: np.ndarray, factor: int) -> np.ndarray:
+    """An image (H, W, C) -> (H // factor, W // factor, C), each pixel the mean of its
+    ``factor`` x ``factor`` block (the last rows and columns that fill no block are dropped)."""
+    if factor < 1:
+        raise ValueError(f"downscale factor {factor}: expected a whole number >= 1")
+    h, w, c = pixels.shape
+    h, w = h // factor * factor, w // factor * factor
+    blocks = pixels[:h, :w].reshape(h // factor, factor, w // factor, factor, c)
+    return blocks.mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+
+
+def save_small(pixels: np.ndarray, path: Path, max_width: int, max_kb: float) -> str:
+    """Write ``pixels`` (H, W, 4, bottom row first) to ``path`` as an RGB PNG at most
+    ``max_width`` pixels wide, downscaled further until the file is at most ``max_kb``;
+    returns a line saying what was written."""
+    scene = bpy.context.scene
+    scene.view_settings.view_transform = "Standard"  # the pixels are written as they are
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_mode, settings.compression = "PNG", "RGB", 100
+    factor = max(1, -(-pixels.shape[1] // max_width))
+    while True:
+        small = downscale(pixels, factor)
+        h, w, _ = small.shape
+        image = bpy.data.images.new(path.stem, w, h, alpha=True)
+        try:
+            image.pixels.foreach_set(np.ascontiguousarray(small).ravel())
+            image.save_render(str(path), scene=scene)
+        finally:
+            bpy.data.images.remove(image)
+        size_kb = path.stat().st_size / 1024
+        if size_kb <= max_kb or w <= 64:
+            break
+        factor += 1
+    return f"wrote {path}: {w} x {h} pixels, {size_kb:.0f} KB"
+
+
 def _render(path: Path) -> np.ndarray:
     bpy.context.scene.render.filepath = str(path)
     bpy.ops.render.render(write_still=True)
     return demo._read_png(path)
 
 
-def live_picture(work: Path, out: Path, key_time: float) -> None:
+def live_picture(work: Path, out: Path, key_time: float, max_kb: float) -> str:
     """The woman live at ``key_time`` of the demo's take, ticked frame by frame."""
     take = read_take(work / "demo" / "session" / "performance.take")
     user = load_user_profile(work / "demo" / "user.json")
@@ -90,10 +132,11 @@ def live_picture(work: Path, out: Path, key_time: float) -> None:
         bpy.ops.mesh.primitive_uv_sphere_add(radius=0.025, location=pose.matrix[:3, 3])
         sphere = bpy.context.active_object
         sphere.name, sphere.color = f"tracker {role}", material_colour
-    _render(out / "live.png")
+    return save_small(_render(work / "live.png"), out / "live.png", 840, max_kb)
 
 
-def clip_picture(work: Path, out: Path, clip: Path, user_path: Path) -> None:
+def clip_picture(work: Path, out: Path, clip: Path, user_path: Path, max_kb: float
+                 ) -> str:
     """A BVH clip performed by the virtual performer, baked onto the woman, four frames."""
     from selfcontact_retarget.simulation.session import simulate_session
 
@@ -109,7 +152,7 @@ def clip_picture(work: Path, out: Path, clip: Path, user_path: Path) -> None:
     for k, fraction in enumerate((0.1, 0.35, 0.6, 0.85)):
         scene.frame_set(round(bake.frame_start + fraction * (bake.frame_end - bake.frame_start)))
         tiles.append(_render(work / f"clip_{k}.png"))
-    demo._write_png(demo.tile_images(tiles, columns=4), out / "clip.png")
+    return save_small(demo.tile_images(tiles, columns=4), out / "clip.png", 1260, max_kb)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,7 +160,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "pictures",
                         help="the folder to write the pictures to (default: docs/pictures)")
     parser.add_argument("--clip", type=Path, default=CLIP, help="the BVH clip of clip.png")
+    parser.add_argument("--max-kb", type=float, default=MAX_KB,
+                        help=f"the most kilobytes one picture may take (default {MAX_KB:g})")
     args = parser.parse_args(argv)
+    if not args.max_kb > 0:
+        print(f"--max-kb {args.max_kb}: expected a positive number of kilobytes", file=sys.stderr)
+        return 1
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
     if not args.clip.is_file():
         print(f"--clip {args.clip}: no such file; expected a BVH clip", file=sys.stderr)
@@ -128,16 +176,21 @@ def main(argv: list[str] | None = None) -> int:
         report = demo.run_demo(work / "demo", say=print)
         keys = report["key_frames"]
         clasp = next(k for k in keys if "clasp" in k["name"])
-        shutil.copy(next((work / "demo" / "frames").glob(f"*{clasp['name']}.png")),
-                    args.out / "hero.png")
-        shutil.copy(work / "demo" / "contact_sheet.png", args.out / "batch.png")
-        live_picture(work, args.out, float(clasp["time"]))
-        clip_picture(work, args.out, args.clip, work / "demo" / "user.json")
+        hero = next((work / "demo" / "frames").glob(f"*{clasp['name']}.png"))
+        written = [
+            save_small(demo._read_png(hero), args.out / "hero.png", 840, args.max_kb),
+            save_small(demo._read_png(work / "demo" / "contact_sheet.png"),
+                       args.out / "batch.png", 1260, args.max_kb),
+            save_small(demo._read_png(work / "demo" / "skin_closeups.png"),
+                       args.out / "skin_closeup.png", 1260, args.max_kb),
+            live_picture(work, args.out, float(clasp["time"]), args.max_kb),
+            clip_picture(work, args.out, args.clip, work / "demo" / "user.json", args.max_kb),
+        ]
         (args.out / "pictures.json").write_text(json.dumps(
             {"hero": clasp, "made_by": "scripts/readme_pictures.py"}, indent=1),
             encoding="utf-8")
-    for name in ("hero.png", "batch.png", "live.png", "clip.png"):
-        print(f"wrote {args.out / name}")
+    for line in written:
+        print(line)
     return 0
 
 
