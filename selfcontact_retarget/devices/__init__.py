@@ -1,8 +1,8 @@
 """Tracking sources behind one small protocol (DESIGN.md section 7). Never imports bpy.
 
 ``open_source("vmc://127.0.0.1:39539")`` opens one source, ``open_sources([...])`` merges several
-into one TrackerFrame stream; see :mod:`.sources` for the protocol and README.md ("Devices") for
-the schemes."""
+into one TrackerFrame stream; see :mod:`.sources` for the protocol and docs/devices.md for the
+schemes."""
 
 from .source_base import Source, SourceError, SourceState, SourceStatus
 from .sources import (

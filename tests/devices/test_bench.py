@@ -1,5 +1,5 @@
 """The devices-bench command runs end to end and reports its figures (it measures; the figures
-themselves are for the README, not asserted beyond counting)."""
+themselves are for docs/benchmarks.md, not asserted beyond counting)."""
 
 from __future__ import annotations
 
