@@ -7,8 +7,8 @@ Every picture is made by the add-on's own code paths, nothing is staged by hand:
 
 - ``hero.png``: the bundled avatars side by side at the clasped-hands moment of the virtual
   performer's contact script, each calibrated, retargeted and baked (the demo's own run);
-- ``batch.png``: the demo's contact sheet, every scripted contact on every avatar: what a batch
-  of takes onto avatars gives to look at;
+- ``batch.png``: the demo's contact renders, every scripted contact on every avatar: what a
+  batch of takes onto avatars gives to look at;
 - ``live.png``: the average woman puppeteered frame by frame by the live session's own step
   (``LiveSession.tick`` with the live operator's pose writer) from the performer's trackers and
   gloves, the trackers drawn as spheres where they are;
@@ -17,8 +17,11 @@ Every picture is made by the add-on's own code paths, nothing is staged by hand:
 - ``skin_closeup.png``: the demo's close-up of each avatar's worst contact measured on the skin
   (what the quality report's skin figures look like).
 
-Each picture is written as RGB with PNG's strongest compression and box-downscaled by whole
-factors until it fits ``--max-kb`` (default 250 KB), so that the repository stays small.
+Each picture is cropped to what was rendered (the white around it cut, the same box for every
+tile of one picture), its colours rounded to 64 levels, written as RGB at PNG's strongest
+compression and box-downscaled by whole factors until it fits ``--max-kb`` (default 250 KB).
+``--demo DIR`` keeps the demo's run in DIR, and a later call with the same DIR renders from it
+without running the demo again.
 It takes a few minutes (the demo is most of it). Run from the repo root.
 """
 
@@ -55,6 +58,9 @@ log = logging.getLogger("readme_pictures")
 MAX_KB = 250.0
 """The most kilobytes one picture may take (``--max-kb``)."""
 
+LEVELS = 64
+"""Levels per colour channel in the written pictures (Workbench's shading needs no more)."""
+
 
 def _one_avatar_scene(out: Path, fps: float) -> tuple[bpy.types.Object, object]:
     """A fresh scene with the calibrated woman, set up to render like the demo."""
@@ -68,6 +74,25 @@ def _one_avatar_scene(out: Path, fps: float) -> tuple[bpy.types.Object, object]:
     demo._setup_render(out)
     demo._setup_camera(1, float(profile.body.skeleton.frame("head")[2, 3]) + 0.25)
     return armature, profile
+
+
+def content_box(tiles: list[np.ndarray], margin: int = 12) -> tuple[int, int, int, int]:
+    """The rows and columns (r0, r1, c0, c1) holding anything but the white background in any
+    of ``tiles`` (RGBA images (H, W, 4) of one size), widened by ``margin`` pixels."""
+    drawn = np.zeros(tiles[0].shape[:2], dtype=bool)
+    for tile in tiles:
+        drawn |= (tile[..., :3] < 0.98).any(axis=-1)
+    rows, cols = np.flatnonzero(drawn.any(axis=1)), np.flatnonzero(drawn.any(axis=0))
+    if rows.size == 0:
+        return 0, drawn.shape[0], 0, drawn.shape[1]
+    return (max(0, rows[0] - margin), min(drawn.shape[0], rows[-1] + 1 + margin),
+            max(0, cols[0] - margin), min(drawn.shape[1], cols[-1] + 1 + margin))
+
+
+def cropped(tiles: list[np.ndarray]) -> list[np.ndarray]:
+    """``tiles`` cut to their common :func:`content_box`."""
+    r0, r1, c0, c1 = content_box(tiles)
+    return [tile[r0:r1, c0:c1] for tile in tiles]
 
 
 def downscale(pixels: np.ndarray, factor: int) -> np.ndarray:
@@ -92,6 +117,7 @@ def save_small(pixels: np.ndarray, path: Path, max_width: int, max_kb: float) ->
     factor = max(1, -(-pixels.shape[1] // max_width))
     while True:
         small = downscale(pixels, factor)
+        small[..., :3] = np.round(small[..., :3] * (LEVELS - 1)) / (LEVELS - 1)
         h, w, _ = small.shape
         image = bpy.data.images.new(path.stem, w, h, alpha=True)
         try:
@@ -112,10 +138,10 @@ def _render(path: Path) -> np.ndarray:
     return demo._read_png(path)
 
 
-def live_picture(work: Path, out: Path, key_time: float, max_kb: float) -> str:
+def live_picture(work: Path, demo_dir: Path, out: Path, key_time: float, max_kb: float) -> str:
     """The woman live at ``key_time`` of the demo's take, ticked frame by frame."""
-    take = read_take(work / "demo" / "session" / "performance.take")
-    user = load_user_profile(work / "demo" / "user.json")
+    take = read_take(demo_dir / "session" / "performance.take")
+    user = load_user_profile(demo_dir / "user.json")
     armature, profile = _one_avatar_scene(work, float(take.header.rate))
     writer = ArmaturePoseWriter(armature, rig_pose_map(armature, profile))
     session = LiveSession(build_solver(user, profile), None, writer)
@@ -132,7 +158,7 @@ def live_picture(work: Path, out: Path, key_time: float, max_kb: float) -> str:
         bpy.ops.mesh.primitive_uv_sphere_add(radius=0.025, location=pose.matrix[:3, 3])
         sphere = bpy.context.active_object
         sphere.name, sphere.color = f"tracker {role}", material_colour
-    return save_small(_render(work / "live.png"), out / "live.png", 840, max_kb)
+    return save_small(cropped([_render(work / "live.png")])[0], out / "live.png", 840, max_kb)
 
 
 def clip_picture(work: Path, out: Path, clip: Path, user_path: Path, max_kb: float
@@ -152,7 +178,8 @@ def clip_picture(work: Path, out: Path, clip: Path, user_path: Path, max_kb: flo
     for k, fraction in enumerate((0.1, 0.35, 0.6, 0.85)):
         scene.frame_set(round(bake.frame_start + fraction * (bake.frame_end - bake.frame_start)))
         tiles.append(_render(work / f"clip_{k}.png"))
-    return save_small(demo.tile_images(tiles, columns=4), out / "clip.png", 1260, max_kb)
+    return save_small(demo.tile_images(cropped(tiles), columns=4), out / "clip.png", 1260,
+                      max_kb)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -160,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "pictures",
                         help="the folder to write the pictures to (default: docs/pictures)")
     parser.add_argument("--clip", type=Path, default=CLIP, help="the BVH clip of clip.png")
+    parser.add_argument("--demo", type=Path, default=None,
+                        help="a folder for the demo's run, reused when it already holds one "
+                             "(default: a temporary folder)")
     parser.add_argument("--max-kb", type=float, default=MAX_KB,
                         help=f"the most kilobytes one picture may take (default {MAX_KB:g})")
     args = parser.parse_args(argv)
@@ -173,18 +203,28 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
-        report = demo.run_demo(work / "demo", say=print)
+        demo_dir = args.demo if args.demo is not None else work / "demo"
+        report_path = demo_dir / "report.json"
+        if report_path.is_file():
+            report = json.loads(report_path.read_text(encoding="utf-8"))
+            print(f"using the demo's run in {demo_dir}")
+        else:
+            report = demo.run_demo(demo_dir, say=print)
         keys = report["key_frames"]
         clasp = next(k for k in keys if "clasp" in k["name"])
-        hero = next((work / "demo" / "frames").glob(f"*{clasp['name']}.png"))
+        frames = demo_dir / "frames"
+        hero = next(frames.glob(f"*{clasp['name']}.png"))
+        contacts = [demo._read_png(next(frames.glob(f"{i:02d}_{k['name']}.png")))
+                    for i, k in enumerate(keys)]
         written = [
-            save_small(demo._read_png(hero), args.out / "hero.png", 840, args.max_kb),
-            save_small(demo._read_png(work / "demo" / "contact_sheet.png"),
-                       args.out / "batch.png", 1260, args.max_kb),
-            save_small(demo._read_png(work / "demo" / "skin_closeups.png"),
+            save_small(cropped([demo._read_png(hero)])[0], args.out / "hero.png", 840,
+                       args.max_kb),
+            save_small(demo.tile_images(cropped(contacts), columns=3), args.out / "batch.png",
+                       1260, args.max_kb),
+            save_small(demo._read_png(demo_dir / "skin_closeups.png"),
                        args.out / "skin_closeup.png", 1260, args.max_kb),
-            live_picture(work, args.out, float(clasp["time"]), args.max_kb),
-            clip_picture(work, args.out, args.clip, work / "demo" / "user.json", args.max_kb),
+            live_picture(work, demo_dir, args.out, float(clasp["time"]), args.max_kb),
+            clip_picture(work, args.out, args.clip, demo_dir / "user.json", args.max_kb),
         ]
         (args.out / "pictures.json").write_text(json.dumps(
             {"hero": clasp, "made_by": "scripts/readme_pictures.py"}, indent=1),

@@ -14,10 +14,28 @@ from ..core.formats.profiles import AvatarProfile
 from ..core.retarget.skin_metrics import toucher_bone
 from .scene_arrays import evaluated_vertices, skinned_meshes
 
-__all__ = ["CLOSEUP_SCALE", "render_closeups", "worst_contact"]
+__all__ = ["CLOSEUP_SCALE", "fit_label", "render_closeups", "worst_contact"]
 
 CLOSEUP_SCALE = 0.5
 """Metres across one close-up."""
+
+LABEL_SIZE = 0.02
+"""The close-up label's text size (metres), unless its longest line needs it smaller."""
+
+LABEL_WIDTH = 0.9
+"""The most of the close-up's width the label may span."""
+
+
+def fit_label(label: bpy.types.Object, text: str, size: float, width: float) -> None:
+    """Set the text object ``label`` to ``text`` at ``size`` (metres), shrunk so that it spans
+    at most ``width`` metres (an avatar's name and its contact cut off at both edges before)."""
+    label.data.body = text
+    label.data.size = size
+    bpy.context.view_layer.update()
+    spans = label.dimensions.x
+    if spans > width:
+        label.data.size = size * width / spans
+        bpy.context.view_layer.update()
 
 
 def worst_contact(contacts: Sequence[dict]) -> dict | None:
@@ -57,10 +75,10 @@ def render_closeups(avatars: Sequence[tuple[str, bpy.types.Object, AvatarProfile
                 math.radians(8.0)))
             camera.data.ortho_scale = CLOSEUP_SCALE
             label.location = (centre[0], centre[1] - 0.3, centre[2] + 0.11)  # before the body
-            label.data.size = 0.022
-            label.data.body = (f"{name}: {contact['name'].replace('_', ' ')}, skin "
-                               f"{worst['ours']['penetration_mm']['p95']:.0f} mm in "
-                               f"(copy {worst['baseline']['penetration_mm']['p95']:.0f})")
+            fit_label(label, f"{name}\n{contact['name'].replace('_', ' ')}: skin "
+                             f"{worst['ours']['penetration_mm']['p95']:.0f} mm in "
+                             f"(copy {worst['baseline']['penetration_mm']['p95']:.0f})",
+                      LABEL_SIZE, LABEL_WIDTH * CLOSEUP_SCALE)
             path = frames_dir / f"closeup_{k:02d}_{name}.png"
             scene.render.filepath = str(path)
             bpy.ops.render.render(write_still=True)

@@ -8,7 +8,8 @@ import pytest
 
 pytest.importorskip("bpy")
 
-from selfcontact_retarget.blender.demo import contact_key_frames, tile_images
+from selfcontact_retarget.blender.demo import _make_label, contact_key_frames, tile_images
+from selfcontact_retarget.blender.demo_closeups import CLOSEUP_SCALE, LABEL_SIZE, fit_label
 from selfcontact_retarget.cli import COMMANDS
 
 
@@ -36,3 +37,19 @@ def test_tiles_fill_the_sheet_row_by_row_from_the_top():
 
 def test_the_demo_command_is_registered():
     assert "demo" in {c.name for c in COMMANDS}
+
+
+def test_a_close_up_label_fits_inside_the_frame_and_a_short_one_keeps_its_size():
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    label = _make_label(0.0, 1.0, 0.12)
+    long_text = ("female_average_game_engine\n"
+                 "elbow to opposite knee: skin 177 mm in (copy 177), and more words than fit")
+    fit_label(label, long_text, LABEL_SIZE, 0.9 * CLOSEUP_SCALE)
+    assert label.data.body == long_text
+    assert label.dimensions.x == pytest.approx(0.9 * CLOSEUP_SCALE, rel=0.02)
+    assert label.data.size < LABEL_SIZE
+    fit_label(label, "child", LABEL_SIZE, 0.9 * CLOSEUP_SCALE)
+    assert label.data.size == pytest.approx(LABEL_SIZE)
+    assert 0.0 < label.dimensions.x < 0.9 * CLOSEUP_SCALE
