@@ -485,7 +485,8 @@ def _run_retarget(args: argparse.Namespace) -> int:
     # A farm cancels a task with SIGTERM: end it as Ctrl-C does, partial files removed.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     run_task(args.user, args.avatar, args.take, args.out, args.report, args.reduce,
-             lambda tmp: retarget(tmp, None), say=lambda line: print(line, file=sys.stderr))
+             lambda tmp: retarget(tmp, None), say=lambda line: print(line, file=sys.stderr),
+             bone_map=args.bone_map)
     return 0
 
 
@@ -511,6 +512,7 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executable", metavar="PROGRAM",
                         help="with --plan: what runs each task, Blender's binary or a Python "
                         "with bpy (default: blender)")
+    _force_argument(parser)
     _map_argument(parser)
 
 
@@ -535,9 +537,6 @@ def _run_batch(args: argparse.Namespace) -> int:
     if args.executable is not None and args.plan is None:
         raise CommandError("--executable names what runs a planned job's tasks; it goes with "
                            "--plan BUNDLE")
-    if args.plan is not None and args.bone_map is not None:
-        raise CommandError("--map does not go into a planned farm job; calibrate the avatars "
-                           "with calibrate-avatar --map and save them, then plan the batch")
     if args.plan is not None and args.sources:
         raise CommandError("--plan plans takes (--takes) as farm tasks; clips (--sources) run "
                            "with batch itself")
@@ -545,7 +544,7 @@ def _run_batch(args: argparse.Namespace) -> int:
         from .production.farm import plan_farm, write_bundle
 
         plan = plan_farm(args.user, args.avatars, args.takes, args.out,
-                         args.executable or "blender", args.reduce)
+                         args.executable or "blender", args.reduce, bone_map=args.bone_map)
         write_bundle(plan, args.plan)
         print(f"planned {len(plan.tasks)} tasks in {args.plan} (template.yaml, commands.txt); "
               f"outputs go to {plan.out_dir}; then: batch --collect {args.plan}")
@@ -567,7 +566,8 @@ def _run_batch(args: argparse.Namespace) -> int:
                             args.takes or [Path(s) for s in args.sources], args.out,
                             args.workers, say=lambda line: print(line, flush=True),
                             reduce_degrees=args.reduce, bone_map=args.bone_map,
-                            clips=bool(args.sources), clip_options=clip_options)
+                            clips=bool(args.sources), clip_options=clip_options,
+                            force=args.force)
     except BatchInterruptedError as exc:
         print(exc, flush=True)
         return 128 + exc.signum

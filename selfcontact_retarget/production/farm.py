@@ -85,7 +85,8 @@ class FarmTask:
 @dataclass(frozen=True)
 class FarmPlan:
     """Everything a bundle says: where the inputs, outputs and package are on this machine,
-    the executable, the key reduction and the tasks (take-major order, as ``batch`` runs)."""
+    the executable, the key reduction, the tasks (take-major order, as ``batch`` runs) and the
+    bone map every task applies (its name under the input folder), if any."""
 
     user_name: str
     input_dir: Path
@@ -94,6 +95,7 @@ class FarmPlan:
     executable: str
     reduce_degrees: float
     tasks: tuple[FarmTask, ...]
+    map_name: str | None = None
 
     @property
     def runs_blender(self) -> bool:
@@ -111,13 +113,18 @@ def file_digest(path: Path) -> str:
 
 
 def inputs_digest(user: Path, take: Path, avatar: str, reduce_degrees: float,
-                  digest_of: Callable[[Path], str] = file_digest) -> str:
+                  digest_of: Callable[[Path], str] = file_digest,
+                  bone_map: Path | None = None) -> str:
     """The SHA-256 (hex) of what a task's result depends on: the package version, the bytes of
-    the performer's profile, the take and the avatar file (each through ``digest_of``), the
-    armature named in ``avatar`` (``FILE[:ARMATURE]``) and the key reduction."""
+    the performer's profile, the take, the avatar file and the bone map if one is given (each
+    through ``digest_of``), the armature named in ``avatar`` (``FILE[:ARMATURE]``) and the key
+    reduction."""
     file, armature = parse_avatar_spec(avatar)
     h = hashlib.sha256(f"selfcontact_retarget {__version__}\n".encode())
-    for role, path in (("user", Path(user)), ("take", Path(take)), ("avatar", file)):
+    files = [("user", Path(user)), ("take", Path(take)), ("avatar", file)]
+    if bone_map is not None:  # absent, the digest is the one of a plan without a map
+        files.append(("map", Path(bone_map)))
+    for role, path in files:
         h.update(f"{role} {digest_of(path)}\n".encode())
     h.update(f"armature {armature or ''}\nreduce {float(reduce_degrees)!r}\n".encode())
     return h.hexdigest()
@@ -152,7 +159,8 @@ def _remove_partials(*outputs: Path) -> None:
 
 def run_task(user: Path, avatar: str, take: Path, out_blend: Path, report: Path,
              reduce_degrees: float, work: Callable[[Path], dict],
-             say: Callable[[str], None] = lambda line: None) -> bool:
+             say: Callable[[str], None] = lambda line: None,
+             bone_map: Path | None = None) -> bool:
     """Run one task idempotently: skip it (False) when its outputs are current, else call
     ``work(temporary .blend path)`` for the report document, rename the .blend into place and
     write the report with ``inputs_digest`` (True). When ``work`` raises, nothing is left under
@@ -160,7 +168,7 @@ def run_task(user: Path, avatar: str, take: Path, out_blend: Path, report: Path,
     the exception goes on."""
     failure = failure_record(report)
     try:
-        digest = inputs_digest(user, take, avatar, reduce_degrees)
+        digest = inputs_digest(user, take, avatar, reduce_degrees, bone_map=bone_map)
     except OSError as exc:
         _record_failure(failure, user, avatar, take, None, exc)
         raise
@@ -203,12 +211,15 @@ def _record_failure(path: Path, user: Path, avatar: str, take: Path, digest: str
 
 def plan_farm(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
               executable: str = "blender", reduce_degrees: float = 0.0,
-              package_root: Path = PACKAGE_PARENT) -> FarmPlan:
-    """Every take onto every avatar as farm tasks; ValueError when an input is missing, two
-    tasks would write the same files or a list is longer than a task parameter may be."""
+              package_root: Path = PACKAGE_PARENT, bone_map: Path | None = None) -> FarmPlan:
+    """Every take onto every avatar as farm tasks, each applying ``bone_map`` if given;
+    ValueError when an input is missing, two tasks would write the same files or a list is
+    longer than a task parameter may be."""
     if not avatars or not takes:
         raise ValueError("expected at least one avatar and one take")
     files = [Path(user), *map(Path, takes), *(parse_avatar_spec(a)[0] for a in avatars)]
+    if bone_map is not None:
+        files.append(Path(bone_map))
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
         raise ValueError(f"expected input files; not found: {', '.join(missing)}")
@@ -236,11 +247,12 @@ def plan_farm(user: Path, avatars: Sequence[str], takes: Sequence[Path], out_dir
     tasks = tuple(
         FarmTask(str(job.take), job.avatar, name(job.take), avatar_name(job.avatar),
                  job.out_blend.stem,
-                 inputs_digest(Path(user), job.take, job.avatar, reduce_degrees, digest_once))
+                 inputs_digest(Path(user), job.take, job.avatar, reduce_degrees, digest_once,
+                               bone_map))
         for job in jobs)
     return FarmPlan(name(Path(user)), input_dir, Path(os.path.abspath(out_dir)),
                     Path(os.path.abspath(package_root)), executable, float(reduce_degrees),
-                    tasks)
+                    tasks, None if bone_map is None else name(Path(bone_map)))
 
 
 def _command(plan: FarmPlan, executable: str, package_root: str, input_dir: str,
@@ -255,7 +267,9 @@ def _command(plan: FarmPlan, executable: str, package_root: str, input_dir: str,
     return [executable, *launch,
             *retarget_arguments(join(input_dir, plan.user_name), join(input_dir, avatar),
                                 join(input_dir, take), join(output_dir, f"{base}.blend"),
-                                join(output_dir, f"{base}.json"), plan.reduce_degrees),
+                                join(output_dir, f"{base}.json"), plan.reduce_degrees,
+                                None if plan.map_name is None
+                                else join(input_dir, plan.map_name)),
             "--if-changed"]
 
 
@@ -368,6 +382,8 @@ def write_bundle(plan: FarmPlan, bundle: Path) -> list[Path]:
               "InputDir": str(plan.input_dir), "OutputDir": str(plan.out_dir)}
     inputs = [plan.input_dir / plan.user_name, *(plan.input_dir / t for t in
               _unique([t.take_name for t in plan.tasks]))]
+    if plan.map_name is not None:
+        inputs.append(plan.input_dir / plan.map_name)
     inputs += [plan.input_dir / parse_avatar_spec(a)[0] for a in
                _unique([t.avatar_name for t in plan.tasks])]
     documents = {

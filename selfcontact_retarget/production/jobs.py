@@ -102,9 +102,11 @@ def output_base(take: Path | str, avatar: str) -> str:
 
 def retarget_arguments(user: str | None, avatar: str, take: str, out_blend: str, report: str,
                        reduce_degrees: float = 0.0, bone_map: str | None = None,
-                       clip_options: Sequence[str] | None = None) -> list[str]:
+                       clip_options: Sequence[str] | None = None,
+                       force: bool = False) -> list[str]:
     """The ``retarget`` command line of one job (after the program that runs it): a take with
-    ``user``'s profile, or with ``clip_options`` a mocap clip (``--source``)."""
+    ``user``'s profile, or with ``clip_options`` a mocap clip (``--source``); ``force``
+    replaces the job's existing outputs."""
     what = ["--user", str(user), "--avatar", avatar, "--take", take] if clip_options is None \
         else ["--source", take, *clip_options, "--avatar", avatar]
     args = ["retarget", *what, "--out", out_blend, "--report", report]
@@ -112,6 +114,8 @@ def retarget_arguments(user: str | None, avatar: str, take: str, out_blend: str,
         args += ["--reduce", str(reduce_degrees)]
     if bone_map is not None:
         args += ["--map", bone_map]
+    if force:
+        args.append("--force")
     return args
 
 
@@ -197,31 +201,35 @@ class _Launcher:
                 proc.kill()
 
 
-def _discard_outputs(job: BatchJob, since: float) -> None:
-    """Remove what an interrupted job wrote: its report, and its .blend (and Blender's
-    ``.blend@`` temporary) when written after ``since`` (an earlier run's are kept)."""
-    job.report.unlink(missing_ok=True)
-    job.out_blend.with_name(job.out_blend.name + "@").unlink(missing_ok=True)
+def _written_since(path: Path, since: float) -> bool:
+    """Whether ``path`` exists and was written at ``since`` (a ``time.time()``) or later."""
     try:
-        if job.out_blend.stat().st_mtime >= since:
-            job.out_blend.unlink()
+        return path.stat().st_mtime >= since
     except FileNotFoundError:
-        pass
+        return False
+
+
+def _discard_outputs(job: BatchJob, since: float) -> None:
+    """Remove what an interrupted job wrote: its report and .blend (and Blender's ``.blend@``
+    temporary) when written after ``since`` (an earlier run's are kept)."""
+    job.out_blend.with_name(job.out_blend.name + "@").unlink(missing_ok=True)
+    for output in (job.report, job.out_blend):
+        if _written_since(output, since):
+            output.unlink(missing_ok=True)
 
 
 def _run_job(job: BatchJob, user: Path | None, command: Sequence[str], reduce_degrees: float,
              launcher: _Launcher, bone_map: Path | None = None,
-             clip_options: Sequence[str] | None = None) -> JobResult:
+             clip_options: Sequence[str] | None = None, force: bool = False) -> JobResult:
     start = time.perf_counter()
     args = [*command, *retarget_arguments(None if user is None else str(user), job.avatar,
                                           str(job.take), str(job.out_blend), str(job.report),
                                           reduce_degrees,
                                           None if bone_map is None else str(bone_map),
-                                          clip_options)]
+                                          clip_options, force)]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PACKAGE_PARENT),
                                                     env.get("PYTHONPATH", "")) if p)
-    job.report.unlink(missing_ok=True)
     started_at = time.time() - 1.0  # file times may be coarser than the clock
     ran = launcher.run(args, env)
     if ran is None:
@@ -234,7 +242,7 @@ def _run_job(job: BatchJob, user: Path | None, command: Sequence[str], reduce_de
         _discard_outputs(job, started_at)
         return JobResult(str(job.take), job.avatar, False, seconds, "interrupted",
                          state="interrupted")
-    if returncode != 0 or not job.report.is_file():
+    if returncode != 0 or not _written_since(job.report, started_at):
         return JobResult(str(job.take), job.avatar, False, seconds,
                          f"exit {returncode}: {_last_error(output)}", state="failed")
     doc = json.loads(job.report.read_text(encoding="utf-8"))
@@ -320,15 +328,25 @@ def _result_after_stop(job: BatchJob, future: Future | None) -> JobResult:
     return JobResult(str(job.take), job.avatar, False, 0.0, "not started", state="not started")
 
 
+def _check_results_absent(jobs: Sequence[BatchJob], out_dir: Path, force: bool) -> None:
+    """ValueError naming the jobs' results already in ``out_dir``, unless ``force``."""
+    held = [p.name for job in jobs for p in (job.out_blend, job.report) if p.exists()]
+    if held and not force:
+        shown = ", ".join(held[:3]) + (f" and {len(held) - 3} more" if len(held) > 3 else "")
+        raise ValueError(f"--out {out_dir}: {len(held)} results of this batch are already "
+                         f"there ({shown}); expected a new folder, or --force to replace them")
+
+
 def run_batch(user: Path | None, avatars: Sequence[str], takes: Sequence[Path], out_dir: Path,
               workers: int | None = None, say: Callable[[str], None] = print,
               command: Sequence[str] | None = None, reduce_degrees: float = 0.0,
               bone_map: Path | None = None, clips: bool = False,
-              clip_options: Sequence[str] = ()) -> list[JobResult]:
+              clip_options: Sequence[str] = (), force: bool = False) -> list[JobResult]:
     """Run every take onto every avatar with ``workers`` processes at once (default: the CPU
     count, at most the number of jobs); returns the results in job order. ``bone_map``, a bone
     map file, maps every avatar. With ``clips``, ``takes`` are mocap clips (``retarget
-    --source``, with ``clip_options``) and ``user`` is not used. Raises
+    --source``, with ``clip_options``) and ``user`` is not used. A job's results already in
+    ``out_dir`` are a ValueError before any job runs, unless ``force`` replaces them. Raises
     :class:`BatchInterruptedError` (after writing ``summary.json``) on SIGINT or SIGTERM."""
     if not avatars or not takes:
         raise ValueError("expected at least one avatar and one take or clip")
@@ -341,6 +359,7 @@ def run_batch(user: Path | None, avatars: Sequence[str], takes: Sequence[Path], 
         bone_map = Path(bone_map).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(takes, avatars, out_dir)
+    _check_results_absent(jobs, out_dir, force)
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     cmd = list(command) if command is not None else default_command()
     say(f"batch: {len(jobs)} jobs ({len(takes)} takes x {len(avatars)} avatars) on {n} "
@@ -353,7 +372,7 @@ def run_batch(user: Path | None, avatars: Sequence[str], takes: Sequence[Path], 
     with _signals_raise() as caught:
         try:
             futures = {pool.submit(_run_job, job, user, cmd, reduce_degrees, launcher,
-                                   bone_map, list(clip_options) if clips else None): k
+                                   bone_map, list(clip_options) if clips else None, force): k
                        for k, job in enumerate(jobs)}
             for future in as_completed(futures):
                 k = futures[future]

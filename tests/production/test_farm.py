@@ -287,3 +287,33 @@ def test_the_command_line_plans_and_collects(tmp_path, capsys, caplog):
     assert [r.getMessage() for r in caplog.records] == [
         "batch needs --avatars, --takes or --sources (or --collect BUNDLE)",
         "--executable names what runs a planned job's tasks; it goes with --plan BUNDLE"]
+
+
+def test_a_planned_job_carries_the_bone_map_into_every_task_and_its_digest(tmp_path):
+    from selfcontact_retarget.cli import main
+
+    user, avatars, takes = _inputs(tmp_path / "project")
+    bone_map = tmp_path / "project" / "maps" / "rig_map.json"
+    bone_map.parent.mkdir()
+    bone_map.write_text('{"format": "selfcontact_retarget.bone_map"}')
+    assert main(["batch", "--user", str(user), "--avatars", *avatars, "--takes",
+                 *map(str, takes), "--out", str(tmp_path / "out"), "--map", str(bone_map),
+                 "--plan", str(tmp_path / "job")]) == 0
+    lines = (tmp_path / "job" / "commands.txt").read_text().splitlines()
+    for line in lines:
+        argv = shlex.split(line)
+        assert argv[argv.index("--map") + 1] == str(bone_map)
+    _job(tmp_path / "job")  # the template with the map still validates
+    template = yaml.safe_load((tmp_path / "job" / "template.yaml").read_text())
+    args = template["steps"][0]["script"]["actions"]["onRun"]["args"]
+    assert args[args.index("--map") + 1] == "{{Param.InputDir}}/maps/rig_map.json"
+    refs = yaml.safe_load((tmp_path / "job" / "asset_references.yaml").read_text())
+    assert str(bone_map) in refs["assetReferences"]["inputs"]["filenames"]
+    # the map is one of the task's inputs: the digest changes with its bytes, not without it
+    plan = json.loads((tmp_path / "job" / "plan.json").read_text())
+    digest = plan["tasks"][0]["digest"]
+    take, avatar = plan["tasks"][0]["take"], plan["tasks"][0]["avatar"]
+    assert digest == inputs_digest(user, Path(take), avatar, 0.0, bone_map=bone_map)
+    assert digest != inputs_digest(user, Path(take), avatar, 0.0)
+    bone_map.write_text('{"format": "selfcontact_retarget.bone_map", "edited": 1}')
+    assert digest != inputs_digest(user, Path(take), avatar, 0.0, bone_map=bone_map)
