@@ -14,7 +14,7 @@ from ..core.formats.profiles import AvatarProfile
 from ..core.retarget.skin_metrics import toucher_bone
 from .scene_arrays import evaluated_vertices, skinned_meshes
 
-__all__ = ["CLOSEUP_SCALE", "fit_label", "render_closeups", "worst_contact"]
+__all__ = ["CLOSEUP_SCALE", "fit_label", "label_card", "render_closeups", "worst_contact"]
 
 CLOSEUP_SCALE = 0.5
 """Metres across one close-up."""
@@ -45,6 +45,24 @@ def worst_contact(contacts: Sequence[dict]) -> dict | None:
         return None
     return max(contacts, key=lambda c: (c["ours"]["penetration_mm"]["p95"],
                                         c["ours"]["gap_mm"]["median"]))
+
+
+def label_card(label: bpy.types.Object) -> bpy.types.Object:
+    """A white card just behind the text object ``label``, a little larger than its text,
+    parented to it: the label reads on it over the body (Workbench's screen-space cavity, taken
+    from the depth behind the text, lightened the letters across the body's edges)."""
+    corners = np.array([tuple(c) for c in label.bound_box], dtype=np.float64)  # local (8, 3)
+    (x0, y0, _), (x1, y1, _) = corners.min(axis=0), corners.max(axis=0)
+    pad = 0.25 * label.data.size
+    x0, x1, y0, y1, z = x0 - pad, x1 + pad, y0 - pad, y1 + pad, -0.2 * label.data.size
+    mesh = bpy.data.meshes.new("Close-up Label Card")
+    mesh.from_pydata([(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)], [], [(0, 1, 2, 3)])
+    card = bpy.data.objects.new(mesh.name, mesh)
+    card.color = (1.0, 1.0, 1.0, 1.0)
+    card.parent = label
+    bpy.context.scene.collection.objects.link(card)
+    bpy.context.view_layer.update()
+    return card
 
 
 def render_closeups(avatars: Sequence[tuple[str, bpy.types.Object, AvatarProfile, dict]],
@@ -79,10 +97,16 @@ def render_closeups(avatars: Sequence[tuple[str, bpy.types.Object, AvatarProfile
                              f"{worst['ours']['penetration_mm']['p95']:.0f} mm in "
                              f"(copy {worst['baseline']['penetration_mm']['p95']:.0f})",
                       LABEL_SIZE, LABEL_WIDTH * CLOSEUP_SCALE)
-            path = frames_dir / f"closeup_{k:02d}_{name}.png"
-            scene.render.filepath = str(path)
-            bpy.ops.render.render(write_still=True)
-            tiles.append(read_png(path))
+            card = label_card(label)
+            try:
+                path = frames_dir / f"closeup_{k:02d}_{name}.png"
+                scene.render.filepath = str(path)
+                bpy.ops.render.render(write_still=True)
+                tiles.append(read_png(path))
+            finally:
+                mesh = card.data
+                bpy.data.objects.remove(card)
+                bpy.data.meshes.remove(mesh)
     finally:
         camera.location, camera.data.ortho_scale = saved[0], saved[1]
         label.location, label.data.size = saved[2], saved[3]

@@ -9,7 +9,12 @@ import pytest
 pytest.importorskip("bpy")
 
 from selfcontact_retarget.blender.demo import _make_label, contact_key_frames, tile_images
-from selfcontact_retarget.blender.demo_closeups import CLOSEUP_SCALE, LABEL_SIZE, fit_label
+from selfcontact_retarget.blender.demo_closeups import (
+    CLOSEUP_SCALE,
+    LABEL_SIZE,
+    fit_label,
+    label_card,
+)
 from selfcontact_retarget.cli import COMMANDS
 
 
@@ -53,3 +58,21 @@ def test_a_close_up_label_fits_inside_the_frame_and_a_short_one_keeps_its_size()
     fit_label(label, "child", LABEL_SIZE, 0.9 * CLOSEUP_SCALE)
     assert label.data.size == pytest.approx(LABEL_SIZE)
     assert 0.0 < label.dimensions.x < 0.9 * CLOSEUP_SCALE
+
+
+def test_the_label_card_lies_behind_the_text_and_covers_it():
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    label = _make_label(0.3, 1.2, 0.12)
+    fit_label(label, "child_game_engine\nhands on hips l: skin 61 mm in (copy 65)", LABEL_SIZE,
+              0.9 * CLOSEUP_SCALE)
+    card = label_card(label)
+    glyphs = label.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+    text = np.array([tuple(label.matrix_world @ v.co) for v in glyphs.vertices])
+    assert len(text) > 100
+    corners = np.array([tuple(card.matrix_world @ v.co) for v in card.data.vertices])
+    # the text faces the camera (world -y); the card is behind it, toward the body
+    assert np.all(corners[:, 1] > text[:, 1].max())
+    assert corners[:, 0].min() < text[:, 0].min() and corners[:, 0].max() > text[:, 0].max()
+    assert corners[:, 2].min() < text[:, 2].min() and corners[:, 2].max() > text[:, 2].max()
