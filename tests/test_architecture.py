@@ -19,7 +19,6 @@ LONG_MODULES: dict[str, str] = {
     "cli.py": "to split: one module per command group (takes, clips, farm)",
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
     "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
-    "core/model/rig_presets.py": "to split: the name tables and the matching",
 }
 """Modules allowed past :data:`MAX_LINES`, each with why it is one piece."""
 

@@ -31,7 +31,7 @@ from ..calibration.avatar_skin import SKIN_VERTEX_BUDGET
 from ..core.formats.profiles import AvatarProfile, dumps_profile, loads_profile, save_profile
 from ..core.geometry import transforms
 from ..core.model.body_model import CrudeMesh, MeshPoint
-from ..core.model.rig_presets import RigMapping
+from ..core.model.rig_bones import RigMapping
 from .progress import window_progress
 from .properties import object_settings
 from .rig_mapping import (

@@ -1,4 +1,4 @@
-"""Map an armature onto the canonical humanoid: read its bones, apply ``core.model.rig_presets``
+"""Map an armature onto the canonical humanoid: read its bones, apply ``core.model.rig_matching``
 (or, where names fail, ``core.model.skeleton_mapping``), and keep the mapping on the armature
 (``Object.selfcontact.rig_bone_map``) where the panel edits it per bone."""
 
@@ -12,14 +12,9 @@ import bpy
 
 from ..core.formats.bone_map_file import load_bone_map, mapping_from_file
 from ..core.model.humanoid import FINGERS, SIDES, Topology
-from ..core.model.rig_presets import (
-    NAMES_PRESET,
-    PRESETS,
-    RigMapping,
-    detect_rig,
-    mapping_from_bone_map,
-    slot_names,
-)
+from ..core.model.rig_bones import RigMapping, slot_names
+from ..core.model.rig_matching import detect_rig, mapping_from_bone_map
+from ..core.model.rig_presets import NAMES_PRESET, PRESETS
 from ..core.model.skeleton_mapping import STRUCTURE_PRESET, SkeletonRest, map_by_structure
 from .properties import object_settings
 from .scene_arrays import armature_bones, armature_rest

@@ -20,7 +20,7 @@ from ..calibration.avatar import RayCast, RigRest
 from ..calibration.avatar_skin import SKIN_VERTEX_BUDGET, SkinnedMesh, avatar_skin
 from ..core.formats.avatar_skin import AvatarSkin
 from ..core.formats.profiles import AvatarProfile
-from ..core.model.rig_presets import RigBones
+from ..core.model.rig_bones import RigBones
 
 Array = NDArray[np.float64]
 

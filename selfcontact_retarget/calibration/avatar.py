@@ -57,7 +57,7 @@ from ..core.model.humanoid import (
     side_name,
     vertebra_joint_name,
 )
-from ..core.model.rig_presets import RigMapping
+from ..core.model.rig_bones import RigMapping
 from ..version import __version__
 
 Array = NDArray[np.float64]

@@ -21,7 +21,8 @@ from selfcontact_retarget.blender.rig_mapping import (  # noqa: E402
     stored_mapping,
     vrm_humanoid_table,
 )
-from selfcontact_retarget.core.model.rig_presets import RigBones, detect_rig  # noqa: E402
+from selfcontact_retarget.core.model.rig_bones import RigBones  # noqa: E402
+from selfcontact_retarget.core.model.rig_matching import detect_rig  # noqa: E402
 
 from .bake_support import RIG, WOMAN  # noqa: E402
 

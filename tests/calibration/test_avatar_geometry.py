@@ -15,7 +15,8 @@ from selfcontact_retarget.calibration.avatar import RigRest, calibrate_avatar, m
 from selfcontact_retarget.core.formats.profiles import AvatarProfile, dumps_profile, loads_profile
 from selfcontact_retarget.core.geometry import transforms
 from selfcontact_retarget.core.model.body_model import TORSO
-from selfcontact_retarget.core.model.rig_presets import RigBones, detect_rig
+from selfcontact_retarget.core.model.rig_bones import RigBones
+from selfcontact_retarget.core.model.rig_matching import detect_rig
 from tests.core.bodies import palm_outward_normal
 
 # ------------------------------------------------------------------------- analytic shapes

@@ -1,4 +1,4 @@
-"""Rig presets and matching (core/rig_presets.py): every preset detected from its own names
+"""Rig presets and matching (core/model/rig_*.py): every preset detected from its own names
 without help, the spine read from the hierarchy, fingers all-or-nothing, name-by-name matching
 of an unknown rig, VRM humanoid tables, and messages that name what is missing."""
 
@@ -6,17 +6,14 @@ from __future__ import annotations
 
 import pytest
 
-from selfcontact_retarget.core.model.rig_presets import (
-    NAMES_PRESET,
-    PRESET_NAMES,
-    RigBones,
+from selfcontact_retarget.core.model.rig_bones import RigBones, slot_names
+from selfcontact_retarget.core.model.rig_matching import (
     detect_rig,
     mapping_from_bone_map,
     match_preset,
-    preset_score,
-    slot_names,
-    split_bone_name,
 )
+from selfcontact_retarget.core.model.rig_names import split_bone_name
+from selfcontact_retarget.core.model.rig_presets import NAMES_PRESET, PRESET_NAMES, preset_score
 
 # ------------------------------------------------------------------------------ rig builders
 

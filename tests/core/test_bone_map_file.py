@@ -13,7 +13,8 @@ from selfcontact_retarget.core.formats.bone_map_file import (
     mapping_from_file,
     save_bone_map,
 )
-from selfcontact_retarget.core.model.rig_presets import RigBones, detect_rig
+from selfcontact_retarget.core.model.rig_bones import RigBones
+from selfcontact_retarget.core.model.rig_matching import detect_rig
 from tests.calibration.test_avatar_rig_presets import mixamo_rig, ue_rig
 
 

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..model.humanoid import FINGERS, SIDES, Topology, finger_joint_name
-from ..model.rig_presets import RigBones, RigMapping, mapping_from_bone_map, slot_names
+from ..model.rig_bones import RigBones, RigMapping, slot_names
+from ..model.rig_matching import mapping_from_bone_map
 
 BONE_MAP_FORMAT = "selfcontact_retarget.bone_map"
 BONE_MAP_VERSION = 1

@@ -38,7 +38,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .humanoid import FINGERS, SIDES, finger_joint_name
-from .rig_presets import RigBones, RigMapping, build_mapping, canonical_of_slot
+from .rig_bones import RigBones, RigMapping, canonical_of_slot
+from .rig_matching import build_mapping
 
 Array = NDArray[np.float64]
 Slot = tuple[str, str | None, str | None]
