@@ -18,7 +18,6 @@ MAX_LINES = 600
 LONG_MODULES: dict[str, str] = {
     "cli.py": "to split: one module per command group (takes, clips, farm)",
     # Being split by stage or kind (the house issue): each entry goes when its module fits.
-    "calibration/avatar.py": "to split: rig landmarks, ray hits and the profile's assembly",
 }
 """Modules allowed past :data:`MAX_LINES`, each with why it is one piece."""
 

@@ -16,7 +16,8 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 from numpy.typing import NDArray
 
-from ..calibration.avatar import RayCast, RigRest
+from ..calibration.avatar_rays import RayCast
+from ..calibration.avatar_skeleton import RigRest
 from ..calibration.avatar_skin import SKIN_VERTEX_BUDGET, SkinnedMesh, avatar_skin
 from ..core.formats.avatar_skin import AvatarSkin
 from ..core.formats.profiles import AvatarProfile

@@ -1,4 +1,4 @@
-"""Avatar calibration geometry (calibration/avatar.py) on an analytic avatar: a rig whose joints
+"""Avatar calibration geometry (calibration/avatar*.py) on an analytic avatar: a rig whose joints
 are known and a body made of capsules and ellipsoids whose ray hits are exact. The truth is
 known everywhere: limb and finger radii, which surface each point must lie on, which way each
 joint bends."""
@@ -11,7 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from selfcontact_retarget.calibration.avatar import RigRest, calibrate_avatar, measure_capsule
+from selfcontact_retarget.calibration.avatar import calibrate_avatar
+from selfcontact_retarget.calibration.avatar_rays import measure_capsule
+from selfcontact_retarget.calibration.avatar_skeleton import RigRest
 from selfcontact_retarget.core.formats.profiles import AvatarProfile, dumps_profile, loads_profile
 from selfcontact_retarget.core.geometry import transforms
 from selfcontact_retarget.core.model.body_model import TORSO

@@ -7,14 +7,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
-from .humanoid import (
-    FINGER_SEGMENTS,
-    FINGERS,
-    SIDES,
-    Topology,
-    finger_bone_name,
-    side_name,
-)
+from .humanoid import FINGER_SEGMENTS, FINGERS, SIDES, Topology, finger_bone_name, side_name
 
 LIMB_SLOTS: tuple[str, ...] = ("clavicle", "upperarm", "forearm", "hand", "thigh", "shin", "foot")
 REQUIRED_LIMB_SLOTS: tuple[str, ...] = ("upperarm", "forearm", "hand", "thigh", "shin", "foot")
