@@ -13,13 +13,7 @@ PACKAGE = "selfcontact_retarget"
 PACKAGE_DIR = ROOT / PACKAGE
 
 MAX_LINES = 600
-"""The most lines a module may have (an allowed exception says why)."""
-
-LONG_MODULES: dict[str, str] = {
-    "cli.py": "to split: one module per command group (takes, clips, farm)",
-    # Being split by stage or kind (the house issue): each entry goes when its module fits.
-}
-"""Modules allowed past :data:`MAX_LINES`, each with why it is one piece."""
+"""The most lines a module may have."""
 
 LAYERS: dict[str, frozenset[str]] = {
     "core.conventions": frozenset(),
@@ -162,18 +156,9 @@ def _line_count(path: Path) -> int:
                          ids=lambda p: str(p.relative_to(PACKAGE_DIR)))
 def test_no_module_outgrows_the_limit(path: Path) -> None:
     relative = path.relative_to(PACKAGE_DIR).as_posix()
-    if relative in LONG_MODULES:
-        return
     assert _line_count(path) <= MAX_LINES, (
         f"{relative} has {_line_count(path)} lines (at most {MAX_LINES}): split it by stage or "
-        "by kind, or name it in LONG_MODULES with the reason")
-
-
-@pytest.mark.parametrize("relative", sorted(LONG_MODULES))
-def test_each_allowed_long_module_is_still_long_and_still_there(relative: str) -> None:
-    path = PACKAGE_DIR / relative
-    assert path.is_file(), f"{relative} is gone: take it off LONG_MODULES"
-    assert _line_count(path) > MAX_LINES, f"{relative} fits now: take it off LONG_MODULES"
+        "by kind")
 
 
 def _write(root: Path, files: dict[str, str]) -> Path:
