@@ -72,3 +72,33 @@ def test_an_armatures_action_and_a_clip_file_retarget_onto_an_avatar(tmp_path) -
     assert len(avatar.animation_data.nla_tracks) == tracks_before + 2
     with pytest.raises(RuntimeError, match="no source"):
         bpy.ops.selfcontact.retarget_action(armature_names="Human.rig")
+
+
+def test_a_real_asf_amc_clip_retargets_from_the_operator_and_moves_the_mesh() -> None:
+    """HDM05's elbow to knee (Acclaim ASF/AMC, 99 frames at 120 Hz) through the operator's
+    clip file onto a bundled avatar: a new track of the clip's length at the scene's rate, and
+    the evaluated mesh (what the viewport shows) moves as the strip plays."""
+    from selfcontact_retarget.blender.scene_arrays import evaluated_vertices, skinned_meshes
+
+    from ..clips.samples import MOTION
+
+    asf, amc = MOTION / "hdm05_tr.asf", MOTION / "hdm05_tr_elbowToKnee_021.amc"
+    if not asf.is_file():
+        pytest.skip(f"the motion fixtures are not here ({MOTION})")
+    bpy.ops.wm.open_mainfile(filepath=str(AVATARS / "mpfb_child_game_engine.blend"))
+    assert bpy.ops.selfcontact.calibrate_avatar(armature_name="Human.rig") == {"FINISHED"}
+    avatar = bpy.data.objects["Human.rig"]
+    assert bpy.ops.selfcontact.retarget_action(filepath=f"{asf}:{amc}",
+                                               armature_names="Human.rig") == {"FINISHED"}
+    (track,) = avatar.animation_data.nla_tracks
+    strip = track.strips[0]
+    scene = bpy.context.scene
+    seconds = 98 / 120.0
+    assert abs((strip.frame_end - strip.frame_start) - seconds * scene.render.fps) <= 1.0
+    meshes = skinned_meshes(avatar)
+    shown = []
+    for frame in np.linspace(strip.frame_start, strip.frame_end, 4).round():
+        scene.frame_set(int(frame))
+        shown.append(evaluated_vertices(meshes))
+    travel = np.linalg.norm(np.array(shown) - shown[0], axis=2).max(axis=1)
+    assert travel[1:].min() > 0.1, travel  # the body bends down to the knee: decimetres
