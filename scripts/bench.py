@@ -89,7 +89,8 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
 
     user, target, data = setup(frames)
     solver = RetargetSolver(user, target)
-    frame_list = [_frame(data, k) for k in range(min(live_steps + 20, frames))]
+    # a short take is stepped through again: the live figures always have their samples
+    frame_list = [_frame(data, k % frames) for k in range(live_steps + 20)]
     live = RetargetSolver(user, target)
     from selfcontact_retarget.core.retarget.live_state import LiveState
 

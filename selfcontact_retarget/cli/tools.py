@@ -80,6 +80,8 @@ def _run_bench(args: argparse.Namespace) -> int:
         compiled.use_kernels(False)
     bench = runpy.run_path(str(script))
     frames = args.frames if args.frames is not None else (100 if args.numpy else 10_000)
+    if frames < 1:
+        raise CommandError(f"--frames must be at least 1, got {frames}")
     figures = bench["run_benchmark"](frames=frames)
     text = "" if args.json else bench["format_figures"](figures)
     if args.blender:

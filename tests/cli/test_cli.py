@@ -65,3 +65,14 @@ def test_inspect_a_folder_says_it_is_one(tmp_path: Path) -> None:
     result = run_cli("inspect", str(tmp_path))
     assert result.returncode == 1 and "is a folder" in result.stderr
     assert "no such file" not in result.stderr and "Traceback" not in result.stderr
+
+
+def test_bench_on_a_short_take_still_samples_the_live_step(capsys) -> None:
+    from selfcontact_retarget.cli import main
+
+    assert main(["bench", "--frames", "0"]) == 1
+    assert main(["bench", "--frames", "3", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["batch_frames"] == 3
+    assert figures["live_step_ms"]["samples"] == 400  # a take of 3 frames stepped through again
+    assert 0 < figures["live_step_ms"]["median"] <= figures["live_step_ms"]["p99"]
