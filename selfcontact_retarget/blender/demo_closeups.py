@@ -14,10 +14,28 @@ from ..core.formats.profiles import AvatarProfile
 from ..core.retarget.skin_metrics import toucher_bone
 from .scene_arrays import evaluated_vertices, skinned_meshes
 
-__all__ = ["CLOSEUP_SCALE", "render_closeups", "worst_contact"]
+__all__ = ["CLOSEUP_SCALE", "fit_label", "label_card", "render_closeups", "worst_contact"]
 
 CLOSEUP_SCALE = 0.5
 """Metres across one close-up."""
+
+LABEL_SIZE = 0.02
+"""The close-up label's text size (metres), unless its longest line needs it smaller."""
+
+LABEL_WIDTH = 0.9
+"""The most of the close-up's width the label may span."""
+
+
+def fit_label(label: bpy.types.Object, text: str, size: float, width: float) -> None:
+    """Set the text object ``label`` to ``text`` at ``size`` (metres), shrunk so that it spans
+    at most ``width`` metres (an avatar's name and its contact cut off at both edges before)."""
+    label.data.body = text
+    label.data.size = size
+    bpy.context.view_layer.update()
+    spans = label.dimensions.x
+    if spans > width:
+        label.data.size = size * width / spans
+        bpy.context.view_layer.update()
 
 
 def worst_contact(contacts: Sequence[dict]) -> dict | None:
@@ -27,6 +45,24 @@ def worst_contact(contacts: Sequence[dict]) -> dict | None:
         return None
     return max(contacts, key=lambda c: (c["ours"]["penetration_mm"]["p95"],
                                         c["ours"]["gap_mm"]["median"]))
+
+
+def label_card(label: bpy.types.Object) -> bpy.types.Object:
+    """A white card just behind the text object ``label``, a little larger than its text,
+    parented to it: the label reads on it over the body (Workbench's screen-space cavity, taken
+    from the depth behind the text, lightened the letters across the body's edges)."""
+    corners = np.array([tuple(c) for c in label.bound_box], dtype=np.float64)  # local (8, 3)
+    (x0, y0, _), (x1, y1, _) = corners.min(axis=0), corners.max(axis=0)
+    pad = 0.25 * label.data.size
+    x0, x1, y0, y1, z = x0 - pad, x1 + pad, y0 - pad, y1 + pad, -0.2 * label.data.size
+    mesh = bpy.data.meshes.new("Close-up Label Card")
+    mesh.from_pydata([(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)], [], [(0, 1, 2, 3)])
+    card = bpy.data.objects.new(mesh.name, mesh)
+    card.color = (1.0, 1.0, 1.0, 1.0)
+    card.parent = label
+    bpy.context.scene.collection.objects.link(card)
+    bpy.context.view_layer.update()
+    return card
 
 
 def render_closeups(avatars: Sequence[tuple[str, bpy.types.Object, AvatarProfile, dict]],
@@ -57,14 +93,20 @@ def render_closeups(avatars: Sequence[tuple[str, bpy.types.Object, AvatarProfile
                 math.radians(8.0)))
             camera.data.ortho_scale = CLOSEUP_SCALE
             label.location = (centre[0], centre[1] - 0.3, centre[2] + 0.11)  # before the body
-            label.data.size = 0.022
-            label.data.body = (f"{name}: {contact['name'].replace('_', ' ')}, skin "
-                               f"{worst['ours']['penetration_mm']['p95']:.0f} mm in "
-                               f"(copy {worst['baseline']['penetration_mm']['p95']:.0f})")
-            path = frames_dir / f"closeup_{k:02d}_{name}.png"
-            scene.render.filepath = str(path)
-            bpy.ops.render.render(write_still=True)
-            tiles.append(read_png(path))
+            fit_label(label, f"{name}\n{contact['name'].replace('_', ' ')}: skin "
+                             f"{worst['ours']['penetration_mm']['p95']:.0f} mm in "
+                             f"(copy {worst['baseline']['penetration_mm']['p95']:.0f})",
+                      LABEL_SIZE, LABEL_WIDTH * CLOSEUP_SCALE)
+            card = label_card(label)
+            try:
+                path = frames_dir / f"closeup_{k:02d}_{name}.png"
+                scene.render.filepath = str(path)
+                bpy.ops.render.render(write_still=True)
+                tiles.append(read_png(path))
+            finally:
+                mesh = card.data
+                bpy.data.objects.remove(card)
+                bpy.data.meshes.remove(mesh)
     finally:
         camera.location, camera.data.ortho_scale = saved[0], saved[1]
         label.location, label.data.size = saved[2], saved[3]
