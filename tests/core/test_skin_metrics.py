@@ -93,3 +93,15 @@ def test_the_benchmark_measures_a_skin_as_big_as_a_calibrated_one():
     figures = skin_figures(target, np.stack([rest, rest]))
     assert 5000 <= figures["skin_vertices"] <= 7000
     assert figures["skin_measure_ms"]["samples"] == 2 and figures["skin_measure_ms"]["median"] > 0
+
+
+def test_the_benchmark_steps_live_with_and_without_the_skin_kept_out():
+    from scripts.bench import _frame, setup, skin_step_figures
+
+    user, target, data = setup(30)
+    figures = skin_step_figures(user, target, [_frame(data, k) for k in range(30)])
+    assert figures["live_step_skin_ms"]["samples"] == figures["live_step_proxy_only_ms"][
+        "samples"] == 10  # the first 20 warm up
+    assert figures["live_step_skin_ratio"] == pytest.approx(
+        figures["live_step_skin_ms"]["median"] / figures["live_step_proxy_only_ms"]["median"])
+    assert figures["skin_balls"] > 500  # the benchmark's skin of 6,000 vertices, as balls
