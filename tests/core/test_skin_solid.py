@@ -149,10 +149,10 @@ def test_the_kernels_agree_with_the_numpy_reference():
     origins = RNG.normal(size=(f, 3)) * 0.05
     shift = np.empty((f, 3))
     skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls, PASSES,
-                                          shift)
+                                          0.1, shift)
     np.testing.assert_allclose(shift, reference.rigid_shift(local, rotations, origins, 0.002,
                                                             posed[0], ball_radii, starts,
-                                                            groups, PASSES), atol=1e-12)
+                                                            groups, PASSES, 0.1), atol=1e-12)
     assert np.any(np.linalg.norm(shift, axis=-1) > 0.01)
 
 

@@ -116,6 +116,23 @@ def _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, gro
 
 
 @jit
+def _nearby(x, y, z, reach, f, group_centre, group_radius, groups, out):
+    """The groups of ``groups`` whose bounding sphere at pose ``f`` comes within ``reach`` of
+    point (x, y, z), into ``out`` (K,); their count."""
+    count = 0
+    for k in range(groups.shape[0]):
+        g = groups[k]
+        dx = x - group_centre[f, g, 0]
+        dy = y - group_centre[f, g, 1]
+        dz = z - group_centre[f, g, 2]
+        bound = group_radius[f, g] + reach
+        if dx * dx + dy * dy + dz * dz < bound * bound:
+            out[count] = g
+            count += 1
+    return count
+
+
+@jit
 def deepest_kernel(points, centres, radii, starts, group_centre, group_radius, groups,
                    depth, direction):
     """How deep each of ``points`` (F, P, 3) lies in the balls of ``groups`` (K,) at its pose
@@ -156,14 +173,35 @@ def pushed_out_kernel(points, allowed, centres, radii, starts, group_centre, gro
 
 @jit
 def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, starts,
-                       group_centre, group_radius, groups, passes, shift):
+                       group_centre, group_radius, groups, passes, move_bound, shift):
     """The translation (F, 3) that carries a rigid point set out of the balls of ``groups``:
     its points ``local`` (S, 3) placed by ``rotations`` (F, 3, 3) and ``origins`` (F, 3); each
     pass moves the set by the push of its deepest point (its depth less ``allowed``, out of
-    its deepest ball), at most ``passes`` times, the sum into ``shift`` (F, 3)."""
+    its deepest ball), at most ``passes`` times and ``move_bound`` in all, the sum into
+    ``shift`` (F, 3)."""
     best = np.empty(4)
+    near = np.empty(groups.shape[0], dtype=np.int64)
     for f in range(rotations.shape[0]):
         sx, sy, sz = 0.0, 0.0, 0.0
+        # the groups the set can reach, moved by as much as it may be moved in all
+        cx, cy, cz, reach = 0.0, 0.0, 0.0, 0.0
+        for s in range(local.shape[0]):
+            cx += local[s, 0]
+            cy += local[s, 1]
+            cz += local[s, 2]
+        cx, cy, cz = cx / local.shape[0], cy / local.shape[0], cz / local.shape[0]
+        for s in range(local.shape[0]):
+            d = math.sqrt((local[s, 0] - cx) ** 2 + (local[s, 1] - cy) ** 2
+                          + (local[s, 2] - cz) ** 2)
+            if d > reach:
+                reach = d
+        wx = rotations[f, 0, 0] * cx + rotations[f, 0, 1] * cy + rotations[f, 0, 2] * cz
+        wy = rotations[f, 1, 0] * cx + rotations[f, 1, 1] * cy + rotations[f, 1, 2] * cz
+        wz = rotations[f, 2, 0] * cx + rotations[f, 2, 1] * cy + rotations[f, 2, 2] * cz
+        count = _nearby(wx + origins[f, 0], wy + origins[f, 1], wz + origins[f, 2],
+                        reach + move_bound, f, group_centre, group_radius, groups, near)
+        chosen = near[:count]
+        moved = 0.0
         for _ in range(passes):
             deepest, mx, my, mz = allowed, 0.0, 0.0, 0.0
             for s in range(local.shape[0]):
@@ -175,12 +213,13 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
                 z = (rotations[f, 2, 0] * lx + rotations[f, 2, 1] * ly
                      + rotations[f, 2, 2] * lz + origins[f, 2] + sz)
                 _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius,
-                         groups, best)
+                         chosen, best)
                 if best[0] > deepest:
                     deepest, mx, my, mz = best[0], best[1], best[2], best[3]
-            move = deepest - allowed
+            move = min(deepest - allowed, move_bound - moved)
             if move <= 0.0:
                 break
+            moved += move
             sx += move * mx
             sy += move * my
             sz += move * mz

@@ -33,8 +33,15 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 SAMPLE_CELL = 0.015
-"""Metres: the grid the balls' vertices and the hands' samples are taken on (one vertex per
-cell and region)."""
+"""Metres: the grid the hands' samples are taken on (one vertex per cell)."""
+
+GROUP_CELL = 0.08
+"""Metres: the grid (at rest) that splits one bone's balls into groups, so that a group's
+bounding sphere is tight and a point far from it skips its balls."""
+
+BALL_CELL = 0.02
+"""Metres: the grid the balls' vertices are taken on (one vertex per cell and region): a ball
+of 3 cm or more between vertices 2 cm apart sags by under 2 mm."""
 
 FOREARM_SAMPLE_CELL = 0.025
 """Metres: the grid the forearms' samples are taken on (a dozen or two a side: they are
@@ -52,6 +59,10 @@ little under a touch; a hand kept exactly on the surface would leave air under i
 
 PASSES = 4
 """How many times a point (or a hand) is moved out of its deepest ball."""
+
+FARTHEST_HAND_MOVE = 0.1
+"""Metres: the most a hand is carried out of the skin in all (a hand decoded on the torso's
+crude faces lay 7 cm inside a round waist)."""
 
 SWIVEL_TRIES = np.radians([5.0, -5.0, 10.0, -10.0, 15.0, -15.0, 20.0, -20.0, 30.0, -30.0,
                            45.0, -45.0, 60.0, -60.0])
@@ -90,8 +101,9 @@ def grid_samples(rest: Array, labels: IntArray, chosen: NDArray[np.bool_],
 @dataclass(frozen=True, eq=False)
 class SkinSolid:
     """Balls inside the avatar's skin, in rest: ``centres`` (N, 3), ``radii`` (N,), the skin
-    weights of their vertices ``bones`` and ``weights`` (N, 4), grouped by heaviest bone
-    (``starts`` (G + 1,) each group's run, ``group_regions`` (G,) its body region); per side
+    weights of their vertices ``bones`` and ``weights`` (N, 4), grouped by heaviest bone and
+    place (``starts`` (G + 1,) each group's run, ``group_regions`` (G,) its body region); per
+    side
     the hand's samples in the hand bone's frame ``hand_local`` (2, S, 3) and the forearm's in
     the forearm's, ``forearm_local`` (2, S', 3) (S and S' padded by repeating a sample), and
     ``sampled`` (2, 2) whether each side's hand and forearm have any."""
@@ -115,19 +127,24 @@ class SkinSolid:
         s = skin.skin
         labels = s.labels
         normals = vertex_normals(s.rest, s.triangles)
-        samples = grid_samples(s.rest, labels, np.linalg.norm(normals, axis=1) > 0)
+        samples = grid_samples(s.rest, labels, np.linalg.norm(normals, axis=1) > 0,
+                               BALL_CELL)
         radii = np.empty(len(samples))
         kernels.shrinking_radii_kernel(s.rest, contiguous(normals), samples.astype(np.int64),
                                        LARGEST_BALL, radii)
         keep = radii >= SMALLEST_BALL
         samples, radii = samples[keep], radii[keep]
-        order = np.argsort(skin.dominant[samples], kind="stable")
-        samples, radii = samples[order], radii[order]
+        centres = s.rest[samples] - radii[:, None] * normals[samples]
+        # grouped by heaviest bone and, within it, by a coarse grid at rest: tight bounds
+        keys = np.column_stack([skin.dominant[samples],
+                                np.floor(centres / GROUP_CELL).astype(np.int64)])
+        _, group = np.unique(keys, axis=0, return_inverse=True)
+        order = np.argsort(group.reshape(-1), kind="stable")
+        samples, radii, centres = samples[order], radii[order], centres[order]
         dominant = skin.dominant[samples]
-        cut = np.flatnonzero(np.diff(dominant)) + 1
+        cut = np.flatnonzero(np.diff(group.reshape(-1)[order])) + 1
         starts = (np.concatenate([[0], cut, [len(samples)]]) if len(samples)
                   else np.zeros(1)).astype(np.int64)
-        centres = s.rest[samples] - radii[:, None] * normals[samples]
         hands: list[Array] = []
         forearms: list[Array] = []
         for side in SIDES:
@@ -139,9 +156,14 @@ class SkinSolid:
                 own = grid_samples(s.rest, labels, labels == REGION_INDEX[name], cell)
                 frame = transforms.rigid_inverse(rest_frames[bone])
                 out.append(transforms.transform_points(frame, s.rest[own]))
+        # each ball rides its vertex's heaviest bone alone: a quarter of the skinning, and
+        # the balls of a blend zone overlap their neighbours' anyway
+        bones = np.zeros((len(samples), s.bones.shape[1]), dtype=np.int64)
+        bones[:, 0] = dominant
+        weights = np.zeros((len(samples), s.bones.shape[1]))
+        weights[:, 0] = 1.0
         return cls(skin, np.asarray(rest_frames, dtype=np.float64), contiguous(centres),
-                   contiguous(radii), contiguous(s.bones[samples]),
-                   contiguous(s.weights[samples]), starts,
+                   contiguous(radii), bones, weights, starts,
                    labels[samples[starts[:-1]]].astype(np.int64), _padded(hands),
                    _padded(forearms),
                    np.array([[len(h) > 0, len(a) > 0] for h, a in zip(hands, forearms,
@@ -237,7 +259,7 @@ class PosedSolid:
         shift = np.empty((len(rotations), 3))
         kernels.rigid_shift_kernel(contiguous(local), contiguous(rotations),
                                    contiguous(origins), float(allowed),
-                                   *self._balls(groups), PASSES, shift)
+                                   *self._balls(groups), PASSES, FARTHEST_HAND_MOVE, shift)
         return shift
 
     def forearm_poles(self, rot: Array, root: Array, upper: int, lower: int, l1: float,
@@ -261,6 +283,6 @@ class PosedSolid:
         return poles, moved
 
 
-__all__ = ["FOREARM_SAMPLE_CELL", "LARGEST_BALL", "PASSES", "POLE_REACH", "SAMPLE_CELL",
-           "SKIN_SINK", "SMALLEST_BALL", "SWIVEL_TRIES", "PosedSolid", "SkinSolid",
-           "grid_samples", "vertex_normals"]
+__all__ = ["BALL_CELL", "FARTHEST_HAND_MOVE", "FOREARM_SAMPLE_CELL", "GROUP_CELL",
+           "LARGEST_BALL", "PASSES", "POLE_REACH", "SAMPLE_CELL", "SKIN_SINK", "SMALLEST_BALL",
+           "SWIVEL_TRIES", "PosedSolid", "SkinSolid", "grid_samples", "vertex_normals"]

@@ -74,15 +74,17 @@ def pushed_out(points: Array, allowed: Array, centres: Array, radii: Array,
 
 def rigid_shift(local: Array, rotations: Array, origins: Array, allowed: float,
                 centres: Array, radii: Array, starts: NDArray[np.int64],
-                groups: NDArray[np.int64], passes: int) -> Array:
-    shift = np.zeros(origins.shape)
+                groups: NDArray[np.int64], passes: int, move_bound: float) -> Array:
+    shift, moved = np.zeros(origins.shape), np.zeros(len(origins))
     for _ in range(passes):
         world = np.einsum("fij,sj->fsi", rotations, local) + (origins + shift)[:, None]
         depth, way = deepest(world, centres, radii, starts, groups)
         k = np.argmax(depth, axis=-1)
         worst = np.take_along_axis(depth, k[:, None], 1)[:, 0]
         out = np.take_along_axis(way, k[:, None, None], 1)[:, 0]
-        shift = shift + np.maximum(worst - allowed, 0.0)[:, None] * out
+        move = np.maximum(np.minimum(worst - allowed, move_bound - moved), 0.0)
+        moved += move
+        shift = shift + move[:, None] * out
     return shift
 
 
