@@ -3,6 +3,8 @@ kernels against the numpy reference (tests/core/reference/skin_solid.py), and th
 a hand and a forearm out of a skin its elements do not know about, measured on that skin by the
 quality report's winding numbers."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -115,43 +117,56 @@ def test_the_kernels_agree_with_the_numpy_reference():
                                atol=1e-12)
     n, b, f = 40, 5, 3
     centres = RNG.normal(size=(n, 3)) * 0.1
-    bones = RNG.integers(0, b, size=(n, 4))
-    weights = RNG.random((n, 4))
-    weights /= weights.sum(axis=1, keepdims=True)
-    axes = RNG.normal(size=(f, b, 3))
-    matrices = np.tile(np.eye(4), (f, b, 1, 1))
-    matrices[..., :3, :3] = tf.axis_angle_matrix(tf.normalized(axes), RNG.random((f, b)))
-    matrices[..., :3, 3] = RNG.normal(size=(f, b, 3)) * 0.02
     starts = np.array([0, 7, 20, 31, n], dtype=np.int64)
+    group_bones = np.array([1, 4, 0, 2], dtype=np.int64)
     ball_radii = 0.03 + 0.05 * RNG.random(n)
-    posed = (np.empty((f, n, 3)), np.empty((f, 4, 3)), np.empty((f, 4)))
-    skin_solid.kernels.pose_balls_kernel(centres, bones, weights, matrices, starts, ball_radii,
-                                         *posed)
-    for got, want in zip(posed, reference.pose_balls(centres, bones, weights, matrices, starts,
-                                                     ball_radii), strict=True):
-        np.testing.assert_allclose(got, want, atol=1e-12)
+    rest_centre = np.stack([centres[a:z].mean(axis=0) for a, z in itertools.pairwise(starts)])
+    reach = np.array([(np.linalg.norm(centres[a:z] - c, axis=1) + ball_radii[a:z]).max()
+                      for a, z, c in zip(starts[:-1], starts[1:], rest_centre, strict=True)])
+    matrices = np.tile(np.eye(4), (f, b, 1, 1))
+    matrices[..., :3, :3] = tf.axis_angle_matrix(tf.normalized(RNG.normal(size=(f, b, 3))),
+                                                 RNG.random((f, b)))
+    matrices[..., :3, 3] = RNG.normal(size=(f, b, 3)) * 0.02
+    want_centres, want_gc, want_gr = reference.placed_balls(centres, group_bones, starts,
+                                                           rest_centre, reach, matrices)
+    gc, gr = np.empty((f, 4, 3)), np.empty((f, 4))
+    skin_solid.kernels.pose_groups_kernel(rest_centre, group_bones, reach, matrices, gc, gr)
+    np.testing.assert_allclose(gc, want_gc, atol=1e-12)
+    np.testing.assert_allclose(gr, want_gr, atol=1e-12)
+
+    def lazy():
+        """The balls to be placed as the queries come near (a fresh set each kernel)."""
+        return (centres, group_bones, matrices, np.zeros((f, 4), dtype=np.bool_))
+
+    placed = np.empty((f, n, 3))
+    skin_solid.kernels.place_balls_kernel(starts, placed, lazy())
+    np.testing.assert_allclose(placed, want_centres, atol=1e-12)
     groups = np.array([0, 2, 3], dtype=np.int64)
-    balls = (posed[0], ball_radii, starts, posed[1], posed[2], groups)
+
+    def balls():
+        return (np.empty((f, n, 3)), ball_radii, starts, gc, gr, lazy(), groups)
+
     points = RNG.normal(size=(f, 25, 3)) * 0.1
     depth, way = np.empty((f, 25)), np.empty((f, 25, 3))
-    skin_solid.kernels.deepest_kernel(points, *balls, depth, way)
-    want_depth, want_way = reference.deepest(points, posed[0], ball_radii, starts, groups)
+    skin_solid.kernels.deepest_kernel(points, *balls(), depth, way)
+    want_depth, want_way = reference.deepest(points, want_centres, ball_radii, starts, groups)
     assert (depth > 0).sum() > 10
     np.testing.assert_allclose(depth, want_depth, atol=1e-12)
     np.testing.assert_allclose(way, want_way, atol=1e-12)
     allowed = np.full((f, 25), 0.002)
     out = np.empty(points.shape)
-    skin_solid.kernels.pushed_out_kernel(points, allowed, *balls, PASSES, out)
-    np.testing.assert_allclose(out, reference.pushed_out(points, allowed, posed[0], ball_radii,
-                                                         starts, groups, PASSES), atol=1e-12)
+    skin_solid.kernels.pushed_out_kernel(points, allowed, *balls(), PASSES, out)
+    np.testing.assert_allclose(out, reference.pushed_out(points, allowed, want_centres,
+                                                         ball_radii, starts, groups, PASSES),
+                               atol=1e-12)
     local = RNG.normal(size=(6, 3)) * 0.02
     rotations = tf.axis_angle_matrix(tf.normalized(RNG.normal(size=(f, 3))), RNG.random(f))
     origins = RNG.normal(size=(f, 3)) * 0.05
     shift = np.empty((f, 3))
-    skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls, PASSES,
+    skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls(), PASSES,
                                           0.1, shift)
     np.testing.assert_allclose(shift, reference.rigid_shift(local, rotations, origins, 0.002,
-                                                            posed[0], ball_radii, starts,
+                                                            want_centres, ball_radii, starts,
                                                             groups, PASSES, 0.1), atol=1e-12)
     assert np.any(np.linalg.norm(shift, axis=-1) > 0.01)
 
@@ -290,7 +305,7 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     poles, moved = posed.forearm_poles(*args, "l", groups, held)
     want_poles, want_moved = reference.forearm_poles(
         *args, solid.forearm_local[SIDES.index("l")], SKIN_SINK, SWIVEL_TRIES, POLE_REACH,
-        held, posed.centres, solid.radii, solid.starts, groups)
+        held, posed.placed_centres(), solid.radii, solid.starts, groups)
     np.testing.assert_array_equal(moved, [True, False, True])
     np.testing.assert_array_equal(moved, want_moved)
     np.testing.assert_allclose(poles[moved], want_poles[moved], atol=1e-9)

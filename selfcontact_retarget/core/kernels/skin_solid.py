@@ -1,6 +1,6 @@
 """Compiled kernels of the skin solid (:mod:`..retarget.skin_solid`): the avatar's body as a
-union of balls inside its skin, fitted once at rest, carried by the bones as the skin is
-(linear-blend skinning of each ball's centre), and points or rigid point sets kept out of it.
+union of balls inside its skin, fitted once at rest, each carried by its vertex's heaviest
+bone, and points or rigid point sets kept out of it.
 
 The fit is the shrinking-ball construction of the medial axis (Ma, Bae, Choi and Guibas 2012):
 a ball touching the surface at a vertex p from inside, centre p - r n (n the outward normal),
@@ -9,9 +9,10 @@ for every q behind p's tangent plane; its radius is the smallest such r. Such ba
 the skin (between vertices by at most their sag), so the union's depth at a point, the largest
 r - |x - c| over the balls, is close to its distance to the skin inside it.
 
-Balls are grouped by their heaviest bone (consecutive in the arrays); a group's bounding sphere
-at a pose skips it for points outside. Conventions as in :mod:`.surface`: float64
-C-contiguous arrays, int64 indices, outputs written into arrays the caller gives.
+Balls are grouped by their heaviest bone, which carries them rigidly, and by place (consecutive
+in the arrays); a group's bounding sphere at a pose skips it for points outside, and its balls
+are placed at a pose only once a query comes within it. Conventions as in :mod:`.surface`:
+float64 C-contiguous arrays, int64 indices, outputs written into arrays the caller gives.
 """
 
 from __future__ import annotations
@@ -22,10 +23,9 @@ import numpy as np
 
 from ..compiled import jit
 from .linalg import _rotation_about33 as _rotation_about
-from .skin import blend_skin
 
-__all__ = ["deepest_kernel", "forearm_poles_kernel", "pose_balls_kernel", "pushed_out_kernel",
-           "rigid_shift_kernel", "shrinking_radii_kernel"]
+__all__ = ["deepest_kernel", "forearm_poles_kernel", "place_balls_kernel", "pose_groups_kernel",
+           "pushed_out_kernel", "rigid_shift_kernel", "shrinking_radii_kernel"]
 
 
 @jit
@@ -52,38 +52,47 @@ def shrinking_radii_kernel(rest, normals, samples, largest, out):
 
 
 @jit
-def pose_balls_kernel(centres, bones, weights, matrices, starts, radii, out_centres,
-                      group_centre, group_radius):
-    """The balls at F poses: each centre (N, 3) skinned by its ``bones`` and ``weights``
-    (N, 4) with the bone motions ``matrices`` (F, B, 4, 4) into ``out_centres`` (F, N, 3) (as
-    a skin vertex is, :func:`.skin.blend_skin`), and each group's bounding sphere (the groups'
-    runs ``starts`` (G + 1,), ``radii`` (N,)): its centres' mean into ``group_centre``
-    (F, G, 3) and the radius holding its balls into ``group_radius`` (F, G)."""
-    blend_skin(centres, bones, weights, matrices, out_centres)
+def pose_groups_kernel(rest_centre, bones, reach, matrices, group_centre, group_radius):
+    """The groups' bounding spheres at F poses: each group's rest centre (G, 3) moved by the
+    motion (``matrices`` (F, B, 4, 4)) of the bone (G,) all its balls ride, into
+    ``group_centre`` (F, G, 3), and its radius ``reach`` (G,) into ``group_radius`` (F, G)
+    (the balls themselves are placed only where a query comes near, :func:`_placed`)."""
     for f in range(matrices.shape[0]):
-        for g in range(starts.shape[0] - 1):
-            a, b = starts[g], starts[g + 1]
-            cx, cy, cz = 0.0, 0.0, 0.0
-            for n in range(a, b):
-                cx += out_centres[f, n, 0]
-                cy += out_centres[f, n, 1]
-                cz += out_centres[f, n, 2]
-            count = max(b - a, 1)
-            cx, cy, cz = cx / count, cy / count, cz / count
-            reach = 0.0
-            for n in range(a, b):
-                dx = out_centres[f, n, 0] - cx
-                dy = out_centres[f, n, 1] - cy
-                dz = out_centres[f, n, 2] - cz
-                r = math.sqrt(dx * dx + dy * dy + dz * dz) + radii[n]
-                if r > reach:
-                    reach = r
-            group_centre[f, g, 0], group_centre[f, g, 1], group_centre[f, g, 2] = cx, cy, cz
-            group_radius[f, g] = reach
+        for g in range(rest_centre.shape[0]):
+            m = matrices[f, bones[g]]
+            x, y, z = rest_centre[g, 0], rest_centre[g, 1], rest_centre[g, 2]
+            for i in range(3):
+                group_centre[f, g, i] = m[i, 0] * x + m[i, 1] * y + m[i, 2] * z + m[i, 3]
+            group_radius[f, g] = reach[g]
 
 
 @jit
-def _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, groups, out):
+def _placed(f, g, starts, centres, lazy):
+    """Group ``g``'s balls placed at pose ``f`` into ``centres`` (F, N, 3), once: ``lazy`` is
+    (their rest centres (N, 3), the group's bone (G,), the bone motions (F, B, 4, 4), which
+    groups are placed already (F, G))."""
+    rest, bones, matrices, placed = lazy
+    if placed[f, g]:
+        return
+    m = matrices[f, bones[g]]
+    for n in range(starts[g], starts[g + 1]):
+        x, y, z = rest[n, 0], rest[n, 1], rest[n, 2]
+        for i in range(3):
+            centres[f, n, i] = m[i, 0] * x + m[i, 1] * y + m[i, 2] * z + m[i, 3]
+    placed[f, g] = True
+
+
+@jit
+def place_balls_kernel(starts, centres, lazy):
+    """Every group's balls placed at every pose into ``centres`` (F, N, 3) (:func:`_placed`)."""
+    for f in range(centres.shape[0]):
+        for g in range(starts.shape[0] - 1):
+            _placed(f, g, starts, centres, lazy)
+
+
+@jit
+def _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, lazy, groups,
+             out):
     """The deepest ball of ``groups`` (the chosen groups' indices) that point (x, y, z) lies
     in at pose ``f``: its depth r - |x - c| (0 when in none) and the unit direction from its
     centre to the point, into ``out`` (4,)."""
@@ -97,6 +106,7 @@ def _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, gro
         reach = group_radius[f, g]
         if dx * dx + dy * dy + dz * dz >= reach * reach:
             continue
+        _placed(f, g, starts, centres, lazy)
         for n in range(starts[g], starts[g + 1]):
             dx = x - centres[f, n, 0]
             dy = y - centres[f, n, 1]
@@ -133,17 +143,18 @@ def _nearby(x, y, z, reach, f, group_centre, group_radius, groups, out):
 
 
 @jit
-def deepest_kernel(points, centres, radii, starts, group_centre, group_radius, groups,
+def deepest_kernel(points, centres, radii, starts, group_centre, group_radius, lazy, groups,
                    depth, direction):
     """How deep each of ``points`` (F, P, 3) lies in the balls of ``groups`` (K,) at its pose
-    (``centres`` (F, N, 3) and the groups' bounds of :func:`pose_balls_kernel`): the depth of
+    (``centres`` (F, N, 3), placed as queries need them from ``lazy`` (:func:`_placed`), and
+    the groups' bounds of :func:`pose_groups_kernel`): the depth of
     the deepest ball into ``depth`` (F, P) (0 outside every ball) and the unit direction out
     of it into ``direction`` (F, P, 3)."""
     best = np.empty(4)
     for f in range(points.shape[0]):
         for p in range(points.shape[1]):
             _deepest(points[f, p, 0], points[f, p, 1], points[f, p, 2], f, centres, radii,
-                     starts, group_centre, group_radius, groups, best)
+                     starts, group_centre, group_radius, lazy, groups, best)
             depth[f, p] = best[0]
             for i in range(3):
                 direction[f, p, i] = best[i + 1]
@@ -151,7 +162,7 @@ def deepest_kernel(points, centres, radii, starts, group_centre, group_radius, g
 
 @jit
 def pushed_out_kernel(points, allowed, centres, radii, starts, group_centre, group_radius,
-                      groups, passes, out):
+                      lazy, groups, passes, out):
     """``points`` (F, P, 3) moved out of the balls of ``groups`` until they lie no deeper than
     ``allowed`` (F, P) in any (at most ``passes`` moves, each out of the deepest ball), into
     ``out`` (F, P, 3)."""
@@ -161,7 +172,7 @@ def pushed_out_kernel(points, allowed, centres, radii, starts, group_centre, gro
             x, y, z = points[f, p, 0], points[f, p, 1], points[f, p, 2]
             for _ in range(passes):
                 _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius,
-                         groups, best)
+                         lazy, groups, best)
                 move = best[0] - allowed[f, p]
                 if move <= 0.0:
                     break
@@ -173,7 +184,7 @@ def pushed_out_kernel(points, allowed, centres, radii, starts, group_centre, gro
 
 @jit
 def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, starts,
-                       group_centre, group_radius, groups, passes, move_bound, shift):
+                       group_centre, group_radius, lazy, groups, passes, move_bound, shift):
     """The translation (F, 3) that carries a rigid point set out of the balls of ``groups``:
     its points ``local`` (S, 3) placed by ``rotations`` (F, 3, 3) and ``origins`` (F, 3); each
     pass moves the set by the push of its deepest point (its depth less ``allowed``, out of
@@ -213,7 +224,7 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
                 z = (rotations[f, 2, 0] * lx + rotations[f, 2, 1] * ly
                      + rotations[f, 2, 2] * lz + origins[f, 2] + sz)
                 _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius,
-                         chosen, best)
+                         lazy, chosen, best)
                 if best[0] > deepest:
                     deepest, mx, my, mz = best[0], best[1], best[2], best[3]
             move = min(deepest - allowed, move_bound - moved)
@@ -228,7 +239,7 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
 
 @jit
 def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre,
-                   group_radius, groups, best):
+                   group_radius, lazy, groups, best):
     """The deepest of a forearm's samples ``local`` (S, 3), placed by rotation ``r`` (3, 3)
     from its elbow (ex, ey, ez), in the balls of ``groups`` at pose ``f``."""
     deepest = 0.0
@@ -237,7 +248,7 @@ def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre
         x = r[0, 0] * lx + r[0, 1] * ly + r[0, 2] * lz + ex
         y = r[1, 0] * lx + r[1, 1] * ly + r[1, 2] * lz + ey
         z = r[2, 0] * lx + r[2, 1] * ly + r[2, 2] * lz + ez
-        _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, groups,
+        _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, lazy, groups,
                  best)
         if best[0] > deepest:
             deepest = best[0]
@@ -247,7 +258,7 @@ def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre
 @jit
 def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles,
                          pole_reach, held, centres, radii, starts, group_centre, group_radius,
-                         groups, poles, moved):
+                         lazy, groups, poles, moved):
     """Where an arm's elbow is to swing about the shoulder-wrist axis so that its forearm
     comes out of the balls of ``groups``, for one limb placed at F poses: its upper and lower
     bones ``upper``, ``lower`` of world rotations ``rot`` (F, B, 3, 3), from its ``root``
@@ -262,6 +273,11 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     best = np.empty(4)
     turn = np.empty((3, 3))
     turned = np.empty((3, 3))
+    near = np.empty(groups.shape[0], dtype=np.int64)
+    # the farthest a forearm sample lies from the bone's axis
+    skin = 0.0
+    for s in range(local.shape[0]):
+        skin = max(skin, math.sqrt(local[s, 0] ** 2 + local[s, 1] ** 2))
     for f in range(rot.shape[0]):
         moved[f] = False
         if held[f]:
@@ -270,10 +286,6 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
         ey = root[f, 1] + l1 * rot[f, upper, 1, 2]
         ez = root[f, 2] + l1 * rot[f, upper, 2, 2]
         r = rot[f, lower]
-        now = _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre,
-                             group_radius, groups, best)
-        if now <= allowed:
-            continue
         wx = ex + l2 * r[0, 2] - root[f, 0]
         wy = ey + l2 * r[1, 2] - root[f, 1]
         wz = ez + l2 * r[2, 2] - root[f, 2]
@@ -281,6 +293,19 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
         if length < 1e-9:
             continue
         wx, wy, wz = wx / length, wy / length, wz / length
+        # the groups the forearm can reach as it swings: within its half length and skin of
+        # its middle, and twice the elbow's distance from the axis (the most a swing moves it)
+        ox, oy, oz = ex - root[f, 0], ey - root[f, 1], ez - root[f, 2]
+        along = ox * wx + oy * wy + oz * wz
+        off = math.sqrt(max(ox * ox + oy * oy + oz * oz - along * along, 0.0))
+        count = _nearby(ex + 0.5 * l2 * r[0, 2], ey + 0.5 * l2 * r[1, 2],
+                        ez + 0.5 * l2 * r[2, 2], 0.5 * l2 + skin + 2.0 * off, f,
+                        group_centre, group_radius, groups, near)
+        chosen = near[:count]
+        now = _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre,
+                             group_radius, lazy, chosen, best)
+        if now <= allowed:
+            continue
         least, pick = now - allowed, -1
         for k in range(angles.shape[0]):
             _rotation_about(wx, wy, wz, angles[k], turn)
@@ -293,8 +318,8 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
             ty = root[f, 1] + turn[1, 0] * ox + turn[1, 1] * oy + turn[1, 2] * oz
             tz = root[f, 2] + turn[2, 0] * ox + turn[2, 1] * oy + turn[2, 2] * oz
             cost = max(_forearm_depth(turned, tx, ty, tz, local, f, centres, radii, starts,
-                                      group_centre, group_radius, groups, best) - allowed,
-                       0.0)
+                                      group_centre, group_radius, lazy, chosen, best)
+                       - allowed, 0.0)
             if cost < least - 1e-4:
                 least, pick = cost, k
                 poles[f, 0], poles[f, 1], poles[f, 2] = tx, ty, tz

@@ -4,11 +4,11 @@ The solver's own elements (capsules, crude meshes of a dozen points) are a coars
 avatar's skin: the torso's flat faces cut 5 to 7 cm inside a round waist, so a hand placed on
 them sits inside the waist the viewer sees. :class:`SkinSolid` is made once from the avatar
 profile's skin: balls inside it (the shrinking-ball fit of ``kernels.skin_solid``, one per
-vertex of a grid of ``SAMPLE_CELL``), each carried by the bones as its vertex is, grouped by
-their heaviest bone. At a pose (:meth:`SkinSolid.at`) the union of the balls answers how deep a
-point lies inside the body, and which way is out, for a few dozen points a frame in
-microseconds: the hand's own skin samples (a rigid set in the hand's frame), the fingertip
-targets, and the forearm's samples once the arm is placed.
+vertex of a grid of ``BALL_CELL``), each carried by its vertex's heaviest bone, grouped by
+that bone and by place. At a pose (:meth:`SkinSolid.at`) the union of the balls answers how
+deep a point lies inside the body, and which way is out, for a few dozen points a frame: the
+hand's own skin samples (a rigid set in the hand's frame), the fingertip targets, and the
+forearm's samples once the arm is placed.
 
 A side's hand and forearm are kept out of every region but its own arm, and out of the other
 arm only once that arm is placed (:meth:`SkinSolid.groups_for`).
@@ -32,16 +32,13 @@ from ..model.skin_regions import ARM_PARTS, REGION_INDEX, arm_regions, regions_m
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-SAMPLE_CELL = 0.015
-"""Metres: the grid the hands' samples are taken on (one vertex per cell)."""
-
 GROUP_CELL = 0.08
 """Metres: the grid (at rest) that splits one bone's balls into groups, so that a group's
 bounding sphere is tight and a point far from it skips its balls."""
 
 BALL_CELL = 0.02
-"""Metres: the grid the balls' vertices are taken on (one vertex per cell and region): a ball
-of 3 cm or more between vertices 2 cm apart sags by under 2 mm."""
+"""Metres: the grid the balls' vertices and the hands' samples are taken on (one vertex per
+cell and region): a ball of 3 cm or more between vertices 2 cm apart sags by under 2 mm."""
 
 FOREARM_SAMPLE_CELL = 0.025
 """Metres: the grid the forearms' samples are taken on (a dozen or two a side: they are
@@ -87,7 +84,7 @@ def vertex_normals(rest: Array, triangles: IntArray) -> Array:
 
 
 def grid_samples(rest: Array, labels: IntArray, chosen: NDArray[np.bool_],
-                 cell: float = SAMPLE_CELL) -> IntArray:
+                 cell: float = BALL_CELL) -> IntArray:
     """The vertices (S,) of ``chosen`` (V,) kept one per (label, grid cell of side ``cell``),
     in vertex order."""
     index = np.flatnonzero(chosen)
@@ -100,11 +97,11 @@ def grid_samples(rest: Array, labels: IntArray, chosen: NDArray[np.bool_],
 
 @dataclass(frozen=True, eq=False)
 class SkinSolid:
-    """Balls inside the avatar's skin, in rest: ``centres`` (N, 3), ``radii`` (N,), the skin
-    weights of their vertices ``bones`` and ``weights`` (N, 4), grouped by heaviest bone and
-    place (``starts`` (G + 1,) each group's run, ``group_regions`` (G,) its body region); per
-    side
-    the hand's samples in the hand bone's frame ``hand_local`` (2, S, 3) and the forearm's in
+    """Balls inside the avatar's skin, in rest: ``centres`` (N, 3), ``radii`` (N,), grouped by
+    their vertices' heaviest bone and by place (``starts`` (G + 1,) each group's run;
+    ``group_regions`` (G,) its body region, ``group_bones`` (G,) the bone that carries it,
+    ``group_rest_centre`` (G, 3) and ``group_reach`` (G,) its bounding sphere); per side the
+    hand's samples in the hand bone's frame ``hand_local`` (2, S, 3) and the forearm's in
     the forearm's, ``forearm_local`` (2, S', 3) (S and S' padded by repeating a sample), and
     ``sampled`` (2, 2) whether each side's hand and forearm have any."""
 
@@ -112,10 +109,11 @@ class SkinSolid:
     rest_frames: Array
     centres: Array
     radii: Array
-    bones: IntArray
-    weights: Array
     starts: IntArray
     group_regions: IntArray
+    group_bones: IntArray
+    group_rest_centre: Array
+    group_reach: Array
     hand_local: Array
     forearm_local: Array
     sampled: NDArray[np.bool_]
@@ -148,7 +146,7 @@ class SkinSolid:
         hands: list[Array] = []
         forearms: list[Array] = []
         for side in SIDES:
-            for name, out, cell in ((f"hand_{side}", hands, SAMPLE_CELL),
+            for name, out, cell in ((f"hand_{side}", hands, BALL_CELL),
                                     (f"forearm_{side}", forearms, FOREARM_SAMPLE_CELL)):
                 # the region's vertices (a palm's may ride its metacarpals), in its bone's
                 # frame
@@ -156,16 +154,18 @@ class SkinSolid:
                 own = grid_samples(s.rest, labels, labels == REGION_INDEX[name], cell)
                 frame = transforms.rigid_inverse(rest_frames[bone])
                 out.append(transforms.transform_points(frame, s.rest[own]))
-        # each ball rides its vertex's heaviest bone alone: a quarter of the skinning, and
-        # the balls of a blend zone overlap their neighbours' anyway
-        bones = np.zeros((len(samples), s.bones.shape[1]), dtype=np.int64)
-        bones[:, 0] = dominant
-        weights = np.zeros((len(samples), s.bones.shape[1]))
-        weights[:, 0] = 1.0
+        # each ball rides its vertex's heaviest bone (the balls of a blend zone overlap their
+        # neighbours' anyway): a group's bounding sphere moves with it rigidly
+        bones = dominant[starts[:-1]].astype(np.int64)
+        rest_centre = np.empty((len(bones), 3))
+        reach = np.empty(len(bones))
+        for g in range(len(bones)):
+            c, r = centres[starts[g]:starts[g + 1]], radii[starts[g]:starts[g + 1]]
+            rest_centre[g] = c.mean(axis=0)
+            reach[g] = (np.linalg.norm(c - rest_centre[g], axis=1) + r).max()
         return cls(skin, np.asarray(rest_frames, dtype=np.float64), contiguous(centres),
-                   contiguous(radii), bones, weights, starts,
-                   labels[samples[starts[:-1]]].astype(np.int64), _padded(hands),
-                   _padded(forearms),
+                   contiguous(radii), starts, labels[samples[starts[:-1]]].astype(np.int64),
+                   bones, rest_centre, reach, _padded(hands), _padded(forearms),
                    np.array([[len(h) > 0, len(a) > 0] for h, a in zip(hands, forearms,
                                                                       strict=True)]))
 
@@ -197,15 +197,17 @@ class SkinSolid:
         return self._groups[(side, bool(other_arm_placed))]
 
     def at(self, frames: Array) -> PosedSolid:
-        """The balls at canonical world ``frames`` (F, B, 4, 4)."""
+        """The solid at canonical world ``frames`` (F, B, 4, 4): the groups' bounds placed,
+        the balls as queries come near them."""
         matrices = contiguous(self.skin.bone_matrices(frames, self.rest_frames,
                                                       self._rest_inverse))
         f, g = matrices.shape[0], len(self.starts) - 1
-        centres, group_centre, group_radius = (np.empty((f, self.ball_count, 3)),
-                                               np.empty((f, g, 3)), np.empty((f, g)))
-        kernels.pose_balls_kernel(self.centres, self.bones, self.weights, matrices,
-                                  self.starts, self.radii, centres, group_centre, group_radius)
-        return PosedSolid(self, centres, group_centre, group_radius)
+        group_centre, group_radius = np.empty((f, g, 3)), np.empty((f, g))
+        kernels.pose_groups_kernel(self.group_rest_centre, self.group_bones, self.group_reach,
+                                   matrices, group_centre, group_radius)
+        lazy = (self.centres, self.group_bones, matrices, np.zeros((f, g), dtype=np.bool_))
+        return PosedSolid(self, np.empty((f, self.ball_count, 3)), group_centre,
+                          group_radius, lazy)
 
 
 def _padded(sets: list[Array]) -> Array:
@@ -222,18 +224,25 @@ def _padded(sets: list[Array]) -> Array:
 
 @dataclass(frozen=True, eq=False)
 class PosedSolid:
-    """A :class:`SkinSolid` at F poses: the balls' ``centres`` (F, N, 3) and each group's
-    bounding sphere, ``group_centre`` (F, G, 3) and ``group_radius`` (F, G)."""
+    """A :class:`SkinSolid` at F poses: each group's bounding sphere, ``group_centre``
+    (F, G, 3) and ``group_radius`` (F, G), and the balls' ``centres`` (F, N, 3), placed as
+    queries come near their groups from ``lazy`` (``kernels.skin_solid._placed``)."""
 
     solid: SkinSolid
     centres: Array
     group_centre: Array
     group_radius: Array
+    lazy: tuple
 
     def _balls(self, groups: IntArray) -> tuple:
         s = self.solid
         return (self.centres, s.radii, s.starts, self.group_centre, self.group_radius,
-                contiguous(groups))
+                self.lazy, contiguous(groups))
+
+    def placed_centres(self) -> Array:
+        """Every ball's centre (F, N, 3) at the poses (all placed now)."""
+        kernels.place_balls_kernel(self.solid.starts, self.centres, self.lazy)
+        return self.centres
 
     def depths(self, points: Array, groups: IntArray) -> tuple[Array, Array]:
         """How deep points (F, P, 3) lie in the balls of ``groups`` (F, P), and the unit
@@ -284,5 +293,5 @@ class PosedSolid:
 
 
 __all__ = ["BALL_CELL", "FARTHEST_HAND_MOVE", "FOREARM_SAMPLE_CELL", "GROUP_CELL",
-           "LARGEST_BALL", "PASSES", "POLE_REACH", "SAMPLE_CELL", "SKIN_SINK", "SMALLEST_BALL",
+           "LARGEST_BALL", "PASSES", "POLE_REACH", "SKIN_SINK", "SMALLEST_BALL",
            "SWIVEL_TRIES", "PosedSolid", "SkinSolid", "grid_samples", "vertex_normals"]

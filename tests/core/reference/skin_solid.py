@@ -23,19 +23,17 @@ def shrinking_radii(rest: Array, normals: Array, samples: NDArray[np.int64],
     return np.minimum(r.min(axis=1), largest)
 
 
-def pose_balls(centres: Array, bones: NDArray[np.int64], weights: Array, matrices: Array,
-               starts: NDArray[np.int64], radii: Array) -> tuple[Array, Array, Array]:
-    m = matrices[:, bones]  # (F, N, 4, 4, 4)
-    moved = np.einsum("fnkij,nj->fnki", m[..., :3, :3], centres) + m[..., :3, 3]
-    out = np.einsum("nk,fnki->fni", weights, moved)
-    g = len(starts) - 1
-    gc, gr = np.empty((len(out), g, 3)), np.empty((len(out), g))
-    for k in range(g):
-        part = out[:, starts[k]:starts[k + 1]]
-        gc[:, k] = part.mean(axis=1)
-        gr[:, k] = (np.linalg.norm(part - gc[:, k, None], axis=-1)
-                    + radii[starts[k]:starts[k + 1]]).max(axis=1)
-    return out, gc, gr
+def placed_balls(centres: Array, group_bones: NDArray[np.int64], starts: NDArray[np.int64],
+                 rest_centre: Array, reach: Array, matrices: Array
+                 ) -> tuple[Array, Array, Array]:
+    """Every ball's centre (F, N, 3) carried by its group's bone, and the groups' bounding
+    spheres (F, G, 3), (F, G)."""
+    bone = np.repeat(group_bones, np.diff(starts))
+    m = matrices[:, bone]  # (F, N, 4, 4)
+    out = np.einsum("fnij,nj->fni", m[..., :3, :3], centres) + m[..., :3, 3]
+    g = matrices[:, group_bones]
+    gc = np.einsum("fgij,gj->fgi", g[..., :3, :3], rest_centre) + g[..., :3, 3]
+    return out, gc, np.broadcast_to(reach, gc.shape[:-1])
 
 
 def _chosen(starts: NDArray[np.int64], groups: NDArray[np.int64]) -> NDArray[np.int64]:
