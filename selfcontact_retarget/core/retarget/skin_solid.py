@@ -57,9 +57,10 @@ little under a touch; a hand kept exactly on the surface would leave air under i
 PASSES = 4
 """How many times a point (or a hand) is moved out of its deepest ball."""
 
-FARTHEST_HAND_MOVE = 0.1
-"""Metres: the most a hand is carried out of the skin in all (a hand decoded on the torso's
-crude faces lay 7 cm inside a round waist)."""
+FARTHEST_HAND_MOVE = 0.3
+"""Metres: the most a hand is carried out of the skin in all its passes (a hand decoded on the
+torso's crude faces lay 7 cm inside a round waist, and each pass goes out of one ball: at
+0.1 m the hands on the hips stayed 4 to 5 cm in)."""
 
 SWIVEL_TRIES = np.radians([5.0, -5.0, 10.0, -10.0, 15.0, -15.0, 20.0, -20.0, 30.0, -30.0,
                            45.0, -45.0, 60.0, -60.0])
