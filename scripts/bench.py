@@ -161,7 +161,8 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
         "speedup_over_reference": {"step": scalar_ms / vec_ms,
                                    "batch": vec_batch_fps * scalar_ms / 1000.0},
         "targets": len(ego.targets), "elements": len(ego.names),
-        **skin_figures(target, d.avatar.frames[:40]),
+        # uncompiled, the skin measure takes some 15 s a frame: two frames
+        **skin_figures(target, d.avatar.frames[:40 if compiled.running_compiled() else 2]),
     }
 
 
@@ -217,7 +218,8 @@ def skin_figures(target, frames: np.ndarray) -> dict[str, Any]:
     topo = target.body.topology
     meter = SkinMeter(skin, topo, target.body.skeleton.rest_frames)
     contacts = [(0, topo.bone_index[f"hand_{s}"], REGION_INDEX["torso"]) for s in SIDES]
-    meter.measure_frame(meter.vertices(frames[0]), contacts)  # compile and cache
+    if compiled.running_compiled():
+        meter.measure_frame(meter.vertices(frames[0]), contacts)  # compile and cache
     times = []
     for f in frames:
         t0 = time.perf_counter()

@@ -12,11 +12,16 @@ out of the sum; the hole that leaves (at the shoulder) subtends a small solid an
 anywhere the points can reach, so the number degrades by that little.
 
 Speed: the triangles are grouped at rest into clusters that never span two labels (a grid over
-the rest positions, per label). At a pose, a cluster seen from farther than ``FAR_FACTOR`` times
-its radius adds its dipole term (its area-weighted normal over the distance cubed, Barill et al.
-2018, order one); nearer clusters add their triangles' exact solid angles. Distances to the
-surface take only the clusters whose bounding sphere can hold the nearest point. Work is done
-in chunks of pairs, so memory stays bounded whatever the mesh.
+the rest positions, per label), and neighbouring clusters into groups. At a pose, a group or a
+cluster seen from farther than ``FAR_FACTOR`` times its radius adds its dipole term (its
+area-weighted normal over the distance cubed, Barill et al. 2018, order one); nearer clusters
+add their triangles' exact solid angles. Distances to the surface take only the clusters whose
+bounding sphere can hold the nearest point.
+
+The arithmetic runs in the compiled loops of ``kernels.skin`` (their only implementation; as
+plain Python where numba is missing or ``compiled.use_kernels(False)``); this module holds the
+skin's data, its checks and the measures' API. The numpy reference the tests hold the loops to
+is ``tests/core/reference/skin.py``.
 """
 
 from __future__ import annotations
@@ -29,7 +34,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..kernels import skin as skin_kernels
 from ..kernels.arrays import contiguous
-from .triangles import closest_on_triangles, triangle_normals, winding_numbers
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -45,14 +49,8 @@ CLUSTER_CELL = 0.03
 """Metres: the grid cell that groups triangles into clusters at rest."""
 
 GROUP_FACTOR = 4
-"""Clusters are grouped on a grid this many times coarser (the compiled path's second
-level)."""
-
-PAIR_CHUNK = 1 << 18
-"""Point-triangle pairs evaluated at a time (a few tens of MB of temporaries)."""
-
-FRAME_CHUNK = 32
-"""Frames skinned at a time."""
+"""Clusters are grouped on a grid this many times coarser (the second level of the
+queries)."""
 
 WEIGHT_TOLERANCE = 1e-6
 
@@ -122,15 +120,7 @@ class Skin:
         lead = m.shape[:-3]
         flat = m.reshape(-1, *m.shape[-3:])
         out = np.empty((len(flat), self.vertex_count, 3))
-        if skin_kernels.active():
-            skin_kernels.blend_skin(self.rest, self.bones, self.weights, contiguous(flat), out)
-            return out.reshape(*lead, self.vertex_count, 3)
-        for start in range(0, len(flat), FRAME_CHUNK):
-            block = flat[start:start + FRAME_CHUNK]
-            # blend the 3x4 matrices first (weights summing to 1), then move each vertex once
-            blended = np.einsum("vk,fvkij->fvij", self.weights, block[:, self.bones, :3, :])
-            out[start:start + FRAME_CHUNK] = (
-                np.einsum("fvij,vj->fvi", blended[..., :3], self.rest) + blended[..., 3])
+        skin_kernels.blend_skin(self.rest, self.bones, self.weights, contiguous(flat), out)
         return out.reshape(*lead, self.vertex_count, 3)
 
 
@@ -193,46 +183,16 @@ class SurfaceClusters:
         """The clusters over vertex positions (V, 3) of one pose."""
         v = np.asarray(vertices, dtype=np.float64)
         c, g = self.count, len(self.groups) - 1
-        if skin_kernels.active():
-            arrays = [np.empty((1, len(self.order), 3, 3)), np.empty((c, 3)), np.empty(c),
-                      np.empty((c, 3)), np.empty((g, 3)), np.empty(g), np.empty((g, 3))]
-            skin_kernels.pose_clusters(contiguous(v), self._sorted, self.starts, self.groups,
-                                       *arrays)
-            return PosedClusters(self, arrays[0][0], *arrays[1:])
-        corners = v[self._sorted]  # (T, 3, 3), sorted by cluster
-        cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        area = 0.5 * np.linalg.norm(cross, axis=1)
-        starts = self.starts[:-1]
-        # the dipole of a cluster: its area-weighted normal at its area-weighted centroid
-        moment = np.add.reduceat(0.5 * cross, starts, axis=0)
-        total = np.add.reduceat(area, starts)
-        middle = corners.mean(axis=1)
-        plain = np.add.reduceat(middle, starts, axis=0) / np.diff(self.starts)[:, None]
-        centre = _weighted_centres(np.add.reduceat(area[:, None] * middle, starts, axis=0),
-                                   total, plain)
-        owner = np.repeat(np.arange(c), np.diff(self.starts))
-        reach = np.linalg.norm(corners - centre[owner][:, None, :], axis=2).max(axis=1)
-        radius = np.maximum.reduceat(reach, starts)
-        first = self.groups[:-1]
-        group_area = np.add.reduceat(total, first)
-        group_plain = np.add.reduceat(centre, first, axis=0) / np.diff(self.groups)[:, None]
-        group_centre = _weighted_centres(np.add.reduceat(total[:, None] * centre, first,
-                                                         axis=0), group_area, group_plain)
-        member = np.repeat(np.arange(g), np.diff(self.groups))
-        group_radius = np.maximum.reduceat(
-            np.linalg.norm(centre - group_centre[member], axis=1) + radius, first)
-        return PosedClusters(self, corners, centre, radius, moment, group_centre,
-                             group_radius, np.add.reduceat(moment, first, axis=0))
+        arrays = [np.empty((1, len(self.order), 3, 3)), np.empty((c, 3)), np.empty(c),
+                  np.empty((c, 3)), np.empty((g, 3)), np.empty(g), np.empty((g, 3))]
+        skin_kernels.pose_clusters(contiguous(v), self._sorted, self.starts, self.groups,
+                                   *arrays)
+        return PosedClusters(self, arrays[0][0], *arrays[1:])
 
     @cached_property
     def _sorted(self) -> IntArray:
         """The triangles (T, 3) in cluster order."""
         return contiguous(self.triangles[self.order])
-
-
-def _weighted_centres(weighted: Array, total: Array, plain: Array) -> Array:
-    """``weighted / total`` (N, 3), or ``plain`` where the total is 0."""
-    return np.where(total[:, None] > 0, weighted / np.maximum(total, 1e-300)[:, None], plain)
 
 
 @dataclass(frozen=True, eq=False)
@@ -267,7 +227,7 @@ class PosedClusters:
         mask[chosen] = True
         return mask
 
-    def _compiled_distances(self, p: Array, chosen: IntArray, shared: bool, out: Array
+    def _kernel_distances(self, p: Array, chosen: IntArray, shared: bool, out: Array
                             ) -> None:
         c = self.clusters
         skin_kernels.cluster_distances(contiguous(p), self._constants, c.starts, self.centre,
@@ -286,15 +246,6 @@ class PosedClusters:
         skin_kernels.triangle_constants(self._corners4, out)
         return out
 
-    def _pairs(self, points: IntArray, clusters: IntArray) -> tuple[IntArray, IntArray]:
-        """The (point, triangle) pairs (N,) of every triangle of each listed cluster, the
-        triangles as rows of ``corners``."""
-        starts = self.clusters.starts
-        size = starts[clusters + 1] - starts[clusters]
-        point = np.repeat(points, size)
-        first = np.repeat(starts[clusters] - np.cumsum(size) + size, size)
-        return point, first + np.arange(len(point))
-
     def winding_numbers(self, points: ArrayLike, labels: BoolArray | None = None) -> Array:
         """Generalised winding numbers (P,) of points (P, 3) with respect to the triangles
         whose label is chosen by ``labels`` (L,) of bool (None: all): near clusters exactly,
@@ -304,36 +255,12 @@ class PosedClusters:
         out = np.zeros(len(p))
         if len(p) == 0 or len(chosen) == 0:
             return out
-        if skin_kernels.active():
-            c = self.clusters
-            skin_kernels.cluster_winding(contiguous(p), self._corners4, c.starts, self.centre,
-                                         self.radius, self.moment, c.groups,
-                                         self.group_centre, self.group_radius,
-                                         self.group_moment, self._mask(chosen), FAR_FACTOR,
-                                         out)
-            return out
-        block = max(1, PAIR_CHUNK // max(len(chosen), 1))
-        for lo in range(0, len(p), block):
-            q = p[lo:lo + block]
-            offset = self.centre[chosen][None] - q[:, None]  # (n, C, 3)
-            distance = np.linalg.norm(offset, axis=2)
-            far = distance > FAR_FACTOR * self.radius[chosen][None]
-            dipole = np.einsum("ncj,cj->nc", offset, self.moment[chosen])
-            term = np.where(far, dipole / np.maximum(distance, 1e-300) ** 3, 0.0)
-            out[lo:lo + block] = term.sum(axis=1) / (4.0 * np.pi)
-            near_point, near_cluster = np.nonzero(~far)
-            self._add_exact(q, near_point, chosen[near_cluster], out[lo:lo + block])
+        c = self.clusters
+        skin_kernels.cluster_winding(contiguous(p), self._corners4, c.starts, self.centre,
+                                     self.radius, self.moment, c.groups, self.group_centre,
+                                     self.group_radius, self.group_moment, self._mask(chosen),
+                                     FAR_FACTOR, out)
         return out
-
-    def _add_exact(self, q: Array, point: IntArray, cluster: IntArray, out: Array) -> None:
-        """Add the exact winding numbers of clusters' triangles to ``out`` at each (point,
-        cluster) pair, in chunks of pairs."""
-        pair_point, pair_tri = self._pairs(point, cluster)
-        for lo in range(0, len(pair_point), PAIR_CHUNK):
-            pp = pair_point[lo:lo + PAIR_CHUNK]
-            w = winding_numbers(q[pp][:, None, :], self.corners[pair_tri[lo:lo + PAIR_CHUNK]]
-                                [:, None])[:, 0]
-            out += np.bincount(pp, weights=w, minlength=len(out))
 
     def distances(self, points: ArrayLike, labels: BoolArray | None = None) -> Array:
         """Unsigned distances (P,) from points (P, 3) to the triangles whose label is chosen
@@ -343,34 +270,8 @@ class PosedClusters:
         out = np.full(len(p), np.inf)
         if len(p) == 0 or len(chosen) == 0:
             return out
-        if skin_kernels.active():
-            self._compiled_distances(p, chosen, False, out)
-            return out
-        block = max(1, PAIR_CHUNK // max(len(chosen), 1))
-        for lo in range(0, len(p), block):
-            q = p[lo:lo + block]
-            centre = np.linalg.norm(self.centre[chosen][None] - q[:, None], axis=2)
-            radius = self.radius[chosen][None]
-            # every point of a cluster lies within its radius of its centre: the nearest
-            # surface point is no farther than the best upper bound, and a cluster can hold
-            # it only where its lower bound is below that
-            upper = (centre + radius).min(axis=1)
-            near_point, near_cluster = np.nonzero(centre - radius <= upper[:, None])
-            out[lo:lo + block] = self._nearest(q, near_point, chosen[near_cluster])
+        self._kernel_distances(p, chosen, False, out)
         return out
-
-    def _nearest(self, q: Array, point: IntArray, cluster: IntArray) -> Array:
-        """The smallest distance (n,) from each of points ``q`` (n, 3) to the listed clusters'
-        triangles, over the (point, cluster) pairs."""
-        best = np.full(len(q), np.inf)
-        pair_point, pair_tri = self._pairs(point, cluster)
-        for lo in range(0, len(pair_point), PAIR_CHUNK):
-            pp = pair_point[lo:lo + PAIR_CHUNK]
-            tri = self.corners[pair_tri[lo:lo + PAIR_CHUNK]][:, None]
-            _, d, _, _ = closest_on_triangles(q[pp][:, None, :], tri, triangle_normals(tri),
-                                              full=False)
-            np.minimum.at(best, pp, np.abs(d[:, 0, 0]))
-        return best
 
 
 # ----------------------------------------------------------------------------- measures
@@ -396,16 +297,9 @@ def region_gap(posed: PosedClusters, points: ArrayLike, touched: BoolArray) -> f
     chosen = posed._chosen(touched)
     if len(p) == 0 or len(chosen) == 0:
         return float("inf")
-    if skin_kernels.active():
-        out = np.empty(len(p))
-        posed._compiled_distances(p, chosen, True, out)
-        return float(out.min())
-    centre = np.linalg.norm(posed.centre[chosen][None] - p[:, None], axis=2)
-    radius = posed.radius[chosen][None]
-    # one bound for all the points: only the pairs that can beat the best of them
-    upper = float((centre + radius).min())
-    near_point, near_cluster = np.nonzero(centre - radius <= upper)
-    return float(posed._nearest(p, near_point, chosen[near_cluster]).min())
+    out = np.empty(len(p))
+    posed._kernel_distances(p, chosen, True, out)
+    return float(out.min())
 
 
 def inside_share(inside: ArrayLike) -> float:

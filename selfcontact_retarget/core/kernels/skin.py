@@ -1,12 +1,13 @@
 """Compiled kernels of the skin measures (:mod:`..geometry.skin`): skinning, and winding
 numbers and distances over clustered triangles, one pose at a time.
 
-The same arithmetic as the numpy path of :class:`..geometry.skin.PosedClusters` (a far
-cluster's dipole term, a near one's exact solid angles by :func:`.surface._winding_number`,
-the closest point on a triangle by :func:`.surface._closest_on_triangle`), as loops over (point,
-cluster, triangle): the numpy path must gather every (point, triangle) pair it evaluates, which
-costs more than the arithmetic. Conventions as in :mod:`.surface`: float64 C-contiguous arrays,
-int64 indices, outputs written into arrays the caller gives.
+Loops over (point, group, cluster, triangle): a far group's or cluster's dipole term, a near
+cluster's exact solid angles by :func:`.surface._winding_number`, the closest point on a
+triangle by :func:`.surface._closest_on_triangle`. They are the only implementation of these
+measures (plain Python where numba cannot be imported, see ``core.compiled``); their numpy
+reference, which the agreement tests hold them to, is ``tests/core/reference/skin.py``.
+Conventions as in :mod:`.surface`: float64 C-contiguous arrays, int64 indices, outputs written
+into arrays the caller gives.
 """
 
 from __future__ import annotations
@@ -15,18 +16,11 @@ import math
 
 import numpy as np
 
-from ..compiled import jit, running_compiled
+from ..compiled import jit
 from .surface import _closest_on_triangle, _triangle_frame, _winding_number
 
-__all__ = ["active", "blend_skin", "cluster_distances", "cluster_winding", "pose_clusters",
+__all__ = ["blend_skin", "cluster_distances", "cluster_winding", "pose_clusters",
            "triangle_constants"]
-
-
-def active() -> bool:
-    """Whether the skin measure runs these loops: while the kernels run compiled
-    (:func:`..compiled.running_compiled`). Uncompiled, the measure's numpy pairs are faster
-    than these loops run as Python, and give the same figures (a test holds them equal)."""
-    return running_compiled()
 
 
 @jit

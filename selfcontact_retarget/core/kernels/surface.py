@@ -106,7 +106,8 @@ def _triangle_frame(tri, frame, t, out):
 @_compiled
 def _closest_on_triangle(px, py, pz, constants, t):
     """Barycentric closest point of (px, py, pz) on triangle ``t`` of ``constants`` (T, 16)
-    (see :func:`_triangle_frame`), region by region as geometry.closest.closest_triangles:
+    (see :func:`_triangle_frame`), region by region (Ericson, Real-Time Collision Detection,
+    5.1.5; the numpy reference is ``closest_triangles`` in tests/core/reference/closest.py):
     (u, v, w) and the offset o = p - x."""
     apx, apy, apz = px - constants[t, 0], py - constants[t, 1], pz - constants[t, 2]
     bx, by, bz = constants[t, 3], constants[t, 4], constants[t, 5]
@@ -198,7 +199,7 @@ def pose_elements(frames, lengths, capsule_bones, sphere_bones, sphere_local, tr
 @_compiled
 def _place(frames, f, b, local, out):
     """Bone ``b``'s frame ``f`` applied to the point ``local`` (3,), into ``out`` (3,) (the
-    products and sums of geometry.closest.rotate, then the origin)."""
+    products and sums of the reference's ``rotate``, then the origin)."""
     for i in range(3):
         out[i] = (frames[f, b, i, 0] * local[0] + frames[f, b, i, 1] * local[1]
                   + frames[f, b, i, 2] * local[2]) + frames[f, b, i, 3]
@@ -451,8 +452,9 @@ def shell_penetration(p, closed, faces, have_face_closest, face_distances, face_
 
 @_compiled
 def _winding_number(px, py, pz, closed, fc):
-    """geometry.winding.winding_numbers of one point with respect to triangles ``closed[fc]``
-    (T, 3, 3)."""
+    """The generalised winding number of one point with respect to triangles ``closed[fc]``
+    (T, 3, 3): the sum of their signed solid angles (Van Oosterom and Strackee) over 4 pi
+    (the numpy reference is ``winding_numbers`` in tests/core/reference/winding.py)."""
     total = 0.0
     for t in range(closed.shape[1]):
         ax, ay, az = closed[fc, t, 0, 0] - px, closed[fc, t, 0, 1] - py, closed[fc, t, 0, 2] - pz

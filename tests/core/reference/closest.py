@@ -13,11 +13,6 @@ from numpy.typing import NDArray
 from selfcontact_retarget.core.conventions import FLOOR_HEIGHT
 from selfcontact_retarget.core.geometry.closest import ClosestPoints, empty_closest
 
-# the numpy triangle query is production's own (the skin measure's pairs use it)
-from selfcontact_retarget.core.geometry.triangles import (  # noqa: F401
-    closest_on_triangles as closest_triangles,
-)
-
 Array = NDArray[np.float64]
 
 
@@ -150,6 +145,75 @@ def _rotate_back_into(rotations: Array, x: Array, y: Array, z: Array, out: Array
                out=out[..., i])
 
 
+def closest_triangles(p: Array, tri: Array, normals: Array, out: ClosestPoints | None = None,
+                      full: bool = True) -> tuple[Array, Array, Array, Array]:
+    """p (..., P, 3); tri (..., T, 3, 3); normals (..., T, 3). Barycentric closest points
+    (Ericson, Real-Time Collision Detection, 5.1.5), region by region. Only the two dot
+    products with the query point are per pair; the other four follow from per-triangle ones
+    (b - a and c - a against themselves and each other)."""
+    if out is None:
+        lead = (*np.broadcast_shapes(p.shape[:-2], tri.shape[:-3]), p.shape[-2])
+        out = empty_closest(lead, tri.shape[-3])
+    a = tri[..., 0, :]
+    ab = tri[..., 1, :] - a
+    ac = tri[..., 2, :] - a
+    ab_ab = dot3(ab, ab)[..., None, :]
+    ab_ac = dot3(ab, ac)[..., None, :]
+    ac_ac = dot3(ac, ac)[..., None, :]
+    px, py, pz = _parts(p, _PER_POINT)
+    ax, ay, az = _parts(a, _PER_ELEMENT)
+    bx, by, bz = _parts(ab, _PER_ELEMENT)
+    cx, cy, cz = _parts(ac, _PER_ELEMENT)
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = bx * apx + by * apy + bz * apz
+    d2 = cx * apx + cy * apy + cz * apz
+    d3 = d1 - ab_ab
+    d4 = d2 - ab_ac
+    d5 = d1 - ab_ac
+    d6 = d2 - ac_ac
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+
+    def ratio(num: Array, den: Array) -> Array:
+        return np.clip(num / np.where(np.abs(den) > 1e-300, den, 1.0), 0.0, 1.0)
+
+    # Barycentric (v, w) of b and c for every region; the first region that applies wins.
+    inside_den = va + vb + vc
+    v_in = ratio(vb, inside_den)
+    w_in = ratio(vc, inside_den)
+    t_ab = ratio(d1, d1 - d3)
+    t_ac = ratio(d2, d2 - d6)
+    t_bc = ratio(d4 - d3, (d4 - d3) + (d5 - d6))
+    conditions = [
+        (d1 <= 0) & (d2 <= 0),                              # vertex A
+        (d3 >= 0) & (d4 <= d3),                             # vertex B
+        (d6 >= 0) & (d5 <= d6),                             # vertex C
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),                  # edge AB
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),                  # edge AC
+        (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),    # edge BC
+    ]
+    v = select(conditions, [0.0, 1.0, 0.0, t_ab, 0.0, 1 - t_bc], v_in)
+    w = select(conditions, [0.0, 0.0, 1.0, 0.0, t_ac, t_bc], w_in)
+    if full:
+        # exact vertex and edge weights where the region says so (1 - v - w would round)
+        u = select(conditions[:5], [1.0, 0.0, 0.0, 1 - t_ab, 1 - t_ac], 1.0 - v - w)
+        params = out.parameters
+        params[..., 0] = u
+        params[..., 1] = v
+        params[..., 2] = w
+        params[..., 3] = 0.0
+    ox, oy, oz = apx - v * bx - w * cx, apy - v * by - w * cy, apz - v * bz - w * cz
+    points = out.points
+    np.subtract(px, ox, out=points[..., 0])
+    np.subtract(py, oy, out=points[..., 1])
+    np.subtract(pz, oz, out=points[..., 2])
+    nx, ny, nz = _parts(normals, _PER_ELEMENT)
+    signed = np.sqrt(ox * ox + oy * oy + oz * oz, out=out.distances)
+    np.negative(signed, out=signed, where=ox * nx + oy * ny + oz * nz < 0)
+    if full:
+        out.normals[...] = normals[..., None, :, :]
+    return _answer(out)
 
 
 def closest_floor(p: Array, out: ClosestPoints | None = None, full: bool = True
