@@ -348,22 +348,12 @@ def test_soft_reach_is_continuous_monotonic_and_bounded() -> None:
     assert short.max() <= 0.02 * length / np.e + 1e-12
 
 
-def test_fast_rotation_and_cross_agree_with_transforms() -> None:
-    from selfcontact_retarget.core.retarget.ik import cross3, rotation_about
-
-    axes = RNG.normal(size=(7, 3))
-    angles = RNG.uniform(-4, 4, size=7)
-    np.testing.assert_allclose(rotation_about(axes, angles), tf.axis_angle_matrix(axes, angles),
-                               atol=1e-14)
-    np.testing.assert_allclose(rotation_about(np.zeros(3), 1.0), np.eye(3), atol=0)
-    np.testing.assert_allclose(cross3(axes, axes[::-1]), np.cross(axes, axes[::-1]), atol=1e-15)
-
-
-def test_fast_rotation_helpers_match_the_transforms_module() -> None:
-    """The hot-path builders in ik (fewer array operations) give the matrices of their
-    transforms counterparts, parallel and opposite directions included."""
-    from selfcontact_retarget.core.retarget.ik import rotation_about, rotation_from_axes_zx
-    from tests.core.reference.ik import rotation_between, yaw_pitch_matrix
+def test_rotation_kernels_and_cross_agree_with_their_numpy_reference() -> None:
+    """The rotation kernels (transforms' and ik's names for them) give their numpy
+    references' matrices, parallel and opposite directions included, and the cross product
+    numpy's."""
+    from selfcontact_retarget.core.retarget import ik
+    from tests.core.reference import ik as reference
 
     a = RNG.normal(size=(6, 4, 3))
     b = RNG.normal(size=(6, 4, 3))
@@ -371,13 +361,28 @@ def test_fast_rotation_helpers_match_the_transforms_module() -> None:
     b[0, 1] = -a[0, 1]  # opposite
     b[0, 2] = [5.0, 0.0, 0.0]
     a[0, 2] = [-1.0, 0.0, 0.0]  # opposite along X: the fallback axis must change
-    np.testing.assert_allclose(rotation_between(a, b), tf.rotation_between(a, b), atol=1e-12)
-    np.testing.assert_allclose(rotation_from_axes_zx(a, b), tf.rotation_from_axes_zx(a, b),
-                               atol=1e-12)
+    a[0, 3] = 0.0  # no direction: no turn
+    np.testing.assert_allclose(tf.rotation_between(a, b), reference.rotation_between(a, b),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(tf.rotation_between(a[0, 3], b[0, 3]), np.eye(3))
+    for frame_zx in (tf.rotation_from_axes_zx, ik.rotation_from_axes_zx):
+        np.testing.assert_allclose(frame_zx(a, b),
+                                   reference.rotation_from_axes_zx(a, b), rtol=0, atol=1e-12)
     angle = RNG.normal(size=(6, 4))
-    np.testing.assert_allclose(rotation_about(a, angle), tf.axis_angle_matrix(a, angle),
-                               atol=1e-12)
-    np.testing.assert_array_equal(rotation_about(np.zeros(3), 0.7), np.eye(3))
+    for about in (tf.axis_angle_matrix, ik.rotation_about):
+        np.testing.assert_allclose(about(a, angle), reference.rotation_about(a, angle),
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(about(np.zeros(3), 0.7), np.eye(3))
+    # one axis for many angles, lists in
+    np.testing.assert_allclose(tf.axis_angle_matrix([0, 0, 1], angle[0]),
+                               reference.rotation_about(np.array([0.0, 0, 1]), angle[0]),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ik.cross3(a, b), np.cross(a, b), atol=1e-15)
+
+
+def test_yaw_pitch_matrix_reference_is_a_yaw_after_a_pitch() -> None:
+    from tests.core.reference.ik import yaw_pitch_matrix
+
     yaw, pitch = RNG.uniform(-2, 2, size=(2, 5))
     ry = tf.axis_angle_matrix(np.array([0.0, 1.0, 0.0]), yaw)
     rx = tf.axis_angle_matrix(np.array([1.0, 0.0, 0.0]), pitch)

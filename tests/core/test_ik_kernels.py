@@ -237,7 +237,8 @@ def test_the_kernels_run_as_plain_python_alike(uncompiled, hands) -> None:
     calls = (lambda: ik.solve_two_bone(root, upper, 0.3, 0.25, target, pole, reference_axis),
              lambda: ik.solve_fingers(hands[0], meta, bases, targets),
              lambda: ik.bent_spine(delta, spine_root, rest, lengths, bend),
-             lambda: ik.rigid_fit(bases[0], targets[0]))
+             lambda: ik.rigid_fit(bases[0], targets[0]),
+             lambda: tf.rotation_between(target, pole))
     python = [call() for call in calls]
     compiled_kernels.use_kernels(True)
     assert hasattr(ik_kernels.solve_two_bone_kernel, "py_func")
@@ -254,3 +255,17 @@ def test_rotations_about_match(shape: tuple[int, ...]) -> None:
         axes.reshape(-1, 3)[0] = 0.0  # a zero axis: the identity
     assert_same(*on_both(ik.rotation_about, axes, angles))
     assert_same(*on_both(ik.rotation_about, np.array([0.0, 0.0, 2.0]), angles))
+
+
+@pytest.mark.parametrize("shape", [(), (7,), (3, 4)])
+def test_rotations_between_match(shape: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(22)
+    a = rng.normal(size=(*shape, 3))
+    b = rng.normal(size=(*shape, 3))
+    if shape:
+        flat_a, flat_b = a.reshape(-1, 3), b.reshape(-1, 3)
+        flat_b[0] = -3.0 * flat_a[0]  # opposite
+        flat_a[-1] = 0.0  # no direction: the identity
+    assert_same(tf.rotation_between(a, b), reference.rotation_between(a, b))
+    assert_same(tf.rotation_between(a, np.array([0.0, 0.0, 2.0])),
+                reference.rotation_between(a, np.array([0.0, 0.0, 2.0])))

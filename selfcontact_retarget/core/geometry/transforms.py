@@ -2,8 +2,12 @@
 
 Shapes: points and vectors ``(..., 3)``, rotation matrices ``(..., 3, 3)``, rigid frames
 ``(..., 4, 4)``, quaternions ``(..., 4)`` in (w, x, y, z) order. Every function broadcasts over
-the leading axes. Rotation matrices act on column vectors: ``world = R @ local``; the columns of a
-bone frame's rotation are its X, Y and Z axes in the world.
+the leading axes. Rotation matrices act on column vectors: ``world = R @ local``; the columns of
+a bone frame's rotation are its X, Y and Z axes in the world.
+
+The rotations built from axes, angles and directions, and the quaternions of matrices, are the
+compiled kernels' (``kernels.ik``, ``kernels.pose``); their numpy references are in
+``tests/core/reference``.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..conventions import UNIT_EPSILON
+from ..kernels import ik as ik_kernels
 from ..kernels import pose as pose_kernels
 
 Array = NDArray[np.float64]
@@ -42,50 +47,21 @@ def normalized(vectors: ArrayLike) -> Array:
 def rotation_from_axes_zx(z_axis: ArrayLike, x_hint: ArrayLike) -> Array:
     """Rotation (..., 3, 3) whose Z column is ``z_axis`` and whose X column is ``x_hint`` made
     orthogonal to it (Gram-Schmidt); Y = Z x X. Inputs (..., 3); ``x_hint`` must not be parallel
-    to ``z_axis``."""
-    z = normalized(z_axis)
-    x_raw = np.asarray(x_hint, dtype=np.float64)
-    x = normalized(x_raw - np.add.reduce(x_raw * z, axis=-1, keepdims=True) * z)
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=-1)
+    to ``z_axis`` (compiled: ``kernels.ik``)."""
+    return ik_kernels.rotation_from_axes_zx(z_axis, x_hint)
 
 
 def axis_angle_matrix(axis: ArrayLike, angle: ArrayLike) -> Array:
-    """Rotation (..., 3, 3) by ``angle`` (...) radians about unit ``axis`` (..., 3), right-hand
-    rule (Rodrigues)."""
-    k = normalized(axis)
-    theta = np.asarray(angle, dtype=np.float64)[..., None, None]
-    kx = skew(k)
-    eye = np.broadcast_to(np.eye(3), kx.shape)
-    return eye + np.sin(theta) * kx + (1.0 - np.cos(theta)) * (kx @ kx)
-
-
-def skew(vectors: ArrayLike) -> Array:
-    """Cross-product matrices (..., 3, 3) of ``vectors`` (..., 3): ``skew(a) @ b == a x b``."""
-    v = np.asarray(vectors, dtype=np.float64)
-    zero = np.zeros(v.shape[:-1])
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    rows = [
-        np.stack([zero, -z, y], axis=-1),
-        np.stack([z, zero, -x], axis=-1),
-        np.stack([-y, x, zero], axis=-1),
-    ]
-    return np.stack(rows, axis=-2)
+    """Rotation (..., 3, 3) by ``angle`` (...) radians about ``axis`` (..., 3) (normalised; a
+    zero axis gives the identity), right-hand rule (Rodrigues; compiled: ``kernels.ik``)."""
+    return ik_kernels.rotation_about(axis, angle)
 
 
 def rotation_between(from_vectors: ArrayLike, to_vectors: ArrayLike) -> Array:
     """Smallest rotation (..., 3, 3) taking direction ``from_vectors`` onto ``to_vectors``
-    (..., 3). Opposite directions turn by pi about an axis orthogonal to ``from_vectors``."""
-    a = normalized(from_vectors)
-    b = normalized(to_vectors)
-    axis = np.cross(a, b)
-    sin = np.linalg.norm(axis, axis=-1)
-    cos = np.add.reduce(a * b, axis=-1)
-    fallback = np.cross(a, np.array([1.0, 0.0, 0.0]))
-    weak = np.linalg.norm(fallback, axis=-1, keepdims=True) < 1e-6
-    fallback = np.where(weak, np.cross(a, np.array([0.0, 1.0, 0.0])), fallback)
-    axis = np.where((sin < 1e-12)[..., None], fallback, axis)
-    return axis_angle_matrix(axis, np.arctan2(sin, cos))
+    (..., 3). Opposite directions turn by pi about an axis orthogonal to ``from_vectors``
+    (compiled: ``kernels.ik``)."""
+    return ik_kernels.rotation_between(from_vectors, to_vectors)
 
 
 def orthonormalized(rotations: ArrayLike) -> Array:

@@ -1,6 +1,8 @@
 """Compiled kernels for the per-frame inverse kinematics, and the callers' shapes in and out:
 the spine (``ik_spine``), two-bone limbs (``ik_limbs``), fingers (``ik_fingers``), rigid
-three-point fits, bone frames from an axis and a hint, and which tracker poses are usable.
+three-point fits, bone frames from an axis and a hint, rotations about an axis and between two
+directions (``geometry.transforms`` takes these for all its callers), and which tracker poses
+are usable.
 
 A live frame works on a handful of tiny arrays, where numpy's set-up per call costs far more
 than the arithmetic; these loops do the arithmetic frame by frame, compiled by numba (cached on
@@ -42,7 +44,7 @@ from .ik_limbs import (
     two_bone_flexion_kernel,
 )
 from .ik_spine import bent_spine_kernel, join_spine_kernel, solve_spine_bend_kernel
-from .linalg import _det33, _matmul33, _rotation_about33, frame_zx33
+from .linalg import _det33, _matmul33, _rotation_about33, _rotation_between33, _unit3, frame_zx33
 
 __all__ = ["EQ3_CLAMP", "FINGER_FLEXION_CAP", "SOFT_REACH", "SWIVEL_NEAR", "YAW_POLE_FADE",
            "_matmul33", "bent_spine_kernel", "finger_chain_kernel", "finger_rotations_kernel",
@@ -118,6 +120,22 @@ def rotation_about_kernel(axes: Array, angles: Array, out: Array) -> None:
     here; a zero axis gives the identity), right-hand rule (Rodrigues)."""
     for n in range(axes.shape[0]):
         _rotation_about33(axes[n, 0], axes[n, 1], axes[n, 2], angles[n], out[n])
+
+
+@_jit
+def rotation_between_kernel(from_vectors: Array, to_vectors: Array, out: Array) -> None:
+    """The smallest rotations (N, 3, 3) into ``out`` taking directions ``from_vectors`` onto
+    ``to_vectors`` (N, 3) (both normalised here; opposite ones turn by pi about an axis
+    orthogonal to the first)."""
+    a = np.empty(3)
+    b = np.empty(3)
+    for n in range(from_vectors.shape[0]):
+        for i in range(3):
+            a[i] = from_vectors[n, i]
+            b[i] = to_vectors[n, i]
+        _unit3(a)
+        _unit3(b)
+        _rotation_between33(a, b, out[n])
 
 
 @_jit
@@ -305,6 +323,15 @@ def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
     out = np.empty((*batch, 3, 3))
     rotation_from_axes_zx_kernel(_rows(z_axis, batch, (3,)), _rows(x_hint, batch, (3,)),
                                  out.reshape(-1, 3, 3))
+    return out
+
+
+def rotation_between(from_vectors: Any, to_vectors: Any) -> Array:
+    """``transforms.rotation_between`` compiled: (..., 3) in, (..., 3, 3) out."""
+    batch = _batch_shape(np.shape(from_vectors)[:-1], np.shape(to_vectors)[:-1])
+    out = np.empty((*batch, 3, 3))
+    rotation_between_kernel(_rows(from_vectors, batch, (3,)), _rows(to_vectors, batch, (3,)),
+                            out.reshape(-1, 3, 3))
     return out
 
 

@@ -41,15 +41,14 @@ def cross3(a: Array, b: Array) -> Array:
 
 def rotation_about(axis: ArrayLike, angle: ArrayLike) -> Array:
     """Rotations (..., 3, 3) by ``angle`` (...) about ``axis`` (..., 3) (normalised here; a
-    zero axis gives the identity), right-hand rule: Rodrigues, compiled. Same as
-    ``transforms.axis_angle_matrix``, at a fraction of its cost for a live frame's arrays."""
+    zero axis gives the identity), right-hand rule: Rodrigues, compiled (the kernel of
+    ``transforms.axis_angle_matrix``)."""
     return kernels.rotation_about(axis, angle)
 
 
 def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
     """``transforms.rotation_from_axes_zx`` (Z column ``z_axis``, X column ``x_hint`` made
-    orthogonal to it, Y = Z x X; (..., 3) in, (..., 3, 3) out) compiled: the same values for
-    the few array operations a live frame can afford."""
+    orthogonal to it, Y = Z x X; (..., 3) in, (..., 3, 3) out), the same kernel."""
     return kernels.rotation_from_axes_zx(z_axis, x_hint)
 
 
