@@ -103,35 +103,28 @@ def _euler_from_matrix(r: Array, order: str) -> Array:
     return out
 
 
-def _quats_from_euler(angles: Array, order: str) -> Array:
-    """Unit quaternions (..., 4) (w, x, y, z) of Blender Euler angles (..., 3) (X, Y, Z) in
-    ``order``: with order "ijk", ``R = R_k R_j R_i`` (i applied first)."""
-    half = 0.5 * np.asarray(angles, dtype=np.float64)
-    out = None
-    for name in order:
-        a = "XYZ".index(name)
-        q = np.zeros((*half.shape[:-1], 4))
-        q[..., 0] = np.cos(half[..., a])
-        q[..., 1 + a] = np.sin(half[..., a])
-        out = q if out is None else tf.quat_wxyz_multiply(q, out)
-    assert out is not None
-    return out
-
-
 def quats_from_channels(values: Array, mode: str) -> Array:
     """Channel values (..., C) in ``mode`` -> unit quaternions (..., 4) (w, x, y, z) of the
-    rotations Blender evaluates from them."""
+    rotations Blender evaluates from them (``keys_kernels``: the evaluation key reduction
+    bounds)."""
+    kind, order = _mode_codes(mode)
     v = np.asarray(values, dtype=np.float64)
-    if mode == "QUATERNION":
-        n = np.linalg.norm(v, axis=-1, keepdims=True)
-        return v / np.where(n > 0, n, 1.0)
-    if mode == "AXIS_ANGLE":
-        axis = tf.normalized(v[..., 1:])
-        half = 0.5 * v[..., :1]
-        return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
-    if mode in EULER_ORDERS:
-        return _quats_from_euler(v, mode)
-    raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
+    flat = np.ascontiguousarray(v.reshape(-1, v.shape[-1]))
+    out = np.empty((len(flat), 4))
+    keys_kernels.unit_quats_kernel(flat, kind, order, out)
+    return out.reshape(*v.shape[:-1], 4)
+
+
+def _mode_codes(mode: str) -> tuple[int, NDArray[np.int64]]:
+    """The kernels' code of rotation ``mode`` and its axes' order (Euler: the axes in the
+    order they apply; otherwise 0, 1, 2)."""
+    if mode not in ROTATION_MODES:
+        raise ValueError(f"rotation mode {mode!r}: expected one of {', '.join(ROTATION_MODES)}")
+    kind = (keys_kernels.QUATERNION if mode == "QUATERNION" else keys_kernels.AXIS_ANGLE
+            if mode == "AXIS_ANGLE" else keys_kernels.EULER)
+    order = np.array(["XYZ".index(c) for c in mode] if mode in EULER_ORDERS else [0, 1, 2],
+                     dtype=np.int64)
+    return kind, order
 
 
 def rotations_from_channels(values: Array, mode: str) -> Array:
@@ -189,10 +182,7 @@ def _reduce_compiled(frames: Array, rotations: Array, mode: str, limit: float,
         loc = np.ascontiguousarray(np.swapaxes(np.asarray(locations, np.float64), 0, 1))
         with_location = (np.ones(bones, dtype=bool) if located is None
                          else np.asarray(located, dtype=bool))
-    kind = (keys_kernels.QUATERNION if mode == "QUATERNION" else keys_kernels.AXIS_ANGLE
-            if mode == "AXIS_ANGLE" else keys_kernels.EULER)
-    order = np.array(["XYZ".index(c) for c in mode] if mode in EULER_ORDERS else [0, 1, 2],
-                     dtype=np.int64)
+    kind, order = _mode_codes(mode)
     true_quats = np.empty((bones, n, 4))
     keys_kernels.reduce_keys_kernel(frames, channels, true_quats, kind, order, loc,
                                     with_location, float(limit), float(metres), keep)

@@ -56,6 +56,15 @@ def _unit_quat(v: Array, kind: int, order: NDArray[np.int64], out: Array) -> Non
 
 
 @jit
+def unit_quats_kernel(channels: Array, kind: int, order: NDArray[np.int64], out: Array
+                      ) -> None:
+    """The unit quaternions ``out`` (N, 4) Blender evaluates from ``channels`` (N, C) of mode
+    ``kind`` (:func:`_unit_quat` row by row)."""
+    for n in range(channels.shape[0]):
+        _unit_quat(channels[n], kind, order, out[n])
+
+
+@jit
 def _within(frames: Array, channels: Array, true_quats: Array, kind: int,
             order: NDArray[np.int64], locations: Array, located: bool, min_dot: float,
             metres2: float, m: int, a: int, b: int, v: Array, q: Array) -> bool:

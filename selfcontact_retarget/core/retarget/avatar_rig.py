@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from ..geometry import transforms as tf
 from ..kernels import solver as solver_kernels
+from ..kernels.arrays import writable
 from ..model.body_model import BodyModel
 from ..model.humanoid import FINGERS, SIDES, Topology, finger_bone_name
 from ..model.pose import BodyPose
@@ -263,11 +264,3 @@ def neutral_finger_chains(chains: FingerChains, avatar: BodyModel, user: BodyMod
     turn = np.where([f == "thumb" for f in FINGERS], THUMB_TURN, 0.0) * chains.yaw_sign
     measure = rest_local[:, 0] @ rotation_about(np.array([0.0, 0.0, 1.0]), turn)
     return FingerChains(rest_local, chains.lengths, measure, chains.yaw_sign, chains.limits)
-
-
-def writable(x: Array) -> Array:
-    """``x`` as the compiled kernels take it: float64, C-contiguous and writable (a copy only
-    where it is not already)."""
-    if x.dtype == np.float64 and x.flags.c_contiguous and x.flags.writeable:
-        return x
-    return np.array(x, dtype=np.float64, order="C")

@@ -12,9 +12,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..kernels import solver as solver_kernels
+from ..kernels.arrays import writable
 from ..model.pose import BodyPose
 from .arm_contacts import CONTACT_FAR, Limb, assist_reach, fingertips_reach
-from .avatar_rig import AvatarRig, FingerArrays, LimbStack, writable
+from .avatar_rig import AvatarRig, FingerArrays, LimbStack
 from .egocentric import EgocentricMap
 from .ik import FingerChains, solve_fingers
 from .solid import SolidElements, pushed_out

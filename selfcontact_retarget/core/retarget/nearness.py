@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..kernels import solver as solver_kernels
-from .avatar_rig import writable
+from ..kernels.arrays import writable
 from .live_state import DEFAULT_CHUNK, LiveState
 
 Array = NDArray[np.float64]

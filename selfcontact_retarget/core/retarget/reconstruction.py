@@ -32,8 +32,9 @@ of compiled kernels (``kernels.reconstruction`` and the IK kernels), the only im
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -122,22 +123,17 @@ class TrackerArrays:
         # each frame's channels looked up by name once, then written with one assignment per
         # array (a live step builds one frame: per-channel writes were most of its cost)
         for i, frame in enumerate(frames):
-            got = [(r, pose) for role, pose in frame.poses.items()
-                   if pose is not None and (r := _ROLE_SLOT.get(role)) is not None]
-            if got:
-                roles = [r for r, _ in got]
-                poses[i, roles] = [pose.matrix for _, pose in got]
-                valid[i, roles] = [pose.valid for _, pose in got]
-            seen = [(m, marker) for name, marker in frame.markers.items()
-                    if marker is not None and (m := _MARKER_SLOT.get(name)) is not None]
-            if seen:
-                slots = [m for m, _ in seen]
-                markers[i, slots] = [marker.position for _, marker in seen]
-                mvalid[i, slots] = [marker.valid for _, marker in seen]
-            read = [(c, value) for name, value in frame.curls.items()
-                    if (c := _CURL_SLOT.get(name)) is not None]
-            if read:
-                curls[i, [c for c, _ in read]] = [value for _, value in read]
+            roles, got = _present(frame.poses, _ROLE_SLOT)
+            if roles:
+                poses[i, roles] = [pose.matrix for pose in got]
+                valid[i, roles] = [pose.valid for pose in got]
+            slots, seen = _present(frame.markers, _MARKER_SLOT)
+            if slots:
+                markers[i, slots] = [marker.position for marker in seen]
+                mvalid[i, slots] = [marker.valid for marker in seen]
+            columns, read = _present(frame.curls, _CURL_SLOT)
+            if columns:
+                curls[i, columns] = read
         return cls(np.array([fr.time for fr in frames], dtype=np.float64), poses, valid,
                    markers, mvalid, curls)
 
@@ -146,6 +142,15 @@ _ROLE_SLOT = {role: r for r, role in enumerate(TRACKER_ROLES)}
 _MARKER_SLOT = {name: m for m, name in enumerate(FINGERTIP_MARKERS)}
 _CURL_SLOT = {name: c for c, name in enumerate(FINGER_CHANNELS)}
 """Each tracker role's, marker's and curl channel's column in :class:`TrackerArrays`."""
+
+
+def _present(channels: Mapping[str, Any], slot_of: Mapping[str, int]
+             ) -> tuple[list[int], list[Any]]:
+    """The columns (``slot_of`` by name) and values of ``channels`` that have a column and a
+    value (not None), in the channels' order."""
+    got = [(slot, value) for name, value in channels.items()
+           if value is not None and (slot := slot_of.get(name)) is not None]
+    return [slot for slot, _ in got], [value for _, value in got]
 
 
 def usable_poses(poses: Array, valid: BoolArray) -> BoolArray:

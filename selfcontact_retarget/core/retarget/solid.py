@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..kernels import solver as solver_kernels
+from ..kernels.arrays import writable
 from ..model.pose import BodyPose
 from ..model.surface import (
     KIND_CAPSULE,
@@ -20,7 +21,6 @@ from ..model.surface import (
     ClosestPoints,
     PosedSurface,
 )
-from .avatar_rig import writable
 from .egocentric import EgocentricMap
 
 Array = NDArray[np.float64]

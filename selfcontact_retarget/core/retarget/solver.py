@@ -37,6 +37,7 @@ from ..formats.frame import TrackerFrame
 from ..formats.profiles import AvatarProfile, UserProfile
 from ..formats.take import Take
 from ..kernels import solver as solver_kernels
+from ..kernels.arrays import writable
 from ..model.body_model import BodyModel
 from ..model.humanoid import FINGERS, SIDES, finger_bone_name
 from ..model.pose import BodyPose, local_from_world
@@ -48,7 +49,7 @@ from .arm_contacts import (
     Limb,
     other_arm_share,
 )
-from .avatar_rig import AvatarRig, LimbStack, RawPoseArrays, writable
+from .avatar_rig import AvatarRig, LimbStack, RawPoseArrays
 from .egocentric import EgocentricMap, Encoding, decode, encode_posed
 from .limb_stages import LimbStages
 from .live_state import DEFAULT_CHUNK, LiveState, hold_non_finite, slice_arrays
