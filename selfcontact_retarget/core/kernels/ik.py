@@ -319,20 +319,21 @@ def rotation_about(axis: Any, angle: Any) -> Array:
 
 def rotation_from_axes_zx(z_axis: Array, x_hint: Array) -> Array:
     """``ik.rotation_from_axes_zx`` compiled: (..., 3) in, (..., 3, 3) out."""
-    batch = _batch_shape(np.shape(z_axis)[:-1], np.shape(x_hint)[:-1])
+    return _rotations_of_pairs(rotation_from_axes_zx_kernel, z_axis, x_hint)
+
+
+def _rotations_of_pairs(kernel: Any, a: Any, b: Any) -> Array:
+    """``kernel`` (two (N, 3) inputs, then rotations (N, 3, 3) out) of vectors ``a`` and ``b``
+    (..., 3) broadcast together: rotations (..., 3, 3)."""
+    batch = _batch_shape(np.shape(a)[:-1], np.shape(b)[:-1])
     out = np.empty((*batch, 3, 3))
-    rotation_from_axes_zx_kernel(_rows(z_axis, batch, (3,)), _rows(x_hint, batch, (3,)),
-                                 out.reshape(-1, 3, 3))
+    kernel(_rows(a, batch, (3,)), _rows(b, batch, (3,)), out.reshape(-1, 3, 3))
     return out
 
 
 def rotation_between(from_vectors: Any, to_vectors: Any) -> Array:
     """``transforms.rotation_between`` compiled: (..., 3) in, (..., 3, 3) out."""
-    batch = _batch_shape(np.shape(from_vectors)[:-1], np.shape(to_vectors)[:-1])
-    out = np.empty((*batch, 3, 3))
-    rotation_between_kernel(_rows(from_vectors, batch, (3,)), _rows(to_vectors, batch, (3,)),
-                            out.reshape(-1, 3, 3))
-    return out
+    return _rotations_of_pairs(rotation_between_kernel, from_vectors, to_vectors)
 
 
 def usable_poses(poses: Array, valid: NDArray[np.bool_]) -> NDArray[np.bool_]:

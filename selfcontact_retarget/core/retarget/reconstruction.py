@@ -94,22 +94,17 @@ class TrackerArrays:
         h = take.header
         poses = np.broadcast_to(np.eye(4), (f, len(TRACKER_ROLES), 4, 4)).copy()
         valid = np.zeros((f, len(TRACKER_ROLES)), dtype=bool)
-        for r, role in enumerate(TRACKER_ROLES):
-            if role in h.roles:
-                k = h.roles.index(role)
-                poses[:, r] = take.poses[:, k]
-                valid[:, r] = take.pose_valid[:, k]
+        ours, theirs = _shared_columns(TRACKER_ROLES, h.roles)
+        poses[:, ours] = take.poses[:, theirs]
+        valid[:, ours] = take.pose_valid[:, theirs]
         markers = np.zeros((f, len(FINGERTIP_MARKERS), 3))
         mvalid = np.zeros((f, len(FINGERTIP_MARKERS)), dtype=bool)
-        for m, name in enumerate(FINGERTIP_MARKERS):
-            if name in h.markers:
-                k = h.markers.index(name)
-                markers[:, m] = take.markers[:, k]
-                mvalid[:, m] = take.marker_valid[:, k]
+        ours, theirs = _shared_columns(FINGERTIP_MARKERS, h.markers)
+        markers[:, ours] = take.markers[:, theirs]
+        mvalid[:, ours] = take.marker_valid[:, theirs]
         curls = np.full((f, len(FINGER_CHANNELS)), np.nan)
-        for c, name in enumerate(FINGER_CHANNELS):
-            if name in h.curls:
-                curls[:, c] = take.curls[:, h.curls.index(name)]
+        ours, theirs = _shared_columns(FINGER_CHANNELS, h.curls)
+        curls[:, ours] = take.curls[:, theirs]
         return cls(take.times.astype(np.float64), poses, valid, markers, mvalid, curls)
 
     @classmethod
@@ -142,6 +137,15 @@ _ROLE_SLOT = {role: r for r, role in enumerate(TRACKER_ROLES)}
 _MARKER_SLOT = {name: m for m, name in enumerate(FINGERTIP_MARKERS)}
 _CURL_SLOT = {name: c for c, name in enumerate(FINGER_CHANNELS)}
 """Each tracker role's, marker's and curl channel's column in :class:`TrackerArrays`."""
+
+
+def _shared_columns(names: Sequence[str], present: Sequence[str]
+                    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The columns (N,) among ``names`` of the N of them that ``present`` holds, and their
+    columns (N,) there (the first where one stands twice)."""
+    pairs = [(i, list(present).index(name)) for i, name in enumerate(names) if name in present]
+    ours = np.array([i for i, _ in pairs], dtype=np.int64)
+    return ours, np.array([k for _, k in pairs], dtype=np.int64)
 
 
 def _present(channels: Mapping[str, Any], slot_of: Mapping[str, int]
