@@ -83,18 +83,6 @@ def _weighted_centres(weighted: Array, total: Array, plain: Array) -> Array:
     return np.where(total[:, None] > 0, weighted / np.maximum(total, 1e-300)[:, None], plain)
 
 
-def _chosen(posed: PosedClusters, labels: BoolArray | None) -> IntArray:
-    """The clusters whose label is chosen by ``labels`` (L,) (None: all)."""
-    c = posed.clusters
-    if labels is None:
-        return np.arange(c.count)
-    chosen = np.asarray(labels, dtype=bool)
-    within = c.label < len(chosen)
-    keep = np.zeros(c.count, dtype=bool)
-    keep[within] = chosen[c.label[within]]
-    return np.flatnonzero(keep)
-
-
 def _pairs(posed: PosedClusters, points: IntArray, clusters: IntArray
            ) -> tuple[IntArray, IntArray]:
     """The (point, triangle) pairs (N,) of every triangle of each listed cluster, the
@@ -111,7 +99,7 @@ def winding_numbers(posed: PosedClusters, points: ArrayLike,
     """:meth:`PosedClusters.winding_numbers`: near clusters exactly, far ones by their
     dipoles."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    chosen = _chosen(posed, labels)
+    chosen = posed._chosen(labels)
     out = np.zeros(len(p))
     if len(p) == 0 or len(chosen) == 0:
         return out
@@ -146,7 +134,7 @@ def distances(posed: PosedClusters, points: ArrayLike, labels: BoolArray | None 
     """:meth:`PosedClusters.distances`: unsigned distances (P,) to the chosen triangles; inf
     where none is chosen."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    chosen = _chosen(posed, labels)
+    chosen = posed._chosen(labels)
     out = np.full(len(p), np.inf)
     if len(p) == 0 or len(chosen) == 0:
         return out
@@ -181,7 +169,7 @@ def region_gap(posed: PosedClusters, points: ArrayLike, touched: BoolArray) -> f
     """:func:`~selfcontact_retarget.core.geometry.skin.region_gap`: the smallest distance from
     points (P, 3) to the chosen triangles; inf where there is none of either."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    chosen = _chosen(posed, touched)
+    chosen = posed._chosen(touched)
     if len(p) == 0 or len(chosen) == 0:
         return float("inf")
     centre = np.linalg.norm(posed.centre[chosen][None] - p[:, None], axis=2)
