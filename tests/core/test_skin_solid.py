@@ -163,11 +163,13 @@ def test_the_kernels_agree_with_the_numpy_reference():
     rotations = tf.axis_angle_matrix(tf.normalized(RNG.normal(size=(f, 3))), RNG.random(f))
     origins = RNG.normal(size=(f, 3)) * 0.05
     shift = np.empty((f, 3))
+    farthest = np.array([0.1, 0.02, 0.3])
     skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls(), PASSES,
-                                          0.1, shift)
+                                          farthest, shift)
     np.testing.assert_allclose(shift, reference.rigid_shift(local, rotations, origins, 0.002,
                                                             want_centres, ball_radii, starts,
-                                                            groups, PASSES, 0.1), atol=1e-12)
+                                                            groups, PASSES, farthest),
+                               atol=1e-12)
     assert np.any(np.linalg.norm(shift, axis=-1) > 0.01)
 
 

@@ -188,7 +188,7 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
     """The translation (F, 3) that carries a rigid point set out of the balls of ``groups``:
     its points ``local`` (S, 3) placed by ``rotations`` (F, 3, 3) and ``origins`` (F, 3); each
     pass moves the set by the push of its deepest point (its depth less ``allowed``, out of
-    its deepest ball), at most ``passes`` times and ``move_bound`` in all, the sum into
+    its deepest ball), at most ``passes`` times and ``move_bound`` (F,) in all, the sum into
     ``shift`` (F, 3)."""
     best = np.empty(4)
     near = np.empty(groups.shape[0], dtype=np.int64)
@@ -210,7 +210,7 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
         wy = rotations[f, 1, 0] * cx + rotations[f, 1, 1] * cy + rotations[f, 1, 2] * cz
         wz = rotations[f, 2, 0] * cx + rotations[f, 2, 1] * cy + rotations[f, 2, 2] * cz
         count = _nearby(wx + origins[f, 0], wy + origins[f, 1], wz + origins[f, 2],
-                        reach + move_bound, f, group_centre, group_radius, groups, near)
+                        reach + move_bound[f], f, group_centre, group_radius, groups, near)
         chosen = near[:count]
         moved = 0.0
         for _ in range(passes):
@@ -227,7 +227,7 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
                          lazy, chosen, best)
                 if best[0] > deepest:
                     deepest, mx, my, mz = best[0], best[1], best[2], best[3]
-            move = min(deepest - allowed, move_bound - moved)
+            move = min(deepest - allowed, move_bound[f] - moved)
             if move <= 0.0:
                 break
             moved += move

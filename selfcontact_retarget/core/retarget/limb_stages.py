@@ -19,7 +19,13 @@ from .arm_contacts import CONTACT_FAR, Limb, assist_reach, fingertips_reach
 from .avatar_rig import AvatarRig, FingerArrays, LimbStack
 from .egocentric import EgocentricMap
 from .ik import FingerChains, solve_fingers
-from .skin_solid import SKIN_SINK, PosedSolid, SkinSolid
+from .skin_solid import (
+    FARTHEST_HAND_MOVE,
+    HELD_HAND_MOVE,
+    SKIN_SINK,
+    PosedSolid,
+    SkinSolid,
+)
 from .solid import SolidElements, pushed_out
 
 Array = NDArray[np.float64]
@@ -111,7 +117,7 @@ class LimbStages:
         solid = None
         if self._skin_solid is not None and stack.arms.size:
             solid = self._skin_solid.at(frames)
-            self._hands_out_of_skin(solid, stack, limbs, frame_rot, frame_org, decoded)
+            self._hands_out_of_skin(solid, stack, limbs, frame_rot, frame_org, decoded, near)
         placed = np.empty(frames.shape) if hand.fingers else np.empty((1, 1, 4, 4))
         n = f if hand.fingers else 1
         meta, bases = np.empty((n, 5, 3, 3)), np.empty((n, 5, 3))
@@ -169,26 +175,37 @@ class LimbStages:
             *hand.chains, FINGERTIP_ON_TARGET ** 2, CONTACT_FAR, av.parents, av.rest_offsets,
             *placed_out)
 
+    def _elbow_held(self, near: Array, elbow: int, side: str) -> NDArray[np.bool_]:
+        """Where (F,) the performer's elbow (target ``elbow``) touches something or nearly,
+        by its nearness ``near`` (F, P): within :data:`CONTACT_FAR` of its skin, the
+        performer's forearm radius beyond its joint. The avatar's elbow is then held to it:
+        it does not swing, and its hand is carried out of the skin a shorter way."""
+        return near[:, elbow] < CONTACT_FAR + self._elbow_depth[side]
+
     def _skin_groups(self, side: str) -> NDArray[np.int64]:
         """The skin solid's groups the hand and forearm of ``side`` are kept out of: the
         second-solved arm's out of the first arm too, which is placed by then."""
         return self._skin_solid.groups_for(side, side == SIDES[1])
 
     def _hands_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
-                           frame_rot: Array, frame_org: Array, decoded: Array) -> None:
+                           frame_rot: Array, frame_org: Array, decoded: Array, near: Array
+                           ) -> None:
         """Each arm's hand, fitted to its targets (``frame_rot`` (F, L, 3, 3), ``frame_org``
         (F, L, 3)), carried out of the avatar's skin (``solid``) as one rigid body with its
         fingertip targets (``decoded`` (F, P, 3)), which are then pushed out of the skin
-        themselves; in place. The torso's crude faces cut inside a round waist: a hand
-        decoded on them lies inside the waist the viewer sees."""
+        themselves; in place, no further than :data:`HELD_HAND_MOVE` where the elbow touches
+        (``near`` (F, P), :meth:`_elbow_held`). The torso's crude faces cut inside a round
+        waist: a hand decoded on them lies inside the waist the viewer sees."""
         fingers = self._avatar.fingers
         for k in stack.arms:
             side = limbs[k].side
             if not side or not self._skin_solid.sampled[SIDES.index(side), 0]:
                 continue
             groups = self._skin_groups(side)
+            farthest = np.where(self._elbow_held(near, stack.pole_targets[k], side),
+                                HELD_HAND_MOVE, FARTHEST_HAND_MOVE)
             shift = solid.rigid_shift(self._skin_solid.hand_local[SIDES.index(side)],
-                                      frame_rot[:, k], frame_org[:, k], groups)
+                                      frame_rot[:, k], frame_org[:, k], groups, farthest)
             frame_org[:, k] += shift
             if fingers is None:
                 continue
@@ -215,7 +232,7 @@ class LimbStages:
             poles, moved = solid.forearm_poles(
                 rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
                 stack.lower_lengths[k], side, self._skin_groups(side),
-                near[:, pole] < CONTACT_FAR + self._elbow_depth[side])
+                self._elbow_held(near, pole, side))
             if not moved.any():
                 continue
             if aim is None:

@@ -62,6 +62,10 @@ FARTHEST_HAND_MOVE = 0.3
 torso's crude faces lay 7 cm inside a round waist, and each pass goes out of one ball: at
 0.1 m the hands on the hips stayed 4 to 5 cm in)."""
 
+HELD_HAND_MOVE = 0.1
+"""Metres: the most the hand of a touching elbow is carried out (further, it takes the elbow
+off what it touches: elbow to knee's gap p95 32 to 40 mm at 0.3 m)."""
+
 SWIVEL_TRIES = np.radians([5.0, -5.0, 10.0, -10.0, 15.0, -15.0, 20.0, -20.0, 30.0, -30.0,
                            45.0, -45.0, 60.0, -60.0])
 """The swivels (radians about the shoulder-wrist axis, smallest first) an arm whose forearm
@@ -262,14 +266,14 @@ class PosedSolid:
         return out
 
     def rigid_shift(self, local: Array, rotations: Array, origins: Array, groups: IntArray,
-                    allowed: float = SKIN_SINK) -> Array:
+                    farthest: Array, allowed: float = SKIN_SINK) -> Array:
         """The translation (F, 3) carrying the rigid points ``local`` (S, 3), placed by
         ``rotations`` (F, 3, 3) and ``origins`` (F, 3), out of the balls of ``groups`` to at
-        most ``allowed`` deep."""
+        most ``allowed`` deep, at most ``farthest`` (F,) long in all."""
         shift = np.empty((len(rotations), 3))
         kernels.rigid_shift_kernel(contiguous(local), contiguous(rotations),
                                    contiguous(origins), float(allowed),
-                                   *self._balls(groups), PASSES, FARTHEST_HAND_MOVE, shift)
+                                   *self._balls(groups), PASSES, contiguous(farthest), shift)
         return shift
 
     def forearm_poles(self, rot: Array, root: Array, upper: int, lower: int, l1: float,
@@ -294,5 +298,6 @@ class PosedSolid:
 
 
 __all__ = ["BALL_CELL", "FARTHEST_HAND_MOVE", "FOREARM_SAMPLE_CELL", "GROUP_CELL",
+           "HELD_HAND_MOVE",
            "LARGEST_BALL", "PASSES", "POLE_REACH", "SKIN_SINK", "SMALLEST_BALL",
            "SWIVEL_TRIES", "PosedSolid", "SkinSolid", "grid_samples", "vertex_normals"]

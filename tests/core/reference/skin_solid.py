@@ -72,7 +72,7 @@ def pushed_out(points: Array, allowed: Array, centres: Array, radii: Array,
 
 def rigid_shift(local: Array, rotations: Array, origins: Array, allowed: float,
                 centres: Array, radii: Array, starts: NDArray[np.int64],
-                groups: NDArray[np.int64], passes: int, move_bound: float) -> Array:
+                groups: NDArray[np.int64], passes: int, move_bound: Array) -> Array:
     shift, moved = np.zeros(origins.shape), np.zeros(len(origins))
     for _ in range(passes):
         world = np.einsum("fij,sj->fsi", rotations, local) + (origins + shift)[:, None]
