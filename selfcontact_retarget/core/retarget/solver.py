@@ -71,6 +71,12 @@ SKIN_GIVE = 0.003
 """Metres: the deepest a decoded target may sink into an avatar element it touches (skin
 gives a few millimetres under a fingertip), however deep the performer's own target sank."""
 
+NOT_FOUR_BONE_SKINNED = frozenset({"rigify"})
+"""Rig presets whose deform bones (B-bones driven by constraints) four-bone skinning does not
+follow: the skin solid, skinned so, is not where their mesh goes (kept out of it, a Rigify
+avatar's hands on the hips ended 18 mm off the baked mesh's), so the solver keeps to the
+elements there."""
+
 DEFAULT_SWEEPS = 1
 """Gauss-Seidel sweeps over the arms (see ``RetargetSolver._ik``). More sweeps were measured
 to oscillate between two touching arms rather than settle, so one is the default."""
@@ -93,8 +99,8 @@ class AvatarFrames:
 class RetargetSolver(LimbStages):
     """Retargets one performer (``user``) onto one avatar (``avatar``, an AvatarProfile or a
     bare BodyModel with its standing ``avatar_sacrum_height``). Where the avatar profile has
-    its skin, the hands and forearms are kept out of it (:mod:`.skin_solid`); ``skin=False``
-    solves on the surface elements alone."""
+    its skin, the hands and forearms are kept out of it (:mod:`.skin_solid`; not for the rigs
+    of :data:`NOT_FOUR_BONE_SKINNED`); ``skin=False`` solves on the surface elements alone."""
 
     def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
                  avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK,
@@ -190,7 +196,8 @@ class RetargetSolver(LimbStages):
         # profile with its skin; ``skin=False`` solves on the elements alone).
         self._skin_solid = (SkinSolid.of(avatar.skin, body.topology, body.skeleton.rest_frames)
                             if skin and isinstance(avatar, AvatarProfile)
-                            and avatar.skin is not None else None)
+                            and avatar.skin is not None
+                            and avatar.rig.preset not in NOT_FOUR_BONE_SKINNED else None)
         # how far the performer's elbow joint lies inside its skin (its forearm's radius
         # there): a performer's elbow touches where its target is that much nearer
         capsules = {c.bone: c.radius_head for c in user.body.capsules}
