@@ -179,7 +179,7 @@ def skin_step_figures(user, target, frame_list: list) -> dict[str, Any]:
     from selfcontact_retarget.core.retarget.live_state import LiveState
 
     skinned = dataclasses.replace(target, skin=bench_skin(target.body))
-    solvers = {"skin": RetargetSolver(user, skinned),
+    solvers = {"skin": RetargetSolver(user, skinned, skin=True),
                "proxy": RetargetSolver(user, skinned, skin=False)}
     states = {k: LiveState() for k in solvers}
     times: dict[str, list[float]] = {k: [] for k in solvers}

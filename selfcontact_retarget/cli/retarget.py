@@ -68,6 +68,9 @@ def _solve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fps", metavar="source|N",
                         help="a clip's poses at its own rate (source, the default) or N frames "
                         "a second")
+    parser.add_argument("--skin-keep-out", action="store_true",
+                        help="a take's hands and forearms also kept out of the avatar profile's "
+                        "skin (opt-in: deeper contacts come out, the jitter rises)")
     _force_argument(parser)
 
 
@@ -96,6 +99,9 @@ def _run_solve(args: argparse.Namespace) -> int:
     if args.source is not None:
         from ..production.clips import parse_fps, parse_range, solve_clip_files
 
+        if args.skin_keep_out:
+            raise CommandError("--skin-keep-out goes with a take (--take), not a clip")
+
         fps = parse_fps(args.fps)
         if fps == "scene":
             raise CommandError("--fps scene needs a scene: use retarget, or source or N here")
@@ -104,7 +110,7 @@ def _run_solve(args: argparse.Namespace) -> int:
                                fps, parse_range(args.range), progress)
     else:
         doc = solve_take_files(str(args.user), str(args.avatar), str(args.take), str(args.out),
-                               report, progress)
+                               report, progress, skin=args.skin_keep_out)
     print(json.dumps(doc, indent=1))
     return 0
 

@@ -19,7 +19,6 @@ from selfcontact_retarget.calibration.avatar_skin import SKIN_VERTEX_BUDGET  # n
 from selfcontact_retarget.core.formats.profiles import dumps_profile, loads_profile  # noqa: E402
 from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
 from selfcontact_retarget.core.model.skin_regions import REGION_INDEX, REGIONS  # noqa: E402
-from selfcontact_retarget.core.retarget.solver import RetargetSolver  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import AVATARS, performance  # noqa: E402
@@ -94,8 +93,5 @@ def test_skin_rest_shows_shape_keys(registered):
     rest = rest @ world[:3, :3].T + world[:3, 3]
     np.testing.assert_allclose(profile.skin.skin.rest, rest, atol=1e-6)
     user, take = performance()
-    # on the elements' poses: kept out of this fattened belly, the arms take poses where the
-    # four-bone skinning misses Blender's mesh by up to 1.1 mm (a truncation of the weights,
-    # not of the shape key this test is about)
-    solved = RetargetSolver(user, profile, skin=False).solve(take)
+    solved = build_solver(user, profile).solve(take)
     assert _compare(armature, profile, solved) < 1e-3

@@ -11,7 +11,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from selfcontact_retarget.core.model.pose import world_from_local  # noqa: E402
-from selfcontact_retarget.core.retarget.solver import RetargetSolver  # noqa: E402
+from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 from .bake_support import MIXAMO, WOMAN, calibrated, performance  # noqa: E402
 
@@ -30,10 +30,7 @@ def twins():
     out = {}
     for path in (WOMAN, MIXAMO):
         _armature, profile = calibrated(path)
-        # on the elements: the twins' skins differ a little (other weights), and where one
-        # twin's forearm swings out of its skin and the other's just stays, an elbow is 10 cm
-        # apart for a frame, which says nothing of the rigs' trunks compared here
-        solved = RetargetSolver(user, profile, skin=False).solve(take)
+        solved = build_solver(user, profile).solve(take)
         pose = world_from_local(profile.body.skeleton, solved.local_quats, solved.root)
         out[path.stem] = (profile, pose.joint_positions())
     return out

@@ -226,7 +226,7 @@ def _both_ways(user, offsets, pose: BodyPose, blob) -> tuple:
     profile = _with_skin(user, parts)
     take = tracker_arrays(pose, offsets)
     _, [elements] = RetargetSolver(user, profile, skin=False).solve_with_detail(take)
-    _, [kept] = RetargetSolver(user, profile).solve_with_detail(take)
+    _, [kept] = RetargetSolver(user, profile, skin=True).solve_with_detail(take)
     return profile, elements, kept
 
 

@@ -98,13 +98,16 @@ class AvatarFrames:
 
 class RetargetSolver(LimbStages):
     """Retargets one performer (``user``) onto one avatar (``avatar``, an AvatarProfile or a
-    bare BodyModel with its standing ``avatar_sacrum_height``). Where the avatar profile has
-    its skin, the hands and forearms are kept out of it (:mod:`.skin_solid`; not for the rigs
-    of :data:`NOT_FOUR_BONE_SKINNED`); ``skin=False`` solves on the surface elements alone."""
+    bare BodyModel with its standing ``avatar_sacrum_height``). With ``skin=True``, where the
+    avatar profile has its skin, the hands and forearms are also kept out of it
+    (:mod:`.skin_solid`; not for the rigs of :data:`NOT_FOUR_BONE_SKINNED`). It is opt-in: on
+    the four MPFB avatars it brings the hands on the hips from 61-102 mm deep to 9-33 mm, but
+    its elbow swing is chosen frame by frame and the jitter p95 rises from 8.2-8.8 mm to
+    20-29 mm; by default the solver keeps to the surface elements."""
 
     def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
                  avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK,
-                 sweeps: int = DEFAULT_SWEEPS, skin: bool = True) -> None:
+                 sweeps: int = DEFAULT_SWEEPS, skin: bool = False) -> None:
         if isinstance(avatar, AvatarProfile):
             body = avatar.body
             height = avatar.sacrum_height if avatar_sacrum_height is None else \
@@ -192,8 +195,8 @@ class RetargetSolver(LimbStages):
                            self._arm_targets.items()}
         self._live = LiveState()
         self._limb_stacks: dict[tuple[Limb, ...], LimbStack] = {}
-        # The avatar's skin as a solid the hands and forearms are kept out of (an avatar
-        # profile with its skin; ``skin=False`` solves on the elements alone).
+        # The avatar's skin as a solid the hands and forearms are kept out of (``skin=True``
+        # and an avatar profile with its skin; else the elements alone).
         self._skin_solid = (SkinSolid.of(avatar.skin, body.topology, body.skeleton.rest_frames)
                             if skin and isinstance(avatar, AvatarProfile)
                             and avatar.skin is not None

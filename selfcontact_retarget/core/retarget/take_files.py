@@ -18,11 +18,13 @@ log = logging.getLogger(__name__)
 
 def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path: str,
                      report_path: str | None = None,
-                     progress: Callable[[int, int], None] | None = None) -> dict:
+                     progress: Callable[[int, int], None] | None = None,
+                     skin: bool = False) -> dict:
     """Retarget a take file onto an avatar and write the poses (``.npz``: ``bone_names``,
     ``rig_bones`` (the avatar rig's bone for each canonical bone, "" when unmapped),
     ``times``, ``local_quats`` (F, B, 4) (w, x, y, z), ``root`` (F, 3), ``held`` (F,)) and,
-    with ``report_path``, the quality report (JSON). Returns the report document (with
+    with ``report_path``, the quality report (JSON); ``skin`` keeps the hands and forearms
+    out of the avatar's skin too (``RetargetSolver``'s). Returns the report document (with
     ``frames_per_s``, the solve's throughput without the report's own work)."""
     from ..formats.profiles import load_avatar_profile, load_user_profile
     from ..formats.take import read_take
@@ -33,7 +35,7 @@ def solve_take_files(user_path: str, avatar_path: str, take_path: str, out_path:
     take = read_take(take_path)
     for problem in take.problems:
         log.warning("%s: %s", take_path, problem)
-    solver = RetargetSolver(user, avatar)
+    solver = RetargetSolver(user, avatar, skin=skin)
     t0 = time.perf_counter()
     frames, details = solver.solve_with_detail(take, progress, detail=report_path is not None)
     elapsed = time.perf_counter() - t0
