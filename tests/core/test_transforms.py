@@ -98,3 +98,14 @@ def test_orthonormalized_and_is_rotation() -> None:
     reflection = np.diag([1.0, 1.0, -1.0])
     assert not tf.is_rotation(reflection)
     assert not tf.is_rotation(np.full((3, 3), np.nan))
+
+
+def test_quat_angle_matches_scipy_and_is_exact_near_zero() -> None:
+    quat_wxyz_angle = tf.quat_wxyz_angle
+    r = Rotation.random(40, random_state=3)
+    q = r.as_quat(scalar_first=True)
+    want = np.array([[(r[i].inv() * r[j]).magnitude() for j in range(40)] for i in range(40)])
+    np.testing.assert_allclose(quat_wxyz_angle(q[:, None], q[None]), want, atol=1e-9)
+    assert quat_wxyz_angle(q[0], q[0]) == 0.0 and quat_wxyz_angle(q[0], -q[0]) == 0.0
+    tiny = Rotation.from_rotvec([1e-9, 0.0, 0.0]).as_quat(scalar_first=True)
+    assert abs(quat_wxyz_angle(np.array([1.0, 0, 0, 0]), tiny) - 1e-9) < 1e-15

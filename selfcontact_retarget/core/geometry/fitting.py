@@ -316,12 +316,7 @@ def rotation_spread_deg(rotations: ArrayLike, max_samples: int = 200) -> float:
     if len(relative) > max_samples:
         relative = relative[np.linspace(0, len(relative) - 1, max_samples).astype(np.int64)]
     q = transforms.quat_wxyz_from_matrix(relative)
-    # The turn between unit quaternions a and b is 4 asin(|a - b| / 2) (b's sign taken nearer
-    # a): exact to rounding for small turns, where 2 acos(|a . b|) loses half the digits (a
-    # dot product 1 - 1e-16 off reads as 2e-6 degrees, where the rotations are equal).
-    apart = np.minimum(np.linalg.norm(q[:, None] - q[None], axis=-1),
-                       np.linalg.norm(q[:, None] + q[None], axis=-1))
-    return float(np.degrees(4.0 * np.arcsin(np.clip(apart.max() / 2.0, 0.0, 1.0))))
+    return float(np.degrees(transforms.quat_wxyz_angle(q[:, None], q[None]).max()))
 
 
 def fit_rotation_centre(frames_a: ArrayLike, frames_b: ArrayLike, what: str = "samples",

@@ -136,9 +136,14 @@ def quat_wxyz_conjugate(quaternions: ArrayLike) -> Array:
 
 
 def quat_wxyz_angle(a: ArrayLike, b: ArrayLike) -> Array:
-    """Rotation angle (...) in radians between unit quaternions ``a`` and ``b`` (..., 4)."""
-    dot = np.abs(np.add.reduce(np.asarray(a) * np.asarray(b), axis=-1))
-    return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
+    """Rotation angle (...) in radians between unit quaternions ``a`` and ``b`` (..., 4).
+
+    As 4 asin(|a - b| / 2), ``b``'s sign taken nearer ``a``: exact to rounding for small turns,
+    where 2 acos(|a . b|) loses half the digits (a dot product 1e-16 off 1 reads as 2e-6
+    degrees where the rotations are equal)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    apart = np.minimum(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
+    return 4.0 * np.arcsin(np.clip(apart / 2.0, 0.0, 1.0))
 
 
 # ------------------------------------------------------------------------------- rigid frames
