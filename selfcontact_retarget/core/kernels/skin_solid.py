@@ -184,35 +184,41 @@ def pushed_out_kernel(points, allowed, centres, radii, starts, group_centre, gro
 
 @jit
 def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, starts,
-                       group_centre, group_radius, lazy, groups, passes, move_bound, shift):
+                       group_centre, group_radius, lazy, groups, passes, move_bound, start,
+                       carry, shift):
     """The translation (F, 3) that carries a rigid point set out of the balls of ``groups``:
-    its points ``local`` (S, 3) placed by ``rotations`` (F, 3, 3) and ``origins`` (F, 3); each
-    pass moves the set by the push of its deepest point (its depth less ``allowed``, out of
-    its deepest ball), at most ``passes`` times and ``move_bound`` (F,) in all, the sum into
-    ``shift`` (F, 3)."""
+    its points ``local`` (S, 3) placed by ``rotations`` (F, 3, 3) and ``origins`` (F, 3). Each
+    frame starts from the share ``carry`` (F,) of the frame before's translation (``start``
+    (3,) before the first frame), so that a set deep in the body keeps the way out it came in
+    by; each pass moves the set by the push of its deepest point (its depth less
+    ``allowed``, out of its deepest ball), at most ``passes`` times and until the translation
+    is ``move_bound`` (F,) long (the part carried counted), the sum into ``shift`` (F, 3)."""
     best = np.empty(4)
     near = np.empty(groups.shape[0], dtype=np.int64)
+    # the set's centre and reach in its own frame
+    cx, cy, cz, reach = 0.0, 0.0, 0.0, 0.0
+    for s in range(local.shape[0]):
+        cx += local[s, 0]
+        cy += local[s, 1]
+        cz += local[s, 2]
+    cx, cy, cz = cx / local.shape[0], cy / local.shape[0], cz / local.shape[0]
+    for s in range(local.shape[0]):
+        d = math.sqrt((local[s, 0] - cx) ** 2 + (local[s, 1] - cy) ** 2
+                      + (local[s, 2] - cz) ** 2)
+        if d > reach:
+            reach = d
+    px, py, pz = start[0], start[1], start[2]
     for f in range(rotations.shape[0]):
-        sx, sy, sz = 0.0, 0.0, 0.0
-        # the groups the set can reach, moved by as much as it may be moved in all
-        cx, cy, cz, reach = 0.0, 0.0, 0.0, 0.0
-        for s in range(local.shape[0]):
-            cx += local[s, 0]
-            cy += local[s, 1]
-            cz += local[s, 2]
-        cx, cy, cz = cx / local.shape[0], cy / local.shape[0], cz / local.shape[0]
-        for s in range(local.shape[0]):
-            d = math.sqrt((local[s, 0] - cx) ** 2 + (local[s, 1] - cy) ** 2
-                          + (local[s, 2] - cz) ** 2)
-            if d > reach:
-                reach = d
+        sx, sy, sz = carry[f] * px, carry[f] * py, carry[f] * pz
+        moved = math.sqrt(sx * sx + sy * sy + sz * sz)
+        # the groups the set can reach, moved by as much as it may still be moved
         wx = rotations[f, 0, 0] * cx + rotations[f, 0, 1] * cy + rotations[f, 0, 2] * cz
         wy = rotations[f, 1, 0] * cx + rotations[f, 1, 1] * cy + rotations[f, 1, 2] * cz
         wz = rotations[f, 2, 0] * cx + rotations[f, 2, 1] * cy + rotations[f, 2, 2] * cz
-        count = _nearby(wx + origins[f, 0], wy + origins[f, 1], wz + origins[f, 2],
-                        reach + move_bound[f], f, group_centre, group_radius, groups, near)
+        count = _nearby(wx + origins[f, 0] + sx, wy + origins[f, 1] + sy,
+                        wz + origins[f, 2] + sz, reach + max(move_bound[f] - moved, 0.0), f,
+                        group_centre, group_radius, groups, near)
         chosen = near[:count]
-        moved = 0.0
         for _ in range(passes):
             deepest, mx, my, mz = allowed, 0.0, 0.0, 0.0
             for s in range(local.shape[0]):
@@ -235,6 +241,7 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
             sy += move * my
             sz += move * mz
         shift[f, 0], shift[f, 1], shift[f, 2] = sx, sy, sz
+        px, py, pz = sx, sy, sz
 
 
 @jit
@@ -256,81 +263,110 @@ def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre
 
 
 @jit
+def _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local, f, centres, radii,
+                 starts, group_centre, group_radius, lazy, groups, best, turn, turned, elbow):
+    """The deepest of a forearm's samples (:func:`_forearm_depth`) with its arm (lower bone
+    rotation ``r``, elbow (ex, ey, ez)) turned by ``angle`` radians about the unit axis
+    (wx, wy, wz) through its root (rx, ry, rz); the turned elbow into ``elbow`` (3,)."""
+    _rotation_about(wx, wy, wz, angle, turn)
+    for i in range(3):
+        for j in range(3):
+            turned[i, j] = turn[i, 0] * r[0, j] + turn[i, 1] * r[1, j] + turn[i, 2] * r[2, j]
+    ox, oy, oz = ex - rx, ey - ry, ez - rz
+    elbow[0] = rx + turn[0, 0] * ox + turn[0, 1] * oy + turn[0, 2] * oz
+    elbow[1] = ry + turn[1, 0] * ox + turn[1, 1] * oy + turn[1, 2] * oz
+    elbow[2] = rz + turn[2, 0] * ox + turn[2, 1] * oy + turn[2, 2] * oz
+    return _forearm_depth(turned, elbow[0], elbow[1], elbow[2], local, f, centres, radii,
+                          starts, group_centre, group_radius, lazy, groups, best)
+
+
+@jit
 def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles,
-                         pole_reach, held, centres, radii, starts, group_centre, group_radius,
-                         lazy, groups, poles, moved):
+                         pole_reach, held, start, step, change_cost, centres, radii, starts,
+                         group_centre, group_radius, lazy, groups, poles, moved, swing):
     """Where an arm's elbow is to swing about the shoulder-wrist axis so that its forearm
-    comes out of the balls of ``groups``, for one limb placed at F poses: its upper and lower
-    bones ``upper``, ``lower`` of world rotations ``rot`` (F, B, 3, 3), from its ``root``
-    (F, 3), of lengths ``l1`` and ``l2``; the forearm's samples ``local`` (S, 3) in the lower
-    bone's frame. Where its deepest sample lies deeper than ``allowed``, the swivel turns by
-    the one of ``angles`` (K,) (radians) that leaves the least depth beyond ``allowed`` (of
-    equal depths the smallest turn: the angles come smallest first), not where the elbow is
-    ``held`` (F,) (it touches something, which a swing would take it off). The pole to solve
-    the arm through again, the elbow so turned
-    carried at least ``pole_reach`` off the axis (so that the swivel follows it wholly), goes
-    into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
+    comes out of the balls of ``groups``, for one limb placed at F poses in turn: its upper
+    and lower bones ``upper``, ``lower`` of world rotations ``rot`` (F, B, 3, 3), from its
+    ``root`` (F, 3), of lengths ``l1`` and ``l2``; the forearm's samples ``local`` (S, 3) in
+    the lower bone's frame.
+
+    Each frame aims at a swing and turns from the frame before's (``start`` radians before
+    the first frame) toward it by at most ``step`` (F,) radians, into ``swing`` (F,). The aim:
+    where the arm as placed sinks deeper than ``allowed``, the one of ``angles`` (K,) and the
+    frame before's swing that leaves the least depth beyond ``allowed``, each costing
+    ``change_cost`` metres per metre its elbow travels from where the frame before's swing
+    put it (of equal costs the first: no swing, then the frame before's, then ``angles``,
+    smallest first); elsewhere, and where the elbow is ``held`` (F,) (it touches something,
+    which a swing would take it off), no swing. The pole to solve the arm through again, the
+    elbow so turned carried at least ``pole_reach`` off the axis (so that the swivel follows
+    it wholly), goes into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
     best = np.empty(4)
     turn = np.empty((3, 3))
     turned = np.empty((3, 3))
+    elbow = np.empty(3)
     near = np.empty(groups.shape[0], dtype=np.int64)
     # the farthest a forearm sample lies from the bone's axis
     skin = 0.0
     for s in range(local.shape[0]):
         skin = max(skin, math.sqrt(local[s, 0] ** 2 + local[s, 1] ** 2))
+    previous = start
     for f in range(rot.shape[0]):
         moved[f] = False
-        if held[f]:
-            continue
-        ex = root[f, 0] + l1 * rot[f, upper, 0, 2]
-        ey = root[f, 1] + l1 * rot[f, upper, 1, 2]
-        ez = root[f, 2] + l1 * rot[f, upper, 2, 2]
+        rx, ry, rz = root[f, 0], root[f, 1], root[f, 2]
+        ex = rx + l1 * rot[f, upper, 0, 2]
+        ey = ry + l1 * rot[f, upper, 1, 2]
+        ez = rz + l1 * rot[f, upper, 2, 2]
         r = rot[f, lower]
-        wx = ex + l2 * r[0, 2] - root[f, 0]
-        wy = ey + l2 * r[1, 2] - root[f, 1]
-        wz = ez + l2 * r[2, 2] - root[f, 2]
+        wx = ex + l2 * r[0, 2] - rx
+        wy = ey + l2 * r[1, 2] - ry
+        wz = ez + l2 * r[2, 2] - rz
         length = math.sqrt(wx * wx + wy * wy + wz * wz)
         if length < 1e-9:
+            swing[f] = previous = 0.0
             continue
         wx, wy, wz = wx / length, wy / length, wz / length
-        # the groups the forearm can reach as it swings: within its half length and skin of
-        # its middle, and twice the elbow's distance from the axis (the most a swing moves it)
-        ox, oy, oz = ex - root[f, 0], ey - root[f, 1], ez - root[f, 2]
+        ox, oy, oz = ex - rx, ey - ry, ez - rz
         along = ox * wx + oy * wy + oz * wz
         off = math.sqrt(max(ox * ox + oy * oy + oz * oz - along * along, 0.0))
-        count = _nearby(ex + 0.5 * l2 * r[0, 2], ey + 0.5 * l2 * r[1, 2],
-                        ez + 0.5 * l2 * r[2, 2], 0.5 * l2 + skin + 2.0 * off, f,
-                        group_centre, group_radius, groups, near)
-        chosen = near[:count]
-        now = _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre,
-                             group_radius, lazy, chosen, best)
-        if now <= allowed:
+        aim = 0.0
+        if not held[f]:
+            # the groups the forearm can reach as it swings: within its half length and skin
+            # of its middle, and twice the elbow's distance from the axis (the most a swing
+            # moves it)
+            count = _nearby(ex + 0.5 * l2 * r[0, 2], ey + 0.5 * l2 * r[1, 2],
+                            ez + 0.5 * l2 * r[2, 2], 0.5 * l2 + skin + 2.0 * off, f,
+                            group_centre, group_radius, groups, near)
+            chosen = near[:count]
+            now = _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts,
+                                 group_centre, group_radius, lazy, chosen, best)
+            if now > allowed:
+                least = now - allowed + change_cost * off * abs(previous)
+                for k in range(-1, angles.shape[0]):
+                    angle = previous if k < 0 else angles[k]
+                    if k < 0 and previous == 0.0:
+                        continue
+                    depth = _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local,
+                                         f, centres, radii, starts, group_centre,
+                                         group_radius, lazy, chosen, best, turn, turned,
+                                         elbow)
+                    cost = (max(depth - allowed, 0.0)
+                            + change_cost * off * abs(angle - previous))
+                    if cost < least - 1e-4:
+                        least, aim = cost, angle
+        angle = previous + min(max(aim - previous, -step[f]), step[f])
+        swing[f] = previous = angle
+        if angle == 0.0:
             continue
-        least, pick = now - allowed, -1
-        for k in range(angles.shape[0]):
-            _rotation_about(wx, wy, wz, angles[k], turn)
-            for i in range(3):
-                for j in range(3):
-                    turned[i, j] = (turn[i, 0] * r[0, j] + turn[i, 1] * r[1, j]
-                                    + turn[i, 2] * r[2, j])
-            ox, oy, oz = ex - root[f, 0], ey - root[f, 1], ez - root[f, 2]
-            tx = root[f, 0] + turn[0, 0] * ox + turn[0, 1] * oy + turn[0, 2] * oz
-            ty = root[f, 1] + turn[1, 0] * ox + turn[1, 1] * oy + turn[1, 2] * oz
-            tz = root[f, 2] + turn[2, 0] * ox + turn[2, 1] * oy + turn[2, 2] * oz
-            cost = max(_forearm_depth(turned, tx, ty, tz, local, f, centres, radii, starts,
-                                      group_centre, group_radius, lazy, chosen, best)
-                       - allowed, 0.0)
-            if cost < least - 1e-4:
-                least, pick = cost, k
-                poles[f, 0], poles[f, 1], poles[f, 2] = tx, ty, tz
-        if pick < 0:
-            continue
-        ox, oy, oz = poles[f, 0] - root[f, 0], poles[f, 1] - root[f, 1], poles[f, 2] - root[f, 2]
-        along = ox * wx + oy * wy + oz * wz
-        ax, ay, az = ox - along * wx, oy - along * wy, oz - along * wz
+        _rotation_about(wx, wy, wz, angle, turn)
+        tx = rx + turn[0, 0] * ox + turn[0, 1] * oy + turn[0, 2] * oz
+        ty = ry + turn[1, 0] * ox + turn[1, 1] * oy + turn[1, 2] * oz
+        tz = rz + turn[2, 0] * ox + turn[2, 1] * oy + turn[2, 2] * oz
+        px, py, pz = tx - rx, ty - ry, tz - rz
+        along = px * wx + py * wy + pz * wz
+        ax, ay, az = px - along * wx, py - along * wy, pz - along * wz
         across = math.sqrt(ax * ax + ay * ay + az * az)
         scale = pole_reach / across if 1e-9 < across < pole_reach else 1.0
-        poles[f, 0] = root[f, 0] + along * wx + scale * ax
-        poles[f, 1] = root[f, 1] + along * wy + scale * ay
-        poles[f, 2] = root[f, 2] + along * wz + scale * az
+        poles[f, 0] = rx + along * wx + scale * ax
+        poles[f, 1] = ry + along * wy + scale * ay
+        poles[f, 2] = rz + along * wz + scale * az
         moved[f] = True

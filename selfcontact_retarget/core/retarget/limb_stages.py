@@ -25,6 +25,7 @@ from .skin_solid import (
     SKIN_SINK,
     PosedSolid,
     SkinSolid,
+    SkinTrack,
 )
 from .solid import SolidElements, pushed_out
 
@@ -74,14 +75,16 @@ class LimbStages:
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
                      allowed: Array, user_frames: Array, limbs: list[Limb],
-                     finger_sides: list[str]) -> None:
+                     finger_sides: list[str], track: SkinTrack | None = None) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
         (:func:`nearness.nearness`): an arm whose elbow touches is helped to reach
         (:func:`arm_contacts.assist_reach`), a hand whose fingertip touches gives way to it
         (:func:`arm_contacts.fingertips_reach`); a hand so moved is kept out of the solid
-        elements as its targets are (``allowed`` (F, P), :func:`pushed_out`)."""
+        elements as its targets are (``allowed`` (F, P), :func:`pushed_out`); ``track`` the
+        skin keep-out's state from frame to frame (:class:`.skin_solid.SkinTrack`; None: each
+        frame afresh)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
         stack = self._limb_stacks.get(tuple(limbs))
@@ -91,11 +94,11 @@ class LimbStages:
             raise ValueError(f"expected the fingers of one side placed with the limbs, got "
                              f"{finger_sides}")
         self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
-                          finger_sides)
+                          finger_sides, track)
 
     def _place_limbs(self, stack: LimbStack, rot: Array, pose: BodyPose, decoded: Array,
                      near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
-                     finger_sides: list[str]) -> None:
+                     finger_sides: list[str], track: SkinTrack | None = None) -> None:
         """:meth:`_solve_limbs` by the compiled kernels (``solver_kernels``): the frames
         fitted, the reach assists (numpy code, where a target they answer to touches), then
         the limbs and the fingers of the one side in ``finger_sides`` placed in one call."""
@@ -117,7 +120,8 @@ class LimbStages:
         solid = None
         if self._skin_solid is not None and stack.arms.size:
             solid = self._skin_solid.at(frames)
-            self._hands_out_of_skin(solid, stack, limbs, frame_rot, frame_org, decoded, near)
+            self._hands_out_of_skin(solid, stack, limbs, frame_rot, frame_org, decoded, near,
+                                    track)
         placed = np.empty(frames.shape) if hand.fingers else np.empty((1, 1, 4, 4))
         n = f if hand.fingers else 1
         meta, bases = np.empty((n, 5, 3, 3)), np.empty((n, 5, 3))
@@ -132,7 +136,7 @@ class LimbStages:
             bases, tips, off)
         if solid is not None:
             self._arms_swung_out(solid, stack, limbs, frames, decoded, near, user_frames,
-                                 frame_rot, frame_org, root, rot, before, hand, placed,
+                                 frame_rot, frame_org, root, rot, before, hand, track, placed,
                                  meta, bases, tips, off)
         if hand.fingers and off.any():
             at = BodyPose(pose.topology, placed, av.frame_lengths(f))
@@ -142,7 +146,8 @@ class LimbStages:
     def _arms_swung_out(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
                         frames: Array, decoded: Array, near: Array, user_frames: Array,
                         frame_rot: Array, frame_org: Array, root: Array, rot: Array,
-                        before: Array, hand: FingerArrays, *placed_out: Array) -> None:
+                        before: Array, hand: FingerArrays, track: SkinTrack | None,
+                        *placed_out: Array) -> None:
         """The arms among ``limbs`` whose forearm, as placed, sinks into the avatar's skin
         (``solid``) placed again with their elbows swung out
         (:meth:`_forearms_out_of_skin`), from the same fitted hands (``frame_rot``,
@@ -155,7 +160,7 @@ class LimbStages:
         arms = [k for k in stack.arms if limbs[k].side]
         if not arms:
             return
-        aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded, near)
+        aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded, near, track)
         if aim is None:
             return
         key = tuple(limbs[k] for k in arms)
@@ -188,14 +193,15 @@ class LimbStages:
         return self._skin_solid.groups_for(side, side == SIDES[1])
 
     def _hands_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
-                           frame_rot: Array, frame_org: Array, decoded: Array, near: Array
-                           ) -> None:
+                           frame_rot: Array, frame_org: Array, decoded: Array, near: Array,
+                           track: SkinTrack | None = None) -> None:
         """Each arm's hand, fitted to its targets (``frame_rot`` (F, L, 3, 3), ``frame_org``
         (F, L, 3)), carried out of the avatar's skin (``solid``) as one rigid body with its
         fingertip targets (``decoded`` (F, P, 3)), which are then pushed out of the skin
         themselves; in place, no further than :data:`HELD_HAND_MOVE` where the elbow touches
         (``near`` (F, P), :meth:`_elbow_held`). The torso's crude faces cut inside a round
-        waist: a hand decoded on them lies inside the waist the viewer sees."""
+        waist: a hand decoded on them lies inside the waist the viewer sees. With ``track``
+        each frame's carry starts from the frame before's (:meth:`.SkinTrack.carry`)."""
         fingers = self._avatar.fingers
         for k in stack.arms:
             side = limbs[k].side
@@ -204,8 +210,14 @@ class LimbStages:
             groups = self._skin_groups(side)
             farthest = np.where(self._elbow_held(near, stack.pole_targets[k], side),
                                 HELD_HAND_MOVE, FARTHEST_HAND_MOVE)
+            start = carry = None
+            if track is not None:
+                start, carry = track.carry(SIDES.index(side), frame_org[:, k])
             shift = solid.rigid_shift(self._skin_solid.hand_local[SIDES.index(side)],
-                                      frame_rot[:, k], frame_org[:, k], groups, farthest)
+                                      frame_rot[:, k], frame_org[:, k], groups, farthest,
+                                      start, carry)
+            if track is not None and len(shift):
+                track.keep(SIDES.index(side), frame_org[-1, k].copy(), shift[-1])
             frame_org[:, k] += shift
             if fingers is None:
                 continue
@@ -215,24 +227,30 @@ class LimbStages:
                                                 groups)
 
     def _forearms_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
-                              rot: Array, root: Array, decoded: Array, near: Array
-                              ) -> Array | None:
+                              rot: Array, root: Array, decoded: Array, near: Array,
+                              track: SkinTrack | None = None) -> Array | None:
         """The targets (F, P, 3) to place the limbs from again so that each arm's forearm,
         as placed (``rot`` (F, B, 3, 3) from ``root`` (F, L, 3)), comes out of the avatar's
         skin (``solid``): its elbow's pole moved so that the elbow swings out, but not where
         the performer's elbow touches something or nearly (``near`` (F, P) within
         :data:`CONTACT_FAR` of its skin, the performer's forearm radius beyond its joint:
-        a swing would take the avatar's elbow off it). None where no forearm is to swing."""
+        a swing would take the avatar's elbow off it). With ``track`` each frame's swing turns
+        from the frame before's (:meth:`.SkinTrack.swing_step`). None where no forearm is to
+        swing."""
         aim = None
         for k in stack.arms:
             side = limbs[k].side
             if not side:
                 continue
             pole = stack.pole_targets[k]
-            poles, moved = solid.forearm_poles(
+            index = SIDES.index(side)
+            start, step = (0.0, None) if track is None else track.swing_step(index)
+            poles, moved, swing = solid.forearm_poles(
                 rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
                 stack.lower_lengths[k], side, self._skin_groups(side),
-                self._elbow_held(near, pole, side))
+                self._elbow_held(near, pole, side), start, step)
+            if track is not None and len(swing):
+                track.keep_swing(index, float(swing[-1]))
             if not moved.any():
                 continue
             if aim is None:

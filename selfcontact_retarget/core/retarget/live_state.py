@@ -1,5 +1,5 @@
 """What a solve carries from one batch of frames to the next (:class:`LiveState`: the held
-trackers, the last good pose, the filtered nearness), the batches' size, and the frames whose
+trackers, the last good pose, the filtered nearness, the skin keep-out's carry and swing), the batches' size, and the frames whose
 result is not finite held (:func:`hold_non_finite`)."""
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .reconstruction import HoldState, TrackerArrays
+from .skin_solid import SkinState
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +30,7 @@ class LiveState:
     warned_nan: bool = False
     near: Array | None = None
     near_time: float = 0.0
+    skin: SkinState | None = None
 
 
 def slice_arrays(data: TrackerArrays, start: int, stop: int) -> TrackerArrays:

@@ -75,6 +75,29 @@ POLE_REACH = 0.2
 """Metres: the least distance of the swivel's pole from the shoulder-wrist axis, where the
 two-bone IK follows its pole wholly (``kernels.ik_limbs.SWIVEL_NEAR`` + 0.1 and more)."""
 
+CARRY_TIME = 0.1
+"""Seconds: a hand carried out of the skin starts each frame from the frame before's shift,
+shrunk with this time constant, and is pushed out from there (:class:`SkinTrack`). Pushed out
+afresh each frame, a hand 6 to 10 cm inside a waist went out of whichever ball its deepest
+point lay deepest in, which jumped from front to back from one frame to the next: its shift
+changed by 15 cm (p95) a frame with the hands on the hips."""
+
+SWING_RATE = np.radians(180.0)
+"""Radians a second: the fastest an elbow's swing out of the skin turns (2 degrees a frame at
+90 frames a second; :meth:`PosedSolid.forearm_poles`)."""
+
+SWING_CHANGE_COST = 0.1
+"""Metres of forearm depth a swing must save per metre its elbow moves from where the frame
+before's swing put it, to be taken: two swings that leave about the same depth do not take
+turns."""
+
+RESUME_GAP = 0.25
+"""Seconds: a frame this long after the one before starts its hand and swing afresh."""
+
+RESUME_JUMP = 0.1
+"""Metres: a fitted hand that moves this far from one frame to the next (tracking resumed
+after a hold, a new take) starts its shift and swing afresh."""
+
 
 def vertex_normals(rest: Array, triangles: IntArray) -> Array:
     """Area-weighted unit vertex normals (V, 3) of a mesh wound counter-clockwise seen from
@@ -266,38 +289,128 @@ class PosedSolid:
         return out
 
     def rigid_shift(self, local: Array, rotations: Array, origins: Array, groups: IntArray,
-                    farthest: Array, allowed: float = SKIN_SINK) -> Array:
+                    farthest: Array, start: Array | None = None, carry: Array | None = None,
+                    allowed: float = SKIN_SINK) -> Array:
         """The translation (F, 3) carrying the rigid points ``local`` (S, 3), placed by
         ``rotations`` (F, 3, 3) and ``origins`` (F, 3), out of the balls of ``groups`` to at
-        most ``allowed`` deep, at most ``farthest`` (F,) long in all."""
-        shift = np.empty((len(rotations), 3))
+        most ``allowed`` deep, at most ``farthest`` (F,) long in all; each frame from the
+        share ``carry`` (F,) of the frame before's (``start`` (3,) before the first; None:
+        each frame afresh, ``kernels.skin_solid.rigid_shift_kernel``)."""
+        f = len(rotations)
+        shift = np.empty((f, 3))
         kernels.rigid_shift_kernel(contiguous(local), contiguous(rotations),
                                    contiguous(origins), float(allowed),
-                                   *self._balls(groups), PASSES, contiguous(farthest), shift)
+                                   *self._balls(groups), PASSES, contiguous(farthest),
+                                   np.zeros(3) if start is None else contiguous(start),
+                                   np.zeros(f) if carry is None else contiguous(carry), shift)
         return shift
 
     def forearm_poles(self, rot: Array, root: Array, upper: int, lower: int, l1: float,
-                      l2: float, side: str, groups: IntArray, held: NDArray[np.bool_]
-                      ) -> tuple[Array, NDArray[np.bool_]]:
+                      l2: float, side: str, groups: IntArray, held: NDArray[np.bool_],
+                      start: float = 0.0, step: Array | None = None
+                      ) -> tuple[Array, NDArray[np.bool_], Array]:
         """Where the elbow of the arm of ``side`` (bones ``upper``, ``lower`` of lengths
         ``l1``, ``l2``, placed by world rotations ``rot`` (F, B, 3, 3) from ``root`` (F, 3))
         is to swing about the shoulder-wrist axis so that its forearm comes out of the balls
-        of ``groups``: the swivel of :data:`SWIVEL_TRIES` that leaves the least depth, not
-        where the elbow is ``held`` (F,) by a touch; the pole (F, 3) to solve it through
-        again, and the frames (F,) where it is to swing
-        (``kernels.skin_solid.forearm_poles_kernel``)."""
+        of ``groups``: toward the swivel of :data:`SWIVEL_TRIES` (or the frame before's) that
+        leaves the least depth, a change costing :data:`SWING_CHANGE_COST`, none where the
+        elbow is ``held`` (F,) by a touch, from the frame before's swing (``start`` radians
+        before the first) by at most ``step`` (F,) radians a frame (None: as far as it
+        likes). The pole (F, 3) to solve it through again, the frames (F,) where it is to
+        swing, and the swing (F,) (``kernels.skin_solid.forearm_poles_kernel``)."""
         f = len(rot)
-        poles, moved = np.empty((f, 3)), np.zeros(f, dtype=bool)
+        poles, moved, swing = np.empty((f, 3)), np.zeros(f, dtype=bool), np.zeros(f)
         if not self.solid.sampled[SIDES.index(side), 1]:
-            return poles, moved
+            return poles, moved, swing
         kernels.forearm_poles_kernel(
             rot, contiguous(root), int(upper), int(lower), float(l1), float(l2),
             self.solid.forearm_local[SIDES.index(side)], SKIN_SINK, SWIVEL_TRIES,
-            POLE_REACH, contiguous(held), *self._balls(groups), poles, moved)
-        return poles, moved
+            POLE_REACH, contiguous(held), float(start),
+            np.full(f, np.inf) if step is None else contiguous(step), SWING_CHANGE_COST,
+            *self._balls(groups), poles, moved, swing)
+        return poles, moved, swing
+
+
+@dataclass(frozen=True)
+class SkinState:
+    """What the keep-out carries from one frame to the next (:class:`SkinTrack`): the frame's
+    ``time`` (seconds) and per side (``SIDES`` order) the hand's fitted origin ``origin``
+    (2, 3) before it was carried out, the carry ``shift`` (2, 3) and the elbow's ``swing``
+    (2,) (radians); ``known`` (2,) which sides have them."""
+
+    time: float
+    origin: Array
+    shift: Array
+    swing: Array
+    known: NDArray[np.bool_]
+
+    @classmethod
+    def empty(cls) -> SkinState:
+        return cls(np.nan, np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2),
+                   np.zeros(2, dtype=bool))
+
+
+class SkinTrack:
+    """The keep-out's state through one batch of frames at ``times`` (F,), from ``before``
+    (the batch before's last frame, a :class:`SkinState`): each side's hand starts from the
+    frame before's shift shrunk by :data:`CARRY_TIME` (:meth:`carry`), and its swing from the
+    frame before's, turning at most :data:`SWING_RATE` (:meth:`swing_step`), afresh where a
+    frame comes :data:`RESUME_GAP` late or its hand jumps :data:`RESUME_JUMP`. Each side's
+    last frame is kept (:meth:`keep`) for the next batch (:meth:`state`); a side solved twice
+    in one batch starts from ``before`` each time."""
+
+    def __init__(self, times: Array, before: SkinState | None) -> None:
+        self.times = np.asarray(times, dtype=np.float64)
+        self.before = SkinState.empty() if before is None else before
+        after = self.before
+        self._after = [after.origin.copy(), after.shift.copy(), after.swing.copy(),
+                       after.known.copy()]
+        self._fresh: dict[int, NDArray[np.bool_]] = {}
+        self._steps: dict[int, Array] = {}
+
+    def carry(self, side: int, origins: Array) -> tuple[Array, Array]:
+        """For side ``side``'s hand fitted at ``origins`` (F, 3): the shift (3,) before the
+        first frame and each frame's share (F,) of the frame before's (0: afresh)."""
+        b = self.before
+        last_time = b.time if b.known[side] else np.nan
+        dt = np.diff(self.times, prepend=last_time)
+        jump = np.linalg.norm(np.diff(origins, axis=0, prepend=b.origin[side][None]), axis=-1)
+        with np.errstate(invalid="ignore"):
+            fresh = ~((dt >= 0.0) & (dt <= RESUME_GAP) & (jump <= RESUME_JUMP))
+        if not b.known[side] and len(fresh):
+            fresh[0] = True
+        self._fresh[side] = fresh
+        self._steps[side] = np.where(fresh, np.inf, SWING_RATE * np.where(fresh, 0.0, dt))
+        share = np.where(fresh, 0.0, np.exp(-np.where(fresh, 0.0, dt) / CARRY_TIME))
+        return b.shift[side], share
+
+    def swing_step(self, side: int) -> tuple[float, Array]:
+        """Side ``side``'s swing before the first frame and the most it may turn at each
+        (F,), radians (by :meth:`carry`'s fresh starts; without a hand carried, each frame
+        as far as it likes)."""
+        step = self._steps.get(side)
+        if step is None:
+            step = np.full(len(self.times), np.inf)
+        return float(self.before.swing[side]), step
+
+    def keep(self, side: int, origin: Array, shift: Array) -> None:
+        """Side ``side``'s last frame's fitted hand ``origin`` (3,) and its ``shift`` (3,)."""
+        self._after[0][side] = origin
+        self._after[1][side] = shift
+        self._after[3][side] = True
+
+    def keep_swing(self, side: int, swing: float) -> None:
+        """Side ``side``'s last frame's ``swing`` (radians)."""
+        self._after[2][side] = swing
+
+    def state(self) -> SkinState:
+        """What the batch leaves for the next."""
+        time = float(self.times[-1]) if len(self.times) else self.before.time
+        return SkinState(time, *(a.copy() for a in self._after))
 
 
 __all__ = ["BALL_CELL", "FARTHEST_HAND_MOVE", "FOREARM_SAMPLE_CELL", "GROUP_CELL",
-           "HELD_HAND_MOVE",
-           "LARGEST_BALL", "PASSES", "POLE_REACH", "SKIN_SINK", "SMALLEST_BALL",
-           "SWIVEL_TRIES", "PosedSolid", "SkinSolid", "grid_samples", "vertex_normals"]
+           "CARRY_TIME", "HELD_HAND_MOVE", "LARGEST_BALL", "PASSES", "POLE_REACH",
+           "RESUME_GAP", "RESUME_JUMP", "SKIN_SINK", "SMALLEST_BALL", "SWING_CHANGE_COST",
+           "SWING_RATE", "SWIVEL_TRIES", "PosedSolid", "SkinSolid", "SkinState", "SkinTrack",
+           "grid_samples", "vertex_normals"]

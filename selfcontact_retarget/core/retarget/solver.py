@@ -58,7 +58,7 @@ from .live_state import DEFAULT_CHUNK, LiveState, hold_non_finite, slice_arrays
 from .metrics import SolveDetail
 from .nearness import nearness
 from .reconstruction import TrackerArrays, UserPose, UserRig, reconstruct
-from .skin_solid import SkinSolid
+from .skin_solid import SkinSolid, SkinTrack
 from .solid import SolidElements, penetration, pushed_out
 from .source_pose import user_pose_of
 from .targets import limb_of_bone
@@ -294,10 +294,14 @@ class RetargetSolver(LimbStages):
         source_depth, _ = penetration(self._solid_full, posed, user_targets, user_res)
         near = nearness(self._touchable, user_res.distances, times, state)
         raw = self._raw_pose(user)
+        # the skin keep-out goes on from the frame before (its hands' carry, its elbows' swing)
+        track = SkinTrack(times, state.skin) if self._skin_solid is not None else None
         avatar, decoded = self._ik(user_pose.frames, raw, encoding,
                                    np.minimum(source_depth, SKIN_GIVE), near,
                                    self._fingertips_again(user_res.distances),
-                                   user_res.distances)
+                                   user_res.distances, track)
+        if track is not None:
+            state.skin = track.state()
         quats, root = local_from_world(self.avatar_body.skeleton, avatar)
         held = hold_non_finite(quats, root, state, times)
         if details is not None:
@@ -366,7 +370,8 @@ class RetargetSolver(LimbStages):
 
     def _ik(self, user_frames: Array, raw: BodyPose, encoding: Encoding,
             allowed: Array, near: Array, again: FingersUnderElbow | None = None,
-            distances: Array | None = None) -> tuple[BodyPose, Array]:
+            distances: Array | None = None, track: SkinTrack | None = None
+            ) -> tuple[BodyPose, Array]:
         """The avatar's final pose and the decoded targets (F, P, 3); ``allowed`` (F, P) how
         deep each decoded target may sink into the avatar (as deep as the performer's did);
         ``near`` (F, P) how near each of the performer's targets is to touching
@@ -374,7 +379,8 @@ class RetargetSolver(LimbStages):
         decoded again once the other arm is placed (:meth:`_fingertips_again`); ``distances``
         (F, P, E) the performer's signed distances of every target to every element (None:
         the first hand's fingertips are kept out of the raw pose's other arm wholly,
-        :meth:`_first_tips_kept_out`).
+        :meth:`_first_tips_kept_out`); ``track`` the skin keep-out's state from frame to
+        frame (:class:`.skin_solid.SkinTrack`).
 
         Limbs that touch each other are solved in turn (Gauss-Seidel sweeps): the legs from
         targets decoded on the raw pose; then each arm from its targets decoded again on the
@@ -394,7 +400,7 @@ class RetargetSolver(LimbStages):
         # call, exactly as they would one after the other.
         self._solve_limbs(rot, raw, decoded, near, allowed, user_frames,
                           [av.limbs["l"][1], av.limbs["r"][1], av.limbs[SIDES[0]][0]],
-                          [SIDES[0]])
+                          [SIDES[0]], track)
         pose = raw
         for sweep in range(self.sweeps):
             for s in SIDES:
@@ -407,7 +413,7 @@ class RetargetSolver(LimbStages):
                     sub, self._arm_solid[s], decode(sub, encoding, pose, posed, rows=idx), pose,
                     allowed[:, idx], posed)
                 self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
-                                  [av.limbs[s][0]], [s])
+                                  [av.limbs[s][0]], [s], track)
         if again is None or self.sweeps == 0 or not np.any(again.touch > 0.0):
             return av.forward(rot, root), decoded
         pose = av.forward(rot, root)
