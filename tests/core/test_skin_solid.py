@@ -21,6 +21,8 @@ from selfcontact_retarget.core.retarget.skin_solid import (
     PASSES,
     POLE_REACH,
     SKIN_SINK,
+    SWING_CHANGE_COST,
+    SWING_RATE,
     SWIVEL_TRIES,
     SkinSolid,
     vertex_normals,
@@ -164,13 +166,15 @@ def test_the_kernels_agree_with_the_numpy_reference():
     origins = RNG.normal(size=(f, 3)) * 0.05
     shift = np.empty((f, 3))
     farthest = np.array([0.1, 0.02, 0.3])
-    skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls(), PASSES,
-                                          farthest, shift)
-    np.testing.assert_allclose(shift, reference.rigid_shift(local, rotations, origins, 0.002,
-                                                            want_centres, ball_radii, starts,
-                                                            groups, PASSES, farthest),
-                               atol=1e-12)
-    assert np.any(np.linalg.norm(shift, axis=-1) > 0.01)
+    # afresh each frame, and from a share of the frame before's shift
+    for start, carry in ((np.zeros(3), np.zeros(f)),
+                         (np.array([0.01, -0.02, 0.005]), np.array([0.9, 0.5, 1.0]))):
+        skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls(),
+                                              PASSES, farthest, start, carry, shift)
+        np.testing.assert_allclose(shift, reference.rigid_shift(
+            local, rotations, origins, 0.002, want_centres, ball_radii, starts, groups, PASSES,
+            farthest, start, carry), atol=1e-12)
+        assert np.any(np.linalg.norm(shift, axis=-1) > 0.01)
 
 
 def _with_skin(user, parts) -> AvatarProfile:
@@ -291,7 +295,7 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     user, _ = user_and_offsets
     body = user.body
     index = body.topology.bone_index
-    pose, bulge = _bent_arm_and_bulge(user, frames=3)
+    pose, bulge = _bent_arm_and_bulge(user, frames=4)
     frames = pose.frames
     solid = SkinSolid.of(_skin([_part(*bulge, index["pelvis"], "torso"),
                                 *_arm_parts(body, "l")]), body.topology,
@@ -299,15 +303,96 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     posed = solid.at(frames)
     rot = np.ascontiguousarray(frames[..., :3, :3])
     root = np.ascontiguousarray(frames[:, index["upperarm_l"], :3, 3])
-    held = np.array([False, True, False])  # frame 1's elbow touches something: it stays
+    held = np.array([False, True, False, False])  # frame 1's elbow touches something
     lengths = body.skeleton.lengths
     args = (rot, root, index["upperarm_l"], index["forearm_l"], float(lengths[index[
         "upperarm_l"]]), float(lengths[index["forearm_l"]]))
     groups = solid.groups_for("l", False)
-    poles, moved = posed.forearm_poles(*args, "l", groups, held)
-    want_poles, want_moved = reference.forearm_poles(
-        *args, solid.forearm_local[SIDES.index("l")], SKIN_SINK, SWIVEL_TRIES, POLE_REACH,
-        held, posed.placed_centres(), solid.radii, solid.starts, groups)
-    np.testing.assert_array_equal(moved, [True, False, True])
-    np.testing.assert_array_equal(moved, want_moved)
-    np.testing.assert_allclose(poles[moved], want_poles[moved], atol=1e-9)
+
+    def both(start: float, step: np.ndarray | None):
+        got = posed.forearm_poles(*args, "l", groups, held, start, step)
+        want = reference.forearm_poles(
+            *args, solid.forearm_local[SIDES.index("l")], SKIN_SINK, SWIVEL_TRIES, POLE_REACH,
+            held, start, np.full(4, np.inf) if step is None else step, SWING_CHANGE_COST,
+            posed.placed_centres(), solid.radii, solid.starts, groups)
+        np.testing.assert_array_equal(got[1], want[1])
+        np.testing.assert_allclose(got[0][got[1]], want[0][got[1]], atol=1e-9)
+        np.testing.assert_allclose(got[2], want[2], atol=1e-12)
+        return got
+
+    # free to turn: a swing where the forearm sinks, none where the elbow is held
+    _, moved, swing = both(0.0, None)
+    np.testing.assert_array_equal(moved, [True, False, True, True])
+    # from a swing the other way, by at most 0.1 radians a frame: the held elbow turns back
+    # only as fast, and the next frames turn on toward the aim
+    _, moved, swing = both(-0.3, np.full(4, 0.1))
+    np.testing.assert_allclose(np.abs(np.diff(swing, prepend=-0.3)), 0.1, atol=1e-12)
+    assert np.all(moved)
+
+
+def _arm_sweep(user, angles: np.ndarray, bend: float) -> BodyPose:
+    """The performer as :func:`_arm_in` has it at each of ``angles`` (F,) in turn."""
+    poses = [_arm_in(user, float(a), bend, frames=1) for a in angles]
+    return BodyPose(poses[0].topology, np.concatenate([p.frames for p in poses]),
+                    np.concatenate([p.lengths for p in poses]))
+
+
+def test_a_forearm_swings_out_smoothly_as_it_moves_through_a_flank(user_and_offsets):
+    # The bent left arm turned slowly (0.1 degree a frame) in toward a bulge beside its
+    # forearm and out again: its elbow swings out of the bulge and back, its step from one
+    # frame to the next held to what the swing's rate allows beyond the input's own step,
+    # its second difference small, the forearm out of the bulge; frame by frame (live) and
+    # in batches alike.
+    user, offsets = user_and_offsets
+    index = user.body.topology.bone_index
+    bend = np.radians(50.0)
+    sweep = np.radians(np.concatenate([np.linspace(-8.0, 4.0, 60), np.linspace(4.0, -8.0, 60)]))
+    pose = _arm_sweep(user, sweep, bend)
+    _, bulge = _bent_arm_and_bulge(user)
+    parts = [_part(*bulge, index["pelvis"], "torso"), *_arm_parts(user.body, "l"),
+             *_arm_parts(user.body, "r")]
+    profile = _with_skin(user, parts)
+    take = tracker_arrays(pose, offsets)
+    _, plain = RetargetSolver(user, profile, skin=False).solve_with_detail(take)
+    batch, kept = RetargetSolver(user, profile, skin=True).solve_with_detail(take)
+    live = RetargetSolver(user, profile, skin=True, chunk=1).solve(take)
+    np.testing.assert_allclose(live.local_quats, batch.local_quats, atol=1e-9)
+    frames = np.concatenate([d.avatar.frames for d in kept])
+    elbow = frames[:, index["forearm_l"], :3, 3]
+    given = np.concatenate([d.avatar.frames for d in plain])[:, index["forearm_l"], :3, 3]
+    swung = np.linalg.norm(elbow - given, axis=-1)
+    assert swung.max() > 0.01  # it swings
+    step = np.linalg.norm(np.diff(elbow, axis=0), axis=-1)
+    own = np.linalg.norm(np.diff(given, axis=0), axis=-1)
+    # the swing turns the elbow on a circle about the shoulder-wrist axis
+    shoulder = frames[:, index["upperarm_l"], :3, 3]
+    axis = tf.normalized(frames[:, index["hand_l"], :3, 3] - shoulder)
+    offset = elbow - shoulder
+    off = np.linalg.norm(offset - np.einsum("fi,fi->f", offset, axis)[:, None] * axis, axis=-1)
+    turn = SWING_RATE / 90.0 * off.max()
+    allowed = own + turn + 1e-4
+    assert np.all(step <= allowed), float(np.max(step - allowed))
+    second = np.linalg.norm(elbow[2:] - 2.0 * elbow[1:-1] + elbow[:-2], axis=-1)
+    # (at most one frame's turn: the swing sets off from rest at its full rate)
+    assert second.max() <= turn + 1e-3
+    assert _deepest_on_skin(profile, frames[::10]) < SKIN_SINK + 0.008
+
+
+def test_the_keep_out_starts_afresh_after_a_gap(user_and_offsets):
+    # A frame that comes a second after the one before is solved as by a fresh solver: the
+    # carry and swing of the frames before do not reach it.
+    user, offsets = user_and_offsets
+    _, bulge = _bent_arm_and_bulge(user)
+    index = user.body.topology.bone_index
+    profile = _with_skin(user, [_part(*bulge, index["pelvis"], "torso"),
+                                *_arm_parts(user.body, "l"), *_arm_parts(user.body, "r")])
+    sweep = np.radians(np.linspace(-8.0, 4.0, 12))
+    pose = _arm_sweep(user, sweep, np.radians(50.0))
+    times = np.arange(12) / 90.0
+    times[-1] += 1.0
+    solver = RetargetSolver(user, profile, skin=True, chunk=1)
+    ended = solver.solve(tracker_arrays(pose, offsets, times))
+    alone = RetargetSolver(user, profile, skin=True).solve(
+        tracker_arrays(BodyPose(pose.topology, pose.frames[-1:], pose.lengths[-1:]), offsets,
+                       times[-1:]))
+    np.testing.assert_allclose(ended.local_quats[-1], alone.local_quats[0], atol=1e-9)

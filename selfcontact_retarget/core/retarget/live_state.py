@@ -1,6 +1,6 @@
 """What a solve carries from one batch of frames to the next (:class:`LiveState`: the held
-trackers, the last good pose, the filtered nearness, the skin keep-out's carry and swing), the batches' size, and the frames whose
-result is not finite held (:func:`hold_non_finite`)."""
+trackers, the last good pose, the filtered nearness, the skin keep-out's carry and swing),
+the batches' size, and the frames whose result is not finite held (:func:`hold_non_finite`)."""
 
 from __future__ import annotations
 

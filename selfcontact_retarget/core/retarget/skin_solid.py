@@ -409,8 +409,8 @@ class SkinTrack:
         return SkinState(time, *(a.copy() for a in self._after))
 
 
-__all__ = ["BALL_CELL", "FARTHEST_HAND_MOVE", "FOREARM_SAMPLE_CELL", "GROUP_CELL",
-           "CARRY_TIME", "HELD_HAND_MOVE", "LARGEST_BALL", "PASSES", "POLE_REACH",
+__all__ = ["BALL_CELL", "CARRY_TIME", "FARTHEST_HAND_MOVE", "FOREARM_SAMPLE_CELL",
+           "GROUP_CELL", "HELD_HAND_MOVE", "LARGEST_BALL", "PASSES", "POLE_REACH",
            "RESUME_GAP", "RESUME_JUMP", "SKIN_SINK", "SMALLEST_BALL", "SWING_CHANGE_COST",
            "SWING_RATE", "SWIVEL_TRIES", "PosedSolid", "SkinSolid", "SkinState", "SkinTrack",
            "grid_samples", "vertex_normals"]

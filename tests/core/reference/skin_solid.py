@@ -72,53 +72,70 @@ def pushed_out(points: Array, allowed: Array, centres: Array, radii: Array,
 
 def rigid_shift(local: Array, rotations: Array, origins: Array, allowed: float,
                 centres: Array, radii: Array, starts: NDArray[np.int64],
-                groups: NDArray[np.int64], passes: int, move_bound: Array) -> Array:
-    shift, moved = np.zeros(origins.shape), np.zeros(len(origins))
-    for _ in range(passes):
-        world = np.einsum("fij,sj->fsi", rotations, local) + (origins + shift)[:, None]
-        depth, way = deepest(world, centres, radii, starts, groups)
-        k = np.argmax(depth, axis=-1)
-        worst = np.take_along_axis(depth, k[:, None], 1)[:, 0]
-        out = np.take_along_axis(way, k[:, None, None], 1)[:, 0]
-        move = np.maximum(np.minimum(worst - allowed, move_bound - moved), 0.0)
-        moved += move
-        shift = shift + move[:, None] * out
-    return shift
+                groups: NDArray[np.int64], passes: int, move_bound: Array,
+                start: Array, carry: Array) -> Array:
+    """Frame by frame, each from its share ``carry`` of the frame before's shift."""
+    out, previous = np.zeros(origins.shape), np.asarray(start, dtype=np.float64)
+    for f in range(len(origins)):
+        shift = carry[f] * previous
+        moved = np.linalg.norm(shift)
+        for _ in range(passes):
+            world = rotations[f] @ local.T + (origins[f] + shift)[:, None]
+            depth, way = deepest(world.T[None], centres[f:f + 1], radii, starts, groups)
+            k = int(np.argmax(depth[0]))
+            move = min(depth[0, k] - allowed, move_bound[f] - moved)
+            if move <= 0.0:
+                break
+            moved += move
+            shift = shift + move * way[0, k]
+        out[f] = previous = shift
+    return out
 
 
 def forearm_poles(rot: Array, root: Array, upper: int, lower: int, l1: float, l2: float,
                   local: Array, allowed: float, angles: Array, pole_reach: float,
-                  held: NDArray[np.bool_], centres: Array, radii: Array,
-                  starts: NDArray[np.int64], groups: NDArray[np.int64]
-                  ) -> tuple[Array, NDArray[np.bool_]]:
-    elbow = root + l1 * rot[:, upper, :, 2]
-    r = rot[:, lower]
+                  held: NDArray[np.bool_], start: float, step: Array, change_cost: float,
+                  centres: Array, radii: Array, starts: NDArray[np.int64],
+                  groups: NDArray[np.int64]) -> tuple[Array, NDArray[np.bool_], Array]:
+    """Frame by frame: the aim of the least cost, the swing turned toward it from the frame
+    before's by at most ``step``."""
+    f = len(rot)
+    poles, moved, swing = np.zeros((f, 3)), np.zeros(f, dtype=bool), np.zeros(f)
+    previous = float(start)
+    for t in range(f):
+        elbow = root[t] + l1 * rot[t, upper, :, 2]
+        r = rot[t, lower]
+        axis = elbow + l2 * r[:, 2] - root[t]
+        axis = axis / np.linalg.norm(axis)
+        offset = elbow - root[t]
+        off = np.linalg.norm(offset - (offset @ axis) * axis)
 
-    def depth_of(turn: Array) -> tuple[Array, Array]:
-        """The forearm's deepest depth (F,) and elbow (F, 3) with the arm turned by
-        ``turn`` (F, 3, 3) about the root."""
-        e = root + np.einsum("fij,fj->fi", turn, elbow - root)
-        world = np.einsum("fij,sj->fsi", turn @ r, local) + e[:, None]
-        return deepest(world, centres, radii, starts, groups)[0].max(axis=1), e
+        def depth_at(angle: float, t=t, r=r, elbow=elbow, axis=axis) -> tuple[float, Array]:
+            turn = tf.axis_angle_matrix(axis, np.array(angle))
+            e = root[t] + turn @ (elbow - root[t])
+            world = (turn @ r @ local.T).T + e
+            return float(deepest(world[None], centres[t:t + 1], radii, starts,
+                                 groups)[0].max()), e
 
-    now, _ = depth_of(np.broadcast_to(np.eye(3), r.shape))
-    axis = tf.normalized(elbow + l2 * r[..., 2] - root)
-    least = now - allowed
-    poles, pick = np.zeros(root.shape), np.full(len(rot), -1)
-    for k, angle in enumerate(angles):
-        depth, e = depth_of(tf.axis_angle_matrix(axis, np.full(len(rot), angle)))
-        cost = np.maximum(depth - allowed, 0.0)
-        better = ~held & (now > allowed) & (cost < least - 1e-4)
-        least = np.where(better, cost, least)
-        pick = np.where(better, k, pick)
-        poles[better] = e[better]
-    moved = pick >= 0
-    offset = poles - root
-    along = np.einsum("fi,fi->f", offset, axis)
-    across = offset - along[:, None] * axis
-    size = np.linalg.norm(across, axis=-1)
-    scale = np.where((size > 1e-9) & (size < pole_reach), pole_reach / np.maximum(size, 1e-300),
-                     1.0)
-    poles = np.where(moved[:, None], root + along[:, None] * axis + scale[:, None] * across,
-                     poles)
-    return poles, moved
+        aim = 0.0
+        now, _ = depth_at(0.0)
+        if not held[t] and now > allowed:
+            least = now - allowed + change_cost * off * abs(previous)
+            tries = ([previous] if previous != 0.0 else []) + list(angles)
+            for angle in tries:
+                cost = (max(depth_at(angle)[0] - allowed, 0.0)
+                        + change_cost * off * abs(angle - previous))
+                if cost < least - 1e-4:
+                    least, aim = cost, angle
+        swing[t] = previous = previous + float(np.clip(aim - previous, -step[t], step[t]))
+        if previous == 0.0:
+            continue
+        _, e = depth_at(previous)
+        o = e - root[t]
+        along = o @ axis
+        across = o - along * axis
+        size = np.linalg.norm(across)
+        scale = pole_reach / size if 1e-9 < size < pole_reach else 1.0
+        poles[t] = root[t] + along * axis + scale * across
+        moved[t] = True
+    return poles, moved, swing
