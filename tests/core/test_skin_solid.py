@@ -18,8 +18,11 @@ from selfcontact_retarget.core.model.skin_regions import REGION_INDEX
 from selfcontact_retarget.core.retarget import skin_solid
 from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
 from selfcontact_retarget.core.retarget.skin_solid import (
+    CARRY_TIME,
     PASSES,
     POLE_REACH,
+    RESUME_GAP,
+    RESUME_JUMP,
     SKIN_SINK,
     SWING_CHANGE_COST,
     SWING_RATE,
@@ -175,6 +178,29 @@ def test_the_kernels_agree_with_the_numpy_reference():
             local, rotations, origins, 0.002, want_centres, ball_radii, starts, groups, PASSES,
             farthest, start, carry), atol=1e-12)
         assert np.any(np.linalg.norm(shift, axis=-1) > 0.01)
+
+
+def test_fresh_starts_agree_with_the_numpy_reference():
+    # frames at 90 a second but one 0.3 s late, one back in time, one not finite, one whose
+    # hand jumps 0.2 m: those start afresh, the rest go on from the frame before
+    times = np.arange(10) / 90.0
+    times[4:] += 0.3
+    times[6] = times[5] - 0.01
+    times[8] = np.nan
+    origins = RNG.normal(size=(10, 3)) * 0.005
+    origins[2] += 0.2
+    for known, last_time in ((False, np.nan), (True, -1.0 / 90.0), (True, -1.0)):
+        share, step = np.empty(10), np.empty(10)
+        args = (times, last_time, known, origins, np.zeros(3), RESUME_GAP, RESUME_JUMP,
+                CARRY_TIME, SWING_RATE)
+        skin_solid.kernels.fresh_starts_kernel(*args, share, step)
+        want_share, want_step = reference.fresh_starts(*args)
+        np.testing.assert_allclose(share, want_share, atol=1e-15)
+        np.testing.assert_allclose(step, want_step, atol=1e-15)
+        fresh = [0, 2, 3, 4, 6, 8, 9] if last_time != -1.0 / 90.0 else [2, 3, 4, 6, 8, 9]
+        np.testing.assert_array_equal(np.flatnonzero(share == 0.0), fresh)
+        np.testing.assert_array_equal(np.isinf(step), share == 0.0)
+        np.testing.assert_allclose(share[1], np.exp(-1.0 / 90.0 / CARRY_TIME))
 
 
 def _with_skin(user, parts) -> AvatarProfile:

@@ -24,8 +24,9 @@ import numpy as np
 from ..compiled import jit
 from .linalg import _rotation_about33 as _rotation_about
 
-__all__ = ["deepest_kernel", "forearm_poles_kernel", "place_balls_kernel", "pose_groups_kernel",
-           "pushed_out_kernel", "rigid_shift_kernel", "shrinking_radii_kernel"]
+__all__ = ["deepest_kernel", "forearm_poles_kernel", "fresh_starts_kernel", "place_balls_kernel",
+           "pose_groups_kernel", "pushed_out_kernel", "rigid_shift_kernel",
+           "shrinking_radii_kernel"]
 
 
 @jit
@@ -183,6 +184,32 @@ def pushed_out_kernel(points, allowed, centres, radii, starts, group_centre, gro
 
 
 @jit
+def fresh_starts_kernel(times, last_time, known, origins, last_origin, gap, jump, carry_time,
+                        rate, share, step):
+    """How each of F frames at ``times`` (F,) goes on from the frame before (``last_time`` and
+    ``last_origin`` (3,) before the first, where ``known``): the share (F,) of the frame
+    before's shift it starts from, exp(-dt / ``carry_time``), into ``share``, and the most
+    its swing turns, ``rate`` dt, into ``step`` (F,); 0 and inf where it starts afresh: a
+    first frame with none known before it, a frame ``gap`` seconds or more after the one
+    before (or before it), one whose ``origins`` (F, 3) moved ``jump`` metres or more, or
+    any of these not finite."""
+    t = last_time
+    px, py, pz = last_origin[0], last_origin[1], last_origin[2]
+    for f in range(times.shape[0]):
+        dt = times[f] - t
+        dx, dy, dz = origins[f, 0] - px, origins[f, 1] - py, origins[f, 2] - pz
+        on = (f > 0 or known) and 0.0 <= dt < gap and dx * dx + dy * dy + dz * dz < jump * jump
+        if on:
+            share[f] = math.exp(-dt / carry_time)
+            step[f] = rate * dt
+        else:
+            share[f] = 0.0
+            step[f] = math.inf
+        t = times[f]
+        px, py, pz = origins[f, 0], origins[f, 1], origins[f, 2]
+
+
+@jit
 def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, starts,
                        group_centre, group_radius, lazy, groups, passes, move_bound, start,
                        carry, shift):
@@ -209,7 +236,9 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
             reach = d
     px, py, pz = start[0], start[1], start[2]
     for f in range(rotations.shape[0]):
-        sx, sy, sz = carry[f] * px, carry[f] * py, carry[f] * pz
+        sx, sy, sz = 0.0, 0.0, 0.0
+        if carry[f] > 0.0 and math.isfinite(px + py + pz):  # (a frame not finite: afresh)
+            sx, sy, sz = carry[f] * px, carry[f] * py, carry[f] * pz
         moved = math.sqrt(sx * sx + sy * sy + sz * sz)
         # the groups the set can reach, moved by as much as it may still be moved
         wx = rotations[f, 0, 0] * cx + rotations[f, 0, 1] * cy + rotations[f, 0, 2] * cz
@@ -312,6 +341,8 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     previous = start
     for f in range(rot.shape[0]):
         moved[f] = False
+        if not math.isfinite(previous) or step[f] == math.inf:
+            previous = 0.0  # afresh (or after a frame not finite)
         rx, ry, rz = root[f, 0], root[f, 1], root[f, 2]
         ex = rx + l1 * rot[f, upper, 0, 2]
         ey = ry + l1 * rot[f, upper, 1, 2]

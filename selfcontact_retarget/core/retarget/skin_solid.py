@@ -360,28 +360,24 @@ class SkinTrack:
     in one batch starts from ``before`` each time."""
 
     def __init__(self, times: Array, before: SkinState | None) -> None:
-        self.times = np.asarray(times, dtype=np.float64)
+        self.times = contiguous(np.asarray(times, dtype=np.float64))
         self.before = SkinState.empty() if before is None else before
         after = self.before
         self._after = [after.origin.copy(), after.shift.copy(), after.swing.copy(),
                        after.known.copy()]
-        self._fresh: dict[int, NDArray[np.bool_]] = {}
         self._steps: dict[int, Array] = {}
 
     def carry(self, side: int, origins: Array) -> tuple[Array, Array]:
         """For side ``side``'s hand fitted at ``origins`` (F, 3): the shift (3,) before the
-        first frame and each frame's share (F,) of the frame before's (0: afresh)."""
+        first frame and each frame's share (F,) of the frame before's (0: afresh;
+        ``kernels.skin_solid.fresh_starts_kernel``)."""
         b = self.before
-        last_time = b.time if b.known[side] else np.nan
-        dt = np.diff(self.times, prepend=last_time)
-        jump = np.linalg.norm(np.diff(origins, axis=0, prepend=b.origin[side][None]), axis=-1)
-        with np.errstate(invalid="ignore"):
-            fresh = ~((dt >= 0.0) & (dt <= RESUME_GAP) & (jump <= RESUME_JUMP))
-        if not b.known[side] and len(fresh):
-            fresh[0] = True
-        self._fresh[side] = fresh
-        self._steps[side] = np.where(fresh, np.inf, SWING_RATE * np.where(fresh, 0.0, dt))
-        share = np.where(fresh, 0.0, np.exp(-np.where(fresh, 0.0, dt) / CARRY_TIME))
+        f = len(self.times)
+        share, step = np.empty(f), np.empty(f)
+        kernels.fresh_starts_kernel(self.times, float(b.time), bool(b.known[side]),
+                                    contiguous(origins), b.origin[side], RESUME_GAP,
+                                    RESUME_JUMP, CARRY_TIME, SWING_RATE, share, step)
+        self._steps[side] = step
         return b.shift[side], share
 
     def swing_step(self, side: int) -> tuple[float, Array]:

@@ -70,6 +70,19 @@ def pushed_out(points: Array, allowed: Array, centres: Array, radii: Array,
     return p
 
 
+def fresh_starts(times: Array, last_time: float, known: bool, origins: Array,
+                 last_origin: Array, gap: float, jump: float, carry_time: float, rate: float
+                 ) -> tuple[Array, Array]:
+    """Each frame's share of the frame before's shift and its swing's step (F,), (F,)."""
+    dt = np.diff(times, prepend=last_time)
+    moved = np.linalg.norm(np.diff(origins, axis=0, prepend=last_origin[None]), axis=-1)
+    with np.errstate(invalid="ignore"):
+        on = (dt >= 0.0) & (dt < gap) & (moved < jump)
+    on[0] &= known
+    safe = np.where(on, dt, 0.0)
+    return np.where(on, np.exp(-safe / carry_time), 0.0), np.where(on, rate * safe, np.inf)
+
+
 def rigid_shift(local: Array, rotations: Array, origins: Array, allowed: float,
                 centres: Array, radii: Array, starts: NDArray[np.int64],
                 groups: NDArray[np.int64], passes: int, move_bound: Array,
@@ -77,7 +90,8 @@ def rigid_shift(local: Array, rotations: Array, origins: Array, allowed: float,
     """Frame by frame, each from its share ``carry`` of the frame before's shift."""
     out, previous = np.zeros(origins.shape), np.asarray(start, dtype=np.float64)
     for f in range(len(origins)):
-        shift = carry[f] * previous
+        go_on = carry[f] > 0.0 and np.all(np.isfinite(previous))
+        shift = carry[f] * previous if go_on else np.zeros(3)
         moved = np.linalg.norm(shift)
         for _ in range(passes):
             world = rotations[f] @ local.T + (origins[f] + shift)[:, None]
@@ -103,6 +117,8 @@ def forearm_poles(rot: Array, root: Array, upper: int, lower: int, l1: float, l2
     poles, moved, swing = np.zeros((f, 3)), np.zeros(f, dtype=bool), np.zeros(f)
     previous = float(start)
     for t in range(f):
+        if not np.isfinite(previous) or step[t] == np.inf:
+            previous = 0.0
         elbow = root[t] + l1 * rot[t, upper, :, 2]
         r = rot[t, lower]
         axis = elbow + l2 * r[:, 2] - root[t]
