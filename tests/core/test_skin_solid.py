@@ -160,10 +160,13 @@ def test_the_kernels_agree_with_the_numpy_reference():
     np.testing.assert_allclose(way, want_way, atol=1e-12)
     allowed = np.full((f, 25), 0.002)
     out = np.empty(points.shape)
-    skin_solid.kernels.pushed_out_kernel(points, allowed, *balls(), PASSES, out)
-    np.testing.assert_allclose(out, reference.pushed_out(points, allowed, want_centres,
-                                                         ball_radii, starts, groups, PASSES),
-                               atol=1e-12)
+    for start, carry in ((np.zeros((25, 3)), np.zeros(f)),
+                         (RNG.normal(size=(25, 3)) * 0.01, np.array([0.9, 0.5, 1.0]))):
+        skin_solid.kernels.pushed_out_kernel(points, allowed, *balls(), PASSES, start, carry,
+                                             out)
+        np.testing.assert_allclose(out, reference.pushed_out(
+            points, allowed, want_centres, ball_radii, starts, groups, PASSES, start, carry),
+            atol=1e-12)
     local = RNG.normal(size=(6, 3)) * 0.02
     rotations = tf.axis_angle_matrix(tf.normalized(RNG.normal(size=(f, 3))), RNG.random(f))
     origins = RNG.normal(size=(f, 3)) * 0.05

@@ -163,14 +163,26 @@ def deepest_kernel(points, centres, radii, starts, group_centre, group_radius, l
 
 @jit
 def pushed_out_kernel(points, allowed, centres, radii, starts, group_centre, group_radius,
-                      lazy, groups, passes, out):
+                      lazy, groups, passes, start, carry, out):
     """``points`` (F, P, 3) moved out of the balls of ``groups`` until they lie no deeper than
     ``allowed`` (F, P) in any (at most ``passes`` moves, each out of the deepest ball), into
-    ``out`` (F, P, 3)."""
+    ``out`` (F, P, 3); each frame's point from the share ``carry`` (F,) of how far the frame
+    before's was moved (``start`` (P, 3) before the first frame), as
+    :func:`rigid_shift_kernel` carries a set."""
     best = np.empty(4)
     for f in range(points.shape[0]):
         for p in range(points.shape[1]):
+            if f == 0:
+                ox, oy, oz = start[p, 0], start[p, 1], start[p, 2]
+            else:
+                ox = out[f - 1, p, 0] - points[f - 1, p, 0]
+                oy = out[f - 1, p, 1] - points[f - 1, p, 1]
+                oz = out[f - 1, p, 2] - points[f - 1, p, 2]
             x, y, z = points[f, p, 0], points[f, p, 1], points[f, p, 2]
+            if carry[f] > 0.0 and math.isfinite(ox + oy + oz):  # (not finite: afresh)
+                x += carry[f] * ox
+                y += carry[f] * oy
+                z += carry[f] * oz
             for _ in range(passes):
                 _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius,
                          lazy, groups, best)

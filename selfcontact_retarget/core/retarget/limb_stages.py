@@ -210,21 +210,23 @@ class LimbStages:
             groups = self._skin_groups(side)
             farthest = np.where(self._elbow_held(near, stack.pole_targets[k], side),
                                 HELD_HAND_MOVE, FARTHEST_HAND_MOVE)
-            start = carry = None
+            index = SIDES.index(side)
+            start = tips_start = carry = None
             if track is not None:
-                start, carry = track.carry(SIDES.index(side), frame_org[:, k])
-            shift = solid.rigid_shift(self._skin_solid.hand_local[SIDES.index(side)],
-                                      frame_rot[:, k], frame_org[:, k], groups, farthest,
-                                      start, carry)
-            if track is not None and len(shift):
-                track.keep(SIDES.index(side), frame_org[-1, k].copy(), shift[-1])
+                start, tips_start, carry = track.carry(index, frame_org[:, k])
+            shift = solid.rigid_shift(self._skin_solid.hand_local[index], frame_rot[:, k],
+                                      frame_org[:, k], groups, farthest, start, carry)
+            fitted = frame_org[-1:, k].copy()  # (the last frame's, before its shift)
             frame_org[:, k] += shift
-            if fingers is None:
-                continue
-            tips = fingers[side].tip_targets
-            moved = decoded[:, tips] + shift[:, None]
-            decoded[:, tips] = solid.pushed_out(moved, np.full(moved.shape[:-1], SKIN_SINK),
-                                                groups)
+            pushes = None
+            if fingers is not None:
+                tips = fingers[side].tip_targets
+                moved = decoded[:, tips] + shift[:, None]
+                decoded[:, tips] = solid.pushed_out(moved, np.full(moved.shape[:-1], SKIN_SINK),
+                                                    groups, tips_start, carry)
+                pushes = decoded[-1, tips] - moved[-1]
+            if track is not None and len(shift):
+                track.keep(index, fitted[0], shift[-1], pushes)
 
     def _forearms_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
                               rot: Array, root: Array, decoded: Array, near: Array,

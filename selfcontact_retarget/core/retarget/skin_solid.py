@@ -26,7 +26,7 @@ from ..formats.avatar_skin import AvatarSkin
 from ..geometry import transforms
 from ..kernels import skin_solid as kernels
 from ..kernels.arrays import contiguous
-from ..model.humanoid import SIDES, Topology
+from ..model.humanoid import FINGERS, SIDES, Topology
 from ..model.skin_regions import ARM_PARTS, REGION_INDEX, arm_regions, regions_mask
 
 Array = NDArray[np.float64]
@@ -280,12 +280,16 @@ class PosedSolid:
         kernels.deepest_kernel(p, *self._balls(groups), depth, direction)
         return depth, direction
 
-    def pushed_out(self, points: Array, allowed: Array, groups: IntArray) -> Array:
+    def pushed_out(self, points: Array, allowed: Array, groups: IntArray,
+                   start: Array | None = None, carry: Array | None = None) -> Array:
         """Points (F, P, 3) moved out of the balls of ``groups`` to at most ``allowed``
-        (F, P) deep."""
+        (F, P) deep; each frame's from the share ``carry`` (F,) of how far the frame before's
+        was moved (``start`` (P, 3) before the first; None: each frame afresh)."""
         p = contiguous(points)
         out = np.empty(p.shape)
-        kernels.pushed_out_kernel(p, contiguous(allowed), *self._balls(groups), PASSES, out)
+        kernels.pushed_out_kernel(p, contiguous(allowed), *self._balls(groups), PASSES,
+                                  np.zeros(p.shape[1:]) if start is None else contiguous(start),
+                                  np.zeros(len(p)) if carry is None else contiguous(carry), out)
         return out
 
     def rigid_shift(self, local: Array, rotations: Array, origins: Array, groups: IntArray,
@@ -335,19 +339,21 @@ class PosedSolid:
 class SkinState:
     """What the keep-out carries from one frame to the next (:class:`SkinTrack`): the frame's
     ``time`` (seconds) and per side (``SIDES`` order) the hand's fitted origin ``origin``
-    (2, 3) before it was carried out, the carry ``shift`` (2, 3) and the elbow's ``swing``
-    (2,) (radians); ``known`` (2,) which sides have them."""
+    (2, 3) before it was carried out, the carry ``shift`` (2, 3), how far each fingertip
+    target was pushed out beyond it ``tips`` (2, 5, 3), and the elbow's ``swing`` (2,)
+    (radians); ``known`` (2,) which sides have them."""
 
     time: float
     origin: Array
     shift: Array
+    tips: Array
     swing: Array
     known: NDArray[np.bool_]
 
     @classmethod
     def empty(cls) -> SkinState:
-        return cls(np.nan, np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2),
-                   np.zeros(2, dtype=bool))
+        return cls(np.nan, np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, len(FINGERS), 3)),
+                   np.zeros(2), np.zeros(2, dtype=bool))
 
 
 class SkinTrack:
@@ -363,14 +369,14 @@ class SkinTrack:
         self.times = contiguous(np.asarray(times, dtype=np.float64))
         self.before = SkinState.empty() if before is None else before
         after = self.before
-        self._after = [after.origin.copy(), after.shift.copy(), after.swing.copy(),
-                       after.known.copy()]
+        self._after = [after.origin.copy(), after.shift.copy(), after.tips.copy(),
+                       after.swing.copy(), after.known.copy()]
         self._steps: dict[int, Array] = {}
 
-    def carry(self, side: int, origins: Array) -> tuple[Array, Array]:
-        """For side ``side``'s hand fitted at ``origins`` (F, 3): the shift (3,) before the
-        first frame and each frame's share (F,) of the frame before's (0: afresh;
-        ``kernels.skin_solid.fresh_starts_kernel``)."""
+    def carry(self, side: int, origins: Array) -> tuple[Array, Array, Array]:
+        """For side ``side``'s hand fitted at ``origins`` (F, 3): the shift (3,) and its
+        fingertip targets' pushes (5, 3) before the first frame, and each frame's share (F,)
+        of the frame before's (0: afresh; ``kernels.skin_solid.fresh_starts_kernel``)."""
         b = self.before
         f = len(self.times)
         share, step = np.empty(f), np.empty(f)
@@ -378,7 +384,7 @@ class SkinTrack:
                                     contiguous(origins), b.origin[side], RESUME_GAP,
                                     RESUME_JUMP, CARRY_TIME, SWING_RATE, share, step)
         self._steps[side] = step
-        return b.shift[side], share
+        return b.shift[side], b.tips[side], share
 
     def swing_step(self, side: int) -> tuple[float, Array]:
         """Side ``side``'s swing before the first frame and the most it may turn at each
@@ -389,15 +395,18 @@ class SkinTrack:
             step = np.full(len(self.times), np.inf)
         return float(self.before.swing[side]), step
 
-    def keep(self, side: int, origin: Array, shift: Array) -> None:
-        """Side ``side``'s last frame's fitted hand ``origin`` (3,) and its ``shift`` (3,)."""
+    def keep(self, side: int, origin: Array, shift: Array, tips: Array | None) -> None:
+        """Side ``side``'s last frame's fitted hand ``origin`` (3,), its ``shift`` (3,) and
+        its fingertip targets' pushes ``tips`` (5, 3) (None: no fingers)."""
         self._after[0][side] = origin
         self._after[1][side] = shift
-        self._after[3][side] = True
+        if tips is not None:
+            self._after[2][side] = tips
+        self._after[4][side] = True
 
     def keep_swing(self, side: int, swing: float) -> None:
         """Side ``side``'s last frame's ``swing`` (radians)."""
-        self._after[2][side] = swing
+        self._after[3][side] = swing
 
     def state(self) -> SkinState:
         """What the batch leaves for the next."""

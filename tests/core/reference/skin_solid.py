@@ -61,13 +61,20 @@ def deepest(points: Array, centres: Array, radii: Array, starts: NDArray[np.int6
 
 
 def pushed_out(points: Array, allowed: Array, centres: Array, radii: Array,
-               starts: NDArray[np.int64], groups: NDArray[np.int64], passes: int) -> Array:
-    p = points.copy()
-    for _ in range(passes):
-        depth, way = deepest(p, centres, radii, starts, groups)
-        move = np.maximum(depth - allowed, 0.0)
-        p = p + move[..., None] * way
-    return p
+               starts: NDArray[np.int64], groups: NDArray[np.int64], passes: int,
+               start: Array, carry: Array) -> Array:
+    """Frame by frame, each point from its share ``carry`` of the frame before's push."""
+    out, previous = np.empty(points.shape), np.asarray(start, dtype=np.float64)
+    for f in range(len(points)):
+        go_on = (carry[f] > 0.0) & np.all(np.isfinite(previous), axis=-1)
+        p = points[f] + np.where(go_on[:, None], carry[f] * previous, 0.0)
+        for _ in range(passes):
+            depth, way = deepest(p[None], centres[f:f + 1], radii, starts, groups)
+            move = np.maximum(depth[0] - allowed[f], 0.0)
+            p = p + move[:, None] * way[0]
+        out[f] = p
+        previous = p - points[f]
+    return out
 
 
 def fresh_starts(times: Array, last_time: float, known: bool, origins: Array,
