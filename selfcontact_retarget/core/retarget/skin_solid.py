@@ -82,9 +82,11 @@ afresh each frame, a hand 6 to 10 cm inside a waist went out of whichever ball i
 point lay deepest in, which jumped from front to back from one frame to the next: its shift
 changed by 15 cm (p95) a frame with the hands on the hips."""
 
-SWING_RATE = np.radians(180.0)
-"""Radians a second: the fastest an elbow's swing out of the skin turns (2 degrees a frame at
-90 frames a second; :meth:`PosedSolid.forearm_poles`)."""
+SWING_RATE = np.radians(360.0)
+"""Radians a second: the fastest an elbow's swing out of the skin turns (4 degrees a frame at
+90 frames a second; :meth:`PosedSolid.forearm_poles`). On the average woman's contact script
+180 left the forearms in longer (penetration p95 53.5 mm, ratio 5.5 %, against 52.7 and
+4.7 % at 360) for no steadier a pose (jitter p95 8.8 mm against 8.7); 720 shook more (8.9)."""
 
 SWING_CHANGE_COST = 0.1
 """Metres of forearm depth a swing must save per metre its elbow moves from where the frame
