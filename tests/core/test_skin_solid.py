@@ -132,10 +132,23 @@ def test_the_kernels_agree_with_the_numpy_reference():
     matrices[..., :3, :3] = tf.axis_angle_matrix(tf.normalized(RNG.normal(size=(f, b, 3))),
                                                  RNG.random((f, b)))
     matrices[..., :3, 3] = RNG.normal(size=(f, b, 3)) * 0.02
+    # the bones' motions from their rest (the last bone, static, by the identity)
+    frames = RNG.normal(size=(f, b - 1, 4, 4))
+    rest_inverse = RNG.normal(size=(b - 1, 4, 4))
+    motions = np.empty((f, b, 4, 4))
+    gc, gr = np.empty((f, 4, 3)), np.empty((f, 4))
+    skin_solid.kernels.pose_groups_kernel(rest_centre, group_bones, reach, frames, rest_inverse,
+                                          motions, gc, gr)
+    np.testing.assert_allclose(motions, reference.bone_motions(frames, rest_inverse),
+                               atol=1e-12)
+    # bones at rest moved by ``matrices`` (the static one, group 1's, not at all)
+    frames = np.ascontiguousarray(matrices[:, :-1])
+    rest_inverse = np.ascontiguousarray(np.broadcast_to(np.eye(4), (b - 1, 4, 4)))
+    matrices[:, -1] = np.eye(4)
+    skin_solid.kernels.pose_groups_kernel(rest_centre, group_bones, reach, frames, rest_inverse,
+                                          motions, gc, gr)
     want_centres, want_gc, want_gr = reference.placed_balls(centres, group_bones, starts,
                                                            rest_centre, reach, matrices)
-    gc, gr = np.empty((f, 4, 3)), np.empty((f, 4))
-    skin_solid.kernels.pose_groups_kernel(rest_centre, group_bones, reach, matrices, gc, gr)
     np.testing.assert_allclose(gc, want_gc, atol=1e-12)
     np.testing.assert_allclose(gr, want_gr, atol=1e-12)
 

@@ -15,6 +15,8 @@ from numpy.typing import NDArray
 
 from ..geometry import transforms
 from ..geometry.skin import Skin
+from ..kernels import skin as skin_kernels
+from ..kernels.arrays import contiguous
 from ..model.humanoid import Topology
 from ..model.skin_regions import REGIONS
 
@@ -42,12 +44,12 @@ class AvatarSkin:
         identity for the static bone. ``rest_inverse``: W0^-1 (B, 4, 4) where the caller
         keeps it (a live step's)."""
         w = np.asarray(frames, dtype=np.float64)
-        out = np.empty((*w.shape[:-3], w.shape[-3] + 1, 4, 4))
         inverse = transforms.rigid_inverse(rest_frames) if rest_inverse is None \
             else rest_inverse
-        out[..., :-1, :, :] = w @ inverse
-        out[..., -1, :, :] = np.eye(4)
-        return out
+        flat = contiguous(w.reshape(-1, *w.shape[-3:]))
+        out = np.empty((flat.shape[0], w.shape[-3] + 1, 4, 4))
+        skin_kernels.bone_motions(flat, contiguous(inverse), out)
+        return out.reshape(*w.shape[:-3], w.shape[-3] + 1, 4, 4)
 
     def vertices(self, frames: Array, rest_frames: Array) -> Array:
         """The skin's vertices (..., V, 3) at canonical world ``frames`` (..., B, 4, 4)."""

@@ -32,6 +32,25 @@ def triangle_constants(corners, out):
 
 
 @jit
+def bone_motions(frames, rest_inverse, out):
+    """Each bone's motion from its rest at F poses: world ``frames`` (F, B, 4, 4) times
+    ``rest_inverse`` (B, 4, 4), W_b W0_b^-1, and the identity for the static bone B, into
+    ``out`` (F, B + 1, 4, 4)."""
+    b_count = frames.shape[1]
+    for f in range(frames.shape[0]):
+        for b in range(b_count):
+            for i in range(4):
+                for j in range(4):
+                    out[f, b, i, j] = (frames[f, b, i, 0] * rest_inverse[b, 0, j]
+                                       + frames[f, b, i, 1] * rest_inverse[b, 1, j]
+                                       + frames[f, b, i, 2] * rest_inverse[b, 2, j]
+                                       + frames[f, b, i, 3] * rest_inverse[b, 3, j])
+        for i in range(4):
+            for j in range(4):
+                out[f, b_count, i, j] = 1.0 if i == j else 0.0
+
+
+@jit
 def blend_skin(rest, bones, weights, matrices, out):
     """Linear-blend skinning: ``out`` (F, V, 3) from ``rest`` (V, 3), ``bones`` and
     ``weights`` (V, 4) and bone motions ``matrices`` (F, B, 4, 4)."""

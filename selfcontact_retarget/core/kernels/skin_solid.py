@@ -23,6 +23,7 @@ import numpy as np
 
 from ..compiled import jit
 from .linalg import _rotation_about33 as _rotation_about
+from .skin import bone_motions
 
 __all__ = ["deepest_kernel", "forearm_poles_kernel", "fresh_starts_kernel", "place_balls_kernel",
            "pose_groups_kernel", "pushed_out_kernel", "rigid_shift_kernel",
@@ -53,12 +54,16 @@ def shrinking_radii_kernel(rest, normals, samples, largest, out):
 
 
 @jit
-def pose_groups_kernel(rest_centre, bones, reach, matrices, group_centre, group_radius):
-    """The groups' bounding spheres at F poses: each group's rest centre (G, 3) moved by the
-    motion (``matrices`` (F, B, 4, 4)) of the bone (G,) all its balls ride, into
-    ``group_centre`` (F, G, 3), and its radius ``reach`` (G,) into ``group_radius`` (F, G)
-    (the balls themselves are placed only where a query comes near, :func:`_placed`)."""
-    for f in range(matrices.shape[0]):
+def pose_groups_kernel(rest_centre, bones, reach, frames, rest_inverse, matrices, group_centre,
+                       group_radius):
+    """The groups' bounding spheres at F poses: each bone's motion from its rest at world
+    ``frames`` (F, B, 4, 4) (:func:`.skin.bone_motions`, from ``rest_inverse`` (B, 4, 4))
+    into ``matrices`` (F, B + 1, 4, 4); each group's rest centre (G, 3) moved by the
+    motion of the bone (G,) all its balls ride into ``group_centre`` (F, G, 3), and its radius
+    ``reach`` (G,) into ``group_radius`` (F, G) (the balls themselves are placed only where a
+    query comes near, :func:`_placed`)."""
+    bone_motions(frames, rest_inverse, matrices)
+    for f in range(frames.shape[0]):
         for g in range(rest_centre.shape[0]):
             m = matrices[f, bones[g]]
             x, y, z = rest_centre[g, 0], rest_centre[g, 1], rest_centre[g, 2]

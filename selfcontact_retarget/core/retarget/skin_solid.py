@@ -201,7 +201,7 @@ class SkinSolid:
 
     @cached_property
     def _rest_inverse(self) -> Array:
-        return transforms.rigid_inverse(self.rest_frames)
+        return contiguous(transforms.rigid_inverse(self.rest_frames))
 
     @property
     def ball_count(self) -> int:
@@ -229,12 +229,13 @@ class SkinSolid:
     def at(self, frames: Array) -> PosedSolid:
         """The solid at canonical world ``frames`` (F, B, 4, 4): the groups' bounds placed,
         the balls as queries come near them."""
-        matrices = contiguous(self.skin.bone_matrices(frames, self.rest_frames,
-                                                      self._rest_inverse))
-        f, g = matrices.shape[0], len(self.starts) - 1
+        frames = contiguous(np.asarray(frames, dtype=np.float64))
+        f, b, g = frames.shape[0], frames.shape[1], len(self.starts) - 1
+        matrices = np.empty((f, b + 1, 4, 4))
         group_centre, group_radius = np.empty((f, g, 3)), np.empty((f, g))
         kernels.pose_groups_kernel(self.group_rest_centre, self.group_bones, self.group_reach,
-                                   matrices, group_centre, group_radius)
+                                   frames, self._rest_inverse, matrices, group_centre,
+                                   group_radius)
         lazy = (self.centres, self.group_bones, matrices, np.zeros((f, g), dtype=np.bool_))
         return PosedSolid(self, np.empty((f, self.ball_count, 3)), group_centre,
                           group_radius, lazy)

@@ -23,6 +23,15 @@ def shrinking_radii(rest: Array, normals: Array, samples: NDArray[np.int64],
     return np.minimum(r.min(axis=1), largest)
 
 
+def bone_motions(frames: Array, rest_inverse: Array) -> Array:
+    """Each bone's motion from its rest (F, B + 1, 4, 4): W_b W0_b^-1, the identity last (as
+    ``AvatarSkin.bone_matrices``)."""
+    out = np.empty((frames.shape[0], frames.shape[1] + 1, 4, 4))
+    out[:, :-1] = frames @ rest_inverse
+    out[:, -1] = np.eye(4)
+    return out
+
+
 def placed_balls(centres: Array, group_bones: NDArray[np.int64], starts: NDArray[np.int64],
                  rest_centre: Array, reach: Array, matrices: Array
                  ) -> tuple[Array, Array, Array]:
