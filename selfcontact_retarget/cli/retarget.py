@@ -70,7 +70,8 @@ def _solve_arguments(parser: argparse.ArgumentParser) -> None:
                         "a second")
     parser.add_argument("--skin-keep-out", action="store_true",
                         help="a take's hands and forearms also kept out of the avatar profile's "
-                        "skin (opt-in: deeper contacts come out, the jitter rises)")
+                        "skin (opt-in: deeper contacts come out, at about 1.3 times the live "
+                        "step's cost)")
     _force_argument(parser)
 
 

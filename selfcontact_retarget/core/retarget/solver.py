@@ -100,10 +100,11 @@ class RetargetSolver(LimbStages):
     """Retargets one performer (``user``) onto one avatar (``avatar``, an AvatarProfile or a
     bare BodyModel with its standing ``avatar_sacrum_height``). With ``skin=True``, where the
     avatar profile has its skin, the hands and forearms are also kept out of it
-    (:mod:`.skin_solid`; not for the rigs of :data:`NOT_FOUR_BONE_SKINNED`). It is opt-in: on
-    the four MPFB avatars it brings the hands on the hips from 61-102 mm deep to 9-33 mm, but
-    its elbow swing is chosen frame by frame and the jitter p95 rises from 8.2-8.8 mm to
-    20-29 mm; by default the solver keeps to the surface elements."""
+    (:mod:`.skin_solid`; not for the rigs of :data:`NOT_FOUR_BONE_SKINNED`), going on from
+    the frame before (:class:`.skin_solid.SkinTrack`). It is opt-in: on the four MPFB avatars
+    it brings the hands on the hips from 61-102 mm deep to 2-6 mm, its jitter p95 within
+    0.4 mm of the solver's without it, at 1.3 times the live step's cost on a real avatar's
+    skin; by default the solver keeps to the surface elements."""
 
     def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
                  avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK,
