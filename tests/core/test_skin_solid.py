@@ -194,6 +194,14 @@ def test_the_kernels_agree_with_the_numpy_reference():
             local, rotations, origins, 0.002, want_centres, ball_radii, starts, groups, PASSES,
             farthest, start, carry), atol=1e-12)
         assert np.any(np.linalg.norm(shift, axis=-1) > 0.01)
+    # a carried shift that is not finite (a frame before that was not) starts afresh
+    afresh = shift.copy()
+    skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls(), PASSES,
+                                          farthest, np.zeros(3), np.zeros(f), afresh)
+    skin_solid.kernels.rigid_shift_kernel(local, rotations, origins, 0.002, *balls(), PASSES,
+                                          farthest, np.array([np.nan, 0.0, 0.0]),
+                                          np.array([0.9, 0.0, 0.0]), shift)
+    np.testing.assert_array_equal(shift, afresh)
 
 
 def test_fresh_starts_agree_with_the_numpy_reference():
@@ -370,6 +378,9 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     _, moved, swing = both(-0.3, np.full(4, 0.1))
     np.testing.assert_allclose(np.abs(np.diff(swing, prepend=-0.3)), 0.1, atol=1e-12)
     assert np.all(moved)
+    # a swing before that is not finite starts afresh, as without one
+    np.testing.assert_array_equal(both(np.nan, np.full(4, 0.1))[2],
+                                  both(0.0, np.full(4, 0.1))[2])
 
 
 def _arm_sweep(user, angles: np.ndarray, bend: float) -> BodyPose:
