@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import tempfile
 from pathlib import Path
@@ -44,14 +45,35 @@ from selfcontact_retarget import register  # noqa: E402
 from selfcontact_retarget.blender import demo  # noqa: E402
 from selfcontact_retarget.blender.avatar_ops import calibrate_armature  # noqa: E402
 from selfcontact_retarget.blender.bake import bake_frames, rig_pose_map  # noqa: E402
+from selfcontact_retarget.blender.demo_closeups import fit_label, label_card  # noqa: E402
 from selfcontact_retarget.blender.live_ops import ArmaturePoseWriter  # noqa: E402
+from selfcontact_retarget.blender.scene_arrays import (  # noqa: E402
+    evaluated_vertices,
+    skinned_meshes,
+)
 from selfcontact_retarget.core.formats.profiles import load_user_profile  # noqa: E402
 from selfcontact_retarget.core.formats.take import read_take  # noqa: E402
+from selfcontact_retarget.core.model.pose import BodyPose, local_from_world  # noqa: E402
+from selfcontact_retarget.core.retarget.metrics import SolveDetail, quality_report  # noqa: E402
+from selfcontact_retarget.core.retarget.solver import AvatarFrames, RetargetSolver  # noqa: E402
+from selfcontact_retarget.production.clips import load_clip_source, solve_clip  # noqa: E402
 from selfcontact_retarget.production.live import LiveSession  # noqa: E402
 from selfcontact_retarget.production.solving import build_solver  # noqa: E402
 
 WOMAN = REPO / "assets" / "avatars" / "mpfb_female_average_game_engine.blend"
 CLIP = REPO.parent / "shared" / "assets" / "motion" / "cmu_005_03_folding_arms.bvh"
+
+BOW = REPO.parent / "shared" / "assets" / "motion" / "bandai_bow_happy_001.bvh"
+HEAVY = REPO / "assets" / "avatars" / "mpfb_male_short_heavy_game_engine.blend"
+BOW_FRAME = 122
+"""The middle of the bow's clasp: source frames 108 to 137 have the right hand's edge on the
+left palm (the clip report's ``source_contacts``)."""
+HAND, PALM = "hand_side_r", "palm_l[2]"
+"""The clasp's target and element, as the clip report names them."""
+BEFORE_AFTER_TILE = (640, 720)
+"""Pixels of each side of ``clip_before_after.png`` (width, height)."""
+BEFORE_AFTER_SCALE = 1.4
+"""Metres across the larger side of each view."""
 
 log = logging.getLogger("readme_pictures")
 
@@ -182,11 +204,119 @@ def clip_picture(work: Path, out: Path, clip: Path, user_path: Path, max_kb: flo
                       max_kb)
 
 
+def baseline_frames(solver: RetargetSolver, details: list[SolveDetail], times: np.ndarray
+                    ) -> AvatarFrames:
+    """The rotation copy's poses (the solver's raw pose, the quality report's baseline) of a
+    solve with ``details``, as the solver gives its own: local rotations and the root."""
+    raw = [d.raw for d in details]
+    pose = BodyPose(raw[0].topology, np.concatenate([r.frames for r in raw]),
+                    np.concatenate([r.lengths for r in raw]))
+    quats, root = local_from_world(solver.avatar_body.skeleton, pose)
+    return AvatarFrames(solver.bone_names, times, quats, root, np.zeros(len(times), dtype=bool))
+
+
+def _hands_centre(armature: bpy.types.Object, profile: object) -> np.ndarray:
+    """The middle (3,) of both hands' skin on ``armature`` as the scene shows it now."""
+    topo = profile.body.topology
+    skin = profile.skin
+    hands = np.isin(skin.dominant, [topo.bone_index["hand_l"], topo.bone_index["hand_r"]])
+    return evaluated_vertices(skinned_meshes(armature))[skin.source_vertices[hands]].mean(axis=0)
+
+
+def _view_from(camera: bpy.types.Object, centre: np.ndarray, azimuth: float, tilt: float,
+               scale: float) -> None:
+    """Point the orthographic ``camera`` at ``centre`` from ``azimuth`` degrees round from the
+    front (the avatars face -Y; positive: from their left) and ``tilt`` degrees above."""
+    a, t = math.radians(azimuth), math.radians(tilt)
+    direction = np.array([math.sin(a) * math.cos(t), -math.cos(a) * math.cos(t), math.sin(t)])
+    camera.location = tuple(centre + 6.0 * direction)
+    camera.rotation_euler = (math.pi / 2 - t, 0.0, a)
+    camera.data.ortho_scale = scale
+
+
+def before_after_picture(work: Path, out: Path, clip: Path, avatar: Path, frame: int,
+                         max_kb: float) -> tuple[str, dict]:
+    """Source frame ``frame`` of ``clip`` on ``avatar`` two ways, side by side: the rotation
+    copy (the clip report's baseline) and the retargeting, each baked as an action and
+    labelled with what the clip report measures at that frame (the right hand's distance to
+    the left palm, the deepest penetration). Returns the line written and the figures."""
+    source = load_clip_source(clip)
+    if not 0 <= frame < len(source):
+        raise ValueError(f"frame {frame}: {clip.name} has frames 0 to {len(source) - 1}")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    register()
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = round(source.rate), round(source.rate) / source.rate
+    scene.frame_start = 1
+    copy = demo._append_avatar(avatar, "rotation copy")
+    bpy.context.view_layer.update()
+    profile = calibrate_armature(copy)[0].profile
+    ours = demo._append_avatar(avatar, "retargeted")
+    solver, solved, details, _ = solve_clip(source, profile)
+    bake_frames(copy, profile, baseline_frames(solver, details, source.times), clip.stem)
+    bake_frames(ours, profile, solved, clip.stem)
+    report = quality_report(solver.ego, details)
+    hand = [t.name for t in solver.ego.targets].index(HAND)
+    palm = solver.ego.names.index(PALM)
+    if report.contact[frame, hand] != palm:
+        raise ValueError(f"frame {frame} of {clip.name}: {HAND} does not touch {PALM} on the "
+                         "source; pick a frame of the clasp")
+    figures = {"frame": frame, "avatar": avatar.stem, "clip": clip.name,
+               "source_gap_mm": float(report.source_gap[frame, hand] * 1000.0)}
+    demo._setup_render(work)
+    scene.render.resolution_x, scene.render.resolution_y = BEFORE_AFTER_TILE
+    camera = demo._setup_camera(1, 1.7)
+    scene.frame_set(scene.frame_start + frame)
+    centre = _hands_centre(ours, profile)
+    _view_from(camera, centre, azimuth=-35.0, tilt=8.0, scale=BEFORE_AFTER_SCALE)
+    label = demo._make_label(0.0, 0.0, 0.05)
+    width, height = (BEFORE_AFTER_SCALE * side / max(BEFORE_AFTER_TILE)
+                     for side in BEFORE_AFTER_TILE)  # metres the camera sees
+    label.parent, label.location, label.rotation_euler = camera, (0.0, 0.0, -1.0), (0, 0, 0)
+    tiles = []
+    for shown, hidden, gap, depth in ((copy, ours, report.baseline_gap,
+                                       report.baseline_penetration),
+                                      (ours, copy, report.gap, report.penetration)):
+        mm = gap[frame, hand] * 1000.0, depth[frame] * 1000.0
+        figures[shown.name] = {"hand_to_palm_mm": float(mm[0]), "penetration_mm": float(mm[1])}
+        for obj in bpy.data.collections[hidden.name].objects:
+            obj.hide_render = True
+        for obj in bpy.data.collections[shown.name].objects:
+            obj.hide_render = False
+        fit_label(label, f"{shown.name}, source frame {frame}\nright hand {mm[0]:.0f} mm off "
+                         f"the left palm\ndeepest point {mm[1]:.0f} mm inside", 0.05,
+                  0.9 * width)
+        label.location.y = -0.5 * height + 0.17  # over the shins, below the hands
+        card = label_card(label)
+        try:
+            tiles.append(_render(work / f"before_after_{len(tiles)}.png"))
+        finally:
+            mesh = card.data
+            bpy.data.objects.remove(card)
+            bpy.data.meshes.remove(mesh)
+    line = save_small(demo.tile_images(cropped(tiles), columns=2),
+                      out / "clip_before_after.png", 1000, max_kb)
+    return line, figures
+
+
+PICTURES = ("hero", "batch", "skin_closeup", "live", "clip", "clip_before_after")
+"""Every picture, by its file's stem; all but ``clip_before_after`` need the demo's run."""
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Render the README's pictures headless.")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "pictures",
                         help="the folder to write the pictures to (default: docs/pictures)")
+    parser.add_argument("--only", nargs="+", choices=PICTURES, default=list(PICTURES),
+                        metavar="PICTURE", help="render only these pictures (of "
+                        f"{', '.join(PICTURES)}; the demo runs only if one needs it)")
     parser.add_argument("--clip", type=Path, default=CLIP, help="the BVH clip of clip.png")
+    parser.add_argument("--bow", type=Path, default=BOW,
+                        help="the clip of clip_before_after.png (default: the Bandai bow)")
+    parser.add_argument("--avatar", type=Path, default=HEAVY,
+                        help="the avatar of clip_before_after.png (default: the short heavy man)")
+    parser.add_argument("--frame", type=int, default=BOW_FRAME,
+                        help=f"the source frame of clip_before_after.png (default {BOW_FRAME})")
     parser.add_argument("--demo", type=Path, default=None,
                         help="a folder for the demo's run, reused when it already holds one "
                              "(default: a temporary folder)")
@@ -197,41 +327,70 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--max-kb {args.max_kb}: expected a positive number of kilobytes", file=sys.stderr)
         return 1
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
-    if not args.clip.is_file():
-        print(f"--clip {args.clip}: no such file; expected a BVH clip", file=sys.stderr)
-        return 1
+    for option, path in (("--clip", args.clip), ("--bow", args.bow), ("--avatar", args.avatar)):
+        if not path.is_file():
+            print(f"{option} {path}: no such file; expected a "
+                  f"{'.blend avatar' if option == '--avatar' else 'BVH clip'}", file=sys.stderr)
+            return 1
     args.out.mkdir(parents=True, exist_ok=True)
+    index_path = args.out / "pictures.json"
+    index = (json.loads(index_path.read_text(encoding="utf-8")) if index_path.is_file()
+             else {})
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
-        demo_dir = args.demo if args.demo is not None else work / "demo"
-        report_path = demo_dir / "report.json"
-        if report_path.is_file():
-            report = json.loads(report_path.read_text(encoding="utf-8"))
-            print(f"using the demo's run in {demo_dir}")
-        else:
-            report = demo.run_demo(demo_dir, say=print)
-        keys = report["key_frames"]
-        clasp = next(k for k in keys if "clasp" in k["name"])
-        frames = demo_dir / "frames"
-        hero = next(frames.glob(f"*{clasp['name']}.png"))
-        contacts = [demo._read_png(next(frames.glob(f"{i:02d}_{k['name']}.png")))
-                    for i, k in enumerate(keys)]
-        written = [
-            save_small(cropped([demo._read_png(hero)])[0], args.out / "hero.png", 840,
-                       args.max_kb),
-            save_small(demo.tile_images(cropped(contacts), columns=3), args.out / "batch.png",
-                       1260, args.max_kb),
-            save_small(demo._read_png(demo_dir / "skin_closeups.png"),
-                       args.out / "skin_closeup.png", 1260, args.max_kb),
-            live_picture(work, demo_dir, args.out, float(clasp["time"]), args.max_kb),
-            clip_picture(work, args.out, args.clip, demo_dir / "user.json", args.max_kb),
-        ]
-        (args.out / "pictures.json").write_text(json.dumps(
-            {"hero": clasp, "made_by": "scripts/readme_pictures.py"}, indent=1),
-            encoding="utf-8")
+        written = []
+        if set(args.only) - {"clip_before_after"}:
+            written += demo_pictures(work, args, index)
+        if "clip_before_after" in args.only:
+            try:
+                line, figures = before_after_picture(work, args.out, args.bow, args.avatar,
+                                                     args.frame, args.max_kb)
+            except ValueError as error:
+                print(f"clip_before_after: {error}", file=sys.stderr)
+                return 1
+            written.append(line)
+            index["clip_before_after"] = figures
+    index["made_by"] = "scripts/readme_pictures.py"
+    index_path.write_text(json.dumps(index, indent=1), encoding="utf-8")
     for line in written:
         print(line)
     return 0
+
+
+def demo_pictures(work: Path, args: argparse.Namespace, index: dict) -> list[str]:
+    """The pictures of ``args.only`` made from the demo's run (run here unless ``args.demo``
+    holds one); ``index`` gets the hero's key frame."""
+    demo_dir = args.demo if args.demo is not None else work / "demo"
+    report_path = demo_dir / "report.json"
+    if report_path.is_file():
+        report = json.loads(report_path.read_text(encoding="utf-8"))
+        print(f"using the demo's run in {demo_dir}")
+    else:
+        report = demo.run_demo(demo_dir, say=print)
+    keys = report["key_frames"]
+    clasp = next(k for k in keys if "clasp" in k["name"])
+    index["hero"] = clasp
+    frames = demo_dir / "frames"
+    written = []
+    if "hero" in args.only:
+        hero = next(frames.glob(f"*{clasp['name']}.png"))
+        written.append(save_small(cropped([demo._read_png(hero)])[0], args.out / "hero.png",
+                                  840, args.max_kb))
+    if "batch" in args.only:
+        contacts = [demo._read_png(next(frames.glob(f"{i:02d}_{k['name']}.png")))
+                    for i, k in enumerate(keys)]
+        written.append(save_small(demo.tile_images(cropped(contacts), columns=3),
+                                  args.out / "batch.png", 1260, args.max_kb))
+    if "skin_closeup" in args.only:
+        written.append(save_small(demo._read_png(demo_dir / "skin_closeups.png"),
+                                  args.out / "skin_closeup.png", 1260, args.max_kb))
+    if "live" in args.only:
+        written.append(live_picture(work, demo_dir, args.out, float(clasp["time"]),
+                                    args.max_kb))
+    if "clip" in args.only:
+        written.append(clip_picture(work, args.out, args.clip, demo_dir / "user.json",
+                                    args.max_kb))
+    return written
 
 
 if __name__ == "__main__":
