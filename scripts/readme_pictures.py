@@ -2,6 +2,7 @@
 """Render the README's pictures headless from the real add-on (bpy module, Workbench).
 
     .venv/bin/python scripts/readme_pictures.py [--out docs/pictures] [--clip CLIP.bvh]
+        [--only PICTURE ...] [--bow CLIP.bvh] [--avatar AVATAR.blend] [--frame N]
 
 Every picture is made by the add-on's own code paths, nothing is staged by hand:
 
@@ -16,13 +17,19 @@ Every picture is made by the add-on's own code paths, nothing is staged by hand:
   baked onto the woman as an action that plays from the NLA: four of its frames;
 - ``skin_closeup.png``: the demo's close-up of each avatar's worst contact measured on the skin
   (what the quality report's skin figures look like).
+- ``clip_before_after.png``: a mocap clip retargeted directly (the Bandai bow, its hands
+  clasped) onto the short heavy man at one source frame of the clasp, by the rotation copy with
+  the root scaled by leg length (the clip report's baseline, the solver's raw pose baked like
+  any solve) and by the retargeting, side by side, the source's body beside them; each
+  labelled with the clip report's figures at that frame (also in ``pictures.json``).
 
 Each picture is cropped to what was rendered (the white around it cut, the same box for every
 tile of one picture), its colours rounded to 64 levels, written as RGB at PNG's strongest
 compression and box-downscaled by whole factors until it fits ``--max-kb`` (default 250 KB).
 ``--demo DIR`` keeps the demo's run in DIR, and a later call with the same DIR renders from it
 without running the demo again.
-It takes a few minutes (the demo is most of it). Run from the repo root.
+``--only`` renders just the pictures named; ``--only clip_before_after`` needs no demo (about
+10 s). All of them take several minutes (the demo is most of it). Run from the repo root.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ sys.path.insert(0, str(REPO))
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
+from mathutils import Vector  # noqa: E402
 
 from selfcontact_retarget import register  # noqa: E402
 from selfcontact_retarget.blender import demo  # noqa: E402
@@ -54,6 +62,7 @@ from selfcontact_retarget.blender.scene_arrays import (  # noqa: E402
 from selfcontact_retarget.core.formats.profiles import load_user_profile  # noqa: E402
 from selfcontact_retarget.core.formats.take import read_take  # noqa: E402
 from selfcontact_retarget.core.model.pose import BodyPose, local_from_world  # noqa: E402
+from selfcontact_retarget.core.model.surface import PosedSurface  # noqa: E402
 from selfcontact_retarget.core.retarget.metrics import SolveDetail, quality_report  # noqa: E402
 from selfcontact_retarget.core.retarget.solver import AvatarFrames, RetargetSolver  # noqa: E402
 from selfcontact_retarget.production.clips import load_clip_source, solve_clip  # noqa: E402
@@ -74,6 +83,8 @@ BEFORE_AFTER_TILE = (640, 720)
 """Pixels of each side of ``clip_before_after.png`` (width, height)."""
 BEFORE_AFTER_SCALE = 1.4
 """Metres across the larger side of each view."""
+INSET = 0.6
+"""The source's view beside them, as a part of theirs (the same metres across: smaller)."""
 
 log = logging.getLogger("readme_pictures")
 
@@ -234,12 +245,77 @@ def _view_from(camera: bpy.types.Object, centre: np.ndarray, azimuth: float, til
     camera.data.ortho_scale = scale
 
 
+def _template(make: str, **options: object) -> tuple[np.ndarray, list[list[int]]]:
+    """A bmesh primitive (``create_cone``, ``create_uvsphere``) made once: its vertices (N, 3)
+    and faces, to be copied with numpy for every element (each bmesh call is tens of ms)."""
+    import bmesh  # only once bpy is imported
+
+    bm = bmesh.new()
+    try:
+        getattr(bmesh.ops, make)(bm, **options)
+        verts = np.array([v.co[:] for v in bm.verts], dtype=np.float64)
+        faces = [[v.index for v in f.verts] for f in bm.faces]
+    finally:
+        bm.free()
+    return verts, faces
+
+
+def source_body_object(posed: PosedSurface, name: str) -> bpy.types.Object:
+    """The surface elements of ``posed`` (one pose, no frame axis) as one mesh object: each
+    capsule a tapered cylinder closed by a sphere at either end, each sphere, and the crude
+    meshes' triangles, the torso's closed over its neck and waist as the solver closes it."""
+    import bmesh  # only once bpy is imported
+
+    elements = posed.elements
+    cylinder, cylinder_faces = _template("create_cone", cap_ends=False, segments=16,
+                                         radius1=1.0, radius2=1.0, depth=1.0)
+    ball, ball_faces = _template("create_uvsphere", u_segments=16, v_segments=8, radius=1.0)
+    verts: list[np.ndarray] = []
+    faces: list[list[int]] = []
+
+    def add(points: np.ndarray, template_faces: list[list[int]]) -> None:
+        offset = sum(len(v) for v in verts)
+        verts.append(points)
+        faces.extend([i + offset for i in f] for f in template_faces)
+
+    for head, axis, length, (r0, r1) in zip(posed.capsule_heads, posed.capsule_axes,
+                                             posed.capsule_lengths, elements.capsule_radii,
+                                             strict=True):
+        turn = np.array(Vector((0.0, 0.0, 1.0)).rotation_difference(Vector(axis)).to_matrix())
+        low = cylinder[:, 2:] < 0.0  # radius1's end, at the head
+        local = np.hstack([cylinder[:, :2] * np.where(low, r0, r1), cylinder[:, 2:] * length])
+        add((head + 0.5 * length * axis) + local @ turn.T, cylinder_faces)
+        add(head + r0 * ball, ball_faces)
+        add(head + length * axis + r1 * ball, ball_faces)
+    for centre, radius in zip(posed.sphere_centers, elements.sphere_radii, strict=True):
+        add(centre + radius * ball, ball_faces)
+    shell = elements.torso_shell
+    corners = (posed.triangles if shell is None else np.concatenate(
+        [np.delete(posed.triangles, shell.faces, axis=0), shell.at_pose(posed)]))
+    points, index = np.unique(corners.reshape(-1, 3), axis=0, return_inverse=True)
+    add(points, index.reshape(-1, 3).tolist())
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(np.concatenate(verts).tolist(), [], faces)
+    bm = bmesh.new()
+    try:
+        bm.from_mesh(mesh)
+        bmesh.ops.recalc_face_normals(bm, faces=bm.faces[:])
+        bm.to_mesh(mesh)
+    finally:
+        bm.free()
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
 def before_after_picture(work: Path, out: Path, clip: Path, avatar: Path, frame: int,
                          max_kb: float) -> tuple[str, dict]:
     """Source frame ``frame`` of ``clip`` on ``avatar`` two ways, side by side: the rotation
     copy (the clip report's baseline) and the retargeting, each baked as an action and
     labelled with what the clip report measures at that frame (the right hand's distance to
-    the left palm, the deepest penetration). Returns the line written and the figures."""
+    the left palm, the deepest penetration); beside them, smaller, the source's body (its
+    surface elements, :func:`source_body_object`) at that frame. Returns the line written and
+    the figures."""
     source = load_clip_source(clip)
     if not 0 <= frame < len(source):
         raise ValueError(f"frame {frame}: {clip.name} has frames 0 to {len(source) - 1}")
@@ -264,38 +340,53 @@ def before_after_picture(work: Path, out: Path, clip: Path, avatar: Path, frame:
     figures = {"frame": frame, "avatar": avatar.stem, "clip": clip.name,
                "source_gap_mm": float(report.source_gap[frame, hand] * 1000.0)}
     demo._setup_render(work)
-    scene.render.resolution_x, scene.render.resolution_y = BEFORE_AFTER_TILE
     camera = demo._setup_camera(1, 1.7)
     scene.frame_set(scene.frame_start + frame)
-    centre = _hands_centre(ours, profile)
-    _view_from(camera, centre, azimuth=-35.0, tilt=8.0, scale=BEFORE_AFTER_SCALE)
     label = demo._make_label(0.0, 0.0, 0.05)
-    width, height = (BEFORE_AFTER_SCALE * side / max(BEFORE_AFTER_TILE)
-                     for side in BEFORE_AFTER_TILE)  # metres the camera sees
     label.parent, label.location, label.rotation_euler = camera, (0.0, 0.0, -1.0), (0, 0, 0)
-    tiles = []
-    for shown, hidden, gap, depth in ((copy, ours, report.baseline_gap,
-                                       report.baseline_penetration),
-                                      (ours, copy, report.gap, report.penetration)):
-        mm = gap[frame, hand] * 1000.0, depth[frame] * 1000.0
-        figures[shown.name] = {"hand_to_palm_mm": float(mm[0]), "penetration_mm": float(mm[1])}
-        for obj in bpy.data.collections[hidden.name].objects:
-            obj.hide_render = True
-        for obj in bpy.data.collections[shown.name].objects:
-            obj.hide_render = False
-        fit_label(label, f"{shown.name}, source frame {frame}\nright hand {mm[0]:.0f} mm off "
-                         f"the left palm\ndeepest point {mm[1]:.0f} mm inside", 0.05,
-                  0.9 * width)
+
+    def render(shown: list[bpy.types.Object], text: str, size: float, pixels: tuple[int, int],
+               centre: np.ndarray) -> np.ndarray:
+        """Only ``shown`` rendered, from the picture's angle around ``centre``, labelled."""
+        for obj in scene.objects:
+            obj.hide_render = obj not in shown and obj not in (label, camera)
+        scene.render.resolution_x, scene.render.resolution_y = pixels
+        _view_from(camera, centre, azimuth=-35.0, tilt=8.0, scale=BEFORE_AFTER_SCALE)
+        width, height = (BEFORE_AFTER_SCALE * side / max(pixels) for side in pixels)
+        fit_label(label, text, size, 0.9 * width)
         label.location.y = -0.5 * height + 0.17  # over the shins, below the hands
         card = label_card(label)
         try:
-            tiles.append(_render(work / f"before_after_{len(tiles)}.png"))
+            return _render(work / f"before_after_{text.split(',')[0]}.png")
         finally:
             mesh = card.data
             bpy.data.objects.remove(card)
             bpy.data.meshes.remove(mesh)
-    line = save_small(demo.tile_images(cropped(tiles), columns=2),
-                      out / "clip_before_after.png", 1000, max_kb)
+
+    chunk, row = divmod(frame, solver.chunk)
+    user = details[chunk].user[row]
+    body = source_body_object(solver.ego.source_elements.at_pose(user), "source body")
+    body.color = (0.75, 0.8, 0.9, 1.0)
+    wrists = 0.5 * (user.joint("wrist_l") + user.joint("wrist_r"))
+    inset = render([body], f"the source's body, frame {frame}\nright hand "
+                           f"{figures['source_gap_mm']:.0f} mm off the left palm", 0.07,
+                   tuple(round(INSET * side) for side in BEFORE_AFTER_TILE), wrists)
+    centre = _hands_centre(ours, profile)
+    tiles = []
+    for shown, gap, depth in ((copy, report.baseline_gap, report.baseline_penetration),
+                              (ours, report.gap, report.penetration)):
+        mm = gap[frame, hand] * 1000.0, depth[frame] * 1000.0
+        figures[shown.name] = {"hand_to_palm_mm": float(mm[0]), "penetration_mm": float(mm[1])}
+        tiles.append(render(list(bpy.data.collections[shown.name].objects),
+                            f"{shown.name}, source frame {frame}\nright hand {mm[0]:.0f} mm "
+                            f"off the left palm\ndeepest point {mm[1]:.0f} mm inside", 0.05,
+                            BEFORE_AFTER_TILE, centre))
+    pair = demo.tile_images(cropped(tiles), columns=2)
+    inset = cropped([inset])[0]
+    column = np.ones((pair.shape[0], inset.shape[1], 4), dtype=np.float32)
+    column[-inset.shape[0]:] = inset  # at the top (the rows are stored bottom first)
+    line = save_small(np.concatenate([column, pair], axis=1), out / "clip_before_after.png",
+                      1260, max_kb)
     return line, figures
 
 

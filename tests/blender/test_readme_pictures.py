@@ -44,7 +44,7 @@ def test_the_before_after_picture_shows_both_solves_at_the_clasp(tmp_path) -> No
         width, height = image.size
     finally:
         bpy.data.images.remove(image)
-    assert width <= 1000 and height > 0
+    assert width <= 1260 and height > 0
 
     # the same solve, bpy-free, as the ground truth of what each armature plays
     copy, ours = bpy.data.objects["rotation copy"], bpy.data.objects["retargeted"]
