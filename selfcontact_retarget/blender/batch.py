@@ -147,7 +147,7 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
     ``avatar_spec`` and save ``out_blend``; ``fps`` is ``"scene"`` (the avatar file's scene
     rate, so every solved pose lands on a scene frame), None (the clip's own) or a number.
     Returns the report document (also written to ``report_path``)."""
-    from ..production.clips import clip_report, load_clip_source, solve_clip
+    from ..production.clips import clip_report, clip_source, load_clip_source, solve_clip
     from . import registration
     from .avatar_ops import (
         calibrate_armature,
@@ -156,12 +156,15 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
         stored_avatar_profile,
     )
     from .bake import bake_frames, scene_fps
+    from .clip_sources import read_source_clip
 
     start = time.perf_counter()
     if out_blend.suffix.lower() != ".blend":
         raise ValueError(f"--out {out_blend}: expected a .blend file to write")
     file, armature_name = parse_avatar_spec(avatar_spec)
     with registration.extension_registered():
+        # a clip that Blender reads is read first: opening the avatar replaces its file
+        clip_file, scene_clip = read_source_clip(source_spec)
         open_avatar_file(file)
         armature = pick_armature(armature_name)
         profile = stored_avatar_profile(armature)
@@ -170,7 +173,11 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
             say(f"{armature.name}: no avatar profile stored; calibrating it")
             profile = calibrate_armature(armature)[0].profile
         rate = float(scene_fps(bpy.context.scene)) if fps == "scene" else fps
-        source = load_clip_source(source_spec, source_profile, rate, frame_range)
+        if scene_clip is None:
+            source = load_clip_source(source_spec, source_profile, rate, frame_range)
+        else:
+            source = clip_source(scene_clip, clip_file.stem, str(clip_file), source_profile,
+                                 rate, frame_range)
         say(f"retargeting {len(source)} frames of {source.name} ({source.rate:.4g} frames/s) "
             f"onto {armature.name}; source body: {source.body['body']}")
         t0 = time.perf_counter()

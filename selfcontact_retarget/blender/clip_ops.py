@@ -113,6 +113,7 @@ class SELFCONTACT_OT_retarget_action(bpy.types.Operator):
                                      profile_path)
             elif self.filepath:
                 source_object = None
+                _refuse_scene_file(bpy.path.abspath(self.filepath))
                 source = load_clip_source(bpy.path.abspath(self.filepath), profile_path, rate)
             else:
                 raise ValueError("no source: give source_armature (and action_name) or a "
@@ -147,6 +148,18 @@ class SELFCONTACT_OT_retarget_action(bpy.types.Operator):
         self.report({"INFO"}, f"Retargeted {source.name} ({len(source)} frames, source body: "
                               f"{source.body['body']}): {names}")
         return {"FINISHED"}
+
+
+def _refuse_scene_file(path: str) -> None:
+    """A file of Blender's own kinds is not imported behind the user's back into the open
+    scene: ValueError saying how to retarget it."""
+    from ..production.clips import SCENE_CLIP_SUFFIXES, parse_source_spec
+
+    file = parse_source_spec(path)[0]
+    if file.suffix.lower() in SCENE_CLIP_SUFFIXES:
+        raise ValueError(f"{file.name}: import it (File > Import, or append from the .blend) "
+                         "and give its armature as Source Armature; Clip File reads .bvh and "
+                         ".amc")
 
 
 CLIP_OPERATOR_CLASSES: tuple[type[bpy.types.Operator], ...] = (SELFCONTACT_OT_retarget_action,)

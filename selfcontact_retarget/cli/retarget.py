@@ -11,8 +11,12 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .common import CommandError, _force_argument, _map_argument, _output
+
+if TYPE_CHECKING:
+    from ..core.formats.clip import SkeletonClip
 
 # --------------------------------------------------------------------------------- solve
 
@@ -25,12 +29,14 @@ def _source_arguments(parser: argparse.ArgumentParser, many: bool = False,
         what.add_argument("--takes", nargs="+", type=Path, metavar="TAKE",
                           help="the takes to retarget onto every avatar")
         what.add_argument("--sources", nargs="+", metavar="CLIP",
-                          help="the mocap clips (.bvh, .amc) to retarget onto every avatar")
+                          help="the mocap clips (.bvh, .amc; .blend, .fbx, .glb, .gltf with "
+                          "FILE:ACTION) to retarget onto every avatar")
     else:
         what.add_argument("--take", type=Path, help="the take to retarget (.take)")
         what.add_argument("--source", metavar="CLIP[:ACTION]",
                           help="a mocap clip to retarget directly: .bvh, or .amc beside its "
-                          ".asf (or SKELETON.asf:MOTION.amc)")
+                          ".asf (or SKELETON.asf:MOTION.amc), or an armature's action in a "
+                          ".blend, .fbx, .glb or .gltf (FILE:ACTION, default its active one)")
     parser.add_argument("--user", type=Path, help="the performer's profile (.json), for a take")
     parser.add_argument("--source-profile", type=Path, metavar="P",
                         help="a clip's body as a user profile (default: the parametric body "
@@ -58,6 +64,22 @@ def _check_source(args: argparse.Namespace) -> None:
     if take and (args.source_profile is not None or args.range is not None
                  or getattr(args, "fps", None) not in (None, "scene")):
         raise CommandError("--source-profile, --range and --fps are for a clip (--source)")
+
+
+def _scene_clip(spec: str) -> SkeletonClip | None:
+    """The clip of a ``--source`` that Blender reads (.blend, .fbx, .glb, .gltf), read
+    through Blender's importers; None for a .bvh or an .amc."""
+    from ..production.clips import SCENE_CLIP_SUFFIXES, parse_source_spec
+
+    path, action = parse_source_spec(spec)
+    if path.suffix.lower() not in SCENE_CLIP_SUFFIXES:
+        return None
+    try:
+        from ..blender.clip_sources import read_scene_clip
+    except ImportError as exc:
+        raise CommandError(f"a {path.suffix} source is read by Blender's importers, which need "
+                           f"Blender's Python module bpy (pip install bpy): {exc}") from exc
+    return read_scene_clip(path, action)
 
 
 def _solve_arguments(parser: argparse.ArgumentParser) -> None:
@@ -105,9 +127,10 @@ def _run_solve(args: argparse.Namespace) -> int:
         fps = parse_fps(args.fps)
         if fps == "scene":
             raise CommandError("--fps scene needs a scene: use retarget, or source or N here")
+        frame_range = parse_range(args.range)
         doc = solve_clip_files(args.source, str(args.avatar), str(args.out), report,
                                None if args.source_profile is None else str(args.source_profile),
-                               fps, parse_range(args.range), progress)
+                               fps, frame_range, progress, _scene_clip(args.source))
     else:
         doc = solve_take_files(str(args.user), str(args.avatar), str(args.take), str(args.out),
                                report, progress, skin=args.skin_keep_out)

@@ -43,7 +43,11 @@ log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 
 CLIP_SUFFIXES = (".bvh", ".amc")
-"""Clips read here; other files (.fbx, .glb, .blend) go through Blender's importers."""
+"""Clips read here; other files (:data:`SCENE_CLIP_SUFFIXES`) go through Blender's
+importers (``blender.clip_sources``)."""
+
+SCENE_CLIP_SUFFIXES = (".blend", ".fbx", ".glb", ".gltf")
+"""Clip files that hold an armature's action, read through Blender."""
 
 NEW_PENETRATION = 0.01
 """Metres: penetration deeper than the source's own by this much, at a frame where the source
@@ -122,8 +126,8 @@ def load_clip_source(spec: str | os.PathLike[str], source_profile: str | os.Path
         raise ClipError(f"{path}: a {path.suffix or 'clip'} file has one motion; an action "
                         f"('{action}') is named only for .blend, .fbx and glTF sources")
     if path.suffix.lower() not in CLIP_SUFFIXES and ".asf:" not in os.fspath(spec).lower():
-        raise ClipError(f"{path}: expected a .bvh or an .amc clip here (.fbx, .glb and .blend "
-                        "sources are read by Blender)")
+        raise ClipError(f"{path}: expected a .bvh or an .amc clip here (.fbx, .glb, .gltf "
+                        "and .blend sources are read through Blender)")
     clip = read_clip(os.fspath(spec), unit, source_rate)
     return clip_source(clip, path.stem, str(path), source_profile, fps, frame_range)
 
@@ -246,14 +250,20 @@ def clip_report(solver: RetargetSolver, details: list[metrics.SolveDetail], sour
 def solve_clip_files(source_spec: str, avatar_path: str, out_path: str,
                      report_path: str | None = None, source_profile: str | None = None,
                      fps: float | None = None, frame_range: tuple[int, int | None] | None = None,
-                     progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+                     progress: Callable[[int, int], None] | None = None,
+                     clip: SkeletonClip | None = None) -> dict[str, Any]:
     """``solve --source``: the clip onto an avatar profile, the poses written as
-    ``RetargetSolver``'s ``solve --take`` writes them, the report if asked."""
+    ``RetargetSolver``'s ``solve --take`` writes them, the report if asked. ``clip``: the
+    source's clip already read (a file that Blender reads), else it is read here."""
     from ..core.formats.profiles import load_avatar_profile
     from ..core.retarget.take_files import write_json, write_poses
 
     avatar = load_avatar_profile(avatar_path)
-    source = load_clip_source(source_spec, source_profile, fps, frame_range)
+    if clip is None:
+        source = load_clip_source(source_spec, source_profile, fps, frame_range)
+    else:
+        path = parse_source_spec(source_spec)[0]
+        source = clip_source(clip, path.stem, str(path), source_profile, fps, frame_range)
     solver, frames, details, fps_solved = solve_clip(source, avatar, progress,
                                                      detail=report_path is not None)
     write_poses(out_path, frames, avatar)

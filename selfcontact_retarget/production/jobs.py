@@ -96,8 +96,12 @@ def avatar_label(avatar: str) -> str:
 
 
 def output_base(take: Path | str, avatar: str) -> str:
-    """The name a (take, avatar) job writes under: ``<take>__<avatar>[-<armature>]``."""
-    return f"{Path(take).stem}__{avatar_label(avatar)}"
+    """The name a (take, avatar) job writes under: ``<take>[-<action>]__<avatar>[-<armature>]``
+    (a clip's action named as ``FILE:ACTION``)."""
+    from .clips import parse_source_spec
+
+    file, action = parse_source_spec(str(take))
+    return f"{file.stem}{f'-{action}' if action else ''}__{avatar_label(avatar)}"
 
 
 def retarget_arguments(user: str | None, avatar: str, take: str, out_blend: str, report: str,
