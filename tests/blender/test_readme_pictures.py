@@ -21,7 +21,8 @@ from .bake_support import pose_matrices  # noqa: E402
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "readme_pictures.py"
 
-pytestmark = [pytest.mark.blender, pytest.mark.slow]
+# the picture registers the extension into a fresh scene; the fixture leaves it as it was
+pytestmark = [pytest.mark.blender, pytest.mark.slow, pytest.mark.usefixtures("registered")]
 
 
 def _script():
