@@ -176,8 +176,9 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
         if scene_clip is None:
             source = load_clip_source(source_spec, source_profile, rate, frame_range)
         else:
-            source = clip_source(scene_clip, clip_file.stem, str(clip_file), source_profile,
-                                 rate, frame_range)
+            source = clip_source(scene_clip.clip, clip_file.stem, str(clip_file),
+                                 source_profile, rate, frame_range, scene_clip.character,
+                                 scene_clip.not_calibrated)
         say(f"retargeting {len(source)} frames of {source.name} ({source.rate:.4g} frames/s) "
             f"onto {armature.name}; source body: {source.body['body']}")
         t0 = time.perf_counter()

@@ -6,21 +6,40 @@ Which armature and which action: ``FILE:ACTION`` names the action; the armature 
 that plays it (its active action, or a strip of its NLA), else the only armature in the file.
 Without an action, the one armature that has an active action. Anything else is one clear
 error naming what the file holds.
+
+A character whose armature deforms a mesh is calibrated exactly as an avatar is (its skin
+included), and that calibration is the source's body; where it cannot be calibrated (bones
+that do not map, no faces), the clip keeps the body fitted to its skeleton and the reason is
+kept for the report.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
 
 from ..core.formats.clip import ClipError, SkeletonClip
+from ..core.formats.profiles import AvatarProfile
 from ..production.clips import SCENE_CLIP_SUFFIXES, parse_source_spec
-from .avatar_ops import open_avatar_file
+from .avatar_ops import calibrate_armature, open_avatar_file
 from .clip_ops import armature_clip
+from .scene_arrays import skinned_meshes
 
-__all__ = ["is_scene_clip", "read_scene_clip", "read_source_clip"]
+__all__ = ["SceneClip", "is_scene_clip", "read_scene_clip", "read_source_clip"]
+
+
+@dataclass(frozen=True, eq=False)
+class SceneClip:
+    """A clip read through Blender: the ``clip``, and the ``character`` that played it
+    calibrated as an avatar when its armature deforms a mesh (None when it does not, or when
+    it could not be calibrated: ``not_calibrated`` says why)."""
+
+    clip: SkeletonClip
+    character: AvatarProfile | None = None
+    not_calibrated: str = ""
 
 logger = logging.getLogger(__name__)
 
@@ -29,18 +48,19 @@ def is_scene_clip(path: Path) -> bool:
     return path.suffix.lower() in SCENE_CLIP_SUFFIXES
 
 
-def read_source_clip(spec: str) -> tuple[Path, SkeletonClip | None]:
+def read_source_clip(spec: str) -> tuple[Path, SceneClip | None]:
     """A ``--source CLIP[:ACTION]``'s file, and its clip if Blender reads it (None for a .bvh
     or an .amc, which ``production.clips.load_clip_source`` reads)."""
     path, action = parse_source_spec(spec)
     return path, (read_scene_clip(path, action) if is_scene_clip(path) else None)
 
 
-def read_scene_clip(path: Path, action: str | None = None) -> SkeletonClip:
+def read_scene_clip(path: Path, action: str | None = None) -> SceneClip:
     """The clip that ``path`` holds: ``action`` (None: the active one) played by its
     armature, sampled at the file's scene rate (an FBX sets it from its own; a glTF is keyed
-    at the scene's). Replaces the open file. ClipError when the file cannot be read or holds
-    no such armature animation."""
+    at the scene's), and its character's calibration. Replaces the open file (the extension
+    registered, to calibrate). ClipError when the file cannot be read or holds no such
+    armature animation."""
     if not is_scene_clip(path):
         raise ClipError(f"{path}: expected a {', '.join(SCENE_CLIP_SUFFIXES)} file here")
     try:
@@ -52,7 +72,15 @@ def read_scene_clip(path: Path, action: str | None = None) -> SkeletonClip:
     if len(clip) < 1:
         raise ClipError(f"{path}: the action {name!r} has no frames")
     logger.info("%s: %d frames of %s on %s", path, len(clip), name, armature.name)
-    return clip
+    if not skinned_meshes(armature):
+        return SceneClip(clip)
+    try:
+        character = calibrate_armature(armature)[0].profile
+    except ValueError as exc:
+        logger.warning("%s: %s deforms a mesh but cannot be calibrated (%s); its body is "
+                       "fitted to its skeleton", path, armature.name, exc)
+        return SceneClip(clip, None, str(exc))
+    return SceneClip(clip, character)
 
 
 def _source_armature(path: Path, action: str | None) -> tuple[bpy.types.Object, str]:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 from .common import CommandError, _force_argument, _map_argument, _output
 
 if TYPE_CHECKING:
-    from ..core.formats.clip import SkeletonClip
+    from ..blender.clip_sources import SceneClip
 
 # --------------------------------------------------------------------------------- solve
 
@@ -66,7 +66,7 @@ def _check_source(args: argparse.Namespace) -> None:
         raise CommandError("--source-profile, --range and --fps are for a clip (--source)")
 
 
-def _scene_clip(spec: str) -> SkeletonClip | None:
+def _scene_clip(spec: str) -> SceneClip | None:
     """The clip of a ``--source`` that Blender reads (.blend, .fbx, .glb, .gltf), read
     through Blender's importers; None for a .bvh or an .amc."""
     from ..production.clips import SCENE_CLIP_SUFFIXES, parse_source_spec
@@ -75,11 +75,13 @@ def _scene_clip(spec: str) -> SkeletonClip | None:
     if path.suffix.lower() not in SCENE_CLIP_SUFFIXES:
         return None
     try:
+        from ..blender import registration
         from ..blender.clip_sources import read_scene_clip
     except ImportError as exc:
         raise CommandError(f"a {path.suffix} source is read by Blender's importers, which need "
                            f"Blender's Python module bpy (pip install bpy): {exc}") from exc
-    return read_scene_clip(path, action)
+    with registration.extension_registered():  # a skinned character is calibrated
+        return read_scene_clip(path, action)
 
 
 def _solve_arguments(parser: argparse.ArgumentParser) -> None:

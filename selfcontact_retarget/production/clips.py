@@ -20,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +34,7 @@ from ..core.retarget.solver import AvatarFrames, RetargetSolver
 from ..simulation.bvh import clip_joints, clip_motion, resample_motion
 from ..simulation.kinematics import Rig
 from ..simulation.session import true_profiles
-from ..simulation.source_body import fit_source_body
+from ..simulation.source_body import fit_source_body, own_body_profile
 from ..simulation.wearables import draw_wearables
 from .solving import build_solver
 
@@ -52,6 +52,14 @@ SCENE_CLIP_SUFFIXES = (".blend", ".fbx", ".glb", ".gltf")
 NEW_PENETRATION = 0.01
 """Metres: penetration deeper than the source's own by this much, at a frame where the source
 has no contact, is a new one (the issue's limit)."""
+
+
+class SceneClipLike(Protocol):
+    """A clip read through Blender (``blender.clip_sources.SceneClip``)."""
+
+    clip: SkeletonClip
+    character: AvatarProfile | None
+    not_calibrated: str
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,18 +142,31 @@ def load_clip_source(spec: str | os.PathLike[str], source_profile: str | os.Path
 
 def clip_source(clip: SkeletonClip, name: str, path: str,
                 source_profile: str | os.PathLike[str] | None = None, fps: float | None = None,
-                frame_range: tuple[int, int | None] | None = None) -> ClipSource:
+                frame_range: tuple[int, int | None] | None = None,
+                character: AvatarProfile | None = None, not_calibrated: str = ""
+                ) -> ClipSource:
     """The source poses of a clip already read (a file's, or an armature's action read in
-    Blender); see :func:`load_clip_source`."""
+    Blender); see :func:`load_clip_source`. The source's body: ``source_profile`` where given,
+    else ``character`` (the skinned character that plays the clip, calibrated as an avatar),
+    else the parametric body fitted to the clip's skeleton (``not_calibrated``: why a skinned
+    character was not used, for the report)."""
     joints = clip_joints(clip)
     if source_profile is not None:
         profile = load_user_profile(source_profile)
         body = {"body": "user profile", "profile": str(source_profile), "name": profile.name}
+    elif character is not None:
+        profile = own_body_profile(character)
+        body = {"body": "the clip character's own calibration (its skin)",
+                "armature": character.rig.armature, "rig": character.rig.preset,
+                "skin_vertices": 0 if character.skin is None else len(character.skin.skin
+                                                                       .rest)}
     else:
         fit = fit_source_body(clip, joints, name)
         wearables = draw_wearables(fit.performer, np.random.default_rng(0))
         profile = true_profiles(fit.performer, wearables)[0]
         body = fit.as_json()
+        if not_calibrated:
+            body["not_calibrated"] = not_calibrated
     skeleton = profile.body.skeleton
     rig = Rig(skeleton)
     local, root = clip_motion(skeleton, rig, clip, joints)
@@ -251,10 +272,11 @@ def solve_clip_files(source_spec: str, avatar_path: str, out_path: str,
                      report_path: str | None = None, source_profile: str | None = None,
                      fps: float | None = None, frame_range: tuple[int, int | None] | None = None,
                      progress: Callable[[int, int], None] | None = None,
-                     clip: SkeletonClip | None = None) -> dict[str, Any]:
+                     clip: SceneClipLike | None = None) -> dict[str, Any]:
     """``solve --source``: the clip onto an avatar profile, the poses written as
     ``RetargetSolver``'s ``solve --take`` writes them, the report if asked. ``clip``: the
-    source's clip already read (a file that Blender reads), else it is read here."""
+    source already read through Blender (``blender.clip_sources.SceneClip``: its clip and
+    character), else the clip file is read here."""
     from ..core.formats.profiles import load_avatar_profile
     from ..core.retarget.take_files import write_json, write_poses
 
@@ -263,7 +285,8 @@ def solve_clip_files(source_spec: str, avatar_path: str, out_path: str,
         source = load_clip_source(source_spec, source_profile, fps, frame_range)
     else:
         path = parse_source_spec(source_spec)[0]
-        source = clip_source(clip, path.stem, str(path), source_profile, fps, frame_range)
+        source = clip_source(clip.clip, path.stem, str(path), source_profile, fps,
+                             frame_range, clip.character, clip.not_calibrated)
     solver, frames, details, fps_solved = solve_clip(source, avatar, progress,
                                                      detail=report_path is not None)
     write_poses(out_path, frames, avatar)

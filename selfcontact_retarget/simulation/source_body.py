@@ -1,4 +1,5 @@
-"""The body of a mocap clip's performer: the parametric body fitted to the clip's skeleton.
+"""The body of a mocap clip's performer: the parametric body fitted to the clip's skeleton, or
+a skinned character's own calibration (:func:`own_body_profile`).
 
 A clip gives bone lengths and widths, not a skin. :func:`fit_source_body` measures the
 skeleton (the median over the clip's frames, so a skeleton whose joints also translate is read
@@ -21,8 +22,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..core.formats.clip import ClipError, SkeletonClip
+from ..core.formats.frame import TRACKER_BONES
 from ..core.formats.joint_names import Part
+from ..core.formats.profiles import AvatarProfile, UserProfile
 from .bodies import HAND_LENGTH, Performer, PerformerParameters, performer_body
+from .wearables import skeleton_mounts
 
 log = logging.getLogger(__name__)
 
@@ -112,3 +116,15 @@ def fit_source_body(clip: SkeletonClip, joints: Mapping[Part, int],
     log.info("%s: fitted a %.2f m body (legs %.3f, arms %.3f, trunk %.3f, shoulders %.3f, "
              "hips %.3f m)", clip.source, height, legs, arms, trunk, shoulders, hips)
     return SourceBodyFit(performer_body(params), legs, arms, trunk, shoulders, hips, hand)
+
+
+def own_body_profile(character: AvatarProfile) -> UserProfile:
+    """A skinned clip character's own body as the source profile: its calibration as an avatar
+    (skeleton, surface elements and all). A clip has no trackers; the profile's mounts sit at
+    their bones' own frames, so the rig it builds is complete."""
+    mounts = skeleton_mounts(character.body.skeleton, {role: np.eye(4)
+                                                       for role in TRACKER_BONES})
+    return UserProfile(character.body, mounts, character.sacrum_height, (),
+                       name=character.name,
+                       metadata={"source": "the clip character's own calibration",
+                                 "armature": character.rig.armature})

@@ -31,6 +31,7 @@ from ..core.formats.frame import (
 )
 from ..core.formats.profiles import CurlCalibration, TrackerMount
 from ..core.geometry import transforms as tf
+from ..core.model.body_model import Skeleton
 from ..core.model.humanoid import FINGERS
 from .bodies import Performer
 from .kinematics import mean_flexion, rotvec_matrix
@@ -193,14 +194,20 @@ def _skin_radius(performer: Performer, bone: str, fraction: float) -> float:
 def tracker_mounts(performer: Performer, wearables: Wearables) -> tuple[TrackerMount, ...]:
     """The exact profile mounts: each role's ``bone_in_tracker`` and the joints of
     ``MOUNT_JOINTS`` in the tracker's frame (rest pose, fingers extended)."""
-    sk = performer.skeleton
+    return skeleton_mounts(performer.skeleton, {r: wearables.mounts[r] for r in wearables.roles})
+
+
+def skeleton_mounts(sk: Skeleton, tracker_in_bone: Mapping[str, Array]
+                    ) -> tuple[TrackerMount, ...]:
+    """The profile mounts of trackers on ``sk``: each role's (4, 4) tracker frame in its
+    bone's (``TRACKER_BONES``), and the joints of ``MOUNT_JOINTS`` in the tracker's frame in
+    the skeleton's rest pose."""
     joints = sk.joint_positions()
     out = []
-    for role in wearables.roles:
+    for role, mount in tracker_in_bone.items():
         bone = TRACKER_BONES[role]
-        tracker_in_bone = wearables.mounts[role]
-        bone_in_tracker = tf.rigid_inverse(tracker_in_bone)
-        world_tracker = sk.frame(bone) @ tracker_in_bone
+        bone_in_tracker = tf.rigid_inverse(mount)
+        world_tracker = sk.frame(bone) @ mount
         inverse = tf.rigid_inverse(world_tracker)
         local = {j: tf.transform_points(inverse, joints[j]) for j in MOUNT_JOINTS[role]}
         out.append(TrackerMount(role, bone, bone_in_tracker, local))

@@ -159,3 +159,56 @@ def test_the_operator_asks_for_an_imported_armature_rather_than_importing(source
     with pytest.raises(RuntimeError, match=r"bend\.glb: import it .* Source Armature"):
         bpy.ops.selfcontact.retarget_action(filepath=str(sources["glb"]))
     assert not [o for o in bpy.data.objects if o.type == "ARMATURE"]
+
+
+@pytest.fixture(scope="module")
+def character(tmp_path_factory, registered) -> dict[str, Path]:
+    """A bundled avatar that carries its own action (the left arm raised and the elbow bent
+    about its hinge, the bone's X, over 24 frames) saved as a .blend, and its profile
+    calibrated from the file as it was."""
+    folder = tmp_path_factory.mktemp("character")
+    armature, profile = calibrated(AVATARS / "mpfb_female_average_game_engine.blend")
+    save_profile(profile, folder / "woman.json")
+    bones = armature.pose.bones
+    armature.animation_data_create()
+    armature.animation_data.action = bpy.data.actions.new("Raise")
+    for frame, amount in ((1, 0.0), (12, 0.6), (24, 1.0)):
+        for name, turn in (("upperarm_l", (0.0, 0.0, 0.9)), ("lowerarm_l", (1.6, 0.0, 0.0))):
+            bones[name].rotation_mode = "XYZ"
+            bones[name].rotation_euler = tuple(amount * a for a in turn)
+            bones[name].keyframe_insert("rotation_euler", frame=frame)
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "woman_raise.blend"))
+    return {"blend": folder / "woman_raise.blend", "profile": folder / "woman.json"}
+
+
+def test_a_skinned_character_is_its_own_source_body(character, tmp_path) -> None:
+    """The character's action retargeted onto the character itself: its own calibration is the
+    source body, so the solve gives back the motion it played (the arm's joints where the
+    armature put them, within millimetres), and the report says which body was used."""
+    import json
+
+    from selfcontact_retarget.blender.clip_sources import read_scene_clip
+    from selfcontact_retarget.core.formats.profiles import load_avatar_profile
+
+    out, report = tmp_path / "raise.npz", tmp_path / "raise.json"
+    assert main(["solve", "--source", f"{character['blend']}:Raise", "--avatar",
+                 str(character["profile"]), "--out", str(out), "--report", str(report)]) == 0
+    body = json.loads(report.read_text())["source_body"]
+    assert body["body"] == "the clip character's own calibration (its skin)"
+    assert body["armature"] == "Human.rig" and body["skin_vertices"] > 1000
+    read = read_scene_clip(character["blend"], "Raise")
+    profile = load_avatar_profile(character["profile"])
+    solved = np.load(out)
+    from selfcontact_retarget.core.model.pose import world_from_local
+
+    joints = world_from_local(profile.body.skeleton, solved["local_quats"],
+                              solved["root"]).frames[..., :3, 3]
+    names = list(solved["bone_names"])
+    rig_names = list(read.clip.names)
+    for bone in ("upperarm_l", "forearm_l", "hand_l"):
+        rig_bone = profile.rig.bone_map[bone]
+        played = read.clip.positions[:, rig_names.index(rig_bone)]
+        apart = np.linalg.norm(joints[:, names.index(bone)] - played, axis=-1)
+        assert apart.max() < 5e-3, (bone, apart.max())
+    travel = np.linalg.norm(read.clip.positions[-1] - read.clip.positions[0], axis=-1)
+    assert travel[rig_names.index(profile.rig.bone_map["hand_l"])] > 0.3  # it really moves
