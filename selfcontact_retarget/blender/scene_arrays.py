@@ -239,6 +239,24 @@ def armature_skin(armature: bpy.types.Object, mesh: SkinnedMesh, profile: Avatar
     bones = armature.data.bones
     names = [b.name for b in bones]
     index = {n: i for i, n in enumerate(names)}
-    parents = [index[b.parent.name] if b.parent else -1 for b in bones]
+    parents = [index[b.parent.name] if b.parent else index.get(_followed(armature, b.name), -1)
+               for b in bones]
     return avatar_skin(mesh, names, parents, [b.use_deform for b in bones],
                        profile.rig.bone_map, profile.body.skeleton, budget)
+
+
+_FOLLOWING = ("CHILD_OF", "COPY_TRANSFORMS")
+
+
+def _followed(armature: bpy.types.Object, bone: str) -> str:
+    """The bone of ``armature`` that a parentless ``bone`` moves with, by its first Armature
+    (the heaviest target), Child Of or Copy Transforms constraint on a bone of the same
+    armature; empty for none (Rigify's ``MCH-breast-parent`` rides two spine bones so)."""
+    for c in armature.pose.bones[bone].constraints:
+        if c.type == "ARMATURE":
+            own = [t for t in c.targets if t.target == armature and t.subtarget]
+            if own:
+                return max(own, key=lambda t: t.weight).subtarget
+        elif c.type in _FOLLOWING and getattr(c, "target", None) == armature and c.subtarget:
+            return c.subtarget
+    return ""

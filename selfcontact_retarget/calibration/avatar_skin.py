@@ -28,6 +28,7 @@ from ..core.formats.avatar_skin import AvatarSkin
 from ..core.geometry import transforms
 from ..core.geometry.skin import INFLUENCES, Skin
 from ..core.model.body_model import Skeleton
+from ..core.model.control_rigs import deform_twins
 from ..core.model.humanoid import BoneKind, Topology
 from ..core.model.pose import world_from_local
 from ..core.model.skin_regions import REGION_INDEX, bone_regions
@@ -102,18 +103,26 @@ class SkinnedMesh:
 
 
 def canonical_followers(rig_names: Sequence[str], rig_parents: Sequence[int],
-                        bone_map: Mapping[str, str], topology: Topology) -> IntArray:
+                        bone_map: Mapping[str, str], topology: Topology,
+                        twins: Mapping[str, str] | None = None) -> IntArray:
     """For each rig bone (R,), the canonical bone index whose motion it follows: its own if the
-    map names it, else its nearest mapped ancestor's, else B (it stays in rest)."""
+    map names it, else its nearest mapped ancestor's, else B (it stays in rest). A parent
+    may be the bone a constraint makes it follow (which can loop: a loop stays in rest). ``twins``:
+    bones that move as another does though neither is the other's ancestor (a control rig's
+    mechanism bone and its deform twin, ``control_rigs.deform_twins``); an ancestor whose twin
+    is mapped is taken as that twin."""
     static = len(topology.bones)
     own = {rig: topology.bone_index[c] for c, rig in bone_map.items() if c in topology.bone_index}
+    twins = twins or {}
     out = np.full(len(rig_names), static, dtype=np.int64)
     for r in range(len(rig_names)):
-        b = r
-        while b >= 0 and rig_names[b] not in own:
-            b = rig_parents[b]
-        if b >= 0:
-            out[r] = own[rig_names[b]]
+        b, steps = r, 0
+        while b >= 0 and steps <= len(rig_names):  # (a parent taken from a constraint may loop)
+            name = rig_names[b]
+            if name in own or twins.get(name) in own:
+                out[r] = own[name if name in own else twins[name]]
+                break
+            b, steps = rig_parents[b], steps + 1
     return out
 
 
@@ -231,13 +240,15 @@ def avatar_skin(mesh: SkinnedMesh, rig_names: Sequence[str], rig_parents: Sequen
     """The profile's skin of ``mesh`` (see the module's docstring). ``rig_names`` (R,),
     ``rig_parents`` (R,) (-1 for a root) and ``deform`` (R,) describe the armature's bones;
     ``bone_map`` maps canonical bone names to rig bone names; ``skeleton`` is the avatar's
-    canonical skeleton."""
+    canonical skeleton. A control rig's deform bones that hang from its mechanism bones
+    follow those bones' mapped deform twins (Rigify's breasts and pelvis from ``ORG-spine``)."""
     if budget < 100:
         raise ValueError(f"expected a skin vertex budget of at least 100, got {budget}")
     if len(mesh.triangles) == 0:
         raise ValueError(f"the mesh {mesh.name!r} has no faces to make a skin of")
     topology = skeleton.topology
-    follow = canonical_followers(rig_names, rig_parents, bone_map, topology)
+    follow = canonical_followers(rig_names, rig_parents, bone_map, topology,
+                                 deform_twins(rig_names))
     followers = {n: int(f) for n, f, d in zip(rig_names, follow, deform, strict=True) if d}
     index, weights, misfit = canonical_weights(mesh, followers, sample_motions(skeleton))
     dominant = index[:, 0]

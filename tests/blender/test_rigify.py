@@ -145,3 +145,38 @@ def test_live_writes_the_same_controls(retargeted):
     assert np.linalg.norm(got - want) < 1e-3
     writer.restore()
     assert armature.pose.bones["upper_arm_parent.L"]["IK_FK"] == pytest.approx(0.0)
+
+
+def test_the_skin_follows_the_rig_where_rigify_hangs_it_from_mechanism_bones(retargeted):
+    """Rigify's breasts and pelvis deform bones hang from its ORG and MCH bones, which no map
+    names: every skin vertex still follows a mapped bone (none is left in rest), and at the
+    scripted contacts the profile's skin stays near the mesh Blender shows."""
+    from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
+
+    _, user, take, holds, doc = retargeted
+    open_avatar_file(Path(doc["out"]))
+    scene = bpy.context.scene
+    armature = bpy.data.objects[ARMATURE]
+    profile = stored_avatar_profile(armature)
+    skin = profile.skin.skin
+    static = len(profile.body.topology.bones)
+    assert not np.any((skin.bones == static) & (skin.weights > 0))
+    solved = build_solver(user, profile).solve(take)
+    world = world_from_local(profile.body.skeleton, solved.local_quats, solved.root).frames
+    meter = SkinMeter(profile.skin, profile.body.topology, profile.body.skeleton.rest_frames)
+    meshes = skinned_meshes(armature)
+    fps = scene.render.fps / scene.render.fps_base
+    apart = []
+    for _, k in holds:
+        f = doc["frame_start"] + (take.times[k] - take.times[0]) * fps
+        scene.frame_set(int(np.floor(f)), subframe=float(f - np.floor(f)))
+        shown = evaluated_meshes(meshes).vertices[profile.skin.source_vertices]
+        apart.append(np.linalg.norm(shown - meter.vertices(world[k]), axis=-1))
+    apart = np.concatenate(apart) * 1000.0
+    median, p95, worst = np.percentile(apart, [50, 95, 100])
+    print(f"Rigify skin against the shown mesh at the holds, mm: median {median:.2f}, p95 "
+          f"{p95:.2f}, max {worst:.2f}")
+    # left in rest, the torso's skin had been up to 1.05 m off (median 3.1, p95 35 mm); what
+    # is left is Rigify's B-bone twist over the upper arms (up to 97 mm) that four-bone
+    # skinning on the canonical bones does not reproduce
+    assert median < 2.0 and p95 < 25.0 and worst < 150.0, (median, p95, worst)

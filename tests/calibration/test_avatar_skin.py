@@ -29,6 +29,39 @@ def test_unmapped_bones_follow_their_nearest_mapped_ancestor():
     assert out.tolist() == [len(TOPOLOGY.bones), pelvis, pelvis, spine, pelvis]
 
 
+def test_a_control_rigs_deform_bones_follow_the_deform_twins_of_their_mechanism_bones():
+    """Rigify's breast hangs from ORG-breast, under ORG-spine.003, which no map names: it
+    follows DEF-spine.003, the mapped twin that moves as ORG-spine.003 does."""
+    names = ["root", "DEF-spine", "DEF-spine.003", "ORG-spine", "ORG-spine.003", "ORG-breast.L",
+             "DEF-breast.L", "MCH-eye", "DEF-eye"]
+    parents = [-1, 0, 1, 0, 3, 4, 5, 0, 7]
+    bone_map = {"pelvis": "DEF-spine", "spine_03": "DEF-spine.003"}
+    twins = {"ORG-spine": "DEF-spine", "ORG-spine.003": "DEF-spine.003"}
+    out = canonical_followers(names, parents, bone_map, TOPOLOGY, twins)
+    b, static = TOPOLOGY.bone_index, len(TOPOLOGY.bones)
+    assert out.tolist() == [static, b["pelvis"], b["spine_03"], b["pelvis"], b["spine_03"],
+                            b["spine_03"], b["spine_03"], static, static]
+    without = canonical_followers(names, parents, bone_map, TOPOLOGY)
+    assert without[names.index("DEF-breast.L")] == static  # what the twins fix
+
+
+def test_a_loop_of_parents_taken_from_constraints_stays_in_rest():
+    names = ["hips", "a", "b"]
+    parents = [-1, 2, 1]  # a follows b by a constraint, b is a's child
+    out = canonical_followers(names, parents, {"pelvis": "hips"}, TOPOLOGY)
+    assert out.tolist() == [TOPOLOGY.bone_index["pelvis"], len(TOPOLOGY.bones),
+                            len(TOPOLOGY.bones)]
+
+
+def test_rigify_mechanism_bones_have_deform_twins():
+    from selfcontact_retarget.core.model.control_rigs import deform_twins
+
+    names = ["root", "torso", "DEF-spine", "ORG-spine", "MCH-spine", "ORG-breast.L",
+             "ORG-face"]
+    assert deform_twins(names) == {"ORG-spine": "DEF-spine"}
+    assert deform_twins(["root", "hips", "ORG-spine", "DEF-spine"]) == {}  # not a Rigify rig
+
+
 def test_more_than_four_bones_keep_the_four_that_move_the_vertex_alike():
     skeleton = standing_body(TOPOLOGY).skeleton
     motions = sample_motions(skeleton)

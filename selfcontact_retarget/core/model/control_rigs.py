@@ -10,7 +10,7 @@ than baked to nothing.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 __all__ = ["BoneConstraint", "ControlRigError", "control_rig_kind", "driven_mapped_bones",
@@ -61,6 +61,18 @@ def control_rig_kind(bone_names: Iterable[str]) -> str | None:
     if len(prefixes) == 3 and "torso" in names:
         return "rigify"
     return None
+
+
+def deform_twins(bone_names: Sequence[str]) -> dict[str, str]:
+    """The deform twin of each mechanism bone of a known control rig: on a generated Rigify
+    rig, ``ORG-spine.003`` -> ``DEF-spine.003`` (both follow the same controls, in FK, though
+    neither is the other's ancestor: the breast and pelvis deform bones hang from the ORG
+    chain); empty for a rig of no known kind."""
+    if control_rig_kind(bone_names) != "rigify":
+        return {}
+    names = set(bone_names)
+    return {n: f"DEF-{n[4:]}" for n in bone_names
+            if n.startswith("ORG-") and f"DEF-{n[4:]}" in names}
 
 
 def refusal(armature: str, driven: tuple[str, ...], kind: str | None,
