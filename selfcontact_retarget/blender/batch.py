@@ -31,11 +31,13 @@ logger = logging.getLogger(__name__)
 def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend: Path,
                   report_path: Path | None = None, reduce_degrees: float = 0.0,
                   say: Callable[[str], None] = lambda line: None,
-                  bone_map: Path | None = None, resample: bool = True) -> dict:
+                  bone_map: Path | None = None, resample: bool = True,
+                  skin: bool = False) -> dict:
     """Retarget ``take_path`` onto the avatar of ``avatar_spec`` and save ``out_blend``;
     returns the report document (also written to ``report_path``). With ``bone_map``, a bone
     map file, the avatar is mapped as that file says and calibrated afresh. ``resample`` keys
-    the scene's whole frames (else the take's own samples, see ``bake.bake_frames``)."""
+    the scene's whole frames (else the take's own samples, see ``bake.bake_frames``); ``skin``
+    the opt-in skin keep-out (``RetargetSolver``'s)."""
     from . import registration
 
     start = time.perf_counter()
@@ -51,13 +53,15 @@ def retarget_file(user_path: Path, avatar_spec: str, take_path: Path, out_blend:
     # The extension's properties hold the stored profile.
     with registration.extension_registered():
         return _retarget_loaded(user, take, take_path, file, armature_name, out_blend,
-                                report_path, reduce_degrees, say, start, bone_map, resample)
+                                report_path, reduce_degrees, say, start, bone_map, resample,
+                                skin)
 
 
 def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
                      armature_name: str | None, out_blend: Path, report_path: Path | None,
                      reduce_degrees: float, say: Callable[[str], None], start: float,
-                     bone_map: Path | None = None, resample: bool = True) -> dict:
+                     bone_map: Path | None = None, resample: bool = True,
+                     skin: bool = False) -> dict:
     from ..core.compiled import kernels_cached, running_compiled
     from ..core.retarget.metrics import quality_report, skin_inputs
     from ..production.solving import build_solver
@@ -91,7 +95,7 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
     if running_compiled() and not kernels_cached():
         say("compiling the solver's kernels first (once per machine and version: about a "
             "minute; later runs load them in a second or two)")
-    solver = build_solver(user, profile)
+    solver = build_solver(user, profile, skin=skin)
     t0 = time.perf_counter()
     last = [-1.0]
 
@@ -124,6 +128,7 @@ def _retarget_loaded(user: UserProfile, take: Take, take_path: Path, file: Path,
         "frame_start": bake.frame_start, "frame_end": bake.frame_end,
         "keys": bake.keys, "held_frames": int(solved.held.sum()), "solve_s": solve_s,
         "bake_s": bake.seconds, "seconds": time.perf_counter() - start, "out": str(out_blend),
+        "skin_keep_out": solver.skin_kept_out,
     })
     _write_report(report_path, doc)
     say(f"wrote {out_blend} (action {bake.action!r}, {doc['measured_on']} contact gap median "
@@ -142,12 +147,16 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
                        report_path: Path | None = None, reduce_degrees: float = 0.0,
                        say: Callable[[str], None] = lambda line: None,
                        source_profile: Path | None = None, fps: float | str | None = "scene",
-                       frame_range: tuple[int, int | None] | None = None) -> dict:
+                       frame_range: tuple[int, int | None] | None = None,
+                       skin: bool = False) -> dict:
     """Retarget a mocap clip (``CLIP``, see ``production.clips``) onto the avatar of
     ``avatar_spec`` and save ``out_blend``; ``fps`` is ``"scene"`` (the avatar file's scene
-    rate, so every solved pose lands on a scene frame), None (the clip's own) or a number.
-    Returns the report document (also written to ``report_path``)."""
-    from ..production.clips import clip_report, load_clip_source, solve_clip
+    rate, so every solved pose lands on a scene frame), None (the clip's own) or a number;
+    ``skin`` the opt-in skin keep-out. After the bake the evaluated mesh is measured at the
+    contact frames (``shown``, as for a take). Returns the report document (also written to
+    ``report_path``)."""
+    from ..core.retarget.metrics import skin_inputs
+    from ..production.clips import clip_quality, clip_report, load_clip_source, solve_clip
     from . import registration
     from .avatar_ops import (
         calibrate_armature,
@@ -156,6 +165,7 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
         stored_avatar_profile,
     )
     from .bake import bake_frames, scene_fps
+    from .skin_check import measure_shown
 
     start = time.perf_counter()
     if out_blend.suffix.lower() != ".blend":
@@ -175,11 +185,18 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
             f"onto {armature.name}; source body: {source.body['body']}")
         t0 = time.perf_counter()
         solver, solved, details, solve_fps = solve_clip(
-            source, profile, lambda done, total: None)
+            source, profile, lambda done, total: None, skin=skin)
         solve_s = time.perf_counter() - t0
-        doc = clip_report(solver, details, source, solve_fps, int(solved.held.sum()))
+        report = clip_quality(solver, details, profile)
+        doc = clip_report(solver, report, source, solve_fps, int(solved.held.sum()))
         bake = bake_frames(armature, profile, solved, source.name,
                            reduce_degrees=reduce_degrees, resample=fps == "scene")
+        if profile.skin is not None:
+            _, target_bones, element_bones = skin_inputs(solver.ego, profile)
+            doc["shown"] = measure_shown(armature, profile, solved.times,
+                                         np.concatenate([d.avatar.frames for d in details]),
+                                         report.contact, element_bones, target_bones,
+                                         bake.frame_start, float(scene_fps(bpy.context.scene)))
         out_blend.parent.mkdir(parents=True, exist_ok=True)
         bpy.ops.wm.save_as_mainfile(filepath=str(out_blend.resolve()), check_existing=False)
         doc.update({

@@ -68,10 +68,15 @@ def _solve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fps", metavar="source|N",
                         help="a clip's poses at its own rate (source, the default) or N frames "
                         "a second")
-    parser.add_argument("--skin-keep-out", action="store_true",
-                        help="a take's hands and forearms also kept out of the avatar profile's "
-                        "skin (opt-in: deeper contacts come out, the jitter rises)")
+    _skin_argument(parser)
     _force_argument(parser)
+
+
+def _skin_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--skin-keep-out", action="store_true",
+                        help="the hands and forearms also kept out of the avatar profile's "
+                        "skin (opt-in: deeper contacts come out, the jitter rises; not for a "
+                        "Rigify rig, whose skin four-bone skinning does not follow)")
 
 
 def _check_outputs(args: argparse.Namespace, inputs: Sequence[object]) -> None:
@@ -99,15 +104,12 @@ def _run_solve(args: argparse.Namespace) -> int:
     if args.source is not None:
         from ..production.clips import parse_fps, parse_range, solve_clip_files
 
-        if args.skin_keep_out:
-            raise CommandError("--skin-keep-out goes with a take (--take), not a clip")
-
         fps = parse_fps(args.fps)
         if fps == "scene":
             raise CommandError("--fps scene needs a scene: use retarget, or source or N here")
         doc = solve_clip_files(args.source, str(args.avatar), str(args.out), report,
                                None if args.source_profile is None else str(args.source_profile),
-                               fps, parse_range(args.range), progress)
+                               fps, parse_range(args.range), progress, skin=args.skin_keep_out)
     else:
         doc = solve_take_files(str(args.user), str(args.avatar), str(args.take), str(args.out),
                                report, progress, skin=args.skin_keep_out)
@@ -137,6 +139,7 @@ def _retarget_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reduce", type=float, default=0.0, metavar="DEGREES",
                         help="drop keys where interpolation stays within DEGREES (default: 0, "
                         "a key on every frame)")
+    _skin_argument(parser)
     parser.add_argument("--if-changed", action="store_true",
                         help="as a farm task: skip when OUT exists and REPORT records the same "
                         "inputs' digest, else (re)write both atomically; a failure leaves no "
@@ -170,10 +173,10 @@ def _run_retarget(args: argparse.Namespace) -> int:
                 return retarget_clip_file(args.source, args.avatar, out_blend, report,
                                           args.reduce, say, args.source_profile,
                                           parse_fps(args.fps or "scene"),
-                                          parse_range(args.range))
+                                          parse_range(args.range), skin=args.skin_keep_out)
             return retarget_file(args.user, args.avatar, args.take, out_blend, report,
                                  args.reduce, say=say, bone_map=args.bone_map,
-                                 resample=not args.source_rate)
+                                 resample=not args.source_rate, skin=args.skin_keep_out)
         except TakeError as exc:
             raise CommandError(str(exc)) from exc
 
@@ -186,6 +189,9 @@ def _run_retarget(args: argparse.Namespace) -> int:
     if args.source is not None:
         raise CommandError("--if-changed runs a planned farm task, which retargets a take "
                            "(--take); a clip (--source) is retargeted without it")
+    if args.skin_keep_out:
+        raise CommandError("--if-changed runs a planned farm task, which keeps to the surface "
+                           "elements; --skin-keep-out goes without it")
     if args.report is None:
         raise CommandError("--if-changed needs --report: the report records the inputs' digest")
     # --if-changed replaces the task's own outputs when its inputs changed; an input is still
@@ -206,6 +212,9 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--avatars", nargs="+", metavar="FILE[:ARMATURE]",
                         help="the avatars (.blend, .glb/.gltf, .fbx, .vrm)")
     _fps_argument(parser)
+    parser.add_argument("--skin-keep-out", action="store_true",
+                        help="clips' (--sources) hands and forearms also kept out of each "
+                        "avatar's skin (retarget --skin-keep-out in every job)")
     parser.add_argument("--out", type=Path, metavar="DIR",
                         help="the folder for <take>__<avatar>.blend/.json/.log and summary.json")
     parser.add_argument("--workers", type=int, default=None,
@@ -248,6 +257,9 @@ def _run_batch(args: argparse.Namespace) -> int:
     if args.executable is not None and args.plan is None:
         raise CommandError("--executable names what runs a planned job's tasks; it goes with "
                            "--plan BUNDLE")
+    if args.skin_keep_out and not args.sources:
+        raise CommandError("batch --skin-keep-out goes with clips (--sources); a take's "
+                           "keep-out runs with retarget or solve --take --skin-keep-out")
     if args.plan is not None and args.sources:
         raise CommandError("--plan plans takes (--takes) as farm tasks; clips (--sources) run "
                            "with batch itself")
@@ -272,6 +284,8 @@ def _run_batch(args: argparse.Namespace) -> int:
                             ("--range", args.range)):
             if value is not None:
                 clip_options += [flag, str(value)]
+        if args.skin_keep_out:
+            clip_options.append("--skin-keep-out")
     try:
         results = run_batch(args.user, args.avatars,
                             args.takes or [Path(s) for s in args.sources], args.out,

@@ -8,7 +8,9 @@ them; where it has none they rest relaxed. ``solve_clip`` runs the solver's stag
 egocentric encoding on (``RetargetSolver.solve_poses``); ``clip_report`` is the quality
 report of that solve with the source's contacts listed and the figures at the source-contact
 frames beside the baseline's (the rotation copy with the root scaled by leg length, the
-solver's raw pose, on the same frames).
+solver's raw pose, on the same frames). Those figures are measured on the avatar's skin (the
+take path's measure, ``core.retarget.skin_metrics``) where its profile has one; the figures on
+the solver's surface elements stay beside them under ``proxy``.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from ..core.formats.clip_files import read_clip
 from ..core.formats.profiles import AvatarProfile, UserProfile, load_user_profile
 from ..core.model.pose import BodyPose
 from ..core.retarget import metrics
+from ..core.retarget.skin_metrics import CONTACT_STRIDE, STRIDE, SkinSide
 from ..core.retarget.solver import AvatarFrames, RetargetSolver
 from ..simulation.bvh import clip_joints, clip_motion, resample_motion
 from ..simulation.kinematics import Rig
@@ -161,10 +164,13 @@ def clip_source(clip: SkeletonClip, name: str, path: str,
 
 
 def solve_clip(source: ClipSource, avatar: AvatarProfile,
-               progress: Callable[[int, int], None] | None = None, detail: bool = True
+               progress: Callable[[int, int], None] | None = None, detail: bool = True,
+               skin: bool = False
                ) -> tuple[RetargetSolver, AvatarFrames, list[metrics.SolveDetail], float]:
-    """The clip's avatar poses: (solver, frames, per-chunk details, frames a second)."""
-    solver = build_solver(source.profile, avatar)
+    """The clip's avatar poses: (solver, frames, per-chunk details, frames a second);
+    ``skin`` keeps the hands and forearms out of the avatar's skin too (the opt-in stage of
+    ``RetargetSolver``, not for a Rigify rig)."""
+    solver = build_solver(source.profile, avatar, skin=skin)
     t0 = time.perf_counter()
     frames, details = solver.solve_poses(solver.user_pose_of(source.pose), source.times,
                                          progress, detail)
@@ -200,36 +206,81 @@ def source_contact_list(report: metrics.QualityReport, solver: RetargetSolver, s
 
 def contact_frame_figures(report: metrics.QualityReport) -> dict[str, Any]:
     """The figures the issue judges by: at frames where the source has a contact (gap under
-    1 cm), the avatar's distance at each contact and the frame's penetration, retargeted and
-    baseline; where it has none, penetration deeper than the source's own by
-    :data:`NEW_PENETRATION`."""
+    1 cm on the source body), the avatar's skin gap at each contact and its skin penetration
+    at those frames, retargeted and baseline; where the source has none, skin penetration
+    deeper than the source's own by :data:`NEW_PENETRATION` (the source body's skin is its
+    surface elements). The proxy figures (on the avatar's surface elements, every frame) stay
+    under ``proxy``; without the avatar's skin they are the main ones, with a note saying so."""
     held = report.contact >= 0
     frames = held.any(axis=-1)
+    out: dict[str, Any] = {"contact_frames": int(frames.sum()), "frames": len(frames),
+                           "contact_distance_m": metrics.CONTACT_DISTANCE}
+    if report.skin is not None and report.baseline_skin is not None:
+        out.update({"measured_on": "skin",
+                    "retargeted": _skin_at(report.skin, frames),
+                    "baseline": _skin_at(report.baseline_skin, frames),
+                    "new_penetration": _new(report.skin.penetration, report, frames),
+                    "baseline_new_penetration": _new(report.baseline_skin.penetration,
+                                                     report, frames)})
+    proxy = _proxy_at(report, held, frames)
+    if report.skin is None:
+        out.update({"measured_on": "proxy", "note": NO_SKIN, **proxy})
+    out["proxy"] = proxy
+    return out
 
+
+NO_SKIN = ("the avatar profile has no skin, so these are the proxy figures (the solver's "
+           "surface elements); recalibrate the avatar (calibrate-avatar) to measure its skin")
+
+
+def _skin_at(side: SkinSide, frames: NDArray[np.bool_]) -> dict[str, Any]:
+    """A skin side's figures over the source-contact ``frames`` (F,) that were measured."""
+    at = SkinSide(side.gap[frames], side.penetration[frames], side.inside[frames])
+    return at.to_json()
+
+
+def _new(pen: Array, report: metrics.QualityReport, frames: NDArray[np.bool_]
+         ) -> dict[str, Any]:
+    """Penetration ``pen`` (F,) (NaN where not measured) deeper than the source's own at the
+    frames without a source contact."""
+    rows = ~frames & np.isfinite(pen)
+    extra = np.maximum(pen[rows] - report.source_penetration[rows], 0.0)
+    return {"max_mm": float(extra.max() * 1000.0) if extra.size else 0.0,
+            "frames_over_10_mm": int(np.sum(extra > NEW_PENETRATION)),
+            "frames_measured": int(rows.sum())}
+
+
+def _proxy_at(report: metrics.QualityReport, held: NDArray[np.bool_],
+              frames: NDArray[np.bool_]) -> dict[str, Any]:
+    """The same figures on the solver's surface elements (every frame)."""
     def side(gap: Array, pen: Array) -> dict[str, Any]:
         g = metrics.Stats.of(gap[held])
         p = metrics.Stats.of(pen[frames])
-        return {"gap_mm": {"median": g.median, "p95": g.p95, "max": g.max, "samples": g.count},
+        return {"contact_gap_mm": {"median": g.median, "p95": g.p95, "max": g.max,
+                                   "samples": g.count},
                 "penetration_mm": {"p95": p.p95, "max": p.max}}
 
-    def new(pen: Array) -> dict[str, Any]:
-        extra = np.maximum(pen - report.source_penetration, 0.0)[~frames]
-        return {"max_mm": float(extra.max() * 1000.0) if extra.size else 0.0,
-                "frames_over_10_mm": int(np.sum(extra > NEW_PENETRATION))}
-
-    return {"contact_frames": int(frames.sum()), "frames": len(frames),
-            "contact_distance_m": metrics.CONTACT_DISTANCE,
-            "retargeted": side(report.gap, report.penetration),
+    return {"retargeted": side(report.gap, report.penetration),
             "baseline": side(report.baseline_gap, report.baseline_penetration),
-            "new_penetration": new(report.penetration),
-            "baseline_new_penetration": new(report.baseline_penetration)}
+            "new_penetration": _new(report.penetration, report, frames),
+            "baseline_new_penetration": _new(report.baseline_penetration, report, frames)}
 
 
-def clip_report(solver: RetargetSolver, details: list[metrics.SolveDetail], source: ClipSource,
+def clip_quality(solver: RetargetSolver, details: list[metrics.SolveDetail],
+                 avatar: AvatarProfile) -> metrics.QualityReport:
+    """The quality report of a clip's solve, measured on ``avatar``'s skin where its profile
+    has one (as a take's, ``metrics.quality_report``)."""
+    if avatar.skin is None:
+        log.warning("%s: %s", avatar.name, NO_SKIN)
+    return metrics.quality_report(solver.ego, details, avatar)
+
+
+def clip_report(solver: RetargetSolver, report: metrics.QualityReport, source: ClipSource,
                 frames_per_s: float, held: int) -> dict[str, Any]:
-    """The report document of a clip's solve (the ``solve --report`` fields and more)."""
-    report = metrics.quality_report(solver.ego, details)
+    """The report document of a clip's solve (the ``solve --report`` fields and more), from
+    its quality report (:func:`clip_quality`)."""
     doc = report.to_json(frames_per_s)
+    skin = report.skin is not None
     doc.update({
         "held_frames": held,
         "source": {"file": source.path, "frames": len(source), "rate": source.rate,
@@ -237,8 +288,11 @@ def clip_report(solver: RetargetSolver, details: list[metrics.SolveDetail], sour
         "source_body": source.body,
         "at_source_contacts": contact_frame_figures(report),
         "source_contacts": source_contact_list(report, solver, source),
-        "measure": "surface elements (capsules, sphere, crude meshes); the skin measure is "
-                   "not used yet",
+        "skin_keep_out": solver.skin_kept_out,
+        "measure": ("the avatar's skin (the profile's skinned mesh, frames with a source "
+                    f"contact one in {CONTACT_STRIDE}, the others one in {STRIDE}); the "
+                    "source's contacts on its surface elements; proxy: the avatar's surface "
+                    "elements (capsules, sphere, crude meshes)") if skin else NO_SKIN,
     })
     return doc
 
@@ -246,21 +300,24 @@ def clip_report(solver: RetargetSolver, details: list[metrics.SolveDetail], sour
 def solve_clip_files(source_spec: str, avatar_path: str, out_path: str,
                      report_path: str | None = None, source_profile: str | None = None,
                      fps: float | None = None, frame_range: tuple[int, int | None] | None = None,
-                     progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+                     progress: Callable[[int, int], None] | None = None,
+                     skin: bool = False) -> dict[str, Any]:
     """``solve --source``: the clip onto an avatar profile, the poses written as
-    ``RetargetSolver``'s ``solve --take`` writes them, the report if asked."""
+    ``RetargetSolver``'s ``solve --take`` writes them, the report if asked; ``skin`` the
+    opt-in skin keep-out (:func:`solve_clip`)."""
     from ..core.formats.profiles import load_avatar_profile
     from ..core.retarget.take_files import write_json, write_poses
 
     avatar = load_avatar_profile(avatar_path)
     source = load_clip_source(source_spec, source_profile, fps, frame_range)
     solver, frames, details, fps_solved = solve_clip(source, avatar, progress,
-                                                     detail=report_path is not None)
+                                                     detail=report_path is not None, skin=skin)
     write_poses(out_path, frames, avatar)
     doc: dict[str, Any] = {"frames": len(frames.times), "frames_per_s": fps_solved,
                            "held_frames": int(frames.held.sum()), "source_body": source.body}
     if report_path is not None:
-        doc = clip_report(solver, details, source, fps_solved, int(frames.held.sum()))
+        doc = clip_report(solver, clip_quality(solver, details, avatar), source, fps_solved,
+                          int(frames.held.sum()))
         doc["avatar"] = avatar.name
         write_json(report_path, doc)
     return doc

@@ -8,7 +8,8 @@ from ..core.retarget.solver import RetargetSolver
 __all__ = ["build_solver"]
 
 
-def build_solver(user: UserProfile, avatar: AvatarProfile) -> RetargetSolver:
+def build_solver(user: UserProfile, avatar: AvatarProfile, skin: bool = False) -> RetargetSolver:
     """The retargeting solver of ``user`` onto ``avatar`` (bake, batch, live and the demo all
-    make theirs here, so they solve alike)."""
-    return RetargetSolver(user, avatar)
+    make theirs here, so they solve alike); ``skin`` the opt-in skin keep-out
+    (``RetargetSolver``'s)."""
+    return RetargetSolver(user, avatar, skin=skin)

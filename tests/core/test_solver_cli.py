@@ -96,15 +96,13 @@ def test_solve_never_overwrites_unasked_and_never_writes_an_input(files, tmp_pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.take", "p.npz"]
 
 
-def test_skin_keep_out_is_an_option_of_a_takes_solve(tmp_path, caplog) -> None:
-    from selfcontact_retarget.cli import build_parser, main
+def test_skin_keep_out_is_an_option_of_a_solve(tmp_path) -> None:
+    from selfcontact_retarget.cli import build_parser
 
     base = ["solve", "--avatar", "a.json", "--out", str(tmp_path / "o.npz")]
     assert build_parser().parse_args([*base, "--user", "u.json", "--take", "t.take",
                                       "--skin-keep-out"]).skin_keep_out
     assert not build_parser().parse_args([*base, "--user", "u.json", "--take", "t.take"]
                                          ).skin_keep_out
-    clip = tmp_path / "c.bvh"
-    clip.write_text("HIERARCHY\n")
-    assert main([*base, "--source", str(clip), "--skin-keep-out"]) == 1
-    assert "--skin-keep-out goes with a take" in caplog.text
+    assert build_parser().parse_args([*base, "--source", "c.bvh", "--skin-keep-out"]
+                                     ).skin_keep_out

@@ -212,6 +212,12 @@ class RetargetSolver(LimbStages):
     def bone_names(self) -> tuple[str, ...]:
         return self.avatar_body.topology.bone_names
 
+    @property
+    def skin_kept_out(self) -> bool:
+        """Whether the hands and forearms are kept out of the avatar's skin (``skin=True``,
+        an avatar profile with its skin, a rig four-bone skinning follows)."""
+        return self._skin_solid is not None
+
     def reset(self) -> None:
         """Forget held trackers and poses (a new take or a new live session)."""
         self._live = LiveState()
