@@ -267,18 +267,21 @@ def _proxy_at(report: metrics.QualityReport, held: NDArray[np.bool_],
 
 
 def clip_quality(solver: RetargetSolver, details: list[metrics.SolveDetail],
-                 avatar: AvatarProfile) -> metrics.QualityReport:
+                 avatar: AvatarProfile, strides: tuple[int, int] = (CONTACT_STRIDE, STRIDE)
+                 ) -> metrics.QualityReport:
     """The quality report of a clip's solve, measured on ``avatar``'s skin where its profile
-    has one (as a take's, ``metrics.quality_report``)."""
+    has one (as a take's, ``metrics.quality_report``): frames with a source contact one in
+    ``strides[0]``, the others one in ``strides[1]``."""
     if avatar.skin is None:
         log.warning("%s: %s", avatar.name, NO_SKIN)
-    return metrics.quality_report(solver.ego, details, avatar)
+    return metrics.quality_report(solver.ego, details, avatar, strides[1], strides[0])
 
 
 def clip_report(solver: RetargetSolver, report: metrics.QualityReport, source: ClipSource,
-                frames_per_s: float, held: int) -> dict[str, Any]:
+                frames_per_s: float, held: int,
+                strides: tuple[int, int] = (CONTACT_STRIDE, STRIDE)) -> dict[str, Any]:
     """The report document of a clip's solve (the ``solve --report`` fields and more), from
-    its quality report (:func:`clip_quality`)."""
+    its quality report (:func:`clip_quality`, measured with ``strides``)."""
     doc = report.to_json(frames_per_s)
     skin = report.skin is not None
     doc.update({
@@ -290,7 +293,7 @@ def clip_report(solver: RetargetSolver, report: metrics.QualityReport, source: C
         "source_contacts": source_contact_list(report, solver, source),
         "skin_keep_out": solver.skin_kept_out,
         "measure": ("the avatar's skin (the profile's skinned mesh, frames with a source "
-                    f"contact one in {CONTACT_STRIDE}, the others one in {STRIDE}); the "
+                    f"contact one in {strides[0]}, the others one in {strides[1]}); the "
                     "source's contacts on its surface elements; proxy: the avatar's surface "
                     "elements (capsules, sphere, crude meshes)") if skin else NO_SKIN,
     })

@@ -146,6 +146,26 @@ def test_retarget_source_bakes_a_clip_at_the_scene_rate(tmp_path):
                  str(AVATARS / "mpfb_child_game_engine.blend"), "--out", str(out)]) == 1
 
 
+def test_retarget_source_measures_the_shown_mesh_with_the_skin_kept_out(tmp_path):
+    """A clip whose hands clasp, its hands kept out of the skin: the report measures the
+    avatar's skin, and the evaluated mesh at the contact frames as a take's does."""
+    from ..clips.samples import MOTION
+
+    bow = MOTION / "bandai_bow_happy_001.bvh"
+    if not bow.is_file():
+        pytest.skip("the shared Bandai clip is not here")
+    out, report = tmp_path / "bow_child.blend", tmp_path / "bow.json"
+    assert main(["retarget", "--source", str(bow), "--range", "100:112", "--avatar",
+                 str(AVATARS / "mpfb_child_game_engine.blend"), "--out", str(out),
+                 "--report", str(report), "--skin-keep-out"]) == 0
+    doc = json.loads(report.read_text())
+    assert doc["skin_keep_out"] is True and doc["at_source_contacts"]["measured_on"] == "skin"
+    shown = doc["shown"]
+    assert shown["frames"] == doc["at_source_contacts"]["contact_frames"] > 0
+    assert shown["shown_vs_solved_mm"]["max"] < 5.0  # the bake moves the mesh as solved
+    assert shown["contact_gap_mm"]["samples"] > 0
+
+
 @pytest.mark.parametrize(("command", "content", "message"), [
     ("retarget", b"not a blend file at all", "not a .blend file"),
     ("retarget", b"BLENDER-v404" + bytes(range(256)) * 4, "Blender cannot read it as a .blend"),

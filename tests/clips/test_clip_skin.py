@@ -172,3 +172,25 @@ def test_skin_keep_out_goes_with_a_clip_but_not_onto_rigify(bow_onto_its_body, t
     doc = json.loads(report.read_text())
     assert doc["measured_on"] == "proxy" and "recalibrate" in doc["measure"]
     assert doc["skin_keep_out"] is False
+
+
+def test_batch_passes_the_skin_keep_out_to_every_clips_job(tmp_path, monkeypatch, caplog
+                                                           ) -> None:
+    from selfcontact_retarget.production import jobs
+
+    seen = {}
+
+    def run_batch(*args, **kwargs):
+        seen.update(kwargs)
+        return []
+
+    monkeypatch.setattr(jobs, "run_batch", run_batch)
+    clip = tmp_path / "c.bvh"
+    clip.write_text("HIERARCHY\n")
+    common = ["batch", "--avatars", "a.blend", "--out", str(tmp_path / "out"),
+              "--skin-keep-out"]
+    assert main([*common, "--sources", str(clip), "--range", "0:6"]) == 0
+    assert seen["clips"] and seen["clip_options"] == ["--range", "0:6", "--skin-keep-out"]
+    seen.clear()
+    assert main([*common, "--user", "u.json", "--takes", "t.take"]) == 1
+    assert not seen and "batch --skin-keep-out goes with clips" in caplog.text

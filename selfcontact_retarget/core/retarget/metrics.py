@@ -41,6 +41,7 @@ from ..model.pose import BodyPose
 from ..model.surface import KIND_CAPSULE, KIND_FLOOR, KIND_SPHERE, ClosestPoints, PosedSurface
 from .egocentric import EgocentricMap, Encoding
 from .skin_metrics import (
+    CONTACT_STRIDE,
     STRIDE,
     SkinMeter,
     SkinSide,
@@ -234,9 +235,11 @@ def jitter(positions: Array) -> Array:
 
 
 def quality_report(ego: EgocentricMap, details: Sequence[SolveDetail],
-                   avatar: AvatarProfile | None = None, stride: int = STRIDE) -> QualityReport:
+                   avatar: AvatarProfile | None = None, stride: int = STRIDE,
+                   contact_stride: int = CONTACT_STRIDE) -> QualityReport:
     """The report over the chunks of one solve (in order); with ``avatar``'s skin, measured on
-    it too (frames without a source contact one in ``stride``)."""
+    it too (frames without a source contact one in ``stride``, those with one in
+    ``contact_stride``)."""
     parts: dict[str, list[Array]] = {k: [] for k in ("contact", "source", "gap", "base_gap",
                                                      "pen", "base_pen", "source_pen", "final",
                                                      "raw")}
@@ -261,7 +264,8 @@ def quality_report(ego: EgocentricMap, details: Sequence[SolveDetail],
     a = {k: np.concatenate(v) for k, v in parts.items()}
     skin = baseline_skin = None
     if avatar is not None and avatar.skin is not None:
-        skin, baseline_skin = skin_sides(ego, avatar, details, parts["contact"], stride)
+        skin, baseline_skin = skin_sides(ego, avatar, details, parts["contact"], stride,
+                                         contact_stride)
     return QualityReport(_side(a["gap"], a["source"], a["contact"], a["pen"], a["final"]),
                          _side(a["base_gap"], a["source"], a["contact"], a["base_pen"],
                                a["raw"]),
@@ -271,15 +275,16 @@ def quality_report(ego: EgocentricMap, details: Sequence[SolveDetail],
 
 
 def skin_sides(ego: EgocentricMap, avatar: AvatarProfile, details: Sequence[SolveDetail],
-               contacts: Sequence[NDArray[np.int64]], stride: int = STRIDE
-               ) -> tuple[SkinSide, SkinSide]:
+               contacts: Sequence[NDArray[np.int64]], stride: int = STRIDE,
+               contact_stride: int = CONTACT_STRIDE) -> tuple[SkinSide, SkinSide]:
     """The skin figures of the retargeted poses and of the baseline's, for the source
     contacts of each chunk (``contacts``, (F, P) each)."""
     meter, target_bones, element_bones = skin_inputs(ego, avatar)
     sides = []
     for pose in ("avatar", "raw"):
         parts = [measure_skin(meter, getattr(d, pose).frames, c, element_bones, target_bones,
-                              stride) for d, c in zip(details, contacts, strict=True)]
+                              stride, contact_stride)
+                 for d, c in zip(details, contacts, strict=True)]
         sides.append(SkinSide(*(np.concatenate([getattr(p, k) for p in parts])
                                 for k in ("gap", "penetration", "inside"))))
     return sides[0], sides[1]

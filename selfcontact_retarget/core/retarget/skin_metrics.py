@@ -136,11 +136,12 @@ class SkinSide:
 
 
 def measure_skin(meter: SkinMeter, frames: Array, contact: IntArray,
-                 element_bones: IntArray, target_bones: IntArray, stride: int = STRIDE
-                 ) -> SkinSide:
+                 element_bones: IntArray, target_bones: IntArray, stride: int = STRIDE,
+                 contact_stride: int = CONTACT_STRIDE) -> SkinSide:
     """The skin figures of avatar poses, canonical world ``frames`` (F, B, 4, 4), for the source
     contacts ``contact`` (F, P) (element index, -1 none); ``element_bones`` (E,) each
-    element's bone on the avatar (-1: the floor, never a contact), ``target_bones`` (P,)."""
+    element's bone on the avatar (-1: the floor, never a contact), ``target_bones`` (P,);
+    frames with a contact one in ``contact_stride``, the others one in ``stride``."""
     f_count, p_count = contact.shape
     gap = np.full((f_count, p_count), np.nan)
     penetration = np.full(f_count, np.nan)
@@ -148,7 +149,7 @@ def measure_skin(meter: SkinMeter, frames: Array, contact: IntArray,
     touched = np.where(element_bones >= 0, meter.regions[np.maximum(element_bones, 0)], -1)
     for f in range(f_count):
         held = np.flatnonzero(contact[f] >= 0)
-        if (f % CONTACT_STRIDE if held.size else f % stride):
+        if (f % contact_stride if held.size else f % stride):
             continue
         pairs = [(int(j), int(target_bones[j]), int(touched[contact[f, j]])) for j in held
                  if touched[contact[f, j]] >= 0]
