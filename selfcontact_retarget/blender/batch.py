@@ -156,7 +156,13 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
     contact frames (``shown``, as for a take). Returns the report document (also written to
     ``report_path``)."""
     from ..core.retarget.metrics import skin_inputs
-    from ..production.clips import clip_quality, clip_report, load_clip_source, solve_clip
+    from ..production.clips import (
+        clip_quality,
+        clip_report,
+        clip_source,
+        load_clip_source,
+        solve_clip,
+    )
     from . import registration
     from .avatar_ops import (
         calibrate_armature,
@@ -165,6 +171,7 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
         stored_avatar_profile,
     )
     from .bake import bake_frames, scene_fps
+    from .clip_sources import read_source_clip
     from .skin_check import measure_shown
 
     start = time.perf_counter()
@@ -172,6 +179,8 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
         raise ValueError(f"--out {out_blend}: expected a .blend file to write")
     file, armature_name = parse_avatar_spec(avatar_spec)
     with registration.extension_registered():
+        # a clip that Blender reads is read first: opening the avatar replaces its file
+        clip_file, scene_clip = read_source_clip(source_spec)
         open_avatar_file(file)
         armature = pick_armature(armature_name)
         profile = stored_avatar_profile(armature)
@@ -180,7 +189,11 @@ def retarget_clip_file(source_spec: str, avatar_spec: str, out_blend: Path,
             say(f"{armature.name}: no avatar profile stored; calibrating it")
             profile = calibrate_armature(armature)[0].profile
         rate = float(scene_fps(bpy.context.scene)) if fps == "scene" else fps
-        source = load_clip_source(source_spec, source_profile, rate, frame_range)
+        if scene_clip is None:
+            source = load_clip_source(source_spec, source_profile, rate, frame_range)
+        else:
+            source = clip_source(scene_clip, clip_file.stem, str(clip_file), source_profile,
+                                 rate, frame_range)
         say(f"retargeting {len(source)} frames of {source.name} ({source.rate:.4g} frames/s) "
             f"onto {armature.name}; source body: {source.body['body']}")
         t0 = time.perf_counter()
