@@ -84,31 +84,24 @@ def test_without_the_skin_the_proxy_figures_say_to_recalibrate() -> None:
 
 
 def _skin_of(body):
-    """A skin for ``body``: the benchmark's (a mesh round each capsule, a box trunk) and a
-    tube along each hand and foot (which have no capsule)."""
-    from scripts.bench import bench_skin
-    from selfcontact_retarget.core.formats.avatar_skin import AvatarSkin
-    from selfcontact_retarget.core.geometry.skin import Skin
+    """A skin for ``body``: a tube round each of its capsules, hands and feet, on its bone,
+    and a box round each vertebra's stretch of the spine."""
     from selfcontact_retarget.core.model.skin_regions import bone_regions
-    from tests.core.test_skin_solid import _along
+    from tests.core.meshes import box
+    from tests.core.test_skin_solid import _along, _skin
 
-    base = bench_skin(body).skin
-    rest, tri, bones = [base.rest], [base.triangles], [base.bones[:, 0]]
-    count = len(base.rest)
-    for name, radius in (("hand_l", 0.03), ("hand_r", 0.03), ("foot_l", 0.04),
-                         ("foot_r", 0.04)):
-        v, t = _along(body, name, radius)
-        rest.append(v)
-        tri.append(t + count)
-        bones.append(np.full(len(v), body.topology.bone_index[name]))
-        count += len(v)
-    influence = np.zeros((count, 4), dtype=np.int64)
-    influence[:, 0] = np.concatenate(bones)
-    weights = np.zeros((count, 4))
-    weights[:, 0] = 1.0
-    skin = Skin(np.concatenate(rest), influence, weights, np.concatenate(tri),
-                bone_regions(body.topology)[influence[:, 0]])
-    return AvatarSkin(skin, influence[:, 0], np.arange(count))
+    topo, regions = body.topology, bone_regions(body.topology)
+    radii = {c.bone: 0.5 * (c.radius_head + c.radius_tail) for c in body.capsules}
+    radii.update({"hand_l": 0.03, "hand_r": 0.03, "foot_l": 0.04, "foot_r": 0.04})
+    parts = [(*_along(body, bone, r), topo.bone_index[bone], regions[topo.bone_index[bone]])
+             for bone, r in radii.items()]
+    spine = [topo.bone_index[n] for n in topo.spine_bone_names]
+    joints = body.skeleton.rest_frames[spine, :3, 3]
+    half = np.array([0.15, 0.1, 0.0])
+    for bone, a, b in zip(spine, joints[:-1], joints[1:], strict=False):
+        parts.append((*box(np.minimum(a, b) - half, np.maximum(a, b) + half), bone,
+                      regions[bone]))
+    return _skin(parts)
 
 
 @pytest.fixture(scope="module")
