@@ -312,9 +312,10 @@ def bake_take(take: Take, take_name: str, user: UserProfile,
               avatars: Sequence[tuple[bpy.types.Object, AvatarProfile]], *,
               frame_start: float | None = None, reduce_degrees: float = 0.0,
               follow_joints: bool = True, resample: bool = True,
-              progress: Progress | None = None) -> list[BakeResult]:
+              progress: Progress | None = None, skin: bool = False) -> list[BakeResult]:
     """Retarget ``take`` onto every (armature, profile) of ``avatars`` and bake each (see
-    :func:`bake_frames` for ``resample``)."""
+    :func:`bake_frames` for ``resample``); ``skin`` keeps the hands and forearms out of each
+    avatar's skin too (``RetargetSolver``'s keep-out)."""
     report = progress or (lambda fraction, text: None)
     results = []
     n = len(avatars)
@@ -322,7 +323,7 @@ def bake_take(take: Take, take_name: str, user: UserProfile,
         def part(fraction: float, text: str, i: int = i) -> None:
             report((i + fraction) / n, text)
 
-        solver = build_solver(user, profile)
+        solver = build_solver(user, profile, skin=skin)
         solved = solver.solve(take, lambda done, total, a=armature.name: part(
             0.5 * done / max(total, 1), f"{a}: solved {done}/{total} frames"))
         results.append(bake_frames(armature, profile, solved, take_name,
@@ -382,6 +383,10 @@ class SELFCONTACT_OT_bake_take(WaitsForKernels, bpy.types.Operator):
     frame_start: IntProperty(name="Start Frame", default=-1,
                              description="Frame of the take's first sample; -1: the scene's "
                              "start frame")
+    skin_keep_out: BoolProperty(
+        name="Keep Out of Skin", default=False,
+        description="Also keep the hands and forearms out of the avatar's skin (not on a "
+        "Rigify rig); off: the scene's Keep Out of Skin")
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         if not self.take_path:
@@ -424,7 +429,9 @@ class SELFCONTACT_OT_bake_take(WaitsForKernels, bpy.types.Operator):
                                     else self.frame_start,
                                     reduce_degrees=self.reduce_degrees,
                                     follow_joints=self.follow_joints,
-                                    resample=not self.source_rate, progress=progress)
+                                    resample=not self.source_rate, progress=progress,
+                                    skin=self.skin_keep_out
+                                    or scene_settings(context.scene).skin_keep_out)
         except (ValueError, ProfileError, TakeError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

@@ -13,12 +13,13 @@ from typing import ClassVar
 
 import bpy
 import numpy as np
-from bpy.props import FloatProperty, StringProperty
+from bpy.props import BoolProperty, FloatProperty, StringProperty
 
 from ..core.formats.clip import ClipError, SkeletonClip
 from ..core.formats.profiles import ProfileError
 from .bake import _armatures_to_bake, bake_frames, scene_fps
 from .progress import window_progress
+from .properties import scene_settings
 
 __all__ = ["CLIP_OPERATOR_CLASSES", "SELFCONTACT_OT_retarget_action", "armature_clip"]
 
@@ -95,6 +96,10 @@ class SELFCONTACT_OT_retarget_action(bpy.types.Operator):
     source_profile_path: StringProperty(name="Source Profile", subtype="FILE_PATH", description=(
         "The source's body as a user profile; empty: the parametric body fitted to its "
         "skeleton"), default="")
+    skin_keep_out: BoolProperty(
+        name="Keep Out of Skin", default=False,
+        description="Also keep the hands and forearms out of each target's skin (not on a "
+        "Rigify rig); off: the scene's Keep Out of Skin")
     reduce_degrees: FloatProperty(name="Key Reduction", default=0.0, min=0.0, max=10.0,
                                   description="Drop keys where interpolation stays within this "
                                   "rotation error (degrees)")
@@ -105,6 +110,7 @@ class SELFCONTACT_OT_retarget_action(bpy.types.Operator):
 
         profile_path = bpy.path.abspath(self.source_profile_path) or None
         rate = scene_fps(context.scene)
+        skin = self.skin_keep_out or scene_settings(context.scene).skin_keep_out
         try:
             if self.source_armature:
                 source_object = find_armature(self.source_armature)
@@ -137,7 +143,8 @@ class SELFCONTACT_OT_retarget_action(bpy.types.Operator):
                         progress((k + 0.9 * solved / total) / len(targets),
                                  f"{name}: {solved}/{total} frames")
 
-                    _, frames, _, _ = solve_clip(source, profile, step, detail=False)
+                    _, frames, _, _ = solve_clip(source, profile, step, detail=False,
+                                                 skin=skin)
                     done.append(bake_frames(armature, profile, frames, source.name,
                                             reduce_degrees=self.reduce_degrees))
                     progress((k + 1) / len(targets), f"{armature.name}: baked")

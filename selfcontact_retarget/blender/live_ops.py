@@ -82,7 +82,8 @@ class LiveRun:
     """One live session on one armature: the session, its writer, and how it ends."""
 
     def __init__(self, armature: bpy.types.Object, profile: AvatarProfile, user: UserProfile,
-                 source_spec: str, record_take: str = "", record_action: bool = False) -> None:
+                 source_spec: str, record_take: str = "", record_action: bool = False,
+                 skin: bool = False) -> None:
         from ..devices import open_source
 
         self.armature_name = armature.name
@@ -94,7 +95,7 @@ class LiveRun:
             ArmaturePoseWriter(armature, rig_pose_map(armature, profile)) if control is None
             else ControlRigPoseWriter(armature, control))
         source = open_source(source_spec) if source_spec else None
-        self.session = LiveSession(build_solver(user, profile), source, self.writer,
+        self.session = LiveSession(build_solver(user, profile, skin=skin), source, self.writer,
                                    record_take=record_take or None, keep_result=record_action)
         self.stop_requested = False
         self.started = time.perf_counter()
@@ -138,8 +139,10 @@ def active_run() -> LiveRun | None:
 
 
 def start_live(armature: bpy.types.Object, user: UserProfile, source_spec: str,
-               record_take: str = "", record_action: bool = False) -> LiveRun:
-    """Start a live session on ``armature`` (which must carry an avatar profile)."""
+               record_take: str = "", record_action: bool = False, skin: bool = False
+               ) -> LiveRun:
+    """Start a live session on ``armature`` (which must carry an avatar profile); ``skin``
+    keeps the hands and forearms out of its skin too (``RetargetSolver``'s keep-out)."""
     from .avatar_ops import stored_avatar_profile
 
     global _active
@@ -150,7 +153,7 @@ def start_live(armature: bpy.types.Object, user: UserProfile, source_spec: str,
     if profile is None:
         raise ValueError(f"{armature.name!r} has no avatar profile; calibrate it first")
     check_keys_move_the_mesh(armature, profile.rig.bone_map)
-    run = LiveRun(armature, profile, user, source_spec, record_take, record_action)
+    run = LiveRun(armature, profile, user, source_spec, record_take, record_action, skin)
     run.session.start()
     _active = run
     return run
@@ -176,6 +179,10 @@ class SELFCONTACT_OT_live(WaitsForKernels, bpy.types.Operator):
                                 description="Bake the live result into a new action on stop")
     rate: FloatProperty(name="Rate", default=90.0, min=1.0, max=1000.0,
                         description="Ticks per second")
+    skin_keep_out: BoolProperty(
+        name="Keep Out of Skin", default=False,
+        description="Also keep the hands and forearms out of the avatar's skin (not on a "
+        "Rigify rig); off: the scene's Keep Out of Skin")
 
     _timer = None
 
@@ -200,7 +207,8 @@ class SELFCONTACT_OT_live(WaitsForKernels, bpy.types.Operator):
             spec = self.source or settings.live_source
             record = self.record_take or settings.live_record_take
             run = start_live(armature, user, spec, bpy.path.abspath(record) if record else "",
-                             self.record_action or settings.live_record_action)
+                             self.record_action or settings.live_record_action,
+                             self.skin_keep_out or settings.skin_keep_out)
         except (ValueError, ProfileError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

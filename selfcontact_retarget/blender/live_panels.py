@@ -45,6 +45,7 @@ class SELFCONTACT_PT_live(bpy.types.Panel):
             row.operator(SELFCONTACT_OT_live_stop.bl_idname, icon="PAUSE")
             row.operator(SELFCONTACT_OT_live_stop.bl_idname, text="Cancel",
                          icon="X").cancel = True
+        layout.prop(settings, "skin_keep_out")
         layout.operator(SELFCONTACT_OT_bake_take.bl_idname, icon="ACTION")
         layout.prop(settings, "keep_frame_range")
         draw_takes(layout, context)

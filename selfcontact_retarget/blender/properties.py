@@ -147,6 +147,13 @@ class SelfContactSceneSettings(bpy.types.PropertyGroup):
         description="Bake the poses of a live session into a new action when it stops",
         default=False,
     )
+    skin_keep_out: BoolProperty(
+        name="Keep Out of Skin",
+        description="Bakes, Retarget Action and live sessions also keep the hands and forearms "
+        "out of the avatar's calibrated skin (not on a Rigify rig): the hands on the hips sink "
+        "2 to 6 mm rather than 6 to 10 cm; the live step costs about 1.3 times as much",
+        default=False,
+    )
     keep_frame_range: BoolProperty(
         name="Keep Frame Range",
         description="Leave the scene's frame range as it is when a take is baked or played "

@@ -91,3 +91,26 @@ def test_the_operator_refuses_an_uncalibrated_armature(tmp_path):
         bpy.ops.selfcontact.live(armature_name="Bare", user_profile_path=str(path),
                                  source="sim://default")
     assert active_run() is None
+
+
+def test_a_live_session_kept_out_of_the_skin_writes_the_batch_poses_kept_out():
+    """Keep Out of Skin live: the session's solver keeps the hands out of the avatar's skin,
+    and its ticks write what the batch solve with the keep-out gives (not the poses without)."""
+    user, take = performance(frames=120)
+    armature, profile = calibrated()
+    start = bases(armature)
+    run = start_live(armature, user, "", skin=True)
+    assert run.session.solver.skin_kept_out
+    pm = rig_pose_map(armature, profile)
+    kept = build_solver(user, profile, skin=True).solve(take)
+    plain = build_solver(user, profile).solve(take)
+    apart = np.abs(kept.local_quats - plain.local_quats).max(axis=(1, 2))
+    k = int(np.argmax(apart))
+    assert apart[k] > 1e-3  # the keep-out moved this frame
+    for i, frame in enumerate(take.frames()):
+        run.session.tick(frame)
+        if i == k:
+            break
+    want = pm.basis_from_local(kept.local_quats[k], kept.root[k], start)
+    assert np.abs(bases(armature) - want).max() < 1e-4
+    run.cancel()

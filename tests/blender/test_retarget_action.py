@@ -102,3 +102,46 @@ def test_a_real_asf_amc_clip_retargets_from_the_operator_and_moves_the_mesh() ->
         shown.append(evaluated_vertices(meshes))
     travel = np.linalg.norm(np.array(shown) - shown[0], axis=2).max(axis=1)
     assert travel[1:].min() > 0.1, travel  # the body bends down to the knee: decimetres
+
+
+def test_keep_out_of_skin_keeps_the_hand_out_of_the_belly_on_the_shown_mesh() -> None:
+    """HDM05's elbow to knee onto the child by Retarget Action, without and then with Keep Out
+    of Skin (the scene's setting): measured on the evaluated mesh, its hands and forearms sink
+    into the rest of the body less with it, frame by frame and at the deepest (the elbow on the
+    knee holds the forearm where it touches, so the deepest frames keep some)."""
+    from selfcontact_retarget.blender.avatar_ops import stored_avatar_profile
+    from selfcontact_retarget.blender.properties import scene_settings
+    from selfcontact_retarget.blender.scene_arrays import evaluated_vertices, skinned_meshes
+    from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
+
+    from ..clips.samples import MOTION
+
+    asf, amc = MOTION / "hdm05_tr.asf", MOTION / "hdm05_tr_elbowToKnee_021.amc"
+    if not asf.is_file():
+        pytest.skip(f"the motion fixtures are not here ({MOTION})")
+    bpy.ops.wm.open_mainfile(filepath=str(AVATARS / "mpfb_child_game_engine.blend"))
+    assert bpy.ops.selfcontact.calibrate_avatar(armature_name="Human.rig") == {"FINISHED"}
+    avatar = bpy.data.objects["Human.rig"]
+    profile = stored_avatar_profile(avatar)
+    meter = SkinMeter(profile.skin, profile.body.topology, profile.body.skeleton.rest_frames)
+    meshes = skinned_meshes(avatar)
+    scene = bpy.context.scene
+
+    def depths(keep_out: bool) -> np.ndarray:
+        """The deepest forearm, hand or finger vertex inside the rest of the body (F,),
+        metres, every other frame of the new strip."""
+        scene_settings(scene).skin_keep_out = keep_out
+        assert bpy.ops.selfcontact.retarget_action(filepath=f"{asf}:{amc}",
+                                                   armature_names="Human.rig") == {"FINISHED"}
+        strip = avatar.animation_data.nla_tracks[-1].strips[0]
+        out = []
+        for frame in range(int(strip.frame_start), int(strip.frame_end) + 1, 2):
+            scene.frame_set(frame)
+            shown = evaluated_vertices(meshes)[profile.skin.source_vertices]
+            out.append(meter.measure_frame(shown, [])[1])
+        return np.array(out)
+
+    without, kept_out = depths(False), depths(True)
+    # measured: deepest 24.1 mm without, 18.7 with; summed over the frames 66 against 33 mm
+    assert kept_out.max() < without.max() - 0.003, (without, kept_out)
+    assert kept_out.sum() < 0.75 * without.sum(), (without, kept_out)
