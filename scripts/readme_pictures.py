@@ -194,17 +194,12 @@ def live_picture(work: Path, demo_dir: Path, out: Path, key_time: float, max_kb:
     return save_small(cropped([_render(work / "live.png")])[0], out / "live.png", 840, max_kb)
 
 
-def clip_picture(work: Path, out: Path, clip: Path, user_path: Path, max_kb: float
-                 ) -> str:
-    """A BVH clip performed by the virtual performer, baked onto the woman, four frames."""
-    from selfcontact_retarget.simulation.session import simulate_session
-
-    paths = simulate_session(work / "clip", body="default", seed=0, script=f"bvh:{clip}",
-                             noise="realistic")
-    assert paths.performance is not None
-    take = read_take(paths.performance)
+def clip_picture(work: Path, out: Path, clip: Path, max_kb: float) -> str:
+    """A BVH clip retargeted directly (its bone frames are the source poses: no trackers, no
+    virtual performer) onto the woman and baked, four of its frames."""
     armature, profile = _one_avatar_scene(work, 30.0)
-    solved = build_solver(load_user_profile(user_path), profile).solve(take)
+    source = load_clip_source(clip, fps=30.0)
+    _, solved, _, _ = solve_clip(source, profile, detail=False)
     bake = bake_frames(armature, profile, solved, clip.stem)
     scene = bpy.context.scene
     tiles = []
@@ -391,7 +386,10 @@ def before_after_picture(work: Path, out: Path, clip: Path, avatar: Path, frame:
 
 
 PICTURES = ("hero", "batch", "skin_closeup", "live", "clip", "clip_before_after")
-"""Every picture, by its file's stem; all but ``clip_before_after`` need the demo's run."""
+"""Every picture, by its file's stem."""
+
+WITHOUT_DEMO = ("clip", "clip_before_after")
+"""The pictures made without the demo's run (the others are rendered from it)."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -430,8 +428,10 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
         written = []
-        if set(args.only) - {"clip_before_after"}:
+        if set(args.only) - set(WITHOUT_DEMO):
             written += demo_pictures(work, args, index)
+        if "clip" in args.only:
+            written.append(clip_picture(work, args.out, args.clip, args.max_kb))
         if "clip_before_after" in args.only:
             try:
                 line, figures = before_after_picture(work, args.out, args.bow, args.avatar,
@@ -477,9 +477,6 @@ def demo_pictures(work: Path, args: argparse.Namespace, index: dict) -> list[str
                                   args.out / "skin_closeup.png", 1260, args.max_kb))
     if "live" in args.only:
         written.append(live_picture(work, demo_dir, args.out, float(clasp["time"]),
-                                    args.max_kb))
-    if "clip" in args.only:
-        written.append(clip_picture(work, args.out, args.clip, demo_dir / "user.json",
                                     args.max_kb))
     return written
 

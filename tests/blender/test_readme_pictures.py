@@ -1,7 +1,8 @@
-"""The README's before/after picture (``scripts/readme_pictures.py``): the Bandai bow's clasp on
-the short heavy man, baked two ways. Each armature plays the solve it stands for at the shown
-frame (the rotation copy the solver's raw pose, the other its final pose), the labels' figures
-are the clip report's at that frame, and the picture is written within its size."""
+"""The README's clip pictures (``scripts/readme_pictures.py``). The before/after: the Bandai
+bow's clasp on the short heavy man, baked two ways. Each armature plays the solve it stands for
+at the shown frame (the rotation copy the solver's raw pose, the other its final pose), the
+labels' figures are the clip report's at that frame, and the picture is written within its
+size. clip.png: the CMU clip's direct solve, baked."""
 
 import importlib.util
 from pathlib import Path
@@ -84,3 +85,26 @@ def test_a_frame_outside_the_clip_or_off_the_clasp_is_refused(tmp_path) -> None:
         pictures.before_after_picture(tmp_path, tmp_path, pictures.BOW, pictures.HEAVY, 5,
                                       250.0)
     assert not (tmp_path / "clip_before_after.png").exists()
+
+
+def test_the_clip_picture_bakes_the_clips_direct_solve(tmp_path) -> None:
+    """clip.png: the CMU clip retargeted directly (no virtual performer in between): the woman
+    plays, at the last frame rendered, the pose the clip's own solve gives there."""
+    pictures = _script()
+    if not pictures.CLIP.is_file():
+        pytest.skip(f"{pictures.CLIP} is not here (the shared motion clips)")
+    line = pictures.clip_picture(tmp_path, tmp_path, pictures.CLIP, 250.0)
+    path = tmp_path / "clip.png"
+    assert str(path) in line and path.stat().st_size <= 250 * 1024
+    woman = bpy.data.objects["woman"]
+    profile = stored_avatar_profile(woman)
+    source = load_clip_source(pictures.CLIP, fps=30.0)
+    solver, solved, details, _ = solve_clip(source, profile)
+    scene = bpy.context.scene
+    strip = woman.animation_data.nla_tracks[-1].strips[0]
+    k = int(scene.frame_current - strip.frame_start)  # the last frame rendered
+    chunk, row = divmod(k, solver.chunk)
+    names = profile.body.topology.bone_names
+    mapped = [i for i, b in enumerate(names) if b in profile.rig.bone_map]
+    got = posed_canonical_frames(profile, matrix_array(woman.matrix_world), pose_matrices(woman))
+    assert np.abs(got[mapped] - details[chunk].avatar.frames[row][mapped]).max() < 1e-4
