@@ -99,7 +99,7 @@ def test_the_clip_picture_bakes_the_clips_direct_solve(tmp_path) -> None:
     woman = bpy.data.objects["woman"]
     profile = stored_avatar_profile(woman)
     source = load_clip_source(pictures.CLIP, fps=30.0)
-    solver, solved, details, _ = solve_clip(source, profile)
+    solver, _, details, _ = solve_clip(source, profile)
     scene = bpy.context.scene
     strip = woman.animation_data.nla_tracks[-1].strips[0]
     k = int(scene.frame_current - strip.frame_start)  # the last frame rendered
