@@ -74,12 +74,9 @@ def test_an_armatures_action_and_a_clip_file_retarget_onto_an_avatar(tmp_path) -
         bpy.ops.selfcontact.retarget_action(armature_names="Human.rig")
 
 
-def test_a_real_asf_amc_clip_retargets_from_the_operator_and_moves_the_mesh() -> None:
-    """HDM05's elbow to knee (Acclaim ASF/AMC, 99 frames at 120 Hz) through the operator's
-    clip file onto a bundled avatar: a new track of the clip's length at the scene's rate, and
-    the evaluated mesh (what the viewport shows) moves as the strip plays."""
-    from selfcontact_retarget.blender.scene_arrays import evaluated_vertices, skinned_meshes
-
+def _hdm05_and_the_calibrated_child():
+    """HDM05's elbow-to-knee skeleton and motion files (skipped where the shared clips are not
+    here), and the bundled child opened and calibrated (its armature)."""
     from ..clips.samples import MOTION
 
     asf, amc = MOTION / "hdm05_tr.asf", MOTION / "hdm05_tr_elbowToKnee_021.amc"
@@ -88,6 +85,16 @@ def test_a_real_asf_amc_clip_retargets_from_the_operator_and_moves_the_mesh() ->
     bpy.ops.wm.open_mainfile(filepath=str(AVATARS / "mpfb_child_game_engine.blend"))
     assert bpy.ops.selfcontact.calibrate_avatar(armature_name="Human.rig") == {"FINISHED"}
     avatar = bpy.data.objects["Human.rig"]
+    return asf, amc, avatar
+
+
+def test_a_real_asf_amc_clip_retargets_from_the_operator_and_moves_the_mesh() -> None:
+    """HDM05's elbow to knee (Acclaim ASF/AMC, 99 frames at 120 Hz) through the operator's
+    clip file onto a bundled avatar: a new track of the clip's length at the scene's rate, and
+    the evaluated mesh (what the viewport shows) moves as the strip plays."""
+    from selfcontact_retarget.blender.scene_arrays import evaluated_vertices, skinned_meshes
+
+    asf, amc, avatar = _hdm05_and_the_calibrated_child()
     assert bpy.ops.selfcontact.retarget_action(filepath=f"{asf}:{amc}",
                                                armature_names="Human.rig") == {"FINISHED"}
     (track,) = avatar.animation_data.nla_tracks
@@ -114,14 +121,7 @@ def test_keep_out_of_skin_keeps_the_hand_out_of_the_belly_on_the_shown_mesh() ->
     from selfcontact_retarget.blender.scene_arrays import evaluated_vertices, skinned_meshes
     from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
 
-    from ..clips.samples import MOTION
-
-    asf, amc = MOTION / "hdm05_tr.asf", MOTION / "hdm05_tr_elbowToKnee_021.amc"
-    if not asf.is_file():
-        pytest.skip(f"the motion fixtures are not here ({MOTION})")
-    bpy.ops.wm.open_mainfile(filepath=str(AVATARS / "mpfb_child_game_engine.blend"))
-    assert bpy.ops.selfcontact.calibrate_avatar(armature_name="Human.rig") == {"FINISHED"}
-    avatar = bpy.data.objects["Human.rig"]
+    asf, amc, avatar = _hdm05_and_the_calibrated_child()
     profile = stored_avatar_profile(avatar)
     meter = SkinMeter(profile.skin, profile.body.topology, profile.body.skeleton.rest_frames)
     meshes = skinned_meshes(avatar)
