@@ -160,10 +160,10 @@ class SELFCONTACT_OT_retarget_action(bpy.types.Operator):
 def _refuse_scene_file(path: str) -> None:
     """A file of Blender's own kinds is not imported behind the user's back into the open
     scene: ValueError saying how to retarget it."""
-    from ..production.clips import SCENE_CLIP_SUFFIXES, parse_source_spec
+    from ..production.clips import is_scene_clip, parse_source_spec
 
     file = parse_source_spec(path)[0]
-    if file.suffix.lower() in SCENE_CLIP_SUFFIXES:
+    if is_scene_clip(file):
         raise ValueError(f"{file.name}: import it (File > Import, or append from the .blend) "
                          "and give its armature as Source Armature; Clip File reads .bvh and "
                          ".amc")

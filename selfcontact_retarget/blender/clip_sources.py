@@ -23,12 +23,12 @@ import bpy
 
 from ..core.formats.clip import ClipError, SkeletonClip
 from ..core.formats.profiles import AvatarProfile
-from ..production.clips import SCENE_CLIP_SUFFIXES, parse_source_spec
+from ..production.clips import SCENE_CLIP_SUFFIXES, is_scene_clip, parse_source_spec
 from .avatar_ops import calibrate_armature, open_avatar_file
 from .clip_ops import armature_clip
 from .scene_arrays import skinned_meshes
 
-__all__ = ["SceneClip", "is_scene_clip", "read_scene_clip", "read_source_clip"]
+__all__ = ["SceneClip", "read_scene_clip", "read_source_clip"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,11 +42,6 @@ class SceneClip:
     not_calibrated: str = ""
 
 logger = logging.getLogger(__name__)
-
-def is_scene_clip(path: Path) -> bool:
-    """Whether the clip file ``path`` is one that Blender reads."""
-    return path.suffix.lower() in SCENE_CLIP_SUFFIXES
-
 
 def read_source_clip(spec: str) -> tuple[Path, SceneClip | None]:
     """A ``--source CLIP[:ACTION]``'s file, and its clip if Blender reads it (None for a .bvh

@@ -68,20 +68,19 @@ def _check_source(args: argparse.Namespace) -> None:
 
 def _scene_clip(spec: str) -> SceneClip | None:
     """The clip of a ``--source`` that Blender reads (.blend, .fbx, .glb, .gltf), read
-    through Blender's importers; None for a .bvh or an .amc."""
-    from ..production.clips import SCENE_CLIP_SUFFIXES, parse_source_spec
+    through Blender's importers; None for a .bvh or an .amc (no bpy needed for those)."""
+    from ..production.clips import is_scene_clip, parse_source_spec
 
-    path, action = parse_source_spec(spec)
-    if path.suffix.lower() not in SCENE_CLIP_SUFFIXES:
+    if not is_scene_clip(parse_source_spec(spec)[0]):
         return None
     try:
         from ..blender import registration
-        from ..blender.clip_sources import read_scene_clip
+        from ..blender.clip_sources import read_source_clip
     except ImportError as exc:
-        raise CommandError(f"a {path.suffix} source is read by Blender's importers, which need "
+        raise CommandError(f"a {spec} source is read by Blender's importers, which need "
                            f"Blender's Python module bpy (pip install bpy): {exc}") from exc
     with registration.extension_registered():  # a skinned character is calibrated
-        return read_scene_clip(path, action)
+        return read_source_clip(spec)[1]
 
 
 def _solve_arguments(parser: argparse.ArgumentParser) -> None:

@@ -52,6 +52,12 @@ importers (``blender.clip_sources``)."""
 SCENE_CLIP_SUFFIXES = (".blend", ".fbx", ".glb", ".gltf")
 """Clip files that hold an armature's action, read through Blender."""
 
+
+def is_scene_clip(file: Path) -> bool:
+    """Whether the clip ``file`` (a source spec's file, :func:`parse_source_spec`) is one that
+    Blender reads (:data:`SCENE_CLIP_SUFFIXES`)."""
+    return file.suffix.lower() in SCENE_CLIP_SUFFIXES
+
 NEW_PENETRATION = 0.01
 """Metres: penetration deeper than the source's own by this much, at a frame where the source
 has no contact, is a new one (the issue's limit)."""
