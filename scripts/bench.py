@@ -8,7 +8,8 @@ The performer is the test body (tests/core/bodies.py) with exact tracker mounts;
 is a 1.3 m body with 4 vertebrae (a different skeleton, so the egocentric step does real
 work); the take is a smooth full-body motion with fingertip markers, and the same motion is
 solved again as a mocap clip's source poses (``clip_frames_per_s``: no trackers, no
-reconstruction).
+reconstruction). The take and the clip are measured alike (:func:`batch_figures`: the same
+frames, avatar, solver options and warm-up, solved in turn, medians).
 """
 
 from __future__ import annotations
@@ -111,15 +112,7 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
         live.step(fr)
         public.append(time.perf_counter() - t0)
 
-    t0 = time.perf_counter()
-    solver.solve(data)
-    batch_s = time.perf_counter() - t0
-    # the same motion as a clip's source poses (no trackers, no reconstruction)
-    clip_poses = smooth_motion(user, frames)
-    clip_solver = RetargetSolver(user, target)
-    t0 = time.perf_counter()
-    clip_solver.solve_poses(clip_solver.user_pose_of(clip_poses), data.times)
-    clip_s = time.perf_counter() - t0
+    batch = batch_figures(user, target, data)
 
     # egocentric encode + decode only: vectorised one frame, vectorised batch, scalar reference
     ego = solver.ego
@@ -152,9 +145,7 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
                     "compiled_kernels": compiled.running_compiled()},
         "live_step_ms": _ms(step_times),
         "live_step_from_tracker_frame_ms": _ms(public),
-        "batch_frames_per_s": frames / batch_s,
-        "batch_frames": frames,
-        "clip_frames_per_s": frames / clip_s,
+        **batch,
         "egocentric_step_ms": {"median": vec_ms},
         "egocentric_batch_frames_per_s": vec_batch_fps,
         "reference": {"egocentric_step_ms": {"median": scalar_ms,
@@ -167,6 +158,44 @@ def run_benchmark(frames: int = 10_000, live_steps: int = 400,
         **skin_figures(target, d.avatar.frames[:40 if compiled.running_compiled() else 2]),
         **skin_steps,
     }
+
+
+BATCH_ROUNDS = 5
+"""Times the take's batch and the clip are each solved whole, in turn (:func:`batch_figures`)."""
+
+
+def batch_figures(user, target, data: TrackerArrays, rounds: int = BATCH_ROUNDS
+                  ) -> dict[str, Any]:
+    """``batch_frames_per_s``: the take's F frames solved whole from its tracker arrays
+    (``RetargetSolver.solve``: reconstruction, then the stages from the egocentric encoding
+    on); ``clip_frames_per_s``: the same motion's F frames as a mocap clip's source poses
+    (``RetargetSolver.solve_poses``: no trackers, no reconstruction, the spine's uniform bend
+    found from the clip's bones). The two are measured alike: the same frames and times, the
+    same avatar, two solvers built with the same (default) options, each warmed up on the
+    first 64 frames before any timing, then solved in turn (take, clip, take, ...) ``rounds``
+    times so that both see the same load; each figure is F over the median of its times and
+    ``clip_over_batch`` the ratio of the two (``batch_rounds_frames_per_s`` each round's)."""
+    frames = len(data)
+    clip_poses = smooth_motion(user, frames)
+    take_solver, clip_solver = RetargetSolver(user, target), RetargetSolver(user, target)
+    warm = min(frames, 64)
+    take_solver.solve(_slice(data, 0, warm))
+    clip_solver.solve_poses(BodyPose(clip_poses.topology, clip_poses.frames[:warm],
+                                     clip_poses.lengths[:warm]), data.times[:warm])
+    take_s, clip_s = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        take_solver.solve(data)
+        take_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        clip_solver.solve_poses(clip_poses, data.times)
+        clip_s.append(time.perf_counter() - t0)
+    take_fps, clip_fps = frames / float(np.median(take_s)), frames / float(np.median(clip_s))
+    return {"batch_frames_per_s": take_fps, "batch_frames": frames,
+            "clip_frames_per_s": clip_fps, "clip_over_batch": clip_fps / take_fps,
+            "batch_rounds": rounds,
+            "batch_rounds_frames_per_s": {"batch": [frames / t for t in take_s],
+                                          "clip": [frames / t for t in clip_s]}}
 
 
 def skin_step_figures(user, target, frame_list: list) -> dict[str, Any]:
@@ -289,7 +318,8 @@ def format_figures(f: dict[str, Any]) -> str:
         f"{f['live_step_ms']['p99']:.3f} ms (from a TrackerFrame: median "
         f"{f['live_step_from_tracker_frame_ms']['median']:.3f} ms)",
         f"batch: {f['batch_frames_per_s']:.0f} frames/s over {f['batch_frames']} frames; the "
-        f"same motion as a clip's source poses {f['clip_frames_per_s']:.0f} frames/s",
+        f"same motion as a clip's source poses {f['clip_frames_per_s']:.0f} frames/s "
+        f"(x{f['clip_over_batch']:.2f}; medians of {f['batch_rounds']}, solved in turn)",
         f"egocentric encode+decode: {f['egocentric_step_ms']['median']:.3f} ms a frame, "
         f"{f['egocentric_batch_frames_per_s']:.0f} frames/s batched; scalar reference "
         f"{f['reference']['egocentric_step_ms']['median']:.1f} ms a frame "

@@ -203,8 +203,7 @@ def solve_clip(source: ClipSource, avatar: AvatarProfile,
     ``RetargetSolver``, not for a Rigify rig)."""
     solver = build_solver(source.profile, avatar, skin=skin)
     t0 = time.perf_counter()
-    frames, details = solver.solve_poses(solver.user_pose_of(source.pose), source.times,
-                                         progress, detail)
+    frames, details = solver.solve_poses(source.pose, source.times, progress, detail)
     elapsed = time.perf_counter() - t0
     return solver, frames, details, len(source) / elapsed if elapsed > 0 else float("inf")
 

@@ -12,6 +12,7 @@ import pytest
 from selfcontact_retarget.cli import main
 from selfcontact_retarget.core.formats.clip import ClipError
 from selfcontact_retarget.core.formats.clip_files import read_clip
+from selfcontact_retarget.core.retarget.solver import RetargetSolver
 from selfcontact_retarget.production.clips import (
     load_clip_source,
     parse_range,
@@ -87,6 +88,30 @@ def test_an_acclaim_clip_drives_the_body(tmp_path) -> None:
     (tmp_path / "a.amc").write_text(amc_text([{}, {}]))
     with pytest.raises(ClipError, match="were not recognised"):
         load_clip_source(tmp_path / "a.amc")
+
+
+def test_a_clip_solved_chunk_by_chunk_is_solved_as_one(walk) -> None:
+    """The source's trunk is found for the whole clip and each chunk's source pose made as it
+    is solved: in chunks of 5 frames the 12-frame clip gives the poses of one chunk, and the
+    source poses of the clip made whole; frames and times that do not match are refused."""
+    source = load_clip_source(walk)
+    performer = fit_source_body(read_clip(walk), clip_joints(read_clip(walk))).performer
+    avatar = true_profiles(performer, draw_wearables(performer, np.random.default_rng(1)))[1]
+    chunked = RetargetSolver(source.profile, avatar, chunk=5)
+    frames, details = chunked.solve_poses(source.pose, source.times, detail=True)
+    one, _ = RetargetSolver(source.profile, avatar, chunk=64).solve_poses(source.pose,
+                                                                          source.times)
+    assert len(details) == 3 and np.isfinite(frames.local_quats).all()
+    assert np.abs(frames.local_quats - one.local_quats).max() < 1e-12
+    assert np.abs(frames.root - one.root).max() < 1e-12
+    whole = chunked.user_pose_of(source.pose).pose
+    made = np.concatenate([d.user.frames for d in details])
+    assert np.array_equal(made, whole.frames)
+    assert np.array_equal(np.concatenate([d.user.lengths for d in details]), whole.lengths)
+    # the trunk was put in: the clavicles join the bent spine, not the clip's own
+    assert np.abs(made - source.pose.frames).max() > 1e-3
+    with pytest.raises(ValueError, match="at F times"):
+        chunked.solve_poses(source.pose, source.times[:-1])
 
 
 @pytest.mark.skipif(not CMU.is_file(), reason="the shared CMU clip is not here")

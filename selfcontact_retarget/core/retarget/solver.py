@@ -60,7 +60,7 @@ from .nearness import nearness
 from .reconstruction import TrackerArrays, UserPose, UserRig, reconstruct
 from .skin_solid import SkinSolid, SkinTrack
 from .solid import SolidElements, penetration, pushed_out
-from .source_pose import user_pose_of
+from .source_pose import source_trunk, user_pose_of
 from .targets import limb_of_bone
 
 log = logging.getLogger(__name__)
@@ -252,19 +252,26 @@ class RetargetSolver(LimbStages):
         state.hold.events.flush()  # the take's folded tracking events, counted
         return _joined(parts, self.bone_names), details
 
-    def solve_poses(self, user: UserPose, times: Array,
+    def solve_poses(self, pose: BodyPose, times: Array,
                     progress: Callable[[int, int], None] | None = None,
                     detail: bool = False) -> tuple[AvatarFrames, list[SolveDetail]]:
-        """The avatar's poses for F source poses known whole (a mocap clip's: no trackers, no
-        reconstruction; see :meth:`user_pose_of`) at ``times`` (F,), in chunks like
-        :meth:`solve`; with ``detail`` also the per-chunk :class:`SolveDetail`."""
+        """The avatar's poses for F source poses known whole (``pose``: a mocap clip's bone
+        frames on the source body, no trackers, no reconstruction) at ``times`` (F,), in
+        chunks like :meth:`solve`; with ``detail`` also the per-chunk :class:`SolveDetail`.
+        The source's trunk is found for the whole clip at once and each chunk's source pose
+        made as it is solved (:mod:`.source_pose`): the same poses as
+        ``user_pose_of(pose)`` solved chunk by chunk, without copying the clip whole."""
+        total = len(times)
+        if pose.frames.ndim != 4 or pose.frames.shape[0] != total:
+            raise ValueError(f"expected the source's bone frames (F, B, 4, 4) at F times, got "
+                             f"frames of shape {pose.frames.shape} and {total} times")
+        trunk = source_trunk(self.rig, pose)
         state = LiveState()
         parts: list[AvatarFrames] = []
         details: list[SolveDetail] = []
-        total = len(times)
         for start in range(0, total, self.chunk):
             stop = min(total, start + self.chunk)
-            piece = UserPose(user.pose[start:stop], user.spine_bend[start:stop])
+            piece = trunk.user_pose(pose, slice(start, stop))
             parts.append(self._solve_user(piece, times[start:stop], state,
                                           details if detail else None))
             if progress is not None:
@@ -273,7 +280,8 @@ class RetargetSolver(LimbStages):
 
     def user_pose_of(self, pose: BodyPose) -> UserPose:
         """A source pose known whole (F frames of the source body's bone frames) as the
-        solver's source (:func:`.source_pose.user_pose_of`)."""
+        solver's source, all F frames at once (:func:`.source_pose.user_pose_of`;
+        :meth:`solve_poses` makes it a chunk at a time)."""
         return user_pose_of(self.rig, pose)
 
     # -------------------------------------------------------------------------- the work
