@@ -58,25 +58,38 @@ def _spine_residual(delta: Array, root: Array, rest_rot: Array, lengths: Array, 
                     bend: Array, turn: Array, res: Array) -> None:
     """``ik.solve_spine_bend``'s residual (6,) of one frame at ``bend`` (3,). The pelvis turn
     ``delta`` is factored out of the vertebrae's sum (the same value, to rounding): only each
-    vertebra's +Z is needed, delta @ sum_k l_k turn_k rest_k[:, 2]."""
+    vertebra's +Z is needed, delta @ sum_k l_k turn_k rest_k[:, 2]. Each vertebra's turn is
+    :func:`_spine_turn`'s, its axis and angle found once for all of them, and the clavicle
+    vertebra's is the one the sum used (the same values, bit for bit)."""
     n = rest_rot.shape[0]
+    angle = math.sqrt(bend[0] * bend[0] + bend[1] * bend[1] + bend[2] * bend[2])
+    turning = angle > UNIT_EPSILON
+    k0, k1, k2 = 0.0, 0.0, 0.0
+    if turning:
+        k0, k1, k2 = bend[0] / angle, bend[1] / angle, bend[2] / angle
     sum0, sum1, sum2 = 0.0, 0.0, 0.0
+    l0, l1, l2 = 0.0, 0.0, 0.0
     for k in range(n):
-        _spine_turn(bend, k + 1, n, turn)
+        if turning:
+            _rodrigues33(k0, k1, k2, angle * (k + 1) / n, turn)
+        else:
+            _identity33(turn)
         z0, z1, z2 = rest_rot[k, 0, 2], rest_rot[k, 1, 2], rest_rot[k, 2, 2]
         sum0 += lengths[k] * _turned(turn, z0, z1, z2, 0)
         sum1 += lengths[k] * _turned(turn, z0, z1, z2, 1)
         sum2 += lengths[k] * _turned(turn, z0, z1, z2, 2)
+        if k + 1 == clavicle_vertebra:
+            l0 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 0)
+            l1 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 1)
+            l2 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 2)
     for i in range(3):
         res[i] = end[i] - (root[i] + _turned(delta, sum0, sum1, sum2, i))
-    if 1 <= clavicle_vertebra <= n:
-        _spine_turn(bend, clavicle_vertebra, n, turn)
-    else:
+    if not 1 <= clavicle_vertebra <= n:
         norm = math.sqrt(bend[0] * bend[0] + bend[1] * bend[1] + bend[2] * bend[2])
         _rotation_about33(bend[0], bend[1], bend[2], norm * clavicle_vertebra / n, turn)
-    l0 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 0)
-    l1 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 1)
-    l2 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 2)
+        l0 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 0)
+        l1 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 1)
+        l2 = _turned(turn, rest_line[0], rest_line[1], rest_line[2], 2)
     for i in range(3):
         res[3 + i] = lever * (line_wanted[i] - _turned(delta, l0, l1, l2, i))
 
