@@ -9,7 +9,7 @@ is a 1.3 m body with 4 vertebrae (a different skeleton, so the egocentric step d
 work); the take is a smooth full-body motion with fingertip markers, and the same motion is
 solved again as a mocap clip's source poses (``clip_frames_per_s``: no trackers, no
 reconstruction). The take and the clip are measured alike (:func:`batch_figures`: the same
-frames, avatar, solver options and warm-up, solved in turn, medians).
+frames, avatar, solver options and warm-up, solved in turn, medians of their CPU times).
 """
 
 from __future__ import annotations
@@ -173,8 +173,11 @@ def batch_figures(user, target, data: TrackerArrays, rounds: int = BATCH_ROUNDS
     found from the clip's bones). The two are measured alike: the same frames and times, the
     same avatar, two solvers built with the same (default) options, each warmed up on the
     first 64 frames before any timing, then solved in turn (take, clip, take, ...) ``rounds``
-    times so that both see the same load; each figure is F over the median of its times and
-    ``clip_over_batch`` the ratio of the two (``batch_rounds_frames_per_s`` each round's)."""
+    times so that both see the same load. Each figure is F over the median of its solves'
+    CPU times (``time.process_time``: the solver runs on one thread, so on a quiet machine
+    that is its wall time, and the other processes sharing this machine's cores do not
+    count); ``*_wall_frames_per_s`` the same over the wall-clock times, ``clip_over_batch``
+    the ratio of the two CPU figures and ``batch_rounds_frames_per_s`` each round's."""
     frames = len(data)
     clip_poses = smooth_motion(user, frames)
     take_solver, clip_solver = RetargetSolver(user, target), RetargetSolver(user, target)
@@ -182,20 +185,24 @@ def batch_figures(user, target, data: TrackerArrays, rounds: int = BATCH_ROUNDS
     take_solver.solve(_slice(data, 0, warm))
     clip_solver.solve_poses(BodyPose(clip_poses.topology, clip_poses.frames[:warm],
                                      clip_poses.lengths[:warm]), data.times[:warm])
-    take_s, clip_s = [], []
+    solves = {"batch": lambda: take_solver.solve(data),
+              "clip": lambda: clip_solver.solve_poses(clip_poses, data.times)}
+    cpu: dict[str, list[float]] = {k: [] for k in solves}
+    wall: dict[str, list[float]] = {k: [] for k in solves}
     for _ in range(rounds):
-        t0 = time.perf_counter()
-        take_solver.solve(data)
-        take_s.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        clip_solver.solve_poses(clip_poses, data.times)
-        clip_s.append(time.perf_counter() - t0)
-    take_fps, clip_fps = frames / float(np.median(take_s)), frames / float(np.median(clip_s))
-    return {"batch_frames_per_s": take_fps, "batch_frames": frames,
-            "clip_frames_per_s": clip_fps, "clip_over_batch": clip_fps / take_fps,
+        for name, solve in solves.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            solve()
+            cpu[name].append(time.process_time() - c0)
+            wall[name].append(time.perf_counter() - w0)
+    fps = {k: frames / max(float(np.median(v)), 1e-9) for k, v in cpu.items()}
+    return {"batch_frames_per_s": fps["batch"], "batch_frames": frames,
+            "clip_frames_per_s": fps["clip"], "clip_over_batch": fps["clip"] / fps["batch"],
+            "batch_wall_frames_per_s": frames / float(np.median(wall["batch"])),
+            "clip_wall_frames_per_s": frames / float(np.median(wall["clip"])),
             "batch_rounds": rounds,
-            "batch_rounds_frames_per_s": {"batch": [frames / t for t in take_s],
-                                          "clip": [frames / t for t in clip_s]}}
+            "batch_rounds_frames_per_s": {k: [frames / max(t, 1e-9) for t in v]
+                                          for k, v in cpu.items()}}
 
 
 def skin_step_figures(user, target, frame_list: list) -> dict[str, Any]:
@@ -319,7 +326,8 @@ def format_figures(f: dict[str, Any]) -> str:
         f"{f['live_step_from_tracker_frame_ms']['median']:.3f} ms)",
         f"batch: {f['batch_frames_per_s']:.0f} frames/s over {f['batch_frames']} frames; the "
         f"same motion as a clip's source poses {f['clip_frames_per_s']:.0f} frames/s "
-        f"(x{f['clip_over_batch']:.2f}; medians of {f['batch_rounds']}, solved in turn)",
+        f"(x{f['clip_over_batch']:.2f}; CPU time, medians of {f['batch_rounds']} solved in turn; "
+        f"wall clock {f['batch_wall_frames_per_s']:.0f} and {f['clip_wall_frames_per_s']:.0f})",
         f"egocentric encode+decode: {f['egocentric_step_ms']['median']:.3f} ms a frame, "
         f"{f['egocentric_batch_frames_per_s']:.0f} frames/s batched; scalar reference "
         f"{f['reference']['egocentric_step_ms']['median']:.1f} ms a frame "
