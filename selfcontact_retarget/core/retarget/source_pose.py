@@ -5,8 +5,7 @@ and the clavicles joined as the reconstruction joins them.
 The trunk (the bend, the spine's and the clavicles' frames) is found for every frame at once
 (:func:`source_trunk`, a few small arrays); the pose itself, the clip's bone frames with that
 trunk put in, is made a block of frames at a time (:meth:`SourceTrunk.user_pose`), so that a
-long clip is never copied whole (a 10,000-frame clip's 68 bone frames are 87 MB) and each
-block is solved while it is still in the cache."""
+long clip is never copied whole (a 10,000-frame clip's 68 bone frames are 87 MB)."""
 
 from __future__ import annotations
 
