@@ -22,6 +22,7 @@ from ..calibration.avatar_skin import SKIN_VERTEX_BUDGET, SkinnedMesh, avatar_sk
 from ..core.formats.avatar_skin import AvatarSkin
 from ..core.formats.profiles import AvatarProfile
 from ..core.model.rig_bones import RigBones
+from .skin_rig import rig_description, rig_samples
 
 Array = NDArray[np.float64]
 
@@ -242,7 +243,8 @@ def armature_skin(armature: bpy.types.Object, mesh: SkinnedMesh, profile: Avatar
     parents = [index[b.parent.name] if b.parent else index.get(_followed(armature, b.name), -1)
                for b in bones]
     return avatar_skin(mesh, names, parents, [b.use_deform for b in bones],
-                       profile.rig.bone_map, profile.body.skeleton, budget)
+                       profile.rig.bone_map, profile.body.skeleton, budget,
+                       rig_description(armature), rig_samples(armature, profile))
 
 
 _FOLLOWING = ("CHILD_OF", "COPY_TRANSFORMS")

@@ -32,6 +32,7 @@ from ..core.model.control_rigs import deform_twins
 from ..core.model.humanoid import BoneKind, Topology
 from ..core.model.pose import world_from_local
 from ..core.model.skin_regions import REGION_INDEX, bone_regions
+from .skin_rig import RigDescription, RigSamples, SkinColumns, skin_columns
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -126,19 +127,31 @@ def canonical_followers(rig_names: Sequence[str], rig_parents: Sequence[int],
     return out
 
 
-def sample_motions(skeleton: Skeleton, count: int = SAMPLE_POSES, seed: int = 0) -> Array:
-    """Each skinning bone's motion (S, B + 1, 4, 4) over ``count`` poses of ``skeleton``: every
-    bone turned from rest about a random axis by up to its kind's ``SAMPLE_ANGLES`` (seeded),
-    the static bone unmoved."""
+def sample_poses(skeleton: Skeleton, count: int = SAMPLE_POSES, seed: int = 0,
+                 scale: float = 1.0) -> tuple[Array, Array]:
+    """``count`` poses of ``skeleton``: local rotations (S, B, 4) (w, x, y, z), every bone
+    turned from rest about a random axis by up to ``scale`` times its kind's ``SAMPLE_ANGLES``
+    (seeded), and their world frames (S, B, 4, 4) (the root at rest)."""
     rng = np.random.default_rng(seed)
     n = len(skeleton.topology.bones)
     axis = rng.normal(size=(count, n, 3))
     axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-    most = np.array([SAMPLE_ANGLES[b.kind] for b in skeleton.topology.bones])
+    most = scale * np.array([SAMPLE_ANGLES[b.kind] for b in skeleton.topology.bones])
     angle = rng.uniform(0.0, 1.0, size=(count, n, 1)) * most[:, None]
     quats = np.concatenate([np.cos(angle / 2), np.sin(angle / 2) * axis], axis=-1)
-    frames = world_from_local(skeleton, quats, skeleton.rest_frames[0, :3, 3]).frames
-    out = np.empty((count, n + 1, 4, 4))
+    return quats, world_from_local(skeleton, quats, skeleton.rest_frames[0, :3, 3]).frames
+
+
+def sample_motions(skeleton: Skeleton, count: int = SAMPLE_POSES, seed: int = 0) -> Array:
+    """Each skinning bone's motion (S, B + 1, 4, 4) over ``count`` poses of ``skeleton``
+    (:func:`sample_poses`), the static bone unmoved."""
+    return motions_of(skeleton, sample_poses(skeleton, count, seed)[1])
+
+
+def motions_of(skeleton: Skeleton, frames: Array) -> Array:
+    """The skinning bones' motions (S, B + 1, 4, 4) at world frames (S, B, 4, 4): W W0^-1, and
+    the identity for the static bone."""
+    out = np.empty((len(frames), frames.shape[1] + 1, 4, 4))
     out[:, :-1] = frames @ transforms.rigid_inverse(skeleton.rest_frames)
     out[:, -1] = np.eye(4)
     return out
@@ -234,21 +247,57 @@ def decimation_clusters(points: Array, dominant: IntArray, fine: NDArray[np.bool
     return _clusters(points, dominant, fine, high)
 
 
+def palette_influences(mesh: SkinnedMesh, keep: IntArray, deform: set[str],
+                       columns: SkinColumns, armature: Array, static: int
+                       ) -> tuple[IntArray, Array]:
+    """Each kept vertex's palette columns and weights (V, K) as Blender's Armature modifier
+    blends them: every group of a deform bone (``deform``), its weight over their sum, a
+    B-bone's weight split between the two segment boundaries its rest position falls between;
+    a vertex with no deform weight stays in rest (the static bone)."""
+    inverse = np.linalg.inv(armature)
+    names = mesh.group_names
+    rows: list[dict[int, float]] = []
+    for v in keep:
+        lo, hi = mesh.group_starts[v], mesh.group_starts[v + 1]
+        pairs = [(names[g], w) for g, w in zip(mesh.group_index[lo:hi], mesh.group_weight[lo:hi],
+                                               strict=True) if w > 0 and names[g] in deform]
+        total = sum(w for _, w in pairs)
+        row: dict[int, float] = {}
+        if total <= 1e-4:
+            row[static] = 1.0
+        for name, w in pairs if total > 1e-4 else ():
+            for column, part in columns.influences(name, w / total, mesh.vertices[v], inverse):
+                row[column] = row.get(column, 0.0) + part
+        rows.append(row)
+    width = max((len(r) for r in rows), default=1)
+    out_c = np.full((len(rows), width), static, dtype=np.int64)
+    out_w = np.zeros((len(rows), width))
+    for k, row in enumerate(rows):
+        out_c[k, :len(row)] = list(row)
+        out_w[k, :len(row)] = list(row.values())
+    return out_c, out_w
+
+
 def avatar_skin(mesh: SkinnedMesh, rig_names: Sequence[str], rig_parents: Sequence[int],
                 deform: Sequence[bool], bone_map: Mapping[str, str], skeleton: Skeleton,
-                budget: int = SKIN_VERTEX_BUDGET) -> AvatarSkin:
+                budget: int = SKIN_VERTEX_BUDGET, rig: RigDescription | None = None,
+                samples: RigSamples | None = None) -> AvatarSkin:
     """The profile's skin of ``mesh`` (see the module's docstring). ``rig_names`` (R,),
     ``rig_parents`` (R,) (-1 for a root) and ``deform`` (R,) describe the armature's bones;
     ``bone_map`` maps canonical bone names to rig bone names; ``skeleton`` is the avatar's
     canonical skeleton. A control rig's deform bones that hang from its mechanism bones
-    follow those bones' mapped deform twins (Rigify's breasts and pelvis from ``ORG-spine``)."""
+    follow those bones' mapped deform twins (Rigify's breasts and pelvis from ``ORG-spine``).
+    ``rig``: the armature's bones, constraints and B-bones (:mod:`.skin_rig`); with it the skin
+    also reproduces what constraints and B-bones make of the mesh; ``samples`` the rig posed as
+    the retarget poses it (a control rig), which says which bones keep to which canonical
+    bone."""
     if budget < 100:
         raise ValueError(f"expected a skin vertex budget of at least 100, got {budget}")
     if len(mesh.triangles) == 0:
         raise ValueError(f"the mesh {mesh.name!r} has no faces to make a skin of")
     topology = skeleton.topology
-    follow = canonical_followers(rig_names, rig_parents, bone_map, topology,
-                                 deform_twins(rig_names))
+    twins = deform_twins(rig_names)
+    follow = canonical_followers(rig_names, rig_parents, bone_map, topology, twins)
     followers = {n: int(f) for n, f, d in zip(rig_names, follow, deform, strict=True) if d}
     index, weights, misfit = canonical_weights(mesh, followers, sample_motions(skeleton))
     dominant = index[:, 0]
@@ -272,7 +321,22 @@ def avatar_skin(mesh: SkinnedMesh, rig_names: Sequence[str], rig_parents: Sequen
     logger.info("skin of %r: %d of %d vertices, %d triangles; four-bone misfit over the "
                 "sample poses at most %.2f mm RMS", mesh.name, count, len(mesh.vertices),
                 len(tri), 1e3 * float(misfit[keep].max(initial=0.0)))
-    return AvatarSkin(skin, dominant[keep], keep.astype(np.int64), mesh.name)
+    if rig is None:
+        return AvatarSkin(skin, dominant[keep], keep.astype(np.int64), mesh.name)
+    mapped = set(bone_map.values())
+    anchors = {mechanism for mechanism, twin in twins.items() if twin in mapped}
+    static = len(topology.bones)
+    deform_names = set(followers)
+    used = sorted({mesh.group_names[g] for v in keep
+                   for g, w in zip(mesh.group_index[mesh.group_starts[v]:mesh.group_starts[v + 1]],
+                                   mesh.group_weight[mesh.group_starts[v]:
+                                                     mesh.group_starts[v + 1]], strict=True)
+                   if w > 0 and mesh.group_names[g] in deform_names})
+    columns = skin_columns(rig, follow, anchors, used, static, samples)
+    if columns.rig is None:
+        return AvatarSkin(skin, dominant[keep], keep.astype(np.int64), mesh.name)
+    c, w = palette_influences(mesh, keep, deform_names, columns, rig.armature, static)
+    return AvatarSkin(skin, dominant[keep], keep.astype(np.int64), mesh.name, columns.rig, c, w)
 
 
 def skinned_mesh(vertices: ArrayLike, triangles: ArrayLike, groups: Sequence[Sequence[tuple[
@@ -288,5 +352,6 @@ def skinned_mesh(vertices: ArrayLike, triangles: ArrayLike, groups: Sequence[Seq
 
 
 __all__ = ["HAND_REFINEMENT", "SKIN_VERTEX_BUDGET", "SkinnedMesh", "avatar_skin",
-           "canonical_followers", "canonical_weights", "decimation_clusters", "sample_motions",
+           "canonical_followers", "canonical_weights", "decimation_clusters", "motions_of",
+           "palette_influences", "sample_motions", "sample_poses",
            "skinned_mesh"]

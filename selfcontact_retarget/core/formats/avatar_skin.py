@@ -19,6 +19,8 @@ from ..kernels import skin as skin_kernels
 from ..kernels.arrays import contiguous
 from ..model.humanoid import Topology
 from ..model.skin_regions import REGIONS
+from ..model.skin_rig import SkinRig
+from .skin_rig_json import read_skin_rig, skin_rig_to_json
 
 Array = NDArray[np.float64]
 
@@ -30,12 +32,35 @@ class AvatarSkin:
     stays in rest) and each vertex's region (an index into ``skin_regions.REGIONS``);
     ``dominant`` (V,) each vertex's heaviest bone; ``source_vertices`` (V,) each vertex's index
     in the evaluated rest mesh it was taken from (``mesh``, the mesh objects joined in name
-    order)."""
+    order).
+
+    ``rig``: where the rig moves the skin other than by the canonical bones' rigid motions (a
+    control rig's constraint-driven bones, B-bones), the rig bones to evaluate; each vertex then
+    blends ``columns`` (V, K) of the palette (:meth:`SkinRig.palette`) by ``column_weights``
+    (V, K), all its deform bones as Blender blends them, and :meth:`vertices` gives the mesh
+    Blender shows. ``skin``'s four canonical bones stay its coarse description (its regions,
+    dominant bones, the solver's solid)."""
 
     skin: Skin
     dominant: NDArray[np.int64]
     source_vertices: NDArray[np.int64]
     mesh: str = ""
+    rig: SkinRig | None = None
+    columns: NDArray[np.int64] | None = None
+    column_weights: Array | None = None
+
+    def __post_init__(self) -> None:
+        if self.rig is None:
+            return
+        v = self.skin.vertex_count
+        c, w = np.asarray(self.columns), np.asarray(self.column_weights)
+        if c.ndim != 2 or c.shape[0] != v or w.shape != c.shape:
+            raise ValueError(f"AvatarSkin: expected columns and column_weights (V={v}, K), got "
+                             f"{c.shape} and {w.shape}")
+        if c.size and c.min() < 0:
+            raise ValueError("AvatarSkin.columns: expected non-negative palette columns")
+        object.__setattr__(self, "columns", contiguous(c.astype(np.int64)))
+        object.__setattr__(self, "column_weights", contiguous(w.astype(np.float64)))
 
     def bone_matrices(self, frames: Array, rest_frames: Array,
                       rest_inverse: Array | None = None) -> Array:
@@ -53,7 +78,15 @@ class AvatarSkin:
 
     def vertices(self, frames: Array, rest_frames: Array) -> Array:
         """The skin's vertices (..., V, 3) at canonical world ``frames`` (..., B, 4, 4)."""
-        return self.skin.posed(self.bone_matrices(frames, rest_frames))
+        motions = self.bone_matrices(frames, rest_frames)
+        if self.rig is None:
+            return self.skin.posed(motions)
+        lead = motions.shape[:-3]
+        flat = motions.reshape(-1, *motions.shape[-3:])
+        palette = contiguous(self.rig.palette(flat))
+        out = np.empty((len(flat), self.skin.vertex_count, 3))
+        skin_kernels.blend_skin(self.skin.rest, self.columns, self.column_weights, palette, out)
+        return out.reshape(*lead, self.skin.vertex_count, 3)
 
 
 def _packed(a: Array, dtype: str) -> str:
@@ -74,9 +107,17 @@ def skin_to_json(skin: AvatarSkin, topology: Topology) -> dict[str, Any]:
     values = {"rest": s.rest, "bones": s.bones, "weights": s.weights, "triangles": s.triangles,
               "regions": s.labels, "dominant": skin.dominant,
               "source_vertices": skin.source_vertices}
-    return {"mesh": skin.mesh, "vertices": s.vertex_count, "triangle_count": len(s.triangles),
-            "bone_names": [*topology.bone_names, ""], "region_names": list(REGIONS),
-            **{name: _packed(values[name], dtype) for name, dtype, _ in _SKIN_ARRAYS}}
+    doc = {"mesh": skin.mesh, "vertices": s.vertex_count, "triangle_count": len(s.triangles),
+           "bone_names": [*topology.bone_names, ""], "region_names": list(REGIONS),
+           **{name: _packed(values[name], dtype) for name, dtype, _ in _SKIN_ARRAYS},
+           "rig": None}
+    if skin.rig is not None:
+        assert skin.columns is not None and skin.column_weights is not None
+        doc["rig"] = {**skin_rig_to_json(skin.rig, _packed),
+                      "influences": int(skin.columns.shape[1]),
+                      "columns": _packed(skin.columns, "<i4"),
+                      "column_weights": _packed(skin.column_weights, "<f8")}
+    return doc
 
 
 def _unpacked(f: Any, dtype: str, rows: int, width: int) -> NDArray[Any]:
@@ -111,7 +152,21 @@ def read_skin(f: Any, topology: Topology) -> AvatarSkin:
         skin = Skin(a["rest"], a["bones"], a["weights"], a["triangles"], a["regions"])
     except ValueError as exc:
         raise f.fail(f"a valid skin ({exc})") from None
-    return AvatarSkin(skin, a["dominant"], a["source_vertices"], f["mesh"].string())
+    rig_field = f.get("rig", None)
+    if rig_field.value is None:
+        return AvatarSkin(skin, a["dominant"], a["source_vertices"], f["mesh"].string())
+    rig = read_skin_rig(rig_field, _unpacked)
+    k = rig_field["influences"].integer()
+    columns = _unpacked(rig_field["columns"], "<i4", v, k).reshape(v, k)
+    weights = _unpacked(rig_field["column_weights"], "<f8", v, k).reshape(v, k)
+    top = len(topology.bones) + rig.palette_size
+    if columns.size and (columns.min() < 0 or columns.max() > top):
+        raise rig_field["columns"].fail(f"palette columns in [0, {top}]")
+    try:
+        return AvatarSkin(skin, a["dominant"], a["source_vertices"], f["mesh"].string(), rig,
+                          columns, weights)
+    except ValueError as exc:
+        raise rig_field.fail(f"a valid skin rig ({exc})") from None
 
 
 __all__ = ["AvatarSkin", "read_skin", "skin_to_json"]

@@ -48,8 +48,14 @@ USER_SCHEMA = "selfcontact_retarget.user_profile"
 AVATAR_SCHEMA = "selfcontact_retarget.avatar_profile"
 SCHEMA_VERSION = 1
 """The user profile's schema version."""
-AVATAR_SCHEMA_VERSION = 2
-"""The avatar profile's schema version (2: the skin)."""
+AVATAR_SCHEMA_VERSION = 3
+"""The avatar profile's schema version (2: the skin; 3: the skin's rig, the bones driven by
+constraints and the B-bones it deforms with)."""
+
+_AVATAR_VERSION_ADDS = {1: "the avatar's skin", 2: "the skin's B-bones and constraint-driven "
+                        "bones (a Rigify skin that matches what Blender shows)"}
+"""What each avatar schema version after an old one adds, for the message that says to
+recalibrate."""
 
 MAX_EXTENT = 100.0
 """Metres: no bone head, length, radius, point or tracker offset in a profile is larger."""
@@ -519,8 +525,9 @@ def profile_from_json(data: Any, expect: type[T] | None = None) -> Profile:
     version = doc["version"].integer()
     expected = AVATAR_SCHEMA_VERSION if schema == AVATAR_SCHEMA else SCHEMA_VERSION
     if schema == AVATAR_SCHEMA and version < expected:
+        adds = _AVATAR_VERSION_ADDS.get(version, "the avatar's skin")
         raise ProfileError(f"version: this avatar profile has schema version {version}, "
-                           f"without the avatar's skin that version {expected} adds; "
+                           f"without {adds} that version {expected} adds; "
                            "recalibrate the avatar (Calibrate Avatar in the Self-Contact "
                            "panel, or python -m selfcontact_retarget calibrate-avatar)")
     if version != expected:
