@@ -58,6 +58,15 @@ def _supported(c: bpy.types.Constraint) -> bool:
 
 
 def _constraint(armature: bpy.types.Object, c: bpy.types.Constraint) -> ConstraintInfo:
+    if c.type == "ARMATURE":
+        own = [t for t in c.targets if t.target is not None and t.target.name == armature.name
+               and t.subtarget]
+        supported = len(own) == len(c.targets) and not (
+            c.use_deform_preserve_volume or c.use_bone_envelopes or c.use_current_location)
+        return ConstraintInfo(c.type, own[0].subtarget if own else "", float(c.influence),
+                              supported=supported and bool(own),
+                              targets=tuple(t.subtarget for t in own),
+                              weights=tuple(float(t.weight) for t in own))
     target = getattr(c, "target", None)
     own = target is not None and target.name == armature.name \
         and bool(getattr(c, "subtarget", ""))

@@ -43,7 +43,8 @@ copies a scale of one)."""
 class ConstraintInfo:
     """A constraint as the rig has it: Blender's ``kind``, its ``target`` bone (empty for none),
     ``influence``, ``head_tail``, whether its options are ones :class:`SkinRig` reproduces
-    (``supported``), and Stretch To's ``rest_length``, ``volume`` and ``bulge``."""
+    (``supported``), Stretch To's ``rest_length``, ``volume`` and ``bulge``, and an Armature
+    constraint's ``targets`` and their ``weights``."""
 
     kind: str
     target: str
@@ -53,6 +54,13 @@ class ConstraintInfo:
     rest_length: float = 0.0
     volume: int = 0
     bulge: float = 1.0
+    targets: tuple[str, ...] = ()
+    weights: tuple[float, ...] = ()
+
+    @property
+    def reads(self) -> tuple[str, ...]:
+        """The bones it reads."""
+        return self.targets if self.kind == "ARMATURE" else (self.target,)
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,9 +179,10 @@ def skin_columns(rig: RigDescription, follow: IntArray, anchors: set[str],
         if r not in model:
             model[r] = False
             cons = _driving(rig.constraints[r])
-            ok = all(c.supported and c.kind in CONSTRAINT_KINDS and c.target in index
-                     for c in cons)
-            reads = [int(rig.parents[r])] + [index[c.target] for c in cons if c.target in index]
+            ok = all(c.supported and c.kind in CONSTRAINT_KINDS and c.reads
+                     and all(t in index for t in c.reads) for c in cons)
+            reads = [int(rig.parents[r])] + [index[t] for c in cons for t in c.reads
+                                             if t in index]
             for d in reads:
                 if d >= 0:
                     evaluable(d)
@@ -192,7 +201,12 @@ def skin_columns(rig: RigDescription, follow: IntArray, anchors: set[str],
             if p >= 0:
                 place(p)
             for c in _driving(rig.constraints[r]):
-                place(index[c.target])
+                for t in c.reads:
+                    place(index[t])
+                    if c.kind == "ARMATURE":
+                        for h in rig.handles[index[t]]:
+                            if h >= 0:
+                                place(h)
         order.append(r)
 
     def moves_with(r: int) -> int:
@@ -227,15 +241,14 @@ def skin_columns(rig: RigDescription, follow: IntArray, anchors: set[str],
     if not order:
         return SkinColumns(None, columns)
     if samples is not None:
-        order = _checked(rig, samples, order, follow, model, index)
+        order = _checked(rig, samples, order, follow, model, index, bbone_rows)
     row_of = {r: k for k, r in enumerate(order)}
     deform_rows = [r for r in deform_rows if model.get(r, False)]
     for r in set(used_rows) - set(bbone_rows) - set(deform_rows):
         columns[rig.names[r]] = ("bone", int(follow[r]))
-    bbones = tuple((row_of[r], rig.bbones[r], row_of.get(rig.handles[r][0], -1),
-                    row_of.get(rig.handles[r][1], -1)) for r in bbone_rows)
-    skin_rig = dataclasses.replace(_program(rig, order, follow, model, index), bbones=bbones,
+    skin_rig = dataclasses.replace(_program(rig, order, follow, model, index, bbone_rows),
                                    deform=tuple(row_of[r] for r in deform_rows))
+    bbones = skin_rig.bbones
     follow_rows = skin_rig.follow
     first = skin_rig.bbone_columns(static + 1)
     for (row, bbone, _, _), at in zip(skin_rig.bbones, first, strict=True):
@@ -249,11 +262,12 @@ def skin_columns(rig: RigDescription, follow: IntArray, anchors: set[str],
 
 
 def _checked(rig: RigDescription, samples: RigSamples, order: list[int], follow: IntArray,
-             model: dict[int, bool], index: Mapping[str, int]) -> list[int]:
+             model: dict[int, bool], index: Mapping[str, int], bbone_rows: Sequence[int]
+             ) -> list[int]:
     """``order`` with every evaluated bone that the samples contradict (and those that read
     it) taken as its best follower instead (``model`` updated)."""
     for _ in range(len(order)):
-        rig_now = _program(rig, order, follow, model, index)
+        rig_now = _program(rig, order, follow, model, index, bbone_rows)
         poses = rig_now.poses(samples.motions)
         bad = [r for k, r in enumerate(order) if model.get(r, False)
                and _misfit(poses[None, :, k], samples.poses[:, r])[0] > SAMPLE_TOLERANCE]
@@ -269,16 +283,16 @@ def _checked(rig: RigDescription, samples: RigSamples, order: list[int], follow:
 
 
 def _program(rig: RigDescription, order: list[int], follow: IntArray,
-             model: Mapping[int, bool], index: Mapping[str, int]) -> SkinRig:
-    """The :class:`SkinRig` of the bones ``order`` (evaluated where ``model`` says)."""
+             model: Mapping[int, bool], index: Mapping[str, int], bbone_rows: Sequence[int]
+             ) -> SkinRig:
+    """The :class:`SkinRig` of the bones ``order`` (evaluated where ``model`` says) with the
+    B-bones of rig rows ``bbone_rows``."""
     row_of = {r: k for k, r in enumerate(order)}
     evaluated = [model.get(r, False) for r in order]
     constraints = []
     for r, ev in zip(order, evaluated, strict=True):
         cons = _driving(rig.constraints[r]) if ev else []
-        constraints.append(tuple(RigConstraint(CONSTRAINT_KINDS[c.kind], row_of[index[c.target]],
-                                               c.influence, c.head_tail, c.rest_length,
-                                               c.volume, c.bulge) for c in cons))
+        constraints.append(tuple(_reproduced(rig, r, c, row_of, index) for c in cons))
     return SkinRig(tuple(rig.names[r] for r in order), rig.rest[order].copy(),
                    rig.lengths[order].copy(),
                    np.array([-1 if ev else int(follow[r]) for r, ev in zip(order, evaluated,
@@ -286,7 +300,33 @@ def _program(rig: RigDescription, order: list[int], follow: IntArray,
                             dtype=np.int64),
                    np.array([row_of.get(int(rig.parents[r]), -1) if ev else -1
                              for r, ev in zip(order, evaluated, strict=True)], dtype=np.int64),
-                   rig.basis[order].copy(), tuple(constraints), rig.armature.copy())
+                   rig.basis[order].copy(), tuple(constraints), rig.armature.copy(),
+                   tuple((row_of[r], rig.bbones[r], row_of.get(rig.handles[r][0], -1),
+                          row_of.get(rig.handles[r][1], -1)) for r in bbone_rows))
+
+
+def _reproduced(rig: RigDescription, owner: int, c: ConstraintInfo, row_of: Mapping[int, int],
+                index: Mapping[str, int]) -> RigConstraint:
+    """Constraint ``c`` of rig bone ``owner`` as :class:`SkinRig` evaluates it (rows of
+    ``row_of``)."""
+    if c.kind != "ARMATURE":
+        return RigConstraint(CONSTRAINT_KINDS[c.kind], row_of[index[c.target]], c.influence,
+                             c.head_tail, c.rest_length, c.volume, c.bulge)
+    head = rig.rest[owner][:3, 3]
+    segments, blends = [], []
+    for t in c.targets:
+        bbone = rig.bbones[index[t]]
+        if bbone is None:
+            segments.append(-1)
+            blends.append(0.0)
+            continue
+        i, blend = segment_blend(bbone, rig.rest[index[t]], head[None])
+        segments.append(int(i[0]))
+        blends.append(float(blend[0]))
+    rows = tuple(row_of[index[t]] for t in c.targets)
+    return RigConstraint(CONSTRAINT_KINDS[c.kind], rows[0], c.influence, targets=rows,
+                         weights=tuple(c.weights), segments=tuple(segments),
+                         blends=tuple(blends))
 
 
 __all__ = ["RigSamples", "SAMPLE_TOLERANCE", "ConstraintInfo", "RigDescription", "SkinColumns",

@@ -12,8 +12,9 @@ A rig bone here is one of two kinds:
   influence (location and scale linearly, rotation by slerp), in world space as Blender does. The
   constraints reproduced: Copy Transforms and Copy Location (world to world, default options),
   Damped Track (Y axis) and Stretch To (swing of Y, with or without keeping the volume), each
-  with its target's head-to-tail point. (Copy Scale is left out: every bone here keeps unit
-  scale.)
+  with its target's head-to-tail point, and Armature (the weighted blend of its targets'
+  deform motions, a B-bone target's at the segment its owner's rest head falls in). (Copy
+  Scale is left out: every bone here keeps unit scale.)
 
 The skin's matrices (the "palette" a vertex's influences index) are the B + 1 canonical motions,
 then each B-bone's N + 1 segment-boundary deform matrices, then the deform motion of each
@@ -34,9 +35,10 @@ from ..geometry.bbones import BBone, deform_matrices
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-COPY_TRANSFORMS, COPY_LOCATION, DAMPED_TRACK, STRETCH_TO = 0, 1, 2, 3
+COPY_TRANSFORMS, COPY_LOCATION, DAMPED_TRACK, STRETCH_TO, ARMATURE = 0, 1, 2, 3, 4
 CONSTRAINT_KINDS = {"COPY_TRANSFORMS": COPY_TRANSFORMS, "COPY_LOCATION": COPY_LOCATION,
-                    "DAMPED_TRACK": DAMPED_TRACK, "STRETCH_TO": STRETCH_TO}
+                    "DAMPED_TRACK": DAMPED_TRACK, "STRETCH_TO": STRETCH_TO,
+                    "ARMATURE": ARMATURE}
 """The constraints reproduced, by Blender's type name, and the codes stored."""
 
 NO_VOLUME, VOLUME_XZ = 0, 1
@@ -95,7 +97,10 @@ class RigConstraint:
     """One constraint of an evaluated bone: ``kind`` (a code of ``CONSTRAINT_KINDS``), its
     ``target`` (a row of the :class:`SkinRig`), ``influence``, ``head_tail`` (the target's point
     from head 0 to tail 1), and for Stretch To its ``rest_length`` (world units), ``volume``
-    (``NO_VOLUME`` or ``VOLUME_XZ``) and ``bulge``."""
+    (``NO_VOLUME`` or ``VOLUME_XZ``) and ``bulge``. An Armature constraint has ``targets``
+    (rows) with ``weights``, and per target the B-bone ``segments`` boundary its owner's rest
+    head falls after (-1: the target's plain motion) and the ``blends`` towards the next one
+    (``target`` is then its first target)."""
 
     kind: int
     target: int
@@ -104,6 +109,10 @@ class RigConstraint:
     rest_length: float = 0.0
     volume: int = NO_VOLUME
     bulge: float = 1.0
+    targets: tuple[int, ...] = ()
+    weights: tuple[float, ...] = ()
+    segments: tuple[int, ...] = ()
+    blends: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,7 +148,8 @@ class SkinRig:
             raise ValueError(f"SkinRig.constraints: expected {k} rows, got "
                              f"{len(self.constraints)}")
         for row in range(k):
-            reads = [c.target for c in self.constraints[row]] + [int(self.parent[row])]
+            reads = [t for c in self.constraints[row] for t in (c.target, *c.targets)] \
+                + [int(self.parent[row])]
             if any(r >= row for r in reads):
                 raise ValueError(f"SkinRig: bone {self.names[row]!r} reads a bone that comes "
                                  "after it (expected dependency order)")
@@ -179,8 +189,9 @@ class SkinRig:
                 np.broadcast_to(local, (f, 4, 4))
             world = a @ start
             for con in self.constraints[k]:
-                world = blend_constraint(world, self._solution(con, world, a @ out[:, con.target],
-                                                                con.target), con.influence)
+                solution = self._deformed(con, world, out) if con.kind == ARMATURE else \
+                    self._solution(con, world, a @ out[:, con.target], con.target)
+                world = blend_constraint(world, solution, con.influence)
             out[:, k] = a_inv @ world
         return out
 
@@ -202,6 +213,25 @@ class SkinRig:
                 if con.volume == VOLUME_XZ else np.ones_like(stretch)
             out[:, :3, :3] = unit * np.stack([side, stretch, side], axis=-1)[:, None]
         return out
+
+    def _deformed(self, con: RigConstraint, owner: Array, poses: Array) -> Array:
+        """An Armature constraint's solution: ``owner`` (F, 4, 4, world) moved by the weighted
+        mean of its targets' deform motions."""
+        by_row = {row: (b, s, e) for row, b, s, e in self.bbones}
+        total = np.zeros((len(owner), 4, 4))
+        for t, w, seg, blend in zip(con.targets, con.weights, con.segments, con.blends,
+                                    strict=True):
+            if seg >= 0 and t in by_row:
+                b, start, end = by_row[t]
+                mats = self.bbone_deform(poses, t, b, start, end)
+                motion = (1.0 - blend) * mats[:, seg] + blend * mats[:, seg + 1]
+            else:
+                motion = poses[:, t] @ np.linalg.inv(self.rest[t])
+            total += w * motion
+        weight = sum(con.weights)
+        if weight <= 0:
+            return owner
+        return self.armature @ (total / weight) @ np.linalg.inv(self.armature) @ owner
 
     def palette(self, motions: ArrayLike) -> Array:
         """The skin's matrices (F, B + 1 + P, 4, 4) at canonical motions (F, B + 1, 4, 4): the
@@ -231,6 +261,6 @@ class SkinRig:
                                rest_shape[None])
 
 
-__all__ = ["CONSTRAINT_KINDS", "COPY_LOCATION", "COPY_TRANSFORMS", "DAMPED_TRACK",
+__all__ = ["ARMATURE", "CONSTRAINT_KINDS", "COPY_LOCATION", "COPY_TRANSFORMS", "DAMPED_TRACK",
            "NO_VOLUME", "STRETCH_TO", "VOLUME_XZ", "RigConstraint", "SkinRig", "axis_scales",
            "blend_constraint", "slerp_rotations"]
