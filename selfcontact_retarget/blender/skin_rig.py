@@ -57,6 +57,25 @@ def _supported(c: bpy.types.Constraint) -> bool:
     return False
 
 
+_ADDING = frozenset({"BEFORE_FULL", "AFTER_FULL", "BEFORE", "AFTER", "BEFORE_SPLIT",
+                     "AFTER_SPLIT"})
+
+
+def _adds_nothing(armature: bpy.types.Object, c: bpy.types.Constraint) -> bool:
+    """Whether ``c`` adds its target's local transform to its owner's, and that transform is
+    the identity (a control nothing moves: its basis at rest, no constraint of its own), as
+    Rigify's face mechanism adds its unkeyed tweak controls."""
+    if c.type != "COPY_TRANSFORMS" or c.owner_space != "LOCAL" or c.mix_mode not in _ADDING \
+            or c.target_space not in ("LOCAL", "LOCAL_OWNER_ORIENT"):
+        return False
+    target = getattr(c, "target", None)
+    if target is None or target.name != armature.name or not c.subtarget:
+        return False
+    bone = armature.pose.bones.get(c.subtarget)
+    return bone is not None and not any(not k.mute for k in bone.constraints) and np.allclose(
+        np.array(bone.matrix_basis), np.eye(4), atol=1e-9)
+
+
 def _constraint(armature: bpy.types.Object, c: bpy.types.Constraint) -> ConstraintInfo:
     if c.type == "ARMATURE":
         own = [t for t in c.targets if t.target is not None and t.target.name == armature.name
@@ -67,6 +86,8 @@ def _constraint(armature: bpy.types.Object, c: bpy.types.Constraint) -> Constrai
                               supported=supported and bool(own),
                               targets=tuple(t.subtarget for t in own),
                               weights=tuple(float(t.weight) for t in own))
+    if _adds_nothing(armature, c):
+        return ConstraintInfo("ADDS_NOTHING", c.subtarget)
     target = getattr(c, "target", None)
     own = target is not None and target.name == armature.name \
         and bool(getattr(c, "subtarget", ""))
@@ -169,12 +190,13 @@ def rig_samples(armature: bpy.types.Object, profile: AvatarProfile,
     if solver is None:
         return None
     skeleton = profile.body.skeleton
-    quats, frames = sample_poses(skeleton, count, seed=1, scale=SAMPLE_SCALE)
+    quats, roots, frames = sample_poses(skeleton, count, seed=1, scale=SAMPLE_SCALE,
+                                        root_motion=True)
     writer = ControlRigPoseWriter(armature, solver)
     poses = []
     try:
-        for q in quats:
-            writer(q, skeleton.rest_frames[0, :3, 3])
+        for q, root in zip(quats, roots, strict=True):
+            writer(q, root)
             evaluated = armature.evaluated_get(bpy.context.evaluated_depsgraph_get())
             poses.append(_matrices(evaluated.pose.bones, "matrix"))
     finally:

@@ -127,25 +127,40 @@ def canonical_followers(rig_names: Sequence[str], rig_parents: Sequence[int],
     return out
 
 
+ROOT_SAMPLE_TURN = 0.6
+"""Radians: how far sample poses with a root motion turn the pelvis, at most."""
+
+ROOT_SAMPLE_SHIFT = 0.3
+"""Metres: how far sample poses with a root motion move the pelvis, at most along each axis."""
+
+
 def sample_poses(skeleton: Skeleton, count: int = SAMPLE_POSES, seed: int = 0,
-                 scale: float = 1.0) -> tuple[Array, Array]:
+                 scale: float = 1.0, root_motion: bool = False) -> tuple[Array, Array, Array]:
     """``count`` poses of ``skeleton``: local rotations (S, B, 4) (w, x, y, z), every bone
     turned from rest about a random axis by up to ``scale`` times its kind's ``SAMPLE_ANGLES``
-    (seeded), and their world frames (S, B, 4, 4) (the root at rest)."""
+    (seeded), the root's positions (S, 3) and their world frames (S, B, 4, 4). The root stays
+    in rest unless ``root_motion``: then the pelvis turns (up to ``ROOT_SAMPLE_TURN``) and
+    moves (up to ``ROOT_SAMPLE_SHIFT``) too."""
     rng = np.random.default_rng(seed)
     n = len(skeleton.topology.bones)
     axis = rng.normal(size=(count, n, 3))
     axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
     most = scale * np.array([SAMPLE_ANGLES[b.kind] for b in skeleton.topology.bones])
+    if root_motion:
+        most = np.where([b.kind == BoneKind.PELVIS for b in skeleton.topology.bones],
+                        ROOT_SAMPLE_TURN, most)
     angle = rng.uniform(0.0, 1.0, size=(count, n, 1)) * most[:, None]
     quats = np.concatenate([np.cos(angle / 2), np.sin(angle / 2) * axis], axis=-1)
-    return quats, world_from_local(skeleton, quats, skeleton.rest_frames[0, :3, 3]).frames
+    roots = np.broadcast_to(skeleton.rest_frames[0, :3, 3], (count, 3)).copy()
+    if root_motion:
+        roots += rng.uniform(-ROOT_SAMPLE_SHIFT, ROOT_SAMPLE_SHIFT, size=(count, 3))
+    return quats, roots, world_from_local(skeleton, quats, roots).frames
 
 
 def sample_motions(skeleton: Skeleton, count: int = SAMPLE_POSES, seed: int = 0) -> Array:
     """Each skinning bone's motion (S, B + 1, 4, 4) over ``count`` poses of ``skeleton``
     (:func:`sample_poses`), the static bone unmoved."""
-    return motions_of(skeleton, sample_poses(skeleton, count, seed)[1])
+    return motions_of(skeleton, sample_poses(skeleton, count, seed)[2])
 
 
 def motions_of(skeleton: Skeleton, frames: Array) -> Array:

@@ -34,9 +34,9 @@ IntArray = NDArray[np.int64]
 logger = logging.getLogger(__name__)
 
 IGNORED = frozenset({"LIMIT_ROTATION", "LIMIT_LOCATION", "LIMIT_SCALE", "LIMIT_DISTANCE",
-                     "MAINTAIN_VOLUME", "TRANSFORM_CACHE", "COPY_SCALE"})
+                     "MAINTAIN_VOLUME", "TRANSFORM_CACHE", "COPY_SCALE", "ADDS_NOTHING"})
 """Constraints that do not move a bone of unit scale at the poses the skin takes (Copy Scale
-copies a scale of one)."""
+copies a scale of one; ``ADDS_NOTHING`` is one the rig reader found to add an identity)."""
 
 
 @dataclass(frozen=True)

@@ -51,9 +51,13 @@ def read_skin_rig(f: Any, unpacked: Callable[..., Any]) -> SkinRig:
             kind = c["kind"].integer()
             if kind not in kinds:
                 raise c["kind"].fail(f"a constraint code in {sorted(kinds)}")
-            cons.append(RigConstraint(kind, c["target"].integer(), c["influence"].number(),
-                                      c["head_tail"].number(), c["rest_length"].number(),
-                                      c["volume"].integer(), c["bulge"].number()))
+            cons.append(RigConstraint(
+                kind, c["target"].integer(), c["influence"].number(), c["head_tail"].number(),
+                c["rest_length"].number(), c["volume"].integer(), c["bulge"].number(),
+                tuple(t.integer() for t in c["targets"].list()),
+                tuple(w.number() for w in c["weights"].list()),
+                tuple(i.integer() for i in c["segments"].list()),
+                tuple(b.number() for b in c["blends"].list())))
         constraints.append(tuple(cons))
     bbones = []
     for b in f["bbones"].list():

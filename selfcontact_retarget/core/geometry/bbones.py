@@ -96,13 +96,13 @@ def _unit_or(v: Array, fallback: tuple[float, float, float], epsilon: float) -> 
 
 def _bezier(controls: Array, t: Array) -> tuple[Array, Array]:
     """Points and (unnormalised) tangents (..., T, 3) of cubics ``controls`` (..., 4, 3) at
-    parameters ``t`` (T,) (de Casteljau)."""
+    parameters ``t`` (T,) or (..., T) (de Casteljau)."""
     c = controls[..., None, :, :]
-    s = t[:, None, None]
+    s = np.asarray(t)[..., :, None, None]
     a = c[..., :3, :] + s * (c[..., 1:, :] - c[..., :3, :])
     b = a[..., :2, :] + s * (a[..., 1:, :] - a[..., :2, :])
     tangent = b[..., 1, :] - b[..., 0, :]
-    return b[..., 0, :] + t[:, None] * tangent, tangent
+    return b[..., 0, :] + np.asarray(t)[..., :, None] * tangent, tangent
 
 
 def _spaced_parameters(controls: Array, scales: Array) -> Array:
@@ -112,18 +112,15 @@ def _spaced_parameters(controls: Array, scales: Array) -> Array:
     points, _ = _bezier(controls, steps)
     run = np.concatenate([np.zeros(points.shape[:-2] + (1,)), np.cumsum(
         np.linalg.norm(np.diff(points, axis=-2), axis=-1), axis=-1)], axis=-1)
-    n = len(scales)
     goal = run[..., -1:] * np.cumsum(scales)[:-1] / scales.sum()  # (..., N - 1)
-    flat_run = run.reshape(-1, CURVE_STEPS + 1)
-    flat_goal = goal.reshape(-1, n - 1)
-    out = np.empty((len(flat_run), n + 1))
-    out[:, 0], out[:, -1] = 0.0, 1.0
-    for r in range(len(flat_run)):
-        k = np.clip(np.searchsorted(flat_run[r], flat_goal[r], side="right"), 1, CURVE_STEPS)
-        lo, hi = flat_run[r, k - 1], flat_run[r, k]
-        frac = np.where(hi > lo, (hi - flat_goal[r]) / np.where(hi > lo, hi - lo, 1.0), 0.0)
-        out[r, 1:-1] = (k - frac) / CURVE_STEPS
-    return out.reshape(run.shape[:-1] + (n + 1,))
+    # the first polyline point at or past each goal (the step it falls in ends there)
+    k = np.clip(np.sum(run[..., None, :] <= goal[..., :, None], axis=-1), 1, CURVE_STEPS)
+    lo = np.take_along_axis(run, k - 1, axis=-1)
+    hi = np.take_along_axis(run, k, axis=-1)
+    frac = np.where(hi > lo, (hi - goal) / np.where(hi > lo, hi - lo, 1.0), 0.0)
+    inner = (k - frac) / CURVE_STEPS
+    ones = np.ones(goal.shape[:-1] + (1,))
+    return np.concatenate([0.0 * ones, inner, ones], axis=-1)
 
 
 def _end_axis(first: Array, second: Array) -> Array:
@@ -254,14 +251,7 @@ class BBone:
         t = _spaced_parameters(controls, scales)  # (..., N + 1)
         first = np.diff(controls, axis=-2)  # (..., 3, 3)
         second = np.diff(first, axis=-2)  # (..., 2, 3)
-        flat_c = controls.reshape(-1, 4, 3)
-        flat_t = t.reshape(-1, n + 1)
-        pos = np.empty((len(flat_c), n + 1, 3))
-        axis = np.empty((len(flat_c), n + 1, 3))
-        for r in range(len(flat_c)):
-            pos[r], axis[r] = _bezier(flat_c[r], flat_t[r])
-        pos = pos.reshape(shape + (n + 1, 3))
-        axis = axis.reshape(shape + (n + 1, 3))
+        pos, axis = _bezier(controls, t)
         pos[..., 0, :], pos[..., -1, :] = controls[..., 0, :], controls[..., 3, :]
         axis[..., 0, :] = _end_axis(first[..., 0, :], second[..., 0, :])
         axis[..., -1, :] = _end_axis(first[..., 2, :], -second[..., 1, :])

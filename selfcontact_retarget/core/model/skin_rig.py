@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -247,18 +248,25 @@ class SkinRig:
             parts.append((a @ poses[:, row] @ np.linalg.inv(self.rest[row]) @ a_inv)[:, None])
         return np.concatenate(parts, axis=1)
 
+    @cached_property
+    def _rest_shapes(self) -> dict[int, Array]:
+        """Each B-bone's boundary frames at rest (N + 1, 4, 4), by row."""
+        out = {}
+        for row, bbone, start, end in self.bbones:
+            prev, next_ = (None if h < 0 else self.rest[h] for h in (start, end))
+            out[row] = bbone.boundaries(self.rest[row], prev, next_, prev, next_, rest=True)
+        return out
+
     def bbone_deform(self, poses: Array, row: int, bbone: BBone, start: int, end: int
                      ) -> Array:
         """One B-bone's boundary deform matrices (F, N + 1, 4, 4), armature space."""
         def handle(h: int, at: Array | None) -> Array | None:
             return None if h < 0 else (self.rest[h] if at is None else at[:, h])
 
-        rest_shape = bbone.boundaries(self.rest[row], handle(start, None), handle(end, None),
-                                      handle(start, None), handle(end, None), rest=True)
         pose_shape = bbone.boundaries(poses[:, row], handle(start, poses), handle(end, poses),
                                       handle(start, None), handle(end, None))
         return deform_matrices(bbone, poses[:, row], self.rest[row], pose_shape,
-                               rest_shape[None])
+                               self._rest_shapes[row][None])
 
 
 __all__ = ["ARMATURE", "CONSTRAINT_KINDS", "COPY_LOCATION", "COPY_TRANSFORMS", "DAMPED_TRACK",
