@@ -193,12 +193,15 @@ def rig_samples(armature: bpy.types.Object, profile: AvatarProfile,
     quats, roots, frames = sample_poses(skeleton, count, seed=1, scale=SAMPLE_SCALE,
                                         root_motion=True)
     writer = ControlRigPoseWriter(armature, solver)
+    rest_quats = np.zeros(quats.shape[1:])
+    rest_quats[:, 0] = 1.0
     poses = []
     try:
-        for q, root in zip(quats, roots, strict=True):
+        for q, root in [(rest_quats, skeleton.rest_frames[0, :3, 3]),
+                        *zip(quats, roots, strict=True)]:
             writer(q, root)
             evaluated = armature.evaluated_get(bpy.context.evaluated_depsgraph_get())
             poses.append(_matrices(evaluated.pose.bones, "matrix"))
     finally:
         writer.restore()
-    return RigSamples(motions_of(skeleton, frames), np.array(poses))
+    return RigSamples(motions_of(skeleton, frames), np.array(poses[1:]), poses[0])

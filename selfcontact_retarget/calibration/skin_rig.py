@@ -116,10 +116,12 @@ sample poses for the model to hold."""
 @dataclass(frozen=True, eq=False)
 class RigSamples:
     """The rig posed as the retarget poses it (a control rig through its controls), at sample
-    canonical ``motions`` (S, B + 1, 4, 4): every bone's armature-space pose (S, R, 4, 4)."""
+    canonical ``motions`` (S, B + 1, 4, 4): every bone's armature-space pose (S, R, 4, 4), and
+    ``neutral`` (R, 4, 4) at the canonical rest pose."""
 
     motions: Array
     poses: Array
+    neutral: Array
 
 
 def _misfit(model: Array, poses: Array) -> Array:
@@ -131,14 +133,14 @@ def _misfit(model: Array, poses: Array) -> Array:
 def sampled_followers(rig: RigDescription, samples: RigSamples, follow: IntArray
                       ) -> tuple[IntArray, Array]:
     """Each rig bone's canonical bone by the samples (R,): the one whose rigid motion it keeps
-    to best (its ``follow`` where that one fits within ``SAMPLE_TOLERANCE``), and how far it
-    stays from that motion (R,)."""
+    to best from its neutral pose (its ``follow`` where that one fits within
+    ``SAMPLE_TOLERANCE``), and how far it stays from that motion (R,)."""
     a = rig.armature
     moved = np.linalg.inv(a) @ samples.motions @ a  # (S, B + 1, 4, 4)
     out = follow.copy()
     error = np.empty(len(rig.names))
     for r in range(len(rig.names)):
-        model = moved @ rig.rest[r]  # (S, B + 1, 4, 4)
+        model = moved @ samples.neutral[r]  # (S, B + 1, 4, 4)
         per = _misfit(np.swapaxes(model, 0, 1), samples.poses[:, r])  # (B + 1,)
         best = int(np.argmin(per))
         keep = per[follow[r]] <= SAMPLE_TOLERANCE
@@ -159,6 +161,7 @@ def skin_columns(rig: RigDescription, follow: IntArray, anchors: set[str],
     as the follower that fits it best."""
     index = {n: i for i, n in enumerate(rig.names)}
     rigid: dict[int, bool] = {}
+    offsets = rig.rest if samples is None else samples.neutral
     if samples is not None:
         follow, error = sampled_followers(rig, samples, follow)
         rigid.update({r: bool(e <= SAMPLE_TOLERANCE) for r, e in enumerate(error)})
@@ -227,7 +230,7 @@ def skin_columns(rig: RigDescription, follow: IntArray, anchors: set[str],
             for h in parts:
                 place(h)
             bbone_rows.append(r)
-        elif evaluable(r):
+        elif evaluable(r) or not np.allclose(offsets[r], rig.rest[r], atol=1e-6):
             place(r)
             deform_rows.append(r)
         else:
@@ -243,10 +246,12 @@ def skin_columns(rig: RigDescription, follow: IntArray, anchors: set[str],
     if samples is not None:
         order = _checked(rig, samples, order, follow, model, index, bbone_rows)
     row_of = {r: k for k, r in enumerate(order)}
-    deform_rows = [r for r in deform_rows if model.get(r, False)]
+    deform_rows = [r for r in deform_rows if model.get(r, False)
+                   or not np.allclose(offsets[r], rig.rest[r], atol=1e-6)]
     for r in set(used_rows) - set(bbone_rows) - set(deform_rows):
         columns[rig.names[r]] = ("bone", int(follow[r]))
-    skin_rig = dataclasses.replace(_program(rig, order, follow, model, index, bbone_rows),
+    skin_rig = dataclasses.replace(_program(rig, order, follow, model, index, bbone_rows,
+                                            offsets),
                                    deform=tuple(row_of[r] for r in deform_rows))
     bbones = skin_rig.bbones
     follow_rows = skin_rig.follow
@@ -267,7 +272,7 @@ def _checked(rig: RigDescription, samples: RigSamples, order: list[int], follow:
     """``order`` with every evaluated bone that the samples contradict (and those that read
     it) taken as its best follower instead (``model`` updated)."""
     for _ in range(len(order)):
-        rig_now = _program(rig, order, follow, model, index, bbone_rows)
+        rig_now = _program(rig, order, follow, model, index, bbone_rows, samples.neutral)
         poses = rig_now.poses(samples.motions)
         bad = [r for k, r in enumerate(order) if model.get(r, False)
                and _misfit(poses[None, :, k], samples.poses[:, r])[0] > SAMPLE_TOLERANCE]
@@ -283,10 +288,10 @@ def _checked(rig: RigDescription, samples: RigSamples, order: list[int], follow:
 
 
 def _program(rig: RigDescription, order: list[int], follow: IntArray,
-             model: Mapping[int, bool], index: Mapping[str, int], bbone_rows: Sequence[int]
-             ) -> SkinRig:
+             model: Mapping[int, bool], index: Mapping[str, int], bbone_rows: Sequence[int],
+             offsets: Array) -> SkinRig:
     """The :class:`SkinRig` of the bones ``order`` (evaluated where ``model`` says) with the
-    B-bones of rig rows ``bbone_rows``."""
+    B-bones of rig rows ``bbone_rows``, followers keeping ``offsets`` (R, 4, 4)."""
     row_of = {r: k for k, r in enumerate(order)}
     evaluated = [model.get(r, False) for r in order]
     constraints = []
@@ -302,7 +307,8 @@ def _program(rig: RigDescription, order: list[int], follow: IntArray,
                              for r, ev in zip(order, evaluated, strict=True)], dtype=np.int64),
                    rig.basis[order].copy(), tuple(constraints), rig.armature.copy(),
                    tuple((row_of[r], rig.bbones[r], row_of.get(rig.handles[r][0], -1),
-                          row_of.get(rig.handles[r][1], -1)) for r in bbone_rows))
+                          row_of.get(rig.handles[r][1], -1)) for r in bbone_rows),
+                   offset=offsets[order].copy())
 
 
 def _reproduced(rig: RigDescription, owner: int, c: ConstraintInfo, row_of: Mapping[int, int],

@@ -30,6 +30,7 @@ def skin_rig_to_json(rig: SkinRig, packed: Callable[[Any, str], str]) -> dict[st
         "bbones": [{"row": row, "start": start, "end": end, **dataclasses.asdict(b)}
                    for row, b, start, end in rig.bbones],
         "deform": list(rig.deform),
+        "offset": None if rig.offset is None else packed(rig.offset, "<f8"),
     }
 
 
@@ -69,10 +70,13 @@ def read_skin_rig(f: Any, unpacked: Callable[..., Any]) -> SkinRig:
         except (TypeError, ValueError) as exc:
             raise b.fail(f"valid B-bone settings ({exc})") from None
         bbones.append((b["row"].integer(), settings, b["start"].integer(), b["end"].integer()))
+    offset_field = f.get("offset", None)
+    offset = None if offset_field.value is None else \
+        unpacked(offset_field, "<f8", k, 16).reshape(k, 4, 4)
     try:
         return SkinRig(names, rest, lengths.astype(np.float64), follow, parent, basis,
                        tuple(constraints), armature, tuple(bbones),
-                       tuple(d.integer() for d in f["deform"].list()))
+                       tuple(d.integer() for d in f["deform"].list()), offset)
     except ValueError as exc:
         raise f.fail(f"a valid skin rig ({exc})") from None
 

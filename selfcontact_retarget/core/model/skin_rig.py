@@ -123,8 +123,10 @@ class SkinRig:
     ``lengths`` (K,), ``follow`` (K,) the canonical bone each follower keeps to (-1: evaluated),
     ``parent`` (K,) an evaluated bone's parent row (-1: none), ``basis`` (K, 4, 4) its basis,
     ``constraints`` (K,) its constraints; ``armature`` (4, 4) the armature's world matrix;
-    ``bbones`` (row, settings, start handle row, end handle row; -1 for none) per B-bone, and
-    ``deform`` the rows of evaluated plain deform bones (their own palette entries)."""
+    ``bbones`` (row, settings, start handle row, end handle row; -1 for none) per B-bone,
+    ``deform`` the rows of plain deform bones with palette entries of their own (evaluated, or
+    kept off their rest by the rig), and ``offset`` (K, 4, 4) the armature-space pose each
+    follower has when the canonical bones are at rest (None: its rest matrix)."""
 
     names: tuple[str, ...]
     rest: Array
@@ -136,6 +138,7 @@ class SkinRig:
     armature: Array
     bbones: tuple[tuple[int, BBone, int, int], ...] = ()
     deform: tuple[int, ...] = ()
+    offset: Array | None = None
 
     def __post_init__(self) -> None:
         k = len(self.names)
@@ -145,6 +148,9 @@ class SkinRig:
                                    ("armature", self.armature, (4, 4))):
             if np.shape(value) != shape:
                 raise ValueError(f"SkinRig.{name}: expected shape {shape}, got {np.shape(value)}")
+        if self.offset is not None and np.shape(self.offset) != (k, 4, 4):
+            raise ValueError(f"SkinRig.offset: expected shape {(k, 4, 4)}, got "
+                             f"{np.shape(self.offset)}")
         if len(self.constraints) != k:
             raise ValueError(f"SkinRig.constraints: expected {k} rows, got "
                              f"{len(self.constraints)}")
@@ -179,10 +185,11 @@ class SkinRig:
         a_inv = np.linalg.inv(a)
         f = len(m)
         out = np.empty((f, len(self.names), 4, 4))
+        offset = self.rest if self.offset is None else self.offset
         for k in range(len(self.names)):
             c = int(self.follow[k])
             if c >= 0:
-                out[:, k] = a_inv @ m[:, c] @ a @ self.rest[k]
+                out[:, k] = a_inv @ m[:, c] @ a @ offset[k]
                 continue
             p = int(self.parent[k])
             local = self.rest[k] @ self.basis[k]
