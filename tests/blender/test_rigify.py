@@ -147,10 +147,63 @@ def test_live_writes_the_same_controls(retargeted):
     assert armature.pose.bones["upper_arm_parent.L"]["IK_FK"] == pytest.approx(0.0)
 
 
-def test_the_skin_follows_the_rig_where_rigify_hangs_it_from_mechanism_bones(retargeted):
-    """Rigify's breasts and pelvis deform bones hang from its ORG and MCH bones, which no map
-    names: every skin vertex still follows a mapped bone (none is left in rest), and at the
-    scripted contacts the profile's skin stays near the mesh Blender shows."""
+def _apart_mm(meter, meshes, source_vertices, world) -> np.ndarray:
+    """How far (mm) the profile's skin at canonical world frames (B, 4, 4) is from the mesh
+    Blender shows now, per skin vertex."""
+    shown = evaluated_meshes(meshes).vertices[source_vertices]
+    return 1000.0 * np.linalg.norm(shown - meter.vertices(world), axis=-1)
+
+
+def test_the_skin_is_the_mesh_blender_shows_at_the_contacts_and_at_random_poses(retargeted):
+    """The profile's skin (its B-bones and the bones Rigify's constraints drive included)
+    against the evaluated mesh, each pose written to the controls as the live writer writes it:
+    the contact script's holds, and seeded random poses with the pelvis turned and moved."""
+    from selfcontact_retarget.calibration.avatar_skin import sample_poses
+    from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
+
+    _, user, take, holds, doc = retargeted
+    open_avatar_file(Path(doc["out"]))
+    armature = bpy.data.objects[ARMATURE]
+    armature.animation_data.action = None
+    for track in armature.animation_data.nla_tracks:
+        track.mute = True
+    profile = stored_avatar_profile(armature)
+    skin = profile.skin
+    assert skin.rig is not None and len(skin.rig.bbones) >= 20
+    static = len(profile.body.topology.bones)
+    assert not np.any((skin.skin.bones == static) & (skin.skin.weights > 0))
+    skeleton = profile.body.skeleton
+    solved = build_solver(user, profile).solve(take)
+    world = world_from_local(skeleton, solved.local_quats, solved.root).frames
+    quats, roots, random_world = sample_poses(skeleton, 4, seed=11, scale=0.7,
+                                              root_motion=True)
+    meter = SkinMeter(skin, profile.body.topology, skeleton.rest_frames)
+    meshes = skinned_meshes(armature)
+    writer = ControlRigPoseWriter(armature, control_rig_solver(armature, profile))
+    apart = {"holds": [], "random": []}
+    try:
+        for _, k in holds:
+            writer(solved.local_quats[k], solved.root[k])
+            apart["holds"].append(_apart_mm(meter, meshes, skin.source_vertices, world[k]))
+        for q, root, w in zip(quats, roots, random_world, strict=True):
+            writer(q, root)
+            apart["random"].append(_apart_mm(meter, meshes, skin.source_vertices, w))
+    finally:
+        writer.restore()
+    figures = {}
+    for name, rows in apart.items():
+        figures[name] = np.percentile(np.concatenate(rows), [50, 95, 100])
+        print(f"Rigify skin against the shown mesh ({name}), mm: median "
+              f"{figures[name][0]:.3f}, p95 {figures[name][1]:.3f}, max {figures[name][2]:.3f}")
+    # four canonical bones per vertex had left 1.2 mm median, 20 mm p95 and 97 mm at worst
+    # (the B-bones' twist over the upper arms and thighs, the spine's curve)
+    assert figures["holds"][2] < 1.0 and figures["random"][2] < 1.0, figures
+
+
+def test_the_baked_take_moves_the_skin_as_the_profile_says(retargeted):
+    """The baked take played back: the profile's skin at the solved poses against the mesh
+    Blender shows at the holds' times (what is left is the bake's: its reduced keys and
+    their interpolation between frames)."""
     from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
 
     _, user, take, holds, doc = retargeted
@@ -158,9 +211,6 @@ def test_the_skin_follows_the_rig_where_rigify_hangs_it_from_mechanism_bones(ret
     scene = bpy.context.scene
     armature = bpy.data.objects[ARMATURE]
     profile = stored_avatar_profile(armature)
-    skin = profile.skin.skin
-    static = len(profile.body.topology.bones)
-    assert not np.any((skin.bones == static) & (skin.weights > 0))
     solved = build_solver(user, profile).solve(take)
     world = world_from_local(profile.body.skeleton, solved.local_quats, solved.root).frames
     meter = SkinMeter(profile.skin, profile.body.topology, profile.body.skeleton.rest_frames)
@@ -170,13 +220,8 @@ def test_the_skin_follows_the_rig_where_rigify_hangs_it_from_mechanism_bones(ret
     for _, k in holds:
         f = doc["frame_start"] + (take.times[k] - take.times[0]) * fps
         scene.frame_set(int(np.floor(f)), subframe=float(f - np.floor(f)))
-        shown = evaluated_meshes(meshes).vertices[profile.skin.source_vertices]
-        apart.append(np.linalg.norm(shown - meter.vertices(world[k]), axis=-1))
-    apart = np.concatenate(apart) * 1000.0
-    median, p95, worst = np.percentile(apart, [50, 95, 100])
-    print(f"Rigify skin against the shown mesh at the holds, mm: median {median:.2f}, p95 "
+        apart.append(_apart_mm(meter, meshes, profile.skin.source_vertices, world[k]))
+    median, p95, worst = np.percentile(np.concatenate(apart), [50, 95, 100])
+    print(f"Rigify skin against the baked take at the holds, mm: median {median:.2f}, p95 "
           f"{p95:.2f}, max {worst:.2f}")
-    # left in rest, the torso's skin had been up to 1.05 m off (median 3.1, p95 35 mm); what
-    # is left is Rigify's B-bone twist over the upper arms (up to 97 mm) that four-bone
-    # skinning on the canonical bones does not reproduce
-    assert median < 2.0 and p95 < 25.0 and worst < 150.0, (median, p95, worst)
+    assert median < 1.0 and p95 < 3.0 and worst < 10.0, (median, p95, worst)
