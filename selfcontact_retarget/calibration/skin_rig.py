@@ -225,8 +225,8 @@ def skin_columns(rig: RigDescription, follow: IntArray, anchors: set[str],
         bbone = rig.bbones[r]
         start, end = rig.handles[r]
         parts = [r] + [h for h in (start, end) if h >= 0]
-        if bbone is not None and len({moves_with(h) for h in parts}) > 1 or \
-                bbone is not None and moves_with(r) < 0:
+        if (bbone is not None and len({moves_with(h) for h in parts}) > 1) or \
+                (bbone is not None and moves_with(r) < 0):
             for h in parts:
                 place(h)
             bbone_rows.append(r)
@@ -335,5 +335,12 @@ def _reproduced(rig: RigDescription, owner: int, c: ConstraintInfo, row_of: Mapp
                          blends=tuple(blends))
 
 
-__all__ = ["RigSamples", "SAMPLE_TOLERANCE", "ConstraintInfo", "RigDescription", "SkinColumns",
-           "sampled_followers", "skin_columns"]
+__all__ = [
+    "SAMPLE_TOLERANCE",
+    "ConstraintInfo",
+    "RigDescription",
+    "RigSamples",
+    "SkinColumns",
+    "sampled_followers",
+    "skin_columns",
+]

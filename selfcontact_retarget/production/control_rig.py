@@ -34,6 +34,7 @@ from ..core.geometry import transforms as tf
 from ..core.model.control_rigs import BoneConstraint, ControlRigError
 from ..core.model.humanoid import FINGERS, SIDES
 from ..core.model.pose import world_from_local
+from ..core.model.skin_rig import axis_scales, blend_constraint
 
 Array = NDArray[np.float64]
 
@@ -113,41 +114,6 @@ def rigify_control_map(bone_map: Mapping[str, str], bone_names: Collection[str])
 # ---------------------------------------------------------------------------- evaluation
 
 
-def _slerp_rotations(a: Array, b: Array, w: float) -> Array:
-    """Rotations (F, 3, 3) a fraction ``w`` of the way from ``a`` to ``b`` (shortest arc)."""
-    qa = tf.quat_wxyz_from_matrix(a)
-    qb = tf.quat_wxyz_from_matrix(b)
-    dot = np.einsum("fi,fi->f", qa, qb)
-    qb = np.where(dot[:, None] < 0, -qb, qb)
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    small = theta < 1e-8
-    s = np.where(small, 1.0, np.sin(theta))
-    ka = np.where(small, 1.0 - w, np.sin((1.0 - w) * theta) / s)
-    kb = np.where(small, w, np.sin(w * theta) / s)
-    q = ka[:, None] * qa + kb[:, None] * qb
-    return tf.matrix_from_quat_wxyz(q / np.linalg.norm(q, axis=-1, keepdims=True))
-
-
-def _scales(m: Array) -> Array:
-    """The lengths (F, 3) of the three axes of poses (F, 4, 4)."""
-    return np.sqrt(np.einsum("fij,fij->fj", m[:, :3, :3], m[:, :3, :3]))
-
-
-def _blend(old: Array, new: Array, w: float) -> Array:
-    """Blender's blend of a constraint's result into the matrix before it: location and scale
-    linearly, rotation by slerp (F, 4, 4)."""
-    if w >= 1.0 - 1e-9:
-        return new
-    so, sn = _scales(old), _scales(new)
-    rot = _slerp_rotations(old[:, :3, :3] / so[:, None], new[:, :3, :3] / sn[:, None], w)
-    out = np.zeros_like(old)
-    out[:, :3, :3] = rot * ((1.0 - w) * so + w * sn)[:, None]
-    out[:, :3, 3] = (1.0 - w) * old[:, :3, 3] + w * new[:, :3, 3]
-    out[:, 3, 3] = 1.0
-    return out
-
-
 def _solution(kind: str, owner: Array, target: Array) -> Array:
     """What a world-space constraint of ``kind`` with default options makes of ``owner`` given
     its ``target``'s pose (F, 4, 4)."""
@@ -157,9 +123,11 @@ def _solution(kind: str, owner: Array, target: Array) -> Array:
     if kind == "COPY_LOCATION":
         out[:, :3, 3] = target[:, :3, 3]
     elif kind == "COPY_ROTATION":
-        out[:, :3, :3] = (target[:, :3, :3] / _scales(target)[:, None]) * _scales(owner)[:, None]
+        out[:, :3, :3] = (target[:, :3, :3] / axis_scales(target)[:, None]) \
+            * axis_scales(owner)[:, None]
     elif kind == "COPY_SCALE":
-        out[:, :3, :3] = (owner[:, :3, :3] / _scales(owner)[:, None]) * _scales(target)[:, None]
+        out[:, :3, :3] = (owner[:, :3, :3] / axis_scales(owner)[:, None]) \
+            * axis_scales(target)[:, None]
     return out
 
 
@@ -351,7 +319,7 @@ class ControlRigSolver:
                     m_new = carried @ _solution(kind, own, theirs)
                 else:
                     m_new = _solution(kind, m, pose[t])
-                m = _blend(m, m_new, w_)
+                m = blend_constraint(m, m_new, w_)
             pose[b] = m
         return out
 

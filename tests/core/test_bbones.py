@@ -29,9 +29,9 @@ def _bone(ease=(1.0, 1.0), **kw) -> BBone:
                  ease=ease, rest_ease=ease, **kw)
 
 
-def _matrix(rotation=np.eye(3), translation=(0.0, 0.0, 0.0)) -> np.ndarray:
+def _matrix(rotation=None, translation=(0.0, 0.0, 0.0)) -> np.ndarray:
     m = np.eye(4)
-    m[:3, :3] = rotation
+    m[:3, :3] = np.eye(3) if rotation is None else rotation
     m[:3, 3] = translation
     return m
 
@@ -41,8 +41,8 @@ def _chain() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     starting at its tail, all in line (rest matrices)."""
     head = np.array([0.1, 0.2, 0.3])
     bone = _matrix(translation=head)
-    prev = _matrix(translation=head - (0.0, 0.2, 0.0))
-    next_ = _matrix(translation=head + (0.0, LENGTH, 0.0))
+    prev = _matrix(translation=head - np.array([0.0, 0.2, 0.0]))
+    next_ = _matrix(translation=head + np.array([0.0, LENGTH, 0.0]))
     return bone, prev, next_
 
 
@@ -82,9 +82,9 @@ def test_a_rigid_motion_of_the_bone_and_its_handles_moves_every_segment_rigidly(
 
 
 def test_a_bent_child_turns_the_end_of_the_spline_to_its_direction() -> None:
-    bone, prev, _ = _chain()
+    bone, _, _ = _chain()
     turn = transforms.axis_angle_matrix(np.array([0.0, 0.0, 1.0]), np.pi / 3)
-    next_ = _matrix(turn, bone[:3, 3] + (0.0, LENGTH, 0.0))
+    next_ = _matrix(turn, bone[:3, 3] + np.array([0.0, LENGTH, 0.0]))
     frames = _bone().boundaries(bone, None, next_)
     np.testing.assert_allclose(frames[-1, :3, 1], turn[:, 1], atol=1e-9)
     np.testing.assert_allclose(frames[0, :3, :3], np.eye(3), atol=1e-9)  # no start handle
@@ -95,10 +95,10 @@ def test_a_bent_child_turns_the_end_of_the_spline_to_its_direction() -> None:
 
 
 def test_a_child_rolled_about_the_bone_rolls_its_end_by_as_much() -> None:
-    bone, prev, _ = _chain()
+    bone, _, _ = _chain()
     roll = 0.4
     next_ = _matrix(transforms.axis_angle_matrix(np.array([0.0, 1.0, 0.0]), roll),
-                    bone[:3, 3] + (0.0, LENGTH, 0.0))
+                    bone[:3, 3] + np.array([0.0, LENGTH, 0.0]))
     frames = _bone().boundaries(bone, None, next_)
     rolls = np.arctan2(frames[:, 0, 2], frames[:, 2, 2])
     np.testing.assert_allclose(rolls, roll * np.arange(SEGMENTS + 1) / SEGMENTS, atol=1e-9)

@@ -52,7 +52,7 @@ def roll_frames(axis: ArrayLike, roll: ArrayLike) -> Array:
     # near -Y, 1 + y loses its digits: the series of sqrt in x and z stands for it
     theta = np.where(one_plus_y > 6.1e-3, one_plus_y, 0.5 * off_axis + 0.125 * off_axis ** 2)
     safe = np.where(near, 1.0, theta)
-    out = np.empty(n.shape[:-1] + (3, 3))
+    out = np.empty((*n.shape[:-1], 3, 3))
     out[..., 0, 0] = 1.0 - x * x / safe
     out[..., 0, 1] = x
     out[..., 0, 2] = -x * z / safe
@@ -110,7 +110,7 @@ def _spaced_parameters(controls: Array, scales: Array) -> Array:
     the 32-step polyline divided by length in proportion to the segments' ``scales`` (N,)."""
     steps = np.arange(CURVE_STEPS + 1) / CURVE_STEPS
     points, _ = _bezier(controls, steps)
-    run = np.concatenate([np.zeros(points.shape[:-2] + (1,)), np.cumsum(
+    run = np.concatenate([np.zeros((*points.shape[:-2], 1)), np.cumsum(
         np.linalg.norm(np.diff(points, axis=-2), axis=-1), axis=-1)], axis=-1)
     goal = run[..., -1:] * np.cumsum(scales)[:-1] / scales.sum()  # (..., N - 1)
     # the first polyline point at or past each goal (the step it falls in ends there)
@@ -119,7 +119,7 @@ def _spaced_parameters(controls: Array, scales: Array) -> Array:
     hi = np.take_along_axis(run, k, axis=-1)
     frac = np.where(hi > lo, (hi - goal) / np.where(hi > lo, hi - lo, 1.0), 0.0)
     inner = (k - frac) / CURVE_STEPS
-    ones = np.ones(goal.shape[:-1] + (1,))
+    ones = np.ones((*goal.shape[:-1], 1))
     return np.concatenate([0.0 * ones, inner, ones], axis=-1)
 
 
@@ -137,9 +137,10 @@ def _end_axis(first: Array, second: Array) -> Array:
 class BBone:
     """One B-bone's settings as Blender stores them: ``segments`` N, rest ``length``;
     ``handles`` the (start, end) handle types (``HANDLE_*``), whether each handle bone is a
-    B-bone itself (``handle_bbone``) and its rest length (``handle_lengths``); ``ease`` (2,) (the bone's ease in/out plus the pose
-    bone's), ``rest_ease`` (2,) the bone's alone; ``roll`` and ``rest_roll`` (2,) likewise (a
-    start roll that adds the previous bone's end roll already holds it); ``curve`` and
+    B-bone itself (``handle_bbone``) and its rest length (``handle_lengths``); ``ease`` (2,)
+    (the bone's ease in/out plus the pose bone's), ``rest_ease`` (2,) the bone's alone;
+    ``roll`` and ``rest_roll`` (2,) likewise (a start roll that adds the previous bone's end
+    roll already holds it); ``curve`` and
     ``rest_curve`` (4,) curve-in x, z and curve-out x, z; ``scale_in``, ``scale_out`` and their
     rest values (3,); ``scale_easing`` Blender's "scale easing" option."""
 
@@ -190,22 +191,13 @@ class BBone:
         epsilon = 1e-5 * length
         roll1 = np.zeros(shape)
         roll2 = np.zeros(shape)
-        h1 = np.broadcast_to(np.array([0.0, 1.0, 0.0]), shape + (3,)).copy()
+        h1 = np.broadcast_to(np.array([0.0, 1.0, 0.0]), (*shape, 3)).copy()
         h2 = h1.copy()
         if prev is not None:
             p = np.asarray(prev, dtype=np.float64)
-            kind, chained = self.handles[0], self.handle_bbone[0]
-            p_head = p[..., :3, 3]
-            p_tail = (p @ np.array([0.0, self.handle_lengths[0], 0.0, 1.0]))[..., :3]
-            if kind == HANDLE_RELATIVE:
-                point = head - (p_head - np.asarray(prev_rest)[..., :3, 3]) if not rest \
-                    else head
-            elif kind == HANDLE_TANGENT:
-                point = head - (p_tail - p_head)
-            else:
-                point = p_head
-            local = transforms.transform_points(inverse, point)
-            chained = chained and kind in (HANDLE_AUTO, HANDLE_ABSOLUTE)
+            local = transforms.transform_points(inverse, self._handle_point(
+                0, p, prev_rest, head, rest))
+            chained = self.handle_bbone[0] and self.handles[0] in (HANDLE_AUTO, HANDLE_ABSOLUTE)
             if chained:
                 local = local - np.array([0.0, length, 0.0])
             h1 = -_unit_or(local, (0.0, -1.0, 0.0), epsilon)
@@ -213,19 +205,9 @@ class BBone:
                 roll1 = roll_of((inverse @ p)[..., :3, :3], h1)
         if next_ is not None:
             q = np.asarray(next_, dtype=np.float64)
-            kind, chained = self.handles[1], self.handle_bbone[1]
-            q_head = q[..., :3, 3]
-            q_tail = (q @ np.array([0.0, self.handle_lengths[1], 0.0, 1.0]))[..., :3]
-            if kind == HANDLE_RELATIVE:
-                point = tail + (q_head - np.asarray(next_rest)[..., :3, 3]) if not rest \
-                    else tail
-            elif kind == HANDLE_TANGENT:
-                point = tail + (q_tail - q_head)
-            else:
-                point = q_tail
-            local = transforms.transform_points(inverse, point)
-            chained = chained and kind in (HANDLE_AUTO, HANDLE_ABSOLUTE)
-            if not chained:
+            local = transforms.transform_points(inverse, self._handle_point(
+                1, q, next_rest, tail, rest))
+            if not (self.handle_bbone[1] and self.handles[1] in (HANDLE_AUTO, HANDLE_ABSOLUTE)):
                 local = local - np.array([0.0, length, 0.0])
             h2 = _unit_or(local, (0.0, 1.0, 0.0), epsilon)
             roll2 = roll_of((inverse @ q)[..., :3, :3], h2)
@@ -238,11 +220,28 @@ class BBone:
         h2 = h2 + np.array([curve[2], 0.0, curve[3]])
         return self._frames(h1, h2, roll1, roll2, s_in, s_out)
 
+    def _handle_point(self, end: int, handle: Array, handle_rest: ArrayLike | None,
+                      anchor: Array, rest: bool) -> Array:
+        """The point (..., 3, armature space) a handle (``end`` 0 the start, 1 the end) pulls
+        the spline towards, by its type: for an automatic or absolute handle the handle bone's
+        head (start) or tail (end); for a relative one the bone's own head or tail moved as the
+        handle bone's head moved from its rest; for a tangent one the head or tail moved back or
+        on by the handle bone's own head-to-tail."""
+        kind, sign = self.handles[end], (-1.0, 1.0)[end]
+        h_head = handle[..., :3, 3]
+        h_tail = (handle @ np.array([0.0, self.handle_lengths[end], 0.0, 1.0]))[..., :3]
+        if kind == HANDLE_RELATIVE:
+            return anchor if rest else \
+                anchor + sign * (h_head - np.asarray(handle_rest)[..., :3, 3])
+        if kind == HANDLE_TANGENT:
+            return anchor + sign * (h_tail - h_head)
+        return h_tail if end else h_head
+
     def _frames(self, h1: Array, h2: Array, roll1: Array, roll2: Array, s_in: Array,
                 s_out: Array) -> Array:
         n, length = self.segments, self.length
         shape = h1.shape[:-1]
-        controls = np.zeros(shape + (4, 3))
+        controls = np.zeros((*shape, 4, 3))
         controls[..., 1, :] = h1
         controls[..., 3, 1] = length
         controls[..., 2, :] = controls[..., 3, :] + h2
@@ -259,7 +258,7 @@ class BBone:
         roll = roll1[..., None] + (roll2 - roll1)[..., None] * fac
         sx = s_in[0] + (s_out[0] - s_in[0]) * fac
         sz = s_in[2] + (s_out[2] - s_in[2]) * fac
-        out = np.zeros(shape + (n + 1, 4, 4))
+        out = np.zeros((*shape, n + 1, 4, 4))
         out[..., :3, :3] = roll_frames(axis, roll)
         out[..., :3, 0] *= sx[:, None]
         out[..., :3, 2] *= sz[:, None]

@@ -23,7 +23,6 @@ evaluated plain deform bone, all in the calibration's world.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
