@@ -187,6 +187,86 @@ def test_an_avatar_profile_of_schema_one_says_to_recalibrate(tmp_path: Path) -> 
     _expect_error(tmp_path, doc, "schema version 1", "recalibrate the avatar")
 
 
+def test_an_avatar_profile_of_schema_two_says_its_skin_lacks_the_bbones(tmp_path: Path) -> None:
+    from selfcontact_retarget.core.formats.profiles import profile_to_json
+
+    doc = profile_to_json(_skinned_avatar())
+    doc["version"] = 2
+    _expect_error(tmp_path, doc, "schema version 2", "B-bones", "recalibrate the avatar")
+
+
+def _rigged_avatar():
+    """The skinned avatar with a skin rig: a follower, a bone that copies it halfway towards
+    another and tracks it, and a B-bone between them; every vertex on three palette columns."""
+    import dataclasses
+
+    from selfcontact_retarget.core.geometry.bbones import HANDLE_AUTO, HANDLE_TANGENT, BBone
+    from selfcontact_retarget.core.model.skin_rig import (
+        ARMATURE,
+        COPY_TRANSFORMS,
+        STRETCH_TO,
+        VOLUME_XZ,
+        RigConstraint,
+        SkinRig,
+    )
+
+    avatar = _skinned_avatar()
+    rest = np.stack([np.eye(4)] * 4)
+    rest[1, :3, 3] = (0.0, 0.2, 0.0)
+    rest[2, :3, 3] = (0.0, 0.1, 0.05)
+    cons = ((), (), (RigConstraint(COPY_TRANSFORMS, 0), RigConstraint(
+        STRETCH_TO, 1, 0.7, 0.5, 0.12, VOLUME_XZ, 0.8)),
+        (RigConstraint(ARMATURE, 2, targets=(2, 0), weights=(0.6, 0.4), segments=(3, -1),
+                       blends=(0.25, 0.0)),))
+    bbone = BBone(5, 0.2, (HANDLE_AUTO, HANDLE_TANGENT), (False, True), (0.3, 0.1),
+                  ease=(0.5, 1.2), roll=(0.1, -0.2), curve=(0.01, 0.0, 0.0, -0.02),
+                  scale_in=(1.1, 1.0, 0.9), scale_easing=True)
+    rig = SkinRig(("a", "b", "c", "d"), rest, np.array([0.2, 0.1, 0.2, 0.05]),
+                  np.array([0, 3, -1, -1]), np.array([-1, -1, 0, -1]),
+                  np.broadcast_to(np.eye(4), (4, 4, 4)).copy(), cons, np.eye(4),
+                  ((2, bbone, 0, 1),), (3,), rest + 1e-3)
+    skin = avatar.skin
+    v = skin.skin.vertex_count
+    rng = np.random.default_rng(4)
+    top = len(avatar.body.topology.bones) + rig.palette_size
+    columns = rng.integers(0, top + 1, size=(v, 3))
+    weights = rng.random((v, 3))
+    weights /= weights.sum(axis=1, keepdims=True)
+    return dataclasses.replace(avatar, skin=dataclasses.replace(
+        skin, rig=rig, columns=columns, column_weights=weights))
+
+
+def test_a_skin_rig_round_trip_is_exact(tmp_path: Path) -> None:
+    from selfcontact_retarget.calibration.avatar_skin import sample_poses
+
+    avatar = _rigged_avatar()
+    save_profile(avatar, tmp_path / "a.json")
+    again = load_avatar_profile(tmp_path / "a.json").skin
+    assert again.rig is not None
+    assert again.rig.constraints == avatar.skin.rig.constraints
+    assert again.rig.bbones == avatar.skin.rig.bbones and again.rig.deform == (3,)
+    np.testing.assert_array_equal(again.columns, avatar.skin.columns)
+    np.testing.assert_array_equal(again.rig.offset, avatar.skin.rig.offset)
+    skeleton = avatar.body.skeleton
+    _, _, frames = sample_poses(skeleton, 2, seed=3, root_motion=True)
+    np.testing.assert_array_equal(again.vertices(frames, skeleton.rest_frames),
+                                  avatar.skin.vertices(frames, skeleton.rest_frames))
+
+
+def test_a_damaged_skin_rig_names_its_field(tmp_path: Path) -> None:
+    from selfcontact_retarget.core.formats.profiles import profile_to_json
+
+    doc = profile_to_json(_rigged_avatar())
+    doc["skin"]["rig"]["constraints"][2][0]["kind"] = 17
+    _expect_error(tmp_path, doc, "skin.rig.constraints[2][0].kind", "constraint code")
+    doc = profile_to_json(_rigged_avatar())
+    doc["skin"]["rig"]["constraints"][0] = [doc["skin"]["rig"]["constraints"][2][0]]
+    _expect_error(tmp_path, doc, "skin.rig", "dependency order")
+    doc = profile_to_json(_rigged_avatar())
+    doc["skin"]["rig"]["bbones"][0]["segments"] = 1
+    _expect_error(tmp_path, doc, "skin.rig.bbones[0]", "at least 2 segments")
+
+
 def test_a_damaged_skin_names_its_field(tmp_path: Path) -> None:
     from selfcontact_retarget.core.formats.profiles import profile_to_json
 
