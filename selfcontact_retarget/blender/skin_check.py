@@ -50,14 +50,15 @@ def measure_shown(armature: bpy.types.Object, profile: AvatarProfile, times: np.
     # the mesh is read back into the world the profile was calibrated in
     back = profile.rig.armature_matrix @ np.linalg.inv(matrix_array(armature.matrix_world))
     before = scene.frame_current, scene.frame_subframe
+    solved_skin = list(meter.each_vertices(frames, np.asarray(picked, dtype=np.int64)))
     try:
-        for f in picked:
+        for k, f in enumerate(picked):
             at = frame_start + (float(times[f]) - float(times[0])) * fps
             whole = math.floor(at)
             scene.frame_set(whole, subframe=at - whole)
             shown = evaluated_vertices(meshes)[profile.skin.source_vertices] @ back[:3, :3].T \
                 + back[:3, 3]
-            apart.append(float(np.linalg.norm(shown - meter.vertices(frames[f]), axis=1).max()))
+            apart.append(float(np.linalg.norm(shown - solved_skin[k], axis=1).max()))
             pairs = [(int(j), int(target_bones[j]), int(touched[contact[f, j]]))
                      for j in np.flatnonzero(contact[f] >= 0) if touched[contact[f, j]] >= 0]
             g, depth, share = meter.measure_frame(shown, pairs)

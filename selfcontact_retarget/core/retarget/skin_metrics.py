@@ -53,6 +53,9 @@ STRIDE = 12
 CONTACT_STRIDE = 3
 """Frames with a source contact are measured one in this many."""
 
+BATCH = 32
+"""Poses skinned at once."""
+
 
 @dataclass(frozen=True, eq=False)
 class SkinMeter:
@@ -82,6 +85,14 @@ class SkinMeter:
     def vertices(self, frames: Array) -> Array:
         """The skin (..., V, 3) at canonical world frames (..., B, 4, 4)."""
         return self.skin.vertices(frames, self.rest_frames)
+
+    def each_vertices(self, frames: Array, rows: IntArray):
+        """The skin (V, 3) at each of the poses ``rows`` of canonical world ``frames``
+        (F, B, 4, 4), in order, skinned ``BATCH`` poses at a time (a skin rig's bones are
+        evaluated for a batch at once: per pose, a batch costs a tenth of a single pose)."""
+        for start in range(0, len(rows), BATCH):
+            chunk = rows[start:start + BATCH]
+            yield from self.vertices(frames[chunk])
 
     def toucher(self, bone: int) -> IntArray:
         """The vertices whose heaviest bone is ``bone`` (else those of its region)."""
@@ -147,13 +158,13 @@ def measure_skin(meter: SkinMeter, frames: Array, contact: IntArray,
     penetration = np.full(f_count, np.nan)
     inside = np.full(f_count, np.nan)
     touched = np.where(element_bones >= 0, meter.regions[np.maximum(element_bones, 0)], -1)
-    for f in range(f_count):
+    held_any = (contact >= 0).any(axis=1)
+    every = np.arange(f_count)
+    rows = every[np.where(held_any, every % contact_stride, every % stride) == 0]
+    for f, vertices in zip(rows, meter.each_vertices(frames, rows), strict=True):
         held = np.flatnonzero(contact[f] >= 0)
-        if (f % contact_stride if held.size else f % stride):
-            continue
         pairs = [(int(j), int(target_bones[j]), int(touched[contact[f, j]])) for j in held
                  if touched[contact[f, j]] >= 0]
-        vertices = meter.vertices(frames[f])
         gaps, penetration[f], inside[f] = meter.measure_frame(vertices, pairs)
         for (j, _, _), g in zip(pairs, gaps, strict=True):
             gap[f, j] = g
@@ -178,11 +189,11 @@ def scripted_contact_figures(meter: SkinMeter, frames: Array, toucher: int, regi
     """Over the poses ``rows`` of canonical world ``frames`` (F, B, 4, 4): the skin gap (K,)
     from bone ``toucher``'s vertices to region ``region`` and the deepest penetration (K,)."""
     gaps, depths = np.empty(len(rows)), np.empty(len(rows))
-    for k, f in enumerate(rows):
-        g, depths[k], _ = meter.measure_frame(meter.vertices(frames[f]), [(0, toucher, region)])
+    for k, vertices in enumerate(meter.each_vertices(frames, np.asarray(rows))):
+        g, depths[k], _ = meter.measure_frame(vertices, [(0, toucher, region)])
         gaps[k] = g[0]
     return gaps, depths
 
 
-__all__ = ["CONTACT_STRIDE", "STRIDE", "SkinMeter", "SkinSide", "measure_skin",
+__all__ = ["BATCH", "CONTACT_STRIDE", "STRIDE", "SkinMeter", "SkinSide", "measure_skin",
            "scripted_contact_figures", "toucher_bone"]
