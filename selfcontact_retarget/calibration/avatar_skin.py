@@ -32,6 +32,7 @@ from ..core.model.control_rigs import deform_twins
 from ..core.model.humanoid import BoneKind, Topology
 from ..core.model.pose import world_from_local
 from ..core.model.skin_regions import REGION_INDEX, bone_regions
+from ..core.model.skin_rig import SkinRig
 from .skin_rig import RigDescription, RigSamples, SkinColumns, skin_columns
 
 Array = NDArray[np.float64]
@@ -348,10 +349,12 @@ def avatar_skin(mesh: SkinnedMesh, rig_names: Sequence[str], rig_parents: Sequen
                                                      mesh.group_starts[v + 1]], strict=True)
                    if w > 0 and mesh.group_names[g] in deform_names})
     columns = skin_columns(rig, follow, anchors, used, static, samples)
-    if columns.rig is None:
-        return AvatarSkin(skin, dominant[keep], keep.astype(np.int64), mesh.name)
     c, w = palette_influences(mesh, keep, deform_names, columns, rig.armature, static)
-    return AvatarSkin(skin, dominant[keep], keep.astype(np.int64), mesh.name, columns.rig, c, w)
+    if columns.rig is None and np.count_nonzero(w > 0, axis=1).max(initial=0) <= INFLUENCES:
+        return AvatarSkin(skin, dominant[keep], keep.astype(np.int64), mesh.name)
+    # the mesh's own blend: every deform bone of a vertex, as many as it has
+    skin_rig = columns.rig if columns.rig is not None else SkinRig.empty(rig.armature)
+    return AvatarSkin(skin, dominant[keep], keep.astype(np.int64), mesh.name, skin_rig, c, w)
 
 
 def skinned_mesh(vertices: ArrayLike, triangles: ArrayLike, groups: Sequence[Sequence[tuple[

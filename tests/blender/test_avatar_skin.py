@@ -70,7 +70,9 @@ def test_skin_matches_blenders_evaluated_mesh(registered, stem):
     np.testing.assert_array_equal(again.skin.triangles, skin.skin.triangles)
     user, take = performance()
     solved = build_solver(user, profile).solve(take)
-    assert _compare(armature, profile, solved) < 1e-3
+    # every deform bone of a vertex blended as the Armature modifier blends them (four
+    # canonical bones per vertex had left up to 7.7 mm at the contact script's holds)
+    assert _compare(armature, profile, solved) < 1e-4
 
 
 def test_skin_rest_shows_shape_keys(registered):

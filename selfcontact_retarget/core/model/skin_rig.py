@@ -163,6 +163,15 @@ class SkinRig:
             if not (0 <= row < k and -1 <= start < k and -1 <= end < k):
                 raise ValueError(f"SkinRig.bbones: rows out of range ({row}, {start}, {end})")
 
+    @classmethod
+    def empty(cls, armature: ArrayLike) -> SkinRig:
+        """A rig of no bones: its palette is the canonical motions alone (a skin that blends
+        more than four canonical bones per vertex, as the mesh does)."""
+        none = np.zeros((0, 4, 4))
+        return cls((), none, np.zeros(0), np.zeros(0, dtype=np.int64),
+                   np.zeros(0, dtype=np.int64), none.copy(), (),
+                   np.asarray(armature, dtype=np.float64))
+
     @property
     def palette_size(self) -> int:
         """Matrices after the canonical motions: the B-bones' boundaries and the deform bones."""
