@@ -5,7 +5,13 @@ Weights: a rig bone that the rig map names moves as its canonical bone does; an 
 bone (a twist bone, a breast bone) is carried by its parent with its rest offset (as the bake
 and the live step leave it), so it moves as its nearest mapped ancestor's canonical bone; a
 bone with no mapped ancestor stays in rest (the "static" bone, index B). A vertex keeps its four
-heaviest canonical bones, renormalised, as Blender's Armature modifier normalises them.
+heaviest canonical bones, renormalised, as Blender's Armature modifier normalises them: the
+skin's coarse description (its regions, the solver's solid).
+
+Given the rig (``blender.skin_rig`` reads it), each vertex also keeps every deform bone the
+mesh blends it by, as Blender's Armature modifier blends them: onto the canonical motions, the
+B-bones' segments and the bones constraints drive (``skin_rig``), so that the profile's skin is
+the mesh Blender shows.
 
 Decimation: vertex clustering on a grid, never across two dominant bones, with a finer grid on
 the hands and fingers (fingertip contacts are measured there); each cluster is represented by

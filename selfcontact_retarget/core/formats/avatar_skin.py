@@ -156,6 +156,8 @@ def read_skin(f: Any, topology: Topology) -> AvatarSkin:
     if rig_field.value is None:
         return AvatarSkin(skin, a["dominant"], a["source_vertices"], f["mesh"].string())
     rig = read_skin_rig(rig_field, _unpacked)
+    if rig.follow.size and (rig.follow.min() < -1 or rig.follow.max() > len(topology.bones)):
+        raise rig_field["follow"].fail(f"canonical bones in [-1, {len(topology.bones)}]")
     k = rig_field["influences"].integer()
     columns = _unpacked(rig_field["columns"], "<i4", v, k).reshape(v, k)
     weights = _unpacked(rig_field["column_weights"], "<f8", v, k).reshape(v, k)
