@@ -147,11 +147,11 @@ def test_live_writes_the_same_controls(retargeted):
     assert armature.pose.bones["upper_arm_parent.L"]["IK_FK"] == pytest.approx(0.0)
 
 
-def _apart_mm(meter, meshes, source_vertices, world) -> np.ndarray:
-    """How far (mm) the profile's skin at canonical world frames (B, 4, 4) is from the mesh
-    Blender shows now, per skin vertex."""
-    shown = evaluated_meshes(meshes).vertices[source_vertices]
-    return 1000.0 * np.linalg.norm(shown - meter.vertices(world), axis=-1)
+def _apart_mm(meter, shown, world) -> np.ndarray:
+    """How far (mm) the profile's skin at canonical world frames (F, B, 4, 4) is from the
+    meshes Blender showed there (F, V, 3), per pose and skin vertex (one skinning of them all:
+    the skin rig's cost is per call)."""
+    return 1000.0 * np.linalg.norm(np.asarray(shown) - meter.vertices(world), axis=-1)
 
 
 def test_the_skin_is_the_mesh_blender_shows_at_the_contacts_and_at_random_poses(retargeted):
@@ -180,22 +180,23 @@ def test_the_skin_is_the_mesh_blender_shows_at_the_contacts_and_at_random_poses(
     meter = SkinMeter(skin, profile.body.topology, skeleton.rest_frames)
     meshes = skinned_meshes(armature)
     writer = ControlRigPoseWriter(armature, control_rig_solver(armature, profile))
-    apart = {"holds": [], "random": []}
+    rows = [k for _, k in holds]
+    poses = {"holds": (solved.local_quats[rows], solved.root[rows], world[rows]),
+             "random": (quats, roots, random_world)}
+    figures = {}
     try:
-        for _, k in holds:
-            writer(solved.local_quats[k], solved.root[k])
-            apart["holds"].append(_apart_mm(meter, meshes, skin.source_vertices, world[k]))
-        for q, root, w in zip(quats, roots, random_world, strict=True):
-            writer(q, root)
-            apart["random"].append(_apart_mm(meter, meshes, skin.source_vertices, w))
+        for name, (q, root, w) in poses.items():
+            shown = []
+            for k in range(len(q)):
+                writer(q[k], root[k])
+                shown.append(evaluated_meshes(meshes).vertices[skin.source_vertices])
+            figures[name] = np.percentile(_apart_mm(meter, shown, w), [50, 95, 100])
     finally:
         writer.restore()
-    figures = {}
-    for name, rows in apart.items():
-        figures[name] = np.percentile(np.concatenate(rows), [50, 95, 100])
+    for name in poses:
         print(f"Rigify skin against the shown mesh ({name}), mm: median "
               f"{figures[name][0]:.3f}, p95 {figures[name][1]:.3f}, max {figures[name][2]:.3f}")
-    # four canonical bones per vertex had left 1.2 mm median, 20 mm p95 and 97 mm at worst
+    # four canonical bones per vertex had left 0.87 mm median, 20 mm p95 and 97 mm at worst
     # (the B-bones' twist over the upper arms and thighs, the spine's curve)
     assert figures["holds"][2] < 1.0 and figures["random"][2] < 1.0, figures
 
@@ -216,12 +217,13 @@ def test_the_baked_take_moves_the_skin_as_the_profile_says(retargeted):
     meter = SkinMeter(profile.skin, profile.body.topology, profile.body.skeleton.rest_frames)
     meshes = skinned_meshes(armature)
     fps = scene.render.fps / scene.render.fps_base
-    apart = []
+    shown = []
     for _, k in holds:
         f = doc["frame_start"] + (take.times[k] - take.times[0]) * fps
         scene.frame_set(int(np.floor(f)), subframe=float(f - np.floor(f)))
-        apart.append(_apart_mm(meter, meshes, profile.skin.source_vertices, world[k]))
-    median, p95, worst = np.percentile(np.concatenate(apart), [50, 95, 100])
+        shown.append(evaluated_meshes(meshes).vertices[profile.skin.source_vertices])
+    apart = _apart_mm(meter, shown, world[[k for _, k in holds]])
+    median, p95, worst = np.percentile(apart, [50, 95, 100])
     print(f"Rigify skin against the baked take at the holds, mm: median {median:.2f}, p95 "
           f"{p95:.2f}, max {worst:.2f}")
     assert median < 1.0 and p95 < 3.0 and worst < 10.0, (median, p95, worst)
