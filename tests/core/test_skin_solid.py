@@ -27,6 +27,8 @@ from selfcontact_retarget.core.retarget.skin_solid import (
     SWING_CHANGE_COST,
     SWING_RATE,
     SWIVEL_TRIES,
+    TOUCH_END,
+    TOUCH_REACH,
     SkinSolid,
     vertex_normals,
 )
@@ -354,30 +356,37 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     rot = np.ascontiguousarray(frames[..., :3, :3])
     root = np.ascontiguousarray(frames[:, index["upperarm_l"], :3, 3])
     held = np.array([False, True, False, False])  # frame 1's elbow touches something
+    pinned = np.array([False, False, True, False])  # frame 2's upper arm has a hand on it
     lengths = body.skeleton.lengths
     args = (rot, root, index["upperarm_l"], index["forearm_l"], float(lengths[index[
         "upperarm_l"]]), float(lengths[index["forearm_l"]]))
     groups = solid.groups_for("l", False)
 
     def both(start: float, step: np.ndarray | None):
-        got = posed.forearm_poles(*args, "l", groups, held, start, step)
+        got = posed.forearm_poles(*args, "l", groups, held, pinned, start, step)
         want = reference.forearm_poles(
             *args, solid.forearm_local[SIDES.index("l")], SKIN_SINK, SWIVEL_TRIES, POLE_REACH,
-            held, start, np.full(4, np.inf) if step is None else step, SWING_CHANGE_COST,
+            held, pinned, TOUCH_REACH, TOUCH_END, start,
+            np.full(4, np.inf) if step is None else step, SWING_CHANGE_COST,
             posed.placed_centres(), solid.radii, solid.starts, groups)
         np.testing.assert_array_equal(got[1], want[1])
         np.testing.assert_allclose(got[0][got[1]], want[0][got[1]], atol=1e-9)
         np.testing.assert_allclose(got[2], want[2], atol=1e-12)
         return got
 
-    # free to turn: a swing where the forearm sinks, none where the elbow is held
+    # free to turn: a swing where the forearm sinks, none where the upper arm is pinned
     _, moved, swing = both(0.0, None)
-    np.testing.assert_array_equal(moved, [True, False, True, True])
-    # from a swing the other way, by at most 0.1 radians a frame: the held elbow turns back
+    np.testing.assert_array_equal(moved, [True, True, False, True])
+    # the held elbow swings only as far as its forearm then lies on the bulge, less than a
+    # free one swings to leave it
+    free = posed.forearm_poles(*args, "l", groups, np.zeros(4, bool), np.zeros(4, bool))[2]
+    assert 0.0 < swing[1] < free[1]
+    # from a swing the other way, by at most 0.1 radians a frame: the pinned arm turns back
     # only as fast, and the next frames turn on toward the aim
     _, moved, swing = both(-0.3, np.full(4, 0.1))
     np.testing.assert_allclose(np.abs(np.diff(swing, prepend=-0.3)), 0.1, atol=1e-12)
-    assert np.all(moved)
+    np.testing.assert_allclose(swing[2], 0.0, atol=1e-12)  # (turned back by then)
+    np.testing.assert_array_equal(moved, [True, True, False, True])
     # a swing before that is not finite starts afresh, as without one
     np.testing.assert_array_equal(both(np.nan, np.full(4, 0.1))[2],
                                   both(0.0, np.full(4, 0.1))[2])

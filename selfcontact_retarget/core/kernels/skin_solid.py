@@ -102,14 +102,24 @@ def _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, laz
     """The deepest ball of ``groups`` (the chosen groups' indices) that point (x, y, z) lies
     in at pose ``f``: its depth r - |x - c| (0 when in none) and the unit direction from its
     centre to the point, into ``out`` (4,)."""
-    best = 0.0
-    out[0], out[1], out[2], out[3] = 0.0, 0.0, 0.0, 0.0
+    _deepest_above(x, y, z, 0.0, f, centres, radii, starts, group_centre, group_radius, lazy,
+                   groups, out)
+
+
+@jit
+def _deepest_above(x, y, z, floor, f, centres, radii, starts, group_centre, group_radius,
+                   lazy, groups, out):
+    """:func:`_deepest`, the depth r - |x - c| signed and no less than ``floor`` (<= 0): a
+    point outside every ball but within -``floor`` of one gets minus its distance from the
+    nearest (a gap), one farther ``floor``."""
+    best = floor
+    out[0], out[1], out[2], out[3] = floor, 0.0, 0.0, 0.0
     for k in range(groups.shape[0]):
         g = groups[k]
         dx = x - group_centre[f, g, 0]
         dy = y - group_centre[f, g, 1]
         dz = z - group_centre[f, g, 2]
-        reach = group_radius[f, g]
+        reach = group_radius[f, g] - floor
         if dx * dx + dy * dy + dz * dz >= reach * reach:
             continue
         _placed(f, g, starts, centres, lazy)
@@ -117,13 +127,13 @@ def _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, laz
             dx = x - centres[f, n, 0]
             dy = y - centres[f, n, 1]
             dz = z - centres[f, n, 2]
-            r = radii[n]
+            r = radii[n] - floor
             d2 = dx * dx + dy * dy + dz * dz
             if d2 >= r * r:
                 continue
             d = math.sqrt(d2)
-            if r - d > best:
-                best = r - d
+            if r - d + floor > best:
+                best = r - d + floor
                 out[0] = best
                 if d > 1e-12:
                     out[1], out[2], out[3] = dx / d, dy / d, dz / d
@@ -291,26 +301,30 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
 
 
 @jit
-def _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts, group_centre,
+def _forearm_depth(r, ex, ey, ez, local, floor, end, f, centres, radii, starts, group_centre,
                    group_radius, lazy, groups, best):
     """The deepest of a forearm's samples ``local`` (S, 3), placed by rotation ``r`` (3, 3)
-    from its elbow (ex, ey, ez), in the balls of ``groups`` at pose ``f``."""
-    deepest = 0.0
+    from its elbow (ex, ey, ez), in the balls of ``groups`` at pose ``f`` (0 when in none),
+    and the deepest of those within ``end`` of the elbow along the bone, signed down to
+    ``floor`` (:func:`_deepest_above`; ``floor`` when ``end`` takes none)."""
+    deepest, touch = 0.0, floor
     for s in range(local.shape[0]):
         lx, ly, lz = local[s, 0], local[s, 1], local[s, 2]
         x = r[0, 0] * lx + r[0, 1] * ly + r[0, 2] * lz + ex
         y = r[1, 0] * lx + r[1, 1] * ly + r[1, 2] * lz + ey
         z = r[2, 0] * lx + r[2, 1] * ly + r[2, 2] * lz + ez
-        _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, lazy, groups,
-                 best)
-        if best[0] > deepest:
-            deepest = best[0]
-    return deepest
+        _deepest_above(x, y, z, floor, f, centres, radii, starts, group_centre, group_radius,
+                       lazy, groups, best)
+        deepest = max(deepest, best[0])
+        if lz < end:
+            touch = max(touch, best[0])
+    return deepest, touch
 
 
 @jit
-def _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local, f, centres, radii,
-                 starts, group_centre, group_radius, lazy, groups, best, turn, turned, elbow):
+def _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local, floor, end, f,
+                 centres, radii, starts, group_centre, group_radius, lazy, groups, best, turn,
+                 turned, elbow):
     """The deepest of a forearm's samples (:func:`_forearm_depth`) with its arm (lower bone
     rotation ``r``, elbow (ex, ey, ez)) turned by ``angle`` radians about the unit axis
     (wx, wy, wz) through its root (rx, ry, rz); the turned elbow into ``elbow`` (3,)."""
@@ -322,14 +336,16 @@ def _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local, f, centres
     elbow[0] = rx + turn[0, 0] * ox + turn[0, 1] * oy + turn[0, 2] * oz
     elbow[1] = ry + turn[1, 0] * ox + turn[1, 1] * oy + turn[1, 2] * oz
     elbow[2] = rz + turn[2, 0] * ox + turn[2, 1] * oy + turn[2, 2] * oz
-    return _forearm_depth(turned, elbow[0], elbow[1], elbow[2], local, f, centres, radii,
-                          starts, group_centre, group_radius, lazy, groups, best)
+    return _forearm_depth(turned, elbow[0], elbow[1], elbow[2], local, floor, end, f,
+                          centres, radii, starts, group_centre, group_radius, lazy, groups,
+                          best)
 
 
 @jit
 def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles,
-                         pole_reach, held, start, step, change_cost, centres, radii, starts,
-                         group_centre, group_radius, lazy, groups, poles, moved, swing):
+                         pole_reach, held, pinned, touch_reach, touch_end, start, step,
+                         change_cost, centres, radii, starts, group_centre, group_radius, lazy,
+                         groups, poles, moved, swing):
     """Where an arm's elbow is to swing about the shoulder-wrist axis so that its forearm
     comes out of the balls of ``groups``, for one limb placed at F poses in turn: its upper
     and lower bones ``upper``, ``lower`` of world rotations ``rot`` (F, B, 3, 3), from its
@@ -342,8 +358,11 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     frame before's swing that leaves the least depth beyond ``allowed``, each costing
     ``change_cost`` metres per metre its elbow travels from where the frame before's swing
     put it (of equal costs the first: no swing, then the frame before's, then ``angles``,
-    smallest first); elsewhere, and where the elbow is ``held`` (F,) (it touches something,
-    which a swing would take it off), no swing. The pole to solve the arm through again, the
+    smallest first). Where the elbow is ``held`` (F,) (it touches something) the gap of the
+    forearm's ``touch_end`` share nearest the elbow (down to ``touch_reach`` metres) costs
+    as a depth does: it swings to lie on the skin, not off it. Elsewhere, and where the arm
+    is ``pinned`` (F,) (the other hand is on its upper arm, which a swing would move), the
+    aim is no swing. The pole to solve the arm through again, the
     elbow so turned carried at least ``pole_reach`` off the axis (so that the swivel follows
     it wholly), goes into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
     best = np.empty(4)
@@ -377,30 +396,34 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
         along = ox * wx + oy * wy + oz * wz
         off = math.sqrt(max(ox * ox + oy * oy + oz * oz - along * along, 0.0))
         aim = 0.0
-        if not held[f]:
-            # the groups the forearm can reach as it swings: within its half length and skin
-            # of its middle, and twice the elbow's distance from the axis (the most a swing
-            # moves it)
-            count = _nearby(ex + 0.5 * l2 * r[0, 2], ey + 0.5 * l2 * r[1, 2],
-                            ez + 0.5 * l2 * r[2, 2], 0.5 * l2 + skin + 2.0 * off, f,
-                            group_centre, group_radius, groups, near)
-            chosen = near[:count]
-            now = _forearm_depth(r, ex, ey, ez, local, f, centres, radii, starts,
-                                 group_centre, group_radius, lazy, chosen, best)
-            if now > allowed:
-                least = now - allowed + change_cost * off * abs(previous)
-                for k in range(-1, angles.shape[0]):
-                    angle = previous if k < 0 else angles[k]
-                    if k < 0 and previous == 0.0:
-                        continue
-                    depth = _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local,
-                                         f, centres, radii, starts, group_centre,
-                                         group_radius, lazy, chosen, best, turn, turned,
-                                         elbow)
-                    cost = (max(depth - allowed, 0.0)
-                            + change_cost * off * abs(angle - previous))
-                    if cost < least - 1e-4:
-                        least, aim = cost, angle
+        # the groups the forearm can reach as it swings: within its half length and skin of
+        # its middle, and twice the elbow's distance from the axis (the most a swing moves it)
+        floor = -touch_reach if held[f] else 0.0
+        end = touch_end * l2 if held[f] else -1.0
+        count = _nearby(ex + 0.5 * l2 * r[0, 2], ey + 0.5 * l2 * r[1, 2],
+                        ez + 0.5 * l2 * r[2, 2], 0.5 * l2 + skin + 2.0 * off - floor, f,
+                        group_centre, group_radius, groups, near)
+        chosen = near[:count]
+        now = 0.0
+        if not pinned[f]:
+            now = _forearm_depth(r, ex, ey, ez, local, 0.0, -1.0, f, centres, radii, starts,
+                                 group_centre, group_radius, lazy, chosen, best)[0]
+        if now > allowed:
+            # (a held elbow's forearm is to stay on what it touches: its gap, down to
+            # ``touch_reach``, costs as its depth does)
+            least = now - allowed + change_cost * off * abs(previous)
+            for k in range(-1, angles.shape[0]):
+                angle = previous if k < 0 else angles[k]
+                if k < 0 and previous == 0.0:
+                    continue
+                depth, touch = _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz,
+                                            local, floor, end, f, centres, radii, starts,
+                                            group_centre, group_radius, lazy, chosen, best,
+                                            turn, turned, elbow)
+                cost = (max(depth - allowed, 0.0) + max(-touch, 0.0)
+                        + change_cost * off * abs(angle - previous))
+                if cost < least - 1e-4:
+                    least, aim = cost, angle
         angle = previous + min(max(aim - previous, -step[f]), step[f])
         swing[f] = previous = angle
         if angle == 0.0:

@@ -57,6 +57,7 @@ class LimbStages:
     _fingertips: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
     _skin_solid: SkinSolid | None
     _elbow_depth: dict[str, float]
+    _upper_arm_radius: dict[str, float]
 
     @cached_property
     def _pressed_chains(self) -> dict[str, FingerChains]:
@@ -187,6 +188,23 @@ class LimbStages:
         it does not swing, and its hand is carried out of the skin a shorter way."""
         return near[:, elbow] < CONTACT_FAR + self._elbow_depth[side]
 
+    def _upper_arm_held(self, rot: Array, root: Array, upper: int, length: float,
+                        decoded: Array, side: str) -> NDArray[np.bool_]:
+        """Where (F,) the other hand's targets (``decoded`` (F, P, 3)) lie on the upper arm of
+        ``side`` (bone ``upper`` of ``length``, placed by ``rot`` (F, B, 3, 3) from ``root``
+        (F, 3)), within :data:`CONTACT_FAR` of its skin: its elbow is then not swung, which
+        would take the upper arm from under that hand (the arms crossed)."""
+        other = SIDES[1 - SIDES.index(side)]
+        hand = [self._avatar.limbs[other][0].frame_targets]
+        if self._avatar.fingers is not None:
+            hand.append(self._avatar.fingers[other].tip_targets)
+        points = decoded[:, np.concatenate(hand)]
+        axis = length * rot[:, upper, :, 2]
+        along = np.einsum("fpk,fk->fp", points - root[:, None], axis) / length ** 2
+        nearest = root[:, None] + np.clip(along, 0.0, 1.0)[..., None] * axis[:, None]
+        apart = np.linalg.norm(points - nearest, axis=-1).min(axis=1)
+        return apart < CONTACT_FAR + self._upper_arm_radius[side]
+
     def _skin_groups(self, side: str) -> NDArray[np.int64]:
         """The skin solid's groups the hand and forearm of ``side`` are kept out of: the
         second-solved arm's out of the first arm too, which is placed by then."""
@@ -250,7 +268,9 @@ class LimbStages:
             poles, moved, swing = solid.forearm_poles(
                 rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
                 stack.lower_lengths[k], side, self._skin_groups(side),
-                self._elbow_held(near, pole, side), start, step)
+                self._elbow_held(near, pole, side),
+                self._upper_arm_held(rot, root[:, k], stack.upper[k], stack.upper_lengths[k],
+                                     decoded, side), start, step)
             if track is not None and len(swing):
                 track.keep_swing(index, float(swing[-1]))
             if not moved.any():

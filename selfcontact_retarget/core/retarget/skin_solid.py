@@ -75,6 +75,16 @@ POLE_REACH = 0.2
 """Metres: the least distance of the swivel's pole from the shoulder-wrist axis, where the
 two-bone IK follows its pole wholly (``kernels.ik_limbs.SWIVEL_NEAR`` + 0.1 and more)."""
 
+TOUCH_REACH = 0.05
+"""Metres: a held elbow's forearm (its elbow touches something) that sinks into the skin is
+swung to where it least sinks or stands off, its gap up to this counted as its depth
+(:meth:`PosedSolid.forearm_poles`)."""
+
+TOUCH_END = 0.35
+"""The share of a held elbow's forearm, from the elbow, whose gap counts: the part that
+touches (counted over the whole forearm, a swing that took the elbow off the knee it was on
+and laid the forearm on the belly cost nothing: the elbow to the knee's gap p95 84 mm)."""
+
 CARRY_TIME = 0.1
 """Seconds: a hand carried out of the skin starts each frame from the frame before's shift,
 shrunk with this time constant, and is pushed out from there (:class:`SkinTrack`). Pushed out
@@ -314,14 +324,16 @@ class PosedSolid:
 
     def forearm_poles(self, rot: Array, root: Array, upper: int, lower: int, l1: float,
                       l2: float, side: str, groups: IntArray, held: NDArray[np.bool_],
-                      start: float = 0.0, step: Array | None = None
+                      pinned: NDArray[np.bool_], start: float = 0.0, step: Array | None = None
                       ) -> tuple[Array, NDArray[np.bool_], Array]:
         """Where the elbow of the arm of ``side`` (bones ``upper``, ``lower`` of lengths
         ``l1``, ``l2``, placed by world rotations ``rot`` (F, B, 3, 3) from ``root`` (F, 3))
         is to swing about the shoulder-wrist axis so that its forearm comes out of the balls
         of ``groups``: toward the swivel of :data:`SWIVEL_TRIES` (or the frame before's) that
-        leaves the least depth, a change costing :data:`SWING_CHANGE_COST`, none where the
-        elbow is ``held`` (F,) by a touch, from the frame before's swing (``start`` radians
+        leaves the least depth, a change costing :data:`SWING_CHANGE_COST`; where the elbow
+        is ``held`` (F,) by a touch, its forearm's gap (:data:`TOUCH_END`, down to
+        :data:`TOUCH_REACH`) costing as its depth does; none where the arm is ``pinned`` (F,)
+        (the other hand on its upper arm); from the frame before's swing (``start`` radians
         before the first) by at most ``step`` (F,) radians a frame (None: as far as it
         likes). The pole (F, 3) to solve it through again, the frames (F,) where it is to
         swing, and the swing (F,) (``kernels.skin_solid.forearm_poles_kernel``)."""
@@ -332,7 +344,8 @@ class PosedSolid:
         kernels.forearm_poles_kernel(
             rot, contiguous(root), int(upper), int(lower), float(l1), float(l2),
             self.solid.forearm_local[SIDES.index(side)], SKIN_SINK, SWIVEL_TRIES,
-            POLE_REACH, contiguous(held), float(start),
+            POLE_REACH, contiguous(held), contiguous(pinned), TOUCH_REACH, TOUCH_END,
+            float(start),
             np.full(f, np.inf) if step is None else contiguous(step), SWING_CHANGE_COST,
             *self._balls(groups), poles, moved, swing)
         return poles, moved, swing
@@ -420,5 +433,6 @@ class SkinTrack:
 __all__ = ["BALL_CELL", "CARRY_TIME", "FARTHEST_HAND_MOVE", "FOREARM_SAMPLE_CELL",
            "GROUP_CELL", "HELD_HAND_MOVE", "LARGEST_BALL", "PASSES", "POLE_REACH",
            "RESUME_GAP", "RESUME_JUMP", "SKIN_SINK", "SMALLEST_BALL", "SWING_CHANGE_COST",
-           "SWING_RATE", "SWIVEL_TRIES", "PosedSolid", "SkinSolid", "SkinState", "SkinTrack",
+           "SWING_RATE", "SWIVEL_TRIES", "TOUCH_END", "TOUCH_REACH", "PosedSolid", "SkinSolid",
+           "SkinState", "SkinTrack",
            "grid_samples", "vertex_normals"]

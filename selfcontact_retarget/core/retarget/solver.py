@@ -206,6 +206,8 @@ class RetargetSolver(LimbStages):
         # there): a performer's elbow touches where its target is that much nearer
         capsules = {c.bone: c.radius_head for c in user.body.capsules}
         self._elbow_depth = {s: float(capsules.get(f"forearm_{s}", 0.0)) for s in SIDES}
+        own = {c.bone: max(c.radius_head, c.radius_tail) for c in body.capsules}
+        self._upper_arm_radius = {s: float(own.get(f"upperarm_{s}", 0.0)) for s in SIDES}
 
     # ------------------------------------------------------------------------------ API
 

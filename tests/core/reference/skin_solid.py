@@ -122,12 +122,24 @@ def rigid_shift(local: Array, rotations: Array, origins: Array, allowed: float,
     return out
 
 
+def signed_depth(points: Array, centres: Array, radii: Array, starts: NDArray[np.int64],
+                 groups: NDArray[np.int64], floor: float) -> Array:
+    """The deepest chosen ball's r - |x - c| (F, P), no less than ``floor`` (<= 0)."""
+    n = _chosen(starts, groups)
+    if not n.size:
+        return np.full(points.shape[:-1], floor)
+    d = np.linalg.norm(points[:, :, None, :] - centres[:, None, n], axis=-1)
+    return np.maximum((radii[n] - d).max(axis=-1), floor)
+
+
 def forearm_poles(rot: Array, root: Array, upper: int, lower: int, l1: float, l2: float,
                   local: Array, allowed: float, angles: Array, pole_reach: float,
-                  held: NDArray[np.bool_], start: float, step: Array, change_cost: float,
+                  held: NDArray[np.bool_], pinned: NDArray[np.bool_], touch_reach: float,
+                  touch_end: float, start: float, step: Array, change_cost: float,
                   centres: Array, radii: Array, starts: NDArray[np.int64],
                   groups: NDArray[np.int64]) -> tuple[Array, NDArray[np.bool_], Array]:
-    """Frame by frame: the aim of the least cost, the swing turned toward it from the frame
+    """Frame by frame: the aim of the least cost (a held elbow's forearm's gap near the elbow
+    costing as its depth), none where pinned, the swing turned toward it from the frame
     before's by at most ``step``."""
     f = len(rot)
     poles, moved, swing = np.zeros((f, 3)), np.zeros(f, dtype=bool), np.zeros(f)
@@ -142,27 +154,32 @@ def forearm_poles(rot: Array, root: Array, upper: int, lower: int, l1: float, l2
         offset = elbow - root[t]
         off = np.linalg.norm(offset - (offset @ axis) * axis)
 
-        def depth_at(angle: float, t=t, r=r, elbow=elbow, axis=axis) -> tuple[float, Array]:
+        def depth_at(angle: float, t=t, r=r, elbow=elbow, axis=axis
+                     ) -> tuple[float, float, Array]:
             turn = tf.axis_angle_matrix(axis, np.array(angle))
             e = root[t] + turn @ (elbow - root[t])
             world = (turn @ r @ local.T).T + e
-            return float(deepest(world[None], centres[t:t + 1], radii, starts,
-                                 groups)[0].max()), e
+            depth = signed_depth(world[None], centres[t:t + 1], radii, starts, groups,
+                                 -touch_reach)[0]
+            near_elbow = local[:, 2] < touch_end * l2
+            touch = depth[near_elbow].max(initial=-touch_reach) if held[t] else 0.0
+            return max(float(depth.max()), 0.0), float(touch), e
 
         aim = 0.0
-        now, _ = depth_at(0.0)
-        if not held[t] and now > allowed:
+        now = depth_at(0.0)[0]
+        if not pinned[t] and now > allowed:
             least = now - allowed + change_cost * off * abs(previous)
             tries = ([previous] if previous != 0.0 else []) + list(angles)
             for angle in tries:
-                cost = (max(depth_at(angle)[0] - allowed, 0.0)
+                depth, touch, _ = depth_at(angle)
+                cost = (max(depth - allowed, 0.0) + max(-touch, 0.0)
                         + change_cost * off * abs(angle - previous))
                 if cost < least - 1e-4:
                     least, aim = cost, angle
         swing[t] = previous = previous + float(np.clip(aim - previous, -step[t], step[t]))
         if previous == 0.0:
             continue
-        _, e = depth_at(previous)
+        e = depth_at(previous)[2]
         o = e - root[t]
         along = o @ axis
         across = o - along * axis
