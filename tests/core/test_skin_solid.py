@@ -14,7 +14,7 @@ from selfcontact_retarget.core.geometry import transforms as tf
 from selfcontact_retarget.core.geometry.skin import Skin
 from selfcontact_retarget.core.model.humanoid import SIDES
 from selfcontact_retarget.core.model.pose import BodyPose
-from selfcontact_retarget.core.model.skin_regions import REGION_INDEX
+from selfcontact_retarget.core.model.skin_regions import REGION_INDEX, REGIONS, region_limbs
 from selfcontact_retarget.core.retarget import skin_solid
 from selfcontact_retarget.core.retarget.skin_metrics import SkinMeter
 from selfcontact_retarget.core.retarget.skin_solid import (
@@ -27,6 +27,7 @@ from selfcontact_retarget.core.retarget.skin_solid import (
     SWING_CHANGE_COST,
     SWING_RATE,
     SWIVEL_TRIES,
+    TOUCH_COST,
     TOUCH_END,
     TOUCH_REACH,
     SkinSolid,
@@ -357,18 +358,19 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     root = np.ascontiguousarray(frames[:, index["upperarm_l"], :3, 3])
     held = np.array([False, True, False, False])  # frame 1's elbow touches something
     pinned = np.array([False, False, True, False])  # frame 2's upper arm has a hand on it
+    touched = np.full(4, REGION_INDEX["torso"])  # (the bulge is the torso's)
     lengths = body.skeleton.lengths
     args = (rot, root, index["upperarm_l"], index["forearm_l"], float(lengths[index[
         "upperarm_l"]]), float(lengths[index["forearm_l"]]))
     groups = solid.groups_for("l", False)
 
     def both(start: float, step: np.ndarray | None):
-        got = posed.forearm_poles(*args, "l", groups, held, pinned, start, step)
+        got = posed.forearm_poles(*args, "l", groups, held, pinned, touched, start, step)
         want = reference.forearm_poles(
             *args, solid.forearm_local[SIDES.index("l")], SKIN_SINK, SWIVEL_TRIES, POLE_REACH,
-            held, pinned, TOUCH_REACH, TOUCH_END, start,
-            np.full(4, np.inf) if step is None else step, SWING_CHANGE_COST,
-            posed.placed_centres(), solid.radii, solid.starts, groups)
+            held, pinned, TOUCH_REACH, TOUCH_END, TOUCH_COST, start,
+            np.full(4, np.inf) if step is None else step, touched, SWING_CHANGE_COST,
+            posed.placed_centres(), solid.radii, solid.starts, groups, solid.group_limbs)
         np.testing.assert_array_equal(got[1], want[1])
         np.testing.assert_allclose(got[0][got[1]], want[0][got[1]], atol=1e-9)
         np.testing.assert_allclose(got[2], want[2], atol=1e-12)
@@ -379,7 +381,8 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     np.testing.assert_array_equal(moved, [True, True, False, True])
     # the held elbow swings only as far as its forearm then lies on the bulge, less than a
     # free one swings to leave it
-    free = posed.forearm_poles(*args, "l", groups, np.zeros(4, bool), np.zeros(4, bool))[2]
+    free = posed.forearm_poles(*args, "l", groups, np.zeros(4, bool), np.zeros(4, bool),
+                               touched)[2]
     assert 0.0 < swing[1] < free[1]
     # from a swing the other way, by at most 0.1 radians a frame: the pinned arm turns back
     # only as fast, and the next frames turn on toward the aim
@@ -458,3 +461,53 @@ def test_the_keep_out_starts_afresh_after_a_gap(user_and_offsets):
         tracker_arrays(BodyPose(pose.topology, pose.frames[-1:], pose.lengths[-1:]), offsets,
                        times[-1:]))
     np.testing.assert_allclose(ended.local_quats[-1], alone.local_quats[0], atol=1e-9)
+
+
+def test_region_limbs_name_a_limb_by_its_first_part():
+    limbs = dict(zip(REGIONS, (REGIONS[i] for i in region_limbs()), strict=True))
+    assert limbs["shin_l"] == limbs["foot_l"] == limbs["thigh_l"] == "thigh_l"
+    assert limbs["fingers_r"] == limbs["forearm_r"] == "upperarm_r"
+    assert limbs["torso"] == "torso" and limbs["head"] == "head"
+
+
+def test_an_upper_arm_with_the_other_hand_on_it_is_held(user_and_offsets):
+    # The left upper arm as the performer stands, and the right hand's targets set at known
+    # distances from its axis: held within its radius and 3 cm, not beyond.
+    user, _ = user_and_offsets
+    body = user.body
+    index = body.topology.bone_index
+    profile = _with_skin(user, [*_arm_parts(body, "l"), *_arm_parts(body, "r")])
+    solver = RetargetSolver(user, profile, skin=True)
+    pose = _arm_in(user, 0.0, frames=3)
+    upper = index["upperarm_l"]
+    root = np.ascontiguousarray(pose.frames[:, upper, :3, 3])
+    rot = np.ascontiguousarray(pose.frames[..., :3, :3])
+    length = float(body.skeleton.lengths[upper])
+    middle = root[0] + 0.5 * length * rot[0, upper, :, 2]
+    across = np.cross(rot[0, upper, :, 2], [0.0, 0.0, 1.0])
+    across /= np.linalg.norm(across)
+    radius = solver._upper_arm_radius["l"]
+    decoded = np.zeros((3, len(solver.ego.targets), 3)) + 10.0  # (every target far away)
+    hand = solver._avatar.limbs["r"][0].frame_targets[0]
+    for f, apart in enumerate((radius + 0.01, radius + 0.05, radius - 0.01)):
+        decoded[f, hand] = middle + apart * across
+    held = solver._upper_arm_held(rot, root, upper, length, decoded, "l")
+    np.testing.assert_array_equal(held, [True, False, True])
+
+
+def test_an_elbow_touches_the_limb_of_its_nearest_element(user_and_offsets):
+    user, _ = user_and_offsets
+    body = user.body
+    profile = _with_skin(user, [*_arm_parts(body, "l"), *_arm_parts(body, "r")])
+    solver = RetargetSolver(user, profile, skin=True)
+    names = solver.ego.names
+    distances = np.ones((2, len(solver.ego.targets), len(names)))
+    elbow = solver._avatar.limbs["r"][0].pole_target
+    distances[0, elbow, names.index("thigh_l")] = 0.01
+    distances[1, elbow, names.index("thigh_l")] = -0.02  # (inside: nearest by its size)
+    distances[1, elbow, names.index("skull")] = 0.015
+    touches = solver._elbow_touches(distances)
+    assert REGIONS[touches[0, SIDES.index("r")]] == "thigh_l"
+    assert REGIONS[touches[1, SIDES.index("r")]] == "head"
+    # the left elbow, as near to every element, takes one it may touch: never its own arm's
+    assert REGIONS[touches[0, SIDES.index("l")]] != "upperarm_l"

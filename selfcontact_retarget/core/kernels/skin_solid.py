@@ -302,29 +302,31 @@ def rigid_shift_kernel(local, rotations, origins, allowed, centres, radii, start
 
 @jit
 def _forearm_depth(r, ex, ey, ez, local, floor, end, f, centres, radii, starts, group_centre,
-                   group_radius, lazy, groups, best):
+                   group_radius, lazy, groups, touched, best):
     """The deepest of a forearm's samples ``local`` (S, 3), placed by rotation ``r`` (3, 3)
     from its elbow (ex, ey, ez), in the balls of ``groups`` at pose ``f`` (0 when in none),
-    and the deepest of those within ``end`` of the elbow along the bone, signed down to
-    ``floor`` (:func:`_deepest_above`; ``floor`` when ``end`` takes none)."""
+    and the deepest of those within ``end`` of the elbow along the bone in the balls of
+    ``touched``, signed down to ``floor`` (:func:`_deepest_above`; ``floor`` when none)."""
     deepest, touch = 0.0, floor
     for s in range(local.shape[0]):
         lx, ly, lz = local[s, 0], local[s, 1], local[s, 2]
         x = r[0, 0] * lx + r[0, 1] * ly + r[0, 2] * lz + ex
         y = r[1, 0] * lx + r[1, 1] * ly + r[1, 2] * lz + ey
         z = r[2, 0] * lx + r[2, 1] * ly + r[2, 2] * lz + ez
-        _deepest_above(x, y, z, floor, f, centres, radii, starts, group_centre, group_radius,
-                       lazy, groups, best)
+        _deepest(x, y, z, f, centres, radii, starts, group_centre, group_radius, lazy, groups,
+                 best)
         deepest = max(deepest, best[0])
         if lz < end:
+            _deepest_above(x, y, z, floor, f, centres, radii, starts, group_centre,
+                           group_radius, lazy, touched, best)
             touch = max(touch, best[0])
     return deepest, touch
 
 
 @jit
 def _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local, floor, end, f,
-                 centres, radii, starts, group_centre, group_radius, lazy, groups, best, turn,
-                 turned, elbow):
+                 centres, radii, starts, group_centre, group_radius, lazy, groups, touched,
+                 best, turn, turned, elbow):
     """The deepest of a forearm's samples (:func:`_forearm_depth`) with its arm (lower bone
     rotation ``r``, elbow (ex, ey, ez)) turned by ``angle`` radians about the unit axis
     (wx, wy, wz) through its root (rx, ry, rz); the turned elbow into ``elbow`` (3,)."""
@@ -338,14 +340,15 @@ def _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local, floor, end
     elbow[2] = rz + turn[2, 0] * ox + turn[2, 1] * oy + turn[2, 2] * oz
     return _forearm_depth(turned, elbow[0], elbow[1], elbow[2], local, floor, end, f,
                           centres, radii, starts, group_centre, group_radius, lazy, groups,
-                          best)
+                          touched, best)
 
 
 @jit
 def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles,
-                         pole_reach, held, pinned, touch_reach, touch_end, start, step,
-                         change_cost, centres, radii, starts, group_centre, group_radius, lazy,
-                         groups, poles, moved, swing):
+                         pole_reach, held, pinned, touch_reach, touch_end, touch_cost, start,
+                         step,
+                         touch_limb, change_cost, centres, radii, starts, group_centre,
+                         group_radius, lazy, groups, group_limbs, poles, moved, swing):
     """Where an arm's elbow is to swing about the shoulder-wrist axis so that its forearm
     comes out of the balls of ``groups``, for one limb placed at F poses in turn: its upper
     and lower bones ``upper``, ``lower`` of world rotations ``rot`` (F, B, 3, 3), from its
@@ -358,10 +361,12 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     frame before's swing that leaves the least depth beyond ``allowed``, each costing
     ``change_cost`` metres per metre its elbow travels from where the frame before's swing
     put it (of equal costs the first: no swing, then the frame before's, then ``angles``,
-    smallest first). Where the elbow is ``held`` (F,) (it touches something) the gap of the
-    forearm's ``touch_end`` share nearest the elbow (down to ``touch_reach`` metres) costs
-    as a depth does: it swings to lie on the skin, not off it. Elsewhere, and where the arm
-    is ``pinned`` (F,) (the other hand is on its upper arm, which a swing would move), the
+    smallest first). Where the elbow is ``held`` (F,) (its forearm lies along something)
+    the gap of the forearm's ``touch_end`` share nearest the elbow to the balls of the limb
+    it touches, ``touch_limb`` (F,) (of ``group_limbs`` (G,), each group's; -1: none), down
+    to ``touch_reach`` metres, costs ``touch_cost`` a metre: it swings to lie on that skin,
+    not off it. Elsewhere, and where the arm is ``pinned`` (F,) (the other hand is on its
+    upper arm, which a swing would move, or its elbow touches at a point), the
     aim is no swing. The pole to solve the arm through again, the
     elbow so turned carried at least ``pole_reach`` off the axis (so that the swivel follows
     it wholly), goes into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
@@ -370,6 +375,7 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     turned = np.empty((3, 3))
     elbow = np.empty(3)
     near = np.empty(groups.shape[0], dtype=np.int64)
+    touched = np.empty(groups.shape[0], dtype=np.int64)
     # the farthest a forearm sample lies from the bone's axis
     skin = 0.0
     for s in range(local.shape[0]):
@@ -404,23 +410,31 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
                         ez + 0.5 * l2 * r[2, 2], 0.5 * l2 + skin + 2.0 * off - floor, f,
                         group_centre, group_radius, groups, near)
         chosen = near[:count]
-        now = 0.0
+        # (the limb the performer's elbow touches: the skin the forearm is to lie on)
+        kept = 0
+        for k in range(count):
+            if group_limbs[chosen[k]] == touch_limb[f]:
+                touched[kept] = chosen[k]
+                kept += 1
+        now, touch = 0.0, 0.0
         if not pinned[f]:
-            now = _forearm_depth(r, ex, ey, ez, local, 0.0, -1.0, f, centres, radii, starts,
-                                 group_centre, group_radius, lazy, chosen, best)[0]
+            now, touch = _forearm_depth(r, ex, ey, ez, local, floor, end, f, centres, radii,
+                                        starts, group_centre, group_radius, lazy, chosen,
+                                        touched[:kept], best)
         if now > allowed:
             # (a held elbow's forearm is to stay on what it touches: its gap, down to
             # ``touch_reach``, costs as its depth does)
-            least = now - allowed + change_cost * off * abs(previous)
+            least = (now - allowed + touch_cost * max(-touch, 0.0)
+                     + change_cost * off * abs(previous))
             for k in range(-1, angles.shape[0]):
                 angle = previous if k < 0 else angles[k]
                 if k < 0 and previous == 0.0:
                     continue
                 depth, touch = _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz,
                                             local, floor, end, f, centres, radii, starts,
-                                            group_centre, group_radius, lazy, chosen, best,
-                                            turn, turned, elbow)
-                cost = (max(depth - allowed, 0.0) + max(-touch, 0.0)
+                                            group_centre, group_radius, lazy, chosen,
+                                            touched[:kept], best, turn, turned, elbow)
+                cost = (max(depth - allowed, 0.0) + touch_cost * max(-touch, 0.0)
                         + change_cost * off * abs(angle - previous))
                 if cost < least - 1e-4:
                     least, aim = cost, angle

@@ -63,6 +63,19 @@ def region_priority() -> NDArray[np.float64]:
                     dtype=np.float64)
 
 
+def region_limbs() -> IntArray:
+    """Per region (R,): the region that stands for its whole limb, an arm's upper arm or a
+    leg's thigh (the torso and the head their own): a touch on a knee may lie on the thigh's
+    skin or the shin's."""
+    first = {**{p: ARM_PARTS[0] for p in ARM_PARTS}, **{p: "thigh" for p in _LIMBS[4:]}}
+    out = []
+    for name in REGIONS:
+        part, _, side = name.rpartition("_")
+        out.append(REGION_INDEX[side_name(first[part], side)] if part in first
+                   else REGION_INDEX[name])
+    return np.array(out, dtype=np.int64)
+
+
 def regions_mask(names: tuple[str, ...] | list[str]) -> BoolArray:
     """A mask (R,) choosing the named regions."""
     mask = np.zeros(len(REGIONS), dtype=bool)

@@ -15,6 +15,7 @@ from ..kernels import solver as solver_kernels
 from ..kernels.arrays import writable
 from ..model.humanoid import SIDES
 from ..model.pose import BodyPose
+from ..model.skin_regions import bone_regions, region_limbs
 from .arm_contacts import CONTACT_FAR, Limb, assist_reach, fingertips_reach
 from .avatar_rig import AvatarRig, FingerArrays, LimbStack
 from .egocentric import EgocentricMap
@@ -41,6 +42,14 @@ TIP_KEEP_OUT_PASSES = 3
 sinks (:meth:`RetargetSolver._tips_kept_out`): a capped finger's tip comes out by the part of
 each push its free joints can follow."""
 
+ELBOW_LYING = 0.02
+"""Metres: a performer's elbow whose joint lies this much nearer an element than its own
+forearm's radius has its forearm along (in) that element rather than touching it at a point
+(a hand on the opposite shoulder, the forearm across the chest: its joint 30 to 37 mm inside
+its skin; an elbow on the knee: within 12 mm of its skin). Such an elbow swings to lie on the
+skin it touches (:meth:`LimbStages._forearms_out_of_skin`); one that touches at a point stays
+where it is (swung, the elbow left the knee: its gap p95 27 to 37 mm on two avatars)."""
+
 PRESSED_YAW_GIVE = np.radians(15.0)
 """Radians a finger's yaw caps give way by when a solid element pushes its tip out
 (:meth:`RetargetSolver._tips_kept_out`): a fingertip pressed sideways against a body spreads
@@ -58,6 +67,14 @@ class LimbStages:
     _skin_solid: SkinSolid | None
     _elbow_depth: dict[str, float]
     _upper_arm_radius: dict[str, float]
+    _touchable: NDArray[np.bool_]
+    ego: EgocentricMap
+
+    @cached_property
+    def _bone_limbs(self) -> NDArray[np.int64]:
+        """The limb (B + 1,) of each avatar bone, as the skin region that stands for it
+        (``skin_regions.bone_regions``, ``skin_regions.region_limbs``)."""
+        return region_limbs()[bone_regions(self._avatar.topology)]
 
     @cached_property
     def _pressed_chains(self) -> dict[str, FingerChains]:
@@ -76,7 +93,8 @@ class LimbStages:
 
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
                      allowed: Array, user_frames: Array, limbs: list[Limb],
-                     finger_sides: list[str], track: SkinTrack | None = None) -> None:
+                     finger_sides: list[str], track: SkinTrack | None = None,
+                     touches: NDArray[np.int64] | None = None) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
@@ -85,7 +103,8 @@ class LimbStages:
         (:func:`arm_contacts.fingertips_reach`); a hand so moved is kept out of the solid
         elements as its targets are (``allowed`` (F, P), :func:`pushed_out`); ``track`` the
         skin keep-out's state from frame to frame (:class:`.skin_solid.SkinTrack`; None: each
-        frame afresh)."""
+        frame afresh); ``touches`` (F, 2) the body region each side's elbow touches
+        (:meth:`_elbow_touches`; None: none)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
         stack = self._limb_stacks.get(tuple(limbs))
@@ -95,11 +114,12 @@ class LimbStages:
             raise ValueError(f"expected the fingers of one side placed with the limbs, got "
                              f"{finger_sides}")
         self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
-                          finger_sides, track)
+                          finger_sides, track, touches)
 
     def _place_limbs(self, stack: LimbStack, rot: Array, pose: BodyPose, decoded: Array,
                      near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
-                     finger_sides: list[str], track: SkinTrack | None = None) -> None:
+                     finger_sides: list[str], track: SkinTrack | None = None,
+                     touches: NDArray[np.int64] | None = None) -> None:
         """:meth:`_solve_limbs` by the compiled kernels (``solver_kernels``): the frames
         fitted, the reach assists (numpy code, where a target they answer to touches), then
         the limbs and the fingers of the one side in ``finger_sides`` placed in one call."""
@@ -137,8 +157,8 @@ class LimbStages:
             bases, tips, off)
         if solid is not None:
             self._arms_swung_out(solid, stack, limbs, frames, decoded, near, user_frames,
-                                 frame_rot, frame_org, root, rot, before, hand, track, placed,
-                                 meta, bases, tips, off)
+                                 frame_rot, frame_org, root, rot, before, hand, track, touches,
+                                 placed, meta, bases, tips, off)
         if hand.fingers and off.any():
             at = BodyPose(pose.topology, placed, av.frame_lengths(f))
             self._tips_kept_out(finger_sides[0], rot, at, allowed, tips, meta, bases,
@@ -148,7 +168,7 @@ class LimbStages:
                         frames: Array, decoded: Array, near: Array, user_frames: Array,
                         frame_rot: Array, frame_org: Array, root: Array, rot: Array,
                         before: Array, hand: FingerArrays, track: SkinTrack | None,
-                        *placed_out: Array) -> None:
+                        touches: NDArray[np.int64] | None, *placed_out: Array) -> None:
         """The arms among ``limbs`` whose forearm, as placed, sinks into the avatar's skin
         (``solid``) placed again with their elbows swung out
         (:meth:`_forearms_out_of_skin`), from the same fitted hands (``frame_rot``,
@@ -161,7 +181,8 @@ class LimbStages:
         arms = [k for k in stack.arms if limbs[k].side]
         if not arms:
             return
-        aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded, near, track)
+        aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded, near, track,
+                                         touches)
         if aim is None:
             return
         key = tuple(limbs[k] for k in arms)
@@ -187,6 +208,22 @@ class LimbStages:
         performer's forearm radius beyond its joint. The avatar's elbow is then held to it:
         it does not swing, and its hand is carried out of the skin a shorter way."""
         return near[:, elbow] < CONTACT_FAR + self._elbow_depth[side]
+
+    def _elbow_touches(self, distances: Array) -> NDArray[np.int64]:
+        """The limb (F, 2) (``SIDES`` order; as the region that stands for it,
+        ``skin_regions.region_limbs``; -1: none) of the element each of the
+        performer's elbows is nearest to among those it may touch, from the signed
+        ``distances`` (F, P, E) of every target to every element."""
+        out = np.full((len(distances), len(SIDES)), -1, dtype=np.int64)
+        bones = self.ego.destination_elements.bones
+        for i, side in enumerate(SIDES):
+            pole = self._avatar.limbs[side][0].pole_target
+            d = np.where(self._touchable[pole], np.abs(distances[:, pole]), np.inf)
+            nearest = np.argmin(d, axis=1)
+            bone = bones[nearest]
+            found = np.isfinite(d[np.arange(len(d)), nearest]) & (bone >= 0)
+            out[found, i] = self._bone_limbs[bone[found]]
+        return out
 
     def _upper_arm_held(self, rot: Array, root: Array, upper: int, length: float,
                         decoded: Array, side: str) -> NDArray[np.bool_]:
@@ -248,15 +285,19 @@ class LimbStages:
 
     def _forearms_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
                               rot: Array, root: Array, decoded: Array, near: Array,
-                              track: SkinTrack | None = None) -> Array | None:
+                              track: SkinTrack | None = None,
+                              touches: NDArray[np.int64] | None = None) -> Array | None:
         """The targets (F, P, 3) to place the limbs from again so that each arm's forearm,
         as placed (``rot`` (F, B, 3, 3) from ``root`` (F, L, 3)), comes out of the avatar's
-        skin (``solid``): its elbow's pole moved so that the elbow swings out, but not where
-        the performer's elbow touches something or nearly (``near`` (F, P) within
-        :data:`CONTACT_FAR` of its skin, the performer's forearm radius beyond its joint:
-        a swing would take the avatar's elbow off it). With ``track`` each frame's swing turns
-        from the frame before's (:meth:`.SkinTrack.swing_step`). None where no forearm is to
-        swing."""
+        skin (``solid``): its elbow's pole moved so that the elbow swings out. Not where the
+        performer's elbow touches something or nearly (``near`` (F, P) within
+        :data:`CONTACT_FAR` of its skin, the performer's forearm radius beyond its joint: a
+        swing would take the avatar's elbow off it), unless its forearm lies along what it
+        touches (:data:`ELBOW_LYING`): then onto the skin of the limb it touches
+        (``touches`` (F, 2), :meth:`_elbow_touches`), not off it; and not where the other
+        hand is on its upper arm (:meth:`_upper_arm_held`).
+        With ``track`` each frame's swing turns from the frame before's
+        (:meth:`.SkinTrack.swing_step`). None where no forearm is to swing."""
         aim = None
         for k in stack.arms:
             side = limbs[k].side
@@ -265,12 +306,15 @@ class LimbStages:
             pole = stack.pole_targets[k]
             index = SIDES.index(side)
             start, step = (0.0, None) if track is None else track.swing_step(index)
+            held = self._elbow_held(near, pole, side)
+            lying = held & (near[:, pole] < self._elbow_depth[side] - ELBOW_LYING)
             poles, moved, swing = solid.forearm_poles(
                 rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
                 stack.lower_lengths[k], side, self._skin_groups(side),
-                self._elbow_held(near, pole, side),
-                self._upper_arm_held(rot, root[:, k], stack.upper[k], stack.upper_lengths[k],
-                                     decoded, side), start, step)
+                lying,
+                (held & ~lying) | self._upper_arm_held(rot, root[:, k], stack.upper[k],
+                                                       stack.upper_lengths[k], decoded, side),
+                np.full(len(rot), -1) if touches is None else touches[:, index], start, step)
             if track is not None and len(swing):
                 track.keep_swing(index, float(swing[-1]))
             if not moved.any():

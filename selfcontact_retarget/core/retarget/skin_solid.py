@@ -27,7 +27,13 @@ from ..geometry import transforms
 from ..kernels import skin_solid as kernels
 from ..kernels.arrays import contiguous
 from ..model.humanoid import FINGERS, SIDES, Topology
-from ..model.skin_regions import ARM_PARTS, REGION_INDEX, arm_regions, regions_mask
+from ..model.skin_regions import (
+    ARM_PARTS,
+    REGION_INDEX,
+    arm_regions,
+    region_limbs,
+    regions_mask,
+)
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -75,10 +81,15 @@ POLE_REACH = 0.2
 """Metres: the least distance of the swivel's pole from the shoulder-wrist axis, where the
 two-bone IK follows its pole wholly (``kernels.ik_limbs.SWIVEL_NEAR`` + 0.1 and more)."""
 
-TOUCH_REACH = 0.05
+TOUCH_REACH = 0.15
 """Metres: a held elbow's forearm (its elbow touches something) that sinks into the skin is
-swung to where it least sinks or stands off, its gap up to this counted as its depth
-(:meth:`PosedSolid.forearm_poles`)."""
+swung to where it least sinks or stands off, its gap up to this counted (at 0.05 m a swing
+that took the elbow 9 cm off the knee it was on cost no more than one of 5 cm)."""
+
+TOUCH_COST = 1.0
+"""Metres of forearm depth a held elbow's swing must save per metre of gap it opens from what
+the elbow touches (:data:`TOUCH_END`; at 2 the average woman's forearm sank 60 mm into her
+belly with the elbow on the opposite knee, against 35)."""
 
 TOUCH_END = 0.35
 """The share of a held elbow's forearm, from the elbow, whose gap counts: the part that
@@ -213,6 +224,12 @@ class SkinSolid:
     def _rest_inverse(self) -> Array:
         return contiguous(transforms.rigid_inverse(self.rest_frames))
 
+    @cached_property
+    def group_limbs(self) -> IntArray:
+        """Each group's limb (G,), as the region that stands for it
+        (``skin_regions.region_limbs``)."""
+        return region_limbs()[self.group_regions]
+
     @property
     def ball_count(self) -> int:
         return len(self.radii)
@@ -324,7 +341,8 @@ class PosedSolid:
 
     def forearm_poles(self, rot: Array, root: Array, upper: int, lower: int, l1: float,
                       l2: float, side: str, groups: IntArray, held: NDArray[np.bool_],
-                      pinned: NDArray[np.bool_], start: float = 0.0, step: Array | None = None
+                      pinned: NDArray[np.bool_], touched: IntArray, start: float = 0.0,
+                      step: Array | None = None
                       ) -> tuple[Array, NDArray[np.bool_], Array]:
         """Where the elbow of the arm of ``side`` (bones ``upper``, ``lower`` of lengths
         ``l1``, ``l2``, placed by world rotations ``rot`` (F, B, 3, 3) from ``root`` (F, 3))
@@ -332,7 +350,9 @@ class PosedSolid:
         of ``groups``: toward the swivel of :data:`SWIVEL_TRIES` (or the frame before's) that
         leaves the least depth, a change costing :data:`SWING_CHANGE_COST`; where the elbow
         is ``held`` (F,) by a touch, its forearm's gap (:data:`TOUCH_END`, down to
-        :data:`TOUCH_REACH`) costing as its depth does; none where the arm is ``pinned`` (F,)
+        :data:`TOUCH_REACH`) to the limb it touches, ``touched`` (F,) (as the region that
+        stands for it, ``skin_regions.region_limbs``; -1: none), costing
+        :data:`TOUCH_COST` a metre; none where the arm is ``pinned`` (F,)
         (the other hand on its upper arm); from the frame before's swing (``start`` radians
         before the first) by at most ``step`` (F,) radians a frame (None: as far as it
         likes). The pole (F, 3) to solve it through again, the frames (F,) where it is to
@@ -345,9 +365,10 @@ class PosedSolid:
             rot, contiguous(root), int(upper), int(lower), float(l1), float(l2),
             self.solid.forearm_local[SIDES.index(side)], SKIN_SINK, SWIVEL_TRIES,
             POLE_REACH, contiguous(held), contiguous(pinned), TOUCH_REACH, TOUCH_END,
-            float(start),
-            np.full(f, np.inf) if step is None else contiguous(step), SWING_CHANGE_COST,
-            *self._balls(groups), poles, moved, swing)
+            TOUCH_COST, float(start),
+            np.full(f, np.inf) if step is None else contiguous(step),
+            contiguous(np.asarray(touched, dtype=np.int64)), SWING_CHANGE_COST,
+            *self._balls(groups), self.solid.group_limbs, poles, moved, swing)
         return poles, moved, swing
 
 

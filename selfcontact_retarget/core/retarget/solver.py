@@ -407,9 +407,11 @@ class RetargetSolver(LimbStages):
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
+        touches = (None if distances is None or self._skin_solid is None
+                   else self._elbow_touches(distances))
         self._solve_limbs(rot, raw, decoded, near, allowed, user_frames,
                           [av.limbs["l"][1], av.limbs["r"][1], av.limbs[SIDES[0]][0]],
-                          [SIDES[0]], track)
+                          [SIDES[0]], track, touches)
         pose = raw
         for sweep in range(self.sweeps):
             for s in SIDES:
@@ -422,7 +424,7 @@ class RetargetSolver(LimbStages):
                     sub, self._arm_solid[s], decode(sub, encoding, pose, posed, rows=idx), pose,
                     allowed[:, idx], posed)
                 self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
-                                  [av.limbs[s][0]], [s], track)
+                                  [av.limbs[s][0]], [s], track, touches)
         if again is None or self.sweeps == 0 or not np.any(again.touch > 0.0):
             return av.forward(rot, root), decoded
         pose = av.forward(rot, root)

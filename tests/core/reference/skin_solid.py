@@ -135,9 +135,10 @@ def signed_depth(points: Array, centres: Array, radii: Array, starts: NDArray[np
 def forearm_poles(rot: Array, root: Array, upper: int, lower: int, l1: float, l2: float,
                   local: Array, allowed: float, angles: Array, pole_reach: float,
                   held: NDArray[np.bool_], pinned: NDArray[np.bool_], touch_reach: float,
-                  touch_end: float, start: float, step: Array, change_cost: float,
-                  centres: Array, radii: Array, starts: NDArray[np.int64],
-                  groups: NDArray[np.int64]) -> tuple[Array, NDArray[np.bool_], Array]:
+                  touch_end: float, touch_cost: float, start: float, step: Array,
+                  touch_limb: NDArray[np.int64], change_cost: float, centres: Array,
+                  radii: Array, starts: NDArray[np.int64], groups: NDArray[np.int64],
+                  group_limbs: NDArray[np.int64]) -> tuple[Array, NDArray[np.bool_], Array]:
     """Frame by frame: the aim of the least cost (a held elbow's forearm's gap near the elbow
     costing as its depth), none where pinned, the swing turned toward it from the frame
     before's by at most ``step``."""
@@ -159,20 +160,23 @@ def forearm_poles(rot: Array, root: Array, upper: int, lower: int, l1: float, l2
             turn = tf.axis_angle_matrix(axis, np.array(angle))
             e = root[t] + turn @ (elbow - root[t])
             world = (turn @ r @ local.T).T + e
-            depth = signed_depth(world[None], centres[t:t + 1], radii, starts, groups,
-                                 -touch_reach)[0]
-            near_elbow = local[:, 2] < touch_end * l2
-            touch = depth[near_elbow].max(initial=-touch_reach) if held[t] else 0.0
-            return max(float(depth.max()), 0.0), float(touch), e
+            depth = deepest(world[None], centres[t:t + 1], radii, starts, groups)[0][0]
+            touched = groups[group_limbs[groups] == touch_limb[t]]
+            near_elbow = world[local[:, 2] < touch_end * l2]
+            gap = signed_depth(near_elbow[None], centres[t:t + 1], radii, starts, touched,
+                               -touch_reach)[0]
+            touch = gap.max(initial=-touch_reach) if held[t] else 0.0
+            return float(depth.max(initial=0.0)), float(touch), e
 
         aim = 0.0
-        now = depth_at(0.0)[0]
+        now, touch, _ = depth_at(0.0)
         if not pinned[t] and now > allowed:
-            least = now - allowed + change_cost * off * abs(previous)
+            least = (now - allowed + touch_cost * max(-touch, 0.0)
+                     + change_cost * off * abs(previous))
             tries = ([previous] if previous != 0.0 else []) + list(angles)
             for angle in tries:
                 depth, touch, _ = depth_at(angle)
-                cost = (max(depth - allowed, 0.0) + max(-touch, 0.0)
+                cost = (max(depth - allowed, 0.0) + touch_cost * max(-touch, 0.0)
                         + change_cost * off * abs(angle - previous))
                 if cost < least - 1e-4:
                     least, aim = cost, angle
