@@ -356,12 +356,13 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
     posed = solid.at(frames)
     rot = np.ascontiguousarray(frames[..., :3, :3])
     root = np.ascontiguousarray(frames[:, index["upperarm_l"], :3, 3])
-    held = np.array([False, True, False, False])  # frame 1's elbow touches something
-    pinned = np.array([False, False, True, False])  # frame 2's upper arm has a hand on it
+    held = np.array([False, True, False, False])  # frame 1's forearm lies along something
+    pinned = np.array([False, False, True, False])  # frame 2's elbow touches at a point
     touched = np.full(4, REGION_INDEX["torso"])  # (the bulge is the torso's)
     lengths = body.skeleton.lengths
-    args = (rot, root, index["upperarm_l"], index["forearm_l"], float(lengths[index[
-        "upperarm_l"]]), float(lengths[index["forearm_l"]]))
+    upper = index["upperarm_l"]
+    args = (rot, root, upper, index["forearm_l"], float(lengths[upper]),
+            float(lengths[index["forearm_l"]]))
     groups = solid.groups_for("l", False)
 
     def both(start: float, step: np.ndarray | None):
@@ -376,16 +377,16 @@ def test_forearm_poles_agree_with_the_numpy_reference(user_and_offsets):
         np.testing.assert_allclose(got[2], want[2], atol=1e-12)
         return got
 
-    # free to turn: a swing where the forearm sinks, none where the upper arm is pinned
+    # free to turn: a swing where the forearm sinks, none where the arm is pinned
     _, moved, swing = both(0.0, None)
     np.testing.assert_array_equal(moved, [True, True, False, True])
-    # the held elbow swings only as far as its forearm then lies on the bulge, less than a
-    # free one swings to leave it
+    # the elbow along the bulge swings only as far as its forearm then lies on it, less than
+    # a free one swings to leave it
     free = posed.forearm_poles(*args, "l", groups, np.zeros(4, bool), np.zeros(4, bool),
                                touched)[2]
     assert 0.0 < swing[1] < free[1]
     # from a swing the other way, by at most 0.1 radians a frame: the pinned arm turns back
-    # only as fast, and the next frames turn on toward the aim
+    # only as fast, and the next frame turns on toward the aim
     _, moved, swing = both(-0.3, np.full(4, 0.1))
     np.testing.assert_allclose(np.abs(np.diff(swing, prepend=-0.3)), 0.1, atol=1e-12)
     np.testing.assert_allclose(swing[2], 0.0, atol=1e-12)  # (turned back by then)
@@ -470,29 +471,21 @@ def test_region_limbs_name_a_limb_by_its_first_part():
     assert limbs["torso"] == "torso" and limbs["head"] == "head"
 
 
-def test_an_upper_arm_with_the_other_hand_on_it_is_held(user_and_offsets):
-    # The left upper arm as the performer stands, and the right hand's targets set at known
-    # distances from its axis: held within its radius and 3 cm, not beyond.
+def test_an_arm_is_pinned_where_the_other_hand_is_on_its_upper_arm(user_and_offsets):
     user, _ = user_and_offsets
     body = user.body
-    index = body.topology.bone_index
     profile = _with_skin(user, [*_arm_parts(body, "l"), *_arm_parts(body, "r")])
     solver = RetargetSolver(user, profile, skin=True)
-    pose = _arm_in(user, 0.0, frames=3)
-    upper = index["upperarm_l"]
-    root = np.ascontiguousarray(pose.frames[:, upper, :3, 3])
-    rot = np.ascontiguousarray(pose.frames[..., :3, :3])
-    length = float(body.skeleton.lengths[upper])
-    middle = root[0] + 0.5 * length * rot[0, upper, :, 2]
-    across = np.cross(rot[0, upper, :, 2], [0.0, 0.0, 1.0])
-    across /= np.linalg.norm(across)
-    radius = solver._upper_arm_radius["l"]
-    decoded = np.zeros((3, len(solver.ego.targets), 3)) + 10.0  # (every target far away)
-    hand = solver._avatar.limbs["r"][0].frame_targets[0]
-    for f, apart in enumerate((radius + 0.01, radius + 0.05, radius - 0.01)):
-        decoded[f, hand] = middle + apart * across
-    held = solver._upper_arm_held(rot, root, upper, length, decoded, "l")
-    np.testing.assert_array_equal(held, [True, False, True])
+    names = solver.ego.names
+    distances = np.ones((3, len(solver.ego.targets), len(names)))
+    tip = solver._avatar.fingers["r"].tip_targets[1]
+    distances[0, tip, names.index("upperarm_l")] = 0.02  # within 3 cm
+    distances[1, tip, names.index("upperarm_l")] = -0.01  # (inside counts by its size)
+    distances[2, tip, names.index("forearm_l")] = 0.0  # on the forearm: free to swing
+    np.testing.assert_array_equal(solver._hand_on_upper_arm(distances, "l", 3),
+                                  [True, True, False])
+    assert not solver._hand_on_upper_arm(distances, "r", 3).any()
+    assert not solver._hand_on_upper_arm(None, "l", 3).any()
 
 
 def test_an_elbow_touches_the_limb_of_its_nearest_element(user_and_offsets):
@@ -506,8 +499,8 @@ def test_an_elbow_touches_the_limb_of_its_nearest_element(user_and_offsets):
     distances[0, elbow, names.index("thigh_l")] = 0.01
     distances[1, elbow, names.index("thigh_l")] = -0.02  # (inside: nearest by its size)
     distances[1, elbow, names.index("skull")] = 0.015
-    touches = solver._elbow_touches(distances)
-    assert REGIONS[touches[0, SIDES.index("r")]] == "thigh_l"
-    assert REGIONS[touches[1, SIDES.index("r")]] == "head"
+    touches = solver._elbow_touches(distances, "r")
+    assert REGIONS[touches[0]] == "thigh_l"
+    assert REGIONS[touches[1]] == "head"
     # the left elbow, as near to every element, takes one it may touch: never its own arm's
-    assert REGIONS[touches[0, SIDES.index("l")]] != "upperarm_l"
+    assert REGIONS[solver._elbow_touches(distances, "l")[0]] != "upperarm_l"

@@ -346,8 +346,7 @@ def _swung_depth(angle, wx, wy, wz, r, ex, ey, ez, rx, ry, rz, local, floor, end
 @jit
 def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles,
                          pole_reach, held, pinned, touch_reach, touch_end, touch_cost, start,
-                         step,
-                         touch_limb, change_cost, centres, radii, starts, group_centre,
+                         step, touch_limb, change_cost, centres, radii, starts, group_centre,
                          group_radius, lazy, groups, group_limbs, poles, moved, swing):
     """Where an arm's elbow is to swing about the shoulder-wrist axis so that its forearm
     comes out of the balls of ``groups``, for one limb placed at F poses in turn: its upper
@@ -365,8 +364,8 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
     the gap of the forearm's ``touch_end`` share nearest the elbow to the balls of the limb
     it touches, ``touch_limb`` (F,) (of ``group_limbs`` (G,), each group's; -1: none), down
     to ``touch_reach`` metres, costs ``touch_cost`` a metre: it swings to lie on that skin,
-    not off it. Elsewhere, and where the arm is ``pinned`` (F,) (the other hand is on its
-    upper arm, which a swing would move, or its elbow touches at a point), the
+    not off it. Elsewhere, and where the arm is ``pinned`` (F,) (its elbow touches at a
+    point, or the other hand is on its upper arm, which a swing would move), the
     aim is no swing. The pole to solve the arm through again, the
     elbow so turned carried at least ``pole_reach`` off the axis (so that the swivel follows
     it wholly), goes into ``poles`` (F, 3), and ``moved`` (F,) says where there is one."""
@@ -402,22 +401,22 @@ def forearm_poles_kernel(rot, root, upper, lower, l1, l2, local, allowed, angles
         along = ox * wx + oy * wy + oz * wz
         off = math.sqrt(max(ox * ox + oy * oy + oz * oz - along * along, 0.0))
         aim = 0.0
-        # the groups the forearm can reach as it swings: within its half length and skin of
-        # its middle, and twice the elbow's distance from the axis (the most a swing moves it)
         floor = -touch_reach if held[f] else 0.0
         end = touch_end * l2 if held[f] else -1.0
-        count = _nearby(ex + 0.5 * l2 * r[0, 2], ey + 0.5 * l2 * r[1, 2],
-                        ez + 0.5 * l2 * r[2, 2], 0.5 * l2 + skin + 2.0 * off - floor, f,
-                        group_centre, group_radius, groups, near)
-        chosen = near[:count]
-        # (the limb the performer's elbow touches: the skin the forearm is to lie on)
-        kept = 0
-        for k in range(count):
-            if group_limbs[chosen[k]] == touch_limb[f]:
-                touched[kept] = chosen[k]
-                kept += 1
-        now, touch = 0.0, 0.0
+        now, touch, chosen, kept = 0.0, 0.0, near[:0], 0
         if not pinned[f]:
+            # the groups the forearm can reach as it swings: within its half length and skin
+            # of its middle, and twice the elbow's distance from the axis (the most a swing
+            # moves it)
+            count = _nearby(ex + 0.5 * l2 * r[0, 2], ey + 0.5 * l2 * r[1, 2],
+                            ez + 0.5 * l2 * r[2, 2], 0.5 * l2 + skin + 2.0 * off - floor, f,
+                            group_centre, group_radius, groups, near)
+            chosen = near[:count]
+            # (the limb the performer's elbow touches: the skin the forearm is to lie on)
+            for k in range(count):
+                if group_limbs[chosen[k]] == touch_limb[f]:
+                    touched[kept] = chosen[k]
+                    kept += 1
             now, touch = _forearm_depth(r, ex, ey, ez, local, floor, end, f, centres, radii,
                                         starts, group_centre, group_radius, lazy, chosen,
                                         touched[:kept], best)

@@ -66,7 +66,6 @@ class LimbStages:
     _fingertips: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
     _skin_solid: SkinSolid | None
     _elbow_depth: dict[str, float]
-    _upper_arm_radius: dict[str, float]
     _touchable: NDArray[np.bool_]
     ego: EgocentricMap
 
@@ -94,7 +93,7 @@ class LimbStages:
     def _solve_limbs(self, rot: Array, pose: BodyPose, decoded: Array, near: Array,
                      allowed: Array, user_frames: Array, limbs: list[Limb],
                      finger_sides: list[str], track: SkinTrack | None = None,
-                     touches: NDArray[np.int64] | None = None) -> None:
+                     distances: Array | None = None) -> None:
         """Two-bone IK and effector frames of ``limbs``, then the fingers of ``finger_sides``,
         writing world rotations into ``rot`` (F, B, 3, 3) in place. ``near`` (F, P) how near
         each of the performer's targets is to an element it may touch
@@ -103,8 +102,9 @@ class LimbStages:
         (:func:`arm_contacts.fingertips_reach`); a hand so moved is kept out of the solid
         elements as its targets are (``allowed`` (F, P), :func:`pushed_out`); ``track`` the
         skin keep-out's state from frame to frame (:class:`.skin_solid.SkinTrack`; None: each
-        frame afresh); ``touches`` (F, 2) the body region each side's elbow touches
-        (:meth:`_elbow_touches`; None: none)."""
+        frame afresh); ``distances`` (F, P, E) the performer's signed distances of every
+        target to every element, for what its elbows touch (:meth:`_elbow_touches`; None:
+        nothing)."""
         av = self._avatar
         # every limb at once, stacked on a limb axis L (the limbs share no bone)
         stack = self._limb_stacks.get(tuple(limbs))
@@ -114,12 +114,12 @@ class LimbStages:
             raise ValueError(f"expected the fingers of one side placed with the limbs, got "
                              f"{finger_sides}")
         self._place_limbs(stack, rot, pose, decoded, near, allowed, user_frames, limbs,
-                          finger_sides, track, touches)
+                          finger_sides, track, distances)
 
     def _place_limbs(self, stack: LimbStack, rot: Array, pose: BodyPose, decoded: Array,
                      near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
                      finger_sides: list[str], track: SkinTrack | None = None,
-                     touches: NDArray[np.int64] | None = None) -> None:
+                     distances: Array | None = None) -> None:
         """:meth:`_solve_limbs` by the compiled kernels (``solver_kernels``): the frames
         fitted, the reach assists (numpy code, where a target they answer to touches), then
         the limbs and the fingers of the one side in ``finger_sides`` placed in one call."""
@@ -157,7 +157,7 @@ class LimbStages:
             bases, tips, off)
         if solid is not None:
             self._arms_swung_out(solid, stack, limbs, frames, decoded, near, user_frames,
-                                 frame_rot, frame_org, root, rot, before, hand, track, touches,
+                                 frame_rot, frame_org, root, rot, before, hand, track, distances,
                                  placed, meta, bases, tips, off)
         if hand.fingers and off.any():
             at = BodyPose(pose.topology, placed, av.frame_lengths(f))
@@ -168,7 +168,7 @@ class LimbStages:
                         frames: Array, decoded: Array, near: Array, user_frames: Array,
                         frame_rot: Array, frame_org: Array, root: Array, rot: Array,
                         before: Array, hand: FingerArrays, track: SkinTrack | None,
-                        touches: NDArray[np.int64] | None, *placed_out: Array) -> None:
+                        distances: Array | None, *placed_out: Array) -> None:
         """The arms among ``limbs`` whose forearm, as placed, sinks into the avatar's skin
         (``solid``) placed again with their elbows swung out
         (:meth:`_forearms_out_of_skin`), from the same fitted hands (``frame_rot``,
@@ -182,7 +182,7 @@ class LimbStages:
         if not arms:
             return
         aim = self._forearms_out_of_skin(solid, stack, limbs, rot, root, decoded, near, track,
-                                         touches)
+                                         distances)
         if aim is None:
             return
         key = tuple(limbs[k] for k in arms)
@@ -209,38 +209,40 @@ class LimbStages:
         it does not swing, and its hand is carried out of the skin a shorter way."""
         return near[:, elbow] < CONTACT_FAR + self._elbow_depth[side]
 
-    def _elbow_touches(self, distances: Array) -> NDArray[np.int64]:
-        """The limb (F, 2) (``SIDES`` order; as the region that stands for it,
-        ``skin_regions.region_limbs``; -1: none) of the element each of the
-        performer's elbows is nearest to among those it may touch, from the signed
-        ``distances`` (F, P, E) of every target to every element."""
-        out = np.full((len(distances), len(SIDES)), -1, dtype=np.int64)
-        bones = self.ego.destination_elements.bones
-        for i, side in enumerate(SIDES):
-            pole = self._avatar.limbs[side][0].pole_target
-            d = np.where(self._touchable[pole], np.abs(distances[:, pole]), np.inf)
-            nearest = np.argmin(d, axis=1)
-            bone = bones[nearest]
-            found = np.isfinite(d[np.arange(len(d)), nearest]) & (bone >= 0)
-            out[found, i] = self._bone_limbs[bone[found]]
+    def _elbow_touches(self, distances: Array, side: str) -> NDArray[np.int64]:
+        """The limb (F,) (as the region that stands for it, ``skin_regions.region_limbs``;
+        -1: none) of the element the performer's elbow of ``side`` is nearest to among those
+        it may touch, from the signed ``distances`` (F, P, E) of every target to every
+        element."""
+        pole = self._avatar.limbs[side][0].pole_target
+        d = np.where(self._touchable[pole], np.abs(distances[:, pole]), np.inf)
+        nearest = np.argmin(d, axis=1)
+        bone = self.ego.destination_elements.bones[nearest]
+        found = np.isfinite(d[np.arange(len(d)), nearest]) & (bone >= 0)
+        return np.where(found, self._bone_limbs[np.maximum(bone, 0)], -1)
+
+    @cached_property
+    def _hand_targets(self) -> dict[str, NDArray[np.int64]]:
+        """Each side's hand targets (its frame's and its fingertips'), built once."""
+        out = {}
+        for side in SIDES:
+            hand = [self._avatar.limbs[side][0].frame_targets]
+            if self._avatar.fingers is not None:
+                hand.append(self._avatar.fingers[side].tip_targets)
+            out[side] = np.concatenate(hand)
         return out
 
-    def _upper_arm_held(self, rot: Array, root: Array, upper: int, length: float,
-                        decoded: Array, side: str) -> NDArray[np.bool_]:
-        """Where (F,) the other hand's targets (``decoded`` (F, P, 3)) lie on the upper arm of
-        ``side`` (bone ``upper`` of ``length``, placed by ``rot`` (F, B, 3, 3) from ``root``
-        (F, 3)), within :data:`CONTACT_FAR` of its skin: its elbow is then not swung, which
-        would take the upper arm from under that hand (the arms crossed)."""
-        other = SIDES[1 - SIDES.index(side)]
-        hand = [self._avatar.limbs[other][0].frame_targets]
-        if self._avatar.fingers is not None:
-            hand.append(self._avatar.fingers[other].tip_targets)
-        points = decoded[:, np.concatenate(hand)]
-        axis = length * rot[:, upper, :, 2]
-        along = np.einsum("fpk,fk->fp", points - root[:, None], axis) / length ** 2
-        nearest = root[:, None] + np.clip(along, 0.0, 1.0)[..., None] * axis[:, None]
-        apart = np.linalg.norm(points - nearest, axis=-1).min(axis=1)
-        return apart < CONTACT_FAR + self._upper_arm_radius[side]
+    def _hand_on_upper_arm(self, distances: Array | None, side: str, count: int
+                           ) -> NDArray[np.bool_]:
+        """Where (F,) one of the performer's other hand's targets lies within
+        :data:`CONTACT_FAR` of the upper arm of ``side``, by the signed ``distances``
+        (F, P, E) of every target to every element (None: nowhere in ``count`` frames)."""
+        name = f"upperarm_{side}"
+        if distances is None or name not in self.ego.names:
+            return np.zeros(count, dtype=bool)
+        other = self._hand_targets[SIDES[1 - SIDES.index(side)]]
+        near = np.abs(distances[:, other, self.ego.names.index(name)])
+        return near.min(axis=1) < CONTACT_FAR
 
     def _skin_groups(self, side: str) -> NDArray[np.int64]:
         """The skin solid's groups the hand and forearm of ``side`` are kept out of: the
@@ -286,7 +288,7 @@ class LimbStages:
     def _forearms_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
                               rot: Array, root: Array, decoded: Array, near: Array,
                               track: SkinTrack | None = None,
-                              touches: NDArray[np.int64] | None = None) -> Array | None:
+                              distances: Array | None = None) -> Array | None:
         """The targets (F, P, 3) to place the limbs from again so that each arm's forearm,
         as placed (``rot`` (F, B, 3, 3) from ``root`` (F, L, 3)), comes out of the avatar's
         skin (``solid``): its elbow's pole moved so that the elbow swings out. Not where the
@@ -294,10 +296,11 @@ class LimbStages:
         :data:`CONTACT_FAR` of its skin, the performer's forearm radius beyond its joint: a
         swing would take the avatar's elbow off it), unless its forearm lies along what it
         touches (:data:`ELBOW_LYING`): then onto the skin of the limb it touches
-        (``touches`` (F, 2), :meth:`_elbow_touches`), not off it; and not where the other
-        hand is on its upper arm (:meth:`_upper_arm_held`).
-        With ``track`` each frame's swing turns from the frame before's
-        (:meth:`.SkinTrack.swing_step`). None where no forearm is to swing."""
+        (:meth:`_elbow_touches`, from ``distances``), not off it; and not where the other
+        hand is on its upper arm (:meth:`_hand_on_upper_arm`: a swing would move it from under
+        that hand, the arms crossed). With ``track`` each frame's swing turns
+        from the frame before's (:meth:`.SkinTrack.swing_step`). None where no forearm is to
+        swing."""
         aim = None
         for k in stack.arms:
             side = limbs[k].side
@@ -311,10 +314,9 @@ class LimbStages:
             poles, moved, swing = solid.forearm_poles(
                 rot, root[:, k], stack.upper[k], stack.lower[k], stack.upper_lengths[k],
                 stack.lower_lengths[k], side, self._skin_groups(side),
-                lying,
-                (held & ~lying) | self._upper_arm_held(rot, root[:, k], stack.upper[k],
-                                                       stack.upper_lengths[k], decoded, side),
-                np.full(len(rot), -1) if touches is None else touches[:, index], start, step)
+                lying, (held & ~lying) | self._hand_on_upper_arm(distances, side, len(rot)),
+                self._elbow_touches(distances, side) if distances is not None and lying.any()
+                else np.full(len(rot), -1), start, step)
             if track is not None and len(swing):
                 track.keep_swing(index, float(swing[-1]))
             if not moved.any():

@@ -352,11 +352,12 @@ class PosedSolid:
         is ``held`` (F,) by a touch, its forearm's gap (:data:`TOUCH_END`, down to
         :data:`TOUCH_REACH`) to the limb it touches, ``touched`` (F,) (as the region that
         stands for it, ``skin_regions.region_limbs``; -1: none), costing
-        :data:`TOUCH_COST` a metre; none where the arm is ``pinned`` (F,)
-        (the other hand on its upper arm); from the frame before's swing (``start`` radians
-        before the first) by at most ``step`` (F,) radians a frame (None: as far as it
-        likes). The pole (F, 3) to solve it through again, the frames (F,) where it is to
-        swing, and the swing (F,) (``kernels.skin_solid.forearm_poles_kernel``)."""
+        :data:`TOUCH_COST` a metre; none where the arm is ``pinned`` (F,) (its elbow
+        touches at a point, or the other hand is on its upper arm); from the frame before's
+        swing (``start`` radians before the first) by at most ``step`` (F,) radians a frame
+        (None: as far as it likes). The pole (F, 3) to solve it through again, the frames
+        (F,) where it is to swing, and the swing (F,)
+        (``kernels.skin_solid.forearm_poles_kernel``)."""
         f = len(rot)
         poles, moved, swing = np.empty((f, 3)), np.zeros(f, dtype=bool), np.zeros(f)
         if not self.solid.sampled[SIDES.index(side), 1]:

@@ -199,8 +199,6 @@ class RetargetSolver(LimbStages):
         # there): a performer's elbow touches where its target is that much nearer
         capsules = {c.bone: c.radius_head for c in user.body.capsules}
         self._elbow_depth = {s: float(capsules.get(f"forearm_{s}", 0.0)) for s in SIDES}
-        own = {c.bone: max(c.radius_head, c.radius_tail) for c in body.capsules}
-        self._upper_arm_radius = {s: float(own.get(f"upperarm_{s}", 0.0)) for s in SIDES}
 
     # ------------------------------------------------------------------------------ API
 
@@ -408,11 +406,9 @@ class RetargetSolver(LimbStages):
         # The first sweep's left arm is solved from targets decoded on the raw pose, as the legs
         # are, and no leg bone is an ancestor of an arm bone: the three limbs go in one stacked
         # call, exactly as they would one after the other.
-        touches = (None if distances is None or self._skin_solid is None
-                   else self._elbow_touches(distances))
         self._solve_limbs(rot, raw, decoded, near, allowed, user_frames,
                           [av.limbs["l"][1], av.limbs["r"][1], av.limbs[SIDES[0]][0]],
-                          [SIDES[0]], track, touches)
+                          [SIDES[0]], track, distances)
         pose = raw
         for sweep in range(self.sweeps):
             for s in SIDES:
@@ -425,7 +421,7 @@ class RetargetSolver(LimbStages):
                     sub, self._arm_solid[s], decode(sub, encoding, pose, posed, rows=idx), pose,
                     allowed[:, idx], posed)
                 self._solve_limbs(rot, pose, decoded, near, allowed, user_frames,
-                                  [av.limbs[s][0]], [s], track, touches)
+                                  [av.limbs[s][0]], [s], track, distances)
         if again is None or self.sweeps == 0 or not np.any(again.touch > 0.0):
             return av.forward(rot, root), decoded
         pose = av.forward(rot, root)
