@@ -62,6 +62,7 @@ from .skin_solid import SkinSolid, SkinTrack
 from .solid import SolidElements, penetration, pushed_out
 from .source_pose import user_pose_of
 from .targets import limb_of_bone
+from .tip_contacts import TipsOnFingers
 
 log = logging.getLogger(__name__)
 
@@ -183,6 +184,10 @@ class RetargetSolver(LimbStages):
                 sub = dataclasses.replace(sub, active=sub.active & settled)
                 self._fingertips[s] = (idx, sub, SolidElements.of(sub))
         self._touchable = self.ego.active & (self.ego.kinds != KIND_FLOOR)
+        # fingertips on the other hand's fingers are decoded on what they touch
+        self._tips_on_fingers = (TipsOnFingers.of(self.ego, topo, {
+            s: self._avatar.fingers[s].tip_targets for s in SIDES})
+            if self._avatar.fingers is not None else None)
         if self._again is not None:
             # (5, E) the trunk's, head's and legs' elements the first hand's fingertips touch
             tips = self._again[0]
@@ -295,6 +300,8 @@ class RetargetSolver(LimbStages):
         user_res = posed.closest(user_targets)
         encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains,
                                 user_res)
+        if self._tips_on_fingers is not None:
+            encoding = self._tips_on_fingers.encoding(encoding, user_res.distances)
         # How deep the performer's own targets sink into its solid elements: tracking and
         # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
         # reproduces only as far as skin gives under a touch.

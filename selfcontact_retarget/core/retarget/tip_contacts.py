@@ -1,0 +1,91 @@
+"""Fingertips on the other hand's fingers, decoded on what they touch (:class:`TipsOnFingers`).
+
+Eq. 1 blends a target's offsets from every element it sees by the egocentric weights lambda:
+1/d^2 times, on a capsule, the sine of the offset's angle to its axis. A fingertip on the end
+of the other hand's index lies along that phalanx's axis, so the phalanx it touches weighs
+little (lambda 0.1 to 0.6 for the performer's index on index) against the fourteen other
+phalanges a few centimetres off, whose offsets, decoded on an avatar's fingers of other
+lengths and spread, land 15 to 20 mm from the touched one: the tips ended 11 to 19 mm apart
+on the skin (p95) where a rotation copy touches. A fingertip that touches the other hand's
+fingers is decoded on the elements it touches instead, as far as it touches them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..conventions import DISTANCE_EPSILON
+from ..model.humanoid import SIDES, BoneKind, Topology
+from ..model.surface import KIND_FLOOR
+from .arm_contacts import CONTACT_FAR, contact_weight
+from .egocentric import EgocentricMap, Encoding
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True, eq=False)
+class TipsOnFingers:
+    """The fingertip targets ``tips`` (T,) of both hands, the elements each may touch
+    ``touchable`` (T, E) (its own arm and the floor left out) and among them the other hand's
+    phalanges ``fingers`` (T, E)."""
+
+    tips: IntArray
+    touchable: NDArray[np.bool_]
+    fingers: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, ego: EgocentricMap, topology: Topology, tips: dict[str, IntArray]
+           ) -> TipsOnFingers:
+        """The tips of ``ego``'s targets (``tips`` per side, target indices (5,)) on the
+        destination ``topology``'s elements."""
+        bones = ego.destination_elements.bones
+        index = np.concatenate([np.asarray(tips[s], dtype=np.int64) for s in SIDES])
+        fingers = np.zeros((len(index), len(bones)), dtype=bool)
+        row = 0
+        for s in SIDES:
+            other = np.array([b >= 0 and topology.bones[b].kind is BoneKind.PHALANX
+                              and topology.bones[b].side != s for b in bones], dtype=bool)
+            fingers[row:row + len(tips[s])] = other
+            row += len(tips[s])
+        touchable = ego.active[index] & (ego.kinds != KIND_FLOOR)
+        return cls(index, touchable, fingers & touchable)
+
+    def encoding(self, encoding: Encoding, distances: Array) -> Encoding:
+        """``encoding`` (one frame axis F) with the weights lambda and lambda_g of each tip
+        that touches the other hand's fingers blended, by how much it touches them (the
+        largest :func:`arm_contacts.contact_weight` of its distances to them), toward weights
+        on the elements it touches alone: each such element by its contact weight over its
+        distance squared, the floor by none. The decoding (Eq. 1) is linear in the weights:
+        the tip is decoded that share of the way from where the blend of every element puts
+        it to where the elements it touches do. ``distances`` (F, P, E) the performer's
+        signed distances of every target to every element (a tip inside an element is as
+        near it as its depth). The encoding itself where no tip touches another hand's finger."""
+        if distances.ndim != 3 or distances.shape != encoding.lam.shape:
+            raise ValueError(f"expected signed distances (F, P, E) of the encoding's shape "
+                             f"{encoding.lam.shape}, got {distances.shape}")
+        near = np.abs(distances[:, self.tips])  # (F, T, E), as near inside as outside
+        rows = np.flatnonzero(np.any((near < CONTACT_FAR) & self.fingers, axis=(-2, -1)))
+        if rows.size == 0:
+            return encoding  # no fingertip on the other hand's fingers (the common case)
+        d = near[rows]
+        lam = encoding.lam[rows][:, self.tips]
+        lam_g = encoding.lam_g[rows][:, self.tips]
+        weight = np.where(self.touchable & (lam_g > 0.0), contact_weight(d), 0.0)
+        share = np.max(np.where(self.fingers, weight, 0.0), axis=-1)  # (R, T)
+        weight = weight / np.maximum(d, DISTANCE_EPSILON) ** 2
+        total = weight.sum(axis=-1, keepdims=True)
+        share = np.where(total[..., 0] > 0.0, share, 0.0)[..., None]
+        touched = weight / np.where(total > 0.0, total, 1.0)
+        out_lam, out_lam_g = encoding.lam.copy(), encoding.lam_g.copy()
+        at = (rows[:, None], self.tips[None, :])
+        out_lam[at] = lam + share * (touched - lam)
+        out_lam_g[at] = lam_g + share * (touched - lam_g)
+        return dataclasses.replace(encoding, lam=out_lam, lam_g=out_lam_g)
+
+
+__all__ = ["TipsOnFingers"]
