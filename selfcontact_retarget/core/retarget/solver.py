@@ -185,8 +185,9 @@ class RetargetSolver(LimbStages):
                 self._fingertips[s] = (idx, sub, SolidElements.of(sub))
         self._touchable = self.ego.active & (self.ego.kinds != KIND_FLOOR)
         # fingertips on the other hand's fingers are decoded on what they touch
-        self._tips_on_fingers = (TipsOnFingers.of(self.ego, topo, {
-            s: self._avatar.fingers[s].tip_targets for s in SIDES})
+        self._tips_on_fingers = (TipsOnFingers.of(
+            self.ego, topo, {s: self._avatar.fingers[s].tip_targets for s in SIDES},
+            {s: self._avatar.limbs[s][0].frame_targets for s in SIDES})
             if self._avatar.fingers is not None else None)
         if self._again is not None:
             # (5, E) the trunk's, head's and legs' elements the first hand's fingertips touch
@@ -307,6 +308,8 @@ class RetargetSolver(LimbStages):
         # reproduces only as far as skin gives under a touch.
         source_depth, _ = penetration(self._solid_full, posed, user_targets, user_res)
         near = nearness(self._touchable, user_res.distances, times, state)
+        if self._tips_on_fingers is not None:
+            near = self._tips_on_fingers.nearness(near, user_res.distances)
         raw = self._raw_pose(user)
         # the skin keep-out goes on from the frame before (its hands' carry, its elbows' swing)
         track = SkinTrack(times, state.skin) if self._skin_solid is not None else None

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from ..conventions import DISTANCE_EPSILON
 from ..model.humanoid import SIDES, BoneKind, Topology
 from ..model.surface import KIND_FLOOR
-from .arm_contacts import CONTACT_FAR, contact_weight
+from .arm_contacts import CONTACT_FAR, contact_weight, hand_free
 from .egocentric import EgocentricMap, Encoding
 
 Array = NDArray[np.float64]
@@ -32,28 +32,72 @@ IntArray = NDArray[np.int64]
 class TipsOnFingers:
     """The fingertip targets ``tips`` (T,) of both hands, the elements each may touch
     ``touchable`` (T, E) (its own arm and the floor left out) and among them the other hand's
-    phalanges ``fingers`` (T, E)."""
+    phalanges ``fingers`` (T, E); per side (``SIDES`` order) its hand's frame targets
+    ``frames`` (2, 3) and its tips' rows ``rows`` (2, 5) in ``tips``."""
 
     tips: IntArray
     touchable: NDArray[np.bool_]
     fingers: NDArray[np.bool_]
+    frames: IntArray
+    rows: IntArray
 
     @classmethod
-    def of(cls, ego: EgocentricMap, topology: Topology, tips: dict[str, IntArray]
-           ) -> TipsOnFingers:
-        """The tips of ``ego``'s targets (``tips`` per side, target indices (5,)) on the
-        destination ``topology``'s elements."""
+    def of(cls, ego: EgocentricMap, topology: Topology, tips: dict[str, IntArray],
+           frames: dict[str, IntArray]) -> TipsOnFingers:
+        """The tips of ``ego``'s targets (``tips`` per side, target indices (5,); ``frames``
+        per side its hand's frame targets (3,)) on the destination ``topology``'s
+        elements."""
         bones = ego.destination_elements.bones
         index = np.concatenate([np.asarray(tips[s], dtype=np.int64) for s in SIDES])
         fingers = np.zeros((len(index), len(bones)), dtype=bool)
-        row = 0
+        rows, row = [], 0
         for s in SIDES:
             other = np.array([b >= 0 and topology.bones[b].kind is BoneKind.PHALANX
                               and topology.bones[b].side != s for b in bones], dtype=bool)
             fingers[row:row + len(tips[s])] = other
+            rows.append(np.arange(row, row + len(tips[s])))
             row += len(tips[s])
         touchable = ego.active[index] & (ego.kinds != KIND_FLOOR)
-        return cls(index, touchable, fingers & touchable)
+        return cls(index, touchable, fingers & touchable,
+                   np.array([frames[s] for s in SIDES], dtype=np.int64),
+                   np.array(rows, dtype=np.int64))
+
+    def _touching(self, distances: Array) -> tuple[IntArray, Array]:
+        """The frames (R,) where a tip is within :data:`CONTACT_FAR` of the other hand's
+        fingers, and there the distances (R, T, E) of the tips to every element, unsigned (a
+        tip inside an element is as near it as its depth), from the performer's signed
+        ``distances`` (F, P, E)."""
+        if distances.ndim != 3 or distances.shape[-1] != self.fingers.shape[-1]:
+            raise ValueError(f"expected signed distances (F, P, E) to {self.fingers.shape[-1]} "
+                             f"elements, got an array of shape {distances.shape}")
+        near = np.abs(distances[:, self.tips])  # (F, T, E)
+        rows = np.flatnonzero(np.any((near < CONTACT_FAR) & self.fingers, axis=(-2, -1)))
+        return rows, near[rows]
+
+    def nearness(self, near: Array, distances: Array) -> Array:
+        """The performer's filtered nearness ``near`` (F, P) (:func:`.nearness.nearness`)
+        with each tip of a hand free of contact (:func:`arm_contacts.hand_free`, the share
+        its hand gives way to its fingertips by) as near as it is to the other hand's fingers,
+        unfiltered (``distances`` (F, P, E) signed), where that is nearer. The filter steadies
+        a target gliding along the torso's faces, whose nearest face changes from frame to
+        frame; the phalanges are capsules. Filtered, a tip reaching the other hand's index
+        lagged 6 mm (three frames) behind: its hand gave way to it 14 of the 22 mm its
+        straight finger fell short by at the hold's first frame, the tips 9.5 mm apart on the
+        skin. Leaving a contact, the filter's lag stays. A hand in contact keeps the filtered
+        nearness of its tips: in a clap, unfiltered, the fingertips on the other hand's
+        fingers, pushed out of the trunk as touching tips are, ended 5 to 10 mm off them."""
+        rows, d = self._touching(distances)
+        if rows.size == 0:
+            return near
+        out = near.copy()
+        at = (rows[:, None], self.tips[None, :])
+        now = np.min(np.where(self.fingers, d, np.inf), axis=-1)  # (R, T)
+        free = np.empty(now.shape)
+        for side in range(len(SIDES)):
+            free[:, self.rows[side]] = hand_free(near[rows], self.frames[side])[:, None]
+        before = near[at]
+        out[at] = before - free * np.maximum(before - now, 0.0)
+        return out
 
     def encoding(self, encoding: Encoding, distances: Array) -> Encoding:
         """``encoding`` (one frame axis F) with the weights lambda and lambda_g of each tip
@@ -63,19 +107,19 @@ class TipsOnFingers:
         distance squared, the floor by none. The decoding (Eq. 1) is linear in the weights:
         the tip is decoded that share of the way from where the blend of every element puts
         it to where the elements it touches do. ``distances`` (F, P, E) the performer's
-        signed distances of every target to every element (a tip inside an element is as
-        near it as its depth). The encoding itself where no tip touches another hand's finger."""
-        if distances.ndim != 3 or distances.shape != encoding.lam.shape:
+        signed distances of every target to every element. The encoding itself where no tip
+        touches another hand's finger."""
+        if distances.shape != encoding.lam.shape:
             raise ValueError(f"expected signed distances (F, P, E) of the encoding's shape "
                              f"{encoding.lam.shape}, got {distances.shape}")
-        near = np.abs(distances[:, self.tips])  # (F, T, E), as near inside as outside
-        rows = np.flatnonzero(np.any((near < CONTACT_FAR) & self.fingers, axis=(-2, -1)))
+        rows, d = self._touching(distances)
         if rows.size == 0:
             return encoding  # no fingertip on the other hand's fingers (the common case)
-        d = near[rows]
         lam = encoding.lam[rows][:, self.tips]
         lam_g = encoding.lam_g[rows][:, self.tips]
-        weight = np.where(self.touchable & (lam_g > 0.0), contact_weight(d), 0.0)
+        # (an element Eq. 1 gives no weight, a tip on the very end of a phalanx along its
+        # axis, has no tau either: its offset is decoded as it is, not scaled)
+        weight = np.where(self.touchable, contact_weight(d), 0.0)
         share = np.max(np.where(self.fingers, weight, 0.0), axis=-1)  # (R, T)
         weight = weight / np.maximum(d, DISTANCE_EPSILON) ** 2
         total = weight.sum(axis=-1, keepdims=True)
