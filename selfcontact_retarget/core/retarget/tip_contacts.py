@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from ..conventions import DISTANCE_EPSILON
 from ..model.humanoid import SIDES, BoneKind, Topology
-from ..model.surface import KIND_FLOOR
+from ..model.surface import KIND_FLOOR, KIND_TRIANGLE
 from .arm_contacts import CONTACT_FAR, contact_weight, hand_free
 from .egocentric import EgocentricMap, Encoding
 
@@ -31,12 +31,14 @@ IntArray = NDArray[np.int64]
 @dataclass(frozen=True, eq=False)
 class TipsOnFingers:
     """The fingertip targets ``tips`` (T,) of both hands, the elements each may touch
-    ``touchable`` (T, E) (its own arm and the floor left out) and among them the other hand's
-    phalanges ``fingers`` (T, E); per side (``SIDES`` order) its hand's frame targets
-    ``frames`` (2, 3) and its tips' rows ``rows`` (2, 5) in ``tips``."""
+    ``touchable`` (T, E) (its own arm and the floor left out), among them the capsules and
+    spheres ``rounded`` (T, E) and the other hand's phalanges ``fingers`` (T, E); per side
+    (``SIDES`` order) its hand's frame targets ``frames`` (2, 3) and its tips' rows ``rows``
+    (2, 5) in ``tips``."""
 
     tips: IntArray
     touchable: NDArray[np.bool_]
+    rounded: NDArray[np.bool_]
     fingers: NDArray[np.bool_]
     frames: IntArray
     rows: IntArray
@@ -58,7 +60,8 @@ class TipsOnFingers:
             rows.append(np.arange(row, row + len(tips[s])))
             row += len(tips[s])
         touchable = ego.active[index] & (ego.kinds != KIND_FLOOR)
-        return cls(index, touchable, fingers & touchable,
+        return cls(index, touchable, touchable & (ego.kinds != KIND_TRIANGLE),
+                   fingers & touchable,
                    np.array([frames[s] for s in SIDES], dtype=np.int64),
                    np.array(rows, dtype=np.int64))
 
@@ -117,9 +120,13 @@ class TipsOnFingers:
             return encoding  # no fingertip on the other hand's fingers (the common case)
         lam = encoding.lam[rows][:, self.tips]
         lam_g = encoding.lam_g[rows][:, self.tips]
-        # (an element Eq. 1 gives no weight, a tip on the very end of a phalanx along its
-        # axis, has no tau either: its offset is decoded as it is, not scaled)
-        weight = np.where(self.touchable, contact_weight(d), 0.0)
+        # Touched: what Eq. 1 weighs, and a capsule it does not (a tip on the very end of a
+        # phalanx, along its axis; without a weight it has no tau either, and its offset is
+        # decoded as it is, not scaled), not a crude face the tip is 1 cm or more behind (in
+        # the arms-crossed hold, decoded on the torso's faces behind them the right
+        # fingertips ended 10 to 25 mm off the left arm)
+        seen = self.touchable & ((lam_g > 0.0) | self.rounded)
+        weight = np.where(seen, contact_weight(d), 0.0)
         share = np.max(np.where(self.fingers, weight, 0.0), axis=-1)  # (R, T)
         weight = weight / np.maximum(d, DISTANCE_EPSILON) ** 2
         total = weight.sum(axis=-1, keepdims=True)
