@@ -111,15 +111,18 @@ def test_a_tip_off_the_other_hand_keeps_its_encoding(index_on_index):
     distances = ego.source_elements.at_pose(first).closest(
         ego.source_targets.positions(first)).distances
     assert np.min(np.abs(distances[:, tips.tips][..., tips.fingers])) > 0.03
-    assert tips.encoding(encoding, distances) is encoding
+    assert tips.touching(distances) is None
+    assert tips.encoding(encoding, None) is encoding
     near = np.full(distances.shape[:2], 0.5)
-    assert tips.nearness(near, distances) is near
+    assert tips.nearness(near, None) is near
     # ... and in the hold the right index's weights are on the left index's end alone
     hold = BodyPose(pose.topology, pose.frames[30:31], pose.lengths[30:31])
     encoding = encode(ego, hold)
     distances = ego.source_elements.at_pose(hold).closest(
         ego.source_targets.positions(hold)).distances
-    moved = tips.encoding(encoding, distances)
+    touching = tips.touching(distances)
+    np.testing.assert_array_equal(touching.rows, [0])
+    moved = tips.encoding(encoding, touching)
     j = ego.targets.index(next(t for t in ego.targets if t.name == "index_tip_r"))
     e = ego.names.index("index_03_l")
     assert moved.lam[0, j, e] == pytest.approx(1.0, abs=0.02)
@@ -128,3 +131,13 @@ def test_a_tip_off_the_other_hand_keeps_its_encoding(index_on_index):
     # the other targets' weights are as Eq. 1 gives them
     others = np.setdiff1d(np.arange(len(ego.targets)), tips.tips)
     np.testing.assert_array_equal(moved.lam[:, others], encoding.lam[:, others])
+    # a free hand's tip is as near the other fingers as it is; a hand in contact keeps the
+    # filtered nearness of its tips
+    near = np.full(distances.shape[:2], 0.5)
+    nearer = tips.nearness(near, touching)
+    assert nearer[0, j] == pytest.approx(np.abs(distances[0, j, e]), abs=1e-12)
+    assert nearer[0, j] < 0.012
+    np.testing.assert_array_equal(nearer[:, others], near[:, others])
+    held = near.copy()
+    held[:, frames["r"]] = 0.0
+    assert tips.nearness(held, touching)[0, j] == 0.5

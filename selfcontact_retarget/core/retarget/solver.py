@@ -301,15 +301,17 @@ class RetargetSolver(LimbStages):
         user_res = posed.closest(user_targets)
         encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains,
                                 user_res)
-        if self._tips_on_fingers is not None:
-            encoding = self._tips_on_fingers.encoding(encoding, user_res.distances)
+        tips = self._tips_on_fingers
+        touching = tips.touching(user_res.distances) if tips is not None else None
+        if touching is not None:
+            encoding = tips.encoding(encoding, touching)
         # How deep the performer's own targets sink into its solid elements: tracking and
         # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
         # reproduces only as far as skin gives under a touch.
         source_depth, _ = penetration(self._solid_full, posed, user_targets, user_res)
         near = nearness(self._touchable, user_res.distances, times, state)
-        if self._tips_on_fingers is not None:
-            near = self._tips_on_fingers.nearness(near, user_res.distances)
+        if touching is not None:
+            near = tips.nearness(near, touching)
         raw = self._raw_pose(user)
         # the skin keep-out goes on from the frame before (its hands' carry, its elbows' swing)
         track = SkinTrack(times, state.skin) if self._skin_solid is not None else None

@@ -29,6 +29,16 @@ IntArray = NDArray[np.int64]
 
 
 @dataclass(frozen=True, eq=False)
+class Touching:
+    """The frames ``rows`` (R,) where a fingertip touches the other hand's fingers, and there
+    the tips' unsigned distances (R, T, E) to every element (a tip inside an element is as
+    near it as its depth), from :meth:`TipsOnFingers.touching`."""
+
+    rows: IntArray
+    distances: Array
+
+
+@dataclass(frozen=True, eq=False)
 class TipsOnFingers:
     """The fingertip targets ``tips`` (T,) of both hands, the elements each may touch
     ``touchable`` (T, E) (its own arm and the floor left out), among them the capsules and
@@ -65,23 +75,22 @@ class TipsOnFingers:
                    np.array([frames[s] for s in SIDES], dtype=np.int64),
                    np.array(rows, dtype=np.int64))
 
-    def _touching(self, distances: Array) -> tuple[IntArray, Array]:
-        """The frames (R,) where a tip is within :data:`CONTACT_FAR` of the other hand's
-        fingers, and there the distances (R, T, E) of the tips to every element, unsigned (a
-        tip inside an element is as near it as its depth), from the performer's signed
-        ``distances`` (F, P, E)."""
+    def touching(self, distances: Array) -> Touching | None:
+        """Where a tip is within :data:`CONTACT_FAR` of the other hand's fingers, from the
+        performer's signed ``distances`` (F, P, E) of every target to every element; None
+        where none is (the common case)."""
         if distances.ndim != 3 or distances.shape[-1] != self.fingers.shape[-1]:
             raise ValueError(f"expected signed distances (F, P, E) to {self.fingers.shape[-1]} "
                              f"elements, got an array of shape {distances.shape}")
         near = np.abs(distances[:, self.tips])  # (F, T, E)
         rows = np.flatnonzero(np.any((near < CONTACT_FAR) & self.fingers, axis=(-2, -1)))
-        return rows, near[rows]
+        return Touching(rows, near[rows]) if rows.size else None
 
-    def nearness(self, near: Array, distances: Array) -> Array:
+    def nearness(self, near: Array, touching: Touching | None) -> Array:
         """The performer's filtered nearness ``near`` (F, P) (:func:`.nearness.nearness`)
         with each tip of a hand free of contact (:func:`arm_contacts.hand_free`, the share
         its hand gives way to its fingertips by) as near as it is to the other hand's fingers,
-        unfiltered (``distances`` (F, P, E) signed), where that is nearer. The filter steadies
+        unfiltered (``touching``, :meth:`touching`), where that is nearer. The filter steadies
         a target gliding along the torso's faces, whose nearest face changes from frame to
         frame; the phalanges are capsules. Filtered, a tip reaching the other hand's index
         lagged 6 mm (three frames) behind: its hand gave way to it 14 of the 22 mm its
@@ -89,9 +98,9 @@ class TipsOnFingers:
         skin. Leaving a contact, the filter's lag stays. A hand in contact keeps the filtered
         nearness of its tips: in a clap, unfiltered, the fingertips on the other hand's
         fingers, pushed out of the trunk as touching tips are, ended 5 to 10 mm off them."""
-        rows, d = self._touching(distances)
-        if rows.size == 0:
+        if touching is None:
             return near
+        rows, d = touching.rows, touching.distances
         out = near.copy()
         at = (rows[:, None], self.tips[None, :])
         now = np.min(np.where(self.fingers, d, np.inf), axis=-1)  # (R, T)
@@ -102,22 +111,23 @@ class TipsOnFingers:
         out[at] = before - free * np.maximum(before - now, 0.0)
         return out
 
-    def encoding(self, encoding: Encoding, distances: Array) -> Encoding:
+    def encoding(self, encoding: Encoding, touching: Touching | None) -> Encoding:
         """``encoding`` (one frame axis F) with the weights lambda and lambda_g of each tip
         that touches the other hand's fingers blended, by how much it touches them (the
         largest :func:`arm_contacts.contact_weight` of its distances to them), toward weights
         on the elements it touches alone: each such element by its contact weight over its
         distance squared, the floor by none. The decoding (Eq. 1) is linear in the weights:
         the tip is decoded that share of the way from where the blend of every element puts
-        it to where the elements it touches do. ``distances`` (F, P, E) the performer's
-        signed distances of every target to every element. The encoding itself where no tip
-        touches another hand's finger."""
-        if distances.shape != encoding.lam.shape:
-            raise ValueError(f"expected signed distances (F, P, E) of the encoding's shape "
-                             f"{encoding.lam.shape}, got {distances.shape}")
-        rows, d = self._touching(distances)
-        if rows.size == 0:
+        it to where the elements it touches do. ``touching`` where the tips touch
+        (:meth:`touching`, of the distances the encoding was made from); the encoding itself
+        where none does."""
+        if touching is None:
             return encoding  # no fingertip on the other hand's fingers (the common case)
+        rows, d = touching.rows, touching.distances
+        if encoding.lam.ndim != 3 or (rows.size and rows[-1] >= encoding.lam.shape[0]) \
+                or encoding.lam.shape[-1] != d.shape[-1]:
+            raise ValueError(f"expected an encoding (F, P, E) of the frames and elements the "
+                             f"tips touch in, got weights of shape {encoding.lam.shape}")
         lam = encoding.lam[rows][:, self.tips]
         lam_g = encoding.lam_g[rows][:, self.tips]
         # Touched: what Eq. 1 weighs, and a capsule it does not (a tip on the very end of a
@@ -139,4 +149,4 @@ class TipsOnFingers:
         return dataclasses.replace(encoding, lam=out_lam, lam_g=out_lam_g)
 
 
-__all__ = ["TipsOnFingers"]
+__all__ = ["TipsOnFingers", "Touching"]
