@@ -102,12 +102,11 @@ def contact_weight(distance: Array) -> Array:
     return smoothstep((CONTACT_FAR - distance) / (CONTACT_FAR - CONTACT_NEAR))
 
 
-def hand_free(near: Array, frame_targets: NDArray[np.int64]) -> Array:
-    """How free (F,) a hand is of contact, from the nearness ``near`` (F, P) of its frame
-    targets ``frame_targets`` (3,): 0 where one is within :data:`CONTACT_FAR` of what it may
-    touch, 1 where all are :data:`HAND_FREE` off, smoothstep in between."""
-    return smoothstep((np.min(near[:, frame_targets], axis=-1) - CONTACT_FAR)
-                      / (HAND_FREE - CONTACT_FAR))
+def hand_free(frame_near: Array) -> Array:
+    """How free (...) a hand is of contact, from the nearness (..., 3) of its frame targets:
+    0 where one is within :data:`CONTACT_FAR` of what it may touch, 1 where all are
+    :data:`HAND_FREE` off, smoothstep in between."""
+    return smoothstep((np.min(frame_near, axis=-1) - CONTACT_FAR) / (HAND_FREE - CONTACT_FAR))
 
 
 def _base_offsets(fingers: HandFingers, limb: Limb, pose: BodyPose, frame_rot: Array
@@ -145,7 +144,7 @@ def fingertips_reach(fingers: HandFingers, limb: Limb, pose: BodyPose, decoded: 
     distance = np.sqrt(np.sum(reach * reach, axis=-1))
     straight = fingers.chains.lengths.sum(axis=-1)
     beyond = np.maximum(distance - straight, 0.0) / np.where(distance > 0.0, distance, 1.0)
-    free = hand_free(near, limb.frame_targets)
+    free = hand_free(near[:, limb.frame_targets])
     share = np.where(beyond > 0.0, weight * free[:, None], 0.0)
     total = np.sum(share, axis=-1)
     scale = np.max(share, axis=-1) / np.where(total > 0.0, total, 1.0)

@@ -32,10 +32,12 @@ IntArray = NDArray[np.int64]
 class Touching:
     """The frames ``rows`` (R,) where a fingertip touches the other hand's fingers, and there
     the tips' unsigned distances (R, T, E) to every element (a tip inside an element is as
-    near it as its depth), from :meth:`TipsOnFingers.touching`."""
+    near it as its depth) and each hand's frame targets' unfiltered nearness ``frames``
+    (R, 2, 3) (``SIDES`` order), from :meth:`TipsOnFingers.touching`."""
 
     rows: IntArray
     distances: Array
+    frames: Array
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +53,7 @@ class TipsOnFingers:
     rounded: NDArray[np.bool_]
     fingers: NDArray[np.bool_]
     frames: IntArray
+    frame_touchable: NDArray[np.bool_]
     rows: IntArray
 
     @classmethod
@@ -69,11 +72,11 @@ class TipsOnFingers:
             fingers[row:row + len(tips[s])] = other
             rows.append(np.arange(row, row + len(tips[s])))
             row += len(tips[s])
-        touchable = ego.active[index] & (ego.kinds != KIND_FLOOR)
+        body = ego.active & (ego.kinds != KIND_FLOOR)
+        touchable = body[index]
+        hands = np.array([frames[s] for s in SIDES], dtype=np.int64)
         return cls(index, touchable, touchable & (ego.kinds != KIND_TRIANGLE),
-                   fingers & touchable,
-                   np.array([frames[s] for s in SIDES], dtype=np.int64),
-                   np.array(rows, dtype=np.int64))
+                   fingers & touchable, hands, body[hands], np.array(rows, dtype=np.int64))
 
     def touching(self, distances: Array) -> Touching | None:
         """Where a tip is within :data:`CONTACT_FAR` of the other hand's fingers, from the
@@ -84,20 +87,27 @@ class TipsOnFingers:
                              f"elements, got an array of shape {distances.shape}")
         near = np.abs(distances[:, self.tips])  # (F, T, E)
         rows = np.flatnonzero(np.any((near < CONTACT_FAR) & self.fingers, axis=(-2, -1)))
-        return Touching(rows, near[rows]) if rows.size else None
+        if rows.size == 0:
+            return None
+        hands = np.abs(distances[rows][:, self.frames])  # (R, 2, 3, E)
+        return Touching(rows, near[rows],
+                        np.min(np.where(self.frame_touchable, hands, np.inf), axis=-1))
 
     def nearness(self, near: Array, touching: Touching | None) -> Array:
         """The performer's filtered nearness ``near`` (F, P) (:func:`.nearness.nearness`)
         with each tip of a hand free of contact (:func:`arm_contacts.hand_free`, the share
-        its hand gives way to its fingertips by) as near as it is to the other hand's fingers,
-        unfiltered (``touching``, :meth:`touching`), where that is nearer. The filter steadies
+        its hand gives way to its fingertips by, of the nearer of its frame targets' filtered
+        and unfiltered nearness) as near as it is to the other hand's fingers, unfiltered
+        (``touching``, :meth:`touching`), where that is nearer. The filter steadies
         a target gliding along the torso's faces, whose nearest face changes from frame to
         frame; the phalanges are capsules. Filtered, a tip reaching the other hand's index
         lagged 6 mm (three frames) behind: its hand gave way to it 14 of the 22 mm its
         straight finger fell short by at the hold's first frame, the tips 9.5 mm apart on the
         skin. Leaving a contact, the filter's lag stays. A hand in contact keeps the filtered
-        nearness of its tips: in a clap, unfiltered, the fingertips on the other hand's
-        fingers, pushed out of the trunk as touching tips are, ended 5 to 10 mm off them."""
+        nearness of its tips, and a hand coming into contact is in it at once: in a clap, the
+        hands not yet free by their filtered nearness but coming together fast gave way to
+        their tips, and with the skin kept out the tips ended 3 to 4 mm further off the other
+        hand's (the average woman's skin gap p95 10.6 mm against 10.0 before)."""
         if touching is None:
             return near
         rows, d = touching.rows, touching.distances
@@ -106,7 +116,8 @@ class TipsOnFingers:
         now = np.min(np.where(self.fingers, d, np.inf), axis=-1)  # (R, T)
         free = np.empty(now.shape)
         for side in range(len(SIDES)):
-            free[:, self.rows[side]] = hand_free(near[rows], self.frames[side])[:, None]
+            hand = np.minimum(near[rows][:, self.frames[side]], touching.frames[:, side])
+            free[:, self.rows[side]] = hand_free(hand)[:, None]
         before = near[at]
         out[at] = before - free * np.maximum(before - now, 0.0)
         return out
