@@ -81,7 +81,7 @@ def test_index_tips_touch_on_the_skin(index_on_index, name, kept_out):
     solver = RetargetSolver(user, avatar, skin=kept_out)
     assert solver.skin_kept_out == kept_out
     times = np.arange(len(pose.frames)) / motions.RATE
-    _, details = solver.solve_poses(solver.user_pose_of(pose), times, detail=True)
+    _, details = solver.solve_poses(pose, times, detail=True)
     [figures] = scripted_contacts(solver.ego, avatar, details, times, [contact], stride=3)
     ours, copy = figures["ours"], figures["baseline"]
     # the tips' skins touch, as the performer's do and the rotation copy's do on the child
