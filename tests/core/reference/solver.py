@@ -203,10 +203,12 @@ def filtered_block(x: Array, times: Array, state: LiveState) -> Array:
 
 def solve_limbs(solver: RetargetSolver, rot: Array, pose: BodyPose, decoded: Array,
                 near: Array, allowed: Array, user_frames: Array, limbs: list[Limb],
-                finger_sides: list[str], track: object = None) -> None:
+                finger_sides: list[str], track: object = None, touches: object = None
+                ) -> None:
     """``RetargetSolver._solve_limbs``: two-bone IK and effector frames of ``limbs``, then the
     fingers of ``finger_sides``, writing world rotations into ``rot`` (F, B, 3, 3) (on the
-    solver's elements: ``track``, the skin keep-out's state, is for a skin it has not)."""
+    solver's elements: ``track``, the skin keep-out's state, and ``touches``, what its elbows
+    touch, are for a skin it has not)."""
     if solver._skin_solid is not None:
         raise ValueError("the reference solves on the elements only, not with a skin solid")
     av = solver._avatar
