@@ -62,6 +62,7 @@ from .skin_solid import SkinSolid, SkinTrack
 from .solid import SolidElements, penetration, pushed_out
 from .source_pose import source_trunk, user_pose_of
 from .targets import limb_of_bone
+from .tip_contacts import TipsOnFingers
 
 log = logging.getLogger(__name__)
 
@@ -177,6 +178,11 @@ class RetargetSolver(LimbStages):
                 sub = dataclasses.replace(sub, active=sub.active & settled)
                 self._fingertips[s] = (idx, sub, SolidElements.of(sub))
         self._touchable = self.ego.active & (self.ego.kinds != KIND_FLOOR)
+        # fingertips on the other hand's fingers are decoded on what they touch
+        self._tips_on_fingers = (TipsOnFingers.of(
+            self.ego, topo, {s: self._avatar.fingers[s].tip_targets for s in SIDES},
+            {s: self._avatar.limbs[s][0].frame_targets for s in SIDES})
+            if self._avatar.fingers is not None else None)
         if self._again is not None:
             # (5, E) the trunk's, head's and legs' elements the first hand's fingertips touch
             tips = self._again[0]
@@ -296,11 +302,17 @@ class RetargetSolver(LimbStages):
         user_res = posed.closest(user_targets)
         encoding = encode_posed(ego, posed, user_targets, user_joints, ego.source_chains,
                                 user_res)
+        tips = self._tips_on_fingers
+        touching = tips.touching(user_res.distances) if tips is not None else None
+        if touching is not None:
+            encoding = tips.encoding(encoding, touching)
         # How deep the performer's own targets sink into its solid elements: tracking and
         # calibration error (a fingertip 10 to 30 mm inside the other arm), which the avatar
         # reproduces only as far as skin gives under a touch.
         source_depth, _ = penetration(self._solid_full, posed, user_targets, user_res)
         near = nearness(self._touchable, user_res.distances, times, state)
+        if touching is not None:
+            near = tips.nearness(near, touching)
         raw = self._raw_pose(user)
         # the skin keep-out goes on from the frame before (its hands' carry, its elbows' swing)
         track = SkinTrack(times, state.skin) if self._skin_solid is not None else None
