@@ -471,11 +471,17 @@ def test_region_limbs_name_a_limb_by_its_first_part():
     assert limbs["torso"] == "torso" and limbs["head"] == "head"
 
 
-def test_an_arm_is_pinned_where_the_other_hand_is_on_its_upper_arm(user_and_offsets):
+@pytest.fixture(scope="module")
+def arms_solver(user_and_offsets) -> RetargetSolver:
+    """The keep-out solver onto the performer's own body with a skin of its two arms."""
     user, _ = user_and_offsets
     body = user.body
     profile = _with_skin(user, [*_arm_parts(body, "l"), *_arm_parts(body, "r")])
-    solver = RetargetSolver(user, profile, skin=True)
+    return RetargetSolver(user, profile, skin=True)
+
+
+def test_an_arm_is_pinned_where_the_other_hand_is_on_its_upper_arm(arms_solver):
+    solver = arms_solver
     names = solver.ego.names
     distances = np.ones((3, len(solver.ego.targets), len(names)))
     tip = solver._avatar.fingers["r"].tip_targets[1]
@@ -488,11 +494,8 @@ def test_an_arm_is_pinned_where_the_other_hand_is_on_its_upper_arm(user_and_offs
     assert not solver._hand_on_upper_arm(None, "l", 3).any()
 
 
-def test_an_elbow_touches_the_limb_of_its_nearest_element(user_and_offsets):
-    user, _ = user_and_offsets
-    body = user.body
-    profile = _with_skin(user, [*_arm_parts(body, "l"), *_arm_parts(body, "r")])
-    solver = RetargetSolver(user, profile, skin=True)
+def test_an_elbow_touches_the_limb_of_its_nearest_element(arms_solver):
+    solver = arms_solver
     names = solver.ego.names
     distances = np.ones((2, len(solver.ego.targets), len(names)))
     elbow = solver._avatar.limbs["r"][0].pole_target
