@@ -72,6 +72,12 @@ SKIN_GIVE = 0.003
 """Metres: the deepest a decoded target may sink into an avatar element it touches (skin
 gives a few millimetres under a fingertip), however deep the performer's own target sank."""
 
+NOT_FOUR_BONE_SKINNED = frozenset({"rigify"})
+"""Rig presets whose deform bones (B-bones driven by constraints) four-bone skinning does not
+follow: the skin solid, skinned so, is not where their mesh goes (kept out of it, a Rigify
+avatar's hands on the hips ended 18 mm off the baked mesh's), so the solver keeps to the
+elements there."""
+
 DEFAULT_SWEEPS = 1
 """Gauss-Seidel sweeps over the arms (see ``RetargetSolver._ik``). More sweeps were measured
 to oscillate between two touching arms rather than settle, so one is the default."""
@@ -95,11 +101,11 @@ class RetargetSolver(LimbStages):
     """Retargets one performer (``user``) onto one avatar (``avatar``, an AvatarProfile or a
     bare BodyModel with its standing ``avatar_sacrum_height``). With ``skin=True``, where the
     avatar profile has its skin, the hands and forearms are also kept out of it
-    (:mod:`.skin_solid`), going on from the frame before (:class:`.skin_solid.SkinTrack`).
-    It is opt-in: on the five bundled avatars it brings the hands on the hips from 61-102 mm
-    deep to 2-6 mm and the skin penetration p95 from 50-79 mm to 27-45, its jitter p95 within
-    0.5 mm of the solver's without it; by default the solver keeps to the surface
-    elements."""
+    (:mod:`.skin_solid`; not for the rigs of :data:`NOT_FOUR_BONE_SKINNED`), going on from
+    the frame before (:class:`.skin_solid.SkinTrack`). It is opt-in: on the four MPFB avatars
+    it brings the hands on the hips from 61-102 mm deep to 2-6 mm, its jitter p95 within
+    0.4 mm of the solver's without it, at 1.3 times the live step's cost on a real avatar's
+    skin; by default the solver keeps to the surface elements."""
 
     def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
                  avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK,
@@ -200,7 +206,8 @@ class RetargetSolver(LimbStages):
         # and an avatar profile with its skin; else the elements alone).
         self._skin_solid = (SkinSolid.of(avatar.skin, body.topology, body.skeleton.rest_frames)
                             if skin and isinstance(avatar, AvatarProfile)
-                            and avatar.skin is not None else None)
+                            and avatar.skin is not None
+                            and avatar.rig.preset not in NOT_FOUR_BONE_SKINNED else None)
         # how far the performer's elbow joint lies inside its skin (its forearm's radius
         # there): a performer's elbow touches where its target is that much nearer
         capsules = {c.bone: c.radius_head for c in user.body.capsules}
