@@ -73,10 +73,12 @@ SKIN_GIVE = 0.003
 gives a few millimetres under a fingertip), however deep the performer's own target sank."""
 
 NOT_FOUR_BONE_SKINNED = frozenset({"rigify"})
-"""Rig presets whose deform bones (B-bones driven by constraints) four-bone skinning does not
-follow: the skin solid, skinned so, is not where their mesh goes (kept out of it, a Rigify
-avatar's hands on the hips ended 18 mm off the baked mesh's), so the solver keeps to the
-elements there."""
+"""Rig presets whose arms (B-bones and twist bones driven by constraints) the skin solid does
+not follow: the profile's skin does, but each of the solid's balls rides its vertex's
+heaviest canonical bone rigidly, and a hand kept out of the other arm's balls there is kept
+off that arm's skin (the Bandai bow's clasped hands onto the Rigify woman: skin gap p95
+36.4 mm with the keep-out, 0.5 without; kept out of all but the other arm, 0.7), so the
+solver keeps to the elements there."""
 
 DEFAULT_SWEEPS = 1
 """Gauss-Seidel sweeps over the arms (see ``RetargetSolver._ik``). More sweeps were measured
@@ -103,9 +105,9 @@ class RetargetSolver(LimbStages):
     avatar profile has its skin, the hands and forearms are also kept out of it
     (:mod:`.skin_solid`; not for the rigs of :data:`NOT_FOUR_BONE_SKINNED`), going on from
     the frame before (:class:`.skin_solid.SkinTrack`). It is opt-in: on the four MPFB avatars
-    it brings the hands on the hips from 61-102 mm deep to 2-6 mm, its jitter p95 within
-    0.4 mm of the solver's without it, at 1.3 times the live step's cost on a real avatar's
-    skin; by default the solver keeps to the surface elements."""
+    it brings the hands on the hips from 61-102 mm deep to 2-6 mm and the skin penetration
+    p95 from 50-79 mm to 27-45, its jitter p95 within 0.5 mm of the solver's without it; by
+    default the solver keeps to the surface elements."""
 
     def __init__(self, user: UserProfile, avatar: AvatarProfile | BodyModel,
                  avatar_sacrum_height: float | None = None, chunk: int = DEFAULT_CHUNK,
