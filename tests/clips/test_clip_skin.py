@@ -143,13 +143,13 @@ def test_a_clips_report_measures_the_avatars_skin(bow_onto_its_body) -> None:
 
 
 @pytest.mark.skipif(not BOW.is_file(), reason="the shared Bandai clip is not here")
-def test_skin_keep_out_goes_with_a_clip_but_not_onto_rigify(bow_onto_its_body, tmp_path
-                                                             ) -> None:
+def test_skin_keep_out_goes_with_a_clip(bow_onto_its_body, tmp_path) -> None:
     _, avatar = bow_onto_its_body
     save_profile(avatar, tmp_path / "avatar.json")
+    # (onto a Rigify avatar too, its hands not kept out of the other arm's balls)
     rigify = dataclasses.replace(avatar, rig=dataclasses.replace(avatar.rig, preset="rigify"))
     save_profile(rigify, tmp_path / "rigify.json")
-    for name, kept in (("avatar", True), ("rigify", False)):
+    for name, kept in (("avatar", True), ("rigify", True)):
         report = tmp_path / f"{name}.report.json"
         assert main(["solve", "--source", str(BOW), "--range", "0:6", "--avatar",
                      str(tmp_path / f"{name}.json"), "--out", str(tmp_path / f"{name}.npz"),

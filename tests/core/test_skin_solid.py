@@ -3,6 +3,7 @@ kernels against the numpy reference (tests/core/reference/skin_solid.py), and th
 a hand and a forearm out of a skin its elements do not know about, measured on that skin by the
 quality report's winding numbers."""
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -507,3 +508,20 @@ def test_an_elbow_touches_the_limb_of_its_nearest_element(arms_solver):
     assert REGIONS[touches[1]] == "head"
     # the left elbow, as near to every element, takes one it may touch: never its own arm's
     assert REGIONS[solver._elbow_touches(distances, "l")[0]] != "upperarm_l"
+
+
+def test_a_rigify_hand_is_not_kept_out_of_the_other_arm(user_and_offsets):
+    # The solid's balls ride their heaviest canonical bones rigidly, which a Rigify arm's
+    # B-bones and twist bones do not: its second-solved hand is kept out of all but both arms.
+    user, _ = user_and_offsets
+    body = user.body
+    profile = _with_skin(user, [*_arm_parts(body, "l"), *_arm_parts(body, "r")])
+    rigify = dataclasses.replace(profile, rig=dataclasses.replace(profile.rig, preset="rigify"))
+    plain, rigid = (RetargetSolver(user, p, skin=True) for p in (profile, rigify))
+    solid = plain._skin_solid
+    left_arm = np.flatnonzero(np.isin(solid.group_regions, [REGION_INDEX["forearm_l"],
+                                                            REGION_INDEX["hand_l"]]))
+    assert left_arm.size
+    assert np.isin(left_arm, plain._skin_groups("r")).all()
+    assert not np.isin(left_arm, rigid._skin_groups("r")).any()
+    np.testing.assert_array_equal(rigid._skin_groups("l"), plain._skin_groups("l"))
