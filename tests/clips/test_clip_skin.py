@@ -146,16 +146,12 @@ def test_a_clips_report_measures_the_avatars_skin(bow_onto_its_body) -> None:
 def test_skin_keep_out_goes_with_a_clip(bow_onto_its_body, tmp_path) -> None:
     _, avatar = bow_onto_its_body
     save_profile(avatar, tmp_path / "avatar.json")
-    # (onto a Rigify avatar too, its hands not kept out of the other arm's balls)
-    rigify = dataclasses.replace(avatar, rig=dataclasses.replace(avatar.rig, preset="rigify"))
-    save_profile(rigify, tmp_path / "rigify.json")
-    for name, kept in (("avatar", True), ("rigify", True)):
-        report = tmp_path / f"{name}.report.json"
-        assert main(["solve", "--source", str(BOW), "--range", "0:6", "--avatar",
-                     str(tmp_path / f"{name}.json"), "--out", str(tmp_path / f"{name}.npz"),
-                     "--report", str(report), "--skin-keep-out"]) == 0
-        doc = json.loads(report.read_text())
-        assert doc["skin_keep_out"] is kept and doc["measured_on"] == "skin"
+    report = tmp_path / "avatar.report.json"
+    assert main(["solve", "--source", str(BOW), "--range", "0:6", "--avatar",
+                 str(tmp_path / "avatar.json"), "--out", str(tmp_path / "avatar.npz"),
+                 "--report", str(report), "--skin-keep-out"]) == 0
+    doc = json.loads(report.read_text())
+    assert doc["skin_keep_out"] is True and doc["measured_on"] == "skin"
     bare = dataclasses.replace(avatar, skin=None)
     save_profile(bare, tmp_path / "bare.json")
     report = tmp_path / "bare.report.json"

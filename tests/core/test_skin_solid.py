@@ -32,6 +32,7 @@ from selfcontact_retarget.core.retarget.skin_solid import (
     TOUCH_END,
     TOUCH_REACH,
     SkinSolid,
+    rigid_arms,
     vertex_normals,
 )
 from selfcontact_retarget.core.retarget.solver import RetargetSolver
@@ -510,18 +511,34 @@ def test_an_elbow_touches_the_limb_of_its_nearest_element(arms_solver):
     assert REGIONS[solver._elbow_touches(distances, "l")[0]] != "upperarm_l"
 
 
-def test_a_rigify_hand_is_not_kept_out_of_the_other_arm(user_and_offsets):
-    # The solid's balls ride their heaviest canonical bones rigidly, which a Rigify arm's
-    # B-bones and twist bones do not: its second-solved hand is kept out of all but both arms.
+def test_a_hand_is_not_kept_out_of_an_arm_its_balls_do_not_follow(user_and_offsets):
+    # The solid's balls ride their heaviest canonical bones rigidly; a left arm whose skin a
+    # B-bone segment (a palette column past the canonical motions) also moves is not where
+    # they are, so the right hand is not kept out of it; the right arm, rigid, still counts.
+    from selfcontact_retarget.core.model.skin_rig import SkinRig
+
     user, _ = user_and_offsets
     body = user.body
-    profile = _with_skin(user, [*_arm_parts(body, "l"), *_arm_parts(body, "r")])
-    rigify = dataclasses.replace(profile, rig=dataclasses.replace(profile.rig, preset="rigify"))
-    plain, rigid = (RetargetSolver(user, p, skin=True) for p in (profile, rigify))
-    solid = plain._skin_solid
-    left_arm = np.flatnonzero(np.isin(solid.group_regions, [REGION_INDEX["forearm_l"],
+    skin = _skin([*_arm_parts(body, "l"), *_arm_parts(body, "r")])
+    count = skin.skin.vertex_count
+    columns = np.zeros((count, 2), dtype=np.int64)
+    columns[:, 0] = skin.skin.bones[:, 0]
+    weights = np.zeros((count, 2))
+    weights[:, 0] = 1.0
+    left = np.isin(skin.skin.labels, [REGION_INDEX["forearm_l"], REGION_INDEX["hand_l"]])
+    columns[left, 1] = len(body.topology.bones) + 1  # (a B-bone segment's)
+    weights[left] = 0.5
+    bendy = dataclasses.replace(skin, rig=SkinRig.empty(np.eye(4)), columns=columns,
+                                column_weights=weights)
+    rigid, bent = (SkinSolid.of(k, body.topology, body.skeleton.rest_frames)
+                   for k in (skin, bendy))
+    np.testing.assert_array_equal(rigid_arms(bendy, body.topology), [False, True])
+    np.testing.assert_array_equal(rigid.rigid_arms, [True, True])
+    left_arm = np.flatnonzero(np.isin(rigid.group_regions, [REGION_INDEX["forearm_l"],
                                                             REGION_INDEX["hand_l"]]))
-    assert left_arm.size
-    assert np.isin(left_arm, plain._skin_groups("r")).all()
-    assert not np.isin(left_arm, rigid._skin_groups("r")).any()
-    np.testing.assert_array_equal(rigid._skin_groups("l"), plain._skin_groups("l"))
+    right_arm = np.flatnonzero(np.isin(rigid.group_regions, [REGION_INDEX["forearm_r"],
+                                                             REGION_INDEX["hand_r"]]))
+    assert left_arm.size and right_arm.size
+    assert np.isin(left_arm, rigid.groups_for("r", True)).all()
+    assert not np.isin(left_arm, bent.groups_for("r", True)).any()
+    assert np.isin(right_arm, bent.groups_for("l", True)).all()

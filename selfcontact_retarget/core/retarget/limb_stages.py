@@ -66,7 +66,6 @@ class LimbStages:
     _fingertips: dict[str, tuple[NDArray[np.int64], EgocentricMap, SolidElements]]
     _skin_solid: SkinSolid | None
     _elbow_depth: dict[str, float]
-    _other_arm_solid: bool
     _touchable: NDArray[np.bool_]
     ego: EgocentricMap
 
@@ -247,9 +246,8 @@ class LimbStages:
 
     def _skin_groups(self, side: str) -> NDArray[np.int64]:
         """The skin solid's groups the hand and forearm of ``side`` are kept out of: the
-        second-solved arm's out of the first arm too, which is placed by then (where the solid
-        follows the arms, ``solver.ARMS_NOT_RIGID``)."""
-        return self._skin_solid.groups_for(side, side == SIDES[1] and self._other_arm_solid)
+        second-solved arm's out of the first arm too, which is placed by then."""
+        return self._skin_solid.groups_for(side, side == SIDES[1])
 
     def _hands_out_of_skin(self, solid: PosedSolid, stack: LimbStack, limbs: list[Limb],
                            frame_rot: Array, frame_org: Array, decoded: Array, near: Array,

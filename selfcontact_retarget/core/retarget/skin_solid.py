@@ -153,8 +153,9 @@ class SkinSolid:
     ``group_regions`` (G,) its body region, ``group_bones`` (G,) the bone that carries it,
     ``group_rest_centre`` (G, 3) and ``group_reach`` (G,) its bounding sphere); per side the
     hand's samples in the hand bone's frame ``hand_local`` (2, S, 3) and the forearm's in
-    the forearm's, ``forearm_local`` (2, S', 3) (S and S' padded by repeating a sample), and
-    ``sampled`` (2, 2) whether each side's hand and forearm have any."""
+    the forearm's, ``forearm_local`` (2, S', 3) (S and S' padded by repeating a sample),
+    ``sampled`` (2, 2) whether each side's hand and forearm have any, and ``rigid_arms`` (2,)
+    whether each side's arm skin moves with the canonical bones alone (:func:`rigid_arms`)."""
 
     skin: AvatarSkin
     rest_frames: Array
@@ -168,6 +169,7 @@ class SkinSolid:
     hand_local: Array
     forearm_local: Array
     sampled: NDArray[np.bool_]
+    rigid_arms: NDArray[np.bool_]
 
     @classmethod
     def of(cls, skin: AvatarSkin, topology: Topology, rest_frames: Array) -> SkinSolid:
@@ -218,7 +220,8 @@ class SkinSolid:
                    contiguous(radii), starts, labels[samples[starts[:-1]]].astype(np.int64),
                    bones, rest_centre, reach, _padded(hands), _padded(forearms),
                    np.array([[len(h) > 0, len(a) > 0] for h, a in zip(hands, forearms,
-                                                                      strict=True)]))
+                                                                      strict=True)]),
+                   rigid_arms(skin, topology))
 
     @cached_property
     def _rest_inverse(self) -> Array:
@@ -243,14 +246,17 @@ class SkinSolid:
         out = {}
         for side in SIDES:
             own = regions_mask(arm_regions(side, ARM_PARTS))
-            both = own | regions_mask(arm_regions(SIDES[1 - SIDES.index(side)], ARM_PARTS))
-            out[(side, True)] = self.groups_without(own)
+            other = SIDES[1 - SIDES.index(side)]
+            both = own | regions_mask(arm_regions(other, ARM_PARTS))
+            placed = own if self.rigid_arms[SIDES.index(other)] else both
+            out[(side, True)] = self.groups_without(placed)
             out[(side, False)] = self.groups_without(both)
         return out
 
     def groups_for(self, side: str, other_arm_placed: bool) -> IntArray:
         """The groups side ``side``'s hand and forearm are kept out of: every region but its
-        own arm's, and but the other arm's until that arm is placed."""
+        own arm's, and but the other arm's until that arm is placed, or where that arm's balls
+        do not follow its skin (:func:`rigid_arms`)."""
         return self._groups[(side, bool(other_arm_placed))]
 
     def at(self, frames: Array) -> PosedSolid:
@@ -266,6 +272,22 @@ class SkinSolid:
         lazy = (self.centres, self.group_bones, matrices, np.zeros((f, g), dtype=np.bool_))
         return PosedSolid(self, np.empty((f, self.ball_count, 3)), group_centre,
                           group_radius, lazy)
+
+
+def rigid_arms(skin: AvatarSkin, topology: Topology) -> NDArray[np.bool_]:
+    """Per side (2,): whether the skin of that arm moves with the canonical bones alone (no
+    B-bone segment or constraint-driven bone weighs on it), so that the solid's balls, each
+    riding its vertex's heaviest canonical bone rigidly, stay where the arm's skin goes. A
+    Rigify arm's B-bones and twist bones do not: a hand kept out of its balls was kept off
+    its skin (the Bandai bow's clasp onto the Rigify woman: skin gap p95 36.4 mm, against 0.5
+    without the keep-out and 0.7 with the other arm left out)."""
+    if skin.columns is None or skin.column_weights is None:
+        return np.ones(len(SIDES), dtype=bool)
+    canonical = len(topology.bones) + 1  # (the palette's first columns)
+    beyond = np.any((skin.columns >= canonical) & (skin.column_weights > 0), axis=1)
+    labels = skin.skin.labels
+    return np.array([not beyond[regions_mask(arm_regions(side, ARM_PARTS))[labels]].any()
+                     for side in SIDES])
 
 
 def _padded(sets: list[Array]) -> Array:
@@ -457,4 +479,4 @@ __all__ = ["BALL_CELL", "CARRY_TIME", "FARTHEST_HAND_MOVE", "FOREARM_SAMPLE_CELL
            "RESUME_GAP", "RESUME_JUMP", "SKIN_SINK", "SMALLEST_BALL", "SWING_CHANGE_COST",
            "SWING_RATE", "SWIVEL_TRIES", "TOUCH_END", "TOUCH_REACH", "PosedSolid", "SkinSolid",
            "SkinState", "SkinTrack",
-           "grid_samples", "vertex_normals"]
+           "grid_samples", "rigid_arms", "vertex_normals"]

@@ -72,13 +72,6 @@ SKIN_GIVE = 0.003
 """Metres: the deepest a decoded target may sink into an avatar element it touches (skin
 gives a few millimetres under a fingertip), however deep the performer's own target sank."""
 
-ARMS_NOT_RIGID = frozenset({"rigify"})
-"""Rig presets whose arms (B-bones and twist bones driven by constraints) the skin solid does
-not follow: the profile's skin does, but each of the solid's balls rides its vertex's
-heaviest canonical bone rigidly, and a hand kept out of the other arm's balls was kept off
-that arm's skin (the Bandai bow's clasped hands onto the Rigify woman: skin gap p95 36.4 mm,
-0.5 without the keep-out). There a hand is kept out of every region but both arms (the bow
-0.7 mm; the contact script's penetration p95 54.5 -> 31.2 mm, gap p95 5.3 -> 5.8)."""
 
 DEFAULT_SWEEPS = 1
 """Gauss-Seidel sweeps over the arms (see ``RetargetSolver._ik``). More sweeps were measured
@@ -103,8 +96,7 @@ class RetargetSolver(LimbStages):
     """Retargets one performer (``user``) onto one avatar (``avatar``, an AvatarProfile or a
     bare BodyModel with its standing ``avatar_sacrum_height``). With ``skin=True``, where the
     avatar profile has its skin, the hands and forearms are also kept out of it
-    (:mod:`.skin_solid`; out of the other arm too but on the rigs of
-    :data:`ARMS_NOT_RIGID`), going on from
+    (:mod:`.skin_solid`), going on from
     the frame before (:class:`.skin_solid.SkinTrack`). It is opt-in: on the four MPFB avatars
     it brings the hands on the hips from 61-102 mm deep to 2-6 mm and the skin penetration
     p95 from 50-79 mm to 27-45, its jitter p95 within 0.5 mm of the solver's without it; by
@@ -210,8 +202,6 @@ class RetargetSolver(LimbStages):
         self._skin_solid = (SkinSolid.of(avatar.skin, body.topology, body.skeleton.rest_frames)
                             if skin and isinstance(avatar, AvatarProfile)
                             and avatar.skin is not None else None)
-        self._other_arm_solid = not (isinstance(avatar, AvatarProfile)
-                                     and avatar.rig.preset in ARMS_NOT_RIGID)
         # how far the performer's elbow joint lies inside its skin (its forearm's radius
         # there): a performer's elbow touches where its target is that much nearer
         capsules = {c.bone: c.radius_head for c in user.body.capsules}
