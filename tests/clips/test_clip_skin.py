@@ -142,23 +142,23 @@ def test_a_clips_report_measures_the_avatars_skin(bow_onto_its_body) -> None:
     assert doc["at_source_contacts"]["note"] == NO_SKIN
 
 
+def _kept_out_report(avatar, tmp_path, name: str) -> dict:
+    """The report of the first six frames of the bow solved onto ``avatar`` with the
+    keep-out, from the command line."""
+    save_profile(avatar, tmp_path / f"{name}.json")
+    report = tmp_path / f"{name}.report.json"
+    assert main(["solve", "--source", str(BOW), "--range", "0:6", "--avatar",
+                 str(tmp_path / f"{name}.json"), "--out", str(tmp_path / f"{name}.npz"),
+                 "--report", str(report), "--skin-keep-out"]) == 0
+    return json.loads(report.read_text())
+
+
 @pytest.mark.skipif(not BOW.is_file(), reason="the shared Bandai clip is not here")
 def test_skin_keep_out_goes_with_a_clip(bow_onto_its_body, tmp_path) -> None:
     _, avatar = bow_onto_its_body
-    save_profile(avatar, tmp_path / "avatar.json")
-    report = tmp_path / "avatar.report.json"
-    assert main(["solve", "--source", str(BOW), "--range", "0:6", "--avatar",
-                 str(tmp_path / "avatar.json"), "--out", str(tmp_path / "avatar.npz"),
-                 "--report", str(report), "--skin-keep-out"]) == 0
-    doc = json.loads(report.read_text())
+    doc = _kept_out_report(avatar, tmp_path, "avatar")
     assert doc["skin_keep_out"] is True and doc["measured_on"] == "skin"
-    bare = dataclasses.replace(avatar, skin=None)
-    save_profile(bare, tmp_path / "bare.json")
-    report = tmp_path / "bare.report.json"
-    assert main(["solve", "--source", str(BOW), "--range", "0:6", "--avatar",
-                 str(tmp_path / "bare.json"), "--out", str(tmp_path / "bare.npz"),
-                 "--report", str(report), "--skin-keep-out"]) == 0
-    doc = json.loads(report.read_text())
+    doc = _kept_out_report(dataclasses.replace(avatar, skin=None), tmp_path, "bare")
     assert doc["measured_on"] == "proxy" and "recalibrate" in doc["measure"]
     assert doc["skin_keep_out"] is False
 
